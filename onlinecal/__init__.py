@@ -1,0 +1,32 @@
+"""onlinecal: online kinematic self-calibration of a serial arm from a stereo
+rig on its end-effector watching a freely moving object (Kay 1995, and beyond).
+
+Conventions, fixed for the whole package (see PRODUCT.md):
+
+* modified DH (Craig): ``A_i = Rx(alpha_{i-1}) Tx(a_{i-1}) Rz(theta_i) Tz(d_i)``,
+  ``theta_i = q_i + theta_offset_i``;
+* link parameters ``theta{i} alpha{i-1} a{i-1} d{i}``, vectors ordered
+  ``theta1..n, alpha0..n-1, a0..n-1, d1..n``;
+* radians and the robot's length unit everywhere in the API and in files;
+* quaternions Hamilton, scalar last ``[x, y, z, w]`` (scipy);
+* frames: base {0}, links {1..n}, the stereo-rig frame reached from {n} by
+  the fixed mount ``A_{n+1}``; a camera's z is its optical axis, x right,
+  y down, and an image point is ``f * (x / z, y / z)``.
+"""
+
+from . import robots
+from .errors import ConfigError, LogError, OnlinecalError, SetupError
+from .config import Config, load_config
+from .kinematics import RobotModel
+from .motion import ObjectMotion
+from .reconstruction import PoseMeasurement, reconstruct_pose
+from .sample import Sample
+from .setup import Setup, load_setup
+from .stereo import StereoRig
+
+__version__ = "0.1.0"
+
+__all__ = ["RobotModel", "robots", "Sample", "Setup", "load_setup", "StereoRig",
+           "ObjectMotion", "PoseMeasurement", "reconstruct_pose", "Config", "load_config",
+           "OnlinecalError", "ConfigError", "SetupError", "LogError",
+           "__version__"]

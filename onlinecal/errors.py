@@ -1,0 +1,22 @@
+"""The error types users see. Every message names the field (and the file,
+where there is one) and says what would be accepted."""
+
+from __future__ import annotations
+
+__all__ = ["OnlinecalError", "ConfigError", "SetupError", "LogError"]
+
+
+class OnlinecalError(ValueError):
+    """Base class of every user-input error onlinecal raises."""
+
+
+class ConfigError(OnlinecalError):
+    """A config file (TOML) or config dict is invalid; the message names the key."""
+
+
+class SetupError(OnlinecalError):
+    """A robot, rig, object or motion description is invalid; names the field."""
+
+
+class LogError(OnlinecalError):
+    """A recorded log directory is missing, truncated or inconsistent; names the file."""

@@ -1,0 +1,103 @@
+"""Reading validated values out of parsed TOML tables.
+
+Every reader names where the value came from (``file: [section] key``) in
+its error, so a user can find and fix it; unknown keys are errors too.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Mapping
+
+import numpy as np
+
+__all__ = ["Table", "REQUIRED"]
+
+REQUIRED = object()
+
+
+class Table:
+    """A view of one TOML table that hands out checked values and remembers
+    which keys were read, so :meth:`done` can reject the rest as unknown."""
+
+    def __init__(self, data: Any, where: str, error: type[Exception]):
+        self.where, self.error = where, error
+        if not isinstance(data, Mapping):
+            raise error(f"{where}: expected a table, got {type(data).__name__}")
+        self.data, self.read = data, set()
+
+    def fail(self, key: str, message: str):
+        raise self.error(f"{self.where} {key}: {message}")
+
+    def _get(self, key, default):
+        self.read.add(key)
+        if key in self.data:
+            return self.data[key]
+        if default is REQUIRED:
+            self.fail(key, "is required but missing")
+        return default
+
+    def has(self, key: str) -> bool:
+        return key in self.data
+
+    def sub(self, key: str, required: bool = False) -> "Table":
+        value = self._get(key, REQUIRED if required else {})
+        section = self.where.rstrip("]") + f".{key}]" if self.where.endswith("]") else \
+            f"{self.where} [{key}]"
+        return Table(value, section, self.error)
+
+    def string(self, key, default=REQUIRED, choices=None) -> str:
+        v = self._get(key, default)
+        if not isinstance(v, str):
+            self.fail(key, f"expected a string, got {v!r}")
+        if choices is not None and v not in choices:
+            self.fail(key, f"{v!r} is not one of {list(choices)}")
+        return v
+
+    def boolean(self, key, default=REQUIRED) -> bool:
+        v = self._get(key, default)
+        if not isinstance(v, bool):
+            self.fail(key, f"expected true or false, got {v!r}")
+        return v
+
+    def integer(self, key, default=REQUIRED, minimum=None) -> int:
+        v = self._get(key, default)
+        if isinstance(v, bool) or not isinstance(v, int):
+            self.fail(key, f"expected an integer, got {v!r}")
+        if minimum is not None and v < minimum:
+            self.fail(key, f"must be >= {minimum}, got {v}")
+        return v
+
+    def number(self, key, default=REQUIRED, positive=False, nonnegative=False) -> float:
+        v = self._get(key, default)
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            self.fail(key, f"expected a number, got {v!r}")
+        v = float(v)
+        if not math.isfinite(v):
+            self.fail(key, f"must be finite, got {v}")
+        if positive and v <= 0:
+            self.fail(key, f"must be positive, got {v}")
+        if nonnegative and v < 0:
+            self.fail(key, f"must not be negative, got {v}")
+        return v
+
+    def array(self, key, default=REQUIRED, shape=None) -> np.ndarray:
+        """A finite float array; ``shape`` may hold None for a free axis."""
+        v = self._get(key, default)
+        try:
+            arr = np.asarray(v, dtype=float)
+        except (TypeError, ValueError):
+            self.fail(key, f"expected a list of numbers, got {v!r}")
+        if arr.dtype == object or not np.all(np.isfinite(arr)):
+            self.fail(key, f"expected finite numbers, got {v!r}")
+        if shape is not None and (arr.ndim != len(shape) or any(
+                s is not None and s != n for s, n in zip(shape, arr.shape))):
+            want = "x".join("N" if s is None else str(s) for s in shape)
+            self.fail(key, f"expected shape {want}, got {list(arr.shape)}")
+        return arr
+
+    def done(self):
+        """Reject every key that no reader asked for."""
+        unknown = sorted(set(self.data) - self.read)
+        if unknown:
+            self.fail(unknown[0], f"unknown key (known here: {sorted(self.read)})")

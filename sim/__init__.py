@@ -1,0 +1,8 @@
+"""The streaming stereo simulator: builds a scenario from the ``[scenario]``
+config section and yields :class:`onlinecal.Sample` frames, deterministic by
+seed. It imports onlinecal; onlinecal never imports it."""
+
+from .scenario import World, build_world
+from .stream import simulate, stream
+
+__all__ = ["World", "build_world", "stream", "simulate"]

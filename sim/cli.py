@@ -1,0 +1,64 @@
+"""``onlinecal simulate --config FILE --out LOGDIR [--samples N] [--seed S]``."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+
+import onlinecal as oc
+from onlinecal.io import write_log
+
+from .stream import simulate
+
+__all__ = ["register_simulate", "write_simulated_log"]
+
+
+def write_simulated_log(scenario, out, samples=None, seed=None):
+    """Simulate a scenario and write it as a recorded log with its truth."""
+    world, t, q, uvl, uvr = simulate(scenario, samples, seed)
+    write_log(out, world.setup, t, q, uvl, uvr, truth=world.truth())
+    return world, t
+
+
+def _run(args) -> int:
+    cfg = oc.load_config(args.config)
+    scenario = cfg.scenario
+    if args.seed is not None:
+        scenario = dataclasses.replace(scenario, seed=args.seed)
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise oc.LogError(f"{out}: exists and is not a directory")
+    world, t = write_simulated_log(scenario, out, args.samples)
+    r = world.setup.robot
+    print(f"wrote {out}/: {len(t)} samples over {t[-1] if len(t) else 0:g} s, "
+          f"{r.n}-joint arm ({scenario.robot.model}), {world.setup.object_points.shape[0]} "
+          f"points, image sigma {world.setup.rig.image_sigma:.4g} "
+          f"({scenario.noise_px:g} px of {scenario.pixels}), motion {world.setup.motion_model} "
+          f"(exact = {str(world.setup.exact).lower()}), seed {scenario.seed}")
+    print(f"  files: setup.toml samples.npz truth.toml")
+    errs = world.truth()["link_errors"]
+    big = max(errs, key=lambda k: abs(errs[k]))
+    print(f"  true link errors (truth.toml, base four in the motion): "
+          f"{sum(v != 0 for v in errs.values())} nonzero, largest {big} = {errs[big]:.4g}")
+    return 0
+
+
+def _positive_int(text):
+    v = int(text)
+    if v < 1:
+        raise argparse.ArgumentTypeError("must be >= 1")
+    return v
+
+
+def register_simulate(sub) -> None:
+    p = sub.add_parser("simulate", help="write a simulated recorded log (with truth.toml)",
+                       description="Stream the [scenario] of a config through the simulator "
+                                   "and write a recorded log directory.")
+    p.add_argument("--config", help="TOML config (default: built-in paper scenario)")
+    p.add_argument("--out", required=True, help="log directory to write")
+    p.add_argument("--samples", type=_positive_int, help="number of frames (overrides config)")
+    p.add_argument("--seed", type=int, help="random seed (overrides config)")
+    p.set_defaults(func=_run)

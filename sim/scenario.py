@@ -1,0 +1,135 @@
+"""A simulated world: the nominal setup the calibrator sees, and the truth
+behind it (true arm, true motion) that makes the images."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+import onlinecal as oc
+from onlinecal.config import Scenario
+from onlinecal.motion import ObjectMotion
+from onlinecal.rotations import transform
+from onlinecal.setup import Setup
+from onlinecal.stereo import StereoRig
+
+__all__ = ["World", "build_world", "base_gauge"]
+
+BASE_PARAMETERS = ("theta1", "alpha0", "a0", "d1")
+
+
+@dataclass(frozen=True, eq=False)
+class World:
+    """``setup``: what the calibrator may know (nominal). ``true_robot`` and
+    ``true_motion`` make the data; ``translation_offset(t)`` adds the
+    non-polynomial part of a back-and-forth translation (zero otherwise)."""
+
+    scenario: Scenario
+    setup: Setup
+    true_robot: oc.RobotModel
+    true_errors: np.ndarray
+    true_motion: ObjectMotion
+    back_and_forth: bool
+
+    def translation_offset(self, t) -> np.ndarray:
+        """Base-frame offset of the object at times t, shape (..., 3)."""
+        t = np.asarray(t, float)
+        if not self.back_and_forth:
+            return np.zeros(t.shape + (3,))
+        s = self.scenario
+        v = np.asarray(s.velocity)
+        speed = np.linalg.norm(v)
+        if speed == 0:
+            return np.zeros(t.shape + (3,))
+        # triangle wave 0 -> amplitude -> 0 along v at constant speed
+        period = 2 * s.amplitude / speed
+        phase = np.mod(t, period) * speed
+        travel = np.where(phase <= s.amplitude, phase, 2 * s.amplitude - phase)
+        return np.multiply.outer(travel, v / speed)
+
+    def object_pose(self, t) -> np.ndarray:
+        """True object pose(s) in the true base frame."""
+        T = self.true_motion.pose(t)
+        T[..., :3, 3] += self.translation_offset(t)
+        return T
+
+    def truth(self) -> dict:
+        """``truth.toml``: link errors with the base four moved into the motion
+        (MODEL.md section 8), motion in that frame (PRODUCT.md)."""
+        robot = self.setup.robot
+        errors = dict(zip(robot.parameter_names, self.true_errors.tolist()))
+        for k in BASE_PARAMETERS:
+            errors[k] = 0.0
+        G = base_gauge(robot, self.true_errors)
+        motion = self.true_motion.transformed(np.linalg.inv(G)).as_dict()
+        if self.back_and_forth:
+            motion["translation_profile"] = "back_and_forth"
+            motion["amplitude"] = self.scenario.amplitude
+        return {"link_errors": errors, "motion": motion}
+
+
+def base_gauge(robot: oc.RobotModel, errors) -> np.ndarray:
+    """``G`` with ``A_1(true) = G A_1(nominal)`` for every theta_1 (MODEL.md section 8):
+    ``G = Rx(da0) Tx(da0) M Rz(dtheta1) Tz(dd1) M^-1``, ``M = Rx(alpha0) Tx(a0)``."""
+    n = robot.n
+    dth, dal, da, dd = errors[0], errors[n], errors[2 * n], errors[3 * n]
+
+    def rx(a):
+        return transform(quaternion=Rotation.from_rotvec([a, 0, 0]).as_quat())
+
+    def rz(a):
+        return transform(quaternion=Rotation.from_rotvec([0, 0, a]).as_quat())
+
+    M = rx(robot.alpha[0]) @ transform([robot.a[0], 0, 0])
+    return (rx(dal) @ transform([da, 0, 0]) @ M @ rz(dth) @ transform([0, 0, dd])
+            @ np.linalg.inv(M))
+
+
+def _unit(v) -> np.ndarray:
+    v = np.asarray(v, float)
+    return v / np.linalg.norm(v)
+
+
+def _robot(s: Scenario) -> oc.RobotModel:
+    r = s.robot
+    if r.model != "custom":
+        return oc.robots.BUILTIN[r.model]()
+    return oc.RobotModel.from_mdh(alpha=r.alpha, a=r.a, theta_offset=r.theta_offset, d=r.d,
+                                  mount=transform(r.mount_translation, _unit(r.mount_quaternion)))
+
+
+def build_world(s: Scenario) -> World:
+    """Build the nominal setup and the truth of a scenario."""
+    robot = _robot(s)
+    n = robot.n
+    errors = np.concatenate([np.full(2 * n, s.error_angle), np.full(2 * n, s.error_length)])
+    for name, value in s.error_values.items():
+        if name not in robot.parameter_names:
+            raise oc.ConfigError(f"[scenario.link_errors.values] {name}: unknown parameter; "
+                                 f"this robot has {list(robot.parameter_names)}")
+        errors[robot.parameter_names.index(name)] = value
+    half = s.baseline / 2
+    rig = StereoRig(s.focal_length, transform([-half, 0, 0]), transform([half, 0, 0]),
+                    s.image_sigma)
+    back_and_forth = s.translation == "back_and_forth"
+    static = s.motion_model == "static"
+    degree = 0 if static or s.translation == "none" else 1
+    setup = Setup(robot, rig, np.asarray(s.object_points), s.motion_model, degree,
+                  s.sample_interval, exact=not back_and_forth)
+    points = setup.object_points
+    orientation0 = _unit(s.orientation0)
+    R0 = Rotation.from_quat(orientation0)
+    centroid0 = R0.apply(points.mean(axis=0)) + np.asarray(s.position0)
+    omega = np.zeros(3) if static else s.rotation_rate * _unit(s.rotation_axis)
+    body = (s.body_rate * _unit(s.body_axis) if s.motion_model == "constant_precession"
+            else np.zeros(3))
+    velocity = [] if degree == 0 or back_and_forth else [s.velocity]
+    motion = ObjectMotion.create(s.motion_model, omega=omega, orientation0=orientation0,
+                                 position0=s.position0,
+                                 centre0=np.asarray(s.position0) + np.asarray(s.axis_offset),
+                                 translation=velocity, omega_body=body,
+                                 feature_centroid=centroid0)
+    return World(s, setup, robot.with_errors(errors), errors, motion,
+                 back_and_forth and not static)

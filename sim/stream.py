@@ -1,0 +1,62 @@
+"""The sample stream: one :class:`onlinecal.Sample` per sample interval."""
+
+from __future__ import annotations
+
+from typing import Iterator
+
+import numpy as np
+
+import onlinecal as oc
+
+from .scenario import World, build_world
+from .schedule import aim
+
+__all__ = ["stream", "simulate", "noise_free_images"]
+
+
+def noise_free_images(world: World, t: float, q) -> np.ndarray:
+    """True image points (2, P, 2) at time t and joint angles q."""
+    pts = world.object_pose(t)
+    pts_base = world.setup.object_points @ pts[:3, :3].T + pts[:3, 3]
+    T = world.true_robot.fk(q)
+    return world.setup.rig.project((pts_base - T[:3, 3]) @ T[:3, :3])
+
+
+def stream(world: World, samples: int | None = None, seed: int | None = None,
+           noise: bool = True) -> Iterator[oc.Sample]:
+    """Yield the scenario's frames; the same seed gives bit-identical samples.
+
+    ``noise=False`` yields the noise-free images of the same schedule.
+
+    The joint schedule and the image noise draw from independent streams of
+    one seed, so changing the noise level leaves the schedule unchanged.
+    """
+    s = world.scenario
+    seed = s.seed if seed is None else seed
+    schedule_rng, noise_rng = (np.random.default_rng(g) for g in
+                               np.random.SeedSequence(seed).spawn(2))
+    half = 0.5 * s.image_width * (1 - s.image_margin)
+    sigma = world.setup.rig.image_sigma
+    P = world.setup.object_points.shape[0]
+    for k in range(s.samples if samples is None else samples):
+        t = k * s.sample_interval
+        pose = world.object_pose(t)
+        pts_base = world.setup.object_points @ pose[:3, :3].T + pose[:3, 3]
+        q = aim(world.true_robot, world.setup.rig, pts_base, schedule_rng,
+                depth_min=s.depth_min, depth_max=s.depth_max, half_width=half,
+                joint_range=s.joint_range)
+        uv = noise_free_images(world, t, q)
+        if noise:
+            uv = uv + sigma * noise_rng.standard_normal((2, P, 2))
+        yield oc.Sample(t, q, uv[0], uv[1])
+
+
+def simulate(scenario, samples: int | None = None, seed: int | None = None):
+    """Run a whole scenario: ``(world, t, q, uv_left, uv_right)`` arrays."""
+    world = build_world(scenario)
+    frames = list(stream(world, samples, seed))
+    t = np.array([f.t for f in frames])
+    q = np.array([f.q for f in frames])
+    uvl = np.array([f.uv_left for f in frames])
+    uvr = np.array([f.uv_right for f in frames])
+    return world, t, q, uvl, uvr
