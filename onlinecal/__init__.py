@@ -16,7 +16,9 @@ Conventions, fixed for the whole package (see PRODUCT.md):
 
 from . import robots
 from .errors import ConfigError, LogError, OnlinecalError, SetupError
+from .calibrator import Calibrator
 from .config import Config, load_config
+from .estimate import Estimate
 from .kinematics import RobotModel
 from .motion import ObjectMotion
 from .reconstruction import PoseMeasurement, reconstruct_pose
@@ -26,7 +28,7 @@ from .stereo import StereoRig
 
 __version__ = "0.1.0"
 
-__all__ = ["RobotModel", "robots", "Sample", "Setup", "load_setup", "StereoRig",
+__all__ = ["Calibrator", "Estimate", "RobotModel", "robots", "Sample", "Setup", "load_setup", "StereoRig",
            "ObjectMotion", "PoseMeasurement", "reconstruct_pose", "Config", "load_config",
            "OnlinecalError", "ConfigError", "SetupError", "LogError",
            "__version__"]

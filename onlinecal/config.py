@@ -21,7 +21,7 @@ from .motion import MOTION_MODELS
 from .robots import BUILTIN
 from .tables import Table
 
-__all__ = ["Config", "Scenario", "load_config", "config_from_dict"]
+__all__ = ["Config", "Scenario", "FilterConfig", "load_config", "config_from_dict"]
 
 TRANSLATION_PROFILES = ("constant_velocity", "back_and_forth", "none")
 _DEG = np.pi / 180
@@ -84,9 +84,42 @@ class Scenario:
         return self.noise_px * self.image_width / self.pixels
 
 
+ESTIMATORS = ("full", "two_stage")
+
+
+@dataclass(frozen=True)
+class FilterConfig:
+    """The calibrator's knobs (``[filter]``). Angles in radians, lengths in the
+    robot's unit; process noises are spectral densities (variance per second)."""
+    estimator: str = "full"
+    stage_switch: int = 50                 # two_stage: first sample of the translation stage
+    identify_after: int = 10               # frames accumulated before the rank test
+    identifiability_threshold: float = 1e-4
+    iterated_frames: int = 10              # IEKF on the first frames
+    iterations: int = 4                    # IEKF iterations per frame
+    measurement_scale: float = 1.0         # multiplies setup's image_sigma
+    # initial standard deviations
+    std_theta: float = 2.0 * _DEG
+    std_alpha: float = 2.0 * _DEG
+    std_a: float = 20.0
+    std_d: float = 20.0
+    std_attitude: float = 0.2
+    std_position: float = 20.0
+    std_omega: float = 0.5
+    std_centre: float = 100.0
+    std_translation: float = 1.0
+    # process noise spectral densities
+    q_omega: float = 0.0
+    q_translation: float = 0.0
+    q_position: float = 0.0
+    q_link_angle: float = 0.0
+    q_link_length: float = 0.0
+
+
 @dataclass(frozen=True)
 class Config:
     scenario: Scenario = field(default_factory=Scenario)
+    filter: FilterConfig = field(default_factory=FilterConfig)
 
 
 def _vector(t: Table, key, default, size):
@@ -177,10 +210,32 @@ def _scenario(s: Table) -> Scenario:
     return sc
 
 
+def _filter(f: Table) -> FilterConfig:
+    d = FilterConfig()
+    out = dict(estimator=f.string("estimator", d.estimator, choices=ESTIMATORS),
+               stage_switch=f.integer("stage_switch", d.stage_switch, minimum=2),
+               identify_after=f.integer("identify_after", d.identify_after, minimum=2),
+               iterated_frames=f.integer("iterated_frames", d.iterated_frames, minimum=0),
+               iterations=f.integer("iterations", d.iterations, minimum=1))
+    for key in ("identifiability_threshold", "measurement_scale"):
+        out[key] = f.number(key, getattr(d, key), positive=True)
+    i = f.sub("initial_std")
+    for key in ("theta", "alpha", "a", "d", "attitude", "position", "omega", "centre",
+                "translation"):
+        out[f"std_{key}"] = i.number(key, getattr(d, f"std_{key}"), positive=True)
+    i.done()
+    q = f.sub("process_noise")
+    for key in ("omega", "translation", "position", "link_angle", "link_length"):
+        out[f"q_{key}"] = q.number(key, getattr(d, f"q_{key}"), nonnegative=True)
+    q.done()
+    f.done()
+    return FilterConfig(**out)
+
+
 def config_from_dict(data: Mapping, where: str = "config") -> Config:
     """Validate a parsed config; ``where`` names its source in errors."""
     top = Table(data, where, ConfigError)
-    cfg = Config(scenario=_scenario(top.sub("scenario")))
+    cfg = Config(scenario=_scenario(top.sub("scenario")), filter=_filter(top.sub("filter")))
     top.done()
     return cfg
 

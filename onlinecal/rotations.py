@@ -14,7 +14,7 @@ from scipy.spatial.transform import Rotation
 from .errors import SetupError
 
 __all__ = ["skew", "transform", "transform_parts", "invert", "check_transform",
-           "twist_between"]
+           "twist_between", "exp_so3", "left_jacobian"]
 
 
 def skew(v) -> np.ndarray:
@@ -99,3 +99,24 @@ def twist_between(T_est, T_ref) -> np.ndarray:
     cross = np.cross(phi, t)
     rho = t - 0.5 * cross + c[..., None] * np.cross(phi, cross)
     return np.concatenate([phi, rho], axis=-1)
+
+
+def exp_so3(phi) -> np.ndarray:
+    """``Exp([phi x])`` of (..., 3) rotation vectors as (..., 3, 3) matrices."""
+    return Rotation.from_rotvec(np.asarray(phi, float).reshape(-1, 3)).as_matrix().reshape(
+        np.shape(phi)[:-1] + (3, 3))
+
+
+def left_jacobian(phi) -> np.ndarray:
+    """Left Jacobian of SO(3): ``Exp(phi + e) = Exp(J_l(phi) e) Exp(phi)`` to first order.
+
+    ``J_l = I + (1 - cos t) / t^2 [phi x] + (t - sin t) / t^3 [phi x]^2``, t = |phi|.
+    """
+    phi = np.asarray(phi, float)
+    t = np.linalg.norm(phi, axis=-1)[..., None, None]
+    small = t < 1e-5
+    ts = np.where(small, 1.0, t)
+    a = np.where(small, 0.5 - t ** 2 / 24, (1 - np.cos(ts)) / ts ** 2)
+    b = np.where(small, 1 / 6 - t ** 2 / 120, (ts - np.sin(ts)) / ts ** 3)
+    S = skew(phi)
+    return np.eye(3) + a * S + b * (S @ S)

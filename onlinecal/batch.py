@@ -1,0 +1,166 @@
+"""Batch maximum-likelihood calibration over a whole log, the Cramér-Rao
+bound of the same model, and the stacked Jacobian both use.
+
+Parameters: the motion state at a reference time ``t_ref`` (``MotionLayout``,
+attitude as a left error around ``R_ref``) and the link errors. Frame k is
+predicted by propagating that state to ``t_k`` (``MotionLayout.propagate``,
+exact) and projecting (``predict_images``); residuals are whitened
+reprojection errors. The gauge (pinned link parameters, dependent motion
+columns) comes from :func:`onlinecal.identifiability.rank_test` on the same
+Jacobian — one implementation for every estimator.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from .dynamics import MotionLayout
+from .identifiability import DEFAULT_THRESHOLD, Identifiability, rank_test
+from .measurement import predict_images
+from .rotations import exp_so3, left_jacobian
+from .sample import Sample
+from .setup import Setup
+
+__all__ = ["MotionPoint", "stacked_jacobian", "BatchResult", "calibrate_batch", "crlb"]
+
+
+@dataclass(frozen=True, eq=False)
+class MotionPoint:
+    """A motion state at time ``t``: attitude ``R`` and the motion vector ``x``
+    (``MotionLayout`` order, attitude slots 0)."""
+
+    t: float
+    R: np.ndarray
+    x: np.ndarray
+
+
+def stacked_jacobian(setup: Setup, layout: MotionLayout, ref: MotionPoint, errors,
+                     frames: Sequence[Sample]):
+    """Whitened residuals ``(uv_measured - uv_predicted) / sigma`` of every seen
+    coordinate, and their Jacobian ``(M, layout.dim + 4n)`` w.r.t. the error
+    state at ``ref`` and the link errors (all 4n, parameter order)."""
+    robot = setup.robot.with_errors(errors)
+    sigma = setup.rig.image_sigma
+    rows, res = [], []
+    for s in frames:
+        R, x, F = layout.propagate(ref.R, ref.x, ref.t, s.t - ref.t)
+        pred = predict_images(robot, setup.rig, setup.object_points, R, x[layout.p], s.q)
+        z = np.stack([s.uv_left, s.uv_right])
+        seen = np.all(np.isfinite(z), axis=(0, 2))
+        H = np.concatenate([pred.H_pose @ F[:6], pred.H_link], axis=-1)[:, seen]
+        rows.append(H.reshape(-1, H.shape[-1]))
+        res.append((z - pred.uv)[:, seen].ravel())
+    return np.concatenate(res) / sigma, np.concatenate(rows) / sigma
+
+
+@dataclass(frozen=True, eq=False)
+class BatchResult:
+    """Outcome of :func:`calibrate_batch`: link errors (pinned at 0), their
+    1-sigma from the Gauss-Newton covariance (None if pinned), the motion
+    state at ``ref.t``, the identifiability found, chi2 and its dof."""
+
+    errors: dict
+    std: dict
+    ref: MotionPoint
+    identifiability: Identifiability
+    chi2: float
+    dof: int
+    cov: np.ndarray
+    free_names: tuple
+
+
+def _free_columns(layout, names, ident, motion_all=False):
+    motion = [k for k, n in enumerate(layout.names) if motion_all or n not in ident.motion_null]
+    links = [layout.dim + k for k, n in enumerate(names) if ident.identifiable[n]]
+    return np.array(motion + links)
+
+
+def fit(setup: Setup, layout: MotionLayout, frames, ref: MotionPoint, e0, cols,
+        prior_std=None, prior_offset=None, max_nfev: int = 50):
+    """Gauss-Newton/Levenberg-Marquardt over the columns ``cols`` of the error
+    state (motion block at ``ref.t``, then the 4n link errors), started at
+    ``(ref, e0)``. With ``prior_std`` (one per column) the fit is the MAP
+    estimate under a Gaussian prior centred at ``start + prior_offset``
+    (default: the start). Returns ``(point, errors, cov,
+    whitened_residuals)``; ``cov`` over ``cols``."""
+    m = layout.dim
+    n_all = m + len(e0)
+
+    def unpack(theta):
+        full = np.zeros(n_all)
+        full[cols] = theta
+        R = exp_so3(full[:3]) @ ref.R
+        x = ref.x + full[:m]
+        x[:3] = 0.0
+        return full, MotionPoint(ref.t, R, x), e0 + full[m:]
+
+    prior = None if prior_std is None else 1.0 / np.asarray(prior_std, float)
+    centre = np.zeros(cols.size) if prior_offset is None else np.asarray(prior_offset, float)
+
+    def fun(theta):
+        _, point, e = unpack(theta)
+        r = -stacked_jacobian(setup, layout, point, e, frames)[0]
+        return r if prior is None else np.concatenate([r, prior * (theta - centre)])
+
+    def jac(theta):
+        full, point, e = unpack(theta)
+        Jt = stacked_jacobian(setup, layout, point, e, frames)[1]
+        Jt[:, :3] = Jt[:, :3] @ left_jacobian(full[:3])
+        Jt = Jt[:, cols]
+        return Jt if prior is None else np.vstack([Jt, np.diag(prior)])
+
+    sol = least_squares(fun, np.zeros(cols.size), jac=jac, method="lm", x_scale="jac",
+                        xtol=1e-12, ftol=1e-12, max_nfev=max_nfev)
+    _, point, e = unpack(sol.x)
+    Jf = jac(sol.x)
+    cov = np.linalg.inv(Jf.T @ Jf)
+    return point, e, 0.5 * (cov + cov.T), sol.fun
+
+
+def calibrate_batch(setup: Setup, frames: Sequence[Sample], ref: MotionPoint, errors=None,
+                    threshold: float = DEFAULT_THRESHOLD, max_nfev: int = 50) -> BatchResult:
+    """Maximum-likelihood fit of every frame's image points (scipy
+    ``least_squares``, analytic Jacobian), started from ``ref`` and ``errors``
+    (default 0), with the gauge found by the rank test at the start."""
+    layout = MotionLayout(setup.motion_model, setup.translation_degree)
+    names = setup.robot.parameter_names
+    e0 = np.zeros(len(names)) if errors is None else setup.robot.error_vector(errors)
+    _, J = stacked_jacobian(setup, layout, ref, e0, frames)
+    ident = rank_test(J, layout.names, names, threshold)
+    cols = _free_columns(layout, names, ident)
+    point, e, cov, res = fit(setup, layout, frames, ref, e0, cols, max_nfev=max_nfev)
+    m = layout.dim
+    sd = np.sqrt(np.diag(cov))
+    free_names = tuple(layout.names[c] if c < m else names[c - m] for c in cols)
+    std = {n: None for n in names}
+    for k, c in enumerate(cols):
+        if c >= m:
+            std[names[c - m]] = float(sd[k])
+    errors_out = {n: (float(e[i]) if ident.identifiable[n] else 0.0) for i, n in enumerate(names)}
+    chi2 = float(res @ res)
+    return BatchResult(errors_out, std, point, ident, chi2, res.size - cols.size, cov,
+                       free_names)
+
+
+def crlb(setup: Setup, frames: Sequence[Sample], ref: MotionPoint, errors,
+         threshold: float = DEFAULT_THRESHOLD) -> dict:
+    """Cramér-Rao standard deviation of every link parameter (None if pinned)
+    for this setup and sample stream, at the true (or estimated) parameters:
+    the inverse Fisher information ``(J^T J)^-1`` of the whitened image
+    residuals over the gauge-fixed parameters."""
+    layout = MotionLayout(setup.motion_model, setup.translation_degree)
+    names = setup.robot.parameter_names
+    e = setup.robot.error_vector(errors) if isinstance(errors, dict) else np.asarray(errors)
+    _, J = stacked_jacobian(setup, layout, ref, e, frames)
+    ident = rank_test(J, layout.names, names, threshold)
+    cols = _free_columns(layout, names, ident)
+    sd = np.sqrt(np.diag(np.linalg.inv(J[:, cols].T @ J[:, cols])))
+    out = {n: None for n in names}
+    for k, c in enumerate(cols):
+        if c >= layout.dim:
+            out[names[c - layout.dim]] = float(sd[k])
+    return out

@@ -1,0 +1,229 @@
+"""The full-information calibrator (MODEL.md section 10): one extended Kalman
+filter on the raw image points of both cameras.
+
+State: the motion block of :class:`onlinecal.dynamics.MotionLayout` (object
+attitude as a multiplicative error around ``R``, position, angular velocity,
+lever to the rotation axis, translation coefficients) followed by the link
+errors still free (all 4n until the rank test pins the gauge).
+
+Why not filterpy's ``ExtendedKalmanFilter``: the attitude lives in an
+error state that is folded into ``R`` after each update (filterpy has no
+state-add hook in its EKF), the update is iterated (IEKF) on the first
+frames, the measurement dimension changes with the points seen, and the
+gauge is pinned by conditioning and removing states mid-run. The equations
+are the textbook ones (Bar-Shalom et al. 2001, ch. 5 and 10.3.2):
+
+    predict  x = f(x, dt),  P = F P F^T + Q dt
+    update   S = H P H^T + sigma^2 I,  K = P H^T S^-1,
+             x = x + K y,  P = (I - K H) P (I - K H)^T + K sigma^2 K^T  (Joseph)
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.linalg import cho_factor, cho_solve
+from scipy.spatial.transform import Rotation
+
+from ..batch import MotionPoint, fit, stacked_jacobian
+from ..config import FilterConfig
+from ..dynamics import MotionLayout
+from ..identifiability import rank_test
+from ..initialisation import initial_motion
+from ..measurement import predict_images
+from ..reconstruction import reconstruct_pose
+from ..rotations import exp_so3
+from ..sample import Sample
+from ..setup import Setup
+
+__all__ = ["FullInformationFilter"]
+
+
+class FullInformationFilter:
+    """EKF over motion + link errors, fed one frame at a time (see module doc)."""
+
+    stage = "initialising"
+
+    def __init__(self, setup: Setup, cfg: FilterConfig):
+        self.setup, self.cfg = setup, cfg
+        self.layout = MotionLayout(setup.motion_model, setup.translation_degree)
+        self.names = setup.robot.parameter_names
+        self.sigma = setup.rig.image_sigma * cfg.measurement_scale
+        self.active = np.arange(len(self.names))        # link parameters in the state
+        self.identifiability = None
+        self.R = None
+        self.x = None
+        self.P = None
+        self.t = None
+        self.frames = 0
+        self._early: list[Sample] = []
+
+    # -- state bookkeeping -------------------------------------------------
+
+    @property
+    def dim(self) -> int:
+        return self.layout.dim + self.active.size
+
+    def link_errors(self) -> np.ndarray:
+        e = np.zeros(len(self.names))
+        if self.x is not None:
+            e[self.active] = self.x[self.layout.dim:]
+        return e
+
+    def link_std(self) -> np.ndarray:
+        s = np.full(len(self.names), np.nan)
+        if self.P is not None:
+            s[self.active] = np.sqrt(np.diag(self.P)[self.layout.dim:])
+        return s
+
+    def _link_group_values(self, values: dict) -> np.ndarray:
+        n = self.setup.robot.n
+        return np.repeat([values["theta"], values["alpha"], values["a"], values["d"]], n)
+
+    def _initial_covariance(self) -> np.ndarray:
+        c, L = self.cfg, self.layout
+        var = np.zeros(L.dim)
+        var[L.phi], var[L.p] = c.std_attitude ** 2, c.std_position ** 2
+        if L.rotating:
+            var[L.omega] = c.std_omega ** 2
+            if L.precessing:
+                var[L.omega_body] = c.std_omega ** 2
+            var[L.u] = c.std_centre ** 2
+            for i in range(1, L.degree + 1):
+                var[L.b(i)] = c.std_translation ** 2
+        links = self._link_group_values({"theta": c.std_theta, "alpha": c.std_alpha,
+                                         "a": c.std_a, "d": c.std_d}) ** 2
+        return np.diag(np.concatenate([var, links[self.active]]))
+
+    def _process_noise(self, dt: float) -> np.ndarray:
+        c, L = self.cfg, self.layout
+        q = np.zeros(L.dim)
+        q[L.p] = c.q_position
+        if L.rotating:
+            q[L.omega] = c.q_omega
+            if L.degree:
+                q[L.b(1)] = c.q_translation
+        links = self._link_group_values({"theta": c.q_link_angle, "alpha": c.q_link_angle,
+                                         "a": c.q_link_length, "d": c.q_link_length})
+        return np.diag(np.concatenate([q, links[self.active]]) * abs(dt))
+
+    # -- the filter --------------------------------------------------------
+
+    def _initialise(self):
+        """Rank test and MAP fit over the buffered first frames (see ``step``)."""
+        L, frames = self.layout, self._early
+        ref = initial_motion(self.setup, L, frames)
+        e0 = np.zeros(len(self.names))
+        _, J = stacked_jacobian(self.setup, L, ref, e0, frames)
+        ident = rank_test(J, L.names, self.names, self.cfg.identifiability_threshold)
+        self.active = np.array([i for i, n in enumerate(self.names) if ident.identifiable[n]])
+        cols = np.concatenate([np.arange(L.dim), L.dim + self.active])
+        prior = np.sqrt(np.diag(self._initial_covariance()))
+        # the lever and the translation are a priori 0 +- their std; the
+        # start's values (a short-window fit where the two trade off) only
+        # seed the solver. Pose and omega priors sit at the start.
+        offset = np.zeros(cols.size)
+        if L.rotating:
+            offset[L.u.start:L.dim] = -ref.x[L.u.start:]
+        point, e, cov, _ = fit(self.setup, L, frames, ref, e0, cols, prior_std=prior,
+                               prior_offset=offset)
+        self.R, self.t = point.R, point.t
+        self.x = np.concatenate([point.x, e[self.active]])
+        self.P = cov
+        self.identifiability = ident
+        self._early = []
+
+    def predict(self, t: float):
+        dt = t - self.t
+        L = self.layout
+        R, xm, Fm = L.propagate(self.R, self.x[:L.dim], self.t, dt)
+        F = np.eye(self.dim)
+        F[:L.dim, :L.dim] = Fm
+        self.R, self.x[:L.dim] = R, xm
+        self.P = F @ self.P @ F.T + self._process_noise(dt)
+        self.t = t
+
+    def _measure(self, R, x, s: Sample, seen):
+        robot = self.setup.robot.with_errors(self._full_errors(x))
+        pred = predict_images(robot, self.setup.rig, self.setup.object_points, R,
+                              x[self.layout.p], s.q)
+        H = np.zeros((2, seen.sum(), 2, self.dim))
+        H[..., :6] = pred.H_pose[:, seen]
+        H[..., self.layout.dim:] = pred.H_link[:, seen][..., self.active]
+        return pred.uv[:, seen].ravel(), H.reshape(-1, self.dim), pred.depth[:, seen]
+
+    def _full_errors(self, x) -> np.ndarray:
+        e = np.zeros(len(self.names))
+        e[self.active] = x[self.layout.dim:]
+        return e
+
+    def update(self, s: Sample):
+        """IEKF/EKF update with every point seen in both cameras.
+
+        Returns ``(nis, dof)`` or a rejection reason string."""
+        z = np.stack([s.uv_left, s.uv_right])
+        seen = np.all(np.isfinite(z), axis=(0, 2))
+        if seen.sum() < 3:
+            return "too_few_points"
+        zs = z[:, seen].ravel()
+        iterations = self.cfg.iterations if self.frames < self.cfg.identify_after + self.cfg.iterated_frames else 1
+        R0, x0, P = self.R, self.x, self.P
+        Ri, xi = R0, x0.copy()
+        r2 = self.sigma ** 2
+        for it in range(iterations):
+            h, H, depth = self._measure(Ri, xi, s, seen)
+            if np.any(depth <= 0):
+                return "behind_camera"
+            # deviation of the iterate from the prior, in the prior's tangent space
+            dev = xi - x0
+            if it:
+                        dev[:3] = Rotation.from_matrix(Ri @ R0.T).as_rotvec()
+            y = zs - h
+            S = H @ P @ H.T + r2 * np.eye(zs.size)
+            cf = cho_factor(S)
+            PHt = P @ H.T
+            K = cho_solve(cf, PHt.T).T
+            innov = y + H @ dev if it else y
+            delta = K @ innov - (dev if it else 0.0)
+            if it == 0:
+                nis = float(y @ cho_solve(cf, y))
+            xn = xi + delta
+            Rn = exp_so3(xn[:3]) @ Ri
+            xn[:3] = 0.0
+            step = np.abs(delta[:3]).max()
+            Ri, xi = Rn, xn
+            if it and step < 1e-10:
+                break
+        IKH = np.eye(self.dim) - K @ H
+        P = IKH @ P @ IKH.T + r2 * (K @ K.T)
+        self.R, self.x, self.P = Ri, xi, 0.5 * (P + P.T)
+        return nis, zs.size
+
+    def step(self, s: Sample):
+        """Consume one frame; returns ``(nis, dof)``, None while initialising,
+        or a rejection reason.
+
+        The first ``identify_after`` frames are buffered (stage
+        ``initialising``); then the rank test pins the gauge and a MAP fit of
+        those frames (priors from ``[filter.initial_std]``) starts the filter:
+        an iterated smoother over the window where the EKF's linearisation at
+        a wide prior would otherwise bias it (the bilinear omega-lever term
+        of the propagation makes the plain EKF overconfident there)."""
+        if self.x is None:
+            m = reconstruct_pose(self.setup.rig, self.setup.object_points, s.uv_left,
+                                 s.uv_right)
+            if not m.ok:
+                return m.reason
+            self._early.append(s)
+            self.frames += 1
+            if len(self._early) >= self.cfg.identify_after:
+                self._initialise()
+                self.stage = "full"
+            return None
+        self.predict(s.t)
+        out = self.update(s)
+        if not isinstance(out, str):
+            self.frames += 1
+        return out
+
+    def motion_point(self) -> MotionPoint:
+        return MotionPoint(self.t, self.R, self.x[:self.layout.dim].copy())

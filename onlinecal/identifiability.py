@@ -1,0 +1,81 @@
+"""Which parameters the data determine: a rank test of the accumulated
+Jacobian, with a relative threshold — found, not assumed (MODEL.md section 8).
+
+Columns are taken in priority order (the motion/pose states first, then the
+link errors in parameter order) and a column is kept if its component
+orthogonal to the span of the kept ones is larger than ``threshold`` times
+its norm (Gram-Schmidt with re-orthogonalisation, i.e. a QR with a fixed,
+meaningful pivot order). A dependent link column is *pinned*. The order
+makes the outcome the PRODUCT.md gauge: the four base parameters fall into
+the span of the pose/motion columns, and of a parallel pair d_i, d_{i+1}
+the later one is pinned.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["Identifiability", "rank_test"]
+
+#: Default relative threshold: a parallel-axis pair with a 0.5 deg twist error
+#: leaves a residual ratio near 4e-6 (MODEL.md section 8); well-determined
+#: columns stay above 1e-2.
+DEFAULT_THRESHOLD = 1e-4
+
+
+@dataclass(frozen=True)
+class Identifiability:
+    """Outcome of :func:`rank_test` for the link parameters.
+
+    ``identifiable`` name -> bool; ``ratio`` name -> the column's residual
+    fraction (1 = orthogonal to everything before it, 0 = fully dependent);
+    ``motion_null`` the motion columns found dependent (gauges of the motion
+    model itself, e.g. the rotation centre along the axis).
+    """
+
+    identifiable: dict
+    ratio: dict
+    motion_null: tuple
+    threshold: float
+
+    @property
+    def pinned(self) -> tuple[str, ...]:
+        return tuple(k for k, v in self.identifiable.items() if not v)
+
+
+def _residual_ratio(basis: np.ndarray, c: np.ndarray) -> tuple[float, np.ndarray]:
+    norm = np.linalg.norm(c)
+    if norm == 0:
+        return 0.0, c
+    r = c / norm
+    for _ in range(2):                                     # twice is enough (Kahan)
+        if basis.shape[1]:
+            r = r - basis @ (basis.T @ r)
+    return float(np.linalg.norm(r)), r
+
+
+def rank_test(J: np.ndarray, motion_names, link_names, threshold: float = DEFAULT_THRESHOLD
+              ) -> Identifiability:
+    """Rank test of ``J`` (rows: whitened measurements; columns: the motion
+    states, then the link parameters)."""
+    J = np.asarray(J, float)
+    m = len(motion_names)
+    if J.shape[1] != m + len(link_names):
+        raise ValueError(f"J: {J.shape[1]} columns for {m} motion and {len(link_names)} link "
+                         "parameters")
+    basis = np.zeros((J.shape[0], 0))
+    motion_null, ident, ratio = [], {}, {}
+    for k in range(J.shape[1]):
+        rho, r = _residual_ratio(basis, J[:, k])
+        keep = rho > threshold
+        if keep:
+            basis = np.column_stack([basis, r / rho])
+        if k < m:
+            if not keep:
+                motion_null.append(motion_names[k])
+        else:
+            name = link_names[k - m]
+            ident[name], ratio[name] = bool(keep), rho
+    return Identifiability(ident, ratio, tuple(motion_null), threshold)
