@@ -15,9 +15,9 @@ Conventions, fixed for the whole package (see PRODUCT.md):
 """
 
 from . import robots
-from .errors import ConfigError, LogError, OnlinecalError, SetupError
 from .calibrator import Calibrator
 from .config import Config, load_config
+from .errors import ConfigError, LogError, OnlinecalError, SetupError
 from .estimate import Estimate
 from .kinematics import RobotModel
 from .motion import ObjectMotion
@@ -28,7 +28,23 @@ from .stereo import StereoRig
 
 __version__ = "0.1.0"
 
-__all__ = ["Calibrator", "Estimate", "RobotModel", "robots", "Sample", "Setup", "load_setup", "StereoRig",
-           "ObjectMotion", "PoseMeasurement", "reconstruct_pose", "Config", "load_config",
-           "OnlinecalError", "ConfigError", "SetupError", "LogError",
-           "__version__"]
+__all__ = [
+           "Calibrator",
+           "Config",
+           "ConfigError",
+           "Estimate",
+           "LogError",
+           "ObjectMotion",
+           "OnlinecalError",
+           "PoseMeasurement",
+           "RobotModel",
+           "Sample",
+           "Setup",
+           "SetupError",
+           "StereoRig",
+           "__version__",
+           "load_config",
+           "load_setup",
+           "reconstruct_pose",
+           "robots",
+]

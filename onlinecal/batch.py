@@ -12,8 +12,8 @@ Jacobian — one implementation for every estimator.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 from scipy.optimize import least_squares
@@ -25,7 +25,7 @@ from .rotations import exp_so3, left_jacobian
 from .sample import Sample
 from .setup import Setup
 
-__all__ = ["MotionPoint", "stacked_jacobian", "BatchResult", "calibrate_batch", "crlb"]
+__all__ = ["BatchResult", "MotionPoint", "calibrate_batch", "crlb", "stacked_jacobian"]
 
 
 @dataclass(frozen=True, eq=False)

@@ -6,6 +6,7 @@ from __future__ import annotations
 from collections import Counter
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from .config import Config, FilterConfig
 from .dynamics import MotionLayout
@@ -14,7 +15,7 @@ from .filters.full_information import FullInformationFilter
 from .sample import Sample
 from .setup import Setup
 
-__all__ = ["Calibrator", "REJECTION_REASONS"]
+__all__ = ["REJECTION_REASONS", "Calibrator"]
 
 REJECTION_REASONS = ("non_finite", "bad_shape", "too_few_points", "behind_camera",
                      "time_order", "outlier_frame")
@@ -23,7 +24,6 @@ REJECTION_REASONS = ("non_finite", "bad_shape", "too_few_points", "behind_camera
 def motion_dict(setup: Setup, layout: MotionLayout, R, x, t) -> dict:
     """The motion estimate in PRODUCT.md's keys, from a state at time t."""
     R0, x0, _ = layout.propagate(R, x, t, -t)
-    from scipy.spatial.transform import Rotation
     p0 = x0[layout.p]
     out = {"orientation0": Rotation.from_matrix(R0).as_quat().tolist(), "position0": p0.tolist()}
     if not layout.rotating:
@@ -125,10 +125,8 @@ class Calibrator:
         e, sd = f.link_errors(), f.link_std()
         pinned = set(f.identifiability.pinned) if f.identifiability else set()
         ident = {n: n not in pinned for n in names}
-        motion = {}
-        if f.x is not None:
-            p = f.motion_point()
-            motion = motion_dict(self.setup, f.layout, p.R, p.x, p.t)
+        p = self.motion_point()
+        motion = {} if p is None else motion_dict(self.setup, f.layout, p.R, p.x, p.t)
         t = float(sample.t) if np.isfinite(np.asarray(sample.t, float)).all() else float("nan")
         return Estimate(
             t=t, stage=f.stage,
@@ -141,6 +139,19 @@ class Calibrator:
     def latest(self) -> Estimate | None:
         """The most recent estimate (immutable)."""
         return self._latest
+
+    def motion_point(self):
+        """The motion state now (:class:`onlinecal.batch.MotionPoint`), or None."""
+        return None if self._filter.x is None else self._filter.motion_point()
+
+    @property
+    def estimator(self) -> str:
+        return self.cfg.estimator
+
+    def link_covariance(self, names) -> np.ndarray:
+        """The filter's covariance of the named (estimated) link errors."""
+        return self._filter.link_covariance([self.setup.robot.parameter_names.index(n)
+                                             for n in names])
 
     def corrected_robot(self):
         """The nominal robot with the current link-error estimates applied."""

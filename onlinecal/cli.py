@@ -14,9 +14,9 @@ import sys
 from importlib.metadata import entry_points
 
 from . import __version__
-from .errors import OnlinecalError
+from .errors import LogError, OnlinecalError
 
-__all__ = ["main", "build_parser"]
+__all__ = ["build_parser", "main"]
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -28,6 +28,71 @@ def build_parser() -> argparse.ArgumentParser:
     for ep in sorted(entry_points(group="onlinecal.commands"), key=lambda e: e.name):
         ep.load()(sub)
     return parser
+
+
+def _calibrate(args) -> int:
+    from .batch import calibrate_batch, crlb
+    from .calibrator import Calibrator, motion_dict
+    from .config import load_config
+    from .dynamics import MotionLayout
+    from .estimate import Estimate
+    from .io import read_log
+    from .result import export_robot, result_dict, write_history, write_result
+
+    log = read_log(args.logdir)
+    cfg = load_config(args.config)
+    setup = log.setup
+    cal = Calibrator(setup, cfg)
+    history, used = [], []
+    for s in log.samples():
+        est = cal.step(s)
+        history.append(est)
+        if est.accepted:
+            used.append(s)
+    ref = cal.motion_point()
+    names = setup.robot.parameter_names
+    estimator = cal.estimator
+    if args.batch:
+        if ref is None:
+            raise LogError(f"{args.logdir}: too few usable frames ({len(used)}) to start "
+                           "the batch fit")
+        b = calibrate_batch(setup, used, ref, est.link_errors,
+                            threshold=cfg.filter.identifiability_threshold)
+        layout = MotionLayout(setup.motion_model, setup.translation_degree)
+        est = Estimate(t=est.t, stage="batch", link_errors=b.errors, link_std=b.std,
+                       identifiable=b.identifiability.identifiable,
+                       motion=motion_dict(setup, layout, b.ref.R, b.ref.x, b.ref.t),
+                       frames_used=len(used))
+        ref, estimator = b.ref, "batch"
+    bound = None
+    if ref is not None:
+        bound = crlb(setup, used, ref, est.link_errors, cfg.filter.identifiability_threshold)
+    result = result_dict(est, used=cal.used, rejected=cal.rejected, points_rejected=0,
+                         nis_sum=cal.nis_sum, nis_dof_sum=cal.nis_dof_sum,
+                         frame_dof=cal.meas_dim, estimator=estimator, crlb=bound)
+    write_result(args.out, result)
+    if args.history:
+        write_history(args.history, names, history)
+    if args.export:
+        export_robot(args.export, setup.robot.with_errors(est.link_errors))
+    ident = [n for n in names if est.identifiable[n]]
+    print(f"calibrated {args.logdir}: {cal.used} frames used, "
+          f"{sum(cal.rejected.values())} rejected; {len(ident)} identifiable, pinned "
+          f"{[n for n in names if n not in ident]}; estimator {estimator}; wrote {args.out}")
+    return 0
+
+
+def register_calibrate(sub) -> None:
+    p = sub.add_parser("calibrate", help="calibrate from a recorded log, write result.json",
+                       description="Run the calibrator over a recorded log directory.")
+    p.add_argument("logdir", help="log directory (setup.toml, samples.npz)")
+    p.add_argument("--config", help="TOML config ([filter] is used; default: built-in)")
+    p.add_argument("--out", default="result.json", help="result file (default result.json)")
+    p.add_argument("--history", metavar="CSV", help="write one row per frame")
+    p.add_argument("--batch", action="store_true",
+                   help="refine with the batch maximum-likelihood fit of all frames")
+    p.add_argument("--export", metavar="TOML", help="write the corrected modified-DH table")
+    p.set_defaults(func=_calibrate)
 
 
 def main(argv=None) -> int:

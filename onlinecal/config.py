@@ -10,9 +10,9 @@ Unknown keys, wrong types, non-finite numbers and non-positive scales are
 from __future__ import annotations
 
 import tomllib
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Mapping
 
 import numpy as np
 
@@ -21,7 +21,7 @@ from .motion import MOTION_MODELS
 from .robots import BUILTIN
 from .tables import Table
 
-__all__ = ["Config", "Scenario", "FilterConfig", "load_config", "config_from_dict"]
+__all__ = ["Config", "FilterConfig", "Scenario", "config_from_dict", "load_config"]
 
 TRANSLATION_PROFILES = ("constant_velocity", "back_and_forth", "none")
 _DEG = np.pi / 180
@@ -94,6 +94,7 @@ class FilterConfig:
     estimator: str = "full"
     stage_switch: int = 50                 # two_stage: first sample of the translation stage
     identify_after: int = 10               # frames accumulated before the rank test
+    refit_until: int = 40                  # MAP refits at each doubling up to this many frames
     identifiability_threshold: float = 1e-4
     iterated_frames: int = 10              # IEKF on the first frames
     iterations: int = 4                    # IEKF iterations per frame
@@ -215,6 +216,7 @@ def _filter(f: Table) -> FilterConfig:
     out = dict(estimator=f.string("estimator", d.estimator, choices=ESTIMATORS),
                stage_switch=f.integer("stage_switch", d.stage_switch, minimum=2),
                identify_after=f.integer("identify_after", d.identify_after, minimum=2),
+               refit_until=f.integer("refit_until", d.refit_until, minimum=0),
                iterated_frames=f.integer("iterated_frames", d.iterated_frames, minimum=0),
                iterations=f.integer("iterations", d.iterations, minimum=1))
     for key in ("identifiability_threshold", "measurement_scale"):

@@ -3,7 +3,7 @@ where there is one) and says what would be accepted."""
 
 from __future__ import annotations
 
-__all__ = ["OnlinecalError", "ConfigError", "SetupError", "LogError"]
+__all__ = ["ConfigError", "LogError", "OnlinecalError", "SetupError"]
 
 
 class OnlinecalError(ValueError):

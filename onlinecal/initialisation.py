@@ -1,13 +1,14 @@
 """A starting point for the motion from the first few frames, sign-free
 (MODEL.md section 10): reconstructed poses through the nominal arm, the
 angular velocity from their averaged relative rotations (never the -omega
-local minimum), then the rotation-centre lever and the translation
+local minimum; for precession, a least-squares split of each relative rate
+into the space and body rates), then the rotation-centre lever and the translation
 polynomial from a linear least-squares fit of the positions (the structure
 of Kay's eq. (38))."""
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -39,7 +40,14 @@ def initial_motion(setup: Setup, layout: MotionLayout, frames: Sequence[Sample])
     if layout.rotating and len(poses) > 1:
         rel = [Rotation.from_matrix(b[:3, :3] @ a[:3, :3].T).as_rotvec() / (tb - ta)
                for a, b, ta, tb in zip(poses, poses[1:], t, t[1:])]
-        w = np.mean(rel, axis=0)
+        if layout.precessing:
+            # each relative rate is omega + R_k omega_body to first order
+            A = np.vstack([np.hstack([np.eye(3), T[:3, :3]]) for T in poses[:-1]])
+            sol = np.linalg.lstsq(A, np.concatenate(rel), rcond=1e-8)[0]
+            w = sol[:3]
+            x[layout.omega_body] = sol[3:]
+        else:
+            w = np.mean(rel, axis=0)
         x[layout.omega] = w
         rows, rhs = [], []
         for T, tk in zip(poses[1:], t[1:]):

@@ -13,9 +13,9 @@ import os
 import tempfile
 import tomllib
 import zipfile
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterator, Mapping
 
 import numpy as np
 
@@ -23,7 +23,7 @@ from .errors import LogError
 from .sample import Sample
 from .setup import Setup, load_setup
 
-__all__ = ["RecordedLog", "read_log", "write_log", "read_truth", "dumps_toml", "write_atomic"]
+__all__ = ["RecordedLog", "dumps_toml", "read_log", "read_truth", "write_atomic", "write_log"]
 
 SAMPLE_KEYS = ("t", "q", "uv_left", "uv_right")
 

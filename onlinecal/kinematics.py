@@ -17,15 +17,15 @@ Angles are radians, lengths are in the robot's unit.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Mapping
 
 import numpy as np
 
 from .errors import SetupError
 from .rotations import check_transform
 
-__all__ = ["RobotModel", "PARAMETER_GROUPS"]
+__all__ = ["PARAMETER_GROUPS", "RobotModel"]
 
 #: Parameter groups in the order of the link-error vector.
 PARAMETER_GROUPS = ("theta", "alpha", "a", "d")
@@ -61,7 +61,7 @@ class RobotModel:
     mount: np.ndarray
 
     @classmethod
-    def from_mdh(cls, *, alpha, a, theta_offset=None, d=None, mount=None) -> "RobotModel":
+    def from_mdh(cls, *, alpha, a, theta_offset=None, d=None, mount=None) -> RobotModel:
         """Build a model from a modified-DH table.
 
         ``alpha``, ``a``, ``theta_offset`` and ``d`` are sequences of length n
@@ -123,7 +123,7 @@ class RobotModel:
                              f"this robot has {list(names)}")
         return np.array([float(errors.get(k, 0.0)) for k in names])
 
-    def with_errors(self, errors) -> "RobotModel":
+    def with_errors(self, errors) -> RobotModel:
         """The model with link errors added (a dict by name, or a (4n,) vector)."""
         e = self.error_vector(errors) if isinstance(errors, Mapping) else np.asarray(errors, float)
         if e.shape != (4 * self.n,):
@@ -133,7 +133,7 @@ class RobotModel:
                                    alpha=self.alpha + e[n:2 * n], a=self.a + e[2 * n:3 * n],
                                    d=self.d + e[3 * n:], mount=self.mount)
 
-    def with_mount(self, mount) -> "RobotModel":
+    def with_mount(self, mount) -> RobotModel:
         """The same arm with another rig mount ``A_{n+1}``."""
         return RobotModel.from_mdh(alpha=self.alpha, a=self.a, theta_offset=self.theta_offset,
                                    d=self.d, mount=mount)

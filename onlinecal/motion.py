@@ -22,7 +22,7 @@ from scipy.spatial.transform import Rotation
 
 from .errors import SetupError
 
-__all__ = ["ObjectMotion", "MOTION_MODELS"]
+__all__ = ["MOTION_MODELS", "ObjectMotion"]
 
 MOTION_MODELS = ("constant_rotation", "constant_precession", "static")
 
@@ -101,7 +101,7 @@ class ObjectMotion:
         T[..., 3, 3] = 1.0
         return T
 
-    def transformed(self, M) -> "ObjectMotion":
+    def transformed(self, M) -> ObjectMotion:
         """The same motion seen from another base frame: ``O'(t) = M O(t)``.
 
         A constant rigid M maps the class onto itself: ``omega' = R_M omega``,

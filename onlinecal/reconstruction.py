@@ -16,7 +16,7 @@ import numpy as np
 from .rotations import skew
 from .stereo import StereoRig
 
-__all__ = ["PoseMeasurement", "reconstruct_pose", "absolute_orientation"]
+__all__ = ["PoseMeasurement", "absolute_orientation", "reconstruct_pose"]
 
 #: Relative second singular value below which seen points count as collinear.
 COLLINEAR_TOL = 1e-6

@@ -11,7 +11,7 @@ import numpy as np
 from .kinematics import RobotModel
 from .rotations import transform
 
-__all__ = ["paper_arm", "puma560", "panda", "BUILTIN"]
+__all__ = ["BUILTIN", "panda", "paper_arm", "puma560"]
 
 _HALF_PI = np.pi / 2
 

@@ -13,8 +13,16 @@ from scipy.spatial.transform import Rotation
 
 from .errors import SetupError
 
-__all__ = ["skew", "transform", "transform_parts", "invert", "check_transform",
-           "twist_between", "exp_so3", "left_jacobian"]
+__all__ = [
+    "check_transform",
+    "exp_so3",
+    "invert",
+    "left_jacobian",
+    "skew",
+    "transform",
+    "transform_parts",
+    "twist_between",
+]
 
 
 def skew(v) -> np.ndarray:

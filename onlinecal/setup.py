@@ -53,7 +53,7 @@ class Setup:
                              f"{list(MOTION_MODELS)}")
 
     @classmethod
-    def from_dict(cls, data, where: str = "setup") -> "Setup":
+    def from_dict(cls, data, where: str = "setup") -> Setup:
         """Build from a parsed ``setup.toml``; errors name ``where`` and the key."""
         top = Table(data, where, SetupError)
         r = top.sub("robot", required=True)
@@ -79,23 +79,29 @@ class Setup:
         except SetupError as e:
             raise SetupError(f"{where}: {e}") from None
 
+    @staticmethod
+    def robot_table(r: RobotModel) -> dict:
+        """The ``[robot]`` table of a model."""
+        return {"alpha": r.alpha.tolist(), "a": r.a.tolist(),
+                "theta_offset": r.theta_offset.tolist(), "d": r.d.tolist(),
+                "mount": _pose_table(r.mount)}
+
     def to_dict(self) -> dict:
         """The ``setup.toml`` tables (inverse of :meth:`from_dict`)."""
-        def pose(T):
-            t, q = transform_parts(T)
-            return {"translation": t.tolist(), "quaternion": q.tolist()}
-        r = self.robot
         return {
-            "robot": {"alpha": r.alpha.tolist(), "a": r.a.tolist(),
-                      "theta_offset": r.theta_offset.tolist(), "d": r.d.tolist(),
-                      "mount": pose(r.mount)},
+            "robot": self.robot_table(self.robot),
             "stereo": {"focal_length": self.rig.focal_length,
                        "image_sigma": self.rig.image_sigma,
-                       "left": pose(self.rig.left), "right": pose(self.rig.right)},
+                       "left": _pose_table(self.rig.left), "right": _pose_table(self.rig.right)},
             "object": {"points": self.object_points.tolist()},
             "motion": {"model": self.motion_model, "translation_degree": self.translation_degree,
                        "sample_interval": self.sample_interval, "exact": self.exact},
         }
+
+
+def _pose_table(T) -> dict:
+    t, q = transform_parts(T)
+    return {"translation": t.tolist(), "quaternion": q.tolist()}
 
 
 def _pose(t: Table) -> np.ndarray:

@@ -106,15 +106,3 @@ class StereoRig:
         X[good] = Xg
         J[good] = np.einsum("pij,prj->pir", Ninv, rhs)
         return X, J
-        Ag, Bg = A[good], B[good]
-        N = np.einsum("pri,prj->pij", Ag, Ag)
-        Ninv = np.linalg.inv(N)
-        Xg = np.einsum("pij,pj->pi", Ninv, np.einsum("pri,pr->pi", Ag, Bg))
-        res = Bg - np.einsum("pri,pi->pr", Ag, Xg)          # (Pg, 4)
-        r3 = np.repeat(axes[:, 2, :], 2, axis=0)            # (4, 3) row -> camera optical axis
-        C = np.repeat(centres, 2, axis=0)                   # (4, 3)
-        depth = np.einsum("ri,pri->pr", r3, Xg[:, None, :] - C[None])            # (Pg, 4)
-        rhs = Ag * depth[..., None] - r3[None] * res[..., None]                  # (Pg, 4, 3)
-        X[good] = Xg
-        J[good] = np.einsum("pij,prj->pir", Ninv, rhs)
-        return X, J

@@ -7,11 +7,12 @@ its error, so a user can find and fix it; unknown keys are errors too.
 from __future__ import annotations
 
 import math
-from typing import Any, Mapping
+from collections.abc import Mapping
+from typing import Any
 
 import numpy as np
 
-__all__ = ["Table", "REQUIRED"]
+__all__ = ["REQUIRED", "Table"]
 
 REQUIRED = object()
 
@@ -40,7 +41,7 @@ class Table:
     def has(self, key: str) -> bool:
         return key in self.data
 
-    def sub(self, key: str, required: bool = False) -> "Table":
+    def sub(self, key: str, required: bool = False) -> Table:
         value = self._get(key, REQUIRED if required else {})
         section = self.where.rstrip("]") + f".{key}]" if self.where.endswith("]") else \
             f"{self.where} [{key}]"

@@ -5,4 +5,4 @@ seed. It imports onlinecal; onlinecal never imports it."""
 from .scenario import World, build_world
 from .stream import simulate, stream
 
-__all__ = ["World", "build_world", "stream", "simulate"]
+__all__ = ["World", "build_world", "simulate", "stream"]

@@ -6,8 +6,6 @@ import argparse
 import dataclasses
 from pathlib import Path
 
-import numpy as np
-
 import onlinecal as oc
 from onlinecal.io import write_log
 
@@ -38,7 +36,7 @@ def _run(args) -> int:
           f"points, image sigma {world.setup.rig.image_sigma:.4g} "
           f"({scenario.noise_px:g} px of {scenario.pixels}), motion {world.setup.motion_model} "
           f"(exact = {str(world.setup.exact).lower()}), seed {scenario.seed}")
-    print(f"  files: setup.toml samples.npz truth.toml")
+    print("  files: setup.toml samples.npz truth.toml")
     errs = world.truth()["link_errors"]
     big = max(errs, key=lambda k: abs(errs[k]))
     print(f"  true link errors (truth.toml, base four in the motion): "

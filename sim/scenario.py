@@ -15,7 +15,7 @@ from onlinecal.rotations import transform
 from onlinecal.setup import Setup
 from onlinecal.stereo import StereoRig
 
-__all__ = ["World", "build_world", "base_gauge"]
+__all__ = ["World", "base_gauge", "build_world"]
 
 BASE_PARAMETERS = ("theta1", "alpha0", "a0", "d1")
 
@@ -133,3 +133,41 @@ def build_world(s: Scenario) -> World:
                                  feature_centroid=centroid0)
     return World(s, setup, robot.with_errors(errors), errors, motion,
                  back_and_forth and not static)
+
+
+def equivalent_errors(robot: oc.RobotModel, true_errors, pinned, samples: int = 300,
+                      seed: int = 0) -> np.ndarray:
+    """The link errors, with ``pinned`` held at 0, whose kinematics best
+    reproduce the true arm up to a constant base transform (the gauge).
+
+    Exact for the base four (MODEL.md section 8); for a parallel pair whose
+    true twist error breaks the symmetry it is the closest equivalent arm,
+    which is what a calibrator pinning that parameter can estimate. Fitted
+    on ``samples`` random configurations by least squares on the rig-pose
+    twist (rotation weighted by the arm's reach).
+    """
+    from scipy.optimize import least_squares
+
+    from onlinecal.rotations import exp_so3, twist_between
+
+    names = robot.parameter_names
+    free = np.array([k for k, n in enumerate(names) if n not in set(pinned)])
+    Q = np.random.default_rng(seed).uniform(-np.pi, np.pi, (samples, robot.n))
+    target = robot.with_errors(true_errors).fk(Q)
+    scale = np.array([robot.reach()] * 3 + [1.0] * 3)
+    start = np.array(true_errors, float)
+    for k in np.setdiff1d(np.arange(len(names)), free):
+        start[k] = 0.0
+
+    def residual(theta):
+        e = start.copy()
+        e[free] = theta[6:]
+        G = np.eye(4)
+        G[:3, :3], G[:3, 3] = exp_so3(theta[:3]), theta[3:6]
+        return (twist_between(G @ robot.with_errors(e).fk(Q), target) * scale).ravel()
+
+    sol = least_squares(residual, np.concatenate([np.zeros(6), start[free]]), xtol=1e-15,
+                        ftol=1e-15, gtol=1e-15)
+    out = start.copy()
+    out[free] = sol.x[6:]
+    return out

@@ -16,7 +16,7 @@ import numpy as np
 import onlinecal as oc
 from onlinecal.stereo import StereoRig
 
-__all__ = ["aim", "visible", "ScheduleError"]
+__all__ = ["ScheduleError", "aim", "visible"]
 
 
 class ScheduleError(oc.ConfigError):

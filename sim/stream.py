@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Iterator
+from collections.abc import Iterator
 
 import numpy as np
 
@@ -11,7 +11,7 @@ import onlinecal as oc
 from .scenario import World, build_world
 from .schedule import aim
 
-__all__ = ["stream", "simulate", "noise_free_images"]
+__all__ = ["noise_free_images", "simulate", "stream"]
 
 
 def noise_free_images(world: World, t: float, q) -> np.ndarray:
@@ -23,18 +23,20 @@ def noise_free_images(world: World, t: float, q) -> np.ndarray:
 
 
 def stream(world: World, samples: int | None = None, seed: int | None = None,
-           noise: bool = True) -> Iterator[oc.Sample]:
+           noise: bool = True, noise_seed: int | None = None) -> Iterator[oc.Sample]:
     """Yield the scenario's frames; the same seed gives bit-identical samples.
 
-    ``noise=False`` yields the noise-free images of the same schedule.
-
     The joint schedule and the image noise draw from independent streams of
-    one seed, so changing the noise level leaves the schedule unchanged.
+    one seed, so changing the noise level leaves the schedule unchanged;
+    ``noise_seed`` draws other noise on the same schedule (Monte Carlo on a
+    fixed schedule). ``noise=False`` yields the noise-free images.
     """
     s = world.scenario
     seed = s.seed if seed is None else seed
-    schedule_rng, noise_rng = (np.random.default_rng(g) for g in
-                               np.random.SeedSequence(seed).spawn(2))
+    schedule_seq, noise_seq = np.random.SeedSequence(seed).spawn(2)
+    if noise_seed is not None:
+        noise_seq = np.random.SeedSequence([seed, noise_seed, 1])
+    schedule_rng, noise_rng = np.random.default_rng(schedule_seq), np.random.default_rng(noise_seq)
     half = 0.5 * s.image_width * (1 - s.image_margin)
     sigma = world.setup.rig.image_sigma
     P = world.setup.object_points.shape[0]

@@ -8,10 +8,9 @@ import numpy as np
 import pytest
 
 import onlinecal as oc
-from onlinecal.config import config_from_dict
+from onlinecal.config import Scenario, config_from_dict
 from onlinecal.io import dumps_toml, read_log, write_log
 from sim.cli import write_simulated_log
-from onlinecal.config import Scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -23,7 +22,8 @@ def test_demo_config_documents_the_defaults():
 @pytest.mark.parametrize("data, key", [
     ({"scenario": {"sampels": 10}}, "sampels"),
     ({"scenerio": {}}, "scenerio"),
-    ({"scenario": {"stereo": {"noise_px": -0.5}}}, r"\[scenario.stereo\] noise_px: must be positive"),
+    ({"scenario": {"stereo": {"noise_px": -0.5}}},
+     r"\[scenario.stereo\] noise_px: must be positive"),
     ({"scenario": {"stereo": {"noise_px": float("nan")}}}, "noise_px: must be finite"),
     ({"scenario": {"stereo": {"focal_length": "one"}}}, "focal_length: expected a number"),
     ({"scenario": {"samples": 1.5}}, "samples: expected an integer"),
@@ -59,8 +59,9 @@ def test_config_file_errors(tmp_path):
 
 
 def test_unknown_link_error_name_is_a_config_error():
-    from sim import build_world
     import dataclasses
+
+    from sim import build_world
     with pytest.raises(oc.ConfigError, match="theta9: unknown parameter"):
         build_world(dataclasses.replace(Scenario(), error_values={"theta9": 0.1}))
 
@@ -150,3 +151,48 @@ def test_cli_user_errors_exit_2_without_traceback(tmp_path, setup_file, message)
     assert r.returncode == 2
     assert message in r.stderr and "Traceback" not in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1
+
+
+def test_cli_calibrate_end_to_end(tmp_path):
+    """simulate -> calibrate -> result.json agrees with truth.toml."""
+    import json
+
+    from onlinecal.io import read_truth
+    r = run_cli("simulate", "--out", "log", "--samples", "60", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    r = run_cli("calibrate", "log", "--out", "result.json", "--history", "h.csv",
+                "--export", "corrected.toml", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    result = json.loads((tmp_path / "result.json").read_text())
+    truth = read_truth(tmp_path / "log")["link_errors"]
+    params = result["parameters"]
+    assert {n for n, p in params.items() if not p["identifiable"]} == {"theta1", "alpha0", "a0",
+                                                                      "d1"}
+    for name, p in params.items():
+        if p["identifiable"]:
+            # 4.4 sigma: two-sided 1e-5 per parameter
+            assert abs(p["error"] - truth[name]) < 4.4 * p["std"], name
+            assert 0.9 < p["std"] / p["crlb"] < 1.1
+        else:
+            assert p["std"] is None and p["error"] == 0.0
+    assert result["samples"] == {"used": 60, "rejected": 0, "reasons": {}, "points_rejected": 0}
+    assert result["estimator"] == "full" and result["consistency"]["nis_dof"] == 16
+    rows = (tmp_path / "h.csv").read_text().splitlines()
+    assert len(rows) == 61 and rows[0].startswith("sample,t,accepted,reason,stage")
+    import tomllib
+    table = tomllib.loads((tmp_path / "corrected.toml").read_text())["robot"]
+    setup = read_log(tmp_path / "log").setup
+    assert table["a"][1] == pytest.approx(setup.robot.a[1] + params["a1"]["error"], abs=1e-12)
+    r = run_cli("calibrate", "log", "--batch", "--out", "batch.json", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    batch = json.loads((tmp_path / "batch.json").read_text())
+    assert batch["estimator"] == "batch"
+    for name, p in batch["parameters"].items():
+        if p["identifiable"]:
+            assert abs(p["error"] - params[name]["error"]) < 0.5 * p["crlb"], name
+
+
+def test_cli_calibrate_bad_log_exits_2(tmp_path):
+    r = run_cli("calibrate", "nolog", cwd=tmp_path)
+    assert r.returncode == 2 and "nolog: not a log directory" in r.stderr
+    assert "Traceback" not in r.stderr

@@ -55,7 +55,8 @@ class FullInformationFilter:
         self.P = None
         self.t = None
         self.frames = 0
-        self._early: list[Sample] = []
+        self._window: list[Sample] = []     # frames of the early, refitted window
+        self._last_fit = cfg.identify_after
 
     # -- state bookkeeping -------------------------------------------------
 
@@ -74,6 +75,11 @@ class FullInformationFilter:
         if self.P is not None:
             s[self.active] = np.sqrt(np.diag(self.P)[self.layout.dim:])
         return s
+
+    def link_covariance(self, indices) -> np.ndarray:
+        """Covariance block of link parameters (indices into parameter_names)."""
+        pos = [self.layout.dim + int(np.flatnonzero(self.active == i)[0]) for i in indices]
+        return self.P[np.ix_(pos, pos)].copy()
 
     def _link_group_values(self, values: dict) -> np.ndarray:
         n = self.setup.robot.n
@@ -109,28 +115,66 @@ class FullInformationFilter:
     # -- the filter --------------------------------------------------------
 
     def _initialise(self):
-        """Rank test and MAP fit over the buffered first frames (see ``step``)."""
-        L, frames = self.layout, self._early
-        ref = initial_motion(self.setup, L, frames)
+        """Rank test, then the MAP fit of the buffered frames (see ``step``)."""
+        L = self.layout
+        ref = initial_motion(self.setup, L, self._window)
         e0 = np.zeros(len(self.names))
-        _, J = stacked_jacobian(self.setup, L, ref, e0, frames)
+        _, J = stacked_jacobian(self.setup, L, ref, e0, self._window)
         ident = rank_test(J, L.names, self.names, self.cfg.identifiability_threshold)
         self.active = np.array([i for i, n in enumerate(self.names) if ident.identifiable[n]])
+        self.identifiability = ident
+        self._refit(ref, e0)
+
+    def _refit(self, ref: MotionPoint, e0):
+        """MAP fit of every buffered frame, started at ``(ref, e0)``; its
+        solution and covariance become the filter state. The priors are those
+        of ``[filter.initial_std]``: link errors 0 +- std, lever and
+        translation 0 +- std (the start's values, from a short window where
+        the two trade off, only seed the solver), pose and rates at the start
+        +- std (wide; the data dominate)."""
+        L = self.layout
         cols = np.concatenate([np.arange(L.dim), L.dim + self.active])
         prior = np.sqrt(np.diag(self._initial_covariance()))
-        # the lever and the translation are a priori 0 +- their std; the
-        # start's values (a short-window fit where the two trade off) only
-        # seed the solver. Pose and omega priors sit at the start.
         offset = np.zeros(cols.size)
+        offset[L.dim:] = -e0[self.active]
         if L.rotating:
             offset[L.u.start:L.dim] = -ref.x[L.u.start:]
-        point, e, cov, _ = fit(self.setup, L, frames, ref, e0, cols, prior_std=prior,
+        point, e, cov, _ = fit(self.setup, L, self._window, ref, e0, cols, prior_std=prior,
                                prior_offset=offset)
         self.R, self.t = point.R, point.t
         self.x = np.concatenate([point.x, e[self.active]])
         self.P = cov
-        self.identifiability = ident
-        self._early = []
+        self._fix_axis_gauge()
+
+    def _fix_axis_gauge(self):
+        """Condition on ``omega . u = 0`` (a near-perfect pseudo-measurement).
+
+        The lever's component along the rotation axis moves no point
+        (``(Exp(omega dt) - I) omega = 0``), so the data never constrain it.
+        Left free it keeps its wide prior and, through the dependence of
+        the propagation Jacobian on it, makes the linearisation swing with
+        every small change of the axis: the filter turns overconfident.
+        Pinning it to 0 is the gauge MODEL.md section 7 recommends
+        (``Q0`` perpendicular to the axis) and keeps P positive definite."""
+        L = self.layout
+        if not L.rotating:
+            return
+        w, u = self.x[L.omega], self.x[L.u]
+        norm = np.linalg.norm(w)
+        if norm == 0:
+            return
+        axis = w / norm
+        h = axis @ u
+        g = np.zeros(self.dim)
+        g[L.u] = axis
+        g[L.omega] = (u - axis * h) / norm
+        r = (1e-6 * self.cfg.std_centre) ** 2
+        Pg = self.P @ g
+        k = Pg / (g @ Pg + r)
+        self.x = self.x - k * h
+        IKH = np.eye(self.dim) - np.outer(k, g)
+        self.P = IKH @ self.P @ IKH.T + r * np.outer(k, k)
+        self.P = 0.5 * (self.P + self.P.T)
 
     def predict(self, t: float):
         dt = t - self.t
@@ -165,7 +209,8 @@ class FullInformationFilter:
         if seen.sum() < 3:
             return "too_few_points"
         zs = z[:, seen].ravel()
-        iterations = self.cfg.iterations if self.frames < self.cfg.identify_after + self.cfg.iterated_frames else 1
+        early = self.frames < self.cfg.identify_after + self.cfg.iterated_frames
+        iterations = self.cfg.iterations if early else 1
         R0, x0, P = self.R, self.x, self.P
         Ri, xi = R0, x0.copy()
         r2 = self.sigma ** 2
@@ -196,6 +241,7 @@ class FullInformationFilter:
         IKH = np.eye(self.dim) - K @ H
         P = IKH @ P @ IKH.T + r2 * (K @ K.T)
         self.R, self.x, self.P = Ri, xi, 0.5 * (P + P.T)
+        self._fix_axis_gauge()
         return nis, zs.size
 
     def step(self, s: Sample):
@@ -204,25 +250,37 @@ class FullInformationFilter:
 
         The first ``identify_after`` frames are buffered (stage
         ``initialising``); then the rank test pins the gauge and a MAP fit of
-        those frames (priors from ``[filter.initial_std]``) starts the filter:
-        an iterated smoother over the window where the EKF's linearisation at
-        a wide prior would otherwise bias it (the bilinear omega-lever term
-        of the propagation makes the plain EKF overconfident there)."""
+        those frames (priors from ``[filter.initial_std]``) starts the filter.
+        Until ``refit_until`` frames, the fit is redone over all frames at
+        every doubling of their number: an iterated smoother over the early
+        window, where a plain EKF linearised at a wide prior is biased and
+        overconfident (the bilinear omega-lever term of the propagation; the
+        space/body split of a precession, which a short window barely
+        determines)."""
         if self.x is None:
             m = reconstruct_pose(self.setup.rig, self.setup.object_points, s.uv_left,
                                  s.uv_right)
             if not m.ok:
                 return m.reason
-            self._early.append(s)
+            self._window.append(s)
             self.frames += 1
-            if len(self._early) >= self.cfg.identify_after:
+            if len(self._window) >= self.cfg.identify_after:
                 self._initialise()
                 self.stage = "full"
             return None
         self.predict(s.t)
         out = self.update(s)
-        if not isinstance(out, str):
-            self.frames += 1
+        if isinstance(out, str):
+            return out
+        self.frames += 1
+        if self._window:
+            self._window.append(s)
+            n = len(self._window)
+            if n >= 2 * self._last_fit:
+                self._refit(self.motion_point(), self.link_errors())
+                self._last_fit = n
+            if n >= self.cfg.refit_until:
+                self._window = []
         return out
 
     def motion_point(self) -> MotionPoint:

@@ -1,0 +1,109 @@
+"""Efficiency and consistency of the full-information calibrator (issue 4).
+
+    python -m benchmarks.efficiency [--runs 50] [--samples 200] [--robots paper,puma560,panda]
+
+Monte Carlo over ``--runs`` noise draws on the fixed schedule of each demo
+config: RMS error / Cramér-Rao bound per identifiable parameter at N = 50
+and N, mean NEES and NIS against their two-sided 95% chi-square bands, the
+online estimate against the batch maximum-likelihood fit of the same data
+(in bounds), and the convergence figures on the paper scenario.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+
+import onlinecal as oc
+from sim import build_world
+from sim.study import batch_reference, bound, nees_band, run_online, truth_for
+
+ROOT = Path(__file__).resolve().parents[1]
+CONFIGS = {"paper": "paper.toml", "puma560": "puma560.toml", "panda": "panda.toml"}
+
+
+def is_angle(name: str) -> bool:
+    return name.startswith(("theta", "alpha"))
+
+
+def study(name: str, runs: int, samples: int, batch: bool = True):
+    cfg = oc.load_config(ROOT / "demos" / CONFIGS[name])
+    world = build_world(cfg.scenario)
+    checkpoints = sorted({15, 30, 50, samples})
+    t0 = time.time()
+    out = [run_online(world, cfg, samples, checkpoints, noise_seed=k, keep_frames=(batch or k == 0))
+           for k in range(runs)]
+    first = out[0]
+    names = first.names
+    truth = truth_for(world, [n for n in world.setup.robot.parameter_names if n not in names])
+    tv = truth.vector(names)
+    bounds = {N: bound(world, first.frames[:N], truth) for N in (50, samples)}
+    print(f"\n== {name}: {runs} runs x {samples} samples, {len(names)} identifiable, pinned "
+          f"{list(truth.pinned)} ({time.time() - t0:.0f} s online)")
+    print(f"{'param':>8} {'unit':>5} " + " ".join(f"{'CRLB@' + str(N):>10} {'RMS/CRLB':>8}"
+                                                 for N in (50, samples))
+          + (f" {'batch RMS/CRLB':>14} {'|on-batch|/CRLB':>16}" if batch else ""))
+    diffs, batch_err = [], []
+    if batch:
+        for r in out:
+            b = batch_reference(world, r.frames[:samples], truth)
+            be = np.array([b.errors[n] for n in names])
+            diffs.append(np.abs(r.estimates[samples] - be))
+            batch_err.append(be - tv)
+        batch_ratio = np.sqrt(np.mean(np.square(batch_err), axis=0)) / np.array(
+            [bounds[samples][n] for n in names])
+    ratios = {}
+    for N in (50, samples):
+        err = np.array([r.estimates[N] - tv for r in out])
+        rms = np.sqrt(np.mean(err ** 2, axis=0))
+        ratios[N] = rms / np.array([bounds[N][n] for n in names])
+    for j, n in enumerate(names):
+        scale, unit = (180 / np.pi, "deg") if is_angle(n) else (1.0, "len")
+        line = f"{n:>8} {unit:>5} " + " ".join(
+            f"{bounds[N][n] * scale:10.3g} {ratios[N][j]:8.3f}" for N in (50, samples))
+        if batch:
+            line += (f" {batch_ratio[j]:14.3f}"
+                     f" {np.median([d[j] for d in diffs]) / bounds[samples][n]:16.3f}")
+        print(line)
+    for N in (50, samples):
+        print(f"RMS/CRLB at N={N}: max {ratios[N].max():.3f}, median {np.median(ratios[N]):.3f}")
+    if batch:
+        print(f"batch RMS/CRLB at N={samples}: max {batch_ratio.max():.3f}, median "
+              f"{np.median(batch_ratio):.3f}; sampling spread of one ratio over {runs} runs "
+              f"~ {1 / np.sqrt(2 * runs):.3f}")
+    for N in (50, samples):
+        nees = [(r.estimates[N] - tv) @ np.linalg.solve(r.cov[N], r.estimates[N] - tv)
+                for r in out]
+        lo, hi = nees_band(runs, len(names))
+        print(f"mean NEES at N={N}: {np.mean(nees):.2f} (dof {len(names)}, 95% band "
+              f"[{lo:.2f}, {hi:.2f}])")
+    nis = sum(r.nis for r in out) / runs
+    dof = out[0].nis_dof
+    lo, hi = nees_band(runs, dof)
+    print(f"mean NIS over the run: {nis:.1f} (dof {dof}, 95% band [{lo:.1f}, {hi:.1f}]), "
+          f"per dof {nis / dof:.4f}")
+    ang = [j for j, n in enumerate(names) if is_angle(n)]
+    lin = [j for j, n in enumerate(names) if not is_angle(n)]
+    for N in (15, 30, 50):
+        err = np.array([r.estimates[N] - tv for r in out])
+        print(f"RMS at sample {N}: theta/alpha {np.degrees(np.sqrt(np.mean(err[:, ang] ** 2))):.4f}"
+              f" deg, a/d {np.sqrt(np.mean(err[:, lin] ** 2)):.4f}")
+    return ratios
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--runs", type=int, default=50)
+    ap.add_argument("--samples", type=int, default=200)
+    ap.add_argument("--robots", default="paper,puma560,panda")
+    ap.add_argument("--no-batch", action="store_true", help="skip the batch comparison")
+    args = ap.parse_args(argv)
+    for name in args.robots.split(","):
+        study(name, args.runs, args.samples, batch=not args.no_batch)
+
+
+if __name__ == "__main__":
+    main()

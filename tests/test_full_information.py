@@ -1,0 +1,133 @@
+"""The full-information calibrator: consistency, efficiency against the
+Cramér-Rao bound, agreement with the batch maximum-likelihood fit. Fast
+versions of benchmarks/efficiency.py (a few seeds, bounds from the model)."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+from scipy.stats import chi2
+
+import onlinecal as oc
+from onlinecal.config import Config, Scenario
+from sim import build_world
+from sim.study import batch_reference, bound, nees_band, run_online, truth_for
+
+
+def study(runs, samples, checkpoints, keep=False, **changes):
+    world = build_world(dataclasses.replace(Scenario(), **changes))
+    cfg = Config(scenario=world.scenario)
+    out = [run_online(world, cfg, samples, checkpoints, noise_seed=k, keep_frames=keep or k == 0)
+           for k in range(runs)]
+    names = out[0].names
+    truth = truth_for(world, [n for n in world.setup.robot.parameter_names if n not in names])
+    return world, out, names, truth
+
+
+@pytest.fixture(scope="module")
+def paper_runs():
+    return study(8, 100, (15, 30, 50, 100), keep=True)
+
+
+def test_nees_is_inside_the_chi2_band(paper_runs):
+    """Mean NEES over 8 runs of 8 dof inside the two-sided 99% chi2(64)/8 band."""
+    _, out, names, truth = paper_runs
+    tv = truth.vector(names)
+    lo, hi = nees_band(len(out), len(names), 0.99)
+    for N in (50, 100):
+        nees = [(r.estimates[N] - tv) @ np.linalg.solve(r.cov[N], r.estimates[N] - tv)
+                for r in out]
+        assert lo <= np.mean(nees) <= hi, (N, np.mean(nees), lo, hi)
+
+
+def test_nis_is_inside_the_chi2_band(paper_runs):
+    _, out, _, _ = paper_runs
+    total, dof = sum(r.nis for r in out), sum(r.nis_dof for r in out)
+    lo, hi = chi2.ppf([0.005, 0.995], dof)
+    assert lo <= total <= hi, (total / dof)
+
+
+def test_reported_std_is_the_cramer_rao_bound(paper_runs):
+    """At N = 100 the filter's 1-sigma equals the bound of the same frames
+    (to 5%): it extracts all the information there is."""
+    world, out, names, truth = paper_runs
+    b = bound(world, out[0].frames[:100], truth)
+    ratio = out[0].std[100] / np.array([b[n] for n in names])
+    assert np.all(np.abs(ratio - 1) < 0.05), ratio
+
+
+def test_rms_error_is_near_the_bound(paper_runs):
+    """RMS/CRLB over 8 runs: a chi(8)/sqrt(8) variable per parameter; its 99.9%
+    quantile is 1.82, so an efficient estimator stays below it."""
+    world, out, names, truth = paper_runs
+    b = bound(world, out[0].frames[:100], truth)
+    err = np.array([r.estimates[100] for r in out]) - truth.vector(names)
+    ratio = np.sqrt(np.mean(err ** 2, axis=0)) / np.array([b[n] for n in names])
+    assert ratio.max() < np.sqrt(chi2.ppf(0.999, 8) / 8), ratio
+
+
+def test_online_equals_batch(paper_runs):
+    """The online estimate at N = 100 is within 0.5 bound of the batch ML fit
+    of the same frames (the benchmark reports the median, ~0.1)."""
+    world, out, names, truth = paper_runs
+    b = bound(world, out[0].frames[:100], truth)
+    for r in out[:3]:
+        fit = batch_reference(world, r.frames[:100], truth)
+        diff = np.abs(r.estimates[100] - np.array([fit.errors[n] for n in names]))
+        assert np.all(diff / np.array([b[n] for n in names]) < 0.5)
+
+
+def test_faster_convergence_than_the_paper(paper_runs):
+    """Paper Figs. 3 and 5 need ~30 samples for theta/alpha to 0.05 deg and
+    50-150 for a/d to 0.5; the full-information filter is there by 15 and 30."""
+    _, out, names, truth = paper_runs
+    tv = truth.vector(names)
+    ang = np.array([n.startswith(("theta", "alpha")) for n in names])
+    e15 = np.array([r.estimates[15] - tv for r in out])
+    e30 = np.array([r.estimates[30] - tv for r in out])
+    assert np.degrees(np.sqrt(np.mean(e15[:, ang] ** 2))) < 0.05
+    assert np.sqrt(np.mean(e30[:, ~ang] ** 2)) < 0.5
+
+
+@pytest.mark.parametrize("changes", [dict(motion_model="static"),
+                                     dict(motion_model="constant_precession", body_rate=0.05)],
+                         ids=["static", "precession"])
+def test_other_motion_models_are_consistent(changes):
+    """Static and precession: mean NEES over 4 runs at N = 80 inside the 99% band."""
+    _, out, names, truth = study(4, 80, (80,), **changes)
+    tv = truth.vector(names)
+    nees = [(r.estimates[80] - tv) @ np.linalg.solve(r.cov[80], r.estimates[80] - tv)
+            for r in out]
+    lo, hi = nees_band(len(out), len(names), 0.99)
+    assert lo <= np.mean(nees) <= hi, np.mean(nees)
+
+
+def test_motion_estimate_is_consistent(paper_runs):
+    """The motion state now (attitude, position, omega, b1; not the lever,
+    whose component along the axis is a gauge) against the truth, in the
+    filter's own covariance: chi2(12) below its 99.9% quantile in every run,
+    and the reported orientation0/centre0 match truth.toml."""
+    from scipy.spatial.transform import Rotation
+
+    from sim.study import true_motion_point
+    world, out, _, _ = paper_runs
+    for r in out:
+        f = r.calibrator._filter
+        L, p = f.layout, r.calibrator.motion_point()
+        ref = true_motion_point(world, p.t)
+        e = p.x - ref.x
+        e[:3] = Rotation.from_matrix(p.R @ ref.R.T).as_rotvec()
+        idx = np.r_[0:9, L.b(1)]
+        assert e[idx] @ np.linalg.solve(f.P[np.ix_(idx, idx)], e[idx]) < chi2.ppf(0.999, 12)
+    est, tm = out[0].calibrator.latest(), world.truth()["motion"]
+    assert abs(abs(np.dot(est.motion["orientation0"], tm["orientation0"])) - 1) < 1e-6
+    assert np.linalg.norm(np.subtract(est.motion["centre0"], tm["centre0"])) < 1.0
+
+
+def test_estimate_reports_stage_and_frames():
+    world = build_world(Scenario())
+    cal = oc.Calibrator(world.setup)
+    from sim import stream
+    stages = [cal.step(s).stage for s in stream(world, samples=12)]
+    assert stages[:9] == ["initialising"] * 9 and stages[-1] == "full"
+    assert cal.state_dim == 15 + 8 and cal.meas_dim == 16
