@@ -94,7 +94,7 @@ class FilterConfig:
     estimator: str = "full"
     stage_switch: int = 50                 # two_stage: first sample of the translation stage
     identify_after: int = 10               # frames accumulated before the rank test
-    refit_until: int = 40                  # MAP refits at each doubling up to this many frames
+    refit_until: int = 50                  # MAP refits at each 1.5x growth up to this many frames
     identifiability_threshold: float = 1e-4
     iterated_frames: int = 10              # IEKF on the first frames
     iterations: int = 4                    # IEKF iterations per frame

@@ -276,7 +276,7 @@ class FullInformationFilter:
         if self._window:
             self._window.append(s)
             n = len(self._window)
-            if n >= 2 * self._last_fit:
+            if n >= 1.5 * self._last_fit:
                 self._refit(self.motion_point(), self.link_errors())
                 self._last_fit = n
             if n >= self.cfg.refit_until:
