@@ -1,6 +1,9 @@
 """Efficiency and consistency of the full-information calibrator (issue 4).
 
-    python -m benchmarks.efficiency [--runs 50] [--samples 200] [--robots paper,puma560,panda]
+    python -m benchmarks.efficiency [--runs 50] [--samples 200] [--scenarios paper,puma560,panda]
+
+Scenarios: the demo configs paper, puma560, panda, and handeye (mount
+unknown), precession, static on the paper arm.
 
 Monte Carlo over ``--runs`` noise draws on the fixed schedule of each demo
 config: RMS error / Cramér-Rao bound per identifiable parameter at N = 50
@@ -22,11 +25,12 @@ from sim import build_world
 from sim.study import batch_reference, bound, nees_band, run_online, truth_for
 
 ROOT = Path(__file__).resolve().parents[1]
-CONFIGS = {"paper": "paper.toml", "puma560": "puma560.toml", "panda": "panda.toml"}
+CONFIGS = {"paper": "paper.toml", "puma560": "puma560.toml", "panda": "panda.toml",
+           "handeye": "handeye.toml", "precession": "precession.toml", "static": "static.toml"}
 
 
 def is_angle(name: str) -> bool:
-    return name.startswith(("theta", "alpha"))
+    return name.startswith(("theta", "alpha", "mount_r"))
 
 
 def study(name: str, runs: int, samples: int, batch: bool = True):
@@ -38,7 +42,8 @@ def study(name: str, runs: int, samples: int, batch: bool = True):
            for k in range(runs)]
     first = out[0]
     names = first.names
-    truth = truth_for(world, [n for n in world.setup.robot.parameter_names if n not in names])
+    params = first.calibrator.params
+    truth = truth_for(world, [n for n in params.names if n not in names], params.mount)
     tv = truth.vector(names)
     bounds = {N: bound(world, first.frames[:N], truth) for N in (50, samples)}
     print(f"\n== {name}: {runs} runs x {samples} samples, {len(names)} identifiable, pinned "
@@ -98,10 +103,11 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=50)
     ap.add_argument("--samples", type=int, default=200)
-    ap.add_argument("--robots", default="paper,puma560,panda")
+    ap.add_argument("--scenarios", "--robots", default="paper,puma560,panda",
+                    help=f"comma-separated, from {','.join(CONFIGS)} (demos/*.toml)")
     ap.add_argument("--no-batch", action="store_true", help="skip the batch comparison")
     args = ap.parse_args(argv)
-    for name in args.robots.split(","):
+    for name in args.scenarios.split(","):
         study(name, args.runs, args.samples, batch=not args.no_batch)
 
 

@@ -21,6 +21,7 @@ from scipy.optimize import least_squares
 from .dynamics import MotionLayout
 from .identifiability import DEFAULT_THRESHOLD, Identifiability, rank_test
 from .measurement import predict_images
+from .parameters import ParameterSet
 from .rotations import exp_so3, left_jacobian
 from .sample import Sample
 from .setup import Setup
@@ -39,16 +40,19 @@ class MotionPoint:
 
 
 def stacked_jacobian(setup: Setup, layout: MotionLayout, ref: MotionPoint, errors,
-                     frames: Sequence[Sample]):
+                     frames: Sequence[Sample], params: ParameterSet | None = None):
     """Whitened residuals ``(uv_measured - uv_predicted) / sigma`` of every seen
-    coordinate, and their Jacobian ``(M, layout.dim + 4n)`` w.r.t. the error
-    state at ``ref`` and the link errors (all 4n, parameter order)."""
-    robot = setup.robot.with_errors(errors)
+    coordinate, and their Jacobian ``(M, layout.dim + params.size)`` w.r.t. the
+    error state at ``ref`` and the kinematic errors (``params``, default the
+    4n link errors, in parameter order)."""
+    params = params or ParameterSet(setup.robot)
+    robot = params.model(errors)
     sigma = setup.rig.image_sigma
     rows, res = [], []
     for s in frames:
         R, x, F = layout.propagate(ref.R, ref.x, ref.t, s.t - ref.t)
-        pred = predict_images(robot, setup.rig, setup.object_points, R, x[layout.p], s.q)
+        pred = predict_images(robot, setup.rig, setup.object_points, R, x[layout.p], s.q,
+                              params.jacobian(robot, s.q, errors))
         z = np.stack([s.uv_left, s.uv_right])
         seen = np.all(np.isfinite(z), axis=(0, 2))
         H = np.concatenate([pred.H_pose @ F[:6], pred.H_link], axis=-1)[:, seen]
@@ -80,9 +84,11 @@ def _free_columns(layout, names, ident, motion_all=False):
 
 
 def fit(setup: Setup, layout: MotionLayout, frames, ref: MotionPoint, e0, cols,
-        prior_std=None, prior_offset=None, max_nfev: int = 50):
+        prior_std=None, prior_offset=None, max_nfev: int = 50,
+        params: ParameterSet | None = None):
     """Gauss-Newton/Levenberg-Marquardt over the columns ``cols`` of the error
-    state (motion block at ``ref.t``, then the 4n link errors), started at
+    state (motion block at ``ref.t``, then the kinematic errors of
+    ``params``, default the 4n link errors), started at
     ``(ref, e0)``. With ``prior_std`` (one per column) the fit is the MAP
     estimate under a Gaussian prior centred at ``start + prior_offset``
     (default: the start). Returns ``(point, errors, cov,
@@ -103,12 +109,12 @@ def fit(setup: Setup, layout: MotionLayout, frames, ref: MotionPoint, e0, cols,
 
     def fun(theta):
         _, point, e = unpack(theta)
-        r = -stacked_jacobian(setup, layout, point, e, frames)[0]
+        r = -stacked_jacobian(setup, layout, point, e, frames, params)[0]
         return r if prior is None else np.concatenate([r, prior * (theta - centre)])
 
     def jac(theta):
         full, point, e = unpack(theta)
-        Jt = stacked_jacobian(setup, layout, point, e, frames)[1]
+        Jt = stacked_jacobian(setup, layout, point, e, frames, params)[1]
         Jt[:, :3] = Jt[:, :3] @ left_jacobian(full[:3])
         Jt = Jt[:, cols]
         return Jt if prior is None else np.vstack([Jt, np.diag(prior)])
@@ -122,17 +128,21 @@ def fit(setup: Setup, layout: MotionLayout, frames, ref: MotionPoint, e0, cols,
 
 
 def calibrate_batch(setup: Setup, frames: Sequence[Sample], ref: MotionPoint, errors=None,
-                    threshold: float = DEFAULT_THRESHOLD, max_nfev: int = 50) -> BatchResult:
+                    threshold: float = DEFAULT_THRESHOLD, max_nfev: int = 50,
+                    estimate_mount: bool = False) -> BatchResult:
     """Maximum-likelihood fit of every frame's image points (scipy
     ``least_squares``, analytic Jacobian), started from ``ref`` and ``errors``
-    (default 0), with the gauge found by the rank test at the start."""
+    (a dict by name, default 0), with the gauge found by the rank test at the
+    start; ``estimate_mount`` adds the six mount errors."""
     layout = MotionLayout(setup.motion_model, setup.translation_degree)
-    names = setup.robot.parameter_names
-    e0 = np.zeros(len(names)) if errors is None else setup.robot.error_vector(errors)
-    _, J = stacked_jacobian(setup, layout, ref, e0, frames)
-    ident = rank_test(J, layout.names, names, threshold)
+    params = ParameterSet(setup.robot, estimate_mount)
+    names = params.names
+    e0 = params.vector({} if errors is None else errors)
+    _, J = stacked_jacobian(setup, layout, ref, e0, frames, params)
+    ident = rank_test(J, layout.names, names, threshold, params.priority)
     cols = _free_columns(layout, names, ident)
-    point, e, cov, res = fit(setup, layout, frames, ref, e0, cols, max_nfev=max_nfev)
+    point, e, cov, res = fit(setup, layout, frames, ref, e0, cols, max_nfev=max_nfev,
+                             params=params)
     m = layout.dim
     sd = np.sqrt(np.diag(cov))
     free_names = tuple(layout.names[c] if c < m else names[c - m] for c in cols)
@@ -147,16 +157,18 @@ def calibrate_batch(setup: Setup, frames: Sequence[Sample], ref: MotionPoint, er
 
 
 def crlb(setup: Setup, frames: Sequence[Sample], ref: MotionPoint, errors,
-         threshold: float = DEFAULT_THRESHOLD) -> dict:
-    """Cramér-Rao standard deviation of every link parameter (None if pinned)
-    for this setup and sample stream, at the true (or estimated) parameters:
-    the inverse Fisher information ``(J^T J)^-1`` of the whitened image
-    residuals over the gauge-fixed parameters."""
+         threshold: float = DEFAULT_THRESHOLD, estimate_mount: bool = False) -> dict:
+    """Cramér-Rao standard deviation of every estimated parameter (None if
+    pinned) for this setup and sample stream, at the true (or estimated)
+    parameters (dict or vector): the inverse Fisher information
+    ``(J^T J)^-1`` of the whitened image residuals over the gauge-fixed
+    parameters."""
     layout = MotionLayout(setup.motion_model, setup.translation_degree)
-    names = setup.robot.parameter_names
-    e = setup.robot.error_vector(errors) if isinstance(errors, dict) else np.asarray(errors)
-    _, J = stacked_jacobian(setup, layout, ref, e, frames)
-    ident = rank_test(J, layout.names, names, threshold)
+    params = ParameterSet(setup.robot, estimate_mount)
+    names = params.names
+    e = params.vector(errors)
+    _, J = stacked_jacobian(setup, layout, ref, e, frames, params)
+    ident = rank_test(J, layout.names, names, threshold, params.priority)
     cols = _free_columns(layout, names, ident)
     sd = np.sqrt(np.diag(np.linalg.inv(J[:, cols].T @ J[:, cols])))
     out = {n: None for n in names}

@@ -10,8 +10,10 @@ from scipy.spatial.transform import Rotation
 
 from .config import Config, FilterConfig
 from .dynamics import MotionLayout
+from .errors import ConfigError
 from .estimate import Estimate
 from .filters.full_information import FullInformationFilter
+from .parameters import ParameterSet
 from .sample import Sample
 from .setup import Setup
 
@@ -52,6 +54,11 @@ class Calibrator:
     def __init__(self, setup: Setup, cfg: Config | FilterConfig | None = None):
         fc = cfg.filter if isinstance(cfg, Config) else (cfg or FilterConfig())
         self.setup, self.cfg = setup, fc
+        if fc.estimate_mount and fc.estimator != "full":
+            raise ConfigError(f"[filter] estimate_mount: the {fc.estimator} estimator keeps the "
+                              "mount known; set estimator = \"full\" or estimate_mount = false")
+        #: the estimated parameters: link errors (then the mount, if unknown)
+        self.params = ParameterSet(setup.robot, fc.estimate_mount)
         if fc.estimator == "full":
             self._filter = FullInformationFilter(setup, fc)
         else:
@@ -121,7 +128,7 @@ class Calibrator:
 
     def _estimate(self, sample, accepted, reason, nis, dof) -> Estimate:
         f = self._filter
-        names = self.setup.robot.parameter_names
+        names = self.params.names
         e, sd = f.link_errors(), f.link_std()
         pinned = set(f.identifiability.pinned) if f.identifiability else set()
         ident = {n: n not in pinned for n in names}
@@ -144,15 +151,20 @@ class Calibrator:
         """The motion state now (:class:`onlinecal.batch.MotionPoint`), or None."""
         return None if self._filter.x is None else self._filter.motion_point()
 
+    def motion_covariance(self) -> np.ndarray:
+        """The filter's covariance of the motion state (``MotionLayout`` order,
+        attitude as the left error), at the time of ``motion_point()``."""
+        L = self._filter.layout.dim
+        return self._filter.P[:L, :L].copy()
+
     @property
     def estimator(self) -> str:
         return self.cfg.estimator
 
     def link_covariance(self, names) -> np.ndarray:
-        """The filter's covariance of the named (estimated) link errors."""
-        return self._filter.link_covariance([self.setup.robot.parameter_names.index(n)
-                                             for n in names])
+        """The filter's covariance of the named (estimated) parameters."""
+        return self._filter.link_covariance([self.params.names.index(n) for n in names])
 
     def corrected_robot(self):
-        """The nominal robot with the current link-error estimates applied."""
-        return self.setup.robot.with_errors(self._filter.link_errors())
+        """The nominal robot with the current estimates (links, mount) applied."""
+        return self.params.model(self._filter.link_errors())

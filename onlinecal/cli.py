@@ -50,14 +50,15 @@ def _calibrate(args) -> int:
         if est.accepted:
             used.append(s)
     ref = cal.motion_point()
-    names = setup.robot.parameter_names
+    names = cal.params.names
     estimator = cal.estimator
     if args.batch:
         if ref is None:
             raise LogError(f"{args.logdir}: too few usable frames ({len(used)}) to start "
                            "the batch fit")
         b = calibrate_batch(setup, used, ref, est.link_errors,
-                            threshold=cfg.filter.identifiability_threshold)
+                            threshold=cfg.filter.identifiability_threshold,
+                            estimate_mount=cfg.filter.estimate_mount)
         layout = MotionLayout(setup.motion_model, setup.translation_degree)
         est = Estimate(t=est.t, stage="batch", link_errors=b.errors, link_std=b.std,
                        identifiable=b.identifiability.identifiable,
@@ -66,7 +67,8 @@ def _calibrate(args) -> int:
         ref, estimator = b.ref, "batch"
     bound = None
     if ref is not None:
-        bound = crlb(setup, used, ref, est.link_errors, cfg.filter.identifiability_threshold)
+        bound = crlb(setup, used, ref, est.link_errors, cfg.filter.identifiability_threshold,
+                     cfg.filter.estimate_mount)
     result = result_dict(est, used=cal.used, rejected=cal.rejected, points_rejected=0,
                          nis_sum=cal.nis_sum, nis_dof_sum=cal.nis_dof_sum,
                          frame_dof=cal.meas_dim, estimator=estimator, crlb=bound)
@@ -74,7 +76,7 @@ def _calibrate(args) -> int:
     if args.history:
         write_history(args.history, names, history)
     if args.export:
-        export_robot(args.export, setup.robot.with_errors(est.link_errors))
+        export_robot(args.export, cal.params.model(est.link_errors))
     ident = [n for n in names if est.identifiable[n]]
     print(f"calibrated {args.logdir}: {cal.used} frames used, "
           f"{sum(cal.rejected.values())} rejected; {len(ident)} identifiable, pinned "

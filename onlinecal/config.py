@@ -52,6 +52,8 @@ class Scenario:
     error_angle: float = 0.5 * _DEG
     error_length: float = 5.0
     error_values: Mapping[str, float] = field(default_factory=dict)
+    # true mount (hand-eye) error (delta, d) in frame {n}, RobotModel.with_mount_error
+    mount_error: tuple = (0.0,) * 6
     # stereo rig: two parallel cameras at -/+ baseline/2 along rig x
     focal_length: float = 1.0
     baseline: float = 50.0
@@ -99,6 +101,7 @@ class FilterConfig:
     iterated_frames: int = 10              # IEKF on the first frames
     iterations: int = 4                    # IEKF iterations per frame
     measurement_scale: float = 1.0         # multiplies setup's image_sigma
+    estimate_mount: bool = False           # add the six hand-eye (mount) errors
     # initial standard deviations
     std_theta: float = 2.0 * _DEG
     std_alpha: float = 2.0 * _DEG
@@ -109,6 +112,8 @@ class FilterConfig:
     std_omega: float = 0.5
     std_centre: float = 100.0
     std_translation: float = 1.0
+    std_mount_angle: float = 2.0 * _DEG
+    std_mount_length: float = 20.0
     # process noise spectral densities
     q_omega: float = 0.0
     q_translation: float = 0.0
@@ -164,6 +169,7 @@ def _scenario(s: Table) -> Scenario:
     v = e.sub("values")
     values = {k: v.number(k) for k in list(v.data)}
     v.done()
+    mount_error = _vector(e, "mount", d.mount_error, 6)
     e.done()
     st = s.sub("stereo")
     stereo = dict(focal_length=st.number("focal_length", d.focal_length, positive=True),
@@ -205,7 +211,8 @@ def _scenario(s: Table) -> Scenario:
                   seed=s.integer("seed", d.seed, minimum=0),
                   sample_interval=s.number("sample_interval", d.sample_interval, positive=True),
                   robot=robot, error_angle=error_angle, error_length=error_length,
-                  error_values=values, object_points=tuple(map(tuple, points.tolist())),
+                  error_values=values, mount_error=mount_error,
+                  object_points=tuple(map(tuple, points.tolist())),
                   **stereo, **motion, **schedule)
     s.done()
     return sc
@@ -218,12 +225,13 @@ def _filter(f: Table) -> FilterConfig:
                identify_after=f.integer("identify_after", d.identify_after, minimum=2),
                refit_until=f.integer("refit_until", d.refit_until, minimum=0),
                iterated_frames=f.integer("iterated_frames", d.iterated_frames, minimum=0),
-               iterations=f.integer("iterations", d.iterations, minimum=1))
+               iterations=f.integer("iterations", d.iterations, minimum=1),
+               estimate_mount=f.boolean("estimate_mount", d.estimate_mount))
     for key in ("identifiability_threshold", "measurement_scale"):
         out[key] = f.number(key, getattr(d, key), positive=True)
     i = f.sub("initial_std")
     for key in ("theta", "alpha", "a", "d", "attitude", "position", "omega", "centre",
-                "translation"):
+                "translation", "mount_angle", "mount_length"):
         out[f"std_{key}"] = i.number(key, getattr(d, f"std_{key}"), positive=True)
     i.done()
     q = f.sub("process_noise")

@@ -8,7 +8,9 @@ its norm (Gram-Schmidt with re-orthogonalisation, i.e. a QR with a fixed,
 meaningful pivot order). A dependent link column is *pinned*. The order
 makes the outcome the PRODUCT.md gauge: the four base parameters fall into
 the span of the pose/motion columns, and of a parallel pair d_i, d_{i+1}
-the later one is pinned.
+the later one is pinned. Parameters named in ``priority`` (an unknown
+mount) are tested right after the motion columns, so that what they absorb
+(dtheta_n, dd_n) is the part pinned.
 """
 
 from __future__ import annotations
@@ -56,10 +58,11 @@ def _residual_ratio(basis: np.ndarray, c: np.ndarray) -> tuple[float, np.ndarray
     return float(np.linalg.norm(r)), r
 
 
-def rank_test(J: np.ndarray, motion_names, link_names, threshold: float = DEFAULT_THRESHOLD
-              ) -> Identifiability:
+def rank_test(J: np.ndarray, motion_names, link_names, threshold: float = DEFAULT_THRESHOLD,
+              priority=()) -> Identifiability:
     """Rank test of ``J`` (rows: whitened measurements; columns: the motion
-    states, then the link parameters)."""
+    states, then the kinematic parameters ``link_names``); ``priority``:
+    names among ``link_names`` tested before the others."""
     J = np.asarray(J, float)
     m = len(motion_names)
     if J.shape[1] != m + len(link_names):
@@ -67,7 +70,9 @@ def rank_test(J: np.ndarray, motion_names, link_names, threshold: float = DEFAUL
                          "parameters")
     basis = np.zeros((J.shape[0], 0))
     motion_null, ident, ratio = [], {}, {}
-    for k in range(J.shape[1]):
+    first = [m + link_names.index(n) for n in priority]
+    order = list(range(m)) + first + [k for k in range(m, J.shape[1]) if k not in first]
+    for k in order:
         rho, r = _residual_ratio(basis, J[:, k])
         keep = rho > threshold
         if keep:
@@ -78,4 +83,5 @@ def rank_test(J: np.ndarray, motion_names, link_names, threshold: float = DEFAUL
         else:
             name = link_names[k - m]
             ident[name], ratio[name] = bool(keep), rho
+    ident = {n: ident[n] for n in link_names}
     return Identifiability(ident, ratio, tuple(motion_null), threshold)

@@ -23,12 +23,16 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import SetupError
-from .rotations import check_transform
+from .rotations import check_transform, exp_so3
 
-__all__ = ["PARAMETER_GROUPS", "RobotModel"]
+__all__ = ["MOUNT_PARAMETERS", "PARAMETER_GROUPS", "RobotModel"]
 
 #: Parameter groups in the order of the link-error vector.
 PARAMETER_GROUPS = ("theta", "alpha", "a", "d")
+
+#: Mount (hand-eye) errors ``(delta, d)``, both in frame {n}:
+#: ``A_{n+1}' = [Exp(delta) R_mount, t_mount + d]`` (``RobotModel.with_mount_error``).
+MOUNT_PARAMETERS = ("mount_rx", "mount_ry", "mount_rz", "mount_x", "mount_y", "mount_z")
 
 
 def _readonly(x: np.ndarray) -> np.ndarray:
@@ -138,6 +142,18 @@ class RobotModel:
         return RobotModel.from_mdh(alpha=self.alpha, a=self.a, theta_offset=self.theta_offset,
                                    d=self.d, mount=mount)
 
+    def with_mount_error(self, error) -> RobotModel:
+        """The arm with the mount perturbed by ``error = (delta, d)`` (6,), both
+        in frame {n}: rotation ``Exp(delta)`` before the mount's rotation,
+        translation ``d`` added to its offset (``MOUNT_PARAMETERS``)."""
+        e = np.asarray(error, float)
+        if e.shape != (6,):
+            raise SetupError(f"mount error: expected 6 values (delta, d), got shape {e.shape}")
+        M = np.array(self.mount)
+        M[:3, :3] = exp_so3(e[:3]) @ M[:3, :3]
+        M[:3, 3] += e[3:]
+        return self.with_mount(M)
+
     # -- kinematics --------------------------------------------------------
 
     def _joints(self, q) -> np.ndarray:
@@ -213,6 +229,23 @@ class RobotModel:
         J[..., 3:, n:2 * n] = np.swapaxes(np.cross(o_prev, x_prev), -1, -2)
         J[..., 3:, 2 * n:3 * n] = np.swapaxes(x_prev, -1, -2)
         J[..., 3:, 3 * n:] = np.swapaxes(z_cur, -1, -2)
+        return J
+
+    def mount_jacobian(self, q) -> np.ndarray:
+        """The base-frame left twist of the rig frame per unit mount error
+        (``with_mount_error``): (6, 6) for q of shape (n,), (N, 6, 6) for a
+        batch. With ``R_n`` the rotation of frame {n} and ``t`` the rig
+        origin, ``delta`` turns the rig about its origin by ``R_n delta``
+        and ``d`` shifts it by ``R_n d``::
+
+            J = [[R_n,        0  ],
+                 [[t]x R_n,   R_n]]
+        """
+        F = self.frames(q)
+        Rn, t = F[..., self.n, :3, :3], F[..., self.n + 1, :3, 3]
+        J = np.zeros(F.shape[:-3] + (6, 6))
+        J[..., :3, :3] = J[..., 3:, 3:] = Rn
+        J[..., 3:, :3] = np.cross(t[..., None, :], np.swapaxes(Rn, -1, -2)).swapaxes(-1, -2)
         return J
 
     def reach(self) -> float:

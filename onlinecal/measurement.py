@@ -6,8 +6,9 @@ its noise model (white, ``sigma = rig.image_sigma`` per coordinate) beside it.
 Perturbations (the conventions of the whole package):
 
 * object pose ``(R, p)`` in the base frame: ``R' = Exp(dphi) R``, ``p' = p + dp``;
-* link errors: the rig frame moves by the left twist ``xi = J_e(q) de``
-  (``RobotModel.error_jacobian`` evaluated at the arm the prediction uses).
+* kinematic errors: the rig frame moves by the left twist ``xi = J(q) de``
+  (``ParameterSet.jacobian``, i.e. ``RobotModel.error_jacobian`` and, with
+  an unknown mount, ``mount_jacobian``, at the arm the prediction uses).
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ __all__ = ["ImagePrediction", "predict_images"]
 class ImagePrediction:
     """``uv`` (2, P, 2): left/right image points; ``depth`` (2, P) in each
     camera; ``H_pose`` (2, P, 2, 6) w.r.t. ``(dphi, dp)``; ``H_link``
-    (2, P, 2, 4n) w.r.t. the link errors (``None`` unless asked for)."""
+    (2, P, 2, k) w.r.t. the k estimated errors (``None`` unless asked for)."""
 
     uv: np.ndarray
     depth: np.ndarray
@@ -36,9 +37,12 @@ class ImagePrediction:
 
 
 def predict_images(robot: RobotModel, rig: StereoRig, object_points, R, p, q,
-                   link_jacobian: bool = True) -> ImagePrediction:
+                   twist_jacobian=None) -> ImagePrediction:
     """Predict the images of ``object_points`` (P, 3) at object pose (R, p)
     seen from joint angles q through ``robot`` (nominal + current errors).
+    ``twist_jacobian`` (6, k): the rig twist per unit error of the estimated
+    parameters at this q (``ParameterSet.jacobian``); ``H_link`` is its
+    image (None when not given).
 
     Chain: ``X = R x + p`` (base), ``X_rig = T(q)^-1 X``, ``Y_c = W_c X_rig``
     (camera c), ``uv = f Y_xy / Y_z``. Derivatives::
@@ -65,10 +69,9 @@ def predict_images(robot: RobotModel, rig: StereoRig, object_points, R, p, q,
     DB = DW @ RT.T                                         # duv/dX_base (R_T^T then inverse)
     H_pose = np.concatenate([np.einsum("cpki,pij->cpkj", DB, -skew(Rx)), DB], axis=-1)
     H_link = None
-    if link_jacobian:
-        Je = robot.error_jacobian(q)                       # (6, 4n)
+    if twist_jacobian is not None:
         # duv/dxi = DW R_T^T [[X]x, -I] = DB [[X]x, -I]
         G = np.concatenate([np.einsum("cpki,pij->cpkj", DB, skew(X)),
                             -np.broadcast_to(DB, DB.shape)], axis=-1)
-        H_link = G @ Je
+        H_link = G @ twist_jacobian
     return ImagePrediction(uv, z, H_pose, H_link)

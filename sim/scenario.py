@@ -10,7 +10,9 @@ from scipy.spatial.transform import Rotation
 
 import onlinecal as oc
 from onlinecal.config import Scenario
+from onlinecal.kinematics import MOUNT_PARAMETERS
 from onlinecal.motion import ObjectMotion
+from onlinecal.parameters import ParameterSet
 from onlinecal.rotations import transform
 from onlinecal.setup import Setup
 from onlinecal.stereo import StereoRig
@@ -67,7 +69,10 @@ class World:
         if self.back_and_forth:
             motion["translation_profile"] = "back_and_forth"
             motion["amplitude"] = self.scenario.amplitude
-        return {"link_errors": errors, "motion": motion}
+        out = {"link_errors": errors, "motion": motion}
+        if any(self.scenario.mount_error):
+            out["mount_error"] = dict(zip(MOUNT_PARAMETERS, map(float, self.scenario.mount_error)))
+        return out
 
 
 def base_gauge(robot: oc.RobotModel, errors) -> np.ndarray:
@@ -131,14 +136,15 @@ def build_world(s: Scenario) -> World:
                                  centre0=np.asarray(s.position0) + np.asarray(s.axis_offset),
                                  translation=velocity, omega_body=body,
                                  feature_centroid=centroid0)
-    return World(s, setup, robot.with_errors(errors), errors, motion,
-                 back_and_forth and not static)
+    true_robot = robot.with_errors(errors).with_mount_error(s.mount_error)
+    return World(s, setup, true_robot, errors, motion, back_and_forth and not static)
 
 
-def equivalent_errors(robot: oc.RobotModel, true_errors, pinned, samples: int = 300,
-                      seed: int = 0) -> np.ndarray:
-    """The link errors, with ``pinned`` held at 0, whose kinematics best
-    reproduce the true arm up to a constant base transform (the gauge).
+def equivalent_errors(params: ParameterSet, true_robot: oc.RobotModel, pinned,
+                      samples: int = 300, seed: int = 0) -> np.ndarray:
+    """The errors of ``params`` (links, and the mount if estimated), with
+    ``pinned`` held at 0, whose kinematics best reproduce ``true_robot`` up
+    to a constant base transform (the gauge).
 
     Exact for the base four (MODEL.md section 8); for a parallel pair whose
     true twist error breaks the symmetry it is the closest equivalent arm,
@@ -150,21 +156,20 @@ def equivalent_errors(robot: oc.RobotModel, true_errors, pinned, samples: int = 
 
     from onlinecal.rotations import exp_so3, twist_between
 
-    names = robot.parameter_names
+    robot = params.robot
+    names = params.names
     free = np.array([k for k, n in enumerate(names) if n not in set(pinned)])
     Q = np.random.default_rng(seed).uniform(-np.pi, np.pi, (samples, robot.n))
-    target = robot.with_errors(true_errors).fk(Q)
+    target = true_robot.fk(Q)
     scale = np.array([robot.reach()] * 3 + [1.0] * 3)
-    start = np.array(true_errors, float)
-    for k in np.setdiff1d(np.arange(len(names)), free):
-        start[k] = 0.0
+    start = np.zeros(params.size)
 
     def residual(theta):
         e = start.copy()
         e[free] = theta[6:]
         G = np.eye(4)
         G[:3, :3], G[:3, 3] = exp_so3(theta[:3]), theta[3:6]
-        return (twist_between(G @ robot.with_errors(e).fk(Q), target) * scale).ravel()
+        return (twist_between(G @ params.model(e).fk(Q), target) * scale).ravel()
 
     sol = least_squares(residual, np.concatenate([np.zeros(6), start[free]]), xtol=1e-15,
                         ftol=1e-15, gtol=1e-15)

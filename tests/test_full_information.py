@@ -3,6 +3,7 @@ Cramér-Rao bound, agreement with the batch maximum-likelihood fit. Fast
 versions of benchmarks/efficiency.py (a few seeds, bounds from the model)."""
 
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -11,7 +12,9 @@ from scipy.stats import chi2
 import onlinecal as oc
 from onlinecal.config import Config, Scenario
 from sim import build_world
-from sim.study import batch_reference, bound, nees_band, run_online, truth_for
+from sim.study import batch_reference, bound, initialisation_trial, nees_band, run_online, truth_for
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def study(runs, samples, checkpoints, keep=False, **changes):
@@ -20,7 +23,8 @@ def study(runs, samples, checkpoints, keep=False, **changes):
     out = [run_online(world, cfg, samples, checkpoints, noise_seed=k, keep_frames=keep or k == 0)
            for k in range(runs)]
     names = out[0].names
-    truth = truth_for(world, [n for n in world.setup.robot.parameter_names if n not in names])
+    params = out[0].calibrator.params
+    truth = truth_for(world, [n for n in params.names if n not in names], params.mount)
     return world, out, names, truth
 
 
@@ -131,3 +135,34 @@ def test_estimate_reports_stage_and_frames():
     stages = [cal.step(s).stage for s in stream(world, samples=12)]
     assert stages[:9] == ["initialising"] * 9 and stages[-1] == "full"
     assert cal.state_dim == 15 + 8 and cal.meas_dim == 16
+
+
+def test_unknown_mount_pins_what_it_absorbs_and_stays_consistent():
+    """Hand-eye unknown (true mount error 1 deg / 2 units, demos/handeye.toml):
+    the rank test pins theta3 and d3 beside the base four (MODEL.md section
+    8), and the mean NEES of the 12 estimated parameters (6 links, 6 mount)
+    over 4 runs at N = 100 is inside the two-sided 99% chi-square band."""
+    cfg = oc.load_config(ROOT / "demos" / "handeye.toml")
+    world = build_world(cfg.scenario)
+    out = [run_online(world, cfg, 100, (100,), noise_seed=k) for k in range(4)]
+    names = out[0].names
+    pinned = [n for n in out[0].calibrator.params.names if n not in names]
+    assert sorted(pinned) == sorted(["theta1", "alpha0", "a0", "d1", "theta3", "d3"])
+    assert {f"mount_{c}" for c in ("rx", "ry", "rz", "x", "y", "z")} <= set(names)
+    truth = truth_for(world, pinned, estimate_mount=True)
+    tv = truth.vector(names)
+    nees = [(r.estimates[100] - tv) @ np.linalg.solve(r.cov[100], r.estimates[100] - tv)
+            for r in out]
+    lo, hi = nees_band(len(out), len(names), 0.99)
+    assert lo <= np.mean(nees) <= hi, np.mean(nees)
+    corrected = out[0].calibrator.corrected_robot()
+    assert not np.allclose(corrected.mount, world.setup.robot.mount)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_omega_initialisation_never_takes_the_sign_minimum(seed):
+    """No omega guess from the user: random axis and rate per seed; the
+    run's NIS stays in its two-sided 99% band and omega ends within 10% of
+    the truth (-omega would be 200% off). 50 seeds: benchmarks.initialisation."""
+    trial = initialisation_trial(seed, samples=60)
+    assert trial.passed, trial

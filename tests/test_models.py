@@ -12,7 +12,8 @@ from onlinecal.batch import MotionPoint, stacked_jacobian
 from onlinecal.config import Scenario
 from onlinecal.dynamics import MotionLayout, motion_point
 from onlinecal.measurement import predict_images
-from onlinecal.rotations import exp_so3, left_jacobian
+from onlinecal.parameters import ParameterSet
+from onlinecal.rotations import exp_so3, left_jacobian, twist_between
 from sim import build_world, stream
 
 
@@ -25,15 +26,21 @@ def test_left_jacobian_definition(rng):
     assert np.allclose(left_jacobian(np.zeros(3)), np.eye(3))
 
 
-@pytest.mark.parametrize("robot", ["paper_arm", "puma560"])
-def test_image_jacobians_match_finite_differences(paper_world, rng, robot):
+@pytest.mark.parametrize("robot,mount", [("paper_arm", False), ("puma560", False),
+                                         ("puma560", True)])
+def test_image_jacobians_match_finite_differences(paper_world, rng, robot, mount):
+    """Pose and kinematic-error columns, the latter at a nonzero error (the
+    mount rotation's left-Jacobian factor is exercised there)."""
     setup = paper_world.setup
-    arm = oc.robots.BUILTIN[robot]()
+    params = ParameterSet(oc.robots.BUILTIN[robot](), mount=mount)
+    e0 = rng.normal(0, 0.02, params.size)
+    arm = params.model(e0)
     R = Rotation.random(random_state=3).as_matrix()
     q = rng.uniform(-np.pi, np.pi, arm.n)
     T = arm.fk(q)
     p = T[:3, 3] + 150 * T[:3, 2] + rng.normal(0, 5, 3)       # in front of the rig
-    pred = predict_images(arm, setup.rig, setup.object_points, R, p, q)
+    pred = predict_images(arm, setup.rig, setup.object_points, R, p, q,
+                          params.jacobian(arm, q, e0))
     h = 1e-6
     for k in range(6):
         d = np.zeros(6)
@@ -43,13 +50,26 @@ def test_image_jacobians_match_finite_differences(paper_world, rng, robot):
                             p - d[3:], q)
         fd = (up.uv - dn.uv) / (2 * h)
         assert np.abs(fd - pred.H_pose[..., k]).max() <= 1e-6 * np.abs(pred.H_pose).max()
-    for k in range(4 * arm.n):
-        e = np.zeros(4 * arm.n)
+    for k in range(params.size):
+        e = np.zeros(params.size)
         e[k] = h
-        fd = (predict_images(arm.with_errors(e), setup.rig, setup.object_points, R, p, q).uv
-              - predict_images(arm.with_errors(-e), setup.rig, setup.object_points, R, p, q).uv
+        fd = (predict_images(params.model(e0 + e), setup.rig, setup.object_points, R, p, q).uv
+              - predict_images(params.model(e0 - e), setup.rig, setup.object_points, R, p, q).uv
               ) / (2 * h)
         assert np.abs(fd - pred.H_link[..., k]).max() <= 1e-6 * np.abs(pred.H_link).max()
+
+
+def test_mount_jacobian_matches_finite_differences(rng):
+    arm = oc.robots.panda()
+    q = rng.uniform(-np.pi, np.pi, (3, arm.n))
+    J = arm.mount_jacobian(q)
+    h = 1e-7
+    for k in range(6):
+        e = np.zeros(6)
+        e[k] = h
+        fd = (twist_between(arm.with_mount_error(e).fk(q), arm.with_mount_error(-e).fk(q))
+              / (2 * h))
+        assert np.abs(fd - J[..., k]).max() <= 1e-6 * max(1.0, np.abs(J[..., k]).max())
 
 
 LAYOUTS = [MotionLayout("static", 0), MotionLayout("constant_rotation", 1),

@@ -30,6 +30,7 @@ from ..dynamics import MotionLayout
 from ..identifiability import rank_test
 from ..initialisation import initial_motion
 from ..measurement import predict_images
+from ..parameters import ParameterSet
 from ..reconstruction import reconstruct_pose
 from ..rotations import exp_so3
 from ..sample import Sample
@@ -46,7 +47,8 @@ class FullInformationFilter:
     def __init__(self, setup: Setup, cfg: FilterConfig):
         self.setup, self.cfg = setup, cfg
         self.layout = MotionLayout(setup.motion_model, setup.translation_degree)
-        self.names = setup.robot.parameter_names
+        self.params = ParameterSet(setup.robot, cfg.estimate_mount)
+        self.names = self.params.names
         self.sigma = setup.rig.image_sigma * cfg.measurement_scale
         self.active = np.arange(len(self.names))        # link parameters in the state
         self.identifiability = None
@@ -82,8 +84,13 @@ class FullInformationFilter:
         return self.P[np.ix_(pos, pos)].copy()
 
     def _link_group_values(self, values: dict) -> np.ndarray:
+        """One value per kinematic parameter from per-group values."""
         n = self.setup.robot.n
-        return np.repeat([values["theta"], values["alpha"], values["a"], values["d"]], n)
+        links = np.repeat([values["theta"], values["alpha"], values["a"], values["d"]], n)
+        if not self.params.mount:
+            return links
+        return np.concatenate([links, np.repeat([values["mount_angle"],
+                                                 values["mount_length"]], 3)])
 
     def _initial_covariance(self) -> np.ndarray:
         c, L = self.cfg, self.layout
@@ -97,7 +104,9 @@ class FullInformationFilter:
             for i in range(1, L.degree + 1):
                 var[L.b(i)] = c.std_translation ** 2
         links = self._link_group_values({"theta": c.std_theta, "alpha": c.std_alpha,
-                                         "a": c.std_a, "d": c.std_d}) ** 2
+                                         "a": c.std_a, "d": c.std_d,
+                                         "mount_angle": c.std_mount_angle,
+                                         "mount_length": c.std_mount_length}) ** 2
         return np.diag(np.concatenate([var, links[self.active]]))
 
     def _process_noise(self, dt: float) -> np.ndarray:
@@ -108,8 +117,10 @@ class FullInformationFilter:
             q[L.omega] = c.q_omega
             if L.degree:
                 q[L.b(1)] = c.q_translation
-        links = self._link_group_values({"theta": c.q_link_angle, "alpha": c.q_link_angle,
-                                         "a": c.q_link_length, "d": c.q_link_length})
+        angle, length = c.q_link_angle, c.q_link_length
+        links = self._link_group_values({"theta": angle, "alpha": angle, "a": length,
+                                         "d": length, "mount_angle": angle,
+                                         "mount_length": length})
         return np.diag(np.concatenate([q, links[self.active]]) * abs(dt))
 
     # -- the filter --------------------------------------------------------
@@ -119,8 +130,9 @@ class FullInformationFilter:
         L = self.layout
         ref = initial_motion(self.setup, L, self._window)
         e0 = np.zeros(len(self.names))
-        _, J = stacked_jacobian(self.setup, L, ref, e0, self._window)
-        ident = rank_test(J, L.names, self.names, self.cfg.identifiability_threshold)
+        _, J = stacked_jacobian(self.setup, L, ref, e0, self._window, self.params)
+        ident = rank_test(J, L.names, self.names, self.cfg.identifiability_threshold,
+                          self.params.priority)
         self.active = np.array([i for i, n in enumerate(self.names) if ident.identifiable[n]])
         self.identifiability = ident
         self._refit(ref, e0)
@@ -140,7 +152,7 @@ class FullInformationFilter:
         if L.rotating:
             offset[L.u.start:L.dim] = -ref.x[L.u.start:]
         point, e, cov, _ = fit(self.setup, L, self._window, ref, e0, cols, prior_std=prior,
-                               prior_offset=offset)
+                               prior_offset=offset, params=self.params)
         self.R, self.t = point.R, point.t
         self.x = np.concatenate([point.x, e[self.active]])
         self.P = cov
@@ -187,9 +199,10 @@ class FullInformationFilter:
         self.t = t
 
     def _measure(self, R, x, s: Sample, seen):
-        robot = self.setup.robot.with_errors(self._full_errors(x))
+        e = self._full_errors(x)
+        robot = self.params.model(e)
         pred = predict_images(robot, self.setup.rig, self.setup.object_points, R,
-                              x[self.layout.p], s.q)
+                              x[self.layout.p], s.q, self.params.jacobian(robot, s.q, e))
         H = np.zeros((2, seen.sum(), 2, self.dim))
         H[..., :6] = pred.H_pose[:, seen]
         H[..., self.layout.dim:] = pred.H_link[:, seen][..., self.active]
