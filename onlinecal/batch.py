@@ -107,16 +107,25 @@ def fit(setup: Setup, layout: MotionLayout, frames, ref: MotionPoint, e0, cols,
     prior = None if prior_std is None else 1.0 / np.asarray(prior_std, float)
     centre = np.zeros(cols.size) if prior_offset is None else np.asarray(prior_offset, float)
 
+    last = {}
+
+    def evaluate(theta):
+        # the solver asks for the Jacobian at the point whose residual it
+        # just computed: one model evaluation serves both
+        key = theta.tobytes()
+        if last.get("key") != key:
+            full, point, e = unpack(theta)
+            r, Jt = stacked_jacobian(setup, layout, point, e, frames, params)
+            Jt[:, :3] = Jt[:, :3] @ left_jacobian(full[:3])
+            last.update(key=key, r=-r, J=Jt[:, cols])
+        return last["r"], last["J"]
+
     def fun(theta):
-        _, point, e = unpack(theta)
-        r = -stacked_jacobian(setup, layout, point, e, frames, params)[0]
+        r = evaluate(theta)[0]
         return r if prior is None else np.concatenate([r, prior * (theta - centre)])
 
     def jac(theta):
-        full, point, e = unpack(theta)
-        Jt = stacked_jacobian(setup, layout, point, e, frames, params)[1]
-        Jt[:, :3] = Jt[:, :3] @ left_jacobian(full[:3])
-        Jt = Jt[:, cols]
+        Jt = evaluate(theta)[1]
         return Jt if prior is None else np.vstack([Jt, np.diag(prior)])
 
     sol = least_squares(fun, np.zeros(cols.size), jac=jac, method="lm", x_scale="jac",

@@ -95,7 +95,7 @@ class FilterConfig:
     robot's unit; process noises are spectral densities (variance per second)."""
     estimator: str = "full"
     stage_switch: int = 50                 # two_stage: first sample of the translation stage
-    identify_after: int = 10               # frames accumulated before the rank test
+    identify_after: int = 0                # frames before the rank test; 0: automatic
     refit_until: int = 50                  # MAP refits at each 1.5x growth up to this many frames
     identifiability_threshold: float = 1e-4
     iterated_frames: int = 10              # IEKF on the first frames
@@ -222,7 +222,7 @@ def _filter(f: Table) -> FilterConfig:
     d = FilterConfig()
     out = dict(estimator=f.string("estimator", d.estimator, choices=ESTIMATORS),
                stage_switch=f.integer("stage_switch", d.stage_switch, minimum=2),
-               identify_after=f.integer("identify_after", d.identify_after, minimum=2),
+               identify_after=f.integer("identify_after", d.identify_after, minimum=0),
                refit_until=f.integer("refit_until", d.refit_until, minimum=0),
                iterated_frames=f.integer("iterated_frames", d.iterated_frames, minimum=0),
                iterations=f.integer("iterations", d.iterations, minimum=1),

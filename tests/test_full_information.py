@@ -97,8 +97,13 @@ def test_faster_convergence_than_the_paper(paper_runs):
                                      dict(motion_model="constant_precession", body_rate=0.05)],
                          ids=["static", "precession"])
 def test_other_motion_models_are_consistent(changes):
-    """Static and precession: mean NEES over 4 runs at N = 80 inside the 99% band."""
+    """Static and precession: mean NEES over 4 runs at N = 80 inside the 99%
+    band, and the NIS of every run inside its own two-sided 99% band (a
+    precession started from too short a window drifts off: NIS/dof 1.1-2.8)."""
     _, out, names, truth = study(4, 80, (80,), **changes)
+    for r in out:
+        lo, hi = chi2.ppf([0.005, 0.995], r.nis_dof)
+        assert lo <= r.nis <= hi, r.nis / r.nis_dof
     tv = truth.vector(names)
     nees = [(r.estimates[80] - tv) @ np.linalg.solve(r.cov[80], r.estimates[80] - tv)
             for r in out]

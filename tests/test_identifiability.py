@@ -26,7 +26,7 @@ def test_calibrator_finds_the_gauge(demo):
     cfg = oc.load_config(Path(__file__).resolve().parents[1] / "demos" / f"{demo}.toml")
     world = build_world(cfg.scenario)
     cal = oc.Calibrator(world.setup, cfg)
-    for s in stream(world, samples=cfg.filter.identify_after + 1):
+    for s in stream(world, samples=cal._filter.identify_after + 1):
         est = cal.step(s)
     pinned = {n for n, ok in est.identifiable.items() if not ok}
     expected = {"theta1", "alpha0", "a0", "d1"} | ({"d3"} if demo == "puma560" else set())

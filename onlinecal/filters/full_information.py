@@ -58,7 +58,10 @@ class FullInformationFilter:
         self.t = None
         self.frames = 0
         self._window: list[Sample] = []     # frames of the early, refitted window
-        self._last_fit = cfg.identify_after
+        #: frames buffered before the first fit (``identify_after``, 0: automatic)
+        self.identify_after = cfg.identify_after or (20 if self.layout.precessing else 10)
+        self._last_fit = self.identify_after
+        self._fit_std = None                # state 1-sigma after the last fit
 
     # -- state bookkeeping -------------------------------------------------
 
@@ -157,6 +160,7 @@ class FullInformationFilter:
         self.x = np.concatenate([point.x, e[self.active]])
         self.P = cov
         self._fix_axis_gauge()
+        self._fit_std = np.sqrt(np.diag(self.P))
 
     def _fix_axis_gauge(self):
         """Condition on ``omega . u = 0`` (a near-perfect pseudo-measurement).
@@ -222,7 +226,7 @@ class FullInformationFilter:
         if seen.sum() < 3:
             return "too_few_points"
         zs = z[:, seen].ravel()
-        early = self.frames < self.cfg.identify_after + self.cfg.iterated_frames
+        early = self.frames < self.identify_after + self.cfg.iterated_frames
         iterations = self.cfg.iterations if early else 1
         R0, x0, P = self.R, self.x, self.P
         Ri, xi = R0, x0.copy()
@@ -264,12 +268,14 @@ class FullInformationFilter:
         The first ``identify_after`` frames are buffered (stage
         ``initialising``); then the rank test pins the gauge and a MAP fit of
         those frames (priors from ``[filter.initial_std]``) starts the filter.
-        Until ``refit_until`` frames, the fit is redone over all frames at
-        every doubling of their number: an iterated smoother over the early
-        window, where a plain EKF linearised at a wide prior is biased and
-        overconfident (the bilinear omega-lever term of the propagation; the
-        space/body split of a precession, which a short window barely
-        determines)."""
+        Until ``refit_until`` frames, the fit is redone over all frames each
+        time their number grows by half, or sooner when a state's 1-sigma has
+        shrunk by a third since the last fit: an iterated smoother over the
+        early window, where a plain EKF linearised at a poorly known state is
+        biased and overconfident (the bilinear omega-lever term of the
+        propagation; the space/body split of a precession, which a short
+        window barely determines — one frame linearised at a wrong split can
+        cut its sigma five-fold while its error stays)."""
         if self.x is None:
             m = reconstruct_pose(self.setup.rig, self.setup.object_points, s.uv_left,
                                  s.uv_right)
@@ -277,7 +283,7 @@ class FullInformationFilter:
                 return m.reason
             self._window.append(s)
             self.frames += 1
-            if len(self._window) >= self.cfg.identify_after:
+            if len(self._window) >= self.identify_after:
                 self._initialise()
                 self.stage = "full"
             return None
@@ -289,7 +295,8 @@ class FullInformationFilter:
         if self._window:
             self._window.append(s)
             n = len(self._window)
-            if n >= 1.5 * self._last_fit:
+            shrunk = np.any(1.5 * np.sqrt(np.diag(self.P)) < self._fit_std)
+            if n >= 1.5 * self._last_fit or shrunk:
                 self._refit(self.motion_point(), self.link_errors())
                 self._last_fit = n
             if n >= self.cfg.refit_until:
