@@ -17,7 +17,7 @@ Conventions, fixed for the whole package (see PRODUCT.md):
 from . import robots
 from .calibrator import Calibrator
 from .config import Config, load_config
-from .errors import ConfigError, LogError, OnlinecalError, SetupError
+from .errors import CheckpointError, ConfigError, LogError, OnlinecalError, SetupError
 from .estimate import Estimate
 from .kinematics import RobotModel
 from .motion import ObjectMotion
@@ -30,6 +30,7 @@ __version__ = "0.1.0"
 
 __all__ = [
            "Calibrator",
+           "CheckpointError",
            "Config",
            "ConfigError",
            "Estimate",

@@ -3,14 +3,16 @@
 
 from __future__ import annotations
 
+import math
 from collections import Counter
+from functools import partial
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
 from .config import Config, FilterConfig
 from .dynamics import MotionLayout
-from .estimate import Estimate
+from .estimate import Snapshot, readonly
 from .filters.full_information import FullInformationFilter
 from .sample import Sample
 from .setup import Setup
@@ -47,6 +49,12 @@ class Calibrator:
     ``setup`` is the nominal world (:func:`onlinecal.load_setup`), ``cfg`` a
     :class:`onlinecal.Config` (or its ``filter`` section; None: defaults).
     A bad frame is rejected with a reason and counted; it never raises.
+
+    Embedding (issue 6): ``step`` does only the filter's work and returns a
+    :class:`onlinecal.estimate.Snapshot` (an ``Estimate`` with the state
+    behind it), built completely and then published by one reference swap,
+    so ``latest()`` from another thread never sees a half-made one and no
+    lock is held; ``checkpoint()``/``restore()`` continue bit-identically.
     """
 
     def __init__(self, setup: Setup, cfg: Config | FilterConfig | None = None):
@@ -62,7 +70,11 @@ class Calibrator:
         self.nis_sum = 0.0
         self.nis_dof_sum = 0
         self._last_t = None
-        self._latest: Estimate | None = None
+        self._latest: Snapshot | None = None
+        self._names = setup.robot.parameter_names
+        self._q_shape = (setup.robot.n,)
+        self._uv_shape = (setup.object_points.shape[0], 2)
+        self._gauge = None          # (identifiability, identifiable dict, state names)
 
     @property
     def state_dim(self) -> int:
@@ -73,71 +85,84 @@ class Calibrator:
         """Measurement dimension of a full frame (every point in both cameras)."""
         return 4 * self.setup.object_points.shape[0]
 
-    def _validate(self, s: Sample) -> str | None:
-        n, P = self.setup.robot.n, self.setup.object_points.shape[0]
+    def _validate(self, s: Sample) -> tuple[str | None, Sample | None]:
+        """``(reason, None)`` for a frame to reject, else ``(None, frame as floats)``."""
         try:
             t = float(s.t)
             q = np.asarray(s.q, dtype=float)
             uvl = np.asarray(s.uv_left, dtype=float)
             uvr = np.asarray(s.uv_right, dtype=float)
         except (TypeError, ValueError):
-            return "bad_shape"
-        if q.shape != (n,) or uvl.shape != (P, 2) or uvr.shape != (P, 2):
-            return "bad_shape"
-        if not np.isfinite(t) or not np.all(np.isfinite(q)):
-            return "non_finite"
-        if np.any(np.isinf(uvl)) or np.any(np.isinf(uvr)):
-            return "non_finite"
+            return "bad_shape", None
+        if q.shape != self._q_shape or uvl.shape != self._uv_shape or uvr.shape != self._uv_shape:
+            return "bad_shape", None
+        if not math.isfinite(t) or not np.isfinite(q).all():
+            return "non_finite", None
+        if np.isinf(uvl).any() or np.isinf(uvr).any():
+            return "non_finite", None
         if self._last_t is not None and t <= self._last_t:
-            return "time_order"
-        seen = np.all(np.isfinite(uvl), axis=1) & np.all(np.isfinite(uvr), axis=1)
-        if seen.sum() < 3:
-            return "too_few_points"
-        return None
+            return "time_order", None
+        if (np.isfinite(uvl).all(axis=1) & np.isfinite(uvr).all(axis=1)).sum() < 3:
+            return "too_few_points", None
+        return None, Sample(t, q, uvl, uvr)
 
-    def step(self, sample: Sample) -> Estimate:
+    def step(self, sample: Sample) -> Snapshot:
         """Consume one frame and return the current estimate."""
-        reason = self._validate(sample)
+        reason, clean = self._validate(sample)
         out = None
         if reason is None:
-            clean = Sample(float(sample.t), np.asarray(sample.q, float),
-                           np.asarray(sample.uv_left, float), np.asarray(sample.uv_right, float))
             out = self._filter.step(clean)
             if isinstance(out, str):
                 reason = out
         if reason is not None:
             self.rejected[reason] += 1
-            est = self._estimate(sample, False, reason, None, None)
-        else:
-            self.used += 1
-            self._last_t = float(sample.t)
-            nis, dof = out if out is not None else (None, None)
-            if nis is not None:
-                self.nis_sum += nis
-                self.nis_dof_sum += dof
-            est = self._estimate(sample, True, None, nis, dof)
-        self._latest = est
-        return est
+            try:
+                t = float(sample.t)
+            except (TypeError, ValueError):
+                t = float("nan")
+            return self._publish(t if math.isfinite(t) else float("nan"), False, reason,
+                                 None, None)
+        self.used += 1
+        self._last_t = clean.t
+        nis, dof = out if out is not None else (None, None)
+        if nis is not None:
+            self.nis_sum += nis
+            self.nis_dof_sum += dof
+        return self._publish(clean.t, True, None, nis, dof)
 
-    def _estimate(self, sample, accepted, reason, nis, dof) -> Estimate:
+    def _gauge_views(self):
+        """The identifiable dict and state names, rebuilt only when the gauge changes."""
         f = self._filter
-        names = self.setup.robot.parameter_names
-        e, sd = f.link_errors(), f.link_std()
-        pinned = set(f.identifiability.pinned) if f.identifiability else set()
-        ident = {n: n not in pinned for n in names}
-        p = self.motion_point()
-        motion = {} if p is None else motion_dict(self.setup, f.layout, p.R, p.x, p.t)
-        t = float(sample.t) if np.isfinite(np.asarray(sample.t, float)).all() else float("nan")
-        return Estimate(
-            t=t, stage=f.stage,
-            link_errors={n: (0.0 if n in pinned else float(e[i])) for i, n in enumerate(names)},
-            link_std={n: (None if n in pinned or not np.isfinite(sd[i]) else float(sd[i]))
-                      for i, n in enumerate(names)},
-            identifiable=ident, motion=motion, accepted=accepted, reason=reason, nis=nis,
-            nis_dof=dof, frames_used=self.used)
+        if self._gauge is None or self._gauge[0] is not f.identifiability:
+            pinned = set(f.identifiability.pinned) if f.identifiability else set()
+            ident = {n: n not in pinned for n in self._names}
+            names = f.layout.names + tuple(self._names[i] for i in f.active)
+            self._gauge = (f.identifiability, ident, names)
+        return self._gauge[1], self._gauge[2]
 
-    def latest(self) -> Estimate | None:
-        """The most recent estimate (immutable)."""
+    def _publish(self, t, accepted, reason, nis, dof) -> Snapshot:
+        """Build the immutable snapshot of the state now and swap it in."""
+        f = self._filter
+        e, sd = f.link_errors(), f.link_std()
+        ident, state_names = self._gauge_views()
+        motion = None
+        if f.x is not None:
+            p = f.motion_point()
+            R = p.R.copy()
+            motion = partial(motion_dict, self.setup, f.layout, R, p.x, p.t)
+        snap = Snapshot(
+            t=t, stage=f.stage, link_errors=dict(zip(self._names, e.tolist())),
+            link_std=dict(zip(self._names, [v if math.isfinite(v) else None
+                                            for v in sd.tolist()])),
+            identifiable=dict(ident), motion=motion, accepted=accepted, reason=reason,
+            nis=nis, nis_dof=dof, frames_used=self.used, errors=readonly(e),
+            covariance=None if f.P is None else readonly(f.P), state_names=state_names,
+            robot=self.setup.robot)
+        self._latest = snap
+        return snap
+
+    def latest(self) -> Snapshot | None:
+        """The most recent snapshot (immutable; safe to read from any thread)."""
         return self._latest
 
     def motion_point(self):
@@ -150,9 +175,23 @@ class Calibrator:
 
     def link_covariance(self, names) -> np.ndarray:
         """The filter's covariance of the named (estimated) link errors."""
-        return self._filter.link_covariance([self.setup.robot.parameter_names.index(n)
-                                             for n in names])
+        return self._filter.link_covariance([self._names.index(n) for n in names])
 
     def corrected_robot(self):
         """The nominal robot with the current link-error estimates applied."""
         return self.setup.robot.with_errors(self._filter.link_errors())
+
+    def checkpoint(self) -> bytes:
+        """The whole calibrator state as a versioned, self-describing blob
+        (JSON; arrays bit-exact; never a pickle): see :mod:`onlinecal.checkpoint`."""
+        from .checkpoint import dumps
+        return dumps(self)
+
+    @classmethod
+    def restore(cls, blob: bytes, setup: Setup | None = None,
+                cfg: Config | FilterConfig | None = None) -> Calibrator:
+        """A calibrator continuing bit-identically from ``checkpoint()``'s blob.
+        ``setup``/``cfg``, if given, must equal the ones in the blob, else
+        :class:`onlinecal.CheckpointError` names what differs."""
+        from .checkpoint import loads
+        return loads(cls, blob, setup, cfg)

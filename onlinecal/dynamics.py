@@ -21,6 +21,7 @@ of the centre's path in absolute time. Over ``[t, t + dt]`` (eqs. (29)-(31),
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -31,7 +32,8 @@ __all__ = ["MotionLayout"]
 
 @dataclass(frozen=True)
 class MotionLayout:
-    """Index layout and process model of one motion model."""
+    """Index layout and process model of one motion model (the layout is
+    computed once: the filters read it several times per frame)."""
 
     model: str
     degree: int
@@ -40,15 +42,15 @@ class MotionLayout:
         if self.model == "static" and self.degree:
             object.__setattr__(self, "degree", 0)
 
-    @property
+    @cached_property
     def rotating(self) -> bool:
         return self.model != "static"
 
-    @property
+    @cached_property
     def precessing(self) -> bool:
         return self.model == "constant_precession"
 
-    @property
+    @cached_property
     def names(self) -> tuple[str, ...]:
         """One name per motion-state component."""
         out = [f"dphi_{c}" for c in "xyz"] + [f"p_{c}" for c in "xyz"]
@@ -60,30 +62,30 @@ class MotionLayout:
             out += [f"b{i}_{c}" for i in range(1, self.degree + 1) for c in "xyz"]
         return tuple(out)
 
-    @property
+    @cached_property
     def dim(self) -> int:
         return len(self.names)
 
     def _slice(self, start, size=3):
         return slice(start, start + size)
 
-    @property
+    @cached_property
     def phi(self):
         return slice(0, 3)
 
-    @property
+    @cached_property
     def p(self):
         return slice(3, 6)
 
-    @property
+    @cached_property
     def omega(self):
         return slice(6, 9) if self.rotating else None
 
-    @property
+    @cached_property
     def omega_body(self):
         return slice(9, 12) if self.precessing else None
 
-    @property
+    @cached_property
     def u(self):
         if not self.rotating:
             return None

@@ -3,7 +3,7 @@ where there is one) and says what would be accepted."""
 
 from __future__ import annotations
 
-__all__ = ["ConfigError", "LogError", "OnlinecalError", "SetupError"]
+__all__ = ["CheckpointError", "ConfigError", "LogError", "OnlinecalError", "SetupError"]
 
 
 class OnlinecalError(ValueError):
@@ -20,3 +20,8 @@ class SetupError(OnlinecalError):
 
 class LogError(OnlinecalError):
     """A recorded log directory is missing, truncated or inconsistent; names the file."""
+
+
+class CheckpointError(OnlinecalError):
+    """A checkpoint blob is malformed, of another version, or was made with
+    another setup/config than the one given; names what differs."""

@@ -1,10 +1,39 @@
-"""What one calibrator step returns (PRODUCT.md)."""
+"""What one calibrator step returns (PRODUCT.md), and the snapshot
+``Calibrator.latest()`` publishes to other threads."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 
-__all__ = ["Estimate"]
+import numpy as np
+
+from .kinematics import RobotModel
+
+__all__ = ["Estimate", "Snapshot"]
+
+
+class _Deferred:
+    """A dataclass field holding a value or a zero-argument function that
+    makes it on first read (then kept). The calibrator defers the motion
+    conversion to PRODUCT.md's keys (a back-propagation to t = 0 and a
+    quaternion) so that a control loop reading only link errors never pays
+    for it; a caller passing a plain dict sees no difference."""
+
+    def __set_name__(self, owner, name):
+        self._slot = "_deferred_" + name
+
+    def __get__(self, obj, objtype=None):
+        if obj is None:
+            return None                 # dataclass default: "not given"
+        value = obj.__dict__[self._slot]
+        if callable(value):
+            value = value()             # pure: two threads racing here agree
+            obj.__dict__[self._slot] = value
+        return {} if value is None else value
+
+    def __set__(self, obj, value):
+        obj.__dict__[self._slot] = value
 
 
 @dataclass(frozen=True)
@@ -14,9 +43,10 @@ class Estimate:
     ``link_errors`` name -> estimate (rad / length unit), ``link_std`` name ->
     1-sigma (None where pinned), ``identifiable`` name -> bool, ``stage`` the
     estimator stage that produced it, ``motion`` the motion estimate
-    (PRODUCT.md "Motion"), ``accepted``/``reason`` whether the frame was used
-    and why not, ``nis``/``nis_dof`` the normalised innovation squared of the
-    update and its degrees of freedom (None when rejected).
+    (PRODUCT.md "Motion"; may be given as a function making it, evaluated on
+    first read), ``accepted``/``reason`` whether the frame was used and why
+    not, ``nis``/``nis_dof`` the normalised innovation squared of the update
+    and its degrees of freedom (None when rejected).
     """
 
     t: float
@@ -24,10 +54,39 @@ class Estimate:
     link_errors: dict
     link_std: dict
     identifiable: dict
-    motion: dict
+    motion: dict = _Deferred()
     accepted: bool = True
     reason: str | None = None
     nis: float | None = None
     nis_dof: int | None = None
     frames_used: int = 0
     extra: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Snapshot(Estimate):
+    """An :class:`Estimate` with the filter state behind it, immutable, built
+    completely before it is published (``Calibrator.latest()``): safe to read
+    from another thread while ``step()`` runs.
+
+    ``errors`` (4n,) link errors in parameter order (pinned 0), ``covariance``
+    the filter's full state covariance over ``state_names`` (None while
+    initialising); arrays are read-only copies. ``corrected_robot`` is the
+    nominal ``robot`` with ``errors`` applied, built on first read.
+    """
+
+    errors: np.ndarray = field(default=None, compare=False, repr=False)
+    covariance: np.ndarray | None = field(default=None, compare=False, repr=False)
+    state_names: tuple = field(default=(), compare=False, repr=False)
+    robot: RobotModel | None = field(default=None, compare=False, repr=False)
+
+    @cached_property
+    def corrected_robot(self) -> RobotModel:
+        return self.robot.with_errors(self.errors)
+
+
+def readonly(a: np.ndarray) -> np.ndarray:
+    """A read-only copy (a snapshot must not share buffers the filter reuses)."""
+    a = np.array(a)
+    a.setflags(write=False)
+    return a

@@ -21,19 +21,19 @@ are the textbook ones (Bar-Shalom et al. 2001, ch. 5 and 10.3.2):
 from __future__ import annotations
 
 import numpy as np
-from scipy.linalg import cho_factor, cho_solve
 from scipy.spatial.transform import Rotation
 
 from ..batch import MotionPoint, fit, stacked_jacobian
 from ..config import FilterConfig
 from ..dynamics import MotionLayout
-from ..identifiability import rank_test
+from ..identifiability import Identifiability, rank_test
 from ..initialisation import initial_motion
-from ..measurement import predict_images
 from ..reconstruction import reconstruct_pose
 from ..rotations import exp_so3
 from ..sample import Sample
 from ..setup import Setup
+from ..spd import SPDFactor
+from ..workspace import FrameWorkspace
 
 __all__ = ["FullInformationFilter"]
 
@@ -57,6 +57,15 @@ class FullInformationFilter:
         self.frames = 0
         self._window: list[Sample] = []     # frames of the early, refitted window
         self._last_fit = cfg.identify_after
+        self._workspace = FrameWorkspace(setup)
+        self._set_active(self.active)
+
+    def _set_active(self, active):
+        """Choose the link parameters in the state; rebuilds what depends on it
+        once, not per frame (identity, process-noise rates)."""
+        self.active = active
+        self._eye = np.eye(self.dim)
+        self._q_rate = np.diag(self._process_noise(1.0)).copy()
 
     # -- state bookkeeping -------------------------------------------------
 
@@ -121,7 +130,8 @@ class FullInformationFilter:
         e0 = np.zeros(len(self.names))
         _, J = stacked_jacobian(self.setup, L, ref, e0, self._window)
         ident = rank_test(J, L.names, self.names, self.cfg.identifiability_threshold)
-        self.active = np.array([i for i, n in enumerate(self.names) if ident.identifiable[n]])
+        self._set_active(np.array([i for i, n in enumerate(self.names)
+                                   if ident.identifiable[n]]))
         self.identifiability = ident
         self._refit(ref, e0)
 
@@ -172,7 +182,7 @@ class FullInformationFilter:
         Pg = self.P @ g
         k = Pg / (g @ Pg + r)
         self.x = self.x - k * h
-        IKH = np.eye(self.dim) - np.outer(k, g)
+        IKH = self._eye - np.outer(k, g)
         self.P = IKH @ self.P @ IKH.T + r * np.outer(k, k)
         self.P = 0.5 * (self.P + self.P.T)
 
@@ -180,20 +190,26 @@ class FullInformationFilter:
         dt = t - self.t
         L = self.layout
         R, xm, Fm = L.propagate(self.R, self.x[:L.dim], self.t, dt)
-        F = np.eye(self.dim)
+        F = self._eye.copy()
         F[:L.dim, :L.dim] = Fm
         self.R, self.x[:L.dim] = R, xm
-        self.P = F @ self.P @ F.T + self._process_noise(dt)
+        P = F @ self.P @ F.T
+        P.flat[::self.dim + 1] += self._q_rate * abs(dt)      # Q dt, diagonal
+        self.P = P
         self.t = t
 
     def _measure(self, R, x, s: Sample, seen):
-        robot = self.setup.robot.with_errors(self._full_errors(x))
-        pred = predict_images(robot, self.setup.rig, self.setup.object_points, R,
-                              x[self.layout.p], s.q)
-        H = np.zeros((2, seen.sum(), 2, self.dim))
-        H[..., :6] = pred.H_pose[:, seen]
-        H[..., self.layout.dim:] = pred.H_link[:, seen][..., self.active]
-        return pred.uv[:, seen].ravel(), H.reshape(-1, self.dim), pred.depth[:, seen]
+        """Predicted coordinates, Jacobian rows and depths of the seen points
+        (:class:`onlinecal.workspace.FrameWorkspace`: one kinematics pass)."""
+        uv, depth, Hw = self._workspace.predict(R, x[self.layout.p], s.q, self._full_errors(x),
+                                                self.active)
+        if not seen.all():
+            uv, depth, Hw = uv[:, seen], depth[:, seen], Hw[:, seen]
+        Hw = Hw.reshape(-1, Hw.shape[-1])
+        H = np.zeros((Hw.shape[0], self.dim))
+        H[:, :6] = Hw[:, :6]
+        H[:, self.layout.dim:] = Hw[:, 6:]
+        return uv.ravel(), H, depth
 
     def _full_errors(self, x) -> np.ndarray:
         e = np.zeros(len(self.names))
@@ -223,14 +239,15 @@ class FullInformationFilter:
             if it:
                         dev[:3] = Rotation.from_matrix(Ri @ R0.T).as_rotvec()
             y = zs - h
-            S = H @ P @ H.T + r2 * np.eye(zs.size)
-            cf = cho_factor(S)
             PHt = P @ H.T
-            K = cho_solve(cf, PHt.T).T
+            S = H @ PHt
+            S.flat[::zs.size + 1] += r2
+            cf = SPDFactor(S)
+            K = cf.solve(PHt.T).T
             innov = y + H @ dev if it else y
             delta = K @ innov - (dev if it else 0.0)
             if it == 0:
-                nis = float(y @ cho_solve(cf, y))
+                nis = float(y @ cf.solve(y))
             xn = xi + delta
             Rn = exp_so3(xn[:3]) @ Ri
             xn[:3] = 0.0
@@ -238,7 +255,7 @@ class FullInformationFilter:
             Ri, xi = Rn, xn
             if it and step < 1e-10:
                 break
-        IKH = np.eye(self.dim) - K @ H
+        IKH = self._eye - K @ H
         P = IKH @ P @ IKH.T + r2 * (K @ K.T)
         self.R, self.x, self.P = Ri, xi, 0.5 * (P + P.T)
         self._fix_axis_gauge()
@@ -282,6 +299,37 @@ class FullInformationFilter:
             if n >= self.cfg.refit_until:
                 self._window = []
         return out
+
+    # -- checkpoint (onlinecal.checkpoint) ----------------------------------
+
+    def state(self) -> dict:
+        """Everything ``step`` depends on: arrays and plain values (no objects)."""
+        ident = self.identifiability
+        w = self._window
+        return {
+            "stage": self.stage, "R": self.R, "x": self.x, "P": self.P, "t": self.t,
+            "frames": self.frames, "active": self.active, "last_fit": self._last_fit,
+            "identifiability": None if ident is None else {
+                "identifiable": ident.identifiable, "ratio": ident.ratio,
+                "motion_null": list(ident.motion_null), "threshold": ident.threshold},
+            "window": {"t": np.array([s.t for s in w]), "q": np.array([s.q for s in w]),
+                       "uv_left": np.array([s.uv_left for s in w]),
+                       "uv_right": np.array([s.uv_right for s in w])},
+        }
+
+    def load_state(self, st: dict) -> None:
+        """Inverse of :meth:`state` on a filter built from the same setup and config."""
+        self.stage, self.R, self.x, self.P, self.t = (st["stage"], st["R"], st["x"], st["P"],
+                                                      st["t"])
+        self.frames, self._last_fit = st["frames"], st["last_fit"]
+        self._set_active(np.asarray(st["active"], dtype=np.int64))
+        ident = st["identifiability"]
+        self.identifiability = None if ident is None else Identifiability(
+            ident["identifiable"], ident["ratio"], tuple(ident["motion_null"]),
+            ident["threshold"])
+        w = st["window"]
+        self._window = [Sample(float(t), q, ul, ur) for t, q, ul, ur in
+                        zip(w["t"], w["q"], w["uv_left"], w["uv_right"])]
 
     def motion_point(self) -> MotionPoint:
         return MotionPoint(self.t, self.R, self.x[:self.layout.dim].copy())

@@ -1,0 +1,174 @@
+"""Embedding in control loops (issue 6): the fast measurement workspace
+equals the reference model, checkpoint/restore continues bit-identically,
+and ``latest()`` is safe to read from another thread while ``step()`` runs.
+Speed itself is measured in benchmarks/latency.py, never here."""
+
+import dataclasses
+import json
+import sys
+import threading
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+import onlinecal as oc
+from onlinecal.config import Config, Scenario
+from onlinecal.measurement import predict_images
+from onlinecal.rotations import exp_so3, left_jacobian
+from onlinecal.workspace import FrameWorkspace
+from sim import build_world, stream
+
+
+@pytest.mark.parametrize("scale", [0.0, 1e-9, 1e-5, 5e-3, 0.02, 1.0, 3.1])
+def test_single_vector_rotations_match_the_batched_ones(rng, scale):
+    """The hot path's Rodrigues forms equal scipy's rotation and the batched
+    left Jacobian to rounding (1e-14; the batched closed form itself loses
+    ~1e-15 to cancellation near t = 1e-3)."""
+    v = rng.standard_normal(3)
+    v *= scale / np.linalg.norm(v)
+    assert np.abs(exp_so3(v) - Rotation.from_rotvec(v).as_matrix()).max() < 1e-14
+    assert np.abs(left_jacobian(v) - left_jacobian(v[None])[0]).max() < 1e-14
+
+
+@pytest.mark.parametrize("name", ["paper_arm", "puma560", "panda"])
+def test_workspace_equals_the_reference_measurement_model(paper_world, rng, name):
+    """One kinematics pass from the raw DH arrays gives predict_images of
+    ``robot.with_errors(e)`` (points, depths, both Jacobians) to rounding."""
+    robot = oc.robots.BUILTIN[name]()
+    setup = dataclasses.replace(paper_world.setup, robot=robot)
+    ws = FrameWorkspace(setup)
+    scale = robot.reach()
+    for _ in range(5):
+        e = np.concatenate([rng.normal(0, 1e-2, 2 * robot.n), rng.normal(0, 1e-2 * scale,
+                                                                          2 * robot.n)])
+        q = rng.uniform(-np.pi, np.pi, robot.n)
+        R = exp_so3(rng.standard_normal(3))
+        p = robot.fk(q)[:3, 3] + rng.normal(0, 0.3 * scale, 3)
+        columns = np.sort(rng.choice(4 * robot.n, size=3 * robot.n, replace=False))
+        uv, depth, H = ws.predict(R, p, q, e, columns)
+        ref = predict_images(robot.with_errors(e), setup.rig, setup.object_points, R, p, q)
+        assert np.allclose(uv, ref.uv, rtol=1e-12, atol=1e-12 * np.abs(ref.uv).max())
+        assert np.allclose(depth, ref.depth, rtol=1e-12)
+        assert np.allclose(H[..., :6], ref.H_pose, rtol=1e-10,
+                           atol=1e-12 * np.abs(ref.H_pose).max())
+        assert np.allclose(H[..., 6:], ref.H_link[..., columns], rtol=1e-10,
+                           atol=1e-12 * np.abs(ref.H_link).max())
+
+
+@pytest.fixture(scope="module")
+def paper_200():
+    world = build_world(Scenario())
+    return world, Config(scenario=world.scenario), list(stream(world, samples=200))
+
+
+def run(cal, frames):
+    for s in frames:
+        est = cal.step(s)
+    return est
+
+
+@pytest.mark.parametrize("k", [30, 100])
+def test_restore_continues_bit_identically(paper_200, k):
+    """Checkpoint after k frames (30: inside the refitted early window; 100:
+    the plain EKF), restore from the blob alone, run to 200: state,
+    covariance and every reported number equal the straight run exactly."""
+    world, cfg, frames = paper_200
+    straight = oc.Calibrator(world.setup, cfg)
+    a = run(straight, frames)
+    first = oc.Calibrator(world.setup, cfg)
+    run(first, frames[:k])
+    blob = first.checkpoint()
+    assert isinstance(blob, bytes)
+    doc = json.loads(blob)
+    assert doc["format"] == "onlinecal.checkpoint" and doc["version"] == 1
+    restored = oc.Calibrator.restore(blob)
+    assert restored.latest().frames_used == first.latest().frames_used
+    b = run(restored, frames[k:])
+    fa, fb = straight._filter, restored._filter
+    assert np.array_equal(fa.x, fb.x) and np.array_equal(fa.R, fb.R)
+    assert np.array_equal(fa.P, fb.P)
+    assert np.array_equal(a.covariance, b.covariance)
+    assert a.link_errors == b.link_errors and a.link_std == b.link_std
+    assert a.motion == b.motion and a.nis == b.nis
+    assert (straight.used, straight.nis_sum, straight.rejected) == (restored.used,
+                                                                    restored.nis_sum,
+                                                                    restored.rejected)
+
+
+def test_restore_refuses_another_setup_and_names_the_field(paper_200):
+    world, cfg, frames = paper_200
+    cal = oc.Calibrator(world.setup, cfg)
+    run(cal, frames[:12])
+    blob = cal.checkpoint()
+    other = dataclasses.replace(world.setup, robot=oc.robots.paper_arm().with_errors(
+        {"a1": 1.0}))
+    with pytest.raises(oc.CheckpointError, match=r"robot\.a\b"):
+        oc.Calibrator.restore(blob, other)
+    with pytest.raises(oc.CheckpointError, match=r"filter\.std_theta"):
+        oc.Calibrator.restore(blob, world.setup,
+                              dataclasses.replace(cfg.filter, std_theta=0.1))
+    same = oc.Calibrator.restore(blob, world.setup, cfg)
+    assert same.latest().link_errors == cal.latest().link_errors
+
+
+@pytest.mark.parametrize("blob, match", [
+    (b"\x80\x04K\x01.", "not JSON"),                     # a pickle is refused, not run
+    (b'{"format": "something else"}', "format"),
+    (b'{"format": "onlinecal.checkpoint", "version": 99}', "version 99"),
+    (b'{"format": "onlinecal.checkpoint", "version": 1}', "malformed"),
+])
+def test_restore_rejects_bad_blobs_with_a_clear_error(blob, match):
+    with pytest.raises(oc.CheckpointError, match=match):
+        oc.Calibrator.restore(blob)
+
+
+def test_latest_is_safe_to_read_while_step_runs():
+    """10,000 frames stepped in one thread while another reads latest() in a
+    loop, with a 0.1 ms GIL switch interval to force interleaving. Every
+    snapshot read must be internally consistent (dict values == the error
+    vector, reported 1-sigma == sqrt of the covariance diagonal, read-only
+    arrays) and time/frame counts must never go backwards. A static object
+    makes 200 simulated frames, replayed with increasing time stamps, valid
+    data for 10,000 steps."""
+    world = build_world(Scenario(motion_model="static"))
+    frames = list(stream(world, samples=200))
+    cal = oc.Calibrator(world.setup, Config(scenario=world.scenario))
+    names = world.setup.robot.parameter_names
+    total = 10_000
+    errors, seen = [], set()
+    done = threading.Event()
+
+    def reader():
+        last_t, last_used = -np.inf, -1
+        try:
+            while not done.is_set():
+                snap = cal.latest()
+                if snap is None or snap.covariance is None:
+                    continue
+                assert snap.t >= last_t and snap.frames_used >= last_used
+                last_t, last_used = snap.t, snap.frames_used
+                assert not snap.errors.flags.writeable and not snap.covariance.flags.writeable
+                assert [snap.link_errors[n] for n in names] == snap.errors.tolist()
+                link_rows = [i for i, n in enumerate(snap.state_names) if n in snap.link_std]
+                std = np.sqrt(np.diag(snap.covariance)[link_rows])
+                assert [snap.link_std[snap.state_names[i]] for i in link_rows] == std.tolist()
+                seen.add(snap.frames_used)
+        except Exception as e:           # surfaced in the main thread below
+            errors.append(e)
+
+    old = sys.getswitchinterval()
+    sys.setswitchinterval(1e-4)
+    thread = threading.Thread(target=reader)
+    thread.start()
+    try:
+        for k in range(total):
+            s = frames[k % len(frames)]
+            cal.step(oc.Sample(k * world.setup.sample_interval, s.q, s.uv_left, s.uv_right))
+    finally:
+        done.set()
+        thread.join()
+        sys.setswitchinterval(old)
+    assert not errors, errors[0]
+    assert cal.used == total and not cal.rejected
+    assert len(seen) >= 50, len(seen)           # the reader really ran alongside
