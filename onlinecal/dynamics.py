@@ -29,6 +29,9 @@ from .rotations import exp_so3, left_jacobian, skew
 
 __all__ = ["MotionLayout"]
 
+_I3 = np.eye(3)
+_I3.setflags(write=False)
+
 
 @dataclass(frozen=True)
 class MotionLayout:
@@ -113,18 +116,19 @@ class MotionLayout:
             F[self.phi, self.omega_body] = Rn @ left_jacobian(wb * dt).T * dt
         u = x[self.u]
         un = Rd @ u
-        dp = (Rd - np.eye(3)) @ u
+        Rd_I = Rd - _I3
+        dp = Rd_I @ u
         for i in range(1, self.degree + 1):
             step = (t + dt) ** i - t ** i
             dp = dp + x[self.b(i)] * step
-            F[self.p, self.b(i)] = step * np.eye(3)
+            F[self.p, self.b(i)] = step * _I3
         xn[self.u], xn[self.p] = un, x[self.p] + dp
         lever = -skew(un) @ Jl
         F[self.phi, self.phi] = Rd
         F[self.phi, self.omega] = Jl
         F[self.u, self.u] = Rd
         F[self.u, self.omega] = lever
-        F[self.p, self.u] = Rd - np.eye(3)
+        F[self.p, self.u] = Rd_I
         F[self.p, self.omega] = lever
         return Rn, xn, F
 

@@ -29,6 +29,9 @@ __all__ = [
 
 def skew(v) -> np.ndarray:
     """``[v x]``: the (..., 3, 3) cross-product matrix of (..., 3) vectors."""
+    if np.shape(v) == (3,):
+        x, y, z = float(v[0]), float(v[1]), float(v[2])
+        return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
     v = np.asarray(v, dtype=float)
     S = np.zeros(v.shape + (3,))
     S[..., 0, 1], S[..., 0, 2] = -v[..., 2], v[..., 1]

@@ -172,3 +172,39 @@ def test_latest_is_safe_to_read_while_step_runs():
     assert not errors, errors[0]
     assert cal.used == total and not cal.rejected
     assert len(seen) >= 50, len(seen)           # the reader really ran alongside
+
+
+def test_bench_command_reports_every_row(capsys):
+    """``onlinecal bench`` (tiny: 20 frames, one robot, no batch) prints the
+    latency row with its floor ratio and says two_stage is unavailable if so."""
+    from onlinecal.cli import main
+    from sim.latency import estimator_available
+    assert main(["bench", "--frames", "20", "--runs", "1", "--robots", "paper_arm",
+                 "--batch-sizes", ""]) == 0
+    out = capsys.readouterr().out
+    row = next(line for line in out.splitlines() if "paper_arm" in line and " full " in line)
+    median, p99, ratio = float(row.split()[3]), float(row.split()[4]), float(row.split()[7])
+    assert 0 < median <= p99 and ratio > 0
+    two = next(line for line in out.splitlines() if "two_stage" in line)
+    assert ("not available" in two) != estimator_available("two_stage")
+    assert "visualisation overhead per step" in out
+
+
+def test_control_loop_demo_points_better_once_calibrated():
+    """Three simulated seconds of demos/control_loop.py: once the calibrator
+    has run (2nd second on), the live-corrected pointing error is under a
+    tenth of the nominal one (0.5 deg link errors give tens of mrad; the
+    filter's link 1-sigma after 20 frames gives well under one)."""
+    import importlib.util
+    from pathlib import Path
+    path = Path(__file__).resolve().parents[1] / "demos" / "control_loop.py"
+    spec = importlib.util.spec_from_file_location("control_loop", path)
+    demo = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(demo)
+    cfg = demo.sped_up(oc.load_config(path.parent / "paper.toml"))
+    loop = demo.PointingLoop(build_world(cfg.scenario), cfg, seed=0)
+    windows = list(loop.run(30))
+    nominal = np.median(np.concatenate([w[2][10:] for w in windows[20:]]))
+    corrected = np.median(np.concatenate([w[3][10:] for w in windows[20:]]))
+    assert windows[-1][1].frames_used == 30
+    assert corrected < 0.1 * nominal, (corrected, nominal)

@@ -20,6 +20,8 @@ are the textbook ones (Bar-Shalom et al. 2001, ch. 5 and 10.3.2):
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from scipy.spatial.transform import Rotation
 
@@ -170,7 +172,7 @@ class FullInformationFilter:
         if not L.rotating:
             return
         w, u = self.x[L.omega], self.x[L.u]
-        norm = np.linalg.norm(w)
+        norm = math.sqrt(w @ w)
         if norm == 0:
             return
         axis = w / norm
@@ -182,8 +184,8 @@ class FullInformationFilter:
         Pg = self.P @ g
         k = Pg / (g @ Pg + r)
         self.x = self.x - k * h
-        IKH = self._eye - np.outer(k, g)
-        self.P = IKH @ self.P @ IKH.T + r * np.outer(k, k)
+        IKH = self._eye - k[:, None] * g
+        self.P = IKH @ self.P @ IKH.T + r * (k[:, None] * k)
         self.P = 0.5 * (self.P + self.P.T)
 
     def predict(self, t: float):

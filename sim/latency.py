@@ -1,0 +1,277 @@
+"""``onlinecal bench``: what one ``Calibrator.step`` costs (issue 6).
+
+    onlinecal bench [--frames N] [--runs R] [--long] [--batch-sizes 100,1000]
+    python -m benchmarks.latency ...   (the same)
+
+Per robot (the demos/ configs) and estimator: median and p99 of the step
+latency over N timed frames after the early refitted window; the same for a
+minimal hand-written numpy EKF of identical state and measurement
+dimensions (the floor) and the ratio; the cost of re-solving the batch
+maximum-likelihood fit (:func:`onlinecal.batch.calibrate_batch`) at a frame,
+for N frames, against one online step; the visualisation overhead per step
+(a hook, :func:`visualisation_cost`); with ``--long``, flatness over 100,000
+steps (median of the last 10,000 against the first 10,000, resident-memory
+growth).
+
+Lives in sim/ because it needs simulated frames (onlinecal never imports
+sim/); registered as an ``onlinecal.commands`` entry point like ``simulate``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import gc
+import importlib.util
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+import onlinecal as oc
+from onlinecal.batch import calibrate_batch
+
+from .scenario import build_world
+from .stream import stream
+
+__all__ = ["floor_step", "main", "register_bench", "step_latencies", "visualisation_cost"]
+
+DEMOS = Path(__file__).resolve().parents[1] / "demos"
+ROBOTS = {"paper_arm": "paper.toml", "puma560": "puma560.toml", "panda": "panda.toml"}
+ESTIMATORS = ("full", "two_stage")
+WARMUP = 60          # frames past [filter] refit_until (50): the steady state is timed
+ONLINE_STEPS = 50    # online steps timed at each batch size
+
+
+def estimator_available(name: str) -> bool:
+    return name == "full" or importlib.util.find_spec(f"onlinecal.filters.{name}") is not None
+
+
+def step_latencies(cal: oc.Calibrator, frames) -> np.ndarray:
+    """Seconds per ``cal.step`` for each frame (the garbage collector left on:
+    a control loop would not switch it off either)."""
+    out = np.empty(len(frames))
+    clock = time.perf_counter
+    for k, s in enumerate(frames):
+        t0 = clock()
+        cal.step(s)
+        out[k] = clock() - t0
+    return out
+
+
+def floor_step(x, P, F, Q, H, R, z, eye):
+    """A minimal hand-written numpy EKF step (predict, update, Joseph form)
+    with given Jacobians: the least any EKF of these dimensions must do."""
+    x = F @ x
+    P = F @ P @ F.T + Q
+    PHt = P @ H.T
+    S = H @ PHt + R
+    K = np.linalg.solve(S, PHt.T).T
+    x = x + K @ (z - H @ x)
+    IKH = eye - K @ H
+    P = IKH @ P @ IKH.T + K @ R @ K.T
+    return x, 0.5 * (P + P.T)
+
+
+def floor_latencies(n: int, m: int, steps: int, seed: int = 0) -> np.ndarray:
+    """Seconds per :func:`floor_step` for state dimension n, measurement m."""
+    rng = np.random.default_rng(seed)
+    F = np.eye(n) + 1e-3 * rng.standard_normal((n, n))
+    H = rng.standard_normal((m, n))
+    A = rng.standard_normal((n, n))
+    P = A @ A.T / n + np.eye(n)
+    Q, R, eye = 1e-6 * np.eye(n), np.eye(m), np.eye(n)
+    x = rng.standard_normal(n)
+    zs = rng.standard_normal((steps, m))
+    out = np.empty(steps)
+    clock = time.perf_counter
+    for k in range(steps):
+        t0 = clock()
+        x, P = floor_step(x, P, F, Q, H, R, zs[k], eye)
+        out[k] = clock() - t0
+    return out
+
+
+def visualisation_cost(setup, frames) -> float | None:
+    """Seconds per frame the live visualisation adds to a step; None: not
+    measured. HOOK, to be filled when ``onlinecal.visualisation`` (branch
+    ``demo``) is merged: time logging each frame's estimate to an in-memory
+    Rerun recording over ``frames``, minus the bare steps."""
+    return None
+
+
+def _config(robot: str, estimator: str) -> oc.Config:
+    cfg = oc.load_config(DEMOS / ROBOTS[robot])
+    return dataclasses.replace(cfg, filter=dataclasses.replace(cfg.filter, estimator=estimator))
+
+
+def _us(seconds) -> float:
+    return 1e6 * float(seconds)
+
+
+def latency_table(frames_timed: int, runs: int, robots, estimators) -> list[dict]:
+    """One row per robot x estimator: medians over ``runs`` of the per-run
+    median and p99, and the floor measured in the same runs."""
+    rows = []
+    for robot in robots:
+        world = build_world(_config(robot, "full").scenario)
+        frames = list(stream(world, samples=WARMUP + frames_timed))
+        for est in estimators:
+            row = {"robot": robot, "estimator": est}
+            if not estimator_available(est):
+                rows.append(row | {"error": "estimator not available in this build"})
+                continue
+            med, p99, fl_med, fl_p99, ratio = [], [], [], [], []
+            for _ in range(runs):
+                cal = oc.Calibrator(world.setup, _config(robot, est))
+                for s in frames[:WARMUP]:
+                    cal.step(s)
+                gc.collect()
+                t = step_latencies(cal, frames[WARMUP:])
+                fl = floor_latencies(cal.state_dim, cal.meas_dim, frames_timed)
+                med.append(np.median(t))
+                p99.append(np.percentile(t, 99))
+                fl_med.append(np.median(fl))
+                fl_p99.append(np.percentile(fl, 99))
+                ratio.append(med[-1] / fl_med[-1])
+            rows.append(row | {
+                "state_dim": cal.state_dim, "meas_dim": cal.meas_dim,
+                "median_us": _us(np.median(med)), "p99_us": _us(np.median(p99)),
+                "p99_over_median": float(np.median(np.divide(p99, med))),
+                "floor_median_us": _us(np.median(fl_med)), "floor_p99_us": _us(np.median(fl_p99)),
+                "ratio_to_floor": float(np.median(ratio)),
+                "runs_median_us": [round(_us(v), 1) for v in med]})
+    return rows
+
+
+def batch_table(sizes, robot: str = "paper_arm") -> list[dict]:
+    """Re-solving the batch ML fit over N frames (warm-started at the online
+    estimate, as a re-solve at every frame would be) against one online step
+    at the same N (the median of the next ``ONLINE_STEPS`` steps)."""
+    world = build_world(_config(robot, "full").scenario)
+    frames = list(stream(world, samples=max(sizes) + ONLINE_STEPS))
+    cal = oc.Calibrator(world.setup, _config(robot, "full"))
+    rows, done = [], 0
+    for N in sorted(sizes):
+        for s in frames[done:N]:
+            cal.step(s)
+        ref, errors = cal.motion_point(), cal.latest().link_errors
+        t0 = time.perf_counter()
+        calibrate_batch(world.setup, frames[:N], ref, errors)
+        batch = time.perf_counter() - t0
+        online = np.median(step_latencies(cal, frames[N:N + ONLINE_STEPS]))
+        done = N + ONLINE_STEPS
+        rows.append({"robot": robot, "N": N, "batch_s": batch, "online_us": _us(online),
+                     "speedup": batch / online})
+    return rows
+
+
+def _rss_bytes() -> int:
+    """Resident set size now (Linux ``/proc/self/statm``)."""
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+
+
+def flatness(steps: int = 100_000, window: int = 10_000) -> dict:
+    """Median step of the first and last ``window`` of ``steps`` on the paper
+    arm, and the resident-memory growth between them. The object spins at
+    5 deg/s about a fixed axis without translating, so it is periodic with
+    72 frames: one simulated period replayed with increasing time stamps is
+    valid data for any number of steps."""
+    cfg = _config("paper_arm", "full")
+    scenario = dataclasses.replace(cfg.scenario, velocity=(0.0, 0.0, 0.0))
+    world = build_world(scenario)
+    period = round(2 * np.pi / scenario.rotation_rate / scenario.sample_interval)
+    base = list(stream(world, samples=period))
+    dt = scenario.sample_interval
+
+    def frame(k):
+        s = base[k % period]
+        return oc.Sample(k * dt, s.q, s.uv_left, s.uv_right)
+
+    cal = oc.Calibrator(world.setup, cfg)
+    for k in range(WARMUP):
+        cal.step(frame(k))
+    gc.collect()
+    rss0 = _rss_bytes()
+    t = np.empty(steps)
+    clock = time.perf_counter
+    for k in range(steps):
+        s = frame(WARMUP + k)
+        t0 = clock()
+        cal.step(s)
+        t[k] = clock() - t0
+    gc.collect()
+    rss1 = _rss_bytes()
+    first, last = np.median(t[:window]), np.median(t[-window:])
+    return {"steps": steps, "first_median_us": _us(first), "last_median_us": _us(last),
+            "change": float(last / first - 1), "rss_growth_mb": (rss1 - rss0) / 2 ** 20,
+            "rejected": sum(cal.rejected.values())}
+
+
+def print_report(lat, batch, vis, flat) -> None:
+    print(f"step latency after {WARMUP} warm-up frames (medians over runs; floor = "
+          "hand-written numpy EKF of the same dimensions, same run)")
+    print(f"{'robot':>10} {'estimator':>10} {'dims':>7} {'median us':>10} {'p99 us':>8} "
+          f"{'p99/med':>7} {'floor us':>9} {'ratio':>6}")
+    for r in lat:
+        if "error" in r:
+            print(f"{r['robot']:>10} {r['estimator']:>10}   {r['error']}")
+            continue
+        print(f"{r['robot']:>10} {r['estimator']:>10} {r['state_dim']:>3}x{r['meas_dim']:<3} "
+              f"{r['median_us']:>10.1f} {r['p99_us']:>8.1f} {r['p99_over_median']:>7.2f} "
+              f"{r['floor_median_us']:>9.1f} {r['ratio_to_floor']:>6.2f}")
+    if batch:
+        print("\nre-solving the batch ML fit at a frame vs one online step")
+        for b in batch:
+            print(f"{b['robot']:>10}  N = {b['N']:>5}: batch {b['batch_s']:8.3f} s, online "
+                  f"{b['online_us']:7.1f} us, speed-up {b['speedup']:,.0f}x")
+    print("\nvisualisation overhead per step: "
+          + ("not available in this build (hook: sim.latency.visualisation_cost)"
+             if vis is None else f"{_us(vis):.1f} us"))
+    if flat:
+        print(f"\nflatness over {flat['steps']:,} steps: median first 10,000 "
+              f"{flat['first_median_us']:.1f} us, last 10,000 {flat['last_median_us']:.1f} us "
+              f"({100 * flat['change']:+.1f}%), resident memory {flat['rss_growth_mb']:+.2f} MB, "
+              f"{flat['rejected']} frames rejected")
+
+
+def _run(args) -> int:
+    robots = args.robots.split(",")
+    unknown = [r for r in robots if r not in ROBOTS]
+    if unknown:
+        raise oc.ConfigError(f"--robots: unknown {unknown}; choose from {list(ROBOTS)}")
+    lat = latency_table(args.frames, args.runs, robots, ESTIMATORS)
+    sizes = [int(v) for v in args.batch_sizes.split(",") if v]
+    batch = batch_table(sizes) if sizes else []
+    world = build_world(_config("paper_arm", "full").scenario)
+    vis = visualisation_cost(world.setup, list(stream(world, samples=WARMUP)))
+    flat = flatness() if args.long else None
+    print_report(lat, batch, vis, flat)
+    return 0
+
+
+def _add_arguments(p) -> None:
+    p.add_argument("--frames", type=int, default=500, help="timed frames per run (default 500)")
+    p.add_argument("--runs", type=int, default=3, help="runs per robot (default 3)")
+    p.add_argument("--robots", default=",".join(ROBOTS), help="comma-separated built-ins")
+    p.add_argument("--batch-sizes", default="100,1000",
+                   help="frame counts for the batch re-solve comparison ('' to skip)")
+    p.add_argument("--long", action="store_true",
+                   help="also the 100,000-step flatness and memory run (~1 min)")
+    p.set_defaults(func=_run)
+
+
+def register_bench(sub) -> None:
+    p = sub.add_parser("bench", help="per-step latency (median, p99) for the built-in robots",
+                       description=__doc__.split("\n\n")[0])
+    _add_arguments(p)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m benchmarks.latency",
+                                description=__doc__.split("\n\n")[0])
+    _add_arguments(p)
+    args = p.parse_args(argv)
+    return args.func(args)
