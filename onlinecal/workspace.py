@@ -83,7 +83,9 @@ class FrameWorkspace:
     """Predict the stereo images of the object points and their Jacobian.
 
     Built once per filter from the nominal :class:`onlinecal.Setup`; not
-    thread-safe (it owns scratch buffers), like pinocchio's ``Data``.
+    thread-safe (it owns scratch buffers), like pinocchio's ``Data``. The
+    gathers for ``columns`` are rebuilt when another array object is passed
+    (callers keep one array per active set and must not mutate it).
     """
 
     def __init__(self, setup: Setup):
@@ -132,9 +134,9 @@ class FrameWorkspace:
     def error_twists(self, F, columns) -> tuple[np.ndarray, np.ndarray]:
         """``(delta, d)``, each (3, k): the chosen columns of the error
         Jacobian (``RobotModel.error_jacobian``) from ``frames``'s output."""
-        if self._columns is None or not np.array_equal(self._columns, columns):
-            self._columns = np.array(columns)
-            self._D_idx, self._L_idx = _twist_indices(self.n, self._columns)
+        if columns is not self._columns:           # the filter's active set changed
+            self._columns = columns
+            self._D_idx, self._L_idx = _twist_indices(self.n, np.asarray(columns))
         rows = self._rows
         rows[:-2] = F[:self.n + 1, :3, :].reshape(-1)
         L = rows[self._L_idx]

@@ -68,6 +68,7 @@ class FullInformationFilter:
         self.active = active
         self._eye = np.eye(self.dim)
         self._q_rate = np.diag(self._process_noise(1.0)).copy()
+        self._q_any = bool(self._q_rate.any())
 
     # -- state bookkeeping -------------------------------------------------
 
@@ -196,7 +197,8 @@ class FullInformationFilter:
         F[:L.dim, :L.dim] = Fm
         self.R, self.x[:L.dim] = R, xm
         P = F @ self.P @ F.T
-        P.flat[::self.dim + 1] += self._q_rate * abs(dt)      # Q dt, diagonal
+        if self._q_any:
+            P.flat[::self.dim + 1] += self._q_rate * abs(dt)  # Q dt, diagonal
         self.P = P
         self.t = t
 
@@ -223,10 +225,10 @@ class FullInformationFilter:
 
         Returns ``(nis, dof)`` or a rejection reason string."""
         z = np.stack([s.uv_left, s.uv_right])
-        seen = np.all(np.isfinite(z), axis=(0, 2))
+        seen = np.isfinite(z).all(axis=(0, 2))
         if seen.sum() < 3:
             return "too_few_points"
-        zs = z[:, seen].ravel()
+        zs = z.ravel() if seen.all() else z[:, seen].ravel()
         early = self.frames < self.cfg.identify_after + self.cfg.iterated_frames
         iterations = self.cfg.iterations if early else 1
         R0, x0, P = self.R, self.x, self.P
@@ -234,7 +236,7 @@ class FullInformationFilter:
         r2 = self.sigma ** 2
         for it in range(iterations):
             h, H, depth = self._measure(Ri, xi, s, seen)
-            if np.any(depth <= 0):
+            if (depth <= 0).any():
                 return "behind_camera"
             # deviation of the iterate from the prior, in the prior's tangent space
             dev = xi - x0
