@@ -221,7 +221,8 @@ def print_report(lat, batch, vis, flat) -> None:
             continue
         print(f"{r['robot']:>10} {r['estimator']:>10} {r['state_dim']:>3}x{r['meas_dim']:<3} "
               f"{r['median_us']:>10.1f} {r['p99_us']:>8.1f} {r['p99_over_median']:>7.2f} "
-              f"{r['floor_median_us']:>9.1f} {r['ratio_to_floor']:>6.2f}")
+              f"{r['floor_median_us']:>9.1f} {r['ratio_to_floor']:>6.2f}   "
+              f"runs {r['runs_median_us']}")
     if batch:
         print("\nre-solving the batch ML fit at a frame vs one online step")
         for b in batch:
