@@ -13,6 +13,10 @@ for N frames, against one online step; the visualisation overhead per step
 steps (median of the last 10,000 against the first 10,000, resident-memory
 growth).
 
+Run it as a control loop runs, at real-time priority (``chrt -f 10
+onlinecal bench``): on a shared machine other processes otherwise preempt
+it in scheduler time slices and the p99 measures them, not the step.
+
 Lives in sim/ because it needs simulated frames (onlinecal never imports
 sim/); registered as an ``onlinecal.commands`` entry point like ``simulate``.
 """
@@ -110,6 +114,17 @@ def _us(seconds) -> float:
     return 1e6 * float(seconds)
 
 
+def _timed_run(world, frames, robot: str, estimator: str):
+    """One run: the step latencies after the warm-up, and the floor's of the
+    same dimensions right after them."""
+    cal = oc.Calibrator(world.setup, _config(robot, estimator))
+    for s in frames[:WARMUP]:
+        cal.step(s)
+    gc.collect()
+    t = step_latencies(cal, frames[WARMUP:])
+    return t, floor_latencies(cal.state_dim, cal.meas_dim, t.size), cal
+
+
 def latency_table(frames_timed: int, runs: int, robots, estimators) -> list[dict]:
     """One row per robot x estimator: medians over ``runs`` of the per-run
     median and p99, and the floor measured in the same runs."""
@@ -122,25 +137,22 @@ def latency_table(frames_timed: int, runs: int, robots, estimators) -> list[dict
             if not estimator_available(est):
                 rows.append(row | {"error": "estimator not available in this build"})
                 continue
-            med, p99, fl_med, fl_p99, ratio = [], [], [], [], []
-            for _ in range(runs):
-                cal = oc.Calibrator(world.setup, _config(robot, est))
-                for s in frames[:WARMUP]:
-                    cal.step(s)
-                gc.collect()
-                t = step_latencies(cal, frames[WARMUP:])
-                fl = floor_latencies(cal.state_dim, cal.meas_dim, frames_timed)
-                med.append(np.median(t))
-                p99.append(np.percentile(t, 99))
-                fl_med.append(np.median(fl))
-                fl_p99.append(np.percentile(fl, 99))
-                ratio.append(med[-1] / fl_med[-1])
+            try:
+                out = [_timed_run(world, frames, robot, est) for _ in range(runs)]
+            except Exception as e:          # a harness: report a broken estimator, go on
+                rows.append(row | {"error": f"failed: {type(e).__name__}: {e}"})
+                continue
+            med = [np.median(t) for t, _, _ in out]
+            p99 = [np.percentile(t, 99) for t, _, _ in out]
+            fl_med = [np.median(fl) for _, fl, _ in out]
+            fl_p99 = [np.percentile(fl, 99) for _, fl, _ in out]
+            cal = out[-1][2]
             rows.append(row | {
                 "state_dim": cal.state_dim, "meas_dim": cal.meas_dim,
                 "median_us": _us(np.median(med)), "p99_us": _us(np.median(p99)),
                 "p99_over_median": float(np.median(np.divide(p99, med))),
                 "floor_median_us": _us(np.median(fl_med)), "floor_p99_us": _us(np.median(fl_p99)),
-                "ratio_to_floor": float(np.median(ratio)),
+                "ratio_to_floor": float(np.median(np.divide(med, fl_med))),
                 "runs_median_us": [round(_us(v), 1) for v in med]})
     return rows
 
@@ -214,14 +226,15 @@ def print_report(lat, batch, vis, flat) -> None:
     print(f"step latency after {WARMUP} warm-up frames (medians over runs; floor = "
           "hand-written numpy EKF of the same dimensions, same run)")
     print(f"{'robot':>10} {'estimator':>10} {'dims':>7} {'median us':>10} {'p99 us':>8} "
-          f"{'p99/med':>7} {'floor us':>9} {'ratio':>6}")
+          f"{'p99/med':>7} {'floor us':>9} {'floor p99':>9} {'ratio':>6}")
     for r in lat:
         if "error" in r:
             print(f"{r['robot']:>10} {r['estimator']:>10}   {r['error']}")
             continue
         print(f"{r['robot']:>10} {r['estimator']:>10} {r['state_dim']:>3}x{r['meas_dim']:<3} "
               f"{r['median_us']:>10.1f} {r['p99_us']:>8.1f} {r['p99_over_median']:>7.2f} "
-              f"{r['floor_median_us']:>9.1f} {r['ratio_to_floor']:>6.2f}   "
+              f"{r['floor_median_us']:>9.1f} {r['floor_p99_us']:>9.1f} "
+              f"{r['ratio_to_floor']:>6.2f}   "
               f"runs {r['runs_median_us']}")
     if batch:
         print("\nre-solving the batch ML fit at a frame vs one online step")
