@@ -16,6 +16,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.linalg import cho_factor, cho_solve
 from scipy.optimize import least_squares
 
 from .dynamics import MotionLayout
@@ -25,7 +26,12 @@ from .rotations import exp_so3, left_jacobian
 from .sample import Sample
 from .setup import Setup
 
-__all__ = ["BatchResult", "MotionPoint", "calibrate_batch", "crlb", "stacked_jacobian"]
+#: smallest eigenvalue of the correlation form of the Fisher information for
+#: which :func:`crlb_history` reports a bound (below: not yet determined)
+CONDITION_FLOOR = 1e-12
+
+__all__ = ["BatchResult", "MotionPoint", "calibrate_batch", "crlb", "crlb_history",
+           "stacked_jacobian"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -152,15 +158,46 @@ def crlb(setup: Setup, frames: Sequence[Sample], ref: MotionPoint, errors,
     for this setup and sample stream, at the true (or estimated) parameters:
     the inverse Fisher information ``(J^T J)^-1`` of the whitened image
     residuals over the gauge-fixed parameters."""
+    history = crlb_history(setup, frames, ref, errors, [len(frames)], threshold)
+    return {n: None if v is None else v[0] for n, v in history.items()}
+
+
+def crlb_history(setup: Setup, frames: Sequence[Sample], ref: MotionPoint, errors,
+                 counts: Sequence[int], threshold: float = DEFAULT_THRESHOLD) -> dict:
+    """The bound of :func:`crlb` after the first ``counts[j]`` frames, for every j:
+    name -> array of standard deviations (NaN where those frames do not yet
+    determine the parameters), or None where the gauge of all frames pins it.
+
+    One stacked Jacobian of all frames; the Fisher information of each prefix
+    is a running sum of per-frame blocks, so the whole history costs about
+    one :func:`crlb`."""
     layout = MotionLayout(setup.motion_model, setup.translation_degree)
     names = setup.robot.parameter_names
     e = setup.robot.error_vector(errors) if isinstance(errors, dict) else np.asarray(errors)
     _, J = stacked_jacobian(setup, layout, ref, e, frames)
     ident = rank_test(J, layout.names, names, threshold)
     cols = _free_columns(layout, names, ident)
-    sd = np.sqrt(np.diag(np.linalg.inv(J[:, cols].T @ J[:, cols])))
+    J = J[:, cols]
+    rows = np.cumsum([0] + [4 * int(np.all(np.isfinite(np.stack([s.uv_left, s.uv_right])),
+                                            axis=(0, 2)).sum()) for s in frames])
+    links = [(k, names[c - layout.dim]) for k, c in enumerate(cols) if c >= layout.dim]
+    sd = np.full((len(counts), len(links)), np.nan)
+    info, done = np.zeros((cols.size, cols.size)), 0
+    for j, count in enumerate(counts):
+        block = J[rows[done]:rows[count]]
+        info += block.T @ block
+        done = count
+        # scale-free test: the correlation form of the information must be
+        # well conditioned (columns mix radians and lengths)
+        scale = np.sqrt(np.diag(info))
+        if not np.all(scale > 0):
+            continue
+        corr = info / np.outer(scale, scale)
+        if np.linalg.eigvalsh(corr)[0] <= CONDITION_FLOOR:
+            continue
+        inv = cho_solve(cho_factor(corr), np.eye(cols.size)) / np.outer(scale, scale)
+        sd[j] = np.sqrt(np.diag(inv)[[k for k, _ in links]])
     out = {n: None for n in names}
-    for k, c in enumerate(cols):
-        if c >= layout.dim:
-            out[names[c - layout.dim]] = float(sd[k])
+    for i, (_, name) in enumerate(links):
+        out[name] = sd[:, i]
     return out

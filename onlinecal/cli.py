@@ -12,11 +12,12 @@ from __future__ import annotations
 import argparse
 import sys
 from importlib.metadata import entry_points
+from pathlib import Path
 
 from . import __version__
 from .errors import LogError, OnlinecalError
 
-__all__ = ["build_parser", "main"]
+__all__ = ["build_parser", "check_output", "main", "positive_int"]
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -30,6 +31,28 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def positive_int(text: str) -> int:
+    """An argparse type: an integer >= 1."""
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {v}")
+    return v
+
+
+def check_output(option: str, path) -> None:
+    """Fail early, naming the option, when an output file cannot be written."""
+    if path is None:
+        return
+    path = Path(path)
+    if path.is_dir():
+        raise OnlinecalError(f"{option} {path}: is a directory, expected a file name")
+    if not path.parent.is_dir():
+        raise OnlinecalError(f"{option} {path}: directory {path.parent} does not exist")
+
+
 def _calibrate(args) -> int:
     from .batch import calibrate_batch, crlb
     from .calibrator import Calibrator, motion_dict
@@ -38,17 +61,30 @@ def _calibrate(args) -> int:
     from .estimate import Estimate
     from .io import read_log
     from .result import export_robot, result_dict, write_history, write_result
+    from .urdf import write_urdf
 
+    for option in ("out", "history", "export", "urdf", "rrd"):
+        check_output(f"--{option}", getattr(args, option))
     log = read_log(args.logdir)
     cfg = load_config(args.config)
     setup = log.setup
     cal = Calibrator(setup, cfg)
+    recorder = None
+    if args.rrd:
+        from .visualisation import Recorder, open_recording
+        recording = open_recording(args.rrd, with_truth=False)
+        recorder = Recorder(setup, recording, every=args.log_every)
     history, used = [], []
-    for s in log.samples():
+    for k, s in enumerate(log.samples()):
         est = cal.step(s)
         history.append(est)
         if est.accepted:
             used.append(s)
+        if recorder is not None:
+            recorder.step(k, s, est, cal)
+    if recorder is not None:
+        recorder.finish()
+        recording.disconnect()
     ref = cal.motion_point()
     names = setup.robot.parameter_names
     estimator = cal.estimator
@@ -73,8 +109,11 @@ def _calibrate(args) -> int:
     write_result(args.out, result)
     if args.history:
         write_history(args.history, names, history)
+    corrected = setup.robot.with_errors(est.link_errors)
     if args.export:
-        export_robot(args.export, setup.robot.with_errors(est.link_errors))
+        export_robot(args.export, corrected)
+    if args.urdf:
+        write_urdf(args.urdf, corrected)
     ident = [n for n in names if est.identifiable[n]]
     print(f"calibrated {args.logdir}: {cal.used} frames used, "
           f"{sum(cal.rejected.values())} rejected; {len(ident)} identifiable, pinned "
@@ -92,6 +131,10 @@ def register_calibrate(sub) -> None:
     p.add_argument("--batch", action="store_true",
                    help="refine with the batch maximum-likelihood fit of all frames")
     p.add_argument("--export", metavar="TOML", help="write the corrected modified-DH table")
+    p.add_argument("--urdf", metavar="URDF", help="write the corrected arm as a URDF")
+    p.add_argument("--rrd", metavar="FILE", help="record the run for the Rerun viewer")
+    p.add_argument("--log-every", type=positive_int, default=1, metavar="K",
+                   help="with --rrd: record every K-th frame (default 1)")
     p.set_defaults(func=_calibrate)
 
 

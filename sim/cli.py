@@ -2,16 +2,16 @@
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 from pathlib import Path
 
 import onlinecal as oc
+from onlinecal.cli import positive_int
 from onlinecal.io import write_log
 
 from .stream import simulate
 
-__all__ = ["register_simulate", "write_simulated_log"]
+__all__ = ["register_simulate", "scenario_parser", "write_simulated_log"]
 
 
 def write_simulated_log(scenario, out, samples=None, seed=None):
@@ -44,19 +44,18 @@ def _run(args) -> int:
     return 0
 
 
-def _positive_int(text):
-    v = int(text)
-    if v < 1:
-        raise argparse.ArgumentTypeError("must be >= 1")
-    return v
-
-
 def register_simulate(sub) -> None:
-    p = sub.add_parser("simulate", help="write a simulated recorded log (with truth.toml)",
-                       description="Stream the [scenario] of a config through the simulator "
-                                   "and write a recorded log directory.")
-    p.add_argument("--config", help="TOML config (default: built-in paper scenario)")
+    p = scenario_parser(sub, "simulate", "write a simulated recorded log (with truth.toml)",
+                        "Stream the [scenario] of a config through the simulator and write a "
+                        "recorded log directory.")
     p.add_argument("--out", required=True, help="log directory to write")
-    p.add_argument("--samples", type=_positive_int, help="number of frames (overrides config)")
-    p.add_argument("--seed", type=int, help="random seed (overrides config)")
     p.set_defaults(func=_run)
+
+
+def scenario_parser(sub, name: str, summary: str, description: str):
+    """A subcommand that simulates: ``--config``, ``--samples``, ``--seed``."""
+    p = sub.add_parser(name, help=summary, description=description)
+    p.add_argument("--config", help="TOML config (default: the paper scenario, demos/paper.toml)")
+    p.add_argument("--samples", type=positive_int, help="number of frames (overrides config)")
+    p.add_argument("--seed", type=int, help="random seed (overrides config)")
+    return p

@@ -18,7 +18,7 @@ from onlinecal.batch import MotionPoint, calibrate_batch, crlb
 from onlinecal.config import Config
 from onlinecal.dynamics import MotionLayout, motion_point
 
-from .scenario import World, equivalent_errors
+from .scenario import BASE_PARAMETERS, World, equivalent_errors
 from .stream import stream
 
 __all__ = ["Run", "Truth", "bound", "nees_band", "run_online", "true_motion_point"]
@@ -81,6 +81,10 @@ def run_online(world: World, cfg: Config, samples: int, checkpoints, noise_seed=
 
 
 def truth_for(world: World, pinned) -> Truth:
+    """The truth in the gauge that pins ``pinned``: exact (``World.truth``) when
+    that is the base four, else the closest equivalent arm (a fit)."""
+    if set(pinned) == set(BASE_PARAMETERS):
+        return Truth(dict(world.truth()["link_errors"]), tuple(pinned))
     e = equivalent_errors(world.setup.robot, world.true_errors, pinned)
     return Truth(dict(zip(world.setup.robot.parameter_names, e.tolist())), tuple(pinned))
 

@@ -1,0 +1,175 @@
+"""``onlinecal demo``: the simulator streamed through the calibrator, recorded
+for Rerun, with a summary table against the truth (PRODUCT.md, issue 5).
+
+The truth is expressed in the calibrator's gauge (``sim.study.truth_for``):
+the pinned parameters at 0 and the others those of the closest equivalent
+arm, so "error" means what the calibrator can estimate. The Cramér-Rao
+bound is evaluated at the truth on the frames the calibrator used
+(``onlinecal.batch.crlb_history``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+import onlinecal as oc
+from onlinecal.batch import crlb_history
+from onlinecal.cli import check_output, positive_int
+from onlinecal.config import Config
+from onlinecal.visualisation import DEG, Recorder, group_of, open_recording
+
+from .cli import scenario_parser
+from .scenario import BASE_PARAMETERS, World, build_world
+from .stream import stream
+from .study import true_motion_point, truth_for
+
+__all__ = ["DemoResult", "register_demo", "run_demo", "summary_table"]
+
+DEFAULT_RRD = "onlinecal-demo.rrd"
+
+
+@dataclass
+class DemoResult:
+    world: World
+    calibrator: oc.Calibrator
+    estimate: oc.Estimate
+    truth: dict
+    bound: dict
+    frames: int
+    seconds: float
+
+
+class Progress:
+    """A one-line progress bar on stderr, drawn only on a terminal."""
+
+    def __init__(self, total: int, stream=None):
+        self.total, self.out = total, stream or sys.stderr
+        self.on = self.out.isatty()
+
+    def __call__(self, done: int, est) -> None:
+        if not self.on or (done % 5 and done != self.total):
+            return
+        width = 30
+        fill = width * done // self.total
+        self.out.write(f"\r[{'#' * fill}{'.' * (width - fill)}] {done}/{self.total} frames, "
+                       f"stage {est.stage}  ")
+        if done == self.total:
+            self.out.write("\n")
+        self.out.flush()
+
+
+def run_demo(cfg: Config, rrd=None, spawn: bool = False, samples: int | None = None,
+             seed: int | None = None, every: int = 1, progress=None) -> DemoResult:
+    """Stream the scenario through a Calibrator, recording to ``rrd`` and/or a
+    live viewer (neither: no recording)."""
+    t0 = time.perf_counter()
+    scenario = cfg.scenario if seed is None else dataclasses.replace(cfg.scenario, seed=seed)
+    world = build_world(scenario)
+    total = scenario.samples if samples is None else samples
+    cal = oc.Calibrator(world.setup, cfg)
+    rec = open_recording(rrd, spawn) if rrd is not None or spawn else None
+    # truth in the gauge of the base four until the rank test says more
+    names = world.setup.robot.parameter_names
+    truth = truth_for(world, BASE_PARAMETERS).errors
+    recorder = None
+    if rec is not None:
+        recorder = Recorder(world.setup, rec, truth=truth,
+                            true_motion=world.truth()["motion"], every=every)
+    used, used_at = [], []
+    pinned = None
+    est = None
+    for k, s in enumerate(stream(world, samples=total)):
+        est = cal.step(s)
+        if est.accepted:
+            used.append(s)
+            used_at.append(k)
+        if pinned is None and est.stage != "initialising":
+            pinned = [n for n in names if not est.identifiable[n]]
+            truth = truth_for(world, pinned).errors
+            if recorder is not None:
+                recorder.truth = truth
+        if recorder is not None:
+            recorder.step(k, s, est, cal)
+        if progress is not None:
+            progress(k + 1, est)
+    if est is None:
+        raise oc.ConfigError("[scenario] samples: the demo needs at least one frame")
+    bound = {n: None for n in names}
+    if used and cal.motion_point() is not None:
+        counts = [j + 1 for j, k in enumerate(used_at)
+                  if k % every == 0 and j + 1 >= cfg.filter.identify_after]
+        errors = np.array([truth[n] for n in names])
+        history = crlb_history(world.setup, used, true_motion_point(world), errors,
+                               counts or [len(used)], cfg.filter.identifiability_threshold)
+        bound = {n: (None if v is None or not np.isfinite(v[-1]) else float(v[-1]))
+                 for n, v in history.items()}
+        if recorder is not None and counts:
+            ks = [used_at[c - 1] for c in counts]
+            recorder.log_bound(ks, [used[c - 1].t for c in counts], history)
+    if recorder is not None:
+        recorder.finish()
+        rec.disconnect()
+    return DemoResult(world, cal, est, truth, bound, total, time.perf_counter() - t0)
+
+
+def _fmt(value, scale):
+    return "—" if value is None else f"{value * scale + 0.0:.3g}"
+
+
+def summary_table(result: DemoResult) -> str:
+    """Per parameter: initial and final error (estimate − truth, the
+    calibrator's gauge), filter 1-sigma, Cramér-Rao bound, identifiable."""
+    est = result.estimate
+    header = (f"{'parameter':<10} {'unit':<6} {'initial error':>14} {'final error':>12} "
+              f"{'1-sigma':>10} {'CRLB':>10}  identifiable")
+    lines = [header, "-" * len(header)]
+    for n in result.world.setup.robot.parameter_names:
+        angle = group_of(n) in ("theta", "alpha")
+        scale, unit = (DEG, "deg") if angle else (1.0, "length")
+        ident = est.identifiable[n]
+        lines.append(
+            f"{n:<10} {unit:<6} {_fmt(-result.truth[n], scale):>14} "
+            f"{_fmt(est.link_errors[n] - result.truth[n], scale):>12} "
+            f"{_fmt(est.link_std[n], scale):>10} {_fmt(result.bound[n], scale):>10}  "
+            f"{'yes' if ident else 'no (pinned: gauge)'}")
+    return "\n".join(lines)
+
+
+def register_demo(sub) -> None:
+    p = scenario_parser(sub, "demo", "simulate, calibrate and record for Rerun",
+                        "Stream the simulator through the calibrator, record the convergence "
+                        "for Rerun and print a summary table.")
+    out = p.add_mutually_exclusive_group()
+    out.add_argument("--spawn", action="store_true",
+                     help="stream to a live Rerun viewer on 127.0.0.1 instead of a file")
+    out.add_argument("--rrd", metavar="FILE", help=f"recording to write (default {DEFAULT_RRD})")
+    p.add_argument("--log-every", type=positive_int, default=1, metavar="K",
+                   help="record every K-th frame (default 1)")
+    p.set_defaults(func=_run)
+
+
+def _run(args) -> int:
+    cfg = oc.load_config(args.config)
+    rrd = None if args.spawn else (args.rrd or DEFAULT_RRD)
+    check_output("--rrd", rrd)
+    total = cfg.scenario.samples if args.samples is None else args.samples
+    r = run_demo(cfg, rrd=rrd, spawn=args.spawn, samples=args.samples, seed=args.seed,
+                 every=args.log_every, progress=Progress(total))
+    cal, s = r.calibrator, r.world.scenario
+    print(f"onlinecal demo: {s.robot.model}, {r.frames} frames "
+          f"({cal.used} used, {sum(cal.rejected.values())} rejected), estimator "
+          f"{cal.estimator}, seed {s.seed if args.seed is None else args.seed}, "
+          f"{r.seconds:.1f} s")
+    print("errors are estimate − truth in the calibrator's gauge; angles in degrees, "
+          "lengths in the robot's unit")
+    print(summary_table(r))
+    nis = cal.nis_sum / cal.nis_dof_sum if cal.nis_dof_sum else float("nan")
+    print(f"NIS per degree of freedom {nis:.3f} (1 for a consistent filter)")
+    print("recording streamed to the viewer" if args.spawn else
+          f"wrote {rrd} (open it with: rerun {rrd})")
+    return 0

@@ -1,0 +1,186 @@
+"""``onlinecal demo`` and the Rerun recording (issue 5): the recording read
+back, the summary table, decimation, the progress bar, the screenshot."""
+
+import io
+import shutil
+import subprocess
+import sys
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+import pytest
+from rerun.chunk import RrdReader
+from scipy.stats import chi2
+
+import onlinecal as oc
+from onlinecal.config import FilterConfig
+from onlinecal.visualisation import DEG, group_of
+from sim.demo import Progress, run_demo, summary_table
+
+ROOT = Path(__file__).resolve().parents[1]
+SAMPLES = 40
+SCREENSHOT_TOOL = ROOT.parent / "shared" / "tools" / "rrd_screenshot.py"
+
+
+def read_rrd(path):
+    """entity path -> {"rows": temporal row count, "static": bool, "columns": set,
+    "values": list of temporal Scalars rows, "samples": list of sample indices}."""
+    out = defaultdict(lambda: {"rows": 0, "static": False, "columns": set(), "values": [],
+                               "samples": []})
+    for chunk in RrdReader(str(path)).stream().to_chunks():
+        e = out[chunk.entity_path]
+        batch = chunk.to_record_batch()
+        e["columns"] |= set(batch.schema.names)
+        if chunk.is_static:
+            e["static"] = True
+            continue
+        e["rows"] += batch.num_rows
+        if "sample" in batch.schema.names:
+            e["samples"] += batch.column("sample").to_pylist()
+        if "Scalars:scalars" in batch.schema.names:
+            e["values"] += batch.column("Scalars:scalars").to_pylist()
+    return out
+
+
+@pytest.fixture(scope="module")
+def demo(tmp_path_factory):
+    path = tmp_path_factory.mktemp("demo") / "demo.rrd"
+    result = run_demo(oc.Config(), rrd=path, samples=SAMPLES)
+    return result, read_rrd(path), path
+
+
+def test_every_identifiable_parameter_has_error_and_band_series(demo):
+    r, rrd, _ = demo
+    cfg = FilterConfig()
+    assert r.calibrator.used == SAMPLES          # the default scenario rejects no frame
+    # the filter has a covariance from the frame that completes the first
+    # identify_after frames (sample identify_after - 1) on: one row each
+    rows = SAMPLES - cfg.identify_after + 1
+    est = r.estimate
+    ident = [n for n, v in est.identifiable.items() if v]
+    assert len(ident) == 8
+    for name in ident:
+        g = group_of(name)
+        scale = DEG if g in ("theta", "alpha") else 1.0
+        error, band = rrd[f"/links/{g}/{name}/error"], rrd[f"/links/{g}/{name}/band"]
+        assert error["rows"] == band["rows"] == rows, name
+        assert sorted(error["samples"]) == list(range(cfg.identify_after - 1, SAMPLES))
+        last = error["values"][error["samples"].index(SAMPLES - 1)]
+        assert last[0] == pytest.approx((est.link_errors[name] - r.truth[name]) * scale,
+                                        rel=1e-12, abs=1e-15)
+        hi, lo = band["values"][band["samples"].index(SAMPLES - 1)]
+        assert hi == pytest.approx(2 * est.link_std[name] * scale, rel=1e-12) and lo == -hi
+        crlb = rrd[f"/links/{g}/{name}/crlb"]
+        assert crlb["rows"] == rows
+        assert crlb["values"][-1][0] == pytest.approx(2 * r.bound[name] * scale, rel=1e-12)
+        assert "sample" in error["columns"] and "time" in error["columns"]
+    for name in set(est.identifiable) - set(ident):       # pinned: never plotted
+        assert f"/links/{group_of(name)}/{name}/error" not in rrd
+
+
+def test_recording_holds_motion_consistency_and_the_3d_scene(demo):
+    r, rrd, _ = demo
+    frames_with_estimate = SAMPLES - FilterConfig().identify_after + 1
+    for path in ("/motion/omega/estimate", "/motion/omega/truth", "/motion/velocity/estimate",
+                 "/motion/velocity/truth"):
+        assert rrd[path]["rows"] == frames_with_estimate, path
+    omega = np.array(rrd["/motion/omega/estimate"]["values"][-1])
+    assert omega == pytest.approx(np.array(r.estimate.motion["omega"]) * DEG, rel=1e-12)
+    # NIS from the first update after the initial fit; band = chi-square 95% at 16 dof
+    assert rrd["/nis/nis"]["rows"] == rrd["/nis/band"]["rows"] == frames_with_estimate - 1
+    assert rrd["/nis/band"]["values"][0] == pytest.approx(chi2.ppf([0.025, 0.975], 16),
+                                                          rel=1e-12)
+    assert rrd["/links/theta/stage"]["rows"] == 1          # initialising -> full
+    for path in ("/world/arm", "/world/arm/joints", "/world/rig", "/world/rig/measured"):
+        assert rrd[path]["rows"] == SAMPLES, path
+    for path in ("/world/object/predicted", "/world/object/predicted/edges"):
+        assert rrd[path]["rows"] == frames_with_estimate, path
+    assert rrd["/world/object/trajectory"]["rows"] >= 1
+    for side in ("left", "right"):
+        assert any(c.startswith("Pinhole:") for c in rrd[f"/world/rig/{side}"]["columns"])
+    assert "Transform3D:translation" in rrd["/world/rig"]["columns"]
+
+
+def test_decimation_records_every_kth_frame(tmp_path):
+    every = 3
+    run_demo(oc.Config(), rrd=tmp_path / "d.rrd", samples=25, every=every)
+    rrd = read_rrd(tmp_path / "d.rrd")
+    first = FilterConfig().identify_after - 1
+    assert sorted(rrd["/links/theta/theta2/error"]["samples"]) == [
+        k for k in range(first, 25) if k % every == 0]
+    assert sorted(rrd["/world/arm"]["samples"]) == list(range(0, 25, every))
+
+
+def test_summary_table_lists_every_parameter(demo):
+    r, _, _ = demo
+    lines = summary_table(r).splitlines()
+    assert lines[0].split()[:3] == ["parameter", "unit", "initial"]
+    rows = {line.split()[0]: line for line in lines[2:]}
+    assert list(rows) == list(r.world.setup.robot.parameter_names)
+    for name, line in rows.items():
+        pinned = not r.estimate.identifiable[name]
+        assert line.endswith("no (pinned: gauge)") == pinned
+        assert line.split()[1] == ("deg" if group_of(name) in ("theta", "alpha") else "length")
+        if not pinned:
+            initial = float(line.split()[2])
+            scale = DEG if group_of(name) in ("theta", "alpha") else 1.0
+            assert initial == pytest.approx(-r.truth[name] * scale, rel=1e-3)
+            # 4.4 sigma: two-sided 1e-5 per parameter
+            assert abs(r.estimate.link_errors[name] - r.truth[name]) < 4.4 * r.estimate.link_std[
+                name]
+
+
+class _Tty(io.StringIO):
+    def isatty(self):
+        return True
+
+
+def test_progress_bar_only_on_a_terminal():
+    pipe, tty = io.StringIO(), _Tty()
+    est = oc.Estimate(t=0.0, stage="full", link_errors={}, link_std={}, identifiable={},
+                      motion={})
+    for k in range(1, 11):
+        Progress(10, pipe)(k, est)
+        Progress(10, tty)(k, est)
+    assert pipe.getvalue() == ""
+    assert "10/10 frames" in tty.getvalue() and tty.getvalue().endswith("\n")
+
+
+def test_demo_command_prints_the_table_and_writes_the_recording(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "onlinecal.cli", "demo", "--samples", "20",
+                        "--rrd", "out.rrd"], cwd=tmp_path, capture_output=True, text=True,
+                       timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert "parameter  unit" in r.stdout and "theta2     deg" in r.stdout
+    assert "wrote out.rrd" in r.stdout and (tmp_path / "out.rrd").stat().st_size > 0
+    assert r.stderr == ""               # no progress bar: stderr is not a terminal
+
+
+def _chromium():
+    return shutil.which("chromium") or shutil.which("chromium-browser")
+
+
+@pytest.mark.skipif(_chromium() is None, reason="needs Debian's chromium (apt-get install -y "
+                    "chromium) to render the recording in the Rerun web viewer")
+@pytest.mark.skipif(not SCREENSHOT_TOOL.exists(),
+                    reason=f"needs the screenshot tool {SCREENSHOT_TOOL}")
+def test_recording_renders_in_the_web_viewer(demo, tmp_path):
+    """End to end: the web viewer draws the curves (the palette's orange and
+    green error lines), not a blank page."""
+    import cv2
+
+    _, _, path = demo
+    png = tmp_path / "shot.png"
+    rerun_dir = str(Path(sys.executable).parent)
+    r = subprocess.run([sys.executable, str(SCREENSHOT_TOOL), str(path), str(png),
+                        "--wait", "15", "--size", "1280,800"], capture_output=True, text=True,
+                       timeout=180, env={"PATH": rerun_dir + ":/usr/bin:/bin"})
+    assert r.returncode == 0, r.stderr
+    img = cv2.imread(str(png))[..., ::-1].astype(int)            # RGB
+    assert img.shape[1] == 1280         # the height is the window's less its frame
+    background = np.median(img.reshape(-1, 3), axis=0)
+    assert np.mean(np.abs(img - background).sum(axis=-1) > 60) > 0.02
+    for colour in ((255, 127, 14), (44, 160, 44)):            # theta2/a1..., theta3/a2...
+        near = np.abs(img - np.array(colour)).sum(axis=-1) < 60
+        assert near.sum() > 200, colour
