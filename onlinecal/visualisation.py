@@ -130,11 +130,16 @@ def spawn_viewer(port: int = VIEWER_PORT, timeout: float = 30.0) -> str:
         if exe is None:
             raise OnlinecalError("--spawn: the `rerun` viewer is not on PATH "
                                  "(it comes with rerun-sdk)")
-        subprocess.Popen([exe, "--bind", "127.0.0.1", "--port", str(port), "--expect-data-soon"],
-                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                         start_new_session=True, env={**os.environ, "RERUN_APP_ONLY": "true"})
+        viewer = subprocess.Popen(
+            [exe, "--bind", "127.0.0.1", "--port", str(port), "--expect-data-soon"],
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
+            env={**os.environ, "RERUN_APP_ONLY": "true"})
         t0 = time.monotonic()
         while not _listening(port):
+            if viewer.poll() is not None:
+                raise OnlinecalError(f"--spawn: the Rerun viewer exited at start (status "
+                                     f"{viewer.returncode}; is there a display?); write a "
+                                     "recording with --rrd instead")
             if time.monotonic() - t0 > timeout:
                 raise OnlinecalError(f"--spawn: the Rerun viewer did not start listening on "
                                      f"127.0.0.1:{port} within {timeout:g} s")
