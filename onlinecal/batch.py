@@ -157,9 +157,11 @@ def crlb(setup: Setup, frames: Sequence[Sample], ref: MotionPoint, errors,
     """Cramér-Rao standard deviation of every link parameter (None if pinned)
     for this setup and sample stream, at the true (or estimated) parameters:
     the inverse Fisher information ``(J^T J)^-1`` of the whitened image
-    residuals over the gauge-fixed parameters."""
+    residuals over the gauge-fixed parameters (None too where the frames do
+    not determine the parameters)."""
     history = crlb_history(setup, frames, ref, errors, [len(frames)], threshold)
-    return {n: None if v is None else v[0] for n, v in history.items()}
+    return {n: None if v is None or not np.isfinite(v[0]) else float(v[0])
+            for n, v in history.items()}
 
 
 def crlb_history(setup: Setup, frames: Sequence[Sample], ref: MotionPoint, errors,
