@@ -17,9 +17,12 @@ What is logged, on the timelines ``sample`` (frame index) and ``time`` (s):
   images (measured) and those of the motion estimate (predicted), and the
   estimated object centroid's trajectory.
 
-Cost: scalars are buffered and sent in columns every ``flush_every`` logged
-frames; ``every`` decimates whole frames. ``benchmarks.visualisation``
-measures the per-step overhead.
+Cost: every row is buffered and sent in columns (``rr.send_columns``) every
+``flush_every`` recorded frames, so a step costs list appends and one
+frame's geometry; ``every`` decimates whole frames. The plots' y ranges and
+the 3-D views' aim are known only at the end: :meth:`Recorder.finish` sends
+the blueprint again with them. ``benchmarks.visualisation`` measures the
+per-step overhead.
 """
 
 from __future__ import annotations

@@ -2,6 +2,7 @@
 back, the summary table, decimation, the progress bar, the screenshot."""
 
 import io
+import os
 import shutil
 import subprocess
 import sys
@@ -175,7 +176,8 @@ def test_recording_renders_in_the_web_viewer(demo, tmp_path):
     rerun_dir = str(Path(sys.executable).parent)
     r = subprocess.run([sys.executable, str(SCREENSHOT_TOOL), str(path), str(png),
                         "--wait", "15", "--size", "1280,800"], capture_output=True, text=True,
-                       timeout=180, env={"PATH": rerun_dir + ":/usr/bin:/bin"})
+                       timeout=180, env={**os.environ, "PATH": rerun_dir + os.pathsep
+                                         + os.environ.get("PATH", "/usr/bin:/bin")})
     assert r.returncode == 0, r.stderr
     img = cv2.imread(str(png))[..., ::-1].astype(int)            # RGB
     assert img.shape[1] == 1280         # the height is the window's less its frame
