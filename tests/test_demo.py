@@ -4,6 +4,8 @@ back, the summary table, decimation, the progress bar, the screenshot."""
 import io
 import os
 import shutil
+import signal
+import socket
 import subprocess
 import sys
 from collections import defaultdict
@@ -15,6 +17,7 @@ from rerun.chunk import RrdReader
 from scipy.stats import chi2
 
 import onlinecal as oc
+from onlinecal import visualisation
 from onlinecal.config import FilterConfig
 from onlinecal.visualisation import DEG, group_of
 from sim.demo import Progress, run_demo, summary_table
@@ -186,3 +189,40 @@ def test_recording_renders_in_the_web_viewer(demo, tmp_path):
     for colour in ((255, 127, 14), (44, 160, 44)):            # theta2/a1..., theta3/a2...
         near = np.abs(img - np.array(colour)).sum(axis=-1) < 60
         assert near.sum() > 200, colour
+
+
+FAKE_VIEWER = """#!{python}
+import os, socket, sys, time
+args = sys.argv[1:]
+open({log!r}, "w").write(" ".join(args) + "\\n" + str(os.getpid()))
+if {fail}:
+    sys.exit(1)
+s = socket.socket()
+s.bind((args[args.index("--bind") + 1], int(args[args.index("--port") + 1])))
+s.listen()
+time.sleep(30)
+"""
+
+
+@pytest.mark.parametrize("fail", [False, True])
+def test_spawned_viewer_listens_on_loopback_only(tmp_path, monkeypatch, fail):
+    """``--spawn`` starts ``rerun --bind 127.0.0.1`` (``rr.spawn`` would bind
+    0.0.0.0) and fails with a clear error when the viewer cannot start."""
+    fake = tmp_path / "rerun"
+    log = tmp_path / "args"
+    fake.write_text(FAKE_VIEWER.format(python=sys.executable, log=str(log), fail=fail))
+    fake.chmod(0o755)
+    monkeypatch.setattr(visualisation.shutil, "which", lambda *a, **k: str(fake))
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    if fail:
+        with pytest.raises(oc.OnlinecalError, match="viewer exited at start"):
+            visualisation.spawn_viewer(port, timeout=20)
+        return
+    try:
+        url = visualisation.spawn_viewer(port, timeout=20)
+        assert url == f"rerun+http://127.0.0.1:{port}/proxy"
+        assert f"--bind 127.0.0.1 --port {port}" in log.read_text()
+    finally:
+        os.kill(int(log.read_text().split()[-1]), signal.SIGTERM)
