@@ -146,6 +146,9 @@ def main(argv=None) -> int:
     except OnlinecalError as e:
         print(f"onlinecal {args.command}: error: {e}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print(f"onlinecal {args.command}: interrupted", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":
