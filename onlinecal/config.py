@@ -121,6 +121,13 @@ class FilterConfig:
     q_link_angle: float = 0.0
     q_link_length: float = 0.0
 
+    def identification_frames(self, motion_model: str) -> int:
+        """Frames buffered before the rank test and the first fit:
+        ``identify_after``, or when 0 (automatic) 10, and 20 for
+        ``constant_precession``, whose space/body split 10 frames barely
+        determine (the filter started there drifts off, NIS/dof 1.1-2.8)."""
+        return self.identify_after or (20 if motion_model == "constant_precession" else 10)
+
 
 @dataclass(frozen=True)
 class Config:

@@ -20,7 +20,7 @@ from onlinecal.config import Config, Scenario
 from onlinecal.dynamics import MotionLayout, motion_point
 from onlinecal.parameters import ParameterSet
 
-from .scenario import World, build_world, equivalent_errors
+from .scenario import BASE_PARAMETERS, World, build_world, equivalent_errors
 from .stream import stream
 
 __all__ = ["InitialisationTrial", "Run", "Truth", "bound", "initialisation_trial", "nees_band",
@@ -85,6 +85,11 @@ def run_online(world: World, cfg: Config, samples: int, checkpoints, noise_seed=
 
 
 def truth_for(world: World, pinned, estimate_mount: bool = False) -> Truth:
+    """The truth in the gauge that pins ``pinned``: exact (``World.truth``) when
+    that is the base four and the mount is known, else the closest equivalent
+    arm (a fit, ``equivalent_errors``)."""
+    if set(pinned) == set(BASE_PARAMETERS) and not estimate_mount:
+        return Truth(dict(world.truth()["link_errors"]), tuple(pinned))
     params = ParameterSet(world.setup.robot, estimate_mount)
     e = equivalent_errors(params, world.true_robot, pinned)
     return Truth(dict(zip(params.names, e.tolist())), tuple(pinned), estimate_mount)

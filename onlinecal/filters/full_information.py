@@ -61,7 +61,7 @@ class FullInformationFilter:
         self.frames = 0
         self._window: list[Sample] = []     # frames of the early, refitted window
         #: frames buffered before the first fit (``identify_after``, 0: automatic)
-        self.identify_after = cfg.identify_after or (20 if self.layout.precessing else 10)
+        self.identify_after = cfg.identification_frames(setup.motion_model)
         self._last_fit = self.identify_after
         self._fit_std = None                # state 1-sigma after the last fit
         self._workspace = FrameWorkspace(setup, self.params)
