@@ -9,7 +9,7 @@ minimal hand-written numpy EKF of identical state and measurement
 dimensions (the floor) and the ratio; the cost of re-solving the batch
 maximum-likelihood fit (:func:`onlinecal.batch.calibrate_batch`) at a frame,
 for N frames, against one online step; the visualisation overhead per step
-(a hook, :func:`visualisation_cost`); with ``--long``, flatness over 100,000
+(:func:`visualisation_cost`); with ``--long``, flatness over 100,000
 steps (median of the last 10,000 against the first 10,000, resident-memory
 growth).
 
@@ -28,6 +28,7 @@ import dataclasses
 import gc
 import importlib.util
 import os
+import tempfile
 import time
 from pathlib import Path
 
@@ -97,12 +98,41 @@ def floor_latencies(n: int, m: int, steps: int, seed: int = 0) -> np.ndarray:
     return out
 
 
-def visualisation_cost(setup, frames) -> float | None:
-    """Seconds per frame the live visualisation adds to a step; None: not
-    measured. HOOK, to be filled when ``onlinecal.visualisation`` (branch
-    ``demo``) is merged: time logging each frame's estimate to an in-memory
-    Rerun recording over ``frames``, minus the bare steps."""
-    return None
+def visualisation_cost(cfg: oc.Config, samples: int, every: int = 1) -> dict:
+    """What recording a run for Rerun (``onlinecal.visualisation.Recorder``, to
+    a real .rrd in a temporary directory) adds to the steps, in microseconds:
+    ``step_median``/``step_p99`` of the calibrator, ``record_median``/
+    ``record_p99`` of the recorder per frame, ``finish`` (its last flush), and
+    ``overhead`` = recorder total / calibrator total. Frames are simulated
+    beforehand, so the simulator is not timed."""
+    from onlinecal.visualisation import Recorder, open_recording
+
+    world = build_world(cfg.scenario)
+    frames = list(stream(world, samples=samples))
+    cal = oc.Calibrator(world.setup, cfg)
+    with tempfile.TemporaryDirectory(prefix="onlinecal-bench-") as tmp:
+        rec = open_recording(Path(tmp) / "bench.rrd")
+        recorder = Recorder(world.setup, rec, truth=world.truth()["link_errors"],
+                            true_motion=world.truth()["motion"], every=every)
+        step, record = np.empty(samples), np.empty(samples)
+        for k, s in enumerate(frames):
+            t0 = time.perf_counter()
+            est = cal.step(s)
+            t1 = time.perf_counter()
+            recorder.step(k, s, est, cal)
+            t2 = time.perf_counter()
+            step[k], record[k] = t1 - t0, t2 - t1
+        t0 = time.perf_counter()
+        recorder.finish()
+        finish = time.perf_counter() - t0
+        rec.disconnect()
+    us = 1e6
+    return {"samples": samples, "every": every,
+            "step_median": float(np.median(step) * us),
+            "step_p99": float(np.quantile(step, 0.99) * us),
+            "record_median": float(np.median(record) * us),
+            "record_p99": float(np.quantile(record, 0.99) * us), "finish": finish * us,
+            "overhead": float((record.sum() + finish) / step.sum())}
 
 
 def _config(robot: str, estimator: str) -> oc.Config:
@@ -241,9 +271,11 @@ def print_report(lat, batch, vis, flat) -> None:
         for b in batch:
             print(f"{b['robot']:>10}  N = {b['N']:>5}: batch {b['batch_s']:8.3f} s, online "
                   f"{b['online_us']:7.1f} us, speed-up {b['speedup']:,.0f}x")
-    print("\nvisualisation overhead per step: "
-          + ("not available in this build (hook: sim.latency.visualisation_cost)"
-             if vis is None else f"{_us(vis):.1f} us"))
+    print(f"\nvisualisation overhead per step (paper_arm, {vis['samples']} frames, every "
+          f"{vis['every']}): "
+          f"recorder {vis['record_median']:.0f} us median per frame (p99 "
+          f"{vis['record_p99']:.0f}), calibrator {vis['step_median']:.0f} us; recorder total "
+          f"{100 * vis['overhead']:.1f}% of the calibrator's (final flush included)")
     if flat:
         print(f"\nflatness over {flat['steps']:,} steps: median first 10,000 "
               f"{flat['first_median_us']:.1f} us, last 10,000 {flat['last_median_us']:.1f} us "
@@ -259,8 +291,7 @@ def _run(args) -> int:
     lat = latency_table(args.frames, args.runs, robots, ESTIMATORS)
     sizes = [int(v) for v in args.batch_sizes.split(",") if v]
     batch = batch_table(sizes) if sizes else []
-    world = build_world(_config("paper_arm", "full").scenario)
-    vis = visualisation_cost(world.setup, list(stream(world, samples=WARMUP)))
+    vis = visualisation_cost(_config("paper_arm", "full"), args.vis_frames, args.vis_every)
     flat = flatness() if args.long else None
     print_report(lat, batch, vis, flat)
     return 0
@@ -272,6 +303,10 @@ def _add_arguments(p) -> None:
     p.add_argument("--robots", default=",".join(ROBOTS), help="comma-separated built-ins")
     p.add_argument("--batch-sizes", default="100,1000",
                    help="frame counts for the batch re-solve comparison ('' to skip)")
+    p.add_argument("--vis-frames", type=int, default=200,
+                   help="frames recorded for the visualisation overhead (default 200)")
+    p.add_argument("--vis-every", type=int, default=1,
+                   help="record every K-th frame there (the demo's --log-every)")
     p.add_argument("--long", action="store_true",
                    help="also the 100,000-step flatness and memory run (~1 min)")
     p.set_defaults(func=_run)

@@ -188,7 +188,7 @@ def test_bench_command_reports_every_row(capsys):
     from onlinecal.cli import main
     from sim.latency import estimator_available
     assert main(["bench", "--frames", "20", "--runs", "1", "--robots", "paper_arm",
-                 "--batch-sizes", ""]) == 0
+                 "--batch-sizes", "", "--vis-frames", "30"]) == 0
     out = capsys.readouterr().out
     row = next(line for line in out.splitlines() if "paper_arm" in line and " full " in line)
     median, p99, ratio = float(row.split()[3]), float(row.split()[4]), float(row.split()[7])
