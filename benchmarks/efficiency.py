@@ -93,6 +93,9 @@ def study(name: str, runs: int, samples: int, batch: bool = True):
     ang = [j for j, n in enumerate(names) if is_angle(n)]
     lin = [j for j, n in enumerate(names) if not is_angle(n)]
     for N in (15, 30, 50):
+        if N not in first.estimates:
+            print(f"RMS at sample {N}: the filter starts later (identify_after)")
+            continue
         err = np.array([r.estimates[N] - tv for r in out])
         print(f"RMS at sample {N}: theta/alpha {np.degrees(np.sqrt(np.mean(err[:, ang] ** 2))):.4f}"
               f" deg, a/d {np.sqrt(np.mean(err[:, lin] ** 2)):.4f}")

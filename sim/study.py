@@ -67,7 +67,7 @@ class Run:
 def run_online(world: World, cfg: Config, samples: int, checkpoints, noise_seed=None,
                keep_frames: bool = False) -> Run:
     """Stream ``samples`` frames through a Calibrator and record checkpoints
-    (1-based sample counts)."""
+    (1-based sample counts; those before the filter starts are skipped)."""
     cal = oc.Calibrator(world.setup, cfg)
     est, cov, std = {}, {}, {}
     frames = []
@@ -76,7 +76,7 @@ def run_online(world: World, cfg: Config, samples: int, checkpoints, noise_seed=
         e = cal.step(s)
         if keep_frames:
             frames.append(s)
-        if k in checkpoints:
+        if k in checkpoints and cal.motion_point() is not None:   # not while initialising
             names = tuple(n for n in cal.params.names if e.identifiable[n])
             est[k] = np.array([e.link_errors[n] for n in names])
             std[k] = np.array([e.link_std[n] for n in names])
