@@ -92,7 +92,7 @@ class FilterConfig:
     """The calibrator's knobs (``[filter]``). Angles in radians, lengths in the
     robot's unit; process noises are spectral densities (variance per second)."""
     estimator: str = "full"
-    stage_switch: int = 50                 # two_stage: first sample of the translation stage
+    stage_switch: int = 50                 # two_stage: sample (1-based) stage 2 starts
     identify_after: int = 10               # frames accumulated before the rank test
     refit_until: int = 50                  # MAP refits at each 1.5x growth up to this many frames
     identifiability_threshold: float = 1e-4

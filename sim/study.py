@@ -8,6 +8,7 @@ schedule is one number per parameter.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -15,13 +16,14 @@ from scipy.stats import chi2
 
 import onlinecal as oc
 from onlinecal.batch import MotionPoint, calibrate_batch, crlb
-from onlinecal.config import Config
+from onlinecal.config import Config, FilterConfig, Scenario
 from onlinecal.dynamics import MotionLayout, motion_point
 
-from .scenario import World, equivalent_errors
+from .scenario import World, build_world, equivalent_errors
 from .stream import stream
 
-__all__ = ["Run", "Truth", "bound", "nees_band", "run_online", "true_motion_point"]
+__all__ = ["Run", "Truth", "bound", "mean_nees", "monte_carlo", "nees_band", "nis_total",
+           "run_online", "true_motion_point"]
 
 
 @dataclass(frozen=True)
@@ -80,6 +82,22 @@ def run_online(world: World, cfg: Config, samples: int, checkpoints, noise_seed=
     return Run(names, est, std, cov, cal.nis_sum, cal.nis_dof_sum, cal, frames)
 
 
+def monte_carlo(runs: int, samples: int, checkpoints, filter_cfg=None, keep=False,
+                world: World | None = None, **changes):
+    """``runs`` online runs (noise seeds 0..runs-1) on the default scenario
+    with ``changes`` (or on ``world``), frames kept for run 0 (all with
+    ``keep``). Returns ``(world, runs, names, truth)``: the identifiable names
+    at the last checkpoint and the truth in that gauge."""
+    if world is None:
+        world = build_world(dataclasses.replace(Scenario(), **changes))
+    cfg = Config(scenario=world.scenario, filter=filter_cfg or FilterConfig())
+    out = [run_online(world, cfg, samples, checkpoints, noise_seed=k, keep_frames=keep or k == 0)
+           for k in range(runs)]
+    names = out[0].names
+    truth = truth_for(world, [n for n in world.setup.robot.parameter_names if n not in names])
+    return world, out, names, truth
+
+
 def truth_for(world: World, pinned) -> Truth:
     e = equivalent_errors(world.setup.robot, world.true_errors, pinned)
     return Truth(dict(zip(world.setup.robot.parameter_names, e.tolist())), tuple(pinned))
@@ -94,6 +112,20 @@ def bound(world: World, frames, truth: Truth) -> dict:
 def batch_reference(world: World, frames, truth: Truth):
     """The batch maximum-likelihood fit of the same frames, started at the truth."""
     return calibrate_batch(world.setup, frames, true_motion_point(world), truth.errors)
+
+
+def mean_nees(runs, N: int, truth: Truth) -> float:
+    """Mean NEES at checkpoint N of runs over their identifiable ``names``."""
+    out = []
+    for r in runs:
+        e = r.estimates[N] - truth.vector(r.names)
+        out.append(e @ np.linalg.solve(r.cov[N], e))
+    return float(np.mean(out))
+
+
+def nis_total(runs) -> tuple[float, int]:
+    """The NIS summed over every frame of every run, and its dof."""
+    return sum(r.nis for r in runs), sum(r.nis_dof for r in runs)
 
 
 def nees_band(runs: int, dof: int, probability: float = 0.95) -> tuple[float, float]:

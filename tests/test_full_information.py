@@ -2,47 +2,39 @@
 Cramér-Rao bound, agreement with the batch maximum-likelihood fit. Fast
 versions of benchmarks/efficiency.py (a few seeds, bounds from the model)."""
 
-import dataclasses
 
 import numpy as np
 import pytest
 from scipy.stats import chi2
 
 import onlinecal as oc
-from onlinecal.config import Config, Scenario
+from onlinecal.config import Scenario
 from sim import build_world
-from sim.study import batch_reference, bound, nees_band, run_online, truth_for
-
-
-def study(runs, samples, checkpoints, keep=False, **changes):
-    world = build_world(dataclasses.replace(Scenario(), **changes))
-    cfg = Config(scenario=world.scenario)
-    out = [run_online(world, cfg, samples, checkpoints, noise_seed=k, keep_frames=keep or k == 0)
-           for k in range(runs)]
-    names = out[0].names
-    truth = truth_for(world, [n for n in world.setup.robot.parameter_names if n not in names])
-    return world, out, names, truth
+from sim.study import (
+    batch_reference,
+    bound,
+    mean_nees,
+    monte_carlo,
+    nees_band,
+    nis_total,
+)
 
 
 @pytest.fixture(scope="module")
 def paper_runs():
-    return study(8, 100, (15, 30, 50, 100), keep=True)
+    return monte_carlo(8, 100, (15, 30, 50, 100), keep=True)
 
 
 def test_nees_is_inside_the_chi2_band(paper_runs):
     """Mean NEES over 8 runs of 8 dof inside the two-sided 99% chi2(64)/8 band."""
     _, out, names, truth = paper_runs
-    tv = truth.vector(names)
     lo, hi = nees_band(len(out), len(names), 0.99)
     for N in (50, 100):
-        nees = [(r.estimates[N] - tv) @ np.linalg.solve(r.cov[N], r.estimates[N] - tv)
-                for r in out]
-        assert lo <= np.mean(nees) <= hi, (N, np.mean(nees), lo, hi)
+        assert lo <= mean_nees(out, N, truth) <= hi, (N, mean_nees(out, N, truth), lo, hi)
 
 
 def test_nis_is_inside_the_chi2_band(paper_runs):
-    _, out, _, _ = paper_runs
-    total, dof = sum(r.nis for r in out), sum(r.nis_dof for r in out)
+    total, dof = nis_total(paper_runs[1])
     lo, hi = chi2.ppf([0.005, 0.995], dof)
     assert lo <= total <= hi, (total / dof)
 
@@ -94,7 +86,7 @@ def test_faster_convergence_than_the_paper(paper_runs):
                          ids=["static", "precession"])
 def test_other_motion_models_are_consistent(changes):
     """Static and precession: mean NEES over 4 runs at N = 80 inside the 99% band."""
-    _, out, names, truth = study(4, 80, (80,), **changes)
+    _, out, names, truth = monte_carlo(4, 80, (80,), **changes)
     tv = truth.vector(names)
     nees = [(r.estimates[80] - tv) @ np.linalg.solve(r.cov[80], r.estimates[80] - tv)
             for r in out]
