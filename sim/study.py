@@ -23,7 +23,7 @@ from .scenario import World, build_world, equivalent_errors
 from .stream import stream
 
 __all__ = ["Run", "Truth", "bound", "mean_nees", "monte_carlo", "nees_band", "nis_total",
-           "run_online", "true_motion_point"]
+           "run_online", "true_motion_point", "two_stage_batch"]
 
 
 @dataclass(frozen=True)
@@ -51,7 +51,8 @@ def true_motion_point(world: World, t: float = 0.0) -> MotionPoint:
 @dataclass
 class Run:
     """One online run: per checkpoint the estimate, the filter's 1-sigma and
-    covariance over the identifiable link errors (``names``), the NIS sum."""
+    covariance over the link errors identifiable then (``names_at``;
+    ``names`` those of the last checkpoint), the motion estimate, the NIS sum."""
     names: tuple
     estimates: dict
     std: dict
@@ -60,6 +61,8 @@ class Run:
     nis_dof: int
     calibrator: oc.Calibrator
     frames: list
+    names_at: dict
+    motion: dict
 
 
 def run_online(world: World, cfg: Config, samples: int, checkpoints, noise_seed=None,
@@ -67,7 +70,7 @@ def run_online(world: World, cfg: Config, samples: int, checkpoints, noise_seed=
     """Stream ``samples`` frames through a Calibrator and record checkpoints
     (1-based sample counts)."""
     cal = oc.Calibrator(world.setup, cfg)
-    est, cov, std = {}, {}, {}
+    est, cov, std, names_at, motion = {}, {}, {}, {}, {}
     frames = []
     names = None
     for k, s in enumerate(stream(world, samples=samples, noise_seed=noise_seed), start=1):
@@ -79,7 +82,9 @@ def run_online(world: World, cfg: Config, samples: int, checkpoints, noise_seed=
             est[k] = np.array([e.link_errors[n] for n in names])
             std[k] = np.array([e.link_std[n] for n in names])
             cov[k] = cal.link_covariance(names)
-    return Run(names, est, std, cov, cal.nis_sum, cal.nis_dof_sum, cal, frames)
+            names_at[k], motion[k] = names, e.motion
+    return Run(names, est, std, cov, cal.nis_sum, cal.nis_dof_sum, cal, frames, names_at,
+               motion)
 
 
 def monte_carlo(runs: int, samples: int, checkpoints, filter_cfg=None, keep=False,
@@ -126,6 +131,26 @@ def mean_nees(runs, N: int, truth: Truth) -> float:
 def nis_total(runs) -> tuple[float, int]:
     """The NIS summed over every frame of every run, and its dof."""
     return sum(r.nis for r in runs), sum(r.nis_dof for r in runs)
+
+
+def two_stage_batch(run: Run, N: int) -> np.ndarray:
+    """The batch least squares of Kay's equations over the first N frames of a
+    two-stage run, with its filter's priors and gauge: stage 1 the GLS of
+    eq. (33) (block-tridiagonal MA(1) covariance), stage 2 the least squares
+    of eq. (38) at that stage-1 solution. The link errors over ``run.names``
+    (stage 1's, then stage 2's)."""
+    from onlinecal.two_stage_batch import solve_rotation, solve_translation
+    from onlinecal.two_stage_model import frame_of
+
+    f = run.calibrator._filter
+    setup, cfg = f.setup, f.cfg
+    frames = [frame_of(setup, s) for s in run.frames[:N]]
+    s1, s2 = f.rotation, f.translation
+    std = np.where(s1.cols < setup.robot.n, cfg.std_theta, cfg.std_alpha)
+    rot = solve_rotation(setup, frames, s1.cols, f.k0, prior_std=std)
+    x0, P0 = s2.prior
+    tr, _ = solve_translation(setup, s2.ref, frames[1:], rot.angles, rot.k, s2.E, s2.cols, x0, P0)
+    return np.r_[rot.angles[s1.cols], tr[:s2.nv]]
 
 
 def nees_band(runs: int, dof: int, probability: float = 0.95) -> tuple[float, float]:

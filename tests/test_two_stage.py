@@ -16,7 +16,6 @@ from scipy.stats import chi2
 
 import onlinecal as oc
 from onlinecal.config import FilterConfig, Scenario
-from onlinecal.two_stage_batch import solve_rotation, solve_translation
 from onlinecal.two_stage_model import (
     attitude,
     frame_of,
@@ -29,7 +28,7 @@ from onlinecal.two_stage_model import (
     translation_equation,
 )
 from sim import build_world, stream
-from sim.study import mean_nees, monte_carlo, nees_band, nis_total, truth_for
+from sim.study import mean_nees, monte_carlo, nees_band, nis_total, truth_for, two_stage_batch
 
 ROOT = Path(__file__).resolve().parents[1]
 TWO_STAGE = FilterConfig(estimator="two_stage")
@@ -224,20 +223,10 @@ def test_online_equals_batch(default_runs):
     least squares of the same equations: stage 1 the GLS of eq. (33) with the
     block-tridiagonal MA(1) covariance, stage 2 the least squares of eq. (38)
     at the batch stage-1 solution, both with the filter's prior."""
-    world, out, _, _ = default_runs
-    setup = world.setup
+    _, out, _, _ = default_runs
     for r in out[:2]:
-        f = r.calibrator._filter
-        frames = [frame_of(setup, s) for s in r.frames]
-        s1, s2 = f.rotation, f.translation
-        std = np.where(s1.cols < setup.robot.n, TWO_STAGE.std_theta, TWO_STAGE.std_alpha)
-        rot = solve_rotation(setup, frames, s1.cols, f._k0, prior_std=std)
-        x0, P0 = s2.prior
-        tr, _ = solve_translation(setup, s2.ref, frames[1:], rot.angles, rot.k, s2.E, s2.cols,
-                                  x0, P0)
-        batch = np.r_[rot.angles[s1.cols], tr[:s2.nv]]
-        assert np.all(np.abs(r.estimates[100] - batch) < 0.2 * r.std[100]), \
-            (r.estimates[100] - batch) / r.std[100]
+        diff = r.estimates[100] - two_stage_batch(r, 100)
+        assert np.all(np.abs(diff) < 0.2 * r.std[100]), diff / r.std[100]
 
 
 def test_low_noise_meets_the_papers_convergence():

@@ -75,7 +75,7 @@ class TwoStageFilter:
         self._frames: list[Frame] = []        # buffered for the rank tests and stage 2's replay
         self._last: Frame | None = None
         self._ident1: Identifiability | None = None
-        self._k0 = None                       # stage 1's prior centre
+        self.k0 = None                        # stage 1's prior centre (k from the first frames)
         self._cols1: list[int] = []
 
     # -- what Calibrator reads ---------------------------------------------
@@ -207,13 +207,13 @@ class TwoStageFilter:
         """Stage 1's rank test on the buffered frames (at nominal, k from the
         averaged relative rotations), then its EKF over them."""
         frames = self._frames
-        self._k0 = initial_step(self.setup, frames, np.zeros(len(self.names)))
-        self._ident1 = rotation_identifiability(self.setup, frames, self._k0,
+        self.k0 = initial_step(self.setup, frames, np.zeros(len(self.names)))
+        self._ident1 = rotation_identifiability(self.setup, frames, self.k0,
                                                 self.cfg.identifiability_threshold)
         self._cols1 = [i for i, nm in enumerate(self.names[:2 * self.setup.robot.n])
                        if self._ident1.identifiable[nm]]
         self.identifiability = combine(self.names, self._ident1, None)
-        self.rotation = RotationStage(self.setup, self.cfg, self._k0, self._cols1)
+        self.rotation = RotationStage(self.setup, self.cfg, self.k0, self._cols1)
         self.rotation.first(frames[0])
         for f in frames[1:]:
             self.rotation.step(f, self._errors())
