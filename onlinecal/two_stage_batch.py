@@ -2,12 +2,12 @@
 and (38)): the paper's "iterative least squares", the reference the online
 two-stage filter (:mod:`onlinecal.filters.two_stage`) must converge to.
 
-Stage 1 is a generalised least-squares fit of eq. (33) over all consecutive
-frame pairs, weighted by the stacked covariance of the equation noise
-(block-tridiagonal: consecutive equations share one reconstruction, the
-MA(1) correlation of MODEL.md section 6(a)); the weights are refreshed at
-each outer iteration. Stage 2 is the least squares of eq. (38) at fixed
-stage-1 values; eq. (38) is linear in its unknowns, so one solve is exact.
+Stage 1 is the maximum-likelihood fit of the attitudes whose consecutive
+differences eq. (33) takes (equivalent to the generalised least squares of
+eq. (33) with its block-tridiagonal MA(1) covariance, MODEL.md section
+6(a), without that objective's parameter-dependent weights). Stage 2 is
+the least squares of eq. (38) at fixed stage-1 values; eq. (38) is linear
+in its unknowns, so one solve is exact.
 """
 
 from __future__ import annotations
@@ -15,13 +15,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import cholesky, lstsq, solve_triangular
+from scipy.linalg import lstsq
 from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
-from .rotations import left_jacobian
 from .setup import Setup
-from .two_stage_model import attitude, gmat, intervals, rotation_equation, translation_equation
+from .two_stage_model import attitude, translation_equation
 
 __all__ = ["RotationSolution", "solve_rotation", "solve_translation"]
 
@@ -29,8 +28,8 @@ __all__ = ["RotationSolution", "solve_rotation", "solve_translation"]
 @dataclass(frozen=True, eq=False)
 class RotationSolution:
     """``k`` (Hamilton, unit), ``angles`` (2n theta/alpha errors, 0 where not
-    estimated), ``cov`` over ``[phi (3, left rotation vector of k), cols]``,
-    ``chi2`` of the whitened equations."""
+    estimated), ``cov`` over ``[rotation vector of k (3), cols]``,
+    ``chi2`` of the whitened residuals."""
 
     k: np.ndarray
     angles: np.ndarray
@@ -38,79 +37,51 @@ class RotationSolution:
     chi2: float
 
 
-def _equations(setup: Setup, frames, k, angles, cols):
-    """Residuals ``-h`` (the paper's Z) and Jacobians of every frame pair, with
-    the noise maps of the previous and the current reconstruction."""
-    n = setup.robot.n
-    e = np.zeros(4 * n)
-    e[:2 * n] = angles
-    att = [attitude(setup, f, e) for f in frames]
-    zero = np.zeros(3)
-    out = []
-    for (fa, a), (fb, b) in zip(zip(frames, att), zip(frames[1:], att[1:])):
-        m = intervals(setup, fa.t, fb.t)
-        out.append(rotation_equation(k, m, a, b, zero, zero, cols))
-    return out
+def solve_rotation(setup: Setup, frames, cols, k0, prior_std=None) -> RotationSolution:
+    """Maximum-likelihood fit of the orientations behind eq. (33) over
+    ``frames`` (:class:`~onlinecal.two_stage_model.Frame`) for k, the
+    attitude at the first frame and the theta/alpha errors ``cols``
+    (indices into the 2n), from ``k0`` and zero errors, with an optional
+    Gaussian prior on the errors (std per col, centred at 0: the filter's).
 
-
-def _stacked_whitener(frames, eqs):
-    """Cholesky factor of the block-tridiagonal covariance of the stacked eq. (33) noise."""
-    N = len(eqs)
-    S = np.zeros((4 * N, 4 * N))
-    for j, (_, _, _, Hp, Hn, qc) in enumerate(eqs):
-        Cp, Cn = frames[j].C[:3, :3], frames[j + 1].C[:3, :3]
-        Sn = Hn @ Cn @ Hn.T
-        blk = slice(4 * j, 4 * j + 4)
-        S[blk, blk] = Hp @ Cp @ Hp.T + Sn + np.trace(Sn) / 3 * np.outer(qc, qc)
-        if j + 1 < N:
-            cross = Hn @ Cn @ eqs[j + 1][3].T          # shared reconstruction of frame j + 1
-            S[4 * j:4 * j + 4, 4 * j + 4:4 * j + 8] = cross
-            S[4 * j + 4:4 * j + 8, 4 * j:4 * j + 4] = cross.T
-    return cholesky(S, lower=True)
-
-
-def solve_rotation(setup: Setup, frames, cols, k0, prior_std=None,
-                   outer: int = 3) -> RotationSolution:
-    """GLS fit of eq. (33) over ``frames`` (:class:`~onlinecal.two_stage_model.Frame`)
-    for k and the theta/alpha errors ``cols`` (indices into the 2n), from
-    ``k0`` and zero errors, with an optional Gaussian prior (std per col,
-    centred at 0: the filter's initial state)."""
+    Eq. (33) differences consecutive measured attitudes; its generalised
+    least squares with the block-tridiagonal MA(1) covariance is this fit
+    of the undifferenced attitudes ``q(j) = K^j q(0)`` with q(0) unknown
+    (MODEL.md section 7's advice for sample 0). The level form is used
+    because the differenced weights depend on the parameters and, whitened
+    near their smallest eigenvalues, make that objective fragile. Residual
+    per frame: the rig-frame rotation error of the reconstruction,
+    ``R_T^T Log(R_T R_H R_pred^T)``, whitened by its covariance; the
+    Jacobian is scipy's three-point difference (a reference, not a hot path)."""
     cols = np.asarray(cols, int)
-    n2 = 2 * setup.robot.n
-    prior = None if prior_std is None else 1.0 / np.asarray(prior_std, float)
-    phi = Rotation.from_quat(k0).as_rotvec()
-    theta = np.concatenate([phi, np.zeros(cols.size)])
+    n = setup.robot.n
+    prior = np.zeros(cols.size) if prior_std is None else 1.0 / np.asarray(prior_std, float)
+    whiten = [np.linalg.inv(np.linalg.cholesky(f.C[:3, :3])) for f in frames]
+    steps = [(f.t - frames[0].t) / setup.sample_interval for f in frames]
+    R00 = setup.robot.fk(frames[0].q)[:3, :3] @ frames[0].H[:3, :3]
 
     def unpack(th):
-        ang = np.zeros(n2)
-        ang[cols] = th[3:]
-        return Rotation.from_rotvec(th[:3]).as_quat(), ang
+        e = np.zeros(4 * n)
+        e[cols] = th[6:]
+        return e
 
-    for _ in range(outer):
-        k, ang = unpack(theta)
-        L = _stacked_whitener(frames, _equations(setup, frames, k, ang, cols))
+    def fun(th):
+        robot = setup.robot.with_errors(unpack(th))
+        R0 = Rotation.from_rotvec(th[3:6]).as_matrix() @ R00
+        Rp = Rotation.from_rotvec(np.multiply.outer(steps, th[:3])).as_matrix() @ R0
+        RT = robot.fk(np.array([f.q for f in frames]))[:, :3, :3]
+        Rm = RT @ np.array([f.H[:3, :3] for f in frames])
+        err = Rotation.from_matrix(Rm @ np.swapaxes(Rp, 1, 2)).as_rotvec()
+        res = np.einsum("jab,jcb,jc->ja", np.array(whiten), RT, err)
+        return np.concatenate([res.ravel(), prior * th[6:]])
 
-        def fun(th, L=L):
-            k, ang = unpack(th)
-            r = np.concatenate([-eq[0] for eq in _equations(setup, frames, k, ang, cols)])
-            r = solve_triangular(L, r, lower=True)
-            return r if prior is None else np.concatenate([r, prior * th[3:]])
-
-        def jac(th, L=L):
-            k, ang = unpack(th)
-            dk = 0.5 * gmat(k) @ left_jacobian(th[:3])     # k = Exp(phi): dk per dphi
-            J = np.vstack([-np.hstack([eq[1] @ dk, eq[2]])
-                           for eq in _equations(setup, frames, k, ang, cols)])
-            J = solve_triangular(L, J, lower=True)
-            return J if prior is None else np.vstack([J, np.hstack(
-                [np.zeros((cols.size, 3)), np.diag(prior)])])
-
-        sol = least_squares(fun, theta, jac=jac, method="lm", xtol=1e-14, ftol=1e-14)
-        theta = sol.x
-    Jf = jac(theta)
-    cov = np.linalg.inv(Jf.T @ Jf)
-    k, ang = unpack(theta)
-    return RotationSolution(k, ang, 0.5 * (cov + cov.T), float(sol.fun @ sol.fun))
+    th0 = np.concatenate([Rotation.from_quat(k0).as_rotvec(), np.zeros(3 + cols.size)])
+    sol = least_squares(fun, th0, jac="3-point", xtol=1e-13, ftol=1e-13)
+    cov = np.linalg.inv(sol.jac.T @ sol.jac)
+    keep = np.r_[0:3, 6:6 + cols.size]
+    cov = cov[np.ix_(keep, keep)]
+    return RotationSolution(Rotation.from_rotvec(sol.x[:3]).as_quat(), unpack(sol.x)[:2 * n],
+                            0.5 * (cov + cov.T), float(sol.fun @ sol.fun))
 
 
 def solve_translation(setup: Setup, ref, frames, angles, k, E, cols, prior_mean, prior_cov):

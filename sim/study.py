@@ -135,10 +135,10 @@ def nis_total(runs) -> tuple[float, int]:
 
 def two_stage_batch(run: Run, N: int) -> np.ndarray:
     """The batch least squares of Kay's equations over the first N frames of a
-    two-stage run, with its filter's priors and gauge: stage 1 the GLS of
-    eq. (33) (block-tridiagonal MA(1) covariance), stage 2 the least squares
-    of eq. (38) at that stage-1 solution. The link errors over ``run.names``
-    (stage 1's, then stage 2's)."""
+    two-stage run, with its filter's priors and gauge: stage 1 the
+    maximum-likelihood fit of the attitudes eq. (33) differences (its MA(1)
+    GLS), stage 2 the least squares of eq. (38) at that stage-1 solution.
+    The link errors over ``run.names`` (stage 1's, then stage 2's)."""
     from onlinecal.two_stage_batch import solve_rotation, solve_translation
     from onlinecal.two_stage_model import frame_of
 

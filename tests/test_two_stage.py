@@ -220,9 +220,10 @@ def test_nees_and_nis_are_inside_their_chi2_bands(default_runs):
 
 def test_online_equals_batch(default_runs):
     """At N = 100 the online estimate is within 0.2 of its 1-sigma of the batch
-    least squares of the same equations: stage 1 the GLS of eq. (33) with the
-    block-tridiagonal MA(1) covariance, stage 2 the least squares of eq. (38)
-    at the batch stage-1 solution, both with the filter's prior."""
+    least squares of the same equations: stage 1 the maximum-likelihood fit
+    of the attitudes eq. (33) differences (its MA(1) GLS), stage 2 the least
+    squares of eq. (38) at the batch stage-1 solution, both with the
+    filter's prior."""
     _, out, _, _ = default_runs
     for r in out[:2]:
         diff = r.estimates[100] - two_stage_batch(r, 100)
