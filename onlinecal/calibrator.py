@@ -140,12 +140,12 @@ class Calibrator:
     def _gauge_views(self):
         """The identifiable dict and state names, rebuilt only when the gauge changes."""
         f = self._filter
-        if self._gauge is None or self._gauge[0] is not f.identifiability:
+        g = self._gauge
+        if g is None or g[0] is not f.identifiability or g[1] != f.dim:
             pinned = set(f.identifiability.pinned) if f.identifiability else set()
             ident = {n: n not in pinned for n in self._names}
-            names = f.layout.names + tuple(self._names[i] for i in f.active)
-            self._gauge = (f.identifiability, ident, names)
-        return self._gauge[1], self._gauge[2]
+            self._gauge = g = (f.identifiability, f.dim, ident, f.state_names)
+        return g[2], g[3]
 
     def _publish(self, t, accepted, reason, nis, dof) -> Snapshot:
         """Build the immutable snapshot of the state now and swap it in."""

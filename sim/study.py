@@ -16,15 +16,16 @@ from scipy.stats import chi2
 
 import onlinecal as oc
 from onlinecal.batch import MotionPoint, calibrate_batch, crlb
-from onlinecal.config import Config, Scenario
+from onlinecal.config import Config, FilterConfig, Scenario
 from onlinecal.dynamics import MotionLayout, motion_point
 from onlinecal.parameters import ParameterSet
 
 from .scenario import BASE_PARAMETERS, World, build_world, equivalent_errors
 from .stream import stream
 
-__all__ = ["InitialisationTrial", "Run", "Truth", "bound", "initialisation_trial", "nees_band",
-           "run_online", "true_motion_point"]
+__all__ = ["InitialisationTrial", "Run", "Truth", "bound", "initialisation_trial", "mean_nees",
+           "monte_carlo", "nees_band", "nis_total", "run_online", "true_motion_point",
+           "two_stage_batch"]
 
 
 @dataclass(frozen=True)
@@ -53,7 +54,8 @@ def true_motion_point(world: World, t: float = 0.0) -> MotionPoint:
 @dataclass
 class Run:
     """One online run: per checkpoint the estimate, the filter's 1-sigma and
-    covariance over the identifiable link errors (``names``), the NIS sum."""
+    covariance over the link errors identifiable then (``names_at``;
+    ``names`` those of the last checkpoint), the motion estimate, the NIS sum."""
     names: tuple
     estimates: dict
     std: dict
@@ -62,6 +64,8 @@ class Run:
     nis_dof: int
     calibrator: oc.Calibrator
     frames: list
+    names_at: dict
+    motion: dict
 
 
 def run_online(world: World, cfg: Config, samples: int, checkpoints, noise_seed=None,
@@ -69,7 +73,7 @@ def run_online(world: World, cfg: Config, samples: int, checkpoints, noise_seed=
     """Stream ``samples`` frames through a Calibrator and record checkpoints
     (1-based sample counts; those before the filter starts are skipped)."""
     cal = oc.Calibrator(world.setup, cfg)
-    est, cov, std = {}, {}, {}
+    est, cov, std, names_at, motion = {}, {}, {}, {}, {}
     frames = []
     names = None
     for k, s in enumerate(stream(world, samples=samples, noise_seed=noise_seed), start=1):
@@ -81,7 +85,26 @@ def run_online(world: World, cfg: Config, samples: int, checkpoints, noise_seed=
             est[k] = np.array([e.link_errors[n] for n in names])
             std[k] = np.array([e.link_std[n] for n in names])
             cov[k] = cal.link_covariance(names)
-    return Run(names, est, std, cov, cal.nis_sum, cal.nis_dof_sum, cal, frames)
+            names_at[k], motion[k] = names, e.motion
+    return Run(names, est, std, cov, cal.nis_sum, cal.nis_dof_sum, cal, frames, names_at,
+               motion)
+
+
+def monte_carlo(runs: int, samples: int, checkpoints, filter_cfg=None, keep=False,
+                world: World | None = None, **changes):
+    """``runs`` online runs (noise seeds 0..runs-1) on the default scenario
+    with ``changes`` (or on ``world``), frames kept for run 0 (all with
+    ``keep``). Returns ``(world, runs, names, truth)``: the identifiable names
+    at the last checkpoint and the truth in that gauge."""
+    if world is None:
+        world = build_world(dataclasses.replace(Scenario(), **changes))
+    cfg = Config(scenario=world.scenario, filter=filter_cfg or FilterConfig())
+    out = [run_online(world, cfg, samples, checkpoints, noise_seed=k, keep_frames=keep or k == 0)
+           for k in range(runs)]
+    names = out[0].names
+    params = out[0].calibrator.params
+    truth = truth_for(world, [n for n in params.names if n not in names], params.mount)
+    return world, out, names, truth
 
 
 def truth_for(world: World, pinned, estimate_mount: bool = False) -> Truth:
@@ -105,6 +128,40 @@ def batch_reference(world: World, frames, truth: Truth):
     """The batch maximum-likelihood fit of the same frames, started at the truth."""
     return calibrate_batch(world.setup, frames, true_motion_point(world), truth.errors,
                            estimate_mount=truth.estimate_mount)
+
+
+def mean_nees(runs, N: int, truth: Truth) -> float:
+    """Mean NEES at checkpoint N of runs over their identifiable ``names``."""
+    out = []
+    for r in runs:
+        e = r.estimates[N] - truth.vector(r.names)
+        out.append(e @ np.linalg.solve(r.cov[N], e))
+    return float(np.mean(out))
+
+
+def nis_total(runs) -> tuple[float, int]:
+    """The NIS summed over every frame of every run, and its dof."""
+    return sum(r.nis for r in runs), sum(r.nis_dof for r in runs)
+
+
+def two_stage_batch(run: Run, N: int) -> np.ndarray:
+    """The batch least squares of Kay's equations over the first N frames of a
+    two-stage run, with its filter's priors and gauge: stage 1 the
+    maximum-likelihood fit of the attitudes eq. (33) differences (its MA(1)
+    GLS), stage 2 the least squares of eq. (38) at that stage-1 solution.
+    The link errors over ``run.names`` (stage 1's, then stage 2's)."""
+    from onlinecal.two_stage_batch import solve_rotation, solve_translation
+    from onlinecal.two_stage_model import frame_of
+
+    f = run.calibrator._filter
+    setup, cfg = f.setup, f.cfg
+    frames = [frame_of(setup, s) for s in run.frames[:N]]
+    s1, s2 = f.rotation, f.translation
+    std = np.where(s1.cols < setup.robot.n, cfg.std_theta, cfg.std_alpha)
+    rot = solve_rotation(setup, frames, s1.cols, f.k0, prior_std=std)
+    x0, P0 = s2.prior
+    tr, _ = solve_translation(setup, s2.ref, frames[1:], rot.angles, rot.k, s2.E, s2.cols, x0, P0)
+    return np.r_[rot.angles[s1.cols], tr[:s2.nv]]
 
 
 def nees_band(runs: int, dof: int, probability: float = 0.95) -> tuple[float, float]:

@@ -81,6 +81,11 @@ class FullInformationFilter:
     def dim(self) -> int:
         return self.layout.dim + self.active.size
 
+    @property
+    def state_names(self) -> tuple:
+        """A name per entry of ``x``: the motion block, then the estimated errors."""
+        return self.layout.names + tuple(self.names[i] for i in self.active)
+
     def link_errors(self) -> np.ndarray:
         e = np.zeros(len(self.names))
         if self.x is not None:
