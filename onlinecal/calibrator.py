@@ -89,8 +89,9 @@ class Calibrator:
 
     @property
     def meas_dim(self) -> int:
-        """Measurement dimension of a full frame (every point in both cameras)."""
-        return 4 * self.setup.object_points.shape[0]
+        """Measurement dimension of a full frame: every point in both cameras
+        (``full``); eq. (33)'s 3 plus eq. (38)'s 3 (``two_stage``)."""
+        return self._filter.meas_dim
 
     def _validate(self, s: Sample) -> tuple[str | None, Sample | None]:
         """``(reason, None)`` for a frame to reject, else ``(None, frame as floats)``."""

@@ -82,6 +82,11 @@ class FullInformationFilter:
         return self.layout.dim + self.active.size
 
     @property
+    def meas_dim(self) -> int:
+        """Image coordinates of a full frame: every point in both cameras."""
+        return 4 * self.setup.object_points.shape[0]
+
+    @property
     def state_names(self) -> tuple:
         """A name per entry of ``x``: the motion block, then the estimated errors."""
         return self.layout.names + tuple(self.names[i] for i in self.active)

@@ -98,6 +98,9 @@ class TwoStageFilter:
             return None
         return self.joint.P if self.joint else self.rotation.ekf.P
 
+    #: equations per frame once both stages run: eq. (33) (3) and eq. (38) (3)
+    meas_dim = 6
+
     @property
     def state_names(self) -> tuple:
         """A name per entry of ``x``: the link errors by name, the other
