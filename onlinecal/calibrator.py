@@ -3,7 +3,9 @@
 
 from __future__ import annotations
 
+import copy
 from collections import Counter
+from dataclasses import replace
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -12,13 +14,65 @@ from .config import Config, FilterConfig
 from .dynamics import MotionLayout
 from .estimate import Estimate
 from .filters.full_information import FullInformationFilter
+from .health import HealthMonitor
 from .sample import Sample
 from .setup import Setup
 
 __all__ = ["REJECTION_REASONS", "Calibrator"]
 
+#: Why a frame was not used. ``non_finite``: NaN/inf time or joint angle, an
+#: infinite image coordinate (NaN marks a point not seen), or an update whose
+#: arithmetic overflowed; ``bad_shape``: not a Sample of numbers of the
+#: setup's shapes; ``too_few_points``: fewer than 3 points seen in both
+#: cameras; ``behind_camera``: the estimator predicts a seen point at depth
+#: <= 0 (a measured point alone cannot be behind a camera; see
+#: ``onlinecal.filters.frame_check``); ``time_order``: t not after the last
+#: used frame's; ``outlier_frame``: the chi-square gate threw the frame out.
 REJECTION_REASONS = ("non_finite", "bad_shape", "too_few_points", "behind_camera",
                      "time_order", "outlier_frame")
+
+#: numpy floating-point faults that reject a frame rather than corrupt the state
+_FP_FAULTS = dict(over="raise", invalid="raise", divide="raise")
+
+
+def _numbers(value, shape) -> np.ndarray | None:
+    """``value`` as a float64 copy of ``shape``, or None unless it is real numbers
+    (bool, complex, object, strings and ragged lists are not)."""
+    try:
+        a = np.asarray(value)
+    except Exception:                      # anything a caller passes; none may escape step()
+        return None
+    if a.dtype.kind not in "iuf" or a.shape != shape:
+        return None
+    return np.array(a, dtype=float)
+
+
+def _time_of(sample) -> float:
+    """A frame's time stamp for its Estimate (NaN when it has none usable)."""
+    try:
+        t = _numbers(sample.t, ())
+    except Exception:                      # see _numbers
+        return float("nan")
+    return float("nan") if t is None else float(t)
+
+
+def freeze(estimator) -> dict:
+    """What undoes one step of ``estimator``: its attributes, with arrays and
+    lists copied (a step mutates those in place and only rebinds the rest).
+    To be replaced by ``checkpoint()`` bytes (issue 6)."""
+    return {k: (v.copy() if isinstance(v, (np.ndarray, list)) else v)
+            for k, v in vars(estimator).items()}
+
+
+def thaw(estimator, state: dict) -> None:
+    vars(estimator).clear()
+    vars(estimator).update(state)
+
+
+def healthy_copy(estimator):
+    """A full copy of the estimator to restart from (the setup and config are shared)."""
+    return copy.deepcopy(estimator, {id(estimator.setup): estimator.setup,
+                                     id(estimator.cfg): estimator.cfg})
 
 
 def motion_dict(setup: Setup, layout: MotionLayout, R, x, t) -> dict:
@@ -59,6 +113,11 @@ class Calibrator:
             self._filter = TwoStageFilter(setup, fc)
         self.rejected = Counter()
         self.used = 0
+        self.points_rejected = 0
+        self.recoveries = 0
+        self.health = HealthMonitor(fc.health_window, 1 - (1 - fc.gate_probability) ** 2)
+        self._healthy = self._candidate = None      # filter copies (see _watch)
+        self._since_copy = 0
         self.nis_sum = 0.0
         self.nis_dof_sum = 0
         self._last_t = None
@@ -73,53 +132,96 @@ class Calibrator:
         """Measurement dimension of a full frame (every point in both cameras)."""
         return 4 * self.setup.object_points.shape[0]
 
-    def _validate(self, s: Sample) -> str | None:
+    def _validate(self, s) -> tuple[str | None, Sample | None]:
+        """``(reason, clean)``: why the frame cannot be used, or a checked
+        float64 copy of it (the caller may reuse its buffers)."""
         n, P = self.setup.robot.n, self.setup.object_points.shape[0]
         try:
-            t = float(s.t)
-            q = np.asarray(s.q, dtype=float)
-            uvl = np.asarray(s.uv_left, dtype=float)
-            uvr = np.asarray(s.uv_right, dtype=float)
-        except (TypeError, ValueError):
-            return "bad_shape"
-        if q.shape != (n,) or uvl.shape != (P, 2) or uvr.shape != (P, 2):
-            return "bad_shape"
+            fields = s.t, s.q, s.uv_left, s.uv_right
+        except Exception:                  # not a Sample: no attributes, or raising ones
+            return "bad_shape", None
+        t, q, uvl, uvr = (_numbers(v, shape) for v, shape in
+                          zip(fields, ((), (n,), (P, 2), (P, 2))))
+        if t is None or q is None or uvl is None or uvr is None:
+            return "bad_shape", None
         if not np.isfinite(t) or not np.all(np.isfinite(q)):
-            return "non_finite"
+            return "non_finite", None
         if np.any(np.isinf(uvl)) or np.any(np.isinf(uvr)):
-            return "non_finite"
+            return "non_finite", None
         if self._last_t is not None and t <= self._last_t:
-            return "time_order"
+            return "time_order", None
         seen = np.all(np.isfinite(uvl), axis=1) & np.all(np.isfinite(uvr), axis=1)
         if seen.sum() < 3:
-            return "too_few_points"
-        return None
+            return "too_few_points", None
+        return None, Sample(float(t), q, uvl, uvr)
 
     def step(self, sample: Sample) -> Estimate:
-        """Consume one frame and return the current estimate."""
-        reason = self._validate(sample)
+        """Consume one frame and return the current estimate. Never raises
+        for a bad frame: it is rejected with a reason, counted, and the
+        estimator's state is left exactly as it was."""
+        reason, clean = self._validate(sample)
         out = None
         if reason is None:
-            clean = Sample(float(sample.t), np.asarray(sample.q, float),
-                           np.asarray(sample.uv_left, float), np.asarray(sample.uv_right, float))
-            out = self._filter.step(clean)
+            f = self._filter
+            before, late = freeze(f), getattr(f, "late_rejected", 0)
+            try:
+                with np.errstate(**_FP_FAULTS):
+                    out = f.step(clean)
+            except (FloatingPointError, np.linalg.LinAlgError):
+                out = "non_finite"
             if isinstance(out, str):
+                thaw(f, before)
                 reason = out
+            else:
+                self._count_late(getattr(f, "late_rejected", 0) - late)
         if reason is not None:
             self.rejected[reason] += 1
-            est = self._estimate(sample, False, reason, None, None)
+            if reason == "outlier_frame":
+                self.health.add(None, None, gated=True)
+            est = self._estimate(_time_of(sample), False, reason, None, None, 0)
         else:
             self.used += 1
-            self._last_t = float(sample.t)
+            self._last_t = clean.t
             nis, dof = out if out is not None else (None, None)
             if nis is not None:
                 self.nis_sum += nis
                 self.nis_dof_sum += dof
-            est = self._estimate(sample, True, None, nis, dof)
+            self.health.add(nis, dof)
+            dropped = getattr(self._filter, "points_dropped", 0)
+            self.points_rejected += dropped
+            est = self._estimate(clean.t, True, None, nis, dof, dropped)
+        est = self._watch(est)
         self._latest = est
         return est
 
-    def _estimate(self, sample, accepted, reason, nis, dof) -> Estimate:
+    def _count_late(self, frames: int) -> None:
+        """Frames of the early window the estimator removed after using them."""
+        if frames:
+            self.rejected["outlier_frame"] += frames
+            self.used -= frames
+
+    def _watch(self, est: Estimate) -> Estimate:
+        """Divergence watch (:mod:`onlinecal.health`). While healthy, a copy of
+        the estimator is taken every window; it becomes the restart point
+        once a further healthy window confirms it. With ``recover``, an
+        inconsistent filter is replaced by that copy."""
+        state = self.health.state
+        if state == "ok":
+            if est.accepted and self.health.full and self._filter.x is not None:
+                self._since_copy += 1
+                if self._since_copy >= self.health.window:
+                    self._healthy, self._candidate = self._candidate, healthy_copy(self._filter)
+                    self._since_copy = 0
+        elif self.cfg.recover and self._healthy is not None:
+            self._filter = healthy_copy(self._healthy)
+            self.health.reset()
+            self._candidate, self._since_copy = None, 0
+            self.recoveries += 1
+            est = self._estimate(est.t, est.accepted, est.reason, est.nis, est.nis_dof,
+                                 est.points_rejected)
+        return replace(est, health=state)
+
+    def _estimate(self, t, accepted, reason, nis, dof, dropped) -> Estimate:
         f = self._filter
         names = self.setup.robot.parameter_names
         e, sd = f.link_errors(), f.link_std()
@@ -127,14 +229,13 @@ class Calibrator:
         ident = {n: n not in pinned for n in names}
         p = self.motion_point()
         motion = {} if p is None else motion_dict(self.setup, f.layout, p.R, p.x, p.t)
-        t = float(sample.t) if np.isfinite(np.asarray(sample.t, float)).all() else float("nan")
         return Estimate(
             t=t, stage=f.stage,
             link_errors={n: (0.0 if n in pinned else float(e[i])) for i, n in enumerate(names)},
             link_std={n: (None if n in pinned or not np.isfinite(sd[i]) else float(sd[i]))
                       for i, n in enumerate(names)},
             identifiable=ident, motion=motion, accepted=accepted, reason=reason, nis=nis,
-            nis_dof=dof, frames_used=self.used)
+            nis_dof=dof, frames_used=self.used, points_rejected=dropped)
 
     def latest(self) -> Estimate | None:
         """The most recent estimate (immutable)."""

@@ -40,6 +40,8 @@ def _calibrate(args) -> int:
     from .result import export_robot, result_dict, write_history, write_result
 
     log = read_log(args.logdir)
+    if not len(log):
+        raise LogError(f"{args.logdir}/samples.npz: holds no samples")
     cfg = load_config(args.config)
     setup = log.setup
     cal = Calibrator(setup, cfg)
@@ -67,9 +69,11 @@ def _calibrate(args) -> int:
     bound = None
     if ref is not None:
         bound = crlb(setup, used, ref, est.link_errors, cfg.filter.identifiability_threshold)
-    result = result_dict(est, used=cal.used, rejected=cal.rejected, points_rejected=0,
-                         nis_sum=cal.nis_sum, nis_dof_sum=cal.nis_dof_sum,
-                         frame_dof=cal.meas_dim, estimator=estimator, crlb=bound)
+    result = result_dict(est, used=cal.used, rejected=cal.rejected,
+                         points_rejected=cal.points_rejected, nis_sum=cal.nis_sum,
+                         nis_dof_sum=cal.nis_dof_sum, frame_dof=cal.meas_dim,
+                         estimator=estimator, crlb=bound, health=history[-1].health,
+                         recoveries=cal.recoveries)
     write_result(args.out, result)
     if args.history:
         write_history(args.history, names, history)
@@ -102,6 +106,9 @@ def main(argv=None) -> int:
         return int(args.func(args) or 0)
     except OnlinecalError as e:
         print(f"onlinecal {args.command}: error: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:                   # an output path that cannot be written
+        print(f"onlinecal {args.command}: error: {e.filename}: {e.strerror}", file=sys.stderr)
         return 2
 
 

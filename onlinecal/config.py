@@ -99,6 +99,10 @@ class FilterConfig:
     iterated_frames: int = 10              # IEKF on the first frames
     iterations: int = 4                    # IEKF iterations per frame
     measurement_scale: float = 1.0         # multiplies setup's image_sigma
+    # robustness (onlinecal.filters.gating, onlinecal.health)
+    gate_probability: float = 0.9999       # chi-square gate of point and frame innovations
+    health_window: int = 20                # frames in the NIS consistency monitor
+    recover: bool = False                  # restore the last healthy state when inconsistent
     # initial standard deviations
     std_theta: float = 2.0 * _DEG
     std_alpha: float = 2.0 * _DEG
@@ -218,7 +222,12 @@ def _filter(f: Table) -> FilterConfig:
                identify_after=f.integer("identify_after", d.identify_after, minimum=2),
                refit_until=f.integer("refit_until", d.refit_until, minimum=0),
                iterated_frames=f.integer("iterated_frames", d.iterated_frames, minimum=0),
-               iterations=f.integer("iterations", d.iterations, minimum=1))
+               iterations=f.integer("iterations", d.iterations, minimum=1),
+               health_window=f.integer("health_window", d.health_window, minimum=2),
+               recover=f.boolean("recover", d.recover))
+    out["gate_probability"] = f.number("gate_probability", d.gate_probability, positive=True)
+    if out["gate_probability"] >= 1:
+        f.fail("gate_probability", f"must be < 1, got {out['gate_probability']}")
     for key in ("identifiability_threshold", "measurement_scale"):
         out[key] = f.number(key, getattr(d, key), positive=True)
     i = f.sub("initial_std")

@@ -16,7 +16,10 @@ class Estimate:
     estimator stage that produced it, ``motion`` the motion estimate
     (PRODUCT.md "Motion"), ``accepted``/``reason`` whether the frame was used
     and why not, ``nis``/``nis_dof`` the normalised innovation squared of the
-    update and its degrees of freedom (None when rejected).
+    update and its degrees of freedom (None when rejected),
+    ``points_rejected`` the points of this frame the outlier gate dropped,
+    ``health`` the divergence watch (:mod:`onlinecal.health`): ``"ok"`` or
+    ``"inconsistent"``.
     """
 
     t: float
@@ -30,4 +33,6 @@ class Estimate:
     nis: float | None = None
     nis_dof: int | None = None
     frames_used: int = 0
+    points_rejected: int = 0
+    health: str = "ok"
     extra: dict = field(default_factory=dict)

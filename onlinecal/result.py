@@ -19,10 +19,12 @@ __all__ = ["export_robot", "history_csv", "result_dict", "write_history", "write
 
 def result_dict(est: Estimate, *, used: int, rejected: dict, points_rejected: int,
                 nis_sum: float, nis_dof_sum: int, frame_dof: int, estimator: str,
-                crlb: dict | None = None) -> dict:
+                crlb: dict | None = None, health: str = "ok", recoveries: int = 0) -> dict:
     """``result.json`` content. ``consistency.nis_mean`` is the NIS per degree
     of freedom over the run (1 for a consistent filter); ``nis_dof`` the
-    degrees of freedom of one full frame."""
+    degrees of freedom of one full frame; ``health`` the divergence watch at
+    the last frame and ``recoveries`` how often ``[filter] recover`` restored
+    the last healthy state."""
     params = {}
     for name, value in est.link_errors.items():
         entry = {"error": value, "std": est.link_std[name],
@@ -36,7 +38,7 @@ def result_dict(est: Estimate, *, used: int, rejected: dict, points_rejected: in
         "samples": {"used": used, "rejected": int(sum(rejected.values())),
                     "reasons": dict(sorted(rejected.items())), "points_rejected": points_rejected},
         "consistency": {"nis_mean": (nis_sum / nis_dof_sum) if nis_dof_sum else None,
-                        "nis_dof": frame_dof},
+                        "nis_dof": frame_dof, "health": health, "recoveries": recoveries},
         "estimator": estimator,
         "version": __version__,
     }

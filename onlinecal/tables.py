@@ -73,7 +73,10 @@ class Table:
         v = self._get(key, default)
         if isinstance(v, bool) or not isinstance(v, (int, float)):
             self.fail(key, f"expected a number, got {v!r}")
-        v = float(v)
+        try:
+            v = float(v)
+        except OverflowError:
+            self.fail(key, f"must be finite, got {v!r}")
         if not math.isfinite(v):
             self.fail(key, f"must be finite, got {v}")
         if positive and v <= 0:
@@ -87,7 +90,7 @@ class Table:
         v = self._get(key, default)
         try:
             arr = np.asarray(v, dtype=float)
-        except (TypeError, ValueError):
+        except (TypeError, ValueError, OverflowError):
             self.fail(key, f"expected a list of numbers, got {v!r}")
         if arr.dtype == object or not np.all(np.isfinite(arr)):
             self.fail(key, f"expected finite numbers, got {v!r}")
@@ -99,6 +102,6 @@ class Table:
 
     def done(self):
         """Reject every key that no reader asked for."""
-        unknown = sorted(set(self.data) - self.read)
+        unknown = sorted(set(self.data) - self.read, key=str)
         if unknown:
             self.fail(unknown[0], f"unknown key (known here: {sorted(self.read)})")

@@ -11,6 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 from scipy.stats import chi2
 
 import onlinecal as oc
@@ -21,7 +22,8 @@ from onlinecal.dynamics import MotionLayout, motion_point
 from .scenario import World, equivalent_errors
 from .stream import stream
 
-__all__ = ["Run", "Truth", "bound", "nees_band", "run_online", "true_motion_point"]
+__all__ = ["Run", "Truth", "bound", "nees_band", "numerics_watch", "run_online",
+           "true_motion_point"]
 
 
 @dataclass(frozen=True)
@@ -100,3 +102,26 @@ def nees_band(runs: int, dof: int, probability: float = 0.95) -> tuple[float, fl
     """Two-sided band of the mean NEES over ``runs`` runs of ``dof`` dof."""
     lo, hi = chi2.ppf([(1 - probability) / 2, (1 + probability) / 2], runs * dof)
     return lo / runs, hi / runs
+
+
+def numerics_watch(setup, frames, every: int = 1) -> dict:
+    """Worst values over a run, checked every ``every`` steps: minimum
+    eigenvalue of P relative to its largest, ``|P - P^T| / |P|`` (max
+    norms), ``|R^T R - I|`` and ``| |q| - 1 |`` of the attitude."""
+    cal = oc.Calibrator(setup)
+    worst = {"min_eig": np.inf, "asymmetry": 0.0, "orthogonality": 0.0, "quaternion_norm": 0.0}
+    for k, s in enumerate(frames):
+        est = cal.step(s)
+        f = cal._filter
+        if f.P is None or k % every:
+            continue
+        P = f.P
+        eig = np.linalg.eigvalsh(P)
+        worst["min_eig"] = min(worst["min_eig"], eig[0] / eig[-1])
+        worst["asymmetry"] = max(worst["asymmetry"], np.abs(P - P.T).max() / np.abs(P).max())
+        worst["orthogonality"] = max(worst["orthogonality"], np.abs(f.R.T @ f.R - np.eye(3)).max())
+        q = np.asarray(est.motion["orientation0"])
+        worst["quaternion_norm"] = max(worst["quaternion_norm"],
+                                       abs(np.linalg.norm(Rotation.from_matrix(f.R).as_quat()) - 1),
+                                       abs(np.linalg.norm(q) - 1))
+    return worst

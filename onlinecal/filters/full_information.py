@@ -30,10 +30,11 @@ from ..dynamics import MotionLayout
 from ..identifiability import rank_test
 from ..initialisation import initial_motion
 from ..measurement import predict_images
-from ..reconstruction import reconstruct_pose
 from ..rotations import exp_so3
 from ..sample import Sample
 from ..setup import Setup
+from .frame_check import check_frame, only_points, worst_frame
+from .gating import gate_frame, point_rows
 
 __all__ = ["FullInformationFilter"]
 
@@ -57,6 +58,8 @@ class FullInformationFilter:
         self.frames = 0
         self._window: list[Sample] = []     # frames of the early, refitted window
         self._last_fit = cfg.identify_after
+        self.points_dropped = 0             # by the gate, in the last accepted frame
+        self.late_rejected = 0              # window frames the post-fit test removed
 
     # -- state bookkeeping -------------------------------------------------
 
@@ -139,8 +142,18 @@ class FullInformationFilter:
         offset[L.dim:] = -e0[self.active]
         if L.rotating:
             offset[L.u.start:L.dim] = -ref.x[L.u.start:]
-        point, e, cov, _ = fit(self.setup, L, self._window, ref, e0, cols, prior_std=prior,
-                               prior_offset=offset)
+        point, e, cov, res = fit(self.setup, L, self._window, ref, e0, cols, prior_std=prior,
+                                 prior_offset=offset)
+        worst = worst_frame(res, self._window, self.cfg.gate_probability)
+        if worst is not None and len(self._window) > self.cfg.identify_after // 2:
+            # drop it only if that explains the misfit: every other frame then passes
+            rest = self._window[:worst] + self._window[worst + 1:]
+            trial = fit(self.setup, L, rest, ref, e0, cols, prior_std=prior,
+                        prior_offset=offset)
+            if worst_frame(trial[3], rest, self.cfg.gate_probability) is None:
+                point, e, cov, _ = trial
+                self._window = rest
+                self.late_rejected += 1
         self.R, self.t = point.R, point.t
         self.x = np.concatenate([point.x, e[self.active]])
         self.P = cov
@@ -208,16 +221,26 @@ class FullInformationFilter:
         seen = np.all(np.isfinite(z), axis=(0, 2))
         if seen.sum() < 3:
             return "too_few_points"
-        zs = z[:, seen].ravel()
         early = self.frames < self.cfg.identify_after + self.cfg.iterated_frames
         iterations = self.cfg.iterations if early else 1
         R0, x0, P = self.R, self.x, self.P
         Ri, xi = R0, x0.copy()
         r2 = self.sigma ** 2
+        h, H, depth = self._measure(R0, x0, s, seen)
+        if np.any(depth <= 0):
+            return "behind_camera"
+        gate = gate_frame(z[:, seen].ravel() - h, H @ P @ H.T + r2 * np.eye(h.size),
+                          self.cfg.gate_probability)
+        if gate.reason:
+            return gate.reason
+        rows = np.sort(point_rows(gate.keep.size)[gate.keep].ravel())
+        seen[seen] = gate.keep
+        zs, h, H = z[:, seen].ravel(), h[rows], H[rows]
         for it in range(iterations):
-            h, H, depth = self._measure(Ri, xi, s, seen)
-            if np.any(depth <= 0):
-                return "behind_camera"
+            if it:
+                h, H, depth = self._measure(Ri, xi, s, seen)
+                if np.any(depth <= 0):
+                    return "behind_camera"
             # deviation of the iterate from the prior, in the prior's tangent space
             dev = xi - x0
             if it:
@@ -242,11 +265,13 @@ class FullInformationFilter:
         P = IKH @ P @ IKH.T + r2 * (K @ K.T)
         self.R, self.x, self.P = Ri, xi, 0.5 * (P + P.T)
         self._fix_axis_gauge()
+        self.points_dropped, self._points_used = gate.dropped, seen
         return nis, zs.size
 
     def step(self, s: Sample):
         """Consume one frame; returns ``(nis, dof)``, None while initialising,
-        or a rejection reason.
+        or a rejection reason (the caller restores the state then: predict
+        has run; ``Calibrator.step``).
 
         The first ``identify_after`` frames are buffered (stage
         ``initialising``); then the rank test pins the gauge and a MAP fit of
@@ -258,10 +283,10 @@ class FullInformationFilter:
         space/body split of a precession, which a short window barely
         determines)."""
         if self.x is None:
-            m = reconstruct_pose(self.setup.rig, self.setup.object_points, s.uv_left,
-                                 s.uv_right)
-            if not m.ok:
-                return m.reason
+            s, reason, self.points_dropped = check_frame(self.setup, s,
+                                                         self.cfg.gate_probability)
+            if reason:
+                return reason
             self._window.append(s)
             self.frames += 1
             if len(self._window) >= self.cfg.identify_after:
@@ -270,11 +295,16 @@ class FullInformationFilter:
             return None
         self.predict(s.t)
         out = self.update(s)
+        refitted = bool(self._window) and (
+            out == "outlier_frame" or (not isinstance(out, str) and self.points_dropped > 0))
+        if refitted:
+            out = self._decide_by_refit(s)
         if isinstance(out, str):
             return out
         self.frames += 1
         if self._window:
-            self._window.append(s)
+            if not refitted:
+                self._window.append(only_points(s, self._points_used))
             n = len(self._window)
             if n >= 1.5 * self._last_fit:
                 self._refit(self.motion_point(), self.link_errors())
@@ -282,6 +312,23 @@ class FullInformationFilter:
             if n >= self.cfg.refit_until:
                 self._window = []
         return out
+
+    def _decide_by_refit(self, s: Sample):
+        """A frame (or a point) beyond the gate while the early window is
+        still refitted: the EKF's prediction is overconfident there (see
+        ``step``), so the frame's own pose test (``frame_check.check_frame``)
+        decides its points and the refit of the window with the frame decides
+        the frame (its residual test, ``frame_check.worst_frame``). None if
+        the frame stays, else why not."""
+        clean, reason, dropped = check_frame(self.setup, s, self.cfg.gate_probability)
+        if reason:
+            return reason
+        self._window.append(clean)
+        self._refit(self.motion_point(), self.link_errors())
+        if self._window[-1] is not clean:
+            return "outlier_frame"
+        self.points_dropped, self._last_fit = dropped, len(self._window)
+        return None
 
     def motion_point(self) -> MotionPoint:
         return MotionPoint(self.t, self.R, self.x[:self.layout.dim].copy())
