@@ -36,6 +36,7 @@ def _calibrate(args) -> int:
     from .config import load_config
     from .dynamics import MotionLayout
     from .estimate import Estimate
+    from .filters.frame_check import check_frame
     from .io import read_log
     from .result import export_robot, result_dict, write_history, write_result
 
@@ -58,7 +59,10 @@ def _calibrate(args) -> int:
         if ref is None:
             raise LogError(f"{args.logdir}: too few usable frames ({len(used)}) to start "
                            "the batch fit")
-        b = calibrate_batch(setup, used, ref, est.link_errors,
+        # the batch fit has no gate: the per-frame pose test drops the outlier points
+        gated = [c for c, _, _ in (check_frame(setup, s, cfg.filter.gate_probability)
+                                   for s in used) if c is not None]
+        b = calibrate_batch(setup, gated, ref, est.link_errors,
                             threshold=cfg.filter.identifiability_threshold)
         layout = MotionLayout(setup.motion_model, setup.translation_degree)
         est = Estimate(t=est.t, stage="batch", link_errors=b.errors, link_std=b.std,

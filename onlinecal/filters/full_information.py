@@ -142,18 +142,24 @@ class FullInformationFilter:
         offset[L.dim:] = -e0[self.active]
         if L.rotating:
             offset[L.u.start:L.dim] = -ref.x[L.u.start:]
-        point, e, cov, res = fit(self.setup, L, self._window, ref, e0, cols, prior_std=prior,
-                                 prior_offset=offset)
-        worst = worst_frame(res, self._window, self.cfg.gate_probability)
-        if worst is not None and len(self._window) > self.cfg.identify_after // 2:
-            # drop it only if that explains the misfit: every other frame then passes
-            rest = self._window[:worst] + self._window[worst + 1:]
-            trial = fit(self.setup, L, rest, ref, e0, cols, prior_std=prior,
-                        prior_offset=offset)
-            if worst_frame(trial[3], rest, self.cfg.gate_probability) is None:
-                point, e, cov, _ = trial
-                self._window = rest
-                self.late_rejected += 1
+        point, e, cov, res = best = fit(self.setup, L, self._window, ref, e0, cols,
+                                        prior_std=prior, prior_offset=offset)
+        # Drop the worst frame and refit while one fails, up to a fifth of the
+        # window; kept only if every remaining frame then passes (a bent fit
+        # fails everywhere, and must not eat the window).
+        rest = self._window
+        for _ in range(max(1, len(rest) // 5)):
+            worst = worst_frame(res, rest, self.cfg.gate_probability)
+            if worst is None:
+                break
+            rest = rest[:worst] + rest[worst + 1:]
+            point, e, cov, res = fit(self.setup, L, rest, ref, e0, cols, prior_std=prior,
+                                     prior_offset=offset)
+        if worst_frame(res, rest, self.cfg.gate_probability) is None:
+            self.late_rejected += len(self._window) - len(rest)
+            self._window = rest
+        else:
+            point, e, cov, _ = best
         self.R, self.t = point.R, point.t
         self.x = np.concatenate([point.x, e[self.active]])
         self.P = cov
