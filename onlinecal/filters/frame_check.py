@@ -52,6 +52,8 @@ def _pose_chi2(setup: Setup, s: Sample, z, use):
                               link_jacobian=False)
         r = (z - pred.uv)[:, use].ravel() / setup.rig.image_sigma
         J = pred.H_pose[:, use].reshape(-1, 6) / setup.rig.image_sigma
+        if not (np.all(np.isfinite(r)) and np.all(np.isfinite(J))):
+            return np.inf
         d = np.linalg.lstsq(J, r, rcond=None)[0]
         R, p = exp_so3(d[:3]) @ R, p + d[3:]
     return float(r @ r)
@@ -65,8 +67,8 @@ def check_frame(setup: Setup, s: Sample, probability: float):
     if seen.sum() < 3:
         return None, "too_few_points", 0
     X, _ = setup.rig.triangulate(s.uv_left, s.uv_right)
-    with np.errstate(invalid="ignore"):
-        use = seen & np.all(setup.rig.to_cameras(X)[..., 2] > 0, axis=0)
+    use = seen & np.all(np.isfinite(X), axis=1) & np.all(setup.rig.to_cameras(X)[..., 2] > 0,
+                                                          axis=0)
     if use.sum() < 3:
         return None, "outlier_frame", 0
     chi = _pose_chi2(setup, s, z, use)
