@@ -269,18 +269,16 @@ def test_outliers_in_the_initial_window_are_caught(world):
 
 def test_joint_glitch_in_the_initial_window_is_removed_by_a_refit(world):
     """A 1-deg joint glitch among the first 10 frames is absorbed by the
-    initial fit of 10 frames (23 parameters); a later refit of the growing
-    window exposes it and drops it, at a cost: the fit bent by it also
-    fails clean frames, 5 of them on this seed (a known limitation; the cap
-    of a fifth of the window per refit keeps it from eating the window). The
-    estimate at N = 30 is consistent (chi2 99.9%)."""
+    initial fit of 10 frames (23 parameters), so the initial fit screens
+    each frame against a fit of the others (``frame_check.unpredicted``):
+    the glitch alone goes. The estimate at N = 30 is consistent (chi2 99.9%)."""
     clean = list(stream(world, samples=40, noise_seed=5))
     q = np.array(clean[4].q)
     q[1] += np.radians(1.0)
     frames = clean[:4] + [oc.Sample(clean[4].t, q, clean[4].uv_left, clean[4].uv_right)]
     cal, ests = run(world, None, frames + clean[5:30])
     assert clean[4].t not in [s.t for s in cal._filter._window]
-    assert 1 <= cal.rejected["outlier_frame"] <= 6 and set(cal.rejected) == {"outlier_frame"}
+    assert cal.rejected == {"outlier_frame": 1}
     names, err = normalised_error(world, ests[-1])
     nees = err @ np.linalg.solve(cal.link_covariance(names), err)
     assert nees < chi2.ppf(0.999, len(names)), nees

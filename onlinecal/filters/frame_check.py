@@ -26,14 +26,15 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from ..batch import stacked_jacobian
 from ..measurement import predict_images
 from ..reconstruction import reconstruct_pose
 from ..rotations import exp_so3
 from ..sample import Sample
 from ..setup import Setup
-from .gating import threshold
+from .gating import frame_nis, threshold
 
-__all__ = ["check_frame", "only_points", "worst_frame"]
+__all__ = ["check_frame", "only_points", "unpredicted", "worst_frame"]
 
 GAUSS_NEWTON_STEPS = 5
 
@@ -103,3 +104,21 @@ def worst_frame(residuals, frames: Sequence[Sample], probability: float) -> int 
         if ratio > 1 and ratio > excess:
             worst, excess = k, ratio
     return worst
+
+
+def unpredicted(setup: Setup, layout, frames: Sequence[Sample], cols, fit_frames,
+                probability: float) -> list[int]:
+    """Frames of a short window that a fit of the others does not predict:
+    deletion diagnostics for the initial fit, where a wrong joint reading is
+    absorbed by the fit that includes it (10 frames, ~20 parameters). Frame
+    k's whitened residual ``r`` against ``fit_frames(others)`` (point,
+    errors, covariance over ``cols``) has covariance ``J C J^T + I``; its NIS
+    beyond the chi2 gate of its coordinates flags it."""
+    out = []
+    for k, s in enumerate(frames):
+        point, e, cov, _ = fit_frames(list(frames[:k]) + list(frames[k + 1:]))
+        r, J = stacked_jacobian(setup, layout, point, e, [s])
+        J = J[:, cols]
+        if frame_nis(r, J @ cov @ J.T + np.eye(r.size)) > threshold(r.size, probability):
+            out.append(k)
+    return out

@@ -33,7 +33,7 @@ from ..measurement import predict_images
 from ..rotations import exp_so3
 from ..sample import Sample
 from ..setup import Setup
-from .frame_check import check_frame, only_points, worst_frame
+from .frame_check import check_frame, only_points, unpredicted, worst_frame
 from .gating import gate_frame, point_rows
 
 __all__ = ["FullInformationFilter"]
@@ -126,15 +126,16 @@ class FullInformationFilter:
         ident = rank_test(J, L.names, self.names, self.cfg.identifiability_threshold)
         self.active = np.array([i for i, n in enumerate(self.names) if ident.identifiable[n]])
         self.identifiability = ident
-        self._refit(ref, e0)
+        self._refit(ref, e0, screen=True)
 
-    def _refit(self, ref: MotionPoint, e0):
+    def _refit(self, ref: MotionPoint, e0, screen: bool = False):
         """MAP fit of every buffered frame, started at ``(ref, e0)``; its
         solution and covariance become the filter state. The priors are those
         of ``[filter.initial_std]``: link errors 0 +- std, lever and
         translation 0 +- std (the start's values, from a short window where
         the two trade off, only seed the solver), pose and rates at the start
-        +- std (wide; the data dominate)."""
+        +- std (wide; the data dominate). ``screen``: first drop the frames
+        a fit of the others does not predict (``frame_check.unpredicted``)."""
         L = self.layout
         cols = np.concatenate([np.arange(L.dim), L.dim + self.active])
         prior = np.sqrt(np.diag(self._initial_covariance()))
@@ -142,8 +143,18 @@ class FullInformationFilter:
         offset[L.dim:] = -e0[self.active]
         if L.rotating:
             offset[L.u.start:L.dim] = -ref.x[L.u.start:]
-        point, e, cov, res = best = fit(self.setup, L, self._window, ref, e0, cols,
-                                        prior_std=prior, prior_offset=offset)
+
+        def fit_frames(frames):
+            return fit(self.setup, L, frames, ref, e0, cols, prior_std=prior,
+                       prior_offset=offset)
+
+        if screen:
+            bad = unpredicted(self.setup, L, self._window, cols, fit_frames,
+                              self.cfg.gate_probability)
+            if 0 < len(bad) <= max(1, len(self._window) // 5):
+                self._window = [s for k, s in enumerate(self._window) if k not in bad]
+                self.late_rejected += len(bad)
+        point, e, cov, res = best = fit_frames(self._window)
         # Drop the worst frame and refit while one fails, up to a fifth of the
         # window; kept only if every remaining frame then passes (a bent fit
         # fails everywhere, and must not eat the window).
@@ -153,8 +164,7 @@ class FullInformationFilter:
             if worst is None:
                 break
             rest = rest[:worst] + rest[worst + 1:]
-            point, e, cov, res = fit(self.setup, L, rest, ref, e0, cols, prior_std=prior,
-                                     prior_offset=offset)
+            point, e, cov, res = fit_frames(rest)
         if worst_frame(res, rest, self.cfg.gate_probability) is None:
             self.late_rejected += len(self._window) - len(rest)
             self._window = rest
