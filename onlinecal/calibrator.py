@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import copy
 import math
 from collections import Counter
 from functools import partial
@@ -15,14 +16,66 @@ from .dynamics import MotionLayout
 from .errors import ConfigError
 from .estimate import Snapshot, readonly
 from .filters.full_information import FullInformationFilter
+from .health import HealthMonitor
 from .parameters import ParameterSet
 from .sample import Sample
 from .setup import Setup
 
 __all__ = ["REJECTION_REASONS", "Calibrator"]
 
+#: Why a frame was not used. ``non_finite``: NaN/inf time or joint angle, an
+#: infinite image coordinate (NaN marks a point not seen), or an update whose
+#: arithmetic overflowed; ``bad_shape``: not a Sample of numbers of the
+#: setup's shapes; ``too_few_points``: fewer than 3 points seen in both
+#: cameras; ``behind_camera``: the estimator predicts a seen point at depth
+#: <= 0 (a measured point alone cannot be behind a camera; see
+#: ``onlinecal.filters.frame_check``); ``time_order``: t not after the last
+#: used frame's; ``outlier_frame``: the chi-square gate threw the frame out.
 REJECTION_REASONS = ("non_finite", "bad_shape", "too_few_points", "behind_camera",
                      "time_order", "outlier_frame")
+
+#: numpy floating-point faults that reject a frame rather than corrupt the state
+_FP_FAULTS = dict(over="raise", invalid="raise", divide="raise")
+
+
+def _numbers(value, shape) -> np.ndarray | None:
+    """``value`` as a float64 copy of ``shape``, or None unless it is real numbers
+    (bool, complex, object, strings and ragged lists are not)."""
+    try:
+        a = np.asarray(value)
+    except Exception:                      # anything a caller passes; none may escape step()
+        return None
+    if a.dtype.kind not in "iuf" or a.shape != shape:
+        return None
+    return np.array(a, dtype=float)
+
+
+def _time_of(sample) -> float:
+    """A frame's time stamp for its Estimate (NaN when it has none usable)."""
+    try:
+        t = _numbers(sample.t, ())
+    except Exception:                      # see _numbers
+        return float("nan")
+    return float("nan") if t is None else float(t)
+
+
+def freeze(estimator) -> dict:
+    """What undoes one step of ``estimator``: its attributes, with arrays and
+    lists copied (a step mutates those in place and only rebinds the rest).
+    To be replaced by ``checkpoint()`` bytes (issue 6)."""
+    return {k: (v.copy() if isinstance(v, (np.ndarray, list)) else v)
+            for k, v in vars(estimator).items()}
+
+
+def thaw(estimator, state: dict) -> None:
+    vars(estimator).clear()
+    vars(estimator).update(state)
+
+
+def healthy_copy(estimator):
+    """A full copy of the estimator to restart from (the setup and config are shared)."""
+    return copy.deepcopy(estimator, {id(estimator.setup): estimator.setup,
+                                     id(estimator.cfg): estimator.cfg})
 
 
 def motion_dict(setup: Setup, layout: MotionLayout, R, x, t) -> dict:
@@ -74,6 +127,11 @@ class Calibrator:
             self._filter = TwoStageFilter(setup, fc)
         self.rejected = Counter()
         self.used = 0
+        self.points_rejected = 0
+        self.recoveries = 0
+        self.health = HealthMonitor(fc.health_window, 1 - (1 - fc.gate_probability) ** 2)
+        self._healthy = self._candidate = None      # filter copies (see _watch)
+        self._since_copy = 0
         self.nis_sum = 0.0
         self.nis_dof_sum = 0
         self._last_t = None
@@ -93,50 +151,90 @@ class Calibrator:
         (``full``); eq. (33)'s 3 plus eq. (38)'s 3 (``two_stage``)."""
         return self._filter.meas_dim
 
-    def _validate(self, s: Sample) -> tuple[str | None, Sample | None]:
-        """``(reason, None)`` for a frame to reject, else ``(None, frame as floats)``."""
+    def _validate(self, s) -> tuple[str | None, Sample | None]:
+        """``(reason, clean)``: why the frame cannot be used, or a checked
+        float64 copy of it (the caller may reuse its buffers)."""
         try:
-            t = float(s.t)
-            q = np.asarray(s.q, dtype=float)
-            uvl = np.asarray(s.uv_left, dtype=float)
-            uvr = np.asarray(s.uv_right, dtype=float)
-        except (TypeError, ValueError):
+            fields = s.t, s.q, s.uv_left, s.uv_right
+        except Exception:                  # not a Sample: no attributes, or raising ones
             return "bad_shape", None
-        if q.shape != self._q_shape or uvl.shape != self._uv_shape or uvr.shape != self._uv_shape:
+        t, q, uvl, uvr = (_numbers(v, shape) for v, shape in
+                          zip(fields, ((), self._q_shape, self._uv_shape, self._uv_shape)))
+        if t is None or q is None or uvl is None or uvr is None:
             return "bad_shape", None
-        if not math.isfinite(t) or not np.isfinite(q).all():
+        if not np.isfinite(t) or not np.all(np.isfinite(q)):
             return "non_finite", None
-        if np.isinf(uvl).any() or np.isinf(uvr).any():
+        if np.any(np.isinf(uvl)) or np.any(np.isinf(uvr)):
             return "non_finite", None
         if self._last_t is not None and t <= self._last_t:
             return "time_order", None
-        if (np.isfinite(uvl).all(axis=1) & np.isfinite(uvr).all(axis=1)).sum() < 3:
+        seen = np.all(np.isfinite(uvl), axis=1) & np.all(np.isfinite(uvr), axis=1)
+        if seen.sum() < 3:
             return "too_few_points", None
-        return None, Sample(t, q, uvl, uvr)
+        return None, Sample(float(t), q, uvl, uvr)
 
     def step(self, sample: Sample) -> Snapshot:
-        """Consume one frame and return the current estimate."""
+        """Consume one frame and return the current estimate. Never raises
+        for a bad frame: it is rejected with a reason, counted, and the
+        estimator's state is left exactly as it was."""
         reason, clean = self._validate(sample)
         out = None
         if reason is None:
-            out = self._filter.step(clean)
+            f = self._filter
+            before, late = freeze(f), getattr(f, "late_rejected", 0)
+            try:
+                with np.errstate(**_FP_FAULTS):
+                    out = f.step(clean)
+            except (FloatingPointError, np.linalg.LinAlgError):
+                out = "non_finite"
             if isinstance(out, str):
+                thaw(f, before)
                 reason = out
+            else:
+                self._count_late(getattr(f, "late_rejected", 0) - late)
         if reason is not None:
             self.rejected[reason] += 1
-            try:
-                t = float(sample.t)
-            except (TypeError, ValueError):
-                t = float("nan")
-            return self._publish(t if math.isfinite(t) else float("nan"), False, reason,
-                                 None, None)
-        self.used += 1
-        self._last_t = clean.t
-        nis, dof = out if out is not None else (None, None)
-        if nis is not None:
-            self.nis_sum += nis
-            self.nis_dof_sum += dof
-        return self._publish(clean.t, True, None, nis, dof)
+            if reason == "outlier_frame":
+                self.health.add(None, None, gated=True)
+            t, nis, dof, dropped = _time_of(sample), None, None, 0
+        else:
+            self.used += 1
+            self._last_t = t = clean.t
+            nis, dof = out if out is not None else (None, None)
+            if nis is not None:
+                self.nis_sum += nis
+                self.nis_dof_sum += dof
+            self.health.add(nis, dof)
+            dropped = getattr(self._filter, "points_dropped", 0)
+            self.points_rejected += dropped
+        health = self._watch(reason is None)
+        return self._publish(t, reason is None, reason, nis, dof, dropped, health)
+
+    def _count_late(self, frames: int) -> None:
+        """Frames of the early window the estimator removed after using them."""
+        if frames:
+            self.rejected["outlier_frame"] += frames
+            self.used -= frames
+
+    def _watch(self, accepted: bool) -> str:
+        """Divergence watch (:mod:`onlinecal.health`). While healthy, a copy of
+        the estimator is taken every window; it becomes the restart point
+        once a further healthy window confirms it. With ``recover``, an
+        inconsistent filter is replaced by that copy. Returns the state."""
+        state = self.health.state
+        if state == "ok":
+            if accepted and self.health.full and self._filter.x is not None:
+                self._since_copy += 1
+                if self._since_copy >= self.health.window:
+                    self._healthy, self._candidate = self._candidate, healthy_copy(self._filter)
+                    self._since_copy = 0
+        elif self.cfg.recover and self._healthy is not None:
+            self._filter = healthy_copy(self._healthy)
+            self.health.reset()
+            self._candidate, self._since_copy = None, 0
+            self.recoveries += 1
+            self._gauge = None
+        return state
 
     def _gauge_views(self):
         """The identifiable dict and state names, rebuilt only when the gauge changes."""
@@ -148,7 +246,7 @@ class Calibrator:
             self._gauge = g = (f.identifiability, f.dim, ident, f.state_names)
         return g[2], g[3]
 
-    def _publish(self, t, accepted, reason, nis, dof) -> Snapshot:
+    def _publish(self, t, accepted, reason, nis, dof, dropped=0, health="ok") -> Snapshot:
         """Build the immutable snapshot of the state now and swap it in."""
         f = self._filter
         e, sd = f.link_errors(), f.link_std()
@@ -163,7 +261,8 @@ class Calibrator:
             link_std=dict(zip(self._names, [v if math.isfinite(v) else None
                                             for v in sd.tolist()])),
             identifiable=dict(ident), motion=motion, accepted=accepted, reason=reason,
-            nis=nis, nis_dof=dof, frames_used=self.used, errors=readonly(e),
+            nis=nis, nis_dof=dof, frames_used=self.used, points_rejected=dropped,
+            health=health, errors=readonly(e),
             covariance=None if f.P is None else readonly(f.P), state_names=state_names,
             parameters=self.params)
         self._latest = snap

@@ -125,9 +125,12 @@ def dumps(cal) -> bytes:
         "calibrator": {
             "rejected": dict(cal.rejected), "used": cal.used, "nis_sum": cal.nis_sum,
             "nis_dof_sum": cal.nis_dof_sum, "last_t": cal._last_t,
+            "points_rejected": cal.points_rejected, "recoveries": cal.recoveries,
+            "health": [None if h is None else list(h) for h in cal.health.frames],
             "latest": None if last is None else {
                 "t": last.t, "accepted": last.accepted, "reason": last.reason,
-                "nis": last.nis, "nis_dof": last.nis_dof}},
+                "nis": last.nis, "nis_dof": last.nis_dof,
+                "points_rejected": last.points_rejected, "health": last.health}},
         "filter": f.state(),
     }
     return json.dumps(_encode(doc), sort_keys=True).encode()
@@ -172,9 +175,13 @@ def loads(cls, blob: bytes, setup: Setup | None = None, cfg=None):
         cal.rejected.update(c["rejected"])
         cal.used, cal.nis_sum, cal.nis_dof_sum, cal._last_t = (c["used"], c["nis_sum"],
                                                                c["nis_dof_sum"], c["last_t"])
+        cal.points_rejected, cal.recoveries = c["points_rejected"], c["recoveries"]
+        for h in c["health"]:
+            cal.health.add(*(h if h is not None else (None, None)), gated=h is None)
         last = c["latest"]
     except (KeyError, TypeError, ValueError) as e:
         raise CheckpointError(f"checkpoint: malformed ({type(e).__name__}: {e})") from None
     if last is not None:
-        cal._publish(last["t"], last["accepted"], last["reason"], last["nis"], last["nis_dof"])
+        cal._publish(last["t"], last["accepted"], last["reason"], last["nis"], last["nis_dof"],
+                     last["points_rejected"], last["health"])
     return cal

@@ -59,6 +59,7 @@ def _calibrate(args) -> int:
     from .config import load_config
     from .dynamics import MotionLayout
     from .estimate import Estimate
+    from .filters.frame_check import check_frame
     from .io import read_log
     from .result import export_robot, result_dict, write_history, write_result
     from .urdf import write_urdf
@@ -66,6 +67,8 @@ def _calibrate(args) -> int:
     for option in ("out", "history", "export", "urdf", "rrd"):
         check_output(f"--{option}", getattr(args, option))
     log = read_log(args.logdir)
+    if not len(log):
+        raise LogError(f"{args.logdir}/samples.npz: holds no samples")
     cfg = load_config(args.config)
     setup = log.setup
     cal = Calibrator(setup, cfg)
@@ -92,7 +95,10 @@ def _calibrate(args) -> int:
         if ref is None:
             raise LogError(f"{args.logdir}: too few usable frames ({len(used)}) to start "
                            "the batch fit")
-        b = calibrate_batch(setup, used, ref, est.link_errors,
+        # the batch fit has no gate: the per-frame pose test drops the outlier points
+        gated = [c for c, _, _ in (check_frame(setup, s, cfg.filter.gate_probability)
+                                   for s in used) if c is not None]
+        b = calibrate_batch(setup, gated, ref, est.link_errors,
                             threshold=cfg.filter.identifiability_threshold,
                             estimate_mount=cfg.filter.estimate_mount)
         layout = MotionLayout(setup.motion_model, setup.translation_degree)
@@ -105,9 +111,11 @@ def _calibrate(args) -> int:
     if ref is not None:
         bound = crlb(setup, used, ref, est.link_errors, cfg.filter.identifiability_threshold,
                      cfg.filter.estimate_mount)
-    result = result_dict(est, used=cal.used, rejected=cal.rejected, points_rejected=0,
-                         nis_sum=cal.nis_sum, nis_dof_sum=cal.nis_dof_sum,
-                         frame_dof=cal.meas_dim, estimator=estimator, crlb=bound)
+    result = result_dict(est, used=cal.used, rejected=cal.rejected,
+                         points_rejected=cal.points_rejected, nis_sum=cal.nis_sum,
+                         nis_dof_sum=cal.nis_dof_sum, frame_dof=cal.meas_dim,
+                         estimator=estimator, crlb=bound, health=history[-1].health,
+                         recoveries=cal.recoveries)
     write_result(args.out, result)
     if args.history:
         write_history(args.history, names, history)
@@ -151,6 +159,9 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print(f"onlinecal {args.command}: interrupted", file=sys.stderr)
         return 130
+    except OSError as e:                   # an output path that cannot be written
+        print(f"onlinecal {args.command}: error: {e.filename}: {e.strerror}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

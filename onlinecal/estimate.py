@@ -47,7 +47,9 @@ class Estimate:
     (PRODUCT.md "Motion"; may be given as a function making it, evaluated on
     first read), ``accepted``/``reason`` whether the frame was used and why
     not, ``nis``/``nis_dof`` the normalised innovation squared of the update
-    and its degrees of freedom (None when rejected).
+    and its degrees of freedom (None when rejected), ``points_rejected`` the
+    points of this frame the outlier gate dropped, ``health`` the divergence
+    watch (:mod:`onlinecal.health`): ``"ok"`` or ``"inconsistent"``.
     """
 
     t: float
@@ -61,6 +63,8 @@ class Estimate:
     nis: float | None = None
     nis_dof: int | None = None
     frames_used: int = 0
+    points_rejected: int = 0
+    health: str = "ok"
     extra: dict = field(default_factory=dict)
 
 

@@ -12,6 +12,7 @@ import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 from scipy.stats import chi2
 
 import onlinecal as oc
@@ -24,8 +25,8 @@ from .scenario import BASE_PARAMETERS, World, build_world, equivalent_errors
 from .stream import stream
 
 __all__ = ["InitialisationTrial", "Run", "Truth", "bound", "initialisation_trial", "mean_nees",
-           "monte_carlo", "nees_band", "nis_total", "run_online", "true_motion_point",
-           "two_stage_batch"]
+           "monte_carlo", "nees_band", "nis_total", "numerics_watch", "run_online",
+           "true_motion_point", "two_stage_batch"]
 
 
 @dataclass(frozen=True)
@@ -206,3 +207,26 @@ def initialisation_trial(seed: int, samples: int = 100) -> InitialisationTrial:
     return InitialisationTrial(float(np.degrees(rate)), cal.nis_sum / cal.nis_dof_sum,
                                (float(lo), float(hi)), float(np.linalg.norm(e) / np.linalg.norm(w)),
                                float(np.sqrt(e @ np.linalg.solve(P, e))))
+
+
+def numerics_watch(setup, frames, every: int = 1) -> dict:
+    """Worst values over a run, checked every ``every`` steps: minimum
+    eigenvalue of P relative to its largest, ``|P - P^T| / |P|`` (max
+    norms), ``|R^T R - I|`` and ``| |q| - 1 |`` of the attitude."""
+    cal = oc.Calibrator(setup)
+    worst = {"min_eig": np.inf, "asymmetry": 0.0, "orthogonality": 0.0, "quaternion_norm": 0.0}
+    for k, s in enumerate(frames):
+        est = cal.step(s)
+        f = cal._filter
+        if f.P is None or k % every:
+            continue
+        P = f.P
+        eig = np.linalg.eigvalsh(P)
+        worst["min_eig"] = min(worst["min_eig"], eig[0] / eig[-1])
+        worst["asymmetry"] = max(worst["asymmetry"], np.abs(P - P.T).max() / np.abs(P).max())
+        worst["orthogonality"] = max(worst["orthogonality"], np.abs(f.R.T @ f.R - np.eye(3)).max())
+        q = np.asarray(est.motion["orientation0"])
+        worst["quaternion_norm"] = max(worst["quaternion_norm"],
+                                       abs(np.linalg.norm(Rotation.from_matrix(f.R).as_quat()) - 1),
+                                       abs(np.linalg.norm(q) - 1))
+    return worst

@@ -31,12 +31,13 @@ from ..dynamics import MotionLayout
 from ..identifiability import Identifiability, rank_test
 from ..initialisation import initial_motion
 from ..parameters import ParameterSet
-from ..reconstruction import reconstruct_pose
 from ..rotations import exp_so3
 from ..sample import Sample
 from ..setup import Setup
 from ..spd import SPDFactor
 from ..workspace import FrameWorkspace
+from .frame_check import check_frame, only_points, unpredicted, worst_frame
+from .gating import gate_frame, point_rows
 
 __all__ = ["FullInformationFilter"]
 
@@ -64,6 +65,8 @@ class FullInformationFilter:
         self.identify_after = cfg.identification_frames(setup.motion_model)
         self._last_fit = self.identify_after
         self._fit_std = None                # state 1-sigma after the last fit
+        self.points_dropped = 0             # by the gate, in the last accepted frame
+        self.late_rejected = 0              # window frames the post-fit test removed
         self._workspace = FrameWorkspace(setup, self.params)
         self._set_active(self.active)
 
@@ -161,9 +164,9 @@ class FullInformationFilter:
         self._set_active(np.array([i for i, n in enumerate(self.names)
                                    if ident.identifiable[n]]))
         self.identifiability = ident
-        self._refit(ref, e0)
+        self._refit(ref, e0, screen=True)
 
-    def _refit(self, ref: MotionPoint, e0):
+    def _refit(self, ref: MotionPoint, e0, screen: bool = False):
         """MAP fit of every buffered frame, started at ``(ref, e0)``; its
         solution and covariance become the filter state. The priors are those
         of ``[filter.initial_std]``: link errors 0 +- std, lever and
@@ -177,8 +180,33 @@ class FullInformationFilter:
         offset[L.dim:] = -e0[self.active]
         if L.rotating:
             offset[L.u.start:L.dim] = -ref.x[L.u.start:]
-        point, e, cov, _ = fit(self.setup, L, self._window, ref, e0, cols, prior_std=prior,
-                               prior_offset=offset, params=self.params)
+
+        def fit_frames(frames):
+            return fit(self.setup, L, frames, ref, e0, cols, prior_std=prior,
+                       prior_offset=offset, params=self.params)
+
+        if screen:
+            bad = unpredicted(self.setup, L, self._window, cols, fit_frames,
+                              self.cfg.gate_probability, self.params)
+            if 0 < len(bad) <= max(1, len(self._window) // 5):
+                self._window = [s for k, s in enumerate(self._window) if k not in bad]
+                self.late_rejected += len(bad)
+        point, e, cov, res = best = fit_frames(self._window)
+        # Drop the worst frame and refit while one fails, up to a fifth of the
+        # window; kept only if every remaining frame then passes (a bent fit
+        # fails everywhere, and must not eat the window).
+        rest = self._window
+        for _ in range(max(1, len(rest) // 5)):
+            worst = worst_frame(res, rest, self.cfg.gate_probability)
+            if worst is None:
+                break
+            rest = rest[:worst] + rest[worst + 1:]
+            point, e, cov, res = fit_frames(rest)
+        if worst_frame(res, rest, self.cfg.gate_probability) is None:
+            self.late_rejected += len(self._window) - len(rest)
+            self._window = rest
+        else:
+            point, e, cov, _ = best
         self.R, self.t = point.R, point.t
         self.x = np.concatenate([point.x, e[self.active]])
         self.P = cov
@@ -260,18 +288,32 @@ class FullInformationFilter:
         R0, x0, P = self.R, self.x, self.P
         Ri, xi = R0, x0.copy()
         r2 = self.sigma ** 2
+        h, H, depth = self._measure(R0, x0, s, seen)
+        if (depth <= 0).any():
+            return "behind_camera"
+        PHt = P @ H.T
+        S = H @ PHt
+        S.flat[::zs.size + 1] += r2
+        gate = gate_frame(zs - h, S, self.cfg.gate_probability)     # onlinecal.filters.gating
+        if gate.reason:
+            return gate.reason
+        if not gate.keep.all():
+            rows = np.sort(point_rows(gate.keep.size)[gate.keep].ravel())
+            seen[seen] = gate.keep
+            zs, h, H, PHt, S = zs[rows], h[rows], H[rows], PHt[:, rows], S[np.ix_(rows, rows)]
         for it in range(iterations):
-            h, H, depth = self._measure(Ri, xi, s, seen)
-            if (depth <= 0).any():
-                return "behind_camera"
+            if it:
+                h, H, depth = self._measure(Ri, xi, s, seen)
+                if (depth <= 0).any():
+                    return "behind_camera"
+                PHt = P @ H.T
+                S = H @ PHt
+                S.flat[::zs.size + 1] += r2
             # deviation of the iterate from the prior, in the prior's tangent space
             dev = xi - x0
             if it:
                         dev[:3] = Rotation.from_matrix(Ri @ R0.T).as_rotvec()
             y = zs - h
-            PHt = P @ H.T
-            S = H @ PHt
-            S.flat[::zs.size + 1] += r2
             cf = SPDFactor(S)
             K = cf.solve(PHt.T).T
             innov = y + H @ dev if it else y
@@ -289,6 +331,7 @@ class FullInformationFilter:
         P = IKH @ P @ IKH.T + r2 * (K @ K.T)
         self.R, self.x, self.P = Ri, xi, 0.5 * (P + P.T)
         self._fix_axis_gauge()
+        self.points_dropped, self._points_used = gate.dropped, seen
         return nis, zs.size
 
     def step(self, s: Sample):
@@ -307,10 +350,10 @@ class FullInformationFilter:
         window barely determines — one frame linearised at a wrong split can
         cut its sigma five-fold while its error stays)."""
         if self.x is None:
-            m = reconstruct_pose(self.setup.rig, self.setup.object_points, s.uv_left,
-                                 s.uv_right)
-            if not m.ok:
-                return m.reason
+            s, reason, self.points_dropped = check_frame(self.setup, s,
+                                                         self.cfg.gate_probability)
+            if reason:
+                return reason
             self._window.append(s)
             self.frames += 1
             if len(self._window) >= self.identify_after:
@@ -319,11 +362,16 @@ class FullInformationFilter:
             return None
         self.predict(s.t)
         out = self.update(s)
+        refitted = bool(self._window) and (
+            out == "outlier_frame" or (not isinstance(out, str) and self.points_dropped > 0))
+        if refitted:
+            out = self._decide_by_refit(s)
         if isinstance(out, str):
             return out
         self.frames += 1
         if self._window:
-            self._window.append(s)
+            if not refitted:
+                self._window.append(only_points(s, self._points_used))
             n = len(self._window)
             shrunk = np.any(1.5 * np.sqrt(np.diag(self.P)) < self._fit_std)
             if n >= 1.5 * self._last_fit or shrunk:
@@ -332,6 +380,23 @@ class FullInformationFilter:
             if n >= self.cfg.refit_until:
                 self._window = []
         return out
+
+    def _decide_by_refit(self, s: Sample):
+        """A frame (or a point) beyond the gate while the early window is
+        still refitted: the EKF's prediction is overconfident there (see
+        ``step``), so the frame's own pose test (``frame_check.check_frame``)
+        decides its points and the refit of the window with the frame decides
+        the frame (its residual test, ``frame_check.worst_frame``). None if
+        the frame stays, else why not."""
+        clean, reason, dropped = check_frame(self.setup, s, self.cfg.gate_probability)
+        if reason:
+            return reason
+        self._window.append(clean)
+        self._refit(self.motion_point(), self.link_errors())
+        if self._window[-1] is not clean:
+            return "outlier_frame"
+        self.points_dropped, self._last_fit = dropped, len(self._window)
+        return None
 
     # -- checkpoint (onlinecal.checkpoint) ----------------------------------
 
@@ -342,7 +407,8 @@ class FullInformationFilter:
         return {
             "stage": self.stage, "R": self.R, "x": self.x, "P": self.P, "t": self.t,
             "frames": self.frames, "active": self.active, "last_fit": self._last_fit,
-            "fit_std": self._fit_std,
+            "fit_std": self._fit_std, "points_dropped": self.points_dropped,
+            "late_rejected": self.late_rejected,
             "identifiability": None if ident is None else {
                 "identifiable": ident.identifiable, "ratio": ident.ratio,
                 "motion_null": list(ident.motion_null), "threshold": ident.threshold},
@@ -356,6 +422,7 @@ class FullInformationFilter:
         self.stage, self.R, self.x, self.P, self.t = (st["stage"], st["R"], st["x"], st["P"],
                                                       st["t"])
         self.frames, self._last_fit, self._fit_std = st["frames"], st["last_fit"], st["fit_std"]
+        self.points_dropped, self.late_rejected = st["points_dropped"], st["late_rejected"]
         self._set_active(np.asarray(st["active"], dtype=np.int64))
         ident = st["identifiability"]
         self.identifiability = None if ident is None else Identifiability(
