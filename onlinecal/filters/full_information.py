@@ -274,6 +274,17 @@ class FullInformationFilter:
         e[self.active] = x[self.layout.dim:]
         return e
 
+    def _linearise(self, R, x, s: Sample, seen, P, r2):
+        """``(h, H, P H^T, S = H P H^T + r2 I)`` at ``(R, x)``, or None when a
+        seen point is predicted behind a camera."""
+        h, H, depth = self._measure(R, x, s, seen)
+        if (depth <= 0).any():
+            return None
+        PHt = P @ H.T
+        S = H @ PHt
+        S.flat[::h.size + 1] += r2
+        return h, H, PHt, S
+
     def update(self, s: Sample):
         """IEKF/EKF update with every point seen in both cameras.
 
@@ -288,12 +299,10 @@ class FullInformationFilter:
         R0, x0, P = self.R, self.x, self.P
         Ri, xi = R0, x0.copy()
         r2 = self.sigma ** 2
-        h, H, depth = self._measure(R0, x0, s, seen)
-        if (depth <= 0).any():
+        linearised = self._linearise(R0, x0, s, seen, P, r2)
+        if linearised is None:
             return "behind_camera"
-        PHt = P @ H.T
-        S = H @ PHt
-        S.flat[::zs.size + 1] += r2
+        h, H, PHt, S = linearised
         gate = gate_frame(zs - h, S, self.cfg.gate_probability)     # onlinecal.filters.gating
         if gate.reason:
             return gate.reason
@@ -303,12 +312,10 @@ class FullInformationFilter:
             zs, h, H, PHt, S = zs[rows], h[rows], H[rows], PHt[:, rows], S[np.ix_(rows, rows)]
         for it in range(iterations):
             if it:
-                h, H, depth = self._measure(Ri, xi, s, seen)
-                if (depth <= 0).any():
+                linearised = self._linearise(Ri, xi, s, seen, P, r2)
+                if linearised is None:
                     return "behind_camera"
-                PHt = P @ H.T
-                S = H @ PHt
-                S.flat[::zs.size + 1] += r2
+                h, H, PHt, S = linearised
             # deviation of the iterate from the prior, in the prior's tangent space
             dev = xi - x0
             if it:
