@@ -4,6 +4,7 @@ numerics over long runs, bad files. Fast versions of benchmarks/robustness.py.""
 
 import copy
 import dataclasses
+import json
 
 import numpy as np
 import pytest
@@ -57,15 +58,12 @@ def running(world, frames):
 
 
 def state_bytes(cal) -> bytes:
-    """Everything a step may change in the estimator, as bytes."""
-    f = cal._filter
-    parts = [repr((f.t, f.frames, f.stage, f._last_fit, f.late_rejected, cal._last_t,
-                   None if f.x is None else f.x.tobytes(),
-                   None if f.P is None else f.P.tobytes(),
-                   None if f.R is None else f.R.tobytes(), f.active.tobytes()))]
-    parts += [s.uv_left.tobytes() + s.uv_right.tobytes() + s.q.tobytes() + repr(s.t).encode()
-              for s in f._window]
-    return b"".join(p if isinstance(p, bytes) else p.encode() for p in parts)
+    """The estimator's part of ``cal.checkpoint()`` (everything a step may
+    change in it, bit-exact) and the time of the last used frame; the
+    calibrator's counters and latest estimate change with a rejection by
+    design (it is counted)."""
+    doc = json.loads(cal.checkpoint())
+    return json.dumps([doc["filter"], doc["calibrator"]["last_t"]], sort_keys=True).encode()
 
 
 anything = st.one_of(st.none(), st.text(max_size=3), st.booleans(), st.integers(),
