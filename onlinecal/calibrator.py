@@ -41,6 +41,8 @@ _FP_FAULTS = dict(over="raise", invalid="raise", divide="raise")
 def _numbers(value, shape) -> np.ndarray | None:
     """``value`` as a float64 copy of ``shape``, or None unless it is real numbers
     (bool, complex, object, strings and ragged lists are not)."""
+    if type(value) is np.ndarray and value.dtype == np.float64:    # the usual frame
+        return value.copy() if value.shape == shape else None
     try:
         a = np.asarray(value)
     except Exception:                      # anything a caller passes; none may escape step()

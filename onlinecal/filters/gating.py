@@ -26,8 +26,9 @@ from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
-from scipy.linalg import cho_factor, cho_solve
 from scipy.stats import chi2
+
+from ..spd import SPDFactor
 
 __all__ = ["GateResult", "gate_frame", "point_rows", "threshold"]
 
@@ -38,10 +39,13 @@ def threshold(dof: int, probability: float) -> float:
     return float(chi2.ppf(probability, dof))
 
 
+@lru_cache(maxsize=64)
 def point_rows(m: int) -> np.ndarray:
-    """(m, 4) indices of each point's entries in a frame's innovation."""
+    """(m, 4) indices of each point's entries in a frame's innovation (read-only)."""
     j = np.arange(m)[:, None]
-    return np.concatenate([2 * j + np.arange(2), 2 * m + 2 * j + np.arange(2)], axis=1)
+    rows = np.concatenate([2 * j + np.arange(2), 2 * m + 2 * j + np.arange(2)], axis=1)
+    rows.setflags(write=False)
+    return rows
 
 
 @dataclass(frozen=True, eq=False)
@@ -79,8 +83,11 @@ def gate_frame(y, S, probability: float, min_points: int = 3) -> GateResult:
     bad = m - int(keep.sum())
     if bad and (2 * bad >= m or m - bad < min_points):
         return GateResult(keep, float(np.inf), 4 * int(keep.sum()), "outlier_frame", point_nis)
-    idx = rows[keep].ravel()
-    nis = frame_nis(y[idx], S[np.ix_(idx, idx)])
+    if bad:
+        idx = rows[keep].ravel()
+        nis = frame_nis(y[idx], S[np.ix_(idx, idx)])
+    else:                                  # every point kept: the whole frame, as ordered
+        idx, nis = y, frame_nis(y, S)
     reason = None if nis <= threshold(idx.size, probability) else "outlier_frame"
     return GateResult(keep, nis, idx.size, reason, point_nis)
 
@@ -89,7 +96,7 @@ def frame_nis(y, S) -> float:
     """``y^T S^-1 y`` (inf when it cannot be formed)."""
     with np.errstate(over="ignore", invalid="ignore"):
         try:
-            value = float(y @ cho_solve(cho_factor(S), y))
+            value = float(y @ SPDFactor(S).solve(y))
         except (np.linalg.LinAlgError, ValueError):
             return float(np.inf)
     return value if np.isfinite(value) else float(np.inf)
