@@ -75,9 +75,21 @@ def thaw(estimator, state: dict) -> None:
 
 
 def healthy_copy(estimator):
-    """A full copy of the estimator to restart from (the setup and config are shared)."""
+    """What to restart ``estimator`` from: a copy of its checkpoint state
+    (``state()``: a few arrays, ~100x cheaper than copying the object with
+    its workspace) where it has one, else a full copy (setup, config shared)."""
+    if hasattr(estimator, "state"):
+        return copy.deepcopy(estimator.state())
     return copy.deepcopy(estimator, {id(estimator.setup): estimator.setup,
                                      id(estimator.cfg): estimator.cfg})
+
+
+def restart(estimator, healthy):
+    """The estimator continuing from ``healthy`` (:func:`healthy_copy`)."""
+    if isinstance(healthy, dict):
+        estimator.load_state(copy.deepcopy(healthy))
+        return estimator
+    return healthy_copy(healthy)
 
 
 def motion_dict(setup: Setup, layout: MotionLayout, R, x, t) -> dict:
@@ -231,7 +243,7 @@ class Calibrator:
                     self._healthy, self._candidate = self._candidate, healthy_copy(self._filter)
                     self._since_copy = 0
         elif self.cfg.recover and self._healthy is not None:
-            self._filter = healthy_copy(self._healthy)
+            self._filter = restart(self._filter, self._healthy)
             self.health.reset()
             self._candidate, self._since_copy = None, 0
             self.recoveries += 1
