@@ -222,7 +222,8 @@ class FullInformationFilter:
         the propagation Jacobian on it, makes the linearisation swing with
         every small change of the axis: the filter turns overconfident.
         Pinning it to 0 is the gauge MODEL.md section 7 recommends
-        (``Q0`` perpendicular to the axis) and keeps P positive definite."""
+        (``Q0`` perpendicular to the axis) and keeps P positive definite; the
+        variance along the constraint stays near ``r``."""
         L = self.layout
         if not L.rotating:
             return
@@ -237,8 +238,14 @@ class FullInformationFilter:
         g[L.omega] = (u - axis * h) / norm
         r = (1e-6 * self.cfg.std_centre) ** 2
         Pg = self.P @ g
-        k = Pg / (g @ Pg + r)
+        var = g @ Pg
+        k = Pg / (var + r)
         self.x = self.x - k * h
+        if var <= 2 * r:
+            # already pinned: conditioning again on the same constraint every
+            # frame would shrink its variance like r / N, towards the rounding
+            # floor of P (min eigenvalue / max 4e-17 after 100,000 frames)
+            return
         IKH = self._eye - k[:, None] * g
         self.P = IKH @ self.P @ IKH.T + r * (k[:, None] * k)
         self.P = 0.5 * (self.P + self.P.T)
