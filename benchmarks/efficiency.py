@@ -16,17 +16,13 @@ from __future__ import annotations
 
 import argparse
 import time
-from pathlib import Path
 
 import numpy as np
 
-import onlinecal as oc
-from sim import build_world
+from sim import build_world, demo_config
 from sim.study import batch_reference, bound, nees_band, run_online, truth_for
 
-ROOT = Path(__file__).resolve().parents[1]
-CONFIGS = {"paper": "paper.toml", "puma560": "puma560.toml", "panda": "panda.toml",
-           "handeye": "handeye.toml", "precession": "precession.toml", "static": "static.toml"}
+CONFIGS = ("paper", "puma560", "panda", "handeye", "precession", "static")   # demos/*.toml
 
 
 def is_angle(name: str) -> bool:
@@ -34,7 +30,7 @@ def is_angle(name: str) -> bool:
 
 
 def study(name: str, runs: int, samples: int, batch: bool = True):
-    cfg = oc.load_config(ROOT / "demos" / CONFIGS[name])
+    cfg = demo_config(name)
     world = build_world(cfg.scenario)
     checkpoints = sorted({15, 30, 50, samples})
     t0 = time.time()

@@ -22,16 +22,13 @@ import argparse
 import dataclasses
 import time
 from collections import Counter
-from pathlib import Path
 
 import numpy as np
 
 import onlinecal as oc
-from sim import build_world, stream
+from sim import build_world, demo_config, stream
 from sim.faults import expected_counts, fuzz_stream, inject, standard_faults
 from sim.study import numerics_watch, truth_for
-
-ROOT = Path(__file__).resolve().parents[1]
 
 
 def final_errors(world, est) -> tuple[list, np.ndarray]:
@@ -41,7 +38,7 @@ def final_errors(world, est) -> tuple[list, np.ndarray]:
 
 
 def fault_study(name: str, runs: int, samples: int):
-    cfg = oc.load_config(ROOT / "demos" / f"{name}.toml")
+    cfg = demo_config(name)
     world = build_world(cfg.scenario)
     errs = {"clean": [], "faulty": []}
     stds = []
@@ -102,7 +99,7 @@ def fuzz(world, streams: int):
 
 
 def long_run(steps: int):
-    cfg = oc.load_config(ROOT / "demos" / "paper.toml")
+    cfg = demo_config("paper")
     world = build_world(dataclasses.replace(cfg.scenario, sample_interval=0.02))
     t0 = time.time()
     worst = numerics_watch(world.setup, stream(world, samples=steps), every=1)
@@ -124,7 +121,7 @@ def main(argv=None):
     for name in filter(None, args.robots.split(",")):
         fault_study(name, args.runs, args.samples)
     if args.fuzz:
-        fuzz(build_world(oc.load_config(ROOT / "demos" / "paper.toml").scenario), args.fuzz)
+        fuzz(build_world(demo_config("paper").scenario), args.fuzz)
     if args.long:
         long_run(args.long)
 

@@ -12,13 +12,9 @@ flush and blueprint included) over the calibrator's.
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
-import onlinecal as oc
+from sim import demo_config
 from sim.latency import visualisation_cost
-
-ROOT = Path(__file__).resolve().parents[1]
-CONFIGS = {"paper": "paper.toml", "puma560": "puma560.toml", "panda": "panda.toml"}
 
 
 def main(argv=None):
@@ -30,7 +26,7 @@ def main(argv=None):
     print(f"{'robot':>8} {'every':>5} {'step median':>12} {'step p99':>10} {'record median':>14} "
           f"{'record p99':>11} {'overhead':>9}   (microseconds; overhead = record / step total)")
     for name in args.robots.split(","):
-        cfg = oc.load_config(ROOT / "demos" / CONFIGS[name])
+        cfg = demo_config(name)
         r = visualisation_cost(cfg, args.samples, args.every)
         print(f"{name:>8} {r['every']:>5} {r['step_median']:12.0f} {r['step_p99']:10.0f} "
               f"{r['record_median']:14.0f} {r['record_p99']:11.0f} {100 * r['overhead']:8.1f}%")

@@ -63,8 +63,8 @@ def _time_of(sample) -> float:
 
 def freeze(estimator) -> dict:
     """What undoes one step of ``estimator``: its attributes, with arrays and
-    lists copied (a step mutates those in place and only rebinds the rest).
-    To be replaced by ``checkpoint()`` bytes (issue 6)."""
+    lists copied (a step mutates those in place and only rebinds the rest):
+    per step far cheaper than ``checkpoint()``, which serialises the same."""
     return {k: (v.copy() if isinstance(v, (np.ndarray, list)) else v)
             for k, v in vars(estimator).items()}
 
@@ -195,7 +195,7 @@ class Calibrator:
         out = None
         if reason is None:
             f = self._filter
-            before, late = freeze(f), getattr(f, "late_rejected", 0)
+            before, late = freeze(f), f.late_rejected
             try:
                 with np.errstate(**_FP_FAULTS):
                     out = f.step(clean)
@@ -205,7 +205,7 @@ class Calibrator:
                 thaw(f, before)
                 reason = out
             else:
-                self._count_late(getattr(f, "late_rejected", 0) - late)
+                self._count_late(f.late_rejected - late)
         if reason is not None:
             self.rejected[reason] += 1
             if reason == "outlier_frame":
@@ -219,7 +219,7 @@ class Calibrator:
                 self.nis_sum += nis
                 self.nis_dof_sum += dof
             self.health.add(nis, dof)
-            dropped = getattr(self._filter, "points_dropped", 0)
+            dropped = self._filter.points_dropped
             self.points_rejected += dropped
         health = self._watch(reason is None)
         return self._publish(t, reason is None, reason, nis, dof, dropped, health)
@@ -289,12 +289,6 @@ class Calibrator:
     def motion_point(self):
         """The motion state now (:class:`onlinecal.batch.MotionPoint`), or None."""
         return None if self._filter.x is None else self._filter.motion_point()
-
-    def motion_covariance(self) -> np.ndarray:
-        """The filter's covariance of the motion state (``MotionLayout`` order,
-        attitude as the left error), at the time of ``motion_point()``."""
-        L = self._filter.layout.dim
-        return self._filter.P[:L, :L].copy()
 
     @property
     def estimator(self) -> str:

@@ -37,13 +37,12 @@ import numpy as np
 import onlinecal as oc
 from onlinecal.batch import calibrate_batch
 
-from .scenario import build_world
+from .scenario import build_world, demo_config
 from .stream import stream
 
 __all__ = ["floor_step", "main", "register_bench", "step_latencies", "visualisation_cost"]
 
-DEMOS = Path(__file__).resolve().parents[1] / "demos"
-ROBOTS = {"paper_arm": "paper.toml", "puma560": "puma560.toml", "panda": "panda.toml"}
+ROBOTS = {"paper_arm": "paper", "puma560": "puma560", "panda": "panda"}   # -> demos/*.toml
 ESTIMATORS = ("full", "two_stage")
 WARMUP = 60          # frames past [filter] refit_until (50): the steady state is timed
 ONLINE_STEPS = 50    # online steps timed at each batch size
@@ -136,7 +135,7 @@ def visualisation_cost(cfg: oc.Config, samples: int, every: int = 1) -> dict:
 
 
 def _config(robot: str, estimator: str) -> oc.Config:
-    cfg = oc.load_config(DEMOS / ROBOTS[robot])
+    cfg = demo_config(ROBOTS[robot])
     return dataclasses.replace(cfg, filter=dataclasses.replace(cfg.filter, estimator=estimator))
 
 

@@ -4,6 +4,7 @@ behind it (true arm, true motion) that makes the images."""
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -17,7 +18,15 @@ from onlinecal.rotations import transform
 from onlinecal.setup import Setup
 from onlinecal.stereo import StereoRig
 
-__all__ = ["World", "base_gauge", "build_world"]
+__all__ = ["DEMOS", "World", "base_gauge", "build_world", "demo_config"]
+
+#: the demo configs (``demos/*.toml``), the scenarios every study and benchmark runs
+DEMOS = Path(__file__).resolve().parents[1] / "demos"
+
+
+def demo_config(name: str) -> oc.Config:
+    """``demos/<name>.toml``, validated."""
+    return oc.load_config(DEMOS / f"{name}.toml")
 
 BASE_PARAMETERS = ("theta1", "alpha0", "a0", "d1")
 

@@ -203,7 +203,7 @@ def initialisation_trial(seed: int, samples: int = 100) -> InitialisationTrial:
     layout = MotionLayout(world.setup.motion_model, world.setup.translation_degree)
     w = true_motion_point(world).x[layout.omega]
     e = cal.motion_point().x[layout.omega] - w
-    P = cal.motion_covariance()[layout.omega, layout.omega]
+    P = cal.latest().covariance[layout.omega, layout.omega]    # the state starts with the motion
     return InitialisationTrial(float(np.degrees(rate)), cal.nis_sum / cal.nis_dof_sum,
                                (float(lo), float(hi)), float(np.linalg.norm(e) / np.linalg.norm(w)),
                                float(np.sqrt(e @ np.linalg.solve(P, e))))

@@ -326,14 +326,12 @@ class FullInformationFilter:
             # deviation of the iterate from the prior, in the prior's tangent space
             dev = xi - x0
             if it:
-                        dev[:3] = Rotation.from_matrix(Ri @ R0.T).as_rotvec()
+                dev[:3] = Rotation.from_matrix(Ri @ R0.T).as_rotvec()
             y = zs - h
             cf = SPDFactor(S)
             K = cf.solve(PHt.T).T
             innov = y + H @ dev if it else y
             delta = K @ innov - (dev if it else 0.0)
-            if it == 0:
-                nis = float(y @ cf.solve(y))
             xn = xi + delta
             Rn = exp_so3(xn[:3]) @ Ri
             xn[:3] = 0.0
@@ -346,7 +344,7 @@ class FullInformationFilter:
         self.R, self.x, self.P = Ri, xi, 0.5 * (P + P.T)
         self._fix_axis_gauge()
         self.points_dropped, self._points_used = gate.dropped, seen
-        return nis, zs.size
+        return gate.nis, zs.size          # the gate's frame NIS: the prior's innovation
 
     def step(self, s: Sample):
         """Consume one frame; returns ``(nis, dof)``, None while initialising,

@@ -100,6 +100,8 @@ class TwoStageFilter:
 
     #: equations per frame once both stages run: eq. (33) (3) and eq. (38) (3)
     meas_dim = 6
+    #: no outlier gate here: nothing dropped, no window frames removed later
+    points_dropped = late_rejected = 0
 
     @property
     def state_names(self) -> tuple:
