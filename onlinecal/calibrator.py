@@ -9,6 +9,7 @@ from collections import Counter
 from functools import partial
 
 import numpy as np
+from numba import njit
 from scipy.spatial.transform import Rotation
 
 from .config import Config, FilterConfig
@@ -38,11 +39,14 @@ REJECTION_REASONS = ("non_finite", "bad_shape", "too_few_points", "behind_camera
 _FP_FAULTS = dict(over="raise", invalid="raise", divide="raise")
 
 
-def _numbers(value, shape) -> np.ndarray | None:
-    """``value`` as a float64 copy of ``shape``, or None unless it is real numbers
-    (bool, complex, object, strings and ragged lists are not)."""
+def _numbers(value, shape) -> np.ndarray | float | None:
+    """``value`` as a float64 copy of ``shape`` (a float for shape ()), or None
+    unless it is real numbers (bool, complex, object, strings and ragged lists
+    are not)."""
     if type(value) is np.ndarray and value.dtype == np.float64:    # the usual frame
         return value.copy() if value.shape == shape else None
+    if type(value) is float and shape == ():
+        return value
     try:
         a = np.asarray(value)
     except Exception:                      # anything a caller passes; none may escape step()
@@ -50,6 +54,30 @@ def _numbers(value, shape) -> np.ndarray | None:
     if a.dtype.kind not in "iuf" or a.shape != shape:
         return None
     return np.array(a, dtype=float)
+
+
+_NON_FINITE, _TOO_FEW_POINTS = 1, 2
+
+
+@njit(cache=True, nogil=True)
+def _frame_fault(q, uv_left, uv_right) -> int:
+    """``_NON_FINITE`` if a joint angle is not finite or an image coordinate
+    infinite (NaN marks a point not seen), ``_TOO_FEW_POINTS`` if fewer than 3
+    points are seen in both cameras, else 0 (compiled: ~10 numpy calls cost
+    ~10 us a frame)."""
+    for v in q:
+        if not np.isfinite(v):
+            return _NON_FINITE
+    seen = 0
+    for j in range(uv_left.shape[0]):
+        both = True
+        for c in range(2):
+            for v in (uv_left[j, c], uv_right[j, c]):
+                if np.isinf(v):
+                    return _NON_FINITE
+                both = both and not np.isnan(v)
+        seen += both
+    return _TOO_FEW_POINTS if seen < 3 else 0
 
 
 def _time_of(sample) -> float:
@@ -62,9 +90,12 @@ def _time_of(sample) -> float:
 
 
 def freeze(estimator) -> dict:
-    """What undoes one step of ``estimator``: its attributes, with arrays and
-    lists copied (a step mutates those in place and only rebinds the rest):
-    per step far cheaper than ``checkpoint()``, which serialises the same."""
+    """What undoes one step of ``estimator``: its attributes, with lists
+    copied and, unless it declares ``rebinds_arrays`` (a step assigns new
+    arrays and never writes into its own), arrays too: per step far cheaper
+    than ``checkpoint()``, which serialises the same."""
+    if getattr(estimator, "rebinds_arrays", False):
+        return {k: (v.copy() if type(v) is list else v) for k, v in vars(estimator).items()}
     return {k: (v.copy() if isinstance(v, (np.ndarray, list)) else v)
             for k, v in vars(estimator).items()}
 
@@ -112,6 +143,11 @@ def motion_dict(setup: Setup, layout: MotionLayout, R, x, t) -> dict:
     return out
 
 
+def _by_name(names, values) -> dict:
+    """name -> value, None where the value is not finite (a pinned sigma)."""
+    return {k: (v if math.isfinite(v) else None) for k, v in zip(names, values.tolist())}
+
+
 class Calibrator:
     """Online calibrator: ``step(sample) -> Estimate``, once per stereo frame.
 
@@ -154,6 +190,7 @@ class Calibrator:
         self._q_shape = (setup.robot.n,)
         self._uv_shape = (setup.object_points.shape[0], 2)
         self._gauge = None          # (identifiability, identifiable dict, state names)
+        _frame_fault(np.zeros(0), np.zeros((0, 2)), np.zeros((0, 2)))      # compile now
 
     @property
     def state_dim(self) -> int:
@@ -176,16 +213,15 @@ class Calibrator:
                           zip(fields, ((), self._q_shape, self._uv_shape, self._uv_shape)))
         if t is None or q is None or uvl is None or uvr is None:
             return "bad_shape", None
-        if not np.isfinite(t) or not np.all(np.isfinite(q)):
-            return "non_finite", None
-        if np.any(np.isinf(uvl)) or np.any(np.isinf(uvr)):
+        t = float(t)
+        fault = _frame_fault(q, uvl, uvr)
+        if not math.isfinite(t) or fault == _NON_FINITE:
             return "non_finite", None
         if self._last_t is not None and t <= self._last_t:
             return "time_order", None
-        seen = np.all(np.isfinite(uvl), axis=1) & np.all(np.isfinite(uvr), axis=1)
-        if seen.sum() < 3:
+        if fault == _TOO_FEW_POINTS:
             return "too_few_points", None
-        return None, Sample(float(t), q, uvl, uvr)
+        return None, Sample(t, q, uvl, uvr)
 
     def step(self, sample: Sample) -> Snapshot:
         """Consume one frame and return the current estimate. Never raises
@@ -271,10 +307,9 @@ class Calibrator:
             R = p.R.copy()
             motion = partial(motion_dict, self.setup, f.layout, R, p.x, p.t)
         snap = Snapshot(
-            t=t, stage=f.stage, link_errors=dict(zip(self._names, e.tolist())),
-            link_std=dict(zip(self._names, [v if math.isfinite(v) else None
-                                            for v in sd.tolist()])),
-            identifiable=dict(ident), motion=motion, accepted=accepted, reason=reason,
+            t=t, stage=f.stage, link_errors=partial(_by_name, self._names, e),
+            link_std=partial(_by_name, self._names, sd), identifiable=partial(dict, ident),
+            motion=motion, accepted=accepted, reason=reason,
             nis=nis, nis_dof=dof, frames_used=self.used, points_rejected=dropped,
             health=health, errors=readonly(e),
             covariance=None if f.P is None else readonly(f.P), state_names=state_names,

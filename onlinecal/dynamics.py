@@ -24,14 +24,11 @@ from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np
+from numba import njit
 
-from .rotations import exp_so3, left_jacobian, skew
+from .rotations import exp_vector, left_jacobian_vector
 
 __all__ = ["MotionLayout"]
-
-_I3 = np.eye(3)
-_I3.setflags(write=False)
-
 
 @dataclass(frozen=True)
 class MotionLayout:
@@ -102,35 +99,82 @@ class MotionLayout:
     def propagate(self, R, x, t: float, dt: float):
         """``(R', x', F)``: the pose reference and motion state at ``t + dt``,
         and ``F = dx'/dx`` of the error state (dim x dim). ``dt`` may be negative."""
-        F = np.eye(self.dim)
         if not self.rotating:
-            return R, x.copy(), F
-        xn = x.copy()
-        w = x[self.omega]
-        Rd = exp_so3(w * dt)
-        Jl = left_jacobian(w * dt) * dt
-        Rn = Rd @ R
-        if self.precessing:
-            wb = x[self.omega_body]
-            Rn = Rn @ exp_so3(wb * dt)
-            F[self.phi, self.omega_body] = Rn @ left_jacobian(wb * dt).T * dt
-        u = x[self.u]
-        un = Rd @ u
-        Rd_I = Rd - _I3
-        dp = Rd_I @ u
-        for i in range(1, self.degree + 1):
-            step = (t + dt) ** i - t ** i
-            dp = dp + x[self.b(i)] * step
-            F[self.p, self.b(i)] = step * _I3
-        xn[self.u], xn[self.p] = un, x[self.p] + dp
-        lever = -skew(un) @ Jl
-        F[self.phi, self.phi] = Rd
-        F[self.phi, self.omega] = Jl
-        F[self.u, self.u] = Rd
-        F[self.u, self.omega] = lever
-        F[self.p, self.u] = Rd_I
-        F[self.p, self.omega] = lever
-        return Rn, xn, F
+            return R, x.copy(), np.eye(self.dim)
+        return _propagate(np.ascontiguousarray(R, dtype=float),
+                          np.ascontiguousarray(x, dtype=float), float(t), float(dt),
+                          bool(self.precessing), int(self.degree))
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def _mul3(A, B):
+    """``A B`` of 3x3 matrices (numba's ``@`` calls BLAS: slower at this size)."""
+    out = np.empty((3, 3))
+    for r in range(3):
+        for c in range(3):
+            out[r, c] = A[r, 0] * B[0, c] + A[r, 1] * B[1, c] + A[r, 2] * B[2, c]
+    return out
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def _apply3(A, v):
+    """``A v`` of a 3x3 matrix and a 3-vector."""
+    return np.array([A[0, 0] * v[0] + A[0, 1] * v[1] + A[0, 2] * v[2],
+                     A[1, 0] * v[0] + A[1, 1] * v[1] + A[1, 2] * v[2],
+                     A[2, 0] * v[0] + A[2, 1] * v[1] + A[2, 2] * v[2]])
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def _put(F, row, col, M):
+    """``F[row:row + 3, col:col + 3] = M`` (one small loop compiled once; slice
+    assignments would each generate their own code)."""
+    for r in range(3):
+        for c in range(3):
+            F[row + r, col + c] = M[r, c]
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def _propagate(R, x, t, dt, precessing, degree):
+    """The rotating models' process (module doc), compiled: ~60 small-array
+    operations that cost ~30 us a frame as numpy calls."""
+    F = np.eye(x.size)
+    xn = x.copy()
+    Rd = exp_vector(x[6:9] * dt)
+    Jl = left_jacobian_vector(x[6:9] * dt) * dt
+    Rn = _mul3(Rd, R)
+    u0 = 9
+    if precessing:
+        u0 = 12
+        wb = x[9:12] * dt
+        Rn = _mul3(Rn, exp_vector(wb))
+        _put(F, 0, 9, _mul3(Rn, left_jacobian_vector(wb).T.copy()) * dt)
+    u = x[u0:u0 + 3]
+    un = _apply3(Rd, u)
+    Rd_I = Rd - np.eye(3)
+    dp = _apply3(Rd_I, u)
+    for i in range(1, degree + 1):
+        step = (t + dt) ** i - t ** i
+        b = u0 + 3 * i
+        for c in range(3):
+            dp[c] += x[b + c] * step
+            F[3 + c, b + c] = step
+    for c in range(3):
+        xn[u0 + c] = un[c]
+        xn[3 + c] = x[3 + c] + dp[c]
+    # lever = -[u' x] J_l: column c is J_l[:, c] x u'
+    lever = np.empty((3, 3))
+    for c in range(3):
+        j = Jl[:, c]
+        lever[0, c] = j[1] * un[2] - j[2] * un[1]
+        lever[1, c] = j[2] * un[0] - j[0] * un[2]
+        lever[2, c] = j[0] * un[1] - j[1] * un[0]
+    _put(F, 0, 0, Rd)
+    _put(F, 0, 6, Jl)
+    _put(F, u0, u0, Rd)
+    _put(F, u0, 6, lever)
+    _put(F, 3, u0, Rd_I)
+    _put(F, 3, 6, lever)
+    return Rn, xn, F
 
 
 def motion_point(layout: MotionLayout, motion, t: float = 0.0):

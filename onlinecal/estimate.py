@@ -16,10 +16,10 @@ __all__ = ["Estimate", "Snapshot"]
 
 class _Deferred:
     """A dataclass field holding a value or a zero-argument function that
-    makes it on first read (then kept). The calibrator defers the motion
-    conversion to PRODUCT.md's keys (a back-propagation to t = 0 and a
-    quaternion) so that a control loop reading only link errors never pays
-    for it; a caller passing a plain dict sees no difference."""
+    makes it on first read (then kept). The calibrator defers what a control
+    loop reading only ``errors`` never needs: the per-name dicts and the
+    motion in PRODUCT.md's keys (a back-propagation to t = 0 and a
+    quaternion); a caller passing a plain dict sees no difference."""
 
     def __set_name__(self, owner, name):
         self._slot = "_deferred_" + name
@@ -54,9 +54,9 @@ class Estimate:
 
     t: float
     stage: str
-    link_errors: dict
-    link_std: dict
-    identifiable: dict
+    link_errors: dict = _Deferred()
+    link_std: dict = _Deferred()
+    identifiable: dict = _Deferred()
     motion: dict = _Deferred()
     accepted: bool = True
     reason: str | None = None

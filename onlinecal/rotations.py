@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba import njit
 from scipy.spatial.transform import Rotation
 
 from .errors import SetupError
@@ -18,8 +19,10 @@ from .errors import SetupError
 __all__ = [
     "check_transform",
     "exp_so3",
+    "exp_vector",
     "invert",
     "left_jacobian",
+    "left_jacobian_vector",
     "skew",
     "transform",
     "transform_parts",
@@ -117,30 +120,48 @@ def twist_between(T_est, T_ref) -> np.ndarray:
 def exp_so3(phi) -> np.ndarray:
     """``Exp([phi x])`` of (..., 3) rotation vectors as (..., 3, 3) matrices."""
     if np.shape(phi) == (3,):
-        return _rodrigues(phi, *_exp_coefficients(phi))
+        return exp_vector(np.asarray(phi, dtype=float))
     return Rotation.from_rotvec(np.asarray(phi, float).reshape(-1, 3)).as_matrix().reshape(
         np.shape(phi)[:-1] + (3, 3))
 
 
-def _exp_coefficients(phi) -> tuple[float, float]:
-    """``(sin t / t, (1 - cos t) / t^2)``, t = |phi|; Taylor series below t = 1e-2
-    (truncation error < 1e-16 there, where the closed forms cancel)."""
-    t2 = float(phi[0] * phi[0] + phi[1] * phi[1] + phi[2] * phi[2])
-    if t2 < 1e-4:
-        return 1 - t2 / 6 * (1 - t2 / 20), 0.5 - t2 / 24 * (1 - t2 / 30)
-    t = math.sqrt(t2)
-    return math.sin(t) / t, (1 - math.cos(t)) / t2
+# The single-vector forms are compiled (numba): the filters' hot paths call
+# them every frame, from Python (~0.5 us instead of ~15 us through scipy's
+# Rotation) and from their own compiled kernels.
 
-
+@njit(cache=True, error_model="numpy", nogil=True)
 def _rodrigues(phi, a: float, b: float) -> np.ndarray:
-    """``I + a [phi x] + b [phi x]^2`` of one (3,) vector, built in Python floats
-    (the hot path: a per-frame rotation costs ~2 us instead of ~15 us through
-    scipy's ``Rotation``)."""
-    x, y, z = float(phi[0]), float(phi[1]), float(phi[2])
+    """``I + a [phi x] + b [phi x]^2`` of one (3,) vector."""
+    x, y, z = phi[0], phi[1], phi[2]
     xx, yy, zz, xy, xz, yz = x * x, y * y, z * z, x * y, x * z, y * z
-    return np.array([[1 - b * (yy + zz), b * xy - a * z, b * xz + a * y],
-                     [b * xy + a * z, 1 - b * (xx + zz), b * yz - a * x],
-                     [b * xz - a * y, b * yz + a * x, 1 - b * (xx + yy)]])
+    out = np.empty((3, 3))
+    out[0, 0], out[0, 1], out[0, 2] = 1 - b * (yy + zz), b * xy - a * z, b * xz + a * y
+    out[1, 0], out[1, 1], out[1, 2] = b * xy + a * z, 1 - b * (xx + zz), b * yz - a * x
+    out[2, 0], out[2, 1], out[2, 2] = b * xz - a * y, b * yz + a * x, 1 - b * (xx + yy)
+    return out
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def exp_vector(phi) -> np.ndarray:
+    """``Exp([phi x])`` of one (3,) float vector: Rodrigues with
+    ``(sin t / t, (1 - cos t) / t^2)``, t = |phi|; Taylor series below
+    t = 1e-2 (truncation error < 1e-16 there, where the closed forms cancel)."""
+    t2 = phi[0] * phi[0] + phi[1] * phi[1] + phi[2] * phi[2]
+    if t2 < 1e-4:
+        return _rodrigues(phi, 1 - t2 / 6 * (1 - t2 / 20), 0.5 - t2 / 24 * (1 - t2 / 30))
+    t = math.sqrt(t2)
+    return _rodrigues(phi, math.sin(t) / t, (1 - math.cos(t)) / t2)
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def left_jacobian_vector(phi) -> np.ndarray:
+    """:func:`left_jacobian` of one (3,) float vector (series to t^4 below
+    t = 1e-2: error < 1e-17)."""
+    t2 = phi[0] * phi[0] + phi[1] * phi[1] + phi[2] * phi[2]
+    if t2 < 1e-4:
+        return _rodrigues(phi, 0.5 - t2 / 24 * (1 - t2 / 30), 1 / 6 - t2 / 120 * (1 - t2 / 42))
+    t = math.sqrt(t2)
+    return _rodrigues(phi, (1 - math.cos(t)) / t2, (t - math.sin(t)) / (t2 * t))
 
 
 def left_jacobian(phi) -> np.ndarray:
@@ -149,13 +170,7 @@ def left_jacobian(phi) -> np.ndarray:
     ``J_l = I + (1 - cos t) / t^2 [phi x] + (t - sin t) / t^3 [phi x]^2``, t = |phi|.
     """
     if np.shape(phi) == (3,):
-        t2 = float(phi[0] * phi[0] + phi[1] * phi[1] + phi[2] * phi[2])
-        if t2 < 1e-4:           # series to t^4: error < 1e-17 below t = 1e-2
-            a, b = 0.5 - t2 / 24 * (1 - t2 / 30), 1 / 6 - t2 / 120 * (1 - t2 / 42)
-        else:
-            t = math.sqrt(t2)
-            a, b = (1 - math.cos(t)) / t2, (t - math.sin(t)) / (t2 * t)
-        return _rodrigues(phi, a, b)
+        return left_jacobian_vector(np.asarray(phi, dtype=float))
     phi = np.asarray(phi, float)
     t = np.linalg.norm(phi, axis=-1)[..., None, None]
     small = t < 1e-5

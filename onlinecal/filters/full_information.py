@@ -35,17 +35,23 @@ from ..rotations import exp_so3
 from ..sample import Sample
 from ..setup import Setup
 from ..spd import SPDFactor
-from ..workspace import FrameWorkspace
+from ..workspace import BEHIND, NON_FINITE, FrameWorkspace
+from .ekf_kernels import FRAME, OK, POINT, gated_update, pin_axis_gauge, predict_covariance, warm_up
 from .frame_check import check_frame, only_points, unpredicted, worst_frame
-from .gating import gate_frame, point_rows
+from .gating import gate_frame, point_rows, threshold
 
 __all__ = ["FullInformationFilter"]
+
+_MEASUREMENT_FAULTS = {BEHIND: "behind_camera", NON_FINITE: "non_finite"}
 
 
 class FullInformationFilter:
     """EKF over motion + link errors, fed one frame at a time (see module doc)."""
 
     stage = "initialising"
+    #: a step assigns new arrays to its attributes, never writes into them
+    #: (``onlinecal.calibrator.freeze`` relies on it to undo a rejected frame)
+    rebinds_arrays = True
 
     def __init__(self, setup: Setup, cfg: FilterConfig):
         self.setup, self.cfg = setup, cfg
@@ -68,6 +74,9 @@ class FullInformationFilter:
         self.points_dropped = 0             # by the gate, in the last accepted frame
         self.late_rejected = 0              # window frames the post-fit test removed
         self._workspace = FrameWorkspace(setup, self.params)
+        self._every_point = np.ones(setup.object_points.shape[0], dtype=bool)
+        warm_up()
+        self.layout.propagate(np.eye(3), np.zeros(self.layout.dim), 0.0, 1.0)     # compile now
         self._set_active(self.active)
 
     def _set_active(self, active):
@@ -76,7 +85,6 @@ class FullInformationFilter:
         self.active = active
         self._eye = np.eye(self.dim)
         self._q_rate = np.diag(self._process_noise(1.0)).copy()
-        self._q_any = bool(self._q_rate.any())
 
     # -- state bookkeeping -------------------------------------------------
 
@@ -225,109 +233,92 @@ class FullInformationFilter:
         (``Q0`` perpendicular to the axis) and keeps P positive definite; the
         variance along the constraint stays near ``r``."""
         L = self.layout
-        if not L.rotating:
-            return
-        w, u = self.x[L.omega], self.x[L.u]
-        norm = math.sqrt(w @ w)
-        if norm == 0:
-            return
-        axis = w / norm
-        h = axis @ u
-        g = np.zeros(self.dim)
-        g[L.u] = axis
-        g[L.omega] = (u - axis * h) / norm
-        r = (1e-6 * self.cfg.std_centre) ** 2
-        Pg = self.P @ g
-        var = g @ Pg
-        k = Pg / (var + r)
-        self.x = self.x - k * h
-        if var <= 2 * r:
-            # already pinned: conditioning again on the same constraint every
-            # frame would shrink its variance like r / N, towards the rounding
-            # floor of P (min eigenvalue / max 4e-17 after 100,000 frames)
-            return
-        IKH = self._eye - k[:, None] * g
-        self.P = IKH @ self.P @ IKH.T + r * (k[:, None] * k)
-        self.P = 0.5 * (self.P + self.P.T)
+        if L.rotating:
+            self.x, self.P = pin_axis_gauge(self.x, self.P, L.omega.start, L.u.start,
+                                            (1e-6 * self.cfg.std_centre) ** 2)
 
     def predict(self, t: float):
         dt = t - self.t
         L = self.layout
         R, xm, Fm = L.propagate(self.R, self.x[:L.dim], self.t, dt)
-        F = self._eye.copy()
-        F[:L.dim, :L.dim] = Fm
-        self.R, self.x[:L.dim] = R, xm
-        P = F @ self.P @ F.T
-        if self._q_any:
-            P.flat[::self.dim + 1] += self._q_rate * abs(dt)  # Q dt, diagonal
-        self.P = P
+        if not math.isfinite(xm.sum() + Fm.sum()):
+            # compiled: no floating-point trap; the calibrator rejects the frame
+            raise FloatingPointError("the motion propagation overflowed")
+        self.R, self.x = R, np.concatenate([xm, self.x[L.dim:]])
+        self.P = predict_covariance(self.P, Fm, self._q_rate * abs(dt))    # Q dt, diagonal
         self.t = t
 
-    def _measure(self, R, x, s: Sample, seen):
-        """Predicted coordinates, Jacobian rows and depths of the seen points
-        (:class:`onlinecal.workspace.FrameWorkspace`: one kinematics pass)."""
-        uv, depth, Hw = self._workspace.predict(R, x[self.layout.p], s.q, self._full_errors(x),
-                                                self.active)
-        if not seen.all():
-            uv, depth, Hw = uv[:, seen], depth[:, seen], Hw[:, seen]
-        Hw = Hw.reshape(-1, Hw.shape[-1])
-        H = np.zeros((Hw.shape[0], self.dim))
-        H[:, :6] = Hw[:, :6]
-        H[:, self.layout.dim:] = Hw[:, 6:]
-        return uv.ravel(), H, depth
+    def _measure(self, R, x, s: Sample, use):
+        """``(y, H, seen, reason)`` at ``(R, x)``: innovation and Jacobian rows
+        of the points in ``use`` seen in both images
+        (:meth:`onlinecal.workspace.FrameWorkspace.innovation`: one
+        compiled kinematics pass), and why they cannot be used (or None)."""
+        y, H, seen, status = self._workspace.innovation(
+            R, x[self.layout.p], s.q, self._full_errors(x), self.active, s.uv_left, s.uv_right,
+            use, self.layout.dim, self.dim)
+        return y, H, seen, _MEASUREMENT_FAULTS.get(status)
 
     def _full_errors(self, x) -> np.ndarray:
         e = np.zeros(len(self.names))
         e[self.active] = x[self.layout.dim:]
         return e
 
-    def _linearise(self, R, x, s: Sample, seen, P, r2):
-        """``(h, H, P H^T, S = H P H^T + r2 I)`` at ``(R, x)``, or None when a
-        seen point is predicted behind a camera."""
-        h, H, depth = self._measure(R, x, s, seen)
-        if (depth <= 0).any():
-            return None
+    def _innovation_covariance(self, H, P, r2):
+        """``(P H^T, S = H P H^T + r2 I)``."""
         PHt = P @ H.T
         S = H @ PHt
-        S.flat[::h.size + 1] += r2
-        return h, H, PHt, S
+        S.flat[::S.shape[0] + 1] += r2
+        return PHt, S
 
     def update(self, s: Sample):
         """IEKF/EKF update with every point seen in both cameras.
 
-        Returns ``(nis, dof)`` or a rejection reason string."""
-        z = np.stack([s.uv_left, s.uv_right])
-        seen = np.isfinite(z).all(axis=(0, 2))
-        if seen.sum() < 3:
+        Returns ``(nis, dof)`` or a rejection reason string. Past the early,
+        iterated frames a frame is linearised once and goes through the
+        compiled update (:func:`onlinecal.filters.ekf_kernels.gated_update`);
+        the general path below (iterations, dropping a point beyond its gate)
+        computes the same."""
+        y, H, seen, fault = self._measure(self.R, self.x, s, self._every_point)
+        if y.size < 12:
             return "too_few_points"
-        zs = z.ravel() if seen.all() else z[:, seen].ravel()
+        if fault:
+            return fault
         early = self.frames < self.identify_after + self.cfg.iterated_frames
+        r2 = self.sigma ** 2
+        if not early:
+            prob = self.cfg.gate_probability
+            status, nis, dx, P = gated_update(self.P, H, y, r2, threshold(4, prob),
+                                              threshold(y.size, prob))
+            if status == OK:
+                x = self.x + dx                  # x[:3] was 0: the attitude error is dx's
+                self.R, x[:3] = exp_so3(x[:3]) @ self.R, 0.0
+                self.x, self.P = x, P
+                self._fix_axis_gauge()
+                self.points_dropped, self._points_used = 0, seen
+                return nis, y.size
+            if status != POINT:
+                return "outlier_frame" if status == FRAME else "non_finite"
         iterations = self.cfg.iterations if early else 1
         R0, x0, P = self.R, self.x, self.P
         Ri, xi = R0, x0.copy()
-        r2 = self.sigma ** 2
-        linearised = self._linearise(R0, x0, s, seen, P, r2)
-        if linearised is None:
-            return "behind_camera"
-        h, H, PHt, S = linearised
-        gate = gate_frame(zs - h, S, self.cfg.gate_probability)     # onlinecal.filters.gating
+        PHt, S = self._innovation_covariance(H, P, r2)
+        gate = gate_frame(y, S, self.cfg.gate_probability)     # onlinecal.filters.gating
         if gate.reason:
             return gate.reason
         if not gate.keep.all():
             rows = np.sort(point_rows(gate.keep.size)[gate.keep].ravel())
             seen[seen] = gate.keep
-            zs, h, H, PHt, S = zs[rows], h[rows], H[rows], PHt[:, rows], S[np.ix_(rows, rows)]
+            y, H, PHt, S = y[rows], H[rows], PHt[:, rows], S[np.ix_(rows, rows)]
         for it in range(iterations):
             if it:
-                linearised = self._linearise(Ri, xi, s, seen, P, r2)
-                if linearised is None:
-                    return "behind_camera"
-                h, H, PHt, S = linearised
+                y, H, _, fault = self._measure(Ri, xi, s, seen)
+                if fault:
+                    return fault
+                PHt, S = self._innovation_covariance(H, P, r2)
             # deviation of the iterate from the prior, in the prior's tangent space
             dev = xi - x0
             if it:
                 dev[:3] = Rotation.from_matrix(Ri @ R0.T).as_rotvec()
-            y = zs - h
             cf = SPDFactor(S)
             K = cf.solve(PHt.T).T
             innov = y + H @ dev if it else y
@@ -344,7 +335,7 @@ class FullInformationFilter:
         self.R, self.x, self.P = Ri, xi, 0.5 * (P + P.T)
         self._fix_axis_gauge()
         self.points_dropped, self._points_used = gate.dropped, seen
-        return gate.nis, zs.size          # the gate's frame NIS: the prior's innovation
+        return gate.nis, y.size          # the gate's frame NIS: the prior's innovation
 
     def step(self, s: Sample):
         """Consume one frame; returns ``(nis, dof)``, None while initialising,
