@@ -20,7 +20,7 @@ import time
 import numpy as np
 
 from sim import build_world, demo_config
-from sim.study import batch_reference, bound, nees_band, run_online, truth_for
+from sim.study import batch_reference, bound, efficient_ratios, nees_band, run_online, truth_for
 
 CONFIGS = ("paper", "puma560", "panda", "handeye", "precession", "static")   # demos/*.toml
 
@@ -29,20 +29,21 @@ def is_angle(name: str) -> bool:
     return name.startswith(("theta", "alpha", "mount_r"))
 
 
-def study(name: str, runs: int, samples: int, batch: bool = True):
+def study(name: str, runs: int, samples: int, batch: bool = True, first_seed: int = 0):
     cfg = demo_config(name)
     world = build_world(cfg.scenario)
     checkpoints = sorted({15, 30, 50, samples})
     t0 = time.time()
-    out = [run_online(world, cfg, samples, checkpoints, noise_seed=k, keep_frames=(batch or k == 0))
-           for k in range(runs)]
+    out = [run_online(world, cfg, samples, checkpoints, noise_seed=first_seed + k,
+                      keep_frames=(batch or k == 0)) for k in range(runs)]
     first = out[0]
     names = first.names
     params = first.calibrator.params
     truth = truth_for(world, [n for n in params.names if n not in names], params.mount)
     tv = truth.vector(names)
     bounds = {N: bound(world, first.frames[:N], truth) for N in (50, samples)}
-    print(f"\n== {name}: {runs} runs x {samples} samples, {len(names)} identifiable, pinned "
+    print(f"\n== {name}: {runs} runs (noise seeds {first_seed}..{first_seed + runs - 1}) x "
+          f"{samples} samples, {len(names)} identifiable, pinned "
           f"{list(truth.pinned)} ({time.time() - t0:.0f} s online)")
     print(f"{'param':>8} {'unit':>5} " + " ".join(f"{'CRLB@' + str(N):>10} {'RMS/CRLB':>8}"
                                                  for N in (50, samples))
@@ -71,6 +72,16 @@ def study(name: str, runs: int, samples: int, batch: bool = True):
         print(line)
     for N in (50, samples):
         print(f"RMS/CRLB at N={N}: max {ratios[N].max():.3f}, median {np.median(ratios[N]):.3f}")
+        # the same statistics of an exactly efficient estimator with the
+        # filter's error correlation: how far sampling noise alone moves them
+        spread = efficient_ratios(np.mean([r.cov[N] for r in out], axis=0), runs)
+        worst, middle = spread.max(axis=1), np.median(spread, axis=1)
+        print(f"  sampling noise alone ({runs} runs, efficient estimator): max "
+              f"{np.quantile(worst, 0.5):.3f} median of studies, 95% below "
+              f"{np.quantile(worst, 0.95):.3f}, P(max > 1.15) = {np.mean(worst > 1.15):.2f}; "
+              f"median 95% in [{np.quantile(middle, 0.025):.3f}, "
+              f"{np.quantile(middle, 0.975):.3f}]; this study's max is at quantile "
+              f"{np.mean(worst < ratios[N].max()):.2f}")
     if batch:
         print(f"batch RMS/CRLB at N={samples}: max {batch_ratio.max():.3f}, median "
               f"{np.median(batch_ratio):.3f}; sampling spread of one ratio over {runs} runs "
@@ -105,9 +116,12 @@ def main(argv=None):
     ap.add_argument("--scenarios", "--robots", default="paper,puma560,panda",
                     help=f"comma-separated, from {','.join(CONFIGS)} (demos/*.toml)")
     ap.add_argument("--no-batch", action="store_true", help="skip the batch comparison")
+    ap.add_argument("--first-seed", type=int, default=0,
+                    help="noise seeds first_seed .. first_seed + runs - 1 (default 0): "
+                         "a replication with fresh draws")
     args = ap.parse_args(argv)
     for name in args.scenarios.split(","):
-        study(name, args.runs, args.samples, batch=not args.no_batch)
+        study(name, args.runs, args.samples, batch=not args.no_batch, first_seed=args.first_seed)
 
 
 if __name__ == "__main__":

@@ -24,7 +24,8 @@ from onlinecal.parameters import ParameterSet
 from .scenario import BASE_PARAMETERS, World, build_world, equivalent_errors
 from .stream import stream
 
-__all__ = ["InitialisationTrial", "Run", "Truth", "bound", "initialisation_trial", "mean_nees",
+__all__ = ["InitialisationTrial", "Run", "Truth", "bound", "efficient_ratios",
+           "initialisation_trial", "mean_nees",
            "monte_carlo", "nees_band", "nis_total", "numerics_watch", "run_online",
            "true_motion_point", "two_stage_batch"]
 
@@ -169,6 +170,23 @@ def nees_band(runs: int, dof: int, probability: float = 0.95) -> tuple[float, fl
     """Two-sided band of the mean NEES over ``runs`` runs of ``dof`` dof."""
     lo, hi = chi2.ppf([(1 - probability) / 2, (1 + probability) / 2], runs * dof)
     return lo / runs, hi / runs
+
+
+def efficient_ratios(cov, runs: int, draws: int = 20000, seed: int = 0) -> np.ndarray:
+    """What the RMS / bound ratios of a Monte Carlo study would be with
+    sampling noise alone: for an exactly efficient, unbiased estimator whose
+    errors have covariance ``cov`` (k x k; only its correlation matters),
+    ``draws`` studies of ``runs`` runs each. Returns (draws, k): the ratio of
+    every parameter in every study. With 50 runs one ratio spreads by about
+    ``1 / sqrt(2 runs) = 0.1``; the maximum over k parameters is larger."""
+    sd = np.sqrt(np.diag(cov))
+    L = np.linalg.cholesky(cov / np.outer(sd, sd))
+    rng = np.random.default_rng(seed)
+    out = np.empty((draws, sd.size))
+    for i in range(0, draws, 1000):                   # bounded memory
+        z = rng.standard_normal((min(1000, draws - i), runs, sd.size)) @ L.T
+        out[i:i + z.shape[0]] = np.sqrt(np.mean(z ** 2, axis=1))
+    return out
 
 
 @dataclass(frozen=True)

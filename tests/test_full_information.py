@@ -165,3 +165,20 @@ def test_omega_initialisation_never_takes_the_sign_minimum(seed):
     the truth (-omega would be 200% off). 50 seeds: benchmarks.initialisation."""
     trial = initialisation_trial(seed, samples=60)
     assert trial.passed, trial
+
+
+def test_efficient_ratio_spread_matches_the_chi_square_law():
+    """One parameter: RMS / sigma over R runs of an efficient estimator is
+    sqrt(chi2(R) / R); the simulated spread has that law (quantiles within
+    0.01, about five standard errors of a quantile of 20,000 draws), and
+    correlation changes nothing for a single ratio."""
+    from sim.study import efficient_ratios
+    runs = 50
+    cov = np.array([[4.0, 1.9], [1.9, 1.0]])                # correlation 0.95
+    r = efficient_ratios(cov, runs, draws=20000, seed=1)
+    for q in (0.05, 0.5, 0.95):
+        expected = np.sqrt(chi2.ppf(q, runs) / runs)
+        assert abs(np.quantile(r[:, 0], q) - expected) < 0.01
+        assert abs(np.quantile(r[:, 1], q) - expected) < 0.01
+    # strongly correlated parameters move together: their ratios correlate
+    assert np.corrcoef(r[:, 0], r[:, 1])[0, 1] > 0.8
