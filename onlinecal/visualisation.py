@@ -44,13 +44,17 @@ from scipy.stats import chi2
 
 from .dynamics import MotionLayout
 from .errors import OnlinecalError
-from .kinematics import PARAMETER_GROUPS
+from .kinematics import MOUNT_PARAMETERS, PARAMETER_GROUPS
 from .setup import Setup
 
 __all__ = ["Recorder", "blueprint", "group_of", "open_recording", "spawn_viewer"]
 
 DEG = 180.0 / np.pi
-LABEL = {"theta": "θ", "alpha": "α", "a": "a", "d": "d"}
+LABEL = {"theta": "θ", "alpha": "α", "a": "a", "d": "d", "mount_rotation": "mount δ",
+         "mount_translation": "mount d"}
+#: the hand-eye's two groups, plotted once an estimate of them arrives
+MOUNT_GROUPS = ("mount_rotation", "mount_translation")
+ANGLE_GROUPS = ("theta", "alpha", "mount_rotation")
 PALETTE = ((31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
            (140, 86, 75), (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207))
 BOUND_COLOUR = (0, 0, 0)
@@ -60,27 +64,32 @@ VIEWER_PORT = 9876
 
 
 def group_of(name: str) -> str:
-    """``theta2`` -> ``theta``: the parameter group of a link-parameter name."""
+    """``theta2`` -> ``theta``, ``mount_ry`` -> ``mount_rotation``: the plot
+    group of an estimated parameter's name."""
+    if name in MOUNT_PARAMETERS:
+        return MOUNT_GROUPS[0] if name.startswith("mount_r") else MOUNT_GROUPS[1]
     return name.rstrip("0123456789")
 
 
 def _scale(group: str) -> float:
-    return DEG if group in ("theta", "alpha") else 1.0
+    return DEG if group in ANGLE_GROUPS else 1.0
 
 
 def _unit(group: str) -> str:
-    return "deg" if group in ("theta", "alpha") else "length unit"
+    return "deg" if group in ANGLE_GROUPS else "length unit"
 
 
 def blueprint(with_truth: bool = True, ranges: Mapping[str, tuple] | None = None,
-              depth: float | None = None, scene: tuple | None = None) -> rrb.Blueprint:
+              depth: float | None = None, scene: tuple | None = None,
+              groups: tuple = PARAMETER_GROUPS) -> rrb.Blueprint:
     """The layout: the 3-D scene and NIS on the left, the link-parameter plots
     and the motion on the right; the time cursor follows the newest ``sample``.
 
     ``ranges``: group -> (low, high) of its plot (absent: fit the data);
     ``depth``: the object's distance from the rig, to aim the close-up at it;
     ``scene``: (centre, size) of the 3-D scene in the base frame, to aim the
-    overview at it."""
+    overview at it; ``groups``: the parameter plots (the mount's join the
+    links' when it is estimated)."""
     what = "error: estimate − truth" if with_truth else "estimate"
     ranges = ranges or {}
     corner = rrb.PlotLegend(corner="RightTop")
@@ -89,7 +98,7 @@ def blueprint(with_truth: bool = True, ranges: Mapping[str, tuple] | None = None
         # bottom left, where the first frames run off the plot
         plot_legend=rrb.PlotLegend(corner="LeftBottom"),
         axis_y=rrb.ScalarAxis(range=ranges[g]) if g in ranges else None)
-        for g in PARAMETER_GROUPS]
+        for g in groups]
     motion = [rrb.TimeSeriesView(origin="motion/omega", name="ω [deg/s] estimate, truth",
                                  plot_legend=corner),
               rrb.TimeSeriesView(origin="motion/velocity",
@@ -216,9 +225,11 @@ class Recorder:
         self.setup, self.rec = setup, stream
         self.truth, self.true_motion = truth, true_motion
         self.every, self.flush_every = every, flush_every
-        names = setup.robot.parameter_names
+        names = setup.robot.parameter_names + MOUNT_PARAMETERS
         self._groups = {n: group_of(n) for n in names}
-        within = {g: [n for n in names if self._groups[n] == g] for g in PARAMETER_GROUPS}
+        self._shown = PARAMETER_GROUPS      # plot groups in the layout so far
+        within = {g: [n for n in names if self._groups[n] == g]
+                  for g in PARAMETER_GROUPS + MOUNT_GROUPS}
         self._colour = {n: PALETTE[within[self._groups[n]].index(n) % len(PALETTE)]
                         for n in names}
         self._rows: dict[str, tuple[list, list, list]] = {}
@@ -295,7 +306,7 @@ class Recorder:
             rec.log(path, style, static=True)
         marker = rr.SeriesPoints(names=["stage switch"], colors=[BOUND_COLOUR],
                                  markers=["diamond"], marker_sizes=[6.0])
-        for path in [f"links/{g}/stage" for g in PARAMETER_GROUPS] + ["nis/stage"]:
+        for path in [f"links/{g}/stage" for g in PARAMETER_GROUPS + MOUNT_GROUPS] + ["nis/stage"]:
             rec.log(path, marker, static=True)
         rec.log("nis/nis", _series_style(["NIS"], PALETTE[0], 1.5), static=True)
         rec.log("nis/band", _series_style(["95% band low", "95% band high"], BOUND_COLOUR, 1.0),
@@ -330,6 +341,9 @@ class Recorder:
             if not ident or s is None:       # pinned, or no covariance yet
                 continue
             g = self._groups[name]
+            if g not in self._shown:        # the mount, estimated: its plots join the layout
+                self._shown += (g,)
+                self.rec.send_blueprint(blueprint(truth is not None, groups=self._shown))
             c = _scale(g)
             value = (est.link_errors[name] - (0.0 if truth is None else truth[name])) * c
             mid = 0.0 if truth is not None else value
@@ -393,7 +407,7 @@ class Recorder:
         t = float(sample.t)
         if est.stage != self._stage:
             if self._stage is not None:
-                for g in PARAMETER_GROUPS:
+                for g in self._shown:
                     self._put(f"links/{g}/stage", k, t, 0.0)
                 self._put("nis/stage", k, t, 0.0)
             self._stage = est.stage
@@ -431,7 +445,7 @@ class Recorder:
         edges. The margin is rounded up to ``m 10^k``, ``m <= 3``, so that the
         viewer, which labels multiples of ``10^k`` only, labels the axis."""
         out = {}
-        for g in PARAMETER_GROUPS:
+        for g in self._shown:
             last = [v for n, v in self._last.items() if self._groups[n] == g]
             if last:
                 mid, half = np.array(last).T
@@ -447,4 +461,4 @@ class Recorder:
         if self._centroids:     # between the base and the object, sized by the arm
             scene = (0.5 * self._centroids[-1][2], 0.4 * self.setup.robot.reach())
         self.rec.send_blueprint(blueprint(self.truth is not None, self.ranges(), self._depth,
-                                          scene))
+                                          scene, self._shown))

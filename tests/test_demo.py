@@ -107,6 +107,24 @@ def test_recording_holds_motion_consistency_and_the_3d_scene(demo):
     assert "Transform3D:translation" in rrd["/world/rig"]["columns"]
 
 
+def test_an_estimated_mount_is_plotted_beside_the_links(tmp_path):
+    """With the hand-eye unknown (demos/handeye.toml) its six errors get the
+    same series as a link parameter, in two plot groups of their own."""
+    from sim import demo_config
+    r = run_demo(demo_config("handeye"), rrd=tmp_path / "he.rrd", samples=SAMPLES)
+    rrd = read_rrd(tmp_path / "he.rrd")
+    est = r.estimate
+    for name in oc.kinematics.MOUNT_PARAMETERS:
+        assert est.identifiable[name]
+        g = group_of(name)
+        assert g == ("mount_rotation" if name.startswith("mount_r") else "mount_translation")
+        for kind in ("error", "band", "crlb"):
+            assert rrd[f"/links/{g}/{name}/{kind}"]["rows"] > 0, (name, kind)
+    # degrees for the rotation, as theta/alpha
+    last = rrd["/links/mount_rotation/mount_rx/error"]["values"][-1][0]
+    assert last == pytest.approx((est.link_errors["mount_rx"] - r.truth["mount_rx"]) * DEG)
+
+
 def test_decimation_records_every_kth_frame(tmp_path):
     every = 3
     run_demo(oc.Config(), rrd=tmp_path / "d.rrd", samples=25, every=every)
