@@ -120,7 +120,7 @@ def twist_between(T_est, T_ref) -> np.ndarray:
 def exp_so3(phi) -> np.ndarray:
     """``Exp([phi x])`` of (..., 3) rotation vectors as (..., 3, 3) matrices."""
     if np.shape(phi) == (3,):
-        return exp_vector(np.asarray(phi, dtype=float))
+        return exp_vector(np.ascontiguousarray(phi, dtype=float))
     return Rotation.from_rotvec(np.asarray(phi, float).reshape(-1, 3)).as_matrix().reshape(
         np.shape(phi)[:-1] + (3, 3))
 
@@ -170,7 +170,7 @@ def left_jacobian(phi) -> np.ndarray:
     ``J_l = I + (1 - cos t) / t^2 [phi x] + (t - sin t) / t^3 [phi x]^2``, t = |phi|.
     """
     if np.shape(phi) == (3,):
-        return left_jacobian_vector(np.asarray(phi, dtype=float))
+        return left_jacobian_vector(np.ascontiguousarray(phi, dtype=float))
     phi = np.asarray(phi, float)
     t = np.linalg.norm(phi, axis=-1)[..., None, None]
     small = t < 1e-5

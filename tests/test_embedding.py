@@ -216,3 +216,20 @@ def test_control_loop_demo_points_better_once_calibrated():
     corrected = np.median(np.concatenate([w[3][10:] for w in windows[20:]]))
     assert windows[-1][1].frames_used == 30
     assert corrected < 0.1 * nominal, (corrected, nominal)
+
+
+def test_no_kernel_is_compiled_twice(paper_200):
+    """Every compiled kernel has one signature after a run with the early
+    refits, a checkpoint and a restore: each other argument layout or type
+    would compile again, seconds inside some later step()."""
+    from onlinecal import calibrator, dynamics, rotations, workspace
+    from onlinecal.filters import ekf_kernels
+    world, cfg, frames = paper_200
+    cal = oc.Calibrator(world.setup, cfg)
+    run(cal, frames[:100])
+    run(oc.Calibrator.restore(cal.checkpoint()), frames[100:])
+    kernels = [f for m in (calibrator, dynamics, rotations, workspace, ekf_kernels)
+               for f in vars(m).values() if hasattr(f, "signatures") and f.signatures]
+    assert len(kernels) >= 10
+    for f in kernels:
+        assert len(f.signatures) == 1, (f.__name__, f.signatures)

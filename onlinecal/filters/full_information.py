@@ -217,7 +217,7 @@ class FullInformationFilter:
             point, e, cov, _ = best
         self.R, self.t = point.R, point.t
         self.x = np.concatenate([point.x, e[self.active]])
-        self.P = cov
+        self.P = np.ascontiguousarray(cov)     # the kernels' one compiled layout
         self._fix_axis_gauge()
         self._fit_std = np.sqrt(np.diag(self.P))
 
@@ -332,7 +332,7 @@ class FullInformationFilter:
                 break
         IKH = self._eye - K @ H
         P = IKH @ P @ IKH.T + r2 * (K @ K.T)
-        self.R, self.x, self.P = Ri, xi, 0.5 * (P + P.T)
+        self.R, self.x, self.P = Ri, xi, np.ascontiguousarray(0.5 * (P + P.T))
         self._fix_axis_gauge()
         self.points_dropped, self._points_used = gate.dropped, seen
         return gate.nis, y.size          # the gate's frame NIS: the prior's innovation
@@ -422,7 +422,8 @@ class FullInformationFilter:
 
     def load_state(self, st: dict) -> None:
         """Inverse of :meth:`state` on a filter built from the same setup and config."""
-        self.stage, self.R, self.x, self.P, self.t = (st["stage"], st["R"], st["x"], st["P"],
+        self.stage, self.R, self.x, self.P, self.t = (st["stage"], st["R"], st["x"],
+                                                      np.ascontiguousarray(st["P"]),
                                                       st["t"])
         self.frames, self._last_fit, self._fit_std = st["frames"], st["last_fit"], st["fit_std"]
         self.points_dropped, self.late_rejected = st["points_dropped"], st["late_rejected"]
