@@ -16,20 +16,78 @@ filters use, in Joseph form (valid for any gain):
   estimate);
 * a filter-2 update (``H = [H21, H22]``) with filter 2's own gain and no
   change of filter 1 (the stages stay separate, as in the paper).
+
+Both updates are computed blockwise (``P = [[A, B], [B^T, C]]``, numba
+kernels): the joint matrix is never multiplied whole, and filter 1's block
+is filter 1's own covariance. ``tests/test_two_stage_workspace.py`` checks
+them against the dense Joseph form.
 """
 
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
-__all__ = ["JointCovariance", "joseph"]
+__all__ = ["JointCovariance"]
+
+_JIT = {"cache": True, "error_model": "numpy"}
 
 
-def joseph(P, K, H, R) -> np.ndarray:
-    """``(I - K H) P (I - K H)^T + K R K^T``, symmetrised."""
-    A = np.eye(P.shape[0]) - K @ H
-    out = A @ P @ A.T + K @ R @ K.T
-    return 0.5 * (out + out.T)
+@njit(**_JIT)
+def _sym(X):
+    return 0.5 * (X + X.T)
+
+
+@njit(**_JIT)
+def _follow1(P, F1, Q1, H1, K1, SI, R, T1, P1):
+    """The joint covariance after a filter-1 step (predict ``F1, Q1``, update
+    with gains ``[K1; K2]`` on ``[H1, 0]``, renormalisation ``T1``) and K2."""
+    d1 = F1.shape[0]
+    A = F1 @ np.ascontiguousarray(P[:d1, :d1]) @ F1.T + Q1
+    B = F1 @ np.ascontiguousarray(P[:d1, d1:])
+    C = np.ascontiguousarray(P[d1:, d1:])
+    K2 = B.T @ H1.T @ SI
+    M = np.eye(d1) - K1 @ H1
+    AH = A @ H1.T
+    # Joseph with I - K H = [[M, 0], [-K2 H1, I]]
+    B_new = M @ (B - AH @ K2.T) + K1 @ R @ K2.T
+    HB = H1 @ B
+    C_new = C + K2 @ (H1 @ AH + R) @ K2.T - K2 @ HB - HB.T @ K2.T
+    out = np.empty_like(P)
+    out[:d1, :d1] = P1
+    out[:d1, d1:] = T1 @ B_new
+    out[d1:, :d1] = out[:d1, d1:].T
+    out[d1:, d1:] = _sym(C_new)
+    return out, K2
+
+
+@njit(**_JIT)
+def _update2(P, H21, H22, K2, R):
+    """The joint covariance after a filter-2 update with gain ``[0; K2]`` on
+    ``[H21, H22]``: Joseph with ``I - K H = [[I, 0], [-K2 H21, I - K2 H22]]``."""
+    d1 = H21.shape[1]
+    A = np.ascontiguousarray(P[:d1, :d1])
+    B = np.ascontiguousarray(P[:d1, d1:])
+    C = np.ascontiguousarray(P[d1:, d1:])
+    N = -K2 @ H21
+    M = np.eye(C.shape[0]) - K2 @ H22
+    B_new = A @ N.T + B @ M.T
+    NB = N @ B
+    C_new = N @ A @ N.T + NB @ M.T + M @ NB.T + M @ C @ M.T + K2 @ R @ K2.T
+    out = P.copy()
+    out[:d1, d1:] = B_new
+    out[d1:, :d1] = B_new.T
+    out[d1:, d1:] = _sym(C_new)
+    return out
+
+
+@njit(**_JIT)
+def _innovation2(P, H21, H22, R2):
+    d1 = H21.shape[1]
+    HB = H21 @ np.ascontiguousarray(P[:d1, d1:]) @ H22.T
+    S = (H21 @ np.ascontiguousarray(P[:d1, :d1]) @ H21.T + HB + HB.T
+         + H22 @ np.ascontiguousarray(P[d1:, d1:]) @ H22.T + R2)
+    return _sym(S)
 
 
 class JointCovariance:
@@ -45,15 +103,8 @@ class JointCovariance:
         """A filter-1 step (:class:`.rotation_stage.StepMatrices`: predict,
         update, renormalisation); ``P1`` is filter 1's covariance after it.
         Returns filter 2's gain (module doc)."""
-        d1, D = self.d1, self.P.shape[0]
-        F, Q, T = np.eye(D), np.zeros((D, D)), np.eye(D)
-        F[:d1, :d1], Q[:d1, :d1], T[:d1, :d1] = step.F, step.Q, step.T
-        P = F @ self.P @ F.T + Q
-        K2 = P[d1:, :d1] @ step.H.T @ step.SI
-        H = np.hstack([step.H, np.zeros((step.H.shape[0], D - d1))])
-        P = T @ joseph(P, np.vstack([step.K, K2]), H, step.R) @ T.T
-        P[:d1, :d1] = P1                      # the same numbers, filter 1's own copy
-        self.P = 0.5 * (P + P.T)
+        self.P, K2 = _follow1(self.P, step.F, step.Q, step.H, step.K, step.SI, step.R, step.T,
+                              P1)
         return K2
 
     def add2(self, Q2):
@@ -63,11 +114,8 @@ class JointCovariance:
 
     def innovation2(self, H21, H22, R2) -> np.ndarray:
         """Covariance of a filter-2 innovation: both stages' errors and the noise."""
-        H = np.hstack([H21, H22])
-        return H @ self.P @ H.T + R2
+        return _innovation2(self.P, H21, H22, R2)
 
     def update2(self, H21, H22, K2, R2):
         """A filter-2 update with its gain K2; filter 1 is unchanged."""
-        H = np.hstack([H21, H22])
-        K = np.vstack([np.zeros((self.d1, K2.shape[1])), K2])
-        self.P = joseph(self.P, K, H, R2)
+        self.P = _update2(self.P, H21, H22, K2, R2)

@@ -28,7 +28,8 @@ from filterpy.kalman import ExtendedKalmanFilter
 
 from ..config import FilterConfig
 from ..setup import Setup
-from ..two_stage_model import Frame, attitude, intervals, rotation_equation
+from ..two_stage_model import Frame, intervals
+from ..two_stage_workspace import TwoStageWorkspace
 
 __all__ = ["RotationStage", "StepMatrices", "new_ekf"]
 
@@ -58,11 +59,12 @@ def new_ekf(x0, P0, dim_z) -> ExtendedKalmanFilter:
 
 class RotationStage:
     """The EKF on eq. (33) (module doc); ``cols`` index the 2n theta/alpha
-    errors it estimates (the rank test's identifiable ones)."""
+    errors it estimates (the rank test's identifiable ones); ``ws`` the
+    hot path's constant description."""
 
-    def __init__(self, setup: Setup, cfg: FilterConfig, k0, cols):
-        self.setup, self.cfg = setup, cfg
-        self.cols = np.asarray(cols, int)
+    def __init__(self, setup: Setup, cfg: FilterConfig, k0, cols, ws: TwoStageWorkspace):
+        self.setup, self.cfg, self.ws = setup, cfg, ws
+        self.cols = np.asarray(cols, np.int64)
         n, nu = setup.robot.n, self.cols.size
         self.u = slice(4, 4 + nu)
         self.n_prev, self.n_new = slice(4 + nu, 7 + nu), slice(7 + nu, 10 + nu)
@@ -73,6 +75,12 @@ class RotationStage:
         std = np.where(self.cols < n, cfg.std_theta, cfg.std_alpha)
         P[self.u, self.u] = np.diag(std ** 2)
         self.ekf = new_ekf(np.concatenate([k0, np.zeros(nu + 6)]), P, 4)
+        # the transition (module doc): n_prev <- n_new, a fresh n_new
+        self._F = np.eye(10 + nu)
+        self._F[self.n_prev] = 0.0
+        self._F[self.n_prev, self.n_new] = np.eye(3)
+        self._F[self.n_new] = 0.0
+        self._z = np.zeros(4)
         self.prev: Frame | None = None
         self.last: StepMatrices | None = None
 
@@ -109,18 +117,15 @@ class RotationStage:
         f = self.ekf
         f.F, f.Q = F, Q
         f.predict()
-        prev = attitude(self.setup, self.prev, errors)
-        cur = attitude(self.setup, frame, errors)
         m = intervals(self.setup, self.prev.t, frame.t)
         x = f.x
-        h, Hk, Hu, Hp, Hn, qc = rotation_equation(x[:4], m, prev, cur, x[self.n_prev],
-                                                  x[self.n_new], self.cols)
-        H = np.hstack([Hk, Hu, Hp, Hn])
-        # Eq. (33) has four rows for three degrees of freedom (MODEL.md 6(c)):
-        # its component along q(k+1) is second order. Giving that row the
-        # tangential noise level keeps S regular and adds nothing to the NIS.
-        R = np.trace(cur.A @ frame.C[:3, :3] @ cur.A.T) / 3 * np.outer(qc, qc)
-        f.update(np.zeros(4), lambda _: H, lambda _: h, R=R)
+        # Eq. (33) (two_stage_model.rotation_equation). It has four rows for
+        # three degrees of freedom (MODEL.md 6(c)): its component along
+        # q(k+1) is second order. Giving that row the tangential noise level
+        # keeps S regular and adds nothing to the NIS.
+        h, H, R = self.ws.rotation_rows(self.prev, frame, errors, x[:4], m, x[self.n_prev],
+                                        x[self.n_new], self.cols, f.dim_x)
+        f.update(self._z, lambda _: H, lambda _: h, R=R)
         nis = float(f.y @ f.SI @ f.y)
         T = self._normalise()
         self.last = StepMatrices(F, Q, H, R, f.K.copy(), f.SI.copy(), f.y.copy(), T)
@@ -128,13 +133,10 @@ class RotationStage:
         return nis
 
     def _transition(self, frame: Frame):
-        f, c = self.ekf, self.cfg
+        c = self.cfg
         dt = abs(frame.t - self.prev.t)
         tau = self.setup.sample_interval
-        F = np.eye(f.dim_x)
-        F[self.n_prev] = 0.0
-        F[self.n_prev, self.n_new] = np.eye(3)
-        F[self.n_new] = 0.0
+        F = self._F
         Q = np.zeros_like(F)
         Q[self.n_new, self.n_new] = frame.C[:3, :3]
         k = self.k

@@ -26,7 +26,8 @@ import numpy as np
 
 from ..config import FilterConfig
 from ..setup import Setup
-from ..two_stage_model import Attitude, Frame, translation_equation, translation_point
+from ..two_stage_model import Attitude, Frame, translation_point
+from ..two_stage_workspace import TwoStageWorkspace
 from .rotation_stage import new_ekf
 
 __all__ = ["TranslationStage", "axis_basis"]
@@ -40,13 +41,14 @@ def axis_basis(k) -> np.ndarray:
 
 class TranslationStage:
     """The EKF on eq. (38) (module doc). ``cols`` index the 2n a/d errors it
-    estimates; ``ref`` is the reference frame (the paper's t = 0)."""
+    estimates; ``ref`` is the reference frame (the paper's t = 0); ``ws``
+    the hot path's constant description."""
 
     def __init__(self, setup: Setup, cfg: FilterConfig, ref: Frame, att_ref: Attitude, k,
-                 cols):
-        self.setup, self.cfg, self.ref = setup, cfg, ref
+                 cols, ws: TwoStageWorkspace):
+        self.setup, self.cfg, self.ref, self.ws = setup, cfg, ref, ws
         self.E = axis_basis(k)
-        self.cols = np.asarray(cols, int)
+        self.cols = np.asarray(cols, np.int64)
         n, m, nv = setup.robot.n, setup.translation_degree, self.cols.size
         P_ref, C_ref = translation_point(setup, ref, att_ref)
         std = np.where(self.cols < n, cfg.std_a, cfg.std_d)
@@ -58,6 +60,7 @@ class TranslationStage:
         self.ekf = new_ekf(x0, P0, 3)
         self.prior = (x0.copy(), P0.copy())
         self.t = ref.t
+        self._z = np.zeros(3)
 
     @property
     def dim(self) -> int:
@@ -87,17 +90,14 @@ class TranslationStage:
         self.t = t
         return f.Q
 
-    def equation(self, frame: Frame, att: Attitude, att_ref: Attitude, k, cols1, slots1, d1):
-        """Eq. (38) at the current state: ``(h, H22, R, H21)``, H21 over the
-        rotation stage's state of size d1 (``slots1``: where its theta/alpha
-        ``cols1`` sit; k occupies its first four slots)."""
-        h, H, R, Hs1 = translation_equation(self.setup, frame, self.ref, att, att_ref, k, self.E,
-                                            self.ekf.x, self.cols, self.setup.translation_degree)
-        H21 = np.zeros((3, d1))
-        H21[:, :4] = Hs1[:, :4]
-        H21[:, slots1] = Hs1[:, 4 + np.asarray(cols1, int)]
-        return h, H, R, H21
+    def equation(self, frame: Frame, errors, k, cols1, slots1, d1):
+        """Eq. (38) at the current state and link ``errors``
+        (``two_stage_model.translation_equation``): ``(h, H22, R, H21)``,
+        H21 over the rotation stage's state of size d1 (``slots1``: where
+        its theta/alpha ``cols1`` sit; k occupies its first four slots)."""
+        return self.ws.translation_rows(frame, self.ref, errors, k, self.E, self.ekf.x, self.cols,
+                                        cols1, slots1, d1)
 
     def update(self, h, H, R):
         """The least-squares update (module doc); filterpy keeps K."""
-        self.ekf.update(np.zeros(3), lambda _: H, lambda _: h, R=R)
+        self.ekf.update(self._z, lambda _: H, lambda _: h, R=R)

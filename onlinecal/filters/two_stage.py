@@ -27,7 +27,9 @@ from ..identifiability import Identifiability
 from ..rotations import exp_so3
 from ..sample import Sample
 from ..setup import Setup
-from ..two_stage_model import Frame, attitude, frame_of, intervals, lmat
+from ..two_stage_kernels import rotvec
+from ..two_stage_model import Frame, attitude, intervals, lmat
+from ..two_stage_workspace import TwoStageWorkspace
 from .consider import JointCovariance
 from .rotation_stage import RotationStage
 from .translation_stage import TranslationStage
@@ -65,6 +67,7 @@ class TwoStageFilter:
                               "constant_precession")
         self.setup, self.cfg = setup, cfg
         self.layout = MotionLayout(setup.motion_model, setup.translation_degree)
+        self.ws = TwoStageWorkspace(setup)
         self.names = setup.robot.parameter_names
         self.rotation: RotationStage | None = None
         self.translation: TranslationStage | None = None
@@ -77,6 +80,7 @@ class TwoStageFilter:
         self._ident1: Identifiability | None = None
         self.k0 = None                        # stage 1's prior centre (k from the first frames)
         self._cols1: list[int] = []
+        self._params = self._state = np.zeros(0, int)   # estimated link errors -> state slots
 
     # -- what Calibrator reads ---------------------------------------------
 
@@ -116,28 +120,28 @@ class TwoStageFilter:
 
     def _slots(self) -> dict:
         """Parameter index -> slot in the stacked state, for every estimated link error."""
+        return dict(zip(self._params.tolist(), self._state.tolist()))
+
+    def _index_slots(self):
+        """Index arrays of :meth:`_slots` (set when a stage starts)."""
         n2 = 2 * self.setup.robot.n
-        out = {}
-        if self.rotation is not None:
-            r = self.rotation
-            out.update({int(c): r.u.start + j for j, c in enumerate(r.cols)})
-        if self.translation is not None:
-            d1 = self.rotation.dim
-            out.update({n2 + int(c): d1 + j for j, c in enumerate(self.translation.cols)})
-        return out
+        r, s = self.rotation, self.translation
+        params, state = [r.cols], [r.u.start + np.arange(r.cols.size)]
+        if s is not None:
+            params.append(n2 + s.cols)
+            state.append(r.dim + np.arange(s.cols.size))
+        self._params, self._state = np.concatenate(params), np.concatenate(state)
 
     def link_errors(self) -> np.ndarray:
         e = np.zeros(len(self.names))
-        for i, j in self._slots().items():
-            e[i] = self.x[j]
+        if self.rotation is not None:
+            e[self._params] = self.x[self._state]
         return e
 
     def link_std(self) -> np.ndarray:
         s = np.full(len(self.names), np.nan)
         if self.rotation is not None:
-            P = self.P
-            for i, j in self._slots().items():
-                s[i] = np.sqrt(P[j, j])
+            s[self._params] = np.sqrt(np.diag(self.P)[self._state])
         return s
 
     def link_covariance(self, indices) -> np.ndarray:
@@ -152,13 +156,13 @@ class TwoStageFilter:
         omega from k; before stage 2 the centre is unknown and reported at
         the object (u = 0, b = 0)."""
         L, f, r = self.layout, self._last, self.rotation
-        T = self.setup.robot.with_errors(self.link_errors()).fk(f.q) @ f.H
-        RT = T[:3, :3] @ f.H[:3, :3].T
-        R = exp_so3(-RT @ r.ekf.x[r.n_new]) @ T[:3, :3]
+        RT = self.ws.attitude(f, self.link_errors()).T
+        T = RT @ f.H
+        R = exp_so3(-RT[:3, :3] @ r.ekf.x[r.n_new]) @ T[:3, :3]
         x = np.zeros(L.dim)
         x[L.p] = T[:3, 3]
         if L.rotating:
-            x[L.omega] = Rotation.from_quat(r.k).as_rotvec() / self.setup.sample_interval
+            x[L.omega] = rotvec(r.k) / self.setup.sample_interval
             centre = T[:3, 3]
             s = self.translation
             if s is not None:
@@ -181,7 +185,7 @@ class TwoStageFilter:
     def step(self, sample: Sample):
         """Consume one frame: ``(nis, dof)`` of its updates, None while
         buffering, or the reconstruction's rejection reason."""
-        frame = frame_of(self.setup, sample)
+        frame = self.ws.frame(sample)
         if isinstance(frame, str):
             return frame
         self.count += 1
@@ -214,9 +218,7 @@ class TwoStageFilter:
         """One stage-2 step; returns its NIS in the honest innovation covariance."""
         s, r, J = self.translation, self.rotation, self.joint
         J.add2(s.predict(frame.t))
-        e = self._errors()
-        h, H, R, H21 = s.equation(frame, attitude(self.setup, frame, e),
-                                  attitude(self.setup, s.ref, e), r.k, r.cols, r.u, r.dim)
+        h, H, R, H21 = s.equation(frame, self._errors(), r.k, r.cols, self._slots1, r.dim)
         nis = float(h @ np.linalg.solve(J.innovation2(H21, H, R), h))
         s.update(h, H, R)
         J.update2(H21, H, s.ekf.K, R)
@@ -232,7 +234,9 @@ class TwoStageFilter:
         self._cols1 = [i for i, nm in enumerate(self.names[:2 * self.setup.robot.n])
                        if self._ident1.identifiable[nm]]
         self.identifiability = combine(self.names, self._ident1, None)
-        self.rotation = RotationStage(self.setup, self.cfg, self.k0, self._cols1)
+        self.rotation = RotationStage(self.setup, self.cfg, self.k0, self._cols1, self.ws)
+        self._slots1 = np.arange(self.rotation.u.start, self.rotation.u.stop)
+        self._index_slots()
         self.rotation.first(frames[0])
         for f in frames[1:]:
             self.rotation.step(f, self._errors())
@@ -248,8 +252,9 @@ class TwoStageFilter:
         cols = [i for i, nm in enumerate(self.names[2 * self.setup.robot.n:])
                 if ident.identifiable[nm]]
         self.translation = TranslationStage(self.setup, self.cfg, ref,
-                                            attitude(self.setup, ref, e), r.k, cols)
+                                            attitude(self.setup, ref, e), r.k, cols, self.ws)
         self.joint = JointCovariance(r.ekf.P, self.translation.ekf.P)
+        self._index_slots()
         self.identifiability = combine(self.names, self._ident1, ident)
         self._frames = []
         self.stage = "translation"

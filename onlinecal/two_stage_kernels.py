@@ -1,0 +1,394 @@
+"""Compiled kernels of the two-stage hot path (numba): one frame's
+reconstruction, kinematics pass, measured attitude and the rows of eqs. (33)
+and (38), straight from raw arrays.
+
+Each kernel computes exactly what its reference in
+:mod:`onlinecal.two_stage_model` / :mod:`onlinecal.reconstruction` computes
+(``tests/test_two_stage_workspace.py`` checks them against each other); the
+references stay the readable statement of the model and serve the batch
+solves and rank tests. :class:`onlinecal.two_stage_workspace.TwoStageWorkspace`
+holds the constant arrays they are called with.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+__all__ = ["arm_attitude", "centroid", "reconstruct", "rotation_rows", "rotation_step", "rotvec",
+           "step_rotation", "translation_rows", "translation_step"]
+
+_JIT = {"cache": True, "error_model": "numpy"}
+
+
+@njit(**_JIT)
+def _cross(a, b):
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2],
+                     a[0] * b[1] - a[1] * b[0]])
+
+
+@njit(**_JIT)
+def _skew(v):
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+@njit(**_JIT)
+def _gmat(q):
+    """``gmat`` of :mod:`onlinecal.two_stage_model`: (0, delta) ⊗ q = G delta."""
+    x, y, z, w = q[0], q[1], q[2], q[3]
+    return np.array([[w, z, -y], [-z, w, x], [y, -x, w], [-x, -y, -z]])
+
+
+@njit(**_JIT)
+def _lmat(a):
+    x, y, z, w = a[0], a[1], a[2], a[3]
+    return np.array([[w, -z, y, x], [z, w, -x, y], [-y, x, w, z], [-x, -y, -z, w]])
+
+
+@njit(**_JIT)
+def _rmat(b):
+    x, y, z, w = b[0], b[1], b[2], b[3]
+    return np.array([[w, z, -y, x], [-z, w, x, y], [y, -x, w, z], [-x, -y, -z, w]])
+
+
+@njit(**_JIT)
+def _quat_from_matrix(M):
+    """scipy's ``Rotation.from_matrix(M).as_quat()`` (Shepperd's choice of the
+    largest of the trace and the diagonal), Hamilton ``[x, y, z, w]``."""
+    tr = M[0, 0] + M[1, 1] + M[2, 2]
+    q = np.empty(4)
+    i = 0
+    for c in range(1, 3):
+        if M[c, c] > M[i, i]:
+            i = c
+    if tr >= M[i, i]:
+        q[0], q[1], q[2] = M[2, 1] - M[1, 2], M[0, 2] - M[2, 0], M[1, 0] - M[0, 1]
+        q[3] = 1.0 + tr
+    else:
+        j, k = (i + 1) % 3, (i + 2) % 3
+        q[i] = 1.0 - tr + 2.0 * M[i, i]
+        q[j] = M[j, i] + M[i, j]
+        q[k] = M[k, i] + M[i, k]
+        q[3] = M[k, j] - M[j, k]
+    return q / math.sqrt(q @ q)
+
+
+@njit(**_JIT)
+def rotvec(q):
+    """scipy's ``Rotation.from_quat(q).as_rotvec()`` for a unit q."""
+    s = 1.0 if q[3] >= 0 else -1.0
+    v = s * q[:3]
+    nv = math.sqrt(v @ v)
+    angle = 2.0 * math.atan2(nv, s * q[3])
+    if angle <= 1e-3:
+        a2 = angle * angle
+        scale = 2.0 + a2 / 12.0 + 7.0 * a2 * a2 / 2880.0
+    else:
+        scale = angle / math.sin(angle / 2.0)
+    return scale * v
+
+
+@njit(**_JIT)
+def _quat_of_rotvec(phi):
+    angle = math.sqrt(phi @ phi)
+    if angle <= 1e-3:
+        a2 = angle * angle
+        scale = 0.5 - a2 / 48.0 + a2 * a2 / 3840.0
+    else:
+        scale = math.sin(angle / 2.0) / angle
+    q = np.empty(4)
+    q[:3] = scale * phi
+    q[3] = math.cos(angle / 2.0)
+    return q
+
+
+@njit(**_JIT)
+def _left_jacobian(phi):
+    """:func:`onlinecal.rotations.left_jacobian` for one vector."""
+    t2 = phi @ phi
+    if t2 < 1e-4:
+        a = 0.5 - t2 / 24 * (1 - t2 / 30)
+        b = 1 / 6 - t2 / 120 * (1 - t2 / 42)
+    else:
+        t = math.sqrt(t2)
+        a, b = (1 - math.cos(t)) / t2, (t - math.sin(t)) / (t2 * t)
+    S = _skew(phi)
+    return np.eye(3) + a * S + b * (S @ S)
+
+
+@njit(**_JIT)
+def _rotation_matrix(q):
+    x, y, z, w = q[0], q[1], q[2], q[3]
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+
+
+@njit(**_JIT)
+def step_rotation(k, m):
+    """:func:`onlinecal.two_stage_model.step_rotation`: ``K = (k/|k|)^m`` and
+    ``dphi_K / dk`` (3, 4)."""
+    norm = math.sqrt(k @ k)
+    kn = k / norm
+    phi = rotvec(kn)
+    K = _quat_of_rotvec(m * phi)
+    J = m * _left_jacobian(m * phi) @ np.linalg.inv(_left_jacobian(phi))
+    return K, (2.0 / norm) * J @ _gmat(kn).T
+
+
+@njit(**_JIT)
+def arm_attitude(par, q, mount, RH):
+    """The arm ``par`` (theta offsets, alphas, a, d: nominal + errors) at joint
+    angles q: ``T`` (4, 4), the error Jacobian ``J`` (6, 4n)
+    (``RobotModel.fk`` / ``error_jacobian``), and the measured attitude
+    of a rig-frame pose with rotation ``RH``: ``qm``, ``A``, ``Du``
+    (:func:`onlinecal.two_stage_model.attitude`)."""
+    n = q.size
+    F = np.eye(4)
+    J = np.zeros((6, 4 * n))
+    A = np.zeros((4, 4))
+    A[3, 3] = 1.0
+    for i in range(n):
+        x_prev, o_prev = F[:3, 0].copy(), F[:3, 3].copy()
+        th, al, a, d = q[i] + par[i], par[n + i], par[2 * n + i], par[3 * n + i]
+        ct, st, ca, sa = math.cos(th), math.sin(th), math.cos(al), math.sin(al)
+        A[0, 0], A[0, 1], A[0, 2], A[0, 3] = ct, -st, 0.0, a
+        A[1, 0], A[1, 1], A[1, 2], A[1, 3] = st * ca, ct * ca, -sa, -sa * d
+        A[2, 0], A[2, 1], A[2, 2], A[2, 3] = st * sa, ct * sa, ca, ca * d
+        F = F @ A
+        z, o = F[:3, 2], F[:3, 3]
+        J[:3, i] = z
+        J[3:, i] = _cross(o, z)
+        J[:3, n + i] = x_prev
+        J[3:, n + i] = _cross(o_prev, x_prev)
+        J[3:, 2 * n + i] = x_prev
+        J[3:, 3 * n + i] = z
+    T = F @ mount
+    RT = np.ascontiguousarray(T[:3, :3])
+    qm = _quat_from_matrix(RT @ RH)
+    G = 0.5 * _gmat(qm)
+    return T, J, qm, G @ RT, G @ np.ascontiguousarray(J[:3, :2 * n])
+
+
+@njit(**_JIT)
+def rotation_rows(k, m, p_qm, p_A, p_Du, c_qm, c_A, c_Du, n_prev, n_new, cols, C_new, dim):
+    """Eq. (33) as :meth:`onlinecal.filters.rotation_stage.RotationStage.step`
+    uses it: ``h`` (4,), ``H`` (4, dim) over ``[k, u (cols), n_prev, n_new]``
+    and ``R`` (4, 4) (:func:`onlinecal.two_stage_model.rotation_equation`)."""
+    K, dK = step_rotation(k, m)
+    p = p_qm - p_A @ n_prev
+    LK = _lmat(K)
+    Kp = LK @ p
+    s = 1.0 if c_qm @ Kp >= 0 else -1.0
+    qc = s * c_qm
+    h = Kp - qc + s * (c_A @ n_new)
+    nu = cols.size
+    H = np.zeros((4, dim))
+    H[:, :4] = _rmat(p) @ (0.5 * _gmat(K)) @ dK
+    for j in range(nu):
+        c = cols[j]
+        H[:, 4 + j] = LK @ np.ascontiguousarray(p_Du[:, c]) - s * c_Du[:, c]
+    H[:, 4 + nu:7 + nu] = -LK @ p_A
+    H[:, 7 + nu:10 + nu] = s * c_A
+    # the fourth row's noise level (RotationStage.step)
+    level = np.trace(c_A @ np.ascontiguousarray(C_new) @ c_A.T) / 3.0
+    R = level * np.outer(qc, qc)
+    return h, H, R
+
+
+@njit(**_JIT)
+def rotation_step(par, mount, q_prev, H_prev, q_cur, H_cur, C_cur, k, m, n_prev, n_new, cols,
+                  dim):
+    """:func:`rotation_rows` between two frames (joint angles, rig-frame
+    poses ``H`` (4, 4), the current one's pose covariance) through the arm
+    ``par``, both attitudes included."""
+    _, _, p_qm, p_A, p_Du = arm_attitude(par, q_prev, mount, np.ascontiguousarray(H_prev[:3, :3]))
+    _, _, c_qm, c_A, c_Du = arm_attitude(par, q_cur, mount, np.ascontiguousarray(H_cur[:3, :3]))
+    return rotation_rows(k, m, p_qm, p_A, p_Du, c_qm, c_A, c_Du, n_prev, n_new, cols,
+                         np.ascontiguousarray(C_cur[:3, :3]), dim)
+
+
+@njit(**_JIT)
+def centroid(c, RH, tH, C, T):
+    """:func:`onlinecal.two_stage_model.translation_point` with the object's
+    feature centroid ``c``: base-frame position and rig-frame covariance."""
+    x = RH @ c + tH
+    A = np.zeros((3, 6))
+    A[:, :3] = -_skew(x)
+    A[0, 3] = A[1, 4] = A[2, 5] = 1.0
+    return np.ascontiguousarray(T[:3, :3]) @ x + T[:3, 3], A @ C @ A.T
+
+
+@njit(**_JIT)
+def _moved_axes(J, ad):
+    """:func:`onlinecal.two_stage_model.moved_axes`."""
+    n = J.shape[1] // 4
+    after = np.zeros((3, n))
+    acc = np.zeros(3)
+    for j in range(n - 1, -1, -1):
+        acc += J[:3, j] * ad[n + j]                 # z_{j}: i >= j
+        after[:, j] = acc
+        acc += J[:3, n + j] * ad[j]                 # x_{j}: i > j (added after)
+    out = np.empty((3, 2 * n))
+    for j in range(n):
+        out[:, j] = _cross(J[:3, j], after[:, j])
+        out[:, n + j] = _cross(J[:3, n + j], after[:, j])
+    return out
+
+
+@njit(**_JIT)
+def translation_rows(k, m, t, tr, P, C, Pr, T, Tr, J, Jr, E, s2, cols_ad, cols1, slots1,
+                     d1, degree):
+    """Eq. (38) as :meth:`onlinecal.filters.translation_stage.TranslationStage.equation`
+    returns it: ``h`` (3,), ``H`` (3, len(s2)), ``R`` (3, 3) and ``H21``
+    (3, d1) over the rotation stage's state (k in its first four slots,
+    theta/alpha ``cols1`` at ``slots1``)
+    (:func:`onlinecal.two_stage_model.translation_equation`); ``P``, ``C``
+    and ``Pr`` the current centroid, its rig-frame covariance and the
+    reference centroid (:func:`centroid`), ``m = (t - tr) / tau``."""
+    n = J.shape[1] // 4
+    nv = cols_ad.size
+    v, rho = s2[:nv], s2[nv:nv + 2]
+    e_r = s2[nv + 2 + 3 * degree:]
+    K, dK = step_rotation(k, m)
+    Rd = _rotation_matrix(K)
+    RTr = np.ascontiguousarray(Tr[:3, :3])
+    D = np.empty((3, nv))
+    Dr = np.empty((3, nv))
+    for j in range(nv):
+        D[:, j] = J[3:, 2 * n + cols_ad[j]]
+        Dr[:, j] = Jr[3:, 2 * n + cols_ad[j]]
+    Erho = E @ rho
+    bt = np.zeros(3)
+    btr = np.zeros(3)
+    for i in range(1, degree + 1):
+        b = s2[nv + 2 + 3 * (i - 1):nv + 5 + 3 * (i - 1)]
+        bt += t ** i * b
+        btr += tr ** i * b
+    w = Pr + Dr @ v + RTr @ e_r - Erho - btr
+    Rw = Rd @ w
+    h = P + D @ v - Erho - bt - Rw
+    H = np.zeros((3, s2.size))
+    H[:, :nv] = D - Rd @ Dr
+    H[:, nv:nv + 2] = -(np.eye(3) - Rd) @ E
+    for i in range(1, degree + 1):
+        H[:, nv + 2 + 3 * (i - 1):nv + 5 + 3 * (i - 1)] = -(t ** i * np.eye(3) - tr ** i * Rd)
+    H[:, nv + 2 + 3 * degree:] = -Rd @ RTr
+    va = np.zeros(2 * n)
+    for j in range(nv):
+        va[cols_ad[j]] = v[j]
+    Jrot, Jrot_r = np.ascontiguousarray(J[:3, :2 * n]), np.ascontiguousarray(Jr[:3, :2 * n])
+    point = -_skew(P) @ Jrot + J[3:, :2 * n] + _moved_axes(J, va)
+    point_r = (-_skew(Pr + RTr @ e_r) @ Jrot_r + Jr[3:, :2 * n] + _moved_axes(Jr, va))
+    H21 = np.zeros((3, d1))
+    H21[:, :4] = _skew(Rw) @ dK
+    diff = point - Rd @ point_r
+    for j in range(cols1.size):
+        H21[:, slots1[j]] = diff[:, cols1[j]]
+    RT = np.ascontiguousarray(T[:3, :3])
+    return h, H, RT @ C @ RT.T, H21
+
+
+@njit(**_JIT)
+def _inv3(M):
+    """Inverse of a 3x3 matrix by cofactors."""
+    c = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            i1, i2, j1, j2 = (j + 1) % 3, (j + 2) % 3, (i + 1) % 3, (i + 2) % 3
+            c[i, j] = M[i1, j1] * M[i2, j2] - M[i1, j2] * M[i2, j1]
+    return c / (M[0, 0] * c[0, 0] + M[0, 1] * c[1, 0] + M[0, 2] * c[2, 0])
+
+
+@njit(**_JIT)
+def _kabsch_rotation(Hc):
+    """``absolute_orientation``'s rotation for the cross-covariance ``Hc``
+    (model^T measured): ``V D U^T`` of its SVD. With det > 0 that is the
+    orthogonal polar factor of ``Hc^T``, found by the scaled Newton iteration
+    ``X <- (g X + (g X)^-T) / 2`` (quadratic convergence; a few 3x3
+    inverses instead of a LAPACK SVD); otherwise the SVD itself."""
+    X = Hc.T.copy()
+    if np.linalg.det(X) > 0:
+        for it in range(60):
+            Xi = _inv3(X)
+            g = math.sqrt(math.sqrt((Xi * Xi).sum() / (X * X).sum())) if it < 6 else 1.0
+            Xn = 0.5 * (g * X + Xi.T / g)
+            d = np.abs(Xn - X).max()
+            X = Xn
+            if d < 1e-15:
+                return X
+    U, _, Vt = np.linalg.svd(Hc)
+    D = np.eye(3)
+    D[2, 2] = np.sign(np.linalg.det(Vt.T @ U.T))
+    return Vt.T @ D @ U.T
+
+
+@njit(**_JIT)
+def translation_step(par, mount, c, q, H, C, q_ref, H_ref, C_ref, k, m, t, tr, E, s2, cols_ad,
+                     cols1, slots1, d1, degree):
+    """:func:`translation_rows` between the reference frame and the current
+    one (joint angles, rig-frame poses ``H`` (4, 4) and their covariances)
+    through the arm ``par``, both attitudes and centroids included."""
+    T, J, _, _, _ = arm_attitude(par, q, mount, np.ascontiguousarray(H[:3, :3]))
+    Tr, Jr, _, _, _ = arm_attitude(par, q_ref, mount, np.ascontiguousarray(H_ref[:3, :3]))
+    P, Cc = centroid(c, np.ascontiguousarray(H[:3, :3]), H[:3, 3], C, T)
+    Pr, _ = centroid(c, np.ascontiguousarray(H_ref[:3, :3]), H_ref[:3, 3], C_ref, Tr)
+    return translation_rows(k, m, t, tr, P, Cc, Pr, T, Tr, J, Jr, E, s2, cols_ad, cols1, slots1,
+                            d1, degree)
+
+
+@njit(**_JIT)
+def reconstruct(cams_axes, centres, f, sigma, model, uv):
+    """:func:`onlinecal.reconstruction.reconstruct_pose` for a frame whose
+    points are all seen (``uv`` (2, P, 2) finite): the rig-frame pose ``H``
+    (4, 4), its 6x6 covariance and whether every point is in front of both
+    cameras (``cams_axes`` (2, 3, 3) rows r1 r2 r3 of each camera in the rig
+    frame, ``centres`` (2, 3); ``StereoRig.triangulate``)."""
+    P = model.shape[0]
+    X = np.empty((P, 3))
+    C = np.empty((P, 3, 3))
+    front = True
+    for p in range(P):
+        a = np.empty((4, 3))
+        b = np.empty(4)
+        for c in range(2):
+            for kk in range(2):
+                a[2 * c + kk] = f * cams_axes[c, kk] - uv[c, p, kk] * cams_axes[c, 2]
+                b[2 * c + kk] = a[2 * c + kk] @ centres[c]
+        Ninv = _inv3(a.T @ a)
+        x = Ninv @ (a.T @ b)
+        res = b - a @ x
+        rhs = np.empty((4, 3))
+        for r in range(4):
+            c = r // 2
+            depth = cams_axes[c, 2] @ (x - centres[c])
+            front = front and depth > 0
+            rhs[r] = a[r] * depth - cams_axes[c, 2] * res[r]
+        Jp = Ninv @ rhs.T                                   # (3, 4)
+        X[p] = x
+        C[p] = sigma * sigma * (Jp @ Jp.T)
+    mc = np.zeros(3)
+    Mc = np.zeros(3)
+    for p in range(P):
+        mc += model[p]
+        Mc += X[p]
+    mc /= P
+    Mc /= P
+    R = _kabsch_rotation((model - mc).T @ (X - Mc))
+    Hp = np.eye(4)
+    Hp[:3, :3] = R
+    Hp[:3, 3] = Mc - R @ mc
+    N = np.zeros((6, 6))
+    M = np.zeros((6, 6))
+    for p in range(P):
+        y = R @ model[p] + Hp[:3, 3]
+        A = np.zeros((3, 6))
+        A[:, :3] = -_skew(y)
+        A[0, 3] = A[1, 4] = A[2, 5] = 1.0
+        N += A.T @ A
+        M += A.T @ C[p] @ A
+    Ni = np.linalg.inv(N)
+    cov = Ni @ M @ Ni
+    return Hp, 0.5 * (cov + cov.T), front

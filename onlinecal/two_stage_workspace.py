@@ -1,0 +1,78 @@
+"""The per-frame hot path of Kay's two-stage calibrator: the constant
+description of arm, rig and object built once (pinocchio's Model/Data
+split, as :class:`onlinecal.workspace.FrameWorkspace` for the full
+estimator), calling the compiled kernels of :mod:`.two_stage_kernels`.
+
+No :class:`RobotModel` is built or validated per frame and no scipy
+``Rotation`` is made: a frame's reconstruction, each measured attitude
+(eqs. (16), (27)-(28)) and the rows of eqs. (33) and (38) are one kernel
+call each. The results are the reference functions' of
+:mod:`onlinecal.two_stage_model` (``tests/test_two_stage_workspace.py``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .reconstruction import COLLINEAR_TOL
+from .sample import Sample
+from .setup import Setup
+from .two_stage_kernels import arm_attitude, reconstruct, rotation_step, translation_step
+from .two_stage_model import Attitude, Frame, frame_of
+
+__all__ = ["TwoStageWorkspace"]
+
+
+class TwoStageWorkspace:
+    """Constant arrays of one :class:`onlinecal.Setup` for the kernels; holds
+    no per-frame state (safe to share between the two stages)."""
+
+    def __init__(self, setup: Setup):
+        robot, rig = setup.robot, setup.rig
+        self.setup = setup
+        self.n = robot.n
+        self.parameters = robot.parameter_vector()
+        self.mount = np.array(robot.mount)
+        cams = np.stack([rig.left, rig.right])
+        self.cam_axes = np.ascontiguousarray(np.swapaxes(cams[:, :3, :3], 1, 2))
+        self.cam_centres = np.ascontiguousarray(cams[:, :3, 3])
+        self.focal_length, self.sigma = float(rig.focal_length), float(rig.image_sigma)
+        self.points = np.array(setup.object_points, float)
+        self.centroid = self.points.mean(axis=0)
+        s = np.linalg.svd(self.points - self.centroid, compute_uv=False)
+        self.full_view_ok = self.points.shape[0] >= 3 and s[1] > COLLINEAR_TOL * s[0]
+        self.tau = float(setup.sample_interval)
+
+    def frame(self, sample: Sample) -> Frame | str:
+        """:func:`onlinecal.two_stage_model.frame_of`; a frame with a point
+        not seen by both cameras takes the reference path."""
+        uv = np.stack([sample.uv_left, sample.uv_right])
+        if not (self.full_view_ok and np.isfinite(uv).all()):
+            return frame_of(self.setup, sample)
+        H, C, front = reconstruct(self.cam_axes, self.cam_centres, self.focal_length, self.sigma,
+                                  self.points, uv)
+        if not front:
+            return "behind_camera"
+        return Frame(float(sample.t), np.asarray(sample.q, float), H, C)
+
+    def attitude(self, frame: Frame, errors) -> Attitude:
+        """:func:`onlinecal.two_stage_model.attitude` of ``frame`` at link ``errors`` (4n)."""
+        T, J, qm, A, Du = arm_attitude(self.parameters + errors, frame.q, self.mount,
+                                       np.ascontiguousarray(frame.H[:3, :3]))
+        return Attitude(qm, A, Du, T[:3, :3], T, J)
+
+    def rotation_rows(self, prev: Frame, cur: Frame, errors, k, m, n_prev, n_new, cols, dim):
+        """Eq. (33)'s ``(h, H, R)`` between ``prev`` and ``cur`` at link
+        ``errors`` (:meth:`.RotationStage.step`, :func:`.two_stage_kernels.rotation_rows`)."""
+        return rotation_step(self.parameters + errors, self.mount, prev.q, prev.H, cur.q, cur.H,
+                             cur.C, k, float(m), n_prev, n_new, cols, dim)
+
+    def translation_rows(self, cur: Frame, ref: Frame, errors, k, E, s2, cols_ad, cols1, slots1,
+                         d1):
+        """Eq. (38)'s ``(h, H, R, H21)`` between ``ref`` and ``cur`` at link
+        ``errors`` (:meth:`.TranslationStage.equation`,
+        :func:`.two_stage_kernels.translation_rows`)."""
+        return translation_step(self.parameters + errors, self.mount, self.centroid, cur.q, cur.H,
+                                cur.C, ref.q, ref.H, ref.C, k, (cur.t - ref.t) / self.tau, cur.t,
+                                ref.t, E, s2, cols_ad, cols1, slots1, d1,
+                                self.setup.translation_degree)

@@ -1,0 +1,166 @@
+"""The two-stage hot path (:class:`onlinecal.two_stage_workspace.TwoStageWorkspace`
+and its compiled kernels) equals the reference implementation of the same
+equations (:mod:`onlinecal.two_stage_model`, :func:`reconstruct_pose`) to
+rounding, on every built-in arm. Speed is measured in benchmarks, never here."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from onlinecal.filters.translation_stage import axis_basis
+from onlinecal.two_stage_kernels import step_rotation as fast_step_rotation
+from onlinecal.two_stage_model import (
+    attitude,
+    frame_of,
+    rotation_equation,
+    step_rotation,
+    translation_equation,
+)
+from onlinecal.two_stage_workspace import TwoStageWorkspace
+from sim import build_world, stream
+from sim.scenario import demo_config
+
+DEMOS = ("paper", "puma560", "panda")
+
+
+def close(a, b, rtol=1e-10):
+    """Equal to rounding relative to the larger entries of ``b``."""
+    return np.allclose(a, b, rtol=rtol, atol=rtol * max(1.0, np.abs(b).max()))
+
+
+@pytest.fixture(scope="module", params=DEMOS)
+def arm_frames(request):
+    """The demo world of each built-in arm, 6 of its frames (reference
+    reconstruction) and their samples."""
+    world = build_world(demo_config(request.param).scenario)
+    return world, [frame_of(world.setup, s) for s in stream(world, samples=6)], \
+        list(stream(world, samples=6))
+
+
+def test_reconstruction_equals_reconstruct_pose(arm_frames):
+    world, frames, samples = arm_frames
+    ws = TwoStageWorkspace(world.setup)
+    for f, s in zip(frames, samples):
+        g = ws.frame(s)
+        assert close(g.H, f.H) and close(g.C, f.C, 1e-8)
+        assert g.t == f.t and np.array_equal(g.q, f.q)
+
+
+def test_partial_views_take_the_reference_path(arm_frames):
+    world, _, samples = arm_frames
+    s = samples[0]
+    uv = np.array(s.uv_left)
+    uv[0] = np.nan
+    hidden = dataclasses.replace(s, uv_left=uv)
+    ws = TwoStageWorkspace(world.setup)
+    ref = frame_of(world.setup, hidden)
+    assert close(ws.frame(hidden).H, ref.H)
+
+
+def test_attitude_and_equations_equal_the_reference(arm_frames, rng):
+    world, frames, _ = arm_frames
+    setup = world.setup
+    n, deg = setup.robot.n, setup.translation_degree
+    ws = TwoStageWorkspace(setup)
+    scale = setup.robot.reach()
+    for trial in range(4):
+        e = np.r_[rng.normal(0, 1e-2, 2 * n), rng.normal(0, 1e-2 * scale, 2 * n)]
+        a, b = frames[trial], frames[trial + 1]
+        ref_a, ref_b = attitude(setup, a, e), attitude(setup, b, e)
+        fa, fb = ws.attitude(a, e), ws.attitude(b, e)
+        for f, r in ((fa, ref_a), (fb, ref_b)):
+            s = np.sign(f.qm @ r.qm)                 # a quaternion's sign is free
+            assert close(s * f.qm, r.qm) and close(s * f.A, r.A) and close(s * f.Du, r.Du)
+            assert close(f.T, r.T) and close(f.J, r.J)
+        k = Rotation.from_rotvec(rng.normal(0, 0.1, 3)).as_quat()
+        k *= 1 + 0.01 * trial                        # the kernels normalise like the reference
+        m = trial + 1.0
+        K, dK = fast_step_rotation(k, m)
+        K_ref, dK_ref = step_rotation(k, m)
+        assert close(K * np.sign(K @ K_ref), K_ref) and close(dK, dK_ref)
+        cols = np.sort(rng.choice(2 * n, size=2 * n - 2, replace=False))
+        n_prev, n_new = rng.normal(0, 0.02, 3), rng.normal(0, 0.02, 3)
+        dim = 10 + cols.size
+        h, H, R = ws.rotation_rows(a, b, e, k, m, n_prev, n_new, cols, dim)
+        rh, Hk, Hu, Hp, Hn, qc = rotation_equation(k, m, ref_a, ref_b, n_prev, n_new, cols)
+        assert close(h, rh) and close(H, np.hstack([Hk, Hu, Hp, Hn]))
+        level = np.trace(ref_b.A @ b.C[:3, :3] @ ref_b.A.T) / 3
+        assert close(R, level * np.outer(qc, qc))
+        # eq. (38) against the reference frame frames[0]
+        ref = frames[0]
+        att_r = attitude(setup, ref, e)
+        cols_ad = np.sort(rng.choice(2 * n, size=2 * n - 2, replace=False))
+        E = axis_basis(k)
+        s2 = rng.normal(0, 5, cols_ad.size + 2 + 3 * deg + 3)
+        slots1 = 4 + np.arange(cols.size)
+        th, tH, tR, tH21 = ws.translation_rows(b, ref, e, k, E, s2, cols_ad, cols, slots1, dim)
+        rh, rH, rR, Hs1 = translation_equation(setup, b, ref, ref_b, att_r, k, E, s2, cols_ad, deg)
+        assert close(th, rh, 1e-9) and close(tH, rH) and close(tR, rR, 1e-8)
+        assert close(tH21[:, :4], Hs1[:, :4], 1e-9) and close(tH21[:, slots1], Hs1[:, 4 + cols],
+                                                              1e-9)
+        assert not tH21[:, 4 + cols.size:].any()
+
+
+def joseph(P, K, H, R):
+    """The dense Joseph form, the reference of the blockwise kernels."""
+    A = np.eye(P.shape[0]) - K @ H
+    return A @ P @ A.T + K @ R @ K.T
+
+
+def random_spd(rng, d):
+    X = rng.standard_normal((d, 2 * d))
+    return X @ X.T / d
+
+
+def test_joint_covariance_equals_the_dense_joseph_form(rng):
+    """JointCovariance's blockwise filter-1 follow and filter-2 update equal
+    the Joseph form on the whole joint matrix (module doc of .consider)."""
+    from onlinecal.filters.consider import JointCovariance
+    from onlinecal.filters.rotation_stage import StepMatrices
+    d1, d2, z = 9, 7, 4
+    J = JointCovariance(random_spd(rng, d1), random_spd(rng, d2))
+    J.P = random_spd(rng, d1 + d2)
+    P0 = J.P.copy()
+    F1, Q1 = rng.standard_normal((d1, d1)), random_spd(rng, d1)
+    H1, K1 = rng.standard_normal((z, d1)), rng.standard_normal((d1, z))
+    R1, T1 = random_spd(rng, z), np.eye(d1) + 0.1 * rng.standard_normal((d1, d1))
+    SI = np.linalg.inv(random_spd(rng, z))
+    P1 = random_spd(rng, d1)
+    step = StepMatrices(F1, Q1, H1, R1, K1, SI, np.zeros(z), T1)
+    K2 = J.follow1(step, P1)
+    F, T = np.eye(d1 + d2), np.eye(d1 + d2)
+    F[:d1, :d1], T[:d1, :d1] = F1, T1
+    Q = np.zeros_like(F)
+    Q[:d1, :d1] = Q1
+    Pp = F @ P0 @ F.T + Q
+    K2_ref = Pp[d1:, :d1] @ H1.T @ SI
+    ref = T @ joseph(Pp, np.vstack([K1, K2_ref]), np.hstack([H1, np.zeros((z, d2))]), R1) @ T.T
+    ref[:d1, :d1] = P1
+    assert close(K2, K2_ref) and close(J.P, ref) and np.array_equal(J.P, J.P.T)
+    H21, H22 = rng.standard_normal((3, d1)), rng.standard_normal((3, d2))
+    K2, R2 = rng.standard_normal((d2, 3)), random_spd(rng, 3)
+    H = np.hstack([H21, H22])
+    assert close(J.innovation2(H21, H22, R2), H @ J.P @ H.T + R2)
+    ref = joseph(J.P, np.vstack([np.zeros((d1, 3)), K2]), H, R2)
+    J.update2(H21, H22, K2, R2)
+    assert close(J.P, ref) and np.array_equal(J.P, J.P.T)
+
+
+@pytest.mark.parametrize("reflect", [False, True])
+def test_kabsch_rotation_equals_the_svd_solution(rng, reflect):
+    """The polar-factor rotation of the hot path's reconstruction is
+    absolute_orientation's SVD solution, also where the cross-covariance
+    has a negative determinant (the SVD fallback)."""
+    from onlinecal.reconstruction import absolute_orientation
+    from onlinecal.two_stage_kernels import _kabsch_rotation
+    model = rng.normal(0, 5, (6, 3))
+    R = Rotation.random(random_state=3).as_matrix()
+    measured = model @ R.T + rng.normal(0, 3.0 if reflect else 0.5, model.shape)
+    if reflect:
+        measured = -measured
+    mc, Mc = model.mean(axis=0), measured.mean(axis=0)
+    Hc = (model - mc).T @ (measured - Mc)
+    assert (np.linalg.det(Hc) < 0) == reflect
+    assert close(_kabsch_rotation(Hc), absolute_orientation(model, measured)[:3, :3], 1e-12)
