@@ -7,7 +7,8 @@ RMS of the identifiable theta/alpha and a/d errors at samples 10, 30, 50,
 100, 150, 200 against the paper's claims (Figs. 3 and 5: theta/alpha below
 0.05 deg by 30, a/d below 0.5 by 150), and the convergence of omega and of
 the translation b1 (Figs. 4 and 6). Default noise (0.5 px): mean NEES at 50
-and N against the two-sided 95% chi-square band, RMS next to the
+and N against the two-sided 95% chi-square band (also per block: theta/alpha,
+a/d, and a/d given theta/alpha; and the runs in the chi-square tail), RMS next to the
 full-information Cramér-Rao bound, the online estimate against the batch
 least squares of the same equations. ``--compare-full`` adds the
 full-information filter's RMS on the same noise draws (ratio full/two_stage).
@@ -19,6 +20,7 @@ import argparse
 import time
 
 import numpy as np
+from scipy.stats import chi2
 
 from onlinecal.config import FilterConfig
 from sim.study import bound, mean_nees, monte_carlo, nees_band, two_stage_batch
@@ -73,6 +75,41 @@ def low_noise(runs: int, samples: int):
           f"(< 0.05), a/d RMS at 150 = {group_rms(n150, e150, False):.3f} (< 0.5)")
 
 
+def block_nees(runs, N, truth):
+    """Per run at N: NEES of all identifiable errors, of the theta/alpha
+    block, of the a/d block, and of a/d given theta/alpha (the Schur
+    complement: what stage 2 adds beyond the stage-1 errors it carries)."""
+    out = []
+    for r in runs:
+        e, C = r.estimates[N] - truth.vector(r.names), r.cov[N]
+        a = np.array([is_angle(n) for n in r.names])
+        Caa, Cad = C[np.ix_(a, a)], C[np.ix_(a, ~a)]
+        G = np.linalg.solve(Caa, Cad).T
+        res = e[~a] - G @ e[a]
+        out.append([e @ np.linalg.solve(C, e), e[a] @ np.linalg.solve(Caa, e[a]),
+                    e[~a] @ np.linalg.solve(C[np.ix_(~a, ~a)], e[~a]),
+                    res @ np.linalg.solve(C[np.ix_(~a, ~a)] - G @ Cad, res)])
+    return np.array(out), int(np.sum(np.array([is_angle(n) for n in runs[0].names])))
+
+
+def print_consistency(runs, checkpoints, truth, dof):
+    """Mean NEES against its band, per block, and the tail of the per-run NEES."""
+    lo, hi = nees_band(len(runs), dof)
+    for N in checkpoints:
+        v = mean_nees(runs, N, truth)
+        print(f"mean NEES at N={N}: {v:.2f} (dof {dof}, 95% band [{lo:.2f}, {hi:.2f}]) "
+              + ("inside" if lo <= v <= hi else "OUTSIDE"))
+        per, na = block_nees(runs, N, truth)
+        bands = {d: nees_band(len(runs), d) for d in {na, dof - na}}
+        q = chi2.ppf(0.999, dof)
+        print(f"  theta/alpha {per[:, 1].mean():.2f} (dof {na}, band [{bands[na][0]:.2f}, "
+              f"{bands[na][1]:.2f}]), a/d {per[:, 2].mean():.2f}, a/d given theta/alpha "
+              f"{per[:, 3].mean():.2f} (dof {dof - na}, band [{bands[dof - na][0]:.2f}, "
+              f"{bands[dof - na][1]:.2f}]); runs above the chi2 0.999 quantile {q:.1f}: "
+              f"{int(np.sum(per[:, 0] > q))} (expected {0.001 * len(runs):.2f}), largest "
+              f"{per[:, 0].max():.1f}")
+
+
 def batch_agreement(runs, N):
     """Median over runs of |online - batch| / online 1-sigma per parameter."""
     return np.median([np.abs(r.estimates[N] - two_stage_batch(r, N)) / r.std[N] for r in runs],
@@ -110,11 +147,7 @@ def default_noise(runs: int, samples: int, compare_full: bool, batch_runs: int):
                 line += f" {full[N][j] / rms[N][j]:8.3f}"
             line += " "
         print(line + f"{agree[j]:14.3f}")
-    lo, hi = nees_band(runs, len(names))
-    for N in checkpoints:
-        v = mean_nees(out, N, truth)
-        print(f"mean NEES at N={N}: {v:.2f} (dof {len(names)}, 95% band [{lo:.2f}, {hi:.2f}]) "
-              + ("inside" if lo <= v <= hi else "OUTSIDE"))
+    print_consistency(out, checkpoints, truth, len(names))
     nis, dof = sum(r.nis for r in out), sum(r.nis_dof for r in out)
     print(f"NIS per dof over all updates: {nis / dof:.4f} (dof {dof})")
 

@@ -17,8 +17,8 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["arm_attitude", "centroid", "reconstruct", "rotation_rows", "rotation_step", "rotvec",
-           "step_rotation", "translation_rows", "translation_step"]
+__all__ = ["arm_attitude", "centroid", "normalise_quaternion", "reconstruct", "rotation_rows",
+           "rotation_step", "rotvec", "step_rotation", "translation_rows", "translation_step"]
 
 _JIT = {"cache": True, "error_model": "numpy"}
 
@@ -136,6 +136,29 @@ def step_rotation(k, m):
     K = _quat_of_rotvec(m * phi)
     J = m * _left_jacobian(m * phi) @ np.linalg.inv(_left_jacobian(phi))
     return K, (2.0 / norm) * J @ _gmat(kn).T
+
+
+@njit(**_JIT)
+def normalise_quaternion(x, P):
+    """k (``x[:4]``) back to unit norm with w >= 0 and the covariance
+    projected on its tangent: ``(x', T P T^T, T)`` with ``T`` the linear
+    map of the state error, ``s (I - kk^T) / |k|`` on k, identity elsewhere
+    (:meth:`onlinecal.filters.rotation_stage.RotationStage._normalise`)."""
+    k = x[:4]
+    norm = math.sqrt(k @ k)
+    s = 1.0 if k[3] >= 0 else -1.0
+    kn = s * k / norm
+    T4 = s * (np.eye(4) - np.outer(kn, kn)) / norm
+    xn = x.copy()
+    xn[:4] = kn
+    Pn = P.copy()
+    top = T4 @ np.ascontiguousarray(P[:4, :])
+    Pn[:4, :] = top
+    Pn[:, :4] = top.T
+    Pn[:4, :4] = T4 @ np.ascontiguousarray(top[:, :4]).T
+    T = np.eye(x.size)
+    T[:4, :4] = T4
+    return xn, 0.5 * (Pn + Pn.T), T
 
 
 @njit(**_JIT)

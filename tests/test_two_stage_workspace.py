@@ -142,7 +142,9 @@ def test_joint_covariance_equals_the_dense_joseph_form(rng):
     H21, H22 = rng.standard_normal((3, d1)), rng.standard_normal((3, d2))
     K2, R2 = rng.standard_normal((d2, 3)), random_spd(rng, 3)
     H = np.hstack([H21, H22])
-    assert close(J.innovation2(H21, H22, R2), H @ J.P @ H.T + R2)
+    y = rng.standard_normal(3)
+    assert np.isclose(J.nis2(H21, H22, R2, y), y @ np.linalg.solve(H @ J.P @ H.T + R2, y),
+                      rtol=1e-12)
     ref = joseph(J.P, np.vstack([np.zeros((d1, 3)), K2]), H, R2)
     J.update2(H21, H22, K2, R2)
     assert close(J.P, ref) and np.array_equal(J.P, J.P.T)
@@ -164,3 +166,19 @@ def test_kabsch_rotation_equals_the_svd_solution(rng, reflect):
     Hc = (model - mc).T @ (measured - Mc)
     assert (np.linalg.det(Hc) < 0) == reflect
     assert close(_kabsch_rotation(Hc), absolute_orientation(model, measured)[:3, :3], 1e-12)
+
+
+def test_quaternion_renormalisation_equals_the_dense_projection(rng):
+    """k back to unit norm with w >= 0, the covariance mapped by the dense
+    ``T P T^T`` (T: ``s (I - kk^T) / |k|`` on k)."""
+    from onlinecal.two_stage_kernels import normalise_quaternion
+    x = rng.standard_normal(11)
+    x[3] = -abs(x[3])                                 # the sign flips too
+    P = random_spd(rng, 11)
+    xn, Pn, T = normalise_quaternion(x, P)
+    k = x[:4] / -np.linalg.norm(x[:4])
+    assert np.allclose(xn[:4], k) and np.array_equal(xn[4:], x[4:]) and xn[3] > 0
+    T_ref = np.eye(11)
+    T_ref[:4, :4] = -(np.eye(4) - np.outer(k, k)) / np.linalg.norm(x[:4])
+    assert close(T, T_ref) and close(Pn, T_ref @ P @ T_ref.T) and np.array_equal(Pn, Pn.T)
+    assert np.abs(Pn[:4, :4] @ k).max() < 1e-12

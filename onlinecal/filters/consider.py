@@ -83,11 +83,17 @@ def _update2(P, H21, H22, K2, R):
 
 @njit(**_JIT)
 def _innovation2(P, H21, H22, R2):
+    """``H P H^T + R2`` with ``H = [H21, H22]``."""
     d1 = H21.shape[1]
     HB = H21 @ np.ascontiguousarray(P[:d1, d1:]) @ H22.T
     S = (H21 @ np.ascontiguousarray(P[:d1, :d1]) @ H21.T + HB + HB.T
          + H22 @ np.ascontiguousarray(P[d1:, d1:]) @ H22.T + R2)
     return _sym(S)
+
+
+@njit(**_JIT)
+def _nis2(P, H21, H22, R2, y):
+    return y @ np.linalg.solve(_innovation2(P, H21, H22, R2), y)
 
 
 class JointCovariance:
@@ -112,9 +118,10 @@ class JointCovariance:
         d1 = self.d1
         self.P[d1:, d1:] += Q2
 
-    def innovation2(self, H21, H22, R2) -> np.ndarray:
-        """Covariance of a filter-2 innovation: both stages' errors and the noise."""
-        return _innovation2(self.P, H21, H22, R2)
+    def nis2(self, H21, H22, R2, y) -> float:
+        """The NIS of a filter-2 innovation ``y`` in its covariance
+        ``H P H^T + R2`` (both stages' errors and the noise)."""
+        return float(_nis2(self.P, H21, H22, R2, y))
 
     def update2(self, H21, H22, K2, R2):
         """A filter-2 update with its gain K2; filter 1 is unchanged."""

@@ -28,6 +28,7 @@ from filterpy.kalman import ExtendedKalmanFilter
 
 from ..config import FilterConfig
 from ..setup import Setup
+from ..two_stage_kernels import normalise_quaternion
 from ..two_stage_model import Frame, intervals
 from ..two_stage_workspace import TwoStageWorkspace
 
@@ -149,13 +150,5 @@ class RotationStage:
         also sign continuity), covariance projected on its tangent. Returns
         the linear map applied to the state error."""
         f = self.ekf
-        k = f.x[:4]
-        norm = np.linalg.norm(k)
-        s = 1.0 if k[3] >= 0 else -1.0
-        kn = s * k / norm
-        T = np.eye(f.dim_x)
-        T[:4, :4] = s * (np.eye(4) - np.outer(kn, kn)) / norm
-        f.x[:4] = kn
-        f.P = T @ f.P @ T.T
-        f.P = 0.5 * (f.P + f.P.T)
+        f.x, f.P, T = normalise_quaternion(f.x, f.P)
         return T

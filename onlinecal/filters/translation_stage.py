@@ -61,6 +61,7 @@ class TranslationStage:
         self.prior = (x0.copy(), P0.copy())
         self.t = ref.t
         self._z = np.zeros(3)
+        self._F = np.eye(x0.size)                # random walks only
 
     @property
     def dim(self) -> int:
@@ -85,7 +86,7 @@ class TranslationStage:
         q[:nv] = c.q_link_length * dt
         if self.setup.translation_degree:
             q[nv + 2:nv + 5] = c.q_translation * dt
-        f.F, f.Q = np.eye(f.dim_x), np.diag(q)
+        f.F, f.Q = self._F, np.diag(q)
         f.predict()
         self.t = t
         return f.Q

@@ -219,7 +219,7 @@ class TwoStageFilter:
         s, r, J = self.translation, self.rotation, self.joint
         J.add2(s.predict(frame.t))
         h, H, R, H21 = s.equation(frame, self._errors(), r.k, r.cols, self._slots1, r.dim)
-        nis = float(h @ np.linalg.solve(J.innovation2(H21, H, R), h))
+        nis = J.nis2(H21, H, R, h)
         s.update(h, H, R)
         J.update2(H21, H, s.ekf.K, R)
         return nis
