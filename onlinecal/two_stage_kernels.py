@@ -24,6 +24,44 @@ _JIT = {"cache": True, "error_model": "numpy"}
 
 
 @njit(**_JIT)
+def _mm(a, b):
+    """``a @ b`` for the small matrices here: plain loops beat a BLAS call."""
+    n, k = a.shape
+    m = b.shape[1]
+    out = np.zeros((n, m))
+    for i in range(n):
+        for l in range(k):
+            x = a[i, l]
+            for j in range(m):
+                out[i, j] += x * b[l, j]
+    return out
+
+
+@njit(**_JIT)
+def _mv(a, v):
+    """``a @ v`` (matrix times vector), as :func:`_mm`."""
+    n, k = a.shape
+    out = np.zeros(n)
+    for i in range(n):
+        acc = 0.0
+        for l in range(k):
+            acc += a[i, l] * v[l]
+        out[i] = acc
+    return out
+
+
+@njit(**_JIT)
+def _inv3(M):
+    """Inverse of a 3x3 matrix by cofactors."""
+    c = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            i1, i2, j1, j2 = (j + 1) % 3, (j + 2) % 3, (i + 1) % 3, (i + 2) % 3
+            c[i, j] = M[i1, j1] * M[i2, j2] - M[i1, j2] * M[i2, j1]
+    return c / (M[0, 0] * c[0, 0] + M[0, 1] * c[1, 0] + M[0, 2] * c[2, 0])
+
+
+@njit(**_JIT)
 def _cross(a, b):
     return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2],
                      a[0] * b[1] - a[1] * b[0]])
@@ -115,7 +153,7 @@ def _left_jacobian(phi):
         t = math.sqrt(t2)
         a, b = (1 - math.cos(t)) / t2, (t - math.sin(t)) / (t2 * t)
     S = _skew(phi)
-    return np.eye(3) + a * S + b * (S @ S)
+    return np.eye(3) + a * S + b * _mm(S, S)
 
 
 @njit(**_JIT)
@@ -134,8 +172,8 @@ def step_rotation(k, m):
     kn = k / norm
     phi = rotvec(kn)
     K = _quat_of_rotvec(m * phi)
-    J = m * _left_jacobian(m * phi) @ np.linalg.inv(_left_jacobian(phi))
-    return K, (2.0 / norm) * J @ _gmat(kn).T
+    J = m * _mm(_left_jacobian(m * phi), _inv3(_left_jacobian(phi)))
+    return K, (2.0 / norm) * _mm(J, _gmat(kn).T)
 
 
 @njit(**_JIT)
@@ -180,7 +218,7 @@ def arm_attitude(par, q, mount, RH):
         A[0, 0], A[0, 1], A[0, 2], A[0, 3] = ct, -st, 0.0, a
         A[1, 0], A[1, 1], A[1, 2], A[1, 3] = st * ca, ct * ca, -sa, -sa * d
         A[2, 0], A[2, 1], A[2, 2], A[2, 3] = st * sa, ct * sa, ca, ca * d
-        F = F @ A
+        F = _mm(F, A)
         z, o = F[:3, 2], F[:3, 3]
         J[:3, i] = z
         J[3:, i] = _cross(o, z)
@@ -188,11 +226,11 @@ def arm_attitude(par, q, mount, RH):
         J[3:, n + i] = _cross(o_prev, x_prev)
         J[3:, 2 * n + i] = x_prev
         J[3:, 3 * n + i] = z
-    T = F @ mount
+    T = _mm(F, mount)
     RT = np.ascontiguousarray(T[:3, :3])
-    qm = _quat_from_matrix(RT @ RH)
+    qm = _quat_from_matrix(_mm(RT, RH))
     G = 0.5 * _gmat(qm)
-    return T, J, qm, G @ RT, G @ np.ascontiguousarray(J[:3, :2 * n])
+    return T, J, qm, _mm(G, RT), _mm(G, J[:3, :2 * n])
 
 
 @njit(**_JIT)
@@ -201,22 +239,22 @@ def rotation_rows(k, m, p_qm, p_A, p_Du, c_qm, c_A, c_Du, n_prev, n_new, cols, C
     uses it: ``h`` (4,), ``H`` (4, dim) over ``[k, u (cols), n_prev, n_new]``
     and ``R`` (4, 4) (:func:`onlinecal.two_stage_model.rotation_equation`)."""
     K, dK = step_rotation(k, m)
-    p = p_qm - p_A @ n_prev
+    p = p_qm - _mv(p_A, n_prev)
     LK = _lmat(K)
-    Kp = LK @ p
+    Kp = _mv(LK, p)
     s = 1.0 if c_qm @ Kp >= 0 else -1.0
     qc = s * c_qm
-    h = Kp - qc + s * (c_A @ n_new)
+    h = Kp - qc + s * _mv(c_A, n_new)
     nu = cols.size
     H = np.zeros((4, dim))
-    H[:, :4] = _rmat(p) @ (0.5 * _gmat(K)) @ dK
+    H[:, :4] = _mm(_mm(_rmat(p), 0.5 * _gmat(K)), dK)
     for j in range(nu):
         c = cols[j]
-        H[:, 4 + j] = LK @ np.ascontiguousarray(p_Du[:, c]) - s * c_Du[:, c]
-    H[:, 4 + nu:7 + nu] = -LK @ p_A
+        H[:, 4 + j] = _mv(LK, p_Du[:, c]) - s * c_Du[:, c]
+    H[:, 4 + nu:7 + nu] = -_mm(LK, p_A)
     H[:, 7 + nu:10 + nu] = s * c_A
     # the fourth row's noise level (RotationStage.step)
-    level = np.trace(c_A @ np.ascontiguousarray(C_new) @ c_A.T) / 3.0
+    level = np.trace(_mm(_mm(c_A, C_new), c_A.T)) / 3.0
     R = level * np.outer(qc, qc)
     return h, H, R
 
@@ -237,11 +275,11 @@ def rotation_step(par, mount, q_prev, H_prev, q_cur, H_cur, C_cur, k, m, n_prev,
 def centroid(c, RH, tH, C, T):
     """:func:`onlinecal.two_stage_model.translation_point` with the object's
     feature centroid ``c``: base-frame position and rig-frame covariance."""
-    x = RH @ c + tH
+    x = _mv(RH, c) + tH
     A = np.zeros((3, 6))
     A[:, :3] = -_skew(x)
     A[0, 3] = A[1, 4] = A[2, 5] = 1.0
-    return np.ascontiguousarray(T[:3, :3]) @ x + T[:3, 3], A @ C @ A.T
+    return _mv(T[:3, :3], x) + T[:3, 3], _mm(_mm(A, C), A.T)
 
 
 @njit(**_JIT)
@@ -283,46 +321,36 @@ def translation_rows(k, m, t, tr, P, C, Pr, T, Tr, J, Jr, E, s2, cols_ad, cols1,
     for j in range(nv):
         D[:, j] = J[3:, 2 * n + cols_ad[j]]
         Dr[:, j] = Jr[3:, 2 * n + cols_ad[j]]
-    Erho = E @ rho
+    Erho = _mv(E, rho)
     bt = np.zeros(3)
     btr = np.zeros(3)
     for i in range(1, degree + 1):
         b = s2[nv + 2 + 3 * (i - 1):nv + 5 + 3 * (i - 1)]
         bt += t ** i * b
         btr += tr ** i * b
-    w = Pr + Dr @ v + RTr @ e_r - Erho - btr
-    Rw = Rd @ w
-    h = P + D @ v - Erho - bt - Rw
+    w = Pr + _mv(Dr, v) + _mv(RTr, e_r) - Erho - btr
+    Rw = _mv(Rd, w)
+    h = P + _mv(D, v) - Erho - bt - Rw
     H = np.zeros((3, s2.size))
-    H[:, :nv] = D - Rd @ Dr
-    H[:, nv:nv + 2] = -(np.eye(3) - Rd) @ E
+    H[:, :nv] = D - _mm(Rd, Dr)
+    H[:, nv:nv + 2] = -_mm(np.eye(3) - Rd, E)
     for i in range(1, degree + 1):
         H[:, nv + 2 + 3 * (i - 1):nv + 5 + 3 * (i - 1)] = -(t ** i * np.eye(3) - tr ** i * Rd)
-    H[:, nv + 2 + 3 * degree:] = -Rd @ RTr
+    H[:, nv + 2 + 3 * degree:] = -_mm(Rd, RTr)
     va = np.zeros(2 * n)
     for j in range(nv):
         va[cols_ad[j]] = v[j]
     Jrot, Jrot_r = np.ascontiguousarray(J[:3, :2 * n]), np.ascontiguousarray(Jr[:3, :2 * n])
-    point = -_skew(P) @ Jrot + J[3:, :2 * n] + _moved_axes(J, va)
-    point_r = (-_skew(Pr + RTr @ e_r) @ Jrot_r + Jr[3:, :2 * n] + _moved_axes(Jr, va))
+    point = -_mm(_skew(P), Jrot) + J[3:, :2 * n] + _moved_axes(J, va)
+    point_r = (-_mm(_skew(Pr + _mv(RTr, e_r)), Jrot_r) + Jr[3:, :2 * n]
+               + _moved_axes(Jr, va))
     H21 = np.zeros((3, d1))
-    H21[:, :4] = _skew(Rw) @ dK
-    diff = point - Rd @ point_r
+    H21[:, :4] = _mm(_skew(Rw), dK)
+    diff = point - _mm(Rd, point_r)
     for j in range(cols1.size):
         H21[:, slots1[j]] = diff[:, cols1[j]]
     RT = np.ascontiguousarray(T[:3, :3])
-    return h, H, RT @ C @ RT.T, H21
-
-
-@njit(**_JIT)
-def _inv3(M):
-    """Inverse of a 3x3 matrix by cofactors."""
-    c = np.empty((3, 3))
-    for i in range(3):
-        for j in range(3):
-            i1, i2, j1, j2 = (j + 1) % 3, (j + 2) % 3, (i + 1) % 3, (i + 2) % 3
-            c[i, j] = M[i1, j1] * M[i2, j2] - M[i1, j2] * M[i2, j1]
-    return c / (M[0, 0] * c[0, 0] + M[0, 1] * c[1, 0] + M[0, 2] * c[2, 0])
+    return h, H, _mm(_mm(RT, C), RT.T), H21
 
 
 @njit(**_JIT)
@@ -380,18 +408,18 @@ def reconstruct(cams_axes, centres, f, sigma, model, uv):
             for kk in range(2):
                 a[2 * c + kk] = f * cams_axes[c, kk] - uv[c, p, kk] * cams_axes[c, 2]
                 b[2 * c + kk] = a[2 * c + kk] @ centres[c]
-        Ninv = _inv3(a.T @ a)
-        x = Ninv @ (a.T @ b)
-        res = b - a @ x
+        Ninv = _inv3(_mm(a.T, a))
+        x = _mv(Ninv, _mv(a.T, b))
+        res = b - _mv(a, x)
         rhs = np.empty((4, 3))
         for r in range(4):
             c = r // 2
             depth = cams_axes[c, 2] @ (x - centres[c])
             front = front and depth > 0
             rhs[r] = a[r] * depth - cams_axes[c, 2] * res[r]
-        Jp = Ninv @ rhs.T                                   # (3, 4)
+        Jp = _mm(Ninv, rhs.T)                                  # (3, 4)
         X[p] = x
-        C[p] = sigma * sigma * (Jp @ Jp.T)
+        C[p] = sigma * sigma * _mm(Jp, Jp.T)
     mc = np.zeros(3)
     Mc = np.zeros(3)
     for p in range(P):
@@ -399,19 +427,19 @@ def reconstruct(cams_axes, centres, f, sigma, model, uv):
         Mc += X[p]
     mc /= P
     Mc /= P
-    R = _kabsch_rotation((model - mc).T @ (X - Mc))
+    R = _kabsch_rotation(_mm((model - mc).T, X - Mc))
     Hp = np.eye(4)
     Hp[:3, :3] = R
-    Hp[:3, 3] = Mc - R @ mc
+    Hp[:3, 3] = Mc - _mv(R, mc)
     N = np.zeros((6, 6))
     M = np.zeros((6, 6))
     for p in range(P):
-        y = R @ model[p] + Hp[:3, 3]
+        y = _mv(R, model[p]) + Hp[:3, 3]
         A = np.zeros((3, 6))
         A[:, :3] = -_skew(y)
         A[0, 3] = A[1, 4] = A[2, 5] = 1.0
-        N += A.T @ A
-        M += A.T @ C[p] @ A
+        N += _mm(A.T, A)
+        M += _mm(_mm(A.T, C[p]), A)
     Ni = np.linalg.inv(N)
-    cov = Ni @ M @ Ni
+    cov = _mm(_mm(Ni, M), Ni)
     return Hp, 0.5 * (cov + cov.T), front
