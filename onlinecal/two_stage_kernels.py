@@ -378,16 +378,38 @@ def _kabsch_rotation(Hc):
 
 @njit(**_JIT)
 def translation_step(par, mount, c, q, H, C, q_ref, H_ref, C_ref, k, m, t, tr, E, s2, cols_ad,
-                     cols1, slots1, d1, degree):
+                     cols1, slots1, d1, degree, n_hat, n_slot):
     """:func:`translation_rows` between the reference frame and the current
     one (joint angles, rig-frame poses ``H`` (4, 4) and their covariances)
-    through the arm ``par``, both attitudes and centroids included."""
+    through the arm ``par``, both attitudes and centroids included.
+
+    With ``n_slot >= 0`` the current centroid's error is split into its
+    regression on the frame's rotation error (stage 1's state ``n_new`` at
+    ``n_slot``, estimate ``n_hat``) and an independent rest: ``dx = B n + w``,
+    ``B = C_xn C_nn^-1``; the centroid is corrected by ``B n_hat``, H21 gets
+    ``-R_T B`` on n_new and R the covariance of ``w``."""
     T, J, _, _, _ = arm_attitude(par, q, mount, np.ascontiguousarray(H[:3, :3]))
     Tr, Jr, _, _, _ = arm_attitude(par, q_ref, mount, np.ascontiguousarray(H_ref[:3, :3]))
-    P, Cc = centroid(c, np.ascontiguousarray(H[:3, :3]), H[:3, 3], C, T)
+    RH = np.ascontiguousarray(H[:3, :3])
+    P, Cc = centroid(c, RH, H[:3, 3], C, T)
     Pr, _ = centroid(c, np.ascontiguousarray(H_ref[:3, :3]), H_ref[:3, 3], C_ref, Tr)
-    return translation_rows(k, m, t, tr, P, Cc, Pr, T, Tr, J, Jr, E, s2, cols_ad, cols1, slots1,
-                            d1, degree)
+    RT = np.ascontiguousarray(T[:3, :3])
+    RB = np.zeros((3, 3))
+    if n_slot >= 0:
+        x = _mv(RH, c) + H[:3, 3]
+        A = np.zeros((3, 6))
+        A[:, :3] = -_skew(x)
+        A[0, 3] = A[1, 4] = A[2, 5] = 1.0
+        Cxn = _mm(A, np.ascontiguousarray(C[:, :3]))
+        B = _mm(Cxn, _inv3(np.ascontiguousarray(C[:3, :3])))
+        Cc = Cc - _mm(B, Cxn.T)
+        RB = _mm(RT, B)
+        P = P - _mv(RB, n_hat)
+    h, H2, R, H21 = translation_rows(k, m, t, tr, P, Cc, Pr, T, Tr, J, Jr, E, s2, cols_ad, cols1,
+                                     slots1, d1, degree)
+    if n_slot >= 0:
+        H21[:, n_slot:n_slot + 3] = -RB
+    return h, H2, R, H21
 
 
 @njit(**_JIT)

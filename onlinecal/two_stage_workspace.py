@@ -42,6 +42,7 @@ class TwoStageWorkspace:
         s = np.linalg.svd(self.points - self.centroid, compute_uv=False)
         self.full_view_ok = self.points.shape[0] >= 3 and s[1] > COLLINEAR_TOL * s[0]
         self.tau = float(setup.sample_interval)
+        self._zero3 = np.zeros(3)
 
     def frame(self, sample: Sample) -> Frame | str:
         """:func:`onlinecal.two_stage_model.frame_of`; a frame with a point
@@ -68,11 +69,15 @@ class TwoStageWorkspace:
                              cur.C, k, float(m), n_prev, n_new, cols, dim)
 
     def translation_rows(self, cur: Frame, ref: Frame, errors, k, E, s2, cols_ad, cols1, slots1,
-                         d1):
+                         d1, n_hat=None, n_slot=-1):
         """Eq. (38)'s ``(h, H, R, H21)`` between ``ref`` and ``cur`` at link
         ``errors`` (:meth:`.TranslationStage.equation`,
-        :func:`.two_stage_kernels.translation_rows`)."""
+        :func:`.two_stage_kernels.translation_rows`); with ``n_slot >= 0``
+        conditioned on the current frame's rotation error (stage 1's
+        ``n_new`` at that slot, estimate ``n_hat``;
+        :func:`.two_stage_kernels.translation_step`)."""
         return translation_step(self.parameters + errors, self.mount, self.centroid, cur.q, cur.H,
                                 cur.C, ref.q, ref.H, ref.C, k, (cur.t - ref.t) / self.tau, cur.t,
                                 ref.t, E, s2, cols_ad, cols1, slots1, d1,
-                                self.setup.translation_degree)
+                                self.setup.translation_degree,
+                                self._zero3 if n_hat is None else n_hat, n_slot)

@@ -10,6 +10,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from onlinecal.filters.translation_stage import axis_basis
+from onlinecal.rotations import skew
 from onlinecal.two_stage_kernels import step_rotation as fast_step_rotation
 from onlinecal.two_stage_model import (
     attitude,
@@ -101,6 +102,17 @@ def test_attitude_and_equations_equal_the_reference(arm_frames, rng):
         assert close(tH21[:, :4], Hs1[:, :4], 1e-9) and close(tH21[:, slots1], Hs1[:, 4 + cols],
                                                               1e-9)
         assert not tH21[:, 4 + cols.size:].any()
+        # conditioned on the frame's rotation error n (stage 1's n_new): dx = B n + w
+        n_hat, slot = rng.normal(0, 0.02, 3), 7 + cols.size
+        ch, cH, cR, cH21 = ws.translation_rows(b, ref, e, k, E, s2, cols_ad, cols, slots1, dim,
+                                               n_hat, slot)
+        x = b.H[:3, :3] @ setup.object_points.mean(axis=0) + b.H[:3, 3]
+        A = np.hstack([-skew(x), np.eye(3)])
+        Cxn = A @ b.C[:, :3]
+        B, RT = Cxn @ np.linalg.inv(b.C[:3, :3]), ref_b.RT
+        assert close(ch, rh - RT @ B @ n_hat, 1e-9) and close(cH, rH)
+        assert close(cR, RT @ (A @ b.C @ A.T - B @ Cxn.T) @ RT.T, 1e-8)
+        assert close(cH21[:, slot:slot + 3], -RT @ B)
 
 
 def joseph(P, K, H, R):

@@ -11,7 +11,14 @@ error (sample 0 enters every equation, so its noise is a state, not white).
 Eq. (38) is exactly linear in this state for given k and theta/alpha, so
 with the measurement noise of the current centroid alone this filter is the
 recursive (regularised) least squares of eq. (38) that
-:func:`onlinecal.two_stage_batch.solve_translation` solves in one go. Its
+:func:`onlinecal.two_stage_batch.solve_translation` solves in one go. A
+frame's centroid error is correlated with its rotation error (the 6x6 pose
+covariance; canonical correlation ~0.19 on the paper scenario), which
+stage 1 has just estimated as its ``n_new``: for the current frame the
+centroid is taken conditioned on it (``dx = B n + w``, the ``B n`` part a
+stage-1 term of the joint covariance, ``w`` the noise here), so that the
+correlation is not lost; the frames replayed at the switch, whose ``n``
+stage 1 no longer holds, keep the unconditioned noise. Its
 own ``P`` is that least-squares covariance and sets the gain; the honest
 covariance, with stage 1's errors, is :class:`.consider.JointCovariance`'s.
 
@@ -91,13 +98,15 @@ class TranslationStage:
         self.t = t
         return f.Q
 
-    def equation(self, frame: Frame, errors, k, cols1, slots1, d1):
+    def equation(self, frame: Frame, errors, k, cols1, slots1, d1, n_hat=None, n_slot=-1):
         """Eq. (38) at the current state and link ``errors``
         (``two_stage_model.translation_equation``): ``(h, H22, R, H21)``,
         H21 over the rotation stage's state of size d1 (``slots1``: where
-        its theta/alpha ``cols1`` sit; k occupies its first four slots)."""
+        its theta/alpha ``cols1`` sit; k occupies its first four slots;
+        ``n_hat``/``n_slot``: the frame's rotation error in stage 1,
+        :meth:`.TwoStageWorkspace.translation_rows`)."""
         return self.ws.translation_rows(frame, self.ref, errors, k, self.E, self.ekf.x, self.cols,
-                                        cols1, slots1, d1)
+                                        cols1, slots1, d1, n_hat, n_slot)
 
     def update(self, h, H, R):
         """The least-squares update (module doc); filterpy keeps K."""

@@ -218,7 +218,10 @@ class TwoStageFilter:
         """One stage-2 step; returns its NIS in the honest innovation covariance."""
         s, r, J = self.translation, self.rotation, self.joint
         J.add2(s.predict(frame.t))
-        h, H, R, H21 = s.equation(frame, self._errors(), r.k, r.cols, self._slots1, r.dim)
+        current = frame is r.prev                 # stage 1 holds its rotation error as n_new
+        h, H, R, H21 = s.equation(frame, self._errors(), r.k, r.cols, self._slots1, r.dim,
+                                  r.ekf.x[r.n_new] if current else None,
+                                  r.n_new.start if current else -1)
         nis = J.nis2(H21, H, R, h)
         s.update(h, H, R)
         J.update2(H21, H, s.ekf.K, R)
