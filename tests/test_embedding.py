@@ -219,17 +219,20 @@ def test_control_loop_demo_points_better_once_calibrated():
 
 
 def test_no_kernel_is_compiled_twice(paper_200):
-    """Every compiled kernel has one signature after a run with the early
-    refits, a checkpoint and a restore: each other argument layout or type
-    would compile again, seconds inside some later step()."""
+    """Every compiled kernel Python calls has one signature after a run with
+    the early refits, a checkpoint and a restore: each other argument layout
+    or type would compile again, seconds inside some later step(). (Helpers
+    that only kernels call are specialised per call site when the kernel
+    compiles, never at run time.)"""
     from onlinecal import calibrator, dynamics, rotations, workspace
     from onlinecal.filters import ekf_kernels
     world, cfg, frames = paper_200
     cal = oc.Calibrator(world.setup, cfg)
     run(cal, frames[:100])
     run(oc.Calibrator.restore(cal.checkpoint()), frames[100:])
-    kernels = [f for m in (calibrator, dynamics, rotations, workspace, ekf_kernels)
-               for f in vars(m).values() if hasattr(f, "signatures") and f.signatures]
-    assert len(kernels) >= 10
+    kernels = [calibrator._frame_fault, dynamics._propagate, rotations.exp_vector,
+               rotations.left_jacobian_vector, workspace._predict, workspace._innovation,
+               ekf_kernels.gated_update, ekf_kernels.predict_covariance,
+               ekf_kernels.pin_axis_gauge]
     for f in kernels:
         assert len(f.signatures) == 1, (f.__name__, f.signatures)
