@@ -28,6 +28,7 @@ import numpy as np
 import onlinecal as oc
 from sim import build_world, demo_config, stream
 from sim.faults import expected_counts, fuzz_stream, inject, standard_faults
+from sim.stream import noise_free_images
 from sim.study import numerics_watch, truth_for
 
 
@@ -37,22 +38,41 @@ def final_errors(world, est) -> tuple[list, np.ndarray]:
     return names, np.array([est.link_errors[n] - truth.errors[n] for n in names])
 
 
+def image_shift(world, glitched, clean) -> float:
+    """How far a joint glitch moves the frame's image points, in sigma (the
+    root sum of squares over every coordinate; noise free)."""
+    d = noise_free_images(world, glitched.t, glitched.q) - noise_free_images(world, glitched.t,
+                                                                            clean.q)
+    return float(np.sqrt(np.nansum(d ** 2)) / world.setup.rig.image_sigma)
+
+
 def fault_study(name: str, runs: int, samples: int):
     cfg = demo_config(name)
     world = build_world(cfg.scenario)
     errs = {"clean": [], "faulty": []}
     stds = []
     counted, injected, kinds, false_alarms = Counter(), Counter(), Counter(), Counter()
+    inside = []                 # joint glitches the gate let in: (seed, frame, nis, dof, shift)
     t0 = time.time()
     for seed in range(runs):
         clean = list(stream(world, samples=samples, noise_seed=seed))
-        faulty, faults, _ = inject(clean, standard_faults(world), seed=seed)
+        faulty, faults, origin = inject(clean, standard_faults(world), seed=seed)
         kinds.update(f.kind for f in faults if f.kind != "jitter")
         injected.update(expected_counts(faults))
+        glitches = {f.index for f in faults if f.kind == "joint_glitch"}
         for label, frames in (("clean", clean), ("faulty", faulty)):
             cal = oc.Calibrator(world.setup, cfg)
-            for s in frames:
+            taken = {}
+            for s, k in zip(frames, origin if label == "faulty" else range(len(frames))):
+                late = cal._filter.late_rejected
                 est = cal.step(s)
+                if label == "faulty" and k in glitches and est.accepted:
+                    taken[s.t] = (k, s, est.nis, est.nis_dof)
+                if label == "faulty" and cal._filter.late_rejected > late:
+                    kept = {w.t for w in cal._filter._window}   # a refit removed the others
+                    taken = {t: v for t, v in taken.items() if t in kept}
+            inside += [(seed, k, nis, dof, image_shift(world, s, clean[k]))
+                       for k, s, nis, dof in taken.values()]
             names, e = final_errors(world, est)
             errs[label].append(e)
             if label == "clean":
@@ -80,6 +100,9 @@ def fault_study(name: str, runs: int, samples: int):
     print(f"faults injected: {dict(kinds)}")
     print(f"expected counts: {dict(injected)}; counted: {dict(counted)}; on the clean runs "
           f"(false alarms, {runs * samples} frames): {dict(false_alarms)}")
+    for seed, k, nis, dof, shift in inside:
+        print(f"joint glitch inside the gate (a good frame to the chi2 test): seed {seed} frame "
+              f"{k}, image shift {shift:.1f} sigma over all coordinates, NIS {nis} / {dof} dof")
     return pooled, ratio, injected, counted
 
 

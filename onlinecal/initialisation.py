@@ -15,6 +15,7 @@ from scipy.spatial.transform import Rotation
 
 from .batch import MotionPoint
 from .dynamics import MotionLayout
+from .finite import require_finite
 from .reconstruction import reconstruct_pose
 from .rotations import exp_so3
 from .sample import Sample
@@ -43,7 +44,9 @@ def initial_motion(setup: Setup, layout: MotionLayout, frames: Sequence[Sample])
         if layout.precessing:
             # each relative rate is omega + R_k omega_body to first order
             A = np.vstack([np.hstack([np.eye(3), T[:3, :3]]) for T in poses[:-1]])
-            sol = np.linalg.lstsq(A, np.concatenate(rel), rcond=1e-8)[0]
+            b = np.concatenate(rel)
+            require_finite("initial_motion", A, b)
+            sol = np.linalg.lstsq(A, b, rcond=1e-8)[0]
             w = sol[:3]
             x[layout.omega_body] = sol[3:]
         else:
@@ -55,7 +58,9 @@ def initial_motion(setup: Setup, layout: MotionLayout, frames: Sequence[Sample])
             block += [(tk ** i - t[0] ** i) * np.eye(3) for i in range(1, layout.degree + 1)]
             rows.append(np.hstack(block))
             rhs.append(T[:3, 3] - p0)
-        sol = np.linalg.lstsq(np.vstack(rows), np.concatenate(rhs), rcond=1e-8)[0]
+        A, b = np.vstack(rows), np.concatenate(rhs)
+        require_finite("initial_motion", A, b)
+        sol = np.linalg.lstsq(A, b, rcond=1e-8)[0]
         x[layout.u] = sol[:3]
         for i in range(1, layout.degree + 1):
             x[layout.b(i)] = sol[3 * i:3 * i + 3]

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .finite import require_finite
 from .rotations import skew
 from .stereo import StereoRig
 
@@ -41,9 +42,12 @@ class PoseMeasurement:
 
 
 def absolute_orientation(model, measured) -> np.ndarray:
-    """The rigid transform H minimising ``sum |measured_j - H model_j|^2`` (Kabsch)."""
+    """The rigid transform H minimising ``sum |measured_j - H model_j|^2`` (Kabsch).
+    ``FloatingPointError`` if their cross-covariance overflows (``onlinecal.finite``)."""
     mc, Mc = model.mean(axis=0), measured.mean(axis=0)
-    U, _, Vt = np.linalg.svd((model - mc).T @ (measured - Mc))
+    cross = (model - mc).T @ (measured - Mc)
+    require_finite("absolute_orientation", cross)
+    U, _, Vt = np.linalg.svd(cross)
     D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T))])
     R = Vt.T @ D @ U.T
     H = np.eye(4)

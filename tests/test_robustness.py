@@ -268,8 +268,9 @@ def test_outliers_in_the_initial_window_are_caught(world):
 def test_joint_glitch_in_the_initial_window_is_removed_by_a_refit(world):
     """A 1-deg joint glitch among the first 10 frames is absorbed by the
     initial fit of 10 frames (23 parameters), so the initial fit screens
-    each frame against a fit of the others (``frame_check.unpredicted``):
-    the glitch alone goes. The estimate at N = 30 is consistent (chi2 99.9%)."""
+    the window (``frame_check.screen_window``): the deletion diagnostics
+    single the glitch out, or the filter waits for frames until they do.
+    The estimate at N = 30 is consistent (chi2 99.9%)."""
     clean = list(stream(world, samples=40, noise_seed=5))
     q = np.array(clean[4].q)
     q[1] += np.radians(1.0)
@@ -280,6 +281,40 @@ def test_joint_glitch_in_the_initial_window_is_removed_by_a_refit(world):
     names, err = normalised_error(world, ests[-1])
     nees = err @ np.linalg.solve(cal.link_covariance(names), err)
     assert nees < chi2.ppf(0.999, len(names)), nees
+
+
+@pytest.mark.parametrize("k", [5, 30])
+def test_overflowing_frames_reach_no_lapack_solve(running, frames, k, capfd):
+    """Finite but astronomically large coordinates, joint angles and times,
+    in the initial window and in the filter: each frame is used or
+    rejected, and nothing reaches LAPACK's SVD or least squares non-finite
+    (``onlinecal.finite``: dgelsd prints "DLASCL ... illegal value" for it
+    and may hang on inf)."""
+    rng = np.random.default_rng(7)
+    s = frames[k]
+    capfd.readouterr()
+    for exponent in (20, 100, 150, 155, 160, 200, 300, 307):
+        big = 10.0 ** exponent
+        one = np.zeros((4, 2))
+        one[0] = big
+        for bad in (oc.Sample(s.t, s.q, s.uv_left, s.uv_right + rng.standard_normal((4, 2)) * big),
+                    oc.Sample(s.t, s.q, s.uv_left + one, s.uv_right),
+                    oc.Sample(s.t, s.q + rng.standard_normal(3) * big, s.uv_left, s.uv_right),
+                    oc.Sample(s.t + big, s.q, s.uv_left, s.uv_right)):
+            check_estimate(copy.deepcopy(running[k]).step(bad))
+    out, err = capfd.readouterr()
+    assert "DLASCL" not in out + err and "illegal" not in out + err, out + err
+
+
+def test_lapack_guard_refuses_non_finite_input(capfd):
+    from onlinecal.reconstruction import absolute_orientation
+    model = np.eye(3)
+    for bad in (np.nan, np.inf):
+        with np.errstate(invalid="ignore"), \
+                pytest.raises(FloatingPointError, match="absolute_orientation"):
+            absolute_orientation(model, np.where(model > 0, bad, 0.0))
+    out, err = capfd.readouterr()
+    assert out + err == ""
 
 
 def test_fuzzed_streams_never_crash_or_give_nan(world, frames):

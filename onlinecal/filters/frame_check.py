@@ -14,10 +14,10 @@ measured point is never "behind the camera" on its own; that reason is kept
 for a state that predicts it there.
 
 This cannot see a wrong joint reading (the pose is relative to the rig), so
-after each MAP fit of the window :func:`worst_frame` tests every frame's
-whitened residual against the chi2 quantile of its coordinates (a fitted
-residual has fewer degrees of freedom than that, so the test is
-conservative) and the filter refits without the worst one.
+every MAP fit of the window is tested as a whole and frame by frame
+against the others (:func:`screen_window`, deletion diagnostics): a window
+the fit does not explain loses the one frame whose deletion explains the
+rest, if exactly one does.
 """
 
 from __future__ import annotations
@@ -26,17 +26,20 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from ..batch import stacked_jacobian
 from ..measurement import predict_images
 from ..reconstruction import reconstruct_pose
 from ..rotations import exp_so3
 from ..sample import Sample
 from ..setup import Setup
-from .gating import frame_nis, threshold
+from .gating import threshold
 
-__all__ = ["check_frame", "only_points", "unpredicted", "worst_frame"]
+__all__ = ["check_frame", "coordinates", "deletion_drops", "only_points", "screen_window"]
 
 GAUSS_NEWTON_STEPS = 5
+
+#: frames one screening may delete (each costs a refit; two bad frames in
+#: one early window are already a rare stream)
+DELETIONS = 2
 
 
 def _pose_chi2(setup: Setup, s: Sample, z, use):
@@ -90,35 +93,90 @@ def only_points(s: Sample, keep) -> Sample:
     return Sample(s.t, s.q, np.where(keep, s.uv_left, np.nan), np.where(keep, s.uv_right, np.nan))
 
 
-def worst_frame(residuals, frames: Sequence[Sample], probability: float) -> int | None:
-    """Index of the frame whose whitened residuals (the leading rows of a
-    fit's residual vector, frame by frame) lie furthest beyond the chi2 gate
-    of its coordinates, or None if every frame passes."""
-    worst, excess, start = None, 0.0, 0
-    for k, s in enumerate(frames):
-        rows = 4 * int(np.all(np.isfinite(np.stack([s.uv_left, s.uv_right])), axis=(0, 2)).sum())
-        r = residuals[start:start + rows]
-        start += rows
-        ratio = float(r @ r) / threshold(rows, probability)
-        if ratio > 1 and ratio > excess:
-            worst, excess = k, ratio
-    return worst
+def coordinates(frames: Sequence[Sample]) -> int:
+    """Image coordinates the frames measure: 4 per point seen in both cameras."""
+    return sum(4 * int(np.all(np.isfinite(np.stack([s.uv_left, s.uv_right])),
+                              axis=(0, 2)).sum()) for s in frames)
 
 
-def unpredicted(setup: Setup, layout, frames: Sequence[Sample], cols, fit_frames,
-                probability: float, params=None) -> list[int]:
-    """Frames of a short window that a fit of the others does not predict:
-    deletion diagnostics for the initial fit, where a wrong joint reading is
-    absorbed by the fit that includes it (10 frames, ~20 parameters). Frame
-    k's whitened residual ``r`` against ``fit_frames(others)`` (point,
-    errors, covariance over ``cols``) has covariance ``J C J^T + I``; its NIS
-    beyond the chi2 gate of its coordinates flags it. ``params``: the
-    estimated parameters (``ParameterSet``; default the link errors)."""
-    out = []
+def screen_window(frames: Sequence[Sample], fit_frames, linearise, probability: float):
+    """``(kept, fit)``: the early window without the frames it cannot explain,
+    and its fit; None when which frame is bad is ambiguous.
+    ``fit_frames(frames, start=None)`` is the MAP fit of frames (``(point,
+    errors, cov, residuals)``, ``batch.fit``), started at ``start`` (an
+    earlier fit) if given; ``linearise(frames, fit)`` is ``(J, C)``, the
+    whitened Jacobian of the frames' coordinates at the fit and the fit's
+    covariance, over the same parameters.
+
+    A MAP fit explains the window if (a) its whitened residual (data and
+    prior rows) is within the chi2 gate of the window's image coordinates
+    and (b) so is each frame's within the gate of its own coordinates (a
+    fitted residual has fewer degrees of freedom than that, and every
+    fitted parameter has a prior row: both tests are conservative; (a)
+    alone dilutes one bad frame among hundreds of coordinates). If not,
+    the deletion diagnostics of the fit (:func:`deletion_drops`, no refit
+    per frame) say what deleting each frame would leave: a candidate is a
+    frame whose deletion would leave a sum of squares within (a), among
+    the frames failing (b) if any does. Exactly one candidate is deleted
+    and the rest refitted and tested again. When several are candidates,
+    the window cannot tell which frame is bad (a short window of ~30
+    parameters can absorb a wrong joint reading in more than one way):
+    None, and the caller waits for more frames rather than guess. When
+    none is, the frame whose deletion helps most goes (several bad frames),
+    up to ``DELETIONS`` frames; a window still unexplained then is None too.
+    """
+    kept = list(frames)
+    fitted = fit_frames(kept)
+    for deleted in range(DELETIONS + 1):
+        rows, own = coordinates(kept), [coordinates([s]) for s in kept]
+        total = _sum_squares(fitted)
+        beyond = [float(r @ r) > threshold(m, probability)
+                  for r, m in zip(_per_frame(fitted[3], own), own)]
+        if _excess(total, rows, probability) <= 1 and not any(beyond):
+            return kept, fitted
+        if deleted == DELETIONS:
+            return None
+        drops = deletion_drops(fitted[3], *linearise(kept, fitted), kept)
+        excess = [_excess(total - d, rows - m, probability) for d, m in zip(drops, own)]
+        candidates = [k for k, x in enumerate(excess)
+                      if x <= 1 and (beyond[k] or not any(beyond))]
+        if len(candidates) > 1:
+            return None
+        k = candidates[0] if candidates else int(np.argmin(excess))
+        kept = kept[:k] + kept[k + 1:]
+        fitted = fit_frames(kept, fitted)
+
+
+def _per_frame(residuals, counts):
+    """The leading ``residuals`` split into consecutive blocks of ``counts``."""
+    return np.split(residuals[:sum(counts)], np.cumsum(counts)[:-1])
+
+
+def deletion_drops(residuals, J, C, frames: Sequence[Sample]) -> np.ndarray:
+    """How much a least-squares fit's sum of squares would drop if each frame
+    were deleted (to first order; Cook and Weisberg 1982, ch. 3): frame k's
+    residual ``r_k`` (its rows among the leading ``residuals``, Jacobian
+    rows ``J_k``) against its covariance ``I - J_k C J_k^T`` (the hat
+    matrix), ``r_k^T (I - J_k C J_k^T)^-1 r_k``; 0 where that is singular
+    (a frame the others cannot predict tells nothing about itself)."""
+    out, start = np.zeros(len(frames)), 0
     for k, s in enumerate(frames):
-        point, e, cov, _ = fit_frames(list(frames[:k]) + list(frames[k + 1:]))
-        r, J = stacked_jacobian(setup, layout, point, e, [s], params)
-        J = J[:, cols]
-        if frame_nis(r, J @ cov @ J.T + np.eye(r.size)) > threshold(r.size, probability):
-            out.append(k)
+        rows = slice(start, start + coordinates([s]))
+        start = rows.stop
+        Jk, r = J[rows], residuals[rows]
+        try:
+            out[k] = r @ np.linalg.solve(np.eye(r.size) - Jk @ C @ Jk.T, r)
+        except np.linalg.LinAlgError:
+            out[k] = 0.0
     return out
+
+
+def _sum_squares(fitted) -> float:
+    res = fitted[3]
+    return float(res @ res)
+
+
+def _excess(sum_squares: float, rows: int, probability: float) -> float:
+    """A sum of squares over the chi2 gate of ``rows`` coordinates."""
+    return sum_squares / threshold(rows, probability) if np.isfinite(sum_squares) \
+        else float(np.inf)

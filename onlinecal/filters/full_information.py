@@ -36,10 +36,14 @@ from ..sample import Sample
 from ..setup import Setup
 from ..spd import SPDFactor
 from ..workspace import FrameWorkspace
-from .frame_check import check_frame, only_points, unpredicted, worst_frame
+from .frame_check import check_frame, only_points, screen_window
 from .gating import gate_frame, point_rows
 
 __all__ = ["FullInformationFilter"]
+
+#: the initial window may grow to this many times ``identify_after`` frames
+#: while it cannot tell which of its frames is bad
+DEFER_FACTOR = 2
 
 
 class FullInformationFilter:
@@ -65,6 +69,9 @@ class FullInformationFilter:
         self.identify_after = cfg.identification_frames(setup.motion_model)
         self._last_fit = self.identify_after
         self._fit_std = None                # state 1-sigma after the last fit
+        #: window size when its last screening could not tell which frame is
+        #: bad (None: it could); the next screening waits until it grows by half
+        self._unexplained_at = None
         self.points_dropped = 0             # by the gate, in the last accepted frame
         self.late_rejected = 0              # window frames the post-fit test removed
         self._workspace = FrameWorkspace(setup, self.params)
@@ -153,8 +160,13 @@ class FullInformationFilter:
 
     # -- the filter --------------------------------------------------------
 
-    def _initialise(self):
-        """Rank test, then the MAP fit of the buffered frames (see ``step``)."""
+    def _initialise(self) -> bool:
+        """Rank test, then the MAP fit of the buffered frames (see ``step``).
+        False while the window cannot tell which of its frames is bad
+        (``frame_check.screen_window``): the filter buffers on and tries
+        again once the window has grown by half (:meth:`_may_screen`), up
+        to ``DEFER_FACTOR`` times the identification window, and then starts
+        from the fit of every frame."""
         L = self.layout
         ref = initial_motion(self.setup, L, self._window)
         e0 = np.zeros(len(self.names))
@@ -164,15 +176,32 @@ class FullInformationFilter:
         self._set_active(np.array([i for i, n in enumerate(self.names)
                                    if ident.identifiable[n]]))
         self.identifiability = ident
-        self._refit(ref, e0, screen=True)
+        if self._may_screen() and self._refit(ref, e0):
+            self._last_fit = max(self._last_fit, len(self._window))
+            return True
+        if self._deferred_too_long():
+            self._start(*self._fit(self._window, ref, e0)[:3])
+            return True
+        self.identifiability = None
+        self._set_active(np.arange(len(self.names)))
+        return False
 
-    def _refit(self, ref: MotionPoint, e0, screen: bool = False):
-        """MAP fit of every buffered frame, started at ``(ref, e0)``; its
-        solution and covariance become the filter state. The priors are those
-        of ``[filter.initial_std]``: link errors 0 +- std, lever and
-        translation 0 +- std (the start's values, from a short window where
-        the two trade off, only seed the solver), pose and rates at the start
-        +- std (wide; the data dominate)."""
+    def _deferred_too_long(self) -> bool:
+        return len(self._window) >= DEFER_FACTOR * self.identify_after
+
+    def _may_screen(self) -> bool:
+        """Whether the window is worth screening again: it was explained at
+        its last screening, or has grown by half since (bounds the work on a
+        stream the window cannot sort out: a screening costs up to
+        ``1 + frame_check.DELETIONS`` fits of the window)."""
+        return self._unexplained_at is None or len(self._window) >= 1.5 * self._unexplained_at
+
+    def _fit_priors(self, ref: MotionPoint, e0):
+        """``(cols, prior_std, prior_offset)`` of the MAP fit of the window
+        started at ``(ref, e0)``: the priors of ``[filter.initial_std]``,
+        link errors 0 +- std, lever and translation 0 +- std (the start's
+        values, from a short window where the two trade off, only seed the
+        solver), pose and rates at the start +- std (wide; the data dominate)."""
         L = self.layout
         cols = np.concatenate([np.arange(L.dim), L.dim + self.active])
         prior = np.sqrt(np.diag(self._initial_covariance()))
@@ -180,33 +209,46 @@ class FullInformationFilter:
         offset[L.dim:] = -e0[self.active]
         if L.rotating:
             offset[L.u.start:L.dim] = -ref.x[L.u.start:]
+        return cols, prior, offset
 
-        def fit_frames(frames):
-            return fit(self.setup, L, frames, ref, e0, cols, prior_std=prior,
-                       prior_offset=offset, params=self.params)
+    def _fit(self, frames, ref: MotionPoint, e0):
+        """``(point, errors, cov, residuals)``: the MAP fit of frames started at
+        ``(ref, e0)`` (:meth:`_fit_priors`)."""
+        cols, prior, offset = self._fit_priors(ref, e0)
+        return fit(self.setup, self.layout, frames, ref, e0, cols, prior_std=prior,
+                   prior_offset=offset, params=self.params)
 
-        if screen:
-            bad = unpredicted(self.setup, L, self._window, cols, fit_frames,
-                              self.cfg.gate_probability, self.params)
-            if 0 < len(bad) <= max(1, len(self._window) // 5):
-                self._window = [s for k, s in enumerate(self._window) if k not in bad]
-                self.late_rejected += len(bad)
-        point, e, cov, res = best = fit_frames(self._window)
-        # Drop the worst frame and refit while one fails, up to a fifth of the
-        # window; kept only if every remaining frame then passes (a bent fit
-        # fails everywhere, and must not eat the window).
-        rest = self._window
-        for _ in range(max(1, len(rest) // 5)):
-            worst = worst_frame(res, rest, self.cfg.gate_probability)
-            if worst is None:
-                break
-            rest = rest[:worst] + rest[worst + 1:]
-            point, e, cov, res = fit_frames(rest)
-        if worst_frame(res, rest, self.cfg.gate_probability) is None:
-            self.late_rejected += len(self._window) - len(rest)
-            self._window = rest
-        else:
-            point, e, cov, _ = best
+    def _linearise_fit(self, frames, fitted):
+        """``(J, C)`` at a fit: the frames' whitened Jacobian over the fitted
+        columns at its solution and the covariance of the same columns
+        there (its information plus the priors')."""
+        point, e = fitted[:2]
+        cols, prior, _ = self._fit_priors(point, e)
+        _, J = stacked_jacobian(self.setup, self.layout, point, e, frames, self.params)
+        J = J[:, cols]
+        return J, np.linalg.inv(J.T @ J + np.diag(prior ** -2.0))
+
+    def _refit(self, ref: MotionPoint, e0) -> bool:
+        """MAP fit of every buffered frame (:meth:`_fit`) less those it
+        cannot explain (``frame_check.screen_window``); its solution and
+        covariance become the filter state. False, state and window
+        untouched, when which frame is bad is ambiguous."""
+        def fit_frames(frames, start=None):
+            return self._fit(frames, *((ref, e0) if start is None else start[:2]))
+
+        screened = screen_window(self._window, fit_frames, self._linearise_fit,
+                                 self.cfg.gate_probability)
+        self._unexplained_at = None if screened else len(self._window)
+        if screened is None:
+            return False
+        kept, (point, e, cov, _) = screened
+        self.late_rejected += len(self._window) - len(kept)
+        self._window = kept
+        self._start(point, e, cov)
+        return True
+
+    def _start(self, point: MotionPoint, e, cov):
+        """The filter state from a fit of the window."""
         self.R, self.t = point.R, point.t
         self.x = np.concatenate([point.x, e[self.active]])
         self.P = cov
@@ -352,7 +394,10 @@ class FullInformationFilter:
 
         The first ``identify_after`` frames are buffered (stage
         ``initialising``); then the rank test pins the gauge and a MAP fit of
-        those frames (priors from ``[filter.initial_std]``) starts the filter.
+        those frames (priors from ``[filter.initial_std]``) starts the filter
+        (later while the window cannot tell which frame is bad, see
+        :meth:`_initialise`). Every fit drops the frames it cannot explain
+        (``frame_check.screen_window``).
         Until ``refit_until`` frames, the fit is redone over all frames each
         time their number grows by half, or sooner when a state's 1-sigma has
         shrunk by a third since the last fit: an iterated smoother over the
@@ -368,8 +413,8 @@ class FullInformationFilter:
                 return reason
             self._window.append(s)
             self.frames += 1
-            if len(self._window) >= self.identify_after:
-                self._initialise()
+            if len(self._window) >= self.identify_after \
+                    and (self._may_screen() or self._deferred_too_long()) and self._initialise():
                 self.stage = "full"
             return None
         self.predict(s.t)
@@ -386,7 +431,7 @@ class FullInformationFilter:
                 self._window.append(only_points(s, self._points_used))
             n = len(self._window)
             shrunk = np.any(1.5 * np.sqrt(np.diag(self.P)) < self._fit_std)
-            if n >= 1.5 * self._last_fit or shrunk:
+            if (n >= 1.5 * self._last_fit or shrunk) and self._may_screen():
                 self._refit(self.motion_point(), self.link_errors())
                 self._last_fit = n
             if n >= self.cfg.refit_until:
@@ -398,16 +443,20 @@ class FullInformationFilter:
         still refitted: the EKF's prediction is overconfident there (see
         ``step``), so the frame's own pose test (``frame_check.check_frame``)
         decides its points and the refit of the window with the frame decides
-        the frame (its residual test, ``frame_check.worst_frame``). None if
-        the frame stays, else why not."""
+        the frame (``frame_check.screen_window``). When that refit cannot
+        tell which frame is bad (a bad one taken earlier bends the state, and
+        the gate then throws out good frames), or when the window waits to
+        grow since such a refit (:meth:`_may_screen`), the frame waits in the
+        window, the state only predicted, for a later refit that can. None if the
+        frame stays, else why not."""
         clean, reason, dropped = check_frame(self.setup, s, self.cfg.gate_probability)
         if reason:
             return reason
         self._window.append(clean)
-        self._refit(self.motion_point(), self.link_errors())
-        if self._window[-1] is not clean:
-            return "outlier_frame"
         self.points_dropped, self._last_fit = dropped, len(self._window)
+        if self._may_screen() and self._refit(self.motion_point(), self.link_errors()) \
+                and self._window[-1] is not clean:
+            return "outlier_frame"
         return None
 
     # -- checkpoint (onlinecal.checkpoint) ----------------------------------
@@ -420,6 +469,7 @@ class FullInformationFilter:
             "stage": self.stage, "R": self.R, "x": self.x, "P": self.P, "t": self.t,
             "frames": self.frames, "active": self.active, "last_fit": self._last_fit,
             "fit_std": self._fit_std, "points_dropped": self.points_dropped,
+            "unexplained_at": self._unexplained_at,
             "late_rejected": self.late_rejected,
             "identifiability": None if ident is None else {
                 "identifiable": ident.identifiable, "ratio": ident.ratio,
@@ -434,6 +484,7 @@ class FullInformationFilter:
         self.stage, self.R, self.x, self.P, self.t = (st["stage"], st["R"], st["x"], st["P"],
                                                       st["t"])
         self.frames, self._last_fit, self._fit_std = st["frames"], st["last_fit"], st["fit_std"]
+        self._unexplained_at = st["unexplained_at"]
         self.points_dropped, self.late_rejected = st["points_dropped"], st["late_rejected"]
         self._set_active(np.asarray(st["active"], dtype=np.int64))
         ident = st["identifiability"]

@@ -1,0 +1,108 @@
+"""The early window's screening (``frame_check.screen_window``, issue 7): a
+window the fit cannot explain loses the one frame whose deletion explains
+it; when several deletions would, nothing is guessed and the filter waits."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import onlinecal as oc
+from onlinecal.filters.frame_check import coordinates, deletion_drops, screen_window
+from sim import build_world, stream
+from sim.faults import expected_counts, inject, standard_faults
+
+PROBABILITY = 0.9999
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(11)
+
+
+def line_frames(times, offsets, rng):
+    """Frames of 4 points whose 16 coordinates are ``t`` (a line of slope 1
+    in time) plus unit noise plus the frame's offset (in sigma)."""
+    out = []
+    for t, off in zip(times, offsets):
+        uv = t + off + rng.standard_normal((2, 4, 2))
+        out.append(oc.Sample(float(t), np.zeros(3), uv[0], uv[1]))
+    return out
+
+
+def design(frames):
+    return np.stack([np.ones(16 * len(frames)),
+                     np.concatenate([np.full(16, s.t) for s in frames])], axis=1)
+
+
+def fit_line(frames, start=None):
+    """The toy model's least-squares fit: intercept and slope of the
+    coordinates against time (unit sigma), in ``batch.fit``'s return shape."""
+    z = np.concatenate([np.stack([s.uv_left, s.uv_right]).ravel() for s in frames])
+    A = design(frames)
+    coef = np.linalg.lstsq(A, z, rcond=None)[0]
+    return None, coef, None, z - A @ coef
+
+
+def linearise_line(frames, fitted):
+    A = design(frames)
+    return A, np.linalg.inv(A.T @ A)
+
+
+def screen(frames):
+    return screen_window(frames, fit_line, linearise_line, PROBABILITY)
+
+
+def test_clean_window_is_kept_whole(rng):
+    frames = line_frames(np.arange(10.0), np.zeros(10), rng)
+    kept, _ = screen(frames)
+    assert kept == frames and coordinates(kept) == 160
+
+
+def test_the_one_frame_that_explains_the_window_goes(rng):
+    """10 frames, one 10 sigma off in every coordinate (non-centrality 1600
+    against a chi2(160) gate): its deletion alone explains the other nine.
+    The deletion diagnostics of a linear fit are exact: each equals the drop
+    of the sum of squares refitting without the frame."""
+    frames = line_frames(np.arange(10.0), [0, 0, 0, 10, 0, 0, 0, 0, 0, 0], rng)
+    kept, _ = screen(frames)
+    assert kept == frames[:3] + frames[4:]
+    fitted = fit_line(frames)
+    drops = deletion_drops(fitted[3], *linearise_line(frames, fitted), frames)
+    refits = [fitted[3] @ fitted[3] - fit_line(frames[:k] + frames[k + 1:])[3] @
+              fit_line(frames[:k] + frames[k + 1:])[3] for k in range(10)]
+    np.testing.assert_allclose(drops, refits, rtol=1e-9)
+
+
+def test_ambiguous_window_is_not_guessed(rng):
+    """3 frames of a 2-parameter line, one off: a line through any two frame
+    means explains them, so each deletion passes and the window cannot tell
+    which frame is bad (the masking of a short window)."""
+    frames = line_frames(np.arange(3.0), [0, 10, 0], rng)
+    assert screen(frames) is None
+    grown = frames + line_frames(np.arange(3.0, 10.0), np.zeros(7), rng)
+    kept, _ = screen(grown)
+    assert kept == grown[:1] + grown[2:]
+
+
+def test_glitch_the_first_fit_cannot_place_waits_for_more_frames():
+    """puma560, fault seed 6: a 1-deg glitch of joint 5 in frame 6, inside
+    the 10 buffered frames; ten frames cannot tell it from others (several
+    deletions explain them), so the filter starts only once the window can
+    (retried when it has grown by half), without it. Every fault of the first 60 frames is counted
+    under its reason (the glitch under outlier_frame) and no clean frame is
+    rejected or loses a point."""
+    cfg = oc.load_config(Path(__file__).resolve().parents[1] / "demos" / "puma560.toml")
+    world = build_world(cfg.scenario)
+    clean = list(stream(world, samples=60, noise_seed=6))
+    frames, faults, origin = inject(clean, standard_faults(world), seed=6)
+    glitch = [f.index for f in faults if f.kind == "joint_glitch"]
+    first = cfg.filter.identification_frames(world.setup.motion_model)
+    assert glitch and glitch[0] in origin[:first]
+    cal = oc.Calibrator(world.setup, cfg)
+    stages = [cal.step(s).stage for s in frames]
+    assert stages.index("full") > 10
+    assert frames[origin.index(glitch[0])].t not in [s.t for s in cal._filter._window]
+    expected = expected_counts(faults)
+    assert dict(cal.rejected) == {"outlier_frame": expected["outlier_frame"]}
+    assert cal.points_rejected == expected["points_rejected"]
