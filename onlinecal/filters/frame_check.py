@@ -110,33 +110,36 @@ def screen_window(frames: Sequence[Sample], fit_frames, linearise, probability: 
 
     A MAP fit explains the window if (a) its whitened residual (data and
     prior rows) is within the chi2 gate of the window's image coordinates
-    and (b) so is each frame's within the gate of its own coordinates (a
-    fitted residual has fewer degrees of freedom than that, and every
-    fitted parameter has a prior row: both tests are conservative; (a)
-    alone dilutes one bad frame among hundreds of coordinates). If not,
-    the deletion diagnostics of the fit (:func:`deletion_drops`, no refit
-    per frame) say what deleting each frame would leave: a candidate is a
-    frame whose deletion would leave a sum of squares within (a), among
-    the frames failing (b) if any does. Exactly one candidate is deleted
-    and the rest refitted and tested again. When several are candidates,
-    the window cannot tell which frame is bad (a short window of ~30
-    parameters can absorb a wrong joint reading in more than one way):
-    None, and the caller waits for more frames rather than guess. When
-    none is, the frame whose deletion helps most goes (several bad frames),
-    up to ``DELETIONS`` frames; a window still unexplained then is None too.
+    (every fitted parameter has a prior row, so the residual has about as
+    many degrees of freedom as coordinates; fitting makes it smaller: the
+    test is conservative), and (b) every frame is predicted by the others:
+    its deletion diagnostic (:func:`deletion_drops`, chi2 of its
+    coordinates when it is good; no refit per frame) is within the gate of
+    its coordinates at probability ``1 - (1 - probability) / frames``
+    (Bonferroni: the window as a whole keeps the gate's false-alarm rate;
+    (a) alone dilutes one bad frame among hundreds of coordinates). If
+    not, a candidate is a frame whose deletion would leave a sum of squares
+    within (a), among the frames failing (b) if any does. Exactly one
+    candidate is deleted and the rest refitted and tested again. When
+    several are candidates, the window cannot tell which frame is bad (a
+    short window of ~30 parameters can absorb a wrong joint reading in
+    more than one way): None, and the caller waits for more frames rather
+    than guess. When none is, the frame whose deletion helps most goes
+    (several bad frames), up to ``DELETIONS`` frames; a window still
+    unexplained then is None too.
     """
     kept = list(frames)
     fitted = fit_frames(kept)
     for deleted in range(DELETIONS + 1):
         rows, own = coordinates(kept), [coordinates([s]) for s in kept]
         total = _sum_squares(fitted)
-        beyond = [float(r @ r) > threshold(m, probability)
-                  for r, m in zip(_per_frame(fitted[3], own), own)]
+        drops = deletion_drops(fitted[3], *linearise(kept, fitted), kept)
+        each = 1 - (1 - probability) / len(kept)
+        beyond = [d > threshold(m, each) for d, m in zip(drops, own)]
         if _excess(total, rows, probability) <= 1 and not any(beyond):
             return kept, fitted
         if deleted == DELETIONS:
             return None
-        drops = deletion_drops(fitted[3], *linearise(kept, fitted), kept)
         excess = [_excess(total - d, rows - m, probability) for d, m in zip(drops, own)]
         candidates = [k for k, x in enumerate(excess)
                       if x <= 1 and (beyond[k] or not any(beyond))]
@@ -145,11 +148,6 @@ def screen_window(frames: Sequence[Sample], fit_frames, linearise, probability: 
         k = candidates[0] if candidates else int(np.argmin(excess))
         kept = kept[:k] + kept[k + 1:]
         fitted = fit_frames(kept, fitted)
-
-
-def _per_frame(residuals, counts):
-    """The leading ``residuals`` split into consecutive blocks of ``counts``."""
-    return np.split(residuals[:sum(counts)], np.cumsum(counts)[:-1])
 
 
 def deletion_drops(residuals, J, C, frames: Sequence[Sample]) -> np.ndarray:
