@@ -94,10 +94,8 @@ def freeze(estimator) -> dict:
     copied and, unless it declares ``rebinds_arrays`` (a step assigns new
     arrays and never writes into its own), arrays too: per step far cheaper
     than ``checkpoint()``, which serialises the same."""
-    if getattr(estimator, "rebinds_arrays", False):
-        return {k: (v.copy() if type(v) is list else v) for k, v in vars(estimator).items()}
-    return {k: (v.copy() if isinstance(v, (np.ndarray, list)) else v)
-            for k, v in vars(estimator).items()}
+    copied = list if getattr(estimator, "rebinds_arrays", False) else (np.ndarray, list)
+    return {k: (v.copy() if isinstance(v, copied) else v) for k, v in vars(estimator).items()}
 
 
 def thaw(estimator, state: dict) -> None:

@@ -26,7 +26,7 @@ from functools import cached_property
 import numpy as np
 from numba import njit
 
-from .rotations import exp_vector, left_jacobian_vector
+from .rotations import cross_into, exp_vector, left_jacobian_vector
 
 __all__ = ["MotionLayout"]
 
@@ -164,10 +164,7 @@ def _propagate(R, x, t, dt, precessing, degree):
     # lever = -[u' x] J_l: column c is J_l[:, c] x u'
     lever = np.empty((3, 3))
     for c in range(3):
-        j = Jl[:, c]
-        lever[0, c] = j[1] * un[2] - j[2] * un[1]
-        lever[1, c] = j[2] * un[0] - j[0] * un[2]
-        lever[2, c] = j[0] * un[1] - j[1] * un[0]
+        cross_into(Jl[:, c], un, lever[:, c])
     _put(F, 0, 0, Rd)
     _put(F, 0, 6, Jl)
     _put(F, u0, u0, Rd)

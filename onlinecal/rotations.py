@@ -18,6 +18,7 @@ from .errors import SetupError
 
 __all__ = [
     "check_transform",
+    "cross_into",
     "exp_so3",
     "exp_vector",
     "invert",
@@ -128,6 +129,14 @@ def exp_so3(phi) -> np.ndarray:
 # The single-vector forms are compiled (numba): the filters' hot paths call
 # them every frame, from Python (~0.5 us instead of ~15 us through scipy's
 # Rotation) and from their own compiled kernels.
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def cross_into(a, b, out) -> None:
+    """``out = a x b`` of 3-vectors, for compiled kernels (no allocation)."""
+    out[0] = a[1] * b[2] - a[2] * b[1]
+    out[1] = a[2] * b[0] - a[0] * b[2]
+    out[2] = a[0] * b[1] - a[1] * b[0]
+
 
 @njit(cache=True, error_model="numpy", nogil=True)
 def _rodrigues(phi, a: float, b: float) -> np.ndarray:

@@ -28,7 +28,7 @@ import numpy as np
 from numba import njit
 
 from .parameters import ParameterSet
-from .rotations import exp_so3, left_jacobian
+from .rotations import cross_into, exp_so3, left_jacobian
 from .setup import Setup
 
 __all__ = ["BEHIND", "NON_FINITE", "FrameWorkspace"]
@@ -70,13 +70,6 @@ def _mul4(X, Y, out):
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
-def _cross(a, b, out):
-    out[0] = a[1] * b[2] - a[2] * b[1]
-    out[1] = a[2] * b[0] - a[0] * b[2]
-    out[2] = a[0] * b[1] - a[1] * b[0]
-
-
-@njit(cache=True, error_model="numpy", nogil=True)
 def _twists(F, columns, n, mount_rotation_jacobian, delta, lin):
     """The error twists ``(delta, d)`` (``ParameterSet.jacobian``) of the chosen
     columns, each (k, 3): theta_i turns about z_i through o_i, alpha_{i-1}
@@ -92,7 +85,7 @@ def _twists(F, columns, n, mount_rotation_jacobian, delta, lin):
             v = F[frame, :3, axis]
             if group < 2:
                 delta[k, :] = v
-                _cross(F[frame, :3, 3], v, lin[k])
+                cross_into(F[frame, :3, 3], v, lin[k])
             else:
                 lin[k, :] = v
         else:
@@ -103,7 +96,7 @@ def _twists(F, columns, n, mount_rotation_jacobian, delta, lin):
                     delta[k, r] = (Rn[r, 0] * mount_rotation_jacobian[0, j]
                                    + Rn[r, 1] * mount_rotation_jacobian[1, j]
                                    + Rn[r, 2] * mount_rotation_jacobian[2, j])
-                _cross(F[n + 1, :3, 3], delta[k], lin[k])
+                cross_into(F[n + 1, :3, 3], delta[k], lin[k])
             else:
                 lin[k, :] = Rn[:, j - 3]
 
@@ -136,9 +129,9 @@ def _project(F, n, W, w, points, f, R, p, delta, lin, offset, uv, depth, H):
                 uv[c, j, r] = f * Y[r] * inv_z
                 G = (f * M[r] - uv[c, j, r] * M[2]) * inv_z
                 row = H[c, j, r]
-                _cross(Rx, G, row[:3])
+                cross_into(Rx, G, row[:3])
                 row[3:6] = G
-                _cross(G, X, gx)
+                cross_into(G, X, gx)
                 for m in range(k):
                     row[offset + m] = (
                         gx[0] * delta[m, 0] + gx[1] * delta[m, 1] + gx[2] * delta[m, 2]
@@ -244,9 +237,12 @@ class FrameWorkspace:
         at joint angles q and the object pose (R, p). ``columns`` is an
         integer array (indices into ``ParameterSet.names``).
         """
+        return self._predict(R, p, q, errors, columns, 6, 6 + columns.size)
+
+    def _predict(self, R, p, q, errors, columns, offset, width):
         mount, jacobian = self._mount_with(errors)
         return _predict(self._dh, q, errors, mount, jacobian, self._W, self._w, self._points,
-                        self._focal_length, _c(R), _c(p), columns, self._F, 6, 6 + columns.size)
+                        self._focal_length, _c(R), _c(p), columns, self._F, offset, width)
 
     def innovation(self, R, p, q, errors, columns, uv_left, uv_right, use, offset, width):
         """One frame's innovation and Jacobian rows for a filter (``predict``
@@ -254,8 +250,5 @@ class FrameWorkspace:
         in both images, H (4m, width) with the pose columns 0-5 and the
         errors' from ``offset``; ``status`` 0, ``BEHIND`` (a seen point
         predicted at depth <= 0) or ``NON_FINITE``."""
-        mount, jacobian = self._mount_with(errors)
-        uv, depth, H = _predict(self._dh, q, errors, mount, jacobian, self._W, self._w,
-                                self._points, self._focal_length, _c(R), _c(p), columns, self._F,
-                                offset, width)
+        uv, depth, H = self._predict(R, p, q, errors, columns, offset, width)
         return _innovation(uv, depth, H, uv_left, uv_right, use)

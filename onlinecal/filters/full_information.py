@@ -110,10 +110,7 @@ class FullInformationFilter:
         return self.layout.names + tuple(self.names[i] for i in self.active)
 
     def link_errors(self) -> np.ndarray:
-        e = np.zeros(len(self.names))
-        if self.x is not None:
-            e[self.active] = self.x[self.layout.dim:]
-        return e
+        return self._full_errors(self.x) if self.x is not None else np.zeros(len(self.names))
 
     def link_std(self) -> np.ndarray:
         s = np.full(len(self.names), np.nan)
