@@ -73,6 +73,15 @@ def _skew(v):
 
 
 @njit(**_JIT)
+def _point_map(x):
+    """``[-[x x], I]`` (3, 6): the move of a point x under a left twist (delta, d)."""
+    A = np.zeros((3, 6))
+    A[:, :3] = -_skew(x)
+    A[0, 3] = A[1, 4] = A[2, 5] = 1.0
+    return A
+
+
+@njit(**_JIT)
 def _gmat(q):
     """``gmat`` of :mod:`onlinecal.two_stage_model`: (0, delta) ⊗ q = G delta."""
     x, y, z, w = q[0], q[1], q[2], q[3]
@@ -276,9 +285,7 @@ def centroid(c, RH, tH, C, T):
     """:func:`onlinecal.two_stage_model.translation_point` with the object's
     feature centroid ``c``: base-frame position and rig-frame covariance."""
     x = _mv(RH, c) + tH
-    A = np.zeros((3, 6))
-    A[:, :3] = -_skew(x)
-    A[0, 3] = A[1, 4] = A[2, 5] = 1.0
+    A = _point_map(x)
     return _mv(T[:3, :3], x) + T[:3, 3], _mm(_mm(A, C), A.T)
 
 
@@ -388,19 +395,15 @@ def translation_step(par, mount, c, q, H, C, q_ref, H_ref, C_ref, k, m, t, tr, E
     ``n_slot``, estimate ``n_hat``) and an independent rest: ``dx = B n + w``,
     ``B = C_xn C_nn^-1``; the centroid is corrected by ``B n_hat``, H21 gets
     ``-R_T B`` on n_new and R the covariance of ``w``."""
-    T, J, _, _, _ = arm_attitude(par, q, mount, np.ascontiguousarray(H[:3, :3]))
-    Tr, Jr, _, _, _ = arm_attitude(par, q_ref, mount, np.ascontiguousarray(H_ref[:3, :3]))
-    RH = np.ascontiguousarray(H[:3, :3])
+    RH, RH_ref = np.ascontiguousarray(H[:3, :3]), np.ascontiguousarray(H_ref[:3, :3])
+    T, J, _, _, _ = arm_attitude(par, q, mount, RH)
+    Tr, Jr, _, _, _ = arm_attitude(par, q_ref, mount, RH_ref)
     P, Cc = centroid(c, RH, H[:3, 3], C, T)
-    Pr, _ = centroid(c, np.ascontiguousarray(H_ref[:3, :3]), H_ref[:3, 3], C_ref, Tr)
+    Pr, _ = centroid(c, RH_ref, H_ref[:3, 3], C_ref, Tr)
     RT = np.ascontiguousarray(T[:3, :3])
     RB = np.zeros((3, 3))
     if n_slot >= 0:
-        x = _mv(RH, c) + H[:3, 3]
-        A = np.zeros((3, 6))
-        A[:, :3] = -_skew(x)
-        A[0, 3] = A[1, 4] = A[2, 5] = 1.0
-        Cxn = _mm(A, np.ascontiguousarray(C[:, :3]))
+        Cxn = _mm(_point_map(_mv(RH, c) + H[:3, 3]), np.ascontiguousarray(C[:, :3]))
         B = _mm(Cxn, _inv3(np.ascontiguousarray(C[:3, :3])))
         Cc = Cc - _mm(B, Cxn.T)
         RB = _mm(RT, B)
@@ -456,10 +459,7 @@ def reconstruct(cams_axes, centres, f, sigma, model, uv):
     N = np.zeros((6, 6))
     M = np.zeros((6, 6))
     for p in range(P):
-        y = _mv(R, model[p]) + Hp[:3, 3]
-        A = np.zeros((3, 6))
-        A[:, :3] = -_skew(y)
-        A[0, 3] = A[1, 4] = A[2, 5] = 1.0
+        A = _point_map(_mv(R, model[p]) + Hp[:3, 3])
         N += _mm(A.T, A)
         M += _mm(_mm(A.T, C[p]), A)
     Ni = np.linalg.inv(N)

@@ -30,7 +30,6 @@ class TwoStageWorkspace:
     def __init__(self, setup: Setup):
         robot, rig = setup.robot, setup.rig
         self.setup = setup
-        self.n = robot.n
         self.parameters = robot.parameter_vector()
         self.mount = np.array(robot.mount)
         cams = np.stack([rig.left, rig.right])

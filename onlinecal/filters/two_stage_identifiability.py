@@ -43,11 +43,11 @@ def rotation_identifiability(setup: Setup, frames, k0, threshold) -> Identifiabi
     ``q(k+1) = K q(k)`` holds)."""
     n = setup.robot.n
     e, zero = np.zeros(4 * n), np.zeros(3)
+    atts = [attitude(setup, f, e) for f in frames]
     rows = []
-    for a, b in pairwise(frames):
+    for (a, pa), (b, att_b) in pairwise(zip(frames, atts)):
         m = intervals(setup, a.t, b.t)
-        pa = attitude(setup, a, e)
-        pb = attitude(setup, b, e).predicted(qmul(step_rotation(k0, m)[0], pa.qm))
+        pb = att_b.predicted(qmul(step_rotation(k0, m)[0], pa.qm))
         _, Hk, Hu, Hp, Hn, qc = rotation_equation(k0, m, pa, pb, zero, zero, np.arange(2 * n))
         Sn = Hn @ b.C[:3, :3] @ Hn.T
         S = Hp @ a.C[:3, :3] @ Hp.T + Sn + np.trace(Sn) / 3 * np.outer(qc, qc)
