@@ -78,11 +78,16 @@ class TranslationStage:
     def nv(self) -> int:
         return self.cols.size
 
+    def polynomial(self) -> np.ndarray:
+        """The translation polynomial's ``b_1..b_m`` (m, 3) of the state."""
+        m, nv = self.setup.translation_degree, self.nv
+        return self.ekf.x[nv + 2:nv + 2 + 3 * m].reshape(m, 3)
+
     def centre(self, t: float) -> np.ndarray:
         """A point of the rotation axis at time t: ``E rho + sum b_i t^i``."""
-        x, nv, m = self.ekf.x, self.nv, self.setup.translation_degree
-        b = x[nv + 2:nv + 2 + 3 * m].reshape(m, 3)
-        return self.E @ x[nv:nv + 2] + sum(t ** i * b[i - 1] for i in range(1, m + 1))
+        b, nv = self.polynomial(), self.nv
+        return self.E @ self.ekf.x[nv:nv + 2] + sum(t ** i * b[i - 1]
+                                                    for i in range(1, len(b) + 1))
 
     def predict(self, t: float) -> np.ndarray:
         """Random walks of the a/d errors and of b_1 (``[filter.process_noise]``

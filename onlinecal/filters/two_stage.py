@@ -167,9 +167,8 @@ class TwoStageFilter:
             s = self.translation
             if s is not None:
                 centre = s.centre(f.t)
-                b = s.ekf.x[s.nv + 2:s.nv + 2 + 3 * L.degree].reshape(L.degree, 3)
-                for i in range(1, L.degree + 1):
-                    x[L.b(i)] = b[i - 1]
+                for i, b in enumerate(s.polynomial(), start=1):
+                    x[L.b(i)] = b
             x[L.u] = T[:3, 3] - centre
         return MotionPoint(f.t, R, x)
 
