@@ -20,13 +20,7 @@ from . import __version__
 from .io import write_atomic
 from .kinematics import RobotModel
 
-__all__ = ["link_origin", "robot_urdf", "write_urdf"]
-
-
-def link_origin(robot: RobotModel, i: int) -> np.ndarray:
-    """The (4, 4) origin of joint ``i`` (0-based): ``A_{i+1}`` at ``q = 0``."""
-    q = np.zeros(robot.n)
-    return robot.link_transforms(q)[i]
+__all__ = ["robot_urdf", "write_urdf"]
 
 
 def _origin(T) -> str:
@@ -36,7 +30,9 @@ def _origin(T) -> str:
 
 
 def robot_urdf(robot: RobotModel, name: str = "onlinecal_corrected") -> str:
-    """URDF text of ``robot``: links ``base``, ``link1..n``, ``rig``."""
+    """URDF text of ``robot``: links ``base``, ``link1..n``, ``rig``; joint
+    ``i``'s origin is ``A_i`` at ``q = 0``."""
+    origins = robot.link_transforms(np.zeros(robot.n))
     lines = ['<?xml version="1.0"?>',
              f"<!-- corrected modified-DH arm written by onlinecal {__version__}; "
              "lengths in the robot's unit, angles in radians -->",
@@ -47,7 +43,7 @@ def robot_urdf(robot: RobotModel, name: str = "onlinecal_corrected") -> str:
         lines += [f'  <link name="{child}"/>',
                   f'  <joint name="joint{i + 1}" type="continuous">',
                   f'    <parent link="{parent}"/>', f'    <child link="{child}"/>',
-                  f"    {_origin(link_origin(robot, i))}", '    <axis xyz="0 0 1"/>',
+                  f"    {_origin(origins[i])}", '    <axis xyz="0 0 1"/>',
                   "  </joint>"]
         parent = child
     lines += ['  <link name="rig"/>', '  <joint name="mount" type="fixed">',

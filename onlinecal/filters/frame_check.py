@@ -67,7 +67,8 @@ def check_frame(setup: Setup, s: Sample, probability: float):
     NaN (or None with the rejection reason) and the number dropped."""
     z = np.stack([s.uv_left, s.uv_right])
     seen = np.all(np.isfinite(z), axis=(0, 2))
-    if seen.sum() < 3:
+    n_seen = int(seen.sum())
+    if n_seen < 3:
         return None, "too_few_points", 0
     X, _ = setup.rig.triangulate(s.uv_left, s.uv_right)
     use = seen & np.all(np.isfinite(X), axis=1) & np.all(setup.rig.to_cameras(X)[..., 2] > 0,
@@ -76,15 +77,15 @@ def check_frame(setup: Setup, s: Sample, probability: float):
         return None, "outlier_frame", 0
     chi = _pose_chi2(setup, s, z, use)
     while chi > threshold(4 * int(use.sum()) - 6, probability):
-        if 2 * (seen.sum() - use.sum() + 1) >= seen.sum() or use.sum() - 1 < 3:
+        if 2 * (n_seen - use.sum() + 1) >= n_seen or use.sum() - 1 < 3:
             return None, "outlier_frame", 0
         trials = {j: _pose_chi2(setup, s, z, use & (np.arange(use.size) != j))
                   for j in np.flatnonzero(use)}
         j = min(trials, key=trials.get)
         use[j], chi = False, trials[j]
-    if 2 * (seen.sum() - use.sum()) >= seen.sum():
+    if 2 * (n_seen - use.sum()) >= n_seen:
         return None, "outlier_frame", 0
-    return only_points(s, use), None, int(seen.sum() - use.sum())
+    return only_points(s, use), None, int(n_seen - use.sum())
 
 
 def only_points(s: Sample, keep) -> Sample:
@@ -131,8 +132,8 @@ def screen_window(frames: Sequence[Sample], fit_frames, linearise, probability: 
     kept = list(frames)
     fitted = fit_frames(kept)
     for deleted in range(DELETIONS + 1):
-        rows, own = coordinates(kept), [coordinates([s]) for s in kept]
-        total = _sum_squares(fitted)
+        own = [coordinates([s]) for s in kept]
+        rows, total = sum(own), float(fitted[3] @ fitted[3])
         drops = deletion_drops(fitted[3], *linearise(kept, fitted), kept)
         each = 1 - (1 - probability) / len(kept)
         beyond = [d > threshold(m, each) for d, m in zip(drops, own)]
@@ -167,11 +168,6 @@ def deletion_drops(residuals, J, C, frames: Sequence[Sample]) -> np.ndarray:
         except np.linalg.LinAlgError:
             out[k] = 0.0
     return out
-
-
-def _sum_squares(fitted) -> float:
-    res = fitted[3]
-    return float(res @ res)
 
 
 def _excess(sum_squares: float, rows: int, probability: float) -> float:

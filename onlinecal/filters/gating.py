@@ -82,14 +82,15 @@ def gate_frame(y, S, probability: float, min_points: int = 3) -> GateResult:
     keep = point_nis <= threshold(4, probability)
     bad = m - int(keep.sum())
     if bad and (2 * bad >= m or m - bad < min_points):
-        return GateResult(keep, float(np.inf), 4 * int(keep.sum()), "outlier_frame", point_nis)
+        return GateResult(keep, float(np.inf), 4 * (m - bad), "outlier_frame", point_nis)
     if bad:
         idx = rows[keep].ravel()
         nis = frame_nis(y[idx], S[np.ix_(idx, idx)])
     else:                                  # every point kept: the whole frame, as ordered
-        idx, nis = y, frame_nis(y, S)
-    reason = None if nis <= threshold(idx.size, probability) else "outlier_frame"
-    return GateResult(keep, nis, idx.size, reason, point_nis)
+        nis = frame_nis(y, S)
+    dof = 4 * (m - bad)
+    reason = None if nis <= threshold(dof, probability) else "outlier_frame"
+    return GateResult(keep, nis, dof, reason, point_nis)
 
 
 def frame_nis(y, S) -> float:
