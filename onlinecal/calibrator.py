@@ -141,6 +141,12 @@ def motion_dict(setup: Setup, layout: MotionLayout, R, x, t) -> dict:
     return out
 
 
+def _deferred_motion_dict(setup: Setup, layout: MotionLayout, point) -> dict:
+    """:func:`motion_dict` of the motion point ``point()`` makes."""
+    p = point()
+    return motion_dict(setup, layout, p.R, p.x, p.t)
+
+
 def _by_name(names, values) -> dict:
     """name -> value, None where the value is not finite (a pinned sigma)."""
     return {k: (v if math.isfinite(v) else None) for k, v in zip(names, values.tolist())}
@@ -301,9 +307,12 @@ class Calibrator:
         ident, state_names = self._gauge_views()
         motion = None
         if f.x is not None:
-            p = f.motion_point()
-            R = p.R.copy()
-            motion = partial(motion_dict, self.setup, f.layout, R, p.x, p.t)
+            defer = getattr(f, "deferred_motion_point", None)    # its motion costs a pass
+            if defer is not None:
+                motion = partial(_deferred_motion_dict, self.setup, f.layout, defer())
+            else:
+                p = f.motion_point()
+                motion = partial(motion_dict, self.setup, f.layout, p.R.copy(), p.x, p.t)
         snap = Snapshot(
             t=t, stage=f.stage, link_errors=partial(_by_name, self._names, e),
             link_std=partial(_by_name, self._names, sd), identifiable=partial(dict, ident),

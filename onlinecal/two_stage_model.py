@@ -35,7 +35,9 @@ __all__ = [
     "Attitude",
     "Frame",
     "attitude",
+    "frame_from",
     "frame_of",
+    "frame_record",
     "gmat",
     "intervals",
     "lmat",
@@ -58,6 +60,17 @@ class Frame:
     q: np.ndarray
     H: np.ndarray
     C: np.ndarray
+
+
+def frame_record(f: Frame) -> dict:
+    """A frame as plain values and arrays (a checkpoint's)."""
+    return {"t": f.t, "q": f.q, "H": f.H, "C": f.C}
+
+
+def frame_from(rec: dict) -> Frame:
+    """Inverse of :func:`frame_record`."""
+    return Frame(float(rec["t"]), *(np.ascontiguousarray(rec[k], dtype=float)
+                                    for k in ("q", "H", "C")))
 
 
 def frame_of(setup: Setup, s: Sample) -> Frame | str:

@@ -236,3 +236,31 @@ def test_no_kernel_is_compiled_twice(paper_200):
                ekf_kernels.pin_axis_gauge]
     for f in kernels:
         assert len(f.signatures) == 1, (f.__name__, f.signatures)
+
+
+@pytest.mark.parametrize("k", [5, 30, 49, 100])
+def test_two_stage_restore_continues_bit_identically(paper_200, k):
+    """The two-stage estimator's checkpoint (5: buffering; 30: stage 1; 49:
+    the frame before the stage switch; 100: both stages) restores from the
+    blob alone and continues exactly like the straight run; its compiled
+    step kernels keep one signature throughout."""
+    from onlinecal import two_stage_kernels
+    from onlinecal.filters import rotation_stage, two_stage
+    world, cfg, frames = paper_200
+    fc = dataclasses.replace(cfg.filter, estimator="two_stage")
+    straight = oc.Calibrator(world.setup, fc)
+    a = run(straight, frames)
+    first = oc.Calibrator(world.setup, fc)
+    run(first, frames[:k])
+    restored = oc.Calibrator.restore(first.checkpoint())
+    assert restored.latest().frames_used == first.latest().frames_used
+    b = run(restored, frames[k:])
+    fa, fb = straight._filter, restored._filter
+    assert np.array_equal(fa.x, fb.x) and np.array_equal(fa.P, fb.P)
+    assert np.array_equal(a.covariance, b.covariance)
+    assert a.link_errors == b.link_errors and a.link_std == b.link_std
+    assert a.motion == b.motion and a.nis == b.nis and a.identifiable == b.identifiable
+    assert (straight.used, straight.nis_sum) == (restored.used, restored.nis_sum)
+    for f in (two_stage._both_stages, two_stage._translate, rotation_stage.step_kernel,
+              two_stage_kernels.reconstruct, two_stage_kernels.arm_attitude):
+        assert len(f.signatures) == 1, (f.__name__, f.signatures)

@@ -161,7 +161,7 @@ def test_stages_and_quaternion_hygiene(paper_world):
         f = cal._filter
         if f.rotation is not None:
             ks.append(f.rotation.k.copy())
-            P = f.rotation.ekf.P
+            P = f.rotation.P
             assert np.abs(P[:4, :4] @ ks[-1]).max() < 1e-12 * np.abs(P[:4, :4]).max()
         if est.nis is not None:
             nis.append(est.nis)

@@ -127,21 +127,20 @@ def random_spd(rng, d):
 
 
 def test_joint_covariance_equals_the_dense_joseph_form(rng):
-    """JointCovariance's blockwise filter-1 follow and filter-2 update equal
+    """The blockwise filter-1 follow and filter-2 update of .consider equal
     the Joseph form on the whole joint matrix (module doc of .consider)."""
-    from onlinecal.filters.consider import JointCovariance
-    from onlinecal.filters.rotation_stage import StepMatrices
+    from onlinecal.filters.consider import add2, follow1, joint_covariance, nis2, update2
     d1, d2, z = 9, 7, 4
-    J = JointCovariance(random_spd(rng, d1), random_spd(rng, d2))
-    J.P = random_spd(rng, d1 + d2)
-    P0 = J.P.copy()
+    A, C = random_spd(rng, d1), random_spd(rng, d2)
+    J = joint_covariance(A, C)
+    assert np.array_equal(J, np.block([[A, np.zeros((d1, d2))], [np.zeros((d2, d1)), C]]))
+    P0 = random_spd(rng, d1 + d2)
     F1, Q1 = rng.standard_normal((d1, d1)), random_spd(rng, d1)
     H1, K1 = rng.standard_normal((z, d1)), rng.standard_normal((d1, z))
     R1, T1 = random_spd(rng, z), np.eye(d1) + 0.1 * rng.standard_normal((d1, d1))
     SI = np.linalg.inv(random_spd(rng, z))
     P1 = random_spd(rng, d1)
-    step = StepMatrices(F1, Q1, H1, R1, K1, SI, np.zeros(z), T1)
-    K2 = J.follow1(step, P1)
+    J, K2 = follow1(P0, F1, Q1, H1, K1, SI, R1, T1, P1)
     F, T = np.eye(d1 + d2), np.eye(d1 + d2)
     F[:d1, :d1], T[:d1, :d1] = F1, T1
     Q = np.zeros_like(F)
@@ -150,16 +149,19 @@ def test_joint_covariance_equals_the_dense_joseph_form(rng):
     K2_ref = Pp[d1:, :d1] @ H1.T @ SI
     ref = T @ joseph(Pp, np.vstack([K1, K2_ref]), np.hstack([H1, np.zeros((z, d2))]), R1) @ T.T
     ref[:d1, :d1] = P1
-    assert close(K2, K2_ref) and close(J.P, ref) and np.array_equal(J.P, J.P.T)
+    assert close(K2, K2_ref) and close(J, ref) and np.array_equal(J, J.T)
+    q2 = rng.uniform(0, 1, d2)
+    J2 = add2(J, q2)
+    assert np.array_equal(J2, J + np.diag(np.r_[np.zeros(d1), q2]))
     H21, H22 = rng.standard_normal((3, d1)), rng.standard_normal((3, d2))
     K2, R2 = rng.standard_normal((d2, 3)), random_spd(rng, 3)
     H = np.hstack([H21, H22])
     y = rng.standard_normal(3)
-    assert np.isclose(J.nis2(H21, H22, R2, y), y @ np.linalg.solve(H @ J.P @ H.T + R2, y),
+    assert np.isclose(nis2(J2, H21, H22, R2, y), y @ np.linalg.solve(H @ J2 @ H.T + R2, y),
                       rtol=1e-12)
-    ref = joseph(J.P, np.vstack([np.zeros((d1, 3)), K2]), H, R2)
-    J.update2(H21, H22, K2, R2)
-    assert close(J.P, ref) and np.array_equal(J.P, J.P.T)
+    ref = joseph(J2, np.vstack([np.zeros((d1, 3)), K2]), H, R2)
+    J3 = update2(J2, H21, H22, K2, R2)
+    assert close(J3, ref) and np.array_equal(J3, J3.T)
 
 
 @pytest.mark.parametrize("reflect", [False, True])
@@ -194,3 +196,55 @@ def test_quaternion_renormalisation_equals_the_dense_projection(rng):
     T_ref[:4, :4] = -(np.eye(4) - np.outer(k, k)) / np.linalg.norm(x[:4])
     assert close(T, T_ref) and close(Pn, T_ref @ P @ T_ref.T) and np.array_equal(Pn, Pn.T)
     assert np.abs(Pn[:4, :4] @ k).max() < 1e-12
+
+
+@pytest.fixture(scope="module")
+def running_two_stage():
+    """A two-stage calibrator on the paper demo 60 frames in (both stages
+    running) and the next frame, reconstructed."""
+    import onlinecal as oc
+    cfg = demo_config("paper")
+    world = build_world(cfg.scenario)
+    samples = list(stream(world, samples=61))
+    cal = oc.Calibrator(world.setup, dataclasses.replace(cfg.filter, estimator="two_stage"))
+    for s in samples[:60]:
+        cal.step(s)
+    f = cal._filter
+    assert f.stage == "translation"
+    return f, f.ws.frame(samples[60])
+
+
+def filterpy_step(x, P, F, Q, H, h, R):
+    """filterpy's ExtendedKalmanFilter predict and update (z = 0), the oracle."""
+    from filterpy.kalman import ExtendedKalmanFilter
+    ekf = ExtendedKalmanFilter(dim_x=x.size, dim_z=h.size)
+    ekf.x, ekf.P, ekf.F, ekf.Q = x.copy(), P.copy(), F, Q
+    ekf.predict()
+    ekf.update(np.zeros(h.size), lambda _: H, lambda _: h, R=R)
+    return ekf
+
+
+def test_stage_steps_equal_filterpy(running_two_stage):
+    """One compiled stage-1 and one stage-2 step equal filterpy's
+    ExtendedKalmanFilter.predict/update on identical inputs (x, P, F, Q, H,
+    h, R) to rounding (1e-12 relative): the compiled Joseph form is the
+    textbook EKF filterpy implements. Stage 1 then renormalises k."""
+    from onlinecal.filters import rotation_stage, translation_stage
+    from onlinecal.filters.rotation_stage import with_angle_errors
+    from onlinecal.two_stage_kernels import normalise_quaternion
+    f, frame = running_two_stage
+    r, s = f.rotation, f.translation
+    args = r.arguments(frame)
+    x1, P1, nis, Q, H, R, K, SI, y, T = rotation_stage.step_kernel(*args)
+    ekf = filterpy_step(r.x, r.P, r.F, Q, H, -y, R)
+    ref_x, ref_P, ref_T = normalise_quaternion(ekf.x, ekf.P)
+    assert close(x1, ref_x, 1e-12) and close(P1, ref_P, 1e-12) and close(T, ref_T, 1e-12)
+    assert close(K, ekf.K, 1e-12) and close(SI, ekf.SI, 1e-12) and close(y, ekf.y, 1e-12)
+    assert np.isclose(nis, ekf.y @ ekf.SI @ ekf.y, rtol=1e-12)
+    slot = r.n_new.start
+    x2, P2, q2, h, H22, R2, _, K2 = translation_stage.step_kernel(
+        s.x, s.P, with_angle_errors(f.ws.parameters, r.cols, x1), x1[:4], x1[slot:slot + 3],
+        slot, r.cols, f._slots1, x1.size, *s.arguments(frame))
+    ekf = filterpy_step(s.x, s.P, np.eye(s.dim), np.diag(q2), H22, h, R2)
+    assert close(x2, ekf.x, 1e-12) and close(P2, ekf.P, 1e-12) and close(K2, ekf.K, 1e-12)
+    assert q2.any() or not (f.cfg.q_link_length or f.cfg.q_translation)

@@ -18,9 +18,11 @@ filters use, in Joseph form (valid for any gain):
   change of filter 1 (the stages stay separate, as in the paper).
 
 Both updates are computed blockwise (``P = [[A, B], [B^T, C]]``, numba
-kernels): the joint matrix is never multiplied whole, and filter 1's block
-is filter 1's own covariance. ``tests/test_two_stage_workspace.py`` checks
-them against the dense Joseph form.
+kernels, which the two-stage step calls from its own compiled step): the
+joint matrix is never multiplied whole, and filter 1's block is filter 1's
+own covariance. Each returns a new matrix, never writes into P.
+``tests/test_two_stage_workspace.py`` checks them against the dense Joseph
+form.
 """
 
 from __future__ import annotations
@@ -28,9 +30,9 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["JointCovariance"]
+__all__ = ["add2", "follow1", "joint_covariance", "nis2", "update2"]
 
-_JIT = {"cache": True, "error_model": "numpy"}
+_JIT = {"cache": True, "error_model": "numpy", "nogil": True}
 
 
 @njit(**_JIT)
@@ -38,10 +40,20 @@ def _sym(X):
     return 0.5 * (X + X.T)
 
 
+def joint_covariance(P1, P2) -> np.ndarray:
+    """The joint covariance of two independent errors (d1 + d2, d1 + d2)."""
+    d1, d2 = P1.shape[0], P2.shape[0]
+    P = np.zeros((d1 + d2, d1 + d2))
+    P[:d1, :d1], P[d1:, d1:] = P1, P2
+    return P
+
+
 @njit(**_JIT)
-def _follow1(P, F1, Q1, H1, K1, SI, R, T1, P1):
+def follow1(P, F1, Q1, H1, K1, SI, R, T1, P1):
     """The joint covariance after a filter-1 step (predict ``F1, Q1``, update
-    with gains ``[K1; K2]`` on ``[H1, 0]``, renormalisation ``T1``) and K2."""
+    with gains ``[K1; K2]`` on ``[H1, 0]`` of noise R and innovation
+    covariance ``SI^-1``, renormalisation ``T1``; ``P1`` filter 1's own
+    covariance after it) and filter 2's gain K2 (module doc)."""
     d1 = F1.shape[0]
     A = F1 @ np.ascontiguousarray(P[:d1, :d1]) @ F1.T + Q1
     B = F1 @ np.ascontiguousarray(P[:d1, d1:])
@@ -62,7 +74,17 @@ def _follow1(P, F1, Q1, H1, K1, SI, R, T1, P1):
 
 
 @njit(**_JIT)
-def _update2(P, H21, H22, K2, R):
+def add2(P, q2):
+    """The joint covariance after filter 2's process noise ``diag(q2)``."""
+    out = P.copy()
+    d1 = P.shape[0] - q2.size
+    for i in range(q2.size):
+        out[d1 + i, d1 + i] += q2[i]
+    return out
+
+
+@njit(**_JIT)
+def update2(P, H21, H22, K2, R):
     """The joint covariance after a filter-2 update with gain ``[0; K2]`` on
     ``[H21, H22]``: Joseph with ``I - K H = [[I, 0], [-K2 H21, I - K2 H22]]``."""
     d1 = H21.shape[1]
@@ -92,37 +114,8 @@ def _innovation2(P, H21, H22, R2):
 
 
 @njit(**_JIT)
-def _nis2(P, H21, H22, R2, y):
+def nis2(P, H21, H22, R2, y):
+    """The NIS of a filter-2 innovation ``y`` in its covariance
+    ``H P H^T + R2`` (both filters' errors and the noise)."""
     return y @ np.linalg.solve(_innovation2(P, H21, H22, R2), y)
 
-
-class JointCovariance:
-    """Covariance of ``[e1 (d1); e2 (d2)]``; ``P[:d1, :d1]`` mirrors filter 1's own."""
-
-    def __init__(self, P1, P2):
-        d1, d2 = P1.shape[0], P2.shape[0]
-        self.d1 = d1
-        self.P = np.zeros((d1 + d2, d1 + d2))
-        self.P[:d1, :d1], self.P[d1:, d1:] = P1, P2
-
-    def follow1(self, step, P1) -> np.ndarray:
-        """A filter-1 step (:class:`.rotation_stage.StepMatrices`: predict,
-        update, renormalisation); ``P1`` is filter 1's covariance after it.
-        Returns filter 2's gain (module doc)."""
-        self.P, K2 = _follow1(self.P, step.F, step.Q, step.H, step.K, step.SI, step.R, step.T,
-                              P1)
-        return K2
-
-    def add2(self, Q2):
-        """Filter 2's process noise."""
-        d1 = self.d1
-        self.P[d1:, d1:] += Q2
-
-    def nis2(self, H21, H22, R2, y) -> float:
-        """The NIS of a filter-2 innovation ``y`` in its covariance
-        ``H P H^T + R2`` (both stages' errors and the noise)."""
-        return float(_nis2(self.P, H21, H22, R2, y))
-
-    def update2(self, H21, H22, K2, R2):
-        """A filter-2 update with its gain K2; filter 1 is unchanged."""
-        self.P = _update2(self.P, H21, H22, K2, R2)

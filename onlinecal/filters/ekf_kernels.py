@@ -24,8 +24,8 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["FRAME", "NON_FINITE", "OK", "POINT", "gated_update", "pin_axis_gauge",
-           "predict_covariance", "warm_up"]
+__all__ = ["FRAME", "NON_FINITE", "OK", "POINT", "ekf_predict", "ekf_update", "gated_update",
+           "pin_axis_gauge", "predict_covariance", "warm_up"]
 
 OK, POINT, FRAME, NON_FINITE = 0, 1, 2, 3
 
@@ -181,6 +181,38 @@ def pin_axis_gauge(x, P, omega, u, r):
         IKH[i, i] += 1.0
     Pn = IKH @ P @ np.ascontiguousarray(IKH.T) + r * np.outer(k, k)
     return xn, 0.5 * (Pn + Pn.T)
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def ekf_predict(x, P, F, Q):
+    """The textbook EKF prediction with a given transition Jacobian F and
+    process noise Q: ``(F x, F P F^T + Q)`` (Bar-Shalom et al. 2001, eqs.
+    5.2.3-2, 5.2.3-5), as filterpy's ``ExtendedKalmanFilter.predict``."""
+    return F @ x, (F @ P) @ np.ascontiguousarray(F.T) + Q
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def ekf_update(x, P, H, y, R):
+    """The textbook EKF update on the innovation ``y = z - h(x)`` with
+    Jacobian H and noise R, Joseph form (Bar-Shalom et al. 2001, eqs.
+    5.2.3-11 to 5.2.3-18), in filterpy's ``ExtendedKalmanFilter.update``
+    order of operations::
+
+        S = H P H^T + R,  K = P H^T S^-1,  x+ = x + K y,
+        P+ = (I - K H) P (I - K H)^T + K R K^T
+
+    Returns ``(x+, P+, K, S^-1)``. For the few-row updates of the two-stage
+    calibrator (3-4 rows, 12-42 states), where a filterpy call costs ~25 us
+    of Python dispatch for ~2 us of arithmetic."""
+    Ht = np.ascontiguousarray(H.T)
+    PHt = P @ Ht
+    SI = np.linalg.inv(H @ PHt + R)
+    K = PHt @ SI
+    IKH = -(K @ H)
+    for i in range(x.size):
+        IKH[i, i] += 1.0
+    Pn = (IKH @ P) @ np.ascontiguousarray(IKH.T) + (K @ R) @ np.ascontiguousarray(K.T)
+    return x + K @ y, Pn, K, SI
 
 
 def warm_up() -> None:

@@ -1,5 +1,5 @@
-"""Stage 1 of Kay's calibrator: a filterpy ``ExtendedKalmanFilter`` on eq. (33)
-(MODEL.md sections 4-6).
+"""Stage 1 of Kay's calibrator: an extended Kalman filter on eq. (33)
+(MODEL.md sections 4-6), one compiled step per frame.
 
 State ``[k (4), theta/alpha errors (identifiable), n_prev (3), n_new (3)]``:
 the per-interval rotation quaternion (eq. (30), Hamilton, unit norm, its
@@ -17,51 +17,87 @@ noise leaves the correlation in (the filter is then over- or
 under-confident depending on the geometry); decorrelating by differencing
 needs the whole history. ``tests/test_two_stage.py`` checks the NEES this
 buys.
+
+Why compiled: the textbook EKF of :func:`step_kernel` (predict with F, Q;
+update with H, R in Joseph form, :mod:`.ekf_kernels`) is ~2 us of
+arithmetic at these sizes; as filterpy's ``ExtendedKalmanFilter`` calls
+(``predict`` and ``update``, its deepcopy of z and scipy's inverse) it cost
+~30 us of Python dispatch per step. filterpy stays the reference:
+``tests/test_two_stage_workspace.py`` checks one step against it.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
-from filterpy.kalman import ExtendedKalmanFilter
+from numba import njit
 
 from ..config import FilterConfig
 from ..setup import Setup
-from ..two_stage_kernels import normalise_quaternion
-from ..two_stage_model import Frame, intervals
+from ..two_stage_kernels import normalise_quaternion, rotation_step
+from ..two_stage_model import Frame, frame_from, frame_record, intervals
 from ..two_stage_workspace import TwoStageWorkspace
+from .ekf_kernels import ekf_predict, ekf_update
 
-__all__ = ["RotationStage", "StepMatrices", "new_ekf"]
+__all__ = ["RotationStage", "step_kernel", "with_angle_errors"]
 
-
-@dataclass(frozen=True, eq=False)
-class StepMatrices:
-    """One stage-1 step: transition F and process noise Q, the update's
-    H, R, gain K, S^-1 and innovation y, the renormalisation T."""
-
-    F: np.ndarray
-    Q: np.ndarray
-    H: np.ndarray
-    R: np.ndarray
-    K: np.ndarray
-    SI: np.ndarray
-    y: np.ndarray
-    T: np.ndarray
+_JIT = {"cache": True, "error_model": "numpy", "nogil": True}
 
 
-def new_ekf(x0, P0, dim_z) -> ExtendedKalmanFilter:
-    """A filterpy EKF with a 1-D state (its column default broadcasts a 1-D z)."""
-    f = ExtendedKalmanFilter(dim_x=x0.size, dim_z=dim_z)
-    f.x = np.asarray(x0, float).copy()
-    f.P = np.asarray(P0, float).copy()
-    return f
+@njit(**_JIT)
+def with_angle_errors(par, cols, x):
+    """The arm parameters ``par`` (4n) with the theta/alpha errors of the
+    stage-1 state ``x`` (``x[4 + j]`` for parameter ``cols[j]``) added; the
+    a/d errors stay nominal (eq. (38) is exactly linear in them)."""
+    out = par.copy()
+    for j in range(cols.size):
+        out[cols[j]] += x[4 + j]
+    return out
+
+
+@njit(**_JIT)
+def step_kernel(x, P, F, q_k, q_u, par, mount, cols, prev_q, prev_H, q, H, C, m):
+    """One stage-1 step between the previous frame ``(prev_q, prev_H)`` and
+    the current ``(q, H, C)`` (joint angles, rig-frame pose, its 6x6
+    covariance), ``m`` sample intervals apart.
+
+    Predict (eq. (30): k constant, the link errors random walks): ``F``
+    moves ``n_new`` to ``n_prev``; ``Q`` holds ``q_k (I - k k^T)`` on k
+    (tangent), ``q_u I`` on the link errors and the current frame's
+    rotation covariance on the fresh ``n_new``. Update on eq. (33) (z = 0,
+    :func:`.two_stage_kernels.rotation_step`) relinearised at the arm
+    ``par`` with the state's theta/alpha errors and the predicted k; then k
+    back to unit norm (``T`` the linear map of that on the state error).
+
+    Returns ``(x, P, nis, Q, H, R, K, S^-1, y, T)``: the state after the
+    step, the NIS (dof 3) and the matrices :func:`.consider.follow1` needs.
+    """
+    d, nu = x.size, cols.size
+    k = x[:4]
+    Q = np.zeros((d, d))
+    Q[:4, :4] = q_k * (np.eye(4) - np.outer(k, k))
+    for j in range(nu):
+        Q[4 + j, 4 + j] = q_u
+    Q[7 + nu:, 7 + nu:] = C[:3, :3]
+    x, P = ekf_predict(x, P, F, Q)
+    # Eq. (33) (two_stage_model.rotation_equation). It has four rows for
+    # three degrees of freedom (MODEL.md 6(c)): its component along
+    # q(k+1) is second order. Giving that row the tangential noise level
+    # keeps S regular and adds nothing to the NIS.
+    h, Hm, R = rotation_step(with_angle_errors(par, cols, x), mount, prev_q, prev_H, q, H, C,
+                             x[:4], m, x[4 + nu:7 + nu], x[7 + nu:], cols, d)
+    y = -h
+    x, P, K, SI = ekf_update(x, P, Hm, y, R)
+    nis = (y @ SI) @ y
+    x, P, T = normalise_quaternion(x, P)
+    return x, P, nis, Q, Hm, R, K, SI, y, T
 
 
 class RotationStage:
-    """The EKF on eq. (33) (module doc); ``cols`` index the 2n theta/alpha
-    errors it estimates (the rank test's identifiable ones); ``ws`` the
-    hot path's constant description."""
+    """The EKF on eq. (33) (module doc): state ``x``, covariance ``P``,
+    transition ``F``; ``cols`` index the 2n theta/alpha errors it estimates
+    (the rank test's identifiable ones); ``ws`` the hot path's constant
+    description. A step assigns new ``x``/``P`` arrays, never writes into
+    them."""
 
     def __init__(self, setup: Setup, cfg: FilterConfig, k0, cols, ws: TwoStageWorkspace):
         self.setup, self.cfg, self.ws = setup, cfg, ws
@@ -75,80 +111,57 @@ class RotationStage:
                                                                         - np.outer(k0, k0))
         std = np.where(self.cols < n, cfg.std_theta, cfg.std_alpha)
         P[self.u, self.u] = np.diag(std ** 2)
-        self.ekf = new_ekf(np.concatenate([k0, np.zeros(nu + 6)]), P, 4)
+        self.x, self.P = np.concatenate([k0, np.zeros(nu + 6)]), P
         # the transition (module doc): n_prev <- n_new, a fresh n_new
-        self._F = np.eye(10 + nu)
-        self._F[self.n_prev] = 0.0
-        self._F[self.n_prev, self.n_new] = np.eye(3)
-        self._F[self.n_new] = 0.0
-        self._z = np.zeros(4)
+        self.F = np.eye(10 + nu)
+        self.F[self.n_prev] = 0.0
+        self.F[self.n_prev, self.n_new] = np.eye(3)
+        self.F[self.n_new] = 0.0
         self.prev: Frame | None = None
-        self.last: StepMatrices | None = None
 
     @property
     def dim(self) -> int:
-        return self.ekf.dim_x
+        return self.x.size
 
     @property
     def k(self) -> np.ndarray:
-        return self.ekf.x[:4]
+        return self.x[:4]
 
     def angle_errors(self) -> np.ndarray:
         """All 2n theta/alpha errors (0 where not estimated)."""
         e = np.zeros(2 * self.setup.robot.n)
-        e[self.cols] = self.ekf.x[self.u]
+        e[self.cols] = self.x[self.u]
         return e
 
     def first(self, frame: Frame):
         """The first frame only starts ``n_new`` (its reconstruction error)."""
-        f = self.ekf
-        f.P[self.n_new, :] = f.P[:, self.n_new] = 0.0
-        f.P[self.n_new, self.n_new] = frame.C[:3, :3]
-        self.prev = frame
+        P = self.P.copy()
+        P[self.n_new, :] = P[:, self.n_new] = 0.0
+        P[self.n_new, self.n_new] = frame.C[:3, :3]
+        self.P, self.prev = P, frame
 
-    def step(self, frame: Frame, errors) -> float:
+    def arguments(self, frame: Frame) -> tuple:
+        """:func:`step_kernel`'s arguments for a step to ``frame``: the
+        process noise of the elapsed time (``[filter.process_noise]``
+        ``omega``, ``link_angle``), the arm, both frames."""
+        c, tau, prev = self.cfg, self.setup.sample_interval, self.prev
+        dt = abs(frame.t - prev.t)
+        return (self.x, self.P, self.F, c.q_omega * dt * (tau / 2) ** 2, c.q_link_angle * dt,
+                self.ws.parameters, self.ws.mount, self.cols, prev.q, prev.H, frame.q, frame.H,
+                frame.C, float(intervals(self.setup, prev.t, frame.t)))
+
+    def step(self, frame: Frame) -> float:
         """Predict, update on eq. (33) between the previous frame and
-        ``frame``, renormalise k; returns the NIS (dof 3).
-
-        Predict: the previous frame's n moves to ``n_prev``, a fresh ``n_new``
-        gets this frame's reconstruction covariance. Update: both attitudes
-        relinearised at the current link ``errors`` (4n) and k. ``last`` keeps the matrices
-        of the step (:class:`.consider.JointCovariance` follows them)."""
-        F, Q = self._transition(frame)
-        f = self.ekf
-        f.F, f.Q = F, Q
-        f.predict()
-        m = intervals(self.setup, self.prev.t, frame.t)
-        x = f.x
-        # Eq. (33) (two_stage_model.rotation_equation). It has four rows for
-        # three degrees of freedom (MODEL.md 6(c)): its component along
-        # q(k+1) is second order. Giving that row the tangential noise level
-        # keeps S regular and adds nothing to the NIS.
-        h, H, R = self.ws.rotation_rows(self.prev, frame, errors, x[:4], m, x[self.n_prev],
-                                        x[self.n_new], self.cols, f.dim_x)
-        f.update(self._z, lambda _: H, lambda _: h, R=R)
-        nis = float(f.y @ f.SI @ f.y)
-        T = self._normalise()
-        self.last = StepMatrices(F, Q, H, R, f.K.copy(), f.SI.copy(), f.y.copy(), T)
+        ``frame``, renormalise k (:func:`step_kernel`); returns the NIS (dof 3)."""
+        self.x, self.P, nis = step_kernel(*self.arguments(frame))[:3]
         self.prev = frame
         return nis
 
-    def _transition(self, frame: Frame):
-        c = self.cfg
-        dt = abs(frame.t - self.prev.t)
-        tau = self.setup.sample_interval
-        F = self._F
-        Q = np.zeros_like(F)
-        Q[self.n_new, self.n_new] = frame.C[:3, :3]
-        k = self.k
-        Q[:4, :4] = c.q_omega * dt * (tau / 2) ** 2 * (np.eye(4) - np.outer(k, k))
-        Q[self.u, self.u] = c.q_link_angle * dt * np.eye(self.cols.size)
-        return F, Q
+    def state(self) -> dict:
+        """What a step depends on besides the constructor's arguments."""
+        return {"x": self.x, "P": self.P, "prev": frame_record(self.prev)}
 
-    def _normalise(self) -> np.ndarray:
-        """k back to unit norm (w >= 0: a step below 180 degrees, so this is
-        also sign continuity), covariance projected on its tangent. Returns
-        the linear map applied to the state error."""
-        f = self.ekf
-        f.x, f.P, T = normalise_quaternion(f.x, f.P)
-        return T
+    def load_state(self, st: dict) -> None:
+        self.x, self.P = st["x"], np.ascontiguousarray(st["P"])
+        self.prev = frame_from(st["prev"])
+

@@ -1,5 +1,6 @@
-"""Stage 2 of Kay's calibrator: a filterpy ``ExtendedKalmanFilter`` on
-eq. (38) for the object's feature centroid (MODEL.md section 7).
+"""Stage 2 of Kay's calibrator: an extended Kalman filter on eq. (38) for
+the object's feature centroid (MODEL.md section 7), one compiled step per
+frame (:func:`step_kernel`; why compiled: :mod:`.rotation_stage`).
 
 State ``[a/d errors (identifiable), rho (2), b_1..b_m (3 each), e_r (3)]``:
 the rotation centre at t = 0 as ``Q0 = E rho`` with ``E`` a basis
@@ -20,7 +21,7 @@ stage-1 term of the joint covariance, ``w`` the noise here), so that the
 correlation is not lost; the frames replayed at the switch, whose ``n``
 stage 1 no longer holds, keep the unconditioned noise. Its
 own ``P`` is that least-squares covariance and sets the gain; the honest
-covariance, with stage 1's errors, is :class:`.consider.JointCovariance`'s.
+covariance, with stage 1's errors, is the joint one of :mod:`.consider`.
 
 The centroid carries all the a/d information of a frame: the a/d errors
 move the rig without rotating it, so every feature point gets the same
@@ -30,14 +31,16 @@ move the rig without rotating it, so every feature point gets the same
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 from ..config import FilterConfig
 from ..setup import Setup
-from ..two_stage_model import Attitude, Frame, translation_point
+from ..two_stage_kernels import translation_step
+from ..two_stage_model import Attitude, Frame, frame_from, frame_record, translation_point
 from ..two_stage_workspace import TwoStageWorkspace
-from .rotation_stage import new_ekf
+from .ekf_kernels import ekf_update
 
-__all__ = ["TranslationStage", "axis_basis"]
+__all__ = ["TranslationStage", "axis_basis", "step_kernel"]
 
 
 def axis_basis(k) -> np.ndarray:
@@ -46,73 +49,106 @@ def axis_basis(k) -> np.ndarray:
     return np.linalg.svd(w[None, :])[2][1:].T
 
 
-class TranslationStage:
-    """The EKF on eq. (38) (module doc). ``cols`` index the 2n a/d errors it
-    estimates; ``ref`` is the reference frame (the paper's t = 0); ``ws``
-    the hot path's constant description."""
+@njit(cache=True, error_model="numpy", nogil=True)
+def step_kernel(x, P, par, k, n_hat, n_slot, cols1, slots1, d1, q_v, q_b, mount, c, q, H, C,
+                q_ref, H_ref, C_ref, m, t, tr, E, cols_ad, degree):
+    """One stage-2 step on the current frame ``(q, H, C)`` against the
+    reference ``(q_ref, H_ref, C_ref)``, ``m = (t - tr) / tau`` sample
+    intervals later, at stage 1's arm ``par`` (theta/alpha estimated, a/d
+    nominal) and k; ``n_hat``/``n_slot``: the frame's rotation error in
+    stage 1 (``n_slot = -1``: not held there), ``cols1``/``slots1``/``d1``
+    its theta/alpha columns, their slots and its size
+    (:func:`.two_stage_kernels.translation_step`).
 
-    def __init__(self, setup: Setup, cfg: FilterConfig, ref: Frame, att_ref: Attitude, k,
-                 cols, ws: TwoStageWorkspace):
-        self.setup, self.cfg, self.ref, self.ws = setup, cfg, ref, ws
-        self.E = axis_basis(k)
+    Predict: ``F = I`` (random walks of the a/d errors, ``q_v``, and of
+    b_1, ``q_b``: ``P + Q``). Update on eq. (38) (z = 0) with this
+    filter's own least-squares ``P`` (module doc).
+
+    Returns ``(x, P, q, h, H22, R, H21, K)``: the state after the step, the
+    diagonal of Q, the equation (rows over this state, H21 over stage 1's
+    of size d1) and the gain, for :func:`.consider.update2`."""
+    nv = cols_ad.size
+    q_diag = np.zeros(x.size)
+    q_diag[:nv] = q_v
+    if degree:
+        q_diag[nv + 2:nv + 5] = q_b
+    P = P + np.diag(q_diag)
+    h, H22, R, H21 = translation_step(par, mount, c, q, H, C, q_ref, H_ref, C_ref, k, m, t, tr, E,
+                                      x, cols_ad, cols1, slots1, d1, degree, n_hat, n_slot)
+    x, P, K, _ = ekf_update(x, P, H22, -h, R)
+    return x, P, q_diag, h, H22, R, H21, K
+
+
+class TranslationStage:
+    """The EKF on eq. (38) (module doc): state ``x``, covariance ``P``.
+    ``cols`` index the 2n a/d errors it estimates; ``ref`` is the reference
+    frame (the paper's t = 0); ``ws`` the hot path's constant description.
+    A step assigns new ``x``/``P`` arrays, never writes into them."""
+
+    def __init__(self, setup: Setup, cfg: FilterConfig, ws: TwoStageWorkspace, cols, ref: Frame,
+                 E, prior):
+        self.setup, self.cfg, self.ws, self.ref = setup, cfg, ws, ref
         self.cols = np.asarray(cols, np.int64)
-        n, m, nv = setup.robot.n, setup.translation_degree, self.cols.size
+        self.E = np.ascontiguousarray(E)
+        self.prior = prior
+        self.x, self.P = prior[0].copy(), prior[1].copy()
+        self.t = ref.t
+
+    @classmethod
+    def start(cls, setup: Setup, cfg: FilterConfig, ws: TwoStageWorkspace, cols, ref: Frame,
+              att_ref: Attitude, k) -> TranslationStage:
+        """The stage at its prior, on the gauge basis of k: a/d errors 0
+        (``[filter.initial_std]`` ``a``/``d``), the centre near the object
+        (``centre``), b 0 (``translation``), the reference centroid's error
+        with its reconstruction covariance."""
+        E = axis_basis(k)
+        cols = np.asarray(cols, np.int64)
+        n, m, nv = setup.robot.n, setup.translation_degree, cols.size
         P_ref, C_ref = translation_point(setup, ref, att_ref)
-        std = np.where(self.cols < n, cfg.std_a, cfg.std_d)
-        # a priori the centre is near the object (the lever prior of [filter.initial_std])
-        x0 = np.concatenate([np.zeros(nv), self.E.T @ P_ref, np.zeros(3 * m + 3)])
+        std = np.where(cols < n, cfg.std_a, cfg.std_d)
+        x0 = np.concatenate([np.zeros(nv), E.T @ P_ref, np.zeros(3 * m + 3)])
         P0 = np.diag(np.concatenate([std ** 2, np.full(2, cfg.std_centre ** 2),
                                      np.full(3 * m, cfg.std_translation ** 2), np.zeros(3)]))
         P0[-3:, -3:] = C_ref
-        self.ekf = new_ekf(x0, P0, 3)
-        self.prior = (x0.copy(), P0.copy())
-        self.t = ref.t
-        self._z = np.zeros(3)
-        self._F = np.eye(x0.size)                # random walks only
+        return cls(setup, cfg, ws, cols, ref, E, (x0, P0))
 
     @property
     def dim(self) -> int:
-        return self.ekf.dim_x
+        return self.x.size
 
     @property
     def nv(self) -> int:
         return self.cols.size
 
-    def polynomial(self) -> np.ndarray:
-        """The translation polynomial's ``b_1..b_m`` (m, 3) of the state."""
+    def polynomial(self, x) -> np.ndarray:
+        """The translation polynomial's ``b_1..b_m`` (m, 3) of a state ``x``."""
         m, nv = self.setup.translation_degree, self.nv
-        return self.ekf.x[nv + 2:nv + 2 + 3 * m].reshape(m, 3)
+        return x[nv + 2:nv + 2 + 3 * m].reshape(m, 3)
 
-    def centre(self, t: float) -> np.ndarray:
-        """A point of the rotation axis at time t: ``E rho + sum b_i t^i``."""
-        b, nv = self.polynomial(), self.nv
-        return self.E @ self.ekf.x[nv:nv + 2] + sum(t ** i * b[i - 1]
-                                                    for i in range(1, len(b) + 1))
+    def centre(self, x, t: float) -> np.ndarray:
+        """A point of the rotation axis at time t of a state ``x``: ``E rho + sum b_i t^i``."""
+        b, nv = self.polynomial(x), self.nv
+        return self.E @ x[nv:nv + 2] + sum(t ** i * b[i - 1] for i in range(1, len(b) + 1))
 
-    def predict(self, t: float) -> np.ndarray:
-        """Random walks of the a/d errors and of b_1 (``[filter.process_noise]``
-        ``link_length``, ``translation``); returns the process noise Q."""
-        f, c, nv = self.ekf, self.cfg, self.nv
-        dt = abs(t - self.t)
-        q = np.zeros(f.dim_x)
-        q[:nv] = c.q_link_length * dt
-        if self.setup.translation_degree:
-            q[nv + 2:nv + 5] = c.q_translation * dt
-        f.F, f.Q = self._F, np.diag(q)
-        f.predict()
-        self.t = t
-        return f.Q
+    def arguments(self, frame: Frame) -> tuple:
+        """:func:`step_kernel`'s arguments after stage 1's nine for a step to
+        ``frame``: the process noise of the elapsed time
+        (``[filter.process_noise]`` ``link_length``, ``translation``), the
+        frames, the gauge basis, the a/d columns."""
+        c, ws, ref = self.cfg, self.ws, self.ref
+        dt = abs(frame.t - self.t)
+        return (c.q_link_length * dt, c.q_translation * dt, ws.mount, ws.centroid, frame.q,
+                frame.H, frame.C, ref.q, ref.H, ref.C, (frame.t - ref.t) / ws.tau, frame.t,
+                ref.t, self.E, self.cols, self.setup.translation_degree)
 
-    def equation(self, frame: Frame, errors, k, cols1, slots1, d1, n_hat=None, n_slot=-1):
-        """Eq. (38) at the current state and link ``errors``
-        (``two_stage_model.translation_equation``): ``(h, H22, R, H21)``,
-        H21 over the rotation stage's state of size d1 (``slots1``: where
-        its theta/alpha ``cols1`` sit; k occupies its first four slots;
-        ``n_hat``/``n_slot``: the frame's rotation error in stage 1,
-        :meth:`.TwoStageWorkspace.translation_rows`)."""
-        return self.ws.translation_rows(frame, self.ref, errors, k, self.E, self.ekf.x, self.cols,
-                                        cols1, slots1, d1, n_hat, n_slot)
+    def state(self) -> dict:
+        """Everything but setup, config and workspace (:meth:`from_state`)."""
+        return {"cols": self.cols, "ref": frame_record(self.ref), "E": self.E,
+                "prior": list(self.prior), "x": self.x, "P": self.P, "t": self.t}
 
-    def update(self, h, H, R):
-        """The least-squares update (module doc); filterpy keeps K."""
-        self.ekf.update(self._z, lambda _: H, lambda _: h, R=R)
+    @classmethod
+    def from_state(cls, setup: Setup, cfg: FilterConfig, ws: TwoStageWorkspace,
+                   st: dict) -> TranslationStage:
+        s = cls(setup, cfg, ws, st["cols"], frame_from(st["ref"]), st["E"], tuple(st["prior"]))
+        s.x, s.P, s.t = st["x"], np.ascontiguousarray(st["P"]), st["t"]
+        return s

@@ -10,13 +10,25 @@ current k and theta/alpha; at the switch it replays the frames since the
 first (its reference). Stage 1 keeps running and never sees eq. (38).
 
 Stage 1's errors are common to every eq. (38), so the reported covariance
-is the joint one of :class:`.consider.JointCovariance` (cross-stage terms
-included), not stage 2's own least-squares covariance.
+is the joint one of :mod:`.consider` (cross-stage terms included), not
+stage 2's own least-squares covariance.
+
+Hot path (issue 6): once both stages run, a frame is its reconstruction
+and one compiled call (:func:`_both_stages`: stage 1's step, the joint
+covariance following it, stage 2's step); the motion estimate, which needs
+another kinematics pass, is made only when read
+(:meth:`TwoStageFilter.deferred_motion_point`). A step assigns new arrays
+and never writes into the ones it holds (``rebinds_arrays``), so a
+snapshot may keep references, and :meth:`TwoStageFilter.state` is a few
+arrays (the calibrator's restart copies, checkpoints).
 """
 
 from __future__ import annotations
 
+from functools import partial
+
 import numpy as np
+from numba import njit
 from scipy.spatial.transform import Rotation
 
 from ..batch import MotionPoint
@@ -28,10 +40,11 @@ from ..rotations import exp_so3
 from ..sample import Sample
 from ..setup import Setup
 from ..two_stage_kernels import rotvec
-from ..two_stage_model import Frame, attitude, intervals, lmat
+from ..two_stage_model import Frame, attitude, frame_from, frame_record, intervals, lmat
 from ..two_stage_workspace import TwoStageWorkspace
-from .consider import JointCovariance
-from .rotation_stage import RotationStage
+from . import rotation_stage, translation_stage
+from .consider import add2, follow1, joint_covariance, nis2, update2
+from .rotation_stage import RotationStage, with_angle_errors
 from .translation_stage import TranslationStage
 from .two_stage_identifiability import (
     combine,
@@ -52,6 +65,60 @@ def initial_step(setup: Setup, frames, errors) -> np.ndarray:
     return Rotation.from_rotvec(np.mean(rel, axis=0)).as_quat()
 
 
+@njit(cache=True, error_model="numpy", nogil=True)
+def _translate(Pj, x2, P2, x1, par, cols1, slots1, n_slot, args):
+    """Stage 2's step (:func:`.translation_stage.step_kernel`, ``args`` its
+    own arguments) at stage 1's state ``x1`` (its theta/alpha ``cols1`` at
+    ``slots1``; with ``n_slot >= 0`` its ``n_new`` there is this frame's
+    rotation error), and the joint covariance ``Pj`` following it (process
+    noise, filter-2 update with stage 2's gain). Returns ``(x2, P2, Pj,
+    nis)``, the NIS in the joint innovation covariance (dof 3)."""
+    n_hat = x1[n_slot:n_slot + 3] if n_slot >= 0 else np.zeros(3)
+    x2, P2, q2, h, H22, R, H21, K2 = translation_stage.step_kernel(
+        x2, P2, with_angle_errors(par, cols1, x1), x1[:4], n_hat, n_slot, cols1, slots1,
+        x1.size, *args)
+    Pj = add2(Pj, q2)
+    nis = nis2(Pj, H21, H22, R, h)
+    return x2, P2, update2(Pj, H21, H22, K2, R), nis
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def _both_stages(Pj, x2, P2, slots1, args1, args2):
+    """One frame once both stages run: stage 1's step
+    (:func:`.rotation_stage.step_kernel`, ``args1``), the joint covariance
+    and stage 2's estimate following it (:func:`.consider.follow1`: the
+    joint gain K2 moves stage 2 along the correlation), then
+    :func:`_translate` on the same frame (``args2``). Returns ``(x1, P1,
+    x2, P2, Pj, nis)``, the NIS summed over both updates (dof 6)."""
+    x1, P1, nis1, Q1, H1, R1, K1, SI, y, T1 = rotation_stage.step_kernel(*args1)
+    Pj, K2 = follow1(Pj, args1[2], Q1, H1, K1, SI, R1, T1, P1)
+    cols1 = args1[7]
+    x2, P2, Pj, nis = _translate(Pj, x2 + K2 @ y, P2, x1, args1[5], cols1, slots1,
+                                 7 + cols1.size, args2)
+    return x1, P1, x2, P2, Pj, nis1 + nis
+
+
+def _motion_point(ws: TwoStageWorkspace, layout: MotionLayout, f: Frame, errors, x1, n_new,
+                  s: TranslationStage | None, x2) -> MotionPoint:
+    """:meth:`TwoStageFilter.motion_point` of frame ``f``, the link
+    ``errors`` (4n), stage 1's state ``x1`` (its rotation error ``n_new``)
+    and stage 2 ``s`` at state ``x2``."""
+    RT = ws.attitude(f, errors).T
+    T = RT @ f.H
+    R = exp_so3(-RT[:3, :3] @ x1[n_new]) @ T[:3, :3]
+    x = np.zeros(layout.dim)
+    x[layout.p] = T[:3, 3]
+    if layout.rotating:
+        x[layout.omega] = rotvec(x1[:4]) / ws.tau
+        centre = T[:3, 3]
+        if s is not None:
+            centre = s.centre(x2, f.t)
+            for i, b in enumerate(s.polynomial(x2), start=1):
+                x[layout.b(i)] = b
+        x[layout.u] = T[:3, 3] - centre
+    return MotionPoint(f.t, R, x)
+
+
 class TwoStageFilter:
     """The two-stage calibrator behind ``oc.Calibrator`` (module doc).
 
@@ -59,6 +126,9 @@ class TwoStageFilter:
     ``translation``. Until stage 2 has run its rank test, the a/d errors are
     reported not identifiable (not estimated: error 0, no std).
     """
+
+    #: a step assigns new arrays, never writes into its own (module doc)
+    rebinds_arrays = True
 
     def __init__(self, setup: Setup, cfg: FilterConfig):
         if setup.motion_model == "constant_precession":
@@ -71,16 +141,16 @@ class TwoStageFilter:
         self.names = setup.robot.parameter_names
         self.rotation: RotationStage | None = None
         self.translation: TranslationStage | None = None
-        self.joint: JointCovariance | None = None
+        self.joint: np.ndarray | None = None  # the joint covariance (.consider), from the switch
         self.identifiability: Identifiability | None = None
         self.stage = "initialising"
         self.count = 0
         self._frames: list[Frame] = []        # buffered for the rank tests and stage 2's replay
         self._last: Frame | None = None
-        self._ident1: Identifiability | None = None
+        self._ident1 = self._ident2 = None     # the stages' rank tests (Identifiability)
         self.k0 = None                        # stage 1's prior centre (k from the first frames)
-        self._cols1: list[int] = []
         self._params = self._state = np.zeros(0, int)   # estimated link errors -> state slots
+        self.x: np.ndarray | None = None      # the stacked stage states, None before stage 1 runs
 
     # -- what Calibrator reads ---------------------------------------------
 
@@ -89,18 +159,11 @@ class TwoStageFilter:
         return sum(s.dim for s in (self.rotation, self.translation) if s is not None)
 
     @property
-    def x(self):
-        """The stacked stage states, None before stage 1 runs."""
-        if self.rotation is None:
-            return None
-        return np.concatenate([s.ekf.x for s in (self.rotation, self.translation) if s])
-
-    @property
     def P(self) -> np.ndarray | None:
         """The honest covariance of the stacked state (None before stage 1 runs)."""
         if self.rotation is None:
             return None
-        return self.joint.P if self.joint else self.rotation.ekf.P
+        return self.rotation.P if self.joint is None else self.joint
 
     #: equations per frame once both stages run: eq. (33) (3) and eq. (38) (3)
     meas_dim = 6
@@ -132,6 +195,11 @@ class TwoStageFilter:
             state.append(r.dim + np.arange(s.cols.size))
         self._params, self._state = np.concatenate(params), np.concatenate(state)
 
+    def _stack(self):
+        """``x`` after a step: the stage states stacked."""
+        r, s = self.rotation, self.translation
+        self.x = r.x if s is None else np.concatenate([r.x, s.x])
+
     def link_errors(self) -> np.ndarray:
         e = np.zeros(len(self.names))
         if self.rotation is not None:
@@ -150,36 +218,22 @@ class TwoStageFilter:
         j = [slots[i] for i in indices]
         return self.P[np.ix_(j, j)].copy()
 
+    def deferred_motion_point(self) -> partial:
+        """:meth:`motion_point` to be made later (a kinematics pass the hot
+        path skips unless the motion is read): a function of this step's
+        arrays, which later steps do not write into."""
+        s = self.translation
+        return partial(_motion_point, self.ws, self.layout, self._last, self.link_errors(),
+                       self.rotation.x, self.rotation.n_new, s, None if s is None else s.x)
+
     def motion_point(self) -> MotionPoint:
         """The motion now in MotionLayout's convention: the latest measured
         attitude corrected by stage 1's estimate of its reconstruction error,
         omega from k; before stage 2 the centre is unknown and reported at
         the object (u = 0, b = 0)."""
-        L, f, r = self.layout, self._last, self.rotation
-        RT = self.ws.attitude(f, self.link_errors()).T
-        T = RT @ f.H
-        R = exp_so3(-RT[:3, :3] @ r.ekf.x[r.n_new]) @ T[:3, :3]
-        x = np.zeros(L.dim)
-        x[L.p] = T[:3, 3]
-        if L.rotating:
-            x[L.omega] = rotvec(r.k) / self.setup.sample_interval
-            centre = T[:3, 3]
-            s = self.translation
-            if s is not None:
-                centre = s.centre(f.t)
-                for i, b in enumerate(s.polynomial(), start=1):
-                    x[L.b(i)] = b
-            x[L.u] = T[:3, 3] - centre
-        return MotionPoint(f.t, R, x)
+        return self.deferred_motion_point()()
 
     # -- the filter ----------------------------------------------------------
-
-    def _errors(self) -> np.ndarray:
-        """theta/alpha from stage 1, a/d at nominal: what every attitude and
-        eq. (38) is evaluated at (eq. (38) is exactly linear in a/d)."""
-        e = np.zeros(len(self.names))
-        e[:2 * self.setup.robot.n] = self.rotation.angle_errors()
-        return e
 
     def step(self, sample: Sample):
         """Consume one frame: ``(nis, dof)`` of its updates, None while
@@ -191,39 +245,38 @@ class TwoStageFilter:
         self._last = frame
         window = self.cfg.identification_frames(self.setup.motion_model)
         switch = max(self.cfg.stage_switch, window)
-        if self.translation is None:
-            self._frames.append(frame)
-        if self.rotation is None:
-            if self.count < window:
-                return None
-            self._start_rotation()
-            return None if self.count < switch else self._start_translation()
-        nis = self._rotate(frame)
         if self.translation is not None:
-            return nis + self._translate(frame), 6
-        if self.count >= switch:
-            return nis + self._start_translation()[0], 6
-        return nis, 3
+            out = self._both(frame), 6
+        else:
+            self._frames.append(frame)
+            if self.rotation is None:
+                if self.count < window:
+                    return None
+                self._start_rotation()
+                out = None if self.count < switch else self._start_translation()
+            else:
+                nis = self.rotation.step(frame)
+                out = (nis, 3) if self.count < switch else (nis + self._start_translation()[0], 6)
+        self._stack()
+        return out
 
-    def _rotate(self, frame: Frame) -> float:
-        """One stage-1 step, with the joint covariance and stage 2 following."""
-        r, J = self.rotation, self.joint
-        nis = r.step(frame, self._errors())
-        if J:
-            self.translation.ekf.x += J.follow1(r.last, r.ekf.P) @ r.last.y
+    def _both(self, frame: Frame) -> float:
+        """One frame through both stages (:func:`_both_stages`); its NIS."""
+        r, s = self.rotation, self.translation
+        r.x, r.P, s.x, s.P, self.joint, nis = _both_stages(self.joint, s.x, s.P, self._slots1,
+                                                           r.arguments(frame), s.arguments(frame))
+        r.prev, s.t = frame, frame.t
         return nis
 
     def _translate(self, frame: Frame) -> float:
-        """One stage-2 step; returns its NIS in the honest innovation covariance."""
-        s, r, J = self.translation, self.rotation, self.joint
-        J.add2(s.predict(frame.t))
-        current = frame is r.prev                 # stage 1 holds its rotation error as n_new
-        h, H, R, H21 = s.equation(frame, self._errors(), r.k, r.cols, self._slots1, r.dim,
-                                  r.ekf.x[r.n_new] if current else None,
-                                  r.n_new.start if current else -1)
-        nis = J.nis2(H21, H, R, h)
-        s.update(h, H, R)
-        J.update2(H21, H, s.ekf.K, R)
+        """One stage-2 step (:func:`_translate`); returns its NIS in the
+        honest innovation covariance."""
+        s, r = self.translation, self.rotation
+        # stage 1 holds the current frame's rotation error as n_new
+        n_slot = r.n_new.start if frame is r.prev else -1
+        s.x, s.P, self.joint, nis = _translate(self.joint, s.x, s.P, r.x, self.ws.parameters,
+                                               r.cols, self._slots1, n_slot, s.arguments(frame))
+        s.t = frame.t
         return nis
 
     def _start_rotation(self):
@@ -233,29 +286,34 @@ class TwoStageFilter:
         self.k0 = initial_step(self.setup, frames, np.zeros(len(self.names)))
         self._ident1 = rotation_identifiability(self.setup, frames, self.k0,
                                                 self.cfg.identifiability_threshold)
-        self._cols1 = [i for i, nm in enumerate(self.names[:2 * self.setup.robot.n])
-                       if self._ident1.identifiable[nm]]
         self.identifiability = combine(self.names, self._ident1, None)
-        self.rotation = RotationStage(self.setup, self.cfg, self.k0, self._cols1, self.ws)
-        self._slots1 = np.arange(self.rotation.u.start, self.rotation.u.stop)
-        self._index_slots()
+        self._begin_rotation()
         self.rotation.first(frames[0])
         for f in frames[1:]:
-            self.rotation.step(f, self._errors())
+            self.rotation.step(f)
         self.stage = "rotation"
+
+    def _begin_rotation(self):
+        """Stage 1 at its prior, on the columns stage 1's rank test kept."""
+        cols = [i for i, nm in enumerate(self.names[:2 * self.setup.robot.n])
+                if self._ident1.identifiable[nm]]
+        self.rotation = RotationStage(self.setup, self.cfg, self.k0, cols, self.ws)
+        self._slots1 = np.arange(self.rotation.u.start, self.rotation.u.stop)
+        self._index_slots()
 
     def _start_translation(self):
         """Stage 2's rank test on the frames so far against the first, then its
         EKF over them; returns ``(nis, 3)`` of the current frame's update."""
         ref, frames, r = self._frames[0], self._frames[1:], self.rotation
-        e = self._errors()
-        ident = translation_identifiability(self.setup, ref, frames, r.k,
-                                            self.cfg.identifiability_threshold)
+        e = np.zeros(len(self.names))
+        e[:2 * self.setup.robot.n] = r.angle_errors()
+        self._ident2 = ident = translation_identifiability(self.setup, ref, frames, r.k,
+                                                           self.cfg.identifiability_threshold)
         cols = [i for i, nm in enumerate(self.names[2 * self.setup.robot.n:])
                 if ident.identifiable[nm]]
-        self.translation = TranslationStage(self.setup, self.cfg, ref,
-                                            attitude(self.setup, ref, e), r.k, cols, self.ws)
-        self.joint = JointCovariance(r.ekf.P, self.translation.ekf.P)
+        self.translation = TranslationStage.start(self.setup, self.cfg, self.ws, cols, ref,
+                                                  attitude(self.setup, ref, e), r.k)
+        self.joint = joint_covariance(r.P, self.translation.P)
         self._index_slots()
         self.identifiability = combine(self.names, self._ident1, ident)
         self._frames = []
@@ -264,3 +322,63 @@ class TwoStageFilter:
         for f in frames:
             nis = self._translate(f)
         return nis, 3
+
+    # -- checkpoint (onlinecal.checkpoint) and the calibrator's restart copies
+
+    def state(self) -> dict:
+        """Everything ``step`` depends on: arrays and plain values (no objects)."""
+        r, s = self.rotation, self.translation
+        n, frames = self.setup.robot.n, self._frames
+        return {
+            "stage": self.stage, "count": self.count,
+            "frames": {k: np.array([getattr(f, k) for f in frames], float).reshape(-1, *shape)
+                       for k, shape in (("t", ()), ("q", (n,)), ("H", (4, 4)), ("C", (6, 6)))},
+            "last": None if self._last is None else frame_record(self._last),
+            "k0": self.k0, "ident1": _record(self._ident1), "ident2": _record(self._ident2),
+            "rotation": None if r is None else r.state(),
+            "translation": None if s is None else s.state(), "joint": self.joint,
+        }
+
+    def load_state(self, st: dict) -> None:
+        """Inverse of :meth:`state` on a filter built from the same setup and config."""
+        self.stage, self.count, self.k0 = st["stage"], st["count"], st["k0"]
+        fr = st["frames"]
+        self._frames = [frame_from(dict(zip(fr, v))) for v in zip(*fr.values())]
+        self._last = None if st["last"] is None else frame_from(st["last"])
+        self._ident1, self._ident2 = _identifiability(st["ident1"]), _identifiability(st["ident2"])
+        self.identifiability = None if self._ident1 is None else combine(self.names, self._ident1,
+                                                                         self._ident2)
+        self.rotation = self.translation = self.joint = self.x = None
+        if st["rotation"] is None:
+            return
+        self._begin_rotation()
+        self.rotation.load_state(st["rotation"])
+        if st["translation"] is not None:
+            self.translation = TranslationStage.from_state(self.setup, self.cfg, self.ws,
+                                                           st["translation"])
+            self.joint = np.ascontiguousarray(st["joint"])
+            self._index_slots()
+        self._stack()
+
+
+def _record(ident: Identifiability | None) -> dict | None:
+    """A rank test's outcome as arrays (cheap to copy: the calibrator's
+    restart copies are deep)."""
+    if ident is None:
+        return None
+    names = list(ident.identifiable)
+    return {"names": "\n".join(names),
+            "identifiable": np.array([ident.identifiable[k] for k in names]),
+            "ratio": np.array([ident.ratio[k] for k in names]),
+            "motion_null": "\n".join(ident.motion_null), "threshold": ident.threshold}
+
+
+def _identifiability(rec: dict | None) -> Identifiability | None:
+    """Inverse of :func:`_record`."""
+    if rec is None:
+        return None
+    names = rec["names"].split("\n")
+    return Identifiability(dict(zip(names, rec["identifiable"].tolist())),
+                           dict(zip(names, rec["ratio"].tolist())),
+                           tuple(v for v in rec["motion_null"].split("\n") if v),
+                           rec["threshold"])
