@@ -17,8 +17,9 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["arm_attitude", "centroid", "normalise_quaternion", "reconstruct", "rotation_rows",
-           "rotation_step", "rotvec", "step_rotation", "translation_rows", "translation_step"]
+__all__ = ["BEHIND", "IN_FRONT", "NOT_ALL_SEEN", "arm_attitude", "centroid", "frame_attitude",
+           "normalise_quaternion", "reconstruct", "rotation_rows", "rotation_step", "rotvec",
+           "step_rotation", "translation_rows", "translation_step"]
 
 _JIT = {"cache": True, "error_model": "numpy"}
 
@@ -209,6 +210,31 @@ def normalise_quaternion(x, P):
 
 
 @njit(**_JIT)
+def _mm_into(a, b, out):
+    """:func:`_mm` into ``out`` (same arithmetic, no allocation)."""
+    n, k = a.shape
+    m = b.shape[1]
+    out[:] = 0.0
+    for i in range(n):
+        for l in range(k):
+            x = a[i, l]
+            for j in range(m):
+                out[i, j] += x * b[l, j]
+
+
+@njit(**_JIT)
+def _axis_columns(F, axis, J, turn, shift):
+    """Error-twist columns of the frame ``F``'s ``axis`` (0: x, 2: z) through
+    its origin o: ``J[:, turn] = (v, o x v)`` (a rotation about it),
+    ``J[3:, shift] = v`` (a shift along it)."""
+    for r in range(3):
+        J[r, turn] = J[3 + r, shift] = F[r, axis]
+    J[3, turn] = F[1, 3] * F[2, axis] - F[2, 3] * F[1, axis]
+    J[4, turn] = F[2, 3] * F[0, axis] - F[0, 3] * F[2, axis]
+    J[5, turn] = F[0, 3] * F[1, axis] - F[1, 3] * F[0, axis]
+
+
+@njit(**_JIT)
 def arm_attitude(par, q, mount, RH):
     """The arm ``par`` (theta offsets, alphas, a, d: nominal + errors) at joint
     angles q: ``T`` (4, 4), the error Jacobian ``J`` (6, 4n)
@@ -216,30 +242,33 @@ def arm_attitude(par, q, mount, RH):
     of a rig-frame pose with rotation ``RH``: ``qm``, ``A``, ``Du``
     (:func:`onlinecal.two_stage_model.attitude`)."""
     n = q.size
-    F = np.eye(4)
+    F, Fn = np.eye(4), np.empty((4, 4))
     J = np.zeros((6, 4 * n))
     A = np.zeros((4, 4))
     A[3, 3] = 1.0
     for i in range(n):
-        x_prev, o_prev = F[:3, 0].copy(), F[:3, 3].copy()
         th, al, a, d = q[i] + par[i], par[n + i], par[2 * n + i], par[3 * n + i]
         ct, st, ca, sa = math.cos(th), math.sin(th), math.cos(al), math.sin(al)
         A[0, 0], A[0, 1], A[0, 2], A[0, 3] = ct, -st, 0.0, a
         A[1, 0], A[1, 1], A[1, 2], A[1, 3] = st * ca, ct * ca, -sa, -sa * d
         A[2, 0], A[2, 1], A[2, 2], A[2, 3] = st * sa, ct * sa, ca, ca * d
-        F = _mm(F, A)
-        z, o = F[:3, 2], F[:3, 3]
-        J[:3, i] = z
-        J[3:, i] = _cross(o, z)
-        J[:3, n + i] = x_prev
-        J[3:, n + i] = _cross(o_prev, x_prev)
-        J[3:, 2 * n + i] = x_prev
-        J[3:, 3 * n + i] = z
+        _axis_columns(F, 0, J, n + i, 2 * n + i)        # x_{i-1} through o_{i-1}
+        _mm_into(F, A, Fn)
+        F, Fn = Fn, F
+        _axis_columns(F, 2, J, i, 3 * n + i)            # z_i through o_i
     T = _mm(F, mount)
     RT = np.ascontiguousarray(T[:3, :3])
     qm = _quat_from_matrix(_mm(RT, RH))
     G = 0.5 * _gmat(qm)
     return T, J, qm, _mm(G, RT), _mm(G, J[:3, :2 * n])
+
+
+@njit(**_JIT)
+def frame_attitude(par, q, mount, H):
+    """``(qm, A, Du)`` of :func:`arm_attitude` for a frame at joint angles q
+    with rig-frame pose H (4, 4)."""
+    _, _, qm, A, Du = arm_attitude(par, q, mount, np.ascontiguousarray(H[:3, :3]))
+    return qm, A, Du
 
 
 @njit(**_JIT)
@@ -269,12 +298,12 @@ def rotation_rows(k, m, p_qm, p_A, p_Du, c_qm, c_A, c_Du, n_prev, n_new, cols, C
 
 
 @njit(**_JIT)
-def rotation_step(par, mount, q_prev, H_prev, q_cur, H_cur, C_cur, k, m, n_prev, n_new, cols,
-                  dim):
-    """:func:`rotation_rows` between two frames (joint angles, rig-frame
-    poses ``H`` (4, 4), the current one's pose covariance) through the arm
-    ``par``, both attitudes included."""
-    _, _, p_qm, p_A, p_Du = arm_attitude(par, q_prev, mount, np.ascontiguousarray(H_prev[:3, :3]))
+def rotation_step(par, mount, prev, q_cur, H_cur, C_cur, k, m, n_prev, n_new, cols, dim):
+    """:func:`rotation_rows` between the previous frame, whose measured
+    attitude through the arm ``par`` is ``prev = (qm, A, Du)``
+    (:func:`frame_attitude`), and the current one (joint angles, rig-frame
+    pose ``H`` (4, 4), its pose covariance), its attitude included."""
+    p_qm, p_A, p_Du = prev
     _, _, c_qm, c_A, c_Du = arm_attitude(par, q_cur, mount, np.ascontiguousarray(H_cur[:3, :3]))
     return rotation_rows(k, m, p_qm, p_A, p_Du, c_qm, c_A, c_Du, n_prev, n_new, cols,
                          np.ascontiguousarray(C_cur[:3, :3]), dim)
@@ -394,9 +423,11 @@ def translation_step(par, mount, c, q, H, C, q_ref, H_ref, C_ref, k, m, t, tr, E
     regression on the frame's rotation error (stage 1's state ``n_new`` at
     ``n_slot``, estimate ``n_hat``) and an independent rest: ``dx = B n + w``,
     ``B = C_xn C_nn^-1``; the centroid is corrected by ``B n_hat``, H21 gets
-    ``-R_T B`` on n_new and R the covariance of ``w``."""
+    ``-R_T B`` on n_new and R the covariance of ``w``. Also returns the
+    current frame's ``(qm, A, Du)`` (:func:`frame_attitude`): the next
+    :func:`rotation_step`'s previous attitude at these link errors."""
     RH, RH_ref = np.ascontiguousarray(H[:3, :3]), np.ascontiguousarray(H_ref[:3, :3])
-    T, J, _, _, _ = arm_attitude(par, q, mount, RH)
+    T, J, qm, A, Du = arm_attitude(par, q, mount, RH)
     Tr, Jr, _, _, _ = arm_attitude(par, q_ref, mount, RH_ref)
     P, Cc = centroid(c, RH, H[:3, 3], C, T)
     Pr, _ = centroid(c, RH_ref, H_ref[:3, 3], C_ref, Tr)
@@ -412,36 +443,50 @@ def translation_step(par, mount, c, q, H, C, q_ref, H_ref, C_ref, k, m, t, tr, E
                                      slots1, d1, degree)
     if n_slot >= 0:
         H21[:, n_slot:n_slot + 3] = -RB
-    return h, H2, R, H21
+    return h, H2, R, H21, (qm, A, Du)
+
+
+#: :func:`reconstruct`'s status: every point in front of both cameras, a
+#: point behind one, a point not seen in both images (not reconstructed)
+IN_FRONT, BEHIND, NOT_ALL_SEEN = 0, 1, 2
 
 
 @njit(**_JIT)
-def reconstruct(cams_axes, centres, f, sigma, model, uv):
+def reconstruct(cams_axes, centres, f, sigma, model, uv_left, uv_right):
     """:func:`onlinecal.reconstruction.reconstruct_pose` for a frame whose
-    points are all seen (``uv`` (2, P, 2) finite): the rig-frame pose ``H``
-    (4, 4), its 6x6 covariance and whether every point is in front of both
-    cameras (``cams_axes`` (2, 3, 3) rows r1 r2 r3 of each camera in the rig
-    frame, ``centres`` (2, 3); ``StereoRig.triangulate``)."""
+    points are all seen (``uv_left``, ``uv_right`` (P, 2)): the rig-frame
+    pose ``H`` (4, 4), its 6x6 covariance and a status (``IN_FRONT``,
+    ``BEHIND``, or ``NOT_ALL_SEEN``: a coordinate not finite, nothing
+    computed) (``cams_axes`` (2, 3, 3) rows r1 r2 r3 of each camera in the
+    rig frame, ``centres`` (2, 3); ``StereoRig.triangulate``)."""
     P = model.shape[0]
+    for p in range(P):
+        for kk in range(2):
+            if not (np.isfinite(uv_left[p, kk]) and np.isfinite(uv_right[p, kk])):
+                return np.eye(4), np.zeros((6, 6)), NOT_ALL_SEEN
     X = np.empty((P, 3))
     C = np.empty((P, 3, 3))
     front = True
+    a = np.empty((4, 3))
+    b = np.empty(4)
+    rhs = np.empty((4, 3))
     for p in range(P):
-        a = np.empty((4, 3))
-        b = np.empty(4)
         for c in range(2):
+            uv = uv_left if c == 0 else uv_right
             for kk in range(2):
-                a[2 * c + kk] = f * cams_axes[c, kk] - uv[c, p, kk] * cams_axes[c, 2]
-                b[2 * c + kk] = a[2 * c + kk] @ centres[c]
+                r = 2 * c + kk
+                for j in range(3):
+                    a[r, j] = f * cams_axes[c, kk, j] - uv[p, kk] * cams_axes[c, 2, j]
+                b[r] = a[r] @ centres[c]
         Ninv = _inv3(_mm(a.T, a))
         x = _mv(Ninv, _mv(a.T, b))
         res = b - _mv(a, x)
-        rhs = np.empty((4, 3))
         for r in range(4):
             c = r // 2
             depth = cams_axes[c, 2] @ (x - centres[c])
             front = front and depth > 0
-            rhs[r] = a[r] * depth - cams_axes[c, 2] * res[r]
+            for j in range(3):
+                rhs[r, j] = a[r, j] * depth - cams_axes[c, 2, j] * res[r]
         Jp = _mm(Ninv, rhs.T)                                  # (3, 4)
         X[p] = x
         C[p] = sigma * sigma * _mm(Jp, Jp.T)
@@ -464,4 +509,4 @@ def reconstruct(cams_axes, centres, f, sigma, model, uv):
         M += _mm(_mm(A.T, C[p]), A)
     Ni = np.linalg.inv(N)
     cov = _mm(_mm(Ni, M), Ni)
-    return Hp, 0.5 * (cov + cov.T), front
+    return Hp, 0.5 * (cov + cov.T), IN_FRONT if front else BEHIND

@@ -17,7 +17,15 @@ import numpy as np
 from .reconstruction import COLLINEAR_TOL
 from .sample import Sample
 from .setup import Setup
-from .two_stage_kernels import arm_attitude, reconstruct, rotation_step, translation_step
+from .two_stage_kernels import (
+    BEHIND,
+    NOT_ALL_SEEN,
+    arm_attitude,
+    frame_attitude,
+    reconstruct,
+    rotation_step,
+    translation_step,
+)
 from .two_stage_model import Attitude, Frame, frame_of
 
 __all__ = ["TwoStageWorkspace"]
@@ -46,12 +54,13 @@ class TwoStageWorkspace:
     def frame(self, sample: Sample) -> Frame | str:
         """:func:`onlinecal.two_stage_model.frame_of`; a frame with a point
         not seen by both cameras takes the reference path."""
-        uv = np.stack([sample.uv_left, sample.uv_right])
-        if not (self.full_view_ok and np.isfinite(uv).all()):
+        status = NOT_ALL_SEEN
+        if self.full_view_ok:
+            H, C, status = reconstruct(self.cam_axes, self.cam_centres, self.focal_length,
+                                       self.sigma, self.points, sample.uv_left, sample.uv_right)
+        if status == NOT_ALL_SEEN:
             return frame_of(self.setup, sample)
-        H, C, front = reconstruct(self.cam_axes, self.cam_centres, self.focal_length, self.sigma,
-                                  self.points, uv)
-        if not front:
+        if status == BEHIND:
             return "behind_camera"
         return Frame(float(sample.t), np.asarray(sample.q, float), H, C)
 
@@ -64,8 +73,9 @@ class TwoStageWorkspace:
     def rotation_rows(self, prev: Frame, cur: Frame, errors, k, m, n_prev, n_new, cols, dim):
         """Eq. (33)'s ``(h, H, R)`` between ``prev`` and ``cur`` at link
         ``errors`` (:meth:`.RotationStage.step`, :func:`.two_stage_kernels.rotation_rows`)."""
-        return rotation_step(self.parameters + errors, self.mount, prev.q, prev.H, cur.q, cur.H,
-                             cur.C, k, float(m), n_prev, n_new, cols, dim)
+        par = self.parameters + errors
+        return rotation_step(par, self.mount, frame_attitude(par, prev.q, self.mount, prev.H),
+                             cur.q, cur.H, cur.C, k, float(m), n_prev, n_new, cols, dim)
 
     def translation_rows(self, cur: Frame, ref: Frame, errors, k, E, s2, cols_ad, cols1, slots1,
                          d1, n_hat=None, n_slot=-1):
@@ -79,4 +89,4 @@ class TwoStageWorkspace:
                                 cur.C, ref.q, ref.H, ref.C, k, (cur.t - ref.t) / self.tau, cur.t,
                                 ref.t, E, s2, cols_ad, cols1, slots1, d1,
                                 self.setup.translation_degree,
-                                self._zero3 if n_hat is None else n_hat, n_slot)
+                                self._zero3 if n_hat is None else n_hat, n_slot)[:4]

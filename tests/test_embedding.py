@@ -261,6 +261,7 @@ def test_two_stage_restore_continues_bit_identically(paper_200, k):
     assert a.link_errors == b.link_errors and a.link_std == b.link_std
     assert a.motion == b.motion and a.nis == b.nis and a.identifiable == b.identifiable
     assert (straight.used, straight.nis_sum) == (restored.used, restored.nis_sum)
-    for f in (two_stage._both_stages, two_stage._translate, rotation_stage.step_kernel,
+    for f in (two_stage._both_stages, two_stage._translate, rotation_stage._step_from_frames,
               two_stage_kernels.reconstruct, two_stage_kernels.arm_attitude):
         assert len(f.signatures) == 1, (f.__name__, f.signatures)
+    assert len(rotation_stage.prev_attitude.signatures) <= 1         # called on restore only

@@ -140,7 +140,7 @@ def test_joint_covariance_equals_the_dense_joseph_form(rng):
     R1, T1 = random_spd(rng, z), np.eye(d1) + 0.1 * rng.standard_normal((d1, d1))
     SI = np.linalg.inv(random_spd(rng, z))
     P1 = random_spd(rng, d1)
-    J, K2 = follow1(P0, F1, Q1, H1, K1, SI, R1, T1, P1)
+    J, K2 = follow1(P0, F1, F1 @ P0[:d1, :d1] @ F1.T + Q1, H1, K1, SI, R1, T1, P1)
     F, T = np.eye(d1 + d2), np.eye(d1 + d2)
     F[:d1, :d1], T[:d1, :d1] = F1, T1
     Q = np.zeros_like(F)
@@ -234,15 +234,20 @@ def test_stage_steps_equal_filterpy(running_two_stage):
     from onlinecal.two_stage_kernels import normalise_quaternion
     f, frame = running_two_stage
     r, s = f.rotation, f.translation
-    args = r.arguments(frame)
-    x1, P1, nis, Q, H, R, K, SI, y, T = rotation_stage.step_kernel(*args)
+    args = r.arguments(frame, r.attitude_of_prev())
+    x1, P1, nis, P_pred, H, R, K, SI, y, T = rotation_stage.step_kernel(*args)
+    Q = np.zeros_like(r.P)                # process noise: k (tangent), link angles, fresh n_new
+    Q[:4, :4] = args[3] * (np.eye(4) - np.outer(r.k, r.k))
+    Q[r.u, r.u] = args[4] * np.eye(r.cols.size)
+    Q[r.n_new, r.n_new] = frame.C[:3, :3]
     ekf = filterpy_step(r.x, r.P, r.F, Q, H, -y, R)
+    assert close(P_pred, ekf.P_prior, 1e-12)
     ref_x, ref_P, ref_T = normalise_quaternion(ekf.x, ekf.P)
     assert close(x1, ref_x, 1e-12) and close(P1, ref_P, 1e-12) and close(T, ref_T, 1e-12)
     assert close(K, ekf.K, 1e-12) and close(SI, ekf.SI, 1e-12) and close(y, ekf.y, 1e-12)
     assert np.isclose(nis, ekf.y @ ekf.SI @ ekf.y, rtol=1e-12)
     slot = r.n_new.start
-    x2, P2, q2, h, H22, R2, _, K2 = translation_stage.step_kernel(
+    x2, P2, q2, h, H22, R2, _, K2, _ = translation_stage.step_kernel(
         s.x, s.P, with_angle_errors(f.ws.parameters, r.cols, x1), x1[:4], x1[slot:slot + 3],
         slot, r.cols, f._slots1, x1.size, *s.arguments(frame))
     ekf = filterpy_step(s.x, s.P, np.eye(s.dim), np.diag(q2), H22, h, R2)

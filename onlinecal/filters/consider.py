@@ -49,13 +49,14 @@ def joint_covariance(P1, P2) -> np.ndarray:
 
 
 @njit(**_JIT)
-def follow1(P, F1, Q1, H1, K1, SI, R, T1, P1):
-    """The joint covariance after a filter-1 step (predict ``F1, Q1``, update
-    with gains ``[K1; K2]`` on ``[H1, 0]`` of noise R and innovation
+def follow1(P, F1, A, H1, K1, SI, R, T1, P1):
+    """The joint covariance after a filter-1 step (predict with ``F1``, its
+    predicted covariance ``A = F1 P11 F1^T + Q1`` as filter 1 computed it,
+    update with gains ``[K1; K2]`` on ``[H1, 0]`` of noise R and innovation
     covariance ``SI^-1``, renormalisation ``T1``; ``P1`` filter 1's own
-    covariance after it) and filter 2's gain K2 (module doc)."""
+    covariance after it) and filter 2's gain K2 (module doc). ``P11``
+    mirrors filter 1's own covariance, so A is filter 1's prediction."""
     d1 = F1.shape[0]
-    A = F1 @ np.ascontiguousarray(P[:d1, :d1]) @ F1.T + Q1
     B = F1 @ np.ascontiguousarray(P[:d1, d1:])
     C = np.ascontiguousarray(P[d1:, d1:])
     K2 = B.T @ H1.T @ SI

@@ -33,14 +33,21 @@ from numba import njit
 
 from ..config import FilterConfig
 from ..setup import Setup
-from ..two_stage_kernels import normalise_quaternion, rotation_step
+from ..two_stage_kernels import frame_attitude, normalise_quaternion, rotation_step
 from ..two_stage_model import Frame, frame_from, frame_record, intervals
 from ..two_stage_workspace import TwoStageWorkspace
 from .ekf_kernels import ekf_predict, ekf_update
 
-__all__ = ["RotationStage", "step_kernel", "with_angle_errors"]
+__all__ = ["RotationStage", "prev_attitude", "step_kernel", "with_angle_errors"]
 
 _JIT = {"cache": True, "error_model": "numpy", "nogil": True}
+
+
+@njit(**_JIT)
+def _step_from_frames(x, P, F, q_k, q_u, par, mount, cols, prev_q, prev_H, q, H, C, m):
+    """:func:`step_kernel` with the previous frame's attitude computed first."""
+    return step_kernel(x, P, F, q_k, q_u, par, mount, cols,
+                       prev_attitude(x, par, mount, cols, prev_q, prev_H), q, H, C, m)
 
 
 @njit(**_JIT)
@@ -55,10 +62,20 @@ def with_angle_errors(par, cols, x):
 
 
 @njit(**_JIT)
-def step_kernel(x, P, F, q_k, q_u, par, mount, cols, prev_q, prev_H, q, H, C, m):
-    """One stage-1 step between the previous frame ``(prev_q, prev_H)`` and
-    the current ``(q, H, C)`` (joint angles, rig-frame pose, its 6x6
-    covariance), ``m`` sample intervals apart.
+def prev_attitude(x, par, mount, cols, prev_q, prev_H):
+    """The previous frame's ``(qm, A, Du)`` (joint angles, rig-frame pose)
+    at the theta/alpha errors of the stage-1 state ``x``
+    (:func:`.two_stage_kernels.frame_attitude`), as :func:`step_kernel`
+    takes it."""
+    return frame_attitude(with_angle_errors(par, cols, x), prev_q, mount, prev_H)
+
+
+@njit(**_JIT)
+def step_kernel(x, P, F, q_k, q_u, par, mount, cols, prev, q, H, C, m):
+    """One stage-1 step between the previous frame (its attitude ``prev``
+    at x's theta/alpha errors, :func:`prev_attitude`) and the current
+    ``(q, H, C)`` (joint angles, rig-frame pose, its 6x6 covariance), ``m``
+    sample intervals apart.
 
     Predict (eq. (30): k constant, the link errors random walks): ``F``
     moves ``n_new`` to ``n_prev``; ``Q`` holds ``q_k (I - k k^T)`` on k
@@ -68,8 +85,9 @@ def step_kernel(x, P, F, q_k, q_u, par, mount, cols, prev_q, prev_H, q, H, C, m)
     ``par`` with the state's theta/alpha errors and the predicted k; then k
     back to unit norm (``T`` the linear map of that on the state error).
 
-    Returns ``(x, P, nis, Q, H, R, K, S^-1, y, T)``: the state after the
-    step, the NIS (dof 3) and the matrices :func:`.consider.follow1` needs.
+    Returns ``(x, P, nis, P_pred, H, R, K, S^-1, y, T)``: the state after
+    the step, the NIS (dof 3) and the matrices :func:`.consider.follow1`
+    needs (the predicted covariance among them).
     """
     d, nu = x.size, cols.size
     k = x[:4]
@@ -78,18 +96,18 @@ def step_kernel(x, P, F, q_k, q_u, par, mount, cols, prev_q, prev_H, q, H, C, m)
     for j in range(nu):
         Q[4 + j, 4 + j] = q_u
     Q[7 + nu:, 7 + nu:] = C[:3, :3]
-    x, P = ekf_predict(x, P, F, Q)
+    x, P_pred = ekf_predict(x, P, F, Q)
     # Eq. (33) (two_stage_model.rotation_equation). It has four rows for
     # three degrees of freedom (MODEL.md 6(c)): its component along
     # q(k+1) is second order. Giving that row the tangential noise level
     # keeps S regular and adds nothing to the NIS.
-    h, Hm, R = rotation_step(with_angle_errors(par, cols, x), mount, prev_q, prev_H, q, H, C,
-                             x[:4], m, x[4 + nu:7 + nu], x[7 + nu:], cols, d)
+    h, Hm, R = rotation_step(with_angle_errors(par, cols, x), mount, prev, q, H, C, x[:4], m,
+                             x[4 + nu:7 + nu], x[7 + nu:], cols, d)
     y = -h
-    x, P, K, SI = ekf_update(x, P, Hm, y, R)
+    x, P, K, SI = ekf_update(x, P_pred, Hm, y, R)
     nis = (y @ SI) @ y
     x, P, T = normalise_quaternion(x, P)
-    return x, P, nis, Q, Hm, R, K, SI, y, T
+    return x, P, nis, P_pred, Hm, R, K, SI, y, T
 
 
 class RotationStage:
@@ -140,22 +158,30 @@ class RotationStage:
         P[self.n_new, self.n_new] = frame.C[:3, :3]
         self.P, self.prev = P, frame
 
-    def arguments(self, frame: Frame) -> tuple:
+    def arguments(self, frame: Frame, *prev) -> tuple:
         """:func:`step_kernel`'s arguments for a step to ``frame``: the
         process noise of the elapsed time (``[filter.process_noise]``
-        ``omega``, ``link_angle``), the arm, both frames."""
-        c, tau, prev = self.cfg, self.setup.sample_interval, self.prev
-        dt = abs(frame.t - prev.t)
+        ``omega``, ``link_angle``), the arm, the previous frame's attitude
+        ``prev`` (or, for :func:`_step_from_frames`, its ``(q, H)``), the
+        current frame."""
+        c, tau, t_prev = self.cfg, self.setup.sample_interval, self.prev.t
+        dt = abs(frame.t - t_prev)
         return (self.x, self.P, self.F, c.q_omega * dt * (tau / 2) ** 2, c.q_link_angle * dt,
-                self.ws.parameters, self.ws.mount, self.cols, prev.q, prev.H, frame.q, frame.H,
-                frame.C, float(intervals(self.setup, prev.t, frame.t)))
+                self.ws.parameters, self.ws.mount, self.cols, *prev, frame.q, frame.H, frame.C,
+                float(intervals(self.setup, t_prev, frame.t)))
 
     def step(self, frame: Frame) -> float:
         """Predict, update on eq. (33) between the previous frame and
         ``frame``, renormalise k (:func:`step_kernel`); returns the NIS (dof 3)."""
-        self.x, self.P, nis = step_kernel(*self.arguments(frame))[:3]
+        prev = self.prev
+        self.x, self.P, nis = _step_from_frames(*self.arguments(frame, prev.q, prev.H))[:3]
         self.prev = frame
         return nis
+
+    def attitude_of_prev(self):
+        """:func:`prev_attitude` of the previous frame now."""
+        ws = self.ws
+        return prev_attitude(self.x, ws.parameters, ws.mount, self.cols, self.prev.q, self.prev.H)
 
     def state(self) -> dict:
         """What a step depends on besides the constructor's arguments."""

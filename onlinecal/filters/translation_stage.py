@@ -64,19 +64,21 @@ def step_kernel(x, P, par, k, n_hat, n_slot, cols1, slots1, d1, q_v, q_b, mount,
     b_1, ``q_b``: ``P + Q``). Update on eq. (38) (z = 0) with this
     filter's own least-squares ``P`` (module doc).
 
-    Returns ``(x, P, q, h, H22, R, H21, K)``: the state after the step, the
-    diagonal of Q, the equation (rows over this state, H21 over stage 1's
-    of size d1) and the gain, for :func:`.consider.update2`."""
+    Returns ``(x, P, q, h, H22, R, H21, K, attitude)``: the state after the
+    step, the diagonal of Q, the equation (rows over this state, H21 over
+    stage 1's of size d1), the gain, for :func:`.consider.update2`, and the
+    current frame's ``(qm, A, Du)`` at ``par``."""
     nv = cols_ad.size
     q_diag = np.zeros(x.size)
     q_diag[:nv] = q_v
     if degree:
         q_diag[nv + 2:nv + 5] = q_b
     P = P + np.diag(q_diag)
-    h, H22, R, H21 = translation_step(par, mount, c, q, H, C, q_ref, H_ref, C_ref, k, m, t, tr, E,
-                                      x, cols_ad, cols1, slots1, d1, degree, n_hat, n_slot)
+    h, H22, R, H21, att = translation_step(par, mount, c, q, H, C, q_ref, H_ref, C_ref, k, m, t,
+                                           tr, E, x, cols_ad, cols1, slots1, d1, degree, n_hat,
+                                           n_slot)
     x, P, K, _ = ekf_update(x, P, H22, -h, R)
-    return x, P, q_diag, h, H22, R, H21, K
+    return x, P, q_diag, h, H22, R, H21, K, att
 
 
 class TranslationStage:

@@ -72,14 +72,16 @@ def _translate(Pj, x2, P2, x1, par, cols1, slots1, n_slot, args):
     ``slots1``; with ``n_slot >= 0`` its ``n_new`` there is this frame's
     rotation error), and the joint covariance ``Pj`` following it (process
     noise, filter-2 update with stage 2's gain). Returns ``(x2, P2, Pj,
-    nis)``, the NIS in the joint innovation covariance (dof 3)."""
+    nis, attitude)``, the NIS in the joint innovation covariance (dof 3)
+    and the frame's attitude at x1's errors (stage 1's next previous one,
+    :func:`.rotation_stage.prev_attitude`)."""
     n_hat = x1[n_slot:n_slot + 3] if n_slot >= 0 else np.zeros(3)
-    x2, P2, q2, h, H22, R, H21, K2 = translation_stage.step_kernel(
+    x2, P2, q2, h, H22, R, H21, K2, att = translation_stage.step_kernel(
         x2, P2, with_angle_errors(par, cols1, x1), x1[:4], n_hat, n_slot, cols1, slots1,
         x1.size, *args)
     Pj = add2(Pj, q2)
     nis = nis2(Pj, H21, H22, R, h)
-    return x2, P2, update2(Pj, H21, H22, K2, R), nis
+    return x2, P2, update2(Pj, H21, H22, K2, R), nis, att
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
@@ -89,13 +91,15 @@ def _both_stages(Pj, x2, P2, slots1, args1, args2):
     and stage 2's estimate following it (:func:`.consider.follow1`: the
     joint gain K2 moves stage 2 along the correlation), then
     :func:`_translate` on the same frame (``args2``). Returns ``(x1, P1,
-    x2, P2, Pj, nis)``, the NIS summed over both updates (dof 6)."""
-    x1, P1, nis1, Q1, H1, R1, K1, SI, y, T1 = rotation_stage.step_kernel(*args1)
-    Pj, K2 = follow1(Pj, args1[2], Q1, H1, K1, SI, R1, T1, P1)
+    x2, P2, Pj, nis, attitude)``, the NIS summed over both updates (dof 6)
+    and the frame's attitude at the new errors (the next step's previous
+    one: each frame's kinematics chain is computed once per step)."""
+    x1, P1, nis1, A1, H1, R1, K1, SI, y, T1 = rotation_stage.step_kernel(*args1)
+    Pj, K2 = follow1(Pj, args1[2], A1, H1, K1, SI, R1, T1, P1)
     cols1 = args1[7]
-    x2, P2, Pj, nis = _translate(Pj, x2 + K2 @ y, P2, x1, args1[5], cols1, slots1,
-                                 7 + cols1.size, args2)
-    return x1, P1, x2, P2, Pj, nis1 + nis
+    x2, P2, Pj, nis, att = _translate(Pj, x2 + K2 @ y, P2, x1, args1[5], cols1, slots1,
+                                      7 + cols1.size, args2)
+    return x1, P1, x2, P2, Pj, nis1 + nis, att
 
 
 def _motion_point(ws: TwoStageWorkspace, layout: MotionLayout, f: Frame, errors, x1, n_new,
@@ -151,12 +155,13 @@ class TwoStageFilter:
         self.k0 = None                        # stage 1's prior centre (k from the first frames)
         self._params = self._state = np.zeros(0, int)   # estimated link errors -> state slots
         self.x: np.ndarray | None = None      # the stacked stage states, None before stage 1 runs
+        self._prev_attitude = None            # (qm, A, Du) of stage 1's previous frame (stage 2)
 
     # -- what Calibrator reads ---------------------------------------------
 
     @property
     def dim(self) -> int:
-        return sum(s.dim for s in (self.rotation, self.translation) if s is not None)
+        return 0 if self.x is None else self.x.size
 
     @property
     def P(self) -> np.ndarray | None:
@@ -209,7 +214,7 @@ class TwoStageFilter:
     def link_std(self) -> np.ndarray:
         s = np.full(len(self.names), np.nan)
         if self.rotation is not None:
-            s[self._params] = np.sqrt(np.diag(self.P)[self._state])
+            s[self._params] = np.sqrt(self.P.diagonal()[self._state])
         return s
 
     def link_covariance(self, indices) -> np.ndarray:
@@ -263,8 +268,9 @@ class TwoStageFilter:
     def _both(self, frame: Frame) -> float:
         """One frame through both stages (:func:`_both_stages`); its NIS."""
         r, s = self.rotation, self.translation
-        r.x, r.P, s.x, s.P, self.joint, nis = _both_stages(self.joint, s.x, s.P, self._slots1,
-                                                           r.arguments(frame), s.arguments(frame))
+        r.x, r.P, s.x, s.P, self.joint, nis, self._prev_attitude = _both_stages(
+            self.joint, s.x, s.P, self._slots1, r.arguments(frame, self._prev_attitude),
+            s.arguments(frame))
         r.prev, s.t = frame, frame.t
         return nis
 
@@ -274,9 +280,11 @@ class TwoStageFilter:
         s, r = self.translation, self.rotation
         # stage 1 holds the current frame's rotation error as n_new
         n_slot = r.n_new.start if frame is r.prev else -1
-        s.x, s.P, self.joint, nis = _translate(self.joint, s.x, s.P, r.x, self.ws.parameters,
-                                               r.cols, self._slots1, n_slot, s.arguments(frame))
+        s.x, s.P, self.joint, nis, att = _translate(self.joint, s.x, s.P, r.x, self.ws.parameters,
+                                                    r.cols, self._slots1, n_slot,
+                                                    s.arguments(frame))
         s.t = frame.t
+        self._prev_attitude = att if n_slot >= 0 else None
         return nis
 
     def _start_rotation(self):
@@ -348,7 +356,7 @@ class TwoStageFilter:
         self._ident1, self._ident2 = _identifiability(st["ident1"]), _identifiability(st["ident2"])
         self.identifiability = None if self._ident1 is None else combine(self.names, self._ident1,
                                                                          self._ident2)
-        self.rotation = self.translation = self.joint = self.x = None
+        self.rotation = self.translation = self.joint = self.x = self._prev_attitude = None
         if st["rotation"] is None:
             return
         self._begin_rotation()
@@ -358,6 +366,7 @@ class TwoStageFilter:
                                                            st["translation"])
             self.joint = np.ascontiguousarray(st["joint"])
             self._index_slots()
+            self._prev_attitude = self.rotation.attitude_of_prev()
         self._stack()
 
 
