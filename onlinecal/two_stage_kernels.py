@@ -163,7 +163,12 @@ def _left_jacobian(phi):
         t = math.sqrt(t2)
         a, b = (1 - math.cos(t)) / t2, (t - math.sin(t)) / (t2 * t)
     S = _skew(phi)
-    return np.eye(3) + a * S + b * _mm(S, S)
+    SS = _mm(S, S)
+    out = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            out[i, j] = ((1.0 if i == j else 0.0) + a * S[i, j]) + b * SS[i, j]
+    return out
 
 
 @njit(**_JIT)

@@ -21,6 +21,14 @@ another kinematics pass, is made only when read
 and never writes into the ones it holds (``rebinds_arrays``), so a
 snapshot may keep references, and :meth:`TwoStageFilter.state` is a few
 arrays (the calibrator's restart copies, checkpoints).
+
+numba's on-disk cache (``cache=True``) keys a kernel on its own source file
+only: the compiled steps here and in :mod:`.rotation_stage` /
+:mod:`.translation_stage` keep stale copies of the kernels they call from
+:mod:`onlinecal.two_stage_kernels`, :mod:`.ekf_kernels` and
+:mod:`.consider` when only those files change. After editing them, delete
+the caches (``find . -name "*.nb[ic]" -delete``); a fresh checkout (CI)
+has none.
 """
 
 from __future__ import annotations
@@ -248,11 +256,11 @@ class TwoStageFilter:
             return frame
         self.count += 1
         self._last = frame
-        window = self.cfg.identification_frames(self.setup.motion_model)
-        switch = max(self.cfg.stage_switch, window)
         if self.translation is not None:
             out = self._both(frame), 6
         else:
+            window = self.cfg.identification_frames(self.setup.motion_model)
+            switch = max(self.cfg.stage_switch, window)
             self._frames.append(frame)
             if self.rotation is None:
                 if self.count < window:
