@@ -151,6 +151,7 @@ class TwoStageFilter:
         self.layout = MotionLayout(setup.motion_model, setup.translation_degree)
         self.ws = TwoStageWorkspace(setup)
         self.names = setup.robot.parameter_names
+        self._no_std = np.full(len(self.names), np.nan)
         self.rotation: RotationStage | None = None
         self.translation: TranslationStage | None = None
         self.joint: np.ndarray | None = None  # the joint covariance (.consider), from the switch
@@ -220,7 +221,7 @@ class TwoStageFilter:
         return e
 
     def link_std(self) -> np.ndarray:
-        s = np.full(len(self.names), np.nan)
+        s = self._no_std.copy()
         if self.rotation is not None:
             s[self._params] = np.sqrt(self.P.diagonal()[self._state])
         return s
