@@ -165,6 +165,36 @@ class TwoStageFilter:
         self._params = self._state = np.zeros(0, int)   # estimated link errors -> state slots
         self.x: np.ndarray | None = None      # the stacked stage states, None before stage 1 runs
         self._prev_attitude = None            # (qm, A, Du) of stage 1's previous frame (stage 2)
+        self._warm_up()
+
+    def _warm_up(self):
+        """Load (or compile) every kernel a step calls now, not in a control
+        loop's frames where a stage starts (~0.1 s each): one step of each
+        kind on synthetic frames, through the stages' own argument builders
+        (so with the types of real steps). The outcome is discarded."""
+        st, ws = self.setup, self.ws
+        n, tau = st.robot.n, st.sample_interval
+        P = ws.points.shape[0]
+        ws.frame(Sample(0.0, np.zeros(n), np.full((P, 2), np.nan), np.full((P, 2), np.nan)))
+        pose = np.eye(4)
+        pose[:3, 3] = ws.centroid + 1.0
+        f0, f1, f2 = (Frame(j * tau, np.full(n, 0.1 * j), pose, np.eye(6)) for j in range(3))
+        cols = np.arange(2 * n)
+        r = RotationStage(st, self.cfg, np.array([0.0, 0.0, 0.0, 1.0]), cols, ws)
+        r.first(f0)
+        with np.errstate(all="ignore"):
+            try:
+                r.step(f1)
+                s = TranslationStage.start(st, self.cfg, ws, cols, f0,
+                                           attitude(st, f0, np.zeros(4 * n)), r.k)
+                slots = np.arange(r.u.start, r.u.stop)
+                J, att = joint_covariance(r.P, s.P), r.attitude_of_prev()
+                _translate(J, s.x, s.P, r.x, ws.parameters, r.cols, slots, r.n_new.start,
+                           s.arguments(f1))
+                _both_stages(J, s.x, s.P, slots, r.arguments(f2, att), s.arguments(f2))
+                ws.attitude(f1, np.zeros(4 * n))
+            except np.linalg.LinAlgError:         # synthetic numbers: only the loading counts
+                pass
 
     # -- what Calibrator reads ---------------------------------------------
 
