@@ -248,7 +248,7 @@ def test_stage_steps_equal_filterpy(running_two_stage):
     assert np.isclose(nis, ekf.y @ ekf.SI @ ekf.y, rtol=1e-12)
     slot = r.n_new.start
     x2, P2, q2, h, H22, R2, _, K2, _ = translation_stage.step_kernel(
-        s.x, s.P, with_angle_errors(f.ws.parameters, r.cols, x1), x1[:4], x1[slot:slot + 3],
+        s.x, s.P, s.x, with_angle_errors(f.ws.parameters, r.cols, x1), x1[:4], x1[slot:slot + 3],
         slot, r.cols, f._slots1, x1.size, *s.arguments(frame))
     ekf = filterpy_step(s.x, s.P, np.eye(s.dim), np.diag(q2), H22, h, R2)
     assert close(x2, ekf.x, 1e-12) and close(P2, ekf.P, 1e-12) and close(K2, ekf.K, 1e-12)

@@ -50,15 +50,18 @@ def axis_basis(k) -> np.ndarray:
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
-def step_kernel(x, P, par, k, n_hat, n_slot, cols1, slots1, d1, q_v, q_b, mount, c, q, H, C,
-                q_ref, H_ref, C_ref, m, t, tr, E, cols_ad, degree):
+def step_kernel(x, P, x_lin, par, k, n_hat, n_slot, cols1, slots1, d1, q_v, q_b, mount, c, q, H,
+                C, q_ref, H_ref, C_ref, m, t, tr, E, cols_ad, degree):
     """One stage-2 step on the current frame ``(q, H, C)`` against the
     reference ``(q_ref, H_ref, C_ref)``, ``m = (t - tr) / tau`` sample
     intervals later, at stage 1's arm ``par`` (theta/alpha estimated, a/d
     nominal) and k; ``n_hat``/``n_slot``: the frame's rotation error in
     stage 1 (``n_slot = -1``: not held there), ``cols1``/``slots1``/``d1``
     its theta/alpha columns, their slots and its size
-    (:func:`.two_stage_kernels.translation_step`).
+    (:func:`.two_stage_kernels.translation_step`); the cross-stage
+    Jacobian H21, whose lever arms depend on the stage-2 state, is taken at
+    ``x_lin`` (the live path: ``x``; h is the same either way, eq. (38)
+    being linear in the stage-2 state).
 
     Predict: ``F = I`` (random walks of the a/d errors, ``q_v``, and of
     b_1, ``q_b``: ``P + Q``). Update on eq. (38) (z = 0) with this
@@ -75,8 +78,9 @@ def step_kernel(x, P, par, k, n_hat, n_slot, cols1, slots1, d1, q_v, q_b, mount,
         q_diag[nv + 2:nv + 5] = q_b
     P = P + np.diag(q_diag)
     h, H22, R, H21, att = translation_step(par, mount, c, q, H, C, q_ref, H_ref, C_ref, k, m, t,
-                                           tr, E, x, cols_ad, cols1, slots1, d1, degree, n_hat,
-                                           n_slot)
+                                           tr, E, x_lin, cols_ad, cols1, slots1, d1, degree,
+                                           n_hat, n_slot)
+    h = h + H22 @ (x - x_lin)
     x, P, K, _ = ekf_update(x, P, H22, -h, R)
     return x, P, q_diag, h, H22, R, H21, K, att
 

@@ -74,9 +74,10 @@ def initial_step(setup: Setup, frames, errors) -> np.ndarray:
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
-def _translate(Pj, x2, P2, x1, par, cols1, slots1, n_slot, args):
+def _translate(Pj, x2, P2, x_lin, x1, par, cols1, slots1, n_slot, args):
     """Stage 2's step (:func:`.translation_stage.step_kernel`, ``args`` its
-    own arguments) at stage 1's state ``x1`` (its theta/alpha ``cols1`` at
+    own arguments, the cross-stage Jacobian at stage-2 state ``x_lin``) at
+    stage 1's state ``x1`` (its theta/alpha ``cols1`` at
     ``slots1``; with ``n_slot >= 0`` its ``n_new`` there is this frame's
     rotation error), and the joint covariance ``Pj`` following it (process
     noise, filter-2 update with stage 2's gain). Returns ``(x2, P2, Pj,
@@ -85,7 +86,7 @@ def _translate(Pj, x2, P2, x1, par, cols1, slots1, n_slot, args):
     :func:`.rotation_stage.prev_attitude`)."""
     n_hat = x1[n_slot:n_slot + 3] if n_slot >= 0 else np.zeros(3)
     x2, P2, q2, h, H22, R, H21, K2, att = translation_stage.step_kernel(
-        x2, P2, with_angle_errors(par, cols1, x1), x1[:4], n_hat, n_slot, cols1, slots1,
+        x2, P2, x_lin, with_angle_errors(par, cols1, x1), x1[:4], n_hat, n_slot, cols1, slots1,
         x1.size, *args)
     Pj = add2(Pj, q2)
     nis = nis2(Pj, H21, H22, R, h)
@@ -105,7 +106,8 @@ def _both_stages(Pj, x2, P2, slots1, args1, args2):
     x1, P1, nis1, A1, H1, R1, K1, SI, y, T1 = rotation_stage.step_kernel(*args1)
     Pj, K2 = follow1(Pj, args1[2], A1, H1, K1, SI, R1, T1, P1)
     cols1 = args1[7]
-    x2, P2, Pj, nis, att = _translate(Pj, x2 + K2 @ y, P2, x1, args1[5], cols1, slots1,
+    x2 = x2 + K2 @ y
+    x2, P2, Pj, nis, att = _translate(Pj, x2, P2, x2, x1, args1[5], cols1, slots1,
                                       7 + cols1.size, args2)
     return x1, P1, x2, P2, Pj, nis1 + nis, att
 
@@ -189,7 +191,7 @@ class TwoStageFilter:
                                            attitude(st, f0, np.zeros(4 * n)), r.k)
                 slots = np.arange(r.u.start, r.u.stop)
                 J, att = joint_covariance(r.P, s.P), r.attitude_of_prev()
-                _translate(J, s.x, s.P, r.x, ws.parameters, r.cols, slots, r.n_new.start,
+                _translate(J, s.x, s.P, s.x, r.x, ws.parameters, r.cols, slots, r.n_new.start,
                            s.arguments(f1))
                 _both_stages(J, s.x, s.P, slots, r.arguments(f2, att), s.arguments(f2))
                 ws.attitude(f1, np.zeros(4 * n))
@@ -313,15 +315,17 @@ class TwoStageFilter:
         r.prev, s.t = frame, frame.t
         return nis
 
-    def _translate(self, frame: Frame) -> float:
-        """One stage-2 step (:func:`_translate`); returns its NIS in the
-        honest innovation covariance."""
+    def _translate(self, frame: Frame, x_lin=None) -> float:
+        """One stage-2 step (:func:`_translate`, cross-stage Jacobian at
+        ``x_lin``, default the current state); returns its NIS in the honest
+        innovation covariance."""
         s, r = self.translation, self.rotation
         # stage 1 holds the current frame's rotation error as n_new
         n_slot = r.n_new.start if frame is r.prev else -1
-        s.x, s.P, self.joint, nis, att = _translate(self.joint, s.x, s.P, r.x, self.ws.parameters,
-                                                    r.cols, self._slots1, n_slot,
-                                                    s.arguments(frame))
+        s.x, s.P, self.joint, nis, att = _translate(self.joint, s.x, s.P,
+                                                    s.x if x_lin is None else x_lin, r.x,
+                                                    self.ws.parameters, r.cols, self._slots1,
+                                                    n_slot, s.arguments(frame))
         s.t = frame.t
         self._prev_attitude = att if n_slot >= 0 else None
         return nis
@@ -358,16 +362,26 @@ class TwoStageFilter:
                                                            self.cfg.identifiability_threshold)
         cols = [i for i, nm in enumerate(self.names[2 * self.setup.robot.n:])
                 if ident.identifiable[nm]]
-        self.translation = TranslationStage.start(self.setup, self.cfg, self.ws, cols, ref,
-                                                  attitude(self.setup, ref, e), r.k)
-        self.joint = joint_covariance(r.P, self.translation.P)
-        self._index_slots()
         self.identifiability = combine(self.names, self._ident1, ident)
         self._frames = []
         self.stage = "translation"
-        nis = None
-        for f in frames:
-            nis = self._translate(f)
+        # The replay runs twice from the same prior. The first pass finds the
+        # least-squares solution of the frames' eq. (38) at stage 1's
+        # estimate; the second takes the cross-stage Jacobians there. Their
+        # lever arms depend on the stage-2 state, which the first updates move
+        # far from the prior: taken at those a-priori states, the joint
+        # covariance misstates how the a/d errors follow k and theta/alpha
+        # (mean NEES at N = 200 over noise seeds 0-49: 9.46 with one pass,
+        # 9.10 with two; dof 8).
+        x_lin = nis = None
+        for _ in range(2):
+            self.translation = TranslationStage.start(self.setup, self.cfg, self.ws, cols, ref,
+                                                      attitude(self.setup, ref, e), r.k)
+            self.joint = joint_covariance(r.P, self.translation.P)
+            self._index_slots()
+            for f in frames:
+                nis = self._translate(f, x_lin)
+            x_lin = self.translation.x.copy()
         return nis, 3
 
     # -- checkpoint (onlinecal.checkpoint) and the calibrator's restart copies
