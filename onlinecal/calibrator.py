@@ -98,6 +98,17 @@ def freeze(estimator) -> dict:
     return {k: (v.copy() if isinstance(v, copied) else v) for k, v in vars(estimator).items()}
 
 
+def _shared(estimator, a: np.ndarray) -> np.ndarray:
+    """``a`` for a snapshot: a read-only view where the estimator declares
+    ``rebinds_arrays`` (it never writes into an array it has published),
+    else a read-only copy."""
+    if not getattr(estimator, "rebinds_arrays", False):
+        return readonly(a)
+    v = a.view()
+    v.setflags(write=False)
+    return v
+
+
 def thaw(estimator, state: dict) -> None:
     vars(estimator).clear()
     vars(estimator).update(state)
@@ -319,7 +330,7 @@ class Calibrator:
             motion=motion, accepted=accepted, reason=reason,
             nis=nis, nis_dof=dof, frames_used=self.used, points_rejected=dropped,
             health=health, errors=readonly(e),
-            covariance=None if f.P is None else readonly(f.P), state_names=state_names,
+            covariance=None if f.P is None else _shared(f, f.P), state_names=state_names,
             parameters=self.params)
         self._latest = snap
         return snap

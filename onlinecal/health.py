@@ -31,13 +31,25 @@ class HealthMonitor:
     def __init__(self, window: int, probability: float):
         self.window, self.probability = window, probability
         self._frames: deque = deque(maxlen=window)   # (nis, dof) or None for a gated frame
+        self._sums = [0.0, 0, 0]                    # the window's NIS, dof, gated frames
 
     def add(self, nis: float | None, dof: int | None, gated: bool = False) -> None:
         """One frame's outcome: its NIS and dof, or ``gated`` if thrown out."""
-        if gated:
-            self._frames.append(None)
-        elif nis is not None:
-            self._frames.append((nis, dof))
+        if not gated and nis is None:
+            return
+        f = self._frames
+        if len(f) == self.window:                   # the frame about to drop out
+            self._count(f[0], -1)
+        f.append(None if gated else (nis, dof))
+        self._count(f[-1], 1)
+
+    def _count(self, frame, sign: int) -> None:
+        s = self._sums
+        if frame is None:
+            s[2] += sign
+        else:
+            s[0] += sign * frame[0]
+            s[1] += sign * frame[1]
 
     @property
     def frames(self) -> tuple:
@@ -46,6 +58,7 @@ class HealthMonitor:
 
     def reset(self) -> None:
         self._frames.clear()
+        self._sums = [0.0, 0, 0]
 
     @property
     def full(self) -> bool:
@@ -53,10 +66,9 @@ class HealthMonitor:
 
     @property
     def state(self) -> str:
-        kept = [f for f in self._frames if f is not None]
-        if 2 * (len(self._frames) - len(kept)) > self.window:
+        nis, dof, gated = self._sums
+        if 2 * gated > self.window:
             return "inconsistent"
-        if len(kept) * 2 < self.window:
+        if (len(self._frames) - gated) * 2 < self.window:
             return "ok"                                  # too little evidence yet
-        nis, dof = sum(f[0] for f in kept), sum(f[1] for f in kept)
         return "inconsistent" if nis > threshold(dof, self.probability) else "ok"

@@ -206,7 +206,9 @@ class FrameWorkspace:
         self._dh = robot.parameter_vector()            # theta_offset, alpha, a, d
         self._mount = np.array(robot.mount)
         self._focal_length = float(rig.focal_length)
-        self._points = np.ascontiguousarray(setup.object_points, dtype=float)
+        # an own writable copy: a read-only constant comes back writable from a
+        # deepcopy, a new type for the kernels (a compile inside a later step)
+        self._points = np.array(setup.object_points, dtype=float)
         self._W = np.ascontiguousarray(rig._to_camera[:, :3, :3])   # rig -> camera rotations
         self._w = np.ascontiguousarray(rig._to_camera[:, :3, 3])    # (2, 3) offsets
         self._F = np.empty((self.n + 2, 4, 4))

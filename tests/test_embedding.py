@@ -3,6 +3,7 @@ equals the reference model, checkpoint/restore continues bit-identically,
 and ``latest()`` is safe to read from another thread while ``step()`` runs.
 Speed itself is measured in benchmarks/latency.py, never here."""
 
+import copy
 import dataclasses
 import json
 import sys
@@ -220,7 +221,8 @@ def test_control_loop_demo_points_better_once_calibrated():
 
 def test_no_kernel_is_compiled_twice(paper_200):
     """Every compiled kernel Python calls has one signature after a run with
-    the early refits, a checkpoint and a restore: each other argument layout
+    the early refits, a checkpoint and a restore, and a deep copy (a
+    read-only constant would come back writable): each other argument layout
     or type would compile again, seconds inside some later step(). (Helpers
     that only kernels call are specialised per call site when the kernel
     compiles, never at run time.)"""
@@ -230,6 +232,7 @@ def test_no_kernel_is_compiled_twice(paper_200):
     cal = oc.Calibrator(world.setup, cfg)
     run(cal, frames[:100])
     run(oc.Calibrator.restore(cal.checkpoint()), frames[100:])
+    run(copy.deepcopy(cal), frames[100:110])
     kernels = [calibrator._frame_fault, dynamics._propagate, rotations.exp_vector,
                rotations.left_jacobian_vector, workspace._predict, workspace._innovation,
                ekf_kernels.gated_update, ekf_kernels.predict_covariance,
