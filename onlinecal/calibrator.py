@@ -224,8 +224,8 @@ class Calibrator:
             fields = s.t, s.q, s.uv_left, s.uv_right
         except Exception:                  # not a Sample: no attributes, or raising ones
             return "bad_shape", None
-        t, q, uvl, uvr = (_numbers(v, shape) for v, shape in
-                          zip(fields, ((), self._q_shape, self._uv_shape, self._uv_shape)))
+        t, q = _numbers(fields[0], ()), _numbers(fields[1], self._q_shape)
+        uvl, uvr = _numbers(fields[2], self._uv_shape), _numbers(fields[3], self._uv_shape)
         if t is None or q is None or uvl is None or uvr is None:
             return "bad_shape", None
         t = float(t)
@@ -320,7 +320,7 @@ class Calibrator:
         if f.x is not None:
             defer = getattr(f, "deferred_motion_point", None)    # its motion costs a pass
             if defer is not None:
-                motion = partial(_deferred_motion_dict, self.setup, f.layout, defer())
+                motion = partial(_deferred_motion_dict, self.setup, f.layout, defer(e))
             else:
                 p = f.motion_point()
                 motion = partial(motion_dict, self.setup, f.layout, p.R.copy(), p.x, p.t)

@@ -264,12 +264,13 @@ class TwoStageFilter:
         j = [slots[i] for i in indices]
         return self.P[np.ix_(j, j)].copy()
 
-    def deferred_motion_point(self) -> partial:
+    def deferred_motion_point(self, errors) -> partial:
         """:meth:`motion_point` to be made later (a kinematics pass the hot
         path skips unless the motion is read): a function of this step's
-        arrays, which later steps do not write into."""
+        arrays, which later steps do not write into; ``errors`` is
+        :meth:`link_errors` of this step (the caller has it)."""
         s = self.translation
-        return partial(_motion_point, self.ws, self.layout, self._last, self.link_errors(),
+        return partial(_motion_point, self.ws, self.layout, self._last, errors,
                        self.rotation.x, self.rotation.n_new, s, None if s is None else s.x)
 
     def motion_point(self) -> MotionPoint:
@@ -277,7 +278,7 @@ class TwoStageFilter:
         attitude corrected by stage 1's estimate of its reconstruction error,
         omega from k; before stage 2 the centre is unknown and reported at
         the object (u = 0, b = 0)."""
-        return self.deferred_motion_point()()
+        return self.deferred_motion_point(self.link_errors())()
 
     # -- the filter ----------------------------------------------------------
 
