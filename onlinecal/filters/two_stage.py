@@ -24,11 +24,11 @@ arrays (the calibrator's restart copies, checkpoints).
 
 numba's on-disk cache (``cache=True``) keys a kernel on its own source file
 only: the compiled steps here and in :mod:`.rotation_stage` /
-:mod:`.translation_stage` keep stale copies of the kernels they call from
+:mod:`.translation_stage` carry copies of the kernels they call from
 :mod:`onlinecal.two_stage_kernels`, :mod:`.ekf_kernels` and
-:mod:`.consider` when only those files change. After editing them, delete
-the caches (``find . -name "*.nb[ic]" -delete``); a fresh checkout (CI)
-has none.
+:mod:`.consider`; :mod:`onlinecal.kernel_cache` drops every cache older
+than the newest source at import, so an edit of those files alone cannot
+leave them running stale arithmetic.
 """
 
 from __future__ import annotations
