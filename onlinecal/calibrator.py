@@ -318,12 +318,8 @@ class Calibrator:
         ident, state_names = self._gauge_views()
         motion = None
         if f.x is not None:
-            defer = getattr(f, "deferred_motion_point", None)    # its motion costs a pass
-            if defer is not None:
-                motion = partial(_deferred_motion_dict, self.setup, f.layout, defer(e))
-            else:
-                p = f.motion_point()
-                motion = partial(motion_dict, self.setup, f.layout, p.R.copy(), p.x, p.t)
+            motion = partial(_deferred_motion_dict, self.setup, f.layout,
+                             f.deferred_motion_point(e))
         snap = Snapshot(
             t=t, stage=f.stage, link_errors=partial(_by_name, self._names, e),
             link_std=partial(_by_name, self._names, sd), identifiable=partial(dict, ident),

@@ -23,6 +23,7 @@ import onlinecal as oc
 
 from .scenario import World
 from .stream import stream
+from .study import run_online
 
 __all__ = ["LinearResponse", "linear_response", "ratio_eigenvalues"]
 
@@ -52,26 +53,14 @@ class LinearResponse:
         return ratio_eigenvalues(self.P[np.ix_(i, i)], self.P_lin[np.ix_(i, i)])
 
 
-def _estimates(world: World, cfg: oc.Config, frames, checkpoints):
-    cal = oc.Calibrator(world.setup, cfg)
-    out = {}
-    for k, s in enumerate(frames, start=1):
-        e = cal.step(s)
-        if k in checkpoints:
-            names = tuple(n for n in cal.params.names if e.identifiable[n])
-            out[k] = (names, np.array([e.link_errors[n] for n in names]),
-                      cal.link_covariance(names))
-    return out
-
-
 def linear_response(world: World, cfg: oc.Config, samples: int, checkpoints,
                     noise_seed: int = 0) -> dict:
     """``{checkpoint: LinearResponse}`` for one noise draw of ``world``'s
     stream; costs one run of ``samples`` frames per image coordinate."""
     frames = list(stream(world, samples=samples, noise_seed=noise_seed))
-    base = _estimates(world, cfg, frames, checkpoints)
+    base = run_online(world, cfg, samples, checkpoints, frames=frames)
     h = STEP * world.setup.rig.image_sigma
-    G = {c: [] for c in base}
+    G = {c: [] for c in base.estimates}
     for j, f in enumerate(frames):
         for cam in range(2):
             for idx in np.ndindex(f.uv_left.shape):
@@ -79,9 +68,11 @@ def linear_response(world: World, cfg: oc.Config, samples: int, checkpoints,
                 uv[cam][idx] += h
                 moved = list(frames)
                 moved[j] = dataclasses.replace(f, uv_left=uv[0], uv_right=uv[1])
-                for c, (names, x, _) in _estimates(world, cfg, moved, base).items():
+                run = run_online(world, cfg, samples, base.estimates, frames=moved)
+                for c, x in run.estimates.items():
                     if j < c:                        # later frames cannot move it
-                        assert names == base[c][0], "a perturbation changed the rank test"
-                        G[c].append((x - base[c][1]) / STEP)
-    return {c: LinearResponse(base[c][0], base[c][2], np.array(G[c]).T @ np.array(G[c]))
-            for c in base}
+                        assert run.names_at[c] == base.names_at[c], \
+                            "a perturbation changed the rank test"
+                        G[c].append((x - base.estimates[c]) / STEP)
+    return {c: LinearResponse(base.names_at[c], base.cov[c], np.array(G[c]).T @ np.array(G[c]))
+            for c in base.estimates}

@@ -71,14 +71,16 @@ class Run:
 
 
 def run_online(world: World, cfg: Config, samples: int, checkpoints, noise_seed=None,
-               keep_frames: bool = False) -> Run:
-    """Stream ``samples`` frames through a Calibrator and record checkpoints
-    (1-based sample counts; those before the filter starts are skipped)."""
+               keep_frames: bool = False, frames=None) -> Run:
+    """Stream ``samples`` frames (or the given ``frames``) through a
+    Calibrator and record checkpoints (1-based sample counts; those before
+    the filter starts are skipped)."""
     cal = oc.Calibrator(world.setup, cfg)
     est, cov, std, names_at, motion = {}, {}, {}, {}, {}
+    source = stream(world, samples=samples, noise_seed=noise_seed) if frames is None else frames
     frames = []
     names = None
-    for k, s in enumerate(stream(world, samples=samples, noise_seed=noise_seed), start=1):
+    for k, s in enumerate(source, start=1):
         e = cal.step(s)
         if keep_frames:
             frames.append(s)

@@ -21,6 +21,7 @@ are the textbook ones (Bar-Shalom et al. 2001, ch. 5 and 10.3.2):
 from __future__ import annotations
 
 import math
+from functools import partial
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -486,3 +487,9 @@ class FullInformationFilter:
 
     def motion_point(self) -> MotionPoint:
         return MotionPoint(self.t, self.R, self.x[:self.layout.dim].copy())
+
+    def deferred_motion_point(self, errors) -> partial:
+        """:meth:`motion_point` now, as the calibrator's snapshot takes it
+        (:meth:`.two_stage.TwoStageFilter.deferred_motion_point`; the motion
+        here is a slice of the state, ``errors`` not needed)."""
+        return partial(MotionPoint, self.t, self.R.copy(), self.x[:self.layout.dim].copy())
