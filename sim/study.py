@@ -78,19 +78,19 @@ def run_online(world: World, cfg: Config, samples: int, checkpoints, noise_seed=
     cal = oc.Calibrator(world.setup, cfg)
     est, cov, std, names_at, motion = {}, {}, {}, {}, {}
     source = stream(world, samples=samples, noise_seed=noise_seed) if frames is None else frames
-    frames = []
+    kept = []
     names = None
     for k, s in enumerate(source, start=1):
         e = cal.step(s)
         if keep_frames:
-            frames.append(s)
+            kept.append(s)
         if k in checkpoints and cal.motion_point() is not None:   # not while initialising
             names = tuple(n for n in cal.params.names if e.identifiable[n])
             est[k] = np.array([e.link_errors[n] for n in names])
             std[k] = np.array([e.link_std[n] for n in names])
             cov[k] = cal.link_covariance(names)
             names_at[k], motion[k] = names, e.motion
-    return Run(names, est, std, cov, cal.nis_sum, cal.nis_dof_sum, cal, frames, names_at,
+    return Run(names, est, std, cov, cal.nis_sum, cal.nis_dof_sum, cal, kept, names_at,
                motion)
 
 
