@@ -27,15 +27,22 @@ _JIT = {"cache": True, "error_model": "numpy"}
 @njit(**_JIT)
 def _mm(a, b):
     """``a @ b`` for the small matrices here: plain loops beat a BLAS call."""
+    out = np.empty((a.shape[0], b.shape[1]))
+    _mm_into(a, b, out)
+    return out
+
+
+@njit(**_JIT)
+def _mm_into(a, b, out):
+    """:func:`_mm` into ``out`` (no allocation)."""
     n, k = a.shape
     m = b.shape[1]
-    out = np.zeros((n, m))
+    out[:] = 0.0
     for i in range(n):
         for l in range(k):
             x = a[i, l]
             for j in range(m):
                 out[i, j] += x * b[l, j]
-    return out
 
 
 @njit(**_JIT)
@@ -215,19 +222,6 @@ def normalise_quaternion(x, P):
 
 
 @njit(**_JIT)
-def _mm_into(a, b, out):
-    """:func:`_mm` into ``out`` (same arithmetic, no allocation)."""
-    n, k = a.shape
-    m = b.shape[1]
-    out[:] = 0.0
-    for i in range(n):
-        for l in range(k):
-            x = a[i, l]
-            for j in range(m):
-                out[i, j] += x * b[l, j]
-
-
-@njit(**_JIT)
 def _axis_columns(F, axis, J, turn, shift):
     """Error-twist columns of the frame ``F``'s ``axis`` (0: x, 2: z) through
     its origin o: ``J[:, turn] = (v, o x v)`` (a rotation about it),
@@ -313,18 +307,19 @@ def rotation_step(par, mount, prev, q_cur, H_cur, C_cur, k, m, n_prev, n_new, co
     (:func:`frame_attitude`), and the current one (joint angles, rig-frame
     pose ``H`` (4, 4), its pose covariance), its attitude included."""
     p_qm, p_A, p_Du = prev
-    _, _, c_qm, c_A, c_Du = arm_attitude(par, q_cur, mount, np.ascontiguousarray(H_cur[:3, :3]))
+    c_qm, c_A, c_Du = frame_attitude(par, q_cur, mount, H_cur)
     return rotation_rows(k, m, p_qm, p_A, p_Du, c_qm, c_A, c_Du, n_prev, n_new, cols,
                          np.ascontiguousarray(C_cur[:3, :3]), dim)
 
 
 @njit(**_JIT)
-def centroid(c, RH, tH, C, T):
+def centroid(c, RH, tH, T):
     """:func:`onlinecal.two_stage_model.translation_point` with the object's
-    feature centroid ``c``: base-frame position and rig-frame covariance."""
+    feature centroid ``c``: base-frame position and the point map ``A`` of
+    its rig-frame position (:func:`_point_map`; its covariance
+    ``A C A^T`` for the pose covariance C)."""
     x = _mv(RH, c) + tH
-    A = _point_map(x)
-    return _mv(T[:3, :3], x) + T[:3, 3], _mm(_mm(A, C), A.T)
+    return _mv(T[:3, :3], x) + T[:3, 3], _point_map(x)
 
 
 @njit(**_JIT)
@@ -422,11 +417,12 @@ def _kabsch_rotation(Hc):
 
 
 @njit(**_JIT)
-def translation_step(par, mount, c, q, H, C, q_ref, H_ref, C_ref, k, m, t, tr, E, s2, cols_ad,
-                     cols1, slots1, d1, degree, n_hat, n_slot):
+def translation_step(par, mount, c, q, H, C, q_ref, H_ref, k, m, t, tr, E, s2, cols_ad, cols1,
+                     slots1, d1, degree, n_hat, n_slot):
     """:func:`translation_rows` between the reference frame and the current
-    one (joint angles, rig-frame poses ``H`` (4, 4) and their covariances)
-    through the arm ``par``, both attitudes and centroids included.
+    one (joint angles, rig-frame poses ``H`` (4, 4), the current one's pose
+    covariance C: the reference centroid's error is a stage-2 state) through
+    the arm ``par``, both attitudes and centroids included.
 
     With ``n_slot >= 0`` the current centroid's error is split into its
     regression on the frame's rotation error (stage 1's state ``n_new`` at
@@ -438,12 +434,13 @@ def translation_step(par, mount, c, q, H, C, q_ref, H_ref, C_ref, k, m, t, tr, E
     RH, RH_ref = np.ascontiguousarray(H[:3, :3]), np.ascontiguousarray(H_ref[:3, :3])
     T, J, qm, A, Du = arm_attitude(par, q, mount, RH)
     Tr, Jr, _, _, _ = arm_attitude(par, q_ref, mount, RH_ref)
-    P, Cc = centroid(c, RH, H[:3, 3], C, T)
-    Pr, _ = centroid(c, RH_ref, H_ref[:3, 3], C_ref, Tr)
+    P, Ac = centroid(c, RH, H[:3, 3], T)
+    Cc = _mm(_mm(Ac, C), Ac.T)
+    Pr, _ = centroid(c, RH_ref, H_ref[:3, 3], Tr)
     RT = np.ascontiguousarray(T[:3, :3])
     RB = np.zeros((3, 3))
     if n_slot >= 0:
-        Cxn = _mm(_point_map(_mv(RH, c) + H[:3, 3]), np.ascontiguousarray(C[:, :3]))
+        Cxn = _mm(Ac, np.ascontiguousarray(C[:, :3]))
         B = _mm(Cxn, _inv3(np.ascontiguousarray(C[:3, :3])))
         Cc = Cc - _mm(B, Cxn.T)
         RB = _mm(RT, B)

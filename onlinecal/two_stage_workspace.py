@@ -86,7 +86,7 @@ class TwoStageWorkspace:
         ``n_new`` at that slot, estimate ``n_hat``;
         :func:`.two_stage_kernels.translation_step`)."""
         return translation_step(self.parameters + errors, self.mount, self.centroid, cur.q, cur.H,
-                                cur.C, ref.q, ref.H, ref.C, k, (cur.t - ref.t) / self.tau, cur.t,
+                                cur.C, ref.q, ref.H, k, (cur.t - ref.t) / self.tau, cur.t,
                                 ref.t, E, s2, cols_ad, cols1, slots1, d1,
                                 self.setup.translation_degree,
                                 self._zero3 if n_hat is None else n_hat, n_slot)[:4]

@@ -51,9 +51,10 @@ def axis_basis(k) -> np.ndarray:
 
 @njit(cache=True, error_model="numpy", nogil=True)
 def step_kernel(x, P, x_lin, par, k, n_hat, n_slot, cols1, slots1, d1, q_v, q_b, mount, c, q, H,
-                C, q_ref, H_ref, C_ref, m, t, tr, E, cols_ad, degree):
+                C, q_ref, H_ref, m, t, tr, E, cols_ad, degree):
     """One stage-2 step on the current frame ``(q, H, C)`` against the
-    reference ``(q_ref, H_ref, C_ref)``, ``m = (t - tr) / tau`` sample
+    reference ``(q_ref, H_ref)`` (its centroid's error is the state's
+    ``e_r``), ``m = (t - tr) / tau`` sample
     intervals later, at stage 1's arm ``par`` (theta/alpha estimated, a/d
     nominal) and k; ``n_hat``/``n_slot``: the frame's rotation error in
     stage 1 (``n_slot = -1``: not held there), ``cols1``/``slots1``/``d1``
@@ -77,9 +78,9 @@ def step_kernel(x, P, x_lin, par, k, n_hat, n_slot, cols1, slots1, d1, q_v, q_b,
     if degree:
         q_diag[nv + 2:nv + 5] = q_b
     P = P + np.diag(q_diag)
-    h, H22, R, H21, att = translation_step(par, mount, c, q, H, C, q_ref, H_ref, C_ref, k, m, t,
-                                           tr, E, x_lin, cols_ad, cols1, slots1, d1, degree,
-                                           n_hat, n_slot)
+    h, H22, R, H21, att = translation_step(par, mount, c, q, H, C, q_ref, H_ref, k, m, t, tr, E,
+                                           x_lin, cols_ad, cols1, slots1, d1, degree, n_hat,
+                                           n_slot)
     h = h + H22 @ (x - x_lin)
     x, P, K, _ = ekf_update(x, P, H22, -h, R)
     return x, P, q_diag, h, H22, R, H21, K, att
@@ -144,7 +145,7 @@ class TranslationStage:
         c, ws, ref = self.cfg, self.ws, self.ref
         dt = abs(frame.t - self.t)
         return (c.q_link_length * dt, c.q_translation * dt, ws.mount, ws.centroid, frame.q,
-                frame.H, frame.C, ref.q, ref.H, ref.C, (frame.t - ref.t) / ws.tau, frame.t,
+                frame.H, frame.C, ref.q, ref.H, (frame.t - ref.t) / ws.tau, frame.t,
                 ref.t, self.E, self.cols, self.setup.translation_degree)
 
     def state(self) -> dict:
