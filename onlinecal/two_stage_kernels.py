@@ -17,6 +17,8 @@ import math
 import numpy as np
 from numba import njit
 
+from .rotations import cross_into
+
 __all__ = ["BEHIND", "IN_FRONT", "NOT_ALL_SEEN", "arm_attitude", "centroid", "frame_attitude",
            "normalise_quaternion", "reconstruct", "rotation_rows", "rotation_step", "rotvec",
            "step_rotation", "translation_rows", "translation_step"]
@@ -67,12 +69,6 @@ def _inv3(M):
             i1, i2, j1, j2 = (j + 1) % 3, (j + 2) % 3, (i + 1) % 3, (i + 2) % 3
             c[i, j] = M[i1, j1] * M[i2, j2] - M[i1, j2] * M[i2, j1]
     return c / (M[0, 0] * c[0, 0] + M[0, 1] * c[1, 0] + M[0, 2] * c[2, 0])
-
-
-@njit(**_JIT)
-def _cross(a, b):
-    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2],
-                     a[0] * b[1] - a[1] * b[0]])
 
 
 @njit(**_JIT)
@@ -334,8 +330,8 @@ def _moved_axes(J, ad):
         acc += J[:3, n + j] * ad[j]                 # x_{j}: i > j (added after)
     out = np.empty((3, 2 * n))
     for j in range(n):
-        out[:, j] = _cross(J[:3, j], after[:, j])
-        out[:, n + j] = _cross(J[:3, n + j], after[:, j])
+        cross_into(J[:3, j], after[:, j], out[:, j])
+        cross_into(J[:3, n + j], after[:, j], out[:, n + j])
     return out
 
 
