@@ -90,12 +90,18 @@ def _time_of(sample) -> float:
 
 
 def freeze(estimator) -> dict:
-    """What undoes one step of ``estimator``: its attributes, with lists
-    copied and, unless it declares ``rebinds_arrays`` (a step assigns new
-    arrays and never writes into its own), arrays too: per step far cheaper
-    than ``checkpoint()``, which serialises the same."""
-    copied = list if getattr(estimator, "rebinds_arrays", False) else (np.ndarray, list)
-    return {k: (v.copy() if isinstance(v, copied) else v) for k, v in vars(estimator).items()}
+    """What undoes one step of ``estimator``: its attributes, with what a
+    step changes in place copied. An estimator that declares
+    ``rebinds_arrays`` (a step assigns new arrays and never writes into its
+    own) names the lists it appends to in ``lists_in_place``; otherwise every
+    array and list is copied. Per step far cheaper than ``checkpoint()``,
+    which serialises the same."""
+    state = vars(estimator).copy()
+    if getattr(estimator, "rebinds_arrays", False):
+        for k in estimator.lists_in_place:
+            state[k] = state[k].copy()
+        return state
+    return {k: (v.copy() if isinstance(v, (np.ndarray, list)) else v) for k, v in state.items()}
 
 
 def _shared(estimator, a: np.ndarray) -> np.ndarray:
@@ -161,6 +167,16 @@ def _deferred_motion_dict(setup: Setup, layout: MotionLayout, point) -> dict:
 def _by_name(names, values) -> dict:
     """name -> value, None where the value is not finite (a pinned sigma)."""
     return {k: (v if math.isfinite(v) else None) for k, v in zip(names, values.tolist())}
+
+
+def _std_by_name(names, covariance, parameters, slots) -> dict:
+    """:func:`_by_name` of the 1-sigmas in ``covariance`` (None: nothing
+    estimated yet) of parameters ``parameters`` (indices into ``names``) at
+    state ``slots``; None for the others."""
+    sd = np.full(len(names), np.nan)
+    if covariance is not None:
+        sd[parameters] = np.sqrt(covariance.diagonal()[slots])
+    return _by_name(names, sd)
 
 
 class Calibrator:
@@ -314,19 +330,21 @@ class Calibrator:
     def _publish(self, t, accepted, reason, nis, dof, dropped=0, health="ok") -> Snapshot:
         """Build the immutable snapshot of the state now and swap it in."""
         f = self._filter
-        e, sd = f.link_errors(), f.link_std()
+        e = f.link_errors()
+        covariance = None if f.P is None else _shared(f, f.P)
         ident, state_names = self._gauge_views()
         motion = None
         if f.x is not None:
             motion = partial(_deferred_motion_dict, self.setup, f.layout,
                              f.deferred_motion_point(e))
-        snap = Snapshot(
+        snap = Snapshot.complete(
             t=t, stage=f.stage, link_errors=partial(_by_name, self._names, e),
-            link_std=partial(_by_name, self._names, sd), identifiable=partial(dict, ident),
+            link_std=partial(_std_by_name, self._names, covariance, *f.link_slots()),
+            identifiable=partial(dict, ident),
             motion=motion, accepted=accepted, reason=reason,
             nis=nis, nis_dof=dof, frames_used=self.used, points_rejected=dropped,
             health=health, errors=readonly(e),
-            covariance=None if f.P is None else _shared(f, f.P), state_names=state_names,
+            covariance=covariance, state_names=state_names,
             parameters=self.params)
         self._latest = snap
         return snap

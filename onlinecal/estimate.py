@@ -87,9 +87,27 @@ class Snapshot(Estimate):
     state_names: tuple = field(default=(), compare=False, repr=False)
     parameters: ParameterSet | None = field(default=None, compare=False, repr=False)
 
+    @classmethod
+    def complete(cls, **fields) -> Snapshot:
+        """``Snapshot(**fields)`` for every field but ``extra`` (empty),
+        made without the generated ``__init__``: a frozen dataclass sets its
+        18 fields one ``object.__setattr__`` at a time, ~3 us of each
+        calibrator step. ``tests/test_embedding.py`` checks the two agree."""
+        obj = object.__new__(cls)
+        d = obj.__dict__
+        for name, slot in _DEFERRED_SLOTS.items():
+            d[slot] = fields.pop(name)
+        d.update(fields)
+        d["extra"] = {}
+        return obj
+
     @cached_property
     def corrected_robot(self) -> RobotModel:
         return self.parameters.model(self.errors)
+
+
+#: field name -> where a :class:`_Deferred` field keeps its value
+_DEFERRED_SLOTS = {k: v._slot for k, v in vars(Estimate).items() if isinstance(v, _Deferred)}
 
 
 def readonly(a: np.ndarray) -> np.ndarray:

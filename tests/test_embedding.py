@@ -268,3 +268,43 @@ def test_two_stage_restore_continues_bit_identically(paper_200, k):
               two_stage_kernels.reconstruct, two_stage_kernels.arm_attitude):
         assert len(f.signatures) == 1, (f.__name__, f.signatures)
     assert len(rotation_stage.prev_attitude.signatures) <= 1         # called on restore only
+
+
+def test_snapshot_complete_equals_the_constructor(paper_200):
+    """``Snapshot.complete`` (the calibrator's per-step publish) makes the
+    same immutable snapshot as the dataclass constructor, deferred fields
+    included."""
+    from dataclasses import FrozenInstanceError, fields
+    from functools import partial
+
+    from onlinecal.estimate import Snapshot
+    world, cfg, frames = paper_200
+    snap = run(oc.Calibrator(world.setup, cfg), frames[:60])
+    given = {f.name: getattr(snap, f.name) for f in fields(Snapshot) if f.name != "extra"}
+    given["link_std"] = partial(dict, snap.link_std)            # deferred: made on read
+    a, b = Snapshot(**given), Snapshot.complete(**given)
+    for f in fields(Snapshot):
+        va, vb = getattr(a, f.name), getattr(b, f.name)
+        assert (np.array_equal(va, vb) if isinstance(va, np.ndarray) else va == vb), f.name
+    assert b.link_std == snap.link_std and b.extra == {} and b.extra is not a.extra
+    assert b.corrected_robot.parameter_vector().tolist() == \
+        a.corrected_robot.parameter_vector().tolist()
+    with pytest.raises(FrozenInstanceError):
+        b.t = 0.0
+
+
+@pytest.mark.parametrize("estimator", ["full", "two_stage"])
+def test_freeze_copies_every_list_a_step_grows(paper_200, estimator):
+    """``freeze`` (the undo of a rejected frame) copies only the lists an
+    estimator declares in ``lists_in_place``: at every step of a run through
+    all stages, each list the estimator holds is declared."""
+    from onlinecal.calibrator import freeze
+    world, cfg, frames = paper_200
+    cal = oc.Calibrator(world.setup, dataclasses.replace(cfg.filter, estimator=estimator))
+    for s in frames[:80]:
+        cal.step(s)
+        f = cal._filter
+        lists = {k for k, v in vars(f).items() if isinstance(v, (list, dict, set))}
+        assert lists <= set(f.lists_in_place), lists
+        state = freeze(f)
+        assert all(state[k] is not getattr(f, k) for k in f.lists_in_place)

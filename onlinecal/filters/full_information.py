@@ -57,6 +57,8 @@ class FullInformationFilter:
     #: a step assigns new arrays to its attributes, never writes into them
     #: (``onlinecal.calibrator.freeze`` relies on it to undo a rejected frame)
     rebinds_arrays = True
+    #: the lists a step appends to (copied by ``freeze``)
+    lists_in_place = ("_window",)
 
     def __init__(self, setup: Setup, cfg: FilterConfig):
         self.setup, self.cfg = setup, cfg
@@ -91,6 +93,7 @@ class FullInformationFilter:
         """Choose the link parameters in the state; rebuilds what depends on it
         once, not per frame (identity, process-noise rates)."""
         self.active = active
+        self._link_slots = self.layout.dim + np.arange(active.size)
         self._eye = np.eye(self.dim)
         self._q_rate = np.diag(self._process_noise(1.0)).copy()
 
@@ -113,11 +116,11 @@ class FullInformationFilter:
     def link_errors(self) -> np.ndarray:
         return self._full_errors(self.x) if self.x is not None else np.zeros(len(self.names))
 
-    def link_std(self) -> np.ndarray:
-        s = np.full(len(self.names), np.nan)
-        if self.P is not None:
-            s[self.active] = np.sqrt(np.diag(self.P)[self.layout.dim:])
-        return s
+    def link_slots(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(parameters, slots)``: the estimated link parameters (indices
+        into parameter_names) and their slots in ``x``; arrays a step
+        rebinds, never changes."""
+        return self.active, self._link_slots
 
     def link_covariance(self, indices) -> np.ndarray:
         """Covariance block of link parameters (indices into parameter_names)."""

@@ -143,6 +143,8 @@ class TwoStageFilter:
 
     #: a step assigns new arrays, never writes into its own (module doc)
     rebinds_arrays = True
+    #: the lists a step appends to (copied by ``onlinecal.calibrator.freeze``)
+    lists_in_place = ("_frames",)
 
     def __init__(self, setup: Setup, cfg: FilterConfig):
         if setup.motion_model == "constant_precession":
@@ -153,7 +155,6 @@ class TwoStageFilter:
         self.layout = MotionLayout(setup.motion_model, setup.translation_degree)
         self.ws = TwoStageWorkspace(setup)
         self.names = setup.robot.parameter_names
-        self._no_std = np.full(len(self.names), np.nan)
         self.rotation: RotationStage | None = None
         self.translation: TranslationStage | None = None
         self.joint: np.ndarray | None = None  # the joint covariance (.consider), from the switch
@@ -252,11 +253,11 @@ class TwoStageFilter:
             e[self._params] = self.x[self._state]
         return e
 
-    def link_std(self) -> np.ndarray:
-        s = self._no_std.copy()
-        if self.rotation is not None:
-            s[self._params] = np.sqrt(self.P.diagonal()[self._state])
-        return s
+    def link_slots(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(parameters, slots)``: the estimated link errors (indices into
+        parameter_names) and their slots in ``x`` (:meth:`_slots`); arrays a
+        step rebinds, never changes."""
+        return self._params, self._state
 
     def link_covariance(self, indices) -> np.ndarray:
         """Covariance of link parameters (indices into parameter_names), cross-stage included."""
