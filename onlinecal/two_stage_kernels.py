@@ -18,6 +18,7 @@ import numpy as np
 from numba import njit
 
 from .rotations import cross_into
+from .small_matrices import det3, inv3, matrix, mm, mm_into, mv, outer, spd_inverse
 
 __all__ = ["BEHIND", "IN_FRONT", "NOT_ALL_SEEN", "arm_attitude", "centroid", "frame_attitude",
            "normalise_quaternion", "reconstruct", "rotation_rows", "rotation_step", "rotvec",
@@ -27,65 +28,8 @@ _JIT = {"cache": True, "error_model": "numpy"}
 
 
 @njit(**_JIT)
-def _matrix(shape, values):
-    """An array of ``shape`` filled row-major from a tuple of floats: numba
-    builds a nested-list literal ``np.array([[...], ...])`` element by
-    element through lists (~350 ns for a 4x3, against ~50 ns here)."""
-    out = np.empty(shape)
-    flat = out.reshape(-1)
-    for i in range(len(values)):
-        flat[i] = values[i]
-    return out
-
-
-@njit(**_JIT)
-def _mm(a, b):
-    """``a @ b`` for the small matrices here: plain loops beat a BLAS call."""
-    out = np.empty((a.shape[0], b.shape[1]))
-    _mm_into(a, b, out)
-    return out
-
-
-@njit(**_JIT)
-def _mm_into(a, b, out):
-    """:func:`_mm` into ``out`` (no allocation)."""
-    n, k = a.shape
-    m = b.shape[1]
-    out[:] = 0.0
-    for i in range(n):
-        for l in range(k):
-            x = a[i, l]
-            for j in range(m):
-                out[i, j] += x * b[l, j]
-
-
-@njit(**_JIT)
-def _mv(a, v):
-    """``a @ v`` (matrix times vector), as :func:`_mm`."""
-    n, k = a.shape
-    out = np.zeros(n)
-    for i in range(n):
-        acc = 0.0
-        for l in range(k):
-            acc += a[i, l] * v[l]
-        out[i] = acc
-    return out
-
-
-@njit(**_JIT)
-def _inv3(M):
-    """Inverse of a 3x3 matrix by cofactors."""
-    c = np.empty((3, 3))
-    for i in range(3):
-        for j in range(3):
-            i1, i2, j1, j2 = (j + 1) % 3, (j + 2) % 3, (i + 1) % 3, (i + 2) % 3
-            c[i, j] = M[i1, j1] * M[i2, j2] - M[i1, j2] * M[i2, j1]
-    return c / (M[0, 0] * c[0, 0] + M[0, 1] * c[1, 0] + M[0, 2] * c[2, 0])
-
-
-@njit(**_JIT)
 def _skew(v):
-    return _matrix((3, 3), (0.0, -v[2], v[1], v[2], 0.0, -v[0], -v[1], v[0], 0.0))
+    return matrix((3, 3), (0.0, -v[2], v[1], v[2], 0.0, -v[0], -v[1], v[0], 0.0))
 
 
 @njit(**_JIT)
@@ -101,19 +45,19 @@ def _point_map(x):
 def _gmat(q):
     """``gmat`` of :mod:`onlinecal.two_stage_model`: (0, delta) ⊗ q = G delta."""
     x, y, z, w = q[0], q[1], q[2], q[3]
-    return _matrix((4, 3), (w, z, -y, -z, w, x, y, -x, w, -x, -y, -z))
+    return matrix((4, 3), (w, z, -y, -z, w, x, y, -x, w, -x, -y, -z))
 
 
 @njit(**_JIT)
 def _lmat(a):
     x, y, z, w = a[0], a[1], a[2], a[3]
-    return _matrix((4, 4), (w, -z, y, x, z, w, -x, y, -y, x, w, z, -x, -y, -z, w))
+    return matrix((4, 4), (w, -z, y, x, z, w, -x, y, -y, x, w, z, -x, -y, -z, w))
 
 
 @njit(**_JIT)
 def _rmat(b):
     x, y, z, w = b[0], b[1], b[2], b[3]
-    return _matrix((4, 4), (w, z, -y, x, -z, w, x, y, y, -x, w, z, -x, -y, -z, w))
+    return matrix((4, 4), (w, z, -y, x, -z, w, x, y, y, -x, w, z, -x, -y, -z, w))
 
 
 @njit(**_JIT)
@@ -178,7 +122,7 @@ def _left_jacobian(phi):
         t = math.sqrt(t2)
         a, b = (1 - math.cos(t)) / t2, (t - math.sin(t)) / (t2 * t)
     S = _skew(phi)
-    SS = _mm(S, S)
+    SS = mm(S, S)
     out = np.empty((3, 3))
     for i in range(3):
         for j in range(3):
@@ -189,7 +133,7 @@ def _left_jacobian(phi):
 @njit(**_JIT)
 def _rotation_matrix(q):
     x, y, z, w = q[0], q[1], q[2], q[3]
-    return _matrix((3, 3), (1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w),
+    return matrix((3, 3), (1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w),
                             2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w),
                             2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)))
 
@@ -202,8 +146,8 @@ def step_rotation(k, m):
     kn = k / norm
     phi = rotvec(kn)
     K = _quat_of_rotvec(m * phi)
-    J = m * _mm(_left_jacobian(m * phi), _inv3(_left_jacobian(phi)))
-    return K, (2.0 / norm) * _mm(J, _gmat(kn).T)
+    J = m * mm(_left_jacobian(m * phi), inv3(_left_jacobian(phi)))
+    return K, (2.0 / norm) * mm(J, _gmat(kn).T)
 
 
 @njit(**_JIT)
@@ -216,7 +160,7 @@ def normalise_quaternion(x, P):
     norm = math.sqrt(k @ k)
     s = 1.0 if k[3] >= 0 else -1.0
     kn = s * k / norm
-    T4 = s * (np.eye(4) - np.outer(kn, kn)) / norm
+    T4 = s * (np.eye(4) - outer(kn, kn)) / norm
     xn = x.copy()
     xn[:4] = kn
     Pn = P.copy()
@@ -260,14 +204,14 @@ def arm_attitude(par, q, mount, RH):
         A[1, 0], A[1, 1], A[1, 2], A[1, 3] = st * ca, ct * ca, -sa, -sa * d
         A[2, 0], A[2, 1], A[2, 2], A[2, 3] = st * sa, ct * sa, ca, ca * d
         _axis_columns(F, 0, J, n + i, 2 * n + i)        # x_{i-1} through o_{i-1}
-        _mm_into(F, A, Fn)
+        mm_into(F, A, Fn)
         F, Fn = Fn, F
         _axis_columns(F, 2, J, i, 3 * n + i)            # z_i through o_i
-    T = _mm(F, mount)
+    T = mm(F, mount)
     RT = np.ascontiguousarray(T[:3, :3])
-    qm = _quat_from_matrix(_mm(RT, RH))
+    qm = _quat_from_matrix(mm(RT, RH))
     G = 0.5 * _gmat(qm)
-    return T, J, qm, _mm(G, RT), _mm(G, J[:3, :2 * n])
+    return T, J, qm, mm(G, RT), mm(G, J[:3, :2 * n])
 
 
 @njit(**_JIT)
@@ -284,27 +228,27 @@ def rotation_rows(k, m, p_qm, p_A, p_Du, c_qm, c_A, c_Du, n_prev, n_new, cols, C
     uses it: ``h`` (4,), ``H`` (4, dim) over ``[k, u (cols), n_prev, n_new]``
     and ``R`` (4, 4) (:func:`onlinecal.two_stage_model.rotation_equation`)."""
     K, dK = step_rotation(k, m)
-    p = p_qm - _mv(p_A, n_prev)
+    p = p_qm - mv(p_A, n_prev)
     LK = _lmat(K)
-    Kp = _mv(LK, p)
+    Kp = mv(LK, p)
     s = 1.0 if c_qm @ Kp >= 0 else -1.0
     qc = s * c_qm
-    h = Kp - qc + s * _mv(c_A, n_new)
+    h = Kp - qc + s * mv(c_A, n_new)
     nu = cols.size
     H = np.zeros((4, dim))
-    H[:, :4] = _mm(_mm(_rmat(p), 0.5 * _gmat(K)), dK)
+    H[:, :4] = mm(mm(_rmat(p), 0.5 * _gmat(K)), dK)
     for j in range(nu):
         c = cols[j]
-        for r in range(4):                          # (LK p_Du - s c_Du)[:, c], as _mv sums
+        for r in range(4):                          # (LK p_Du - s c_Du)[:, c], as mv sums
             acc = 0.0
             for l in range(4):
                 acc += LK[r, l] * p_Du[l, c]
             H[r, 4 + j] = acc - s * c_Du[r, c]
-    H[:, 4 + nu:7 + nu] = -_mm(LK, p_A)
+    H[:, 4 + nu:7 + nu] = -mm(LK, p_A)
     H[:, 7 + nu:10 + nu] = s * c_A
     # the fourth row's noise level (RotationStage.step)
-    level = np.trace(_mm(_mm(c_A, C_new), c_A.T)) / 3.0
-    R = level * np.outer(qc, qc)
+    level = np.trace(mm(mm(c_A, C_new), c_A.T)) / 3.0
+    R = level * outer(qc, qc)
     return h, H, R
 
 
@@ -326,8 +270,8 @@ def centroid(c, RH, tH, T):
     feature centroid ``c``: base-frame position and the point map ``A`` of
     its rig-frame position (:func:`_point_map`; its covariance
     ``A C A^T`` for the pose covariance C)."""
-    x = _mv(RH, c) + tH
-    return _mv(T[:3, :3], x) + T[:3, 3], _point_map(x)
+    x = mv(RH, c) + tH
+    return mv(T[:3, :3], x) + T[:3, 3], _point_map(x)
 
 
 @njit(**_JIT)
@@ -369,36 +313,36 @@ def translation_rows(k, m, t, tr, P, C, Pr, T, Tr, J, Jr, E, s2, cols_ad, cols1,
     for j in range(nv):
         D[:, j] = J[3:, 2 * n + cols_ad[j]]
         Dr[:, j] = Jr[3:, 2 * n + cols_ad[j]]
-    Erho = _mv(E, rho)
+    Erho = mv(E, rho)
     bt = np.zeros(3)
     btr = np.zeros(3)
     for i in range(1, degree + 1):
         b = s2[nv + 2 + 3 * (i - 1):nv + 5 + 3 * (i - 1)]
         bt += t ** i * b
         btr += tr ** i * b
-    w = Pr + _mv(Dr, v) + _mv(RTr, e_r) - Erho - btr
-    Rw = _mv(Rd, w)
-    h = P + _mv(D, v) - Erho - bt - Rw
+    w = Pr + mv(Dr, v) + mv(RTr, e_r) - Erho - btr
+    Rw = mv(Rd, w)
+    h = P + mv(D, v) - Erho - bt - Rw
     H = np.zeros((3, s2.size))
-    H[:, :nv] = D - _mm(Rd, Dr)
-    H[:, nv:nv + 2] = -_mm(np.eye(3) - Rd, E)
+    H[:, :nv] = D - mm(Rd, Dr)
+    H[:, nv:nv + 2] = -mm(np.eye(3) - Rd, E)
     for i in range(1, degree + 1):
         H[:, nv + 2 + 3 * (i - 1):nv + 5 + 3 * (i - 1)] = -(t ** i * np.eye(3) - tr ** i * Rd)
-    H[:, nv + 2 + 3 * degree:] = -_mm(Rd, RTr)
+    H[:, nv + 2 + 3 * degree:] = -mm(Rd, RTr)
     va = np.zeros(2 * n)
     for j in range(nv):
         va[cols_ad[j]] = v[j]
     Jrot, Jrot_r = np.ascontiguousarray(J[:3, :2 * n]), np.ascontiguousarray(Jr[:3, :2 * n])
-    point = -_mm(_skew(P), Jrot) + J[3:, :2 * n] + _moved_axes(J, va)
-    point_r = (-_mm(_skew(Pr + _mv(RTr, e_r)), Jrot_r) + Jr[3:, :2 * n]
+    point = -mm(_skew(P), Jrot) + J[3:, :2 * n] + _moved_axes(J, va)
+    point_r = (-mm(_skew(Pr + mv(RTr, e_r)), Jrot_r) + Jr[3:, :2 * n]
                + _moved_axes(Jr, va))
     H21 = np.zeros((3, d1))
-    H21[:, :4] = _mm(_skew(Rw), dK)
-    diff = point - _mm(Rd, point_r)
+    H21[:, :4] = mm(_skew(Rw), dK)
+    diff = point - mm(Rd, point_r)
     for j in range(cols1.size):
         H21[:, slots1[j]] = diff[:, cols1[j]]
     RT = np.ascontiguousarray(T[:3, :3])
-    return h, H, _mm(_mm(RT, C), RT.T), H21
+    return h, H, mm(mm(RT, C), RT.T), H21
 
 
 @njit(**_JIT)
@@ -409,9 +353,9 @@ def _kabsch_rotation(Hc):
     ``X <- (g X + (g X)^-T) / 2`` (quadratic convergence; a few 3x3
     inverses instead of a LAPACK SVD); otherwise the SVD itself."""
     X = Hc.T.copy()
-    if np.linalg.det(X) > 0:
+    if det3(X) > 0:
         for it in range(60):
-            Xi = _inv3(X)
+            Xi = inv3(X)
             g = math.sqrt(math.sqrt((Xi * Xi).sum() / (X * X).sum())) if it < 6 else 1.0
             Xn = 0.5 * (g * X + Xi.T / g)
             d = np.abs(Xn - X).max()
@@ -443,16 +387,16 @@ def translation_step(par, mount, c, q, H, C, q_ref, H_ref, k, m, t, tr, E, s2, c
     T, J, qm, A, Du = arm_attitude(par, q, mount, RH)
     Tr, Jr, _, _, _ = arm_attitude(par, q_ref, mount, RH_ref)
     P, Ac = centroid(c, RH, H[:3, 3], T)
-    Cc = _mm(_mm(Ac, C), Ac.T)
+    Cc = mm(mm(Ac, C), Ac.T)
     Pr, _ = centroid(c, RH_ref, H_ref[:3, 3], Tr)
     RT = np.ascontiguousarray(T[:3, :3])
     RB = np.zeros((3, 3))
     if n_slot >= 0:
-        Cxn = _mm(Ac, np.ascontiguousarray(C[:, :3]))
-        B = _mm(Cxn, _inv3(np.ascontiguousarray(C[:3, :3])))
-        Cc = Cc - _mm(B, Cxn.T)
-        RB = _mm(RT, B)
-        P = P - _mv(RB, n_hat)
+        Cxn = mm(Ac, np.ascontiguousarray(C[:, :3]))
+        B = mm(Cxn, inv3(np.ascontiguousarray(C[:3, :3])))
+        Cc = Cc - mm(B, Cxn.T)
+        RB = mm(RT, B)
+        P = P - mv(RB, n_hat)
     h, H2, R, H21 = translation_rows(k, m, t, tr, P, Cc, Pr, T, Tr, J, Jr, E, s2, cols_ad, cols1,
                                      slots1, d1, degree)
     if n_slot >= 0:
@@ -489,21 +433,25 @@ def reconstruct(cams_axes, centres, f, sigma, model, uv_left, uv_right):
             uv = uv_left if c == 0 else uv_right
             for kk in range(2):
                 r = 2 * c + kk
+                acc = 0.0
                 for j in range(3):
                     a[r, j] = f * cams_axes[c, kk, j] - uv[p, kk] * cams_axes[c, 2, j]
-                b[r] = a[r] @ centres[c]
-        Ninv = _inv3(_mm(a.T, a))
-        x = _mv(Ninv, _mv(a.T, b))
-        res = b - _mv(a, x)
+                    acc += a[r, j] * centres[c, j]
+                b[r] = acc
+        Ninv = inv3(mm(a.T, a))
+        x = mv(Ninv, mv(a.T, b))
+        res = b - mv(a, x)
         for r in range(4):
             c = r // 2
-            depth = cams_axes[c, 2] @ (x - centres[c])
+            depth = 0.0
+            for j in range(3):
+                depth += cams_axes[c, 2, j] * (x[j] - centres[c, j])
             front = front and depth > 0
             for j in range(3):
                 rhs[r, j] = a[r, j] * depth - cams_axes[c, 2, j] * res[r]
-        Jp = _mm(Ninv, rhs.T)                                  # (3, 4)
+        Jp = mm(Ninv, rhs.T)                                  # (3, 4)
         X[p] = x
-        C[p] = sigma * sigma * _mm(Jp, Jp.T)
+        C[p] = sigma * sigma * mm(Jp, Jp.T)
     mc = np.zeros(3)
     Mc = np.zeros(3)
     for p in range(P):
@@ -511,16 +459,16 @@ def reconstruct(cams_axes, centres, f, sigma, model, uv_left, uv_right):
         Mc += X[p]
     mc /= P
     Mc /= P
-    R = _kabsch_rotation(_mm((model - mc).T, X - Mc))
+    R = _kabsch_rotation(mm((model - mc).T, X - Mc))
     Hp = np.eye(4)
     Hp[:3, :3] = R
-    Hp[:3, 3] = Mc - _mv(R, mc)
+    Hp[:3, 3] = Mc - mv(R, mc)
     N = np.zeros((6, 6))
     M = np.zeros((6, 6))
     for p in range(P):
-        A = _point_map(_mv(R, model[p]) + Hp[:3, 3])
-        N += _mm(A.T, A)
-        M += _mm(_mm(A.T, C[p]), A)
-    Ni = np.linalg.inv(N)
-    cov = _mm(_mm(Ni, M), Ni)
+        A = _point_map(mv(R, model[p]) + Hp[:3, 3])
+        N += mm(A.T, A)
+        M += mm(mm(A.T, C[p]), A)
+    Ni = spd_inverse(N)
+    cov = mm(mm(Ni, M), Ni)
     return Hp, 0.5 * (cov + cov.T), IN_FRONT if front else BEHIND

@@ -30,6 +30,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from ..small_matrices import mv, spd_inverse
+
 __all__ = ["add2", "follow1", "joint_covariance", "nis2", "update2"]
 
 _JIT = {"cache": True, "error_model": "numpy", "nogil": True}
@@ -120,5 +122,5 @@ def _innovation2(P, H21, H22, R2):
 def nis2(P, H21, H22, R2, y):
     """The NIS of a filter-2 innovation ``y`` in its covariance
     ``H P H^T + R2`` (both filters' errors and the noise)."""
-    return y @ np.linalg.solve(_innovation2(P, H21, H22, R2), y)
+    return y @ mv(spd_inverse(_innovation2(P, H21, H22, R2)), y)
 

@@ -24,46 +24,12 @@ import math
 import numpy as np
 from numba import njit
 
+from ..small_matrices import cholesky_into, mv, spd_inverse, substitute
+
 __all__ = ["FRAME", "NON_FINITE", "OK", "POINT", "ekf_predict", "ekf_update", "gated_update",
            "pin_axis_gauge", "predict_covariance", "warm_up"]
 
 OK, POINT, FRAME, NON_FINITE = 0, 1, 2, 3
-
-
-@njit(cache=True, error_model="numpy", nogil=True)
-def _cholesky(A, L) -> bool:
-    """Lower Cholesky factor of A into L (False unless A is positive definite)."""
-    m = A.shape[0]
-    for j in range(m):
-        s = A[j, j]
-        for k in range(j):
-            s -= L[j, k] * L[j, k]
-        if not s > 0.0:                     # also NaN
-            return False
-        L[j, j] = math.sqrt(s)
-        for i in range(j + 1, m):
-            t = A[i, j]
-            for k in range(j):
-                t -= L[i, k] * L[j, k]
-            L[i, j] = t / L[j, j]
-    return True
-
-
-@njit(cache=True, error_model="numpy", nogil=True)
-def _substitute(L, B, transposed):
-    """``L^-1 B`` (forward substitution) or, ``transposed``, ``L^-T B``
-    (backward), in place, for lower-triangular L and B (m, k)."""
-    m, n = B.shape
-    for step in range(m):
-        i = m - 1 - step if transposed else step
-        lo, hi = (i + 1, m) if transposed else (0, i)
-        for k in range(lo, hi):
-            f = L[k, i] if transposed else L[i, k]
-            for j in range(n):
-                B[i, j] -= f * B[k, j]
-        f = 1.0 / L[i, i]
-        for j in range(n):
-            B[i, j] *= f
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
@@ -87,9 +53,9 @@ def _points_pass(S, y, gate) -> bool:
             b[r, 0] = y[rows[r]]
             for c in range(4):
                 B[r, c] = S[rows[r], rows[c]]
-        if not _cholesky(B, L):
+        if not cholesky_into(B, L):
             return False
-        _substitute(L, b, False)
+        substitute(L, b, False)
         if not _squared_norm(b) <= gate:
             return False
     return True
@@ -112,16 +78,16 @@ def gated_update(P, H, y, r2, point_gate, frame_gate):
     if not _points_pass(S, y, point_gate):
         return POINT, math.inf, empty[0], empty[1]
     L = np.zeros((m, m))
-    if not _cholesky(S, L):
+    if not cholesky_into(S, L):
         return NON_FINITE, math.inf, empty[0], empty[1]
     a = y.copy().reshape(m, 1)
-    _substitute(L, a, False)
+    substitute(L, a, False)
     nis = _squared_norm(a)
     if not nis <= frame_gate:
         return FRAME, nis, empty[0], empty[1]
     Kt = np.ascontiguousarray(PHt.T)                      # (m, d): becomes S^-1 H P = K^T
-    _substitute(L, Kt, False)
-    _substitute(L, Kt, True)
+    substitute(L, Kt, False)
+    substitute(L, Kt, True)
     K = np.ascontiguousarray(Kt.T)
     dx = K @ y
     IKH = -(K @ H)
@@ -188,7 +154,7 @@ def ekf_predict(x, P, F, Q):
     """The textbook EKF prediction with a given transition Jacobian F and
     process noise Q: ``(F x, F P F^T + Q)`` (Bar-Shalom et al. 2001, eqs.
     5.2.3-2, 5.2.3-5), as filterpy's ``ExtendedKalmanFilter.predict``."""
-    return F @ x, (F @ P) @ np.ascontiguousarray(F.T) + Q
+    return mv(F, x), (F @ P) @ np.ascontiguousarray(F.T) + Q
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
@@ -201,18 +167,19 @@ def ekf_update(x, P, H, y, R):
         S = H P H^T + R,  K = P H^T S^-1,  x+ = x + K y,
         P+ = (I - K H) P (I - K H)^T + K R K^T
 
-    Returns ``(x+, P+, K, S^-1)``. For the few-row updates of the two-stage
+    Returns ``(x+, P+, K, S^-1)`` (S^-1 by Cholesky, :func:`onlinecal.small_matrices.spd_inverse`:
+    ``LinAlgError`` unless S is positive definite). For the few-row updates of the two-stage
     calibrator (3-4 rows, 12-42 states), where a filterpy call costs ~25 us
     of Python dispatch for ~2 us of arithmetic."""
     Ht = np.ascontiguousarray(H.T)
     PHt = P @ Ht
-    SI = np.linalg.inv(H @ PHt + R)
+    SI = spd_inverse(H @ PHt + R)
     K = PHt @ SI
     IKH = -(K @ H)
     for i in range(x.size):
         IKH[i, i] += 1.0
     Pn = (IKH @ P) @ np.ascontiguousarray(IKH.T) + (K @ R) @ np.ascontiguousarray(K.T)
-    return x + K @ y, Pn, K, SI
+    return x + mv(K, y), Pn, K, SI
 
 
 def warm_up() -> None:

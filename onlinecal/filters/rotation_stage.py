@@ -33,6 +33,7 @@ from numba import njit
 
 from ..config import FilterConfig
 from ..setup import Setup
+from ..small_matrices import mv, outer
 from ..two_stage_kernels import frame_attitude, normalise_quaternion, rotation_step
 from ..two_stage_model import Frame, frame_from, frame_record, intervals
 from ..two_stage_workspace import TwoStageWorkspace
@@ -92,7 +93,7 @@ def step_kernel(x, P, F, q_k, q_u, par, mount, cols, prev, q, H, C, m):
     d, nu = x.size, cols.size
     k = x[:4]
     Q = np.zeros((d, d))
-    Q[:4, :4] = q_k * (np.eye(4) - np.outer(k, k))
+    Q[:4, :4] = q_k * (np.eye(4) - outer(k, k))
     for j in range(nu):
         Q[4 + j, 4 + j] = q_u
     Q[7 + nu:, 7 + nu:] = C[:3, :3]
@@ -105,7 +106,7 @@ def step_kernel(x, P, F, q_k, q_u, par, mount, cols, prev, q, H, C, m):
                              x[4 + nu:7 + nu], x[7 + nu:], cols, d)
     y = -h
     x, P, K, SI = ekf_update(x, P_pred, Hm, y, R)
-    nis = (y @ SI) @ y
+    nis = y @ mv(SI, y)
     x, P, T = normalise_quaternion(x, P)
     return x, P, nis, P_pred, Hm, R, K, SI, y, T
 

@@ -35,6 +35,7 @@ from numba import njit
 
 from ..config import FilterConfig
 from ..setup import Setup
+from ..small_matrices import mv
 from ..two_stage_kernels import translation_step
 from ..two_stage_model import Attitude, Frame, frame_from, frame_record, translation_point
 from ..two_stage_workspace import TwoStageWorkspace
@@ -81,7 +82,7 @@ def step_kernel(x, P, x_lin, par, k, n_hat, n_slot, cols1, slots1, d1, q_v, q_b,
     h, H22, R, H21, att = translation_step(par, mount, c, q, H, C, q_ref, H_ref, k, m, t, tr, E,
                                            x_lin, cols_ad, cols1, slots1, d1, degree, n_hat,
                                            n_slot)
-    h = h + H22 @ (x - x_lin)
+    h = h + mv(H22, x - x_lin)
     x, P, K, _ = ekf_update(x, P, H22, -h, R)
     return x, P, q_diag, h, H22, R, H21, K, att
 

@@ -47,6 +47,7 @@ from ..identifiability import Identifiability
 from ..rotations import exp_so3
 from ..sample import Sample
 from ..setup import Setup
+from ..small_matrices import mv
 from ..two_stage_kernels import rotvec
 from ..two_stage_model import Frame, attitude, frame_from, frame_record, intervals, lmat
 from ..two_stage_workspace import TwoStageWorkspace
@@ -106,7 +107,7 @@ def _both_stages(Pj, x2, P2, slots1, args1, args2):
     x1, P1, nis1, A1, H1, R1, K1, SI, y, T1 = rotation_stage.step_kernel(*args1)
     Pj, K2 = follow1(Pj, args1[2], A1, H1, K1, SI, R1, T1, P1)
     cols1 = args1[7]
-    x2 = x2 + K2 @ y
+    x2 = x2 + mv(K2, y)
     x2, P2, Pj, nis, att = _translate(Pj, x2, P2, x2, x1, args1[5], cols1, slots1,
                                       7 + cols1.size, args2)
     return x1, P1, x2, P2, Pj, nis1 + nis, att
