@@ -20,7 +20,10 @@ from numba import njit
 __all__ = ["cholesky_into", "det3", "inv3", "matrix", "mm", "mm_into", "mv", "outer", "spd_inverse",
            "substitute"]
 
-_JIT = {"cache": True, "error_model": "numpy", "nogil": True}
+#: inlined into the calling kernel (numba IR): no call boundary, so the
+#: arrays passed and returned are not reference-counted through atomic
+#: increments (~a quarter of the two-stage step's compiled time before)
+_JIT = {"cache": True, "error_model": "numpy", "nogil": True, "inline": "always"}
 
 
 @njit(**_JIT)
