@@ -120,22 +120,21 @@ def thaw(estimator, state: dict) -> None:
     vars(estimator).update(state)
 
 
-def healthy_copy(estimator):
-    """What to restart ``estimator`` from: a copy of its checkpoint state
+def healthy_copy(estimator) -> dict:
+    """What to restart ``estimator`` from: its checkpoint state
     (``state()``: a few arrays, ~100x cheaper than copying the object with
-    its workspace) where it has one, else a full copy (setup, config shared)."""
-    if hasattr(estimator, "state"):
-        return copy.deepcopy(estimator.state())
-    return copy.deepcopy(estimator, {id(estimator.setup): estimator.setup,
-                                     id(estimator.cfg): estimator.cfg})
+    its workspace). Not copied: the estimators rebind their arrays and never
+    write into them (``rebinds_arrays``), and ``state()`` makes its
+    containers new, so no later step changes what it returns. (A deep copy
+    here cost 25-40 us every health window, and that frame set the step
+    latency's p99.)"""
+    return estimator.state()
 
 
-def restart(estimator, healthy):
+def restart(estimator, healthy: dict):
     """The estimator continuing from ``healthy`` (:func:`healthy_copy`)."""
-    if isinstance(healthy, dict):
-        estimator.load_state(copy.deepcopy(healthy))
-        return estimator
-    return healthy_copy(healthy)
+    estimator.load_state(copy.deepcopy(healthy))
+    return estimator
 
 
 def motion_dict(setup: Setup, layout: MotionLayout, R, x, t) -> dict:

@@ -308,3 +308,39 @@ def test_freeze_copies_every_list_a_step_grows(paper_200, estimator):
         assert lists <= set(f.lists_in_place), lists
         state = freeze(f)
         assert all(state[k] is not getattr(f, k) for k in f.lists_in_place)
+
+
+def _same(a, b) -> bool:
+    """Equal as values, recursively (dicts, lists, tuples, arrays exactly)."""
+    if isinstance(a, dict):
+        return isinstance(b, dict) and a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
+    if isinstance(a, (list, tuple)):
+        return type(a) is type(b) and len(a) == len(b) and all(map(_same, a, b))
+    if isinstance(a, np.ndarray):
+        return isinstance(b, np.ndarray) and a.dtype == b.dtype and np.array_equal(a, b)
+    return a == b
+
+
+@pytest.mark.parametrize("estimator", ["full", "two_stage"])
+@pytest.mark.parametrize("k", [30, 60])
+def test_healthy_copy_is_not_changed_by_later_steps(paper_200, estimator, k):
+    """The divergence watch's restart point (``healthy_copy``, the
+    estimator's ``state()`` shared, not copied) stays exactly what it was
+    through 100 more steps across the stage switch and the refit window, and
+    restarting from it continues like the straight run."""
+    from onlinecal.calibrator import healthy_copy, restart
+    world, cfg, frames = paper_200
+    fc = dataclasses.replace(cfg.filter, estimator=estimator)
+    cal = oc.Calibrator(world.setup, fc)
+    run(cal, frames[:k])
+    healthy = healthy_copy(cal._filter)
+    reference = copy.deepcopy(healthy)
+    run(cal, frames[k:k + 100])
+    assert _same(healthy, reference)
+    straight = oc.Calibrator(world.setup, fc)
+    run(straight, frames[:k + 100])
+    again = restart(cal._filter, healthy)
+    for s in frames[k:k + 100]:
+        again.step(s)
+    assert np.array_equal(again.x, straight._filter.x)
+    assert np.array_equal(again.P, straight._filter.P)
