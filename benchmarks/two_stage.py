@@ -132,11 +132,11 @@ def default_noise(runs: int, samples: int, compare_full: bool, batch_runs: int):
         full = {N: np.sqrt(np.mean(errors_at(fout, N, truth)[1] ** 2, axis=0))
                 for N in checkpoints}
         print(f"(full-information filter on the same noise draws: {time.time() - t0:.0f} s)")
-    agree = batch_agreement(out[:batch_runs], samples)
+    agree = batch_agreement(out[:batch_runs], samples) if batch_runs > 0 else None
     head = f"{'param':>7} {'unit':>4} " + " ".join(
         f"{'RMS@' + str(N):>9} {'CRLB@' + str(N):>9} {'ratio':>7}"
         + (f" {'full/2st':>8}" if full else "") for N in checkpoints)
-    print(head + f" {'|on-batch|/sd':>14}")
+    print(head + (f" {'|on-batch|/sd':>14}" if agree is not None else ""))
     for j, n in enumerate(names):
         scale, unit = (180 / np.pi, "deg") if is_angle(n) else (1.0, "len")
         line = f"{n:>7} {unit:>4} "
@@ -146,7 +146,7 @@ def default_noise(runs: int, samples: int, compare_full: bool, batch_runs: int):
             if full:
                 line += f" {full[N][j] / rms[N][j]:8.3f}"
             line += " "
-        print(line + f"{agree[j]:14.3f}")
+        print(line + (f"{agree[j]:14.3f}" if agree is not None else ""))
     print_consistency(out, checkpoints, truth, len(names))
     nis, dof = sum(r.nis for r in out), sum(r.nis_dof for r in out)
     print(f"NIS per dof over all updates: {nis / dof:.4f} (dof {dof})")
@@ -157,7 +157,7 @@ def main(argv=None):
     ap.add_argument("--runs", type=int, default=50)
     ap.add_argument("--samples", type=int, default=200)
     ap.add_argument("--batch-runs", type=int, default=10,
-                    help="runs compared with the batch least squares")
+                    help="runs compared with the batch least squares (0: none)")
     ap.add_argument("--compare-full", action="store_true",
                     help="also run the full-information filter (RMS ratio full/two_stage)")
     ap.add_argument("--only", choices=("low", "default"), help="one of the two studies")
