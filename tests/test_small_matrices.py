@@ -1,0 +1,31 @@
+"""The compiled small dense helpers equal numpy's operations."""
+
+import numpy as np
+import pytest
+
+from onlinecal import small_matrices as sm
+
+
+@pytest.mark.parametrize("m", [3, 4, 6])
+def test_helpers_equal_numpy(rng, m):
+    A, B = rng.standard_normal((m, m + 1)), rng.standard_normal((m + 1, 2))
+    v, w = rng.standard_normal(m + 1), rng.standard_normal(m)
+    assert np.allclose(sm.mm(A, B), A @ B, rtol=1e-14, atol=1e-14)
+    assert np.allclose(sm.mv(A, v), A @ v, rtol=1e-14, atol=1e-14)
+    assert np.array_equal(sm.outer(w, v), np.outer(w, v))
+    assert np.array_equal(sm.matrix((2, 3), (1.0, 2.0, 3.0, 4.0, 5.0, 6.0)),
+                          np.arange(1.0, 7.0).reshape(2, 3))
+    G = rng.standard_normal((m, m))
+    S = G @ G.T + 0.1 * np.eye(m)
+    assert np.allclose(sm.spd_inverse(S), np.linalg.inv(S), rtol=1e-10,
+                       atol=1e-12 * np.abs(np.linalg.inv(S)).max())
+    M = rng.standard_normal((3, 3))
+    assert sm.det3(M) == pytest.approx(np.linalg.det(M), rel=1e-12)
+    assert np.allclose(sm.inv3(M), np.linalg.inv(M), rtol=1e-10, atol=1e-12)
+
+
+@pytest.mark.parametrize("S", [np.diag([1.0, -1.0, 2.0]), np.full((3, 3), np.nan),
+                               np.ones((3, 3))], ids=["indefinite", "nan", "singular"])
+def test_spd_inverse_refuses_what_is_not_positive_definite(S):
+    with pytest.raises(np.linalg.LinAlgError, match="not positive definite"):
+        sm.spd_inverse(S)
