@@ -15,7 +15,7 @@ from scipy.spatial.transform import Rotation
 from .config import Config, FilterConfig
 from .dynamics import MotionLayout
 from .errors import ConfigError
-from .estimate import Snapshot, readonly
+from .estimate import Snapshot
 from .filters.full_information import FullInformationFilter
 from .health import HealthMonitor
 from .parameters import ParameterSet
@@ -89,27 +89,26 @@ def _time_of(sample) -> float:
     return float("nan") if t is None else float(t)
 
 
+# The estimators' contract that the undo record, the snapshots and the
+# restart point below rely on: a step assigns new arrays to its attributes
+# and never writes into arrays it holds; the lists it appends to are named
+# in its ``lists_in_place``. tests/test_embedding.py checks both
+# (test_freeze_copies_every_list_a_step_grows,
+# test_healthy_copy_is_not_changed_by_later_steps).
+
+
 def freeze(estimator) -> dict:
-    """What undoes one step of ``estimator``: its attributes, with what a
-    step changes in place copied. An estimator that declares
-    ``rebinds_arrays`` (a step assigns new arrays and never writes into its
-    own) names the lists it appends to in ``lists_in_place``; otherwise every
-    array and list is copied. Per step far cheaper than ``checkpoint()``,
-    which serialises the same."""
+    """What undoes one step of ``estimator``: its attributes, the lists it
+    appends to copied (the contract above). Per step far cheaper than
+    ``checkpoint()``, which serialises the same."""
     state = vars(estimator).copy()
-    if getattr(estimator, "rebinds_arrays", False):
-        for k in estimator.lists_in_place:
-            state[k] = state[k].copy()
-        return state
-    return {k: (v.copy() if isinstance(v, (np.ndarray, list)) else v) for k, v in state.items()}
+    for k in estimator.lists_in_place:
+        state[k] = state[k].copy()
+    return state
 
 
-def _shared(estimator, a: np.ndarray) -> np.ndarray:
-    """``a`` for a snapshot: a read-only view where the estimator declares
-    ``rebinds_arrays`` (it never writes into an array it has published),
-    else a read-only copy."""
-    if not getattr(estimator, "rebinds_arrays", False):
-        return readonly(a)
+def _shared(a: np.ndarray) -> np.ndarray:
+    """``a`` for a snapshot: a read-only view (no later step writes into it)."""
     v = a.view()
     v.setflags(write=False)
     return v
@@ -123,9 +122,8 @@ def thaw(estimator, state: dict) -> None:
 def healthy_copy(estimator) -> dict:
     """What to restart ``estimator`` from: its checkpoint state
     (``state()``: a few arrays, ~100x cheaper than copying the object with
-    its workspace). Not copied: the estimators rebind their arrays and never
-    write into them (``rebinds_arrays``), and ``state()`` makes its
-    containers new, so no later step changes what it returns. (A deep copy
+    its workspace). Not copied: no later step writes into its arrays (the
+    contract above), and ``state()`` makes its containers new. (A deep copy
     here cost 25-40 us every health window, and that frame set the step
     latency's p99.)"""
     return estimator.state()
@@ -330,7 +328,7 @@ class Calibrator:
         """Build the immutable snapshot of the state now and swap it in."""
         f = self._filter
         e = f.link_errors()
-        covariance = None if f.P is None else _shared(f, f.P)
+        covariance = None if f.P is None else _shared(f.P)
         ident, state_names = self._gauge_views()
         motion = None
         if f.x is not None:
@@ -342,7 +340,7 @@ class Calibrator:
             identifiable=partial(dict, ident),
             motion=motion, accepted=accepted, reason=reason,
             nis=nis, nis_dof=dof, frames_used=self.used, points_rejected=dropped,
-            health=health, errors=readonly(e),
+            health=health, errors=_shared(e),
             covariance=covariance, state_names=state_names,
             parameters=self.params)
         self._latest = snap

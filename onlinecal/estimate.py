@@ -77,7 +77,8 @@ class Snapshot(Estimate):
     ``errors`` the estimated parameters in ``parameters.names`` order (4n
     link errors, then the mount's six if it is estimated; pinned 0),
     ``covariance`` the filter's full state covariance over ``state_names``
-    (None while initialising); arrays are read-only copies.
+    (None while initialising); arrays are read-only (views of arrays no later step
+    writes into).
     ``corrected_robot`` is the nominal arm with ``errors`` applied
     (``parameters.model``), built on first read.
     """
@@ -108,10 +109,3 @@ class Snapshot(Estimate):
 
 #: field name -> where a :class:`_Deferred` field keeps its value
 _DEFERRED_SLOTS = {k: v._slot for k, v in vars(Estimate).items() if isinstance(v, _Deferred)}
-
-
-def readonly(a: np.ndarray) -> np.ndarray:
-    """A read-only copy (a snapshot must not share buffers the filter reuses)."""
-    a = np.array(a)
-    a.setflags(write=False)
-    return a

@@ -54,10 +54,8 @@ class FullInformationFilter:
     """EKF over motion + link errors, fed one frame at a time (see module doc)."""
 
     stage = "initialising"
-    #: a step assigns new arrays to its attributes, never writes into them
-    #: (``onlinecal.calibrator.freeze`` relies on it to undo a rejected frame)
-    rebinds_arrays = True
-    #: the lists a step appends to (copied by ``freeze``)
+    #: the lists a step appends to; everything else a step rebinds, never
+    #: writes into (the contract in :mod:`onlinecal.calibrator`)
     lists_in_place = ("_window",)
 
     def __init__(self, setup: Setup, cfg: FilterConfig):

@@ -18,7 +18,7 @@ and one compiled call (:func:`_both_stages`: stage 1's step, the joint
 covariance following it, stage 2's step); the motion estimate, which needs
 another kinematics pass, is made only when read
 (:meth:`TwoStageFilter.deferred_motion_point`). A step assigns new arrays
-and never writes into the ones it holds (``rebinds_arrays``), so a
+and never writes into the ones it holds, so a
 snapshot may keep references, and :meth:`TwoStageFilter.state` is a few
 arrays (the calibrator's restart copies, checkpoints).
 
@@ -142,9 +142,8 @@ class TwoStageFilter:
     reported not identifiable (not estimated: error 0, no std).
     """
 
-    #: a step assigns new arrays, never writes into its own (module doc)
-    rebinds_arrays = True
-    #: the lists a step appends to (copied by ``onlinecal.calibrator.freeze``)
+    #: the lists a step appends to; everything else a step rebinds, never
+    #: writes into (module doc; the contract in :mod:`onlinecal.calibrator`)
     lists_in_place = ("_frames",)
 
     def __init__(self, setup: Setup, cfg: FilterConfig):
