@@ -9,9 +9,10 @@ minimal hand-written numpy EKF of identical state and measurement
 dimensions (the floor) and the ratio; the cost of re-solving the batch
 maximum-likelihood fit (:func:`onlinecal.batch.calibrate_batch`) at a frame,
 for N frames, against one online step; the visualisation overhead per step
-(:func:`visualisation_cost`); with ``--long``, flatness over 100,000
-steps (median of the last 10,000 against the first 10,000, resident-memory
-growth).
+(:func:`visualisation_cost`); the step latency when the thread sleeps
+before each step (``--idle-ms``, :func:`idle_latency`); with ``--long``,
+flatness over 100,000 steps (median of the last 10,000 against the first
+10,000, resident-memory growth).
 
 Run it as a control loop runs, at real-time priority (``chrt -f 10
 onlinecal bench``): on a shared machine other processes otherwise preempt
@@ -40,7 +41,8 @@ from onlinecal.batch import calibrate_batch
 from .scenario import build_world, demo_config
 from .stream import stream
 
-__all__ = ["floor_step", "main", "register_bench", "step_latencies", "visualisation_cost"]
+__all__ = ["floor_step", "idle_latency", "main", "register_bench", "step_latencies",
+           "visualisation_cost"]
 
 ROBOTS = {"paper_arm": "paper", "puma560": "puma560", "panda": "panda"}   # -> demos/*.toml
 ESTIMATORS = ("full", "two_stage")
@@ -132,6 +134,32 @@ def visualisation_cost(cfg: oc.Config, samples: int, every: int = 1) -> dict:
             "record_median": float(np.median(record) * us),
             "record_p99": float(np.quantile(record, 0.99) * us), "finish": finish * us,
             "overhead": float((record.sum() + finish) / step.sum())}
+
+
+def idle_latency(idle: float, steps: int = 150, robot: str = "paper_arm") -> dict:
+    """Median step latency (us) per estimator when the thread sleeps ``idle``
+    seconds before each step, as a control loop's thread sleeps between its
+    ticks, next to the same steps back to back (``"warm"``). An idle core
+    loses its caches to other work (on a virtual machine, to other guests)
+    and may wake at a lower clock: the first microseconds after a sleep run
+    cold."""
+    world = build_world(_config(robot, "full").scenario)
+    frames = list(stream(world, samples=WARMUP + steps))
+    out = {}
+    for est in (e for e in ESTIMATORS if estimator_available(e)):
+        for label, pause in (("warm", 0.0), ("idle", idle)):
+            cal = oc.Calibrator(world.setup, _config(robot, est))
+            for s in frames[:WARMUP]:
+                cal.step(s)
+            t = np.empty(steps)
+            for k, s in enumerate(frames[WARMUP:]):
+                if pause:
+                    time.sleep(pause)
+                t0 = time.perf_counter()
+                cal.step(s)
+                t[k] = time.perf_counter() - t0
+            out[est, label] = _us(np.median(t))
+    return out
 
 
 def _config(robot: str, estimator: str) -> oc.Config:
@@ -251,7 +279,7 @@ def flatness(steps: int = 100_000, window: int = 10_000) -> dict:
             "rejected": sum(cal.rejected.values())}
 
 
-def print_report(lat, batch, vis, flat) -> None:
+def print_report(lat, batch, vis, flat, idle=None) -> None:
     print(f"step latency after {WARMUP} warm-up frames (medians over runs; floor = "
           "hand-written numpy EKF of the same dimensions, same run)")
     print(f"{'robot':>10} {'estimator':>10} {'dims':>7} {'median us':>10} {'p99 us':>8} "
@@ -275,6 +303,11 @@ def print_report(lat, batch, vis, flat) -> None:
           f"recorder {vis['record_median']:.0f} us median per frame (p99 "
           f"{vis['record_p99']:.0f}), calibrator {vis['step_median']:.0f} us; recorder total "
           f"{100 * vis['overhead']:.1f}% of the calibrator's (final flush included)")
+    if idle:
+        print(f"\nafter {1e3 * idle['seconds']:g} ms of sleep before each step (paper_arm, "
+              "median): " + "; ".join(f"{e} {idle[e, 'idle']:.0f} us (back to back "
+                                      f"{idle[e, 'warm']:.0f})" for e in ESTIMATORS
+                                      if (e, "idle") in idle))
     if flat:
         print(f"\nflatness over {flat['steps']:,} steps: median first 10,000 "
               f"{flat['first_median_us']:.1f} us, last 10,000 {flat['last_median_us']:.1f} us "
@@ -292,7 +325,10 @@ def _run(args) -> int:
     batch = batch_table(sizes) if sizes else []
     vis = visualisation_cost(_config("paper_arm", "full"), args.vis_frames, args.vis_every)
     flat = flatness() if args.long else None
-    print_report(lat, batch, vis, flat)
+    idle = None
+    if args.idle_ms > 0:
+        idle = idle_latency(args.idle_ms * 1e-3) | {"seconds": args.idle_ms * 1e-3}
+    print_report(lat, batch, vis, flat, idle)
     return 0
 
 
@@ -306,6 +342,9 @@ def _add_arguments(p) -> None:
                    help="frames recorded for the visualisation overhead (default 200)")
     p.add_argument("--vis-every", type=int, default=1,
                    help="record every K-th frame there (the demo's --log-every)")
+    p.add_argument("--idle-ms", type=float, default=1.0,
+                   help="also the step latency after this much sleep before each step, as in "
+                        "a control loop's thread (0 to skip; default 1)")
     p.add_argument("--long", action="store_true",
                    help="also the 100,000-step flatness and memory run (~1 min)")
     p.set_defaults(func=_run)

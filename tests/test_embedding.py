@@ -189,7 +189,7 @@ def test_bench_command_reports_every_row(capsys):
     from onlinecal.cli import main
     from sim.latency import estimator_available
     assert main(["bench", "--frames", "20", "--runs", "1", "--robots", "paper_arm",
-                 "--batch-sizes", "", "--vis-frames", "30"]) == 0
+                 "--batch-sizes", "", "--vis-frames", "30", "--idle-ms", "0.1"]) == 0
     out = capsys.readouterr().out
     row = next(line for line in out.splitlines() if "paper_arm" in line and " full " in line)
     median, p99, ratio = float(row.split()[3]), float(row.split()[4]), float(row.split()[7])
@@ -197,6 +197,8 @@ def test_bench_command_reports_every_row(capsys):
     two = next(line for line in out.splitlines() if "two_stage" in line)
     assert ("not available" in two) != estimator_available("two_stage")
     assert "visualisation overhead per step" in out
+    idle = next(line for line in out.splitlines() if line.startswith("after 0.1 ms of sleep"))
+    assert "full" in idle and "back to back" in idle
 
 
 def test_control_loop_demo_points_better_once_calibrated():
