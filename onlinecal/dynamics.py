@@ -27,6 +27,7 @@ import numpy as np
 from numba import njit
 
 from .rotations import cross_into, exp_vector, left_jacobian_vector
+from .small_matrices import mm, mv
 
 __all__ = ["MotionLayout"]
 
@@ -107,24 +108,6 @@ class MotionLayout:
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
-def _mul3(A, B):
-    """``A B`` of 3x3 matrices (numba's ``@`` calls BLAS: slower at this size)."""
-    out = np.empty((3, 3))
-    for r in range(3):
-        for c in range(3):
-            out[r, c] = A[r, 0] * B[0, c] + A[r, 1] * B[1, c] + A[r, 2] * B[2, c]
-    return out
-
-
-@njit(cache=True, error_model="numpy", nogil=True)
-def _apply3(A, v):
-    """``A v`` of a 3x3 matrix and a 3-vector."""
-    return np.array([A[0, 0] * v[0] + A[0, 1] * v[1] + A[0, 2] * v[2],
-                     A[1, 0] * v[0] + A[1, 1] * v[1] + A[1, 2] * v[2],
-                     A[2, 0] * v[0] + A[2, 1] * v[1] + A[2, 2] * v[2]])
-
-
-@njit(cache=True, error_model="numpy", nogil=True)
 def _put(F, row, col, M):
     """``F[row:row + 3, col:col + 3] = M`` (one small loop compiled once; slice
     assignments would each generate their own code)."""
@@ -141,17 +124,17 @@ def _propagate(R, x, t, dt, precessing, degree):
     xn = x.copy()
     Rd = exp_vector(x[6:9] * dt)
     Jl = left_jacobian_vector(x[6:9] * dt) * dt
-    Rn = _mul3(Rd, R)
+    Rn = mm(Rd, R)
     u0 = 9
     if precessing:
         u0 = 12
         wb = x[9:12] * dt
-        Rn = _mul3(Rn, exp_vector(wb))
-        _put(F, 0, 9, _mul3(Rn, left_jacobian_vector(wb).T.copy()) * dt)
+        Rn = mm(Rn, exp_vector(wb))
+        _put(F, 0, 9, mm(Rn, left_jacobian_vector(wb).T.copy()) * dt)
     u = x[u0:u0 + 3]
-    un = _apply3(Rd, u)
+    un = mv(Rd, u)
     Rd_I = Rd - np.eye(3)
-    dp = _apply3(Rd_I, u)
+    dp = mv(Rd_I, u)
     for i in range(1, degree + 1):
         step = (t + dt) ** i - t ** i
         b = u0 + 3 * i
