@@ -77,8 +77,8 @@ class Snapshot(Estimate):
     ``errors`` the estimated parameters in ``parameters.names`` order (4n
     link errors, then the mount's six if it is estimated; pinned 0),
     ``covariance`` the filter's full state covariance over ``state_names``
-    (None while initialising); arrays are read-only (views of arrays no later step
-    writes into).
+    (None while initialising); arrays are read-only (views of arrays no
+    later step writes into).
     ``corrected_robot`` is the nominal arm with ``errors`` applied
     (``parameters.model``), built on first read.
     """

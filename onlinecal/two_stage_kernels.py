@@ -239,11 +239,7 @@ def rotation_rows(k, m, p_qm, p_A, p_Du, c_qm, c_A, c_Du, n_prev, n_new, cols, C
     H[:, :4] = mm(mm(_rmat(p), 0.5 * _gmat(K)), dK)
     for j in range(nu):
         c = cols[j]
-        for r in range(4):                          # (LK p_Du - s c_Du)[:, c], as mv sums
-            acc = 0.0
-            for l in range(4):
-                acc += LK[r, l] * p_Du[l, c]
-            H[r, 4 + j] = acc - s * c_Du[r, c]
+        H[:, 4 + j] = mv(LK, p_Du[:, c]) - s * c_Du[:, c]
     H[:, 4 + nu:7 + nu] = -mm(LK, p_A)
     H[:, 7 + nu:10 + nu] = s * c_A
     # the fourth row's noise level (RotationStage.step)

@@ -1,12 +1,14 @@
 """The per-frame hot path of Kay's two-stage calibrator: the constant
 description of arm, rig and object built once (pinocchio's Model/Data
 split, as :class:`onlinecal.workspace.FrameWorkspace` for the full
-estimator), calling the compiled kernels of :mod:`.two_stage_kernels`.
+estimator), for the compiled kernels of :mod:`.two_stage_kernels`.
 
 No :class:`RobotModel` is built or validated per frame and no scipy
-``Rotation`` is made: a frame's reconstruction, each measured attitude
-(eqs. (16), (27)-(28)) and the rows of eqs. (33) and (38) are one kernel
-call each. The results are the reference functions' of
+``Rotation`` is made: a frame's reconstruction and each measured attitude
+(eqs. (16), (27)-(28)) are one kernel call here; the rows of eqs. (33) and
+(38) are computed inside the stages' compiled steps
+(:mod:`onlinecal.filters.rotation_stage`, ``translation_stage``) from
+these arrays. The results are the reference functions' of
 :mod:`onlinecal.two_stage_model` (``tests/test_two_stage_workspace.py``).
 """
 
@@ -17,15 +19,7 @@ import numpy as np
 from .reconstruction import COLLINEAR_TOL
 from .sample import Sample
 from .setup import Setup
-from .two_stage_kernels import (
-    BEHIND,
-    NOT_ALL_SEEN,
-    arm_attitude,
-    frame_attitude,
-    reconstruct,
-    rotation_step,
-    translation_step,
-)
+from .two_stage_kernels import BEHIND, NOT_ALL_SEEN, arm_attitude, reconstruct
 from .two_stage_model import Attitude, Frame, frame_of
 
 __all__ = ["TwoStageWorkspace"]
@@ -49,7 +43,6 @@ class TwoStageWorkspace:
         s = np.linalg.svd(self.points - self.centroid, compute_uv=False)
         self.full_view_ok = self.points.shape[0] >= 3 and s[1] > COLLINEAR_TOL * s[0]
         self.tau = float(setup.sample_interval)
-        self._zero3 = np.zeros(3)
 
     def frame(self, sample: Sample) -> Frame | str:
         """:func:`onlinecal.two_stage_model.frame_of`; a frame with a point
@@ -69,24 +62,3 @@ class TwoStageWorkspace:
         T, J, qm, A, Du = arm_attitude(self.parameters + errors, frame.q, self.mount,
                                        np.ascontiguousarray(frame.H[:3, :3]))
         return Attitude(qm, A, Du, T[:3, :3], T, J)
-
-    def rotation_rows(self, prev: Frame, cur: Frame, errors, k, m, n_prev, n_new, cols, dim):
-        """Eq. (33)'s ``(h, H, R)`` between ``prev`` and ``cur`` at link
-        ``errors`` (:meth:`.RotationStage.step`, :func:`.two_stage_kernels.rotation_rows`)."""
-        par = self.parameters + errors
-        return rotation_step(par, self.mount, frame_attitude(par, prev.q, self.mount, prev.H),
-                             cur.q, cur.H, cur.C, k, float(m), n_prev, n_new, cols, dim)
-
-    def translation_rows(self, cur: Frame, ref: Frame, errors, k, E, s2, cols_ad, cols1, slots1,
-                         d1, n_hat=None, n_slot=-1):
-        """Eq. (38)'s ``(h, H, R, H21)`` between ``ref`` and ``cur`` at link
-        ``errors`` (:meth:`.TranslationStage.equation`,
-        :func:`.two_stage_kernels.translation_rows`); with ``n_slot >= 0``
-        conditioned on the current frame's rotation error (stage 1's
-        ``n_new`` at that slot, estimate ``n_hat``;
-        :func:`.two_stage_kernels.translation_step`)."""
-        return translation_step(self.parameters + errors, self.mount, self.centroid, cur.q, cur.H,
-                                cur.C, ref.q, ref.H, k, (cur.t - ref.t) / self.tau, cur.t,
-                                ref.t, E, s2, cols_ad, cols1, slots1, d1,
-                                self.setup.translation_degree,
-                                self._zero3 if n_hat is None else n_hat, n_slot)[:4]

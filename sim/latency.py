@@ -54,12 +54,15 @@ def estimator_available(name: str) -> bool:
     return name == "full" or importlib.util.find_spec(f"onlinecal.filters.{name}") is not None
 
 
-def step_latencies(cal: oc.Calibrator, frames) -> np.ndarray:
+def step_latencies(cal: oc.Calibrator, frames, pause: float = 0.0) -> np.ndarray:
     """Seconds per ``cal.step`` for each frame (the garbage collector left on:
-    a control loop would not switch it off either)."""
+    a control loop would not switch it off either), with a sleep of
+    ``pause`` seconds before each (untimed)."""
     out = np.empty(len(frames))
     clock = time.perf_counter
     for k, s in enumerate(frames):
+        if pause:
+            time.sleep(pause)
         t0 = clock()
         cal.step(s)
         out[k] = clock() - t0
@@ -137,29 +140,18 @@ def visualisation_cost(cfg: oc.Config, samples: int, every: int = 1) -> dict:
 
 
 def idle_latency(idle: float, steps: int = 150, robot: str = "paper_arm") -> dict:
-    """Median step latency (us) per estimator when the thread sleeps ``idle``
-    seconds before each step, as a control loop's thread sleeps between its
-    ticks, next to the same steps back to back (``"warm"``). An idle core
-    loses its caches to other work (on a virtual machine, to other guests)
-    and may wake at a lower clock: the first microseconds after a sleep run
-    cold."""
+    """``{estimator: {"idle": us, "warm": us}}``: the median step latency
+    when the thread sleeps ``idle`` seconds before each step, as a control
+    loop's thread sleeps between its ticks, and of the same steps back to
+    back. An idle core loses its caches to other work (on a virtual machine,
+    to other guests) and may wake at a lower clock: the first microseconds
+    after a sleep run cold."""
     world = build_world(_config(robot, "full").scenario)
     frames = list(stream(world, samples=WARMUP + steps))
-    out = {}
-    for est in (e for e in ESTIMATORS if estimator_available(e)):
-        for label, pause in (("warm", 0.0), ("idle", idle)):
-            cal = oc.Calibrator(world.setup, _config(robot, est))
-            for s in frames[:WARMUP]:
-                cal.step(s)
-            t = np.empty(steps)
-            for k, s in enumerate(frames[WARMUP:]):
-                if pause:
-                    time.sleep(pause)
-                t0 = time.perf_counter()
-                cal.step(s)
-                t[k] = time.perf_counter() - t0
-            out[est, label] = _us(np.median(t))
-    return out
+    return {est: {label: _us(np.median(step_latencies(_warmed_up(world, frames, robot, est),
+                                                      frames[WARMUP:], pause)))
+                  for label, pause in (("warm", 0.0), ("idle", idle))}
+            for est in ESTIMATORS if estimator_available(est)}
 
 
 def _config(robot: str, estimator: str) -> oc.Config:
@@ -171,12 +163,18 @@ def _us(seconds) -> float:
     return 1e6 * float(seconds)
 
 
-def _timed_run(world, frames, robot: str, estimator: str):
-    """One run: the step latencies after the warm-up, and the floor's of the
-    same dimensions right after them."""
+def _warmed_up(world, frames, robot: str, estimator: str) -> oc.Calibrator:
+    """A calibrator of ``robot``'s demo config past the first ``WARMUP`` frames."""
     cal = oc.Calibrator(world.setup, _config(robot, estimator))
     for s in frames[:WARMUP]:
         cal.step(s)
+    return cal
+
+
+def _timed_run(world, frames, robot: str, estimator: str):
+    """One run: the step latencies after the warm-up, and the floor's of the
+    same dimensions right after them."""
+    cal = _warmed_up(world, frames, robot, estimator)
     gc.collect()
     t = step_latencies(cal, frames[WARMUP:])
     return t, floor_latencies(cal.state_dim, cal.meas_dim, t.size), cal
@@ -279,7 +277,7 @@ def flatness(steps: int = 100_000, window: int = 10_000) -> dict:
             "rejected": sum(cal.rejected.values())}
 
 
-def print_report(lat, batch, vis, flat, idle=None) -> None:
+def print_report(lat, batch, vis, flat, idle=None, idle_ms: float = 0.0) -> None:
     print(f"step latency after {WARMUP} warm-up frames (medians over runs; floor = "
           "hand-written numpy EKF of the same dimensions, same run)")
     print(f"{'robot':>10} {'estimator':>10} {'dims':>7} {'median us':>10} {'p99 us':>8} "
@@ -304,10 +302,9 @@ def print_report(lat, batch, vis, flat, idle=None) -> None:
           f"{vis['record_p99']:.0f}), calibrator {vis['step_median']:.0f} us; recorder total "
           f"{100 * vis['overhead']:.1f}% of the calibrator's (final flush included)")
     if idle:
-        print(f"\nafter {1e3 * idle['seconds']:g} ms of sleep before each step (paper_arm, "
-              "median): " + "; ".join(f"{e} {idle[e, 'idle']:.0f} us (back to back "
-                                      f"{idle[e, 'warm']:.0f})" for e in ESTIMATORS
-                                      if (e, "idle") in idle))
+        print(f"\nafter {idle_ms:g} ms of sleep before each step (paper_arm, median): "
+              + "; ".join(f"{e} {v['idle']:.0f} us (back to back {v['warm']:.0f})"
+                          for e, v in idle.items()))
     if flat:
         print(f"\nflatness over {flat['steps']:,} steps: median first 10,000 "
               f"{flat['first_median_us']:.1f} us, last 10,000 {flat['last_median_us']:.1f} us "
@@ -325,10 +322,8 @@ def _run(args) -> int:
     batch = batch_table(sizes) if sizes else []
     vis = visualisation_cost(_config("paper_arm", "full"), args.vis_frames, args.vis_every)
     flat = flatness() if args.long else None
-    idle = None
-    if args.idle_ms > 0:
-        idle = idle_latency(args.idle_ms * 1e-3) | {"seconds": args.idle_ms * 1e-3}
-    print_report(lat, batch, vis, flat, idle)
+    idle = idle_latency(args.idle_ms * 1e-3) if args.idle_ms > 0 else None
+    print_report(lat, batch, vis, flat, idle, args.idle_ms)
     return 0
 
 

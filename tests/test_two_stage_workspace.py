@@ -11,6 +11,7 @@ from scipy.spatial.transform import Rotation
 
 from onlinecal.filters.translation_stage import axis_basis
 from onlinecal.rotations import skew
+from onlinecal.two_stage_kernels import frame_attitude, rotation_step, translation_step
 from onlinecal.two_stage_kernels import step_rotation as fast_step_rotation
 from onlinecal.two_stage_model import (
     attitude,
@@ -60,6 +61,25 @@ def test_partial_views_take_the_reference_path(arm_frames):
     assert close(ws.frame(hidden).H, ref.H)
 
 
+def rotation_rows(ws, prev, cur, errors, k, m, n_prev, n_new, cols, dim):
+    """Eq. (33)'s ``(h, H, R)`` between frames ``prev`` and ``cur`` at link
+    ``errors`` through the kernels (:func:`.two_stage_kernels.rotation_step`)."""
+    par = ws.parameters + errors
+    return rotation_step(par, ws.mount, frame_attitude(par, prev.q, ws.mount, prev.H), cur.q,
+                         cur.H, cur.C, k, float(m), n_prev, n_new, cols, dim)
+
+
+def translation_rows(ws, cur, ref, errors, k, E, s2, cols_ad, cols1, slots1, d1, n_hat=None,
+                     n_slot=-1):
+    """Eq. (38)'s ``(h, H, R, H21)`` between ``ref`` and ``cur`` at link
+    ``errors`` through the kernels (:func:`.two_stage_kernels.translation_step`);
+    with ``n_slot >= 0`` conditioned on the current frame's rotation error."""
+    return translation_step(ws.parameters + errors, ws.mount, ws.centroid, cur.q, cur.H, cur.C,
+                            ref.q, ref.H, k, (cur.t - ref.t) / ws.tau, cur.t, ref.t, E, s2,
+                            cols_ad, cols1, slots1, d1, ws.setup.translation_degree,
+                            np.zeros(3) if n_hat is None else n_hat, n_slot)[:4]
+
+
 def test_attitude_and_equations_equal_the_reference(arm_frames, rng):
     world, frames, _ = arm_frames
     setup = world.setup
@@ -84,7 +104,7 @@ def test_attitude_and_equations_equal_the_reference(arm_frames, rng):
         cols = np.sort(rng.choice(2 * n, size=2 * n - 2, replace=False))
         n_prev, n_new = rng.normal(0, 0.02, 3), rng.normal(0, 0.02, 3)
         dim = 10 + cols.size
-        h, H, R = ws.rotation_rows(a, b, e, k, m, n_prev, n_new, cols, dim)
+        h, H, R = rotation_rows(ws, a, b, e, k, m, n_prev, n_new, cols, dim)
         rh, Hk, Hu, Hp, Hn, qc = rotation_equation(k, m, ref_a, ref_b, n_prev, n_new, cols)
         assert close(h, rh) and close(H, np.hstack([Hk, Hu, Hp, Hn]))
         level = np.trace(ref_b.A @ b.C[:3, :3] @ ref_b.A.T) / 3
@@ -96,7 +116,7 @@ def test_attitude_and_equations_equal_the_reference(arm_frames, rng):
         E = axis_basis(k)
         s2 = rng.normal(0, 5, cols_ad.size + 2 + 3 * deg + 3)
         slots1 = 4 + np.arange(cols.size)
-        th, tH, tR, tH21 = ws.translation_rows(b, ref, e, k, E, s2, cols_ad, cols, slots1, dim)
+        th, tH, tR, tH21 = translation_rows(ws, b, ref, e, k, E, s2, cols_ad, cols, slots1, dim)
         rh, rH, rR, Hs1 = translation_equation(setup, b, ref, ref_b, att_r, k, E, s2, cols_ad, deg)
         assert close(th, rh, 1e-9) and close(tH, rH) and close(tR, rR, 1e-8)
         assert close(tH21[:, :4], Hs1[:, :4], 1e-9) and close(tH21[:, slots1], Hs1[:, 4 + cols],
@@ -104,8 +124,8 @@ def test_attitude_and_equations_equal_the_reference(arm_frames, rng):
         assert not tH21[:, 4 + cols.size:].any()
         # conditioned on the frame's rotation error n (stage 1's n_new): dx = B n + w
         n_hat, slot = rng.normal(0, 0.02, 3), 7 + cols.size
-        ch, cH, cR, cH21 = ws.translation_rows(b, ref, e, k, E, s2, cols_ad, cols, slots1, dim,
-                                               n_hat, slot)
+        ch, cH, cR, cH21 = translation_rows(ws, b, ref, e, k, E, s2, cols_ad, cols, slots1, dim,
+                                            n_hat, slot)
         x = b.H[:3, :3] @ setup.object_points.mean(axis=0) + b.H[:3, 3]
         A = np.hstack([-skew(x), np.eye(3)])
         Cxn = A @ b.C[:, :3]

@@ -1,5 +1,5 @@
-"""The full-information filter's per-frame EKF arithmetic, compiled: the
-covariance prediction, the axis-gauge pseudo-measurement, and the
+"""The per-frame EKF arithmetic, compiled. For the full-information filter:
+the covariance prediction, the axis-gauge pseudo-measurement, and the
 measurement update with its chi-square gate in the steady state, where every
 frame is linearised once (Bar-Shalom et al. 2001, eqs. 5.2.3-11 and
 5.2.3-18 (Joseph); gate 5.4.2)::
@@ -15,6 +15,10 @@ a point beyond it: deciding what to drop stays with
 :func:`onlinecal.filters.gating.gate_frame` (status ``POINT``), which the
 caller runs on that rare frame. Non-finite arithmetic is a status, never a
 NaN in the state.
+
+For the two stages of Kay's calibrator: the textbook predict and Joseph
+update (:func:`ekf_predict`, :func:`ekf_update`) that their compiled steps
+call.
 """
 
 from __future__ import annotations
@@ -167,8 +171,9 @@ def ekf_update(x, P, H, y, R):
         S = H P H^T + R,  K = P H^T S^-1,  x+ = x + K y,
         P+ = (I - K H) P (I - K H)^T + K R K^T
 
-    Returns ``(x+, P+, K, S^-1)`` (S^-1 by Cholesky, :func:`onlinecal.small_matrices.spd_inverse`:
-    ``LinAlgError`` unless S is positive definite). For the few-row updates of the two-stage
+    Returns ``(x+, P+, K, S^-1)``, S^-1 by Cholesky
+    (:func:`onlinecal.small_matrices.spd_inverse`: ``LinAlgError`` unless S
+    is positive definite). For the few-row updates of the two-stage
     calibrator (3-4 rows, 12-42 states), where a filterpy call costs ~25 us
     of Python dispatch for ~2 us of arithmetic."""
     Ht = np.ascontiguousarray(H.T)

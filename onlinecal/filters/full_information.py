@@ -487,7 +487,7 @@ class FullInformationFilter:
                         zip(w["t"], w["q"], w["uv_left"], w["uv_right"])]
 
     def motion_point(self) -> MotionPoint:
-        return MotionPoint(self.t, self.R, self.x[:self.layout.dim].copy())
+        return self.deferred_motion_point(None)()
 
     def deferred_motion_point(self, errors) -> partial:
         """:meth:`motion_point` now, as the calibrator's snapshot takes it

@@ -426,8 +426,8 @@ class TwoStageFilter:
 
 
 def _record(ident: Identifiability | None) -> dict | None:
-    """A rank test's outcome as arrays (cheap to copy: the calibrator's
-    restart copies are deep)."""
+    """A rank test's outcome as arrays and strings (a checkpoint holds
+    plain values and arrays only)."""
     if ident is None:
         return None
     names = list(ident.identifiable)
