@@ -1,4 +1,4 @@
-"""Efficiency and consistency of the full-information calibrator (issue 4).
+"""Efficiency and consistency of the full-information calibrator.
 
     python -m benchmarks.efficiency [--runs 50] [--samples 200] [--scenarios paper,puma560,panda]
 
@@ -19,8 +19,15 @@ import time
 
 import numpy as np
 
-from sim import build_world, demo_config
-from sim.study import batch_reference, bound, efficient_ratios, nees_band, run_online, truth_for
+from onlinecal_sim import build_world, demo_config
+from onlinecal_sim.study import (
+    batch_reference,
+    bound,
+    efficient_ratios,
+    nees_band,
+    run_online,
+    truth_for,
+)
 
 CONFIGS = ("paper", "puma560", "panda", "handeye", "precession", "static")   # demos/*.toml
 

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import argparse
 
-from sim.study import initialisation_trial
+from onlinecal_sim.study import initialisation_trial
 
 
 def main(argv=None):

@@ -1,13 +1,13 @@
-"""Per-step latency of the calibrators (issue 6); ``onlinecal bench`` runs the same.
+"""Per-step latency of the calibrators; ``onlinecal bench`` runs the same.
 
     python -m benchmarks.latency [--frames 500] [--runs 3] [--long] [--batch-sizes 100,1000]
 
-See :mod:`sim.latency` for what is measured and how.
+See :mod:`onlinecal_sim.latency` for what is measured and how.
 """
 
 import sys
 
-from sim.latency import main
+from onlinecal_sim.latency import main
 
 if __name__ == "__main__":
     sys.exit(main())

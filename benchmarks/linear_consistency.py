@@ -1,4 +1,4 @@
-"""Is the reported covariance right to first order? (sim.linear_response)
+"""Is the reported covariance right to first order? (onlinecal_sim.linear_response)
 
     python -m benchmarks.linear_consistency [--estimator full|two_stage]
         [--checkpoints 50,200] [--stage-switch 50] [--seed 0]
@@ -20,8 +20,8 @@ import time
 import numpy as np
 
 from onlinecal.config import Config, FilterConfig, Scenario
-from sim.linear_response import linear_response, ratio_eigenvalues
-from sim.scenario import build_world
+from onlinecal_sim.linear_response import linear_response, ratio_eigenvalues
+from onlinecal_sim.scenario import build_world
 
 
 def _given(P, P_lin, a):

@@ -1,15 +1,15 @@
-"""Robustness of the calibrator (issue 7).
+"""Robustness of the calibrator.
 
     python -m benchmarks.robustness [--runs 20] [--samples 300] [--fuzz 1000]
                                     [--long 100000] [--robots paper,puma560]
 
-* Fault injection (``sim.faults.standard_faults``: 20% frames dropped,
+* Fault injection (``onlinecal_sim.faults.standard_faults``: 20% frames dropped,
   time-stamp jitter 10% of the interval, 1% frames with one joint off by
   1 deg, 5% with one outlier point at 100 sigma, 2% frame-wide garbage) on
   each demo config at N = ``--samples``, ``--runs`` noise draws: RMS of the
   identifiable parameters, faulty over clean (acceptance <= 1.5), and the
   counts per reason against the faults injected.
-* ``--fuzz`` fuzzed streams of 200 frames (``sim.faults.fuzz_stream``): no
+* ``--fuzz`` fuzzed streams of 200 frames (``onlinecal_sim.faults.fuzz_stream``): no
   exception, no NaN in any estimate.
 * ``--long`` steps of valid data (a 0.02 s interval keeps the object in
   reach): the minimum eigenvalue of the covariance, its relative asymmetry
@@ -26,10 +26,10 @@ from collections import Counter
 import numpy as np
 
 import onlinecal as oc
-from sim import build_world, demo_config, stream
-from sim.faults import expected_counts, fuzz_stream, inject, standard_faults
-from sim.stream import noise_free_images
-from sim.study import numerics_watch, truth_for
+from onlinecal_sim import build_world, demo_config, stream
+from onlinecal_sim.faults import expected_counts, fuzz_stream, inject, standard_faults
+from onlinecal_sim.stream import noise_free_images
+from onlinecal_sim.study import numerics_watch, truth_for
 
 
 def final_errors(world, est) -> tuple[list, np.ndarray]:

@@ -1,4 +1,4 @@
-"""Kay's two-stage calibrator on the paper scenario (issue 3), Monte Carlo.
+"""Kay's two-stage calibrator on the paper scenario, Monte Carlo.
 
     python -m benchmarks.two_stage [--runs 50] [--samples 200] [--compare-full]
 
@@ -23,7 +23,7 @@ import numpy as np
 from scipy.stats import chi2
 
 from onlinecal.config import FilterConfig
-from sim.study import bound, mean_nees, monte_carlo, nees_band, two_stage_batch
+from onlinecal_sim.study import bound, mean_nees, monte_carlo, nees_band, two_stage_batch
 
 TWO_STAGE = FilterConfig(estimator="two_stage")
 

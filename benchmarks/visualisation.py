@@ -1,4 +1,4 @@
-"""Per-step cost of recording a calibration for Rerun (issue 5), for ``onlinecal bench``.
+"""Per-step cost of recording a calibration for Rerun, for ``onlinecal bench``.
 
     python -m benchmarks.visualisation [--robots paper,puma560,panda] [--samples 200] [--every 1]
 
@@ -13,8 +13,8 @@ from __future__ import annotations
 
 import argparse
 
-from sim import demo_config
-from sim.latency import visualisation_cost
+from onlinecal_sim import demo_config
+from onlinecal_sim.latency import visualisation_cost
 
 
 def main(argv=None):

@@ -1,4 +1,4 @@
-"""A simulated 1 kHz control loop embedding the calibrator (issue 6).
+"""A simulated 1 kHz control loop embedding the calibrator.
 
     python demos/control_loop.py [--config demos/paper.toml] [--seconds 20] [--seed 0]
 
@@ -34,9 +34,9 @@ from pathlib import Path
 import numpy as np
 
 import onlinecal as oc
-from sim import build_world
-from sim.schedule import aim
-from sim.stream import noise_free_images
+from onlinecal_sim import build_world
+from onlinecal_sim.schedule import aim
+from onlinecal_sim.stream import noise_free_images
 
 TICK = 1e-3                  # s, the control rate (1 kHz)
 TICKS_PER_FRAME = 100        # camera at 10 Hz

@@ -14,20 +14,19 @@ Conventions, fixed for the whole package (see PRODUCT.md):
   y down, and an image point is ``f * (x / z, y / z)``.
 """
 
+# first: numba's cache locators for the package, before any kernel is decorated
+from . import kernel_cache  # noqa: F401  # isort: skip
 from . import robots
 from .calibrator import Calibrator
 from .config import Config, load_config
 from .errors import CheckpointError, ConfigError, LogError, OnlinecalError, SetupError
 from .estimate import Estimate
-from .kernel_cache import drop_stale
 from .kinematics import RobotModel
 from .motion import ObjectMotion
 from .reconstruction import PoseMeasurement, reconstruct_pose
 from .sample import Sample
 from .setup import Setup, load_setup
 from .stereo import StereoRig
-
-drop_stale()          # before any kernel runs: none runs at import (onlinecal.kernel_cache)
 
 __version__ = "0.1.0"
 

@@ -183,7 +183,7 @@ class Calibrator:
     :class:`onlinecal.Config` (or its ``filter`` section; None: defaults).
     A bad frame is rejected with a reason and counted; it never raises.
 
-    Embedding (issue 6): ``step`` does only the filter's work and returns a
+    Embedding: ``step`` does only the filter's work and returns a
     :class:`onlinecal.estimate.Snapshot` (an ``Estimate`` with the state
     behind it), built completely and then published by one reference swap,
     so ``latest()`` from another thread never sees a half-made one and no

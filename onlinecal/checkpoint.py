@@ -1,4 +1,4 @@
-"""Checkpoint and restore of a :class:`onlinecal.Calibrator` (issue 6).
+"""Checkpoint and restore of a :class:`onlinecal.Calibrator`.
 
 The blob is UTF-8 JSON, self-describing and versioned, never a pickle
 (restoring cannot run code)::

@@ -1,4 +1,4 @@
-"""The divergence watch behind ``Estimate.health`` (issue 7).
+"""The divergence watch behind ``Estimate.health``.
 
 Over the last ``window`` frames that reached the estimator's gate:
 

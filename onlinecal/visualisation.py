@@ -124,8 +124,7 @@ def blueprint(with_truth: bool = True, ranges: Mapping[str, tuple] | None = None
     right = rrb.Vertical(rrb.Grid(*links, grid_columns=2), rrb.Horizontal(*motion),
                          row_shares=[3, 1])
     return rrb.Blueprint(rrb.Horizontal(left, right, column_shares=[1, 1]),
-                         rrb.TimePanel(timeline="sample", play_state="following",
-                                       state="collapsed"),
+                         rrb.TimePanel(timeline="sample", state="collapsed"),
                          collapse_panels=True)
 
 

@@ -1,7 +1,7 @@
 """``onlinecal demo``: the simulator streamed through the calibrator, recorded
-for Rerun, with a summary table against the truth (PRODUCT.md, issue 5).
+for Rerun, with a summary table against the truth (PRODUCT.md).
 
-The truth is expressed in the calibrator's gauge (``sim.study.truth_for``):
+The truth is expressed in the calibrator's gauge (``onlinecal_sim.study.truth_for``):
 the pinned parameters at 0 and the others those of the closest equivalent
 arm, so "error" means what the calibrator can estimate. The Cramér-Rao
 bound is evaluated at the truth on the frames the calibrator used

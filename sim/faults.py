@@ -1,4 +1,4 @@
-"""Fault injection on a sample stream (issue 7): the dirt of real streams,
+"""Fault injection on a sample stream: the dirt of real streams,
 each fault recorded with the way the calibrator should count it.
 
 An injector is ``f(k, sample, rng) -> (sample or None, Fault or None)``:

@@ -1,4 +1,4 @@
-"""``onlinecal bench``: what one ``Calibrator.step`` costs (issue 6).
+"""``onlinecal bench``: what one ``Calibrator.step`` costs.
 
     onlinecal bench [--frames N] [--runs R] [--long] [--batch-sizes 100,1000]
     python -m benchmarks.latency ...   (the same)
@@ -296,11 +296,12 @@ def print_report(lat, batch, vis, flat, idle=None, idle_ms: float = 0.0) -> None
         for b in batch:
             print(f"{b['robot']:>10}  N = {b['N']:>5}: batch {b['batch_s']:8.3f} s, online "
                   f"{b['online_us']:7.1f} us, speed-up {b['speedup']:,.0f}x")
-    print(f"\nvisualisation overhead per step (paper_arm, {vis['samples']} frames, every "
-          f"{vis['every']}): "
-          f"recorder {vis['record_median']:.0f} us median per frame (p99 "
-          f"{vis['record_p99']:.0f}), calibrator {vis['step_median']:.0f} us; recorder total "
-          f"{100 * vis['overhead']:.1f}% of the calibrator's (final flush included)")
+    if vis:
+        print(f"\nvisualisation overhead per step (paper_arm, {vis['samples']} frames, every "
+              f"{vis['every']}): "
+              f"recorder {vis['record_median']:.0f} us median per frame (p99 "
+              f"{vis['record_p99']:.0f}), calibrator {vis['step_median']:.0f} us; recorder "
+              f"total {100 * vis['overhead']:.1f}% of the calibrator's (final flush included)")
     if idle:
         print(f"\nafter {idle_ms:g} ms of sleep before each step (paper_arm, median): "
               + "; ".join(f"{e} {v['idle']:.0f} us (back to back {v['warm']:.0f})"
@@ -320,7 +321,8 @@ def _run(args) -> int:
     lat = latency_table(args.frames, args.runs, robots, ESTIMATORS)
     sizes = [int(v) for v in args.batch_sizes.split(",") if v]
     batch = batch_table(sizes) if sizes else []
-    vis = visualisation_cost(_config("paper_arm", "full"), args.vis_frames, args.vis_every)
+    vis = (visualisation_cost(_config("paper_arm", "full"), args.vis_frames, args.vis_every)
+           if args.vis_frames > 0 else None)
     flat = flatness() if args.long else None
     idle = idle_latency(args.idle_ms * 1e-3) if args.idle_ms > 0 else None
     print_report(lat, batch, vis, flat, idle, args.idle_ms)
@@ -334,7 +336,7 @@ def _add_arguments(p) -> None:
     p.add_argument("--batch-sizes", default="100,1000",
                    help="frame counts for the batch re-solve comparison ('' to skip)")
     p.add_argument("--vis-frames", type=int, default=200,
-                   help="frames recorded for the visualisation overhead (default 200)")
+                   help="frames recorded for the visualisation overhead (0 to skip; default 200)")
     p.add_argument("--vis-every", type=int, default=1,
                    help="record every K-th frame there (the demo's --log-every)")
     p.add_argument("--idle-ms", type=float, default=1.0,

@@ -4,7 +4,7 @@ behind it (true arm, true motion) that makes the images."""
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path
+from importlib import resources
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -20,13 +20,15 @@ from onlinecal.stereo import StereoRig
 
 __all__ = ["DEMOS", "World", "base_gauge", "build_world", "demo_config"]
 
-#: the demo configs (``demos/*.toml``), the scenarios every study and benchmark runs
-DEMOS = Path(__file__).resolve().parents[1] / "demos"
+#: the demo configs (``demos/*.toml``, installed as ``onlinecal_sim.demos``),
+#: the scenarios every study and benchmark runs
+DEMOS = resources.files(f"{__package__}.demos")
 
 
 def demo_config(name: str) -> oc.Config:
     """``demos/<name>.toml``, validated."""
-    return oc.load_config(DEMOS / f"{name}.toml")
+    with resources.as_file(DEMOS / f"{name}.toml") as path:
+        return oc.load_config(path)
 
 BASE_PARAMETERS = ("theta1", "alpha0", "a0", "d1")
 

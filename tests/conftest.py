@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from onlinecal.config import Scenario
-from sim import build_world, stream
+from onlinecal_sim import build_world, stream
 
 
 @pytest.fixture(scope="session")

@@ -10,7 +10,7 @@ import onlinecal as oc
 from onlinecal.cli import main
 from onlinecal.io import read_log
 from onlinecal.urdf import write_urdf
-from sim.cli import write_simulated_log
+from onlinecal_sim.cli import write_simulated_log
 from tests.test_demo import read_rrd
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -10,7 +10,7 @@ from clirun import run_cli, simulate_and_calibrate
 import onlinecal as oc
 from onlinecal.config import Scenario, config_from_dict
 from onlinecal.io import dumps_toml, read_log, write_log
-from sim.cli import write_simulated_log
+from onlinecal_sim.cli import write_simulated_log
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -61,7 +61,7 @@ def test_config_file_errors(tmp_path):
 def test_unknown_link_error_name_is_a_config_error():
     import dataclasses
 
-    from sim import build_world
+    from onlinecal_sim import build_world
     with pytest.raises(oc.ConfigError, match="theta9: unknown parameter"):
         build_world(dataclasses.replace(Scenario(), error_values={"theta9": 0.1}))
 

@@ -1,4 +1,4 @@
-"""``onlinecal demo`` and the Rerun recording (issue 5): the recording read
+"""``onlinecal demo`` and the Rerun recording: the recording read
 back, the summary table, decimation, the progress bar, the screenshot."""
 
 import io
@@ -20,7 +20,7 @@ import onlinecal as oc
 from onlinecal import visualisation
 from onlinecal.config import FilterConfig
 from onlinecal.visualisation import DEG, group_of
-from sim.demo import Progress, run_demo, summary_table
+from onlinecal_sim.demo import Progress, run_demo, summary_table
 
 ROOT = Path(__file__).resolve().parents[1]
 SAMPLES = 40
@@ -110,7 +110,7 @@ def test_recording_holds_motion_consistency_and_the_3d_scene(demo):
 def test_an_estimated_mount_is_plotted_beside_the_links(tmp_path):
     """With the hand-eye unknown (demos/handeye.toml) its six errors get the
     same series as a link parameter, in two plot groups of their own."""
-    from sim import demo_config
+    from onlinecal_sim import demo_config
     r = run_demo(demo_config("handeye"), rrd=tmp_path / "he.rrd", samples=SAMPLES)
     rrd = read_rrd(tmp_path / "he.rrd")
     est = r.estimate

@@ -1,4 +1,4 @@
-"""Embedding in control loops (issue 6): the fast measurement workspace
+"""Embedding in control loops: the fast measurement workspace
 equals the reference model, checkpoint/restore continues bit-identically,
 and ``latest()`` is safe to read from another thread while ``step()`` runs.
 Speed itself is measured in benchmarks/latency.py, never here."""
@@ -19,7 +19,7 @@ from onlinecal.measurement import predict_images
 from onlinecal.parameters import ParameterSet
 from onlinecal.rotations import exp_so3, left_jacobian
 from onlinecal.workspace import FrameWorkspace
-from sim import build_world, stream
+from onlinecal_sim import build_world, stream
 
 
 @pytest.mark.parametrize("scale", [0.0, 1e-9, 1e-5, 5e-3, 0.02, 1.0, 3.1])
@@ -187,7 +187,7 @@ def test_bench_command_reports_every_row(capsys):
     """``onlinecal bench`` (tiny: 20 frames, one robot, no batch) prints the
     latency row with its floor ratio and says two_stage is unavailable if so."""
     from onlinecal.cli import main
-    from sim.latency import estimator_available
+    from onlinecal_sim.latency import estimator_available
     assert main(["bench", "--frames", "20", "--runs", "1", "--robots", "paper_arm",
                  "--batch-sizes", "", "--vis-frames", "30", "--idle-ms", "0.1"]) == 0
     out = capsys.readouterr().out

@@ -10,8 +10,8 @@ from scipy.stats import chi2
 
 import onlinecal as oc
 from onlinecal.config import Scenario
-from sim import build_world
-from sim.study import (
+from onlinecal_sim import build_world
+from onlinecal_sim.study import (
     batch_reference,
     bound,
     initialisation_trial,
@@ -109,10 +109,14 @@ def test_motion_estimate_is_consistent(paper_runs):
     """The motion state now (attitude, position, omega, b1; not the lever,
     whose component along the axis is a gauge) against the truth, in the
     filter's own covariance: chi2(12) below its 99.9% quantile in every run,
-    and the reported orientation0/centre0 match truth.toml."""
+    and the reported orientation0/centre0 match truth.toml. orientation0 is
+    ``Exp(-omega t) R(t)``: to first order its error (left, base frame) is
+    ``Exp(-omega t) (d_att - Jl(omega t) t d_omega)``, whose covariance
+    follows from the filter's; chi2(3) below its 99.9% quantile."""
     from scipy.spatial.transform import Rotation
 
-    from sim.study import true_motion_point
+    from onlinecal.rotations import left_jacobian
+    from onlinecal_sim.study import true_motion_point
     world, out, _, _ = paper_runs
     for r in out:
         f = r.calibrator._filter
@@ -122,15 +126,24 @@ def test_motion_estimate_is_consistent(paper_runs):
         e[:3] = Rotation.from_matrix(p.R @ ref.R.T).as_rotvec()
         idx = np.r_[0:9, L.b(1)]
         assert e[idx] @ np.linalg.solve(f.P[np.ix_(idx, idx)], e[idx]) < chi2.ppf(0.999, 12)
-    est, tm = out[0].calibrator.latest(), world.truth()["motion"]
-    assert abs(abs(np.dot(est.motion["orientation0"], tm["orientation0"])) - 1) < 1e-6
+    r = out[0]
+    f, p = r.calibrator._filter, r.calibrator.motion_point()
+    est, tm = r.calibrator.latest(), world.truth()["motion"]
+    omega_t = p.x[f.layout.omega] * p.t
+    G = np.zeros((3, f.P.shape[0]))
+    G[:, 0:3] = np.eye(3)
+    G[:, f.layout.omega] = -left_jacobian(omega_t) * p.t
+    G = Rotation.from_rotvec(-omega_t).as_matrix() @ G
+    e0 = (Rotation.from_quat(est.motion["orientation0"])
+          * Rotation.from_quat(tm["orientation0"]).inv()).as_rotvec()
+    assert e0 @ np.linalg.solve(G @ f.P @ G.T, e0) < chi2.ppf(0.999, 3)
     assert np.linalg.norm(np.subtract(est.motion["centre0"], tm["centre0"])) < 1.0
 
 
 def test_estimate_reports_stage_and_frames():
     world = build_world(Scenario())
     cal = oc.Calibrator(world.setup)
-    from sim import stream
+    from onlinecal_sim import stream
     stages = [cal.step(s).stage for s in stream(world, samples=12)]
     assert stages[:9] == ["initialising"] * 9 and stages[-1] == "full"
     assert cal.state_dim == 15 + 8 and cal.meas_dim == 16
@@ -172,7 +185,7 @@ def test_efficient_ratio_spread_matches_the_chi_square_law():
     sqrt(chi2(R) / R); the simulated spread has that law (quantiles within
     0.01, about five standard errors of a quantile of 20,000 draws), and
     correlation changes nothing for a single ratio."""
-    from sim.study import efficient_ratios
+    from onlinecal_sim.study import efficient_ratios
     runs = 50
     cov = np.array([[4.0, 1.9], [1.9, 1.0]])                # correlation 0.95
     r = efficient_ratios(cov, runs, draws=20000, seed=1)

@@ -5,7 +5,7 @@ import pytest
 
 import onlinecal as oc
 from onlinecal.identifiability import rank_test
-from sim import build_world, stream
+from onlinecal_sim import build_world, stream
 
 DEMOS = ["paper", "puma560", "panda"]
 

@@ -1,10 +1,10 @@
 """The full-information filter's covariance is right to first order
-(sim.linear_response: the estimate differentiated with respect to every
+(onlinecal_sim.linear_response: the estimate differentiated with respect to every
 image coordinate, no Monte Carlo)."""
 
 from onlinecal.config import Config, FilterConfig, Scenario
-from sim import build_world
-from sim.linear_response import STEP, linear_response
+from onlinecal_sim import build_world
+from onlinecal_sim.linear_response import STEP, linear_response
 
 
 def test_full_information_covariance_bounds_its_first_order_error():

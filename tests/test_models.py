@@ -14,7 +14,7 @@ from onlinecal.dynamics import MotionLayout, motion_point
 from onlinecal.measurement import predict_images
 from onlinecal.parameters import ParameterSet
 from onlinecal.rotations import exp_so3, left_jacobian, twist_between
-from sim import build_world, stream
+from onlinecal_sim import build_world, stream
 
 
 def test_left_jacobian_definition(rng):

@@ -1,4 +1,4 @@
-"""Robustness (issue 7): bad frames never raise and never touch the state,
+"""Robustness: bad frames never raise and never touch the state,
 outliers are gated and counted, irregular streams, the divergence watch,
 numerics over long runs, bad files. Fast versions of benchmarks/robustness.py."""
 
@@ -17,8 +17,8 @@ from onlinecal.calibrator import REJECTION_REASONS
 from onlinecal.config import Config, FilterConfig, Scenario, config_from_dict
 from onlinecal.filters.gating import gate_frame, point_rows, threshold
 from onlinecal.health import HEALTH_STATES
-from sim import build_world, stream
-from sim.faults import (
+from onlinecal_sim import build_world, stream
+from onlinecal_sim.faults import (
     drop,
     expected_counts,
     fuzz_stream,
@@ -28,7 +28,7 @@ from sim.faults import (
     outlier_point,
     standard_faults,
 )
-from sim.study import numerics_watch, truth_for
+from onlinecal_sim.study import numerics_watch, truth_for
 
 SETTINGS = settings(max_examples=60, deadline=None,
                     suppress_health_check=[HealthCheck.function_scoped_fixture,
@@ -431,7 +431,7 @@ def test_load_config_of_random_bytes_is_a_config_error(tmp_path, rng):
 
 @pytest.fixture(scope="module")
 def small_log(tmp_path_factory):
-    from sim.cli import write_simulated_log
+    from onlinecal_sim.cli import write_simulated_log
     out = tmp_path_factory.mktemp("robust_log")
     write_simulated_log(Scenario(samples=12), out)
     return out

@@ -11,9 +11,9 @@ import onlinecal as oc
 from onlinecal.config import Scenario
 from onlinecal.io import read_log, read_truth
 from onlinecal.rotations import invert
-from sim import build_world, stream
-from sim.cli import write_simulated_log
-from sim.scenario import base_gauge
+from onlinecal_sim import build_world, stream
+from onlinecal_sim.cli import write_simulated_log
+from onlinecal_sim.scenario import base_gauge
 
 
 def camera_frames(world, s):

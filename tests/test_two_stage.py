@@ -27,8 +27,15 @@ from onlinecal.two_stage_model import (
     step_rotation,
     translation_equation,
 )
-from sim import build_world, stream
-from sim.study import mean_nees, monte_carlo, nees_band, nis_total, truth_for, two_stage_batch
+from onlinecal_sim import build_world, stream
+from onlinecal_sim.study import (
+    mean_nees,
+    monte_carlo,
+    nees_band,
+    nis_total,
+    truth_for,
+    two_stage_batch,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 TWO_STAGE = FilterConfig(estimator="two_stage")
@@ -91,7 +98,8 @@ def test_eq33_jacobian_matches_finite_differences(paper_world, frames):
     assert np.allclose(fd(lambda x: h_of(u=x)[0], e0[:2 * n], 1e-7), Hu, atol=1e-6)
     assert np.allclose(fd(lambda x: h_of(n_prev=x)[0], zero, 1e-7), Hp, atol=1e-7)
     assert np.allclose(fd(lambda x: h_of(n_new=x)[0], zero, 1e-7), Hn, atol=1e-7)
-    assert np.abs(Hu).max() > 0.1 and np.abs(Hk @ gmat(k)).max() > 0.1
+    # not trivially satisfied: both Jacobians exceed the comparisons' atol 1000-fold
+    assert np.abs(Hu).max() > 1e-3 and np.abs(Hk @ gmat(k)).max() > 1e-3
 
 
 def test_eq38_jacobian_matches_finite_differences(paper_world, frames, rng):

@@ -21,8 +21,8 @@ from onlinecal.two_stage_model import (
     translation_equation,
 )
 from onlinecal.two_stage_workspace import TwoStageWorkspace
-from sim import build_world, stream
-from sim.scenario import demo_config
+from onlinecal_sim import build_world, stream
+from onlinecal_sim.scenario import demo_config
 
 DEMOS = ("paper", "puma560", "panda")
 

@@ -1,4 +1,4 @@
-"""The early window's screening (``frame_check.screen_window``, issue 7): a
+"""The early window's screening (``frame_check.screen_window``): a
 window the fit cannot explain loses the one frame whose deletion explains
 it; when several deletions would, nothing is guessed and the filter waits."""
 
@@ -9,8 +9,8 @@ import pytest
 
 import onlinecal as oc
 from onlinecal.filters.frame_check import coordinates, deletion_drops, screen_window
-from sim import build_world, stream
-from sim.faults import expected_counts, inject, standard_faults
+from onlinecal_sim import build_world, stream
+from onlinecal_sim.faults import expected_counts, inject, standard_faults
 
 PROBABILITY = 0.9999
 

@@ -31,6 +31,7 @@ from ..config import FilterConfig
 from ..dynamics import MotionLayout
 from ..identifiability import Identifiability, rank_test
 from ..initialisation import initial_motion
+from ..kernel_cache import announce_compile
 from ..parameters import ParameterSet
 from ..rotations import exp_so3
 from ..sample import Sample
@@ -81,10 +82,12 @@ class FullInformationFilter:
         self._unexplained_at = None
         self.points_dropped = 0             # by the gate, in the last accepted frame
         self.late_rejected = 0              # window frames the post-fit test removed
-        self._workspace = FrameWorkspace(setup, self.params)
         self._every_point = np.ones(setup.object_points.shape[0], dtype=bool)
-        warm_up()
-        self.layout.propagate(np.eye(3), np.zeros(self.layout.dim), 0.0, 1.0)     # compile now
+        # load (or compile) every kernel now, not in a control loop's first frames
+        with announce_compile("full estimator", "about 20 s"):
+            self._workspace = FrameWorkspace(setup, self.params)
+            warm_up()
+            self.layout.propagate(np.eye(3), np.zeros(self.layout.dim), 0.0, 1.0)
         self._set_active(self.active)
 
     def _set_active(self, active):

@@ -13,7 +13,7 @@ Stage 1's errors are common to every eq. (38), so the reported covariance
 is the joint one of :mod:`.consider` (cross-stage terms included), not
 stage 2's own least-squares covariance.
 
-Hot path (issue 6): once both stages run, a frame is its reconstruction
+Hot path: once both stages run, a frame is its reconstruction
 and one compiled call (:func:`_both_stages`: stage 1's step, the joint
 covariance following it, stage 2's step); the motion estimate, which needs
 another kinematics pass, is made only when read
@@ -22,13 +22,12 @@ and never writes into the ones it holds, so a
 snapshot may keep references, and :meth:`TwoStageFilter.state` is a few
 arrays (the calibrator's restart copies, checkpoints).
 
-numba's on-disk cache (``cache=True``) keys a kernel on its own source file
-only: the compiled steps here and in :mod:`.rotation_stage` /
+The compiled steps here and in :mod:`.rotation_stage` /
 :mod:`.translation_stage` carry copies of the kernels they call from
 :mod:`onlinecal.two_stage_kernels`, :mod:`.ekf_kernels` and
-:mod:`.consider`; :mod:`onlinecal.kernel_cache` drops every cache older
-than the newest source at import, so an edit of those files alone cannot
-leave them running stale arithmetic.
+:mod:`.consider`; :mod:`onlinecal.kernel_cache` stamps each cached kernel
+with the sources of every module its module imports, so an edit of those
+files recompiles them and nothing else.
 """
 
 from __future__ import annotations
@@ -44,6 +43,7 @@ from ..config import FilterConfig
 from ..dynamics import MotionLayout
 from ..errors import ConfigError
 from ..identifiability import Identifiability
+from ..kernel_cache import announce_compile
 from ..rotations import exp_so3
 from ..sample import Sample
 from ..setup import Setup
@@ -168,7 +168,8 @@ class TwoStageFilter:
         self._params = self._state = np.zeros(0, int)   # estimated link errors -> state slots
         self.x: np.ndarray | None = None      # the stacked stage states, None before stage 1 runs
         self._prev_attitude = None            # (qm, A, Du) of stage 1's previous frame (stage 2)
-        self._warm_up()
+        with announce_compile("two-stage estimator", "about 1.5 min"):
+            self._warm_up()
 
     def _warm_up(self):
         """Load (or compile) every kernel a step calls now, not in a control
