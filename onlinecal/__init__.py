@@ -22,6 +22,7 @@ from .estimate import Estimate
 from .kernel_cache import drop_stale
 from .kinematics import RobotModel
 from .motion import ObjectMotion
+from .noise import NoiseModel
 from .reconstruction import PoseMeasurement, reconstruct_pose
 from .sample import Sample
 from .setup import Setup, load_setup
@@ -38,6 +39,7 @@ __all__ = [
            "ConfigError",
            "Estimate",
            "LogError",
+           "NoiseModel",
            "ObjectMotion",
            "OnlinecalError",
            "PoseMeasurement",

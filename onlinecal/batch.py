@@ -4,10 +4,12 @@ bound of the same model, and the stacked Jacobian both use.
 Parameters: the motion state at a reference time ``t_ref`` (``MotionLayout``,
 attitude as a left error around ``R_ref``) and the link errors. Frame k is
 predicted by propagating that state to ``t_k`` (``MotionLayout.propagate``,
-exact) and projecting (``predict_images``); residuals are whitened
-reprojection errors. The gauge (pinned link parameters, dependent motion
-columns) comes from :func:`onlinecal.identifiability.rank_test` on the same
-Jacobian — one implementation for every estimator.
+exact) and projecting (``predict_images``); residuals are reprojection
+errors whitened by the noise model (:class:`onlinecal.noise.NoiseModel`,
+given as ``noise``; None: the rig's own ``image_sigma``). The gauge (pinned
+link parameters, dependent motion columns) comes from
+:func:`onlinecal.identifiability.rank_test` on the same Jacobian — one
+implementation for every estimator.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ from scipy.optimize import least_squares
 from .dynamics import MotionLayout
 from .identifiability import DEFAULT_THRESHOLD, Identifiability, rank_test
 from .measurement import predict_images
+from .noise import NoiseModel, noise_of
 from .parameters import ParameterSet
 from .rotations import exp_so3, left_jacobian
 from .sample import Sample
@@ -46,14 +49,16 @@ class MotionPoint:
 
 
 def stacked_jacobian(setup: Setup, layout: MotionLayout, ref: MotionPoint, errors,
-                     frames: Sequence[Sample], params: ParameterSet | None = None):
+                     frames: Sequence[Sample], params: ParameterSet | None = None,
+                     noise: NoiseModel | None = None):
     """Whitened residuals ``(uv_measured - uv_predicted) / sigma`` of every seen
-    coordinate, and their Jacobian ``(M, layout.dim + params.size)`` w.r.t. the
-    error state at ``ref`` and the kinematic errors (``params``, default the
-    4n link errors, in parameter order)."""
+    coordinate (``sigma`` of ``noise``), and their Jacobian
+    ``(M, layout.dim + params.size)`` w.r.t. the error state at ``ref`` and
+    the kinematic errors (``params``, default the 4n link errors, in
+    parameter order)."""
     params = params or ParameterSet(setup.robot)
     robot = params.model(errors)
-    sigma = setup.rig.image_sigma
+    sigma = noise_of(setup, noise).sigma
     rows, res = [], []
     for s in frames:
         R, x, F = layout.propagate(ref.R, ref.x, ref.t, s.t - ref.t)
@@ -91,14 +96,14 @@ def _free_columns(layout, names, ident, motion_all=False):
 
 def fit(setup: Setup, layout: MotionLayout, frames, ref: MotionPoint, e0, cols,
         prior_std=None, prior_offset=None, max_nfev: int = 50,
-        params: ParameterSet | None = None):
+        params: ParameterSet | None = None, noise: NoiseModel | None = None):
     """Gauss-Newton/Levenberg-Marquardt over the columns ``cols`` of the error
     state (motion block at ``ref.t``, then the kinematic errors of
-    ``params``, default the 4n link errors), started at
-    ``(ref, e0)``. With ``prior_std`` (one per column) the fit is the MAP
-    estimate under a Gaussian prior centred at ``start + prior_offset``
-    (default: the start). Returns ``(point, errors, cov,
-    whitened_residuals)``; ``cov`` over ``cols``."""
+    ``params``, default the 4n link errors), started at ``(ref, e0)``, the
+    residuals whitened by ``noise``. With ``prior_std`` (one per column)
+    the fit is the MAP estimate under a Gaussian prior centred at
+    ``start + prior_offset`` (default: the start). Returns ``(point,
+    errors, cov, whitened_residuals)``; ``cov`` over ``cols``."""
     m = layout.dim
     n_all = m + len(e0)
 
@@ -121,7 +126,7 @@ def fit(setup: Setup, layout: MotionLayout, frames, ref: MotionPoint, e0, cols,
         key = theta.tobytes()
         if last.get("key") != key:
             full, point, e = unpack(theta)
-            r, Jt = stacked_jacobian(setup, layout, point, e, frames, params)
+            r, Jt = stacked_jacobian(setup, layout, point, e, frames, params, noise)
             Jt[:, :3] = Jt[:, :3] @ left_jacobian(full[:3])
             last.update(key=key, r=-r, J=Jt[:, cols])
         return last["r"], last["J"]
@@ -144,20 +149,22 @@ def fit(setup: Setup, layout: MotionLayout, frames, ref: MotionPoint, e0, cols,
 
 def calibrate_batch(setup: Setup, frames: Sequence[Sample], ref: MotionPoint, errors=None,
                     threshold: float = DEFAULT_THRESHOLD, max_nfev: int = 50,
-                    estimate_mount: bool = False) -> BatchResult:
+                    estimate_mount: bool = False,
+                    noise: NoiseModel | None = None) -> BatchResult:
     """Maximum-likelihood fit of every frame's image points (scipy
     ``least_squares``, analytic Jacobian), started from ``ref`` and ``errors``
     (a dict by name, default 0), with the gauge found by the rank test at the
-    start; ``estimate_mount`` adds the six mount errors."""
+    start; ``estimate_mount`` adds the six mount errors. Its 1-sigmas are
+    those of the noise model ``noise``."""
     layout = MotionLayout(setup.motion_model, setup.translation_degree)
     params = ParameterSet(setup.robot, estimate_mount)
     names = params.names
     e0 = params.vector({} if errors is None else errors)
-    _, J = stacked_jacobian(setup, layout, ref, e0, frames, params)
+    _, J = stacked_jacobian(setup, layout, ref, e0, frames, params, noise)
     ident = rank_test(J, layout.names, names, threshold, params.priority)
     cols = _free_columns(layout, names, ident)
     point, e, cov, res = fit(setup, layout, frames, ref, e0, cols, max_nfev=max_nfev,
-                             params=params)
+                             params=params, noise=noise)
     m = layout.dim
     sd = np.sqrt(np.diag(cov))
     free_names = tuple(layout.names[c] if c < m else names[c - m] for c in cols)
@@ -172,21 +179,23 @@ def calibrate_batch(setup: Setup, frames: Sequence[Sample], ref: MotionPoint, er
 
 
 def crlb(setup: Setup, frames: Sequence[Sample], ref: MotionPoint, errors,
-         threshold: float = DEFAULT_THRESHOLD, estimate_mount: bool = False) -> dict:
+         threshold: float = DEFAULT_THRESHOLD, estimate_mount: bool = False,
+         noise: NoiseModel | None = None) -> dict:
     """Cramér-Rao standard deviation of every estimated parameter (None if
     pinned) for this setup and sample stream, at the true (or estimated)
     parameters (dict or vector): the inverse Fisher information
-    ``(J^T J)^-1`` of the whitened image residuals over the gauge-fixed
-    parameters (None too where the frames do not determine the parameters)."""
+    ``(J^T J)^-1`` of the image residuals whitened by the noise model
+    ``noise`` (proportional to its sigma) over the gauge-fixed parameters
+    (None too where the frames do not determine the parameters)."""
     history = crlb_history(setup, frames, ref, errors, [len(frames)], threshold,
-                           estimate_mount)
+                           estimate_mount, noise)
     return {n: None if v is None or not np.isfinite(v[0]) else float(v[0])
             for n, v in history.items()}
 
 
 def crlb_history(setup: Setup, frames: Sequence[Sample], ref: MotionPoint, errors,
                  counts: Sequence[int], threshold: float = DEFAULT_THRESHOLD,
-                 estimate_mount: bool = False) -> dict:
+                 estimate_mount: bool = False, noise: NoiseModel | None = None) -> dict:
     """The bound of :func:`crlb` after the first ``counts[j]`` frames, for every j:
     name -> array of standard deviations (NaN where those frames do not yet
     determine the parameters), or None where the gauge of all frames pins it.
@@ -198,7 +207,7 @@ def crlb_history(setup: Setup, frames: Sequence[Sample], ref: MotionPoint, error
     params = ParameterSet(setup.robot, estimate_mount)
     names = params.names
     e = params.vector(errors)
-    _, J = stacked_jacobian(setup, layout, ref, e, frames, params)
+    _, J = stacked_jacobian(setup, layout, ref, e, frames, params, noise)
     ident = rank_test(J, layout.names, names, threshold, params.priority)
     cols = _free_columns(layout, names, ident)
     J = J[:, cols]

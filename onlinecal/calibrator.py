@@ -18,6 +18,7 @@ from .errors import ConfigError
 from .estimate import Snapshot
 from .filters.full_information import FullInformationFilter
 from .health import HealthMonitor
+from .noise import NoiseModel
 from .parameters import ParameterSet
 from .sample import Sample
 from .setup import Setup
@@ -198,11 +199,14 @@ class Calibrator:
                               "mount known; set estimator = \"full\" or estimate_mount = false")
         #: the estimated parameters: link errors (then the mount, if unknown)
         self.params = ParameterSet(setup.robot, fc.estimate_mount)
+        #: the image-noise model every part of the estimator weighs, gates and
+        #: bounds with (:mod:`onlinecal.noise`)
+        self.noise = NoiseModel.from_setup(setup, fc)
         if fc.estimator == "full":
-            self._filter = FullInformationFilter(setup, fc)
+            self._filter = FullInformationFilter(setup, fc, self.noise)
         else:
             from .filters.two_stage import TwoStageFilter
-            self._filter = TwoStageFilter(setup, fc)
+            self._filter = TwoStageFilter(setup, fc, self.noise)
         self.rejected = Counter()
         self.used = 0
         self.points_rejected = 0

@@ -96,11 +96,11 @@ def _calibrate(args) -> int:
             raise LogError(f"{args.logdir}: too few usable frames ({len(used)}) to start "
                            "the batch fit")
         # the batch fit has no gate: the per-frame pose test drops the outlier points
-        gated = [c for c, _, _ in (check_frame(setup, s, cfg.filter.gate_probability)
+        gated = [c for c, _, _ in (check_frame(setup, s, cfg.filter.gate_probability, cal.noise)
                                    for s in used) if c is not None]
         b = calibrate_batch(setup, gated, ref, est.link_errors,
                             threshold=cfg.filter.identifiability_threshold,
-                            estimate_mount=cfg.filter.estimate_mount)
+                            estimate_mount=cfg.filter.estimate_mount, noise=cal.noise)
         layout = MotionLayout(setup.motion_model, setup.translation_degree)
         est = Estimate(t=est.t, stage="batch", link_errors=b.errors, link_std=b.std,
                        identifiable=b.identifiability.identifiable,
@@ -109,8 +109,9 @@ def _calibrate(args) -> int:
         ref, estimator = b.ref, "batch"
     bound = None
     if ref is not None:
+        # the bound of the calibrator's own noise model, as its 1-sigmas
         bound = crlb(setup, used, ref, est.link_errors, cfg.filter.identifiability_threshold,
-                     cfg.filter.estimate_mount)
+                     cfg.filter.estimate_mount, noise=cal.noise)
     result = result_dict(est, used=cal.used, rejected=cal.rejected,
                          points_rejected=cal.points_rejected, nis_sum=cal.nis_sum,
                          nis_dof_sum=cal.nis_dof_sum, frame_dof=cal.meas_dim,

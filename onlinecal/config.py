@@ -100,7 +100,7 @@ class FilterConfig:
     identifiability_threshold: float = 1e-4
     iterated_frames: int = 10              # IEKF on the first frames
     iterations: int = 4                    # IEKF iterations per frame
-    measurement_scale: float = 1.0         # multiplies setup's image_sigma
+    measurement_scale: float = 1.0         # the noise model's sigma / setup's image_sigma
     estimate_mount: bool = False           # add the six hand-eye (mount) errors
     # robustness (onlinecal.filters.gating, onlinecal.health)
     gate_probability: float = 0.9999       # chi-square gate of point and frame innovations

@@ -1,7 +1,8 @@
 """The image-point measurement model (MODEL.md section 10): the predicted
 image coordinates of every feature point in both cameras, with their
-Jacobians, GTSAM style — one function returning prediction and Jacobian,
-its noise model (white, ``sigma = rig.image_sigma`` per coordinate) beside it.
+Jacobians, GTSAM style — one function returning prediction and Jacobian;
+its noise model (white, one ``sigma`` per coordinate) is
+:class:`onlinecal.noise.NoiseModel`.
 
 Perturbations (the conventions of the whole package):
 

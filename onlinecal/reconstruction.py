@@ -1,7 +1,7 @@
 """Object pose in the rig frame from one stereo frame: triangulation, then
 absolute orientation (Horn 1987 / Kabsch) against the known object model,
 with the first-order covariance of the pose propagated from the image noise
-(the paper's ``Q_c(k) N(k)`` term, eq. (28)).
+of the noise model (the paper's ``Q_c(k) N(k)`` term, eq. (28)).
 
 The pose error is the left twist ``(delta, d)`` in the rig frame,
 ``H' = (I + [[delta x], d; 0, 0]) H`` (eq. (9), corrected in MODEL.md).
@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .finite import require_finite
+from .noise import NoiseModel
 from .rotations import skew
 from .stereo import StereoRig
 
@@ -55,8 +56,11 @@ def absolute_orientation(model, measured) -> np.ndarray:
     return H
 
 
-def reconstruct_pose(rig: StereoRig, object_points, uv_left, uv_right) -> PoseMeasurement:
-    """Reconstruct the object pose in the rig frame with its 6x6 covariance.
+def reconstruct_pose(rig: StereoRig, object_points, uv_left, uv_right,
+                     noise: NoiseModel | None = None) -> PoseMeasurement:
+    """Reconstruct the object pose in the rig frame with its 6x6 covariance
+    under the image noise ``noise`` (:class:`onlinecal.noise.NoiseModel`;
+    None: the rig's own ``image_sigma``).
 
     ``object_points`` (P, 3) is the object model; ``uv_left``/``uv_right``
     (P, 2) its image points, NaN rows for points not seen. Needs at least
@@ -82,7 +86,8 @@ def reconstruct_pose(rig: StereoRig, object_points, uv_left, uv_right) -> PoseMe
     H = absolute_orientation(model[seen], X[seen])
     fitted = model[seen] @ H[:3, :3].T + H[:3, 3]
     A = np.concatenate([-skew(fitted), np.broadcast_to(np.eye(3), fitted.shape + (3,))], axis=2)
-    C = rig.image_sigma ** 2 * np.einsum("pik,pjk->pij", J[seen], J[seen])
+    sigma = rig.image_sigma if noise is None else noise.sigma
+    C = sigma ** 2 * np.einsum("pik,pjk->pij", J[seen], J[seen])
     Hinv = np.linalg.inv(np.einsum("pki,pkj->ij", A, A))
     cov = Hinv @ np.einsum("pki,pkl,plj->ij", A, C, A) @ Hinv
     return PoseMeasurement(True, None, H, 0.5 * (cov + cov.T), X, seen)

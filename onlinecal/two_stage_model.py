@@ -26,6 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from .noise import NoiseModel
 from .reconstruction import reconstruct_pose
 from .rotations import left_jacobian, skew
 from .sample import Sample
@@ -73,9 +74,11 @@ def frame_from(rec: dict) -> Frame:
                                     for k in ("q", "H", "C")))
 
 
-def frame_of(setup: Setup, s: Sample) -> Frame | str:
-    """The frame of a sample, or the reconstruction's rejection reason."""
-    m = reconstruct_pose(setup.rig, setup.object_points, s.uv_left, s.uv_right)
+def frame_of(setup: Setup, s: Sample, noise: NoiseModel | None = None) -> Frame | str:
+    """The frame of a sample, its pose covariance under the noise model
+    ``noise`` (None: the rig's own ``image_sigma``), or the reconstruction's
+    rejection reason."""
+    m = reconstruct_pose(setup.rig, setup.object_points, s.uv_left, s.uv_right, noise)
     return Frame(float(s.t), np.asarray(s.q, float), m.pose, m.cov) if m.ok else m.reason
 
 

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .noise import NoiseModel, noise_of
 from .reconstruction import COLLINEAR_TOL
 from .sample import Sample
 from .setup import Setup
@@ -27,17 +28,19 @@ __all__ = ["TwoStageWorkspace"]
 
 class TwoStageWorkspace:
     """Constant arrays of one :class:`onlinecal.Setup` for the kernels; holds
-    no per-frame state (safe to share between the two stages)."""
+    no per-frame state (safe to share between the two stages). ``noise``,
+    the image-noise model (None: the rig's own ``image_sigma``), sets every
+    frame's reconstruction covariance: the two stages' measurement noise."""
 
-    def __init__(self, setup: Setup):
+    def __init__(self, setup: Setup, noise: NoiseModel | None = None):
         robot, rig = setup.robot, setup.rig
-        self.setup = setup
+        self.setup, self.noise = setup, noise_of(setup, noise)
         self.parameters = robot.parameter_vector()
         self.mount = np.array(robot.mount)
         cams = np.stack([rig.left, rig.right])
         self.cam_axes = np.ascontiguousarray(np.swapaxes(cams[:, :3, :3], 1, 2))
         self.cam_centres = np.ascontiguousarray(cams[:, :3, 3])
-        self.focal_length, self.sigma = float(rig.focal_length), float(rig.image_sigma)
+        self.focal_length, self.sigma = float(rig.focal_length), self.noise.sigma
         self.points = np.array(setup.object_points, float)
         self.centroid = self.points.mean(axis=0)
         s = np.linalg.svd(self.points - self.centroid, compute_uv=False)
@@ -52,7 +55,7 @@ class TwoStageWorkspace:
             H, C, status = reconstruct(self.cam_axes, self.cam_centres, self.focal_length,
                                        self.sigma, self.points, sample.uv_left, sample.uv_right)
         if status == NOT_ALL_SEEN:
-            return frame_of(self.setup, sample)
+            return frame_of(self.setup, sample, self.noise)
         if status == BEHIND:
             return "behind_camera"
         return Frame(float(sample.t), np.asarray(sample.q, float), H, C)

@@ -150,7 +150,7 @@ def nis_total(runs) -> tuple[float, int]:
 
 def two_stage_batch(run: Run, N: int) -> np.ndarray:
     """The batch least squares of Kay's equations over the first N frames of a
-    two-stage run, with its filter's priors and gauge: stage 1 the
+    two-stage run, with its filter's priors, gauge and noise model: stage 1 the
     maximum-likelihood fit of the attitudes eq. (33) differences (its MA(1)
     GLS), stage 2 the least squares of eq. (38) at that stage-1 solution.
     The link errors over ``run.names`` (stage 1's, then stage 2's)."""
@@ -159,7 +159,7 @@ def two_stage_batch(run: Run, N: int) -> np.ndarray:
 
     f = run.calibrator._filter
     setup, cfg = f.setup, f.cfg
-    frames = [frame_of(setup, s) for s in run.frames[:N]]
+    frames = [frame_of(setup, s, f.noise) for s in run.frames[:N]]
     s1, s2 = f.rotation, f.translation
     std = np.where(s1.cols < setup.robot.n, cfg.std_theta, cfg.std_alpha)
     rot = solve_rotation(setup, frames, s1.cols, f.k0, prior_std=std)

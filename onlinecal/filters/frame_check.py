@@ -5,7 +5,10 @@ Before the MAP fit there is no prediction to gate against, so each frame is
 tested on its own: the object is rigid and known, so its per-frame
 maximum-likelihood pose (Gauss-Newton on the reprojection error, started at
 the triangulated Kabsch pose) must explain all ``4 m`` image coordinates of
-the ``m`` points seen with a chi-square of ``4 m - 6`` degrees of freedom.
+the ``m`` points seen with a chi-square of ``4 m - 6`` degrees of freedom,
+its residuals whitened by the filter's noise model
+(:class:`onlinecal.noise.NoiseModel`: the gate widens in image units with
+its sigma, as the filter's own innovation gates do).
 A frame beyond the gate loses its worst point (leave-one-out) while fewer
 than half are gone and three remain, else it is ``outlier_frame``. A point
 whose triangulated depth is not positive in both cameras is inconsistent
@@ -27,6 +30,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from ..measurement import predict_images
+from ..noise import NoiseModel, noise_of
 from ..reconstruction import reconstruct_pose
 from ..rotations import exp_so3
 from ..sample import Sample
@@ -42,9 +46,9 @@ GAUSS_NEWTON_STEPS = 5
 DELETIONS = 2
 
 
-def _pose_chi2(setup: Setup, s: Sample, z, use):
+def _pose_chi2(setup: Setup, s: Sample, z, use, sigma: float):
     """Chi-square of the ML pose of the points ``use`` (inf if they give no
-    pose), started at their Kabsch pose."""
+    pose) under image noise ``sigma``, started at their Kabsch pose."""
     front = only_points(s, use)
     m = reconstruct_pose(setup.rig, setup.object_points, front.uv_left, front.uv_right)
     if not m.ok:
@@ -53,8 +57,8 @@ def _pose_chi2(setup: Setup, s: Sample, z, use):
     R, p = T0[:3, :3], T0[:3, 3]
     for _ in range(GAUSS_NEWTON_STEPS + 1):
         pred = predict_images(setup.robot, setup.rig, setup.object_points, R, p, s.q)
-        r = (z - pred.uv)[:, use].ravel() / setup.rig.image_sigma
-        J = pred.H_pose[:, use].reshape(-1, 6) / setup.rig.image_sigma
+        r = (z - pred.uv)[:, use].ravel() / sigma
+        J = pred.H_pose[:, use].reshape(-1, 6) / sigma
         if not (np.all(np.isfinite(r)) and np.all(np.isfinite(J))):
             return np.inf
         d = np.linalg.lstsq(J, r, rcond=None)[0]
@@ -62,9 +66,11 @@ def _pose_chi2(setup: Setup, s: Sample, z, use):
     return float(r @ r)
 
 
-def check_frame(setup: Setup, s: Sample, probability: float):
+def check_frame(setup: Setup, s: Sample, probability: float, noise: NoiseModel | None = None):
     """``(sample, reason, dropped)``: the frame with its rejected points set to
-    NaN (or None with the rejection reason) and the number dropped."""
+    NaN (or None with the rejection reason) and the number dropped, under
+    the noise model ``noise`` (None: the rig's own ``image_sigma``)."""
+    sigma = noise_of(setup, noise).sigma
     z = np.stack([s.uv_left, s.uv_right])
     seen = np.all(np.isfinite(z), axis=(0, 2))
     n_seen = int(seen.sum())
@@ -75,11 +81,11 @@ def check_frame(setup: Setup, s: Sample, probability: float):
                                                           axis=0)
     if use.sum() < 3:
         return None, "outlier_frame", 0
-    chi = _pose_chi2(setup, s, z, use)
+    chi = _pose_chi2(setup, s, z, use, sigma)
     while chi > threshold(4 * int(use.sum()) - 6, probability):
         if 2 * (n_seen - use.sum() + 1) >= n_seen or use.sum() - 1 < 3:
             return None, "outlier_frame", 0
-        trials = {j: _pose_chi2(setup, s, z, use & (np.arange(use.size) != j))
+        trials = {j: _pose_chi2(setup, s, z, use & (np.arange(use.size) != j), sigma)
                   for j in np.flatnonzero(use)}
         j = min(trials, key=trials.get)
         use[j], chi = False, trials[j]

@@ -16,6 +16,11 @@ are the textbook ones (Bar-Shalom et al. 2001, ch. 5 and 10.3.2):
     predict  x = f(x, dt),  P = F P F^T + Q dt
     update   S = H P H^T + sigma^2 I,  K = P H^T S^-1,
              x = x + K y,  P = (I - K H) P (I - K H)^T + K sigma^2 K^T  (Joseph)
+
+``sigma`` is the noise model's (:class:`onlinecal.noise.NoiseModel`), and
+so are the whitened residuals of the early window's MAP fits and the
+per-frame pose test before them (:mod:`.frame_check`): every gate, NIS and
+1-sigma of this filter is under that one model.
 """
 
 from __future__ import annotations
@@ -31,6 +36,7 @@ from ..config import FilterConfig
 from ..dynamics import MotionLayout
 from ..identifiability import Identifiability, rank_test
 from ..initialisation import initial_motion
+from ..noise import NoiseModel
 from ..parameters import ParameterSet
 from ..rotations import exp_so3
 from ..sample import Sample
@@ -51,19 +57,20 @@ DEFER_FACTOR = 2
 
 
 class FullInformationFilter:
-    """EKF over motion + link errors, fed one frame at a time (see module doc)."""
+    """EKF over motion + link errors, fed one frame at a time (see module doc).
+    ``noise`` is the image-noise model (None: ``NoiseModel.from_setup(setup, cfg)``)."""
 
     stage = "initialising"
     #: the lists a step appends to; everything else a step rebinds, never
     #: writes into (the contract in :mod:`onlinecal.calibrator`)
     lists_in_place = ("_window",)
 
-    def __init__(self, setup: Setup, cfg: FilterConfig):
+    def __init__(self, setup: Setup, cfg: FilterConfig, noise: NoiseModel | None = None):
         self.setup, self.cfg = setup, cfg
+        self.noise = NoiseModel.from_setup(setup, cfg) if noise is None else noise
         self.layout = MotionLayout(setup.motion_model, setup.translation_degree)
         self.params = ParameterSet(setup.robot, cfg.estimate_mount)
         self.names = self.params.names
-        self.sigma = setup.rig.image_sigma * cfg.measurement_scale
         self.active = np.arange(len(self.names))        # link parameters in the state
         self.identifiability = None
         self.R = None
@@ -177,7 +184,7 @@ class FullInformationFilter:
         L = self.layout
         ref = initial_motion(self.setup, L, self._window)
         e0 = np.zeros(len(self.names))
-        _, J = stacked_jacobian(self.setup, L, ref, e0, self._window, self.params)
+        _, J = stacked_jacobian(self.setup, L, ref, e0, self._window, self.params, self.noise)
         ident = rank_test(J, L.names, self.names, self.cfg.identifiability_threshold,
                           self.params.priority)
         self._set_active(np.array([i for i, n in enumerate(self.names)
@@ -223,7 +230,7 @@ class FullInformationFilter:
         ``(ref, e0)`` (:meth:`_fit_priors`)."""
         cols, prior, offset = self._fit_priors(ref, e0)
         return fit(self.setup, self.layout, frames, ref, e0, cols, prior_std=prior,
-                   prior_offset=offset, params=self.params)
+                   prior_offset=offset, params=self.params, noise=self.noise)
 
     def _linearise_fit(self, frames, fitted):
         """``(J, C)`` at a fit: the frames' whitened Jacobian over the fitted
@@ -231,7 +238,8 @@ class FullInformationFilter:
         there (its information plus the priors')."""
         point, e = fitted[:2]
         cols, prior, _ = self._fit_priors(point, e)
-        _, J = stacked_jacobian(self.setup, self.layout, point, e, frames, self.params)
+        _, J = stacked_jacobian(self.setup, self.layout, point, e, frames, self.params,
+                                self.noise)
         J = J[:, cols]
         return J, np.linalg.inv(J.T @ J + np.diag(prior ** -2.0))
 
@@ -325,7 +333,7 @@ class FullInformationFilter:
         if fault:
             return fault
         early = self.frames < self.identify_after + self.cfg.iterated_frames
-        r2 = self.sigma ** 2
+        r2 = self.noise.variance
         if not early:
             prob = self.cfg.gate_probability
             status, nis, dx, P = gated_update(self.P, H, y, r2, threshold(4, prob),
@@ -398,7 +406,7 @@ class FullInformationFilter:
         cut its sigma five-fold while its error stays)."""
         if self.x is None:
             s, reason, self.points_dropped = check_frame(self.setup, s,
-                                                         self.cfg.gate_probability)
+                                                         self.cfg.gate_probability, self.noise)
             if reason:
                 return reason
             self._window.append(s)
@@ -439,7 +447,8 @@ class FullInformationFilter:
         grow since such a refit (:meth:`_may_screen`), the frame waits in the
         window, the state only predicted, for a later refit that can. None if the
         frame stays, else why not."""
-        clean, reason, dropped = check_frame(self.setup, s, self.cfg.gate_probability)
+        clean, reason, dropped = check_frame(self.setup, s, self.cfg.gate_probability,
+                                             self.noise)
         if reason:
             return reason
         self._window.append(clean)

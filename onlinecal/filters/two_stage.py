@@ -13,6 +13,10 @@ Stage 1's errors are common to every eq. (38), so the reported covariance
 is the joint one of :mod:`.consider` (cross-stage terms included), not
 stage 2's own least-squares covariance.
 
+Both stages' measurement noise is the reconstruction covariance of each
+frame (eq. (28)) under the image-noise model
+(:class:`onlinecal.noise.NoiseModel`, through the workspace).
+
 Hot path (issue 6): once both stages run, a frame is its reconstruction
 and one compiled call (:func:`_both_stages`: stage 1's step, the joint
 covariance following it, stage 2's step); the motion estimate, which needs
@@ -44,6 +48,7 @@ from ..config import FilterConfig
 from ..dynamics import MotionLayout
 from ..errors import ConfigError
 from ..identifiability import Identifiability
+from ..noise import NoiseModel
 from ..rotations import exp_so3
 from ..sample import Sample
 from ..setup import Setup
@@ -139,21 +144,23 @@ class TwoStageFilter:
 
     ``stage``: ``initialising`` while buffering, ``rotation``, then
     ``translation``. Until stage 2 has run its rank test, the a/d errors are
-    reported not identifiable (not estimated: error 0, no std).
+    reported not identifiable (not estimated: error 0, no std). ``noise`` is
+    the image-noise model (None: ``NoiseModel.from_setup(setup, cfg)``).
     """
 
     #: the lists a step appends to; everything else a step rebinds, never
     #: writes into (module doc; the contract in :mod:`onlinecal.calibrator`)
     lists_in_place = ("_frames",)
 
-    def __init__(self, setup: Setup, cfg: FilterConfig):
+    def __init__(self, setup: Setup, cfg: FilterConfig, noise: NoiseModel | None = None):
         if setup.motion_model == "constant_precession":
             raise ConfigError("[filter] estimator = \"two_stage\": Kay's equations (29)-(38) "
                               "assume a constant rotation; use estimator = \"full\" for "
                               "constant_precession")
         self.setup, self.cfg = setup, cfg
         self.layout = MotionLayout(setup.motion_model, setup.translation_degree)
-        self.ws = TwoStageWorkspace(setup)
+        self.noise = NoiseModel.from_setup(setup, cfg) if noise is None else noise
+        self.ws = TwoStageWorkspace(setup, self.noise)
         self.names = setup.robot.parameter_names
         self.rotation: RotationStage | None = None
         self.translation: TranslationStage | None = None
