@@ -23,6 +23,7 @@ from .errors import CheckpointError, ConfigError, LogError, OnlinecalError, Setu
 from .estimate import Estimate
 from .kinematics import RobotModel
 from .motion import ObjectMotion
+from .noise import NoiseModel
 from .reconstruction import PoseMeasurement, reconstruct_pose
 from .sample import Sample
 from .setup import Setup, load_setup
@@ -37,6 +38,7 @@ __all__ = [
            "ConfigError",
            "Estimate",
            "LogError",
+           "NoiseModel",
            "ObjectMotion",
            "OnlinecalError",
            "PoseMeasurement",
