@@ -3,7 +3,7 @@
     python -m benchmarks.initialisation [--seeds 50] [--samples 100]
 
 The calibrator takes no guess of omega from the user (its prior mean is 0);
-the first frames give it sign-free (``onlinecal.initialisation``). Each seed
+the first frames give it sign-free (``onlinecal.estimators.full.initialisation``). Each seed
 draws a new joint schedule, a new rotation axis and a rate in [2, 10] deg/s
 on the paper scenario; a run passes when its NIS over the run is inside the
 two-sided 99% chi-square band of its degrees of freedom and the final omega

@@ -19,7 +19,7 @@ import time
 
 import numpy as np
 
-from onlinecal.config import Config, FilterConfig, Scenario
+from onlinecal.model.config import Config, FilterConfig, Scenario
 from onlinecal_sim.linear_response import linear_response, ratio_eigenvalues
 from onlinecal_sim.scenario import build_world
 

@@ -22,7 +22,7 @@ import time
 import numpy as np
 from scipy.stats import chi2
 
-from onlinecal.config import FilterConfig
+from onlinecal.model.config import FilterConfig
 from onlinecal_sim.study import bound, mean_nees, monte_carlo, nees_band, two_stage_batch
 
 TWO_STAGE = FilterConfig(estimator="two_stage")

@@ -15,19 +15,19 @@ Conventions, fixed for the whole package (see PRODUCT.md):
 """
 
 # first: numba's cache locators for the package, before any kernel is decorated
-from . import kernel_cache  # noqa: F401  # isort: skip
-from . import robots
+from .numerics import kernel_cache  # noqa: F401  # isort: skip
 from .calibrator import Calibrator
-from .config import Config, load_config
 from .errors import CheckpointError, ConfigError, LogError, OnlinecalError, SetupError
 from .estimate import Estimate
-from .kinematics import RobotModel
-from .motion import ObjectMotion
-from .noise import NoiseModel
-from .reconstruction import PoseMeasurement, reconstruct_pose
-from .sample import Sample
-from .setup import Setup, load_setup
-from .stereo import StereoRig
+from .model import robots
+from .model.config import Config, load_config
+from .model.kinematics import RobotModel
+from .model.motion import ObjectMotion
+from .model.noise import NoiseModel
+from .model.reconstruction import PoseMeasurement, reconstruct_pose
+from .model.sample import Sample
+from .model.setup import Setup, load_setup
+from .model.stereo import StereoRig
 
 __version__ = "0.1.0"
 

@@ -12,16 +12,17 @@ import numpy as np
 from numba import njit
 from scipy.spatial.transform import Rotation
 
-from .config import Config, FilterConfig
-from .dynamics import MotionLayout
 from .errors import ConfigError
 from .estimate import Snapshot
-from .filters.full_information import FullInformationFilter
-from .health import HealthMonitor
-from .noise import NoiseModel
-from .parameters import ParameterSet
-from .sample import Sample
-from .setup import Setup
+from .estimators.contract import StepResult
+from .estimators.full.filter import FullInformationFilter
+from .estimators.health import HealthMonitor
+from .model.config import Config, FilterConfig
+from .model.dynamics import MotionLayout
+from .model.noise import NoiseModel
+from .model.parameters import ParameterSet
+from .model.sample import Sample
+from .model.setup import Setup
 
 __all__ = ["REJECTION_REASONS", "Calibrator"]
 
@@ -31,7 +32,7 @@ __all__ = ["REJECTION_REASONS", "Calibrator"]
 #: setup's shapes; ``too_few_points``: fewer than 3 points seen in both
 #: cameras; ``behind_camera``: the estimator predicts a seen point at depth
 #: <= 0 (a measured point alone cannot be behind a camera; see
-#: ``onlinecal.filters.frame_check``); ``time_order``: t not after the last
+#: ``onlinecal.estimators.frame_check``); ``time_order``: t not after the last
 #: used frame's; ``outlier_frame``: the chi-square gate threw the frame out.
 REJECTION_REASONS = ("non_finite", "bad_shape", "too_few_points", "behind_camera",
                      "time_order", "outlier_frame")
@@ -90,11 +91,10 @@ def _time_of(sample) -> float:
     return float("nan") if t is None else float(t)
 
 
-# The estimators' contract that the undo record, the snapshots and the
-# restart point below rely on: a step assigns new arrays to its attributes
-# and never writes into arrays it holds; the lists it appends to are named
-# in its ``lists_in_place``. tests/test_embedding.py checks both
-# (test_freeze_copies_every_list_a_step_grows,
+# The undo record, the snapshots and the restart point below rely on the
+# estimators' contract (:mod:`onlinecal.estimators.contract`): a step
+# rebinds its arrays and grows only the lists in ``lists_in_place``.
+# tests/test_embedding.py checks both (test_freeze_copies_every_list_a_step_grows,
 # test_healthy_copy_is_not_changed_by_later_steps).
 
 
@@ -124,9 +124,7 @@ def healthy_copy(estimator) -> dict:
     """What to restart ``estimator`` from: its checkpoint state
     (``state()``: a few arrays, ~100x cheaper than copying the object with
     its workspace). Not copied: no later step writes into its arrays (the
-    contract above), and ``state()`` makes its containers new. (A deep copy
-    here cost 25-40 us every health window, and that frame set the step
-    latency's p99.)"""
+    contract above), and ``state()`` makes its containers new."""
     return estimator.state()
 
 
@@ -200,12 +198,12 @@ class Calibrator:
         #: the estimated parameters: link errors (then the mount, if unknown)
         self.params = ParameterSet(setup.robot, fc.estimate_mount)
         #: the image-noise model every part of the estimator weighs, gates and
-        #: bounds with (:mod:`onlinecal.noise`)
+        #: bounds with (:mod:`onlinecal.model.noise`)
         self.noise = NoiseModel.from_setup(setup, fc)
         if fc.estimator == "full":
             self._filter = FullInformationFilter(setup, fc, self.noise)
         else:
-            from .filters.two_stage import TwoStageFilter
+            from .estimators.two_stage.filter import TwoStageFilter
             self._filter = TwoStageFilter(setup, fc, self.noise)
         self.rejected = Counter()
         self.used = 0
@@ -260,20 +258,19 @@ class Calibrator:
         for a bad frame: it is rejected with a reason, counted, and the
         estimator's state is left exactly as it was."""
         reason, clean = self._validate(sample)
-        out = None
         if reason is None:
             f = self._filter
-            before, late = freeze(f), f.late_rejected
+            before = freeze(f)
             try:
                 with np.errstate(**_FP_FAULTS):
-                    out = f.step(clean)
+                    res = f.step(clean)
             except (FloatingPointError, np.linalg.LinAlgError):
-                out = "non_finite"
-            if isinstance(out, str):
+                res = StepResult(reason="non_finite")
+            if res.reason is not None:
                 thaw(f, before)
-                reason = out
+                reason = res.reason
             else:
-                self._count_late(f.late_rejected - late)
+                self._count_late(res.late_rejected)
         if reason is not None:
             self.rejected[reason] += 1
             if reason == "outlier_frame":
@@ -282,12 +279,12 @@ class Calibrator:
         else:
             self.used += 1
             self._last_t = t = clean.t
-            nis, dof = out if out is not None else (None, None)
+            nis, dof = res.nis, res.dof
             if nis is not None:
                 self.nis_sum += nis
                 self.nis_dof_sum += dof
             self.health.add(nis, dof)
-            dropped = self._filter.points_dropped
+            dropped = res.points_dropped
             self.points_rejected += dropped
         health = self._watch(reason is None)
         return self._publish(t, reason is None, reason, nis, dof, dropped, health)
@@ -299,7 +296,7 @@ class Calibrator:
             self.used -= frames
 
     def _watch(self, accepted: bool) -> str:
-        """Divergence watch (:mod:`onlinecal.health`). While healthy, a copy of
+        """Divergence watch (:mod:`onlinecal.estimators.health`). While healthy, a copy of
         the estimator is taken every window; it becomes the restart point
         once a further healthy window confirms it. With ``recover``, an
         inconsistent filter is replaced by that copy. Returns the state."""
@@ -355,7 +352,7 @@ class Calibrator:
         return self._latest
 
     def motion_point(self):
-        """The motion state now (:class:`onlinecal.batch.MotionPoint`), or None."""
+        """The motion state now (:class:`onlinecal.estimators.batch.MotionPoint`), or None."""
         return None if self._filter.x is None else self._filter.motion_point()
 
     @property
@@ -370,10 +367,46 @@ class Calibrator:
         """The nominal robot with the current estimates (links, mount) applied."""
         return self.params.model(self._filter.link_errors())
 
+    def state(self) -> dict:
+        """Everything that continues this calibrator bit-identically, as
+        plain containers and arrays: ``calibrator`` (its counters, health
+        window, last time stamp and the latest snapshot's fields) and
+        ``filter`` (the estimator's ``state()``). :meth:`checkpoint`
+        serialises it; :meth:`load_state` applies it."""
+        last = self._latest
+        return {
+            "calibrator": {
+                "rejected": dict(self.rejected), "used": self.used, "nis_sum": self.nis_sum,
+                "nis_dof_sum": self.nis_dof_sum, "last_t": self._last_t,
+                "points_rejected": self.points_rejected, "recoveries": self.recoveries,
+                "health": [None if h is None else list(h) for h in self.health.frames],
+                "latest": None if last is None else {
+                    "t": last.t, "accepted": last.accepted, "reason": last.reason,
+                    "nis": last.nis, "nis_dof": last.nis_dof,
+                    "points_rejected": last.points_rejected, "health": last.health}},
+            "filter": self._filter.state(),
+        }
+
+    def load_state(self, state: dict) -> None:
+        """Continue from :meth:`state`'s record (of a calibrator with this
+        setup and config, freshly made); republishes its latest snapshot."""
+        self._filter.load_state(state["filter"])
+        c = state["calibrator"]
+        self.rejected.update(c["rejected"])
+        self.used, self.nis_sum, self.nis_dof_sum = c["used"], c["nis_sum"], c["nis_dof_sum"]
+        self._last_t = c["last_t"]
+        self.points_rejected, self.recoveries = c["points_rejected"], c["recoveries"]
+        for h in c["health"]:
+            self.health.add(*(h if h is not None else (None, None)), gated=h is None)
+        last = c["latest"]
+        if last is not None:
+            self._publish(last["t"], last["accepted"], last["reason"], last["nis"],
+                          last["nis_dof"], last["points_rejected"], last["health"])
+
     def checkpoint(self) -> bytes:
         """The whole calibrator state as a versioned, self-describing blob
-        (JSON; arrays bit-exact; never a pickle): see :mod:`onlinecal.checkpoint`."""
-        from .checkpoint import dumps
+        (JSON; arrays bit-exact; never a pickle): see :mod:`onlinecal.io.checkpoint`."""
+        from .io.checkpoint import dumps
         return dumps(self)
 
     @classmethod
@@ -382,5 +415,5 @@ class Calibrator:
         """A calibrator continuing bit-identically from ``checkpoint()``'s blob.
         ``setup``/``cfg``, if given, must equal the ones in the blob, else
         :class:`onlinecal.CheckpointError` names what differs."""
-        from .checkpoint import loads
+        from .io.checkpoint import loads
         return loads(cls, blob, setup, cfg)

@@ -54,15 +54,15 @@ def check_output(option: str, path) -> None:
 
 
 def _calibrate(args) -> int:
-    from .batch import calibrate_batch, crlb
     from .calibrator import Calibrator, motion_dict
-    from .config import load_config
-    from .dynamics import MotionLayout
     from .estimate import Estimate
-    from .filters.frame_check import check_frame
-    from .io import read_log
-    from .result import export_robot, result_dict, write_history, write_result
-    from .urdf import write_urdf
+    from .estimators.batch import calibrate_batch, crlb
+    from .estimators.frame_check import check_frame
+    from .io.logs import read_log
+    from .io.result import export_robot, result_dict, write_history, write_result
+    from .io.urdf import write_urdf
+    from .model.config import load_config
+    from .model.dynamics import MotionLayout
 
     for option in ("out", "history", "export", "urdf", "rrd"):
         check_output(f"--{option}", getattr(args, option))
@@ -74,7 +74,7 @@ def _calibrate(args) -> int:
     cal = Calibrator(setup, cfg)
     recorder = None
     if args.rrd:
-        from .visualisation import Recorder, open_recording
+        from .viz.recorder import Recorder, open_recording
         recording = open_recording(args.rrd, with_truth=False)
         recorder = Recorder(setup, recording, every=args.log_every)
     history, used = [], []

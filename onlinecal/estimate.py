@@ -8,8 +8,8 @@ from functools import cached_property
 
 import numpy as np
 
-from .kinematics import RobotModel
-from .parameters import ParameterSet
+from .model.kinematics import RobotModel
+from .model.parameters import ParameterSet
 
 __all__ = ["Estimate", "Snapshot"]
 
@@ -49,7 +49,7 @@ class Estimate:
     not, ``nis``/``nis_dof`` the normalised innovation squared of the update
     and its degrees of freedom (None when rejected), ``points_rejected`` the
     points of this frame the outlier gate dropped, ``health`` the divergence
-    watch (:mod:`onlinecal.health`): ``"ok"`` or ``"inconsistent"``.
+    watch (:mod:`onlinecal.estimators.health`): ``"ok"`` or ``"inconsistent"``.
     """
 
     t: float

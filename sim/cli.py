@@ -7,7 +7,7 @@ from pathlib import Path
 
 import onlinecal as oc
 from onlinecal.cli import positive_int
-from onlinecal.io import write_log
+from onlinecal.io.logs import write_log
 
 from .stream import simulate
 

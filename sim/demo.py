@@ -5,7 +5,7 @@ The truth is expressed in the calibrator's gauge (``onlinecal_sim.study.truth_fo
 the pinned parameters at 0 and the others those of the closest equivalent
 arm, so "error" means what the calibrator can estimate. The Cramér-Rao
 bound is evaluated at the truth on the frames the calibrator used
-(``onlinecal.batch.crlb_history``).
+(``onlinecal.estimators.batch.crlb_history``).
 """
 
 from __future__ import annotations
@@ -18,10 +18,10 @@ from dataclasses import dataclass
 import numpy as np
 
 import onlinecal as oc
-from onlinecal.batch import crlb_history
 from onlinecal.cli import check_output, positive_int
-from onlinecal.config import Config
-from onlinecal.visualisation import DEG, Recorder, group_of, open_recording
+from onlinecal.estimators.batch import crlb_history
+from onlinecal.model.config import Config
+from onlinecal.viz.recorder import DEG, Recorder, group_of, open_recording
 
 from .cli import scenario_parser
 from .scenario import BASE_PARAMETERS, World, build_world

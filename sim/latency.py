@@ -7,7 +7,7 @@ Per robot (the demos/ configs) and estimator: median and p99 of the step
 latency over N timed frames after the early refitted window; the same for a
 minimal hand-written numpy EKF of identical state and measurement
 dimensions (the floor) and the ratio; the cost of re-solving the batch
-maximum-likelihood fit (:func:`onlinecal.batch.calibrate_batch`) at a frame,
+maximum-likelihood fit (:func:`onlinecal.estimators.batch.calibrate_batch`) at a frame,
 for N frames, against one online step; the visualisation overhead per step
 (:func:`visualisation_cost`); the step latency when the thread sleeps
 before each step (``--idle-ms``, :func:`idle_latency`); with ``--long``,
@@ -36,7 +36,7 @@ from pathlib import Path
 import numpy as np
 
 import onlinecal as oc
-from onlinecal.batch import calibrate_batch
+from onlinecal.estimators.batch import calibrate_batch
 
 from .scenario import build_world, demo_config
 from .stream import stream
@@ -51,7 +51,7 @@ ONLINE_STEPS = 50    # online steps timed at each batch size
 
 
 def estimator_available(name: str) -> bool:
-    return name == "full" or importlib.util.find_spec(f"onlinecal.filters.{name}") is not None
+    return name == "full" or importlib.util.find_spec(f"onlinecal.estimators.{name}") is not None
 
 
 def step_latencies(cal: oc.Calibrator, frames, pause: float = 0.0) -> np.ndarray:
@@ -103,13 +103,13 @@ def floor_latencies(n: int, m: int, steps: int, seed: int = 0) -> np.ndarray:
 
 
 def visualisation_cost(cfg: oc.Config, samples: int, every: int = 1) -> dict:
-    """What recording a run for Rerun (``onlinecal.visualisation.Recorder``, to
+    """What recording a run for Rerun (``onlinecal.viz.recorder.Recorder``, to
     a real .rrd in a temporary directory) adds to the steps, in microseconds:
     ``step_median``/``step_p99`` of the calibrator, ``record_median``/
     ``record_p99`` of the recorder per frame, ``finish`` (its last flush), and
     ``overhead`` = recorder total / calibrator total. Frames are simulated
     beforehand, so the simulator is not timed."""
-    from onlinecal.visualisation import Recorder, open_recording
+    from onlinecal.viz.recorder import Recorder, open_recording
 
     world = build_world(cfg.scenario)
     frames = list(stream(world, samples=samples))

@@ -10,13 +10,13 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 import onlinecal as oc
-from onlinecal.config import Scenario
-from onlinecal.kinematics import MOUNT_PARAMETERS
-from onlinecal.motion import ObjectMotion
-from onlinecal.parameters import ParameterSet
-from onlinecal.rotations import transform
-from onlinecal.setup import Setup
-from onlinecal.stereo import StereoRig
+from onlinecal.model.config import Scenario
+from onlinecal.model.kinematics import MOUNT_PARAMETERS
+from onlinecal.model.motion import ObjectMotion
+from onlinecal.model.parameters import ParameterSet
+from onlinecal.model.setup import Setup
+from onlinecal.model.stereo import StereoRig
+from onlinecal.numerics.rotations import transform
 
 __all__ = ["DEMOS", "World", "base_gauge", "build_world", "demo_config"]
 
@@ -165,7 +165,7 @@ def equivalent_errors(params: ParameterSet, true_robot: oc.RobotModel, pinned,
     """
     from scipy.optimize import least_squares
 
-    from onlinecal.rotations import exp_so3, twist_between
+    from onlinecal.numerics.rotations import exp_so3, twist_between
 
     robot = params.robot
     names = params.names

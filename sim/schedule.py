@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 import onlinecal as oc
-from onlinecal.stereo import StereoRig
+from onlinecal.model.stereo import StereoRig
 
 __all__ = ["ScheduleError", "aim", "visible"]
 

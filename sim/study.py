@@ -16,10 +16,10 @@ from scipy.spatial.transform import Rotation
 from scipy.stats import chi2
 
 import onlinecal as oc
-from onlinecal.batch import MotionPoint, calibrate_batch, crlb
-from onlinecal.config import Config, FilterConfig, Scenario
-from onlinecal.dynamics import MotionLayout, motion_point
-from onlinecal.parameters import ParameterSet
+from onlinecal.estimators.batch import calibrate_batch, crlb
+from onlinecal.model.config import Config, FilterConfig, Scenario
+from onlinecal.model.dynamics import MotionLayout, MotionPoint, motion_point
+from onlinecal.model.parameters import ParameterSet
 
 from .scenario import BASE_PARAMETERS, World, build_world, equivalent_errors
 from .stream import stream
@@ -154,8 +154,8 @@ def two_stage_batch(run: Run, N: int) -> np.ndarray:
     maximum-likelihood fit of the attitudes eq. (33) differences (its MA(1)
     GLS), stage 2 the least squares of eq. (38) at that stage-1 solution.
     The link errors over ``run.names`` (stage 1's, then stage 2's)."""
-    from onlinecal.two_stage_batch import solve_rotation, solve_translation
-    from onlinecal.two_stage_model import frame_of
+    from onlinecal.estimators.two_stage.batch import solve_rotation, solve_translation
+    from onlinecal.estimators.two_stage.equations import frame_of
 
     f = run.calibrator._filter
     setup, cfg = f.setup, f.cfg

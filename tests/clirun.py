@@ -4,7 +4,7 @@ import json
 import subprocess
 import sys
 
-from onlinecal.io import read_truth
+from onlinecal.io.logs import read_truth
 
 BASE_GAUGE = {"theta1", "alpha0", "a0", "d1"}
 

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from onlinecal.config import Scenario
+from onlinecal.model.config import Scenario
 from onlinecal_sim import build_world, stream
 
 

@@ -8,8 +8,8 @@ import pytest
 
 import onlinecal as oc
 from onlinecal.cli import main
-from onlinecal.io import read_log
-from onlinecal.urdf import write_urdf
+from onlinecal.io.logs import read_log
+from onlinecal.io.urdf import write_urdf
 from onlinecal_sim.cli import write_simulated_log
 from tests.test_demo import read_rrd
 

@@ -8,8 +8,8 @@ import pytest
 from clirun import run_cli, simulate_and_calibrate
 
 import onlinecal as oc
-from onlinecal.config import Scenario, config_from_dict
-from onlinecal.io import dumps_toml, read_log, write_log
+from onlinecal.io.logs import dumps_toml, read_log, write_log
+from onlinecal.model.config import Scenario, config_from_dict
 from onlinecal_sim.cli import write_simulated_log
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -17,9 +17,9 @@ from rerun.chunk import RrdReader
 from scipy.stats import chi2
 
 import onlinecal as oc
-from onlinecal import visualisation
-from onlinecal.config import FilterConfig
-from onlinecal.visualisation import DEG, group_of
+from onlinecal.model.config import FilterConfig
+from onlinecal.viz import recorder as visualisation
+from onlinecal.viz.recorder import DEG, group_of
 from onlinecal_sim.demo import Progress, run_demo, summary_table
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -114,7 +114,7 @@ def test_an_estimated_mount_is_plotted_beside_the_links(tmp_path):
     r = run_demo(demo_config("handeye"), rrd=tmp_path / "he.rrd", samples=SAMPLES)
     rrd = read_rrd(tmp_path / "he.rrd")
     est = r.estimate
-    for name in oc.kinematics.MOUNT_PARAMETERS:
+    for name in oc.model.kinematics.MOUNT_PARAMETERS:
         assert est.identifiable[name]
         g = group_of(name)
         assert g == ("mount_rotation" if name.startswith("mount_r") else "mount_translation")

@@ -1,11 +1,11 @@
-"""The compiled EKF arithmetic (onlinecal.filters.ekf_kernels) against the
+"""The compiled EKF arithmetic (onlinecal.estimators.ekf_kernels) against the
 textbook formulas written out in numpy, and its statuses."""
 
 import numpy as np
 import pytest
 from scipy.stats import chi2
 
-from onlinecal.filters import ekf_kernels as kernels
+from onlinecal.estimators import ekf_kernels as kernels
 
 
 def spd(rng, n):

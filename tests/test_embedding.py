@@ -14,11 +14,11 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 import onlinecal as oc
-from onlinecal.config import Config, Scenario
-from onlinecal.measurement import predict_images
-from onlinecal.parameters import ParameterSet
-from onlinecal.rotations import exp_so3, left_jacobian
-from onlinecal.workspace import FrameWorkspace
+from onlinecal.estimators.full.workspace import FrameWorkspace
+from onlinecal.model.config import Config, Scenario
+from onlinecal.model.measurement import predict_images
+from onlinecal.model.parameters import ParameterSet
+from onlinecal.numerics.rotations import exp_so3, left_jacobian
 from onlinecal_sim import build_world, stream
 
 
@@ -228,8 +228,11 @@ def test_no_kernel_is_compiled_twice(paper_200):
     or type would compile again, seconds inside some later step(). (Helpers
     that only kernels call are specialised per call site when the kernel
     compiles, never at run time.)"""
-    from onlinecal import calibrator, dynamics, rotations, workspace
-    from onlinecal.filters import ekf_kernels
+    from onlinecal import calibrator
+    from onlinecal.estimators import ekf_kernels
+    from onlinecal.estimators.full import workspace
+    from onlinecal.model import dynamics
+    from onlinecal.numerics import rotations
     world, cfg, frames = paper_200
     cal = oc.Calibrator(world.setup, cfg)
     run(cal, frames[:100])
@@ -249,8 +252,9 @@ def test_two_stage_restore_continues_bit_identically(paper_200, k):
     the frame before the stage switch; 100: both stages) restores from the
     blob alone and continues exactly like the straight run; its compiled
     step kernels keep one signature throughout."""
-    from onlinecal import two_stage_kernels
-    from onlinecal.filters import rotation_stage, two_stage
+    from onlinecal.estimators.two_stage import filter as two_stage
+    from onlinecal.estimators.two_stage import kernels as two_stage_kernels
+    from onlinecal.estimators.two_stage import rotation_stage
     world, cfg, frames = paper_200
     fc = dataclasses.replace(cfg.filter, estimator="two_stage")
     straight = oc.Calibrator(world.setup, fc)

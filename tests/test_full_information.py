@@ -9,7 +9,7 @@ import pytest
 from scipy.stats import chi2
 
 import onlinecal as oc
-from onlinecal.config import Scenario
+from onlinecal.model.config import Scenario
 from onlinecal_sim import build_world
 from onlinecal_sim.study import (
     batch_reference,
@@ -115,7 +115,7 @@ def test_motion_estimate_is_consistent(paper_runs):
     follows from the filter's; chi2(3) below its 99.9% quantile."""
     from scipy.spatial.transform import Rotation
 
-    from onlinecal.rotations import left_jacobian
+    from onlinecal.numerics.rotations import left_jacobian
     from onlinecal_sim.study import true_motion_point
     world, out, _, _ = paper_runs
     for r in out:

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 import onlinecal as oc
-from onlinecal.identifiability import rank_test
+from onlinecal.estimators.identifiability import rank_test
 from onlinecal_sim import build_world, stream
 
 DEMOS = ["paper", "puma560", "panda"]

@@ -1,4 +1,4 @@
-"""onlinecal.kernel_cache: a cached kernel is stamped with its module's
+"""onlinecal.numerics.kernel_cache: a cached kernel is stamped with its module's
 sources and its dependencies', so an edit invalidates exactly the kernels
 that can see it; the compile announcement is printed once."""
 
@@ -7,8 +7,8 @@ from pathlib import Path
 import pytest
 
 import onlinecal
-from onlinecal import kernel_cache
-from onlinecal.rotations import exp_vector
+from onlinecal.numerics import kernel_cache
+from onlinecal.numerics.rotations import exp_vector
 
 
 def _package(tmp_path: Path) -> Path:
@@ -47,7 +47,7 @@ def test_the_package_kernels_carry_the_dependency_stamp():
     """A kernel module's cache is indexed by the stamp over its imports,
     not numba's own stamp of one file."""
     index = exp_vector._cache._cache_file
-    source = Path(onlinecal.rotations.__file__)
+    source = Path(onlinecal.numerics.rotations.__file__)
     assert index._source_stamp == kernel_cache.source_stamp(source)
     first = next(loc for cls in kernel_cache._LOCATORS
                  if (loc := cls.from_function(exp_vector.py_func, str(source))) is not None)

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import onlinecal as oc
-from onlinecal.rotations import twist_between
+from onlinecal.numerics.rotations import twist_between
 
 ROBOTS = {"paper_arm": oc.robots.paper_arm, "puma560": oc.robots.puma560,
           "panda": oc.robots.panda}

@@ -2,7 +2,7 @@
 (onlinecal_sim.linear_response: the estimate differentiated with respect to every
 image coordinate, no Monte Carlo)."""
 
-from onlinecal.config import Config, FilterConfig, Scenario
+from onlinecal.model.config import Config, FilterConfig, Scenario
 from onlinecal_sim import build_world
 from onlinecal_sim.linear_response import STEP, linear_response
 

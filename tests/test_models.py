@@ -8,12 +8,12 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 import onlinecal as oc
-from onlinecal.batch import MotionPoint, stacked_jacobian
-from onlinecal.config import Scenario
-from onlinecal.dynamics import MotionLayout, motion_point
-from onlinecal.measurement import predict_images
-from onlinecal.parameters import ParameterSet
-from onlinecal.rotations import exp_so3, left_jacobian, twist_between
+from onlinecal.estimators.batch import stacked_jacobian
+from onlinecal.model.config import Scenario
+from onlinecal.model.dynamics import MotionLayout, MotionPoint, motion_point
+from onlinecal.model.measurement import predict_images
+from onlinecal.model.parameters import ParameterSet
+from onlinecal.numerics.rotations import exp_so3, left_jacobian, twist_between
 from onlinecal_sim import build_world, stream
 
 

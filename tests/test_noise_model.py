@@ -1,4 +1,4 @@
-"""The image-noise model (:class:`onlinecal.noise.NoiseModel`): one object,
+"""The image-noise model (:class:`onlinecal.model.noise.NoiseModel`): one object,
 built from the setup and ``[filter] measurement_scale``, that every
 estimator, gate and bound takes.
 
@@ -45,8 +45,8 @@ import pytest
 
 import onlinecal as oc
 from onlinecal.cli import main
-from onlinecal.config import Config, FilterConfig
-from onlinecal.noise import NoiseModel
+from onlinecal.model.config import Config, FilterConfig
+from onlinecal.model.noise import NoiseModel
 from onlinecal_sim import stream
 from onlinecal_sim.cli import write_simulated_log
 from onlinecal_sim.faults import garbage, inject, outlier_point

@@ -14,9 +14,9 @@ from scipy.stats import chi2
 
 import onlinecal as oc
 from onlinecal.calibrator import REJECTION_REASONS
-from onlinecal.config import Config, FilterConfig, Scenario, config_from_dict
-from onlinecal.filters.gating import gate_frame, point_rows, threshold
-from onlinecal.health import HEALTH_STATES
+from onlinecal.estimators.gating import gate_frame, point_rows, threshold
+from onlinecal.estimators.health import HEALTH_STATES
+from onlinecal.model.config import Config, FilterConfig, Scenario, config_from_dict
 from onlinecal_sim import build_world, stream
 from onlinecal_sim.faults import (
     drop,
@@ -288,7 +288,7 @@ def test_overflowing_frames_reach_no_lapack_solve(running, frames, k, capfd):
     """Finite but astronomically large coordinates, joint angles and times,
     in the initial window and in the filter: each frame is used or
     rejected, and nothing reaches LAPACK's SVD or least squares non-finite
-    (``onlinecal.finite``: dgelsd prints "DLASCL ... illegal value" for it
+    (``onlinecal.numerics.finite``: dgelsd prints "DLASCL ... illegal value" for it
     and may hang on inf)."""
     rng = np.random.default_rng(7)
     s = frames[k]
@@ -307,7 +307,7 @@ def test_overflowing_frames_reach_no_lapack_solve(running, frames, k, capfd):
 
 
 def test_lapack_guard_refuses_non_finite_input(capfd):
-    from onlinecal.reconstruction import absolute_orientation
+    from onlinecal.model.reconstruction import absolute_orientation
     model = np.eye(3)
     for bad in (np.nan, np.inf):
         with np.errstate(invalid="ignore"), \
@@ -447,7 +447,7 @@ def _calibrate(capsys, *args):
 def _bad_log(small_log, tmp_path, case):
     import shutil
 
-    from onlinecal.io import read_log, write_log
+    from onlinecal.io.logs import read_log, write_log
     d = tmp_path / "log"
     shutil.copytree(small_log, d)
     setup = d / "setup.toml"

@@ -8,9 +8,9 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 import onlinecal as oc
-from onlinecal.config import Scenario
-from onlinecal.io import read_log, read_truth
-from onlinecal.rotations import invert
+from onlinecal.io.logs import read_log, read_truth
+from onlinecal.model.config import Scenario
+from onlinecal.numerics.rotations import invert
 from onlinecal_sim import build_world, stream
 from onlinecal_sim.cli import write_simulated_log
 from onlinecal_sim.scenario import base_gauge

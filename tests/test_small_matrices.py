@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from onlinecal import small_matrices as sm
+from onlinecal.numerics import small_matrices as sm
 
 
 @pytest.mark.parametrize("m", [3, 4, 6])

@@ -5,7 +5,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 import onlinecal as oc
-from onlinecal.rotations import invert, transform, twist_between
+from onlinecal.numerics.rotations import invert, transform, twist_between
 
 
 @pytest.fixture

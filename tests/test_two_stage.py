@@ -15,8 +15,7 @@ from scipy.spatial.transform import Rotation
 from scipy.stats import chi2
 
 import onlinecal as oc
-from onlinecal.config import FilterConfig, Scenario
-from onlinecal.two_stage_model import (
+from onlinecal.estimators.two_stage.equations import (
     attitude,
     frame_of,
     gmat,
@@ -27,6 +26,7 @@ from onlinecal.two_stage_model import (
     step_rotation,
     translation_equation,
 )
+from onlinecal.model.config import FilterConfig, Scenario
 from onlinecal_sim import build_world, stream
 from onlinecal_sim.study import (
     mean_nees,
@@ -105,7 +105,7 @@ def test_eq33_jacobian_matches_finite_differences(paper_world, frames):
 def test_eq38_jacobian_matches_finite_differences(paper_world, frames, rng):
     """Eq. (38): exactly linear in the stage-2 state; dh/d(k, theta, alpha) for
     the stage-1 errors, the a/d correction moving with the axes included."""
-    from onlinecal.filters.translation_stage import axis_basis
+    from onlinecal.estimators.two_stage.translation_stage import axis_basis
     setup = paper_world.setup
     n, m = setup.robot.n, setup.translation_degree
     cols = np.arange(2 * n)
@@ -132,7 +132,7 @@ def test_eq38_jacobian_matches_finite_differences(paper_world, frames, rng):
 def test_eq33_and_eq38_vanish_at_the_truth(paper_world):
     """Noise-free data through the true link errors satisfy both equations
     (the exactness MODEL.md sections 6 and 7 claim), at the truth's k."""
-    from onlinecal.filters.translation_stage import axis_basis
+    from onlinecal.estimators.two_stage.translation_stage import axis_basis
     setup = paper_world.setup
     n, m = setup.robot.n, setup.translation_degree
     clean = [frame_of(setup, s) for s in stream(paper_world, samples=5, noise=False)]

@@ -1,6 +1,6 @@
-"""The two-stage hot path (:class:`onlinecal.two_stage_workspace.TwoStageWorkspace`
+"""The two-stage hot path (:class:`onlinecal.estimators.two_stage.workspace.TwoStageWorkspace`
 and its compiled kernels) equals the reference implementation of the same
-equations (:mod:`onlinecal.two_stage_model`, :func:`reconstruct_pose`) to
+equations (:mod:`onlinecal.estimators.two_stage.equations`, :func:`reconstruct_pose`) to
 rounding, on every built-in arm. Speed is measured in benchmarks, never here."""
 
 import dataclasses
@@ -9,18 +9,18 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from onlinecal.filters.translation_stage import axis_basis
-from onlinecal.rotations import skew
-from onlinecal.two_stage_kernels import frame_attitude, rotation_step, translation_step
-from onlinecal.two_stage_kernels import step_rotation as fast_step_rotation
-from onlinecal.two_stage_model import (
+from onlinecal.estimators.two_stage.equations import (
     attitude,
     frame_of,
     rotation_equation,
     step_rotation,
     translation_equation,
 )
-from onlinecal.two_stage_workspace import TwoStageWorkspace
+from onlinecal.estimators.two_stage.kernels import frame_attitude, rotation_step, translation_step
+from onlinecal.estimators.two_stage.kernels import step_rotation as fast_step_rotation
+from onlinecal.estimators.two_stage.translation_stage import axis_basis
+from onlinecal.estimators.two_stage.workspace import TwoStageWorkspace
+from onlinecal.numerics.rotations import skew
 from onlinecal_sim import build_world, stream
 from onlinecal_sim.scenario import demo_config
 
@@ -149,7 +149,13 @@ def random_spd(rng, d):
 def test_joint_covariance_equals_the_dense_joseph_form(rng):
     """The blockwise filter-1 follow and filter-2 update of .consider equal
     the Joseph form on the whole joint matrix (module doc of .consider)."""
-    from onlinecal.filters.consider import add2, follow1, joint_covariance, nis2, update2
+    from onlinecal.estimators.two_stage.consider import (
+        add2,
+        follow1,
+        joint_covariance,
+        nis2,
+        update2,
+    )
     d1, d2, z = 9, 7, 4
     A, C = random_spd(rng, d1), random_spd(rng, d2)
     J = joint_covariance(A, C)
@@ -189,8 +195,8 @@ def test_kabsch_rotation_equals_the_svd_solution(rng, reflect):
     """The polar-factor rotation of the hot path's reconstruction is
     absolute_orientation's SVD solution, also where the cross-covariance
     has a negative determinant (the SVD fallback)."""
-    from onlinecal.reconstruction import absolute_orientation
-    from onlinecal.two_stage_kernels import _kabsch_rotation
+    from onlinecal.estimators.two_stage.kernels import _kabsch_rotation
+    from onlinecal.model.reconstruction import absolute_orientation
     model = rng.normal(0, 5, (6, 3))
     R = Rotation.random(random_state=3).as_matrix()
     measured = model @ R.T + rng.normal(0, 3.0 if reflect else 0.5, model.shape)
@@ -205,7 +211,7 @@ def test_kabsch_rotation_equals_the_svd_solution(rng, reflect):
 def test_quaternion_renormalisation_equals_the_dense_projection(rng):
     """k back to unit norm with w >= 0, the covariance mapped by the dense
     ``T P T^T`` (T: ``s (I - kk^T) / |k|`` on k)."""
-    from onlinecal.two_stage_kernels import normalise_quaternion
+    from onlinecal.estimators.two_stage.kernels import normalise_quaternion
     x = rng.standard_normal(11)
     x[3] = -abs(x[3])                                 # the sign flips too
     P = random_spd(rng, 11)
@@ -249,9 +255,9 @@ def test_stage_steps_equal_filterpy(running_two_stage):
     ExtendedKalmanFilter.predict/update on identical inputs (x, P, F, Q, H,
     h, R) to rounding (1e-12 relative): the compiled Joseph form is the
     textbook EKF filterpy implements. Stage 1 then renormalises k."""
-    from onlinecal.filters import rotation_stage, translation_stage
-    from onlinecal.filters.rotation_stage import with_angle_errors
-    from onlinecal.two_stage_kernels import normalise_quaternion
+    from onlinecal.estimators.two_stage import rotation_stage, translation_stage
+    from onlinecal.estimators.two_stage.kernels import normalise_quaternion
+    from onlinecal.estimators.two_stage.rotation_stage import with_angle_errors
     f, frame = running_two_stage
     r, s = f.rotation, f.translation
     args = r.arguments(frame, r.attitude_of_prev())

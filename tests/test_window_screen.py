@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import onlinecal as oc
-from onlinecal.filters.frame_check import coordinates, deletion_drops, screen_window
+from onlinecal.estimators.frame_check import coordinates, deletion_drops, screen_window
 from onlinecal_sim import build_world, stream
 from onlinecal_sim.faults import expected_counts, inject, standard_faults
 

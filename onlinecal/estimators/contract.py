@@ -1,0 +1,111 @@
+"""What the calibrator may ask of an estimator, and what a step tells it.
+
+An estimator is a Kalman-type filter over link errors and motion (the full
+one, :mod:`.full`; Kay's two stages, :mod:`.two_stage`). The calibrator
+(:class:`onlinecal.Calibrator`) validates frames, undoes rejected steps,
+watches consistency and publishes snapshots; it reaches an estimator only
+through :class:`Estimator`.
+
+Undo and snapshots rely on one rule: a step assigns new arrays to its
+attributes and never writes into arrays it holds; the only containers it
+grows in place are the lists named in ``lists_in_place``. The calibrator
+then undoes a step by restoring the attribute dictionary taken before it
+(those lists copied), and a snapshot may keep references to the arrays.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from ..model.dynamics import MotionLayout
+from .identifiability import Identifiability
+
+__all__ = ["Estimator", "StepResult"]
+
+
+@dataclass(frozen=True, slots=True)
+class StepResult:
+    """The outcome of :meth:`Estimator.step` on one validated frame.
+
+    ``reason``: why the frame cannot be used (one of
+    ``onlinecal.calibrator.REJECTION_REASONS``; the calibrator then undoes
+    the step), None if it was used. ``nis``/``dof``: the normalised
+    innovation squared of its update(s) and its degrees of freedom, None
+    while the estimator only buffers frames. ``points_dropped``: points of
+    this frame the outlier gate removed. ``late_rejected``: frames of the
+    early window that this step's refit removed after they had been used.
+    """
+
+    reason: str | None = None
+    nis: float | None = None
+    dof: int | None = None
+    points_dropped: int = 0
+    late_rejected: int = 0
+
+    @classmethod
+    def of(cls, outcome, points_dropped: int = 0, late_rejected: int = 0) -> StepResult:
+        """From what an estimator's frame update returns: a rejection reason
+        (str), None (the frame is buffered, nothing updated) or ``(nis, dof)``."""
+        if isinstance(outcome, str):
+            return cls(reason=outcome)
+        nis, dof = outcome if outcome is not None else (None, None)
+        return cls(None, nis, dof, points_dropped, late_rejected)
+
+
+@runtime_checkable
+class Estimator(Protocol):
+    """An online estimator of link errors and motion behind the calibrator.
+
+    State: ``x`` (None until it starts) and its covariance ``P``, named
+    entry by entry by ``state_names``; ``dim`` its size, ``meas_dim`` the
+    measurement size of a full frame; ``stage`` a word for what runs now;
+    ``layout`` the motion state's layout; ``identifiability`` the last rank
+    test (None before it)."""
+
+    x: np.ndarray | None
+    stage: str
+    layout: MotionLayout
+    identifiability: Identifiability | None
+    lists_in_place: tuple[str, ...]
+
+    @property
+    def P(self) -> np.ndarray | None: ...
+
+    @property
+    def dim(self) -> int: ...
+
+    @property
+    def meas_dim(self) -> int: ...
+
+    @property
+    def state_names(self) -> tuple: ...
+
+    def step(self, sample) -> StepResult:
+        """Consume one validated frame."""
+
+    def link_errors(self) -> np.ndarray:
+        """Every link error (4n, then the mount's if estimated); 0 where pinned."""
+
+    def link_slots(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(parameters, slots)``: the estimated parameters (indices into the
+        parameter names) and their entries in ``x``."""
+
+    def link_covariance(self, parameters) -> np.ndarray:
+        """The covariance of the given estimated parameters (indices)."""
+
+    def motion_point(self):
+        """The motion state now (:class:`onlinecal.model.dynamics.MotionPoint`)."""
+
+    def deferred_motion_point(self, errors):
+        """A function making :meth:`motion_point` later, from the state now
+        (``errors``: this step's :meth:`link_errors`)."""
+
+    def state(self) -> dict:
+        """Everything :meth:`load_state` needs to continue bit-identically
+        (plain containers and arrays: the checkpoint serialises it)."""
+
+    def load_state(self, state: dict) -> None:
+        """Continue from :meth:`state`'s record."""

@@ -1,0 +1,1 @@
+"""The full-information estimator: one EKF on the image points (default)."""

@@ -1,0 +1,523 @@
+"""The full-information calibrator (MODEL.md section 10): one extended Kalman
+filter on the raw image points of both cameras.
+
+State: the motion block of :class:`onlinecal.model.dynamics.MotionLayout` (object
+attitude as a multiplicative error around ``R``, position, angular velocity,
+lever to the rotation axis, translation coefficients) followed by the link
+errors still free (all 4n until the rank test pins the gauge).
+
+Why not filterpy's ``ExtendedKalmanFilter``: the attitude lives in an
+error state that is folded into ``R`` after each update (filterpy has no
+state-add hook in its EKF), the update is iterated (IEKF) on the first
+frames, the measurement dimension changes with the points seen, and the
+gauge is pinned by conditioning and removing states mid-run. The equations
+are the textbook ones (Bar-Shalom et al. 2001, ch. 5 and 10.3.2):
+
+    predict  x = f(x, dt),  P = F P F^T + Q dt
+    update   S = H P H^T + sigma^2 I,  K = P H^T S^-1,
+             x = x + K y,  P = (I - K H) P (I - K H)^T + K sigma^2 K^T  (Joseph)
+
+``sigma`` is the noise model's (:class:`onlinecal.model.noise.NoiseModel`), and
+so are the whitened residuals of the early window's MAP fits and the
+per-frame pose test before them (:mod:`..frame_check`): every gate, NIS and
+1-sigma of this filter is under that one model.
+"""
+
+from __future__ import annotations
+
+import math
+from functools import partial
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from ...model.config import FilterConfig
+from ...model.dynamics import MotionLayout, MotionPoint
+from ...model.noise import NoiseModel
+from ...model.parameters import ParameterSet
+from ...model.sample import Sample
+from ...model.setup import Setup
+from ...numerics.kernel_cache import announce_compile
+from ...numerics.rotations import exp_so3
+from ...numerics.spd import SPDFactor
+from ..batch import fit, stacked_jacobian
+from ..contract import StepResult
+from ..ekf_kernels import (
+    FRAME,
+    OK,
+    POINT,
+    gated_update,
+    pin_axis_gauge,
+    predict_covariance,
+    warm_up,
+)
+from ..frame_check import check_frame, only_points, screen_window
+from ..gating import gate_frame, point_rows, threshold
+from ..identifiability import Identifiability, rank_test
+from .initialisation import initial_motion
+from .workspace import BEHIND, NON_FINITE, FrameWorkspace
+
+__all__ = ["FullInformationFilter"]
+
+_MEASUREMENT_FAULTS = {BEHIND: "behind_camera", NON_FINITE: "non_finite"}
+
+#: the initial window may grow to this many times ``identify_after`` frames
+#: while it cannot tell which of its frames is bad
+DEFER_FACTOR = 2
+
+
+class FullInformationFilter:
+    """EKF over motion + link errors, fed one frame at a time (see module doc).
+    ``noise`` is the image-noise model (None: ``NoiseModel.from_setup(setup, cfg)``)."""
+
+    stage = "initialising"
+    #: the lists a step appends to; everything else a step rebinds, never
+    #: writes into (the contract in :mod:`onlinecal.calibrator`)
+    lists_in_place = ("_window",)
+
+    def __init__(self, setup: Setup, cfg: FilterConfig, noise: NoiseModel | None = None):
+        self.setup, self.cfg = setup, cfg
+        self.noise = NoiseModel.from_setup(setup, cfg) if noise is None else noise
+        self.layout = MotionLayout(setup.motion_model, setup.translation_degree)
+        self.params = ParameterSet(setup.robot, cfg.estimate_mount)
+        self.names = self.params.names
+        self.active = np.arange(len(self.names))        # link parameters in the state
+        self.identifiability = None
+        self.R = None
+        self.x = None
+        self.P = None
+        self.t = None
+        self.frames = 0
+        self._window: list[Sample] = []     # frames of the early, refitted window
+        #: frames buffered before the first fit (``identify_after``, 0: automatic)
+        self.identify_after = cfg.identification_frames(setup.motion_model)
+        self._last_fit = self.identify_after
+        self._fit_std = None                # state 1-sigma after the last fit
+        #: window size when its last screening could not tell which frame is
+        #: bad (None: it could); the next screening waits until it grows by half
+        self._unexplained_at = None
+        self.points_dropped = 0             # by the gate, in the last accepted frame
+        self.late_rejected = 0              # window frames the post-fit test removed
+        self._every_point = np.ones(setup.object_points.shape[0], dtype=bool)
+        # load (or compile) every kernel now, not in a control loop's first frames
+        with announce_compile("full estimator", "about 20 s"):
+            self._workspace = FrameWorkspace(setup, self.params)
+            warm_up()
+            self.layout.propagate(np.eye(3), np.zeros(self.layout.dim), 0.0, 1.0)
+        self._set_active(self.active)
+
+    def _set_active(self, active):
+        """Choose the link parameters in the state; rebuilds what depends on it
+        once, not per frame (identity, process-noise rates)."""
+        self.active = active
+        self._link_slots = self.layout.dim + np.arange(active.size)
+        self._eye = np.eye(self.dim)
+        self._q_rate = np.diag(self._process_noise(1.0)).copy()
+
+    # -- state bookkeeping -------------------------------------------------
+
+    @property
+    def dim(self) -> int:
+        return self.layout.dim + self.active.size
+
+    @property
+    def meas_dim(self) -> int:
+        """Image coordinates of a full frame: every point in both cameras."""
+        return 4 * self.setup.object_points.shape[0]
+
+    @property
+    def state_names(self) -> tuple:
+        """A name per entry of ``x``: the motion block, then the estimated errors."""
+        return self.layout.names + tuple(self.names[i] for i in self.active)
+
+    def link_errors(self) -> np.ndarray:
+        return self._full_errors(self.x) if self.x is not None else np.zeros(len(self.names))
+
+    def link_slots(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(parameters, slots)``: the estimated link parameters (indices
+        into parameter_names) and their slots in ``x``; arrays a step
+        rebinds, never changes."""
+        return self.active, self._link_slots
+
+    def link_covariance(self, indices) -> np.ndarray:
+        """Covariance block of link parameters (indices into parameter_names)."""
+        pos = [self.layout.dim + int(np.flatnonzero(self.active == i)[0]) for i in indices]
+        return self.P[np.ix_(pos, pos)].copy()
+
+    def _link_group_values(self, values: dict) -> np.ndarray:
+        """One value per kinematic parameter from per-group values."""
+        n = self.setup.robot.n
+        links = np.repeat([values["theta"], values["alpha"], values["a"], values["d"]], n)
+        if not self.params.mount:
+            return links
+        return np.concatenate([links, np.repeat([values["mount_angle"],
+                                                 values["mount_length"]], 3)])
+
+    def _initial_covariance(self) -> np.ndarray:
+        c, L = self.cfg, self.layout
+        var = np.zeros(L.dim)
+        var[L.phi], var[L.p] = c.std_attitude ** 2, c.std_position ** 2
+        if L.rotating:
+            var[L.omega] = c.std_omega ** 2
+            if L.precessing:
+                var[L.omega_body] = c.std_omega ** 2
+            var[L.u] = c.std_centre ** 2
+            for i in range(1, L.degree + 1):
+                var[L.b(i)] = c.std_translation ** 2
+        links = self._link_group_values({"theta": c.std_theta, "alpha": c.std_alpha,
+                                         "a": c.std_a, "d": c.std_d,
+                                         "mount_angle": c.std_mount_angle,
+                                         "mount_length": c.std_mount_length}) ** 2
+        return np.diag(np.concatenate([var, links[self.active]]))
+
+    def _process_noise(self, dt: float) -> np.ndarray:
+        c, L = self.cfg, self.layout
+        q = np.zeros(L.dim)
+        q[L.p] = c.q_position
+        if L.rotating:
+            q[L.omega] = c.q_omega
+            if L.degree:
+                q[L.b(1)] = c.q_translation
+        angle, length = c.q_link_angle, c.q_link_length
+        links = self._link_group_values({"theta": angle, "alpha": angle, "a": length,
+                                         "d": length, "mount_angle": angle,
+                                         "mount_length": length})
+        return np.diag(np.concatenate([q, links[self.active]]) * abs(dt))
+
+    # -- the filter --------------------------------------------------------
+
+    def _initialise(self) -> bool:
+        """Rank test, then the MAP fit of the buffered frames (see ``step``).
+        False while the window cannot tell which of its frames is bad
+        (``frame_check.screen_window``): the filter buffers on and tries
+        again once the window has grown by half (:meth:`_may_screen`), up
+        to ``DEFER_FACTOR`` times the identification window, and then starts
+        from the fit of every frame."""
+        L = self.layout
+        ref = initial_motion(self.setup, L, self._window)
+        e0 = np.zeros(len(self.names))
+        _, J = stacked_jacobian(self.setup, L, ref, e0, self._window, self.params, self.noise)
+        ident = rank_test(J, L.names, self.names, self.cfg.identifiability_threshold,
+                          self.params.priority)
+        self._set_active(np.array([i for i, n in enumerate(self.names)
+                                   if ident.identifiable[n]]))
+        self.identifiability = ident
+        if self._may_screen() and self._refit(ref, e0):
+            self._last_fit = max(self._last_fit, len(self._window))
+            return True
+        if self._deferred_too_long():
+            self._start(*self._fit(self._window, ref, e0)[:3])
+            return True
+        self.identifiability = None
+        self._set_active(np.arange(len(self.names)))
+        return False
+
+    def _deferred_too_long(self) -> bool:
+        return len(self._window) >= DEFER_FACTOR * self.identify_after
+
+    def _may_screen(self) -> bool:
+        """Whether the window is worth screening again: it was explained at
+        its last screening, or has grown by half since (bounds the work on a
+        stream the window cannot sort out: a screening costs up to
+        ``1 + frame_check.DELETIONS`` fits of the window)."""
+        return self._unexplained_at is None or len(self._window) >= 1.5 * self._unexplained_at
+
+    def _fit_priors(self, ref: MotionPoint, e0):
+        """``(cols, prior_std, prior_offset)`` of the MAP fit of the window
+        started at ``(ref, e0)``: the priors of ``[filter.initial_std]``,
+        link errors 0 +- std, lever and translation 0 +- std (the start's
+        values, from a short window where the two trade off, only seed the
+        solver), pose and rates at the start +- std (wide; the data dominate)."""
+        L = self.layout
+        cols = np.concatenate([np.arange(L.dim), L.dim + self.active])
+        prior = np.sqrt(np.diag(self._initial_covariance()))
+        offset = np.zeros(cols.size)
+        offset[L.dim:] = -e0[self.active]
+        if L.rotating:
+            offset[L.u.start:L.dim] = -ref.x[L.u.start:]
+        return cols, prior, offset
+
+    def _fit(self, frames, ref: MotionPoint, e0):
+        """``(point, errors, cov, residuals)``: the MAP fit of frames started at
+        ``(ref, e0)`` (:meth:`_fit_priors`)."""
+        cols, prior, offset = self._fit_priors(ref, e0)
+        return fit(self.setup, self.layout, frames, ref, e0, cols, prior_std=prior,
+                   prior_offset=offset, params=self.params, noise=self.noise)
+
+    def _linearise_fit(self, frames, fitted):
+        """``(J, C)`` at a fit: the frames' whitened Jacobian over the fitted
+        columns at its solution and the covariance of the same columns
+        there (its information plus the priors')."""
+        point, e = fitted[:2]
+        cols, prior, _ = self._fit_priors(point, e)
+        _, J = stacked_jacobian(self.setup, self.layout, point, e, frames, self.params,
+                                self.noise)
+        J = J[:, cols]
+        return J, np.linalg.inv(J.T @ J + np.diag(prior ** -2.0))
+
+    def _refit(self, ref: MotionPoint, e0) -> bool:
+        """MAP fit of every buffered frame (:meth:`_fit`) less those it
+        cannot explain (``frame_check.screen_window``); its solution and
+        covariance become the filter state. False, state and window
+        untouched, when which frame is bad is ambiguous."""
+        def fit_frames(frames, start=None):
+            return self._fit(frames, *((ref, e0) if start is None else start[:2]))
+
+        screened = screen_window(self._window, fit_frames, self._linearise_fit,
+                                 self.cfg.gate_probability)
+        self._unexplained_at = None if screened else len(self._window)
+        if screened is None:
+            return False
+        kept, (point, e, cov, _) = screened
+        self.late_rejected += len(self._window) - len(kept)
+        self._window = kept
+        self._start(point, e, cov)
+        return True
+
+    def _start(self, point: MotionPoint, e, cov):
+        """The filter state from a fit of the window."""
+        self.R, self.t = point.R, point.t
+        self.x = np.concatenate([point.x, e[self.active]])
+        self.P = np.ascontiguousarray(cov)     # the kernels' one compiled layout
+        self._fix_axis_gauge()
+        self._fit_std = np.sqrt(np.diag(self.P))
+
+    def _fix_axis_gauge(self):
+        """Condition on ``omega . u = 0`` (a near-perfect pseudo-measurement).
+
+        The lever's component along the rotation axis moves no point
+        (``(Exp(omega dt) - I) omega = 0``), so the data never constrain it.
+        Left free it keeps its wide prior and, through the dependence of
+        the propagation Jacobian on it, makes the linearisation swing with
+        every small change of the axis: the filter turns overconfident.
+        Pinning it to 0 is the gauge MODEL.md section 7 recommends
+        (``Q0`` perpendicular to the axis) and keeps P positive definite; the
+        variance along the constraint stays near ``r``."""
+        L = self.layout
+        if L.rotating:
+            self.x, self.P = pin_axis_gauge(self.x, self.P, L.omega.start, L.u.start,
+                                            (1e-6 * self.cfg.std_centre) ** 2)
+
+    def predict(self, t: float):
+        dt = t - self.t
+        L = self.layout
+        R, xm, Fm = L.propagate(self.R, self.x[:L.dim], self.t, dt)
+        if not math.isfinite(xm.sum() + Fm.sum()):
+            # compiled: no floating-point trap; the calibrator rejects the frame
+            raise FloatingPointError("the motion propagation overflowed")
+        self.R, self.x = R, np.concatenate([xm, self.x[L.dim:]])
+        self.P = predict_covariance(self.P, Fm, self._q_rate * abs(dt))    # Q dt, diagonal
+        self.t = t
+
+    def _measure(self, R, x, s: Sample, use):
+        """``(y, H, seen, reason)`` at ``(R, x)``: innovation and Jacobian rows
+        of the points in ``use`` seen in both images
+        (:meth:`onlinecal.estimators.full.workspace.FrameWorkspace.innovation`: one
+        compiled kinematics pass), and why they cannot be used (or None)."""
+        y, H, seen, status = self._workspace.innovation(
+            R, x[self.layout.p], s.q, self._full_errors(x), self.active, s.uv_left, s.uv_right,
+            use, self.layout.dim, self.dim)
+        return y, H, seen, _MEASUREMENT_FAULTS.get(status)
+
+    def _full_errors(self, x) -> np.ndarray:
+        e = np.zeros(len(self.names))
+        e[self.active] = x[self.layout.dim:]
+        return e
+
+    def _innovation_covariance(self, H, P, r2):
+        """``(P H^T, S = H P H^T + r2 I)``."""
+        PHt = P @ H.T
+        S = H @ PHt
+        S.flat[::S.shape[0] + 1] += r2
+        return PHt, S
+
+    def update(self, s: Sample):
+        """IEKF/EKF update with every point seen in both cameras.
+
+        Returns ``(nis, dof)`` or a rejection reason string. Past the early,
+        iterated frames a frame is linearised once and goes through the
+        compiled update (:func:`onlinecal.estimators.ekf_kernels.gated_update`);
+        the general path below (iterations, dropping a point beyond its gate)
+        computes the same."""
+        y, H, seen, fault = self._measure(self.R, self.x, s, self._every_point)
+        if y.size < 12:
+            return "too_few_points"
+        if fault:
+            return fault
+        early = self.frames < self.identify_after + self.cfg.iterated_frames
+        r2 = self.noise.variance
+        if not early:
+            prob = self.cfg.gate_probability
+            status, nis, dx, P = gated_update(self.P, H, y, r2, threshold(4, prob),
+                                              threshold(y.size, prob))
+            if status == OK:
+                x = self.x + dx                  # x[:3] was 0: the attitude error is dx's
+                self.R, x[:3] = exp_so3(x[:3]) @ self.R, 0.0
+                self.x, self.P = x, P
+                self._fix_axis_gauge()
+                self.points_dropped, self._points_used = 0, seen
+                return nis, y.size
+            if status != POINT:
+                return "outlier_frame" if status == FRAME else "non_finite"
+        iterations = self.cfg.iterations if early else 1
+        R0, x0, P = self.R, self.x, self.P
+        Ri, xi = R0, x0.copy()
+        PHt, S = self._innovation_covariance(H, P, r2)
+        gate = gate_frame(y, S, self.cfg.gate_probability)     # onlinecal.estimators.gating
+        if gate.reason:
+            return gate.reason
+        if not gate.keep.all():
+            rows = np.sort(point_rows(gate.keep.size)[gate.keep].ravel())
+            seen[seen] = gate.keep
+            y, H, PHt, S = y[rows], H[rows], PHt[:, rows], S[np.ix_(rows, rows)]
+        for it in range(iterations):
+            if it:
+                y, H, _, fault = self._measure(Ri, xi, s, seen)
+                if fault:
+                    return fault
+                PHt, S = self._innovation_covariance(H, P, r2)
+            # deviation of the iterate from the prior, in the prior's tangent space
+            dev = xi - x0
+            if it:
+                dev[:3] = Rotation.from_matrix(Ri @ R0.T).as_rotvec()
+            cf = SPDFactor(S)
+            K = cf.solve(PHt.T).T
+            innov = y + H @ dev if it else y
+            delta = K @ innov - (dev if it else 0.0)
+            xn = xi + delta
+            Rn = exp_so3(xn[:3]) @ Ri
+            xn[:3] = 0.0
+            step = np.abs(delta[:3]).max()
+            Ri, xi = Rn, xn
+            if it and step < 1e-10:
+                break
+        IKH = self._eye - K @ H
+        P = IKH @ P @ IKH.T + r2 * (K @ K.T)
+        self.R, self.x, self.P = Ri, xi, np.ascontiguousarray(0.5 * (P + P.T))
+        self._fix_axis_gauge()
+        self.points_dropped, self._points_used = gate.dropped, seen
+        return gate.nis, y.size          # the gate's frame NIS: the prior's innovation
+
+    def step(self, s: Sample) -> StepResult:
+        """One validated frame (:meth:`_consume`), with the points its gate
+        dropped and the early-window frames its refit removed."""
+        late = self.late_rejected
+        return StepResult.of(self._consume(s), self.points_dropped, self.late_rejected - late)
+
+    def _consume(self, s: Sample):
+        """Consume one frame; returns ``(nis, dof)``, None while initialising,
+        or a rejection reason.
+
+        The first ``identify_after`` frames are buffered (stage
+        ``initialising``); then the rank test pins the gauge and a MAP fit of
+        those frames (priors from ``[filter.initial_std]``) starts the filter
+        (later while the window cannot tell which frame is bad, see
+        :meth:`_initialise`). Every fit drops the frames it cannot explain
+        (``frame_check.screen_window``).
+        Until ``refit_until`` frames, the fit is redone over all frames each
+        time their number grows by half, or sooner when a state's 1-sigma has
+        shrunk by a third since the last fit: an iterated smoother over the
+        early window, where a plain EKF linearised at a poorly known state is
+        biased and overconfident (the bilinear omega-lever term of the
+        propagation; the space/body split of a precession, which a short
+        window barely determines — one frame linearised at a wrong split can
+        cut its sigma five-fold while its error stays)."""
+        if self.x is None:
+            s, reason, self.points_dropped = check_frame(self.setup, s,
+                                                         self.cfg.gate_probability, self.noise)
+            if reason:
+                return reason
+            self._window.append(s)
+            self.frames += 1
+            if len(self._window) >= self.identify_after \
+                    and (self._may_screen() or self._deferred_too_long()) and self._initialise():
+                self.stage = "full"
+            return None
+        self.predict(s.t)
+        out = self.update(s)
+        refitted = bool(self._window) and (
+            out == "outlier_frame" or (not isinstance(out, str) and self.points_dropped > 0))
+        if refitted:
+            out = self._decide_by_refit(s)
+        if isinstance(out, str):
+            return out
+        self.frames += 1
+        if self._window:
+            if not refitted:
+                self._window.append(only_points(s, self._points_used))
+            n = len(self._window)
+            shrunk = np.any(1.5 * np.sqrt(np.diag(self.P)) < self._fit_std)
+            if (n >= 1.5 * self._last_fit or shrunk) and self._may_screen():
+                self._refit(self.motion_point(), self.link_errors())
+                self._last_fit = n
+            if n >= self.cfg.refit_until:
+                self._window = []
+        return out
+
+    def _decide_by_refit(self, s: Sample):
+        """A frame (or a point) beyond the gate while the early window is
+        still refitted: the EKF's prediction is overconfident there (see
+        ``step``), so the frame's own pose test (``frame_check.check_frame``)
+        decides its points and the refit of the window with the frame decides
+        the frame (``frame_check.screen_window``). When that refit cannot
+        tell which frame is bad (a bad one taken earlier bends the state, and
+        the gate then throws out good frames), or when the window waits to
+        grow since such a refit (:meth:`_may_screen`), the frame waits in the
+        window, the state only predicted, for a later refit that can. None if the
+        frame stays, else why not."""
+        clean, reason, dropped = check_frame(self.setup, s, self.cfg.gate_probability,
+                                             self.noise)
+        if reason:
+            return reason
+        self._window.append(clean)
+        self.points_dropped, self._last_fit = dropped, len(self._window)
+        if self._may_screen() and self._refit(self.motion_point(), self.link_errors()) \
+                and self._window[-1] is not clean:
+            return "outlier_frame"
+        return None
+
+    # -- checkpoint (onlinecal.io.checkpoint) ----------------------------------
+
+    def state(self) -> dict:
+        """Everything ``step`` depends on: arrays and plain values (no objects)."""
+        ident = self.identifiability
+        w = self._window
+        return {
+            "stage": self.stage, "R": self.R, "x": self.x, "P": self.P, "t": self.t,
+            "frames": self.frames, "active": self.active, "last_fit": self._last_fit,
+            "fit_std": self._fit_std, "points_dropped": self.points_dropped,
+            "unexplained_at": self._unexplained_at,
+            "late_rejected": self.late_rejected,
+            "identifiability": None if ident is None else {
+                "identifiable": ident.identifiable, "ratio": ident.ratio,
+                "motion_null": list(ident.motion_null), "threshold": ident.threshold},
+            "window": {"t": np.array([s.t for s in w]), "q": np.array([s.q for s in w]),
+                       "uv_left": np.array([s.uv_left for s in w]),
+                       "uv_right": np.array([s.uv_right for s in w])},
+        }
+
+    def load_state(self, st: dict) -> None:
+        """Inverse of :meth:`state` on a filter built from the same setup and config."""
+        self.stage, self.R, self.x, self.P, self.t = (st["stage"], st["R"], st["x"],
+                                                      np.ascontiguousarray(st["P"]),
+                                                      st["t"])
+        self.frames, self._last_fit, self._fit_std = st["frames"], st["last_fit"], st["fit_std"]
+        self._unexplained_at = st["unexplained_at"]
+        self.points_dropped, self.late_rejected = st["points_dropped"], st["late_rejected"]
+        self._set_active(np.asarray(st["active"], dtype=np.int64))
+        ident = st["identifiability"]
+        self.identifiability = None if ident is None else Identifiability(
+            ident["identifiable"], ident["ratio"], tuple(ident["motion_null"]),
+            ident["threshold"])
+        w = st["window"]
+        self._window = [Sample(float(t), q, ul, ur) for t, q, ul, ur in
+                        zip(w["t"], w["q"], w["uv_left"], w["uv_right"])]
+
+    def motion_point(self) -> MotionPoint:
+        return self.deferred_motion_point(None)()
+
+    def deferred_motion_point(self, errors) -> partial:
+        """:meth:`motion_point` now, as the calibrator's snapshot takes it
+        (:meth:`..two_stage.filter.TwoStageFilter.deferred_motion_point`; the motion
+        here is a slice of the state, ``errors`` not needed)."""
+        return partial(MotionPoint, self.t, self.R.copy(), self.x[:self.layout.dim].copy())

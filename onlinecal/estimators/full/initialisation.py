@@ -1,0 +1,67 @@
+"""A starting point for the motion from the first few frames, sign-free
+(MODEL.md section 10): reconstructed poses through the nominal arm, the
+angular velocity from their averaged relative rotations (never the -omega
+local minimum; for precession, a least-squares split of each relative rate
+into the space and body rates), then the rotation-centre lever and the translation
+polynomial from a linear least-squares fit of the positions (the structure
+of Kay's eq. (38))."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from ...model.dynamics import MotionLayout, MotionPoint
+from ...model.reconstruction import reconstruct_pose
+from ...model.sample import Sample
+from ...model.setup import Setup
+from ...numerics.finite import require_finite
+from ...numerics.rotations import exp_so3
+
+__all__ = ["initial_motion"]
+
+
+def initial_motion(setup: Setup, layout: MotionLayout, frames: Sequence[Sample]) -> MotionPoint:
+    """Motion state at the last frame's time, from frames whose pose reconstructs."""
+    poses, times = [], []
+    for s in frames:
+        m = reconstruct_pose(setup.rig, setup.object_points, s.uv_left, s.uv_right)
+        if m.ok:
+            poses.append(setup.robot.fk(s.q) @ m.pose)
+            times.append(s.t)
+    if not poses:
+        raise ValueError("initial_motion: no frame gives a pose")
+    t = np.array(times)
+    R0, p0 = poses[0][:3, :3], poses[0][:3, 3]
+    x = np.zeros(layout.dim)
+    x[layout.p] = p0
+    if layout.rotating and len(poses) > 1:
+        rel = [Rotation.from_matrix(b[:3, :3] @ a[:3, :3].T).as_rotvec() / (tb - ta)
+               for a, b, ta, tb in zip(poses, poses[1:], t, t[1:])]
+        if layout.precessing:
+            # each relative rate is omega + R_k omega_body to first order
+            A = np.vstack([np.hstack([np.eye(3), T[:3, :3]]) for T in poses[:-1]])
+            b = np.concatenate(rel)
+            require_finite("initial_motion", A, b)
+            sol = np.linalg.lstsq(A, b, rcond=1e-8)[0]
+            w = sol[:3]
+            x[layout.omega_body] = sol[3:]
+        else:
+            w = np.mean(rel, axis=0)
+        x[layout.omega] = w
+        rows, rhs = [], []
+        for T, tk in zip(poses[1:], t[1:]):
+            block = [exp_so3(w * (tk - t[0])) - np.eye(3)]
+            block += [(tk ** i - t[0] ** i) * np.eye(3) for i in range(1, layout.degree + 1)]
+            rows.append(np.hstack(block))
+            rhs.append(T[:3, 3] - p0)
+        A, b = np.vstack(rows), np.concatenate(rhs)
+        require_finite("initial_motion", A, b)
+        sol = np.linalg.lstsq(A, b, rcond=1e-8)[0]
+        x[layout.u] = sol[:3]
+        for i in range(1, layout.degree + 1):
+            x[layout.b(i)] = sol[3 * i:3 * i + 3]
+    R, x, _ = layout.propagate(R0, x, t[0], frames[-1].t - t[0])
+    return MotionPoint(frames[-1].t, R, x)

@@ -1,0 +1,256 @@
+"""The per-frame hot path of the measurement model: a constant description of
+robot, rig and object (pinocchio's Model/Data split) and one compiled kernel
+that predicts a frame's image points and their Jacobian rows in a single
+kinematics pass.
+
+It computes exactly the model of :func:`onlinecal.model.measurement.predict_images`
+with :meth:`onlinecal.ParameterSet.jacobian` (MODEL.md sections 2 and 10;
+Kay eqs. (1), (3)-(16)) for the arm ``nominal + e``, but straight from the
+raw DH arrays: no :class:`RobotModel` is built or validated per frame, and
+the link frames are chained once for both the forward kinematics and the
+error twists. ``tests/test_embedding.py`` checks it against the reference
+implementation.
+
+Why compiled (numba): the frame is a few hundred multiply-adds spread over
+~60 tiny arrays; as numpy calls, each costs ~1 us of dispatch, 50 us a
+frame in all, more than the filter's update. As loops compiled once
+(``cache=True``: on disk after the first run) the kernel takes ~3 us.
+
+Jacobian columns, per image coordinate: ``(dphi, dp)`` of the object pose
+(``R' = Exp(dphi) R``, ``p' = p + dp``), then the errors chosen by
+``columns`` (indices into ``ParameterSet.names``: link errors, then the
+mount's six when it is estimated, ``RobotModel.mount_jacobian``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from ...model.parameters import ParameterSet
+from ...model.setup import Setup
+from ...numerics.rotations import cross_into, exp_so3, left_jacobian
+
+__all__ = ["BEHIND", "NON_FINITE", "FrameWorkspace"]
+
+BEHIND, NON_FINITE = 1, 2           # FrameWorkspace.innovation's status
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def _chain(dh, q, e, mount, F):
+    """``F[0..n]``: frames ``{0}..{n}`` of the arm ``dh + e`` at q (eq. (1),
+    ``A_i = Rx(alpha_{i-1}) Tx(a_{i-1}) Rz(theta_i) Tz(d_i)``); ``F[n+1]``
+    the rig frame ``F[n] mount``."""
+    n = q.size
+    A = np.zeros((4, 4))
+    A[3, 3] = 1.0
+    F[0] = np.eye(4)
+    for i in range(n):
+        th = dh[i] + e[i] + q[i]
+        al = dh[n + i] + e[n + i]
+        a = dh[2 * n + i] + e[2 * n + i]
+        d = dh[3 * n + i] + e[3 * n + i]
+        ct, st, ca, sa = np.cos(th), np.sin(th), np.cos(al), np.sin(al)
+        A[0, 0], A[0, 1], A[0, 3] = ct, -st, a
+        A[1, 0], A[1, 1], A[1, 2], A[1, 3] = st * ca, ct * ca, -sa, -sa * d
+        A[2, 0], A[2, 1], A[2, 2], A[2, 3] = st * sa, ct * sa, ca, ca * d
+        _mul4(F[i], A, F[i + 1])
+    _mul4(F[n], mount, F[n + 1])
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def _mul4(X, Y, out):
+    """``out = X Y`` of homogeneous 4x4 transforms (last rows 0 0 0 1)."""
+    for r in range(3):
+        for c in range(4):
+            out[r, c] = X[r, 0] * Y[0, c] + X[r, 1] * Y[1, c] + X[r, 2] * Y[2, c]
+        out[r, 3] += X[r, 3]
+    out[3, :3] = 0.0
+    out[3, 3] = 1.0
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def _twists(F, columns, n, mount_rotation_jacobian, delta, lin):
+    """The error twists ``(delta, d)`` (``ParameterSet.jacobian``) of the chosen
+    columns, each (k, 3): theta_i turns about z_i through o_i, alpha_{i-1}
+    about x_{i-1} through o_{i-1}; a_{i-1} shifts along x_{i-1}, d_i along
+    z_i; the mount's rotation turns the rig about its origin t by
+    ``R_n J_l delta``, its translation shifts it by ``R_n d``."""
+    for k in range(columns.size):
+        c = columns[k]
+        delta[k, :] = 0.0
+        if c < 4 * n:
+            group, i = c // n, c % n
+            frame, axis = (i + 1, 2) if group == 0 or group == 3 else (i, 0)
+            v = F[frame, :3, axis]
+            if group < 2:
+                delta[k, :] = v
+                cross_into(F[frame, :3, 3], v, lin[k])
+            else:
+                lin[k, :] = v
+        else:
+            j = c - 4 * n
+            Rn = F[n, :3, :3]
+            if j < 3:
+                for r in range(3):
+                    delta[k, r] = (Rn[r, 0] * mount_rotation_jacobian[0, j]
+                                   + Rn[r, 1] * mount_rotation_jacobian[1, j]
+                                   + Rn[r, 2] * mount_rotation_jacobian[2, j])
+                cross_into(F[n + 1, :3, 3], delta[k], lin[k])
+            else:
+                lin[k, :] = Rn[:, j - 3]
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def _project(F, n, W, w, points, f, R, p, delta, lin, offset, uv, depth, H):
+    """Image points, depths and Jacobian rows of every point in both cameras
+    (the chain of ``predict_images``): ``X = R x + p``, ``Y_c = M_c (X - t_T)
+    + w_c`` with ``M_c = W_c R_T^T``, ``uv = f Y_xy / Y_z``. With ``G = duv/dY
+    M_c`` a row is ``(Rx x G, G, G . (X x delta - d))`` for (dphi, dp, errors);
+    ``G . (X x delta) = (G x X) . delta``. The error columns start at
+    ``offset``; H's other columns are left as they are."""
+    T = F[n + 1]
+    k = delta.shape[0]
+    Rx, X, Y, gx, M = np.empty(3), np.empty(3), np.empty(3), np.empty(3), np.empty((3, 3))
+    for c in range(2):
+        for r in range(3):
+            for s in range(3):
+                M[r, s] = W[c, r, 0] * T[s, 0] + W[c, r, 1] * T[s, 1] + W[c, r, 2] * T[s, 2]
+        for j in range(points.shape[0]):
+            for r in range(3):
+                Rx[r] = R[r, 0] * points[j, 0] + R[r, 1] * points[j, 1] + R[r, 2] * points[j, 2]
+                X[r] = Rx[r] + p[r]
+            for r in range(3):
+                Y[r] = (M[r, 0] * (X[0] - T[0, 3]) + M[r, 1] * (X[1] - T[1, 3])
+                        + M[r, 2] * (X[2] - T[2, 3]) + w[c, r])
+            inv_z = 1.0 / Y[2]
+            depth[c, j] = Y[2]
+            for r in range(2):
+                uv[c, j, r] = f * Y[r] * inv_z
+                G = (f * M[r] - uv[c, j, r] * M[2]) * inv_z
+                row = H[c, j, r]
+                cross_into(Rx, G, row[:3])
+                row[3:6] = G
+                cross_into(G, X, gx)
+                for m in range(k):
+                    row[offset + m] = (
+                        gx[0] * delta[m, 0] + gx[1] * delta[m, 1] + gx[2] * delta[m, 2]
+                        - G[0] * lin[m, 0] - G[1] * lin[m, 1] - G[2] * lin[m, 2])
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def _predict(dh, q, e, mount, mount_rotation_jacobian, W, w, points, f, R, p, columns, F,
+             offset, width):
+    """``(uv, depth, H)`` with H (2, P, 2, width): pose columns 0-5, the
+    errors' from ``offset``, zeros elsewhere."""
+    n = q.size
+    _chain(dh, q, e, mount, F)
+    k = columns.size
+    delta, lin = np.empty((k, 3)), np.empty((k, 3))
+    _twists(F, columns, n, mount_rotation_jacobian, delta, lin)
+    P = points.shape[0]
+    uv, depth, H = np.empty((2, P, 2)), np.empty((2, P)), np.zeros((2, P, 2, width))
+    _project(F, n, W, w, points, f, R, p, delta, lin, offset, uv, depth, H)
+    return uv, depth, H
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def _innovation(uv, depth, H, uv_left, uv_right, use):
+    """Pack the rows of the points in ``use`` seen in both images (all four
+    coordinates finite), ordered (camera, point, coordinate) as
+    ``z[:, seen].ravel()``: ``(y = z - uv, H rows, seen, status)``, status
+    ``BEHIND`` when a seen point's predicted depth is <= 0 in either camera,
+    ``NON_FINITE`` when its prediction or Jacobian overflowed, else 0."""
+    P = uv.shape[1]
+    seen = np.zeros(P, dtype=np.bool_)
+    for j in range(P):
+        seen[j] = use[j] and np.isfinite(uv_left[j, 0]) and np.isfinite(uv_left[j, 1]) \
+            and np.isfinite(uv_right[j, 0]) and np.isfinite(uv_right[j, 1])
+    m = seen.sum()
+    y, Hs = np.empty(4 * m), np.empty((4 * m, H.shape[3]))
+    status = 0
+    row = 0
+    for c in range(2):
+        z = uv_left if c == 0 else uv_right
+        for j in range(P):
+            if not seen[j]:
+                continue
+            if not depth[c, j] > 0.0:
+                status = max(status, BEHIND)
+            for r in range(2):
+                y[row] = z[j, r] - uv[c, j, r]
+                Hs[row] = H[c, j, r]
+                if not (np.isfinite(y[row]) and np.isfinite(Hs[row]).all()):
+                    status = NON_FINITE
+                row += 1
+    return y, Hs, seen, status
+
+
+def _c(a) -> np.ndarray:
+    """C-contiguous float64 (each other layout would compile the kernel again)."""
+    return np.ascontiguousarray(a, dtype=np.float64)
+
+
+class FrameWorkspace:
+    """Predict the stereo images of the object points and their Jacobian.
+
+    Built once per filter from the nominal :class:`onlinecal.Setup`; not
+    thread-safe (it owns a scratch buffer of link frames), like pinocchio's
+    ``Data``.
+    """
+
+    def __init__(self, setup: Setup, params: ParameterSet | None = None):
+        robot, rig = setup.robot, setup.rig
+        self.n = robot.n
+        self.estimate_mount = params is not None and params.mount
+        self._dh = robot.parameter_vector()            # theta_offset, alpha, a, d
+        self._mount = np.array(robot.mount)
+        self._focal_length = float(rig.focal_length)
+        # an own writable copy: a read-only constant comes back writable from a
+        # deepcopy, a new type for the kernels (a compile inside a later step)
+        self._points = np.array(setup.object_points, dtype=float)
+        self._W = np.ascontiguousarray(rig._to_camera[:, :3, :3])   # rig -> camera rotations
+        self._w = np.ascontiguousarray(rig._to_camera[:, :3, 3])    # (2, 3) offsets
+        self._F = np.empty((self.n + 2, 4, 4))
+        self._no_mount_jacobian = np.eye(3)
+        # compile (or load from numba's cache) now, not in a control loop's first frames
+        P = self._points.shape[0]
+        self.innovation(np.eye(3), np.zeros(3), np.zeros(self.n),
+                        np.zeros(params.size if params is not None else 4 * self.n),
+                        np.arange(0), np.zeros((P, 2)), np.zeros((P, 2)), np.ones(P, dtype=bool),
+                        6, 6)
+
+    def _mount_with(self, errors):
+        """``A_{n+1}`` with the mount error applied (``RobotModel.with_mount_error``)
+        and the left Jacobian of its rotation error."""
+        if not self.estimate_mount:
+            return self._mount, self._no_mount_jacobian
+        e = errors[4 * self.n:]
+        M = self._mount.copy()
+        M[:3, :3] = exp_so3(e[:3]) @ M[:3, :3]
+        M[:3, 3] += e[3:]
+        return M, left_jacobian(e[:3])
+
+    def predict(self, R, p, q, errors, columns):
+        """Image points, depths and Jacobian of one frame.
+
+        Returns ``uv`` (2, P, 2), ``depth`` (2, P) and ``H`` (2, P, 2, 6 + k):
+        d uv / (dphi, dp, errors[columns]) for the arm ``nominal + errors``
+        at joint angles q and the object pose (R, p). ``columns`` is an
+        integer array (indices into ``ParameterSet.names``).
+        """
+        return self._predict(R, p, q, errors, columns, 6, 6 + columns.size)
+
+    def _predict(self, R, p, q, errors, columns, offset, width):
+        mount, jacobian = self._mount_with(errors)
+        return _predict(self._dh, q, errors, mount, jacobian, self._W, self._w, self._points,
+                        self._focal_length, _c(R), _c(p), columns, self._F, offset, width)
+
+    def innovation(self, R, p, q, errors, columns, uv_left, uv_right, use, offset, width):
+        """One frame's innovation and Jacobian rows for a filter (``predict``
+        packed): ``(y, H, seen, status)`` over the points in ``use`` (P,) seen
+        in both images, H (4m, width) with the pose columns 0-5 and the
+        errors' from ``offset``; ``status`` 0, ``BEHIND`` (a seen point
+        predicted at depth <= 0) or ``NON_FINITE``."""
+        uv, depth, H = self._predict(R, p, q, errors, columns, offset, width)
+        return _innovation(uv, depth, H, uv_left, uv_right, use)

@@ -1,0 +1,103 @@
+"""Chi-square gating of a stereo frame's innovation (Bar-Shalom et al. 2001,
+section 5.4.2: validation gate).
+
+The innovation of one frame is ordered as the filters stack it,
+``(camera 2, point m, coordinate 2)`` raveled, so point j owns the four
+entries ``[2j, 2j + 1, 2m + 2j, 2m + 2j + 1]`` (u, v left, then u, v right).
+
+Policy (one frame):
+
+1. Per point: ``nis_j = y_j^T S_jj^-1 y_j`` against the chi2(4) quantile of
+   the gate probability, ``S_jj`` the 4x4 block of the innovation
+   covariance. A point beyond it is a gross outlier (a mismatched feature).
+2. The bad points are dropped when fewer than half the points are bad and
+   at least ``min_points`` remain; otherwise the frame is ``outlier_frame``
+   (frame-wide garbage, or a bad joint reading that moves every point).
+3. The frame NIS over the kept points against the chi2(4 m_kept) quantile:
+   beyond it the frame is ``outlier_frame`` too.
+
+Marginal per-point tests are not contaminated by an outlier elsewhere in the
+frame (each uses only its own block), so one pass suffices.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+from scipy.stats import chi2
+
+from ..numerics.spd import SPDFactor
+
+__all__ = ["GateResult", "gate_frame", "point_rows", "threshold"]
+
+
+@lru_cache(maxsize=256)
+def threshold(dof: int, probability: float) -> float:
+    """The chi-square quantile ``chi2.ppf(probability, dof)``."""
+    return float(chi2.ppf(probability, dof))
+
+
+@lru_cache(maxsize=64)
+def point_rows(m: int) -> np.ndarray:
+    """(m, 4) indices of each point's entries in a frame's innovation (read-only)."""
+    j = np.arange(m)[:, None]
+    rows = np.concatenate([2 * j + np.arange(2), 2 * m + 2 * j + np.arange(2)], axis=1)
+    rows.setflags(write=False)
+    return rows
+
+
+@dataclass(frozen=True, eq=False)
+class GateResult:
+    """``keep`` (m,) bool over the points given; ``nis``/``dof`` of the frame
+    over the kept points; ``reason`` ``"outlier_frame"`` or None;
+    ``point_nis`` (m,) the per-point values."""
+
+    keep: np.ndarray
+    nis: float
+    dof: int
+    reason: str | None
+    point_nis: np.ndarray
+
+    @property
+    def dropped(self) -> int:
+        return int(self.keep.size - self.keep.sum())
+
+
+def gate_frame(y, S, probability: float, min_points: int = 3) -> GateResult:
+    """Gate one frame's innovation ``y`` (4m,) with covariance ``S`` (4m, 4m)
+    (policy in the module doc). Non-finite values count as beyond the gate."""
+    y, S = np.asarray(y, float), np.asarray(S, float)
+    m = y.size // 4
+    rows = point_rows(m)
+    with np.errstate(over="ignore", invalid="ignore"):
+        yj = y[rows]
+        Sj = S[rows[:, :, None], rows[:, None, :]]
+        try:
+            point_nis = np.einsum("pi,pi->p", yj, np.linalg.solve(Sj, yj[..., None])[..., 0])
+        except np.linalg.LinAlgError:
+            point_nis = np.full(m, np.inf)
+    point_nis = np.where(np.isfinite(point_nis), point_nis, np.inf)
+    keep = point_nis <= threshold(4, probability)
+    bad = m - int(keep.sum())
+    if bad and (2 * bad >= m or m - bad < min_points):
+        return GateResult(keep, float(np.inf), 4 * (m - bad), "outlier_frame", point_nis)
+    if bad:
+        idx = rows[keep].ravel()
+        nis = frame_nis(y[idx], S[np.ix_(idx, idx)])
+    else:                                  # every point kept: the whole frame, as ordered
+        nis = frame_nis(y, S)
+    dof = 4 * (m - bad)
+    reason = None if nis <= threshold(dof, probability) else "outlier_frame"
+    return GateResult(keep, nis, dof, reason, point_nis)
+
+
+def frame_nis(y, S) -> float:
+    """``y^T S^-1 y`` (inf when it cannot be formed)."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        try:
+            value = float(y @ SPDFactor(S).solve(y))
+        except (np.linalg.LinAlgError, ValueError):
+            return float(np.inf)
+    return value if np.isfinite(value) else float(np.inf)

@@ -1,0 +1,111 @@
+"""Batch least-squares solves of the two-stage equations (Kay 1995, eqs. (33)
+and (38)): the paper's "iterative least squares", the reference the online
+two-stage filter (:mod:`onlinecal.estimators.two_stage.filter`) must converge to.
+
+Stage 1 is the maximum-likelihood fit of the attitudes whose consecutive
+differences eq. (33) takes (equivalent to the generalised least squares of
+eq. (33) with its block-tridiagonal MA(1) covariance, MODEL.md section
+6(a), without that objective's parameter-dependent weights). Stage 2 is
+the least squares of eq. (38) at fixed stage-1 values; eq. (38) is linear
+in its unknowns, so one solve is exact.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.linalg import lstsq
+from scipy.optimize import least_squares
+from scipy.spatial.transform import Rotation
+
+from ...model.setup import Setup
+from .equations import attitude, translation_equation
+
+__all__ = ["RotationSolution", "solve_rotation", "solve_translation"]
+
+
+@dataclass(frozen=True, eq=False)
+class RotationSolution:
+    """``k`` (Hamilton, unit), ``angles`` (2n theta/alpha errors, 0 where not
+    estimated), ``cov`` over ``[rotation vector of k (3), cols]``,
+    ``chi2`` of the whitened residuals."""
+
+    k: np.ndarray
+    angles: np.ndarray
+    cov: np.ndarray
+    chi2: float
+
+
+def solve_rotation(setup: Setup, frames, cols, k0, prior_std=None) -> RotationSolution:
+    """Maximum-likelihood fit of the orientations behind eq. (33) over
+    ``frames`` (:class:`~onlinecal.estimators.two_stage.equations.Frame`) for k, the
+    attitude at the first frame and the theta/alpha errors ``cols``
+    (indices into the 2n), from ``k0`` and zero errors, with an optional
+    Gaussian prior on the errors (std per col, centred at 0: the filter's).
+
+    Eq. (33) differences consecutive measured attitudes; its generalised
+    least squares with the block-tridiagonal MA(1) covariance is this fit
+    of the undifferenced attitudes ``q(j) = K^j q(0)`` with q(0) unknown
+    (MODEL.md section 7's advice for sample 0). The level form is used
+    because the differenced weights depend on the parameters and, whitened
+    near their smallest eigenvalues, make that objective fragile. Residual
+    per frame: the rig-frame rotation error of the reconstruction,
+    ``R_T^T Log(R_T R_H R_pred^T)``, whitened by its covariance; the
+    Jacobian is scipy's three-point difference (a reference, not a hot path)."""
+    cols = np.asarray(cols, int)
+    n = setup.robot.n
+    prior = np.zeros(cols.size) if prior_std is None else 1.0 / np.asarray(prior_std, float)
+    whiten = [np.linalg.inv(np.linalg.cholesky(f.C[:3, :3])) for f in frames]
+    steps = [(f.t - frames[0].t) / setup.sample_interval for f in frames]
+    R00 = setup.robot.fk(frames[0].q)[:3, :3] @ frames[0].H[:3, :3]
+
+    def unpack(th):
+        e = np.zeros(4 * n)
+        e[cols] = th[6:]
+        return e
+
+    def fun(th):
+        robot = setup.robot.with_errors(unpack(th))
+        R0 = Rotation.from_rotvec(th[3:6]).as_matrix() @ R00
+        Rp = Rotation.from_rotvec(np.multiply.outer(steps, th[:3])).as_matrix() @ R0
+        RT = robot.fk(np.array([f.q for f in frames]))[:, :3, :3]
+        Rm = RT @ np.array([f.H[:3, :3] for f in frames])
+        err = Rotation.from_matrix(Rm @ np.swapaxes(Rp, 1, 2)).as_rotvec()
+        res = np.einsum("jab,jcb,jc->ja", np.array(whiten), RT, err)
+        return np.concatenate([res.ravel(), prior * th[6:]])
+
+    th0 = np.concatenate([Rotation.from_quat(k0).as_rotvec(), np.zeros(3 + cols.size)])
+    sol = least_squares(fun, th0, jac="3-point", xtol=1e-13, ftol=1e-13)
+    cov = np.linalg.inv(sol.jac.T @ sol.jac)
+    keep = np.r_[0:3, 6:6 + cols.size]
+    cov = cov[np.ix_(keep, keep)]
+    return RotationSolution(Rotation.from_rotvec(sol.x[:3]).as_quat(), unpack(sol.x)[:2 * n],
+                            0.5 * (cov + cov.T), float(sol.fun @ sol.fun))
+
+
+def solve_translation(setup: Setup, ref, frames, angles, k, E, cols, prior_mean, prior_cov):
+    """Least squares of eq. (38) over ``frames`` against the reference frame
+    ``ref``, at fixed stage-1 values (``angles`` (2n), ``k``), for ``s2 = [a/d
+    errors (cols), rho, b_1..b_m, e_r]`` with the Gaussian prior
+    ``(prior_mean, prior_cov)`` (the filter's initial state). Each equation is
+    weighted by its centroid noise; eq. (38) is linear in s2, so one solve is
+    exact. Returns ``(s2, cov)``, cov the least-squares covariance (stage 1
+    taken as exact)."""
+    n, m = setup.robot.n, setup.translation_degree
+    e = np.zeros(4 * n)
+    e[:2 * n] = angles
+    att_ref = attitude(setup, ref, e)
+    s0 = np.asarray(prior_mean, float)
+    Lp = np.linalg.cholesky(np.linalg.inv(prior_cov))
+    rows, rhs = [Lp.T], [np.zeros(s0.size)]
+    for f in frames:
+        h, H, R, _ = translation_equation(setup, f, ref, attitude(setup, f, e), att_ref, k, E,
+                                          s0, cols, m)
+        W = np.linalg.inv(np.linalg.cholesky(R))
+        rows.append(W @ H)
+        rhs.append(-W @ h)
+    A, y = np.vstack(rows), np.concatenate(rhs)
+    ds = lstsq(A, y)[0]
+    cov = np.linalg.inv(A.T @ A)
+    return s0 + ds, 0.5 * (cov + cov.T)

@@ -1,0 +1,455 @@
+"""Kay's (1995) two-stage online calibrator, ``[filter] estimator = "two_stage"``.
+
+Stage 1 ("rotation", :mod:`.rotation_stage`): an EKF on eq. (33) for the
+per-interval rotation k and the theta/alpha errors, from the first
+``identify_after`` frames on (buffered for its rank test, then replayed).
+Stage 2 ("translation", :mod:`.translation_stage`): from sample
+``stage_switch`` (1-based) on, an EKF on eq. (38) for the a/d errors, the
+rotation centre and the translation polynomial, evaluated at stage 1's
+current k and theta/alpha; at the switch it replays the frames since the
+first (its reference). Stage 1 keeps running and never sees eq. (38).
+
+Stage 1's errors are common to every eq. (38), so the reported covariance
+is the joint one of :mod:`.consider` (cross-stage terms included), not
+stage 2's own least-squares covariance.
+
+Both stages' measurement noise is the reconstruction covariance of each
+frame (eq. (28)) under the image-noise model
+(:class:`onlinecal.model.noise.NoiseModel`, through the workspace).
+
+Hot path: once both stages run, a frame is its reconstruction
+and one compiled call (:func:`_both_stages`: stage 1's step, the joint
+covariance following it, stage 2's step); the motion estimate, which needs
+another kinematics pass, is made only when read
+(:meth:`TwoStageFilter.deferred_motion_point`). A step assigns new arrays
+and never writes into the ones it holds, so a
+snapshot may keep references, and :meth:`TwoStageFilter.state` is a few
+arrays (the calibrator's restart copies, checkpoints).
+
+The compiled steps here and in :mod:`.rotation_stage` /
+:mod:`.translation_stage` carry copies of the kernels they call from
+:mod:`onlinecal.estimators.two_stage.kernels`, :mod:`..ekf_kernels` and
+:mod:`.consider`; :mod:`onlinecal.numerics.kernel_cache` stamps each cached kernel
+with the sources of every module its module imports, so an edit of those
+files recompiles them and nothing else.
+"""
+
+from __future__ import annotations
+
+from functools import partial
+
+import numpy as np
+from numba import njit
+from scipy.spatial.transform import Rotation
+
+from ...errors import ConfigError
+from ...model.config import FilterConfig
+from ...model.dynamics import MotionLayout, MotionPoint
+from ...model.noise import NoiseModel
+from ...model.sample import Sample
+from ...model.setup import Setup
+from ...numerics.kernel_cache import announce_compile
+from ...numerics.rotations import exp_so3
+from ...numerics.small_matrices import mv
+from ..contract import StepResult
+from ..identifiability import Identifiability
+from . import rotation_stage, translation_stage
+from .consider import add2, follow1, joint_covariance, nis2, update2
+from .equations import Frame, attitude, frame_from, frame_record, intervals, lmat
+from .identifiability import combine, rotation_identifiability, translation_identifiability
+from .kernels import rotvec
+from .rotation_stage import RotationStage, with_angle_errors
+from .translation_stage import TranslationStage
+from .workspace import TwoStageWorkspace
+
+__all__ = ["TwoStageFilter", "initial_step"]
+
+
+def initial_step(setup: Setup, frames, errors) -> np.ndarray:
+    """k from the averaged relative rotations of the frames (sign-free, never
+    the -omega minimum): ``Exp(mean rotvec(R_j+1 R_j^T) / m_j)``."""
+    att = [attitude(setup, f, errors).qm for f in frames]
+    rel = [Rotation.from_quat(lmat(b) @ (a * [-1, -1, -1, 1])).as_rotvec()
+           / intervals(setup, fa.t, fb.t)
+           for a, b, fa, fb in zip(att, att[1:], frames, frames[1:])]
+    return Rotation.from_rotvec(np.mean(rel, axis=0)).as_quat()
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def _translate(Pj, x2, P2, x_lin, x1, par, cols1, slots1, n_slot, args):
+    """Stage 2's step (:func:`.translation_stage.step_kernel`, ``args`` its
+    own arguments, the cross-stage Jacobian at stage-2 state ``x_lin``) at
+    stage 1's state ``x1`` (its theta/alpha ``cols1`` at
+    ``slots1``; with ``n_slot >= 0`` its ``n_new`` there is this frame's
+    rotation error), and the joint covariance ``Pj`` following it (process
+    noise, filter-2 update with stage 2's gain). Returns ``(x2, P2, Pj,
+    nis, attitude)``, the NIS in the joint innovation covariance (dof 3)
+    and the frame's attitude at x1's errors (stage 1's next previous one,
+    :func:`.rotation_stage.prev_attitude`)."""
+    n_hat = x1[n_slot:n_slot + 3] if n_slot >= 0 else np.zeros(3)
+    x2, P2, q2, h, H22, R, H21, K2, att = translation_stage.step_kernel(
+        x2, P2, x_lin, with_angle_errors(par, cols1, x1), x1[:4], n_hat, n_slot, cols1, slots1,
+        x1.size, *args)
+    Pj = add2(Pj, q2)
+    nis = nis2(Pj, H21, H22, R, h)
+    return x2, P2, update2(Pj, H21, H22, K2, R), nis, att
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def _both_stages(Pj, x2, P2, slots1, args1, args2):
+    """One frame once both stages run: stage 1's step
+    (:func:`.rotation_stage.step_kernel`, ``args1``), the joint covariance
+    and stage 2's estimate following it (:func:`.consider.follow1`: the
+    joint gain K2 moves stage 2 along the correlation), then
+    :func:`_translate` on the same frame (``args2``). Returns ``(x1, P1,
+    x2, P2, Pj, nis, attitude)``, the NIS summed over both updates (dof 6)
+    and the frame's attitude at the new errors (the next step's previous
+    one: each frame's kinematics chain is computed once per step)."""
+    x1, P1, nis1, A1, H1, R1, K1, SI, y, T1 = rotation_stage.step_kernel(*args1)
+    Pj, K2 = follow1(Pj, args1[2], A1, H1, K1, SI, R1, T1, P1)
+    cols1 = args1[7]
+    x2 = x2 + mv(K2, y)
+    x2, P2, Pj, nis, att = _translate(Pj, x2, P2, x2, x1, args1[5], cols1, slots1,
+                                      7 + cols1.size, args2)
+    return x1, P1, x2, P2, Pj, nis1 + nis, att
+
+
+def _motion_point(ws: TwoStageWorkspace, layout: MotionLayout, f: Frame, errors, x1, n_new,
+                  s: TranslationStage | None, x2) -> MotionPoint:
+    """:meth:`TwoStageFilter.motion_point` of frame ``f``, the link
+    ``errors`` (4n), stage 1's state ``x1`` (its rotation error ``n_new``)
+    and stage 2 ``s`` at state ``x2``."""
+    RT = ws.attitude(f, errors).T
+    T = RT @ f.H
+    R = exp_so3(-RT[:3, :3] @ x1[n_new]) @ T[:3, :3]
+    x = np.zeros(layout.dim)
+    x[layout.p] = T[:3, 3]
+    if layout.rotating:
+        x[layout.omega] = rotvec(x1[:4]) / ws.tau
+        centre = T[:3, 3]
+        if s is not None:
+            centre = s.centre(x2, f.t)
+            for i, b in enumerate(s.polynomial(x2), start=1):
+                x[layout.b(i)] = b
+        x[layout.u] = T[:3, 3] - centre
+    return MotionPoint(f.t, R, x)
+
+
+class TwoStageFilter:
+    """The two-stage calibrator behind ``oc.Calibrator`` (module doc).
+
+    ``stage``: ``initialising`` while buffering, ``rotation``, then
+    ``translation``. Until stage 2 has run its rank test, the a/d errors are
+    reported not identifiable (not estimated: error 0, no std). ``noise`` is
+    the image-noise model (None: ``NoiseModel.from_setup(setup, cfg)``).
+    """
+
+    #: the lists a step appends to; everything else a step rebinds, never
+    #: writes into (module doc; the contract in :mod:`onlinecal.calibrator`)
+    lists_in_place = ("_frames",)
+
+    def __init__(self, setup: Setup, cfg: FilterConfig, noise: NoiseModel | None = None):
+        if setup.motion_model == "constant_precession":
+            raise ConfigError("[filter] estimator = \"two_stage\": Kay's equations (29)-(38) "
+                              "assume a constant rotation; use estimator = \"full\" for "
+                              "constant_precession")
+        self.setup, self.cfg = setup, cfg
+        self.layout = MotionLayout(setup.motion_model, setup.translation_degree)
+        self.noise = NoiseModel.from_setup(setup, cfg) if noise is None else noise
+        self.ws = TwoStageWorkspace(setup, self.noise)
+        self.names = setup.robot.parameter_names
+        self.rotation: RotationStage | None = None
+        self.translation: TranslationStage | None = None
+        self.joint: np.ndarray | None = None  # the joint covariance (.consider), from the switch
+        self.identifiability: Identifiability | None = None
+        self.stage = "initialising"
+        self.count = 0
+        self._frames: list[Frame] = []        # buffered for the rank tests and stage 2's replay
+        self._last: Frame | None = None
+        self._ident1 = self._ident2 = None     # the stages' rank tests (Identifiability)
+        self.k0 = None                        # stage 1's prior centre (k from the first frames)
+        self._params = self._state = np.zeros(0, int)   # estimated link errors -> state slots
+        self.x: np.ndarray | None = None      # the stacked stage states, None before stage 1 runs
+        self._prev_attitude = None            # (qm, A, Du) of stage 1's previous frame (stage 2)
+        with announce_compile("two-stage estimator", "about 1.5 min"):
+            self._warm_up()
+
+    def _warm_up(self):
+        """Load (or compile) every kernel a step calls now, not in a control
+        loop's frames where a stage starts (~0.1 s each): one step of each
+        kind on synthetic frames, through the stages' own argument builders
+        (so with the types of real steps). The outcome is discarded."""
+        st, ws = self.setup, self.ws
+        n, tau = st.robot.n, st.sample_interval
+        P = ws.points.shape[0]
+        ws.frame(Sample(0.0, np.zeros(n), np.full((P, 2), np.nan), np.full((P, 2), np.nan)))
+        pose = np.eye(4)
+        pose[:3, 3] = ws.centroid + 1.0
+        f0, f1, f2 = (Frame(j * tau, np.full(n, 0.1 * j), pose, np.eye(6)) for j in range(3))
+        cols = np.arange(2 * n)
+        r = RotationStage(st, self.cfg, np.array([0.0, 0.0, 0.0, 1.0]), cols, ws)
+        r.first(f0)
+        with np.errstate(all="ignore"):
+            try:
+                r.step(f1)
+                s = TranslationStage.start(st, self.cfg, ws, cols, f0,
+                                           attitude(st, f0, np.zeros(4 * n)), r.k)
+                slots = np.arange(r.u.start, r.u.stop)
+                J, att = joint_covariance(r.P, s.P), r.attitude_of_prev()
+                _translate(J, s.x, s.P, s.x, r.x, ws.parameters, r.cols, slots, r.n_new.start,
+                           s.arguments(f1))
+                _both_stages(J, s.x, s.P, slots, r.arguments(f2, att), s.arguments(f2))
+                ws.attitude(f1, np.zeros(4 * n))
+            except np.linalg.LinAlgError:         # synthetic numbers: only the loading counts
+                pass
+
+    # -- what Calibrator reads ---------------------------------------------
+
+    @property
+    def dim(self) -> int:
+        return 0 if self.x is None else self.x.size
+
+    @property
+    def P(self) -> np.ndarray | None:
+        """The honest covariance of the stacked state (None before stage 1 runs)."""
+        if self.rotation is None:
+            return None
+        return self.rotation.P if self.joint is None else self.joint
+
+    #: equations per frame once both stages run: eq. (33) (3) and eq. (38) (3)
+    meas_dim = 6
+
+    @property
+    def state_names(self) -> tuple:
+        """A name per entry of ``x``: the link errors by name, the other
+        stage states as ``rotation_j`` / ``translation_j``."""
+        names = [f"rotation_{j}" for j in range(self.rotation.dim)] if self.rotation else []
+        if self.translation is not None:
+            names += [f"translation_{j}" for j in range(self.translation.dim)]
+        for i, j in self._slots().items():
+            names[j] = self.names[i]
+        return tuple(names)
+
+    def _slots(self) -> dict:
+        """Parameter index -> slot in the stacked state, for every estimated link error."""
+        return dict(zip(self._params.tolist(), self._state.tolist()))
+
+    def _index_slots(self):
+        """Index arrays of :meth:`_slots` (set when a stage starts)."""
+        n2 = 2 * self.setup.robot.n
+        r, s = self.rotation, self.translation
+        params, state = [r.cols], [r.u.start + np.arange(r.cols.size)]
+        if s is not None:
+            params.append(n2 + s.cols)
+            state.append(r.dim + np.arange(s.cols.size))
+        self._params, self._state = np.concatenate(params), np.concatenate(state)
+
+    def _stack(self):
+        """``x`` after a step: the stage states stacked."""
+        r, s = self.rotation, self.translation
+        self.x = r.x if s is None else np.concatenate([r.x, s.x])
+
+    def link_errors(self) -> np.ndarray:
+        e = np.zeros(len(self.names))
+        if self.rotation is not None:
+            e[self._params] = self.x[self._state]
+        return e
+
+    def link_slots(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(parameters, slots)``: the estimated link errors (indices into
+        parameter_names) and their slots in ``x`` (:meth:`_slots`); arrays a
+        step rebinds, never changes."""
+        return self._params, self._state
+
+    def link_covariance(self, indices) -> np.ndarray:
+        """Covariance of link parameters (indices into parameter_names), cross-stage included."""
+        slots = self._slots()
+        j = [slots[i] for i in indices]
+        return self.P[np.ix_(j, j)].copy()
+
+    def deferred_motion_point(self, errors) -> partial:
+        """:meth:`motion_point` to be made later (a kinematics pass the hot
+        path skips unless the motion is read): a function of this step's
+        arrays, which later steps do not write into; ``errors`` is
+        :meth:`link_errors` of this step (the caller has it)."""
+        s = self.translation
+        return partial(_motion_point, self.ws, self.layout, self._last, errors,
+                       self.rotation.x, self.rotation.n_new, s, None if s is None else s.x)
+
+    def motion_point(self) -> MotionPoint:
+        """The motion now in MotionLayout's convention: the latest measured
+        attitude corrected by stage 1's estimate of its reconstruction error,
+        omega from k; before stage 2 the centre is unknown and reported at
+        the object (u = 0, b = 0)."""
+        return self.deferred_motion_point(self.link_errors())()
+
+    # -- the filter ----------------------------------------------------------
+
+    def step(self, sample: Sample) -> StepResult:
+        """One validated frame (:meth:`_consume`); nothing here drops points
+        or removes earlier frames."""
+        return StepResult.of(self._consume(sample))
+
+    def _consume(self, sample: Sample):
+        """Consume one frame: ``(nis, dof)`` of its updates, None while
+        buffering, or the reconstruction's rejection reason."""
+        frame = self.ws.frame(sample)
+        if isinstance(frame, str):
+            return frame
+        self.count += 1
+        self._last = frame
+        if self.translation is not None:
+            out = self._both(frame), 6
+        else:
+            window = self.cfg.identification_frames(self.setup.motion_model)
+            switch = max(self.cfg.stage_switch, window)
+            self._frames.append(frame)
+            if self.rotation is None:
+                if self.count < window:
+                    return None
+                self._start_rotation()
+                out = None if self.count < switch else self._start_translation()
+            else:
+                nis = self.rotation.step(frame)
+                out = (nis, 3) if self.count < switch else (nis + self._start_translation()[0], 6)
+        self._stack()
+        return out
+
+    def _both(self, frame: Frame) -> float:
+        """One frame through both stages (:func:`_both_stages`); its NIS."""
+        r, s = self.rotation, self.translation
+        r.x, r.P, s.x, s.P, self.joint, nis, self._prev_attitude = _both_stages(
+            self.joint, s.x, s.P, self._slots1, r.arguments(frame, self._prev_attitude),
+            s.arguments(frame))
+        r.prev, s.t = frame, frame.t
+        return nis
+
+    def _translate(self, frame: Frame, x_lin=None) -> float:
+        """One stage-2 step (:func:`_translate`, cross-stage Jacobian at
+        ``x_lin``, default the current state); returns its NIS in the honest
+        innovation covariance."""
+        s, r = self.translation, self.rotation
+        # stage 1 holds the current frame's rotation error as n_new
+        n_slot = r.n_new.start if frame is r.prev else -1
+        s.x, s.P, self.joint, nis, att = _translate(self.joint, s.x, s.P,
+                                                    s.x if x_lin is None else x_lin, r.x,
+                                                    self.ws.parameters, r.cols, self._slots1,
+                                                    n_slot, s.arguments(frame))
+        s.t = frame.t
+        self._prev_attitude = att if n_slot >= 0 else None
+        return nis
+
+    def _start_rotation(self):
+        """Stage 1's rank test on the buffered frames (at nominal, k from the
+        averaged relative rotations), then its EKF over them."""
+        frames = self._frames
+        self.k0 = initial_step(self.setup, frames, np.zeros(len(self.names)))
+        self._ident1 = rotation_identifiability(self.setup, frames, self.k0,
+                                                self.cfg.identifiability_threshold)
+        self.identifiability = combine(self.names, self._ident1, None)
+        self._begin_rotation()
+        self.rotation.first(frames[0])
+        for f in frames[1:]:
+            self.rotation.step(f)
+        self.stage = "rotation"
+
+    def _begin_rotation(self):
+        """Stage 1 at its prior, on the columns stage 1's rank test kept."""
+        cols = [i for i, nm in enumerate(self.names[:2 * self.setup.robot.n])
+                if self._ident1.identifiable[nm]]
+        self.rotation = RotationStage(self.setup, self.cfg, self.k0, cols, self.ws)
+        self._slots1 = np.arange(self.rotation.u.start, self.rotation.u.stop)
+        self._index_slots()
+
+    def _start_translation(self):
+        """Stage 2's rank test on the frames so far against the first, then its
+        EKF over them; returns ``(nis, 3)`` of the current frame's update."""
+        ref, frames, r = self._frames[0], self._frames[1:], self.rotation
+        e = np.zeros(len(self.names))
+        e[:2 * self.setup.robot.n] = r.angle_errors()
+        self._ident2 = ident = translation_identifiability(self.setup, ref, frames, r.k,
+                                                           self.cfg.identifiability_threshold)
+        cols = [i for i, nm in enumerate(self.names[2 * self.setup.robot.n:])
+                if ident.identifiable[nm]]
+        self.identifiability = combine(self.names, self._ident1, ident)
+        self._frames = []
+        self.stage = "translation"
+        # The replay runs twice from the same prior. The first pass finds the
+        # least-squares solution of the frames' eq. (38) at stage 1's
+        # estimate; the second takes the cross-stage Jacobians there. Their
+        # lever arms depend on the stage-2 state, which the first updates move
+        # far from the prior: taken at those a-priori states, the joint
+        # covariance misstates how the a/d errors follow k and theta/alpha
+        # (mean NEES at N = 200 over noise seeds 0-49: 9.46 with one pass,
+        # 9.10 with two; dof 8).
+        x_lin = nis = None
+        for _ in range(2):
+            self.translation = TranslationStage.start(self.setup, self.cfg, self.ws, cols, ref,
+                                                      attitude(self.setup, ref, e), r.k)
+            self.joint = joint_covariance(r.P, self.translation.P)
+            self._index_slots()
+            for f in frames:
+                nis = self._translate(f, x_lin)
+            x_lin = self.translation.x.copy()
+        return nis, 3
+
+    # -- checkpoint (onlinecal.io.checkpoint) and the calibrator's restart copies
+
+    def state(self) -> dict:
+        """Everything ``step`` depends on: arrays and plain values (no objects)."""
+        r, s = self.rotation, self.translation
+        n, frames = self.setup.robot.n, self._frames
+        return {
+            "stage": self.stage, "count": self.count,
+            "frames": {k: np.array([getattr(f, k) for f in frames], float).reshape(-1, *shape)
+                       for k, shape in (("t", ()), ("q", (n,)), ("H", (4, 4)), ("C", (6, 6)))},
+            "last": None if self._last is None else frame_record(self._last),
+            "k0": self.k0, "ident1": _record(self._ident1), "ident2": _record(self._ident2),
+            "rotation": None if r is None else r.state(),
+            "translation": None if s is None else s.state(), "joint": self.joint,
+        }
+
+    def load_state(self, st: dict) -> None:
+        """Inverse of :meth:`state` on a filter built from the same setup and config."""
+        self.stage, self.count, self.k0 = st["stage"], st["count"], st["k0"]
+        fr = st["frames"]
+        self._frames = [frame_from(dict(zip(fr, v))) for v in zip(*fr.values())]
+        self._last = None if st["last"] is None else frame_from(st["last"])
+        self._ident1, self._ident2 = _identifiability(st["ident1"]), _identifiability(st["ident2"])
+        self.identifiability = None if self._ident1 is None else combine(self.names, self._ident1,
+                                                                         self._ident2)
+        self.rotation = self.translation = self.joint = self.x = self._prev_attitude = None
+        if st["rotation"] is None:
+            return
+        self._begin_rotation()
+        self.rotation.load_state(st["rotation"])
+        if st["translation"] is not None:
+            self.translation = TranslationStage.from_state(self.setup, self.cfg, self.ws,
+                                                           st["translation"])
+            self.joint = np.ascontiguousarray(st["joint"])
+            self._index_slots()
+            self._prev_attitude = self.rotation.attitude_of_prev()
+        self._stack()
+
+
+def _record(ident: Identifiability | None) -> dict | None:
+    """A rank test's outcome as arrays and strings (a checkpoint holds
+    plain values and arrays only)."""
+    if ident is None:
+        return None
+    names = list(ident.identifiable)
+    return {"names": "\n".join(names),
+            "identifiable": np.array([ident.identifiable[k] for k in names]),
+            "ratio": np.array([ident.ratio[k] for k in names]),
+            "motion_null": "\n".join(ident.motion_null), "threshold": ident.threshold}
+
+
+def _identifiability(rec: dict | None) -> Identifiability | None:
+    """Inverse of :func:`_record`."""
+    if rec is None:
+        return None
+    names = rec["names"].split("\n")
+    return Identifiability(dict(zip(names, rec["identifiable"].tolist())),
+                           dict(zip(names, rec["ratio"].tolist())),
+                           tuple(v for v in rec["motion_null"].split("\n") if v),
+                           rec["threshold"])

@@ -1,0 +1,96 @@
+"""Which link errors each of Kay's stages can determine, found from the
+data by :func:`onlinecal.estimators.identifiability.rank_test` (MODEL.md section 8) —
+the same implementation as the full-information filter's.
+
+Each stage stacks its whitened equations over the frames seen so far, the
+motion columns first: stage 1 eq. (33) over k's tangent (3) and the 2n
+theta/alpha errors; stage 2 eq. (38) over rho, b and e_r, then the 2n a/d
+errors. Outcome on every arm: theta1/alpha0 (stage 1) and a0/d1 (stage 2)
+are the base gauge; a parallel pair (alpha_i = 0) leaves theta_{i+1} in
+stage 1 (identical orientation columns) and d_{i+1} in stage 2.
+"""
+
+from __future__ import annotations
+
+from itertools import pairwise
+
+import numpy as np
+
+from ...model.setup import Setup
+from ..identifiability import Identifiability, rank_test
+from .equations import (
+    attitude,
+    gmat,
+    intervals,
+    qmul,
+    rotation_equation,
+    step_rotation,
+    translation_equation,
+)
+from .translation_stage import axis_basis
+
+__all__ = ["combine", "rotation_identifiability", "translation_identifiability"]
+
+
+def _whiten(H, R) -> np.ndarray:
+    return np.linalg.solve(np.linalg.cholesky(R), H)
+
+
+def rotation_identifiability(setup: Setup, frames, k0, threshold) -> Identifiability:
+    """Stage 1's rank test at nominal, evaluated at the model's predicted
+    attitudes: at the measured ones the link-error misfit would leave
+    theta1/alpha0 slightly independent (they are a gauge only where
+    ``q(k+1) = K q(k)`` holds)."""
+    n = setup.robot.n
+    e, zero = np.zeros(4 * n), np.zeros(3)
+    atts = [attitude(setup, f, e) for f in frames]
+    rows = []
+    for (a, pa), (b, att_b) in pairwise(zip(frames, atts)):
+        m = intervals(setup, a.t, b.t)
+        pb = att_b.predicted(qmul(step_rotation(k0, m)[0], pa.qm))
+        _, Hk, Hu, Hp, Hn, qc = rotation_equation(k0, m, pa, pb, zero, zero, np.arange(2 * n))
+        Sn = Hn @ b.C[:3, :3] @ Hn.T
+        S = Hp @ a.C[:3, :3] @ Hp.T + Sn + np.trace(Sn) / 3 * np.outer(qc, qc)
+        rows.append(_whiten(np.hstack([Hk @ gmat(k0), Hu]), S))
+    return rank_test(np.vstack(rows), ("k_x", "k_y", "k_z"), setup.robot.parameter_names[:2 * n],
+                     threshold)
+
+
+def translation_names(degree: int) -> tuple[str, ...]:
+    """Names of stage 2's motion states."""
+    return (("rho_1", "rho_2") + tuple(f"b{i}_{c}" for i in range(1, degree + 1) for c in "xyz")
+            + ("e_ref_x", "e_ref_y", "e_ref_z"))
+
+
+def translation_identifiability(setup: Setup, ref, frames, k, threshold) -> Identifiability:
+    """Stage 2's rank test over ``frames`` against the reference frame, at
+    nominal (as stage 1's and the full-information filter's: a parallel pair
+    is a structural dependence, which an estimated twist error of 0.5 deg
+    would only blur to a ratio near 1e-2) and stage 1's ``k``."""
+    n, m = setup.robot.n, setup.translation_degree
+    e = np.zeros(4 * n)
+    E = axis_basis(k)
+    att_ref = attitude(setup, ref, e)
+    s0 = np.zeros(2 * n + 2 + 3 * m + 3)
+    rows = []
+    for f in frames:
+        _, H, R, _ = translation_equation(setup, f, ref, attitude(setup, f, e), att_ref, k, E, s0,
+                                          np.arange(2 * n), m)
+        rows.append(_whiten(np.hstack([H[:, 2 * n:], H[:, :2 * n]]), R))
+    return rank_test(np.vstack(rows), translation_names(m), setup.robot.parameter_names[2 * n:],
+                     threshold)
+
+
+def combine(names, first: Identifiability, second: Identifiability | None) -> Identifiability:
+    """One Identifiability over all 4n names: stage 1's theta/alpha, stage 2's
+    a/d (not identifiable until stage 2 has tested them)."""
+    ident, ratio = dict(first.identifiable), dict(first.ratio)
+    null = tuple(first.motion_null)
+    rest = [nm for nm in names if nm not in ident]
+    for nm in rest:
+        ident[nm] = bool(second.identifiable[nm]) if second else False
+        ratio[nm] = second.ratio[nm] if second else float("nan")
+    if second:
+        null += tuple(second.motion_null)
+    return Identifiability({k: ident[k] for k in names}, {k: ratio[k] for k in names}, null,
+                           first.threshold)

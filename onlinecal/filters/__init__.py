@@ -1,1 +1,0 @@
-"""The estimators behind :class:`onlinecal.Calibrator`."""

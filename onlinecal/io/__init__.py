@@ -1,0 +1,1 @@
+"""Files in and out: recorded logs, result.json, URDF, checkpoints."""

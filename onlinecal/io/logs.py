@@ -1,0 +1,158 @@
+"""Recorded logs (PRODUCT.md): a directory with ``setup.toml``,
+``samples.npz`` and, for simulated logs, ``truth.toml``.
+
+``samples.npz`` holds ``t`` (N,), ``q`` (N, n), ``uv_left`` and ``uv_right``
+(N, P, 2), float64, NaN where a point was not seen. Files are written to a
+temporary name and renamed, so an interrupted write leaves no partial file.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import tempfile
+import tomllib
+import zipfile
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import LogError
+from ..model.sample import Sample
+from ..model.setup import Setup, load_setup
+
+__all__ = ["RecordedLog", "dumps_toml", "read_log", "read_truth", "write_atomic", "write_log"]
+
+SAMPLE_KEYS = ("t", "q", "uv_left", "uv_right")
+
+
+@dataclass(frozen=True, eq=False)
+class RecordedLog:
+    """A log read back: its setup and the sample arrays."""
+
+    setup: Setup
+    t: np.ndarray
+    q: np.ndarray
+    uv_left: np.ndarray
+    uv_right: np.ndarray
+
+    def __len__(self) -> int:
+        return self.t.shape[0]
+
+    def samples(self) -> Iterator[Sample]:
+        """The frames in order, as :class:`onlinecal.Sample`."""
+        for k in range(len(self)):
+            yield Sample(float(self.t[k]), self.q[k], self.uv_left[k], self.uv_right[k])
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
+    if isinstance(v, (float, np.floating)):
+        v = float(v)
+        if math.isnan(v):
+            return "nan"
+        if math.isinf(v):
+            return "inf" if v > 0 else "-inf"
+        return repr(v)
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, (list, tuple, np.ndarray)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise TypeError(f"cannot write {type(v).__name__} to TOML")
+
+
+def dumps_toml(data: Mapping, _prefix: str = "") -> str:
+    """Serialise nested dicts of numbers, strings, bools and lists to TOML.
+
+    Floats use ``repr`` so they read back bit-identically.
+    """
+    lines, tables = [], []
+    for key, value in data.items():
+        if isinstance(value, Mapping):
+            tables.append((key, value))
+        else:
+            lines.append(f"{key} = {_toml_value(value)}")
+    out = "\n".join(lines) + ("\n" if lines else "")
+    for key, value in tables:
+        name = f"{_prefix}{key}"
+        out += f"\n[{name}]\n" + dumps_toml(value, name + ".")
+    return out
+
+
+def write_atomic(path, data: bytes | str) -> None:
+    """Write a file through a temporary sibling and a rename."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data.encode() if isinstance(data, str) else data)
+            f.flush()
+            os.fsync(f.fileno())           # the data on disk before the name points at it
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def write_log(logdir, setup: Setup, t, q, uv_left, uv_right, truth: Mapping | None = None):
+    """Write a recorded log directory (created if needed)."""
+    logdir = Path(logdir)
+    logdir.mkdir(parents=True, exist_ok=True)
+    write_atomic(logdir / "setup.toml", dumps_toml(setup.to_dict()))
+    arrays = {k: np.asarray(v, dtype=np.float64) for k, v in
+              zip(SAMPLE_KEYS, (t, q, uv_left, uv_right))}
+    fd, tmp = tempfile.mkstemp(dir=logdir, prefix=".samples.", suffix=".npz")
+    os.close(fd)
+    try:
+        np.savez(tmp, **arrays)
+        os.replace(tmp, logdir / "samples.npz")
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    if truth is not None:
+        write_atomic(logdir / "truth.toml", dumps_toml(truth))
+
+
+def read_log(logdir) -> RecordedLog:
+    """Read and check a log directory; raises :class:`LogError` naming the file and key."""
+    logdir = Path(logdir)
+    if not logdir.is_dir():
+        raise LogError(f"{logdir}: not a log directory (expected setup.toml and samples.npz)")
+    setup = load_setup(logdir / "setup.toml")
+    path = logdir / "samples.npz"
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            missing = [k for k in SAMPLE_KEYS if k not in z.files]
+            if missing:
+                raise LogError(f"{path}: missing array {missing[0]!r} "
+                               f"(a log holds {list(SAMPLE_KEYS)})")
+            arrays = {k: np.asarray(z[k], dtype=np.float64) for k in SAMPLE_KEYS}
+    except FileNotFoundError:
+        raise LogError(f"{path}: file not found") from None
+    except (zipfile.BadZipFile, EOFError, OSError, ValueError) as e:
+        raise LogError(f"{path}: unreadable or truncated ({e})") from None
+    t, q, uvl, uvr = (arrays[k] for k in SAMPLE_KEYS)
+    N, n, P = t.shape[0] if t.ndim == 1 else -1, setup.robot.n, setup.object_points.shape[0]
+    expected = {"t": (N,), "q": (N, n), "uv_left": (N, P, 2), "uv_right": (N, P, 2)}
+    for k, shape in expected.items():
+        if arrays[k].shape != shape:
+            raise LogError(f"{path}: array {k!r} has shape {list(arrays[k].shape)}, expected "
+                           f"{list(shape)} (N samples, n = {n} joints and P = {P} points "
+                           "from setup.toml)")
+    return RecordedLog(setup, t, q, uvl, uvr)
+
+
+def read_truth(logdir) -> dict:
+    """``truth.toml`` of a simulated log (the calibrator never reads it)."""
+    path = Path(logdir) / "truth.toml"
+    try:
+        return tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise LogError(f"{path}: file not found (only simulated logs have a truth)") from None
+    except tomllib.TOMLDecodeError as e:
+        raise LogError(f"{path}: not valid TOML ({e})") from None

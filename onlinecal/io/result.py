@@ -1,0 +1,76 @@
+"""The result file (``result.json``), the per-frame history (CSV) and the
+corrected-model export (PRODUCT.md)."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+from collections.abc import Iterable
+
+from .. import __version__
+from ..estimate import Estimate
+from ..model.kinematics import RobotModel
+from ..model.setup import Setup
+from .logs import dumps_toml, write_atomic
+
+__all__ = ["export_robot", "history_csv", "result_dict", "write_history", "write_result"]
+
+
+def result_dict(est: Estimate, *, used: int, rejected: dict, points_rejected: int,
+                nis_sum: float, nis_dof_sum: int, frame_dof: int, estimator: str,
+                crlb: dict | None = None, health: str = "ok", recoveries: int = 0) -> dict:
+    """``result.json`` content. ``consistency.nis_mean`` is the NIS per degree
+    of freedom over the run (1 for a consistent filter); ``nis_dof`` the
+    degrees of freedom of one full frame; ``health`` the divergence watch at
+    the last frame and ``recoveries`` how often ``[filter] recover`` restored
+    the last healthy state."""
+    params = {}
+    for name, value in est.link_errors.items():
+        entry = {"error": value, "std": est.link_std[name],
+                 "identifiable": est.identifiable[name]}
+        if crlb is not None:
+            entry["crlb"] = crlb.get(name)
+        params[name] = entry
+    return {
+        "parameters": params,
+        "motion": est.motion,
+        "samples": {"used": used, "rejected": int(sum(rejected.values())),
+                    "reasons": dict(sorted(rejected.items())), "points_rejected": points_rejected},
+        "consistency": {"nis_mean": (nis_sum / nis_dof_sum) if nis_dof_sum else None,
+                        "nis_dof": frame_dof, "health": health, "recoveries": recoveries},
+        "estimator": estimator,
+        "version": __version__,
+    }
+
+
+def write_result(path, result: dict) -> None:
+    write_atomic(path, json.dumps(result, indent=2) + "\n")
+
+
+def history_csv(names: Iterable[str], estimates: Iterable[Estimate]) -> str:
+    """One row per frame: sample, t, accepted, reason, stage, nis, nis_dof,
+    then ``<name>`` (error) and ``<name>_std`` for every link parameter."""
+    names = list(names)
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(["sample", "t", "accepted", "reason", "stage", "nis", "nis_dof"]
+               + [c for n in names for c in (n, f"{n}_std")])
+    for k, e in enumerate(estimates):
+        w.writerow([k, repr(e.t), int(e.accepted), e.reason or "", e.stage,
+                    "" if e.nis is None else repr(e.nis), "" if e.nis_dof is None else e.nis_dof]
+                   + [c for n in names for c in (repr(e.link_errors[n]),
+                                                 "" if e.link_std[n] is None
+                                                 else repr(e.link_std[n]))])
+    return buf.getvalue()
+
+
+def write_history(path, names, estimates) -> None:
+    write_atomic(path, history_csv(names, estimates))
+
+
+def export_robot(path, robot: RobotModel) -> None:
+    """Write the corrected modified-DH table (``[robot]`` of setup.toml)."""
+    table = Setup.robot_table(robot)
+    write_atomic(path, "# corrected modified-DH table (onlinecal " + __version__ + ")\n"
+                 + dumps_toml({"robot": table}))

@@ -1,0 +1,282 @@
+"""The TOML config: one file holds everything a user tunes.
+
+``[scenario]`` describes what the simulator builds (robot, true link errors,
+rig, object, motion, joint schedule, noise, sample count, seed). Every key
+has a default, documented in ``demos/paper.toml``; angles are radians.
+Unknown keys, wrong types, non-finite numbers and non-positive scales are
+:class:`onlinecal.ConfigError` naming the file and key.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import ConfigError
+from .motion import MOTION_MODELS
+from .robots import BUILTIN
+from .tables import Table
+
+__all__ = ["Config", "FilterConfig", "Scenario", "config_from_dict", "load_config"]
+
+TRANSLATION_PROFILES = ("constant_velocity", "back_and_forth", "none")
+_DEG = np.pi / 180
+
+
+@dataclass(frozen=True)
+class RobotChoice:
+    """A built-in arm by name, or a custom modified-DH table (``model = "custom"``)."""
+    model: str = "paper_arm"
+    alpha: tuple | None = None
+    a: tuple | None = None
+    theta_offset: tuple | None = None
+    d: tuple | None = None
+    mount_translation: tuple | None = None
+    mount_quaternion: tuple | None = None
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """What the simulator builds. Defaults: the paper's scenario (Kay 1995,
+    section IV; MODEL.md section 11) with a slow constant-velocity drift so
+    the object stays reachable for thousands of samples."""
+    samples: int = 200
+    seed: int = 0
+    sample_interval: float = 1.0
+    robot: RobotChoice = field(default_factory=RobotChoice)
+    # true link errors: every theta/alpha, every a/d, then per-name overrides
+    error_angle: float = 0.5 * _DEG
+    error_length: float = 5.0
+    error_values: Mapping[str, float] = field(default_factory=dict)
+    # true mount (hand-eye) error (delta, d) in frame {n}, RobotModel.with_mount_error
+    mount_error: tuple = (0.0,) * 6
+    # stereo rig: two parallel cameras at -/+ baseline/2 along rig x
+    focal_length: float = 1.0
+    baseline: float = 50.0
+    image_width: float = 1.0
+    pixels: int = 512
+    noise_px: float = 0.5
+    object_points: tuple = ((5.0, 5.0, 5.0), (5.0, -5.0, -5.0), (-5.0, 5.0, -5.0),
+                            (-5.0, -5.0, 5.0))
+    # motion
+    motion_model: str = "constant_rotation"
+    rotation_rate: float = 5.0 * _DEG
+    rotation_axis: tuple = (1.0, 2.0, 3.0)
+    body_rate: float = 0.0
+    body_axis: tuple = (0.0, 0.0, 1.0)
+    orientation0: tuple = (0.0, 0.0, 0.0, 1.0)
+    position0: tuple = (0.0, 300.0, -50.0)
+    axis_offset: tuple = (0.0, 0.0, 0.0)
+    translation: str = "constant_velocity"
+    velocity: tuple = (0.0, 0.0, 0.05)
+    amplitude: float = 50.0
+    # joint schedule: a new, widely different configuration every sample
+    depth_min: float = 120.0
+    depth_max: float = 180.0
+    image_margin: float = 0.1
+    joint_range: float = np.pi
+
+    @property
+    def image_sigma(self) -> float:
+        """Per-coordinate image noise in image-plane units."""
+        return self.noise_px * self.image_width / self.pixels
+
+
+ESTIMATORS = ("full", "two_stage")
+
+
+@dataclass(frozen=True)
+class FilterConfig:
+    """The calibrator's knobs (``[filter]``). Angles in radians, lengths in the
+    robot's unit; process noises are spectral densities (variance per second)."""
+    estimator: str = "full"
+    stage_switch: int = 50                 # two_stage: sample (1-based) stage 2 starts
+    identify_after: int = 0                # frames before the rank test; 0: automatic
+    refit_until: int = 50                  # MAP refits at each 1.5x growth up to this many frames
+    identifiability_threshold: float = 1e-4
+    iterated_frames: int = 10              # IEKF on the first frames
+    iterations: int = 4                    # IEKF iterations per frame
+    measurement_scale: float = 1.0         # the noise model's sigma / setup's image_sigma
+    estimate_mount: bool = False           # add the six hand-eye (mount) errors
+    # robustness (onlinecal.estimators.gating, onlinecal.estimators.health)
+    gate_probability: float = 0.9999       # chi-square gate of point and frame innovations
+    health_window: int = 20                # frames in the NIS consistency monitor
+    recover: bool = False                  # restore the last healthy state when inconsistent
+    # initial standard deviations
+    std_theta: float = 2.0 * _DEG
+    std_alpha: float = 2.0 * _DEG
+    std_a: float = 20.0
+    std_d: float = 20.0
+    std_attitude: float = 0.2
+    std_position: float = 20.0
+    std_omega: float = 0.5
+    std_centre: float = 100.0
+    std_translation: float = 1.0
+    std_mount_angle: float = 2.0 * _DEG
+    std_mount_length: float = 20.0
+    # process noise spectral densities
+    q_omega: float = 0.0
+    q_translation: float = 0.0
+    q_position: float = 0.0
+    q_link_angle: float = 0.0
+    q_link_length: float = 0.0
+
+    def identification_frames(self, motion_model: str) -> int:
+        """Frames buffered before the rank test and the first fit:
+        ``identify_after``, or when 0 (automatic) 10, and 20 for
+        ``constant_precession``, whose space/body split 10 frames barely
+        determine (the filter started there drifts off, NIS/dof 1.1-2.8)."""
+        return self.identify_after or (20 if motion_model == "constant_precession" else 10)
+
+
+@dataclass(frozen=True)
+class Config:
+    scenario: Scenario = field(default_factory=Scenario)
+    filter: FilterConfig = field(default_factory=FilterConfig)
+
+
+def _vector(t: Table, key, default, size):
+    return tuple(t.array(key, default, shape=(size,)).tolist())
+
+
+def _direction(t: Table, key, default, size):
+    """A non-zero vector, kept as written (users normalise nothing; the sim does)."""
+    v = _vector(t, key, default, size)
+    if np.linalg.norm(v) == 0:
+        t.fail(key, "must not be the zero vector")
+    return v
+
+
+def _robot(t: Table) -> RobotChoice:
+    model = t.string("model", "paper_arm", choices=tuple(BUILTIN) + ("custom",))
+    if model != "custom":
+        t.done()
+        return RobotChoice(model)
+    cols = {k: tuple(t.array(k, shape=(None,)).tolist()) for k in ("alpha", "a")}
+    n = len(cols["alpha"])
+    for k in ("theta_offset", "d"):
+        cols[k] = tuple(t.array(k, [0.0] * n, shape=(None,)).tolist())
+    for k, v in cols.items():
+        if len(v) != n:
+            t.fail(k, f"has {len(v)} entries but alpha has {n}")
+    m = t.sub("mount")
+    mt = _vector(m, "translation", (0.0, 0.0, 0.0), 3)
+    mq = _direction(m, "quaternion", (0.0, 0.0, 0.0, 1.0), 4)
+    m.done()
+    t.done()
+    return RobotChoice(model, mount_translation=mt, mount_quaternion=mq, **cols)
+
+
+def _scenario(s: Table) -> Scenario:
+    d = Scenario()
+    robot = _robot(s.sub("robot"))
+    e = s.sub("link_errors")
+    error_angle = e.number("angle", d.error_angle, nonnegative=True)
+    error_length = e.number("length", d.error_length, nonnegative=True)
+    v = e.sub("values")
+    values = {k: v.number(k) for k in list(v.data)}
+    v.done()
+    mount_error = _vector(e, "mount", d.mount_error, 6)
+    e.done()
+    st = s.sub("stereo")
+    stereo = dict(focal_length=st.number("focal_length", d.focal_length, positive=True),
+                  baseline=st.number("baseline", d.baseline, positive=True),
+                  image_width=st.number("image_width", d.image_width, positive=True),
+                  pixels=st.integer("pixels", d.pixels, minimum=1),
+                  noise_px=st.number("noise_px", d.noise_px, positive=True))
+    st.done()
+    o = s.sub("object")
+    points = o.array("points", d.object_points, shape=(None, 3))
+    if points.shape[0] < 3:
+        o.fail("points", f"needs at least 3 points, got {points.shape[0]}")
+    o.done()
+    m = s.sub("motion")
+    motion = dict(
+        motion_model=m.string("model", d.motion_model, choices=MOTION_MODELS),
+        rotation_rate=m.number("rotation_rate", d.rotation_rate, nonnegative=True),
+        rotation_axis=_direction(m, "rotation_axis", d.rotation_axis, 3),
+        body_rate=m.number("body_rate", d.body_rate, nonnegative=True),
+        body_axis=_direction(m, "body_axis", d.body_axis, 3),
+        orientation0=_direction(m, "orientation0", d.orientation0, 4),
+        position0=_vector(m, "position0", d.position0, 3),
+        axis_offset=_vector(m, "axis_offset", d.axis_offset, 3),
+        translation=m.string("translation", d.translation, choices=TRANSLATION_PROFILES),
+        velocity=_vector(m, "velocity", d.velocity, 3),
+        amplitude=m.number("amplitude", d.amplitude, positive=True))
+    m.done()
+    j = s.sub("schedule")
+    schedule = dict(depth_min=j.number("depth_min", d.depth_min, positive=True),
+                    depth_max=j.number("depth_max", d.depth_max, positive=True),
+                    image_margin=j.number("image_margin", d.image_margin, nonnegative=True),
+                    joint_range=j.number("joint_range", d.joint_range, positive=True))
+    if schedule["depth_max"] < schedule["depth_min"]:
+        j.fail("depth_max", f"must be >= depth_min ({schedule['depth_min']})")
+    if schedule["image_margin"] >= 1:
+        j.fail("image_margin", "is a fraction of the half image and must be < 1")
+    j.done()
+    sc = Scenario(samples=s.integer("samples", d.samples, minimum=1),
+                  seed=s.integer("seed", d.seed, minimum=0),
+                  sample_interval=s.number("sample_interval", d.sample_interval, positive=True),
+                  robot=robot, error_angle=error_angle, error_length=error_length,
+                  error_values=values, mount_error=mount_error,
+                  object_points=tuple(map(tuple, points.tolist())),
+                  **stereo, **motion, **schedule)
+    s.done()
+    return sc
+
+
+def _filter(f: Table) -> FilterConfig:
+    d = FilterConfig()
+    out = dict(estimator=f.string("estimator", d.estimator, choices=ESTIMATORS),
+               stage_switch=f.integer("stage_switch", d.stage_switch, minimum=2),
+               identify_after=f.integer("identify_after", d.identify_after, minimum=0),
+               refit_until=f.integer("refit_until", d.refit_until, minimum=0),
+               iterated_frames=f.integer("iterated_frames", d.iterated_frames, minimum=0),
+               iterations=f.integer("iterations", d.iterations, minimum=1),
+               estimate_mount=f.boolean("estimate_mount", d.estimate_mount),
+               health_window=f.integer("health_window", d.health_window, minimum=2),
+               recover=f.boolean("recover", d.recover))
+    out["gate_probability"] = f.number("gate_probability", d.gate_probability, positive=True)
+    if out["gate_probability"] >= 1:
+        f.fail("gate_probability", f"must be < 1, got {out['gate_probability']}")
+    for key in ("identifiability_threshold", "measurement_scale"):
+        out[key] = f.number(key, getattr(d, key), positive=True)
+    i = f.sub("initial_std")
+    for key in ("theta", "alpha", "a", "d", "attitude", "position", "omega", "centre",
+                "translation", "mount_angle", "mount_length"):
+        out[f"std_{key}"] = i.number(key, getattr(d, f"std_{key}"), positive=True)
+    i.done()
+    q = f.sub("process_noise")
+    for key in ("omega", "translation", "position", "link_angle", "link_length"):
+        out[f"q_{key}"] = q.number(key, getattr(d, f"q_{key}"), nonnegative=True)
+    q.done()
+    f.done()
+    return FilterConfig(**out)
+
+
+def config_from_dict(data: Mapping, where: str = "config") -> Config:
+    """Validate a parsed config; ``where`` names its source in errors."""
+    top = Table(data, where, ConfigError)
+    cfg = Config(scenario=_scenario(top.sub("scenario")), filter=_filter(top.sub("filter")))
+    top.done()
+    return cfg
+
+
+def load_config(path=None) -> Config:
+    """Read and validate a TOML config file (None: all defaults)."""
+    if path is None:
+        return Config()
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: file not found") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{path}: is a directory, expected a TOML file") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+        raise ConfigError(f"{path}: not valid TOML ({e})") from None
+    return config_from_dict(data, str(path))

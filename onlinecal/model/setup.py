@@ -1,0 +1,127 @@
+"""The nominal world a calibrator may know: robot, stereo rig, object model
+and the declared motion model (a log's ``setup.toml``, PRODUCT.md)."""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import OnlinecalError, SetupError
+from ..numerics.rotations import transform, transform_parts
+from .kinematics import RobotModel
+from .motion import MOTION_MODELS
+from .stereo import StereoRig
+from .tables import Table
+
+__all__ = ["Setup", "load_setup"]
+
+
+@dataclass(frozen=True, eq=False)
+class Setup:
+    """Robot + rig + object + motion model.
+
+    ``object_points`` (P, 3): feature points in the object frame.
+    ``motion_model``: one of ``constant_rotation``, ``constant_precession``,
+    ``static``; ``translation_degree`` m of the translation polynomial;
+    ``sample_interval`` nominal seconds between frames; ``exact`` False when
+    the data were made outside the declared model.
+    """
+
+    robot: RobotModel
+    rig: StereoRig
+    object_points: np.ndarray
+    motion_model: str = "constant_rotation"
+    translation_degree: int = 1
+    sample_interval: float = 1.0
+    exact: bool = True
+
+    def __post_init__(self):
+        pts = np.array(self.object_points, dtype=float)
+        if pts.ndim != 2 or pts.shape[1] != 3 or pts.shape[0] < 3 or not np.all(np.isfinite(pts)):
+            raise SetupError(f"object.points: expected at least 3 finite [x, y, z] points, "
+                             f"got shape {list(pts.shape)}")
+        if np.linalg.svd(pts - pts.mean(0), compute_uv=False)[1] <= 1e-9 * np.abs(pts).max():
+            raise SetupError("object.points: the points are collinear; a pose needs "
+                             ">= 3 non-collinear points")
+        pts.setflags(write=False)
+        object.__setattr__(self, "object_points", pts)
+        if self.motion_model not in MOTION_MODELS:
+            raise SetupError(f"motion.model: {self.motion_model!r} is not one of "
+                             f"{list(MOTION_MODELS)}")
+
+    @classmethod
+    def from_dict(cls, data, where: str = "setup") -> Setup:
+        """Build from a parsed ``setup.toml``; errors name ``where`` and the key."""
+        top = Table(data, where, SetupError)
+        r = top.sub("robot", required=True)
+        cols = {k: r.array(k, shape=(None,)) for k in ("alpha", "a", "theta_offset", "d")}
+        robot = RobotModel.from_mdh(mount=_pose(r.sub("mount", required=True)), **cols)
+        r.done()
+        s = top.sub("stereo", required=True)
+        rig = StereoRig(s.number("focal_length", positive=True), _pose(s.sub("left", True)),
+                        _pose(s.sub("right", True)), s.number("image_sigma", positive=True))
+        s.done()
+        o = top.sub("object", required=True)
+        points = o.array("points", shape=(None, 3))
+        o.done()
+        m = top.sub("motion", required=True)
+        model = m.string("model", choices=MOTION_MODELS)
+        degree = m.integer("translation_degree", minimum=0)
+        interval = m.number("sample_interval", positive=True)
+        exact = m.boolean("exact", True)
+        m.done()
+        top.done()
+        try:
+            return cls(robot, rig, points, model, degree, interval, exact)
+        except SetupError as e:
+            raise SetupError(f"{where}: {e}") from None
+
+    @staticmethod
+    def robot_table(r: RobotModel) -> dict:
+        """The ``[robot]`` table of a model."""
+        return {"alpha": r.alpha.tolist(), "a": r.a.tolist(),
+                "theta_offset": r.theta_offset.tolist(), "d": r.d.tolist(),
+                "mount": _pose_table(r.mount)}
+
+    def to_dict(self) -> dict:
+        """The ``setup.toml`` tables (inverse of :meth:`from_dict`)."""
+        return {
+            "robot": self.robot_table(self.robot),
+            "stereo": {"focal_length": self.rig.focal_length,
+                       "image_sigma": self.rig.image_sigma,
+                       "left": _pose_table(self.rig.left), "right": _pose_table(self.rig.right)},
+            "object": {"points": self.object_points.tolist()},
+            "motion": {"model": self.motion_model, "translation_degree": self.translation_degree,
+                       "sample_interval": self.sample_interval, "exact": self.exact},
+        }
+
+
+def _pose_table(T) -> dict:
+    t, q = transform_parts(T)
+    return {"translation": t.tolist(), "quaternion": q.tolist()}
+
+
+def _pose(t: Table) -> np.ndarray:
+    T = transform(t.array("translation", shape=(3,)), t.array("quaternion", shape=(4,)),
+                  field=t.where)
+    t.done()
+    return T
+
+
+def load_setup(path) -> Setup:
+    """Read and validate a ``setup.toml``; raises :class:`SetupError` naming file and key."""
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise SetupError(f"{path}: file not found") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+        raise SetupError(f"{path}: not valid TOML ({e})") from None
+    try:
+        return Setup.from_dict(data, str(path))
+    except OnlinecalError as e:
+        msg = str(e)
+        raise SetupError(msg if msg.startswith(str(path)) else f"{path}: {msg}") from None

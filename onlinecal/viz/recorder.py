@@ -1,0 +1,463 @@
+"""A calibration run as a Rerun recording (PRODUCT.md ``demo``, ``calibrate --rrd``).
+
+What is logged, on the timelines ``sample`` (frame index) and ``time`` (s):
+
+* ``links/<group>/<name>/error``: estimate minus truth (in the calibrator's
+  gauge) of every identifiable link parameter, degrees for theta/alpha and
+  the robot's length unit for a/d; without a truth ``.../estimate`` instead;
+* ``links/<group>/<name>/band``: ``±2σ`` of the filter around 0 (around the
+  estimate without a truth); ``links/<group>/<name>/crlb``: ``±2`` Cramér-Rao
+  standard deviations where computed (:meth:`Recorder.log_bound`);
+* ``links/<group>/stage`` and ``nis/stage``: a marker at every estimator-stage switch;
+* ``motion/omega`` (deg/s) and ``motion/velocity`` (length unit/s, ``b_1``),
+  estimate and truth; ``nis/nis`` per frame against ``nis/band``, its
+  two-sided 95% chi-square band at the frame's degrees of freedom;
+* ``world``: the arm drawn with the corrected kinematics, the rig frame with
+  both cameras as pinhole frusta, the feature points triangulated from the
+  images (measured) and those of the motion estimate (predicted), and the
+  estimated object centroid's trajectory.
+
+Cost: every row is buffered and sent in columns (``rr.send_columns``) every
+``flush_every`` recorded frames, so a step costs list appends and one
+frame's geometry; ``every`` decimates whole frames. The plots' y ranges and
+the 3-D views' aim are known only at the end: :meth:`Recorder.finish` sends
+the blueprint again with them. ``benchmarks.visualisation`` measures the
+per-step overhead.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Mapping
+from functools import partial
+from pathlib import Path
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+from scipy.stats import chi2
+
+from ..errors import OnlinecalError
+from ..model.dynamics import MotionLayout
+from ..model.kinematics import MOUNT_PARAMETERS, PARAMETER_GROUPS
+from ..model.setup import Setup
+
+__all__ = ["Recorder", "blueprint", "group_of", "open_recording", "spawn_viewer"]
+
+DEG = 180.0 / np.pi
+LABEL = {"theta": "θ", "alpha": "α", "a": "a", "d": "d", "mount_rotation": "mount δ",
+         "mount_translation": "mount d"}
+#: the hand-eye's two groups, plotted once an estimate of them arrives
+MOUNT_GROUPS = ("mount_rotation", "mount_translation")
+ANGLE_GROUPS = ("theta", "alpha", "mount_rotation")
+PALETTE = ((31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
+           (140, 86, 75), (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207))
+BOUND_COLOUR = (0, 0, 0)
+MEASURED, PREDICTED, ARM = (255, 140, 0), (30, 110, 255), (120, 120, 120)
+TRAJECTORY_POINTS = 256     # the centroid path is re-sent subsampled to this many points
+VIEWER_PORT = 9876
+
+
+def group_of(name: str) -> str:
+    """``theta2`` -> ``theta``, ``mount_ry`` -> ``mount_rotation``: the plot
+    group of an estimated parameter's name."""
+    if name in MOUNT_PARAMETERS:
+        return MOUNT_GROUPS[0] if name.startswith("mount_r") else MOUNT_GROUPS[1]
+    return name.rstrip("0123456789")
+
+
+def _scale(group: str) -> float:
+    return DEG if group in ANGLE_GROUPS else 1.0
+
+
+def _unit(group: str) -> str:
+    return "deg" if group in ANGLE_GROUPS else "length unit"
+
+
+def blueprint(with_truth: bool = True, ranges: Mapping[str, tuple] | None = None,
+              depth: float | None = None, scene: tuple | None = None,
+              groups: tuple = PARAMETER_GROUPS) -> rrb.Blueprint:
+    """The layout: the 3-D scene and NIS on the left, the link-parameter plots
+    and the motion on the right; the time cursor follows the newest ``sample``.
+
+    ``ranges``: group -> (low, high) of its plot (absent: fit the data);
+    ``depth``: the object's distance from the rig, to aim the close-up at it;
+    ``scene``: (centre, size) of the 3-D scene in the base frame, to aim the
+    overview at it; ``groups``: the parameter plots (the mount's join the
+    links' when it is estimated)."""
+    what = "error: estimate − truth" if with_truth else "estimate"
+    ranges = ranges or {}
+    corner = rrb.PlotLegend(corner="RightTop")
+    links = [rrb.TimeSeriesView(
+        origin=f"links/{g}", name=f"{LABEL[g]} [{_unit(g)}] {what}, ±2σ, ±2·CRLB (black)",
+        # bottom left, where the first frames run off the plot
+        plot_legend=rrb.PlotLegend(corner="LeftBottom"),
+        axis_y=rrb.ScalarAxis(range=ranges[g]) if g in ranges else None)
+        for g in groups]
+    motion = [rrb.TimeSeriesView(origin="motion/omega", name="ω [deg/s] estimate, truth",
+                                 plot_legend=corner),
+              rrb.TimeSeriesView(origin="motion/velocity",
+                                 name="velocity b₁ [length unit/s] estimate, truth",
+                                 plot_legend=corner)]
+    left = rrb.Vertical(
+        rrb.Horizontal(
+            rrb.Spatial3DView(
+                origin="world", name="arm (corrected kinematics), rig, object",
+                eye_controls=None if scene is None else rrb.EyeControls3D(
+                    position=np.asarray(scene[0]) + scene[1] * np.array([0.9, -1.2, 0.8]),
+                    look_target=scene[0], eye_up=[0.0, 0.0, 1.0])),
+            rrb.Spatial3DView(
+                origin="world/rig", contents=["world/rig/**", "world/object/**"],
+                name="object: measured (orange), predicted (blue)",
+                eye_controls=None if depth is None else rrb.EyeControls3D(
+                    position=[0.0, -0.5 * depth, -0.4 * depth], look_target=[0.0, 0.0, depth],
+                    eye_up=[0.0, -1.0, 0.0])),
+            column_shares=[3, 2]),
+        rrb.TimeSeriesView(origin="nis", name="NIS per frame, 95% chi-square band",
+                           plot_legend=rrb.PlotLegend(visible=False)),
+        row_shares=[3, 2])
+    right = rrb.Vertical(rrb.Grid(*links, grid_columns=2), rrb.Horizontal(*motion),
+                         row_shares=[3, 1])
+    return rrb.Blueprint(rrb.Horizontal(left, right, column_shares=[1, 1]),
+                         rrb.TimePanel(timeline="sample", state="collapsed"),
+                         collapse_panels=True)
+
+
+def _listening(port: int) -> bool:
+    with socket.socket() as s:
+        return s.connect_ex(("127.0.0.1", port)) == 0
+
+
+def spawn_viewer(port: int = VIEWER_PORT, timeout: float = 30.0) -> str:
+    """Start the native Rerun viewer listening on 127.0.0.1 (``rr.spawn`` binds
+    0.0.0.0) unless one already listens there; returns its gRPC url."""
+    if not _listening(port):
+        exe = shutil.which("rerun", path=str(Path(sys.executable).parent)) or shutil.which("rerun")
+        if exe is None:
+            raise OnlinecalError("--spawn: the `rerun` viewer is not on PATH "
+                                 "(it comes with rerun-sdk)")
+        viewer = subprocess.Popen(
+            [exe, "--bind", "127.0.0.1", "--port", str(port), "--expect-data-soon"],
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
+            env={**os.environ, "RERUN_APP_ONLY": "true"})
+        t0 = time.monotonic()
+        while not _listening(port):
+            if viewer.poll() is not None:
+                raise OnlinecalError(f"--spawn: the Rerun viewer exited at start (status "
+                                     f"{viewer.returncode}; is there a display?); write a "
+                                     "recording with --rrd instead")
+            if time.monotonic() - t0 > timeout:
+                raise OnlinecalError(f"--spawn: the Rerun viewer did not start listening on "
+                                     f"127.0.0.1:{port} within {timeout:g} s")
+            time.sleep(0.1)
+    return f"rerun+http://127.0.0.1:{port}/proxy"
+
+
+def open_recording(rrd=None, spawn: bool = False, app_id: str = "onlinecal",
+                   with_truth: bool = True) -> rr.RecordingStream:
+    """A recording stream writing ``rrd`` and/or streaming to a local viewer."""
+    rec = rr.RecordingStream(app_id)
+    bp = blueprint(with_truth)
+    if rrd is not None:
+        rec.save(rrd, default_blueprint=bp)
+    if spawn:
+        rec.connect_grpc(spawn_viewer(), default_blueprint=bp)
+    return rec
+
+
+def _labelled(x: float) -> float:
+    """``x`` if its mantissa is at most 3, else the next power of ten."""
+    if not x > 0:
+        return 1.0
+    k = np.floor(np.log10(x))
+    return float(x if x / 10 ** k <= 3 else 10 ** (k + 1))
+
+
+def _series_style(names, colour, width):
+    return rr.SeriesLines(names=names, colors=[colour] * len(names), widths=[width] * len(names))
+
+
+def _scalars(rows):
+    values = np.asarray(rows, float)
+    cols = rr.Scalars.columns(scalars=values.ravel())
+    return cols.partition([values.shape[1]] * values.shape[0]) if values.ndim == 2 else cols
+
+
+def _points(rows):
+    return rr.Points3D.columns(positions=np.concatenate(rows)).partition([len(r) for r in rows])
+
+
+def _strips(rows):
+    """Each row a list of strips (each an (m, 3) array)."""
+    return rr.LineStrips3D.columns(strips=[s for r in rows for s in r]).partition(
+        [len(r) for r in rows])
+
+
+def _transforms(rows):
+    T = np.asarray(rows)
+    return rr.Transform3D.columns(translation=T[:, :3, 3], mat3x3=T[:, :3, :3])
+
+
+class Recorder:
+    """Logs one calibration run to ``stream`` (an ``rr.RecordingStream``).
+
+    ``truth``: name -> true link error in the calibrator's gauge, or None for
+    a real log (then estimates are plotted); ``true_motion``: ``omega`` and
+    ``translation`` in the calibrator's frame (truth.toml ``[motion]``), or
+    None. Call :meth:`step` after every ``Calibrator.step`` and
+    :meth:`finish` at the end. Every row is buffered and sent in columns
+    every ``flush_every`` recorded frames, so a step costs list appends and
+    the geometry of one frame.
+    """
+
+    def __init__(self, setup: Setup, stream: rr.RecordingStream, *,
+                 truth: Mapping[str, float] | None = None, true_motion: Mapping | None = None,
+                 every: int = 1, flush_every: int = 25):
+        if every < 1 or flush_every < 1:
+            raise OnlinecalError(f"visualisation: every ({every}) and flush_every "
+                                 f"({flush_every}) must be >= 1")
+        self.setup, self.rec = setup, stream
+        self.truth, self.true_motion = truth, true_motion
+        self.every, self.flush_every = every, flush_every
+        names = setup.robot.parameter_names + MOUNT_PARAMETERS
+        self._groups = {n: group_of(n) for n in names}
+        self._shown = PARAMETER_GROUPS      # plot groups in the layout so far
+        within = {g: [n for n in names if self._groups[n] == g]
+                  for g in PARAMETER_GROUPS + MOUNT_GROUPS}
+        self._colour = {n: PALETTE[within[self._groups[n]].index(n) % len(PALETTE)]
+                        for n in names}
+        self._rows: dict[str, tuple[list, list, list]] = {}
+        self._columns: dict[str, object] = {}
+        self._styled: set[str] = set()
+        self._centroids: list[np.ndarray] = []
+        self._last: dict[str, tuple[float, float]] = {}
+        self._stage = None
+        self._pending = 0
+        self._nis_band: dict[int, tuple[float, float]] = {}
+        self._depth = None
+        self.logged = 0
+        self._layout = MotionLayout(setup.motion_model, setup.translation_degree)
+        self._radius = 0.004 * setup.robot.reach()
+        self._point_radius = 0.06 * float(np.ptp(setup.object_points, axis=0).max())
+        self._log_static()
+
+    # -- buffering -------------------------------------------------------------
+
+    def _style(self, path, make):
+        """Log ``make()`` statically at ``path`` once (built only then)."""
+        if path not in self._styled:
+            self.rec.log(path, make(), static=True)
+            self._styled.add(path)
+
+    def _put(self, path, k, t, value, columns=_scalars):
+        """Buffer one row of ``path``; ``columns`` turns the rows into columns."""
+        if path not in self._rows:
+            self._rows[path] = ([], [], [])
+            self._columns[path] = columns
+        ks, ts, vs = self._rows[path]
+        ks.append(k)
+        ts.append(t)
+        vs.append(value)
+
+    def flush(self):
+        """Send the buffered rows, one column batch per entity."""
+        for path, (ks, ts, vs) in self._rows.items():
+            if not ks:
+                continue
+            self.rec.send_columns(path, indexes=[rr.TimeColumn("sample", sequence=ks),
+                                                 rr.TimeColumn("time", duration=ts)],
+                                  columns=self._columns[path](vs))
+            ks.clear()
+            ts.clear()
+            vs.clear()
+        self._log_trajectory()
+        self._pending = 0
+
+    # -- what is logged -------------------------------------------------------
+
+    def _log_static(self):
+        rig = self.setup.rig
+        rec = self.rec
+        for side, T in (("left", rig.left), ("right", rig.right)):
+            rec.log(f"world/rig/{side}", rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]),
+                    static=True)
+        rec.log("world/rig/baseline", rr.LineStrips3D([[rig.left[:3, 3], rig.right[:3, 3]]],
+                                                       colors=[ARM]), static=True)
+        rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+        rec.log("world/base", rr.TransformAxes3D(0.1 * self.setup.robot.reach()), static=True)
+        rec.log("world/rig", rr.TransformAxes3D(0.5 * rig.baseline), static=True)
+        r, pr = self._radius, self._point_radius
+        for path, style in (
+                ("world/arm", rr.LineStrips3D.from_fields(colors=[ARM], radii=[r])),
+                ("world/arm/joints", rr.Points3D.from_fields(colors=[ARM], radii=[2 * r])),
+                ("world/rig/measured", rr.Points3D.from_fields(colors=[MEASURED], radii=[pr])),
+                ("world/object/predicted", rr.Points3D.from_fields(colors=[PREDICTED],
+                                                                   radii=[pr])),
+                ("world/object/predicted/edges", rr.LineStrips3D.from_fields(
+                    colors=[PREDICTED], radii=[0.2 * pr])),
+                ("world/object/trajectory", rr.LineStrips3D.from_fields(
+                    colors=[PREDICTED], radii=[0.2 * pr]))):
+            rec.log(path, style, static=True)
+        marker = rr.SeriesPoints(names=["stage switch"], colors=[BOUND_COLOUR],
+                                 markers=["diamond"], marker_sizes=[6.0])
+        for path in [f"links/{g}/stage" for g in PARAMETER_GROUPS + MOUNT_GROUPS] + ["nis/stage"]:
+            rec.log(path, marker, static=True)
+        rec.log("nis/nis", _series_style(["NIS"], PALETTE[0], 1.5), static=True)
+        rec.log("nis/band", _series_style(["95% band low", "95% band high"], BOUND_COLOUR, 1.0),
+                static=True)
+        for kind, colours, width in (("estimate", list(PALETTE[:3]), 3.0),
+                                     ("truth", [BOUND_COLOUR] * 3, 1.0)):
+            for path, label in (("omega", "ω"), ("velocity", "b₁")):
+                names = [f"{label}{c}" for c in "xyz"] if kind == "estimate" else ["truth"] * 3
+                rec.log(f"motion/{path}/{kind}", rr.SeriesLines(
+                    names=names, colors=colours, widths=[width] * 3), static=True)
+
+    def _log_frustum(self, depth: float):
+        # image-plane units, principal point at the centre; setup.toml has no
+        # image size, so the frustum shows a nominal image of width f
+        f = self.setup.rig.focal_length
+        for side in ("left", "right"):
+            self.rec.log(f"world/rig/{side}", rr.Pinhole(
+                focal_length=f, resolution=[f, f], principal_point=[f / 2, f / 2],
+                camera_xyz=rr.ViewCoordinates.RDF, image_plane_distance=depth), static=True)
+        self._depth = depth
+
+    def _nis_bounds(self, dof: int) -> tuple[float, float]:
+        if dof not in self._nis_band:
+            self._nis_band[dof] = tuple(chi2.ppf([0.025, 0.975], dof).tolist())
+        return self._nis_band[dof]
+
+    def _links(self, k, t, est):
+        truth = self.truth
+        kind = "error" if truth is not None else "estimate"
+        for name, ident in est.identifiable.items():
+            s = est.link_std[name]
+            if not ident or s is None:       # pinned, or no covariance yet
+                continue
+            g = self._groups[name]
+            if g not in self._shown:        # the mount, estimated: its plots join the layout
+                self._shown += (g,)
+                self.rec.send_blueprint(blueprint(truth is not None, groups=self._shown))
+            c = _scale(g)
+            value = (est.link_errors[name] - (0.0 if truth is None else truth[name])) * c
+            mid = 0.0 if truth is not None else value
+            base = f"links/{g}/{name}"
+            colour = self._colour[name]
+            self._style(f"{base}/{kind}", partial(_series_style, [name], colour, 2.0))
+            self._style(f"{base}/band", partial(_series_style, [name] * 2, colour, 1.0))
+            self._put(f"{base}/{kind}", k, t, value)
+            self._put(f"{base}/band", k, t, (mid + 2 * s * c, mid - 2 * s * c))
+            self._last[name] = (mid, 2 * s * c)
+
+    def _motion(self, k, t, est):
+        m = est.motion
+        if not m:
+            return
+        self._put("motion/omega/estimate", k, t, np.asarray(m["omega"]) * DEG)
+        if m.get("translation"):
+            self._put("motion/velocity/estimate", k, t, m["translation"][0])
+        tm = self.true_motion
+        if tm is not None:
+            self._put("motion/omega/truth", k, t, np.asarray(tm["omega"]) * DEG)
+            if tm.get("translation"):
+                self._put("motion/velocity/truth", k, t, tm["translation"][0])
+
+    def _scene(self, k, t, sample, cal):
+        F = cal.corrected_robot().frames(sample.q)
+        self._put("world/arm", k, t, [F[:, :3, 3]], _strips)
+        self._put("world/arm/joints", k, t, F[1:-1, :3, 3], _points)
+        self._put("world/rig", k, t, F[-1], _transforms)
+        X, _ = self.setup.rig.triangulate(sample.uv_left, sample.uv_right)
+        X = X[np.all(np.isfinite(X), axis=1)]
+        if self._depth is None and len(X):
+            self._log_frustum(float(np.median(self.setup.rig.to_cameras(X)[0, :, 2])))
+        self._put("world/rig/measured", k, t, X, _points)
+        p = cal.motion_point()
+        if p is None:
+            return
+        pts = self.setup.object_points @ p.R.T + p.x[self._layout.p]
+        self._put("world/object/predicted", k, t, pts, _points)
+        self._put("world/object/predicted/edges", k, t,
+                  [pts[[i, j]] for i in range(len(pts)) for j in range(i + 1, len(pts))], _strips)
+        self._centroids.append((k, t, pts.mean(axis=0)))
+
+    def _log_trajectory(self):
+        """The centroid's path so far, subsampled, at the newest recorded frame."""
+        if not self._centroids:
+            return
+        k, t, _ = self._centroids[-1]
+        path = np.array([c for _, _, c in self._centroids])
+        stride = max(1, -(-len(path) // TRAJECTORY_POINTS))
+        self.rec.set_time("sample", sequence=k)
+        self.rec.set_time("time", duration=t)
+        self.rec.log("world/object/trajectory",
+                     rr.LineStrips3D([np.concatenate([path[::stride], path[-1:]])]))
+
+    def step(self, k: int, sample, est, cal) -> None:
+        """Record frame ``k`` (its sample, the calibrator's estimate after it,
+        the calibrator) unless decimated away."""
+        if k % self.every:
+            return
+        t = float(sample.t)
+        if est.stage != self._stage:
+            if self._stage is not None:
+                for g in self._shown:
+                    self._put(f"links/{g}/stage", k, t, 0.0)
+                self._put("nis/stage", k, t, 0.0)
+            self._stage = est.stage
+        self._links(k, t, est)
+        self._motion(k, t, est)
+        if est.nis is not None:
+            self._put("nis/nis", k, t, est.nis)
+            self._put("nis/band", k, t, self._nis_bounds(est.nis_dof))
+        if est.accepted:
+            self._scene(k, t, sample, cal)
+        self.logged += 1
+        self._pending += 1
+        if self._pending >= self.flush_every:
+            self.flush()
+
+    def log_bound(self, ks, ts, bound: Mapping) -> None:
+        """``±2`` Cramér-Rao standard deviations per parameter at frames ``ks``
+        (times ``ts``): ``bound`` name -> array (NaN: not determined yet)."""
+        for name, sd in bound.items():
+            if sd is None:
+                continue
+            g = self._groups[name]
+            c = 2 * _scale(g)
+            path = f"links/{g}/{name}/crlb"
+            self._style(path, partial(_series_style, ["±2·CRLB"] * 2, BOUND_COLOUR, 1.0))
+            for k, t, s in zip(ks, ts, np.asarray(sd, float)):
+                if np.isfinite(s):
+                    self._put(path, int(k), float(t), (c * s, -c * s))
+        self.flush()
+
+    def ranges(self, widen: float = 4.0) -> dict:
+        """Per group a y range about ``widen`` times the final ``±2σ`` band
+        (around the final estimates without a truth): the filter's funnel
+        fills the plot; the first frames, whose band is wider, run off its
+        edges. The margin is rounded up to ``m 10^k``, ``m <= 3``, so that the
+        viewer, which labels multiples of ``10^k`` only, labels the axis."""
+        out = {}
+        for g in self._shown:
+            last = [v for n, v in self._last.items() if self._groups[n] == g]
+            if last:
+                mid, half = np.array(last).T
+                margin = _labelled(widen * half.max())
+                out[g] = (float(np.min(mid) - margin), float(np.max(mid) + margin))
+        return out
+
+    def finish(self) -> None:
+        """Send what is still buffered, then the layout again with the
+        plots' y ranges (:meth:`ranges`) and the close-up's aim, known only now."""
+        self.flush()
+        scene = None
+        if self._centroids:     # between the base and the object, sized by the arm
+            scene = (0.5 * self._centroids[-1][2], 0.4 * self.setup.robot.reach())
+        self.rec.send_blueprint(blueprint(self.truth is not None, self.ranges(), self._depth,
+                                          scene, self._shown))

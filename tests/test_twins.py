@@ -1,0 +1,80 @@
+"""Reference (numpy) functions against their compiled twins, pair by pair:
+each compiled kernel that has a readable numpy counterpart computes the
+same thing on the same input.
+
+The pairs tested elsewhere, beside the equations they implement:
+tests/test_ekf_kernels.py (gated update and prediction against the
+textbook formulas), tests/test_two_stage_workspace.py (the two-stage
+kernels against onlinecal.estimators.two_stage.equations and filterpy),
+tests/test_models.py (the frame workspace against
+onlinecal.model.measurement), tests/test_small_matrices.py."""
+
+import copy
+
+import numpy as np
+import pytest
+
+import onlinecal as oc
+from onlinecal.estimators import ekf_kernels
+from onlinecal.estimators.full import filter as full_filter
+from onlinecal.estimators.gating import gate_frame, threshold
+from onlinecal_sim import stream
+
+PROBABILITY = 0.9999
+
+
+def _spd(rng, n):
+    A = rng.standard_normal((n, n))
+    return A @ A.T / n + 0.1 * np.eye(n)
+
+
+@pytest.mark.parametrize("points,outliers", [(4, 0), (4, 1), (8, 0), (8, 2), (8, 8)])
+def test_points_pass_is_the_gate_frame_point_test(rng, points, outliers):
+    """``ekf_kernels._points_pass`` (compiled: every point within its 4-dof
+    gate) against ``gating.gate_frame``'s per-point test, on innovations
+    drawn from S with some points moved 20 sigma off."""
+    m = 4 * points
+    for _ in range(20):
+        S = _spd(rng, m)
+        y = np.linalg.cholesky(S) @ rng.standard_normal(m)
+        for j in rng.choice(points, outliers, replace=False):
+            y[[2 * j, 2 * points + 2 * j]] += 20 * np.sqrt(S[2 * j, 2 * j])
+        reference = gate_frame(y, S, PROBABILITY)
+        assert ekf_kernels._points_pass(S, y, threshold(4, PROBABILITY)) == \
+            bool(reference.keep.all())
+
+
+@pytest.fixture(scope="module")
+def running_filter(paper_world):
+    """A full-information filter past its iterated frames, and the next frame."""
+    setup = paper_world.setup
+    cal = oc.Calibrator(setup, oc.Config())
+    frames = list(stream(paper_world, samples=80))
+    for s in frames[:-1]:
+        cal.step(s)
+    f = cal._filter
+    assert f.frames >= f.identify_after + f.cfg.iterated_frames
+    return f, frames[-1]
+
+
+def test_the_compiled_update_equals_the_general_path(running_filter, monkeypatch):
+    """One frame through the full estimator's compiled update
+    (``ekf_kernels.gated_update``) and, from the same state, through its
+    general numpy path (forced by a compiled gate that reports a point beyond
+    it; every point is within the numpy gate, one iteration): the same state,
+    covariance and NIS to rounding."""
+    f, frame = running_filter
+    f.predict(frame.t)
+    compiled, general = copy.deepcopy(f), copy.deepcopy(f)
+    nis_c = compiled.update(frame)
+    empty = (np.empty(0), np.empty((0, 0)))
+    monkeypatch.setattr(full_filter, "gated_update",
+                        lambda *a: (ekf_kernels.POINT, np.inf, *empty))
+    nis_g = general.update(frame)
+    assert not isinstance(nis_c, str) and not isinstance(nis_g, str)
+    assert nis_c[1] == nis_g[1] and np.isclose(nis_c[0], nis_g[0], rtol=1e-9)
+    assert np.allclose(compiled.x, general.x, rtol=1e-9, atol=1e-12 * np.abs(f.x).max())
+    assert np.allclose(compiled.R, general.R, rtol=0, atol=1e-12)
+    scale = np.sqrt(np.outer(np.diag(general.P), np.diag(general.P)))
+    assert np.abs(compiled.P - general.P).max() <= 1e-9 * scale.max()
+    assert np.all(np.abs(compiled.P - general.P) <= 1e-8 * scale)
