@@ -1,7 +1,7 @@
 """onlinecal: online kinematic self-calibration of a serial arm from a stereo
 rig on its end-effector watching a freely moving object (Kay 1995, and beyond).
 
-Conventions, fixed for the whole package (see PRODUCT.md):
+Conventions, fixed for the whole package (see docs/formats.md):
 
 * modified DH (Craig): ``A_i = Rx(alpha_{i-1}) Tx(a_{i-1}) Rz(theta_i) Tz(d_i)``,
   ``theta_i = q_i + theta_offset_i``;

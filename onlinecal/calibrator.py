@@ -1,5 +1,5 @@
 """``oc.Calibrator``: frame validation, the chosen estimator, and the
-:class:`onlinecal.Estimate` a user reads (PRODUCT.md)."""
+:class:`onlinecal.Estimate` a user reads (docs/formats.md)."""
 
 from __future__ import annotations
 
@@ -65,8 +65,8 @@ _NON_FINITE, _TOO_FEW_POINTS = 1, 2
 def _frame_fault(q, uv_left, uv_right) -> int:
     """``_NON_FINITE`` if a joint angle is not finite or an image coordinate
     infinite (NaN marks a point not seen), ``_TOO_FEW_POINTS`` if fewer than 3
-    points are seen in both cameras, else 0 (compiled: ~10 numpy calls cost
-    ~10 us a frame)."""
+    points are seen in both cameras, else 0 (compiled: one pass instead of
+    a dozen numpy calls per frame)."""
     for v in q:
         if not np.isfinite(v):
             return _NON_FINITE
@@ -135,7 +135,7 @@ def restart(estimator, healthy: dict):
 
 
 def motion_dict(setup: Setup, layout: MotionLayout, R, x, t) -> dict:
-    """The motion estimate in PRODUCT.md's keys, from a state at time t."""
+    """The motion estimate in docs/formats.md's keys, from a state at time t."""
     R0, x0, _ = layout.propagate(R, x, t, -t)
     p0 = x0[layout.p]
     out = {"orientation0": Rotation.from_matrix(R0).as_quat().tolist(), "position0": p0.tolist()}

@@ -1,4 +1,4 @@
-"""The ``onlinecal`` command line (PRODUCT.md).
+"""The ``onlinecal`` command line (docs/formats.md).
 
 Subcommands come from the ``onlinecal.commands`` entry-point group: each
 entry point is a function ``register(subparsers)`` that adds its parser and

@@ -1,4 +1,4 @@
-"""What one calibrator step returns (PRODUCT.md), and the snapshot
+"""What one calibrator step returns (docs/formats.md), and the snapshot
 ``Calibrator.latest()`` publishes to other threads."""
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ class _Deferred:
     """A dataclass field holding a value or a zero-argument function that
     makes it on first read (then kept). The calibrator defers what a control
     loop reading only ``errors`` never needs: the per-name dicts and the
-    motion in PRODUCT.md's keys (a back-propagation to t = 0 and a
+    motion in docs/formats.md's keys (a back-propagation to t = 0 and a
     quaternion); a caller passing a plain dict sees no difference."""
 
     def __set_name__(self, owner, name):
@@ -44,7 +44,7 @@ class Estimate:
     ``link_errors`` name -> estimate (rad / length unit), ``link_std`` name ->
     1-sigma (None where pinned), ``identifiable`` name -> bool, ``stage`` the
     estimator stage that produced it, ``motion`` the motion estimate
-    (PRODUCT.md "Motion"; may be given as a function making it, evaluated on
+    (docs/formats.md "Motion"; may be given as a function making it, evaluated on
     first read), ``accepted``/``reason`` whether the frame was used and why
     not, ``nis``/``nis_dof`` the normalised innovation squared of the update
     and its degrees of freedom (None when rejected), ``points_rejected`` the
@@ -91,8 +91,8 @@ class Snapshot(Estimate):
     @classmethod
     def complete(cls, **fields) -> Snapshot:
         """``Snapshot(**fields)`` for every field but ``extra`` (empty),
-        made without the generated ``__init__``: a frozen dataclass sets its
-        18 fields one ``object.__setattr__`` at a time, ~3 us of each
+        made without the generated ``__init__``, which sets a frozen
+        dataclass's fields one ``object.__setattr__`` at a time on every
         calibrator step. ``tests/test_embedding.py`` checks the two agree."""
         obj = object.__new__(cls)
         d = obj.__dict__

@@ -1,5 +1,5 @@
 """``onlinecal demo``: the simulator streamed through the calibrator, recorded
-for Rerun, with a summary table against the truth (PRODUCT.md).
+for Rerun, with a summary table against the truth (docs/formats.md).
 
 The truth is expressed in the calibrator's gauge (``onlinecal_sim.study.truth_for``):
 the pinned parameters at 0 and the others those of the closest equivalent

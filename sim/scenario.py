@@ -70,7 +70,7 @@ class World:
 
     def truth(self) -> dict:
         """``truth.toml``: link errors with the base four moved into the motion
-        (MODEL.md section 8), motion in that frame (PRODUCT.md)."""
+        (docs/model.md section 8), motion in that frame (docs/formats.md)."""
         robot = self.setup.robot
         errors = dict(zip(robot.parameter_names, self.true_errors.tolist()))
         for k in BASE_PARAMETERS:
@@ -87,7 +87,7 @@ class World:
 
 
 def base_gauge(robot: oc.RobotModel, errors) -> np.ndarray:
-    """``G`` with ``A_1(true) = G A_1(nominal)`` for every theta_1 (MODEL.md section 8):
+    """``G`` with ``A_1(true) = G A_1(nominal)`` for every theta_1 (docs/model.md section 8):
     ``G = Rx(da0) Tx(da0) M Rz(dtheta1) Tz(dd1) M^-1``, ``M = Rx(alpha0) Tx(a0)``."""
     n = robot.n
     dth, dal, da, dd = errors[0], errors[n], errors[2 * n], errors[3 * n]
@@ -157,7 +157,7 @@ def equivalent_errors(params: ParameterSet, true_robot: oc.RobotModel, pinned,
     ``pinned`` held at 0, whose kinematics best reproduce ``true_robot`` up
     to a constant base transform (the gauge).
 
-    Exact for the base four (MODEL.md section 8); for a parallel pair whose
+    Exact for the base four (docs/model.md section 8); for a parallel pair whose
     true twist error breaks the symmetry it is the closest equivalent arm,
     which is what a calibrator pinning that parameter can estimate. Fitted
     on ``samples`` random configurations by least squares on the rig-pose

@@ -151,7 +151,7 @@ def test_estimate_reports_stage_and_frames():
 
 def test_unknown_mount_pins_what_it_absorbs_and_stays_consistent():
     """Hand-eye unknown (true mount error 1 deg / 2 units, demos/handeye.toml):
-    the rank test pins theta3 and d3 beside the base four (MODEL.md section
+    the rank test pins theta3 and d3 beside the base four (docs/model.md section
     8), and the mean NEES of the 12 estimated parameters (6 links, 6 mount)
     over 4 runs at N = 100 is inside the two-sided 99% chi-square band."""
     cfg = oc.load_config(ROOT / "demos" / "handeye.toml")

@@ -79,7 +79,7 @@ def test_same_seed_is_bit_identical_other_seed_differs(paper_world):
 
 
 def test_base_gauge_is_exact(rng):
-    """MODEL.md section 8: the base four errors are one constant transform G."""
+    """docs/model.md section 8: the base four errors are one constant transform G."""
     for make in (oc.robots.paper_arm, oc.robots.puma560, oc.robots.panda):
         robot = make()
         e = rng.normal(0, 0.01, 4 * robot.n)

@@ -76,7 +76,7 @@ def test_triangulation_marks_unseen_points(rig, rng):
 def test_reconstruction_nees_matches_propagated_covariance(paper_world, paper_stream_2000):
     """Mean NEES of the reconstructed pose over 2,000 noisy frames of the
     default scenario is within 5% of its 6 dof: the spread of a mean of
-    2,000 chi2(6) draws is sqrt(12 / 2000) / 6 = 1.3%, and MODEL.md puts the
+    2,000 chi2(6) draws is sqrt(12 / 2000) / 6 = 1.3%, and docs/model.md puts the
     first-order linearisation error near 2% at this noise."""
     setup = paper_world.setup
     noisy, _ = paper_stream_2000

@@ -131,7 +131,7 @@ def test_eq38_jacobian_matches_finite_differences(paper_world, frames, rng):
 
 def test_eq33_and_eq38_vanish_at_the_truth(paper_world):
     """Noise-free data through the true link errors satisfy both equations
-    (the exactness MODEL.md sections 6 and 7 claim), at the truth's k."""
+    (the exactness docs/model.md sections 6 and 7 claim), at the truth's k."""
     from onlinecal.estimators.two_stage.translation_stage import axis_basis
     setup = paper_world.setup
     n, m = setup.robot.n, setup.translation_degree

@@ -8,9 +8,9 @@ frame is linearised once (Bar-Shalom et al. 2001, eqs. 5.2.3-11 and
     x+ = x + K y,   P+ = (I - K H) P (I - K H)^T + r2 K K^T
 
 Why compiled (numba): at these sizes (m = 16-32 image coordinates, 20-40
-states) the arithmetic is ~20 k multiply-adds, a few microseconds; as
-numpy calls (products, a Cholesky, two triangular solves, the per-point
-4x4 gates) dispatch costs ~90 us. The per-point gate here only *detects*
+states) the arithmetic is ~20 k multiply-adds; as numpy calls (products, a
+Cholesky, two triangular solves, the per-point 4x4 gates) the dispatch
+would cost many times that. The per-point gate here only *detects*
 a point beyond it: deciding what to drop stays with
 :func:`onlinecal.estimators.gating.gate_frame` (status ``POINT``), which the
 caller runs on that rare frame. Non-finite arithmetic is a status, never a
@@ -174,8 +174,8 @@ def ekf_update(x, P, H, y, R):
     Returns ``(x+, P+, K, S^-1)``, S^-1 by Cholesky
     (:func:`onlinecal.numerics.small_matrices.spd_inverse`: ``LinAlgError`` unless S
     is positive definite). For the few-row updates of the two-stage
-    calibrator (3-4 rows, 12-42 states), where a filterpy call costs ~25 us
-    of Python dispatch for ~2 us of arithmetic."""
+    calibrator (3-4 rows, 12-42 states), where a filterpy call's Python
+    dispatch costs far more than its arithmetic."""
     Ht = np.ascontiguousarray(H.T)
     PHt = P @ Ht
     SI = spd_inverse(H @ PHt + R)

@@ -1,5 +1,5 @@
 """Outlier tests for the early window, before a filter state exists
-(MODEL.md section 10, "Initialisation").
+(docs/model.md section 10, "Initialisation").
 
 Before the MAP fit there is no prediction to gate against, so each frame is
 tested on its own: the object is rigid and known, so its per-frame

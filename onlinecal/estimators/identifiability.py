@@ -1,12 +1,12 @@
 """Which parameters the data determine: a rank test of the accumulated
-Jacobian, with a relative threshold — found, not assumed (MODEL.md section 8).
+Jacobian, with a relative threshold — found, not assumed (docs/model.md section 8).
 
 Columns are taken in priority order (the motion/pose states first, then the
 link errors in parameter order) and a column is kept if its component
 orthogonal to the span of the kept ones is larger than ``threshold`` times
 its norm (Gram-Schmidt with re-orthogonalisation, i.e. a QR with a fixed,
 meaningful pivot order). A dependent link column is *pinned*. The order
-makes the outcome the PRODUCT.md gauge: the four base parameters fall into
+makes the outcome the docs/formats.md gauge: the four base parameters fall into
 the span of the pose/motion columns, and of a parallel pair d_i, d_{i+1}
 the later one is pinned. Parameters named in ``priority`` (an unknown
 mount) are tested right after the motion columns, so that what they absorb
@@ -22,7 +22,7 @@ import numpy as np
 __all__ = ["Identifiability", "rank_test"]
 
 #: Default relative threshold: a parallel-axis pair with a 0.5 deg twist error
-#: leaves a residual ratio near 4e-6 (MODEL.md section 8); well-determined
+#: leaves a residual ratio near 4e-6 (docs/model.md section 8); well-determined
 #: columns stay above 1e-2.
 DEFAULT_THRESHOLD = 1e-4
 

@@ -1,4 +1,4 @@
-"""Recorded logs (PRODUCT.md): a directory with ``setup.toml``,
+"""Recorded logs (docs/formats.md): a directory with ``setup.toml``,
 ``samples.npz`` and, for simulated logs, ``truth.toml``.
 
 ``samples.npz`` holds ``t`` (N,), ``q`` (N, n), ``uv_left`` and ``uv_right``

@@ -1,5 +1,5 @@
 """The result file (``result.json``), the per-frame history (CSV) and the
-corrected-model export (PRODUCT.md)."""
+corrected-model export (docs/formats.md)."""
 
 from __future__ import annotations
 

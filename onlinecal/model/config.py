@@ -42,7 +42,7 @@ class RobotChoice:
 @dataclass(frozen=True)
 class Scenario:
     """What the simulator builds. Defaults: the paper's scenario (Kay 1995,
-    section IV; MODEL.md section 11) with a slow constant-velocity drift so
+    section IV; docs/model.md section 11) with a slow constant-velocity drift so
     the object stays reachable for thousands of samples."""
     samples: int = 200
     seed: int = 0
@@ -129,7 +129,7 @@ class FilterConfig:
         """Frames buffered before the rank test and the first fit:
         ``identify_after``, or when 0 (automatic) 10, and 20 for
         ``constant_precession``, whose space/body split 10 frames barely
-        determine (the filter started there drifts off, NIS/dof 1.1-2.8)."""
+        determine (a filter started there drifts off: its NIS runs high)."""
         return self.identify_after or (20 if motion_model == "constant_precession" else 10)
 
 

@@ -9,7 +9,7 @@ Motion block of the state (``MotionLayout``), base frame::
 slots hold 0 between updates), ``p`` the object-frame origin, ``u = p - c``
 its lever from the rotation centre ``c``, ``b_i`` the translation polynomial
 of the centre's path in absolute time. Over ``[t, t + dt]`` (eqs. (29)-(31),
-(34)-(37); MODEL.md sections 5, 7, 10)::
+(34)-(37); docs/model.md sections 5, 7, 10)::
 
     R' = Exp(omega dt) R Exp(omega_body dt)
     u' = Exp(omega dt) u
@@ -118,8 +118,9 @@ def _put(F, row, col, M):
 
 @njit(cache=True, error_model="numpy", nogil=True)
 def _propagate(R, x, t, dt, precessing, degree):
-    """The rotating models' process (module doc), compiled: ~60 small-array
-    operations that cost ~30 us a frame as numpy calls."""
+    """The rotating models' process (module doc), compiled: dozens of
+    small-array operations whose numpy dispatch would outweigh their
+    arithmetic."""
     F = np.eye(x.size)
     xn = x.copy()
     Rd = exp_vector(x[6:9] * dt)

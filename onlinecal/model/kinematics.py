@@ -202,7 +202,7 @@ class RobotModel:
         return T @ self.mount
 
     def error_jacobian(self, q) -> np.ndarray:
-        """The differential error model (Kay eqs. (3)-(16), MODEL.md section 2).
+        """The differential error model (Kay eqs. (3)-(16), docs/model.md section 2).
 
         Returns J of shape (6, 4n) for q of shape (n,), or (N, 6, 4n) for a
         batch: the base-frame left twist ``(delta, d)`` of the rig frame per

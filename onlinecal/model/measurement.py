@@ -1,4 +1,4 @@
-"""The image-point measurement model (MODEL.md section 10): the predicted
+"""The image-point measurement model (docs/model.md section 10): the predicted
 image coordinates of every feature point in both cameras, with their
 Jacobians, GTSAM style — one function returning prediction and Jacobian;
 its noise model (white, one ``sigma`` per coordinate) is

@@ -41,7 +41,7 @@ class ParameterSet:
     def priority(self) -> tuple[str, ...]:
         """Columns the rank test keeps before the link errors: the mount
         absorbs what the last joint cannot tell from it (dtheta_n, dd_n,
-        MODEL.md section 8), so those are the ones pinned."""
+        docs/model.md section 8), so those are the ones pinned."""
         return MOUNT_PARAMETERS if self.mount else ()
 
     def vector(self, errors) -> np.ndarray:

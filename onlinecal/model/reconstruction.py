@@ -4,7 +4,7 @@ with the first-order covariance of the pose propagated from the image noise
 of the noise model (the paper's ``Q_c(k) N(k)`` term, eq. (28)).
 
 The pose error is the left twist ``(delta, d)`` in the rig frame,
-``H' = (I + [[delta x], d; 0, 0]) H`` (eq. (9), corrected in MODEL.md).
+``H' = (I + [[delta x], d; 0, 0]) H`` (eq. (9), corrected in docs/model.md).
 """
 
 from __future__ import annotations

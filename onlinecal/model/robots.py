@@ -17,7 +17,7 @@ _HALF_PI = np.pi / 2
 
 
 def paper_arm(mount=None) -> RobotModel:
-    """The seed paper's 3-axis arm (Kay 1995, section IV; MODEL.md section 11).
+    """The seed paper's 3-axis arm (Kay 1995, section IV; docs/model.md section 11).
 
     Revolute, adjacent joint axes perpendicular (alpha = 0, 90, 90 deg), all
     link lengths 300, offsets 0. The rig sits 300 along x3 with its optical

@@ -1,5 +1,5 @@
 """The nominal world a calibrator may know: robot, stereo rig, object model
-and the declared motion model (a log's ``setup.toml``, PRODUCT.md)."""
+and the declared motion model (a log's ``setup.toml``, docs/formats.md)."""
 
 from __future__ import annotations
 

@@ -2,7 +2,7 @@
 
 Quaternions are Hamilton, scalar last ``[x, y, z, w]``, as
 ``scipy.spatial.transform.Rotation`` uses; a pose is a (4, 4) homogeneous
-transform. The paper's Wertz quaternions (MODEL.md section 0) never appear
+transform. The paper's Wertz quaternions (docs/model.md section 0) never appear
 outside the two-stage estimator.
 """
 
@@ -127,8 +127,8 @@ def exp_so3(phi) -> np.ndarray:
 
 
 # The single-vector forms are compiled (numba): the filters' hot paths call
-# them every frame, from Python (~0.5 us instead of ~15 us through scipy's
-# Rotation) and from their own compiled kernels.
+# them every frame, from Python (far cheaper than a scipy ``Rotation`` per
+# vector) and from their own compiled kernels.
 
 @njit(cache=True, error_model="numpy", nogil=True)
 def cross_into(a, b, out) -> None:

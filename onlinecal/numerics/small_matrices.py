@@ -2,12 +2,11 @@
 kernels.
 
 numba compiles ``@`` on arrays to a BLAS call and ``np.linalg.inv`` /
-``solve`` to LAPACK with argument copies: ~0.2 us (a matrix times a vector)
-to ~0.6 us (a 4x4 inverse) of fixed cost each, where the arithmetic at
-these sizes takes tens of nanoseconds; a nested-list ``np.array([[...]])``
-literal is built through lists (~350 ns for a 4x3). Plain loops here cost
-what the arithmetic costs. Products of larger matrices (14 and up) stay
-BLAS calls in the kernels: there BLAS wins.
+``solve`` to LAPACK with argument copies: a fixed cost per call many times
+the arithmetic at these sizes; a nested-list ``np.array([[...]])`` literal
+is built through lists. Plain loops here cost what the arithmetic costs.
+Products of larger matrices (14 and up) stay BLAS calls in the kernels:
+there BLAS wins.
 """
 
 from __future__ import annotations
@@ -84,7 +83,7 @@ def outer(a, b):
 
 @njit(**_JIT)
 def det3(M) -> float:
-    """Determinant of a 3x3 matrix (numba's ``np.linalg.det``: a LAPACK LU, ~0.3 us)."""
+    """Determinant of a 3x3 matrix (closed form; numba's ``np.linalg.det`` is a LAPACK LU)."""
     return (M[0, 0] * (M[1, 1] * M[2, 2] - M[1, 2] * M[2, 1])
             - M[0, 1] * (M[1, 0] * M[2, 2] - M[1, 2] * M[2, 0])
             + M[0, 2] * (M[1, 0] * M[2, 1] - M[1, 1] * M[2, 0]))

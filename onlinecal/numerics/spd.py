@@ -1,7 +1,7 @@
 """Solves with a symmetric positive-definite matrix (the innovation
 covariance ``S`` of every EKF update) through LAPACK ``potrf``/``potrs``
-directly: scipy's ``cho_factor``/``cho_solve`` wrappers spend ~20 us on
-argument checks for a 16 x 16 matrix, longer than the factorisation."""
+directly: at these sizes (16-32) the argument checks of scipy's
+``cho_factor``/``cho_solve`` wrappers take longer than the factorisation."""
 
 from __future__ import annotations
 

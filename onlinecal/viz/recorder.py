@@ -1,4 +1,4 @@
-"""A calibration run as a Rerun recording (PRODUCT.md ``demo``, ``calibrate --rrd``).
+"""A calibration run as a Rerun recording (docs/formats.md ``demo``, ``calibrate --rrd``).
 
 What is logged, on the timelines ``sample`` (frame index) and ``time`` (s):
 

@@ -1,4 +1,4 @@
-"""The full-information calibrator (MODEL.md section 10): one extended Kalman
+"""The full-information calibrator (docs/model.md section 10): one extended Kalman
 filter on the raw image points of both cameras.
 
 State: the motion block of :class:`onlinecal.model.dynamics.MotionLayout` (object
@@ -290,7 +290,7 @@ class FullInformationFilter:
         Left free it keeps its wide prior and, through the dependence of
         the propagation Jacobian on it, makes the linearisation swing with
         every small change of the axis: the filter turns overconfident.
-        Pinning it to 0 is the gauge MODEL.md section 7 recommends
+        Pinning it to 0 is the gauge docs/model.md section 7 recommends
         (``Q0`` perpendicular to the axis) and keeps P positive definite; the
         variance along the constraint stays near ``r``."""
         L = self.layout

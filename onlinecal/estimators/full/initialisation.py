@@ -1,5 +1,5 @@
 """A starting point for the motion from the first few frames, sign-free
-(MODEL.md section 10): reconstructed poses through the nominal arm, the
+(docs/model.md section 10): reconstructed poses through the nominal arm, the
 angular velocity from their averaged relative rotations (never the -omega
 local minimum; for precession, a least-squares split of each relative rate
 into the space and body rates), then the rotation-centre lever and the translation

@@ -4,7 +4,7 @@ that predicts a frame's image points and their Jacobian rows in a single
 kinematics pass.
 
 It computes exactly the model of :func:`onlinecal.model.measurement.predict_images`
-with :meth:`onlinecal.ParameterSet.jacobian` (MODEL.md sections 2 and 10;
+with :meth:`onlinecal.ParameterSet.jacobian` (docs/model.md sections 2 and 10;
 Kay eqs. (1), (3)-(16)) for the arm ``nominal + e``, but straight from the
 raw DH arrays: no :class:`RobotModel` is built or validated per frame, and
 the link frames are chained once for both the forward kinematics and the
@@ -12,9 +12,9 @@ error twists. ``tests/test_embedding.py`` checks it against the reference
 implementation.
 
 Why compiled (numba): the frame is a few hundred multiply-adds spread over
-~60 tiny arrays; as numpy calls, each costs ~1 us of dispatch, 50 us a
-frame in all, more than the filter's update. As loops compiled once
-(``cache=True``: on disk after the first run) the kernel takes ~3 us.
+dozens of tiny arrays; as numpy calls their dispatch would cost more than
+the filter's update. As loops compiled once (``cache=True``: on disk after
+the first run) the kernel costs what its arithmetic costs.
 
 Jacobian columns, per image coordinate: ``(dphi, dp)`` of the object pose
 (``R' = Exp(dphi) R``, ``p' = p + dp``), then the errors chosen by

@@ -4,7 +4,7 @@ two-stage filter (:mod:`onlinecal.estimators.two_stage.filter`) must converge to
 
 Stage 1 is the maximum-likelihood fit of the attitudes whose consecutive
 differences eq. (33) takes (equivalent to the generalised least squares of
-eq. (33) with its block-tridiagonal MA(1) covariance, MODEL.md section
+eq. (33) with its block-tridiagonal MA(1) covariance, docs/model.md section
 6(a), without that objective's parameter-dependent weights). Stage 2 is
 the least squares of eq. (38) at fixed stage-1 values; eq. (38) is linear
 in its unknowns, so one solve is exact.
@@ -47,7 +47,7 @@ def solve_rotation(setup: Setup, frames, cols, k0, prior_std=None) -> RotationSo
     Eq. (33) differences consecutive measured attitudes; its generalised
     least squares with the block-tridiagonal MA(1) covariance is this fit
     of the undifferenced attitudes ``q(j) = K^j q(0)`` with q(0) unknown
-    (MODEL.md section 7's advice for sample 0). The level form is used
+    (docs/model.md section 7's advice for sample 0). The level form is used
     because the differenced weights depend on the parameters and, whitened
     near their smallest eigenvalues, make that objective fragile. Residual
     per frame: the rig-frame rotation error of the reconstruction,

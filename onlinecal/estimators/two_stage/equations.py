@@ -1,8 +1,8 @@
 """The measurement equations of Kay's two-stage calibrator (Kay 1995,
-eqs. (33) and (38); MODEL.md sections 4-7), derived in Hamilton form.
+eqs. (33) and (38); docs/model.md sections 4-7), derived in Hamilton form.
 
 Quaternions are Hamilton ``[x, y, z, w]`` throughout: the paper's Wertz
-quaternion is the conjugate (MODEL.md section 0), and its product
+quaternion is the conjugate (docs/model.md section 0), and its product
 ``M(q') q`` (eq. (21)) is the Hamilton ``q ⊗ q'``. Rewritten that way:
 
 * eq. (24)-(26): a left rotation ``R' = Exp(delta) R`` moves ``q`` by
@@ -15,7 +15,7 @@ Each frame's measured base-frame attitude is ``R_T(q; e) R_H``: the
 kinematics corrected by the current link errors ``e`` times the
 reconstructed rig-frame pose ``H`` (whose rig-frame rotation error ``n``
 has the reconstruction covariance, eq. (28)). ``k`` is used normalised, so
-its norm is a null direction of every Jacobian here (MODEL.md section 6(c)
+its norm is a null direction of every Jacobian here (docs/model.md section 6(c)
 is then moot: the filter keeps ``|k| = 1`` and its covariance tangent).
 """
 
@@ -171,7 +171,7 @@ def rotation_equation(k, m: float, prev: Attitude, cur: Attitude, n_prev, n_new,
     attitudes ``q - A n`` obey ``q(k+1) = K ⊗ q(k)``, so at the true state
     h = 0 and ``-h`` at the estimate is the paper's ``Z(k+1)``. The
     reconstruction errors n enter as states (their MA(1) correlation is then
-    exact). ``q_cur`` is sign-aligned with ``K ⊗ q_prev`` (MODEL.md 6(b)).
+    exact). ``q_cur`` is sign-aligned with ``K ⊗ q_prev`` (docs/model.md 6(b)).
 
     Returns ``h`` (4,), the Jacobians w.r.t. k (4, 4), the theta/alpha
     errors ``cols`` (4, len(cols)), ``n_prev`` and ``n_new`` (4, 3 each), and

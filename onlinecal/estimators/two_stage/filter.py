@@ -380,8 +380,7 @@ class TwoStageFilter:
         # lever arms depend on the stage-2 state, which the first updates move
         # far from the prior: taken at those a-priori states, the joint
         # covariance misstates how the a/d errors follow k and theta/alpha
-        # (mean NEES at N = 200 over noise seeds 0-49: 9.46 with one pass,
-        # 9.10 with two; dof 8).
+        # (docs/accuracy.md gives the resulting NEES, with its command).
         x_lin = nis = None
         for _ in range(2):
             self.translation = TranslationStage.start(self.setup, self.cfg, self.ws, cols, ref,

@@ -1,5 +1,5 @@
 """Which link errors each of Kay's stages can determine, found from the
-data by :func:`onlinecal.estimators.identifiability.rank_test` (MODEL.md section 8) —
+data by :func:`onlinecal.estimators.identifiability.rank_test` (docs/model.md section 8) —
 the same implementation as the full-information filter's.
 
 Each stage stacks its whitened equations over the frames seen so far, the

@@ -1,5 +1,5 @@
 """Stage 1 of Kay's calibrator: an extended Kalman filter on eq. (33)
-(MODEL.md sections 4-6), one compiled step per frame.
+(docs/model.md sections 4-6), one compiled step per frame.
 
 State ``[k (4), theta/alpha errors (identifiable), n_prev (3), n_new (3)]``:
 the per-interval rotation quaternion (eq. (30), Hamilton, unit norm, its
@@ -8,7 +8,7 @@ rig-frame rotation errors of the reconstructions of the previous and the
 current frame.
 
 Why the reconstruction errors are states (the "augment" choice for the
-MA(1) noise of MODEL.md section 6(a)): eq. (33) differences two measured
+MA(1) noise of docs/model.md section 6(a)): eq. (33) differences two measured
 attitudes, so consecutive equations share one frame's noise. Carried as a
 state, that noise is exact: the filter is the Kalman filter of the
 linearised stacked model, the recursive form of the block-tridiagonal GLS
@@ -19,10 +19,10 @@ needs the whole history. ``tests/test_two_stage.py`` checks the NEES this
 buys.
 
 Why compiled: the textbook EKF of :func:`step_kernel` (predict with F, Q;
-update with H, R in Joseph form, :mod:`..ekf_kernels`) is ~2 us of
+update with H, R in Joseph form, :mod:`..ekf_kernels`) is little
 arithmetic at these sizes; as filterpy's ``ExtendedKalmanFilter`` calls
-(``predict`` and ``update``, its deepcopy of z and scipy's inverse) it cost
-~30 us of Python dispatch per step. filterpy stays the reference:
+(``predict`` and ``update``, its deepcopy of z and scipy's inverse) the
+Python dispatch would dominate each step. filterpy stays the reference:
 ``tests/test_two_stage_workspace.py`` checks one step against it.
 """
 
@@ -99,7 +99,7 @@ def step_kernel(x, P, F, q_k, q_u, par, mount, cols, prev, q, H, C, m):
     Q[7 + nu:, 7 + nu:] = C[:3, :3]
     x, P_pred = ekf_predict(x, P, F, Q)
     # Eq. (33) (equations.rotation_equation). It has four rows for
-    # three degrees of freedom (MODEL.md 6(c)): its component along
+    # three degrees of freedom (docs/model.md 6(c)): its component along
     # q(k+1) is second order. Giving that row the tangential noise level
     # keeps S regular and adds nothing to the NIS.
     h, Hm, R = rotation_step(with_angle_errors(par, cols, x), mount, prev, q, H, C, x[:4], m,

@@ -1,5 +1,5 @@
 """Stage 2 of Kay's calibrator: an extended Kalman filter on eq. (38) for
-the object's feature centroid (MODEL.md section 7), one compiled step per
+the object's feature centroid (docs/model.md section 7), one compiled step per
 frame (:func:`step_kernel`; why compiled: :mod:`.rotation_stage`).
 
 State ``[a/d errors (identifiable), rho (2), b_1..b_m (3 each), e_r (3)]``:
