@@ -405,8 +405,8 @@ class Calibrator:
 
     def checkpoint(self) -> bytes:
         """The whole calibrator state as a versioned, self-describing blob
-        (JSON; arrays bit-exact; never a pickle): see :mod:`onlinecal.io.checkpoint`."""
-        from .io.checkpoint import dumps
+        (JSON; arrays bit-exact; never a pickle): see :mod:`onlinecal.checkpoint`."""
+        from .checkpoint import dumps
         return dumps(self)
 
     @classmethod
@@ -415,5 +415,5 @@ class Calibrator:
         """A calibrator continuing bit-identically from ``checkpoint()``'s blob.
         ``setup``/``cfg``, if given, must equal the ones in the blob, else
         :class:`onlinecal.CheckpointError` names what differs."""
-        from .io.checkpoint import loads
+        from .checkpoint import loads
         return loads(cls, blob, setup, cfg)

@@ -1,1 +1,1 @@
-"""Files in and out: recorded logs, result.json, URDF, checkpoints."""
+"""Files in and out: recorded logs, result.json, URDF."""

@@ -476,7 +476,7 @@ class FullInformationFilter:
             return "outlier_frame"
         return None
 
-    # -- checkpoint (onlinecal.io.checkpoint) ----------------------------------
+    # -- checkpoint (onlinecal.checkpoint) ----------------------------------
 
     def state(self) -> dict:
         """Everything ``step`` depends on: arrays and plain values (no objects)."""

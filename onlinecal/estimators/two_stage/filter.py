@@ -392,7 +392,7 @@ class TwoStageFilter:
             x_lin = self.translation.x.copy()
         return nis, 3
 
-    # -- checkpoint (onlinecal.io.checkpoint) and the calibrator's restart copies
+    # -- checkpoint (onlinecal.checkpoint) and the calibrator's restart copies
 
     def state(self) -> dict:
         """Everything ``step`` depends on: arrays and plain values (no objects)."""

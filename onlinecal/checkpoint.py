@@ -25,12 +25,12 @@ import json
 
 import numpy as np
 
-from .. import __version__
-from ..errors import CheckpointError, OnlinecalError
-from ..model.config import FilterConfig
-from ..model.kinematics import RobotModel
-from ..model.setup import Setup
-from ..model.stereo import StereoRig
+from . import __version__
+from .errors import CheckpointError, OnlinecalError
+from .model.config import FilterConfig
+from .model.kinematics import RobotModel
+from .model.setup import Setup
+from .model.stereo import StereoRig
 
 __all__ = ["FORMAT", "VERSION", "dumps", "loads"]
 
