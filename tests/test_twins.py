@@ -78,3 +78,35 @@ def test_the_compiled_update_equals_the_general_path(running_filter, monkeypatch
     scale = np.sqrt(np.outer(np.diag(general.P), np.diag(general.P)))
     assert np.abs(compiled.P - general.P).max() <= 1e-9 * scale.max()
     assert np.all(np.abs(compiled.P - general.P) <= 1e-8 * scale)
+
+
+def _unit(rng):
+    q = rng.standard_normal(4)
+    return q / np.linalg.norm(q)
+
+
+@pytest.mark.parametrize("pair", ["skew", "gmat", "lmat", "rmat", "left_jacobian", "rotvec"])
+def test_two_stage_helpers_equal_their_references(rng, pair):
+    """The two-stage kernels' small helpers against the readable references
+    they stand for (onlinecal.numerics.rotations, two_stage.equations, scipy).
+    The matrix builders are exact element placements; the left Jacobian is
+    the same closed form arranged as products (to rounding), down to the
+    series branch below |phi| = 1e-2."""
+    from scipy.spatial.transform import Rotation
+
+    from onlinecal.estimators.two_stage import equations
+    from onlinecal.estimators.two_stage import kernels as k
+    from onlinecal.numerics import rotations
+    for scale in (1.0, 1e-3):
+        v, q = scale * rng.standard_normal(3), _unit(rng)
+        if pair == "skew":
+            assert np.array_equal(k._skew(v), rotations.skew(v))
+        elif pair in ("gmat", "lmat", "rmat"):
+            ref = getattr(equations, pair)(q)
+            assert np.allclose(getattr(k, f"_{pair}")(q), ref, rtol=0, atol=1e-16)
+        elif pair == "left_jacobian":
+            assert np.allclose(k._left_jacobian(v), rotations.left_jacobian_vector(v),
+                               rtol=1e-14, atol=1e-16)
+        else:
+            q = Rotation.from_rotvec(v).as_quat()
+            assert np.allclose(k.rotvec(q), v, rtol=1e-12, atol=1e-18)
