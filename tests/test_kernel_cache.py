@@ -87,3 +87,36 @@ def test_without_a_writable_folder_it_still_runs_and_says_so(monkeypatch, capsys
 def test_only_the_package_kernels_use_these_locators(outside):
     for cls in kernel_cache._LOCATORS:
         assert cls.from_function(test_the_cache_folder_is_writable, outside) is None
+
+
+def test_cache_files_are_named_by_the_stamp():
+    """Each version of the sources has its own cache files: numba never
+    reads (unpickles) another version's index."""
+    stamp = kernel_cache.source_stamp(Path(onlinecal.numerics.rotations.__file__))
+    assert stamp[:16] in exp_vector._cache._cache_file._index_name
+
+
+def test_other_versions_files_are_pruned(tmp_path):
+    current, old = "0123456789abcdef", "fedcba9876543210"
+    keep = [f"rot.exp-10-{current}.py311.nbi", f"rot.exp-10-{current}.py311.1.nbc",
+            f"other.f-3-{old}.py311.nbi", "rot.py", "onlinecal-compiled-x"]
+    drop = [f"rot.exp-12-{old}.py311.nbi", f"rot.exp-12-{old}.py311.1.nbc",
+            "rot.exp-10.py311.nbi"]                   # numba's own naming: no stamp
+    for name in keep + drop:
+        (tmp_path / name).write_bytes(b"not a pickle")
+    assert kernel_cache._prune(tmp_path, "rot", current) == len(drop)
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(keep)
+
+
+def test_a_read_only_installation_caches_in_the_user_folder(monkeypatch):
+    """Where the package's __pycache__ cannot be written (a read-only
+    site-packages), the kernels go to numba's per-user cache folder, and
+    cache_dir() says so."""
+    def read_only(self):
+        raise PermissionError("read-only")
+    monkeypatch.delenv("NUMBA_CACHE_DIR", raising=False)
+    monkeypatch.setattr(kernel_cache.numba.config, "CACHE_DIR", "")
+    monkeypatch.setattr(kernel_cache._InTree, "ensure_cache_path", read_only)
+    where = kernel_cache.cache_dir()
+    assert kernel_cache._ROOT not in where.parents
+    assert where.is_dir()

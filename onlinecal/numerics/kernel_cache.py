@@ -113,18 +113,56 @@ def _in_package(py_file) -> bool:
     return True
 
 
+#: characters of the stamp in a cache file's name
+_STAMP_IN_NAME = 16
+
+
 class _DependencyStamp:
     """Locator mixin: the source stamp covers the module's dependencies, and
-    only this package's kernels are located this way."""
+    only this package's kernels are located this way.
+
+    The stamp is also part of the cache files' names, so a version of the
+    sources never reads another version's index (numba unpickles an index
+    before it compares stamps: an index naming a class that no longer
+    exists would raise instead of recompiling). The files of other versions
+    of the same module are removed when the module's first kernel is
+    located (:func:`_prune`)."""
 
     def get_source_stamp(self):
         return source_stamp(Path(self._py_file))
+
+    def get_disambiguator(self):
+        return f"{super().get_disambiguator()}-{self.get_source_stamp()[:_STAMP_IN_NAME]}"
 
     @classmethod
     def from_function(cls, py_func, py_file):
         if not _in_package(py_file):
             return None
-        return super().from_function(py_func, py_file)
+        locator = super().from_function(py_func, py_file)
+        if locator is not None:
+            _prune(Path(locator.get_cache_path()), Path(py_file).stem,
+                   locator.get_source_stamp()[:_STAMP_IN_NAME])
+        return locator
+
+
+_STAMPED = re.compile(rf"-[0-9]+-(?P<stamp>[0-9a-f]{{{_STAMP_IN_NAME}}})\.py\d+")
+
+
+@functools.cache
+def _prune(folder: Path, module: str, stamp: str) -> int:
+    """Remove the cache files in ``folder`` of ``module``'s kernels made from
+    other versions of its sources (or named without a stamp, by numba's own
+    locators); how many (once per folder, module and version in a process)."""
+    removed = 0
+    for f in folder.glob(f"{module}.*"):
+        m = _STAMPED.search(f.name)
+        if f.suffix in (".nbi", ".nbc") and (m is None or m["stamp"] != stamp):
+            try:
+                f.unlink()
+                removed += 1
+            except OSError:
+                pass
+    return removed
 
 
 class _InTree(_DependencyStamp, caching.InTreeCacheLocator):
