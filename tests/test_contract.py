@@ -1,0 +1,40 @@
+"""The estimators' contract (onlinecal.estimators.contract): both estimators
+provide what the calibrator calls, and StepResult reads an update's outcome."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+import onlinecal as oc
+from onlinecal.estimators.contract import Estimator, StepResult
+from onlinecal_sim import stream
+
+
+@pytest.mark.parametrize("estimator", ["full", "two_stage"])
+def test_both_estimators_keep_the_contract(paper_world, estimator):
+    cfg = oc.Config()
+    cfg = dataclasses.replace(cfg, filter=dataclasses.replace(cfg.filter, estimator=estimator))
+    cal = oc.Calibrator(paper_world.setup, cfg)
+    f = cal._filter
+    assert isinstance(f, Estimator)
+    results = [f.step(s) for s in stream(paper_world, samples=60)]
+    assert all(isinstance(r, StepResult) for r in results)
+    used = [r for r in results if r.reason is None and r.nis is not None]
+    # dof: 4 per point used (full); eq. (33)'s 3, with eq. (38)'s 3 from the switch (two_stage)
+    dofs = {r.dof for r in used}
+    assert used and (dofs <= {3, 6} if estimator == "two_stage" else
+                     all(d % 4 == 0 and d >= 12 for d in dofs))
+    params, slots = f.link_slots()
+    assert params.size == slots.size and f.x is not None and f.P.shape == (f.dim, f.dim)
+    assert len(f.state_names) == f.dim
+
+
+def test_step_result_reads_an_outcome():
+    assert StepResult.of("outlier_frame") == StepResult(reason="outlier_frame")
+    assert StepResult.of(None) == StepResult()
+    r = StepResult.of((12.5, 16), points_dropped=1, late_rejected=2)
+    assert (r.reason, r.nis, r.dof, r.points_dropped, r.late_rejected) == (None, 12.5, 16, 1, 2)
+    with pytest.raises(AttributeError):
+        r.nis = 0.0                                       # frozen
+    assert not hasattr(r, "__dict__") and np.isfinite(r.nis)
