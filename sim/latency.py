@@ -4,7 +4,9 @@
     python -m benchmarks.latency ...   (the same)
 
 Per robot (the demos/ configs) and estimator: median and p99 of the step
-latency over N timed frames after the early refitted window; the same for a
+latency over N timed frames after the early refitted window, and of the
+whole run from frame 0 its slowest step (the frame it falls on, and its
+ratio to the steady median) and p99; the same for a
 minimal hand-written numpy EKF of identical state and measurement
 dimensions (the floor) and the ratio; the cost of re-solving the batch
 maximum-likelihood fit (:func:`onlinecal.estimators.batch.calibrate_batch`) at a frame,
@@ -148,7 +150,7 @@ def idle_latency(idle: float, steps: int = 150, robot: str = "paper_arm") -> dic
     after a sleep run cold."""
     world = build_world(_config(robot, "full").scenario)
     frames = list(stream(world, samples=WARMUP + steps))
-    return {est: {label: _us(np.median(step_latencies(_warmed_up(world, frames, robot, est),
+    return {est: {label: _us(np.median(step_latencies(_warmed_up(world, frames, robot, est)[0],
                                                       frames[WARMUP:], pause)))
                   for label, pause in (("warm", 0.0), ("idle", idle))}
             for est in ESTIMATORS if estimator_available(est)}
@@ -163,21 +165,21 @@ def _us(seconds) -> float:
     return 1e6 * float(seconds)
 
 
-def _warmed_up(world, frames, robot: str, estimator: str) -> oc.Calibrator:
-    """A calibrator of ``robot``'s demo config past the first ``WARMUP`` frames."""
+def _warmed_up(world, frames, robot: str, estimator: str) -> tuple[oc.Calibrator, np.ndarray]:
+    """A new calibrator of ``robot``'s demo config past the first ``WARMUP``
+    frames, and the latencies of those first steps (frame 0 on)."""
     cal = oc.Calibrator(world.setup, _config(robot, estimator))
-    for s in frames[:WARMUP]:
-        cal.step(s)
-    return cal
+    return cal, step_latencies(cal, frames[:WARMUP])
 
 
 def _timed_run(world, frames, robot: str, estimator: str):
-    """One run: the step latencies after the warm-up, and the floor's of the
-    same dimensions right after them."""
-    cal = _warmed_up(world, frames, robot, estimator)
+    """One run: the step latencies after the warm-up, the floor's of the
+    same dimensions right after them, the calibrator, and the latencies of
+    the warm-up steps before them."""
+    cal, first = _warmed_up(world, frames, robot, estimator)
     gc.collect()
     t = step_latencies(cal, frames[WARMUP:])
-    return t, floor_latencies(cal.state_dim, cal.meas_dim, t.size), cal
+    return t, floor_latencies(cal.state_dim, cal.meas_dim, t.size), cal, first
 
 
 def latency_table(frames_timed: int, runs: int, robots, estimators) -> list[dict]:
@@ -197,10 +199,13 @@ def latency_table(frames_timed: int, runs: int, robots, estimators) -> list[dict
             except Exception as e:          # a harness: report a broken estimator, go on
                 rows.append(row | {"error": f"failed: {type(e).__name__}: {e}"})
                 continue
-            med = [np.median(t) for t, _, _ in out]
-            p99 = [np.percentile(t, 99) for t, _, _ in out]
-            fl_med = [np.median(fl) for _, fl, _ in out]
-            fl_p99 = [np.percentile(fl, 99) for _, fl, _ in out]
+            med = [np.median(t) for t, _, _, _ in out]
+            p99 = [np.percentile(t, 99) for t, _, _, _ in out]
+            fl_med = [np.median(fl) for _, fl, _, _ in out]
+            fl_p99 = [np.percentile(fl, 99) for _, fl, _, _ in out]
+            whole = [np.concatenate([first, t]) for t, _, _, first in out]
+            slowest = [w.max() for w in whole]
+            typical = whole[int(np.argsort(slowest)[len(slowest) // 2])]   # the median run
             cal = out[-1][2]
             rows.append(row | {
                 "state_dim": cal.state_dim, "meas_dim": cal.meas_dim,
@@ -208,7 +213,13 @@ def latency_table(frames_timed: int, runs: int, robots, estimators) -> list[dict
                 "p99_over_median": float(np.median(np.divide(p99, med))),
                 "floor_median_us": _us(np.median(fl_med)), "floor_p99_us": _us(np.median(fl_p99)),
                 "ratio_to_floor": float(np.median(np.divide(med, fl_med))),
-                "runs_median_us": [round(_us(v), 1) for v in med]})
+                "runs_median_us": [round(_us(v), 1) for v in med],
+                # the whole run, frame 0 on (the early window's fits and the
+                # two-stage switch included), in the same runs
+                "run_max_us": _us(np.median(slowest)),
+                "run_max_frame": int(np.argmax(typical)),
+                "run_p99_us": _us(np.median([np.percentile(w, 99) for w in whole])),
+                "run_max_over_median": float(np.median(np.divide(slowest, med)))})
     return rows
 
 
@@ -279,9 +290,11 @@ def flatness(steps: int = 100_000, window: int = 10_000) -> dict:
 
 def print_report(lat, batch, vis, flat, idle=None, idle_ms: float = 0.0) -> None:
     print(f"step latency after {WARMUP} warm-up frames (medians over runs; floor = "
-          "hand-written numpy EKF of the same dimensions, same run)")
+          "hand-written numpy EKF of the same dimensions, same run); whole run = every step "
+          "from frame 0: its slowest step, at which frame, and its p99")
     print(f"{'robot':>10} {'estimator':>10} {'dims':>7} {'median us':>10} {'p99 us':>8} "
-          f"{'p99/med':>7} {'floor us':>9} {'floor p99':>9} {'ratio':>6}")
+          f"{'p99/med':>7} {'floor us':>9} {'floor p99':>9} {'ratio':>6} "
+          f"{'run max us':>10} {'frame':>5} {'max/med':>8} {'run p99 us':>10}")
     for r in lat:
         if "error" in r:
             print(f"{r['robot']:>10} {r['estimator']:>10}   {r['error']}")
@@ -289,7 +302,8 @@ def print_report(lat, batch, vis, flat, idle=None, idle_ms: float = 0.0) -> None
         print(f"{r['robot']:>10} {r['estimator']:>10} {r['state_dim']:>3}x{r['meas_dim']:<3} "
               f"{r['median_us']:>10.1f} {r['p99_us']:>8.1f} {r['p99_over_median']:>7.2f} "
               f"{r['floor_median_us']:>9.1f} {r['floor_p99_us']:>9.1f} "
-              f"{r['ratio_to_floor']:>6.2f}   "
+              f"{r['ratio_to_floor']:>6.2f} {r['run_max_us']:>10.0f} {r['run_max_frame']:>5} "
+              f"{r['run_max_over_median']:>8.0f} {r['run_p99_us']:>10.0f}   "
               f"runs {r['runs_median_us']}")
     if batch:
         print("\nre-solving the batch ML fit at a frame vs one online step")
