@@ -156,7 +156,7 @@ def loads(cls, blob: bytes, setup: Setup | None = None, cfg=None):
                                   "with, or pass none (the blob carries it)")
     try:
         cal = cls(setup if setup is not None else stored, stored_cfg)
-        cal.load_state({"calibrator": doc["calibrator"], "filter": doc["filter"]})
+        cal.load_state(doc)
     except (KeyError, TypeError, ValueError) as e:
         raise CheckpointError(f"checkpoint: malformed ({type(e).__name__}: {e})") from None
     return cal

@@ -1,13 +1,14 @@
 """Imports run one way: numerics -> model -> estimators -> calibrator ->
 io / viz / cli, and neither estimator imports the other. Read from the
-sources (relative and absolute imports, those inside functions too)."""
+sources (relative and absolute imports, those inside functions too) by
+onlinecal.numerics.kernel_cache.imports."""
 
-import re
 from pathlib import Path
 
 import pytest
 
 import onlinecal
+from onlinecal.numerics import kernel_cache
 
 ROOT = Path(onlinecal.__file__).resolve().parent
 
@@ -20,32 +21,15 @@ LAYERS = [
     ("io/", 4), ("viz/", 4), ("cli.py", 4), ("__init__.py", 4),
 ]
 
-IMPORT = re.compile(r"^[ \t]*from[ \t]+(\.+|onlinecal\b)([\w.]*)[ \t]+import[ \t]+"
-                    r"(\([^)]*\)|[^\n]*)|^[ \t]*import[ \t]+(onlinecal[\w.]*)", re.M)
-
 
 def _layer(rel: str) -> int:
     return next(level for prefix, level in LAYERS if rel == prefix or rel.startswith(prefix))
 
 
 def _targets(path: Path):
-    """(relative path of each package module that ``path`` imports)."""
-    package = path.parent.relative_to(ROOT.parent).parts
-    for dots, module, names, plain in IMPORT.findall(path.read_text()):
-        if plain:
-            parts = plain.split(".")
-        elif dots.startswith("."):
-            parts = list(package[:len(package) - len(dots) + 1])
-            parts += [m for m in module.split(".") if m]
-        else:
-            parts = ["onlinecal"] + [m for m in module.split(".") if m]
-        candidates = [parts] + [parts + [n] for n in re.split(r"[\s,()]+", names.split("#")[0])
-                                if n.isidentifier()]
-        for c in candidates:
-            target = ROOT.parent.joinpath(*c)
-            for f in (target.with_suffix(".py"), target / "__init__.py"):
-                if f.is_file() and f != path:
-                    yield f.relative_to(ROOT).as_posix()
+    """The package modules ``path`` imports, relative to onlinecal/
+    (the reading that stamps the kernel cache)."""
+    return [t.relative_to(ROOT).as_posix() for t in kernel_cache.imports(path) if t != path]
 
 
 MODULES = sorted(p.relative_to(ROOT).as_posix() for p in ROOT.rglob("*.py"))

@@ -31,7 +31,7 @@ import numba
 from llvmlite import binding as llvm
 from numba.core import caching
 
-__all__ = ["announce_compile", "cache_dir", "dependencies", "source_stamp"]
+__all__ = ["announce_compile", "cache_dir", "dependencies", "imports", "source_stamp"]
 
 _ROOT = Path(__file__).resolve().parents[1]          # the onlinecal package
 
@@ -48,8 +48,10 @@ def _digest(key: tuple) -> bytes:
     return hashlib.sha256(key[0].read_bytes()).digest()
 
 
-def _imports(path: Path, root: Path) -> tuple[Path, ...]:
-    return _parsed_imports(_key(path), root)
+def imports(path: Path, root: Path = _ROOT) -> tuple[Path, ...]:
+    """The modules of the package at ``root`` that ``path`` imports, directly
+    (relatively or by the package's name, at module level or in a function)."""
+    return _parsed_imports(_key(Path(path).resolve()), root)
 
 
 #: ``from .x import a, b`` / ``from onlinecal.x import (a, b)`` / ``import onlinecal.x``
@@ -58,14 +60,18 @@ _IMPORT = re.compile(r"^[ \t]*(?:from[ \t]+(\.+|{pkg}\b)([\w.]*)[ \t]+import[ \t
 
 
 @functools.cache
+def _import_pattern(package: str) -> re.Pattern:
+    return re.compile(_IMPORT.pattern.format(pkg=re.escape(package)), re.MULTILINE)
+
+
+@functools.cache
 def _parsed_imports(key: tuple, root: Path) -> tuple[Path, ...]:
-    """The modules of the package at ``root`` that the file imports
-    (relatively or by the package's name)."""
+    """:func:`imports` of one version of a file (``key``: :func:`_key`)."""
     path = key[0]
     package = path.parent.relative_to(root.parent).parts
-    pattern = re.compile(_IMPORT.pattern.format(pkg=re.escape(root.name)), re.MULTILINE)
     names = []
-    for dots, module, imported, plain in pattern.findall(path.read_text(encoding="utf-8")):
+    for dots, module, imported, plain in _import_pattern(root.name).findall(
+            path.read_text(encoding="utf-8")):
         if plain:
             names.append(plain.split("."))
             continue
@@ -92,7 +98,7 @@ def dependencies(path: Path, root: Path = _ROOT) -> tuple[Path, ...]:
         p = todo.pop()
         if p not in seen:
             seen.add(p)
-            todo.extend(_imports(p, root))
+            todo.extend(imports(p, root))
     return tuple(sorted(seen))
 
 

@@ -68,16 +68,15 @@ DEFER_FACTOR = 2
 
 class FullInformationFilter:
     """EKF over motion + link errors, fed one frame at a time (see module doc).
-    ``noise`` is the image-noise model (None: ``NoiseModel.from_setup(setup, cfg)``)."""
+    ``noise`` is the image-noise model (the calibrator's)."""
 
     stage = "initialising"
     #: the lists a step appends to; everything else a step rebinds, never
-    #: writes into (the contract in :mod:`onlinecal.calibrator`)
+    #: writes into (:mod:`onlinecal.estimators.contract`)
     lists_in_place = ("_window",)
 
-    def __init__(self, setup: Setup, cfg: FilterConfig, noise: NoiseModel | None = None):
-        self.setup, self.cfg = setup, cfg
-        self.noise = NoiseModel.from_setup(setup, cfg) if noise is None else noise
+    def __init__(self, setup: Setup, cfg: FilterConfig, noise: NoiseModel):
+        self.setup, self.cfg, self.noise = setup, cfg, noise
         self.layout = MotionLayout(setup.motion_model, setup.translation_degree)
         self.params = ParameterSet(setup.robot, cfg.estimate_mount)
         self.names = self.params.names

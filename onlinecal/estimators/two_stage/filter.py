@@ -141,21 +141,21 @@ class TwoStageFilter:
     ``stage``: ``initialising`` while buffering, ``rotation``, then
     ``translation``. Until stage 2 has run its rank test, the a/d errors are
     reported not identifiable (not estimated: error 0, no std). ``noise`` is
-    the image-noise model (None: ``NoiseModel.from_setup(setup, cfg)``).
+    the image-noise model (the calibrator's).
     """
 
     #: the lists a step appends to; everything else a step rebinds, never
-    #: writes into (module doc; the contract in :mod:`onlinecal.calibrator`)
+    #: writes into (module doc; :mod:`onlinecal.estimators.contract`)
     lists_in_place = ("_frames",)
 
-    def __init__(self, setup: Setup, cfg: FilterConfig, noise: NoiseModel | None = None):
+    def __init__(self, setup: Setup, cfg: FilterConfig, noise: NoiseModel):
         if setup.motion_model == "constant_precession":
             raise ConfigError("[filter] estimator = \"two_stage\": Kay's equations (29)-(38) "
                               "assume a constant rotation; use estimator = \"full\" for "
                               "constant_precession")
         self.setup, self.cfg = setup, cfg
         self.layout = MotionLayout(setup.motion_model, setup.translation_degree)
-        self.noise = NoiseModel.from_setup(setup, cfg) if noise is None else noise
+        self.noise = noise
         self.ws = TwoStageWorkspace(setup, self.noise)
         self.names = setup.robot.parameter_names
         self.rotation: RotationStage | None = None
