@@ -21,6 +21,7 @@ from .errors import CheckpointError, ConfigError, LogError, OnlinecalError, Setu
 from .estimate import Estimate
 from .model import robots
 from .model.config import Config, load_config
+from .model.devices import DeviceSetup, Measurement
 from .model.kinematics import RobotModel
 from .model.motion import ObjectMotion
 from .model.noise import NoiseModel
@@ -36,8 +37,10 @@ __all__ = [
            "CheckpointError",
            "Config",
            "ConfigError",
+           "DeviceSetup",
            "Estimate",
            "LogError",
+           "Measurement",
            "NoiseModel",
            "ObjectMotion",
            "OnlinecalError",

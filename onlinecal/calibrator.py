@@ -15,9 +15,11 @@ from scipy.spatial.transform import Rotation
 from .errors import ConfigError
 from .estimate import Snapshot
 from .estimators.contract import StepResult
+from .estimators.device.filter import DeviceFilter
 from .estimators.full.filter import FullInformationFilter
 from .estimators.health import HealthMonitor
 from .model.config import Config, FilterConfig
+from .model.devices import DeviceSetup, Measurement
 from .model.dynamics import MotionLayout
 from .model.noise import NoiseModel
 from .model.parameters import ParameterSet
@@ -80,6 +82,23 @@ def _frame_fault(q, uv_left, uv_right) -> int:
                 both = both and not np.isnan(v)
         seen += both
     return _TOO_FEW_POINTS if seen < 3 else 0
+
+
+def _rigid(T) -> bool:
+    """A (4, 4) rigid transform (rotation to 1e-6, last row 0 0 0 1)."""
+    R = T[:3, :3]
+    return bool(np.allclose(R.T @ R, np.eye(3), atol=1e-6) and np.linalg.det(R) > 0
+                and np.array_equal(T[3], [0.0, 0.0, 0.0, 1.0]))
+
+
+def _positive_definite(C) -> bool:
+    if not np.allclose(C, C.T):
+        return False
+    try:
+        np.linalg.cholesky(C)
+    except np.linalg.LinAlgError:
+        return False
+    return True
 
 
 def _time_of(sample) -> float:
@@ -189,18 +208,24 @@ class Calibrator:
     lock is held; ``checkpoint()``/``restore()`` continue bit-identically.
     """
 
-    def __init__(self, setup: Setup, cfg: Config | FilterConfig | None = None):
+    def __init__(self, setup: Setup | DeviceSetup, cfg: Config | FilterConfig | None = None):
         fc = cfg.filter if isinstance(cfg, Config) else (cfg or FilterConfig())
         self.setup, self.cfg = setup, fc
+        self.device = isinstance(setup, DeviceSetup)
         if fc.estimate_mount and fc.estimator != "full":
             raise ConfigError(f"[filter] estimate_mount: the {fc.estimator} estimator keeps the "
                               "mount known; set estimator = \"full\" or estimate_mount = false")
-        #: the estimated parameters: link errors (then the mount, if unknown)
-        self.params = ParameterSet(setup.robot, fc.estimate_mount)
+        #: the estimated parameters: link errors (then the mount, if unknown;
+        #: for a device, both of its poses)
+        self.params = setup.parameters() if self.device else \
+            ParameterSet(setup.robot, fc.estimate_mount)
         #: the image-noise model every part of the estimator weighs, gates and
-        #: bounds with (:mod:`onlinecal.model.noise`)
-        self.noise = NoiseModel.from_setup(setup, fc)
-        if fc.estimator == "full":
+        #: bounds with (:mod:`onlinecal.model.noise`); None for a device,
+        #: whose noise its setup states or its estimator estimates
+        self.noise = None if self.device else NoiseModel.from_setup(setup, fc)
+        if self.device:
+            self._filter = DeviceFilter(setup, fc)
+        elif fc.estimator == "full":
             self._filter = FullInformationFilter(setup, fc, self.noise)
         else:
             from .estimators.two_stage.filter import TwoStageFilter
@@ -218,7 +243,11 @@ class Calibrator:
         self._latest: Snapshot | None = None
         self._names = self.params.names
         self._q_shape = (setup.robot.n,)
-        self._uv_shape = (setup.object_points.shape[0], 2)
+        if self.device:
+            self._z_shape = (4, 4) if setup.kind == "pose" else (3,)
+            self._cov_shape = (setup.meas_dim,) * 2
+        else:
+            self._uv_shape = (setup.object_points.shape[0], 2)
         self._gauge = None          # (identifiability, identifiable dict, state names)
         _frame_fault(np.zeros(0), np.zeros((0, 2)), np.zeros((0, 2)))      # compile now
 
@@ -232,9 +261,11 @@ class Calibrator:
         (``full``); eq. (33)'s 3 plus eq. (38)'s 3 (``two_stage``)."""
         return self._filter.meas_dim
 
-    def _validate(self, s) -> tuple[str | None, Sample | None]:
+    def _validate(self, s) -> tuple[str | None, Sample | Measurement | None]:
         """``(reason, clean)``: why the frame cannot be used, or a checked
         float64 copy of it (the caller may reuse its buffers)."""
+        if self.device:
+            return self._validate_measurement(s)
         try:
             fields = s.t, s.q, s.uv_left, s.uv_right
         except Exception:                  # not a Sample: no attributes, or raising ones
@@ -253,7 +284,32 @@ class Calibrator:
             return "too_few_points", None
         return None, Sample(t, q, uvl, uvr)
 
-    def step(self, sample: Sample) -> Snapshot:
+    def _validate_measurement(self, s) -> tuple[str | None, Measurement | None]:
+        """:meth:`_validate` of a device frame (:class:`onlinecal.Measurement`):
+        ``non_finite`` also for a pose that is not rigid or a ``cov`` that is
+        not positive definite."""
+        try:
+            fields = s.t, s.q, s.z, s.cov
+        except Exception:                  # see _numbers
+            return "bad_shape", None
+        t, q, z = (_numbers(v, shape) for v, shape in
+                   zip(fields, ((), self._q_shape, self._z_shape)))
+        cov = None if fields[3] is None else _numbers(fields[3], self._cov_shape)
+        if t is None or q is None or z is None or (fields[3] is not None and cov is None):
+            return "bad_shape", None
+        t = float(t)
+        finite = [np.isfinite(v).all() for v in (t, q, z) + (() if cov is None else (cov,))]
+        if not all(finite):
+            return "non_finite", None
+        if z.shape == (4, 4) and not _rigid(z):
+            return "non_finite", None
+        if cov is not None and not _positive_definite(cov):
+            return "non_finite", None
+        if self._last_t is not None and t <= self._last_t:
+            return "time_order", None
+        return None, Measurement(t, q, z, cov)
+
+    def step(self, sample: Sample | Measurement) -> Snapshot:
         """Consume one frame and return the current estimate. Never raises
         for a bad frame: it is rejected with a reason, counted, and the
         estimator's state is left exactly as it was."""
@@ -266,11 +322,10 @@ class Calibrator:
                     res = f.step(clean)
             except (FloatingPointError, np.linalg.LinAlgError):
                 res = StepResult(reason="non_finite")
-            if res.reason is not None:
+            if res.reason is not None and not res.held:
                 thaw(f, before)
-                reason = res.reason
-            else:
-                self._count_late(res.late_rejected)
+            reason = res.reason
+            self._count_late(res.late_rejected, res.late_accepted)
         if reason is not None:
             self.rejected[reason] += 1
             if reason == "outlier_frame":
@@ -289,11 +344,12 @@ class Calibrator:
         health = self._watch(reason is None)
         return self._publish(t, reason is None, reason, nis, dof, dropped, health)
 
-    def _count_late(self, frames: int) -> None:
-        """Frames of the early window the estimator removed after using them."""
-        if frames:
-            self.rejected["outlier_frame"] += frames
-            self.used -= frames
+    def _count_late(self, rejected: int, accepted: int = 0) -> None:
+        """Frames the estimator removed after using them (``rejected``), and
+        frames it used after rejecting them (``accepted``)."""
+        if rejected or accepted:
+            self.rejected["outlier_frame"] += rejected - accepted
+            self.used += accepted - rejected
 
     def _watch(self, accepted: bool) -> str:
         """Divergence watch (:mod:`onlinecal.estimators.health`). While healthy, a copy of
@@ -332,7 +388,7 @@ class Calibrator:
         covariance = None if f.P is None else _shared(f.P)
         ident, state_names = self._gauge_views()
         motion = None
-        if f.x is not None:
+        if f.x is not None and f.layout is not None:
             motion = partial(_deferred_motion_dict, self.setup, f.layout,
                              f.deferred_motion_point(e))
         snap = Snapshot.complete(
@@ -353,7 +409,14 @@ class Calibrator:
 
     def motion_point(self):
         """The motion state now (:class:`onlinecal.estimators.batch.MotionPoint`), or None."""
-        return None if self._filter.x is None else self._filter.motion_point()
+        f = self._filter
+        return None if f.x is None or f.layout is None else f.motion_point()
+
+    @property
+    def filter(self):
+        """The estimator behind this calibrator (to read; stepping it
+        directly bypasses the frame checks and the undo of a bad frame)."""
+        return self._filter
 
     @property
     def estimator(self) -> str:

@@ -28,6 +28,7 @@ import numpy as np
 from . import __version__
 from .errors import CheckpointError, OnlinecalError
 from .model.config import FilterConfig
+from .model.devices import DeviceSetup
 from .model.kinematics import RobotModel
 from .model.setup import Setup
 from .model.stereo import StereoRig
@@ -70,12 +71,19 @@ def _decode(v):
     return v
 
 
-def setup_record(setup: Setup) -> dict:
+def setup_record(setup: Setup | DeviceSetup) -> dict:
     """The setup's exact contents (arrays as given, not via quaternions)."""
-    r, rig = setup.robot, setup.rig
+    r = setup.robot
+    robot = {"alpha": r.alpha, "a": r.a, "theta_offset": r.theta_offset, "d": r.d,
+             "mount": r.mount}
+    if isinstance(setup, DeviceSetup):
+        return {"robot": robot, "measurement": {
+            "kind": setup.kind, "sensor": setup.sensor, "in_world": setup.in_world,
+            "sigma_position": setup.sigma_position, "sigma_rotation": setup.sigma_rotation,
+            "sample_interval": setup.sample_interval}}
+    rig = setup.rig
     return {
-        "robot": {"alpha": r.alpha, "a": r.a, "theta_offset": r.theta_offset, "d": r.d,
-                  "mount": r.mount},
+        "robot": robot,
         "stereo": {"focal_length": rig.focal_length, "image_sigma": rig.image_sigma,
                    "left": rig.left, "right": rig.right},
         "object": {"points": setup.object_points},
@@ -84,10 +92,15 @@ def setup_record(setup: Setup) -> dict:
     }
 
 
-def _setup_from(rec: dict) -> Setup:
-    r, s, m = rec["robot"], rec["stereo"], rec["motion"]
+def _setup_from(rec: dict) -> Setup | DeviceSetup:
+    r = rec["robot"]
     robot = RobotModel.from_mdh(alpha=r["alpha"], a=r["a"], theta_offset=r["theta_offset"],
                                 d=r["d"], mount=r["mount"])
+    if "measurement" in rec:
+        m = rec["measurement"]
+        return DeviceSetup(robot, m["kind"], m["sensor"], m["in_world"], m["sigma_position"],
+                           m["sigma_rotation"], m["sample_interval"])
+    s, m = rec["stereo"], rec["motion"]
     rig = StereoRig(s["focal_length"], s["left"], s["right"], s["image_sigma"])
     return Setup(robot, rig, rec["object"]["points"], m["model"], m["translation_degree"],
                  m["sample_interval"], m["exact"])

@@ -54,15 +54,13 @@ def check_output(option: str, path) -> None:
 
 
 def _calibrate(args) -> int:
-    from .calibrator import Calibrator, motion_dict
-    from .estimate import Estimate
-    from .estimators.batch import calibrate_batch, crlb
-    from .estimators.frame_check import check_frame
-    from .io.logs import read_log
+    import numpy as np
+
+    from .calibrator import Calibrator
+    from .io.logs import DeviceLog, read_log
     from .io.result import export_robot, result_dict, write_history, write_result
     from .io.urdf import write_urdf
     from .model.config import load_config
-    from .model.dynamics import MotionLayout
 
     for option in ("out", "history", "export", "urdf", "rrd"):
         check_output(f"--{option}", getattr(args, option))
@@ -71,14 +69,24 @@ def _calibrate(args) -> int:
         raise LogError(f"{args.logdir}/samples.npz: holds no samples")
     cfg = load_config(args.config)
     setup = log.setup
+    samples = list(log.samples())
+    held = np.zeros(len(samples), bool)
+    if args.holdout is not None:
+        from .estimators.validation import held_out
+        if not isinstance(log, DeviceLog):
+            raise LogError(f"{args.logdir}: --holdout scores device logs (pose, position) only")
+        held = held_out(len(samples), args.holdout)
+    training = [s for s, h in zip(samples, held) if not h]
     cal = Calibrator(setup, cfg)
     recorder = None
     if args.rrd:
+        if isinstance(log, DeviceLog):
+            raise LogError(f"{args.logdir}: --rrd records camera logs only")
         from .viz.recorder import Recorder, open_recording
         recording = open_recording(args.rrd, with_truth=False)
         recorder = Recorder(setup, recording, every=args.log_every)
     history, used = [], []
-    for k, s in enumerate(log.samples()):
+    for k, s in enumerate(training):
         est = cal.step(s)
         history.append(est)
         if est.accepted:
@@ -88,8 +96,48 @@ def _calibrate(args) -> int:
     if recorder is not None:
         recorder.finish()
         recording.disconnect()
-    ref = cal.motion_point()
+    outcome = _device_outcome if isinstance(log, DeviceLog) else _image_outcome
+    est, estimator, bound, extra = outcome(args, cal, cfg, used, est)
     names = cal.params.names
+    result = result_dict(est, used=cal.used, rejected=cal.rejected,
+                         points_rejected=cal.points_rejected, nis_sum=cal.nis_sum,
+                         nis_dof_sum=cal.nis_dof_sum, frame_dof=cal.meas_dim,
+                         estimator=estimator, crlb=bound, health=history[-1].health,
+                         recoveries=cal.recoveries)
+    result.update(extra)
+    if held.any():
+        result["validation"] = _validation(setup, cfg, training, samples, held, cal, est)
+    write_result(args.out, result)
+    if args.history:
+        write_history(args.history, names, history)
+    corrected = cal.params.model(est.link_errors)
+    if args.export:
+        export_robot(args.export, corrected)
+    if args.urdf:
+        write_urdf(args.urdf, corrected)
+    ident = [n for n in names if est.identifiable[n]]
+    print(f"calibrated {args.logdir}: {cal.used} frames used, "
+          f"{sum(cal.rejected.values())} rejected; {len(ident)} identifiable, pinned "
+          f"{[n for n in names if n not in ident]}; estimator {estimator}; wrote {args.out}")
+    if "validation" in result:
+        v = result["validation"]
+        for key in ("position", "rotation"):
+            if f"rms_{key}_before" in v:
+                print(f"held-out {v['frames']} frames: rms {key} {v[f'rms_{key}_before']:.6g} "
+                      f"before, {v[f'rms_{key}_after']:.6g} after")
+    return 0
+
+
+def _image_outcome(args, cal, cfg, used, est):
+    """The estimate, estimator name, bound and extra result keys of a camera log."""
+    from .calibrator import motion_dict
+    from .estimate import Estimate
+    from .estimators.batch import calibrate_batch, crlb
+    from .estimators.frame_check import check_frame
+    from .model.dynamics import MotionLayout
+
+    setup = cal.setup
+    ref = cal.motion_point()
     estimator = cal.estimator
     if args.batch:
         if ref is None:
@@ -112,24 +160,52 @@ def _calibrate(args) -> int:
         # the bound of the calibrator's own noise model, as its 1-sigmas
         bound = crlb(setup, used, ref, est.link_errors, cfg.filter.identifiability_threshold,
                      cfg.filter.estimate_mount, noise=cal.noise)
-    result = result_dict(est, used=cal.used, rejected=cal.rejected,
-                         points_rejected=cal.points_rejected, nis_sum=cal.nis_sum,
-                         nis_dof_sum=cal.nis_dof_sum, frame_dof=cal.meas_dim,
-                         estimator=estimator, crlb=bound, health=history[-1].health,
-                         recoveries=cal.recoveries)
-    write_result(args.out, result)
-    if args.history:
-        write_history(args.history, names, history)
-    corrected = cal.params.model(est.link_errors)
-    if args.export:
-        export_robot(args.export, corrected)
-    if args.urdf:
-        write_urdf(args.urdf, corrected)
-    ident = [n for n in names if est.identifiable[n]]
-    print(f"calibrated {args.logdir}: {cal.used} frames used, "
-          f"{sum(cal.rejected.values())} rejected; {len(ident)} identifiable, pinned "
-          f"{[n for n in names if n not in ident]}; estimator {estimator}; wrote {args.out}")
-    return 0
+    return est, estimator, bound, {}
+
+
+def _device_outcome(args, cal, cfg, used, est):
+    """:func:`_image_outcome` of a device log: the bound at the estimate, and
+    the noise when it is estimated; ``--batch`` refits all used frames."""
+    import numpy as np
+
+    from .estimate import Estimate
+    from .estimators.device.fit import device_crlb, fit_device
+
+    f = cal.filter
+    if f.x is None:
+        raise LogError(f"{args.logdir}: too few usable frames ({len(used)}) for the first "
+                       f"fit, which needs {f.identify_after}")
+    names = cal.params.names
+    errors, active, sigmas, estimator = f.e, f.active, f.sigmas, cal.estimator
+    if args.batch:
+        b = fit_device(cal.setup, used, threshold_rank=cfg.filter.identifiability_threshold,
+                       gate_probability=cfg.filter.gate_probability, sigmas=sigmas,
+                       start=errors)
+        errors, active, sigmas, estimator = b.errors, b.active, b.sigmas, "batch"
+        std = dict.fromkeys(names)
+        std.update(zip((names[i] for i in active), np.sqrt(np.diag(b.covariance)).tolist()))
+        est = Estimate(t=est.t, stage="batch", link_errors=dict(zip(names, errors.tolist())),
+                       link_std=std, identifiable=b.identifiability.identifiable,
+                       frames_used=int(b.inliers.sum()))
+    bound = dict.fromkeys(names)
+    bound.update(zip((names[i] for i in active),
+                     device_crlb(cal.setup, used, errors, sigmas, active).tolist()))
+    groups = set(cal.setup.factor().groups)
+    noise = {g: sigmas[g] for g in sorted(groups) if getattr(cal.setup, g) is None}
+    return est, estimator, bound, ({"noise": noise} if noise else {})
+
+
+def _validation(setup, cfg, training, samples, held, cal, est) -> dict:
+    """``result.json`` ``validation`` (docs/formats.md) of the held-out frames."""
+    from .estimators.validation import device_scores, nominal_fit
+
+    test = [s for s, h in zip(samples, held) if h]
+    before = device_scores(setup, test, nominal_fit(setup, training, cfg.filter))
+    after = device_scores(setup, test, cal.params.vector(est.link_errors))
+    out = {"frames": len(test)}
+    for key in before:
+        out[f"{key}_before"], out[f"{key}_after"] = before[key], after[key]
+    return out
 
 
 def register_calibrate(sub) -> None:
@@ -141,6 +217,9 @@ def register_calibrate(sub) -> None:
     p.add_argument("--history", metavar="CSV", help="write one row per frame")
     p.add_argument("--batch", action="store_true",
                    help="refine with the batch maximum-likelihood fit of all frames")
+    p.add_argument("--holdout", type=float, metavar="F",
+                   help="keep every round(1/F)-th frame out of the estimate and score the "
+                        "nominal and the calibrated arm on them (result.json validation)")
     p.add_argument("--export", metavar="TOML", help="write the corrected modified-DH table")
     p.add_argument("--urdf", metavar="URDF", help="write the corrected arm as a URDF")
     p.add_argument("--rrd", metavar="FILE", help="record the run for the Rerun viewer")

@@ -36,7 +36,11 @@ class StepResult:
     innovation squared of its update(s) and its degrees of freedom, None
     while the estimator only buffers frames. ``points_dropped``: points of
     this frame the outlier gate removed. ``late_rejected``: frames of the
-    early window that this step's refit removed after they had been used.
+    early window that this step's refit removed after they had been used;
+    ``late_accepted``: frames rejected by earlier steps that this step's
+    refit used after all. ``held``: the frame is rejected, but the step
+    changed the estimator (it keeps the frame for a later refit), so the
+    calibrator does not undo it.
     """
 
     reason: str | None = None
@@ -44,6 +48,8 @@ class StepResult:
     dof: int | None = None
     points_dropped: int = 0
     late_rejected: int = 0
+    late_accepted: int = 0
+    held: bool = False
 
     @classmethod
     def of(cls, outcome, points_dropped: int = 0, late_rejected: int = 0) -> StepResult:

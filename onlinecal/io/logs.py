@@ -2,7 +2,9 @@
 ``samples.npz`` and, for simulated logs, ``truth.toml``.
 
 ``samples.npz`` holds ``t`` (N,), ``q`` (N, n), ``uv_left`` and ``uv_right``
-(N, P, 2), float64, NaN where a point was not seen. Files are written to a
+(N, P, 2), float64, NaN where a point was not seen; a device log
+(``[measurement] kind = "pose"`` or ``"position"``) holds ``pose`` (N, 4, 4)
+or ``position`` (N, 3) instead, and optionally ``cov`` (N, m, m). Files are written to a
 temporary name and renamed, so an interrupted write leaves no partial file.
 """
 
@@ -20,10 +22,12 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import LogError
+from ..model.devices import DeviceSetup, Measurement
 from ..model.sample import Sample
 from ..model.setup import Setup, load_setup
 
-__all__ = ["RecordedLog", "dumps_toml", "read_log", "read_truth", "write_atomic", "write_log"]
+__all__ = ["DeviceLog", "RecordedLog", "dumps_toml", "read_log", "read_truth", "write_atomic",
+           "write_device_log", "write_log"]
 
 SAMPLE_KEYS = ("t", "q", "uv_left", "uv_right")
 
@@ -45,6 +49,27 @@ class RecordedLog:
         """The frames in order, as :class:`onlinecal.Sample`."""
         for k in range(len(self)):
             yield Sample(float(self.t[k]), self.q[k], self.uv_left[k], self.uv_right[k])
+
+
+@dataclass(frozen=True, eq=False)
+class DeviceLog:
+    """A device log read back: its setup, ``t``, ``q``, the measurements ``z``
+    ((N, 4, 4) poses or (N, 3) positions) and ``cov`` (N, m, m) or None."""
+
+    setup: DeviceSetup
+    t: np.ndarray
+    q: np.ndarray
+    z: np.ndarray
+    cov: np.ndarray | None = None
+
+    def __len__(self) -> int:
+        return self.t.shape[0]
+
+    def samples(self) -> Iterator[Measurement]:
+        """The frames in order, as :class:`onlinecal.Measurement`."""
+        for k in range(len(self)):
+            yield Measurement(float(self.t[k]), self.q[k], self.z[k],
+                              None if self.cov is None else self.cov[k])
 
 
 def _toml_value(v) -> str:
@@ -101,11 +126,23 @@ def write_atomic(path, data: bytes | str) -> None:
 
 def write_log(logdir, setup: Setup, t, q, uv_left, uv_right, truth: Mapping | None = None):
     """Write a recorded log directory (created if needed)."""
+    _write(logdir, setup, dict(zip(SAMPLE_KEYS, (t, q, uv_left, uv_right))), truth)
+
+
+def write_device_log(logdir, setup: DeviceSetup, t, q, z, cov=None,
+                     truth: Mapping | None = None):
+    """Write a device log directory (created if needed)."""
+    arrays = {"t": t, "q": q, setup.kind: z}
+    if cov is not None:
+        arrays["cov"] = cov
+    _write(logdir, setup, arrays, truth)
+
+
+def _write(logdir, setup, arrays: dict, truth) -> None:
     logdir = Path(logdir)
     logdir.mkdir(parents=True, exist_ok=True)
     write_atomic(logdir / "setup.toml", dumps_toml(setup.to_dict()))
-    arrays = {k: np.asarray(v, dtype=np.float64) for k, v in
-              zip(SAMPLE_KEYS, (t, q, uv_left, uv_right))}
+    arrays = {k: np.asarray(v, dtype=np.float64) for k, v in arrays.items()}
     fd, tmp = tempfile.mkstemp(dir=logdir, prefix=".samples.", suffix=".npz")
     os.close(fd)
     try:
@@ -118,33 +155,53 @@ def write_log(logdir, setup: Setup, t, q, uv_left, uv_right, truth: Mapping | No
         write_atomic(logdir / "truth.toml", dumps_toml(truth))
 
 
-def read_log(logdir) -> RecordedLog:
+def _arrays(path: Path, keys, optional=()) -> dict:
+    """The named float64 arrays of ``samples.npz`` (``optional`` ones if present)."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            missing = [k for k in keys if k not in z.files]
+            if missing:
+                raise LogError(f"{path}: missing array {missing[0]!r} "
+                               f"(this log holds {list(keys)})")
+            return {k: np.asarray(z[k], dtype=np.float64) for k in (*keys, *optional)
+                    if k in z.files}
+    except FileNotFoundError:
+        raise LogError(f"{path}: file not found") from None
+    except (zipfile.BadZipFile, EOFError, OSError, ValueError) as e:
+        raise LogError(f"{path}: unreadable or truncated ({e})") from None
+
+
+def _check_shapes(path, arrays: dict, expected: dict, what: str) -> None:
+    for k, shape in expected.items():
+        if k in arrays and arrays[k].shape != shape:
+            raise LogError(f"{path}: array {k!r} has shape {list(arrays[k].shape)}, expected "
+                           f"{list(shape)} ({what} from setup.toml)")
+
+
+def read_log(logdir) -> RecordedLog | DeviceLog:
     """Read and check a log directory; raises :class:`LogError` naming the file and key."""
     logdir = Path(logdir)
     if not logdir.is_dir():
         raise LogError(f"{logdir}: not a log directory (expected setup.toml and samples.npz)")
     setup = load_setup(logdir / "setup.toml")
     path = logdir / "samples.npz"
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            missing = [k for k in SAMPLE_KEYS if k not in z.files]
-            if missing:
-                raise LogError(f"{path}: missing array {missing[0]!r} "
-                               f"(a log holds {list(SAMPLE_KEYS)})")
-            arrays = {k: np.asarray(z[k], dtype=np.float64) for k in SAMPLE_KEYS}
-    except FileNotFoundError:
-        raise LogError(f"{path}: file not found") from None
-    except (zipfile.BadZipFile, EOFError, OSError, ValueError) as e:
-        raise LogError(f"{path}: unreadable or truncated ({e})") from None
-    t, q, uvl, uvr = (arrays[k] for k in SAMPLE_KEYS)
-    N, n, P = t.shape[0] if t.ndim == 1 else -1, setup.robot.n, setup.object_points.shape[0]
-    expected = {"t": (N,), "q": (N, n), "uv_left": (N, P, 2), "uv_right": (N, P, 2)}
-    for k, shape in expected.items():
-        if arrays[k].shape != shape:
-            raise LogError(f"{path}: array {k!r} has shape {list(arrays[k].shape)}, expected "
-                           f"{list(shape)} (N samples, n = {n} joints and P = {P} points "
-                           "from setup.toml)")
-    return RecordedLog(setup, t, q, uvl, uvr)
+    n = setup.robot.n
+    if isinstance(setup, DeviceSetup):
+        arrays = _arrays(path, ("t", "q", setup.kind), optional=("cov",))
+        t = arrays["t"]
+        N, m = t.shape[0] if t.ndim == 1 else -1, setup.meas_dim
+        z_shape = (N, 4, 4) if setup.kind == "pose" else (N, 3)
+        _check_shapes(path, arrays, {"t": (N,), "q": (N, n), setup.kind: z_shape,
+                                     "cov": (N, m, m)},
+                      f"N samples, n = {n} joints and a {setup.kind} measurement")
+        return DeviceLog(setup, t, arrays["q"], arrays[setup.kind], arrays.get("cov"))
+    arrays = _arrays(path, SAMPLE_KEYS)
+    t = arrays["t"]
+    N, P = t.shape[0] if t.ndim == 1 else -1, setup.object_points.shape[0]
+    _check_shapes(path, arrays, {"t": (N,), "q": (N, n), "uv_left": (N, P, 2),
+                                 "uv_right": (N, P, 2)},
+                  f"N samples, n = {n} joints and P = {P} points")
+    return RecordedLog(setup, *(arrays[k] for k in SAMPLE_KEYS))
 
 
 def read_truth(logdir) -> dict:

@@ -11,7 +11,7 @@ from collections.abc import Iterable
 from .. import __version__
 from ..estimate import Estimate
 from ..model.kinematics import RobotModel
-from ..model.setup import Setup
+from ..model.tables import robot_table
 from .logs import dumps_toml, write_atomic
 
 __all__ = ["export_robot", "history_csv", "result_dict", "write_history", "write_result"]
@@ -71,6 +71,6 @@ def write_history(path, names, estimates) -> None:
 
 def export_robot(path, robot: RobotModel) -> None:
     """Write the corrected modified-DH table (``[robot]`` of setup.toml)."""
-    table = Setup.robot_table(robot)
+    table = robot_table(robot)
     write_atomic(path, "# corrected modified-DH table (onlinecal " + __version__ + ")\n"
                  + dumps_toml({"robot": table}))

@@ -10,13 +10,13 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import OnlinecalError, SetupError
-from ..numerics.rotations import transform, transform_parts
+from .devices import KINDS, DeviceSetup
 from .kinematics import RobotModel
 from .motion import MOTION_MODELS
 from .stereo import StereoRig
-from .tables import Table
+from .tables import Table, pose_table, read_pose, read_robot, robot_table
 
-__all__ = ["Setup", "load_setup"]
+__all__ = ["Setup", "load_setup", "setup_from_dict"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -56,13 +56,14 @@ class Setup:
     def from_dict(cls, data, where: str = "setup") -> Setup:
         """Build from a parsed ``setup.toml``; errors name ``where`` and the key."""
         top = Table(data, where, SetupError)
-        r = top.sub("robot", required=True)
-        cols = {k: r.array(k, shape=(None,)) for k in ("alpha", "a", "theta_offset", "d")}
-        robot = RobotModel.from_mdh(mount=_pose(r.sub("mount", required=True)), **cols)
-        r.done()
+        if top.has("measurement"):
+            m = top.sub("measurement")
+            m.string("kind", choices=("image_points",))
+            m.done()
+        robot = read_robot(top.sub("robot", required=True))
         s = top.sub("stereo", required=True)
-        rig = StereoRig(s.number("focal_length", positive=True), _pose(s.sub("left", True)),
-                        _pose(s.sub("right", True)), s.number("image_sigma", positive=True))
+        rig = StereoRig(s.number("focal_length", positive=True), read_pose(s.sub("left", True)),
+                        read_pose(s.sub("right", True)), s.number("image_sigma", positive=True))
         s.done()
         o = top.sub("object", required=True)
         points = o.array("points", shape=(None, 3))
@@ -79,40 +80,32 @@ class Setup:
         except SetupError as e:
             raise SetupError(f"{where}: {e}") from None
 
-    @staticmethod
-    def robot_table(r: RobotModel) -> dict:
-        """The ``[robot]`` table of a model."""
-        return {"alpha": r.alpha.tolist(), "a": r.a.tolist(),
-                "theta_offset": r.theta_offset.tolist(), "d": r.d.tolist(),
-                "mount": _pose_table(r.mount)}
-
     def to_dict(self) -> dict:
         """The ``setup.toml`` tables (inverse of :meth:`from_dict`)."""
         return {
-            "robot": self.robot_table(self.robot),
+            "robot": robot_table(self.robot),
             "stereo": {"focal_length": self.rig.focal_length,
                        "image_sigma": self.rig.image_sigma,
-                       "left": _pose_table(self.rig.left), "right": _pose_table(self.rig.right)},
+                       "left": pose_table(self.rig.left), "right": pose_table(self.rig.right)},
             "object": {"points": self.object_points.tolist()},
             "motion": {"model": self.motion_model, "translation_degree": self.translation_degree,
                        "sample_interval": self.sample_interval, "exact": self.exact},
         }
 
 
-def _pose_table(T) -> dict:
-    t, q = transform_parts(T)
-    return {"translation": t.tolist(), "quaternion": q.tolist()}
+def setup_from_dict(data, where: str = "setup"):
+    """A :class:`Setup`, or a :class:`onlinecal.model.devices.DeviceSetup` when
+    ``[measurement] kind`` names a device (``pose``, ``position``)."""
+    m = data.get("measurement") if isinstance(data, dict) else None
+    if isinstance(m, dict) and m.get("kind") in KINDS:
+        return DeviceSetup.from_dict(data, where)
+    return Setup.from_dict(data, where)
 
 
-def _pose(t: Table) -> np.ndarray:
-    T = transform(t.array("translation", shape=(3,)), t.array("quaternion", shape=(4,)),
-                  field=t.where)
-    t.done()
-    return T
-
-
-def load_setup(path) -> Setup:
-    """Read and validate a ``setup.toml``; raises :class:`SetupError` naming file and key."""
+def load_setup(path):
+    """Read and validate a ``setup.toml`` (a :class:`Setup`, or a device's
+    :class:`onlinecal.model.devices.DeviceSetup`); raises :class:`SetupError`
+    naming file and key."""
     path = Path(path)
     try:
         data = tomllib.loads(path.read_text())
@@ -121,7 +114,7 @@ def load_setup(path) -> Setup:
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
         raise SetupError(f"{path}: not valid TOML ({e})") from None
     try:
-        return Setup.from_dict(data, str(path))
+        return setup_from_dict(data, str(path))
     except OnlinecalError as e:
         msg = str(e)
         raise SetupError(msg if msg.startswith(str(path)) else f"{path}: {msg}") from None

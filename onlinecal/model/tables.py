@@ -12,7 +12,10 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["REQUIRED", "Table"]
+from ..numerics.rotations import transform, transform_parts
+from .kinematics import RobotModel
+
+__all__ = ["REQUIRED", "Table", "pose_table", "read_pose", "read_robot", "robot_table"]
 
 REQUIRED = object()
 
@@ -105,3 +108,34 @@ class Table:
         unknown = sorted(set(self.data) - self.read, key=str)
         if unknown:
             self.fail(unknown[0], f"unknown key (known here: {sorted(self.read)})")
+
+
+def pose_table(T) -> dict:
+    """The ``{translation, quaternion}`` table of a (4, 4) pose."""
+    t, q = transform_parts(T)
+    return {"translation": t.tolist(), "quaternion": q.tolist()}
+
+
+def read_pose(t: Table) -> np.ndarray:
+    """A (4, 4) pose from a ``{translation, quaternion [x, y, z, w]}`` table."""
+    T = transform(t.array("translation", shape=(3,)), t.array("quaternion", shape=(4,)),
+                  field=t.where)
+    t.done()
+    return T
+
+
+def read_robot(r: Table, mount_required: bool = True, then=None) -> RobotModel:
+    """The arm of a ``[robot]`` table: its modified-DH columns and ``mount``
+    (identity when absent and not required), followed by ``then``."""
+    cols = {k: r.array(k, shape=(None,)) for k in ("alpha", "a", "theta_offset", "d")}
+    mount = read_pose(r.sub("mount", required=True)) if mount_required or r.has("mount") \
+        else np.eye(4)
+    r.done()
+    return RobotModel.from_mdh(mount=mount if then is None else mount @ then, **cols)
+
+
+def robot_table(r: RobotModel) -> dict:
+    """The ``[robot]`` table of a model."""
+    return {"alpha": r.alpha.tolist(), "a": r.a.tolist(),
+            "theta_offset": r.theta_offset.tolist(), "d": r.d.tolist(),
+            "mount": pose_table(r.mount)}

@@ -1,0 +1,294 @@
+"""The online estimator of a device log (docs/model.md section 12): link
+errors and both device poses, frame by frame, from pose or position
+measurements.
+
+The parameters are static, so the extended Kalman filter is kept in
+information form, one block per noise group g (``sigma_rotation``,
+``sigma_position``, frames with their own ``cov``)::
+
+    Lambda_g += H_g^T H_g,   b_g += H_g^T y_g,   c_g += y_g^T y_g
+    P = (Lambda_0 + sum_g Lambda_g / sigma_g^2)^-1,   x = P sum_g b_g / sigma_g^2
+
+with ``H`` the factor's Jacobian at the estimate when the frame arrives
+and ``y = r + H x`` its linearised measurement (``r`` the residual): for a
+known noise this is the EKF update of the same linearisation; kept per
+group, an unknown sigma can be re-estimated at every frame
+(variance components, :mod:`.fit`) and the estimate and covariance stay
+those of the current sigmas.
+
+An EKF keeps each frame's linearisation for ever, at an estimate that was
+poorer than today's. Here every frame's ``(H, y)`` is kept (a few hundred
+numbers), and each step relinearises ``RELINEARISE`` of them, oldest
+linearisation first, at the current estimate (its old terms subtracted,
+its new ones added): a fixed amount of work per step, the same frames on
+every machine, and an estimate that approaches the batch maximum
+likelihood of all frames so far instead of freezing early errors.
+
+``Lambda_0`` is the prior (``[filter] initial_std``; the poses' angles
+``mount_angle``, their lengths the arm's reach).
+
+The first frames (``identify_after``, automatic: three frames per
+parameter's worth of rows) are buffered and fitted together
+(:func:`.fit.fit_device`, MAP with the same prior), which finds the gauge,
+screens gross outliers and starts the sigmas; later frames pass a
+chi-square gate on their innovation before they update. When
+``LOCKOUT`` frames in a row fail it, the estimate is more likely wrong
+than they are (a gate only ever sees the data through the estimate): all
+frames so far, those included, are fitted again together (the same
+screened fit as the window's, started from the estimate) and the
+information rebuilt from that fit.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ...model.config import FilterConfig
+from ...model.devices import DeviceSetup, Measurement
+from ..contract import StepResult
+from ..gating import threshold
+from ..identifiability import Identifiability
+from .fit import fit_device, start_sigmas
+
+__all__ = ["LOCKOUT", "RELINEARISE", "DeviceFilter"]
+
+#: frames relinearised per step (module doc)
+RELINEARISE = 4
+#: frames failing the gate in a row that make the estimator refit (module doc)
+LOCKOUT = 3
+
+
+class DeviceFilter:
+    """Information-form EKF over the parameters of a device log (module doc)."""
+
+    stage = "initialising"
+    lists_in_place = ("_window", "_frames", "_terms", "_gated")
+    layout = None                        # no motion states
+
+    def __init__(self, setup: DeviceSetup, cfg: FilterConfig):
+        self.setup, self.cfg = setup, cfg
+        self.params = setup.parameters()
+        self.factor = setup.factor()
+        self.names = self.params.names
+        n = setup.robot.n
+        angle, reach = cfg.std_mount_angle, setup.robot.reach()
+        self.prior_std = np.concatenate([
+            np.full(n, cfg.std_theta), np.full(n, cfg.std_alpha), np.full(n, cfg.std_a),
+            np.full(n, cfg.std_d), np.repeat([angle, reach, angle, reach], 3)])
+        self.identify_after = cfg.identify_after or max(
+            10, math.ceil(3 * self.params.size / setup.meas_dim))
+        self._groups = sorted(set(self.factor.groups))
+        self.unknown = tuple(g for g in self._groups if getattr(setup, g) is None)
+        self.sigmas = start_sigmas(setup)
+        self.gate = threshold(setup.meas_dim, cfg.gate_probability)
+        self.meas_dim = setup.meas_dim
+        self.identifiability = None
+        self.active = np.arange(self.params.size)
+        self.e = np.zeros(self.params.size)
+        self.x = self.P = None
+        self.info = None                 # group -> (Lambda, b, c, rows)
+        self._window: list[Measurement] = []
+        self._frames: list[Measurement] = []     # every frame in the information
+        self._terms: list[tuple] = []            # its (group, H, y) blocks
+        self._next = 0                           # the next frame to relinearise
+        self._gated: list[Measurement] = []      # frames failing the gate in a row
+
+    # -- the calibrator's view ---------------------------------------------
+
+    @property
+    def dim(self) -> int:
+        return self.active.size
+
+    @property
+    def state_names(self) -> tuple:
+        return tuple(self.names[i] for i in self.active)
+
+    def link_errors(self) -> np.ndarray:
+        return self.e
+
+    def link_slots(self):
+        return self.active, np.arange(self.active.size)
+
+    def link_covariance(self, indices) -> np.ndarray:
+        pos = [int(np.flatnonzero(self.active == i)[0]) for i in indices]
+        return self.P[np.ix_(pos, pos)].copy()
+
+    def deferred_motion_point(self, errors):
+        return None
+
+    # -- steps -----------------------------------------------------------------
+
+    def step(self, frame: Measurement) -> StepResult:
+        if self.x is None:
+            self._window = self._window + [frame]
+            if len(self._window) < self.identify_after:
+                return StepResult()
+            return self._start()
+        return self._update(frame)
+
+    def _start(self) -> StepResult:
+        """Fit the buffered window, then hold its frames as information."""
+        late = self._refit(self._window, None)
+        self._window = []
+        self.stage = "estimating"
+        return StepResult.of(None, 0, late)
+
+    def _refit(self, frames, start) -> int:
+        """Fit ``frames`` together (from ``start``; None: the nominal arm) and
+        rebuild the information from the fit's inliers; returns how many
+        it screened out."""
+        fit = fit_device(self.setup, frames, prior_std=self.prior_std,
+                         threshold_rank=self.cfg.identifiability_threshold,
+                         gate_probability=self.cfg.gate_probability, sigmas=self.sigmas,
+                         start=start)
+        self.identifiability, self.active, self.sigmas = fit.identifiability, fit.active, \
+            fit.sigmas
+        self.e = fit.errors
+        k = self.active.size
+        self.info = {g: (np.zeros((k, k)), np.zeros(k), 0.0, 0) for g in self._groups + ["cov"]}
+        kept = [f for f, ok in zip(frames, fit.inliers) if ok]
+        r, H = self._linearise(kept)
+        self._frames = kept
+        self._terms = [self._terms_of(f, rk, Hk) for f, rk, Hk in zip(kept, r, H)]
+        for terms in self._terms:
+            self._accumulate(terms, 1.0)
+        self._next = 0
+        self._solve()
+        return len(frames) - len(kept)
+
+    def _linearise(self, frames):
+        """Residuals (N, m) and Jacobians (N, m, k) of frames at the estimate, unweighted."""
+        q = np.array([f.q for f in frames])
+        z = np.array([f.z for f in frames])
+        r = self.factor.residual(z, self.factor.predict(self.e, q))
+        H = self.factor.jacobian(self.e, q)[:, :, self.active]
+        return r, H
+
+    def _terms_of(self, f: Measurement, r, H) -> tuple:
+        """A frame's linearised measurement ``y = r + H x`` split by noise
+        group: ``((group, H_g, y_g), ...)`` (a frame's ``cov`` whitens it)."""
+        y = r + H @ self.e[self.active]
+        if f.cov is not None:
+            L = np.linalg.cholesky(f.cov)
+            return (("cov", np.linalg.solve(L, H), np.linalg.solve(L, y)),)
+        groups = np.array(self.factor.groups)
+        return tuple((g, H[groups == g], y[groups == g]) for g in self._groups)
+
+    def _accumulate(self, terms, sign: float) -> None:
+        """Add (sign 1) or remove (-1) a frame's terms from the information."""
+        info = dict(self.info)             # rebound, never written into (the contract)
+        for g, H, y in terms:
+            L, b, c, m = info[g]
+            info[g] = (L + sign * (H.T @ H), b + sign * (H.T @ y),
+                       c + sign * float(y @ y), m + sign * y.size)
+        self.info = info
+
+    def _relinearise(self) -> None:
+        """Relinearise the next ``RELINEARISE`` frames at the estimate."""
+        n = len(self._frames)
+        picked = [(self._next + i) % n for i in range(min(RELINEARISE, n))]
+        frames = [self._frames[k] for k in picked]
+        for k, f, r, H in zip(picked, frames, *self._linearise(frames)):
+            self._accumulate(self._terms[k], -1.0)
+            self._terms[k] = self._terms_of(f, r, H)
+            self._accumulate(self._terms[k], 1.0)
+        self._next = (picked[-1] + 1) % n
+
+    def _weights(self) -> dict:
+        return {g: (1.0 if g == "cov" else 1.0 / self.sigmas[g] ** 2) for g in self.info}
+
+    def _solve(self) -> None:
+        """x and P from the information at the current sigmas; with unknown
+        sigmas, one variance-component update first."""
+        for _ in range(2 if self.unknown else 1):
+            w = self._weights()
+            A = np.diag(1.0 / self.prior_std[self.active] ** 2)
+            rhs = np.zeros(self.active.size)
+            for g, (L, b, _, _) in self.info.items():
+                A = A + w[g] * L
+                rhs = rhs + w[g] * b
+            P = np.linalg.inv(A)
+            P = 0.5 * (P + P.T)
+            x = P @ rhs
+            if not self.unknown:
+                break
+            for g in self.unknown:
+                L, b, c, m = self.info[g]
+                rss = (c - 2 * b @ x + x @ L @ x) * w[g]
+                redundancy = m - w[g] * np.sum(P * L)
+                if redundancy > 0 and rss > 0:
+                    self.sigmas = {**self.sigmas, g: self.sigmas[g] * math.sqrt(rss / redundancy)}
+        self.x, self.P = x, P
+        e = np.zeros(self.params.size)
+        e[self.active] = x
+        self.e = e
+
+    def _update(self, f: Measurement) -> StepResult:
+        (r,), (H,) = self._linearise([f])
+        R = np.diag(self.factor.sigmas(self.sigmas) ** 2) if f.cov is None else f.cov
+        S = H @ self.P @ H.T + R
+        nis = float(r @ np.linalg.solve(S, r))
+        if not math.isfinite(nis):
+            return StepResult(reason="non_finite")
+        if nis > self.gate:
+            return self._gate_failed(f)
+        self._gated = []
+        self._frames.append(f)
+        self._terms.append(self._terms_of(f, r, H))
+        self._accumulate(self._terms[-1], 1.0)
+        self._relinearise()
+        self._solve()
+        return StepResult(nis=nis, dof=r.size)
+
+    def _gate_failed(self, f: Measurement) -> StepResult:
+        """A frame the gate rejects: held; the ``LOCKOUT``-th in a row makes
+        the estimator refit all frames (module doc)."""
+        gated = self._gated + [f]
+        if len(gated) < LOCKOUT:
+            self._gated = gated
+            return StepResult(reason="outlier_frame", held=True)
+        used = len(self._frames)
+        frames = self._frames + gated
+        self._gated = []
+        self._refit(frames, self.e)
+        kept = {id(k) for k in self._frames}
+        late_rejected = used - sum(id(k) in kept for k in frames[:used])
+        late_accepted = sum(id(k) in kept for k in gated[:-1])
+        return StepResult(reason=None if id(f) in kept else "outlier_frame", held=True,
+                          late_rejected=late_rejected, late_accepted=late_accepted)
+
+    # -- checkpoint -------------------------------------------------------
+
+    def state(self) -> dict:
+        """Everything ``step`` depends on: arrays and plain values (no objects)."""
+        ident = self.identifiability
+
+        def frames(fs):
+            return [[f.t, f.q, f.z, f.cov] for f in fs]
+
+        return {
+            "stage": self.stage, "e": self.e, "x": self.x, "P": self.P,
+            "active": self.active, "sigmas": dict(self.sigmas),
+            "info": None if self.info is None else {g: list(v) for g, v in self.info.items()},
+            "window": frames(self._window), "frames": frames(self._frames),
+            "gated": frames(self._gated), "next": self._next,
+            "terms": [[list(t) for t in terms] for terms in self._terms],
+            "identifiability": None if ident is None else {
+                "identifiable": dict(ident.identifiable), "ratio": dict(ident.ratio),
+                "threshold": ident.threshold},
+        }
+
+    def load_state(self, st: dict) -> None:
+        """Inverse of :meth:`state` on a filter built from the same setup and config."""
+        self.stage, self.e, self.x, self.P = st["stage"], st["e"], st["x"], st["P"]
+        self.active, self.sigmas = st["active"], dict(st["sigmas"])
+        self.info = None if st["info"] is None else {g: tuple(v) for g, v in st["info"].items()}
+        self._window, self._frames, self._gated = (
+            [Measurement(*f) for f in st[k]] for k in ("window", "frames", "gated"))
+        self._terms = [tuple(tuple(t) for t in terms) for terms in st["terms"]]
+        self._next = st["next"]
+        i = st["identifiability"]
+        self.identifiability = None if i is None else Identifiability(
+            i["identifiable"], i["ratio"], (), i["threshold"])
