@@ -1,4 +1,6 @@
-"""``onlinecal simulate --config FILE --out LOGDIR [--samples N] [--seed S]``."""
+"""``onlinecal simulate --config FILE --out LOGDIR [--samples N] [--seed S]``, and
+``onlinecal simulate --measurement pose|position [--sensor flange|world] [--auto-noise]
+--out LOGDIR``: a device log (:mod:`.devices`)."""
 
 from __future__ import annotations
 
@@ -7,8 +9,9 @@ from pathlib import Path
 
 import onlinecal as oc
 from onlinecal.cli import positive_int
-from onlinecal.io.logs import write_log
+from onlinecal.io.logs import write_device_log, write_log
 
+from .devices import DeviceScenario, build_device_world
 from .stream import simulate
 
 __all__ = ["register_simulate", "scenario_parser", "write_simulated_log"]
@@ -21,14 +24,33 @@ def write_simulated_log(scenario, out, samples=None, seed=None):
     return world, t
 
 
+def _run_device(args, out: Path) -> int:
+    s = DeviceScenario(kind=args.measurement, sensor=args.sensor,
+                       estimate_noise=args.auto_noise)
+    s = dataclasses.replace(s, **{k: v for k, v in (("samples", args.samples),
+                                                    ("seed", args.seed)) if v is not None})
+    world = build_device_world(s)
+    frames = world.frames()
+    write_device_log(out, world.setup, [f.t for f in frames], world.q, [f.z for f in frames],
+                     truth=world.truth_dict())
+    print(f"wrote {out}/: {len(frames)} {s.kind} measurements, sensor on the {s.sensor}, "
+          f"{s.robot} arm, sigma_position {s.sigma_position:g}"
+          + (f", sigma_rotation {s.sigma_rotation:g}" if s.kind == "pose" else "")
+          + (" (setup says \"auto\")" if s.estimate_noise else "") + f", seed {s.seed}")
+    print("  files: setup.toml samples.npz truth.toml")
+    return 0
+
+
 def _run(args) -> int:
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise oc.LogError(f"{out}: exists and is not a directory")
+    if args.measurement != "image_points":
+        return _run_device(args, out)
     cfg = oc.load_config(args.config)
     scenario = cfg.scenario
     if args.seed is not None:
         scenario = dataclasses.replace(scenario, seed=args.seed)
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise oc.LogError(f"{out}: exists and is not a directory")
     world, t = write_simulated_log(scenario, out, args.samples)
     r = world.setup.robot
     print(f"wrote {out}/: {len(t)} samples over {t[-1] if len(t) else 0:g} s, "
@@ -49,6 +71,14 @@ def register_simulate(sub) -> None:
                         "Stream the [scenario] of a config through the simulator and write a "
                         "recorded log directory.")
     p.add_argument("--out", required=True, help="log directory to write")
+    p.add_argument("--measurement", choices=("image_points", "pose", "position"),
+                   default="image_points",
+                   help="what is measured: the config's stereo scenario (default), or a "
+                        "device log of a pose or a position sensor on the panda arm")
+    p.add_argument("--sensor", choices=("flange", "world"), default="flange",
+                   help="device logs: the sensor on the flange (default) or in the world")
+    p.add_argument("--auto-noise", action="store_true",
+                   help="device logs: the setup says \"auto\" instead of the noise")
     p.set_defaults(func=_run)
 
 

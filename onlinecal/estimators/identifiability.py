@@ -47,9 +47,14 @@ class Identifiability:
         return tuple(k for k, v in self.identifiable.items() if not v)
 
 
-def _residual_ratio(basis: np.ndarray, c: np.ndarray) -> tuple[float, np.ndarray]:
+#: a column shorter than this fraction of the longest is zero (rounding left
+#: in a column that is zero by the model, which no relative test can tell)
+ZERO_COLUMN = 1e-12
+
+
+def _residual_ratio(basis: np.ndarray, c: np.ndarray, floor: float) -> tuple[float, np.ndarray]:
     norm = np.linalg.norm(c)
-    if norm == 0:
+    if norm <= floor:
         return 0.0, c
     r = c / norm
     for _ in range(2):                                     # twice is enough (Kahan)
@@ -72,8 +77,9 @@ def rank_test(J: np.ndarray, motion_names, link_names, threshold: float = DEFAUL
     motion_null, ident, ratio = [], {}, {}
     first = [m + link_names.index(n) for n in priority]
     order = list(range(m)) + first + [k for k in range(m, J.shape[1]) if k not in first]
+    floor = ZERO_COLUMN * np.linalg.norm(J, axis=0).max(initial=0.0)
     for k in order:
-        rho, r = _residual_ratio(basis, J[:, k])
+        rho, r = _residual_ratio(basis, J[:, k], floor)
         keep = rho > threshold
         if keep:
             basis = np.column_stack([basis, r / rho])

@@ -171,7 +171,8 @@ def fit_device(setup: DeviceSetup, frames: Sequence[Measurement], *, free=None,
     ``sigmas``: start values (default :func:`start_sigmas`); the setup's
     unknown sigmas are estimated. A frame whose whitened squared residual
     exceeds the chi-square quantile ``gate_probability`` of its dimension
-    (with its own leverage) is screened out and the fit repeated.
+    (with its own leverage) is screened out and the fit repeated, the
+    worst first (a frame that passes again at a later fit is taken back).
     """
     factor = setup.factor()
     params = setup.parameters()
@@ -186,7 +187,7 @@ def fit_device(setup: DeviceSetup, frames: Sequence[Measurement], *, free=None,
     ident = _gauge(setup, whiten(factor, frames, e, sigmas), threshold_rank, free)
     active = np.array([k for k, n in enumerate(params.names)
                        if k in free and ident.identifiable[n]], dtype=int)
-    for _ in range(10):
+    for _ in range(10 + len(frames) // 10):
         kept = [f for f, ok in zip(frames, inliers) if ok]
         for _ in range(20):
             e, P, w, cost = _solve(factor, kept, e, active, sigmas, prior_std)
@@ -204,6 +205,13 @@ def fit_device(setup: DeviceSetup, frames: Sequence[Measurement], *, free=None,
         new_inliers = stat <= gate
         if np.array_equal(new_inliers, inliers):
             break
+        added = ~new_inliers & inliers
+        if added.sum() > 1:
+            # a gross outlier drags the fit and with it the residuals of
+            # good frames: take out only the worst frame flagged now
+            keep = np.ones_like(added)
+            keep[np.flatnonzero(added)[np.argmax(stat[added])]] = False
+            new_inliers = new_inliers | (added & keep)
         inliers = new_inliers
     return DeviceFit(e, active, P, ident, sigmas, inliers, cost)
 

@@ -1,0 +1,78 @@
+"""Efficiency and consistency of the device estimator (pose and position
+measurements), online and in batch, with the noise known and estimated.
+
+    python -m benchmarks.devices [--runs 50] [--samples 100]
+
+Monte Carlo over ``--runs`` noise draws on one joint schedule per case
+(:mod:`onlinecal_sim.devices`): per estimated parameter the RMS error over
+its Cramér-Rao bound (at the truth, under the true noise), the sampling
+spread an exactly efficient estimator shows over as many runs, the online
+estimate against the batch maximum likelihood of the same frames (median
+|difference| / bound), the mean NEES against its 95% band and the
+estimated noise.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from onlinecal_sim.devices import DeviceScenario, build_device_world, device_bound, run_device
+from onlinecal_sim.study import efficient_ratios, nees_band
+
+CASES = (("pose", "flange"), ("position", "world"))
+
+
+def study(kind: str, sensor: str, auto: bool, runs: int, samples: int) -> dict:
+    world = build_device_world(DeviceScenario(kind=kind, sensor=sensor, estimate_noise=auto,
+                                              samples=samples))
+    t0 = time.perf_counter()
+    out = [run_device(world, k) for k in range(runs)]
+    seconds = time.perf_counter() - t0
+    active = out[0].active
+    truth = world.truth()[active]
+    bound = device_bound(world, world.frames(0), active)
+    err = np.array([r.online - truth for r in out])
+    ratio = np.sqrt(np.mean(err ** 2, axis=0)) / bound
+    diff = np.median(np.abs(np.array([r.online - r.batch for r in out])), axis=0) / bound
+    nees = np.mean([e @ np.linalg.solve(r.covariance, e) for e, r in zip(err, out)])
+    spread = efficient_ratios(np.mean([r.covariance for r in out], axis=0), runs)
+    lo_each, hi_each = np.quantile(spread, [0.0005, 0.9995], axis=0)
+    band = nees_band(runs, active.size)
+    groups = sorted(set(world.setup.factor().groups))
+    sig = {g: float(np.median([r.sigmas[g] for r in out])) for g in groups}
+    return {"kind": kind, "sensor": sensor, "auto": auto, "k": active.size,
+            "median_ratio": float(np.median(ratio)), "max_ratio": float(ratio.max()),
+            "outside_spread": int(np.sum((ratio < lo_each) | (ratio > hi_each))),
+            "online_vs_batch": float(np.median(diff)), "online_vs_batch_max": float(diff.max()),
+            "nees": float(nees), "band": band, "sigmas": sig,
+            "step_ms": 1e3 * seconds / (runs * samples)}
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--runs", type=int, default=50)
+    p.add_argument("--samples", type=int, default=100)
+    args = p.parse_args(argv)
+    print(f"{args.runs} runs x {args.samples} frames per case; bounds at the truth")
+    print(f"{'case':>16} {'noise':>6} {'k':>3} {'RMS/CRLB med':>12} {'max':>6} "
+          f"{'outside':>7} {'|on-batch|/CRLB med':>19} {'max':>6} {'NEES':>7} "
+          f"{'95% band':>15} {'ms/frame':>8}  estimated noise (median)")
+    for kind, sensor in CASES:
+        for auto in (False, True):
+            r = study(kind, sensor, auto, args.runs, args.samples)
+            lo, hi = r["band"]
+            noise = ", ".join(f"{g} {v:.4g}" for g, v in r["sigmas"].items()) if auto else "-"
+            print(f"{kind + '/' + sensor:>16} {'auto' if auto else 'known':>6} {r['k']:3d} "
+                  f"{r['median_ratio']:12.3f} {r['max_ratio']:6.3f} {r['outside_spread']:7d} "
+                  f"{r['online_vs_batch']:19.4f} {r['online_vs_batch_max']:6.3f} "
+                  f"{r['nees']:7.2f} [{lo:6.2f}, {hi:6.2f}] {r['step_ms']:8.2f}  {noise}")
+    print("outside: parameters whose RMS/CRLB lies outside the 99.9% range an exactly "
+          "efficient estimator shows over as many runs (per parameter)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

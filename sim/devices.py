@@ -1,0 +1,144 @@
+"""Simulated device logs: an arm whose links, flange pose and world pose
+are off their nominal values, measured by a pose sensor (a camera seeing a
+board) or a position sensor (a tracker seeing a reflector), with known
+truth.
+
+The joint configurations come from the scenario's seed (one schedule, so
+one Cramér-Rao bound per parameter); the measurement noise from
+``noise_seed``, drawn exactly as the factor's residual defines it
+(rotation as a left perturbation in the sensor frame, then position).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+
+import onlinecal as oc
+from onlinecal.estimators.device.fit import fit_device
+from onlinecal.model.devices import DeviceSetup, Measurement
+from onlinecal.model.tables import pose_table, robot_table
+from onlinecal.numerics.rotations import exp_so3, transform
+
+__all__ = ["DeviceRun", "DeviceScenario", "DeviceWorld", "build_device_world", "device_bound",
+           "run_device"]
+
+
+@dataclass(frozen=True)
+class DeviceScenario:
+    """What the device simulator builds (lengths in the robot's unit: the
+    built-in panda's metres)."""
+    robot: str = "panda"
+    kind: str = "pose"
+    sensor: str = "flange"
+    samples: int = 100
+    seed: int = 0
+    sigma_position: float = 1e-4
+    sigma_rotation: float = 1e-3
+    estimate_noise: bool = False          # the setup says "auto" instead of the sigmas
+    error_angle: float = 1e-3             # link errors: std of theta/alpha, rad
+    error_length: float = 1e-3            # and of a/d
+    pose_angle: float = 0.02              # std of the flange and world pose errors, rad
+    pose_length: float = 0.01             # and their translations
+    joint_range: float = 1.2              # configurations uniform in +/- this, rad
+    on_flange: tuple = (0.05, 0.01, 0.15)
+    in_world: tuple = (0.6, -0.5, 0.0)
+
+
+@dataclass(frozen=True, eq=False)
+class DeviceWorld:
+    """``setup`` the nominal world, ``true_errors`` the parameter vector
+    (``setup.parameters()`` order) that makes the data, ``q`` the schedule."""
+    scenario: DeviceScenario
+    setup: DeviceSetup
+    true_errors: np.ndarray
+    q: np.ndarray
+
+    def frames(self, noise_seed: int | None = None) -> list[Measurement]:
+        """The measured frames, with noise from ``noise_seed`` (None: the scenario seed)."""
+        s = self.scenario
+        rng = np.random.default_rng(s.seed + 1 if noise_seed is None else (s.seed, noise_seed))
+        Z = self.setup.factor().predict(self.true_errors, self.q)
+        out = []
+        for k, z in enumerate(Z):
+            if s.kind == "pose":
+                z = z.copy()
+                z[:3, :3] = exp_so3(rng.normal(0.0, s.sigma_rotation, 3)) @ z[:3, :3]
+                z[:3, 3] += rng.normal(0.0, s.sigma_position, 3)
+            else:
+                z = z + rng.normal(0.0, s.sigma_position, 3)
+            out.append(Measurement(float(k) * self.setup.sample_interval, self.q[k], z))
+        return out
+
+    def truth(self) -> np.ndarray:
+        """The true errors in the estimator's gauge: the ML fit of noise-free
+        data (pinned parameters 0, what they stand for absorbed by the rest)."""
+        known = dataclasses.replace(self.setup, sigma_position=self.scenario.sigma_position,
+                                    sigma_rotation=self.scenario.sigma_rotation
+                                    if self.setup.kind == "pose" else None)
+        Z = known.factor().predict(self.true_errors, self.q)
+        clean = [Measurement(float(k), self.q[k], Z[k]) for k in range(len(Z))]
+        return fit_device(known, clean).errors
+
+    def truth_dict(self) -> dict:
+        names = self.setup.parameters().names
+        return {"parameters": dict(zip(names, self.true_errors.tolist())),
+                "gauge": dict(zip(names, self.truth().tolist()))}
+
+
+def build_device_world(s: DeviceScenario) -> DeviceWorld:
+    """The nominal setup, the true errors and the joint schedule of ``s``."""
+    robot = oc.robots.BUILTIN[s.robot]()
+    table = robot_table(robot)
+    m = {"kind": s.kind, "sensor": s.sensor,
+         "on_flange": pose_table(transform(s.on_flange, [0.0, 0.0, 0.3826834, 0.9238795])),
+         "in_world": pose_table(transform(s.in_world))}
+    if not s.estimate_noise:
+        m["sigma_position"] = s.sigma_position
+        if s.kind == "pose":
+            m["sigma_rotation"] = s.sigma_rotation
+    setup = DeviceSetup.from_dict({"robot": table, "measurement": m}, "device scenario")
+    rng = np.random.default_rng(s.seed)
+    n = robot.n
+    errors = np.concatenate([
+        rng.normal(0.0, s.error_angle, 2 * n), rng.normal(0.0, s.error_length, 2 * n),
+        rng.normal(0.0, np.repeat([s.pose_angle, s.pose_length, s.pose_angle, s.pose_length],
+                                  3))])
+    q = rng.uniform(-s.joint_range, s.joint_range, (s.samples, n))
+    return DeviceWorld(s, setup, errors, q)
+
+
+@dataclass(frozen=True)
+class DeviceRun:
+    """One Monte Carlo run: the online and the batch estimate of the
+    estimated parameters (``active``), the online covariance, the noise
+    estimated (or known) and the frames used."""
+    online: np.ndarray
+    batch: np.ndarray
+    covariance: np.ndarray
+    active: np.ndarray
+    sigmas: dict
+    used: list
+
+
+def run_device(world: DeviceWorld, noise_seed: int, cfg=None) -> DeviceRun:
+    """Calibrate one noise draw online (``oc.Calibrator``) and in batch."""
+    cal = oc.Calibrator(world.setup, cfg)
+    used = [f for f in world.frames(noise_seed) if cal.step(f).accepted]
+    est = cal.filter
+    b = fit_device(world.setup, used, sigmas=est.sigmas, start=est.e)
+    if not np.array_equal(b.active, est.active):
+        raise RuntimeError("online and batch pinned different parameters")
+    return DeviceRun(est.e[est.active], b.errors[b.active], est.P, est.active,
+                     dict(est.sigmas), used)
+
+
+def device_bound(world: DeviceWorld, frames, active) -> np.ndarray:
+    """Cramér-Rao 1-sigmas of ``active`` at the truth, under the true noise."""
+    from onlinecal.estimators.device.fit import device_crlb
+    s = world.scenario
+    return device_crlb(world.setup, frames, world.truth(),
+                       {"sigma_position": s.sigma_position, "sigma_rotation": s.sigma_rotation},
+                       active)
