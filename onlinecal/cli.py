@@ -73,8 +73,6 @@ def _calibrate(args) -> int:
     held = np.zeros(len(samples), bool)
     if args.holdout is not None:
         from .estimators.validation import held_out
-        if not isinstance(log, DeviceLog):
-            raise LogError(f"{args.logdir}: --holdout scores device logs (pose, position) only")
         held = held_out(len(samples), args.holdout)
     training = [s for s, h in zip(samples, held) if not h]
     cal = Calibrator(setup, cfg)
@@ -97,7 +95,7 @@ def _calibrate(args) -> int:
         recorder.finish()
         recording.disconnect()
     outcome = _device_outcome if isinstance(log, DeviceLog) else _image_outcome
-    est, estimator, bound, extra = outcome(args, cal, cfg, used, est)
+    est, estimator, bound, extra, ref = outcome(args, cal, cfg, used, est)
     names = cal.params.names
     result = result_dict(est, used=cal.used, rejected=cal.rejected,
                          points_rejected=cal.points_rejected, nis_sum=cal.nis_sum,
@@ -106,7 +104,7 @@ def _calibrate(args) -> int:
                          recoveries=cal.recoveries)
     result.update(extra)
     if held.any():
-        result["validation"] = _validation(setup, cfg, training, samples, held, cal, est)
+        result["validation"] = _validation(setup, cfg, used, samples, held, cal, est, ref)
     write_result(args.out, result)
     if args.history:
         write_history(args.history, names, history)
@@ -121,7 +119,7 @@ def _calibrate(args) -> int:
           f"{[n for n in names if n not in ident]}; estimator {estimator}; wrote {args.out}")
     if "validation" in result:
         v = result["validation"]
-        for key in ("position", "rotation"):
+        for key in ("position", "rotation", "pixels"):
             if f"rms_{key}_before" in v:
                 print(f"held-out {v['frames']} frames: rms {key} {v[f'rms_{key}_before']:.6g} "
                       f"before, {v[f'rms_{key}_after']:.6g} after")
@@ -160,7 +158,7 @@ def _image_outcome(args, cal, cfg, used, est):
         # the bound of the calibrator's own noise model, as its 1-sigmas
         bound = crlb(setup, used, ref, est.link_errors, cfg.filter.identifiability_threshold,
                      cfg.filter.estimate_mount, noise=cal.noise)
-    return est, estimator, bound, {}
+    return est, estimator, bound, {}, ref
 
 
 def _device_outcome(args, cal, cfg, used, est):
@@ -192,16 +190,28 @@ def _device_outcome(args, cal, cfg, used, est):
                      device_crlb(cal.setup, used, errors, sigmas, active).tolist()))
     groups = set(cal.setup.factor().groups)
     noise = {g: sigmas[g] for g in sorted(groups) if getattr(cal.setup, g) is None}
-    return est, estimator, bound, ({"noise": noise} if noise else {})
+    return est, estimator, bound, ({"noise": noise} if noise else {}), None
 
 
-def _validation(setup, cfg, training, samples, held, cal, est) -> dict:
-    """``result.json`` ``validation`` (docs/formats.md) of the held-out frames."""
-    from .estimators.validation import device_scores, nominal_fit
+def _validation(setup, cfg, used, samples, held, cal, est, ref) -> dict:
+    """``result.json`` ``validation`` (docs/formats.md) of the held-out frames,
+    scored with the nominal arm (what is not the arm fitted alone to the
+    used frames) and with the calibrated one."""
+    from .estimators import validation as v
 
     test = [s for s, h in zip(samples, held) if h]
-    before = device_scores(setup, test, nominal_fit(setup, training, cfg.filter))
-    after = device_scores(setup, test, cal.params.vector(est.link_errors))
+    after_errors = cal.params.vector(est.link_errors)
+    if cal.device:
+        before = v.device_scores(setup, test, v.nominal_fit(setup, used, cfg.filter))
+        after = v.device_scores(setup, test, after_errors)
+    else:
+        if ref is None:
+            raise LogError("--holdout: too few usable frames to estimate the object's motion")
+        point, e = v.nominal_motion(setup, used, ref, cal.noise,
+                                    cfg.filter.identifiability_threshold,
+                                    cfg.filter.estimate_mount)
+        before = v.image_scores(setup, test, point, cal.params, e)
+        after = v.image_scores(setup, test, ref, cal.params, after_errors)
     out = {"frames": len(test)}
     for key in before:
         out[f"{key}_before"], out[f"{key}_after"] = before[key], after[key]

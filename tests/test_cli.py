@@ -1,6 +1,7 @@
 """The command line's user errors (exit 2, one line naming file and key, no
 traceback), the [filter] variances, ``calibrate --rrd`` and ``--urdf``."""
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -160,3 +161,21 @@ def test_every_demo_config_loads_and_noisy_changes_only_the_noise():
     import dataclasses
     assert dataclasses.replace(noisy, noise_px=paper.noise_px, samples=paper.samples) == paper
     assert configs["noisy"].filter == configs["paper"].filter
+
+
+def test_holdout_scores_a_camera_log(tmp_path, capsys):
+    """Every 5th of 150 frames held out: the calibrated arm predicts their
+    image points to the noise (a point's 2-D distance has RMS sqrt(2)
+    sigma; 30 frames x 4 points x 2 cameras = 240 distances put the RMS
+    within ~5% of it, plus the estimate's own error), the nominal arm with
+    the motion refitted misses by tens of sigmas."""
+    log = tmp_path / "log"
+    write_simulated_log(oc.Config().scenario, log, samples=150)
+    out = tmp_path / "r.json"
+    assert main(["calibrate", str(log), "--holdout", "0.2", "--out", str(out)]) == 0
+    assert "rms pixels" in capsys.readouterr().out
+    v = json.loads(out.read_text())["validation"]
+    sigma = read_log(log).setup.rig.image_sigma
+    assert v["frames"] == 30
+    assert 0.85 < v["rms_pixels_after"] / (np.sqrt(2) * sigma) < 1.25
+    assert v["rms_pixels_before"] > 10 * v["rms_pixels_after"]

@@ -198,3 +198,19 @@ def test_cli_holdout_batch_and_estimated_noise(tmp_path):
     assert rb["estimator"] == "batch"
     bad = run_cli("calibrate", "log", "--holdout", "1.5", cwd=tmp_path)
     assert bad.returncode == 2 and "--holdout" in bad.stderr
+
+
+def test_a_frames_own_covariance_weighs_it():
+    """Frames carrying cov = diag(sigma^2) give the estimate and covariance
+    of the setup's known sigmas (to rounding)."""
+    world = _world(kind="pose", sensor="flange", samples=60)
+    frames = world.frames(2)
+    s = world.scenario
+    cov = np.diag([s.sigma_rotation ** 2] * 3 + [s.sigma_position ** 2] * 3)
+    known, given = oc.Calibrator(world.setup), oc.Calibrator(world.setup)
+    for f in frames:
+        known.step(f)
+        given.step(dataclasses.replace(f, cov=cov))
+    sd = np.sqrt(np.diag(known.filter.P))
+    np.testing.assert_allclose(given.filter.x / sd, known.filter.x / sd, atol=1e-6)
+    np.testing.assert_allclose(given.filter.P, known.filter.P, rtol=1e-6)

@@ -1,7 +1,8 @@
 """Held-out validation (docs/formats.md "Held-out validation"): every
 round(1/F)-th frame is kept out of the estimate and only scores it, with
-the nominal arm (its device poses fitted alone) before and the calibrated
-arm after.
+the nominal arm before (link errors 0; what is not the arm fitted alone:
+a device's two poses, or a camera log's object motion and, when it is
+estimated, the mount) and the calibrated arm after.
 """
 
 from __future__ import annotations
@@ -10,9 +11,16 @@ import numpy as np
 
 from ..errors import OnlinecalError
 from ..model.devices import DeviceSetup
+from ..model.dynamics import MotionLayout, MotionPoint
+from ..model.measurement import predict_images
+from ..model.noise import NoiseModel
+from ..model.parameters import ParameterSet
+from ..model.setup import Setup
+from .batch import fit, stacked_jacobian
 from .device.fit import fit_device
+from .identifiability import rank_test
 
-__all__ = ["device_scores", "held_out", "nominal_fit"]
+__all__ = ["device_scores", "held_out", "image_scores", "nominal_fit", "nominal_motion"]
 
 
 def held_out(n_frames: int, fraction: float) -> np.ndarray:
@@ -44,3 +52,38 @@ def device_scores(setup: DeviceSetup, frames, errors) -> dict:
     if setup.kind == "pose":
         out["rms_rotation"] = float(np.sqrt(np.mean(np.sum(r[:, :3] ** 2, axis=1))))
     return out
+
+
+def nominal_motion(setup: Setup, frames, ref: MotionPoint, noise: NoiseModel, threshold: float,
+                   estimate_mount: bool) -> tuple[MotionPoint, np.ndarray]:
+    """The object motion (and the mount, when it is estimated) fitted alone
+    to a camera log's frames with the link errors held at 0, from ``ref``;
+    returns the motion point and the parameter vector (links 0)."""
+    layout = MotionLayout(setup.motion_model, setup.translation_degree)
+    params = ParameterSet(setup.robot, estimate_mount)
+    e0 = np.zeros(params.size)
+    _, J = stacked_jacobian(setup, layout, ref, e0, frames, params, noise)
+    ident = rank_test(J, layout.names, params.names, threshold, params.priority)
+    motion = [k for k, n in enumerate(layout.names) if n not in ident.motion_null]
+    mount = [layout.dim + k for k, n in enumerate(params.names)
+             if n in params.priority and ident.identifiable[n]]
+    point, e, _, _ = fit(setup, layout, frames, ref, e0, np.array(motion + mount),
+                         params=params, noise=noise)
+    return point, e
+
+
+def image_scores(setup: Setup, frames, point: MotionPoint, params: ParameterSet,
+                 errors) -> dict:
+    """RMS over the seen points of ``frames`` (both cameras) of the distance
+    between measured and predicted image points, in the setup's image
+    units, with the motion ``point`` propagated to each frame's time."""
+    layout = MotionLayout(setup.motion_model, setup.translation_degree)
+    arm = params.model(errors)
+    sq = []
+    for s in frames:
+        R, x, _ = layout.propagate(point.R, point.x, point.t, s.t - point.t)
+        uv = predict_images(arm, setup.rig, setup.object_points, R, x[layout.p], s.q).uv
+        d = np.stack([s.uv_left, s.uv_right]) - uv
+        seen = ~np.isnan(d).any(axis=-1)
+        sq.append(np.sum(d[seen] ** 2, axis=-1))
+    return {"rms_pixels": float(np.sqrt(np.mean(np.concatenate(sq))))}
