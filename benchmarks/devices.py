@@ -19,6 +19,7 @@ import time
 
 import numpy as np
 
+import onlinecal as oc
 from onlinecal_sim.devices import DeviceScenario, build_device_world, device_bound, run_device
 from onlinecal_sim.study import efficient_ratios, nees_band
 
@@ -51,6 +52,19 @@ def study(kind: str, sensor: str, auto: bool, runs: int, samples: int) -> dict:
             "step_ms": 1e3 * seconds / (runs * samples)}
 
 
+def step_times(kind: str, sensor: str, auto: bool, samples: int) -> np.ndarray:
+    """Seconds of every ``Calibrator.step`` of one run, frame 0 on."""
+    world = build_device_world(DeviceScenario(kind=kind, sensor=sensor, estimate_noise=auto,
+                                              samples=samples))
+    cal = oc.Calibrator(world.setup)
+    out = []
+    for f in world.frames(0):
+        t0 = time.perf_counter()
+        cal.step(f)
+        out.append(time.perf_counter() - t0)
+    return np.array(out)
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--runs", type=int, default=50)
@@ -71,6 +85,15 @@ def main(argv=None) -> int:
                   f"{r['nees']:7.2f} [{lo:6.2f}, {hi:6.2f}] {r['step_ms']:8.2f}  {noise}")
     print("outside: parameters whose RMS/CRLB lies outside the 99.9% range an exactly "
           "efficient estimator shows over as many runs (per parameter)")
+    print(f"\nCalibrator.step, one run of {args.samples} frames (ms): median after the first "
+          "fit, the first fit's step, the slowest step")
+    for kind, sensor in CASES:
+        for auto in (False, True):
+            t = 1e3 * step_times(kind, sensor, auto, args.samples)
+            start = int(np.argmax(t[:40]))
+            print(f"{kind + '/' + sensor:>16} {'auto' if auto else 'known':>6} "
+                  f"median {np.median(t[start + 1:]):6.2f}  first fit (frame {start}) "
+                  f"{t[start]:7.1f}  max {t.max():7.1f}")
     return 0
 
 
