@@ -20,6 +20,7 @@ from .calibrator import Calibrator
 from .errors import CheckpointError, ConfigError, LogError, OnlinecalError, SetupError
 from .estimate import Estimate
 from .model import robots
+from .model.cameras import Camera, CameraRig
 from .model.config import Config, load_config
 from .model.kinematics import RobotModel
 from .model.motion import ObjectMotion
@@ -33,6 +34,8 @@ __version__ = "0.1.0"
 
 __all__ = [
            "Calibrator",
+           "Camera",
+           "CameraRig",
            "CheckpointError",
            "Config",
            "ConfigError",

@@ -17,6 +17,7 @@ from .estimate import Snapshot
 from .estimators.contract import StepResult
 from .estimators.full.filter import FullInformationFilter
 from .estimators.health import HealthMonitor
+from .model.cameras import CameraRig
 from .model.config import Config, FilterConfig
 from .model.dynamics import MotionLayout
 from .model.noise import NoiseModel
@@ -200,6 +201,10 @@ class Calibrator:
         #: the image-noise model every part of the estimator weighs, gates and
         #: bounds with (:mod:`onlinecal.model.noise`)
         self.noise = NoiseModel.from_setup(setup, fc)
+        if isinstance(setup.rig, CameraRig) and fc.estimator != "full":
+            raise ConfigError(f"[filter] estimator: the {fc.estimator} estimator reconstructs "
+                              "each frame by stereo triangulation, which a [[camera]] setup "
+                              "does not give; set estimator = \"full\"")
         if fc.estimator == "full":
             self._filter = FullInformationFilter(setup, fc, self.noise)
         else:
@@ -219,6 +224,8 @@ class Calibrator:
         self._names = self.params.names
         self._q_shape = (setup.robot.n,)
         self._uv_shape = (setup.object_points.shape[0], 2)
+        self._pixel_shape = ((len(setup.rig), setup.object_points.shape[0], 2)
+                             if isinstance(setup.rig, CameraRig) else None)
         self._gauge = None          # (identifiability, identifiable dict, state names)
         _frame_fault(np.zeros(0), np.zeros((0, 2)), np.zeros((0, 2)))      # compile now
 
@@ -235,6 +242,8 @@ class Calibrator:
     def _validate(self, s) -> tuple[str | None, Sample | None]:
         """``(reason, clean)``: why the frame cannot be used, or a checked
         float64 copy of it (the caller may reuse its buffers)."""
+        if self._pixel_shape is not None:
+            return self._validate_pixels(s)
         try:
             fields = s.t, s.q, s.uv_left, s.uv_right
         except Exception:                  # not a Sample: no attributes, or raising ones
@@ -252,6 +261,25 @@ class Calibrator:
         if fault == _TOO_FEW_POINTS:
             return "too_few_points", None
         return None, Sample(t, q, uvl, uvr)
+
+    def _validate_pixels(self, s) -> tuple[str | None, Sample | None]:
+        """:meth:`_validate` of a frame of pixel cameras (``Sample.pixels``)."""
+        try:
+            fields = s.t, s.q, s.pixels
+        except Exception:                  # see _validate
+            return "bad_shape", None
+        t, q = _numbers(fields[0], ()), _numbers(fields[1], self._q_shape)
+        z = _numbers(fields[2], self._pixel_shape)
+        if t is None or q is None or z is None:
+            return "bad_shape", None
+        t = float(t)
+        if not (math.isfinite(t) and np.all(np.isfinite(q))) or np.isinf(z).any():
+            return "non_finite", None
+        if self._last_t is not None and t <= self._last_t:
+            return "time_order", None
+        if np.all(np.isfinite(z), axis=-1).any(axis=0).sum() < 3:
+            return "too_few_points", None
+        return None, Sample(t, q, pixels=z)
 
     def step(self, sample: Sample) -> Snapshot:
         """Consume one frame and return the current estimate. Never raises

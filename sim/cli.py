@@ -5,9 +5,11 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
+import numpy as np
+
 import onlinecal as oc
 from onlinecal.cli import positive_int
-from onlinecal.io.logs import write_log
+from onlinecal.io.logs import write_log, write_pixel_log
 
 from .stream import simulate
 
@@ -16,8 +18,14 @@ __all__ = ["register_simulate", "scenario_parser", "write_simulated_log"]
 
 def write_simulated_log(scenario, out, samples=None, seed=None):
     """Simulate a scenario and write it as a recorded log with its truth."""
-    world, t, q, uvl, uvr = simulate(scenario, samples, seed)
-    write_log(out, world.setup, t, q, uvl, uvr, truth=world.truth())
+    world, t, q, images = simulate(scenario, samples, seed)
+    if scenario.pixel_cameras:
+        # qdot: the joint velocity at the frame, as a tracked log has it (the
+        # simulated schedule jumps between frames; no estimator reads it)
+        qdot = np.gradient(q, t, axis=0) if len(t) > 1 else np.zeros_like(q)
+        write_pixel_log(out, world.setup, t, q, qdot, images, truth=world.truth())
+    else:
+        write_log(out, world.setup, t, q, images[:, 0], images[:, 1], truth=world.truth())
     return world, t
 
 

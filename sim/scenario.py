@@ -10,6 +10,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 import onlinecal as oc
+from onlinecal.model.cameras import Camera, CameraRig
 from onlinecal.model.config import Scenario
 from onlinecal.model.kinematics import MOUNT_PARAMETERS
 from onlinecal.model.motion import ObjectMotion
@@ -45,6 +46,8 @@ class World:
     true_errors: np.ndarray
     true_motion: ObjectMotion
     back_and_forth: bool
+    #: the stereo rig the joint schedule aims (``setup.rig`` unless the log is of pixels)
+    aim_rig: StereoRig | None = None
 
     def translation_offset(self, t) -> np.ndarray:
         """Base-frame offset of the object at times t, shape (..., 3)."""
@@ -132,8 +135,9 @@ def build_world(s: Scenario) -> World:
     back_and_forth = s.translation == "back_and_forth"
     static = s.motion_model == "static"
     degree = 0 if static or s.translation == "none" else 1
-    setup = Setup(robot, rig, np.asarray(s.object_points), s.motion_model, degree,
-                  s.sample_interval, exact=not back_and_forth)
+    setup = Setup(robot, _pixel_rig(s, rig) if s.pixel_cameras else rig,
+                  np.asarray(s.object_points), s.motion_model, degree, s.sample_interval,
+                  exact=not back_and_forth)
     points = setup.object_points
     orientation0 = _unit(s.orientation0)
     R0 = Rotation.from_quat(orientation0)
@@ -148,7 +152,21 @@ def build_world(s: Scenario) -> World:
                                  translation=velocity, omega_body=body,
                                  feature_centroid=centroid0)
     true_robot = robot.with_errors(errors).with_mount_error(s.mount_error)
-    return World(s, setup, true_robot, errors, motion, back_and_forth and not static)
+    return World(s, setup, true_robot, errors, motion, back_and_forth and not static, rig)
+
+
+def _pixel_rig(s: Scenario, stereo: StereoRig) -> CameraRig:
+    """Pixel cameras at the first ``pixel_cameras`` poses of the stereo rig
+    (left, right) with its field of view: ``s.pixels`` pixels across
+    ``image_width``, the principal point at the image centre, noise
+    ``noise_px`` per pixel coordinate."""
+    f = s.pixels * s.focal_length / s.image_width
+    c = 0.5 * (s.pixels - 1)
+    cameras = [Camera(name, s.pixels, s.pixels, f, f, c, c, s.distortion,
+                      s.distortion_coefficients, pose)
+               for name, pose in zip(("left", "right")[:s.pixel_cameras],
+                                     (stereo.left, stereo.right))]
+    return CameraRig(tuple(cameras), s.noise_px)
 
 
 def equivalent_errors(params: ParameterSet, true_robot: oc.RobotModel, pinned,

@@ -15,7 +15,7 @@ __all__ = ["noise_free_images", "simulate", "stream"]
 
 
 def noise_free_images(world: World, t: float, q) -> np.ndarray:
-    """True image points (2, P, 2) at time t and joint angles q."""
+    """True image points (C, P, 2) at time t and joint angles q (stereo: left, right)."""
     pts = world.object_pose(t)
     pts_base = world.setup.object_points @ pts[:3, :3].T + pts[:3, 3]
     T = world.true_robot.fk(q)
@@ -39,26 +39,26 @@ def stream(world: World, samples: int | None = None, seed: int | None = None,
     schedule_rng, noise_rng = np.random.default_rng(schedule_seq), np.random.default_rng(noise_seq)
     half = 0.5 * s.image_width * (1 - s.image_margin)
     sigma = world.setup.rig.image_sigma
-    P = world.setup.object_points.shape[0]
+    shape = world.setup.rig.project(world.setup.object_points).shape
     for k in range(s.samples if samples is None else samples):
         t = k * s.sample_interval
         pose = world.object_pose(t)
         pts_base = world.setup.object_points @ pose[:3, :3].T + pose[:3, 3]
-        q = aim(world.true_robot, world.setup.rig, pts_base, schedule_rng,
+        q = aim(world.true_robot, world.aim_rig, pts_base, schedule_rng,
                 depth_min=s.depth_min, depth_max=s.depth_max, half_width=half,
                 joint_range=s.joint_range)
         uv = noise_free_images(world, t, q)
         if noise:
-            uv = uv + sigma * noise_rng.standard_normal((2, P, 2))
-        yield oc.Sample(t, q, uv[0], uv[1])
+            uv = uv + sigma * noise_rng.standard_normal(shape)
+        yield oc.Sample(t, q, pixels=uv) if world.scenario.pixel_cameras else \
+            oc.Sample(t, q, uv[0], uv[1])
 
 
 def simulate(scenario, samples: int | None = None, seed: int | None = None):
-    """Run a whole scenario: ``(world, t, q, uv_left, uv_right)`` arrays."""
+    """Run a whole scenario: ``(world, t, q, images)`` arrays, ``images``
+    (N, C, P, 2) (``Sample.images``: stereo left and right, or the pixels)."""
     world = build_world(scenario)
     frames = list(stream(world, samples, seed))
     t = np.array([f.t for f in frames])
     q = np.array([f.q for f in frames])
-    uvl = np.array([f.uv_left for f in frames])
-    uvr = np.array([f.uv_right for f in frames])
-    return world, t, q, uvl, uvr
+    return world, t, q, np.array([f.images for f in frames])

@@ -28,6 +28,7 @@ from ..model.parameters import ParameterSet
 from ..model.sample import Sample
 from ..model.setup import Setup
 from ..numerics.rotations import exp_so3, left_jacobian
+from .frame_check import coordinates
 from .identifiability import DEFAULT_THRESHOLD, Identifiability, rank_test
 
 #: smallest eigenvalue of the correlation form of the Fisher information for
@@ -56,11 +57,10 @@ def stacked_jacobian(setup: Setup, layout: MotionLayout, ref: MotionPoint, error
         R, x, F = layout.propagate(ref.R, ref.x, ref.t, s.t - ref.t)
         pred = predict_images(robot, setup.rig, setup.object_points, R, x[layout.p], s.q,
                               params.jacobian(robot, s.q, errors))
-        z = np.stack([s.uv_left, s.uv_right])
-        seen = np.all(np.isfinite(z), axis=(0, 2))
-        H = np.concatenate([pred.H_pose @ F[:6], pred.H_link], axis=-1)[:, seen]
+        z, seen = s.images, s.observed()
+        H = np.concatenate([pred.H_pose @ F[:6], pred.H_link], axis=-1)[seen]
         rows.append(H.reshape(-1, H.shape[-1]))
-        res.append((z - pred.uv)[:, seen].ravel())
+        res.append((z - pred.uv)[seen].ravel())
     return np.concatenate(res) / sigma, np.concatenate(rows) / sigma
 
 
@@ -203,8 +203,7 @@ def crlb_history(setup: Setup, frames: Sequence[Sample], ref: MotionPoint, error
     ident = rank_test(J, layout.names, names, threshold, params.priority)
     cols = _free_columns(layout, names, ident)
     J = J[:, cols]
-    rows = np.cumsum([0] + [4 * int(np.all(np.isfinite(np.stack([s.uv_left, s.uv_right])),
-                                            axis=(0, 2)).sum()) for s in frames])
+    rows = np.cumsum([0] + [coordinates([s]) for s in frames])
     links = [(k, names[c - layout.dim]) for k, c in enumerate(cols) if c >= layout.dim]
     sd = np.full((len(counts), len(links)), np.nan)
     info, done = np.zeros((cols.size, cols.size)), 0

@@ -4,8 +4,9 @@
 Before the MAP fit there is no prediction to gate against, so each frame is
 tested on its own: the object is rigid and known, so its per-frame
 maximum-likelihood pose (Gauss-Newton on the reprojection error, started at
-the triangulated Kabsch pose) must explain all ``4 m`` image coordinates of
-the ``m`` points seen with a chi-square of ``4 m - 6`` degrees of freedom,
+the triangulated Kabsch pose, or a PnP pose for pixel cameras) must explain
+all ``M`` image coordinates of the points seen (``4 m`` for ``m`` points of a
+stereo frame) with a chi-square of ``M - 6`` degrees of freedom,
 its residuals whitened by the filter's noise model
 (:class:`onlinecal.model.noise.NoiseModel`: the gate widens in image units with
 its sigma, as the filter's own innovation gates do).
@@ -29,15 +30,16 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from ..model.cameras import CameraRig
 from ..model.measurement import predict_images
 from ..model.noise import NoiseModel, noise_of
-from ..model.reconstruction import reconstruct_pose
+from ..model.reconstruction import frame_pose
 from ..model.sample import Sample
 from ..model.setup import Setup
 from ..numerics.rotations import exp_so3
 from .gating import threshold
 
-__all__ = ["check_frame", "coordinates", "deletion_drops", "only_points", "screen_window"]
+__all__ = ["check_frame", "coordinates", "deletion_drops", "screen_window"]
 
 GAUSS_NEWTON_STEPS = 5
 
@@ -48,17 +50,19 @@ DELETIONS = 2
 
 def _pose_chi2(setup: Setup, s: Sample, z, use, sigma: float):
     """Chi-square of the ML pose of the points ``use`` (inf if they give no
-    pose) under image noise ``sigma``, started at their Kabsch pose."""
-    front = only_points(s, use)
-    m = reconstruct_pose(setup.rig, setup.object_points, front.uv_left, front.uv_right)
-    if not m.ok:
+    pose) under image noise ``sigma``, started at their reconstructed pose
+    (``reconstruction.frame_pose``)."""
+    front = s.keep(use)
+    pose = frame_pose(setup.rig, setup.object_points, front)
+    if pose is None:
         return np.inf
-    T0 = setup.robot.fk(s.q) @ m.pose
+    T0 = setup.robot.fk(s.q) @ pose
     R, p = T0[:3, :3], T0[:3, 3]
+    obs = front.observed()
     for _ in range(GAUSS_NEWTON_STEPS + 1):
         pred = predict_images(setup.robot, setup.rig, setup.object_points, R, p, s.q)
-        r = (z - pred.uv)[:, use].ravel() / sigma
-        J = pred.H_pose[:, use].reshape(-1, 6) / sigma
+        r = (z - pred.uv)[obs].ravel() / sigma
+        J = pred.H_pose[obs].reshape(-1, 6) / sigma
         if not (np.all(np.isfinite(r)) and np.all(np.isfinite(J))):
             return np.inf
         d = np.linalg.lstsq(J, r, rcond=None)[0]
@@ -66,23 +70,36 @@ def _pose_chi2(setup: Setup, s: Sample, z, use, sigma: float):
     return float(r @ r)
 
 
+def _in_front(setup: Setup, s: Sample, seen) -> np.ndarray:
+    """The points of ``seen`` a stereo frame triangulates in front of both
+    cameras (pixel cameras: all of them; their pose fit tests the rest)."""
+    if isinstance(setup.rig, CameraRig):
+        return seen.copy()
+    X, _ = setup.rig.triangulate(s.uv_left, s.uv_right)
+    return seen & np.all(np.isfinite(X), axis=1) & np.all(setup.rig.to_cameras(X)[..., 2] > 0,
+                                                          axis=0)
+
+
 def check_frame(setup: Setup, s: Sample, probability: float, noise: NoiseModel | None = None):
     """``(sample, reason, dropped)``: the frame with its rejected points set to
     NaN (or None with the rejection reason) and the number dropped, under
     the noise model ``noise`` (None: the rig's own ``image_sigma``)."""
     sigma = noise_of(setup, noise).sigma
-    z = np.stack([s.uv_left, s.uv_right])
-    seen = np.all(np.isfinite(z), axis=(0, 2))
+    z = s.images
+    observed = s.observed()
+    seen = observed.any(axis=0)
     n_seen = int(seen.sum())
     if n_seen < 3:
         return None, "too_few_points", 0
-    X, _ = setup.rig.triangulate(s.uv_left, s.uv_right)
-    use = seen & np.all(np.isfinite(X), axis=1) & np.all(setup.rig.to_cameras(X)[..., 2] > 0,
-                                                          axis=0)
+    use = _in_front(setup, s, seen)
     if use.sum() < 3:
         return None, "outlier_frame", 0
+
+    def dof(points):
+        return 2 * int(observed[:, points].sum()) - 6
+
     chi = _pose_chi2(setup, s, z, use, sigma)
-    while chi > threshold(4 * int(use.sum()) - 6, probability):
+    while chi > threshold(dof(use), probability):
         if 2 * (n_seen - use.sum() + 1) >= n_seen or use.sum() - 1 < 3:
             return None, "outlier_frame", 0
         trials = {j: _pose_chi2(setup, s, z, use & (np.arange(use.size) != j), sigma)
@@ -91,19 +108,13 @@ def check_frame(setup: Setup, s: Sample, probability: float, noise: NoiseModel |
         use[j], chi = False, trials[j]
     if 2 * (n_seen - use.sum()) >= n_seen:
         return None, "outlier_frame", 0
-    return only_points(s, use), None, int(n_seen - use.sum())
-
-
-def only_points(s: Sample, keep) -> Sample:
-    """The frame with every point outside ``keep`` (P,) set to NaN (not seen)."""
-    keep = np.asarray(keep)[:, None]
-    return Sample(s.t, s.q, np.where(keep, s.uv_left, np.nan), np.where(keep, s.uv_right, np.nan))
+    return s.keep(use), None, int(n_seen - use.sum())
 
 
 def coordinates(frames: Sequence[Sample]) -> int:
-    """Image coordinates the frames measure: 4 per point seen in both cameras."""
-    return sum(4 * int(np.all(np.isfinite(np.stack([s.uv_left, s.uv_right])),
-                              axis=(0, 2)).sum()) for s in frames)
+    """Image coordinates the frames measure: 2 per observed (camera, point)
+    pair (``Sample.observed``)."""
+    return sum(2 * int(s.observed().sum()) for s in frames)
 
 
 def screen_window(frames: Sequence[Sample], fit_frames, linearise, probability: float):

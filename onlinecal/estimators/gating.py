@@ -16,6 +16,9 @@ Policy (one frame):
 3. The frame NIS over the kept points against the chi2(4 m_kept) quantile:
    beyond it the frame is ``outlier_frame`` too.
 
+A frame of pixel cameras is gated the same way per (camera, point)
+observation, its two entries against chi2(2).
+
 Marginal per-point tests are not contaminated by an outlier elsewhere in the
 frame (each uses only its own block), so one pass suffices.
 """
@@ -30,7 +33,7 @@ from scipy.stats import chi2
 
 from ..numerics.spd import SPDFactor
 
-__all__ = ["GateResult", "gate_frame", "point_rows", "threshold"]
+__all__ = ["GateResult", "gate_frame", "observation_rows", "point_rows", "threshold"]
 
 
 @lru_cache(maxsize=256)
@@ -65,12 +68,25 @@ class GateResult:
         return int(self.keep.size - self.keep.sum())
 
 
-def gate_frame(y, S, probability: float, min_points: int = 3) -> GateResult:
-    """Gate one frame's innovation ``y`` (4m,) with covariance ``S`` (4m, 4m)
-    (policy in the module doc). Non-finite values count as beyond the gate."""
+@lru_cache(maxsize=64)
+def observation_rows(m: int) -> np.ndarray:
+    """(m, 2) indices of each (camera, point) observation's entries in the
+    innovation of a frame of pixel cameras, ordered (camera, point,
+    coordinate) (read-only)."""
+    rows = np.arange(2 * m).reshape(m, 2)
+    rows.setflags(write=False)
+    return rows
+
+
+def gate_frame(y, S, probability: float, min_points: int = 3, rows=None) -> GateResult:
+    """Gate one frame's innovation ``y`` with covariance ``S`` (policy in the
+    module doc). ``rows`` (m, b): each gated unit's entries (default
+    :func:`point_rows`, a stereo point's four; :func:`observation_rows` for
+    pixel cameras), tested against chi2(b). Non-finite values count as
+    beyond the gate."""
     y, S = np.asarray(y, float), np.asarray(S, float)
-    m = y.size // 4
-    rows = point_rows(m)
+    rows = point_rows(y.size // 4) if rows is None else rows
+    m, b = rows.shape
     with np.errstate(over="ignore", invalid="ignore"):
         yj = y[rows]
         Sj = S[rows[:, :, None], rows[:, None, :]]
@@ -79,16 +95,16 @@ def gate_frame(y, S, probability: float, min_points: int = 3) -> GateResult:
         except np.linalg.LinAlgError:
             point_nis = np.full(m, np.inf)
     point_nis = np.where(np.isfinite(point_nis), point_nis, np.inf)
-    keep = point_nis <= threshold(4, probability)
+    keep = point_nis <= threshold(b, probability)
     bad = m - int(keep.sum())
     if bad and (2 * bad >= m or m - bad < min_points):
-        return GateResult(keep, float(np.inf), 4 * (m - bad), "outlier_frame", point_nis)
+        return GateResult(keep, float(np.inf), b * (m - bad), "outlier_frame", point_nis)
     if bad:
         idx = rows[keep].ravel()
         nis = frame_nis(y[idx], S[np.ix_(idx, idx)])
     else:                                  # every point kept: the whole frame, as ordered
         nis = frame_nis(y, S)
-    dof = 4 * (m - bad)
+    dof = b * (m - bad)
     reason = None if nis <= threshold(dof, probability) else "outlier_frame"
     return GateResult(keep, nis, dof, reason, point_nis)
 

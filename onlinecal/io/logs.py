@@ -1,9 +1,11 @@
 """Recorded logs (docs/formats.md): a directory with ``setup.toml``,
 ``samples.npz`` and, for simulated logs, ``truth.toml``.
 
-``samples.npz`` holds ``t`` (N,), ``q`` (N, n), ``uv_left`` and ``uv_right``
-(N, P, 2), float64, NaN where a point was not seen. Files are written to a
-temporary name and renamed, so an interrupted write leaves no partial file.
+``samples.npz`` holds ``t`` (N,), ``q`` (N, n), and for a ``[stereo]``
+setup ``uv_left`` and ``uv_right`` (N, P, 2), for a ``[[camera]]`` setup
+``pixels`` (N, C, P, 2) and ``qdot`` (N, n), float64, NaN where a point was
+not seen. Files are written to a temporary name and renamed, so an
+interrupted write leaves no partial file.
 """
 
 from __future__ import annotations
@@ -20,23 +22,31 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import LogError
+from ..model.cameras import CameraRig
 from ..model.sample import Sample
 from ..model.setup import Setup, load_setup
 
-__all__ = ["RecordedLog", "dumps_toml", "read_log", "read_truth", "write_atomic", "write_log"]
+__all__ = ["RecordedLog", "dumps_toml", "read_log", "read_truth", "write_atomic", "write_log",
+           "write_pixel_log"]
 
 SAMPLE_KEYS = ("t", "q", "uv_left", "uv_right")
+#: the arrays of a log of pixel cameras
+PIXEL_KEYS = ("t", "q", "qdot", "pixels")
 
 
 @dataclass(frozen=True, eq=False)
 class RecordedLog:
-    """A log read back: its setup and the sample arrays."""
+    """A log read back: its setup and the sample arrays (``uv_left``,
+    ``uv_right`` of a stereo log, else None; ``pixels``, ``qdot`` of a log
+    of pixel cameras, else None)."""
 
     setup: Setup
     t: np.ndarray
     q: np.ndarray
-    uv_left: np.ndarray
-    uv_right: np.ndarray
+    uv_left: np.ndarray | None = None
+    uv_right: np.ndarray | None = None
+    pixels: np.ndarray | None = None
+    qdot: np.ndarray | None = None
 
     def __len__(self) -> int:
         return self.t.shape[0]
@@ -44,7 +54,10 @@ class RecordedLog:
     def samples(self) -> Iterator[Sample]:
         """The frames in order, as :class:`onlinecal.Sample`."""
         for k in range(len(self)):
-            yield Sample(float(self.t[k]), self.q[k], self.uv_left[k], self.uv_right[k])
+            if self.pixels is not None:
+                yield Sample(float(self.t[k]), self.q[k], pixels=self.pixels[k])
+            else:
+                yield Sample(float(self.t[k]), self.q[k], self.uv_left[k], self.uv_right[k])
 
 
 def _toml_value(v) -> str:
@@ -61,6 +74,8 @@ def _toml_value(v) -> str:
         return repr(v)
     if isinstance(v, str):
         return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, Mapping):
+        return "{" + ", ".join(f"{k} = {_toml_value(x)}" for k, x in v.items()) + "}"
     if isinstance(v, (list, tuple, np.ndarray)):
         return "[" + ", ".join(_toml_value(x) for x in v) + "]"
     raise TypeError(f"cannot write {type(v).__name__} to TOML")
@@ -100,12 +115,20 @@ def write_atomic(path, data: bytes | str) -> None:
 
 
 def write_log(logdir, setup: Setup, t, q, uv_left, uv_right, truth: Mapping | None = None):
-    """Write a recorded log directory (created if needed)."""
+    """Write a recorded log directory of a stereo setup (created if needed)."""
+    _write(logdir, setup, dict(zip(SAMPLE_KEYS, (t, q, uv_left, uv_right))), truth)
+
+
+def write_pixel_log(logdir, setup: Setup, t, q, qdot, pixels, truth: Mapping | None = None):
+    """Write a recorded log directory of a setup of pixel cameras (created if needed)."""
+    _write(logdir, setup, dict(zip(PIXEL_KEYS, (t, q, qdot, pixels))), truth)
+
+
+def _write(logdir, setup: Setup, arrays: dict, truth: Mapping | None):
     logdir = Path(logdir)
     logdir.mkdir(parents=True, exist_ok=True)
     write_atomic(logdir / "setup.toml", dumps_toml(setup.to_dict()))
-    arrays = {k: np.asarray(v, dtype=np.float64) for k, v in
-              zip(SAMPLE_KEYS, (t, q, uv_left, uv_right))}
+    arrays = {k: np.asarray(v, dtype=np.float64) for k, v in arrays.items()}
     fd, tmp = tempfile.mkstemp(dir=logdir, prefix=".samples.", suffix=".npz")
     os.close(fd)
     try:
@@ -125,26 +148,32 @@ def read_log(logdir) -> RecordedLog:
         raise LogError(f"{logdir}: not a log directory (expected setup.toml and samples.npz)")
     setup = load_setup(logdir / "setup.toml")
     path = logdir / "samples.npz"
+    pixels = isinstance(setup.rig, CameraRig)
+    keys = PIXEL_KEYS if pixels else SAMPLE_KEYS
     try:
         with np.load(path, allow_pickle=False) as z:
-            missing = [k for k in SAMPLE_KEYS if k not in z.files]
+            missing = [k for k in keys if k not in z.files]
             if missing:
-                raise LogError(f"{path}: missing array {missing[0]!r} "
-                               f"(a log holds {list(SAMPLE_KEYS)})")
-            arrays = {k: np.asarray(z[k], dtype=np.float64) for k in SAMPLE_KEYS}
+                raise LogError(f"{path}: missing array {missing[0]!r} (a log of "
+                               f"{'[[camera]]' if pixels else '[stereo]'} setup.toml holds "
+                               f"{list(keys)})")
+            arrays = {k: np.asarray(z[k], dtype=np.float64) for k in keys}
     except FileNotFoundError:
         raise LogError(f"{path}: file not found") from None
     except (zipfile.BadZipFile, EOFError, OSError, ValueError) as e:
         raise LogError(f"{path}: unreadable or truncated ({e})") from None
-    t, q, uvl, uvr = (arrays[k] for k in SAMPLE_KEYS)
+    t = arrays["t"]
     N, n, P = t.shape[0] if t.ndim == 1 else -1, setup.robot.n, setup.object_points.shape[0]
-    expected = {"t": (N,), "q": (N, n), "uv_left": (N, P, 2), "uv_right": (N, P, 2)}
+    images = {"pixels": (N, len(setup.rig), P, 2), "qdot": (N, n)} if pixels else \
+        {"uv_left": (N, P, 2), "uv_right": (N, P, 2)}
+    expected = {"t": (N,), "q": (N, n), **images}
     for k, shape in expected.items():
         if arrays[k].shape != shape:
             raise LogError(f"{path}: array {k!r} has shape {list(arrays[k].shape)}, expected "
-                           f"{list(shape)} (N samples, n = {n} joints and P = {P} points "
+                           f"{list(shape)} (N samples, n = {n} joints, P = {P} points"
+                           f"{f', C = {len(setup.rig)} cameras' if pixels else ''} "
                            "from setup.toml)")
-    return RecordedLog(setup, t, q, uvl, uvr)
+    return RecordedLog(setup, **arrays)
 
 
 def read_truth(logdir) -> dict:

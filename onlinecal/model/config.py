@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import ConfigError
+from .cameras import DISTORTIONS
 from .motion import MOTION_MODELS
 from .robots import BUILTIN
 from .tables import Table
@@ -60,6 +61,11 @@ class Scenario:
     image_width: float = 1.0
     pixels: int = 512
     noise_px: float = 0.5
+    # a log of raw pixels instead ([scenario.pixels]): 1 (the left camera) or
+    # 2 cameras at the stereo rig's poses, with this lens distortion
+    pixel_cameras: int = 0
+    distortion: str = "none"
+    distortion_coefficients: tuple = ()
     object_points: tuple = ((5.0, 5.0, 5.0), (5.0, -5.0, -5.0), (-5.0, 5.0, -5.0),
                             (-5.0, -5.0, 5.0))
     # motion
@@ -189,6 +195,13 @@ def _scenario(s: Table) -> Scenario:
                   pixels=st.integer("pixels", d.pixels, minimum=1),
                   noise_px=st.number("noise_px", d.noise_px, positive=True))
     st.done()
+    px = s.sub("pixels")
+    pixels = dict(pixel_cameras=px.integer("cameras", d.pixel_cameras, minimum=0),
+                  distortion=px.string("distortion", d.distortion, choices=DISTORTIONS),
+                  distortion_coefficients=tuple(px.array("coefficients", [], shape=(None,))))
+    if pixels["pixel_cameras"] > 2:
+        px.fail("cameras", f"0 (image-plane stereo log), 1 or 2, got {pixels['pixel_cameras']}")
+    px.done()
     o = s.sub("object")
     points = o.array("points", d.object_points, shape=(None, 3))
     if points.shape[0] < 3:
@@ -224,7 +237,7 @@ def _scenario(s: Table) -> Scenario:
                   robot=robot, error_angle=error_angle, error_length=error_length,
                   error_values=values, mount_error=mount_error,
                   object_points=tuple(map(tuple, points.tolist())),
-                  **stereo, **motion, **schedule)
+                  **stereo, **pixels, **motion, **schedule)
     s.done()
     return sc
 

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..numerics.rotations import skew
+from .cameras import CameraRig
 from .kinematics import RobotModel
 from .stereo import StereoRig
 
@@ -27,9 +28,10 @@ __all__ = ["ImagePrediction", "predict_images"]
 
 @dataclass(frozen=True, eq=False)
 class ImagePrediction:
-    """``uv`` (2, P, 2): left/right image points; ``depth`` (2, P) in each
-    camera; ``H_pose`` (2, P, 2, 6) w.r.t. ``(dphi, dp)``; ``H_link``
-    (2, P, 2, k) w.r.t. the k estimated errors (``None`` unless asked for)."""
+    """``uv`` (C, P, 2): image points in each camera (stereo: left, right);
+    ``depth`` (C, P) in each camera; ``H_pose`` (C, P, 2, 6) w.r.t. ``(dphi,
+    dp)``; ``H_link`` (C, P, 2, k) w.r.t. the k estimated errors (``None``
+    unless asked for)."""
 
     uv: np.ndarray
     depth: np.ndarray
@@ -37,7 +39,7 @@ class ImagePrediction:
     H_link: np.ndarray | None
 
 
-def predict_images(robot: RobotModel, rig: StereoRig, object_points, R, p, q,
+def predict_images(robot: RobotModel, rig: StereoRig | CameraRig, object_points, R, p, q,
                    twist_jacobian=None) -> ImagePrediction:
     """Predict the images of ``object_points`` (P, 3) at object pose (R, p)
     seen from joint angles q through ``robot`` (nominal + current errors).
@@ -46,11 +48,13 @@ def predict_images(robot: RobotModel, rig: StereoRig, object_points, R, p, q,
     image (None when not given).
 
     Chain: ``X = R x + p`` (base), ``X_rig = T(q)^-1 X``, ``Y_c = W_c X_rig``
-    (camera c), ``uv = f Y_xy / Y_z``. Derivatives::
+    (camera c), ``uv = f Y_xy / Y_z`` (stereo) or through camera c's
+    intrinsics and distortion (:class:`onlinecal.model.cameras.Camera`). Derivatives::
 
         dX / (dphi, dp)      = [-[R x]x, I]
         dX_rig / xi          = R_T^T [[X]x, -I]
-        duv / dY             = (1 / Y_z) [[f, 0, -u], [0, f, -v]]
+        duv / dY             = (1 / Y_z) [[f, 0, -u], [0, f, -v]]   (stereo;
+                               ``Camera.project``'s Jacobian for pixels)
     """
     x = np.asarray(object_points, float)
     T = robot.fk(q)
@@ -58,14 +62,9 @@ def predict_images(robot: RobotModel, rig: StereoRig, object_points, R, p, q,
     Rx = x @ R.T
     X = Rx + p                                             # (P, 3) base
     X_rig = (X - tT) @ RT                                  # R_T^T (X - t)
-    W = rig._to_camera                                     # (2, 4, 4) rig -> camera
+    W = rig._to_camera                                     # (C, 4, 4) rig -> camera
     Y = np.einsum("cij,pj->cpi", W[:, :3, :3], X_rig) + W[:, None, :3, 3]
-    f = rig.focal_length
-    z = Y[..., 2]
-    uv = f * Y[..., :2] / z[..., None]
-    D = np.zeros(Y.shape[:2] + (2, 3))                     # duv/dY, (2, P, 2, 3)
-    D[..., 0, 0] = D[..., 1, 1] = f / z
-    D[..., :, 2] = -uv / z[..., None]
+    uv, D = rig.project_cameras(Y)                         # D = duv/dY, (C, P, 2, 3)
     DW = np.einsum("cpkj,cji->cpki", D, W[:, :3, :3])      # duv/dX_rig
     DB = DW @ RT.T                                         # duv/dX_base (R_T^T then inverse)
     H_pose = np.concatenate([np.einsum("cpki,pij->cpkj", DB, -skew(Rx)), DB], axis=-1)
@@ -75,4 +74,4 @@ def predict_images(robot: RobotModel, rig: StereoRig, object_points, R, p, q,
         G = np.concatenate([np.einsum("cpki,pij->cpkj", DB, skew(X)),
                             -np.broadcast_to(DB, DB.shape)], axis=-1)
         H_link = G @ twist_jacobian
-    return ImagePrediction(uv, z, H_pose, H_link)
+    return ImagePrediction(uv, Y[..., 2], H_pose, H_link)

@@ -1,7 +1,10 @@
 """Object pose in the rig frame from one stereo frame: triangulation, then
 absolute orientation (Horn 1987 / Kabsch) against the known object model,
 with the first-order covariance of the pose propagated from the image noise
-of the noise model (the paper's ``Q_c(k) N(k)`` term, eq. (28)).
+of the noise model (the paper's ``Q_c(k) N(k)`` term, eq. (28)). From one
+frame of pixel cameras: the perspective-n-point pose of the camera that saw
+the most points (OpenCV's SQPnP on its undistorted points), a starting
+point for the estimators' maximum-likelihood fits over every camera.
 
 The pose error is the left twist ``(delta, d)`` in the rig frame,
 ``H' = (I + [[delta x], d; 0, 0]) H`` (eq. (9), corrected in docs/model.md).
@@ -11,14 +14,18 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from ..numerics.finite import require_finite
 from ..numerics.rotations import skew
+from .cameras import CameraRig
 from .noise import NoiseModel
+from .sample import Sample
 from .stereo import StereoRig
 
-__all__ = ["PoseMeasurement", "absolute_orientation", "reconstruct_pose"]
+__all__ = ["PoseMeasurement", "absolute_orientation", "frame_pose", "pnp_pose",
+           "reconstruct_pose"]
 
 #: Relative second singular value below which seen points count as collinear.
 COLLINEAR_TOL = 1e-6
@@ -91,3 +98,42 @@ def reconstruct_pose(rig: StereoRig, object_points, uv_left, uv_right,
     Hinv = np.linalg.inv(np.einsum("pki,pkj->ij", A, A))
     cov = Hinv @ np.einsum("pki,pkl,plj->ij", A, C, A) @ Hinv
     return PoseMeasurement(True, None, H, 0.5 * (cov + cov.T), X, seen)
+
+
+def pnp_pose(rig: CameraRig, object_points, pixels) -> np.ndarray | None:
+    """The object pose in the rig frame from the camera of ``rig`` that saw
+    the most points of ``pixels`` (C, P, 2) (NaN: not seen): its points are
+    undistorted to normalised coordinates and posed by SQPnP (three or more
+    non-collinear points). None when no camera saw three points or the pose
+    puts a point behind that camera."""
+    seen = np.all(np.isfinite(pixels), axis=-1)
+    c = int(np.argmax(seen.sum(axis=1)))
+    use = seen[c]
+    model = np.asarray(object_points, float)[use]
+    if use.sum() < 3 or np.linalg.svd(model - model.mean(0), compute_uv=False)[1] \
+            <= COLLINEAR_TOL * np.abs(model).max():
+        return None
+    cam = rig.cameras[c]
+    uv = pixels[c, use].reshape(-1, 1, 2)
+    if cam.distortion == "equidistant":
+        ab = cv2.fisheye.undistortPoints(uv, cam.matrix, cam.coefficients)
+    else:
+        ab = cv2.undistortPoints(uv, cam.matrix, cam.coefficients if cam.coefficients.size
+                                 else None)
+    ok, rvec, tvec = cv2.solvePnP(model, ab, np.eye(3), None, flags=cv2.SOLVEPNP_SQPNP)
+    if not ok:
+        return None
+    H = np.eye(4)
+    H[:3, :3], H[:3, 3] = cv2.Rodrigues(rvec)[0], tvec.ravel()
+    if np.any(model @ H[2, :3] + H[2, 3] <= 0):
+        return None
+    return cam.pose @ H
+
+
+def frame_pose(rig: StereoRig | CameraRig, object_points, s: Sample) -> np.ndarray | None:
+    """A frame's object pose in the rig frame (stereo: :func:`reconstruct_pose`;
+    pixel cameras: :func:`pnp_pose`), None when it gives none."""
+    if isinstance(rig, CameraRig):
+        return pnp_pose(rig, object_points, s.pixels)
+    m = reconstruct_pose(rig, object_points, s.uv_left, s.uv_right)
+    return m.pose if m.ok else None

@@ -1,4 +1,4 @@
-"""One stereo frame, as the calibrator consumes it and the simulator yields it."""
+"""One camera frame, as the calibrator consumes it and the simulator yields it."""
 
 from __future__ import annotations
 
@@ -11,14 +11,44 @@ __all__ = ["Sample"]
 
 @dataclass(frozen=True, slots=True, eq=False)
 class Sample:
-    """``Sample(t, q, uv_left, uv_right)``.
+    """``Sample(t, q, uv_left, uv_right)`` (a ``[stereo]`` setup) or
+    ``Sample(t, q, pixels=pixels)`` (a ``[[camera]]`` setup).
 
     t : float, seconds. q : (n,) measured joint angles, radians.
     uv_left, uv_right : (P, 2) image points in image-plane units, NaN rows
-    for points not seen. Arrays are taken as given (no copy).
+    for points not seen. pixels : (C, P, 2) raw pixel coordinates in each
+    camera, NaN where a camera did not see a point. Arrays are taken as
+    given (no copy).
     """
 
     t: float
     q: np.ndarray
-    uv_left: np.ndarray
-    uv_right: np.ndarray
+    uv_left: np.ndarray | None = None
+    uv_right: np.ndarray | None = None
+    pixels: np.ndarray | None = None
+
+    @property
+    def images(self) -> np.ndarray:
+        """(C, P, 2): every camera's image points (stereo: left, right)."""
+        if self.pixels is not None:
+            return self.pixels
+        return np.stack([self.uv_left, self.uv_right])
+
+    def observed(self) -> np.ndarray:
+        """(C, P) bool: the (camera, point) pairs the estimators use. A stereo
+        frame's point counts only when seen in both cameras; a camera frame's
+        point counts in each camera that saw it."""
+        seen = np.all(np.isfinite(self.images), axis=-1)
+        if self.pixels is not None:
+            return seen
+        return np.broadcast_to(seen.all(axis=0), seen.shape)
+
+    def keep(self, keep) -> Sample:
+        """The frame with every observation outside ``keep`` ((P,) or (C, P)
+        bool) set to NaN (not seen)."""
+        keep = np.asarray(keep)
+        if self.pixels is not None:
+            return Sample(self.t, self.q, pixels=np.where(keep[..., None], self.pixels, np.nan))
+        keep = keep[:, None] if keep.ndim == 1 else keep.all(axis=0)[:, None]
+        return Sample(self.t, self.q, np.where(keep, self.uv_left, np.nan),
+                      np.where(keep, self.uv_right, np.nan))

@@ -1,5 +1,6 @@
-"""The nominal world a calibrator may know: robot, stereo rig, object model
-and the declared motion model (a log's ``setup.toml``, docs/formats.md)."""
+"""The nominal world a calibrator may know: robot, stereo rig or pixel
+cameras, object model (plain points or markers) and the declared motion
+model (a log's ``setup.toml``, docs/formats.md)."""
 
 from __future__ import annotations
 
@@ -11,7 +12,9 @@ import numpy as np
 
 from ..errors import OnlinecalError, SetupError
 from ..numerics.rotations import transform, transform_parts
+from .cameras import Camera, CameraRig
 from .kinematics import RobotModel
+from .markers import Markers
 from .motion import MOTION_MODELS
 from .stereo import StereoRig
 from .tables import Table
@@ -27,16 +30,19 @@ class Setup:
     ``motion_model``: one of ``constant_rotation``, ``constant_precession``,
     ``static``; ``translation_degree`` m of the translation polynomial;
     ``sample_interval`` nominal seconds between frames; ``exact`` False when
-    the data were made outside the declared model.
+    the data were made outside the declared model. ``rig``: a
+    :class:`StereoRig` (``[stereo]``) or a :class:`CameraRig`
+    (``[[camera]]``); ``markers`` the object's markers (None: plain points).
     """
 
     robot: RobotModel
-    rig: StereoRig
+    rig: StereoRig | CameraRig
     object_points: np.ndarray
     motion_model: str = "constant_rotation"
     translation_degree: int = 1
     sample_interval: float = 1.0
     exact: bool = True
+    markers: Markers | None = None
 
     def __post_init__(self):
         pts = np.array(self.object_points, dtype=float)
@@ -60,13 +66,8 @@ class Setup:
         cols = {k: r.array(k, shape=(None,)) for k in ("alpha", "a", "theta_offset", "d")}
         robot = RobotModel.from_mdh(mount=_pose(r.sub("mount", required=True)), **cols)
         r.done()
-        s = top.sub("stereo", required=True)
-        rig = StereoRig(s.number("focal_length", positive=True), _pose(s.sub("left", True)),
-                        _pose(s.sub("right", True)), s.number("image_sigma", positive=True))
-        s.done()
-        o = top.sub("object", required=True)
-        points = o.array("points", shape=(None, 3))
-        o.done()
+        rig = _rig(top)
+        markers, points = _object(top.sub("object", required=True))
         m = top.sub("motion", required=True)
         model = m.string("model", choices=MOTION_MODELS)
         degree = m.integer("translation_degree", minimum=0)
@@ -75,7 +76,7 @@ class Setup:
         m.done()
         top.done()
         try:
-            return cls(robot, rig, points, model, degree, interval, exact)
+            return cls(robot, rig, points, model, degree, interval, exact, markers)
         except SetupError as e:
             raise SetupError(f"{where}: {e}") from None
 
@@ -88,12 +89,22 @@ class Setup:
 
     def to_dict(self) -> dict:
         """The ``setup.toml`` tables (inverse of :meth:`from_dict`)."""
+        if isinstance(self.rig, CameraRig):
+            rig = {"cameras": {"pixel_sigma": self.rig.image_sigma},
+                   "camera": [_camera_table(c) for c in self.rig.cameras]}
+        else:
+            rig = {"stereo": {"focal_length": self.rig.focal_length,
+                              "image_sigma": self.rig.image_sigma,
+                              "left": _pose_table(self.rig.left),
+                              "right": _pose_table(self.rig.right)}}
+        m = self.markers
         return {
             "robot": self.robot_table(self.robot),
-            "stereo": {"focal_length": self.rig.focal_length,
-                       "image_sigma": self.rig.image_sigma,
-                       "left": _pose_table(self.rig.left), "right": _pose_table(self.rig.right)},
-            "object": {"points": self.object_points.tolist()},
+            **rig,
+            "object": {"points": self.object_points.tolist()} if m is None else {
+                "dictionary": m.dictionary,
+                "marker": [{"id": i, "size": size, **_pose_table(T)}
+                           for i, size, T in zip(m.ids, m.sizes, m.poses)]},
             "motion": {"model": self.motion_model, "translation_degree": self.translation_degree,
                        "sample_interval": self.sample_interval, "exact": self.exact},
         }
@@ -102,6 +113,70 @@ class Setup:
 def _pose_table(T) -> dict:
     t, q = transform_parts(T)
     return {"translation": t.tolist(), "quaternion": q.tolist()}
+
+
+def _camera_table(c: Camera) -> dict:
+    return {"name": c.name, "width": c.width, "height": c.height, "fx": c.fx, "fy": c.fy,
+            "cx": c.cx, "cy": c.cy, "distortion": c.distortion,
+            "coefficients": c.coefficients.tolist(), **_pose_table(c.pose)}
+
+
+def _rig(top: Table) -> StereoRig | CameraRig:
+    """``[stereo]`` or ``[cameras]`` with ``[[camera]]`` tables (one, not both)."""
+    if top.has("stereo") or not (top.has("camera") or top.has("cameras")):
+        if top.has("camera") or top.has("cameras"):
+            top.fail("stereo", "give either [stereo] or [[camera]] tables, not both")
+        s = top.sub("stereo", required=True)
+        rig = StereoRig(s.number("focal_length", positive=True), _pose(s.sub("left", True)),
+                        _pose(s.sub("right", True)), s.number("image_sigma", positive=True))
+        s.done()
+        return rig
+    c = top.sub("cameras")
+    if c.has("file"):
+        c.fail("file", "calibration files are not read yet: give the cameras inline as "
+                       "[[camera]] tables")
+    if c.has("pixel_sigma") and c.data["pixel_sigma"] == "auto":
+        c.fail("pixel_sigma", "\"auto\" (the noise estimated online) is not supported yet: "
+                              "give the corner noise in pixels")
+    sigma = c.number("pixel_sigma", positive=True)
+    c.done()
+    cameras = []
+    for t in top.tables("camera"):
+        name = t.string("name")
+        try:
+            cameras.append(Camera(
+                name, t.integer("width", minimum=1), t.integer("height", minimum=1),
+                t.number("fx", positive=True), t.number("fy", positive=True),
+                t.number("cx"), t.number("cy"),
+                t.string("distortion", "none"), t.array("coefficients", [], shape=(None,)),
+                transform(t.array("translation", shape=(3,)),
+                          t.array("quaternion", shape=(4,)), field=t.where)))
+        except SetupError as e:
+            raise SetupError(f"{t.where}: {e}") from None
+        t.done()
+    if not cameras:
+        top.fail("camera", "a [cameras] setup needs at least one [[camera]] table")
+    return CameraRig(tuple(cameras), sigma)
+
+
+def _object(o: Table) -> tuple[Markers | None, np.ndarray]:
+    """``[object]``: plain ``points``, or a ``dictionary`` with
+    ``[[object.marker]]`` tables (their corners are the points)."""
+    if not o.has("dictionary"):
+        points = o.array("points", shape=(None, 3))
+        o.done()
+        return None, points
+    if o.has("points"):
+        o.fail("points", "give either points or dictionary with [[object.marker]], not both")
+    dictionary = o.string("dictionary")
+    ids, sizes, poses = [], [], []
+    for t in o.tables("marker"):
+        ids.append(t.integer("id", minimum=0))
+        sizes.append(t.number("size", positive=True))
+        poses.append(_pose(t))
+    o.done()
+    markers = Markers(dictionary, tuple(ids), tuple(sizes), tuple(poses))
+    return markers, markers.points()
 
 
 def _pose(t: Table) -> np.ndarray:

@@ -65,6 +65,19 @@ class StereoRig:
         Y = self.to_cameras(X_rig)
         return self.focal_length * Y[..., :2] / Y[..., 2:3]
 
+    def project_cameras(self, Y) -> tuple[np.ndarray, np.ndarray]:
+        """Camera-frame points (2, ..., 3) -> image points (2, ..., 2) and
+        ``d uv / d Y = (1 / Y_z) [[f, 0, -u], [0, f, -v]]`` (2, ..., 2, 3)
+        (:meth:`onlinecal.model.cameras.CameraRig.project_cameras` of two
+        undistorted cameras, principal point 0)."""
+        f = self.focal_length
+        z = Y[..., 2]
+        uv = f * Y[..., :2] / z[..., None]
+        D = np.zeros(Y.shape[:-1] + (2, 3))
+        D[..., 0, 0] = D[..., 1, 1] = f / z
+        D[..., :, 2] = -uv / z[..., None]
+        return uv, D
+
     def triangulate(self, uv_left, uv_right) -> tuple[np.ndarray, np.ndarray]:
         """Triangulate P points seen by both cameras (linear least squares).
 

@@ -47,6 +47,15 @@ class Table:
             f"{self.where} [{key}]"
         return Table(value, section, self.error)
 
+    def tables(self, key: str) -> list[Table]:
+        """The array of tables ``[[key]]`` (absent: empty), each a :class:`Table`."""
+        items = self._get(key, [])
+        if not isinstance(items, list):
+            self.fail(key, f"expected an array of tables ([[{key}]]), got {items!r}")
+        name = self.where.rstrip("]") + f".{key}" if self.where.endswith("]") else \
+            f"{self.where} [[{key}"
+        return [Table(item, f"{name}]] #{k + 1}", self.error) for k, item in enumerate(items)]
+
     def string(self, key, default=REQUIRED, choices=None) -> str:
         v = self._get(key, default)
         if not isinstance(v, str):

@@ -31,6 +31,7 @@ from functools import partial
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from ...model.cameras import CameraRig
 from ...model.config import FilterConfig
 from ...model.dynamics import MotionLayout, MotionPoint
 from ...model.noise import NoiseModel
@@ -51,10 +52,11 @@ from ..ekf_kernels import (
     predict_covariance,
     warm_up,
 )
-from ..frame_check import check_frame, only_points, screen_window
-from ..gating import gate_frame, point_rows, threshold
+from ..frame_check import check_frame, screen_window
+from ..gating import gate_frame, observation_rows, point_rows, threshold
 from ..identifiability import Identifiability, rank_test
 from .initialisation import initial_motion
+from .pixels import PixelWorkspace
 from .workspace import BEHIND, NON_FINITE, FrameWorkspace
 
 __all__ = ["FullInformationFilter"]
@@ -99,8 +101,11 @@ class FullInformationFilter:
         self.late_rejected = 0              # window frames the post-fit test removed
         self._every_point = np.ones(setup.object_points.shape[0], dtype=bool)
         # load (or compile) every kernel now, not in a control loop's first frames
+        #: a frame of pixel cameras measures each (camera, point) it saw (.pixels)
+        self._pixels = isinstance(setup.rig, CameraRig)
         with announce_compile("full estimator", "about 20 s"):
-            self._workspace = FrameWorkspace(setup, self.params)
+            self._workspace = (PixelWorkspace if self._pixels else FrameWorkspace)(
+                setup, self.params)
             warm_up()
             self.layout.propagate(np.eye(3), np.zeros(self.layout.dim), 0.0, 1.0)
         self._set_active(self.active)
@@ -121,8 +126,8 @@ class FullInformationFilter:
 
     @property
     def meas_dim(self) -> int:
-        """Image coordinates of a full frame: every point in both cameras."""
-        return 4 * self.setup.object_points.shape[0]
+        """Image coordinates of a full frame: every point in every camera."""
+        return 2 * len(self.setup.rig._to_camera) * self.setup.object_points.shape[0]
 
     @property
     def state_names(self) -> tuple:
@@ -312,9 +317,11 @@ class FullInformationFilter:
         """``(y, H, seen, reason)`` at ``(R, x)``: innovation and Jacobian rows
         of the points in ``use`` seen in both images
         (:meth:`onlinecal.estimators.full.workspace.FrameWorkspace.innovation`: one
-        compiled kinematics pass), and why they cannot be used (or None)."""
+        compiled kinematics pass; pixel cameras: each (camera, point) seen,
+        :class:`.pixels.PixelWorkspace`), and why they cannot be used (or None)."""
+        images = (s,) if self._pixels else (s.uv_left, s.uv_right)
         y, H, seen, status = self._workspace.innovation(
-            R, x[self.layout.p], s.q, self._full_errors(x), self.active, s.uv_left, s.uv_right,
+            R, x[self.layout.p], s.q, self._full_errors(x), self.active, *images,
             use, self.layout.dim, self.dim)
         return y, H, seen, _MEASUREMENT_FAULTS.get(status)
 
@@ -339,13 +346,13 @@ class FullInformationFilter:
         the general path below (iterations, dropping a point beyond its gate)
         computes the same."""
         y, H, seen, fault = self._measure(self.R, self.x, s, self._every_point)
-        if y.size < 12:
+        if (seen.any(axis=0) if self._pixels else seen).sum() < 3:
             return "too_few_points"
         if fault:
             return fault
         early = self.frames < self.identify_after + self.cfg.iterated_frames
         r2 = self.noise.variance
-        if not early:
+        if not (early or self._pixels):
             prob = self.cfg.gate_probability
             status, nis, dx, P = gated_update(self.P, H, y, r2, threshold(4, prob),
                                               threshold(y.size, prob))
@@ -362,11 +369,12 @@ class FullInformationFilter:
         R0, x0, P = self.R, self.x, self.P
         Ri, xi = R0, x0.copy()
         PHt, S = self._innovation_covariance(H, P, r2)
-        gate = gate_frame(y, S, self.cfg.gate_probability)     # onlinecal.estimators.gating
+        units = observation_rows(y.size // 2) if self._pixels else point_rows(y.size // 4)
+        gate = gate_frame(y, S, self.cfg.gate_probability, rows=units)   # ..gating
         if gate.reason:
             return gate.reason
         if not gate.keep.all():
-            rows = np.sort(point_rows(gate.keep.size)[gate.keep].ravel())
+            rows = np.sort(units[gate.keep].ravel())
             seen[seen] = gate.keep
             y, H, PHt, S = y[rows], H[rows], PHt[:, rows], S[np.ix_(rows, rows)]
         for it in range(iterations):
@@ -443,7 +451,7 @@ class FullInformationFilter:
         self.frames += 1
         if self._window:
             if not refitted:
-                self._window.append(only_points(s, self._points_used))
+                self._window.append(s.keep(self._points_used))
             n = len(self._window)
             shrunk = np.any(1.5 * np.sqrt(np.diag(self.P)) < self._fit_std)
             if (n >= 1.5 * self._last_fit or shrunk) and self._may_screen():
@@ -491,8 +499,9 @@ class FullInformationFilter:
                 "identifiable": ident.identifiable, "ratio": ident.ratio,
                 "motion_null": list(ident.motion_null), "threshold": ident.threshold},
             "window": {"t": np.array([s.t for s in w]), "q": np.array([s.q for s in w]),
-                       "uv_left": np.array([s.uv_left for s in w]),
-                       "uv_right": np.array([s.uv_right for s in w])},
+                       **({"pixels": np.array([s.pixels for s in w])} if self._pixels else
+                          {"uv_left": np.array([s.uv_left for s in w]),
+                           "uv_right": np.array([s.uv_right for s in w])})},
         }
 
     def load_state(self, st: dict) -> None:
@@ -509,8 +518,10 @@ class FullInformationFilter:
             ident["identifiable"], ident["ratio"], tuple(ident["motion_null"]),
             ident["threshold"])
         w = st["window"]
-        self._window = [Sample(float(t), q, ul, ur) for t, q, ul, ur in
-                        zip(w["t"], w["q"], w["uv_left"], w["uv_right"])]
+        self._window = ([Sample(float(t), q, pixels=z) for t, q, z in
+                         zip(w["t"], w["q"], w["pixels"])] if self._pixels else
+                        [Sample(float(t), q, ul, ur) for t, q, ul, ur in
+                         zip(w["t"], w["q"], w["uv_left"], w["uv_right"])])
 
     def motion_point(self) -> MotionPoint:
         return self.deferred_motion_point(None)()

@@ -14,7 +14,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from ...model.dynamics import MotionLayout, MotionPoint
-from ...model.reconstruction import reconstruct_pose
+from ...model.reconstruction import frame_pose
 from ...model.sample import Sample
 from ...model.setup import Setup
 from ...numerics.finite import require_finite
@@ -27,9 +27,9 @@ def initial_motion(setup: Setup, layout: MotionLayout, frames: Sequence[Sample])
     """Motion state at the last frame's time, from frames whose pose reconstructs."""
     poses, times = [], []
     for s in frames:
-        m = reconstruct_pose(setup.rig, setup.object_points, s.uv_left, s.uv_right)
-        if m.ok:
-            poses.append(setup.robot.fk(s.q) @ m.pose)
+        pose = frame_pose(setup.rig, setup.object_points, s)
+        if pose is not None:
+            poses.append(setup.robot.fk(s.q) @ pose)
             times.append(s.t)
     if not poses:
         raise ValueError("initial_motion: no frame gives a pose")

@@ -1,0 +1,162 @@
+"""Setups of pixel cameras ([[camera]], [cameras]) and markers ([object]
+dictionary), their logs (samples.npz ``pixels``), and the full estimator
+on them: simulate raw, distorted pixels -> calibrate -> link errors
+against the Cramér-Rao bound (docs/formats.md "Cameras")."""
+
+import dataclasses
+import tomllib
+
+import numpy as np
+import pytest
+from scipy.stats import chi2
+
+import onlinecal as oc
+from onlinecal.io.logs import dumps_toml, read_log, write_pixel_log
+from onlinecal.model.config import FilterConfig, Scenario
+from onlinecal.model.markers import CORNERS
+from onlinecal_sim import build_world
+from onlinecal_sim.cli import write_simulated_log
+from onlinecal_sim.study import bound, run_online, truth_for
+
+RADTAN = (-0.25, 0.08, 1e-3, -5e-4, 0.0)
+
+ROBOT = {"alpha": [0.0, 1.5707963267948966, 0.0], "a": [0.0, 0.0, 400.0],
+         "theta_offset": [0.0, 0.0, 0.0], "d": [0.0, 0.0, 0.0],
+         "mount": {"translation": [0.0, 0.0, 100.0], "quaternion": [0.0, 0.0, 0.0, 1.0]}}
+
+
+def camera_setup(**changes) -> dict:
+    """A setup.toml of two [[camera]] tables and two markers."""
+    cam = {"name": "left", "width": 640, "height": 480, "fx": 600.0, "fy": 600.0,
+           "cx": 320.0, "cy": 240.0, "distortion": "radtan",
+           "coefficients": [-0.1, 0.01, 0.0, 0.0, 0.0], "translation": [-25.0, 0.0, 0.0],
+           "quaternion": [0.0, 0.0, 0.0, 1.0]}
+    data = {"robot": ROBOT, "cameras": {"pixel_sigma": 0.3},
+            "camera": [cam, dict(cam, name="right", translation=[25.0, 0.0, 0.0],
+                                 distortion="equidistant", coefficients=[0.01, 0, 0, 0])],
+            "object": {"dictionary": "DICT_APRILTAG_36h11", "marker": [
+                {"id": 0, "size": 40.0, "translation": [0.0, 0.0, 50.0],
+                 "quaternion": [0.0, 0.0, 0.0, 1.0]},
+                {"id": 7, "size": 30.0, "translation": [50.0, 0.0, 0.0],
+                 "quaternion": [0.0, np.sqrt(0.5), 0.0, np.sqrt(0.5)]}]},
+            "motion": {"model": "constant_rotation", "translation_degree": 1,
+                       "sample_interval": 0.1}}
+    data.update(changes)
+    return data
+
+
+def test_camera_setup_reads_cameras_and_marker_corners():
+    s = oc.Setup.from_dict(camera_setup())
+    assert isinstance(s.rig, oc.CameraRig) and [c.name for c in s.rig.cameras] == ["left",
+                                                                                  "right"]
+    assert s.rig.image_sigma == 0.3 and s.rig.cameras[1].distortion == "equidistant"
+    np.testing.assert_allclose(s.rig.cameras[0].pose[:3, 3], [-25.0, 0.0, 0.0])
+    # SENSORS.md: 4 points per marker, index 4 * place + corner, OpenCV's order
+    pts = s.object_points
+    assert pts.shape == (8, 3)
+    np.testing.assert_allclose(pts[:4], [[-20, 20, 50], [20, 20, 50], [20, -20, 50],
+                                         [-20, -20, 50]])
+    # the second marker's frame is turned 90 deg about y: its z (out of the face) is +x
+    np.testing.assert_allclose(pts[4:], CORNERS * 30 @ np.array([[0, 0, -1], [0, 1, 0],
+                                                                 [1, 0, 0]]) + [50, 0, 0],
+                               atol=1e-12)
+    back = oc.Setup.from_dict(tomllib.loads(dumps_toml(s.to_dict())))
+    assert back.markers.ids == (0, 7)
+    np.testing.assert_allclose(back.object_points, pts, atol=1e-12)
+    assert [c.coefficients.tolist() for c in back.rig.cameras] == \
+        [c.coefficients.tolist() for c in s.rig.cameras]
+
+
+@pytest.mark.parametrize("changes, message", [
+    ({"cameras": {"pixel_sigma": "auto"}}, r"\[cameras\] pixel_sigma: \"auto\""),
+    ({"cameras": {"pixel_sigma": -1.0}}, r"\[cameras\] pixel_sigma: must be positive"),
+    ({"cameras": {}}, r"\[cameras\] pixel_sigma: is required"),
+    ({"cameras": {"pixel_sigma": 0.3, "file": "stereo.yaml"}}, r"\[cameras\] file:"),
+    ({"camera": []}, r"camera: a \[cameras\] setup needs at least one"),
+    ({"stereo": {}}, r"stereo: give either \[stereo\] or \[\[camera\]\]"),
+])
+def test_bad_camera_setup_names_the_key(changes, message):
+    with pytest.raises(oc.SetupError, match=message):
+        oc.Setup.from_dict(camera_setup(**changes), "setup.toml")
+
+
+def test_bad_camera_table_names_the_table_and_key():
+    data = camera_setup()
+    data["camera"][1] = dict(data["camera"][1], distortion="fisheye")
+    with pytest.raises(oc.SetupError, match=r"\[\[camera\]\] #2.*distortion: 'fisheye'"):
+        oc.Setup.from_dict(data, "setup.toml")
+    data = camera_setup()
+    data["camera"][0] = dict(data["camera"][0], fx="600")
+    with pytest.raises(oc.SetupError, match=r"setup.toml \[\[camera\]\] #1 fx: expected a number"):
+        oc.Setup.from_dict(data, "setup.toml")
+
+
+@pytest.mark.parametrize("marker, message", [
+    ({"dictionary": "DICT_NOPE"}, "object.dictionary: 'DICT_NOPE'"),
+    ({"marker": [{"id": 587, "size": 1.0, "translation": [0, 0, 0],
+                  "quaternion": [0, 0, 0, 1]}]}, "object.marker id: 587 is not in"),
+    ({"marker": []}, "at least one"),
+    ({"points": [[0, 0, 0]]}, "give either points or dictionary"),
+])
+def test_bad_markers_name_the_key(marker, message):
+    data = camera_setup()
+    data["object"] = dict(data["object"], **marker)
+    with pytest.raises(oc.SetupError, match=message):
+        oc.Setup.from_dict(data, "setup.toml")
+
+
+def test_two_stage_refuses_cameras_clearly():
+    s = oc.Setup.from_dict(camera_setup())
+    with pytest.raises(oc.ConfigError, match=r"\[filter\] estimator: .*estimator = \"full\""):
+        oc.Calibrator(s, FilterConfig(estimator="two_stage"))
+
+
+def test_pixel_log_round_trip_and_shape_errors(tmp_path):
+    s = oc.Setup.from_dict(camera_setup())
+    N, P = 3, s.object_points.shape[0]
+    pixels = np.full((N, 2, P, 2), np.nan)
+    pixels[:, 0, :3] = 100.0
+    q, qdot = np.zeros((N, 3)), np.ones((N, 3))
+    write_pixel_log(tmp_path / "log", s, np.arange(N) * 0.1, q, qdot, pixels)
+    log = read_log(tmp_path / "log")
+    assert np.array_equal(log.pixels, pixels, equal_nan=True) and np.array_equal(log.qdot, qdot)
+    frames = list(log.samples())
+    assert frames[0].pixels.shape == (2, P, 2) and frames[0].observed().sum() == 3
+    write_pixel_log(tmp_path / "bad", s, np.arange(N) * 0.1, q, qdot, pixels[:, :1])
+    with pytest.raises(oc.LogError, match=r"array 'pixels' has shape \[3, 1, 8, 2\], "
+                                          r"expected \[3, 2, 8, 2\]"):
+        read_log(tmp_path / "bad")
+
+
+def pixel_world(cameras):
+    return build_world(dataclasses.replace(Scenario(), pixel_cameras=cameras,
+                                           distortion="radtan",
+                                           distortion_coefficients=RADTAN))
+
+
+@pytest.mark.parametrize("cameras", [2, 1], ids=["stereo", "mono"])
+def test_full_estimator_on_distorted_pixels_reaches_the_bound(cameras):
+    """Two or one radtan cameras (the mono pose fixed by the known object):
+    80 frames streamed through the full estimator. Its 1-sigma equals the
+    Cramér-Rao bound of the same frames (to 5%), every identifiable error
+    is within 4 bounds of the truth (a N(0, 1) beyond 4: 6e-5 per
+    parameter), and the NEES over them is below chi2(8)'s 99.9% quantile."""
+    world = pixel_world(cameras)
+    run = run_online(world, oc.Config(scenario=world.scenario), 80, (80,), keep_frames=True)
+    names = run.names
+    truth = truth_for(world, [n for n in run.calibrator.params.names if n not in names])
+    b = np.array([bound(world, run.frames, truth)[n] for n in names])
+    err = run.estimates[80] - truth.vector(names)
+    assert run.calibrator.used == 80
+    np.testing.assert_allclose(run.std[80] / b, 1.0, atol=0.05)
+    assert np.all(np.abs(err) < 4 * b), err / b
+    assert err @ np.linalg.solve(run.cov[80], err) < chi2.ppf(0.999, len(names))
+
+
+def test_simulated_pixel_log_calibrates_from_the_command_line(tmp_path, capsys):
+    from onlinecal.cli import main
+    write_simulated_log(pixel_world(1).scenario, tmp_path / "log", samples=30)
+    log = read_log(tmp_path / "log")
+    assert log.pixels.shape == (30, 1, 4, 2) and log.qdot.shape == (30, 3)
+    assert main(["calibrate", str(tmp_path / "log"), "--out", str(tmp_path / "r.json")]) == 0
+    assert "30 frames used, 0 rejected" in capsys.readouterr().out
