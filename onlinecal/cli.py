@@ -17,7 +17,8 @@ from pathlib import Path
 from . import __version__
 from .errors import LogError, OnlinecalError
 
-__all__ = ["build_parser", "check_output", "main", "positive_int"]
+__all__ = ["build_parser", "check_output", "main", "positive_int", "register_calibrate",
+           "register_track"]
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -147,6 +148,32 @@ def register_calibrate(sub) -> None:
     p.add_argument("--log-every", type=positive_int, default=1, metavar="K",
                    help="with --rrd: record every K-th frame (default 1)")
     p.set_defaults(func=_calibrate)
+
+
+def _track(args) -> int:
+    from .io.track import track
+    from .model.setup import load_setup
+    setup = load_setup(args.setup)
+    result = track(args.frames, setup, args.out)
+    found = result.corners()
+    each = 4 * len(setup.markers.ids) * len(result.t)
+    print(f"tracked {args.frames}: {len(result.t)} frames; corners found per camera: "
+          + ", ".join(f"{c.name} {n} of {each}" for c, n in zip(setup.rig.cameras, found))
+          + (f"; {result.outside} frames outside the joint stream's times (q NaN)"
+             if result.outside else "") + f"; wrote {args.out}")
+    return 0
+
+
+def register_track(sub) -> None:
+    p = sub.add_parser("track", help="detect marker corners in a folder of images, write a log",
+                       description="Detect the setup's markers in every image of every camera "
+                                   "(FRAMES/<camera>/<frame>.png, FRAMES/frames.csv), "
+                                   "interpolate FRAMES/joints.csv at the frame times and write "
+                                   "a log that onlinecal calibrate takes.")
+    p.add_argument("frames", help="folder with frames.csv, joints.csv and a folder per camera")
+    p.add_argument("--setup", required=True, help="setup.toml with [[camera]] and markers")
+    p.add_argument("--out", required=True, help="log directory to write")
+    p.set_defaults(func=_track)
 
 
 def main(argv=None) -> int:

@@ -1,0 +1,104 @@
+"""A joint-angle stream at its own rate and time stamps, read at camera
+frame times (docs/formats.md "onlinecal track"): the angles linearly
+interpolated, the joint velocity from the stream's finite differences.
+
+Any source of time-stamped joint states (a CSV, a bag's JointState
+messages) builds a :class:`JointStream` and asks it for the frames' times.
+"""
+
+from __future__ import annotations
+
+import csv
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import LogError
+
+__all__ = ["JointStream", "read_csv", "read_joints_csv"]
+
+
+@dataclass(frozen=True, eq=False)
+class JointStream:
+    """Joint angles ``q`` (M, n) at strictly increasing times ``t`` (M,), seconds."""
+
+    t: np.ndarray
+    q: np.ndarray
+    where: str = "joint stream"
+
+    def __post_init__(self):
+        t, q = np.asarray(self.t, float), np.asarray(self.q, float)
+        if t.ndim != 1 or q.ndim != 2 or q.shape[0] != t.size or t.size < 2:
+            raise LogError(f"{self.where}: expected at least 2 samples of t (M,) and q (M, n), "
+                           f"got shapes {list(t.shape)} and {list(q.shape)}")
+        if not (np.all(np.isfinite(t)) and np.all(np.isfinite(q))):
+            raise LogError(f"{self.where}: times and angles must be finite numbers")
+        if np.any(np.diff(t) <= 0):
+            k = int(np.flatnonzero(np.diff(t) <= 0)[0]) + 1
+            raise LogError(f"{self.where}: times must increase strictly (sample {k + 1}: "
+                           f"t = {t[k]!r} after {t[k - 1]!r})")
+        object.__setattr__(self, "t", t)
+        object.__setattr__(self, "q", q)
+        # joint velocity at each stream sample: second-order central differences
+        object.__setattr__(self, "_qdot", np.gradient(q, t, axis=0))
+
+    @property
+    def n(self) -> int:
+        return self.q.shape[1]
+
+    def at(self, times) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(q, qdot, inside)`` at ``times`` (N,): angles and velocities
+        linearly interpolated between the stream samples around each time;
+        ``inside`` (N,) False (and q, qdot NaN) for a time outside the
+        stream's span, where nothing can be interpolated."""
+        times = np.asarray(times, float)
+        inside = (times >= self.t[0]) & (times <= self.t[-1])
+        q = np.full((times.size, self.n), np.nan)
+        qdot = np.full((times.size, self.n), np.nan)
+        for j in range(self.n):
+            q[inside, j] = np.interp(times[inside], self.t, self.q[:, j])
+            qdot[inside, j] = np.interp(times[inside], self.t, self._qdot[:, j])
+        return q, qdot, inside
+
+
+def read_joints_csv(path, n: int) -> JointStream:
+    """``joints.csv``: header ``t,q1,...,qn``, one row per joint sample
+    (seconds, radians); errors name the file, the line and the column."""
+    columns = read_csv(path, ["t"] + [f"q{i}" for i in range(1, n + 1)])
+    return JointStream(columns["t"], np.column_stack([columns[f"q{i}"]
+                                                      for i in range(1, n + 1)]), str(path))
+
+
+def read_csv(path, header: list[str], text: tuple = ()) -> dict:
+    """The columns of a CSV file whose header is ``header``: name -> float
+    array, or list of strings for the names in ``text``; errors name the
+    file, the line and the column."""
+    path = Path(path)
+    try:
+        with open(path, newline="") as f:
+            lines = list(csv.reader(f))
+    except FileNotFoundError:
+        raise LogError(f"{path}: file not found") from None
+    if not lines or [c.strip() for c in lines[0]] != header:
+        raise LogError(f"{path}: expected the header {','.join(header)}, got "
+                       f"{','.join(lines[0]) if lines else 'an empty file'}")
+    rows = [row for row in lines[1:] if row]
+    out = {}
+    for c, name in enumerate(header):
+        values = []
+        for k, row in enumerate(rows):
+            if len(row) != len(header):
+                raise LogError(f"{path}: line {k + 2}: expected {len(header)} columns, "
+                               f"got {len(row)}")
+            cell = row[c].strip()
+            if name in text:
+                values.append(cell)
+                continue
+            try:
+                values.append(float(cell))
+            except ValueError:
+                raise LogError(f"{path}: line {k + 2} column {name}: not a number "
+                               f"({cell!r})") from None
+        out[name] = values if name in text else np.array(values, dtype=float)
+    return out

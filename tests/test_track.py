@@ -1,0 +1,112 @@
+"""``onlinecal track``: marker corners detected in rendered images against
+their projections, joint angles interpolated at the frame times, frames
+without a detection kept as not seen (docs/formats.md "onlinecal track")."""
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+from test_pixels import camera_setup
+
+import onlinecal as oc
+from onlinecal.cli import main
+from onlinecal.io.joint_stream import JointStream
+from onlinecal.io.logs import dumps_toml, read_log
+from onlinecal.numerics.rotations import transform
+from onlinecal_sim.render import render_markers
+
+
+def undistorted_setup() -> dict:
+    data = camera_setup()
+    for cam in data["camera"]:
+        cam.update(distortion="none", coefficients=[])
+    return data
+
+
+def object_pose(k):
+    """Frame k's object pose in the left camera: marker 0 faces the camera at
+    400-490 units (70-80 px across); frame 3 turns it away (nothing seen)."""
+    turn = np.pi + 0.3 if k != 3 else 0.0
+    return transform([10.0 * k - 20, 5.0, 400.0 + 30 * k],
+                     Rotation.from_rotvec([turn, 0.4 - 0.1 * k, 0.2]).as_quat())
+
+
+@pytest.fixture(scope="module")
+def tracked(tmp_path_factory):
+    """Five frames at 10 Hz of the left camera (the right one has no images),
+    a joint stream at 25 Hz, linear in time; tracked through the CLI."""
+    root = tmp_path_factory.mktemp("track")
+    frames = root / "frames"
+    (frames / "left").mkdir(parents=True)
+    setup_path = root / "setup.toml"
+    setup_path.write_text(dumps_toml(undistorted_setup()))
+    setup = oc.load_setup(setup_path)
+    import cv2
+    times = 0.1 * np.arange(5) + 0.03
+    for k in range(5):
+        cv2.imwrite(str(frames / "left" / f"{k:04d}.png"),
+                    render_markers(setup.rig.cameras[0], setup.markers, object_pose(k)))
+    (frames / "frames.csv").write_text(
+        "frame,t\n" + "".join(f"{k:04d},{t!r}\n" for k, t in enumerate(times.tolist())))
+    tj = np.arange(0.0, 0.6, 0.04)
+    rates = np.array([0.5, -1.0, 2.0])
+    q = np.array([0.1, 0.0, -0.2]) + np.outer(tj, rates)
+    (frames / "joints.csv").write_text(
+        "t,q1,q2,q3\n" + "".join(",".join(map(repr, row)) + "\n"
+                                 for row in np.column_stack([tj, q]).tolist()))
+    rc = main(["track", str(frames), "--setup", str(setup_path), "--out", str(root / "log")])
+    return rc, setup, read_log(root / "log"), times, rates
+
+
+def test_track_finds_the_corners_of_rendered_markers(tracked, capsys):
+    """Every visible corner is found and lies on its projection: RMS below
+    0.3 px and none beyond 0.6 px. (Sub-pixel refinement on a marker's outer
+    corner pulls it inwards by ~0.2 px on these renders: the bound is
+    measured, not derived.)"""
+    rc, setup, log, times, _ = tracked
+    assert rc == 0
+    cam = setup.rig.cameras[0]
+    errors = []
+    for k in range(5):
+        T = object_pose(k)
+        uv, _ = cam.project(setup.object_points @ T[:3, :3].T + T[:3, 3])
+        seen = np.all(np.isfinite(log.pixels[k, 0]), axis=-1)
+        if k == 3:
+            assert not seen.any()          # turned away: kept, not seen
+            continue
+        assert seen[:4].all() and not seen[4:].any()   # marker 7 faces away from the camera
+        errors.append(log.pixels[k, 0, :4] - uv[:4])
+    e = np.concatenate(errors)
+    assert np.sqrt(np.mean(e ** 2)) < 0.3 and np.abs(e).max() < 0.6, e
+    assert np.all(np.isnan(log.pixels[:, 1]))                  # no images of "right"
+    np.testing.assert_allclose(log.t, times)
+
+
+def test_track_interpolates_the_joint_stream(tracked):
+    """Linear joints: interpolation and finite differences are exact (to rounding)."""
+    _, _, log, times, rates = tracked
+    np.testing.assert_allclose(log.q, np.array([0.1, 0.0, -0.2]) + np.outer(times, rates),
+                               atol=1e-12)
+    np.testing.assert_allclose(log.qdot, np.broadcast_to(rates, log.qdot.shape), atol=1e-9)
+
+
+def test_joint_stream_outside_its_span_and_bad_times():
+    s = JointStream(np.array([0.0, 1.0, 2.0]), np.array([[0.0], [1.0], [4.0]]))
+    q, qdot, inside = s.at(np.array([-0.5, 0.5, 1.5, 2.5]))
+    assert inside.tolist() == [False, True, True, False]
+    np.testing.assert_allclose(q[1:3, 0], [0.5, 2.5])
+    # np.gradient: one-sided at the ends (1, 3), central inside ((4 - 0) / 2 = 2)
+    np.testing.assert_allclose(qdot[1:3, 0], [1.5, 2.5])
+    assert np.isnan(q[[0, 3]]).all()
+    with pytest.raises(oc.LogError, match="times must increase strictly"):
+        JointStream(np.array([0.0, 1.0, 1.0]), np.zeros((3, 1)))
+
+
+def test_track_errors_name_the_file(tmp_path, capsys):
+    setup_path = tmp_path / "setup.toml"
+    setup_path.write_text(dumps_toml(undistorted_setup()))
+    (tmp_path / "frames").mkdir()
+    (tmp_path / "frames" / "frames.csv").write_text("frame,time\n0,0.0\n")
+    rc = main(["track", str(tmp_path / "frames"), "--setup", str(setup_path),
+               "--out", str(tmp_path / "log")])
+    assert rc == 2
+    assert "frames.csv: expected the header frame,t" in capsys.readouterr().err
