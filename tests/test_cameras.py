@@ -92,7 +92,7 @@ def test_rig_poses_cameras_in_the_rig_frame():
 
 @pytest.mark.parametrize("kwargs, key", [
     ({"fx": -1.0}, "fx"), ({"distortion": "fisheye"}, "distortion"),
-    ({"coefficients": [0.1, 0.2]}, "coefficients"), ({"width": 0}, "width")])
+    ({"coefficients": [0.1, 0.2]}, "coefficients"), ({"width": -1}, "width")])
 def test_bad_camera_names_the_key(kwargs, key):
     args = dict(name="left", width=640, height=480, fx=600.0, fy=600.0, cx=320.0, cy=240.0,
                 distortion="radtan", coefficients=[0.0] * 5, pose=np.eye(4))

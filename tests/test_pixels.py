@@ -71,13 +71,17 @@ def test_camera_setup_reads_cameras_and_marker_corners():
     ({"cameras": {"pixel_sigma": "auto"}}, r"\[cameras\] pixel_sigma: \"auto\""),
     ({"cameras": {"pixel_sigma": -1.0}}, r"\[cameras\] pixel_sigma: must be positive"),
     ({"cameras": {}}, r"\[cameras\] pixel_sigma: is required"),
-    ({"cameras": {"pixel_sigma": 0.3, "file": "stereo.yaml"}}, r"\[cameras\] file:"),
+    ({"cameras": {"pixel_sigma": 0.3, "file": "nope.yaml"}, "camera": None},
+     r"nope.yaml: file not found"),
+    ({"cameras": {"pixel_sigma": 0.3, "file": "nope.yaml"}},
+     r"camera: give either \[cameras\] file or \[\[camera\]\] tables"),
     ({"camera": []}, r"camera: a \[cameras\] setup needs at least one"),
     ({"stereo": {}}, r"stereo: give either \[stereo\] or \[\[camera\]\]"),
 ])
 def test_bad_camera_setup_names_the_key(changes, message):
+    data = {k: v for k, v in camera_setup(**changes).items() if v is not None}
     with pytest.raises(oc.SetupError, match=message):
-        oc.Setup.from_dict(camera_setup(**changes), "setup.toml")
+        oc.Setup.from_dict(data, "setup.toml")
 
 
 def test_bad_camera_table_names_the_table_and_key():

@@ -85,7 +85,7 @@ def track(frames_dir, setup: Setup, out, progress=sys.stderr) -> TrackResult:
             image = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
             if image is None:
                 raise LogError(f"{path}: not a readable image")
-            if image.shape != (cam.height, cam.width):
+            if cam.width and image.shape != (cam.height, cam.width):
                 raise LogError(f"{path}: image is {image.shape[1]}x{image.shape[0]}, camera "
                                f"{cam.name!r} is {cam.width}x{cam.height} (setup)")
             pixels[k, c] = detect_corners(detector, index, image, P)

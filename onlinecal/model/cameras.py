@@ -40,6 +40,9 @@ DISTORTIONS = {"none": (0,), "radtan": (4, 5), "equidistant": (4,)}
 class Camera:
     """One calibrated camera: intrinsics in pixels, distortion, pose in the rig frame.
 
+    ``width``, ``height``: the image size in pixels (0 when a calibration
+    file does not give it).
+
     ``coefficients`` are OpenCV's, in its order (radtan ``k1 k2 p1 p2 [k3]``,
     equidistant ``k1 k2 k3 k4``); ``pose`` (4, 4) is the camera frame in the
     rig frame.
@@ -63,8 +66,8 @@ class Camera:
             if not (np.isfinite(v) and v > 0):
                 raise SetupError(f"{where} {key}: must be a positive finite number, got {v!r}")
         for key in ("width", "height"):
-            if int(getattr(self, key)) <= 0:
-                raise SetupError(f"{where} {key}: must be a positive integer")
+            if int(getattr(self, key)) < 0:
+                raise SetupError(f"{where} {key}: must be a positive integer (0: not known)")
         if not (np.isfinite(self.cx) and np.isfinite(self.cy)):
             raise SetupError(f"{where} cx/cy: must be finite numbers")
         if self.distortion not in DISTORTIONS:

@@ -12,6 +12,7 @@ import numpy as np
 
 from ..errors import OnlinecalError, SetupError
 from ..numerics.rotations import transform, transform_parts
+from .camera_files import read_camera_file
 from .cameras import Camera, CameraRig
 from .kinematics import RobotModel
 from .markers import Markers
@@ -59,14 +60,16 @@ class Setup:
                              f"{list(MOTION_MODELS)}")
 
     @classmethod
-    def from_dict(cls, data, where: str = "setup") -> Setup:
-        """Build from a parsed ``setup.toml``; errors name ``where`` and the key."""
+    def from_dict(cls, data, where: str = "setup", base: Path | None = None) -> Setup:
+        """Build from a parsed ``setup.toml``; errors name ``where`` and the key.
+        ``base``: the folder a ``[cameras] file`` is relative to (None: the
+        working directory)."""
         top = Table(data, where, SetupError)
         r = top.sub("robot", required=True)
         cols = {k: r.array(k, shape=(None,)) for k in ("alpha", "a", "theta_offset", "d")}
         robot = RobotModel.from_mdh(mount=_pose(r.sub("mount", required=True)), **cols)
         r.done()
-        rig = _rig(top)
+        rig = _rig(top, base)
         markers, points = _object(top.sub("object", required=True))
         m = top.sub("motion", required=True)
         model = m.string("model", choices=MOTION_MODELS)
@@ -121,8 +124,9 @@ def _camera_table(c: Camera) -> dict:
             "coefficients": c.coefficients.tolist(), **_pose_table(c.pose)}
 
 
-def _rig(top: Table) -> StereoRig | CameraRig:
-    """``[stereo]`` or ``[cameras]`` with ``[[camera]]`` tables (one, not both)."""
+def _rig(top: Table, base: Path | None) -> StereoRig | CameraRig:
+    """``[stereo]``, or ``[cameras]`` with ``[[camera]]`` tables or a
+    calibration ``file`` (relative to ``base``, the setup's folder)."""
     if top.has("stereo") or not (top.has("camera") or top.has("cameras")):
         if top.has("camera") or top.has("cameras"):
             top.fail("stereo", "give either [stereo] or [[camera]] tables, not both")
@@ -132,13 +136,17 @@ def _rig(top: Table) -> StereoRig | CameraRig:
         s.done()
         return rig
     c = top.sub("cameras")
-    if c.has("file"):
-        c.fail("file", "calibration files are not read yet: give the cameras inline as "
-                       "[[camera]] tables")
     if c.has("pixel_sigma") and c.data["pixel_sigma"] == "auto":
         c.fail("pixel_sigma", "\"auto\" (the noise estimated online) is not supported yet: "
                               "give the corner noise in pixels")
     sigma = c.number("pixel_sigma", positive=True)
+    if c.has("file"):
+        if top.has("camera"):
+            top.fail("camera", "give either [cameras] file or [[camera]] tables, not both")
+        mount = _pose(c.sub("mount")) if c.has("mount") else np.eye(4)
+        file = Path(c.string("file"))
+        c.done()
+        return CameraRig(tuple(read_camera_file(base / file if base else file, mount)), sigma)
     c.done()
     cameras = []
     for t in top.tables("camera"):
@@ -196,7 +204,7 @@ def load_setup(path) -> Setup:
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
         raise SetupError(f"{path}: not valid TOML ({e})") from None
     try:
-        return Setup.from_dict(data, str(path))
+        return Setup.from_dict(data, str(path), path.parent)
     except OnlinecalError as e:
         msg = str(e)
         raise SetupError(msg if msg.startswith(str(path)) else f"{path}: {msg}") from None
