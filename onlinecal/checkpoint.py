@@ -27,6 +27,7 @@ import numpy as np
 
 from . import __version__
 from .errors import CheckpointError, OnlinecalError
+from .model.cameras import Camera, CameraRig
 from .model.config import FilterConfig
 from .model.kinematics import RobotModel
 from .model.setup import Setup
@@ -70,14 +71,23 @@ def _decode(v):
     return v
 
 
+#: a pixel camera's record: every field of :class:`onlinecal.model.cameras.Camera`
+CAMERA_FIELDS = tuple(f.name for f in dataclasses.fields(Camera))
+
+
 def setup_record(setup: Setup) -> dict:
     """The setup's exact contents (arrays as given, not via quaternions)."""
     r, rig = setup.robot, setup.rig
+    if isinstance(rig, CameraRig):
+        cameras = {"cameras": {"pixel_sigma": rig.image_sigma, "camera": [
+            {k: getattr(c, k) for k in CAMERA_FIELDS} for c in rig.cameras]}}
+    else:
+        cameras = {"stereo": {"focal_length": rig.focal_length, "image_sigma": rig.image_sigma,
+                              "left": rig.left, "right": rig.right}}
     return {
         "robot": {"alpha": r.alpha, "a": r.a, "theta_offset": r.theta_offset, "d": r.d,
                   "mount": r.mount},
-        "stereo": {"focal_length": rig.focal_length, "image_sigma": rig.image_sigma,
-                   "left": rig.left, "right": rig.right},
+        **cameras,
         "object": {"points": setup.object_points},
         "motion": {"model": setup.motion_model, "translation_degree": setup.translation_degree,
                    "sample_interval": setup.sample_interval, "exact": setup.exact},
@@ -85,10 +95,16 @@ def setup_record(setup: Setup) -> dict:
 
 
 def _setup_from(rec: dict) -> Setup:
-    r, s, m = rec["robot"], rec["stereo"], rec["motion"]
+    r, m = rec["robot"], rec["motion"]
     robot = RobotModel.from_mdh(alpha=r["alpha"], a=r["a"], theta_offset=r["theta_offset"],
                                 d=r["d"], mount=r["mount"])
-    rig = StereoRig(s["focal_length"], s["left"], s["right"], s["image_sigma"])
+    if "cameras" in rec:
+        c = rec["cameras"]
+        rig = CameraRig(tuple(Camera(**{k: cam[k] for k in CAMERA_FIELDS})
+                              for cam in c["camera"]), c["pixel_sigma"])
+    else:
+        s = rec["stereo"]
+        rig = StereoRig(s["focal_length"], s["left"], s["right"], s["image_sigma"])
     return Setup(robot, rig, rec["object"]["points"], m["model"], m["translation_degree"],
                  m["sample_interval"], m["exact"])
 

@@ -16,6 +16,7 @@ from onlinecal.model.config import FilterConfig, Scenario
 from onlinecal.model.markers import CORNERS
 from onlinecal_sim import build_world
 from onlinecal_sim.cli import write_simulated_log
+from onlinecal_sim.stream import stream
 from onlinecal_sim.study import bound, run_online, truth_for
 
 RADTAN = (-0.25, 0.08, 1e-3, -5e-4, 0.0)
@@ -164,3 +165,24 @@ def test_simulated_pixel_log_calibrates_from_the_command_line(tmp_path, capsys):
     assert log.pixels.shape == (30, 1, 4, 2) and log.qdot.shape == (30, 3)
     assert main(["calibrate", str(tmp_path / "log"), "--out", str(tmp_path / "r.json")]) == 0
     assert "30 frames used, 0 rejected" in capsys.readouterr().out
+
+
+def test_pixel_checkpoint_restores_bit_identically():
+    """A mono pixel run checkpointed inside its early window (the window's
+    pixels in the record) and restored continues exactly as the original."""
+    world = pixel_world(1)
+    frames = list(stream(world, samples=40))
+    a = oc.Calibrator(world.setup)
+    for s in frames[:15]:
+        a.step(s)
+    b = oc.Calibrator.restore(a.checkpoint())
+    for s in frames[15:]:
+        ea, eb = a.step(s), b.step(s)
+        assert ea.link_errors == eb.link_errors and ea.link_std == eb.link_std
+    assert a.used == 40
+
+
+def test_recording_refuses_cameras_clearly():
+    from onlinecal.viz.recorder import Recorder
+    with pytest.raises(oc.OnlinecalError, match=r"\[\[camera\]\] setup is not drawn yet"):
+        Recorder(oc.Setup.from_dict(camera_setup()), None)

@@ -43,6 +43,7 @@ import rerun.blueprint as rrb
 from scipy.stats import chi2
 
 from ..errors import OnlinecalError
+from ..model.cameras import CameraRig
 from ..model.dynamics import MotionLayout
 from ..model.kinematics import MOUNT_PARAMETERS, PARAMETER_GROUPS
 from ..model.setup import Setup
@@ -221,6 +222,9 @@ class Recorder:
         if every < 1 or flush_every < 1:
             raise OnlinecalError(f"visualisation: every ({every}) and flush_every "
                                  f"({flush_every}) must be >= 1")
+        if isinstance(setup.rig, CameraRig):
+            raise OnlinecalError("visualisation: the recording draws a [stereo] rig; a "
+                                 "[[camera]] setup is not drawn yet (run without --rrd)")
         self.setup, self.rec = setup, stream
         self.truth, self.true_motion = truth, true_motion
         self.every, self.flush_every = every, flush_every

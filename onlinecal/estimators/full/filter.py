@@ -346,7 +346,7 @@ class FullInformationFilter:
         the general path below (iterations, dropping a point beyond its gate)
         computes the same."""
         y, H, seen, fault = self._measure(self.R, self.x, s, self._every_point)
-        if (seen.any(axis=0) if self._pixels else seen).sum() < 3:
+        if seen.any(axis=0).sum() < 3 if self._pixels else y.size < 12:   # 3 points
             return "too_few_points"
         if fault:
             return fault
