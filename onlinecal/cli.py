@@ -151,26 +151,43 @@ def register_calibrate(sub) -> None:
 
 
 def _track(args) -> int:
-    from .io.track import track
+    from .io.bags import is_bag
+    from .io.track import track, track_bag
     from .model.setup import load_setup
     setup = load_setup(args.setup)
-    result = track(args.frames, setup, args.out)
+    if is_bag(args.frames):
+        if not (args.joints and args.images):
+            raise OnlinecalError(f"{args.frames}: a bag needs --joints TOPIC and "
+                                 "--images TOPIC[,TOPIC...]")
+        result = track_bag(args.frames, setup, args.out, args.joints, args.images.split(","),
+                           progress=sys.stderr)
+    else:
+        result = track(args.frames, setup, args.out, progress=sys.stderr)
     found = result.corners()
     each = 4 * len(setup.markers.ids) * len(result.t)
     print(f"tracked {args.frames}: {len(result.t)} frames; corners found per camera: "
           + ", ".join(f"{c.name} {n} of {each}" for c, n in zip(setup.rig.cameras, found))
-          + (f"; {result.outside} frames outside the joint stream's times (q NaN)"
+          + (f"; {result.outside} frames outside the joint stream's times or in a gap of it "
+             "(q NaN: calibrate rejects them as non_finite)"
              if result.outside else "") + f"; wrote {args.out}")
     return 0
 
 
 def register_track(sub) -> None:
-    p = sub.add_parser("track", help="detect marker corners in a folder of images, write a log",
+    p = sub.add_parser("track", help="detect marker corners in a folder of images or a ROS bag, "
+                                     "write a log",
                        description="Detect the setup's markers in every image of every camera "
-                                   "(FRAMES/<camera>/<frame>.png, FRAMES/frames.csv), "
-                                   "interpolate FRAMES/joints.csv at the frame times and write "
-                                   "a log that onlinecal calibrate takes.")
-    p.add_argument("frames", help="folder with frames.csv, joints.csv and a folder per camera")
+                                   "(FRAMES/<camera>/<frame>.png, FRAMES/frames.csv, or a ROS 1 "
+                                   "/ ROS 2 bag's image topics), interpolate the joint stream "
+                                   "(FRAMES/joints.csv, or the bag's JointState topic) at the "
+                                   "frame times and write a log that onlinecal calibrate takes.")
+    p.add_argument("frames", metavar="FRAMES|BAG",
+                   help="folder with frames.csv, joints.csv and a folder per camera; or a ROS "
+                        "bag (a .bag file, or a ROS 2 bag folder with metadata.yaml)")
+    p.add_argument("--joints", metavar="TOPIC", help="bag: the sensor_msgs/JointState topic")
+    p.add_argument("--images", metavar="TOPIC[,TOPIC...]",
+                   help="bag: one sensor_msgs/Image or CompressedImage topic per camera, in "
+                        "[[camera]] order")
     p.add_argument("--setup", required=True, help="setup.toml with [[camera]] and markers")
     p.add_argument("--out", required=True, help="log directory to write")
     p.set_defaults(func=_track)

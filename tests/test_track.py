@@ -97,6 +97,9 @@ def test_joint_stream_outside_its_span_and_bad_times():
     # np.gradient: one-sided at the ends (1, 3), central inside ((4 - 0) / 2 = 2)
     np.testing.assert_allclose(qdot[1:3, 0], [1.5, 2.5])
     assert np.isnan(q[[0, 3]]).all()
+    # a gap (an interval > 5x the median one): nothing interpolated across it
+    g = JointStream(np.array([0.0, 1.0, 2.0, 3.0, 10.0, 11.0]), np.zeros((6, 1)))
+    assert g.at(np.array([2.5, 5.0, 10.5]))[2].tolist() == [True, False, True]
     with pytest.raises(oc.LogError, match="times must increase strictly"):
         JointStream(np.array([0.0, 1.0, 1.0]), np.zeros((3, 1)))
 

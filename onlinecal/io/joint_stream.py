@@ -16,7 +16,11 @@ import numpy as np
 
 from ..errors import LogError
 
-__all__ = ["JointStream", "read_csv", "read_joints_csv"]
+__all__ = ["GAP", "JointStream", "read_csv", "read_joints_csv"]
+
+#: an interval between joint samples longer than this many times their
+#: median interval is a gap: nothing is interpolated across it
+GAP = 5.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -51,9 +55,14 @@ class JointStream:
         """``(q, qdot, inside)`` at ``times`` (N,): angles and velocities
         linearly interpolated between the stream samples around each time;
         ``inside`` (N,) False (and q, qdot NaN) for a time outside the
-        stream's span, where nothing can be interpolated."""
+        stream's span or inside a gap of it (``GAP``), where nothing can be
+        interpolated."""
         times = np.asarray(times, float)
         inside = (times >= self.t[0]) & (times <= self.t[-1])
+        step = np.diff(self.t)
+        gaps = np.flatnonzero(step > GAP * np.median(step))
+        for g in gaps:
+            inside &= ~((times > self.t[g]) & (times < self.t[g + 1]))
         q = np.full((times.size, self.n), np.nan)
         qdot = np.full((times.size, self.n), np.nan)
         for j in range(self.n):

@@ -13,7 +13,6 @@ NaN, so a frame without any detection is kept as "not seen".
 
 from __future__ import annotations
 
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -26,7 +25,7 @@ from ..model.setup import Setup
 from .joint_stream import read_csv, read_joints_csv
 from .logs import write_pixel_log
 
-__all__ = ["TrackResult", "detect_corners", "track"]
+__all__ = ["TrackResult", "detect_corners", "track", "track_bag"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -57,17 +56,29 @@ def detect_corners(detector, markers_index: dict, image, P: int) -> np.ndarray:
     return out
 
 
-def track(frames_dir, setup: Setup, out, progress=sys.stderr) -> TrackResult:
-    """Detect every camera's corners in every frame of ``frames_dir`` and
-    write the log ``out`` (``setup.toml`` with the cameras and markers,
-    ``samples.npz`` with ``t q qdot pixels``)."""
-    frames_dir = Path(frames_dir)
+def _checked(setup: Setup) -> None:
     if not isinstance(setup.rig, CameraRig):
         raise SetupError("camera: onlinecal track needs [[camera]] tables (pixel cameras), "
                          "not [stereo]")
     if setup.markers is None:
         raise SetupError("object.dictionary: onlinecal track needs markers ([object] "
                          "dictionary with [[object.marker]] tables)")
+
+
+def _image_checked(image, cam, where) -> np.ndarray:
+    if cam.width and image.shape != (cam.height, cam.width):
+        raise LogError(f"{where}: image is {image.shape[1]}x{image.shape[0]}, camera "
+                       f"{cam.name!r} is {cam.width}x{cam.height} (setup)")
+    return image
+
+
+def track(frames_dir, setup: Setup, out, progress=None) -> TrackResult:
+    """Detect every camera's corners in every frame of ``frames_dir`` and
+    write the log ``out`` (``setup.toml`` with the cameras and markers,
+    ``samples.npz`` with ``t q qdot pixels``); ``progress``: a stream to
+    show the progress on (None: silent)."""
+    frames_dir = Path(frames_dir)
+    _checked(setup)
     if not frames_dir.is_dir():
         raise LogError(f"{frames_dir}: not a folder (expected frames.csv, joints.csv and one "
                        "folder of images per camera)")
@@ -85,13 +96,34 @@ def track(frames_dir, setup: Setup, out, progress=sys.stderr) -> TrackResult:
             image = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
             if image is None:
                 raise LogError(f"{path}: not a readable image")
-            if cam.width and image.shape != (cam.height, cam.width):
-                raise LogError(f"{path}: image is {image.shape[1]}x{image.shape[0]}, camera "
-                               f"{cam.name!r} is {cam.width}x{cam.height} (setup)")
-            pixels[k, c] = detect_corners(detector, index, image, P)
+            pixels[k, c] = detect_corners(detector, index, _image_checked(image, cam, path), P)
         if progress is not None:
             print(f"\rtrack: frame {k + 1}/{t.size}", end="", file=progress, flush=True)
     if progress is not None and t.size:
         print(file=progress)
+    write_pixel_log(out, setup, t, q, qdot, pixels)
+    return TrackResult(t, pixels, int((~inside).sum()))
+
+
+def track_bag(bag, setup: Setup, out, joints_topic: str, image_topics,
+              progress=None) -> TrackResult:
+    """:func:`track` of a ROS bag (:mod:`.bags`): one image topic per camera,
+    in ``[[camera]]`` order, and the joint stream of ``joints_topic``."""
+    from .bags import read_bag_frames
+
+    _checked(setup)
+    cams, P = setup.rig.cameras, setup.object_points.shape[0]
+    if len(image_topics) != len(cams):
+        raise SetupError(f"--images: {len(image_topics)} topics for {len(cams)} cameras of the "
+                         "setup (one topic per [[camera]], in order)")
+    detector, index = setup.markers.detector(), setup.markers.index()
+
+    def detect(c, image):
+        return detect_corners(detector, index,
+                              _image_checked(image, cams[c], f"{bag} {image_topics[c]}"), P)
+
+    stream, t, pixels = read_bag_frames(bag, joints_topic, image_topics, detect, setup.robot.n,
+                                        setup.joint_names, progress)
+    q, qdot, inside = stream.at(t)
     write_pixel_log(out, setup, t, q, qdot, pixels)
     return TrackResult(t, pixels, int((~inside).sum()))

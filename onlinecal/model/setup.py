@@ -33,7 +33,9 @@ class Setup:
     ``sample_interval`` nominal seconds between frames; ``exact`` False when
     the data were made outside the declared model. ``rig``: a
     :class:`StereoRig` (``[stereo]``) or a :class:`CameraRig`
-    (``[[camera]]``); ``markers`` the object's markers (None: plain points).
+    (``[[camera]]``); ``markers`` the object's markers (None: plain points);
+    ``joint_names`` the joints' names in a recording's joint states, in
+    joint order (empty: the states list the joints in order).
     """
 
     robot: RobotModel
@@ -44,6 +46,7 @@ class Setup:
     sample_interval: float = 1.0
     exact: bool = True
     markers: Markers | None = None
+    joint_names: tuple = ()
 
     def __post_init__(self):
         pts = np.array(self.object_points, dtype=float)
@@ -68,6 +71,7 @@ class Setup:
         r = top.sub("robot", required=True)
         cols = {k: r.array(k, shape=(None,)) for k in ("alpha", "a", "theta_offset", "d")}
         robot = RobotModel.from_mdh(mount=_pose(r.sub("mount", required=True)), **cols)
+        names = _joint_names(r, robot.n)
         r.done()
         rig = _rig(top, base)
         markers, points = _object(top.sub("object", required=True))
@@ -79,7 +83,7 @@ class Setup:
         m.done()
         top.done()
         try:
-            return cls(robot, rig, points, model, degree, interval, exact, markers)
+            return cls(robot, rig, points, model, degree, interval, exact, markers, names)
         except SetupError as e:
             raise SetupError(f"{where}: {e}") from None
 
@@ -101,8 +105,11 @@ class Setup:
                               "left": _pose_table(self.rig.left),
                               "right": _pose_table(self.rig.right)}}
         m = self.markers
+        robot = self.robot_table(self.robot)
+        if self.joint_names:
+            robot["joint_names"] = list(self.joint_names)
         return {
-            "robot": self.robot_table(self.robot),
+            "robot": robot,
             **rig,
             "object": {"points": self.object_points.tolist()} if m is None else {
                 "dictionary": m.dictionary,
@@ -111,6 +118,15 @@ class Setup:
             "motion": {"model": self.motion_model, "translation_degree": self.translation_degree,
                        "sample_interval": self.sample_interval, "exact": self.exact},
         }
+
+
+def _joint_names(r: Table, n: int) -> tuple:
+    names = r.data.get("joint_names", [])
+    r.read.add("joint_names")
+    if not (isinstance(names, list) and all(isinstance(x, str) for x in names)) or \
+            (names and len(names) != n) or len(set(names)) != len(names):
+        r.fail("joint_names", f"expected {n} distinct names (one per joint), got {names!r}")
+    return tuple(names)
 
 
 def _pose_table(T) -> dict:

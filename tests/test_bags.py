@@ -1,0 +1,106 @@
+"""``onlinecal track BAG``: ROS 1 and ROS 2 (MCAP, sqlite3) bags written with
+rosbags, marker corners detected in their image topics, the JointState
+stream matched by name and interpolated at the frame times, and the errors
+a user meets (docs/formats.md "onlinecal track")."""
+
+import numpy as np
+import pytest
+from test_track import object_pose, undistorted_setup
+
+import onlinecal as oc
+from onlinecal.cli import main
+from onlinecal.io.logs import dumps_toml, read_log
+from onlinecal_sim.bags import write_bag
+from onlinecal_sim.render import render_markers
+
+pytest.importorskip("rosbags")
+
+TIMES = 0.1 * np.arange(5) + 0.03            # frames at 10 Hz
+RATES = np.array([0.5, -1.0, 2.0])
+Q0 = np.array([0.1, 0.0, -0.2])
+TOPICS = "/left/image_raw,/right/image_raw"
+
+
+def _images(setup):
+    """Each frame's images: the left camera as in test_track, the right one
+    from its own pose (25 units to the right of the left one)."""
+    left, right = setup.rig.cameras
+    left_to_right = np.linalg.inv(right.pose) @ left.pose
+    return [(t, [render_markers(left, setup.markers, object_pose(k)),
+                 render_markers(right, setup.markers, left_to_right @ object_pose(k))])
+            for k, t in enumerate(TIMES)]
+
+
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory):
+    root = tmp_path_factory.mktemp("bags")
+    data = undistorted_setup()
+    data["robot"]["joint_names"] = ["shoulder", "elbow", "wrist"]
+    setup_path = root / "setup.toml"
+    setup_path.write_text(dumps_toml(data))
+    setup = oc.load_setup(setup_path)
+    # joint states at 5x the frame rate, their names in another order, one more joint
+    tj = np.arange(0.0, 0.6, 0.02)
+    q = Q0 + np.outer(tj, RATES)
+    names = ["wrist", "gripper", "shoulder", "elbow"]
+    q_msg = np.column_stack([q[:, 2], np.zeros(tj.size), q[:, 0], q[:, 1]])
+    return root, setup_path, setup, tj, names, q_msg, _images(setup)
+
+
+@pytest.mark.parametrize("fmt,encoding", [("mcap", "mono8"), ("sqlite3", "compressed"),
+                                          ("ros1", "rgb8")])
+def test_track_reads_a_bag(recording, fmt, encoding, capsys):
+    root, setup_path, setup, tj, names, q_msg, frames = recording
+    bag = write_bag(root / f"rec-{fmt}{'.bag' if fmt == 'ros1' else ''}", fmt, "/joint_states",
+                    names, tj, q_msg, TOPICS.split(","), frames, encoding)
+    out = root / f"log-{fmt}"
+    assert main(["track", str(bag), "--setup", str(setup_path), "--out", str(out),
+                 "--joints", "/joint_states", "--images", TOPICS]) == 0
+    assert "corners found per camera" in capsys.readouterr().out
+    log = read_log(out)
+    np.testing.assert_allclose(log.t, TIMES, atol=1e-9)
+    # linear joints: interpolation and finite differences exact, matched by name
+    np.testing.assert_allclose(log.q, Q0 + np.outer(TIMES, RATES), atol=1e-9)
+    np.testing.assert_allclose(log.qdot, np.broadcast_to(RATES, log.qdot.shape), atol=1e-6)
+    # every visible corner of both cameras on its projection (test_track's bound)
+    errors = []
+    for c, cam in enumerate(setup.rig.cameras):
+        to_cam = np.linalg.inv(cam.pose) @ setup.rig.cameras[0].pose
+        for k in range(5):
+            T = to_cam @ object_pose(k)
+            uv, _ = cam.project(setup.object_points @ T[:3, :3].T + T[:3, 3])
+            seen = np.all(np.isfinite(log.pixels[k, c]), axis=-1)
+            if k == 3:
+                assert not seen.any()
+                continue
+            assert seen[:4].all()
+            errors.append(log.pixels[k, c, :4] - uv[:4])
+    e = np.concatenate(errors)
+    assert np.sqrt(np.mean(e ** 2)) < 0.3 and np.abs(e).max() < 0.6
+
+
+def test_bag_errors_name_the_bag_and_the_topic(recording, capsys):
+    root, setup_path, _, tj, names, q_msg, frames = recording
+    bag = write_bag(root / "errors", "mcap", "/joint_states", names, tj, q_msg,
+                    TOPICS.split(","), frames[:1])
+
+    def fails(*args) -> str:
+        assert main(["track", str(bag), "--setup", str(setup_path), "--out",
+                     str(root / "x"), *args]) == 2
+        return capsys.readouterr().err
+
+    err = fails("--joints", "/joints", "--images", TOPICS)
+    assert "errors: no topic '/joints'" in err and "/joint_states" in err
+    err = fails("--joints", "/joint_states", "--images", "/joint_states,/right/image_raw")
+    assert "/joint_states: messages of type sensor_msgs/msg/JointState" in err
+    err = fails("--joints", "/joint_states", "--images", "/left/image_raw")
+    assert "--images: 1 topics for 2 cameras" in err
+    err = fails("--images", TOPICS)
+    assert "needs --joints TOPIC" in err
+    wrong = root / "wrong.toml"
+    data = undistorted_setup()
+    data["robot"]["joint_names"] = ["shoulder", "elbow", "hand"]
+    wrong.write_text(dumps_toml(data))
+    assert main(["track", str(bag), "--setup", str(wrong), "--out", str(root / "x"),
+                 "--joints", "/joint_states", "--images", TOPICS]) == 2
+    assert "joint 'hand' of [robot] joint_names not in the message" in capsys.readouterr().err
