@@ -7,6 +7,8 @@ centroid to land at a random depth and a random spot near the image centre;
 a solution is kept only if all points fall inside both images with the
 configured margin. Random restarts make consecutive configurations
 independent, i.e. "changed widely at every sample" (Kay 1995, section IV).
+Given a ``start``, each try starts near it instead (a continuous
+recording's next waypoint).
 """
 
 from __future__ import annotations
@@ -35,17 +37,20 @@ def visible(rig: StereoRig, points_rig, half_width: float) -> bool:
 
 def aim(robot: oc.RobotModel, rig: StereoRig, points_base, rng: np.random.Generator, *,
         depth_min: float, depth_max: float, half_width: float, joint_range: float,
-        tries: int = 200, iterations: int = 30) -> np.ndarray:
+        tries: int = 200, iterations: int = 30, start=None, step: float = 0.3) -> np.ndarray:
     """A joint configuration from which the rig sees all ``points_base`` (P, 3).
 
     ``half_width`` is the usable half image (image-plane units, margin
-    already taken off). Raises :class:`ScheduleError` after ``tries`` restarts.
+    already taken off). Each try starts uniformly in the joint range, or
+    with ``start``, normally distributed around it (``step`` rad per joint).
+    Raises :class:`ScheduleError` after ``tries`` restarts.
     """
     n = robot.n
     centroid = points_base.mean(axis=0)
     spread = 0.5 * half_width / rig.focal_length
     for _ in range(tries):
-        q = rng.uniform(-joint_range, joint_range, n)
+        q = rng.uniform(-joint_range, joint_range, n) if start is None else \
+            start + rng.normal(0.0, step, n)
         depth = rng.uniform(depth_min, depth_max)
         target = np.array([*rng.uniform(-spread, spread, 2) * depth, depth])
         for _ in range(iterations):
@@ -60,7 +65,8 @@ def aim(robot: oc.RobotModel, rig: StereoRig, points_base, rng: np.random.Genera
             J = -R.T @ (np.cross(Jt[:3].T, centroid).T + Jt[3:])
             lam = 1e-6 * np.trace(J.T @ J) + 1e-12
             q = q - J.T @ np.linalg.solve(J @ J.T + lam * np.eye(3), r)
-        q = np.mod(q + np.pi, 2 * np.pi) - np.pi
+        ref = 0.0 if start is None else start           # no turn by 2 pi from the start
+        q = ref + np.mod(q - ref + np.pi, 2 * np.pi) - np.pi
         if np.all(np.abs(q) <= joint_range):
             T = robot.fk(q)
             pts_rig = (points_base - T[:3, 3]) @ T[:3, :3]

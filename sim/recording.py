@@ -1,0 +1,104 @@
+"""A continuous recording of the arm, as a real one gives it: the arm moves
+smoothly between frames, the joint states stream at their own rate, and
+the images are stamped with a time offset from the joints' clock.
+
+The joint path is a cubic spline through waypoints (``aim`` with each
+waypoint started near the last, so the cameras keep the object in view);
+frames come at ``frame_rate`` and the joint states at ``joint_factor``
+times that rate. A frame captured at true time ``tau`` is stamped
+``tau - time_offset``, so that the joint angles of an image stamped ``t``
+are ``q(t + time_offset)`` (docs/formats.md "Camera-to-joint time offset").
+The object carries a cube of six ArUco markers; each camera's image is
+rendered (:mod:`.render`) and the recording written as a ROS bag
+(:mod:`.bags`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.interpolate import CubicSpline
+
+from onlinecal.model.markers import Markers
+from onlinecal.numerics.rotations import invert, transform
+
+from .bags import write_bag
+from .render import render_markers
+from .scenario import World, build_world
+from .schedule import aim
+
+__all__ = ["Recording", "cube_markers", "record"]
+
+
+def cube_markers(side: float, dictionary: str = "DICT_4X4_50") -> Markers:
+    """Six markers of side ``0.8 side``, one on each face of a cube of side
+    ``side`` centred on the object origin, each facing out."""
+    h = side / 2
+    faces = [([0, 0, h], [0, 0, 0, 1]), ([0, 0, -h], [1, 0, 0, 0]),
+             ([h, 0, 0], [0, np.sqrt(0.5), 0, np.sqrt(0.5)]),
+             ([-h, 0, 0], [0, -np.sqrt(0.5), 0, np.sqrt(0.5)]),
+             ([0, h, 0], [-np.sqrt(0.5), 0, 0, np.sqrt(0.5)]),
+             ([0, -h, 0], [np.sqrt(0.5), 0, 0, np.sqrt(0.5)])]
+    return Markers(dictionary, tuple(range(6)), (0.8 * side,) * 6,
+                   tuple(transform(t, q) for t, q in faces))
+
+
+@dataclass(frozen=True, eq=False)
+class Recording:
+    """``world`` (its setup: two undistorted pixel cameras, the marker cube),
+    the frames' stamps ``t`` and true times ``tau``, the joint stream
+    ``t_joints``/``q_joints`` and the offset between the two clocks."""
+    world: World
+    t: np.ndarray
+    tau: np.ndarray
+    t_joints: np.ndarray
+    q_joints: np.ndarray
+    time_offset: float
+    path: CubicSpline
+
+    def images(self, k: int) -> list:
+        """Frame k's image of each camera (8-bit grey)."""
+        w = self.world
+        F = w.true_robot.fk(self.path(self.tau[k]))
+        obj = w.object_pose(self.tau[k])
+        return [render_markers(cam, w.setup.markers, invert(F @ cam.pose) @ obj, supersample=2)
+                for cam in w.setup.rig.cameras]
+
+    def write_bag(self, path, fmt: str = "mcap", topics=("/left/image_raw", "/right/image_raw"),
+                  joints_topic: str = "/joint_states"):
+        names = [f"joint{i + 1}" for i in range(self.q_joints.shape[1])]
+        frames = [(t, self.images(k)) for k, t in enumerate(self.t)]
+        return write_bag(path, fmt, joints_topic, names, self.t_joints, self.q_joints, topics,
+                         frames)
+
+
+def record(scenario, samples: int, frame_rate: float = 10.0, time_offset: float = 0.03,
+           joint_factor: int = 5, waypoint_every: float = 1.0, step: float = 0.3,
+           side: float = 24.0) -> Recording:
+    """A recording of ``samples`` frames of ``scenario`` (its robot, errors,
+    object motion and seed; two pixel cameras at its stereo poses)."""
+    s = dataclasses.replace(scenario, pixel_cameras=2, distortion="none",
+                            distortion_coefficients=(), sample_interval=1.0 / frame_rate)
+    world = build_world(s)
+    markers = cube_markers(side)
+    world = dataclasses.replace(world, setup=dataclasses.replace(
+        world.setup, object_points=markers.points(), markers=markers))
+    rng = np.random.default_rng(s.seed)
+    # clocks start before the first frame: a bag's stamps are not negative
+    tau = 2 * waypoint_every + s.sample_interval * np.arange(samples) + time_offset
+    knots = np.arange(tau[0] - waypoint_every, tau[-1] + 2 * waypoint_every, waypoint_every)
+    half = 0.5 * s.image_width * (1 - s.image_margin)
+    q, last = [], None
+    for tk in knots:
+        pose = world.object_pose(tk)
+        pts = world.setup.object_points @ pose[:3, :3].T + pose[:3, 3]
+        last = aim(world.true_robot, world.aim_rig, pts, rng, depth_min=s.depth_min,
+                   depth_max=s.depth_max, half_width=half, joint_range=s.joint_range,
+                   start=last, step=step)
+        q.append(last)
+    path = CubicSpline(knots, np.array(q), axis=0)
+    dt = s.sample_interval / joint_factor
+    t_joints = np.arange(knots[0], knots[-1], dt)
+    return Recording(world, tau - time_offset, tau, t_joints, path(t_joints), time_offset, path)
