@@ -18,6 +18,7 @@ from .estimators.contract import StepResult
 from .estimators.device.filter import DeviceFilter
 from .estimators.full.filter import FullInformationFilter
 from .estimators.health import HealthMonitor
+from .model.cameras import CameraRig
 from .model.config import Config, FilterConfig
 from .model.devices import DeviceSetup, Measurement
 from .model.dynamics import MotionLayout
@@ -223,6 +224,10 @@ class Calibrator:
         #: bounds with (:mod:`onlinecal.model.noise`); None for a device,
         #: whose noise its setup states or its estimator estimates
         self.noise = None if self.device else NoiseModel.from_setup(setup, fc)
+        if not self.device and isinstance(setup.rig, CameraRig) and fc.estimator != "full":
+            raise ConfigError(f"[filter] estimator: the {fc.estimator} estimator reconstructs "
+                              "each frame by stereo triangulation, which a [[camera]] setup "
+                              "does not give; set estimator = \"full\"")
         if self.device:
             self._filter = DeviceFilter(setup, fc)
         elif fc.estimator == "full":
@@ -243,11 +248,14 @@ class Calibrator:
         self._latest: Snapshot | None = None
         self._names = self.params.names
         self._q_shape = (setup.robot.n,)
+        self._pixel_shape = None
         if self.device:
             self._z_shape = (4, 4) if setup.kind == "pose" else (3,)
             self._cov_shape = (setup.meas_dim,) * 2
         else:
             self._uv_shape = (setup.object_points.shape[0], 2)
+            if isinstance(setup.rig, CameraRig):
+                self._pixel_shape = (len(setup.rig), setup.object_points.shape[0], 2)
         self._gauge = None          # (identifiability, identifiable dict, state names)
         _frame_fault(np.zeros(0), np.zeros((0, 2)), np.zeros((0, 2)))      # compile now
 
@@ -266,6 +274,8 @@ class Calibrator:
         float64 copy of it (the caller may reuse its buffers)."""
         if self.device:
             return self._validate_measurement(s)
+        if self._pixel_shape is not None:
+            return self._validate_pixels(s)
         try:
             fields = s.t, s.q, s.uv_left, s.uv_right
         except Exception:                  # not a Sample: no attributes, or raising ones
@@ -308,6 +318,25 @@ class Calibrator:
         if self._last_t is not None and t <= self._last_t:
             return "time_order", None
         return None, Measurement(t, q, z, cov)
+
+    def _validate_pixels(self, s) -> tuple[str | None, Sample | None]:
+        """:meth:`_validate` of a frame of pixel cameras (``Sample.pixels``)."""
+        try:
+            fields = s.t, s.q, s.pixels
+        except Exception:                  # see _validate
+            return "bad_shape", None
+        t, q = _numbers(fields[0], ()), _numbers(fields[1], self._q_shape)
+        z = _numbers(fields[2], self._pixel_shape)
+        if t is None or q is None or z is None:
+            return "bad_shape", None
+        t = float(t)
+        if not (math.isfinite(t) and np.all(np.isfinite(q))) or np.isinf(z).any():
+            return "non_finite", None
+        if self._last_t is not None and t <= self._last_t:
+            return "time_order", None
+        if np.all(np.isfinite(z), axis=-1).any(axis=0).sum() < 3:
+            return "too_few_points", None
+        return None, Sample(t, q, pixels=z)
 
     def step(self, sample: Sample | Measurement) -> Snapshot:
         """Consume one frame and return the current estimate. Never raises

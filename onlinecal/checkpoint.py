@@ -27,6 +27,7 @@ import numpy as np
 
 from . import __version__
 from .errors import CheckpointError, OnlinecalError
+from .model.cameras import Camera, CameraRig
 from .model.config import FilterConfig
 from .model.devices import DeviceSetup
 from .model.kinematics import RobotModel
@@ -71,6 +72,10 @@ def _decode(v):
     return v
 
 
+#: a pixel camera's record: every field of :class:`onlinecal.model.cameras.Camera`
+CAMERA_FIELDS = tuple(f.name for f in dataclasses.fields(Camera))
+
+
 def setup_record(setup: Setup | DeviceSetup) -> dict:
     """The setup's exact contents (arrays as given, not via quaternions)."""
     r = setup.robot
@@ -82,10 +87,15 @@ def setup_record(setup: Setup | DeviceSetup) -> dict:
             "sigma_position": setup.sigma_position, "sigma_rotation": setup.sigma_rotation,
             "sample_interval": setup.sample_interval}}
     rig = setup.rig
+    if isinstance(rig, CameraRig):
+        cameras = {"cameras": {"pixel_sigma": rig.image_sigma, "camera": [
+            {k: getattr(c, k) for k in CAMERA_FIELDS} for c in rig.cameras]}}
+    else:
+        cameras = {"stereo": {"focal_length": rig.focal_length, "image_sigma": rig.image_sigma,
+                              "left": rig.left, "right": rig.right}}
     return {
         "robot": robot,
-        "stereo": {"focal_length": rig.focal_length, "image_sigma": rig.image_sigma,
-                   "left": rig.left, "right": rig.right},
+        **cameras,
         "object": {"points": setup.object_points},
         "motion": {"model": setup.motion_model, "translation_degree": setup.translation_degree,
                    "sample_interval": setup.sample_interval, "exact": setup.exact},
@@ -100,8 +110,14 @@ def _setup_from(rec: dict) -> Setup | DeviceSetup:
         m = rec["measurement"]
         return DeviceSetup(robot, m["kind"], m["sensor"], m["in_world"], m["sigma_position"],
                            m["sigma_rotation"], m["sample_interval"])
-    s, m = rec["stereo"], rec["motion"]
-    rig = StereoRig(s["focal_length"], s["left"], s["right"], s["image_sigma"])
+    m = rec["motion"]
+    if "cameras" in rec:
+        c = rec["cameras"]
+        rig = CameraRig(tuple(Camera(**{k: cam[k] for k in CAMERA_FIELDS})
+                              for cam in c["camera"]), c["pixel_sigma"])
+    else:
+        s = rec["stereo"]
+        rig = StereoRig(s["focal_length"], s["left"], s["right"], s["image_sigma"])
     return Setup(robot, rig, rec["object"]["points"], m["model"], m["translation_degree"],
                  m["sample_interval"], m["exact"])
 

@@ -17,7 +17,8 @@ from pathlib import Path
 from . import __version__
 from .errors import LogError, OnlinecalError
 
-__all__ = ["build_parser", "check_output", "main", "positive_int"]
+__all__ = ["build_parser", "check_output", "main", "positive_int", "register_calibrate",
+           "register_track"]
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -236,6 +237,49 @@ def register_calibrate(sub) -> None:
     p.add_argument("--log-every", type=positive_int, default=1, metavar="K",
                    help="with --rrd: record every K-th frame (default 1)")
     p.set_defaults(func=_calibrate)
+
+
+def _track(args) -> int:
+    from .io.bags import is_bag
+    from .io.track import track, track_bag
+    from .model.setup import load_setup
+    setup = load_setup(args.setup)
+    if is_bag(args.frames):
+        if not (args.joints and args.images):
+            raise OnlinecalError(f"{args.frames}: a bag needs --joints TOPIC and "
+                                 "--images TOPIC[,TOPIC...]")
+        result = track_bag(args.frames, setup, args.out, args.joints, args.images.split(","),
+                           progress=sys.stderr)
+    else:
+        result = track(args.frames, setup, args.out, progress=sys.stderr)
+    found = result.corners()
+    each = 4 * len(setup.markers.ids) * len(result.t)
+    print(f"tracked {args.frames}: {len(result.t)} frames; corners found per camera: "
+          + ", ".join(f"{c.name} {n} of {each}" for c, n in zip(setup.rig.cameras, found))
+          + (f"; {result.outside} frames outside the joint stream's times or in a gap of it "
+             "(q NaN: calibrate rejects them as non_finite)"
+             if result.outside else "") + f"; wrote {args.out}")
+    return 0
+
+
+def register_track(sub) -> None:
+    p = sub.add_parser("track", help="detect marker corners in a folder of images or a ROS bag, "
+                                     "write a log",
+                       description="Detect the setup's markers in every image of every camera "
+                                   "(FRAMES/<camera>/<frame>.png, FRAMES/frames.csv, or a ROS 1 "
+                                   "/ ROS 2 bag's image topics), interpolate the joint stream "
+                                   "(FRAMES/joints.csv, or the bag's JointState topic) at the "
+                                   "frame times and write a log that onlinecal calibrate takes.")
+    p.add_argument("frames", metavar="FRAMES|BAG",
+                   help="folder with frames.csv, joints.csv and a folder per camera; or a ROS "
+                        "bag (a .bag file, or a ROS 2 bag folder with metadata.yaml)")
+    p.add_argument("--joints", metavar="TOPIC", help="bag: the sensor_msgs/JointState topic")
+    p.add_argument("--images", metavar="TOPIC[,TOPIC...]",
+                   help="bag: one sensor_msgs/Image or CompressedImage topic per camera, in "
+                        "[[camera]] order")
+    p.add_argument("--setup", required=True, help="setup.toml with [[camera]] and markers")
+    p.add_argument("--out", required=True, help="log directory to write")
+    p.set_defaults(func=_track)
 
 
 def main(argv=None) -> int:

@@ -1,11 +1,13 @@
 """Recorded logs (docs/formats.md): a directory with ``setup.toml``,
 ``samples.npz`` and, for simulated logs, ``truth.toml``.
 
-``samples.npz`` holds ``t`` (N,), ``q`` (N, n), ``uv_left`` and ``uv_right``
-(N, P, 2), float64, NaN where a point was not seen; a device log
-(``[measurement] kind = "pose"`` or ``"position"``) holds ``pose`` (N, 4, 4)
-or ``position`` (N, 3) instead, and optionally ``cov`` (N, m, m). Files are written to a
-temporary name and renamed, so an interrupted write leaves no partial file.
+``samples.npz`` holds ``t`` (N,), ``q`` (N, n), and for a ``[stereo]``
+setup ``uv_left`` and ``uv_right`` (N, P, 2), for a ``[[camera]]`` setup
+``pixels`` (N, C, P, 2) and ``qdot`` (N, n), float64, NaN where a point was
+not seen; a device log (``[measurement] kind = "pose"`` or ``"position"``)
+holds ``pose`` (N, 4, 4) or ``position`` (N, 3), and optionally ``cov``
+(N, m, m). Files are written to a temporary name and renamed, so an
+interrupted write leaves no partial file.
 """
 
 from __future__ import annotations
@@ -22,25 +24,32 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import LogError
+from ..model.cameras import CameraRig
 from ..model.devices import DeviceSetup, Measurement
 from ..model.sample import Sample
 from ..model.setup import Setup, load_setup
 
 __all__ = ["DeviceLog", "RecordedLog", "dumps_toml", "read_log", "read_truth", "write_atomic",
-           "write_device_log", "write_log"]
+           "write_device_log", "write_log", "write_pixel_log"]
 
 SAMPLE_KEYS = ("t", "q", "uv_left", "uv_right")
+#: the arrays of a log of pixel cameras
+PIXEL_KEYS = ("t", "q", "qdot", "pixels")
 
 
 @dataclass(frozen=True, eq=False)
 class RecordedLog:
-    """A log read back: its setup and the sample arrays."""
+    """A log read back: its setup and the sample arrays (``uv_left``,
+    ``uv_right`` of a stereo log, else None; ``pixels``, ``qdot`` of a log
+    of pixel cameras, else None)."""
 
     setup: Setup
     t: np.ndarray
     q: np.ndarray
-    uv_left: np.ndarray
-    uv_right: np.ndarray
+    uv_left: np.ndarray | None = None
+    uv_right: np.ndarray | None = None
+    pixels: np.ndarray | None = None
+    qdot: np.ndarray | None = None
 
     def __len__(self) -> int:
         return self.t.shape[0]
@@ -48,7 +57,10 @@ class RecordedLog:
     def samples(self) -> Iterator[Sample]:
         """The frames in order, as :class:`onlinecal.Sample`."""
         for k in range(len(self)):
-            yield Sample(float(self.t[k]), self.q[k], self.uv_left[k], self.uv_right[k])
+            if self.pixels is not None:
+                yield Sample(float(self.t[k]), self.q[k], pixels=self.pixels[k])
+            else:
+                yield Sample(float(self.t[k]), self.q[k], self.uv_left[k], self.uv_right[k])
 
 
 @dataclass(frozen=True, eq=False)
@@ -86,6 +98,8 @@ def _toml_value(v) -> str:
         return repr(v)
     if isinstance(v, str):
         return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, Mapping):
+        return "{" + ", ".join(f"{k} = {_toml_value(x)}" for k, x in v.items()) + "}"
     if isinstance(v, (list, tuple, np.ndarray)):
         return "[" + ", ".join(_toml_value(x) for x in v) + "]"
     raise TypeError(f"cannot write {type(v).__name__} to TOML")
@@ -125,8 +139,13 @@ def write_atomic(path, data: bytes | str) -> None:
 
 
 def write_log(logdir, setup: Setup, t, q, uv_left, uv_right, truth: Mapping | None = None):
-    """Write a recorded log directory (created if needed)."""
+    """Write a recorded log directory of a stereo setup (created if needed)."""
     _write(logdir, setup, dict(zip(SAMPLE_KEYS, (t, q, uv_left, uv_right))), truth)
+
+
+def write_pixel_log(logdir, setup: Setup, t, q, qdot, pixels, truth: Mapping | None = None):
+    """Write a recorded log directory of a setup of pixel cameras (created if needed)."""
+    _write(logdir, setup, dict(zip(PIXEL_KEYS, (t, q, qdot, pixels))), truth)
 
 
 def write_device_log(logdir, setup: DeviceSetup, t, q, z, cov=None,
@@ -138,7 +157,7 @@ def write_device_log(logdir, setup: DeviceSetup, t, q, z, cov=None,
     _write(logdir, setup, arrays, truth)
 
 
-def _write(logdir, setup, arrays: dict, truth) -> None:
+def _write(logdir, setup, arrays: dict, truth: Mapping | None) -> None:
     logdir = Path(logdir)
     logdir.mkdir(parents=True, exist_ok=True)
     write_atomic(logdir / "setup.toml", dumps_toml(setup.to_dict()))
@@ -195,13 +214,17 @@ def read_log(logdir) -> RecordedLog | DeviceLog:
                                      "cov": (N, m, m)},
                       f"N samples, n = {n} joints and a {setup.kind} measurement")
         return DeviceLog(setup, t, arrays["q"], arrays[setup.kind], arrays.get("cov"))
-    arrays = _arrays(path, SAMPLE_KEYS)
+    pixels = isinstance(setup.rig, CameraRig)
+    keys = PIXEL_KEYS if pixels else SAMPLE_KEYS
+    arrays = _arrays(path, keys)
     t = arrays["t"]
     N, P = t.shape[0] if t.ndim == 1 else -1, setup.object_points.shape[0]
-    _check_shapes(path, arrays, {"t": (N,), "q": (N, n), "uv_left": (N, P, 2),
-                                 "uv_right": (N, P, 2)},
-                  f"N samples, n = {n} joints and P = {P} points")
-    return RecordedLog(setup, *(arrays[k] for k in SAMPLE_KEYS))
+    images = {"pixels": (N, len(setup.rig), P, 2), "qdot": (N, n)} if pixels else \
+        {"uv_left": (N, P, 2), "uv_right": (N, P, 2)}
+    _check_shapes(path, arrays, {"t": (N,), "q": (N, n), **images},
+                  f"N samples, n = {n} joints, P = {P} points"
+                  + (f", C = {len(setup.rig)} cameras" if pixels else ""))
+    return RecordedLog(setup, **arrays)
 
 
 def read_truth(logdir) -> dict:

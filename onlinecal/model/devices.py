@@ -110,6 +110,7 @@ class DeviceSetup:
             mo.done()
         top.done()
         robot = read_robot(r, mount_required=False, then=on_flange)
+        r.done()
         in_world.setflags(write=False)
         return cls(robot, kind, sensor, in_world, sp, sr, interval)
 

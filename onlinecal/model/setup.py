@@ -1,5 +1,6 @@
-"""The nominal world a calibrator may know: robot, stereo rig, object model
-and the declared motion model (a log's ``setup.toml``, docs/formats.md)."""
+"""The nominal world a calibrator may know: robot, stereo rig or pixel
+cameras, object model (plain points or markers) and the declared motion
+model (a log's ``setup.toml``, docs/formats.md)."""
 
 from __future__ import annotations
 
@@ -10,8 +11,12 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import OnlinecalError, SetupError
+from ..numerics.rotations import transform
+from .camera_files import read_camera_file
+from .cameras import Camera, CameraRig
 from .devices import KINDS, DeviceSetup
 from .kinematics import RobotModel
+from .markers import Markers
 from .motion import MOTION_MODELS
 from .stereo import StereoRig
 from .tables import Table, pose_table, read_pose, read_robot, robot_table
@@ -27,16 +32,22 @@ class Setup:
     ``motion_model``: one of ``constant_rotation``, ``constant_precession``,
     ``static``; ``translation_degree`` m of the translation polynomial;
     ``sample_interval`` nominal seconds between frames; ``exact`` False when
-    the data were made outside the declared model.
+    the data were made outside the declared model. ``rig``: a
+    :class:`StereoRig` (``[stereo]``) or a :class:`CameraRig`
+    (``[[camera]]``); ``markers`` the object's markers (None: plain points);
+    ``joint_names`` the joints' names in a recording's joint states, in
+    joint order (empty: the states list the joints in order).
     """
 
     robot: RobotModel
-    rig: StereoRig
+    rig: StereoRig | CameraRig
     object_points: np.ndarray
     motion_model: str = "constant_rotation"
     translation_degree: int = 1
     sample_interval: float = 1.0
     exact: bool = True
+    markers: Markers | None = None
+    joint_names: tuple = ()
 
     def __post_init__(self):
         pts = np.array(self.object_points, dtype=float)
@@ -53,21 +64,21 @@ class Setup:
                              f"{list(MOTION_MODELS)}")
 
     @classmethod
-    def from_dict(cls, data, where: str = "setup") -> Setup:
-        """Build from a parsed ``setup.toml``; errors name ``where`` and the key."""
+    def from_dict(cls, data, where: str = "setup", base: Path | None = None) -> Setup:
+        """Build from a parsed ``setup.toml``; errors name ``where`` and the key.
+        ``base``: the folder a ``[cameras] file`` is relative to (None: the
+        working directory)."""
         top = Table(data, where, SetupError)
         if top.has("measurement"):
             m = top.sub("measurement")
             m.string("kind", choices=("image_points",))
             m.done()
-        robot = read_robot(top.sub("robot", required=True))
-        s = top.sub("stereo", required=True)
-        rig = StereoRig(s.number("focal_length", positive=True), read_pose(s.sub("left", True)),
-                        read_pose(s.sub("right", True)), s.number("image_sigma", positive=True))
-        s.done()
-        o = top.sub("object", required=True)
-        points = o.array("points", shape=(None, 3))
-        o.done()
+        r = top.sub("robot", required=True)
+        robot = read_robot(r)
+        names = _joint_names(r, robot.n)
+        r.done()
+        rig = _rig(top, base)
+        markers, points = _object(top.sub("object", required=True))
         m = top.sub("motion", required=True)
         model = m.string("model", choices=MOTION_MODELS)
         degree = m.integer("translation_degree", minimum=0)
@@ -76,30 +87,122 @@ class Setup:
         m.done()
         top.done()
         try:
-            return cls(robot, rig, points, model, degree, interval, exact)
+            return cls(robot, rig, points, model, degree, interval, exact, markers, names)
         except SetupError as e:
             raise SetupError(f"{where}: {e}") from None
 
     def to_dict(self) -> dict:
         """The ``setup.toml`` tables (inverse of :meth:`from_dict`)."""
+        if isinstance(self.rig, CameraRig):
+            rig = {"cameras": {"pixel_sigma": self.rig.image_sigma},
+                   "camera": [_camera_table(c) for c in self.rig.cameras]}
+        else:
+            rig = {"stereo": {"focal_length": self.rig.focal_length,
+                              "image_sigma": self.rig.image_sigma,
+                              "left": pose_table(self.rig.left),
+                              "right": pose_table(self.rig.right)}}
+        m = self.markers
+        robot = robot_table(self.robot)
+        if self.joint_names:
+            robot["joint_names"] = list(self.joint_names)
         return {
-            "robot": robot_table(self.robot),
-            "stereo": {"focal_length": self.rig.focal_length,
-                       "image_sigma": self.rig.image_sigma,
-                       "left": pose_table(self.rig.left), "right": pose_table(self.rig.right)},
-            "object": {"points": self.object_points.tolist()},
+            "robot": robot,
+            **rig,
+            "object": {"points": self.object_points.tolist()} if m is None else {
+                "dictionary": m.dictionary,
+                "marker": [{"id": i, "size": size, **pose_table(T)}
+                           for i, size, T in zip(m.ids, m.sizes, m.poses)]},
             "motion": {"model": self.motion_model, "translation_degree": self.translation_degree,
                        "sample_interval": self.sample_interval, "exact": self.exact},
         }
 
 
-def setup_from_dict(data, where: str = "setup"):
+def _joint_names(r: Table, n: int) -> tuple:
+    names = r.data.get("joint_names", [])
+    r.read.add("joint_names")
+    if not (isinstance(names, list) and all(isinstance(x, str) for x in names)) or \
+            (names and len(names) != n) or len(set(names)) != len(names):
+        r.fail("joint_names", f"expected {n} distinct names (one per joint), got {names!r}")
+    return tuple(names)
+
+
+def _camera_table(c: Camera) -> dict:
+    return {"name": c.name, "width": c.width, "height": c.height, "fx": c.fx, "fy": c.fy,
+            "cx": c.cx, "cy": c.cy, "distortion": c.distortion,
+            "coefficients": c.coefficients.tolist(), **pose_table(c.pose)}
+
+
+def _rig(top: Table, base: Path | None) -> StereoRig | CameraRig:
+    """``[stereo]``, or ``[cameras]`` with ``[[camera]]`` tables or a
+    calibration ``file`` (relative to ``base``, the setup's folder)."""
+    if top.has("stereo") or not (top.has("camera") or top.has("cameras")):
+        if top.has("camera") or top.has("cameras"):
+            top.fail("stereo", "give either [stereo] or [[camera]] tables, not both")
+        s = top.sub("stereo", required=True)
+        rig = StereoRig(s.number("focal_length", positive=True), read_pose(s.sub("left", True)),
+                        read_pose(s.sub("right", True)), s.number("image_sigma", positive=True))
+        s.done()
+        return rig
+    c = top.sub("cameras")
+    if c.has("pixel_sigma") and c.data["pixel_sigma"] == "auto":
+        c.fail("pixel_sigma", "\"auto\" (the noise estimated online) is not supported yet: "
+                              "give the corner noise in pixels")
+    sigma = c.number("pixel_sigma", positive=True)
+    if c.has("file"):
+        if top.has("camera"):
+            top.fail("camera", "give either [cameras] file or [[camera]] tables, not both")
+        mount = read_pose(c.sub("mount")) if c.has("mount") else np.eye(4)
+        file = Path(c.string("file"))
+        c.done()
+        return CameraRig(tuple(read_camera_file(base / file if base else file, mount)), sigma)
+    c.done()
+    cameras = []
+    for t in top.tables("camera"):
+        name = t.string("name")
+        try:
+            cameras.append(Camera(
+                name, t.integer("width", minimum=1), t.integer("height", minimum=1),
+                t.number("fx", positive=True), t.number("fy", positive=True),
+                t.number("cx"), t.number("cy"),
+                t.string("distortion", "none"), t.array("coefficients", [], shape=(None,)),
+                transform(t.array("translation", shape=(3,)),
+                          t.array("quaternion", shape=(4,)), field=t.where)))
+        except SetupError as e:
+            raise SetupError(f"{t.where}: {e}") from None
+        t.done()
+    if not cameras:
+        top.fail("camera", "a [cameras] setup needs at least one [[camera]] table")
+    return CameraRig(tuple(cameras), sigma)
+
+
+def _object(o: Table) -> tuple[Markers | None, np.ndarray]:
+    """``[object]``: plain ``points``, or a ``dictionary`` with
+    ``[[object.marker]]`` tables (their corners are the points)."""
+    if not o.has("dictionary"):
+        points = o.array("points", shape=(None, 3))
+        o.done()
+        return None, points
+    if o.has("points"):
+        o.fail("points", "give either points or dictionary with [[object.marker]], not both")
+    dictionary = o.string("dictionary")
+    ids, sizes, poses = [], [], []
+    for t in o.tables("marker"):
+        ids.append(t.integer("id", minimum=0))
+        sizes.append(t.number("size", positive=True))
+        poses.append(read_pose(t))
+    o.done()
+    markers = Markers(dictionary, tuple(ids), tuple(sizes), tuple(poses))
+    return markers, markers.points()
+
+
+def setup_from_dict(data, where: str = "setup", base: Path | None = None):
     """A :class:`Setup`, or a :class:`onlinecal.model.devices.DeviceSetup` when
-    ``[measurement] kind`` names a device (``pose``, ``position``)."""
+    ``[measurement] kind`` names a device (``pose``, ``position``); ``base``
+    as for :meth:`Setup.from_dict`."""
     m = data.get("measurement") if isinstance(data, dict) else None
     if isinstance(m, dict) and m.get("kind") in KINDS:
         return DeviceSetup.from_dict(data, where)
-    return Setup.from_dict(data, where)
+    return Setup.from_dict(data, where, base)
 
 
 def load_setup(path):
@@ -114,7 +217,7 @@ def load_setup(path):
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
         raise SetupError(f"{path}: not valid TOML ({e})") from None
     try:
-        return setup_from_dict(data, str(path))
+        return setup_from_dict(data, str(path), path.parent)
     except OnlinecalError as e:
         msg = str(e)
         raise SetupError(msg if msg.startswith(str(path)) else f"{path}: {msg}") from None

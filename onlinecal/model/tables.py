@@ -50,6 +50,15 @@ class Table:
             f"{self.where} [{key}]"
         return Table(value, section, self.error)
 
+    def tables(self, key: str) -> list[Table]:
+        """The array of tables ``[[key]]`` (absent: empty), each a :class:`Table`."""
+        items = self._get(key, [])
+        if not isinstance(items, list):
+            self.fail(key, f"expected an array of tables ([[{key}]]), got {items!r}")
+        name = self.where.rstrip("]") + f".{key}" if self.where.endswith("]") else \
+            f"{self.where} [[{key}"
+        return [Table(item, f"{name}]] #{k + 1}", self.error) for k, item in enumerate(items)]
+
     def string(self, key, default=REQUIRED, choices=None) -> str:
         v = self._get(key, default)
         if not isinstance(v, str):
@@ -126,11 +135,11 @@ def read_pose(t: Table) -> np.ndarray:
 
 def read_robot(r: Table, mount_required: bool = True, then=None) -> RobotModel:
     """The arm of a ``[robot]`` table: its modified-DH columns and ``mount``
-    (identity when absent and not required), followed by ``then``."""
+    (identity when absent and not required), followed by ``then``. The
+    caller reads the table's other keys, then calls ``r.done()``."""
     cols = {k: r.array(k, shape=(None,)) for k in ("alpha", "a", "theta_offset", "d")}
     mount = read_pose(r.sub("mount", required=True)) if mount_required or r.has("mount") \
         else np.eye(4)
-    r.done()
     return RobotModel.from_mdh(mount=mount if then is None else mount @ then, **cols)
 
 
