@@ -1,6 +1,7 @@
 """``onlinecal simulate --config FILE --out LOGDIR [--samples N] [--seed S]``, and
 ``onlinecal simulate --measurement pose|position [--sensor flange|world] [--auto-noise]
---out LOGDIR``: a device log (:mod:`.devices`)."""
+--out LOGDIR``: a device log (:mod:`.devices`); ``onlinecal simulate --bag [--time-offset S]
+--out DIR``: a ROS bag of a continuous recording (:mod:`.recording`)."""
 
 from __future__ import annotations
 
@@ -49,6 +50,27 @@ def _run_device(args, out: Path) -> int:
     return 0
 
 
+def _run_bag(args, scenario, out: Path) -> int:
+    from onlinecal.io.logs import dumps_toml, write_atomic
+
+    from .recording import record
+    if (out / "bag").exists():
+        raise oc.LogError(f"{out}/bag: exists; a bag is written to a new path")
+    rec = record(scenario, args.samples or 100, time_offset=args.time_offset)
+    out.mkdir(parents=True, exist_ok=True)
+    write_atomic(out / "setup.toml", dumps_toml(rec.world.setup.to_dict()))
+    write_atomic(out / "truth.toml", dumps_toml({**rec.world.truth(),
+                                                 "time_offset": rec.time_offset}))
+    rec.write_bag(out / "bag")
+    joint_rate = 1 / (rec.t_joints[1] - rec.t_joints[0])
+    print(f"wrote {out}/: bag (ROS 2 MCAP: /joint_states at {joint_rate:g} Hz, "
+          f"/left/image_raw and /right/image_raw at {1 / rec.world.setup.sample_interval:g}"
+          f" Hz, {rec.t.size} frames), setup.toml, truth.toml (time offset {rec.time_offset:g} s)")
+    print(f"  onlinecal track {out}/bag --setup {out}/setup.toml --out LOG --joints /joint_states "
+          "--images /left/image_raw,/right/image_raw")
+    return 0
+
+
 def _run(args) -> int:
     out = Path(args.out)
     if out.exists() and not out.is_dir():
@@ -59,6 +81,8 @@ def _run(args) -> int:
     scenario = cfg.scenario
     if args.seed is not None:
         scenario = dataclasses.replace(scenario, seed=args.seed)
+    if args.bag:
+        return _run_bag(args, scenario, out)
     world, t = write_simulated_log(scenario, out, args.samples)
     r = world.setup.robot
     print(f"wrote {out}/: {len(t)} samples over {t[-1] if len(t) else 0:g} s, "
@@ -87,6 +111,13 @@ def register_simulate(sub) -> None:
                    help="device logs: the sensor on the flange (default) or in the world")
     p.add_argument("--auto-noise", action="store_true",
                    help="device logs: the setup says \"auto\" instead of the noise")
+    p.add_argument("--bag", action="store_true",
+                   help="write a ROS bag of a continuous recording of the scenario (two pixel "
+                        "cameras, a cube of markers, joint states at 5x the frame rate) with "
+                        "its setup.toml, for onlinecal track")
+    p.add_argument("--time-offset", type=float, default=0.0, metavar="S",
+                   help="with --bag: the images' stamps lag the joints' clock by S seconds "
+                        "(the joints of an image stamped t are q(t + S))")
     p.set_defaults(func=_run)
 
 

@@ -75,7 +75,7 @@ class Recording:
 
 
 def record(scenario, samples: int, frame_rate: float = 10.0, time_offset: float = 0.03,
-           joint_factor: int = 5, waypoint_every: float = 1.0, step: float = 0.3,
+           joint_factor: int = 5, waypoint_every: float = 1.0, step: float = 0.1,
            side: float = 24.0) -> Recording:
     """A recording of ``samples`` frames of ``scenario`` (its robot, errors,
     object motion and seed; two pixel cameras at its stereo poses)."""

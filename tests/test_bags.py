@@ -104,3 +104,25 @@ def test_bag_errors_name_the_bag_and_the_topic(recording, capsys):
     assert main(["track", str(bag), "--setup", str(wrong), "--out", str(root / "x"),
                  "--joints", "/joint_states", "--images", TOPICS]) == 2
     assert "joint 'hand' of [robot] joint_names not in the message" in capsys.readouterr().err
+
+
+def test_simulated_recording_goes_bag_track_calibrate(tmp_path):
+    """``simulate --bag`` (a continuous recording, joints at 5x the frame
+    rate, no time offset) -> ``track`` -> ``calibrate``: every frame seen,
+    and the identified link errors within 5 of their reported sigmas of the
+    truth (the detector's corners carry a small bias, so the bound is
+    loose on purpose)."""
+    import json
+
+    from onlinecal.io.logs import read_truth
+    assert main(["simulate", "--bag", "--samples", "60", "--out", str(tmp_path / "sim")]) == 0
+    assert main(["track", str(tmp_path / "sim" / "bag"), "--setup",
+                 str(tmp_path / "sim" / "setup.toml"), "--out", str(tmp_path / "log"),
+                 "--joints", "/joint_states", "--images", TOPICS]) == 0
+    assert main(["calibrate", str(tmp_path / "log"), "--out", str(tmp_path / "r.json")]) == 0
+    r = json.loads((tmp_path / "r.json").read_text())
+    assert r["samples"]["used"] >= 55
+    truth = read_truth(tmp_path / "sim")["link_errors"]
+    z = [(p["error"] - truth[n]) / p["std"] for n, p in r["parameters"].items()
+         if p["identifiable"]]
+    assert len(z) >= 6 and max(map(abs, z)) < 5, z
