@@ -31,8 +31,8 @@ __all__ = ["REJECTION_REASONS", "Calibrator"]
 #: infinite image coordinate (NaN marks a point not seen), or an update whose
 #: arithmetic overflowed; ``bad_shape``: not a Sample of numbers of the
 #: setup's shapes; ``too_few_points``: fewer than 3 points seen in both
-#: cameras; ``behind_camera``: the estimator predicts a seen point at depth
-#: <= 0 (a measured point alone cannot be behind a camera; see
+#: cameras (pixel cameras: in any camera); ``behind_camera``: the estimator
+#: predicts a seen point at depth <= 0 (a measured point alone cannot be behind a camera; see
 #: ``onlinecal.estimators.frame_check``); ``time_order``: t not after the last
 #: used frame's; ``outlier_frame``: the chi-square gate threw the frame out.
 REJECTION_REASONS = ("non_finite", "bad_shape", "too_few_points", "behind_camera",
@@ -235,7 +235,7 @@ class Calibrator:
 
     @property
     def meas_dim(self) -> int:
-        """Measurement dimension of a full frame: every point in both cameras
+        """Measurement dimension of a full frame: every point in every camera
         (``full``); eq. (33)'s 3 plus eq. (38)'s 3 (``two_stage``)."""
         return self._filter.meas_dim
 
