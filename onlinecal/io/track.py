@@ -57,10 +57,12 @@ def detect_corners(detector, markers_index: dict, image, P: int) -> np.ndarray:
     return out
 
 
-def track(frames_dir, setup: Setup, out, progress=sys.stderr) -> TrackResult:
+def track(frames_dir, setup: Setup, out, progress=sys.stderr,
+          refinement: int = cv2.aruco.CORNER_REFINE_SUBPIX) -> TrackResult:
     """Detect every camera's corners in every frame of ``frames_dir`` and
     write the log ``out`` (``setup.toml`` with the cameras and markers,
-    ``samples.npz`` with ``t q qdot pixels``)."""
+    ``samples.npz`` with ``t q qdot pixels``); ``refinement`` is the
+    detector's ``cv2.aruco.CORNER_REFINE_*`` method."""
     frames_dir = Path(frames_dir)
     if not isinstance(setup.rig, CameraRig):
         raise SetupError("camera: onlinecal track needs [[camera]] tables (pixel cameras), "
@@ -76,7 +78,7 @@ def track(frames_dir, setup: Setup, out, progress=sys.stderr) -> TrackResult:
     q, qdot, inside = read_joints_csv(frames_dir / "joints.csv", setup.robot.n).at(t)
     cams, P = setup.rig.cameras, setup.object_points.shape[0]
     pixels = np.full((t.size, len(cams), P, 2), np.nan)
-    detector, index = setup.markers.detector(), setup.markers.index()
+    detector, index = setup.markers.detector(refinement), setup.markers.index()
     for k, name in enumerate(frames["frame"]):
         for c, cam in enumerate(cams):
             path = frames_dir / cam.name / f"{name}.png"
