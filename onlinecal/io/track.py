@@ -72,11 +72,13 @@ def _image_checked(image, cam, where) -> np.ndarray:
     return image
 
 
-def track(frames_dir, setup: Setup, out, progress=None) -> TrackResult:
+def track(frames_dir, setup: Setup, out, progress=None,
+          refinement: int = cv2.aruco.CORNER_REFINE_SUBPIX) -> TrackResult:
     """Detect every camera's corners in every frame of ``frames_dir`` and
     write the log ``out`` (``setup.toml`` with the cameras and markers,
     ``samples.npz`` with ``t q qdot pixels``); ``progress``: a stream to
-    show the progress on (None: silent)."""
+    show the progress on (None: silent); ``refinement`` the detector's
+    ``cv2.aruco.CORNER_REFINE_*`` method."""
     frames_dir = Path(frames_dir)
     _checked(setup)
     if not frames_dir.is_dir():
@@ -87,7 +89,7 @@ def track(frames_dir, setup: Setup, out, progress=None) -> TrackResult:
     q, qdot, inside = read_joints_csv(frames_dir / "joints.csv", setup.robot.n).at(t)
     cams, P = setup.rig.cameras, setup.object_points.shape[0]
     pixels = np.full((t.size, len(cams), P, 2), np.nan)
-    detector, index = setup.markers.detector(), setup.markers.index()
+    detector, index = setup.markers.detector(refinement), setup.markers.index()
     for k, name in enumerate(frames["frame"]):
         for c, cam in enumerate(cams):
             path = frames_dir / cam.name / f"{name}.png"
