@@ -11,6 +11,7 @@ import json
 import numpy as np
 import pytest
 from clirun import run_cli
+from restore import stepped_twins
 from scipy.stats import chi2
 
 import onlinecal as oc
@@ -115,13 +116,8 @@ def test_a_noise_model_that_does_not_explain_the_data_is_reported():
 
 def test_checkpoint_restore_is_bit_identical():
     world = _world(kind="pose", sensor="flange", estimate_noise=True)
-    frames = world.frames(1)
-    a = oc.Calibrator(world.setup)
-    for f in frames[:45]:
-        a.step(f)
-    b = oc.Calibrator.restore(a.checkpoint())
-    for f in frames[45:]:
-        ea, eb = a.step(f), b.step(f)
+    _, pairs = stepped_twins(world.setup, world.frames(1), 45)
+    for ea, eb in pairs:
         assert np.array_equal(ea.errors, eb.errors)
         assert np.array_equal(ea.covariance, eb.covariance)
 

@@ -8,6 +8,7 @@ import tomllib
 
 import numpy as np
 import pytest
+from restore import stepped_twins
 from scipy.stats import chi2
 
 import onlinecal as oc
@@ -171,13 +172,8 @@ def test_pixel_checkpoint_restores_bit_identically():
     """A mono pixel run checkpointed inside its early window (the window's
     pixels in the record) and restored continues exactly as the original."""
     world = pixel_world(1)
-    frames = list(stream(world, samples=40))
-    a = oc.Calibrator(world.setup)
-    for s in frames[:15]:
-        a.step(s)
-    b = oc.Calibrator.restore(a.checkpoint())
-    for s in frames[15:]:
-        ea, eb = a.step(s), b.step(s)
+    a, pairs = stepped_twins(world.setup, list(stream(world, samples=40)), 15)
+    for ea, eb in pairs:
         assert ea.link_errors == eb.link_errors and ea.link_std == eb.link_std
     assert a.used == 40
 
