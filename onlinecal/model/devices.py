@@ -24,6 +24,7 @@ its noise model, vectorised over frames.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -147,6 +148,10 @@ class DeviceFactor:
 
     setup: DeviceSetup
 
+    @cached_property
+    def params(self) -> ParameterSet:
+        return self.setup.parameters()
+
     @property
     def groups(self) -> tuple[str, ...]:
         """Noise group of each residual row (``sigma_rotation``/``sigma_position``)."""
@@ -170,10 +175,7 @@ class DeviceFactor:
 
     def predict(self, errors, q) -> np.ndarray:
         """(N, 4, 4) poses or (N, 3) positions of the target in the sensor frame."""
-        params = self.setup.parameters()
-        A, B = self._poses(params.model(errors), self.world_pose(errors), np.atleast_2d(q))
-        Z = invert(A) @ B
-        return Z if self.setup.kind == "pose" else Z[:, :3, 3]
+        return self.linearise(errors, q, jacobian=False)[0]
 
     def residual(self, z, pred) -> np.ndarray:
         """(N, m): measured minus predicted, in the sensor frame (module doc)."""
@@ -183,8 +185,14 @@ class DeviceFactor:
         return np.concatenate([rot, z[:, :3, 3] - pred[:, :3, 3]], axis=1)
 
     def jacobian(self, errors, q) -> np.ndarray:
-        """(N, m, size): d(prediction)/d(errors), in the residual's coordinates
-        (rotation as a left perturbation in the sensor frame).
+        """(N, m, size): d(prediction)/d(errors) (:meth:`linearise`)."""
+        return self.linearise(errors, q)[1]
+
+    def linearise(self, errors, q, jacobian: bool = True):
+        """``(prediction, H)`` at ``errors`` for joint angles q (N, n), one
+        kinematics pass for both: the prediction as :meth:`predict`, ``H``
+        (N, m, size) its derivative in the residual's coordinates (rotation
+        as a left perturbation in the sensor frame), or None.
 
         With the base-frame left twists ``(w, v)`` of A and B per parameter
         (``p -> p + w x p + v``: :meth:`ParameterSet.jacobian`, and for the
@@ -194,25 +202,29 @@ class DeviceFactor:
         ``R_A^T (w x t_B + v)``.
         """
         q = np.atleast_2d(np.asarray(q, float))
-        params = self.setup.parameters()
+        params = self.params
         e = params.vector(errors)
         arm = params.model(e)
         W = self.world_pose(e)
+        A, B = self._poses(arm, W, q)
+        Z = invert(A) @ B
+        pred = Z if self.setup.kind == "pose" else Z[:, :3, 3]
+        if not jacobian:
+            return pred, None
         size = params.size
         arm_twist = params.jacobian(arm, q, e)
         world_twist = np.zeros((6, size))
         world_twist[:3, -6:-3] = left_jacobian(e[-6:-3])
         world_twist[3:, -3:] = np.eye(3)
         world_twist[3:, -6:-3] = skew(W[:3, 3]) @ world_twist[:3, -6:-3]
-        A, B = self._poses(arm, W, q)
         tau = (world_twist - arm_twist) if self.setup.sensor == "flange" else \
             (arm_twist - world_twist)
         RT = np.swapaxes(A[:, :3, :3], -1, -2)
         w, v = tau[:, :3], tau[:, 3:]
         pos = RT @ (v - skew(B[:, :3, 3]) @ w)
         if self.setup.kind == "position":
-            return pos
-        return np.concatenate([RT @ w, pos], axis=1)
+            return pred, pos
+        return pred, np.concatenate([RT @ w, pos], axis=1)
 
     def sigmas(self, values: dict) -> np.ndarray:
         """(m,) per-row 1-sigma from ``values`` (group name -> sigma)."""

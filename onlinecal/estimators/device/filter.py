@@ -162,9 +162,8 @@ class DeviceFilter:
         """Residuals (N, m) and Jacobians (N, m, k) of frames at the estimate, unweighted."""
         q = np.array([f.q for f in frames])
         z = np.array([f.z for f in frames])
-        r = self.factor.residual(z, self.factor.predict(self.e, q))
-        H = self.factor.jacobian(self.e, q)[:, :, self.active]
-        return r, H
+        pred, H = self.factor.linearise(self.e, q)
+        return self.factor.residual(z, pred), H[:, :, self.active]
 
     def _terms_of(self, f: Measurement, r, H) -> tuple:
         """A frame's linearised measurement ``y = r + H x`` split by noise

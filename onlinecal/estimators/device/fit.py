@@ -57,8 +57,8 @@ def whiten(factor: DeviceFactor, frames: Sequence[Measurement], errors, sigmas: 
     """Residuals and Jacobians of ``frames`` at ``errors``, whitened."""
     q = np.array([f.q for f in frames])
     z = np.array([f.z for f in frames])
-    r = factor.residual(z, factor.predict(errors, q))
-    J = factor.jacobian(errors, q) if jacobian else None
+    pred, J = factor.linearise(errors, q, jacobian)
+    r = factor.residual(z, pred)
     groups = factor.groups
     names = sorted(set(groups))
     group = np.tile([names.index(g) for g in groups], (len(frames), 1))
