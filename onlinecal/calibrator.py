@@ -276,6 +276,7 @@ class Calibrator:
             if reason == "outlier_frame":
                 self.health.add(None, None, gated=True)
             t, nis, dof, dropped = _time_of(sample), None, None, 0
+            deferred = self._latest is not None and self._latest.deferred
         else:
             self.used += 1
             self._last_t = t = clean.t
@@ -284,10 +285,10 @@ class Calibrator:
                 self.nis_sum += nis
                 self.nis_dof_sum += dof
             self.health.add(nis, dof)
-            dropped = res.points_dropped
+            dropped, deferred = res.points_dropped, res.deferred
             self.points_rejected += dropped
         health = self._watch(reason is None)
-        return self._publish(t, reason is None, reason, nis, dof, dropped, health)
+        return self._publish(t, reason is None, reason, nis, dof, dropped, health, deferred)
 
     def _count_late(self, frames: int) -> None:
         """Frames of the early window the estimator removed after using them."""
@@ -325,7 +326,8 @@ class Calibrator:
             self._gauge = g = (f.identifiability, f.dim, ident, f.state_names)
         return g[2], g[3]
 
-    def _publish(self, t, accepted, reason, nis, dof, dropped=0, health="ok") -> Snapshot:
+    def _publish(self, t, accepted, reason, nis, dof, dropped=0, health="ok",
+                 deferred=False) -> Snapshot:
         """Build the immutable snapshot of the state now and swap it in."""
         f = self._filter
         e = f.link_errors()
@@ -341,7 +343,7 @@ class Calibrator:
             identifiable=partial(dict, ident),
             motion=motion, accepted=accepted, reason=reason,
             nis=nis, nis_dof=dof, frames_used=self.used, points_rejected=dropped,
-            health=health, errors=_shared(e),
+            health=health, deferred=deferred, errors=_shared(e),
             covariance=covariance, state_names=state_names,
             parameters=self.params)
         self._latest = snap
@@ -383,7 +385,8 @@ class Calibrator:
                 "latest": None if last is None else {
                     "t": last.t, "accepted": last.accepted, "reason": last.reason,
                     "nis": last.nis, "nis_dof": last.nis_dof,
-                    "points_rejected": last.points_rejected, "health": last.health}},
+                    "points_rejected": last.points_rejected, "health": last.health,
+                    "deferred": last.deferred}},
             "filter": self._filter.state(),
         }
 
@@ -401,7 +404,8 @@ class Calibrator:
         last = c["latest"]
         if last is not None:
             self._publish(last["t"], last["accepted"], last["reason"], last["nis"],
-                          last["nis_dof"], last["points_rejected"], last["health"])
+                          last["nis_dof"], last["points_rejected"], last["health"],
+                          last["deferred"])
 
     def checkpoint(self) -> bytes:
         """The whole calibrator state as a versioned, self-describing blob

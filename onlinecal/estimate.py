@@ -49,7 +49,11 @@ class Estimate:
     not, ``nis``/``nis_dof`` the normalised innovation squared of the update
     and its degrees of freedom (None when rejected), ``points_rejected`` the
     points of this frame the outlier gate dropped, ``health`` the divergence
-    watch (:mod:`onlinecal.estimators.health`): ``"ok"`` or ``"inconsistent"``.
+    watch (:mod:`onlinecal.estimators.health`): ``"ok"`` or ``"inconsistent"``,
+    ``deferred`` True when the estimator's work is spread over steps and
+    some is still under way (the early window's fit, the two-stage
+    switch's replay): the estimate is the fast one without it, and a later
+    step applies it (``[filter] step_budget``).
     """
 
     t: float
@@ -65,6 +69,7 @@ class Estimate:
     frames_used: int = 0
     points_rejected: int = 0
     health: str = "ok"
+    deferred: bool = False
     extra: dict = field(default_factory=dict)
 
 

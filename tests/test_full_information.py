@@ -141,11 +141,17 @@ def test_motion_estimate_is_consistent(paper_runs):
 
 
 def test_estimate_reports_stage_and_frames():
+    """The first fit starts at the 10th frame and is spread over the next
+    steps (``deferred`` meanwhile); the filter runs from the step it ends."""
     world = build_world(Scenario())
     cal = oc.Calibrator(world.setup)
     from onlinecal_sim import stream
-    stages = [cal.step(s).stage for s in stream(world, samples=12)]
-    assert stages[:9] == ["initialising"] * 9 and stages[-1] == "full"
+    ests = [cal.step(s) for s in stream(world, samples=20)]
+    stages = [e.stage for e in ests]
+    start = stages.index("full")
+    assert stages[:start] == ["initialising"] * start and 9 < start < 20
+    assert [e.deferred for e in ests[:start]] == [False] * 9 + [True] * (start - 9)
+    assert not ests[start].deferred and set(stages[start:]) == {"full"}
     assert cal.state_dim == 15 + 8 and cal.meas_dim == 16
 
 

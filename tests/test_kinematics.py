@@ -184,3 +184,21 @@ def test_model_is_immutable():
     robot = oc.robots.paper_arm()
     with pytest.raises(ValueError):
         robot.a[0] = 1.0
+
+
+@pytest.mark.parametrize("angle", [0.0, 1e-12, 1e-7, 1e-3, 0.5, 2.0, 3.1, np.pi - 1e-9, np.pi])
+def test_log_so3_inverts_exp_so3(rng, angle):
+    """``log_so3`` (the early window's deviations) against scipy's rotation
+    vector, down to the series branch and up to the half turn, where the
+    vector's sign is free (both signs name one rotation)."""
+    from scipy.spatial.transform import Rotation
+
+    from onlinecal.numerics.rotations import exp_so3, log_so3
+    for _ in range(20):
+        v = rng.standard_normal(3)
+        v *= angle / np.linalg.norm(v)
+        got, want = log_so3(exp_so3(v)), Rotation.from_rotvec(v).as_rotvec()
+        err = np.abs(got - want).max()
+        if angle > 3:
+            err = min(err, np.abs(got + want).max())
+        assert err < 1e-12 * max(1.0, angle), (got, want)

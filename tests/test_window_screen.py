@@ -68,7 +68,8 @@ def test_the_one_frame_that_explains_the_window_goes(rng):
     kept, _ = screen(frames)
     assert kept == frames[:3] + frames[4:]
     fitted = fit_line(frames)
-    drops = deletion_drops(fitted[3], *linearise_line(frames, fitted), frames)
+    drops = deletion_drops(fitted[3], *linearise_line(frames, fitted),
+                           [coordinates([s]) for s in frames])
     refits = [fitted[3] @ fitted[3] - fit_line(frames[:k] + frames[k + 1:])[3] @
               fit_line(frames[:k] + frames[k + 1:])[3] for k in range(10)]
     np.testing.assert_allclose(drops, refits, rtol=1e-9)
@@ -106,3 +107,30 @@ def test_glitch_the_first_fit_cannot_place_waits_for_more_frames():
     expected = expected_counts(faults)
     assert dict(cal.rejected) == {"outlier_frame": expected["outlier_frame"]}
     assert cal.points_rejected == expected["points_rejected"]
+
+
+def test_every_step_relinearises_at_most_the_budget_and_fits_end(monkeypatch):
+    """The early window's fits are spread over steps (``full.window_fit``):
+    counted in frames relinearised, no step does more than ``[filter]
+    step_budget``, each fit ends within the window (the filter starts, the
+    window closes by frame 70), and a smaller budget only spreads the same
+    kind of work over more steps (deterministic: a count, not a time)."""
+    import dataclasses
+
+    from onlinecal.estimators.full import window_fit
+    from onlinecal.model.config import Config
+    world = build_world(Config().scenario)
+    frames = list(stream(world, samples=70))
+    calls = []
+    rows = window_fit._frame_rows
+    monkeypatch.setattr(window_fit, "_frame_rows", lambda *a: calls.append(1) or rows(*a))
+    for budget in (10, 4):
+        cal = oc.Calibrator(world.setup, dataclasses.replace(Config().filter,
+                                                             step_budget=budget))
+        per_step = []
+        for s in frames:
+            calls.clear()
+            est = cal.step(s)
+            per_step.append(len(calls))
+        assert max(per_step) == budget and est.stage == "full" and not est.deferred
+        assert cal._filter._window == [] and cal._filter._fitting is None

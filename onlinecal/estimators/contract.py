@@ -37,6 +37,9 @@ class StepResult:
     while the estimator only buffers frames. ``points_dropped``: points of
     this frame the outlier gate removed. ``late_rejected``: frames of the
     early window that this step's refit removed after they had been used.
+    ``deferred``: work this step started is still under way (a fit of the
+    early window spread over the next steps, a stage's start): the state is
+    the fast one without it.
     """
 
     reason: str | None = None
@@ -44,15 +47,17 @@ class StepResult:
     dof: int | None = None
     points_dropped: int = 0
     late_rejected: int = 0
+    deferred: bool = False
 
     @classmethod
-    def of(cls, outcome, points_dropped: int = 0, late_rejected: int = 0) -> StepResult:
+    def of(cls, outcome, points_dropped: int = 0, late_rejected: int = 0,
+           deferred: bool = False) -> StepResult:
         """From what an estimator's frame update returns: a rejection reason
         (str), None (the frame is buffered, nothing updated) or ``(nis, dof)``."""
         if isinstance(outcome, str):
             return cls(reason=outcome)
         nis, dof = outcome if outcome is not None else (None, None)
-        return cls(None, nis, dof, points_dropped, late_rejected)
+        return cls(None, nis, dof, points_dropped, late_rejected, deferred)
 
 
 @runtime_checkable

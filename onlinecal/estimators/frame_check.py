@@ -31,67 +31,107 @@ import numpy as np
 
 from ..model.measurement import predict_images
 from ..model.noise import NoiseModel, noise_of
-from ..model.reconstruction import reconstruct_pose
+from ..model.reconstruction import COLLINEAR_TOL, absolute_orientation
 from ..model.sample import Sample
 from ..model.setup import Setup
 from ..numerics.rotations import exp_so3
 from .gating import threshold
 
-__all__ = ["check_frame", "coordinates", "deletion_drops", "only_points", "screen_window"]
+__all__ = ["check_frame", "check_frame_pose", "coordinates", "deletion_drops", "only_points",
+           "screen_verdict", "screen_window"]
 
 GAUSS_NEWTON_STEPS = 5
+#: a pose step below this (radians, and relative to the position's scale)
+#: ends the pose fit (its chi-square then moves by far less than the gate resolves)
+CONVERGED = 1e-6
 
 #: frames one screening may delete (each costs a refit; two bad frames in
 #: one early window are already a rare stream)
 DELETIONS = 2
 
 
-def _pose_chi2(setup: Setup, s: Sample, z, use, sigma: float):
-    """Chi-square of the ML pose of the points ``use`` (inf if they give no
-    pose) under image noise ``sigma``, started at their Kabsch pose."""
-    front = only_points(s, use)
-    m = reconstruct_pose(setup.rig, setup.object_points, front.uv_left, front.uv_right)
-    if not m.ok:
-        return np.inf
-    T0 = setup.robot.fk(s.q) @ m.pose
+def _pose_chi2(setup: Setup, s: Sample, z, use, sigma: float, X, predict):
+    """``(chi2, pose)``: chi-square of the ML pose of the points ``use`` (inf
+    if they give no pose) under image noise ``sigma``, started at the
+    Kabsch pose of their triangulated points ``X``, and that pose (4x4, base
+    frame; None without one). ``predict(R, p, q)`` is ``(uv, H_pose)`` of
+    the frame at object pose ``(R, p)`` (:func:`_reference_prediction`)."""
+    model = setup.object_points[use]
+    sv = np.linalg.svd(model - model.mean(axis=0), compute_uv=False)
+    if sv[1] <= COLLINEAR_TOL * sv[0]:
+        return np.inf, None
+    T0 = setup.robot.fk(s.q) @ absolute_orientation(model, X[use])
     R, p = T0[:3, :3], T0[:3, 3]
-    for _ in range(GAUSS_NEWTON_STEPS + 1):
-        pred = predict_images(setup.robot, setup.rig, setup.object_points, R, p, s.q)
-        r = (z - pred.uv)[:, use].ravel() / sigma
-        J = pred.H_pose[:, use].reshape(-1, 6) / sigma
+    scale, moved = 1.0 + np.abs(p).max(), np.inf
+    for it in range(GAUSS_NEWTON_STEPS + 1):
+        uv, H = predict(R, p, s.q)
+        r = (z - uv)[:, use].ravel() / sigma
+        if it == GAUSS_NEWTON_STEPS or moved < CONVERGED:
+            break
+        J = H[:, use].reshape(-1, 6) / sigma
         if not (np.all(np.isfinite(r)) and np.all(np.isfinite(J))):
-            return np.inf
-        d = np.linalg.lstsq(J, r, rcond=None)[0]
+            return np.inf, None
+        try:
+            d = np.linalg.solve(J.T @ J, J.T @ r)
+        except np.linalg.LinAlgError:
+            return np.inf, None
         R, p = exp_so3(d[:3]) @ R, p + d[3:]
-    return float(r @ r)
+        moved = np.abs(d[:3]).max() + np.abs(d[3:]).max() / scale
+    if not np.all(np.isfinite(r)):
+        return np.inf, None
+    pose = np.eye(4)
+    pose[:3, :3], pose[:3, 3] = R, p
+    return float(r @ r), pose
 
 
-def check_frame(setup: Setup, s: Sample, probability: float, noise: NoiseModel | None = None):
+def _reference_prediction(setup: Setup):
+    """``predict(R, p, q)`` of :func:`_pose_chi2` through the nominal arm
+    (:func:`onlinecal.model.measurement.predict_images`)."""
+    def predict(R, p, q):
+        pred = predict_images(setup.robot, setup.rig, setup.object_points, R, p, q)
+        return pred.uv, pred.H_pose
+    return predict
+
+
+def check_frame(setup: Setup, s: Sample, probability: float, noise: NoiseModel | None = None,
+                predict=None):
     """``(sample, reason, dropped)``: the frame with its rejected points set to
     NaN (or None with the rejection reason) and the number dropped, under
-    the noise model ``noise`` (None: the rig's own ``image_sigma``)."""
+    the noise model ``noise`` (None: the rig's own ``image_sigma``); see
+    :func:`check_frame_pose`."""
+    return check_frame_pose(setup, s, probability, noise, predict)[:3]
+
+
+def check_frame_pose(setup: Setup, s: Sample, probability: float,
+                     noise: NoiseModel | None = None, predict=None):
+    """:func:`check_frame` and the frame's ML object pose (4x4, base frame,
+    through the nominal arm; None when rejected). ``predict`` is the
+    prediction of :func:`_pose_chi2` (None: the reference model; a filter
+    passes its compiled workspace's)."""
+    predict = predict or _reference_prediction(setup)
     sigma = noise_of(setup, noise).sigma
     z = np.stack([s.uv_left, s.uv_right])
     seen = np.all(np.isfinite(z), axis=(0, 2))
     n_seen = int(seen.sum())
     if n_seen < 3:
-        return None, "too_few_points", 0
+        return None, "too_few_points", 0, None
     X, _ = setup.rig.triangulate(s.uv_left, s.uv_right)
     use = seen & np.all(np.isfinite(X), axis=1) & np.all(setup.rig.to_cameras(X)[..., 2] > 0,
                                                           axis=0)
     if use.sum() < 3:
-        return None, "outlier_frame", 0
-    chi = _pose_chi2(setup, s, z, use, sigma)
+        return None, "outlier_frame", 0, None
+    chi, pose = _pose_chi2(setup, s, z, use, sigma, X, predict)
     while chi > threshold(4 * int(use.sum()) - 6, probability):
         if 2 * (n_seen - use.sum() + 1) >= n_seen or use.sum() - 1 < 3:
-            return None, "outlier_frame", 0
-        trials = {j: _pose_chi2(setup, s, z, use & (np.arange(use.size) != j), sigma)
+            return None, "outlier_frame", 0, None
+        trials = {j: _pose_chi2(setup, s, z, use & (np.arange(use.size) != j), sigma, X,
+                                predict)
                   for j in np.flatnonzero(use)}
-        j = min(trials, key=trials.get)
-        use[j], chi = False, trials[j]
+        j = min(trials, key=lambda k: trials[k][0])
+        use[j], (chi, pose) = False, trials[j]
     if 2 * (n_seen - use.sum()) >= n_seen:
-        return None, "outlier_frame", 0
-    return only_points(s, use), None, int(n_seen - use.sum())
+        return None, "outlier_frame", 0, None
+    return only_points(s, use), None, int(n_seen - use.sum()), pose
 
 
 def only_points(s: Sample, keep) -> Sample:
@@ -138,41 +178,61 @@ def screen_window(frames: Sequence[Sample], fit_frames, linearise, probability: 
     kept = list(frames)
     fitted = fit_frames(kept)
     for deleted in range(DELETIONS + 1):
-        own = [coordinates([s]) for s in kept]
-        rows, total = sum(own), float(fitted[3] @ fitted[3])
-        drops = deletion_drops(fitted[3], *linearise(kept, fitted), kept)
-        each = 1 - (1 - probability) / len(kept)
-        beyond = [d > threshold(m, each) for d, m in zip(drops, own)]
-        if _excess(total, rows, probability) <= 1 and not any(beyond):
-            return kept, fitted
-        if deleted == DELETIONS:
-            return None
-        excess = [_excess(total - d, rows - m, probability) for d, m in zip(drops, own)]
-        candidates = [k for k, x in enumerate(excess)
-                      if x <= 1 and (beyond[k] or not any(beyond))]
-        if len(candidates) > 1:
-            return None
-        k = candidates[0] if candidates else int(np.argmin(excess))
-        kept = kept[:k] + kept[k + 1:]
+        verdict = screen_verdict([coordinates([s]) for s in kept], fitted[3],
+                                 *linearise(kept, fitted), probability, deleted)
+        if verdict is None or verdict == "explained":
+            return None if verdict is None else (kept, fitted)
+        kept = kept[:verdict] + kept[verdict + 1:]
         fitted = fit_frames(kept, fitted)
 
 
-def deletion_drops(residuals, J, C, frames: Sequence[Sample]) -> np.ndarray:
+def screen_verdict(own, residuals, J, C, probability: float, deleted: int):
+    """One round of :func:`screen_window` on a fit of frames of ``own``
+    coordinates each (its whitened ``residuals``, data rows frame by frame
+    then the prior's, and ``(J, C)`` as ``linearise`` gives them), after
+    ``deleted`` deletions:
+    ``"explained"``, the index of the frame to delete, or None (which frame
+    is bad is ambiguous, or ``DELETIONS`` frames are gone and the window
+    is still unexplained)."""
+    rows, total = sum(own), float(residuals @ residuals)
+    drops = deletion_drops(residuals, J, C, own)
+    each = 1 - (1 - probability) / len(own)
+    beyond = [d > threshold(m, each) for d, m in zip(drops, own)]
+    if _excess(total, rows, probability) <= 1 and not any(beyond):
+        return "explained"
+    if deleted == DELETIONS:
+        return None
+    excess = [_excess(total - d, rows - m, probability) for d, m in zip(drops, own)]
+    candidates = [k for k, x in enumerate(excess) if x <= 1 and (beyond[k] or not any(beyond))]
+    if len(candidates) > 1:
+        return None
+    return candidates[0] if candidates else int(np.argmin(excess))
+
+
+def deletion_drops(residuals, J, C, own) -> np.ndarray:
     """How much a least-squares fit's sum of squares would drop if each frame
     were deleted (to first order; Cook and Weisberg 1982, ch. 3): frame k's
-    residual ``r_k`` (its rows among the leading ``residuals``, Jacobian
-    rows ``J_k``) against its covariance ``I - J_k C J_k^T`` (the hat
-    matrix), ``r_k^T (I - J_k C J_k^T)^-1 r_k``; 0 where that is singular
-    (a frame the others cannot predict tells nothing about itself)."""
-    out, start = np.zeros(len(frames)), 0
-    for k, s in enumerate(frames):
-        rows = slice(start, start + coordinates([s]))
-        start = rows.stop
+    residual ``r_k`` (its ``own[k]`` rows among the leading ``residuals``,
+    Jacobian rows ``J_k``) against its covariance ``I - J_k C J_k^T`` (the
+    hat matrix), ``r_k^T (I - J_k C J_k^T)^-1 r_k``; 0 where that is
+    singular (a frame the others cannot predict tells nothing about
+    itself). Frames of one size are solved together."""
+    own = np.asarray(own)
+    start = np.concatenate([[0], np.cumsum(own)[:-1]])
+    out = np.zeros(own.size)
+    for m in np.unique(own):
+        k = np.flatnonzero(own == m)
+        rows = start[k, None] + np.arange(m)
         Jk, r = J[rows], residuals[rows]
+        M = np.eye(m) - Jk @ C @ np.swapaxes(Jk, 1, 2)
         try:
-            out[k] = r @ np.linalg.solve(np.eye(r.size) - Jk @ C @ Jk.T, r)
+            out[k] = np.einsum("ki,ki->k", r, np.linalg.solve(M, r[..., None])[..., 0])
         except np.linalg.LinAlgError:
-            out[k] = 0.0
+            for i, (Mi, ri) in enumerate(zip(M, r)):
+                try:
+                    out[k[i]] = ri @ np.linalg.solve(Mi, ri)
+                except np.linalg.LinAlgError:
+                    out[k[i]] = 0.0
     return out
 
 

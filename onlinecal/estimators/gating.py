@@ -26,7 +26,7 @@ from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
-from scipy.stats import chi2
+from scipy.special import gammaincinv
 
 from ..numerics.spd import SPDFactor
 
@@ -35,8 +35,12 @@ __all__ = ["GateResult", "gate_frame", "point_rows", "threshold"]
 
 @lru_cache(maxsize=256)
 def threshold(dof: int, probability: float) -> float:
-    """The chi-square quantile ``chi2.ppf(probability, dof)``."""
-    return float(chi2.ppf(probability, dof))
+    """The chi-square quantile ``chi2.ppf(probability, dof)``, by the special
+    function it evaluates (``2 gammaincinv(dof / 2, probability)``): the same
+    number without ``scipy.stats``' argument handling, which costs far more
+    than the function (a new window size in the early window's screening
+    asks for new quantiles inside a step)."""
+    return float(2.0 * gammaincinv(0.5 * dof, probability))
 
 
 @lru_cache(maxsize=64)

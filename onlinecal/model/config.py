@@ -100,6 +100,7 @@ class FilterConfig:
     identifiability_threshold: float = 1e-4
     iterated_frames: int = 10              # IEKF on the first frames
     iterations: int = 4                    # IEKF iterations per frame
+    step_budget: int = 10                  # full: early-window frames a step relinearises
     measurement_scale: float = 1.0         # the noise model's sigma / setup's image_sigma
     estimate_mount: bool = False           # add the six hand-eye (mount) errors
     # robustness (onlinecal.estimators.gating, onlinecal.estimators.health)
@@ -237,6 +238,7 @@ def _filter(f: Table) -> FilterConfig:
                refit_until=f.integer("refit_until", d.refit_until, minimum=0),
                iterated_frames=f.integer("iterated_frames", d.iterated_frames, minimum=0),
                iterations=f.integer("iterations", d.iterations, minimum=1),
+               step_budget=f.integer("step_budget", d.step_budget, minimum=1),
                estimate_mount=f.boolean("estimate_mount", d.estimate_mount),
                health_window=f.integer("health_window", d.health_window, minimum=2),
                recover=f.boolean("recover", d.recover))

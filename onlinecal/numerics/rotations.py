@@ -24,6 +24,7 @@ __all__ = [
     "invert",
     "left_jacobian",
     "left_jacobian_vector",
+    "log_so3",
     "skew",
     "transform",
     "transform_parts",
@@ -124,6 +125,32 @@ def exp_so3(phi) -> np.ndarray:
         return exp_vector(np.ascontiguousarray(phi, dtype=float))
     return Rotation.from_rotvec(np.asarray(phi, float).reshape(-1, 3)).as_matrix().reshape(
         np.shape(phi)[:-1] + (3, 3))
+
+
+def log_so3(R) -> np.ndarray:
+    """The rotation vector of a rotation matrix (``exp_so3``'s inverse, angle
+    in [0, pi]), through its unit quaternion taken from the largest of its
+    trace and diagonal (Shepperd's choice: accurate at every angle).
+    ``Rotation.from_matrix`` computes the same, after an orthogonalisation
+    and argument checks that the early window's steps cannot afford."""
+    d = (R[0, 0], R[1, 1], R[2, 2])
+    tr = d[0] + d[1] + d[2]
+    v = np.empty(3)
+    if tr >= max(d):
+        w = 0.5 * math.sqrt(1.0 + tr)
+        v[0], v[1], v[2] = R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]
+        v /= 4.0 * w
+    else:
+        i = int(np.argmax(d))
+        j, k = (i + 1) % 3, (i + 2) % 3
+        v[i] = 0.5 * math.sqrt(1.0 + R[i, i] - R[j, j] - R[k, k])
+        v[j] = (R[j, i] + R[i, j]) / (4.0 * v[i])
+        v[k] = (R[k, i] + R[i, k]) / (4.0 * v[i])
+        w = (R[k, j] - R[j, k]) / (4.0 * v[i])
+    if w < 0:
+        w, v = -w, -v
+    s = math.sqrt(v @ v)
+    return v * (2.0 * math.atan2(s, w) / s if s > 1e-8 else 2.0 / w)
 
 
 # The single-vector forms are compiled (numba): the filters' hot paths call

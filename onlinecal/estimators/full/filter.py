@@ -29,7 +29,6 @@ import math
 from functools import partial
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from ...model.config import FilterConfig
 from ...model.dynamics import MotionLayout, MotionPoint
@@ -38,9 +37,8 @@ from ...model.parameters import ParameterSet
 from ...model.sample import Sample
 from ...model.setup import Setup
 from ...numerics.kernel_cache import announce_compile
-from ...numerics.rotations import exp_so3
+from ...numerics.rotations import exp_so3, log_so3
 from ...numerics.spd import SPDFactor
-from ..batch import fit, stacked_jacobian
 from ..contract import StepResult
 from ..ekf_kernels import (
     FRAME,
@@ -51,10 +49,11 @@ from ..ekf_kernels import (
     predict_covariance,
     warm_up,
 )
-from ..frame_check import check_frame, only_points, screen_window
+from ..frame_check import check_frame, check_frame_pose, only_points
 from ..gating import gate_frame, point_rows, threshold
-from ..identifiability import Identifiability, rank_test
+from ..identifiability import Identifiability
 from .initialisation import initial_motion
+from .window_fit import WindowFit
 from .workspace import BEHIND, NON_FINITE, FrameWorkspace
 
 __all__ = ["FullInformationFilter"]
@@ -73,7 +72,7 @@ class FullInformationFilter:
     stage = "initialising"
     #: the lists a step appends to; everything else a step rebinds, never
     #: writes into (:mod:`onlinecal.estimators.contract`)
-    lists_in_place = ("_window",)
+    lists_in_place = ("_window", "_poses")
 
     def __init__(self, setup: Setup, cfg: FilterConfig, noise: NoiseModel):
         self.setup, self.cfg, self.noise = setup, cfg, noise
@@ -88,6 +87,9 @@ class FullInformationFilter:
         self.t = None
         self.frames = 0
         self._window: list[Sample] = []     # frames of the early, refitted window
+        self._poses: list[np.ndarray] = []  # their pose-test poses, while initialising
+        self._fitting = None                # the window's fit under way (.window_fit)
+        self._waiting = False               # a frame beyond the gate waits for a fit
         #: frames buffered before the first fit (``identify_after``, 0: automatic)
         self.identify_after = cfg.identification_frames(setup.motion_model)
         self._last_fit = self.identify_after
@@ -98,6 +100,7 @@ class FullInformationFilter:
         self.points_dropped = 0             # by the gate, in the last accepted frame
         self.late_rejected = 0              # window frames the post-fit test removed
         self._every_point = np.ones(setup.object_points.shape[0], dtype=bool)
+        self._no_errors, self._no_columns = np.zeros(self.params.size), np.arange(0)
         # load (or compile) every kernel now, not in a control loop's first frames
         with announce_compile("full estimator", "about 20 s"):
             self._workspace = FrameWorkspace(setup, self.params)
@@ -185,31 +188,51 @@ class FullInformationFilter:
 
     # -- the filter --------------------------------------------------------
 
-    def _initialise(self) -> bool:
-        """Rank test, then the MAP fit of the buffered frames (see ``step``).
-        False while the window cannot tell which of its frames is bad
-        (``frame_check.screen_window``): the filter buffers on and tries
-        again once the window has grown by half (:meth:`_may_screen`), up
-        to ``DEFER_FACTOR`` times the identification window, and then starts
-        from the fit of every frame."""
-        L = self.layout
-        ref = initial_motion(self.setup, L, self._window)
-        e0 = np.zeros(len(self.names))
-        _, J = stacked_jacobian(self.setup, L, ref, e0, self._window, self.params, self.noise)
-        ident = rank_test(J, L.names, self.names, self.cfg.identifiability_threshold,
-                          self.params.priority)
-        self._set_active(np.array([i for i, n in enumerate(self.names)
-                                   if ident.identifiable[n]]))
-        self.identifiability = ident
-        if self._may_screen() and self._refit(ref, e0):
-            self._last_fit = max(self._last_fit, len(self._window))
-            return True
-        if self._deferred_too_long():
-            self._start(*self._fit(self._window, ref, e0)[:3])
-            return True
-        self.identifiability = None
-        self._set_active(np.arange(len(self.names)))
-        return False
+    def _begin_fit(self, initial: bool, screen: bool = True):
+        """Start a MAP fit of the window (:mod:`.window_fit`, advanced by
+        :meth:`_advance`). The first (``initial``) starts at the motion of
+        the buffered frames' poses (``initialisation.initial_motion``) with
+        every link error and runs the rank test; the later ones at the
+        state now."""
+        if initial:
+            ref = initial_motion(self.layout, self._poses, [s.t for s in self._window])
+            self._set_active(np.arange(len(self.names)))
+            self._fitting = WindowFit.begin(self, ref, np.zeros(len(self.names)), True, screen)
+        else:
+            self._fitting = WindowFit.begin(self, self.motion_point(), self.link_errors(), False)
+
+    def _advance(self):
+        """At most ``[filter] step_budget`` frames of the window fit's work
+        (:meth:`.window_fit.WindowFit.advance`); an ended fit becomes the
+        filter state, without the frames its screening deleted. A screening
+        that cannot tell which frame is bad (``frame_check.screen_window``)
+        leaves state and window as they are: the window is screened again
+        once it has grown by half (:meth:`_may_screen`); the first fit, up
+        to ``DEFER_FACTOR`` times the identification window, after which
+        the fit of every frame starts the filter."""
+        if self._fitting is None:
+            return
+        initial = self._fitting.rank or self.x is None
+        self._fitting, outcome = self._fitting.advance(self, self._window, self.cfg.step_budget)
+        if self._fitting is not None:
+            return
+        self._waiting = False
+        if outcome is None:
+            self._unexplained_at = len(self._window)
+            if initial:
+                self.identifiability = None
+                self._set_active(np.arange(len(self.names)))
+                if self._deferred_too_long():
+                    self._begin_fit(True, screen=False)
+            return
+        kept, point, e, cov = outcome
+        self._unexplained_at = None
+        self.late_rejected += len(self._window) - len(kept)
+        self._window = kept
+        self._last_fit = len(kept)
+        self._start(point, e, cov)
+        if initial:
+            self._poses, self.stage = [], "full"
 
     def _deferred_too_long(self) -> bool:
         return len(self._window) >= DEFER_FACTOR * self.identify_after
@@ -235,43 +258,6 @@ class FullInformationFilter:
         if L.rotating:
             offset[L.u.start:L.dim] = -ref.x[L.u.start:]
         return cols, prior, offset
-
-    def _fit(self, frames, ref: MotionPoint, e0):
-        """``(point, errors, cov, residuals)``: the MAP fit of frames started at
-        ``(ref, e0)`` (:meth:`_fit_priors`)."""
-        cols, prior, offset = self._fit_priors(ref, e0)
-        return fit(self.setup, self.layout, frames, ref, e0, cols, prior_std=prior,
-                   prior_offset=offset, params=self.params, noise=self.noise)
-
-    def _linearise_fit(self, frames, fitted):
-        """``(J, C)`` at a fit: the frames' whitened Jacobian over the fitted
-        columns at its solution and the covariance of the same columns
-        there (its information plus the priors')."""
-        point, e = fitted[:2]
-        cols, prior, _ = self._fit_priors(point, e)
-        _, J = stacked_jacobian(self.setup, self.layout, point, e, frames, self.params,
-                                self.noise)
-        J = J[:, cols]
-        return J, np.linalg.inv(J.T @ J + np.diag(prior ** -2.0))
-
-    def _refit(self, ref: MotionPoint, e0) -> bool:
-        """MAP fit of every buffered frame (:meth:`_fit`) less those it
-        cannot explain (``frame_check.screen_window``); its solution and
-        covariance become the filter state. False, state and window
-        untouched, when which frame is bad is ambiguous."""
-        def fit_frames(frames, start=None):
-            return self._fit(frames, *((ref, e0) if start is None else start[:2]))
-
-        screened = screen_window(self._window, fit_frames, self._linearise_fit,
-                                 self.cfg.gate_probability)
-        self._unexplained_at = None if screened else len(self._window)
-        if screened is None:
-            return False
-        kept, (point, e, cov, _) = screened
-        self.late_rejected += len(self._window) - len(kept)
-        self._window = kept
-        self._start(point, e, cov)
-        return True
 
     def _start(self, point: MotionPoint, e, cov):
         """The filter state from a fit of the window."""
@@ -378,7 +364,7 @@ class FullInformationFilter:
             # deviation of the iterate from the prior, in the prior's tangent space
             dev = xi - x0
             if it:
-                dev[:3] = Rotation.from_matrix(Ri @ R0.T).as_rotvec()
+                dev[:3] = log_so3(Ri @ R0.T)
             cf = SPDFactor(S)
             K = cf.solve(PHt.T).T
             innov = y + H @ dev if it else y
@@ -399,81 +385,91 @@ class FullInformationFilter:
 
     def step(self, s: Sample) -> StepResult:
         """One validated frame (:meth:`_consume`), with the points its gate
-        dropped and the early-window frames its refit removed."""
+        dropped, the early-window frames its fit removed, and whether a
+        fit of the window is still under way (its work deferred to later
+        steps: this step's estimate is the filter's without it)."""
         late = self.late_rejected
-        return StepResult.of(self._consume(s), self.points_dropped, self.late_rejected - late)
+        return StepResult.of(self._consume(s), self.points_dropped, self.late_rejected - late,
+                             self._fitting is not None)
 
     def _consume(self, s: Sample):
         """Consume one frame; returns ``(nis, dof)``, None while initialising,
         or a rejection reason.
 
         The first ``identify_after`` frames are buffered (stage
-        ``initialising``); then the rank test pins the gauge and a MAP fit of
-        those frames (priors from ``[filter.initial_std]``) starts the filter
-        (later while the window cannot tell which frame is bad, see
-        :meth:`_initialise`). Every fit drops the frames it cannot explain
+        ``initialising``), each with its own pose test
+        (``frame_check.check_frame``); then a MAP fit of the window starts
+        (:meth:`_begin_fit`: the rank test pins the gauge, priors from
+        ``[filter.initial_std]``), spread over the next steps
+        (:mod:`.window_fit`), and its solution starts the filter (later
+        while the window cannot tell which frame is bad, see
+        :meth:`_advance`). Every fit drops the frames it cannot explain
         (``frame_check.screen_window``).
-        Until ``refit_until`` frames, the fit is redone over all frames each
-        time their number grows by half, or sooner when a state's 1-sigma has
+        Until ``refit_until`` frames, a fit is started again each time
+        their number grows by half, or sooner when a state's 1-sigma has
         shrunk by a third since the last fit: an iterated smoother over the
         early window, where a plain EKF linearised at a poorly known state is
         biased and overconfident (the bilinear omega-lever term of the
         propagation; the space/body split of a precession, which a short
         window barely determines — one frame linearised at a wrong split can
-        cut its sigma five-fold while its error stays)."""
+        cut its sigma five-fold while its error stays). The window closes
+        once no fit is under way."""
         if self.x is None:
-            s, reason, self.points_dropped = check_frame(self.setup, s,
-                                                         self.cfg.gate_probability, self.noise)
+            s, reason, self.points_dropped, pose = check_frame_pose(
+                self.setup, s, self.cfg.gate_probability, self.noise, self._pose_prediction)
             if reason:
                 return reason
             self._window.append(s)
+            self._poses.append(pose)
             self.frames += 1
-            if len(self._window) >= self.identify_after \
-                    and (self._may_screen() or self._deferred_too_long()) and self._initialise():
-                self.stage = "full"
+            if self._fitting is None and len(self._window) >= self.identify_after \
+                    and (self._may_screen() or self._deferred_too_long()):
+                self._begin_fit(True, self._may_screen())
+            self._advance()
             return None
         self.predict(s.t)
         out = self.update(s)
-        refitted = bool(self._window) and (
+        waits = bool(self._window) and (
             out == "outlier_frame" or (not isinstance(out, str) and self.points_dropped > 0))
-        if refitted:
-            out = self._decide_by_refit(s)
+        if waits:
+            out = self._wait_for_fit(s)
         if isinstance(out, str):
             return out
         self.frames += 1
         if self._window:
-            if not refitted:
+            if not waits:
                 self._window.append(only_points(s, self._points_used))
             n = len(self._window)
             shrunk = np.any(1.5 * np.sqrt(np.diag(self.P)) < self._fit_std)
-            if (n >= 1.5 * self._last_fit or shrunk) and self._may_screen():
-                self._refit(self.motion_point(), self.link_errors())
-                self._last_fit = n
-            if n >= self.cfg.refit_until:
+            if self._fitting is None and self._may_screen() \
+                    and (n >= 1.5 * self._last_fit or shrunk or self._waiting):
+                self._begin_fit(False)
+            self._advance()
+            if n >= self.cfg.refit_until and self._fitting is None:
                 self._window = []
         return out
 
-    def _decide_by_refit(self, s: Sample):
+    def _wait_for_fit(self, s: Sample):
         """A frame (or a point) beyond the gate while the early window is
         still refitted: the EKF's prediction is overconfident there (see
-        ``step``), so the frame's own pose test (``frame_check.check_frame``)
-        decides its points and the refit of the window with the frame decides
-        the frame (``frame_check.screen_window``). When that refit cannot
-        tell which frame is bad (a bad one taken earlier bends the state, and
-        the gate then throws out good frames), or when the window waits to
-        grow since such a refit (:meth:`_may_screen`), the frame waits in the
-        window, the state only predicted, for a later refit that can. None if the
-        frame stays, else why not."""
+        ``_consume``), so the frame's own pose test (``frame_check.check_frame``)
+        decides its points and a fit of the window with the frame decides
+        the frame (``frame_check.screen_window``): the frame waits in the
+        window, the state only predicted, for a fit that has it (started
+        now unless one is under way). None if the frame stays, else why not."""
         clean, reason, dropped = check_frame(self.setup, s, self.cfg.gate_probability,
-                                             self.noise)
+                                             self.noise, self._pose_prediction)
         if reason:
             return reason
         self._window.append(clean)
-        self.points_dropped, self._last_fit = dropped, len(self._window)
-        if self._may_screen() and self._refit(self.motion_point(), self.link_errors()) \
-                and self._window[-1] is not clean:
-            return "outlier_frame"
+        self.points_dropped, self._waiting = dropped, True
         return None
+
+    def _pose_prediction(self, R, p, q):
+        """``(uv, H_pose)`` of a frame through the nominal arm, for the pose
+        test (``frame_check.check_frame``): the compiled workspace's."""
+        uv, _, H = self._workspace.predict(R, p, q, self._no_errors, self._no_columns)
+        return uv, H
 
     # -- checkpoint (onlinecal.checkpoint) ----------------------------------
 
@@ -486,7 +482,9 @@ class FullInformationFilter:
             "frames": self.frames, "active": self.active, "last_fit": self._last_fit,
             "fit_std": self._fit_std, "points_dropped": self.points_dropped,
             "unexplained_at": self._unexplained_at,
-            "late_rejected": self.late_rejected,
+            "late_rejected": self.late_rejected, "waiting": self._waiting,
+            "fitting": None if self._fitting is None else self._fitting.state(),
+            "poses": np.array(self._poses).reshape(-1, 4, 4),
             "identifiability": None if ident is None else {
                 "identifiable": ident.identifiable, "ratio": ident.ratio,
                 "motion_null": list(ident.motion_null), "threshold": ident.threshold},
@@ -503,6 +501,8 @@ class FullInformationFilter:
         self.frames, self._last_fit, self._fit_std = st["frames"], st["last_fit"], st["fit_std"]
         self._unexplained_at = st["unexplained_at"]
         self.points_dropped, self.late_rejected = st["points_dropped"], st["late_rejected"]
+        self._waiting, self._poses = st["waiting"], list(st["poses"])
+        self._fitting = None if st["fitting"] is None else WindowFit.from_state(st["fitting"])
         self._set_active(np.asarray(st["active"], dtype=np.int64))
         ident = st["identifiability"]
         self.identifiability = None if ident is None else Identifiability(

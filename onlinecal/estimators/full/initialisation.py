@@ -1,5 +1,5 @@
 """A starting point for the motion from the first few frames, sign-free
-(docs/model.md section 10): reconstructed poses through the nominal arm, the
+(docs/model.md section 10): the frames' poses through the nominal arm, the
 angular velocity from their averaged relative rotations (never the -omega
 local minimum; for precession, a least-squares split of each relative rate
 into the space and body rates), then the rotation-centre lever and the translation
@@ -11,34 +11,24 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from ...model.dynamics import MotionLayout, MotionPoint
-from ...model.reconstruction import reconstruct_pose
-from ...model.sample import Sample
-from ...model.setup import Setup
 from ...numerics.finite import require_finite
-from ...numerics.rotations import exp_so3
+from ...numerics.rotations import exp_so3, log_so3
 
 __all__ = ["initial_motion"]
 
 
-def initial_motion(setup: Setup, layout: MotionLayout, frames: Sequence[Sample]) -> MotionPoint:
-    """Motion state at the last frame's time, from frames whose pose reconstructs."""
-    poses, times = [], []
-    for s in frames:
-        m = reconstruct_pose(setup.rig, setup.object_points, s.uv_left, s.uv_right)
-        if m.ok:
-            poses.append(setup.robot.fk(s.q) @ m.pose)
-            times.append(s.t)
-    if not poses:
-        raise ValueError("initial_motion: no frame gives a pose")
+def initial_motion(layout: MotionLayout, poses: Sequence[np.ndarray], times) -> MotionPoint:
+    """Motion state at the last frame's time, from the frames' object poses
+    (4x4, base frame; their pose tests', ``frame_check.check_frame_pose``)
+    at ``times``."""
     t = np.array(times)
     R0, p0 = poses[0][:3, :3], poses[0][:3, 3]
     x = np.zeros(layout.dim)
     x[layout.p] = p0
     if layout.rotating and len(poses) > 1:
-        rel = [Rotation.from_matrix(b[:3, :3] @ a[:3, :3].T).as_rotvec() / (tb - ta)
+        rel = [log_so3(b[:3, :3] @ a[:3, :3].T) / (tb - ta)
                for a, b, ta, tb in zip(poses, poses[1:], t, t[1:])]
         if layout.precessing:
             # each relative rate is omega + R_k omega_body to first order
@@ -63,5 +53,5 @@ def initial_motion(setup: Setup, layout: MotionLayout, frames: Sequence[Sample])
         x[layout.u] = sol[:3]
         for i in range(1, layout.degree + 1):
             x[layout.b(i)] = sol[3 * i:3 * i + 3]
-    R, x, _ = layout.propagate(R0, x, t[0], frames[-1].t - t[0])
-    return MotionPoint(frames[-1].t, R, x)
+    R, x, _ = layout.propagate(R0, x, t[0], t[-1] - t[0])
+    return MotionPoint(t[-1], R, x)
