@@ -58,26 +58,29 @@ def test_every_identifiable_parameter_has_error_and_band_series(demo):
     r, rrd, _ = demo
     cfg = FilterConfig()
     assert r.calibrator.used == SAMPLES          # the default scenario rejects no frame
-    # the filter has a covariance from the frame that completes the first
-    # identify_after frames (sample identify_after - 1) on: one row each
+    # the filter has a covariance from the step that ends the first fit of
+    # the window (started at sample identify_after - 1, spread over the
+    # steps after it) on: one row each
     window = cfg.identification_frames("constant_rotation")
-    rows = SAMPLES - window + 1
     est = r.estimate
     ident = [n for n, v in est.identifiable.items() if v]
     assert len(ident) == 8
+    first = rrd[f"/links/{group_of(ident[0])}/{ident[0]}/error"]["samples"][0]
+    assert window - 1 < first < 20
+    rows = SAMPLES - first
     for name in ident:
         g = group_of(name)
         scale = DEG if g in ("theta", "alpha") else 1.0
         error, band = rrd[f"/links/{g}/{name}/error"], rrd[f"/links/{g}/{name}/band"]
         assert error["rows"] == band["rows"] == rows, name
-        assert sorted(error["samples"]) == list(range(window - 1, SAMPLES))
+        assert sorted(error["samples"]) == list(range(first, SAMPLES))
         last = error["values"][error["samples"].index(SAMPLES - 1)]
         assert last[0] == pytest.approx((est.link_errors[name] - r.truth[name]) * scale,
                                         rel=1e-12, abs=1e-15)
         hi, lo = band["values"][band["samples"].index(SAMPLES - 1)]
         assert hi == pytest.approx(2 * est.link_std[name] * scale, rel=1e-12) and lo == -hi
-        crlb = rrd[f"/links/{g}/{name}/crlb"]
-        assert crlb["rows"] == rows
+        crlb = rrd[f"/links/{g}/{name}/crlb"]              # from the rank test's frame on
+        assert crlb["rows"] == SAMPLES - window + 1
         assert crlb["values"][-1][0] == pytest.approx(2 * r.bound[name] * scale, rel=1e-12)
         assert "sample" in error["columns"] and "time" in error["columns"]
     for name in set(est.identifiable) - set(ident):       # pinned: never plotted
@@ -86,7 +89,11 @@ def test_every_identifiable_parameter_has_error_and_band_series(demo):
 
 def test_recording_holds_motion_consistency_and_the_3d_scene(demo):
     r, rrd, _ = demo
-    frames_with_estimate = SAMPLES - FilterConfig().identification_frames("constant_rotation") + 1
+    # from the step that ends the first fit of the window on (the series of
+    # the previous test: after identify_after frames and within 20)
+    first = rrd["/links/theta/theta2/error"]["samples"][0]
+    assert FilterConfig().identification_frames("constant_rotation") - 1 < first < 20
+    frames_with_estimate = SAMPLES - first
     for path in ("/motion/omega/estimate", "/motion/omega/truth", "/motion/velocity/estimate",
                  "/motion/velocity/truth"):
         assert rrd[path]["rows"] == frames_with_estimate, path
@@ -130,8 +137,11 @@ def test_decimation_records_every_kth_frame(tmp_path):
     run_demo(oc.Config(), rrd=tmp_path / "d.rrd", samples=25, every=every)
     rrd = read_rrd(tmp_path / "d.rrd")
     first = FilterConfig().identification_frames("constant_rotation") - 1
-    assert sorted(rrd["/links/theta/theta2/error"]["samples"]) == [
-        k for k in range(first, 25) if k % every == 0]
+    samples = sorted(rrd["/links/theta/theta2/error"]["samples"])
+    # every k-th frame from the one that ends the first fit (spread over
+    # the steps after sample identify_after - 1, within 20) on
+    assert first < samples[0] < 20 + every
+    assert samples == [k for k in range(samples[0], 25) if k % every == 0]
     assert sorted(rrd["/world/arm"]["samples"]) == list(range(0, 25, every))
 
 

@@ -252,12 +252,13 @@ def test_no_kernel_is_compiled_twice(paper_200):
         assert len(f.signatures) == 1, (f.__name__, f.signatures)
 
 
-@pytest.mark.parametrize("k", [5, 30, 49, 100])
+@pytest.mark.parametrize("k", [5, 30, 49, 56, 100])
 def test_two_stage_restore_continues_bit_identically(paper_200, k):
     """The two-stage estimator's checkpoint (5: buffering; 30: stage 1; 49:
-    the frame before the stage switch; 100: both stages) restores from the
-    blob alone and continues exactly like the straight run; its compiled
-    step kernels keep one signature throughout."""
+    the frame before the stage switch; 56: the switch's replay under way;
+    100: both stages) restores from the blob alone and continues exactly
+    like the straight run; its compiled step kernels keep one signature
+    throughout."""
     from onlinecal.estimators.two_stage import filter as two_stage
     from onlinecal.estimators.two_stage import kernels as two_stage_kernels
     from onlinecal.estimators.two_stage import rotation_stage
@@ -269,6 +270,7 @@ def test_two_stage_restore_continues_bit_identically(paper_200, k):
     run(first, frames[:k])
     restored = oc.Calibrator.restore(first.checkpoint())
     assert restored.latest().frames_used == first.latest().frames_used
+    assert restored.latest().deferred == first.latest().deferred == (k == 56)
     b = run(restored, frames[k:])
     fa, fb = straight._filter, restored._filter
     assert np.array_equal(fa.x, fb.x) and np.array_equal(fa.P, fb.P)

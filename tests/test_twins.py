@@ -110,3 +110,28 @@ def test_two_stage_helpers_equal_their_references(rng, pair):
         else:
             q = Rotation.from_rotvec(v).as_quat()
             assert np.allclose(k.rotvec(q), v, rtol=1e-12, atol=1e-18)
+
+
+def test_two_stage_rank_rows_equal_the_reference_rank_test(paper_world):
+    """Stage 2's rank test at the switch, its rows from the compiled
+    stage-2 step (spread over steps), against
+    ``two_stage.identifiability.translation_identifiability`` (the
+    equations in numpy) on the same frames: the same verdicts, and the
+    residual ratios to 1e-8 (rounding through a whitening and a QR-like sweep)."""
+    import dataclasses
+
+    from onlinecal.estimators.two_stage.identifiability import translation_identifiability
+    cfg = dataclasses.replace(oc.Config().filter, estimator="two_stage")
+    cal = oc.Calibrator(paper_world.setup, cfg)
+    f = cal._filter
+    run = iter(stream(paper_world, samples=cfg.stage_switch + 20))
+    for _ in range(cfg.stage_switch):
+        cal.step(next(run))
+    frames, k = list(f._frames), f._switch.k
+    while f._ident2 is None:
+        cal.step(next(run))
+    ref = translation_identifiability(paper_world.setup, frames[0], frames[1:], k,
+                                      cfg.identifiability_threshold)
+    assert f._ident2.identifiable == ref.identifiable
+    for name, ratio in ref.ratio.items():
+        assert abs(f._ident2.ratio[name] - ratio) <= 1e-8 * max(1.0, ratio), name

@@ -158,38 +158,45 @@ def test_eq33_and_eq38_vanish_at_the_truth(paper_world):
 
 
 def test_stages_and_quaternion_hygiene(paper_world):
-    """Stage names per sample; k unit norm with w > 0 and sign-continuous, its
-    covariance tangent; every eq. (33) innovation O(noise), never the O(1)
-    of a sign flip (NIS below its chi2(3) 1e-6 quantile)."""
+    """Stage names per sample (stage 2 runs once the switch's work, spread
+    over the steps from sample 50 with ``deferred`` set, has ended); k unit
+    norm with w > 0 and sign-continuous, its covariance tangent; every
+    innovation O(noise), never the O(1) of a sign flip (each step's NIS,
+    over the frames it updated, below its chi2 1e-6 quantile)."""
     cal = oc.Calibrator(paper_world.setup, TWO_STAGE)
-    stages, ks, nis = [], [], []
-    for s in stream(paper_world, samples=60):
+    stages, ks, nis, deferred = [], [], [], []
+    for s in stream(paper_world, samples=80):
         est = cal.step(s)
         stages.append(est.stage)
+        deferred.append(est.deferred)
         f = cal._filter
         if f.rotation is not None:
             ks.append(f.rotation.k.copy())
             P = f.rotation.P
             assert np.abs(P[:4, :4] @ ks[-1]).max() < 1e-12 * np.abs(P[:4, :4]).max()
         if est.nis is not None:
-            nis.append(est.nis)
-    assert stages[:9] == ["initialising"] * 9
-    assert stages[9:49] == ["rotation"] * 40 and stages[49:] == ["translation"] * 11
+            nis.append(est.nis / chi2.ppf(1 - 1e-6, est.nis_dof))
+    start = stages.index("translation")
+    assert stages[:9] == ["initialising"] * 9 and 49 < start < 80
+    assert stages[9:start] == ["rotation"] * (start - 9) and set(stages[start:]) == {"translation"}
+    assert deferred[49:start] == [True] * (start - 49) and not any(deferred[:49])
+    assert not deferred[-1]
     ks = np.array(ks)
     assert np.allclose(np.linalg.norm(ks, axis=1), 1, atol=1e-12) and np.all(ks[:, 3] > 0)
     assert np.all(np.sum(ks[1:] * ks[:-1], axis=1) > 0.999)
-    assert max(nis) < chi2.ppf(1 - 1e-6, 6)
+    assert max(nis) < 1
     assert cal.state_dim == (4 + 4 + 6) + (4 + 2 + 3 + 3)
 
 
 @pytest.mark.parametrize("demo", ["paper", "puma560", "panda"])
 def test_identifiability_is_found_per_stage(demo):
     """Base four for every arm; the PUMA's parallel pair: theta3 in stage 1
-    (identical orientation columns), d3 in stage 2."""
+    (identical orientation columns), d3 in stage 2 (its rank test spread
+    over the steps after the switch: stage 2 runs by 30 samples later)."""
     cfg = oc.load_config(ROOT / "demos" / f"{demo}.toml")
     world = build_world(cfg.scenario)
     cal = oc.Calibrator(world.setup, dataclasses.replace(cfg.filter, estimator="two_stage"))
-    for k, s in enumerate(stream(world, samples=cfg.filter.stage_switch), start=1):
+    for k, s in enumerate(stream(world, samples=cfg.filter.stage_switch + 30), start=1):
         est = cal.step(s)
         if k == cfg.filter.identification_frames(world.setup.motion_model):
             pinned = {n for n, ok in est.identifiable.items() if not ok}
@@ -197,6 +204,7 @@ def test_identifiability_is_found_per_stage(demo):
             assert stage1 == {"theta1", "alpha0"} | ({"theta3"} if demo == "puma560" else set())
             assert pinned - stage1 == {n for n in world.setup.robot.parameter_names
                                        if not n.startswith(ANGLES)}     # a/d not yet tested
+    assert est.stage == "translation"
     pinned = {n for n, ok in est.identifiable.items() if not ok}
     extra = {"theta3", "d3"} if demo == "puma560" else set()
     assert pinned == {"theta1", "alpha0", "a0", "d1"} | extra
@@ -209,18 +217,20 @@ def test_identifiability_is_found_per_stage(demo):
 
 @pytest.fixture(scope="module")
 def default_runs():
-    return monte_carlo(8, 100, (60, 100), TWO_STAGE, keep=True)
+    return monte_carlo(8, 100, (70, 100), TWO_STAGE, keep=True)
 
 
 def test_nees_and_nis_are_inside_their_chi2_bands(default_runs):
     """Mean NEES over 8 runs of 8 dof (both stages, cross-covariance
-    included) inside the two-sided 99% chi2(64)/8 band at 0.5 px, and the NIS
+    included) inside the two-sided 99% chi2(64)/8 band at 0.5 px (at N = 70,
+    soon after stage 2 has begun: its start is spread over the steps after
+    the switch, and at 100), and the NIS
     summed over every update inside its 99% band: the augmented MA(1) noise
     of stage 1 and the joint covariance of stage 2 make the reported
     1-sigma honest."""
     _, out, names, truth = default_runs
     band = nees_band(len(out), len(names), 0.99)
-    nees = {N: mean_nees(out, N, truth) for N in (60, 100)}
+    nees = {N: mean_nees(out, N, truth) for N in (70, 100)}
     assert all(band[0] <= v <= band[1] for v in nees.values()), (nees, band)
     total, dof = nis_total(out)
     assert chi2.ppf(0.005, dof) <= total <= chi2.ppf(0.995, dof), total / dof
@@ -269,7 +279,8 @@ def test_precession_is_refused():
 def test_cli_calibrate_two_stage_end_to_end(tmp_path):
     """simulate -> calibrate (two_stage) -> result.json agrees with truth.toml
     within 4.4 reported sigma (two-sided 1e-5 per parameter); the history
-    has one row per frame with the stage of each."""
+    has one row per frame with the stage of each (stage 2 from the end of
+    the switch's spread work on)."""
     (tmp_path / "ts.toml").write_text('[filter]\nestimator = "two_stage"\n')
     result, truth = simulate_and_calibrate(tmp_path, 80, "--config", "ts.toml", "--history",
                                            "h.csv")
@@ -283,4 +294,4 @@ def test_cli_calibrate_two_stage_end_to_end(tmp_path):
     rows = (tmp_path / "h.csv").read_text().splitlines()
     assert len(rows) == 81
     stages = [row.split(",")[4] for row in rows[1:]]
-    assert stages[9] == "rotation" and stages[49] == "translation" and stages[-1] == "translation"
+    assert stages[9] == stages[49] == "rotation" and stages[-1] == "translation"

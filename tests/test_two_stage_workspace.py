@@ -226,18 +226,18 @@ def test_quaternion_renormalisation_equals_the_dense_projection(rng):
 
 @pytest.fixture(scope="module")
 def running_two_stage():
-    """A two-stage calibrator on the paper demo 60 frames in (both stages
-    running) and the next frame, reconstructed."""
+    """A two-stage calibrator on the paper demo 80 frames in (both stages
+    running, the switch's work done) and the next frame, reconstructed."""
     import onlinecal as oc
     cfg = demo_config("paper")
     world = build_world(cfg.scenario)
-    samples = list(stream(world, samples=61))
+    samples = list(stream(world, samples=81))
     cal = oc.Calibrator(world.setup, dataclasses.replace(cfg.filter, estimator="two_stage"))
-    for s in samples[:60]:
+    for s in samples[:80]:
         cal.step(s)
     f = cal._filter
-    assert f.stage == "translation"
-    return f, f.ws.frame(samples[60])
+    assert f.stage == "translation" and f._switch is None
+    return f, f.ws.frame(samples[80])
 
 
 def filterpy_step(x, P, F, Q, H, h, R):

@@ -36,6 +36,8 @@ files recompiles them and nothing else.
 
 from __future__ import annotations
 
+import dataclasses
+from dataclasses import dataclass
 from functools import partial
 
 import numpy as np
@@ -56,7 +58,7 @@ from ..identifiability import Identifiability
 from . import rotation_stage, translation_stage
 from .consider import add2, follow1, joint_covariance, nis2, update2
 from .equations import Frame, attitude, frame_from, frame_record, intervals, lmat
-from .identifiability import combine, rotation_identifiability, translation_identifiability
+from .identifiability import combine, rotation_identifiability, translation_rank, translation_rows
 from .kernels import rotvec
 from .rotation_stage import RotationStage, with_angle_errors
 from .translation_stage import TranslationStage
@@ -146,7 +148,7 @@ class TwoStageFilter:
 
     #: the lists a step appends to; everything else a step rebinds, never
     #: writes into (module doc; :mod:`onlinecal.estimators.contract`)
-    lists_in_place = ("_frames",)
+    lists_in_place = ("_frames", "_queue")
 
     def __init__(self, setup: Setup, cfg: FilterConfig, noise: NoiseModel):
         if setup.motion_model == "constant_precession":
@@ -165,6 +167,8 @@ class TwoStageFilter:
         self.stage = "initialising"
         self.count = 0
         self._frames: list[Frame] = []        # buffered for the rank tests and stage 2's replay
+        self._queue: list[Frame] = []         # frames waiting while the switch's work runs
+        self._switch: SwitchReplay | None = None     # that work, spread over steps
         self._last: Frame | None = None
         self._ident1 = self._ident2 = None     # the stages' rank tests (Identifiability)
         self.k0 = None                        # stage 1's prior centre (k from the first frames)
@@ -287,20 +291,28 @@ class TwoStageFilter:
 
     def step(self, sample: Sample) -> StepResult:
         """One validated frame (:meth:`_consume`); nothing here drops points
-        or removes earlier frames."""
-        return StepResult.of(self._consume(sample))
+        or removes earlier frames; deferred while the switch's work is
+        under way (the estimate is stage 1's at the switch)."""
+        return StepResult.of(self._consume(sample), deferred=self._switch is not None)
 
     def _consume(self, sample: Sample):
-        """Consume one frame: ``(nis, dof)`` of its updates, None while
-        buffering, or the reconstruction's rejection reason."""
+        """Consume one frame: ``(nis, dof)`` of the updates this step made,
+        None while buffering, or the reconstruction's rejection reason.
+        While the switch's work is spread over steps (:meth:`_advance_switch`)
+        a frame waits in ``_queue`` and stage 1 waits with it, so the switch
+        computes what it would in one step, only later."""
         frame = self.ws.frame(sample)
         if isinstance(frame, str):
             return frame
         self.count += 1
-        self._last = frame
-        if self.translation is not None:
+        if self._switch is not None:
+            self._queue.append(frame)
+            out = self._advance_switch(0.0, 0)
+        elif self.translation is not None:
+            self._last = frame
             out = self._both(frame), 6
         else:
+            self._last = frame
             window = self.cfg.identification_frames(self.setup.motion_model)
             switch = max(self.cfg.stage_switch, window)
             self._frames.append(frame)
@@ -308,10 +320,10 @@ class TwoStageFilter:
                 if self.count < window:
                     return None
                 self._start_rotation()
-                out = None if self.count < switch else self._start_translation()
+                out = None if self.count < switch else self._begin_switch(None)
             else:
                 nis = self.rotation.step(frame)
-                out = (nis, 3) if self.count < switch else (nis + self._start_translation()[0], 6)
+                out = (nis, 3) if self.count < switch else self._begin_switch(nis)
         self._stack()
         return out
 
@@ -324,20 +336,19 @@ class TwoStageFilter:
         r.prev, s.t = frame, frame.t
         return nis
 
-    def _translate(self, frame: Frame, x_lin=None) -> float:
-        """One stage-2 step (:func:`_translate`, cross-stage Jacobian at
-        ``x_lin``, default the current state); returns its NIS in the honest
+    def _translate(self, s: TranslationStage, joint, frame: Frame, current: bool, x_lin):
+        """One stage-2 step of ``s`` (:func:`_translate`, cross-stage Jacobian
+        at ``x_lin``) with joint covariance ``joint``; ``current``: the frame
+        is stage 1's current one (its rotation error is stage 1's
+        ``n_new``). Returns ``(joint, nis, attitude)``, the NIS in the honest
         innovation covariance."""
-        s, r = self.translation, self.rotation
-        # stage 1 holds the current frame's rotation error as n_new
-        n_slot = r.n_new.start if frame is r.prev else -1
-        s.x, s.P, self.joint, nis, att = _translate(self.joint, s.x, s.P,
-                                                    s.x if x_lin is None else x_lin, r.x,
-                                                    self.ws.parameters, r.cols, self._slots1,
-                                                    n_slot, s.arguments(frame))
+        r = self.rotation
+        n_slot = r.n_new.start if current else -1
+        s.x, s.P, joint, nis, att = _translate(joint, s.x, s.P, s.x if x_lin is None else x_lin,
+                                               r.x, self.ws.parameters, r.cols, self._slots1,
+                                               n_slot, s.arguments(frame))
         s.t = frame.t
-        self._prev_attitude = att if n_slot >= 0 else None
-        return nis
+        return joint, nis, att
 
     def _start_rotation(self):
         """Stage 1's rank test on the buffered frames (at nominal, k from the
@@ -361,36 +372,103 @@ class TwoStageFilter:
         self._slots1 = np.arange(self.rotation.u.start, self.rotation.u.stop)
         self._index_slots()
 
-    def _start_translation(self):
-        """Stage 2's rank test on the frames so far against the first, then its
-        EKF over them; returns ``(nis, 3)`` of the current frame's update."""
-        ref, frames, r = self._frames[0], self._frames[1:], self.rotation
+    def _begin_switch(self, nis):
+        """At the switch (stage 1 has taken the current frame): stage 2's
+        rank test on the frames so far against the first, then its EKF over
+        them, as work spread over steps (:class:`SwitchReplay`,
+        :meth:`_advance_switch`). Returns this step's ``(nis, dof)`` (stage
+        1's, and whatever of stage 2 this step finished), or None."""
+        r, n2 = self.rotation, 2 * self.setup.robot.n
+        every = np.arange(n2)
+        rank = TranslationStage.start(self.setup, self.cfg, self.ws, every, self._frames[0],
+                                      attitude(self.setup, self._frames[0], np.zeros(2 * n2)),
+                                      r.k)
         e = np.zeros(len(self.names))
-        e[:2 * self.setup.robot.n] = r.angle_errors()
-        self._ident2 = ident = translation_identifiability(self.setup, ref, frames, r.k,
-                                                           self.cfg.identifiability_threshold)
-        cols = [i for i, nm in enumerate(self.names[2 * self.setup.robot.n:])
-                if ident.identifiable[nm]]
-        self.identifiability = combine(self.names, self._ident1, ident)
-        self._frames = []
-        self.stage = "translation"
-        # The replay runs twice from the same prior. The first pass finds the
-        # least-squares solution of the frames' eq. (38) at stage 1's
-        # estimate; the second takes the cross-stage Jacobians there. Their
-        # lever arms depend on the stage-2 state, which the first updates move
-        # far from the prior: taken at those a-priori states, the joint
-        # covariance misstates how the a/d errors follow k and theta/alpha
-        # (docs/accuracy.md gives the resulting NEES, with its command).
-        x_lin = nis = None
-        for _ in range(2):
-            self.translation = TranslationStage.start(self.setup, self.cfg, self.ws, cols, ref,
-                                                      attitude(self.setup, ref, e), r.k)
-            self.joint = joint_covariance(r.P, self.translation.P)
-            self._index_slots()
-            for f in frames:
-                nis = self._translate(f, x_lin)
-            x_lin = self.translation.x.copy()
-        return nis, 3
+        e[:n2] = r.angle_errors()
+        self._switch = SwitchReplay(r.k, e, len(self._frames), rank.state())
+        return self._advance_switch(0.0 if nis is None else nis, 0 if nis is None else 3)
+
+    def _advance_switch(self, nis: float, dof: int):
+        """At most ``[filter] step_budget`` frames of the switch's work, in
+        order: stage 2's rank rows of the frames since the first, two
+        replays of them (docs/model.md section 7), then the frames that
+        waited (:meth:`_both`); the step that ends a phase (the rank test, a
+        pass) does nothing more. Returns ``(nis, dof)`` of this step's
+        updates, ``nis``/``dof`` given included (None if none)."""
+        budget = self.cfg.step_budget
+        while budget > 0 and self._switch is not None:
+            job = self._switch
+            if job.phase == "rank":
+                budget, job = self._rank_rows(job, budget)
+            elif job.phase == "replay":
+                budget, job, (n, d) = self._replay(job, budget)
+                nis, dof = nis + n, dof + d
+            else:
+                frame = self._queue.pop(0)
+                self._last = frame
+                nis, dof, budget = nis + self._both(frame), dof + 6, budget - 1
+                job = job if self._queue else None
+            self._switch = job
+        return (nis, dof) if dof else None
+
+    def _rank_rows(self, job: SwitchReplay, budget: int):
+        """Stage 2's rank test (at nominal and stage 1's k at the switch, as
+        :func:`.identifiability.translation_identifiability`), its rows from
+        the compiled stage-2 step over every a/d column, a frame at a time;
+        at the last frame the test, and the replay's start."""
+        n2, r = 2 * self.setup.robot.n, self.rotation
+        stage = TranslationStage.from_state(self.setup, self.cfg, self.ws, job.stage)
+        rows = list(job.rows)
+        for f in self._frames[1 + job.done:min(job.end, 1 + job.done + budget)]:
+            H, R = translation_stage.step_kernel(
+                stage.x, stage.P, stage.x, self.ws.parameters, job.k, np.zeros(3), -1, r.cols,
+                self._slots1, r.dim, *stage.arguments(f))[4:6]
+            rows.append(translation_rows(H, R, n2))
+        done = len(rows)
+        if 1 + done < job.end:
+            return budget - (done - job.done), dataclasses.replace(job, done=done,
+                                                                   rows=tuple(rows))
+        self._ident2 = ident = translation_rank(self.setup, rows,
+                                                self.cfg.identifiability_threshold)
+        cols = np.array([i for i, nm in enumerate(self.names[n2:]) if ident.identifiable[nm]],
+                        dtype=np.int64)
+        return 0, self._replay_pass(job, cols, None)
+
+    def _replay_pass(self, job: SwitchReplay, cols, x_lin) -> SwitchReplay:
+        """A replay of the frames since the first from stage 2's prior."""
+        ref = self._frames[0]
+        s = TranslationStage.start(self.setup, self.cfg, self.ws, cols, ref,
+                                   attitude(self.setup, ref, job.e), job.k)
+        return dataclasses.replace(job, phase="replay", done=0, rows=(), stage=s.state(),
+                                   joint=joint_covariance(self.rotation.P, s.P), x_lin=x_lin)
+
+    def _replay(self, job: SwitchReplay, budget: int):
+        """Replay up to ``budget`` frames. The replay runs twice from the same
+        prior. The first pass finds the least-squares solution of the
+        frames' eq. (38) at stage 1's estimate; the second takes the
+        cross-stage Jacobians there. Their lever arms depend on the stage-2
+        state, which the first updates move far from the prior: taken at
+        those a-priori states, the joint covariance misstates how the a/d
+        errors follow k and theta/alpha (docs/accuracy.md gives the resulting
+        NEES, with its command). At the end of the second pass stage 2 runs
+        (its NIS of the switch frame returned) and the waiting frames follow."""
+        s = TranslationStage.from_state(self.setup, self.cfg, self.ws, job.stage)
+        joint, att, nis, last = job.joint, None, 0.0, job.end - 1
+        frames = range(1 + job.done, min(job.end, 1 + job.done + budget))
+        for j in frames:
+            joint, nis, att = self._translate(s, joint, self._frames[j], j == last, job.x_lin)
+        done = job.done + len(frames)
+        if 1 + done < job.end:
+            return budget - len(frames), dataclasses.replace(job, done=done, stage=s.state(),
+                                                             joint=joint), (0.0, 0)
+        if job.x_lin is None:
+            return 0, self._replay_pass(job, s.cols, s.x.copy()), (0.0, 0)
+        self.translation, self.joint, self._prev_attitude = s, joint, att
+        self.identifiability = combine(self.names, self._ident1, self._ident2)
+        self._index_slots()
+        self._frames, self.stage = [], "translation"
+        job = dataclasses.replace(job, phase="queue") if self._queue else None
+        return 0, job, (nis, 3)
 
     # -- checkpoint (onlinecal.checkpoint) and the calibrator's restart copies
 
@@ -406,6 +484,8 @@ class TwoStageFilter:
             "k0": self.k0, "ident1": _record(self._ident1), "ident2": _record(self._ident2),
             "rotation": None if r is None else r.state(),
             "translation": None if s is None else s.state(), "joint": self.joint,
+            "queue": [frame_record(f) for f in self._queue],
+            "switch": None if self._switch is None else self._switch.state(),
         }
 
     def load_state(self, st: dict) -> None:
@@ -414,6 +494,8 @@ class TwoStageFilter:
         fr = st["frames"]
         self._frames = [frame_from(dict(zip(fr, v))) for v in zip(*fr.values())]
         self._last = None if st["last"] is None else frame_from(st["last"])
+        self._queue = [frame_from(f) for f in st["queue"]]
+        self._switch = None if st["switch"] is None else SwitchReplay.from_state(st["switch"])
         self._ident1, self._ident2 = _identifiability(st["ident1"]), _identifiability(st["ident2"])
         self.identifiability = None if self._ident1 is None else combine(self.names, self._ident1,
                                                                          self._ident2)
@@ -429,6 +511,38 @@ class TwoStageFilter:
             self._index_slots()
             self._prev_attitude = self.rotation.attitude_of_prev()
         self._stack()
+
+
+@dataclass(frozen=True, eq=False)
+class SwitchReplay:
+    """The stage switch's work under way (:meth:`TwoStageFilter._advance_switch`):
+    stage 1's ``k`` and link errors ``e`` at the switch, the frames it
+    covers (``end``: the first ``end`` buffered ones, the switch frame
+    last), its ``phase`` (``rank``, ``replay``, then ``queue``: the frames
+    that waited), the frames ``done`` in it; the rank test's ``rows`` so far;
+    the stage-2 ``stage`` record (:meth:`.translation_stage.TranslationStage.state`)
+    and ``joint`` covariance of the replay, and its linearisation point
+    ``x_lin`` (None in the first pass). A value: a step makes a new one."""
+
+    k: np.ndarray
+    e: np.ndarray
+    end: int
+    stage: dict
+    phase: str = "rank"
+    done: int = 0
+    rows: tuple = ()
+    joint: np.ndarray | None = None
+    x_lin: np.ndarray | None = None
+
+    def state(self) -> dict:
+        """Plain values and arrays (a checkpoint's)."""
+        st = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        st["rows"] = list(self.rows)
+        return st
+
+    @classmethod
+    def from_state(cls, st: dict) -> SwitchReplay:
+        return cls(**{**st, "rows": tuple(st["rows"])})
 
 
 def _record(ident: Identifiability | None) -> dict | None:

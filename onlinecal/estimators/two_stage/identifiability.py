@@ -29,7 +29,8 @@ from .equations import (
 )
 from .translation_stage import axis_basis
 
-__all__ = ["combine", "rotation_identifiability", "translation_identifiability"]
+__all__ = ["combine", "rotation_identifiability", "translation_identifiability",
+           "translation_rank", "translation_rows"]
 
 
 def _whiten(H, R) -> np.ndarray:
@@ -76,7 +77,19 @@ def translation_identifiability(setup: Setup, ref, frames, k, threshold) -> Iden
     for f in frames:
         _, H, R, _ = translation_equation(setup, f, ref, attitude(setup, f, e), att_ref, k, E, s0,
                                           np.arange(2 * n), m)
-        rows.append(_whiten(np.hstack([H[:, 2 * n:], H[:, :2 * n]]), R))
+        rows.append(translation_rows(H, R, 2 * n))
+    return translation_rank(setup, rows, threshold)
+
+
+def translation_rows(H, R, n_ad: int) -> np.ndarray:
+    """A frame's whitened eq. (38) rows for the rank test, motion columns
+    first: ``H`` over ``[a/d errors (n_ad), rho, b, e_r]``, ``R`` its noise."""
+    return _whiten(np.hstack([H[:, n_ad:], H[:, :n_ad]]), R)
+
+
+def translation_rank(setup: Setup, rows, threshold) -> Identifiability:
+    """The rank test of the stacked :func:`translation_rows`."""
+    n, m = setup.robot.n, setup.translation_degree
     return rank_test(np.vstack(rows), translation_names(m), setup.robot.parameter_names[2 * n:],
                      threshold)
 
