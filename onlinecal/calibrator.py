@@ -165,13 +165,15 @@ def _by_name(names, values) -> dict:
     return {k: (v if math.isfinite(v) else None) for k, v in zip(names, values.tolist())}
 
 
-def _std_by_name(names, covariance, parameters, slots) -> dict:
+def _std_by_name(names, covariance, parameters, slots, pending) -> dict:
     """:func:`_by_name` of the 1-sigmas in ``covariance`` (None: nothing
     estimated yet) of parameters ``parameters`` (indices into ``names``) at
-    state ``slots``; None for the others."""
+    state ``slots``, and of those not estimated yet, ``pending`` (indices,
+    prior 1-sigmas); None for the others."""
     sd = np.full(len(names), np.nan)
     if covariance is not None:
         sd[parameters] = np.sqrt(covariance.diagonal()[slots])
+    sd[pending[0]] = pending[1]
     return _by_name(names, sd)
 
 
@@ -333,13 +335,15 @@ class Calibrator:
         e = f.link_errors()
         covariance = None if f.P is None else _shared(f.P)
         ident, state_names = self._gauge_views()
+        pending = f.not_estimated()
         motion = None
         if f.x is not None:
             motion = partial(_deferred_motion_dict, self.setup, f.layout,
                              f.deferred_motion_point(e))
         snap = Snapshot.complete(
             t=t, stage=f.stage, link_errors=partial(_by_name, self._names, e),
-            link_std=partial(_std_by_name, self._names, covariance, *f.link_slots()),
+            link_std=partial(_std_by_name, self._names, covariance, *f.link_slots(), pending),
+            not_estimated=tuple(self._names[i] for i in pending[0]),
             identifiable=partial(dict, ident),
             motion=motion, accepted=accepted, reason=reason,
             nis=nis, nis_dof=dof, frames_used=self.used, points_rejected=dropped,

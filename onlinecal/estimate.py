@@ -53,7 +53,10 @@ class Estimate:
     ``deferred`` True when the estimator's work is spread over steps and
     some is still under way (the early window's fit, the two-stage
     switch's replay): the estimate is the fast one without it, and a later
-    step applies it (``[filter] step_budget``).
+    step applies it (``[filter] step_budget``), ``not_estimated`` the
+    identifiable parameters the estimator does not estimate yet (the
+    two-stage a/d errors before stage 2 runs), reported at their prior:
+    error 0, ``link_std`` the prior's.
     """
 
     t: float
@@ -70,6 +73,7 @@ class Estimate:
     points_rejected: int = 0
     health: str = "ok"
     deferred: bool = False
+    not_estimated: tuple = ()
     extra: dict = field(default_factory=dict)
 
 

@@ -191,8 +191,10 @@ def test_stages_and_quaternion_hygiene(paper_world):
 @pytest.mark.parametrize("demo", ["paper", "puma560", "panda"])
 def test_identifiability_is_found_per_stage(demo):
     """Base four for every arm; the PUMA's parallel pair: theta3 in stage 1
-    (identical orientation columns), d3 in stage 2 (its rank test spread
+    (identical orientation columns), d3 in stage 2 (before it, the a/d
+    errors are reported at their prior, not estimated yet; its rank test spread
     over the steps after the switch: stage 2 runs by 30 samples later)."""
+    from onlinecal.io.result import result_dict
     cfg = oc.load_config(ROOT / "demos" / f"{demo}.toml")
     world = build_world(cfg.scenario)
     cal = oc.Calibrator(world.setup, dataclasses.replace(cfg.filter, estimator="two_stage"))
@@ -202,8 +204,18 @@ def test_identifiability_is_found_per_stage(demo):
             pinned = {n for n, ok in est.identifiable.items() if not ok}
             stage1 = {n for n in pinned if n.startswith(ANGLES)}
             assert stage1 == {"theta1", "alpha0"} | ({"theta3"} if demo == "puma560" else set())
-            assert pinned - stage1 == {n for n in world.setup.robot.parameter_names
-                                       if not n.startswith(ANGLES)}     # a/d not yet tested
+            assert pinned == stage1
+            # a/d: identifiable, not estimated yet, at their prior
+            ad = [n for n in world.setup.robot.parameter_names if not n.startswith(ANGLES)]
+            assert list(est.not_estimated) == ad
+            for n in ad:
+                prior = cfg.filter.std_a if n.startswith("a") else cfg.filter.std_d
+                assert est.link_errors[n] == 0.0 and est.link_std[n] == prior
+            entry = result_dict(est, used=k, rejected={}, points_rejected=0, nis_sum=0.0,
+                                nis_dof_sum=0, frame_dof=6, estimator="two_stage")
+            assert entry["parameters"][ad[0]] == {"error": 0.0, "std": est.link_std[ad[0]],
+                                                  "identifiable": True, "estimated": False}
+    assert est.not_estimated == ()
     assert est.stage == "translation"
     pinned = {n for n, ok in est.identifiable.items() if not ok}
     extra = {"theta3", "d3"} if demo == "puma560" else set()

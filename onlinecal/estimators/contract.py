@@ -101,6 +101,11 @@ class Estimator(Protocol):
     def link_covariance(self, parameters) -> np.ndarray:
         """The covariance of the given estimated parameters (indices)."""
 
+    def not_estimated(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(parameters, std)``: parameters the data identify that this
+        estimator does not estimate yet (indices; reported at their prior,
+        error 0), and their prior 1-sigma."""
+
     def motion_point(self):
         """The motion state now (:class:`onlinecal.model.dynamics.MotionPoint`)."""
 

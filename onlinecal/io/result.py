@@ -28,7 +28,8 @@ def result_dict(est: Estimate, *, used: int, rejected: dict, points_rejected: in
     params = {}
     for name, value in est.link_errors.items():
         entry = {"error": value, "std": est.link_std[name],
-                 "identifiable": est.identifiable[name]}
+                 "identifiable": est.identifiable[name],
+                 "estimated": name not in est.not_estimated}
         if crlb is not None:
             entry["crlb"] = crlb.get(name)
         params[name] = entry

@@ -101,6 +101,7 @@ class FullInformationFilter:
         self.late_rejected = 0              # window frames the post-fit test removed
         self._every_point = np.ones(setup.object_points.shape[0], dtype=bool)
         self._no_errors, self._no_columns = np.zeros(self.params.size), np.arange(0)
+        self._none_pending = (np.arange(0), np.zeros(0))
         # load (or compile) every kernel now, not in a control loop's first frames
         with announce_compile("full estimator", "about 20 s"):
             self._workspace = FrameWorkspace(setup, self.params)
@@ -140,6 +141,11 @@ class FullInformationFilter:
         into parameter_names) and their slots in ``x``; arrays a step
         rebinds, never changes."""
         return self.active, self._link_slots
+
+    def not_estimated(self) -> tuple[np.ndarray, np.ndarray]:
+        """None: every parameter is in the state from the start (the
+        contract's :meth:`..contract.Estimator.not_estimated`)."""
+        return self._none_pending
 
     def link_covariance(self, indices) -> np.ndarray:
         """Covariance block of link parameters (indices into parameter_names)."""
@@ -424,8 +430,9 @@ class FullInformationFilter:
             self.frames += 1
             if self._fitting is None and len(self._window) >= self.identify_after \
                     and (self._may_screen() or self._deferred_too_long()):
-                self._begin_fit(True, self._may_screen())
-            self._advance()
+                self._begin_fit(True, self._may_screen())     # its start is this step's work
+            else:
+                self._advance()
             return None
         self.predict(s.t)
         out = self.update(s)

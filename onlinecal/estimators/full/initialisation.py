@@ -41,13 +41,12 @@ def initial_motion(layout: MotionLayout, poses: Sequence[np.ndarray], times) -> 
         else:
             w = np.mean(rel, axis=0)
         x[layout.omega] = w
-        rows, rhs = [], []
-        for T, tk in zip(poses[1:], t[1:]):
-            block = [exp_so3(w * (tk - t[0])) - np.eye(3)]
-            block += [(tk ** i - t[0] ** i) * np.eye(3) for i in range(1, layout.degree + 1)]
-            rows.append(np.hstack(block))
-            rhs.append(T[:3, 3] - p0)
-        A, b = np.vstack(rows), np.concatenate(rhs)
+        dt = t[1:] - t[0]
+        blocks = [exp_so3(w[None, :] * dt[:, None]) - np.eye(3)]
+        blocks += [(t[1:] ** i - t[0] ** i)[:, None, None] * np.eye(3)
+                   for i in range(1, layout.degree + 1)]
+        A = np.concatenate(blocks, axis=2).reshape(-1, 3 * (1 + layout.degree))
+        b = (np.array([T[:3, 3] for T in poses[1:]]) - p0).ravel()
         require_finite("initial_motion", A, b)
         sol = np.linalg.lstsq(A, b, rcond=1e-8)[0]
         x[layout.u] = sol[:3]

@@ -195,7 +195,10 @@ class WindowFit:
         """The first pass's rank test (every link column, at the start):
         the filter's gauge, and this pass reduced to the identifiable columns."""
         m, f = filt.layout.dim, filt
-        ident = rank_test(np.vstack(self.jac), f.layout.names, f.names,
+        # on the triangular factor of the stacked Jacobian: J = Q R with Q
+        # orthonormal, so every column's residual ratio is the same, over
+        # as many rows as columns
+        ident = rank_test(np.linalg.qr(np.vstack(self.jac), mode="r"), f.layout.names, f.names,
                           f.cfg.identifiability_threshold, f.params.priority)
         active = np.array([i for i, n in enumerate(f.names) if ident.identifiable[n]])
         f.identifiability = ident

@@ -142,8 +142,9 @@ class TwoStageFilter:
 
     ``stage``: ``initialising`` while buffering, ``rotation``, then
     ``translation``. Until stage 2 has run its rank test, the a/d errors are
-    reported not identifiable (not estimated: error 0, no std). ``noise`` is
-    the image-noise model (the calibrator's).
+    reported identifiable and not estimated yet, at their prior (error 0,
+    the prior's std; :meth:`not_estimated`). ``noise`` is the image-noise
+    model (the calibrator's).
     """
 
     #: the lists a step appends to; everything else a step rebinds, never
@@ -173,6 +174,9 @@ class TwoStageFilter:
         self._ident1 = self._ident2 = None     # the stages' rank tests (Identifiability)
         self.k0 = None                        # stage 1's prior centre (k from the first frames)
         self._params = self._state = np.zeros(0, int)   # estimated link errors -> state slots
+        n = setup.robot.n
+        self._pending = (np.arange(2 * n, 4 * n), np.repeat([cfg.std_a, cfg.std_d], n))
+        self._none_pending = (np.arange(0), np.zeros(0))
         self.x: np.ndarray | None = None      # the stacked stage states, None before stage 1 runs
         self._prev_attitude = None            # (qm, A, Du) of stage 1's previous frame (stage 2)
         with announce_compile("two-stage estimator", "about 1.5 min"):
@@ -264,6 +268,12 @@ class TwoStageFilter:
         parameter_names) and their slots in ``x`` (:meth:`_slots`); arrays a
         step rebinds, never changes."""
         return self._params, self._state
+
+    def not_estimated(self) -> tuple[np.ndarray, np.ndarray]:
+        """The a/d errors until stage 2 has run its rank test (reported at
+        their prior, ``[filter.initial_std]`` ``a``/``d``), then none
+        (:meth:`..contract.Estimator.not_estimated`)."""
+        return self._pending if self._ident2 is None else self._none_pending
 
     def link_covariance(self, indices) -> np.ndarray:
         """Covariance of link parameters (indices into parameter_names), cross-stage included."""

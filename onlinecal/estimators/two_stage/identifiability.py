@@ -96,12 +96,13 @@ def translation_rank(setup: Setup, rows, threshold) -> Identifiability:
 
 def combine(names, first: Identifiability, second: Identifiability | None) -> Identifiability:
     """One Identifiability over all 4n names: stage 1's theta/alpha, stage 2's
-    a/d (not identifiable until stage 2 has tested them)."""
+    a/d (identifiable, ratio NaN, until stage 2 has tested them: the data
+    identify them; stage 2 only has not estimated them yet)."""
     ident, ratio = dict(first.identifiable), dict(first.ratio)
     null = tuple(first.motion_null)
     rest = [nm for nm in names if nm not in ident]
     for nm in rest:
-        ident[nm] = bool(second.identifiable[nm]) if second else False
+        ident[nm] = bool(second.identifiable[nm]) if second else True
         ratio[nm] = second.ratio[nm] if second else float("nan")
     if second:
         null += tuple(second.motion_null)
