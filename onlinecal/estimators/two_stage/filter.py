@@ -7,7 +7,9 @@ Stage 2 ("translation", :mod:`.translation_stage`): from sample
 ``stage_switch`` (1-based) on, an EKF on eq. (38) for the a/d errors, the
 rotation centre and the translation polynomial, evaluated at stage 1's
 current k and theta/alpha; at the switch it replays the frames since the
-first (its reference). Stage 1 keeps running and never sees eq. (38).
+first (its reference), that work spread over the steps after it
+(:class:`SwitchReplay`; stage 1 and the new frames wait meanwhile, then
+catch up in order). Stage 1 keeps running and never sees eq. (38).
 
 Stage 1's errors are common to every eq. (38), so the reported covariance
 is the joint one of :mod:`.consider` (cross-stage terms included), not
@@ -67,10 +69,11 @@ from .workspace import TwoStageWorkspace
 __all__ = ["TwoStageFilter", "initial_step"]
 
 
-def initial_step(setup: Setup, frames, errors) -> np.ndarray:
+def initial_step(setup: Setup, frames, attitudes) -> np.ndarray:
     """k from the averaged relative rotations of the frames (sign-free, never
-    the -omega minimum): ``Exp(mean rotvec(R_j+1 R_j^T) / m_j)``."""
-    att = [attitude(setup, f, errors).qm for f in frames]
+    the -omega minimum): ``Exp(mean rotvec(R_j+1 R_j^T) / m_j)``, from their
+    ``attitudes`` (:func:`.equations.attitude`)."""
+    att = [a.qm for a in attitudes]
     rel = [Rotation.from_quat(lmat(b) @ (a * [-1, -1, -1, 1])).as_rotvec()
            / intervals(setup, fa.t, fb.t)
            for a, b, fa, fb in zip(att, att[1:], frames, frames[1:])]
@@ -364,8 +367,9 @@ class TwoStageFilter:
         """Stage 1's rank test on the buffered frames (at nominal, k from the
         averaged relative rotations), then its EKF over them."""
         frames = self._frames
-        self.k0 = initial_step(self.setup, frames, np.zeros(len(self.names)))
-        self._ident1 = rotation_identifiability(self.setup, frames, self.k0,
+        atts = [attitude(self.setup, f, np.zeros(len(self.names))) for f in frames]
+        self.k0 = initial_step(self.setup, frames, atts)
+        self._ident1 = rotation_identifiability(self.setup, frames, atts, self.k0,
                                                 self.cfg.identifiability_threshold)
         self.identifiability = combine(self.names, self._ident1, None)
         self._begin_rotation()

@@ -37,14 +37,14 @@ def _whiten(H, R) -> np.ndarray:
     return np.linalg.solve(np.linalg.cholesky(R), H)
 
 
-def rotation_identifiability(setup: Setup, frames, k0, threshold) -> Identifiability:
-    """Stage 1's rank test at nominal, evaluated at the model's predicted
+def rotation_identifiability(setup: Setup, frames, atts, k0, threshold) -> Identifiability:
+    """Stage 1's rank test at nominal (``atts``: the frames' attitudes there,
+    :func:`.equations.attitude`), evaluated at the model's predicted
     attitudes: at the measured ones the link-error misfit would leave
     theta1/alpha0 slightly independent (they are a gauge only where
     ``q(k+1) = K q(k)`` holds)."""
     n = setup.robot.n
-    e, zero = np.zeros(4 * n), np.zeros(3)
-    atts = [attitude(setup, f, e) for f in frames]
+    zero = np.zeros(3)
     rows = []
     for (a, pa), (b, att_b) in pairwise(zip(frames, atts)):
         m = intervals(setup, a.t, b.t)
