@@ -152,7 +152,7 @@ class TwoStageFilter:
 
     #: the lists a step appends to; everything else a step rebinds, never
     #: writes into (module doc; :mod:`onlinecal.estimators.contract`)
-    lists_in_place = ("_frames", "_queue")
+    lists_in_place = ("_frames", "_queue", "_attitudes")
 
     def __init__(self, setup: Setup, cfg: FilterConfig, noise: NoiseModel):
         if setup.motion_model == "constant_precession":
@@ -172,6 +172,10 @@ class TwoStageFilter:
         self.count = 0
         self._frames: list[Frame] = []        # buffered for the rank tests and stage 2's replay
         self._queue: list[Frame] = []         # frames waiting while the switch's work runs
+        #: the buffered frames' attitudes at nominal, each made as its frame
+        #: arrives (stage 1's start reads them all)
+        self._attitudes: list = []
+        self._nominal = np.zeros(len(self.names))
         self._switch: SwitchReplay | None = None     # that work, spread over steps
         self._last: Frame | None = None
         self._ident1 = self._ident2 = None     # the stages' rank tests (Identifiability)
@@ -330,6 +334,7 @@ class TwoStageFilter:
             switch = max(self.cfg.stage_switch, window)
             self._frames.append(frame)
             if self.rotation is None:
+                self._attitudes.append(attitude(self.setup, frame, self._nominal))
                 if self.count < window:
                     return None
                 self._start_rotation()
@@ -366,11 +371,11 @@ class TwoStageFilter:
     def _start_rotation(self):
         """Stage 1's rank test on the buffered frames (at nominal, k from the
         averaged relative rotations), then its EKF over them."""
-        frames = self._frames
-        atts = [attitude(self.setup, f, np.zeros(len(self.names))) for f in frames]
+        frames, atts = self._frames, self._attitudes
         self.k0 = initial_step(self.setup, frames, atts)
         self._ident1 = rotation_identifiability(self.setup, frames, atts, self.k0,
                                                 self.cfg.identifiability_threshold)
+        self._attitudes = []
         self.identifiability = combine(self.names, self._ident1, None)
         self._begin_rotation()
         self.rotation.first(frames[0])
@@ -514,7 +519,9 @@ class TwoStageFilter:
         self.identifiability = None if self._ident1 is None else combine(self.names, self._ident1,
                                                                          self._ident2)
         self.rotation = self.translation = self.joint = self.x = self._prev_attitude = None
+        self._attitudes = []
         if st["rotation"] is None:
+            self._attitudes = [attitude(self.setup, f, self._nominal) for f in self._frames]
             return
         self._begin_rotation()
         self.rotation.load_state(st["rotation"])
