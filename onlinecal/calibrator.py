@@ -185,13 +185,15 @@ def _by_name(names, values) -> dict:
     return {k: (v if math.isfinite(v) else None) for k, v in zip(names, values.tolist())}
 
 
-def _std_by_name(names, covariance, parameters, slots) -> dict:
+def _std_by_name(names, covariance, parameters, slots, pending) -> dict:
     """:func:`_by_name` of the 1-sigmas in ``covariance`` (None: nothing
     estimated yet) of parameters ``parameters`` (indices into ``names``) at
-    state ``slots``; None for the others."""
+    state ``slots``, and of those not estimated yet, ``pending`` (indices,
+    prior 1-sigmas); None for the others."""
     sd = np.full(len(names), np.nan)
     if covariance is not None:
         sd[parameters] = np.sqrt(covariance.diagonal()[slots])
+    sd[pending[0]] = pending[1]
     return _by_name(names, sd)
 
 
@@ -360,6 +362,7 @@ class Calibrator:
             if reason == "outlier_frame":
                 self.health.add(None, None, gated=True)
             t, nis, dof, dropped = _time_of(sample), None, None, 0
+            deferred = self._latest is not None and self._latest.deferred
         else:
             self.used += 1
             self._last_t = t = clean.t
@@ -368,10 +371,10 @@ class Calibrator:
                 self.nis_sum += nis
                 self.nis_dof_sum += dof
             self.health.add(nis, dof)
-            dropped = res.points_dropped
+            dropped, deferred = res.points_dropped, res.deferred
             self.points_rejected += dropped
         health = self._watch(reason is None)
-        return self._publish(t, reason is None, reason, nis, dof, dropped, health)
+        return self._publish(t, reason is None, reason, nis, dof, dropped, health, deferred)
 
     def _count_late(self, rejected: int, accepted: int = 0) -> None:
         """Frames the estimator removed after using them (``rejected``), and
@@ -410,23 +413,26 @@ class Calibrator:
             self._gauge = g = (f.identifiability, f.dim, ident, f.state_names)
         return g[2], g[3]
 
-    def _publish(self, t, accepted, reason, nis, dof, dropped=0, health="ok") -> Snapshot:
+    def _publish(self, t, accepted, reason, nis, dof, dropped=0, health="ok",
+                 deferred=False) -> Snapshot:
         """Build the immutable snapshot of the state now and swap it in."""
         f = self._filter
         e = f.link_errors()
         covariance = None if f.P is None else _shared(f.P)
         ident, state_names = self._gauge_views()
+        pending = f.not_estimated()
         motion = None
         if f.x is not None and f.layout is not None:
             motion = partial(_deferred_motion_dict, self.setup, f.layout,
                              f.deferred_motion_point(e))
         snap = Snapshot.complete(
             t=t, stage=f.stage, link_errors=partial(_by_name, self._names, e),
-            link_std=partial(_std_by_name, self._names, covariance, *f.link_slots()),
+            link_std=partial(_std_by_name, self._names, covariance, *f.link_slots(), pending),
+            not_estimated=tuple(self._names[i] for i in pending[0]),
             identifiable=partial(dict, ident),
             motion=motion, accepted=accepted, reason=reason,
             nis=nis, nis_dof=dof, frames_used=self.used, points_rejected=dropped,
-            health=health, errors=_shared(e),
+            health=health, deferred=deferred, errors=_shared(e),
             covariance=covariance, state_names=state_names,
             parameters=self.params)
         self._latest = snap
@@ -475,7 +481,8 @@ class Calibrator:
                 "latest": None if last is None else {
                     "t": last.t, "accepted": last.accepted, "reason": last.reason,
                     "nis": last.nis, "nis_dof": last.nis_dof,
-                    "points_rejected": last.points_rejected, "health": last.health}},
+                    "points_rejected": last.points_rejected, "health": last.health,
+                    "deferred": last.deferred}},
             "filter": self._filter.state(),
         }
 
@@ -493,7 +500,8 @@ class Calibrator:
         last = c["latest"]
         if last is not None:
             self._publish(last["t"], last["accepted"], last["reason"], last["nis"],
-                          last["nis_dof"], last["points_rejected"], last["health"])
+                          last["nis_dof"], last["points_rejected"], last["health"],
+                          last["deferred"])
 
     def checkpoint(self) -> bytes:
         """The whole calibrator state as a versioned, self-describing blob

@@ -77,11 +77,12 @@ def run(cal, frames):
     return est
 
 
-@pytest.mark.parametrize("k", [30, 100])
+@pytest.mark.parametrize("k", [12, 30, 100])
 def test_restore_continues_bit_identically(paper_200, k):
-    """Checkpoint after k frames (30: inside the refitted early window; 100:
-    the plain EKF), restore from the blob alone, run to 200: state,
-    covariance and every reported number equal the straight run exactly."""
+    """Checkpoint after k frames (12: the first fit of the early window under
+    way; 30: inside the refitted early window; 100: the plain EKF), restore
+    from the blob alone, run to 200: state, covariance and every reported
+    number equal the straight run exactly."""
     world, cfg, frames = paper_200
     straight = oc.Calibrator(world.setup, cfg)
     a = run(straight, frames)
@@ -93,6 +94,7 @@ def test_restore_continues_bit_identically(paper_200, k):
     assert doc["format"] == "onlinecal.checkpoint" and doc["version"] == 1
     restored = oc.Calibrator.restore(blob)
     assert restored.latest().frames_used == first.latest().frames_used
+    assert restored.latest().deferred == first.latest().deferred == (k == 12)
     b = run(restored, frames[k:])
     fa, fb = straight._filter, restored._filter
     assert np.array_equal(fa.x, fb.x) and np.array_equal(fa.R, fb.R)
@@ -250,12 +252,13 @@ def test_no_kernel_is_compiled_twice(paper_200):
         assert len(f.signatures) == 1, (f.__name__, f.signatures)
 
 
-@pytest.mark.parametrize("k", [5, 30, 49, 100])
+@pytest.mark.parametrize("k", [5, 30, 49, 56, 100])
 def test_two_stage_restore_continues_bit_identically(paper_200, k):
     """The two-stage estimator's checkpoint (5: buffering; 30: stage 1; 49:
-    the frame before the stage switch; 100: both stages) restores from the
-    blob alone and continues exactly like the straight run; its compiled
-    step kernels keep one signature throughout."""
+    the frame before the stage switch; 56: the switch's replay under way;
+    100: both stages) restores from the blob alone and continues exactly
+    like the straight run; its compiled step kernels keep one signature
+    throughout."""
     from onlinecal.estimators.two_stage import filter as two_stage
     from onlinecal.estimators.two_stage import kernels as two_stage_kernels
     from onlinecal.estimators.two_stage import rotation_stage
@@ -267,6 +270,7 @@ def test_two_stage_restore_continues_bit_identically(paper_200, k):
     run(first, frames[:k])
     restored = oc.Calibrator.restore(first.checkpoint())
     assert restored.latest().frames_used == first.latest().frames_used
+    assert restored.latest().deferred == first.latest().deferred == (k == 56)
     b = run(restored, frames[k:])
     fa, fb = straight._filter, restored._filter
     assert np.array_equal(fa.x, fb.x) and np.array_equal(fa.P, fb.P)

@@ -40,7 +40,9 @@ class StepResult:
     ``late_accepted``: frames rejected by earlier steps that this step's
     refit used after all. ``held``: the frame is rejected, but the step
     changed the estimator (it keeps the frame for a later refit), so the
-    calibrator does not undo it.
+    calibrator does not undo it. ``deferred``: work this step started is
+    still under way (a fit of the early window spread over the next steps,
+    a stage's start): the state is the fast one without it.
     """
 
     reason: str | None = None
@@ -48,17 +50,19 @@ class StepResult:
     dof: int | None = None
     points_dropped: int = 0
     late_rejected: int = 0
+    deferred: bool = False
     late_accepted: int = 0
     held: bool = False
 
     @classmethod
-    def of(cls, outcome, points_dropped: int = 0, late_rejected: int = 0) -> StepResult:
+    def of(cls, outcome, points_dropped: int = 0, late_rejected: int = 0,
+           deferred: bool = False) -> StepResult:
         """From what an estimator's frame update returns: a rejection reason
         (str), None (the frame is buffered, nothing updated) or ``(nis, dof)``."""
         if isinstance(outcome, str):
             return cls(reason=outcome)
         nis, dof = outcome if outcome is not None else (None, None)
-        return cls(None, nis, dof, points_dropped, late_rejected)
+        return cls(None, nis, dof, points_dropped, late_rejected, deferred)
 
 
 @runtime_checkable
@@ -101,6 +105,11 @@ class Estimator(Protocol):
 
     def link_covariance(self, parameters) -> np.ndarray:
         """The covariance of the given estimated parameters (indices)."""
+
+    def not_estimated(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(parameters, std)``: parameters the data identify that this
+        estimator does not estimate yet (indices; reported at their prior,
+        error 0), and their prior 1-sigma."""
 
     def motion_point(self):
         """The motion state now (:class:`onlinecal.model.dynamics.MotionPoint`)."""

@@ -118,6 +118,10 @@ class DeviceFilter:
     def deferred_motion_point(self, errors):
         return None
 
+    def not_estimated(self):
+        """Nothing: every identifiable parameter is estimated from the first fit on."""
+        return np.arange(0), np.zeros(0)
+
     # -- steps -----------------------------------------------------------------
 
     def step(self, frame: Measurement) -> StepResult:

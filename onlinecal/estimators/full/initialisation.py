@@ -1,5 +1,5 @@
 """A starting point for the motion from the first few frames, sign-free
-(docs/model.md section 10): reconstructed poses through the nominal arm, the
+(docs/model.md section 10): the frames' poses through the nominal arm, the
 angular velocity from their averaged relative rotations (never the -omega
 local minimum; for precession, a least-squares split of each relative rate
 into the space and body rates), then the rotation-centre lever and the translation
@@ -11,34 +11,24 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from ...model.dynamics import MotionLayout, MotionPoint
-from ...model.reconstruction import frame_pose
-from ...model.sample import Sample
-from ...model.setup import Setup
 from ...numerics.finite import require_finite
-from ...numerics.rotations import exp_so3
+from ...numerics.rotations import exp_so3, log_so3
 
 __all__ = ["initial_motion"]
 
 
-def initial_motion(setup: Setup, layout: MotionLayout, frames: Sequence[Sample]) -> MotionPoint:
-    """Motion state at the last frame's time, from frames whose pose reconstructs."""
-    poses, times = [], []
-    for s in frames:
-        pose = frame_pose(setup.rig, setup.object_points, s)
-        if pose is not None:
-            poses.append(setup.robot.fk(s.q) @ pose)
-            times.append(s.t)
-    if not poses:
-        raise ValueError("initial_motion: no frame gives a pose")
+def initial_motion(layout: MotionLayout, poses: Sequence[np.ndarray], times) -> MotionPoint:
+    """Motion state at the last frame's time, from the frames' object poses
+    (4x4, base frame; their pose tests', ``frame_check.check_frame_pose``)
+    at ``times``."""
     t = np.array(times)
     R0, p0 = poses[0][:3, :3], poses[0][:3, 3]
     x = np.zeros(layout.dim)
     x[layout.p] = p0
     if layout.rotating and len(poses) > 1:
-        rel = [Rotation.from_matrix(b[:3, :3] @ a[:3, :3].T).as_rotvec() / (tb - ta)
+        rel = [log_so3(b[:3, :3] @ a[:3, :3].T) / (tb - ta)
                for a, b, ta, tb in zip(poses, poses[1:], t, t[1:])]
         if layout.precessing:
             # each relative rate is omega + R_k omega_body to first order
@@ -51,17 +41,16 @@ def initial_motion(setup: Setup, layout: MotionLayout, frames: Sequence[Sample])
         else:
             w = np.mean(rel, axis=0)
         x[layout.omega] = w
-        rows, rhs = [], []
-        for T, tk in zip(poses[1:], t[1:]):
-            block = [exp_so3(w * (tk - t[0])) - np.eye(3)]
-            block += [(tk ** i - t[0] ** i) * np.eye(3) for i in range(1, layout.degree + 1)]
-            rows.append(np.hstack(block))
-            rhs.append(T[:3, 3] - p0)
-        A, b = np.vstack(rows), np.concatenate(rhs)
+        dt = t[1:] - t[0]
+        blocks = [exp_so3(w[None, :] * dt[:, None]) - np.eye(3)]
+        blocks += [(t[1:] ** i - t[0] ** i)[:, None, None] * np.eye(3)
+                   for i in range(1, layout.degree + 1)]
+        A = np.concatenate(blocks, axis=2).reshape(-1, 3 * (1 + layout.degree))
+        b = (np.array([T[:3, 3] for T in poses[1:]]) - p0).ravel()
         require_finite("initial_motion", A, b)
         sol = np.linalg.lstsq(A, b, rcond=1e-8)[0]
         x[layout.u] = sol[:3]
         for i in range(1, layout.degree + 1):
             x[layout.b(i)] = sol[3 * i:3 * i + 3]
-    R, x, _ = layout.propagate(R0, x, t[0], frames[-1].t - t[0])
-    return MotionPoint(frames[-1].t, R, x)
+    R, x, _ = layout.propagate(R0, x, t[0], t[-1] - t[0])
+    return MotionPoint(t[-1], R, x)

@@ -29,21 +29,22 @@ from .equations import (
 )
 from .translation_stage import axis_basis
 
-__all__ = ["combine", "rotation_identifiability", "translation_identifiability"]
+__all__ = ["combine", "rotation_identifiability", "translation_identifiability",
+           "translation_rank", "translation_rows"]
 
 
 def _whiten(H, R) -> np.ndarray:
     return np.linalg.solve(np.linalg.cholesky(R), H)
 
 
-def rotation_identifiability(setup: Setup, frames, k0, threshold) -> Identifiability:
-    """Stage 1's rank test at nominal, evaluated at the model's predicted
+def rotation_identifiability(setup: Setup, frames, atts, k0, threshold) -> Identifiability:
+    """Stage 1's rank test at nominal (``atts``: the frames' attitudes there,
+    :func:`.equations.attitude`), evaluated at the model's predicted
     attitudes: at the measured ones the link-error misfit would leave
     theta1/alpha0 slightly independent (they are a gauge only where
     ``q(k+1) = K q(k)`` holds)."""
     n = setup.robot.n
-    e, zero = np.zeros(4 * n), np.zeros(3)
-    atts = [attitude(setup, f, e) for f in frames]
+    zero = np.zeros(3)
     rows = []
     for (a, pa), (b, att_b) in pairwise(zip(frames, atts)):
         m = intervals(setup, a.t, b.t)
@@ -76,19 +77,32 @@ def translation_identifiability(setup: Setup, ref, frames, k, threshold) -> Iden
     for f in frames:
         _, H, R, _ = translation_equation(setup, f, ref, attitude(setup, f, e), att_ref, k, E, s0,
                                           np.arange(2 * n), m)
-        rows.append(_whiten(np.hstack([H[:, 2 * n:], H[:, :2 * n]]), R))
+        rows.append(translation_rows(H, R, 2 * n))
+    return translation_rank(setup, rows, threshold)
+
+
+def translation_rows(H, R, n_ad: int) -> np.ndarray:
+    """A frame's whitened eq. (38) rows for the rank test, motion columns
+    first: ``H`` over ``[a/d errors (n_ad), rho, b, e_r]``, ``R`` its noise."""
+    return _whiten(np.hstack([H[:, n_ad:], H[:, :n_ad]]), R)
+
+
+def translation_rank(setup: Setup, rows, threshold) -> Identifiability:
+    """The rank test of the stacked :func:`translation_rows`."""
+    n, m = setup.robot.n, setup.translation_degree
     return rank_test(np.vstack(rows), translation_names(m), setup.robot.parameter_names[2 * n:],
                      threshold)
 
 
 def combine(names, first: Identifiability, second: Identifiability | None) -> Identifiability:
     """One Identifiability over all 4n names: stage 1's theta/alpha, stage 2's
-    a/d (not identifiable until stage 2 has tested them)."""
+    a/d (identifiable, ratio NaN, until stage 2 has tested them: the data
+    identify them; stage 2 only has not estimated them yet)."""
     ident, ratio = dict(first.identifiable), dict(first.ratio)
     null = tuple(first.motion_null)
     rest = [nm for nm in names if nm not in ident]
     for nm in rest:
-        ident[nm] = bool(second.identifiable[nm]) if second else False
+        ident[nm] = bool(second.identifiable[nm]) if second else True
         ratio[nm] = second.ratio[nm] if second else float("nan")
     if second:
         null += tuple(second.motion_null)
