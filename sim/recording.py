@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.interpolate import CubicSpline
 
+from onlinecal.io.joint_stream import JointStream
 from onlinecal.model.markers import Markers
 from onlinecal.numerics.rotations import invert, transform
 
@@ -65,6 +66,23 @@ class Recording:
         obj = w.object_pose(self.tau[k])
         return [render_markers(cam, w.setup.markers, invert(F @ cam.pose) @ obj, supersample=2)
                 for cam in w.setup.rig.cameras]
+
+    def log_arrays(self, noise_px: float, seed: int = 0):
+        """``(t, q, qdot, pixels)`` of a log of this recording without images:
+        the exact projections of the marker corners at the frames' true
+        times plus Gaussian noise of ``noise_px`` per coordinate, the joints
+        interpolated from the joint stream at the frames' stamps (what
+        ``onlinecal track`` writes, with a perfect corner detector)."""
+        w = self.world
+        q, qdot, _ = JointStream(self.t_joints, self.q_joints).at(self.t)
+        rng = np.random.default_rng(seed)
+        pixels = []
+        for tau in self.tau:
+            T = invert(w.true_robot.fk(self.path(tau))) @ w.object_pose(tau)
+            X = w.setup.object_points @ T[:3, :3].T + T[:3, 3]
+            uv = w.setup.rig.project(X)
+            pixels.append(uv + noise_px * rng.standard_normal(uv.shape))
+        return self.t, q, qdot, np.array(pixels)
 
     def write_bag(self, path, fmt: str = "mcap", topics=("/left/image_raw", "/right/image_raw"),
                   joints_topic: str = "/joint_states"):

@@ -534,3 +534,27 @@ def test_killed_mid_write_leaves_no_partial_result(small_log, tmp_path):
             assert json.loads(out.read_text()) == {"old": True}
         assert all(p.name.startswith(".result.json.") for p in tmp_path.iterdir()
                    if p.name != "result.json")
+
+
+def test_a_stream_the_model_cannot_explain_ends_the_early_window():
+    """An unmodelled 30 ms camera-to-joint time offset on a moving arm
+    (``onlinecal_sim.recording``, exact corners plus 0.3 px noise): no fit
+    of the early window explains the frames, so every frame beyond the
+    gate would wait for the next fit. The window still closes by
+    DEFER_FACTOR x refit_until frames; from then on those frames are
+    rejected and the health watch reports the filter inconsistent, not a
+    silent "ok". Without the offset the same recording is all used."""
+    from onlinecal.estimators.full.filter import DEFER_FACTOR
+    from onlinecal_sim.recording import record
+    for offset in (0.0, 0.03):
+        rec = record(Config().scenario, 200, time_offset=offset)
+        t, q, _, pixels = rec.log_arrays(0.3)
+        cal = oc.Calibrator(rec.world.setup)
+        health = [cal.step(oc.Sample(t[k], q[k], pixels=pixels[k])).health
+                  for k in range(t.size)]
+        assert not cal.filter._window
+        if offset == 0.0:
+            assert cal.used == t.size and health[-1] == "ok"
+        else:
+            assert t.size > DEFER_FACTOR * Config().filter.refit_until
+            assert cal.rejected["outlier_frame"] > 0 and health[-1] == "inconsistent"

@@ -430,7 +430,8 @@ class FullInformationFilter:
         propagation; the space/body split of a precession, which a short
         window barely determines — one frame linearised at a wrong split can
         cut its sigma five-fold while its error stays). The window closes
-        once no fit is under way."""
+        once no fit is under way, or at ``DEFER_FACTOR`` times
+        ``refit_until`` frames whatever is under way (:meth:`_stuck`)."""
         if self.x is None:
             s, reason, self.points_dropped, pose = check_frame_pose(
                 self.setup, s, self.cfg.gate_probability, self.noise, self._pose_test)
@@ -463,9 +464,20 @@ class FullInformationFilter:
                     and (n >= 1.5 * self._last_fit or shrunk or self._waiting):
                 self._begin_fit(False)
             self._advance()
-            if n >= self.cfg.refit_until and self._fitting is None:
-                self._window = []
+            if n >= self.cfg.refit_until and (self._fitting is None or self._stuck(n)):
+                self._close_window()
         return out
+
+    def _stuck(self, n: int) -> bool:
+        """The early window has grown to ``DEFER_FACTOR`` times
+        ``refit_until`` frames with a fit still under way: a stream its fits
+        cannot explain (every frame beyond the gate waits for the next fit)."""
+        return n >= DEFER_FACTOR * self.cfg.refit_until
+
+    def _close_window(self) -> None:
+        """End the early window (and a fit under way): from now on a frame
+        beyond the gate is rejected, and the health watch sees it."""
+        self._window, self._fitting, self._waiting = [], None, False
 
     def _wait_for_fit(self, s: Sample):
         """A frame (or a point) beyond the gate while the early window is
