@@ -33,7 +33,7 @@ def study(kind: str, sensor: str, auto: bool, runs: int, samples: int) -> dict:
     out = [run_device(world, k) for k in range(runs)]
     seconds = time.perf_counter() - t0
     active = out[0].active
-    truth = world.truth()[active]
+    truth = world.gauge_errors[active]
     bound = device_bound(world, world.frames(0), active)
     err = np.array([r.online - truth for r in out])
     ratio = np.sqrt(np.mean(err ** 2, axis=0)) / bound

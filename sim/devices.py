@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -72,7 +73,8 @@ class DeviceWorld:
             out.append(Measurement(float(k) * self.setup.sample_interval, self.q[k], z))
         return out
 
-    def truth(self) -> np.ndarray:
+    @cached_property
+    def gauge_errors(self) -> np.ndarray:
         """The true errors in the estimator's gauge: the ML fit of noise-free
         data (pinned parameters 0, what they stand for absorbed by the rest)."""
         known = dataclasses.replace(self.setup, sigma_position=self.scenario.sigma_position,
@@ -85,7 +87,7 @@ class DeviceWorld:
     def truth_dict(self) -> dict:
         names = self.setup.parameters().names
         return {"parameters": dict(zip(names, self.true_errors.tolist())),
-                "gauge": dict(zip(names, self.truth().tolist()))}
+                "gauge": dict(zip(names, self.gauge_errors.tolist()))}
 
 
 def build_device_world(s: DeviceScenario) -> DeviceWorld:
@@ -139,6 +141,6 @@ def device_bound(world: DeviceWorld, frames, active) -> np.ndarray:
     """Cramér-Rao 1-sigmas of ``active`` at the truth, under the true noise."""
     from onlinecal.estimators.device.fit import device_crlb
     s = world.scenario
-    return device_crlb(world.setup, frames, world.truth(),
+    return device_crlb(world.setup, frames, world.gauge_errors,
                        {"sigma_position": s.sigma_position, "sigma_rotation": s.sigma_rotation},
                        active)

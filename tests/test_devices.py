@@ -65,7 +65,7 @@ def test_online_equals_batch_and_is_consistent(kind, sensor):
     every frame, docs/model.md section 12), and the mean NEES lies in its
     two-sided 99% chi-square band."""
     world = _world(kind=kind, sensor=sensor, estimate_noise=True)
-    truth = world.truth()
+    truth = world.gauge_errors
     runs = [run_device(world, k) for k in range(8)]
     nees = []
     for r in runs:

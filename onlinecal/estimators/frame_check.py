@@ -66,9 +66,10 @@ def _start_pose(setup: Setup, s: Sample, use, X):
     return absolute_orientation(model, X[use])
 
 
-def _pose_chi2(setup: Setup, s: Sample, z, use, sigma: float, X, predict):
+def _pose_chi2(setup: Setup, s: Sample, z, observed, use, sigma: float, X, predict):
     """``(chi2, pose)``: chi-square of the ML pose of the points ``use`` (inf
-    if they give no pose) under image noise ``sigma``, started at
+    if they give no pose) of the frame ``s`` (its images ``z`` and
+    ``observed`` pairs, ``Sample.observed``) under image noise ``sigma``, started at
     :func:`_start_pose` (``X``: the triangulated points of a stereo frame,
     None for pixel cameras), and that pose (4x4, base frame; None without
     one). ``predict(R, p, q)`` is ``(uv, H_pose)`` of the frame at object
@@ -76,7 +77,7 @@ def _pose_chi2(setup: Setup, s: Sample, z, use, sigma: float, X, predict):
     start = _start_pose(setup, s, use, X)
     if start is None:
         return np.inf, None
-    obs = s.observed() & use
+    obs = observed & use
     T0 = setup.robot.fk(s.q) @ start
     R, p = T0[:3, :3], T0[:3, 3]
     scale, moved = 1.0 + np.abs(p).max(), np.inf
@@ -146,12 +147,12 @@ def check_frame_pose(setup: Setup, s: Sample, probability: float,
     def dof(points):
         return 2 * int(observed[:, points].sum()) - 6
 
-    chi, pose = _pose_chi2(setup, s, z, use, sigma, X, predict)
+    chi, pose = _pose_chi2(setup, s, z, observed, use, sigma, X, predict)
     while chi > threshold(dof(use), probability):
         if 2 * (n_seen - use.sum() + 1) >= n_seen or use.sum() - 1 < 3:
             return None, "outlier_frame", 0, None
-        trials = {j: _pose_chi2(setup, s, z, use & (np.arange(use.size) != j), sigma, X,
-                                predict)
+        trials = {j: _pose_chi2(setup, s, z, observed, use & (np.arange(use.size) != j),
+                                sigma, X, predict)
                   for j in np.flatnonzero(use)}
         j = min(trials, key=lambda k: trials[k][0])
         use[j], (chi, pose) = False, trials[j]

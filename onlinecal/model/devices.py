@@ -61,8 +61,7 @@ class Measurement:
 
 def _noise(t: Table, key: str) -> float | None:
     """A positive sigma, or AUTO for "auto" (also when absent: unknown)."""
-    if t.data.get(key, "auto") == "auto":
-        t.read.add(key)
+    if t.value(key, "auto") == "auto":
         return AUTO
     return t.number(key, positive=True)
 

@@ -118,8 +118,7 @@ class Setup:
 
 
 def _joint_names(r: Table, n: int) -> tuple:
-    names = r.data.get("joint_names", [])
-    r.read.add("joint_names")
+    names = r.value("joint_names", [])
     if not (isinstance(names, list) and all(isinstance(x, str) for x in names)) or \
             (names and len(names) != n) or len(set(names)) != len(names):
         r.fail("joint_names", f"expected {n} distinct names (one per joint), got {names!r}")
@@ -144,7 +143,7 @@ def _rig(top: Table, base: Path | None) -> StereoRig | CameraRig:
         s.done()
         return rig
     c = top.sub("cameras")
-    if c.has("pixel_sigma") and c.data["pixel_sigma"] == "auto":
+    if c.value("pixel_sigma", None) == "auto":
         c.fail("pixel_sigma", "\"auto\" (the noise estimated online) is not supported yet: "
                               "give the corner noise in pixels")
     sigma = c.number("pixel_sigma", positive=True)

@@ -44,6 +44,11 @@ class Table:
     def has(self, key: str) -> bool:
         return key in self.data
 
+    def value(self, key: str, default=REQUIRED):
+        """The raw value of ``key`` (``default`` when absent), marked read:
+        for a reader of its own (a word or a number, a list of names)."""
+        return self._get(key, default)
+
     def sub(self, key: str, required: bool = False) -> Table:
         value = self._get(key, REQUIRED if required else {})
         section = self.where.rstrip("]") + f".{key}]" if self.where.endswith("]") else \

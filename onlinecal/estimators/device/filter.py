@@ -69,8 +69,8 @@ class DeviceFilter:
 
     def __init__(self, setup: DeviceSetup, cfg: FilterConfig):
         self.setup, self.cfg = setup, cfg
-        self.params = setup.parameters()
         self.factor = setup.factor()
+        self.params = self.factor.params
         self.names = self.params.names
         n = setup.robot.n
         angle, reach = cfg.std_mount_angle, setup.robot.reach()
@@ -80,6 +80,9 @@ class DeviceFilter:
         self.identify_after = cfg.identify_after or max(
             10, math.ceil(3 * self.params.size / setup.meas_dim))
         self._groups = sorted(set(self.factor.groups))
+        rows = np.array(self.factor.groups)
+        #: each noise group's rows of a frame's residual
+        self._rows = {g: rows == g for g in self._groups}
         self.unknown = tuple(g for g in self._groups if getattr(setup, g) is None)
         self.sigmas = start_sigmas(setup)
         self.gate = threshold(setup.meas_dim, cfg.gate_probability)
@@ -134,15 +137,15 @@ class DeviceFilter:
 
     def _start(self) -> StepResult:
         """Fit the buffered window, then hold its frames as information."""
-        late = self._refit(self._window, None)
+        inliers = self._refit(self._window, None)
         self._window = []
         self.stage = "estimating"
-        return StepResult.of(None, 0, late)
+        return StepResult.of(None, 0, int((~inliers).sum()))
 
-    def _refit(self, frames, start) -> int:
+    def _refit(self, frames, start) -> np.ndarray:
         """Fit ``frames`` together (from ``start``; None: the nominal arm) and
-        rebuild the information from the fit's inliers; returns how many
-        it screened out."""
+        rebuild the information from the fit's inliers; returns the inlier
+        mask over ``frames``."""
         fit = fit_device(self.setup, frames, prior_std=self.prior_std,
                          threshold_rank=self.cfg.identifiability_threshold,
                          gate_probability=self.cfg.gate_probability, sigmas=self.sigmas,
@@ -160,7 +163,7 @@ class DeviceFilter:
             self._accumulate(terms, 1.0)
         self._next = 0
         self._solve()
-        return len(frames) - len(kept)
+        return fit.inliers
 
     def _linearise(self, frames):
         """Residuals (N, m) and Jacobians (N, m, k) of frames at the estimate, unweighted."""
@@ -176,8 +179,7 @@ class DeviceFilter:
         if f.cov is not None:
             L = np.linalg.cholesky(f.cov)
             return (("cov", np.linalg.solve(L, H), np.linalg.solve(L, y)),)
-        groups = np.array(self.factor.groups)
-        return tuple((g, H[groups == g], y[groups == g]) for g in self._groups)
+        return tuple((g, H[rows], y[rows]) for g, rows in self._rows.items())
 
     def _accumulate(self, terms, sign: float) -> None:
         """Add (sign 1) or remove (-1) a frame's terms from the information."""
@@ -253,14 +255,11 @@ class DeviceFilter:
             self._gated = gated
             return StepResult(reason="outlier_frame", held=True)
         used = len(self._frames)
-        frames = self._frames + gated
+        inliers = self._refit(self._frames + gated, self.e)
         self._gated = []
-        self._refit(frames, self.e)
-        kept = {id(k) for k in self._frames}
-        late_rejected = used - sum(id(k) in kept for k in frames[:used])
-        late_accepted = sum(id(k) in kept for k in gated[:-1])
-        return StepResult(reason=None if id(f) in kept else "outlier_frame", held=True,
-                          late_rejected=late_rejected, late_accepted=late_accepted)
+        return StepResult(reason=None if inliers[-1] else "outlier_frame", held=True,
+                          late_rejected=int((~inliers[:used]).sum()),
+                          late_accepted=int(inliers[used:-1].sum()))
 
     # -- checkpoint -------------------------------------------------------
 

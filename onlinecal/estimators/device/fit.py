@@ -96,15 +96,14 @@ class DeviceFit:
     cost: float
 
 
-def _gauge(setup: DeviceSetup, w: Whitened, thr: float, free) -> Identifiability:
-    names = setup.parameters().names
-    J = w.J.reshape(-1, len(names))
-    params = setup.parameters()
+def _gauge(params, w: Whitened, thr: float, free) -> Identifiability:
+    """The rank test of the whitened Jacobian over the parameters ``free``
+    (the others are held fixed: their columns count as zero)."""
+    names = list(params.names)
+    J = w.J.reshape(-1, len(names)).copy()
+    J[:, np.setdiff1d(np.arange(len(names)), free)] = 0.0
     priority = [n for n in params.priority if names.index(n) in free]
-    cols = [k for k in range(len(names)) if k not in free]
-    Jt = J.copy()
-    Jt[:, cols] = 0.0                       # parameters held fixed are not estimated
-    return rank_test(Jt, (), list(names), thr, priority=priority)
+    return rank_test(J, (), names, thr, priority=priority)
 
 
 def _solve(factor, frames, e, active, sigmas, prior_std, iterations=50):
@@ -175,7 +174,7 @@ def fit_device(setup: DeviceSetup, frames: Sequence[Measurement], *, free=None,
     worst first (a frame that passes again at a later fit is taken back).
     """
     factor = setup.factor()
-    params = setup.parameters()
+    params = factor.params
     free = np.arange(params.size) if free is None else np.asarray(free)
     unknown = [g for g in set(factor.groups) if getattr(setup, g) is None]
     sigmas = dict(start_sigmas(setup) if sigmas is None else sigmas)
@@ -184,7 +183,7 @@ def fit_device(setup: DeviceSetup, frames: Sequence[Measurement], *, free=None,
     inliers = np.ones(len(frames), bool)
     m = setup.meas_dim
     gate = threshold(m, gate_probability)
-    ident = _gauge(setup, whiten(factor, frames, e, sigmas), threshold_rank, free)
+    ident = _gauge(params, whiten(factor, frames, e, sigmas), threshold_rank, free)
     active = np.array([k for k, n in enumerate(params.names)
                        if k in free and ident.identifiable[n]], dtype=int)
     for _ in range(10 + len(frames) // 10):
