@@ -23,7 +23,7 @@ from .model.config import Config, FilterConfig
 from .model.devices import DeviceSetup, Measurement
 from .model.dynamics import MotionLayout
 from .model.noise import NoiseModel
-from .model.parameters import ParameterSet
+from .model.parameters import TIME_OFFSET, ParameterSet
 from .model.sample import Sample
 from .model.setup import Setup
 
@@ -59,6 +59,20 @@ def _numbers(value, shape) -> np.ndarray | float | None:
     if a.dtype.kind not in "iuf" or a.shape != shape:
         return None
     return np.array(a, dtype=float)
+
+
+def _joint_rates(s, shape) -> tuple[str | None, np.ndarray | None, np.ndarray | None]:
+    """``(reason, qdot, qddot)`` of a frame for the time offset's model: the
+    joint velocity it needs and the acceleration it takes when given (None
+    if not); ``reason`` ``bad_shape`` or ``non_finite`` when they are unusable."""
+    qdot = _numbers(getattr(s, "qdot", None), shape)
+    given = getattr(s, "qddot", None)
+    qddot = None if given is None else _numbers(given, shape)
+    if qdot is None or (given is not None and qddot is None):
+        return "bad_shape", None, None
+    if not np.all(np.isfinite(qdot)) or (qddot is not None and not np.all(np.isfinite(qddot))):
+        return "non_finite", None, None
+    return None, qdot, qddot
 
 
 _NON_FINITE, _TOO_FEW_POINTS = 1, 2
@@ -226,6 +240,11 @@ class Calibrator:
         #: bounds with (:mod:`onlinecal.model.noise`); None for a device,
         #: whose noise its setup states or its estimator estimates
         self.noise = None if self.device else NoiseModel.from_setup(setup, fc)
+        if fc.estimate_time_offset and (self.device or fc.estimator != "full"):
+            what = "a device log" if self.device else f"the {fc.estimator} estimator"
+            raise ConfigError(f"[filter] estimate_time_offset: {what} keeps the time stamps as "
+                              "given; set estimator = \"full\" with a [[camera]] setup, or "
+                              "estimate_time_offset = false")
         if not self.device and isinstance(setup.rig, CameraRig) and fc.estimator != "full":
             raise ConfigError(f"[filter] estimator: the {fc.estimator} estimator reconstructs "
                               "each frame by stereo triangulation, which a [[camera]] setup "
@@ -331,14 +350,19 @@ class Calibrator:
         z = _numbers(fields[2], self._pixel_shape)
         if t is None or q is None or z is None:
             return "bad_shape", None
+        rates, qdot, qddot = None, None, None
+        if self.cfg.estimate_time_offset:
+            rates, qdot, qddot = _joint_rates(s, self._q_shape)
+            if rates == "bad_shape":
+                return rates, None
         t = float(t)
-        if not (math.isfinite(t) and np.all(np.isfinite(q))) or np.isinf(z).any():
+        if not (math.isfinite(t) and np.all(np.isfinite(q))) or np.isinf(z).any() or rates:
             return "non_finite", None
         if self._last_t is not None and t <= self._last_t:
             return "time_order", None
         if np.all(np.isfinite(z), axis=-1).any(axis=0).sum() < 3:
             return "too_few_points", None
-        return None, Sample(t, q, pixels=z)
+        return None, Sample(t, q, pixels=z, qdot=qdot, qddot=qddot)
 
     def step(self, sample: Sample | Measurement) -> Snapshot:
         """Consume one frame and return the current estimate. Never raises
@@ -432,11 +456,21 @@ class Calibrator:
             identifiable=partial(dict, ident),
             motion=motion, accepted=accepted, reason=reason,
             nis=nis, nis_dof=dof, frames_used=self.used, points_rejected=dropped,
-            health=health, deferred=deferred, errors=_shared(e),
+            health=health, deferred=deferred, time_offset=self._time_offset(),
+            errors=_shared(e),
             covariance=covariance, state_names=state_names,
             parameters=self.params)
         self._latest = snap
         return snap
+
+    def _time_offset(self) -> dict | None:
+        """:attr:`onlinecal.Estimate.time_offset` now."""
+        if not self.cfg.estimate_time_offset:
+            return None
+        f = self._filter
+        value, std = f.time_offset()
+        pinned = f.identifiability is not None and TIME_OFFSET in f.identifiability.pinned
+        return {"value": value, "std": std, "identifiable": not pinned}
 
     def latest(self) -> Snapshot | None:
         """The most recent snapshot (immutable; safe to read from any thread)."""

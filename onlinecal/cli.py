@@ -134,32 +134,50 @@ def _image_outcome(args, cal, cfg, used, est):
     from .estimators.batch import calibrate_batch, crlb
     from .estimators.frame_check import check_frame
     from .model.dynamics import MotionLayout
+    from .model.parameters import TIME_OFFSET
 
-    setup = cal.setup
+    setup, fc = cal.setup, cfg.filter
     ref = cal.motion_point()
     estimator = cal.estimator
+    offset_std = fc.time_offset_std if fc.estimate_time_offset else None
     if args.batch:
         if ref is None:
             raise LogError(f"{args.logdir}: too few usable frames ({len(used)}) to start "
                            "the batch fit")
         # the batch fit has no gate: the per-frame pose test drops the outlier points
-        gated = [c for c, _, _ in (check_frame(setup, s, cfg.filter.gate_probability, cal.noise)
+        gated = [c for c, _, _ in (check_frame(setup, s, fc.gate_probability, cal.noise)
                                    for s in used) if c is not None]
-        b = calibrate_batch(setup, gated, ref, est.link_errors,
-                            threshold=cfg.filter.identifiability_threshold,
-                            estimate_mount=cfg.filter.estimate_mount, noise=cal.noise)
+        b = calibrate_batch(setup, gated, ref, _estimated(est),
+                            threshold=fc.identifiability_threshold,
+                            estimate_mount=fc.estimate_mount, noise=cal.noise,
+                            time_offset_std=offset_std)
         layout = MotionLayout(setup.motion_model, setup.translation_degree)
-        est = Estimate(t=est.t, stage="batch", link_errors=b.errors, link_std=b.std,
+        errors, std = dict(b.errors), dict(b.std)
+        offset = None
+        if offset_std is not None:
+            ident = b.identifiability.identifiable[TIME_OFFSET]
+            value, sd = errors.pop(TIME_OFFSET), std.pop(TIME_OFFSET)
+            offset = {"value": value if ident else None, "std": sd, "identifiable": ident}
+        est = Estimate(t=est.t, stage="batch", link_errors=errors, link_std=std,
                        identifiable=b.identifiability.identifiable,
                        motion=motion_dict(setup, layout, b.ref.R, b.ref.x, b.ref.t),
-                       frames_used=len(used))
+                       frames_used=len(used), time_offset=offset)
         ref, estimator = b.ref, "batch"
     bound = None
     if ref is not None:
         # the bound of the calibrator's own noise model, as its 1-sigmas
-        bound = crlb(setup, used, ref, est.link_errors, cfg.filter.identifiability_threshold,
-                     cfg.filter.estimate_mount, noise=cal.noise)
+        bound = crlb(setup, used, ref, _estimated(est), fc.identifiability_threshold,
+                     fc.estimate_mount, noise=cal.noise, time_offset_std=offset_std)
     return est, estimator, bound, {}, ref
+
+
+def _estimated(est) -> dict:
+    """Every estimated parameter of a camera estimate by name: the link
+    errors, and the time offset when it is estimated (0 where undetermined)."""
+    from .model.parameters import TIME_OFFSET
+    if est.time_offset is None:
+        return est.link_errors
+    return {**est.link_errors, TIME_OFFSET: est.time_offset["value"] or 0.0}
 
 
 def _device_outcome(args, cal, cfg, used, est):
@@ -199,6 +217,7 @@ def _validation(setup, cfg, used, samples, held, cal, est, ref) -> dict:
     scored with the nominal arm (what is not the arm fitted alone to the
     used frames) and with the calibrated one."""
     from .estimators import validation as v
+    from .model.parameters import ParameterSet
 
     test = [s for s, h in zip(samples, held) if h]
     after_errors = cal.params.vector(est.link_errors)
@@ -212,7 +231,10 @@ def _validation(setup, cfg, used, samples, held, cal, est, ref) -> dict:
                                     cfg.filter.identifiability_threshold,
                                     cfg.filter.estimate_mount)
         before = v.image_scores(setup, test, point, cal.params, e)
-        after = v.image_scores(setup, test, ref, cal.params, after_errors)
+        fc = cfg.filter
+        params = ParameterSet(setup.robot, fc.estimate_mount,
+                              time_offset=fc.estimate_time_offset)
+        after = v.image_scores(setup, test, ref, params, params.vector(_estimated(est)))
     out = {"frames": len(test)}
     for key in before:
         out[f"{key}_before"], out[f"{key}_after"] = before[key], after[key]

@@ -56,7 +56,10 @@ class Estimate:
     step applies it (``[filter] step_budget``), ``not_estimated`` the
     identifiable parameters the estimator does not estimate yet (the
     two-stage a/d errors before stage 2 runs), reported at their prior:
-    error 0, ``link_std`` the prior's.
+    error 0, ``link_std`` the prior's, ``time_offset`` the camera-to-joint
+    time offset when it is estimated (``[filter] estimate_time_offset``;
+    else None): ``{"value": s, "std": s, "identifiable": bool}``, value and
+    std None before the first fit and while the data do not determine it.
     """
 
     t: float
@@ -74,6 +77,7 @@ class Estimate:
     health: str = "ok"
     deferred: bool = False
     not_estimated: tuple = ()
+    time_offset: dict | None = None
     extra: dict = field(default_factory=dict)
 
 

@@ -68,13 +68,13 @@ class Recording:
                 for cam in w.setup.rig.cameras]
 
     def log_arrays(self, noise_px: float, seed: int = 0):
-        """``(t, q, qdot, pixels)`` of a log of this recording without images:
+        """``(t, q, qdot, qddot, pixels)`` of a log of this recording without images:
         the exact projections of the marker corners at the frames' true
         times plus Gaussian noise of ``noise_px`` per coordinate, the joints
         interpolated from the joint stream at the frames' stamps (what
         ``onlinecal track`` writes, with a perfect corner detector)."""
         w = self.world
-        q, qdot, _ = JointStream(self.t_joints, self.q_joints).at(self.t)
+        q, qdot, qddot, _ = JointStream(self.t_joints, self.q_joints).at(self.t)
         rng = np.random.default_rng(seed)
         pixels = []
         for tau in self.tau:
@@ -82,7 +82,7 @@ class Recording:
             X = w.setup.object_points @ T[:3, :3].T + T[:3, 3]
             uv = w.setup.rig.project(X)
             pixels.append(uv + noise_px * rng.standard_normal(uv.shape))
-        return self.t, q, qdot, np.array(pixels)
+        return self.t, q, qdot, qddot, np.array(pixels)
 
     def write_bag(self, path, fmt: str = "mcap", topics=("/left/image_raw", "/right/image_raw"),
                   joints_topic: str = "/joint_states"):

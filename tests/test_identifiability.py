@@ -26,8 +26,12 @@ def test_calibrator_finds_the_gauge(demo):
     cfg = oc.load_config(Path(__file__).resolve().parents[1] / "demos" / f"{demo}.toml")
     world = build_world(cfg.scenario)
     cal = oc.Calibrator(world.setup, cfg)
-    for s in stream(world, samples=cal._filter.identify_after + 1):
+    # the gauge is the state's once the first fit of the window has ended
+    for s in stream(world, samples=3 * cal._filter.identify_after):
         est = cal.step(s)
+        if est.stage != "initialising":
+            break
+    assert est.stage == "full"
     pinned = {n for n, ok in est.identifiable.items() if not ok}
     expected = {"theta1", "alpha0", "a0", "d1"} | ({"d3"} if demo == "puma560" else set())
     assert pinned == expected

@@ -548,7 +548,7 @@ def test_a_stream_the_model_cannot_explain_ends_the_early_window():
     from onlinecal_sim.recording import record
     for offset in (0.0, 0.03):
         rec = record(Config().scenario, 200, time_offset=offset)
-        t, q, _, pixels = rec.log_arrays(0.3)
+        t, q, _, _, pixels = rec.log_arrays(0.3)
         cal = oc.Calibrator(rec.world.setup)
         health = [cal.step(oc.Sample(t[k], q[k], pixels=pixels[k])).health
                   for k in range(t.size)]

@@ -90,16 +90,22 @@ def test_track_interpolates_the_joint_stream(tracked):
 
 
 def test_joint_stream_outside_its_span_and_bad_times():
-    s = JointStream(np.array([0.0, 1.0, 2.0]), np.array([[0.0], [1.0], [4.0]]))
-    q, qdot, inside = s.at(np.array([-0.5, 0.5, 1.5, 2.5]))
+    """A quadratic path: the stream's central differences are exact inside
+    it, and so is the cubic Hermite interpolant between two inner samples
+    (a cubic with exact end slopes reproduces a quadratic): q, qdot and
+    qddot to rounding."""
+    times = np.arange(5.0)
+    s = JointStream(times, np.column_stack([times ** 2, 3 - times]))
+    q, qdot, qddot, inside = s.at(np.array([-0.5, 1.25, 2.5, 4.5]))
     assert inside.tolist() == [False, True, True, False]
-    np.testing.assert_allclose(q[1:3, 0], [0.5, 2.5])
-    # np.gradient: one-sided at the ends (1, 3), central inside ((4 - 0) / 2 = 2)
-    np.testing.assert_allclose(qdot[1:3, 0], [1.5, 2.5])
-    assert np.isnan(q[[0, 3]]).all()
+    t = np.array([1.25, 2.5])
+    np.testing.assert_allclose(q[1:3], np.column_stack([t ** 2, 3 - t]), atol=1e-12)
+    np.testing.assert_allclose(qdot[1:3], np.column_stack([2 * t, [-1, -1]]), atol=1e-12)
+    np.testing.assert_allclose(qddot[1:3], [[2, 0], [2, 0]], atol=1e-12)
+    assert np.isnan(q[[0, 3]]).all() and np.isnan(qddot[[0, 3]]).all()
     # a gap (an interval > 5x the median one): nothing interpolated across it
     g = JointStream(np.array([0.0, 1.0, 2.0, 3.0, 10.0, 11.0]), np.zeros((6, 1)))
-    assert g.at(np.array([2.5, 5.0, 10.5]))[2].tolist() == [True, False, True]
+    assert g.at(np.array([2.5, 5.0, 10.5]))[3].tolist() == [True, False, True]
     with pytest.raises(oc.LogError, match="times must increase strictly"):
         JointStream(np.array([0.0, 1.0, 1.0]), np.zeros((3, 1)))
 

@@ -24,7 +24,7 @@ from scipy.optimize import least_squares
 from ..model.dynamics import MotionLayout, MotionPoint
 from ..model.measurement import predict_images
 from ..model.noise import NoiseModel, noise_of
-from ..model.parameters import ParameterSet
+from ..model.parameters import TIME_OFFSET, ParameterSet
 from ..model.sample import Sample
 from ..model.setup import Setup
 from ..numerics.rotations import exp_so3, left_jacobian
@@ -35,7 +35,7 @@ from .identifiability import DEFAULT_THRESHOLD, Identifiability, rank_test
 #: which :func:`crlb_history` reports a bound (below: not yet determined)
 CONDITION_FLOOR = 1e-12
 
-__all__ = ["BatchResult", "calibrate_batch", "crlb", "crlb_history",
+__all__ = ["BatchResult", "calibrate_batch", "crlb", "crlb_history", "gauge",
            "stacked_jacobian"]
 
 
@@ -55,8 +55,9 @@ def stacked_jacobian(setup: Setup, layout: MotionLayout, ref: MotionPoint, error
     rows, res = [], []
     for s in frames:
         R, x, F = layout.propagate(ref.R, ref.x, ref.t, s.t - ref.t)
-        pred = predict_images(robot, setup.rig, setup.object_points, R, x[layout.p], s.q,
-                              params.jacobian(robot, s.q, errors))
+        q, rate = params.joints(s.q, errors, s.qdot, s.qddot)
+        pred = predict_images(robot, setup.rig, setup.object_points, R, x[layout.p], q,
+                              params.jacobian(robot, q, errors, rate))
         z, seen = s.images, s.observed()
         H = np.concatenate([pred.H_pose @ F[:6], pred.H_link], axis=-1)[seen]
         rows.append(H.reshape(-1, H.shape[-1]))
@@ -78,6 +79,15 @@ class BatchResult:
     dof: int
     cov: np.ndarray
     free_names: tuple
+
+
+def gauge(J, layout: MotionLayout, params: ParameterSet, threshold: float,
+          time_offset_std: float | None = None) -> Identifiability:
+    """The rank test of ``J`` (:func:`stacked_jacobian`'s columns), the time
+    offset (when ``params`` has it) pinned unless the data determine it
+    better than its prior 1-sigma ``time_offset_std``."""
+    informed = {TIME_OFFSET: time_offset_std} if params.time_offset else None
+    return rank_test(J, layout.names, params.names, threshold, params.priority, informed)
 
 
 def _free_columns(layout, names, ident, motion_all=False):
@@ -141,19 +151,20 @@ def fit(setup: Setup, layout: MotionLayout, frames, ref: MotionPoint, e0, cols,
 
 def calibrate_batch(setup: Setup, frames: Sequence[Sample], ref: MotionPoint, errors=None,
                     threshold: float = DEFAULT_THRESHOLD, max_nfev: int = 50,
-                    estimate_mount: bool = False,
-                    noise: NoiseModel | None = None) -> BatchResult:
+                    estimate_mount: bool = False, noise: NoiseModel | None = None,
+                    time_offset_std: float | None = None) -> BatchResult:
     """Maximum-likelihood fit of every frame's image points (scipy
     ``least_squares``, analytic Jacobian), started from ``ref`` and ``errors``
     (a dict by name, default 0), with the gauge found by the rank test at the
-    start; ``estimate_mount`` adds the six mount errors. Its 1-sigmas are
+    start; ``estimate_mount`` adds the six mount errors, ``time_offset_std``
+    (a prior 1-sigma, s) the time offset (:func:`gauge`). Its 1-sigmas are
     those of the noise model ``noise``."""
     layout = MotionLayout(setup.motion_model, setup.translation_degree)
-    params = ParameterSet(setup.robot, estimate_mount)
+    params = ParameterSet(setup.robot, estimate_mount, time_offset=time_offset_std is not None)
     names = params.names
     e0 = params.vector({} if errors is None else errors)
     _, J = stacked_jacobian(setup, layout, ref, e0, frames, params, noise)
-    ident = rank_test(J, layout.names, names, threshold, params.priority)
+    ident = gauge(J, layout, params, threshold, time_offset_std)
     cols = _free_columns(layout, names, ident)
     point, e, cov, res = fit(setup, layout, frames, ref, e0, cols, max_nfev=max_nfev,
                              params=params, noise=noise)
@@ -172,22 +183,24 @@ def calibrate_batch(setup: Setup, frames: Sequence[Sample], ref: MotionPoint, er
 
 def crlb(setup: Setup, frames: Sequence[Sample], ref: MotionPoint, errors,
          threshold: float = DEFAULT_THRESHOLD, estimate_mount: bool = False,
-         noise: NoiseModel | None = None) -> dict:
+         noise: NoiseModel | None = None, time_offset_std: float | None = None) -> dict:
     """Cramér-Rao standard deviation of every estimated parameter (None if
     pinned) for this setup and sample stream, at the true (or estimated)
     parameters (dict or vector): the inverse Fisher information
     ``(J^T J)^-1`` of the image residuals whitened by the noise model
     ``noise`` (proportional to its sigma) over the gauge-fixed parameters
-    (None too where the frames do not determine the parameters)."""
+    (None too where the frames do not determine the parameters); with
+    ``time_offset_std`` the time offset is one of them (:func:`gauge`)."""
     history = crlb_history(setup, frames, ref, errors, [len(frames)], threshold,
-                           estimate_mount, noise)
+                           estimate_mount, noise, time_offset_std)
     return {n: None if v is None or not np.isfinite(v[0]) else float(v[0])
             for n, v in history.items()}
 
 
 def crlb_history(setup: Setup, frames: Sequence[Sample], ref: MotionPoint, errors,
                  counts: Sequence[int], threshold: float = DEFAULT_THRESHOLD,
-                 estimate_mount: bool = False, noise: NoiseModel | None = None) -> dict:
+                 estimate_mount: bool = False, noise: NoiseModel | None = None,
+                 time_offset_std: float | None = None) -> dict:
     """The bound of :func:`crlb` after the first ``counts[j]`` frames, for every j:
     name -> array of standard deviations (NaN where those frames do not yet
     determine the parameters), or None where the gauge of all frames pins it.
@@ -196,11 +209,11 @@ def crlb_history(setup: Setup, frames: Sequence[Sample], ref: MotionPoint, error
     is a running sum of per-frame blocks, so the whole history costs about
     one :func:`crlb`."""
     layout = MotionLayout(setup.motion_model, setup.translation_degree)
-    params = ParameterSet(setup.robot, estimate_mount)
+    params = ParameterSet(setup.robot, estimate_mount, time_offset=time_offset_std is not None)
     names = params.names
     e = params.vector(errors)
     _, J = stacked_jacobian(setup, layout, ref, e, frames, params, noise)
-    ident = rank_test(J, layout.names, names, threshold, params.priority)
+    ident = gauge(J, layout, params, threshold, time_offset_std)
     cols = _free_columns(layout, names, ident)
     J = J[:, cols]
     rows = np.cumsum([0] + [coordinates([s]) for s in frames])

@@ -11,6 +11,12 @@ the span of the pose/motion columns, and of a parallel pair d_i, d_{i+1}
 the later one is pinned. Parameters named in ``priority`` (an unknown
 mount) are tested right after the motion columns, so that what they absorb
 (dtheta_n, dd_n) is the part pinned.
+
+A column whose size depends on how the data were taken (the time offset's,
+proportional to the joint velocities) is also tested against its prior
+(``informed``): when the data alone would determine it no better than its
+prior 1-sigma, it is pinned too. An arm that stands still or barely moves
+leaves the offset undetermined, however independent its column's direction.
 """
 
 from __future__ import annotations
@@ -46,6 +52,26 @@ class Identifiability:
     def pinned(self) -> tuple[str, ...]:
         return tuple(k for k, v in self.identifiable.items() if not v)
 
+    @property
+    def weak(self) -> tuple[str, ...]:
+        """Pinned parameters not dependent to rounding (``ratio`` above
+        ``WEAK``): too weakly determined by these data, which more data of
+        the same arm may determine."""
+        return tuple(k for k in self.pinned if self.ratio[k] > WEAK)
+
+    def plain(self) -> dict:
+        """The outcome as plain values (a checkpoint's record; :meth:`from_plain`)."""
+        return {"identifiable": self.identifiable, "ratio": self.ratio,
+                "motion_null": list(self.motion_null), "threshold": self.threshold}
+
+    @classmethod
+    def from_plain(cls, d: dict) -> Identifiability:
+        return cls(d["identifiable"], d["ratio"], tuple(d["motion_null"]), d["threshold"])
+
+
+#: a pinned column's residual ratio above this is not a dependency of the
+#: model (those leave rounding, 1e-15): :attr:`Identifiability.weak`
+WEAK = 1e-10
 
 #: a column shorter than this fraction of the longest is zero (rounding left
 #: in a column that is zero by the model, which no relative test can tell)
@@ -64,10 +90,14 @@ def _residual_ratio(basis: np.ndarray, c: np.ndarray, floor: float) -> tuple[flo
 
 
 def rank_test(J: np.ndarray, motion_names, link_names, threshold: float = DEFAULT_THRESHOLD,
-              priority=()) -> Identifiability:
+              priority=(), informed=None) -> Identifiability:
     """Rank test of ``J`` (rows: whitened measurements; columns: the motion
     states, then the kinematic parameters ``link_names``); ``priority``:
-    names among ``link_names`` tested before the others."""
+    names among ``link_names`` tested before the others; ``informed``: name
+    -> prior 1-sigma of parameters the data must determine better than
+    that (the part of the column orthogonal to every column before it is
+    the data's information on it: its norm times the prior 1-sigma must
+    exceed 1)."""
     J = np.asarray(J, float)
     m = len(motion_names)
     if J.shape[1] != m + len(link_names):
@@ -81,6 +111,8 @@ def rank_test(J: np.ndarray, motion_names, link_names, threshold: float = DEFAUL
     for k in order:
         rho, r = _residual_ratio(basis, J[:, k], floor)
         keep = rho > threshold
+        if keep and k >= m and informed and link_names[k - m] in informed:
+            keep = rho * np.linalg.norm(J[:, k]) * informed[link_names[k - m]] > 1.0
         if keep:
             basis = np.column_stack([basis, r / rho])
         if k < m:

@@ -74,16 +74,18 @@ def nominal_motion(setup: Setup, frames, ref: MotionPoint, noise: NoiseModel, th
 
 def image_scores(setup: Setup, frames, point: MotionPoint, params: ParameterSet,
                  errors) -> dict:
-    """RMS over the seen points of ``frames`` (both cameras) of the distance
+    """RMS over the seen points of ``frames`` (every camera) of the distance
     between measured and predicted image points, in the setup's image
-    units, with the motion ``point`` propagated to each frame's time."""
+    units, with the motion ``point`` propagated to each frame's time (and
+    the joint angles at the estimated time offset, when ``params`` has it)."""
     layout = MotionLayout(setup.motion_model, setup.translation_degree)
     arm = params.model(errors)
     sq = []
     for s in frames:
         R, x, _ = layout.propagate(point.R, point.x, point.t, s.t - point.t)
-        uv = predict_images(arm, setup.rig, setup.object_points, R, x[layout.p], s.q).uv
-        d = np.stack([s.uv_left, s.uv_right]) - uv
+        q, _ = params.joints(s.q, errors, s.qdot, s.qddot)
+        uv = predict_images(arm, setup.rig, setup.object_points, R, x[layout.p], q).uv
+        d = s.images - uv
         seen = ~np.isnan(d).any(axis=-1)
         sq.append(np.sum(d[seen] ** 2, axis=-1))
     return {"rms_pixels": float(np.sqrt(np.mean(np.concatenate(sq))))}

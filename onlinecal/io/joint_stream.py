@@ -1,6 +1,11 @@
 """A joint-angle stream at its own rate and time stamps, read at camera
-frame times (docs/formats.md "onlinecal track"): the angles linearly
-interpolated, the joint velocity from the stream's finite differences.
+frame times (docs/formats.md "onlinecal track"): the angles, velocities and
+accelerations of the cubic Hermite interpolant through the stream's samples
+with the velocities of its finite differences. Between samples of a smooth
+path its error is of the fourth order in their interval (a linear
+interpolant's is of the second, a hundredth of a milliradian between 50 Hz
+samples of an arm accelerating at 1 rad/s^2: as large as the link errors
+being estimated).
 
 Any source of time-stamped joint states (a CSV, a bag's JointState
 messages) builds a :class:`JointStream` and asks it for the frames' times.
@@ -13,6 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from scipy.interpolate import CubicHermiteSpline
 
 from ..errors import LogError
 
@@ -45,30 +51,28 @@ class JointStream:
         object.__setattr__(self, "t", t)
         object.__setattr__(self, "q", q)
         # joint velocity at each stream sample: second-order central differences
-        object.__setattr__(self, "_qdot", np.gradient(q, t, axis=0))
+        object.__setattr__(self, "_path", CubicHermiteSpline(t, q, np.gradient(q, t, axis=0),
+                                                             axis=0, extrapolate=False))
 
     @property
     def n(self) -> int:
         return self.q.shape[1]
 
-    def at(self, times) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``(q, qdot, inside)`` at ``times`` (N,): angles and velocities
-        linearly interpolated between the stream samples around each time;
-        ``inside`` (N,) False (and q, qdot NaN) for a time outside the
-        stream's span or inside a gap of it (``GAP``), where nothing can be
-        interpolated."""
+    def at(self, times) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``(q, qdot, qddot, inside)`` at ``times`` (N,): the interpolant's
+        angles, velocities and accelerations (module doc); ``inside`` (N,)
+        False (and q, qdot, qddot NaN) for a time outside the stream's span
+        or inside a gap of it (``GAP``), where nothing can be interpolated."""
         times = np.asarray(times, float)
         inside = (times >= self.t[0]) & (times <= self.t[-1])
         step = np.diff(self.t)
         gaps = np.flatnonzero(step > GAP * np.median(step))
         for g in gaps:
             inside &= ~((times > self.t[g]) & (times < self.t[g + 1]))
-        q = np.full((times.size, self.n), np.nan)
-        qdot = np.full((times.size, self.n), np.nan)
-        for j in range(self.n):
-            q[inside, j] = np.interp(times[inside], self.t, self.q[:, j])
-            qdot[inside, j] = np.interp(times[inside], self.t, self._qdot[:, j])
-        return q, qdot, inside
+        out = [np.full((times.size, self.n), np.nan) for _ in range(3)]
+        for order, values in enumerate(out):
+            values[inside] = self._path(times[inside], order)
+        return (*out, inside)
 
 
 def read_joints_csv(path, n: int) -> JointStream:

@@ -3,11 +3,12 @@
 
 ``samples.npz`` holds ``t`` (N,), ``q`` (N, n), and for a ``[stereo]``
 setup ``uv_left`` and ``uv_right`` (N, P, 2), for a ``[[camera]]`` setup
-``pixels`` (N, C, P, 2) and ``qdot`` (N, n), float64, NaN where a point was
-not seen; a device log (``[measurement] kind = "pose"`` or ``"position"``)
-holds ``pose`` (N, 4, 4) or ``position`` (N, 3), and optionally ``cov``
-(N, m, m). Files are written to a temporary name and renamed, so an
-interrupted write leaves no partial file.
+``pixels`` (N, C, P, 2), ``qdot`` (N, n) and optionally ``qddot`` (N, n),
+float64, NaN where a point was not seen; a device log (``[measurement]
+kind = "pose"`` or ``"position"``) holds ``pose`` (N, 4, 4) or
+``position`` (N, 3), and optionally ``cov`` (N, m, m). Files are written
+to a temporary name and renamed, so an interrupted write leaves no
+partial file.
 """
 
 from __future__ import annotations
@@ -40,8 +41,8 @@ PIXEL_KEYS = ("t", "q", "qdot", "pixels")
 @dataclass(frozen=True, eq=False)
 class RecordedLog:
     """A log read back: its setup and the sample arrays (``uv_left``,
-    ``uv_right`` of a stereo log, else None; ``pixels``, ``qdot`` of a log
-    of pixel cameras, else None)."""
+    ``uv_right`` of a stereo log, else None; ``pixels``, ``qdot`` and, when
+    it holds them, ``qddot`` of a log of pixel cameras, else None)."""
 
     setup: Setup
     t: np.ndarray
@@ -50,6 +51,7 @@ class RecordedLog:
     uv_right: np.ndarray | None = None
     pixels: np.ndarray | None = None
     qdot: np.ndarray | None = None
+    qddot: np.ndarray | None = None
 
     def __len__(self) -> int:
         return self.t.shape[0]
@@ -58,7 +60,9 @@ class RecordedLog:
         """The frames in order, as :class:`onlinecal.Sample`."""
         for k in range(len(self)):
             if self.pixels is not None:
-                yield Sample(float(self.t[k]), self.q[k], pixels=self.pixels[k])
+                yield Sample(float(self.t[k]), self.q[k], pixels=self.pixels[k],
+                             qdot=self.qdot[k],
+                             qddot=None if self.qddot is None else self.qddot[k])
             else:
                 yield Sample(float(self.t[k]), self.q[k], self.uv_left[k], self.uv_right[k])
 
@@ -143,9 +147,14 @@ def write_log(logdir, setup: Setup, t, q, uv_left, uv_right, truth: Mapping | No
     _write(logdir, setup, dict(zip(SAMPLE_KEYS, (t, q, uv_left, uv_right))), truth)
 
 
-def write_pixel_log(logdir, setup: Setup, t, q, qdot, pixels, truth: Mapping | None = None):
-    """Write a recorded log directory of a setup of pixel cameras (created if needed)."""
-    _write(logdir, setup, dict(zip(PIXEL_KEYS, (t, q, qdot, pixels))), truth)
+def write_pixel_log(logdir, setup: Setup, t, q, qdot, pixels, truth: Mapping | None = None,
+                    qddot=None):
+    """Write a recorded log directory of a setup of pixel cameras (created if
+    needed); ``qddot`` (N, n), the joint accelerations, is optional."""
+    arrays = dict(zip(PIXEL_KEYS, (t, q, qdot, pixels)))
+    if qddot is not None:
+        arrays["qddot"] = qddot
+    _write(logdir, setup, arrays, truth)
 
 
 def write_device_log(logdir, setup: DeviceSetup, t, q, z, cov=None,
@@ -216,10 +225,11 @@ def read_log(logdir) -> RecordedLog | DeviceLog:
         return DeviceLog(setup, t, arrays["q"], arrays[setup.kind], arrays.get("cov"))
     pixels = isinstance(setup.rig, CameraRig)
     keys = PIXEL_KEYS if pixels else SAMPLE_KEYS
-    arrays = _arrays(path, keys)
+    arrays = _arrays(path, keys, optional=("qddot",) if pixels else ())
     t = arrays["t"]
     N, P = t.shape[0] if t.ndim == 1 else -1, setup.object_points.shape[0]
-    images = {"pixels": (N, len(setup.rig), P, 2), "qdot": (N, n)} if pixels else \
+    images = {"pixels": (N, len(setup.rig), P, 2), "qdot": (N, n), "qddot": (N, n)} \
+        if pixels else \
         {"uv_left": (N, P, 2), "uv_right": (N, P, 2)}
     _check_shapes(path, arrays, {"t": (N,), "q": (N, n), **images},
                   f"N samples, n = {n} joints, P = {P} points"

@@ -11,6 +11,7 @@ from collections.abc import Iterable
 from .. import __version__
 from ..estimate import Estimate
 from ..model.kinematics import RobotModel
+from ..model.parameters import TIME_OFFSET
 from ..model.tables import robot_table
 from .logs import dumps_toml, write_atomic
 
@@ -24,7 +25,8 @@ def result_dict(est: Estimate, *, used: int, rejected: dict, points_rejected: in
     of freedom over the run (1 for a consistent filter); ``nis_dof`` the
     degrees of freedom of one full frame; ``health`` the divergence watch at
     the last frame and ``recoveries`` how often ``[filter] recover`` restored
-    the last healthy state."""
+    the last healthy state; ``time_offset`` (when estimated) the
+    camera-to-joint time offset with its bound."""
     params = {}
     for name, value in est.link_errors.items():
         entry = {"error": value, "std": est.link_std[name],
@@ -33,7 +35,7 @@ def result_dict(est: Estimate, *, used: int, rejected: dict, points_rejected: in
         if crlb is not None:
             entry["crlb"] = crlb.get(name)
         params[name] = entry
-    return {
+    out = {
         "parameters": params,
         "motion": est.motion,
         "samples": {"used": used, "rejected": int(sum(rejected.values())),
@@ -43,6 +45,11 @@ def result_dict(est: Estimate, *, used: int, rejected: dict, points_rejected: in
         "estimator": estimator,
         "version": __version__,
     }
+    if est.time_offset is not None:
+        out["time_offset"] = dict(est.time_offset)
+        if crlb is not None:
+            out["time_offset"]["crlb"] = crlb.get(TIME_OFFSET)
+    return out
 
 
 def write_result(path, result: dict) -> None:

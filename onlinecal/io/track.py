@@ -76,7 +76,7 @@ def track(frames_dir, setup: Setup, out, progress=None,
           refinement: int = cv2.aruco.CORNER_REFINE_SUBPIX) -> TrackResult:
     """Detect every camera's corners in every frame of ``frames_dir`` and
     write the log ``out`` (``setup.toml`` with the cameras and markers,
-    ``samples.npz`` with ``t q qdot pixels``); ``progress``: a stream to
+    ``samples.npz`` with ``t q qdot qddot pixels``); ``progress``: a stream to
     show the progress on (None: silent); ``refinement`` the detector's
     ``cv2.aruco.CORNER_REFINE_*`` method."""
     frames_dir = Path(frames_dir)
@@ -86,7 +86,7 @@ def track(frames_dir, setup: Setup, out, progress=None,
                        "folder of images per camera)")
     frames = read_csv(frames_dir / "frames.csv", ["frame", "t"], text=("frame",))
     t = frames["t"]
-    q, qdot, inside = read_joints_csv(frames_dir / "joints.csv", setup.robot.n).at(t)
+    q, qdot, qddot, inside = read_joints_csv(frames_dir / "joints.csv", setup.robot.n).at(t)
     cams, P = setup.rig.cameras, setup.object_points.shape[0]
     pixels = np.full((t.size, len(cams), P, 2), np.nan)
     detector, index = setup.markers.detector(refinement), setup.markers.index()
@@ -103,7 +103,7 @@ def track(frames_dir, setup: Setup, out, progress=None,
             print(f"\rtrack: frame {k + 1}/{t.size}", end="", file=progress, flush=True)
     if progress is not None and t.size:
         print(file=progress)
-    write_pixel_log(out, setup, t, q, qdot, pixels)
+    write_pixel_log(out, setup, t, q, qdot, pixels, qddot=qddot)
     return TrackResult(t, pixels, int((~inside).sum()))
 
 
@@ -126,6 +126,6 @@ def track_bag(bag, setup: Setup, out, joints_topic: str, image_topics,
 
     stream, t, pixels = read_bag_frames(bag, joints_topic, image_topics, detect, setup.robot.n,
                                         setup.joint_names, progress)
-    q, qdot, inside = stream.at(t)
-    write_pixel_log(out, setup, t, q, qdot, pixels)
+    q, qdot, qddot, inside = stream.at(t)
+    write_pixel_log(out, setup, t, q, qdot, pixels, qddot=qddot)
     return TrackResult(t, pixels, int((~inside).sum()))

@@ -109,6 +109,8 @@ class FilterConfig:
     step_budget: int = 10                  # full: early-window frames a step relinearises
     measurement_scale: float = 1.0         # the noise model's sigma / setup's image_sigma
     estimate_mount: bool = False           # add the six hand-eye (mount) errors
+    estimate_time_offset: bool = False     # full, pixel cameras: the image-to-joint time offset
+    time_offset_std: float = 0.05          # its prior 1-sigma, s
     # robustness (onlinecal.estimators.gating, onlinecal.estimators.health)
     gate_probability: float = 0.9999       # chi-square gate of point and frame innovations
     health_window: int = 20                # frames in the NIS consistency monitor
@@ -253,12 +255,14 @@ def _filter(f: Table) -> FilterConfig:
                iterations=f.integer("iterations", d.iterations, minimum=1),
                step_budget=f.integer("step_budget", d.step_budget, minimum=1),
                estimate_mount=f.boolean("estimate_mount", d.estimate_mount),
+               estimate_time_offset=f.boolean("estimate_time_offset",
+                                              d.estimate_time_offset),
                health_window=f.integer("health_window", d.health_window, minimum=2),
                recover=f.boolean("recover", d.recover))
     out["gate_probability"] = f.number("gate_probability", d.gate_probability, positive=True)
     if out["gate_probability"] >= 1:
         f.fail("gate_probability", f"must be < 1, got {out['gate_probability']}")
-    for key in ("identifiability_threshold", "measurement_scale"):
+    for key in ("identifiability_threshold", "measurement_scale", "time_offset_std"):
         out[key] = f.number(key, getattr(d, key), positive=True)
     i = f.sub("initial_std")
     for key in ("theta", "alpha", "a", "d", "attitude", "position", "omega", "centre",

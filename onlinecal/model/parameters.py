@@ -2,11 +2,14 @@
 the hand-eye transform is unknown (``[filter] estimate_mount``), six mount
 errors after them (``kinematics.MOUNT_PARAMETERS``); a measuring device
 fixed in the world adds the six errors of its pose there
-(``WORLD_PARAMETERS``, :mod:`onlinecal.model.devices`).
+(``WORLD_PARAMETERS``, :mod:`onlinecal.model.devices`); the time offset
+between image and joint stamps (``[filter] estimate_time_offset``) is one
+more parameter, last (``TIME_OFFSET``).
 
 One small object maps an error vector to the corrected arm and gives the
 rig-frame twist Jacobian of the whole vector, so the measurement model,
-the batch fit, the bound and the filters never special-case the mount.
+the batch fit, the bound and the filters never special-case the mount or
+the time offset.
 """
 
 from __future__ import annotations
@@ -20,29 +23,40 @@ from ..errors import SetupError
 from ..numerics.rotations import left_jacobian
 from .kinematics import MOUNT_PARAMETERS, RobotModel
 
-__all__ = ["WORLD_PARAMETERS", "ParameterSet"]
+__all__ = ["TIME_OFFSET", "WORLD_PARAMETERS", "ParameterSet"]
 
 #: World-pose errors ``(gamma, g)`` in the base frame: ``W' = [Exp(gamma) R_W, t_W + g]``.
 WORLD_PARAMETERS = ("world_rx", "world_ry", "world_rz", "world_x", "world_y", "world_z")
+#: The camera-to-joint time offset, seconds: the joint angles of an image
+#: stamped ``t`` are ``q(t + time_offset)``, to first order ``q + qdot time_offset``.
+TIME_OFFSET = "time_offset"
 
 
 @dataclass(frozen=True, eq=False)
 class ParameterSet:
     """The estimated kinematic parameters of ``robot``: link errors in
     link-error-vector order, then (``mount=True``) the mount errors, then
-    (``world=True``) the world pose's."""
+    (``world=True``) the world pose's, then (``time_offset=True``) the
+    camera-to-joint time offset (``TIME_OFFSET``)."""
 
     robot: RobotModel
     mount: bool = False
     world: bool = False
+    time_offset: bool = False
 
     @property
     def names(self) -> tuple[str, ...]:
         return (self.robot.parameter_names + (MOUNT_PARAMETERS if self.mount else ())
-                + (WORLD_PARAMETERS if self.world else ()))
+                + (WORLD_PARAMETERS if self.world else ())
+                + ((TIME_OFFSET,) if self.time_offset else ()))
 
     @property
     def size(self) -> int:
+        return self.kinematic_size + int(self.time_offset)
+
+    @property
+    def kinematic_size(self) -> int:
+        """The entries that change the arm or a pose (all but the time offset)."""
         return 4 * self.robot.n + (6 if self.mount else 0) + (6 if self.world else 0)
 
     @property
@@ -51,7 +65,7 @@ class ParameterSet:
         absorbs what the last joint cannot tell from it (dtheta_n, dd_n,
         docs/model.md section 8), so those are the ones pinned; a world pose
         likewise absorbs the base parameters."""
-        return self.names[4 * self.robot.n:]
+        return self.names[4 * self.robot.n:self.kinematic_size]
 
     def vector(self, errors) -> np.ndarray:
         """A dict by name (absent names 0) or a vector, as a (size,) vector."""
@@ -73,17 +87,35 @@ class ParameterSet:
         arm = self.robot.with_errors(e[:m])
         return arm.with_mount_error(e[m:m + 6]) if self.mount else arm
 
-    def jacobian(self, arm: RobotModel, q, errors) -> np.ndarray:
+    def joints(self, q, errors, qdot=None, qddot=None):
+        """``(q', rate)``: the joint angles of a frame stamped with measured
+        ``q`` and joint velocity ``qdot`` (acceleration ``qddot``, None: 0),
+        ``q' = q(t + time_offset)`` to second order, and ``rate = dq'/d
+        time_offset``, when the offset is estimated; else ``(q, None)``."""
+        if not self.time_offset:
+            return q, None
+        d = float(errors[-1])
+        if qddot is None:
+            return q + d * qdot, qdot
+        return q + d * (qdot + 0.5 * d * qddot), qdot + d * qddot
+
+    def jacobian(self, arm: RobotModel, q, errors, rate=None) -> np.ndarray:
         """(6, size) (or (N, 6, size)): the base-frame left twist of the rig
-        per unit change of each entry of ``errors``, at ``arm = model(errors)``.
+        per unit change of each entry of ``errors``, at ``arm = model(errors)``
+        and the joint angles ``q`` (with their ``rate``: :meth:`joints`).
         The mount rotation enters as ``Exp(delta)``, so its columns carry the
         left Jacobian of SO(3) at ``delta`` (exact, not only near 0); the
-        world pose's columns are zero (it does not move the rig)."""
+        world pose's columns are zero (it does not move the rig). A joint
+        angle enters as ``theta_i = q_i + offset_i``, so the time offset's
+        column is the theta columns times ``rate`` (needed then)."""
         J = arm.error_jacobian(q)
-        if not self.mount:
-            return J
-        m = 4 * self.robot.n
-        Jm = arm.mount_jacobian(q)
-        Jm[..., :3] = Jm[..., :3] @ left_jacobian(np.asarray(errors, float)[m:m + 3])
-        blocks = [J, Jm] + ([np.zeros_like(Jm)] if self.world else [])
-        return np.concatenate(blocks, axis=-1)
+        blocks = [J]
+        if self.mount:
+            m = 4 * self.robot.n
+            Jm = arm.mount_jacobian(q)
+            Jm[..., :3] = Jm[..., :3] @ left_jacobian(np.asarray(errors, float)[m:m + 3])
+            blocks += [Jm] + ([np.zeros_like(Jm)] if self.world else [])
+        if self.time_offset:
+            n = self.robot.n
+            blocks.append(J[..., :n] @ np.asarray(rate, float)[..., None])
+        return blocks[0] if len(blocks) == 1 else np.concatenate(blocks, axis=-1)

@@ -12,13 +12,15 @@ __all__ = ["Sample"]
 @dataclass(frozen=True, slots=True, eq=False)
 class Sample:
     """``Sample(t, q, uv_left, uv_right)`` (a ``[stereo]`` setup) or
-    ``Sample(t, q, pixels=pixels)`` (a ``[[camera]]`` setup).
+    ``Sample(t, q, pixels=pixels, qdot=qdot)`` (a ``[[camera]]`` setup).
 
     t : float, seconds. q : (n,) measured joint angles, radians.
     uv_left, uv_right : (P, 2) image points in image-plane units, NaN rows
     for points not seen. pixels : (C, P, 2) raw pixel coordinates in each
-    camera, NaN where a camera did not see a point. Arrays are taken as
-    given (no copy).
+    camera, NaN where a camera did not see a point. qdot, qddot : (n,)
+    joint velocity (rad/s) and acceleration (rad/s^2) at ``t``: the time
+    offset's model (``[filter] estimate_time_offset``) needs ``qdot`` and
+    takes ``qddot`` when given. Arrays are taken as given (no copy).
     """
 
     t: float
@@ -26,6 +28,8 @@ class Sample:
     uv_left: np.ndarray | None = None
     uv_right: np.ndarray | None = None
     pixels: np.ndarray | None = None
+    qdot: np.ndarray | None = None
+    qddot: np.ndarray | None = None
 
     @property
     def images(self) -> np.ndarray:
@@ -48,7 +52,8 @@ class Sample:
         bool) set to NaN (not seen)."""
         keep = np.asarray(keep)
         if self.pixels is not None:
-            return Sample(self.t, self.q, pixels=np.where(keep[..., None], self.pixels, np.nan))
+            return Sample(self.t, self.q, pixels=np.where(keep[..., None], self.pixels, np.nan),
+                          qdot=self.qdot, qddot=self.qddot)
         keep = keep[:, None] if keep.ndim == 1 else keep.all(axis=0)[:, None]
         return Sample(self.t, self.q, np.where(keep, self.uv_left, np.nan),
                       np.where(keep, self.uv_right, np.nan))

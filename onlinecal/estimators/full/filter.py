@@ -4,7 +4,11 @@ filter on the raw image points of both cameras.
 State: the motion block of :class:`onlinecal.model.dynamics.MotionLayout` (object
 attitude as a multiplicative error around ``R``, position, angular velocity,
 lever to the rotation axis, translation coefficients) followed by the link
-errors still free (all 4n until the rank test pins the gauge).
+errors still free (all 4n until the rank test pins the gauge) and, with
+``[filter] estimate_time_offset`` (pixel cameras), the camera-to-joint time
+offset last: a constant, its column the theta columns times the frame's
+joint velocity (:meth:`onlinecal.model.parameters.ParameterSet.jacobian`,
+docs/model.md section 13).
 
 Why not filterpy's ``ExtendedKalmanFilter``: the attitude lives in an
 error state that is folded into ``R`` after each update (filterpy has no
@@ -30,6 +34,7 @@ from functools import partial
 
 import numpy as np
 
+from ...errors import ConfigError
 from ...model.cameras import CameraRig
 from ...model.config import FilterConfig
 from ...model.dynamics import MotionLayout, MotionPoint
@@ -65,6 +70,12 @@ _MEASUREMENT_FAULTS = {BEHIND: "behind_camera", NON_FINITE: "non_finite"}
 #: the initial window may grow to this many times ``identify_after`` frames
 #: while it cannot tell which of its frames is bad
 DEFER_FACTOR = 2
+#: the early window's refits go on to at least this many frames while the
+#: time offset is estimated: over a stretch of smooth motion its column is
+#: nearly a combination of the theta columns (their joint velocities change
+#: slowly), so the linearisation errors a plain EKF accumulates move it by
+#: several of its 1-sigmas where a refit of the window does not
+OFFSET_REFIT_UNTIL = 200
 
 
 class FullInformationFilter:
@@ -79,8 +90,16 @@ class FullInformationFilter:
     def __init__(self, setup: Setup, cfg: FilterConfig, noise: NoiseModel):
         self.setup, self.cfg, self.noise = setup, cfg, noise
         self.layout = MotionLayout(setup.motion_model, setup.translation_degree)
-        self.params = ParameterSet(setup.robot, cfg.estimate_mount)
+        self._pixels = isinstance(setup.rig, CameraRig)
+        if cfg.estimate_time_offset and not self._pixels:
+            raise ConfigError("[filter] estimate_time_offset: needs a [[camera]] setup, whose "
+                              "logs carry the joint velocity qdot (onlinecal track writes "
+                              "them); set estimate_time_offset = false for a [stereo] setup")
+        self.params = ParameterSet(setup.robot, cfg.estimate_mount,
+                                   time_offset=cfg.estimate_time_offset)
         self.names = self.params.names
+        #: the kinematic parameters (what the calibrator reports as link errors)
+        self._kinematic = self.params.kinematic_size
         self.active = np.arange(len(self.names))        # link parameters in the state
         self.identifiability = None
         self.R = None
@@ -94,6 +113,9 @@ class FullInformationFilter:
         self._waiting = False               # a frame beyond the gate waits for a fit
         #: frames buffered before the first fit (``identify_after``, 0: automatic)
         self.identify_after = cfg.identification_frames(setup.motion_model)
+        #: the early window's last refit (``refit_until``; ``OFFSET_REFIT_UNTIL``)
+        self._refit_until = max(cfg.refit_until, OFFSET_REFIT_UNTIL) \
+            if cfg.estimate_time_offset else cfg.refit_until
         self._last_fit = self.identify_after
         self._fit_std = None                # state 1-sigma after the last fit
         #: window size when its last screening could not tell which frame is
@@ -105,8 +127,6 @@ class FullInformationFilter:
         self._no_errors, self._no_columns = np.zeros(self.params.size), np.arange(0)
         self._none_pending = (np.arange(0), np.zeros(0))
         # load (or compile) every kernel now, not in a control loop's first frames
-        #: a frame of pixel cameras measures each (camera, point) it saw (.pixels)
-        self._pixels = isinstance(setup.rig, CameraRig)
         #: the pose test's prediction: the stereo workspace's compiled one
         #: (pixel cameras: the reference model's, ``frame_check``)
         self._pose_test = None if self._pixels else self._pose_prediction
@@ -122,6 +142,9 @@ class FullInformationFilter:
         once, not per frame (identity, process-noise rates)."""
         self.active = active
         self._link_slots = self.layout.dim + np.arange(active.size)
+        kinematic = active < self._kinematic
+        self._kinematic_active = active[kinematic]
+        self._kinematic_slots = self._link_slots[kinematic]
         self._eye = np.eye(self.dim)
         self._q_rate = np.diag(self._process_noise(1.0)).copy()
 
@@ -142,13 +165,25 @@ class FullInformationFilter:
         return self.layout.names + tuple(self.names[i] for i in self.active)
 
     def link_errors(self) -> np.ndarray:
-        return self._full_errors(self.x) if self.x is not None else np.zeros(len(self.names))
+        """The kinematic parameters' estimates (pinned: 0), without the time offset."""
+        if self.x is None:
+            return np.zeros(self._kinematic)
+        return self._full_errors(self.x)[:self._kinematic]
 
     def link_slots(self) -> tuple[np.ndarray, np.ndarray]:
-        """``(parameters, slots)``: the estimated link parameters (indices
-        into parameter_names) and their slots in ``x``; arrays a step
-        rebinds, never changes."""
-        return self.active, self._link_slots
+        """``(parameters, slots)``: the estimated kinematic parameters
+        (indices into parameter_names) and their slots in ``x``; arrays a
+        step rebinds, never changes."""
+        return self._kinematic_active, self._kinematic_slots
+
+    def time_offset(self) -> tuple[float | None, float | None]:
+        """``(value, std)`` of the camera-to-joint time offset, seconds; both
+        None before the first fit, and when the data do not determine it
+        (pinned by the rank test: an arm that barely moves)."""
+        if self.x is None or self.active[-1] != self._kinematic:
+            return None, None
+        k = self.dim - 1
+        return float(self.x[k]), math.sqrt(self.P[k, k])
 
     def not_estimated(self) -> tuple[np.ndarray, np.ndarray]:
         """None: every parameter is in the state from the start (the
@@ -161,15 +196,17 @@ class FullInformationFilter:
         return self.P[np.ix_(pos, pos)].copy()
 
     def _link_group_values(self, values: dict) -> np.ndarray:
-        """One value per kinematic parameter from per-group values."""
+        """One value per estimated parameter from per-group values."""
         n = self.setup.robot.n
-        links = np.repeat([values["theta"], values["alpha"], values["a"], values["d"]], n)
-        if not self.params.mount:
-            return links
-        return np.concatenate([links, np.repeat([values["mount_angle"],
-                                                 values["mount_length"]], 3)])
+        groups = [np.repeat([values["theta"], values["alpha"], values["a"], values["d"]], n)]
+        if self.params.mount:
+            groups.append(np.repeat([values["mount_angle"], values["mount_length"]], 3))
+        if self.params.time_offset:
+            groups.append([values["time_offset"]])
+        return np.concatenate(groups)
 
-    def _initial_covariance(self) -> np.ndarray:
+    def _initial_covariance(self, active) -> np.ndarray:
+        """The prior covariance of the motion block and the parameters ``active``."""
         c, L = self.cfg, self.layout
         var = np.zeros(L.dim)
         var[L.phi], var[L.p] = c.std_attitude ** 2, c.std_position ** 2
@@ -183,8 +220,9 @@ class FullInformationFilter:
         links = self._link_group_values({"theta": c.std_theta, "alpha": c.std_alpha,
                                          "a": c.std_a, "d": c.std_d,
                                          "mount_angle": c.std_mount_angle,
-                                         "mount_length": c.std_mount_length}) ** 2
-        return np.diag(np.concatenate([var, links[self.active]]))
+                                         "mount_length": c.std_mount_length,
+                                         "time_offset": c.time_offset_std}) ** 2
+        return np.diag(np.concatenate([var, links[active]]))
 
     def _process_noise(self, dt: float) -> np.ndarray:
         c, L = self.cfg, self.layout
@@ -197,7 +235,7 @@ class FullInformationFilter:
         angle, length = c.q_link_angle, c.q_link_length
         links = self._link_group_values({"theta": angle, "alpha": angle, "a": length,
                                          "d": length, "mount_angle": angle,
-                                         "mount_length": length})
+                                         "mount_length": length, "time_offset": 0.0})
         return np.diag(np.concatenate([q, links[self.active]]) * abs(dt))
 
     # -- the filter --------------------------------------------------------
@@ -207,13 +245,21 @@ class FullInformationFilter:
         :meth:`_advance`). The first (``initial``) starts at the motion of
         the buffered frames' poses (``initialisation.initial_motion``) with
         every link error and runs the rank test; the later ones at the
-        state now."""
+        state now, with every parameter and the rank test again while a
+        weakly determined one is pinned (``Identifiability.weak``): a short
+        window of a smoothly moving arm can leave a parameter below the
+        test's threshold that a longer one determines (pinned at its
+        nominal value, it would bias the others)."""
+        every = np.arange(len(self.names))
         if initial:
             ref = initial_motion(self.layout, self._poses, [s.t for s in self._window])
-            self._set_active(np.arange(len(self.names)))
-            self._fitting = WindowFit.begin(self, ref, np.zeros(len(self.names)), True, screen)
+            self._set_active(every)
+            self._fitting = WindowFit.begin(self, ref, np.zeros(len(self.names)), every, True,
+                                            screen)
         else:
-            self._fitting = WindowFit.begin(self, self.motion_point(), self.link_errors(), False)
+            rank = bool(self.identifiability.weak)
+            self._fitting = WindowFit.begin(self, self.motion_point(), self._full_errors(self.x),
+                                            every if rank else self.active, rank)
 
     def _advance(self):
         """At most ``[filter] step_budget`` frames of the window fit's work
@@ -226,7 +272,7 @@ class FullInformationFilter:
         the fit of every frame starts the filter."""
         if self._fitting is None:
             return
-        initial = self._fitting.rank or self.x is None
+        initial = self.x is None
         self._fitting, outcome = self._fitting.advance(self, self._window, self.cfg.step_budget)
         if self._fitting is not None:
             return
@@ -239,7 +285,10 @@ class FullInformationFilter:
                 if self._deferred_too_long():
                     self._begin_fit(True, screen=False)
             return
-        kept, point, e, cov = outcome
+        kept, point, e, cov, active, ident = outcome
+        if ident is not None:
+            self.identifiability = ident
+        self._set_active(active)
         self._unexplained_at = None
         self.late_rejected += len(self._window) - len(kept)
         self._window = kept
@@ -258,17 +307,18 @@ class FullInformationFilter:
         ``1 + frame_check.DELETIONS`` fits of the window)."""
         return self._unexplained_at is None or len(self._window) >= 1.5 * self._unexplained_at
 
-    def _fit_priors(self, ref: MotionPoint, e0):
+    def _fit_priors(self, ref: MotionPoint, e0, active):
         """``(cols, prior_std, prior_offset)`` of the MAP fit of the window
-        started at ``(ref, e0)``: the priors of ``[filter.initial_std]``,
-        link errors 0 +- std, lever and translation 0 +- std (the start's
-        values, from a short window where the two trade off, only seed the
-        solver), pose and rates at the start +- std (wide; the data dominate)."""
+        started at ``(ref, e0)`` over the parameters ``active``: the priors
+        of ``[filter.initial_std]``, link errors 0 +- std, lever and
+        translation 0 +- std (the start's values, from a short window where
+        the two trade off, only seed the solver), pose and rates at the
+        start +- std (wide; the data dominate)."""
         L = self.layout
-        cols = np.concatenate([np.arange(L.dim), L.dim + self.active])
-        prior = np.sqrt(np.diag(self._initial_covariance()))
+        cols = np.concatenate([np.arange(L.dim), L.dim + active])
+        prior = np.sqrt(np.diag(self._initial_covariance(active)))
         offset = np.zeros(cols.size)
-        offset[L.dim:] = -e0[self.active]
+        offset[L.dim:] = -e0[active]
         if L.rotating:
             offset[L.u.start:L.dim] = -ref.x[L.u.start:]
         return cols, prior, offset
@@ -422,7 +472,8 @@ class FullInformationFilter:
         while the window cannot tell which frame is bad, see
         :meth:`_advance`). Every fit drops the frames it cannot explain
         (``frame_check.screen_window``).
-        Until ``refit_until`` frames, a fit is started again each time
+        Until ``refit_until`` frames (with the time offset estimated, at
+        least ``OFFSET_REFIT_UNTIL``), a fit is started again each time
         their number grows by half, or sooner when a state's 1-sigma has
         shrunk by a third since the last fit: an iterated smoother over the
         early window, where a plain EKF linearised at a poorly known state is
@@ -464,7 +515,7 @@ class FullInformationFilter:
                     and (n >= 1.5 * self._last_fit or shrunk or self._waiting):
                 self._begin_fit(False)
             self._advance()
-            if n >= self.cfg.refit_until and (self._fitting is None or self._stuck(n)):
+            if n >= self._refit_until and (self._fitting is None or self._stuck(n)):
                 self._close_window()
         return out
 
@@ -472,7 +523,7 @@ class FullInformationFilter:
         """The early window has grown to ``DEFER_FACTOR`` times
         ``refit_until`` frames with a fit still under way: a stream its fits
         cannot explain (every frame beyond the gate waits for the next fit)."""
-        return n >= DEFER_FACTOR * self.cfg.refit_until
+        return n >= DEFER_FACTOR * self._refit_until
 
     def _close_window(self) -> None:
         """End the early window (and a fit under way): from now on a frame
@@ -515,14 +566,20 @@ class FullInformationFilter:
             "late_rejected": self.late_rejected, "waiting": self._waiting,
             "fitting": None if self._fitting is None else self._fitting.state(),
             "poses": np.array(self._poses).reshape(-1, 4, 4),
-            "identifiability": None if ident is None else {
-                "identifiable": ident.identifiable, "ratio": ident.ratio,
-                "motion_null": list(ident.motion_null), "threshold": ident.threshold},
+            "identifiability": None if ident is None else ident.plain(),
             "window": {"t": np.array([s.t for s in w]), "q": np.array([s.q for s in w]),
                        **({"pixels": np.array([s.pixels for s in w])} if self._pixels else
                           {"uv_left": np.array([s.uv_left for s in w]),
-                           "uv_right": np.array([s.uv_right for s in w])})},
+                           "uv_right": np.array([s.uv_right for s in w])}),
+                       **(self._window_rates() if self.params.time_offset else {})},
         }
+
+    def _window_rates(self) -> dict:
+        """The window's joint velocities and accelerations (NaN: not given)."""
+        n = self.setup.robot.n
+        qddot = [np.full(n, np.nan) if s.qddot is None else s.qddot for s in self._window]
+        return {"qdot": np.array([s.qdot for s in self._window]).reshape(-1, n),
+                "qddot": np.array(qddot).reshape(-1, n)}
 
     def load_state(self, st: dict) -> None:
         """Inverse of :meth:`state` on a filter built from the same setup and config."""
@@ -536,12 +593,13 @@ class FullInformationFilter:
         self._fitting = None if st["fitting"] is None else WindowFit.from_state(st["fitting"])
         self._set_active(np.asarray(st["active"], dtype=np.int64))
         ident = st["identifiability"]
-        self.identifiability = None if ident is None else Identifiability(
-            ident["identifiable"], ident["ratio"], tuple(ident["motion_null"]),
-            ident["threshold"])
+        self.identifiability = None if ident is None else Identifiability.from_plain(ident)
         w = st["window"]
-        self._window = ([Sample(float(t), q, pixels=z) for t, q, z in
-                         zip(w["t"], w["q"], w["pixels"])] if self._pixels else
+        none = [None] * len(w["t"])
+        qddot = [None if a is None or np.isnan(a).any() else a for a in w.get("qddot", none)]
+        self._window = ([Sample(float(t), q, pixels=z, qdot=v, qddot=a) for t, q, z, v, a in
+                         zip(w["t"], w["q"], w["pixels"], w.get("qdot", none), qddot)]
+                        if self._pixels else
                         [Sample(float(t), q, ul, ur) for t, q, ul, ur in
                          zip(w["t"], w["q"], w["uv_left"], w["uv_right"])])
 

@@ -35,10 +35,13 @@ class PixelWorkspace:
         """``(y, H, seen, status)``: the rows of the (camera, point) pairs in
         ``use`` ((P,) or (C, P) bool) that ``s`` observed, ordered (camera,
         point, coordinate); ``seen`` (C, P) marks them; H (2m, width) has
-        the pose columns 0-5 and the errors' ``columns`` from ``offset``;
+        the pose columns 0-5 and the errors' ``columns`` from ``offset`` (the
+        joint angles those of ``s``'s time, :meth:`..ParameterSet.joints`);
         ``status`` 0, ``BEHIND`` or ``NON_FINITE``."""
-        robot = self.params.model(errors)
-        twist = self.params.jacobian(robot, q, errors)[:, columns]
+        params = self.params
+        robot = params.model(errors)
+        q, rate = params.joints(q, errors, s.qdot, s.qddot)
+        twist = params.jacobian(robot, q, errors, rate)[:, columns]
         pred = predict_images(robot, self.setup.rig, self.setup.object_points, R, p, q, twist)
         seen = s.observed() & use
         H = np.zeros((int(seen.sum()), 2, width))

@@ -36,8 +36,9 @@ import numpy as np
 
 from ...model.dynamics import MotionPoint
 from ...numerics.rotations import exp_so3, log_so3
+from ..batch import gauge
 from ..frame_check import screen_verdict
-from ..identifiability import rank_test
+from ..identifiability import Identifiability
 
 __all__ = ["MAX_PASSES", "STEP_SIGMAS", "WindowFit"]
 
@@ -58,13 +59,15 @@ class WindowFit:
     ``layout.dim + `` link index), their prior 1-sigma and the prior
     centre's offset from the start; ``R``/``x``/``e``: the iterate this
     pass linearises at; ``rank``: the pass runs the rank test at its end
-    (the first fit: every link column); ``screen``: the ended fit is
-    screened; ``excluded``: times of window frames the screening deleted;
-    ``deleted``: how many; ``passes``, ``backtracks``; ``accepted``: the
-    last accepted iterate ``(R, x, e, step, frames, cost)`` (None before
-    one); ``done``: window frames this pass has linearised; ``A``/``g``/
-    ``res``/``jac``/``costs``: its normal equations, and per frame its
-    whitened residual, Jacobian and sum of squares."""
+    (over every parameter); ``screen``: the ended fit is screened;
+    ``ident``: the rank test's outcome, the filter's gauge once the fit
+    ends (None: the fit keeps the gauge); ``excluded``: times of window
+    frames the screening deleted; ``deleted``: how many; ``passes``,
+    ``backtracks``; ``accepted``: the last accepted iterate ``(R, x, e,
+    step, frames, cost)`` (None before one); ``done``: window frames this
+    pass has linearised; ``A``/``g``/``res``/``jac``/``costs``: its normal
+    equations, and per frame its whitened residual, Jacobian and sum of
+    squares."""
 
     t: float
     R0: np.ndarray
@@ -78,6 +81,7 @@ class WindowFit:
     e: np.ndarray
     rank: bool
     screen: bool
+    ident: Identifiability | None = None
     excluded: tuple = ()
     deleted: int = 0
     passes: int = 0
@@ -92,10 +96,11 @@ class WindowFit:
     costs: tuple = ()
 
     @classmethod
-    def begin(cls, filt, ref: MotionPoint, e0, rank: bool, screen: bool = True) -> WindowFit:
-        """A fit of ``filt``'s window started at ``(ref, e0)`` over its
-        active link columns (:meth:`..full.filter.FullInformationFilter._fit_priors`)."""
-        cols, prior, offset = filt._fit_priors(ref, e0)
+    def begin(cls, filt, ref: MotionPoint, e0, active, rank: bool,
+              screen: bool = True) -> WindowFit:
+        """A fit of ``filt``'s window started at ``(ref, e0)`` over the
+        parameters ``active`` (:meth:`..full.filter.FullInformationFilter._fit_priors`)."""
+        cols, prior, offset = filt._fit_priors(ref, e0, active)
         return cls(ref.t, ref.R, ref.x, e0, cols, prior, offset, ref.R, ref.x, e0, rank, screen,
                    end=len(filt._window))
 
@@ -104,9 +109,11 @@ class WindowFit:
     def advance(self, filt, window, budget: int):
         """``(fit, outcome)`` after at most ``budget`` frames of work: the
         fit going on (outcome None), or None and the outcome: ``(kept,
-        point, errors, cov)`` (the window without the frames the screening
-        deleted, the solution now and its covariance over ``cols``) or
-        ``None`` when the screening cannot tell which frame is bad."""
+        point, errors, cov, active, ident)`` (the window without the frames
+        the screening deleted, the solution now, its covariance over
+        ``cols``, the parameters in them and the rank test's outcome, None
+        without one) or ``None`` when the screening cannot tell which frame
+        is bad."""
         job = self
         while True:
             end = len(window) if job.end is None else job.end
@@ -192,20 +199,19 @@ class WindowFit:
                                    costs=())
 
     def _rank_tested(self, filt) -> WindowFit:
-        """The first pass's rank test (every link column, at the start):
-        the filter's gauge, and this pass reduced to the identifiable columns."""
+        """The first pass's rank test (every parameter, at the start): the
+        gauge the ended fit gives the filter, and this pass reduced to the
+        identifiable columns."""
         m, f = filt.layout.dim, filt
         # on the triangular factor of the stacked Jacobian: J = Q R with Q
         # orthonormal, so every column's residual ratio is the same, over
         # as many rows as columns
-        ident = rank_test(np.linalg.qr(np.vstack(self.jac), mode="r"), f.layout.names, f.names,
-                          f.cfg.identifiability_threshold, f.params.priority)
+        ident = gauge(np.linalg.qr(np.vstack(self.jac), mode="r"), f.layout, f.params,
+                      f.cfg.identifiability_threshold, f.cfg.time_offset_std)
         active = np.array([i for i, n in enumerate(f.names) if ident.identifiable[n]])
-        f.identifiability = ident
-        f._set_active(active)
         keep = np.concatenate([np.arange(m), m + active])
         return dataclasses.replace(
-            self, rank=False, cols=self.cols[keep], prior=self.prior[keep],
+            self, rank=False, ident=ident, cols=self.cols[keep], prior=self.prior[keep],
             offset=self.offset[keep], A=self.A[np.ix_(keep, keep)], g=self.g[keep],
             jac=tuple(J[:, keep] for J in self.jac))
 
@@ -234,7 +240,8 @@ class WindowFit:
         R, x, F = L.propagate(R, x, self.t, now - self.t)
         T = np.eye(self.cols.size)
         T[:L.dim, :L.dim] = F
-        return None, (kept, MotionPoint(now, R, x), e, T @ cov @ T.T)
+        return None, (kept, MotionPoint(now, R, x), e, T @ cov @ T.T, self.cols[L.dim:] - L.dim,
+                      self.ident)
 
     # -- checkpoint ---------------------------------------------------------
 
@@ -242,6 +249,7 @@ class WindowFit:
         """The fit as plain values and arrays (:meth:`from_state`)."""
         st = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
         st["excluded"] = list(self.excluded)
+        st["ident"] = None if self.ident is None else self.ident.plain()
         st["accepted"] = None if self.accepted is None else list(self.accepted)
         for k in ("res", "jac", "costs"):
             st[k] = list(st[k])
@@ -254,6 +262,8 @@ class WindowFit:
             st[k] = tuple(st[k])
         if st["accepted"] is not None:
             st["accepted"] = tuple(st["accepted"])
+        if st["ident"] is not None:
+            st["ident"] = Identifiability.from_plain(st["ident"])
         return cls(**st)
 
 
