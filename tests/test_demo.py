@@ -8,12 +8,11 @@ import signal
 import socket
 import subprocess
 import sys
-from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
 import pytest
-from rerun.chunk import RrdReader
+from rrd import read_rrd
 from scipy.stats import chi2
 
 import onlinecal as oc
@@ -25,26 +24,6 @@ from onlinecal_sim.demo import Progress, run_demo, summary_table
 ROOT = Path(__file__).resolve().parents[1]
 SAMPLES = 40
 SCREENSHOT_TOOL = ROOT.parent / "shared" / "tools" / "rrd_screenshot.py"
-
-
-def read_rrd(path):
-    """entity path -> {"rows": temporal row count, "static": bool, "columns": set,
-    "values": list of temporal Scalars rows, "samples": list of sample indices}."""
-    out = defaultdict(lambda: {"rows": 0, "static": False, "columns": set(), "values": [],
-                               "samples": []})
-    for chunk in RrdReader(str(path)).stream().to_chunks():
-        e = out[chunk.entity_path]
-        batch = chunk.to_record_batch()
-        e["columns"] |= set(batch.schema.names)
-        if chunk.is_static:
-            e["static"] = True
-            continue
-        e["rows"] += batch.num_rows
-        if "sample" in batch.schema.names:
-            e["samples"] += batch.column("sample").to_pylist()
-        if "Scalars:scalars" in batch.schema.names:
-            e["values"] += batch.column("Scalars:scalars").to_pylist()
-    return out
 
 
 @pytest.fixture(scope="module")

@@ -177,8 +177,3 @@ def test_pixel_checkpoint_restores_bit_identically():
         assert ea.link_errors == eb.link_errors and ea.link_std == eb.link_std
     assert a.used == 40
 
-
-def test_recording_refuses_cameras_clearly():
-    from onlinecal.viz.recorder import Recorder
-    with pytest.raises(oc.OnlinecalError, match=r"\[\[camera\]\] setup is not drawn yet"):
-        Recorder(oc.Setup.from_dict(camera_setup()), None)

@@ -159,3 +159,30 @@ def test_the_offset_state_is_refused_where_it_cannot_be_estimated(recording):
     two_stage = dataclasses.replace(_config(True), estimator="two_stage")
     with pytest.raises(oc.ConfigError, match="estimate_time_offset"):
         oc.Calibrator(recording[0].world.setup, two_stage)
+
+
+def test_the_recording_plots_the_offset_with_its_band(recording, tmp_path):
+    """``time_offset/estimate`` (ms) at every frame with a value, and
+    ``time_offset/band`` its ``±2σ`` around it."""
+    from rrd import read_rrd
+
+    from onlinecal.viz.recorder import Recorder, open_recording
+    rec, frames = recording
+    path = tmp_path / "run.rrd"
+    stream = open_recording(path, with_truth=False)
+    cal = oc.Calibrator(rec.world.setup, _config(True))
+    recorder = Recorder(rec.world.setup, stream)
+    valued = 0
+    for k, s in enumerate(frames[:40]):
+        est = cal.step(s)
+        recorder.step(k, s, est, cal)
+        valued += est.time_offset["value"] is not None
+    recorder.finish()
+    stream.disconnect()
+    rrd = read_rrd(path)
+    value, band = rrd["/time_offset/estimate"], rrd["/time_offset/band"]
+    assert valued > 0 and value["rows"] == band["rows"] == valued
+    off = est.time_offset
+    assert value["values"][-1] == pytest.approx([1e3 * off["value"]])
+    assert band["values"][-1] == pytest.approx([1e3 * (off["value"] + 2 * off["std"]),
+                                                1e3 * (off["value"] - 2 * off["std"])])

@@ -9,13 +9,15 @@ What is logged, on the timelines ``sample`` (frame index) and ``time`` (s):
   estimate without a truth); ``links/<group>/<name>/crlb``: ``±2`` Cramér-Rao
   standard deviations where computed (:meth:`Recorder.log_bound`);
 * ``links/<group>/stage`` and ``nis/stage``: a marker at every estimator-stage switch;
+* ``time_offset/estimate`` and ``time_offset/band`` (ms): the camera-to-joint
+  time offset and its ``±2σ``, when it is estimated;
 * ``motion/omega`` (deg/s) and ``motion/velocity`` (length unit/s, ``b_1``),
   estimate and truth; ``nis/nis`` per frame against ``nis/band``, its
   two-sided 95% chi-square band at the frame's degrees of freedom;
 * ``world``: the arm drawn with the corrected kinematics, the rig frame with
-  both cameras as pinhole frusta, the feature points triangulated from the
-  images (measured) and those of the motion estimate (predicted), and the
-  estimated object centroid's trajectory.
+  its cameras as pinhole frusta, the feature points triangulated from the
+  images of a ``[stereo]`` rig (measured) and those of the motion estimate
+  (predicted), and the estimated object centroid's trajectory.
 
 Cost: every row is buffered and sent in columns (``rr.send_columns``) every
 ``flush_every`` recorded frames, so a step costs list appends and one
@@ -82,7 +84,7 @@ def _unit(group: str) -> str:
 
 def blueprint(with_truth: bool = True, ranges: Mapping[str, tuple] | None = None,
               depth: float | None = None, scene: tuple | None = None,
-              groups: tuple = PARAMETER_GROUPS) -> rrb.Blueprint:
+              groups: tuple = PARAMETER_GROUPS, time_offset: bool = False) -> rrb.Blueprint:
     """The layout: the 3-D scene and NIS on the left, the link-parameter plots
     and the motion on the right; the time cursor follows the newest ``sample``.
 
@@ -90,7 +92,8 @@ def blueprint(with_truth: bool = True, ranges: Mapping[str, tuple] | None = None
     ``depth``: the object's distance from the rig, to aim the close-up at it;
     ``scene``: (centre, size) of the 3-D scene in the base frame, to aim the
     overview at it; ``groups``: the parameter plots (the mount's join the
-    links' when it is estimated)."""
+    links' when it is estimated); ``time_offset``: a plot of the estimated
+    camera-to-joint time offset joins the motion's."""
     what = "error: estimate − truth" if with_truth else "estimate"
     ranges = ranges or {}
     corner = rrb.PlotLegend(corner="RightTop")
@@ -105,6 +108,10 @@ def blueprint(with_truth: bool = True, ranges: Mapping[str, tuple] | None = None
               rrb.TimeSeriesView(origin="motion/velocity",
                                  name="velocity b₁ [length unit/s] estimate, truth",
                                  plot_legend=corner)]
+    if time_offset:
+        motion.append(rrb.TimeSeriesView(origin="time_offset",
+                                         name="time offset [ms] estimate, ±2σ",
+                                         plot_legend=rrb.PlotLegend(visible=False)))
     left = rrb.Vertical(
         rrb.Horizontal(
             rrb.Spatial3DView(
@@ -222,15 +229,14 @@ class Recorder:
         if every < 1 or flush_every < 1:
             raise OnlinecalError(f"visualisation: every ({every}) and flush_every "
                                  f"({flush_every}) must be >= 1")
-        if isinstance(setup.rig, CameraRig):
-            raise OnlinecalError("visualisation: the recording draws a [stereo] rig; a "
-                                 "[[camera]] setup is not drawn yet (run without --rrd)")
         self.setup, self.rec = setup, stream
+        self._pixels = isinstance(setup.rig, CameraRig)
         self.truth, self.true_motion = truth, true_motion
         self.every, self.flush_every = every, flush_every
         names = setup.robot.parameter_names + MOUNT_PARAMETERS
         self._groups = {n: group_of(n) for n in names}
         self._shown = PARAMETER_GROUPS      # plot groups in the layout so far
+        self._time_offset = False           # the time offset's plot in the layout
         within = {g: [n for n in names if self._groups[n] == g]
                   for g in PARAMETER_GROUPS + MOUNT_GROUPS}
         self._colour = {n: PALETTE[within[self._groups[n]].index(n) % len(PALETTE)]
@@ -284,17 +290,30 @@ class Recorder:
 
     # -- what is logged -------------------------------------------------------
 
-    def _log_static(self):
+    def _cameras(self) -> list:
+        """``(name, pose in the rig frame)`` of every camera."""
         rig = self.setup.rig
+        if self._pixels:
+            return [(c.name, c.pose) for c in rig.cameras]
+        return [("left", rig.left), ("right", rig.right)]
+
+    def _log_static(self):
         rec = self.rec
-        for side, T in (("left", rig.left), ("right", rig.right)):
-            rec.log(f"world/rig/{side}", rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]),
+        cameras = self._cameras()
+        for name, T in cameras:
+            rec.log(f"world/rig/{name}", rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]),
                     static=True)
-        rec.log("world/rig/baseline", rr.LineStrips3D([[rig.left[:3, 3], rig.right[:3, 3]]],
-                                                       colors=[ARM]), static=True)
+        centres = np.array([T[:3, 3] for _, T in cameras])
+        spread = float(np.ptp(centres, axis=0).max()) or 0.05 * self.setup.robot.reach()
+        if len(cameras) > 1:
+            rec.log("world/rig/baseline", rr.LineStrips3D([centres], colors=[ARM]), static=True)
         rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         rec.log("world/base", rr.TransformAxes3D(0.1 * self.setup.robot.reach()), static=True)
-        rec.log("world/rig", rr.TransformAxes3D(0.5 * rig.baseline), static=True)
+        rec.log("world/rig", rr.TransformAxes3D(0.5 * spread), static=True)
+        rec.log("time_offset/estimate", _series_style(["time offset"], PALETTE[0], 2.0),
+                static=True)
+        rec.log("time_offset/band", _series_style(["+2 sigma", "-2 sigma"], PALETTE[0], 1.0),
+                static=True)
         r, pr = self._radius, self._point_radius
         for path, style in (
                 ("world/arm", rr.LineStrips3D.from_fields(colors=[ARM], radii=[r])),
@@ -322,13 +341,20 @@ class Recorder:
                     names=names, colors=colours, widths=[width] * 3), static=True)
 
     def _log_frustum(self, depth: float):
-        # image-plane units, principal point at the centre; setup.toml has no
-        # image size, so the frustum shows a nominal image of width f
-        f = self.setup.rig.focal_length
-        for side in ("left", "right"):
-            self.rec.log(f"world/rig/{side}", rr.Pinhole(
-                focal_length=f, resolution=[f, f], principal_point=[f / 2, f / 2],
-                camera_xyz=rr.ViewCoordinates.RDF, image_plane_distance=depth), static=True)
+        if self._pixels:
+            for c in self.setup.rig.cameras:
+                self.rec.log(f"world/rig/{c.name}", rr.Pinhole(
+                    focal_length=[c.fx, c.fy], resolution=[c.width, c.height],
+                    principal_point=[c.cx, c.cy], camera_xyz=rr.ViewCoordinates.RDF,
+                    image_plane_distance=depth), static=True)
+        else:
+            # image-plane units, principal point at the centre; setup.toml has
+            # no image size, so the frustum shows a nominal image of width f
+            f = self.setup.rig.focal_length
+            for side in ("left", "right"):
+                self.rec.log(f"world/rig/{side}", rr.Pinhole(
+                    focal_length=f, resolution=[f, f], principal_point=[f / 2, f / 2],
+                    camera_xyz=rr.ViewCoordinates.RDF, image_plane_distance=depth), static=True)
         self._depth = depth
 
     def _nis_bounds(self, dof: int) -> tuple[float, float]:
@@ -346,7 +372,8 @@ class Recorder:
             g = self._groups[name]
             if g not in self._shown:        # the mount, estimated: its plots join the layout
                 self._shown += (g,)
-                self.rec.send_blueprint(blueprint(truth is not None, groups=self._shown))
+                self.rec.send_blueprint(blueprint(truth is not None, groups=self._shown,
+                                                  time_offset=self._time_offset))
             c = _scale(g)
             value = (est.link_errors[name] - (0.0 if truth is None else truth[name])) * c
             mid = 0.0 if truth is not None else value
@@ -376,15 +403,20 @@ class Recorder:
         self._put("world/arm", k, t, [F[:, :3, 3]], _strips)
         self._put("world/arm/joints", k, t, F[1:-1, :3, 3], _points)
         self._put("world/rig", k, t, F[-1], _transforms)
-        X, _ = self.setup.rig.triangulate(sample.uv_left, sample.uv_right)
-        X = X[np.all(np.isfinite(X), axis=1)]
-        if self._depth is None and len(X):
-            self._log_frustum(float(np.median(self.setup.rig.to_cameras(X)[0, :, 2])))
-        self._put("world/rig/measured", k, t, X, _points)
+        if not self._pixels:
+            X, _ = self.setup.rig.triangulate(sample.uv_left, sample.uv_right)
+            X = X[np.all(np.isfinite(X), axis=1)]
+            if self._depth is None and len(X):
+                self._log_frustum(float(np.median(self.setup.rig.to_cameras(X)[0, :, 2])))
+            self._put("world/rig/measured", k, t, X, _points)
         p = cal.motion_point()
         if p is None:
             return
         pts = self.setup.object_points @ p.R.T + p.x[self._layout.p]
+        if self._depth is None:
+            rig = np.linalg.inv(F[-1])
+            X = pts @ rig[:3, :3].T + rig[:3, 3]
+            self._log_frustum(float(np.median(self.setup.rig.to_cameras(X)[0, :, 2])))
         self._put("world/object/predicted", k, t, pts, _points)
         self._put("world/object/predicted/edges", k, t,
                   [pts[[i, j]] for i in range(len(pts)) for j in range(i + 1, len(pts))], _strips)
@@ -416,6 +448,15 @@ class Recorder:
             self._stage = est.stage
         self._links(k, t, est)
         self._motion(k, t, est)
+        off = est.time_offset
+        if off is not None and not self._time_offset:      # its plot joins the layout
+            self._time_offset = True
+            self.rec.send_blueprint(blueprint(self.truth is not None, groups=self._shown,
+                                              time_offset=True))
+        if off is not None and off["value"] is not None:
+            ms = 1e3 * off["value"], 2e3 * off["std"]
+            self._put("time_offset/estimate", k, t, ms[0])
+            self._put("time_offset/band", k, t, (ms[0] + ms[1], ms[0] - ms[1]))
         if est.nis is not None:
             self._put("nis/nis", k, t, est.nis)
             self._put("nis/band", k, t, self._nis_bounds(est.nis_dof))
@@ -464,4 +505,4 @@ class Recorder:
         if self._centroids:     # between the base and the object, sized by the arm
             scene = (0.5 * self._centroids[-1][2], 0.4 * self.setup.robot.reach())
         self.rec.send_blueprint(blueprint(self.truth is not None, self.ranges(), self._depth,
-                                          scene, self._shown))
+                                          scene, self._shown, self._time_offset))
