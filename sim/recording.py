@@ -21,14 +21,18 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.interpolate import CubicSpline
 
+from onlinecal.estimators.batch import crlb
 from onlinecal.io.joint_stream import JointStream
 from onlinecal.model.markers import Markers
+from onlinecal.model.parameters import TIME_OFFSET
+from onlinecal.model.sample import Sample
 from onlinecal.numerics.rotations import invert, transform
 
 from .bags import write_bag
 from .render import render_markers
 from .scenario import World, build_world
 from .schedule import aim
+from .study import true_motion_point
 
 __all__ = ["Recording", "cube_markers", "record"]
 
@@ -83,6 +87,21 @@ class Recording:
             uv = w.setup.rig.project(X)
             pixels.append(uv + noise_px * rng.standard_normal(uv.shape))
         return self.t, q, qdot, qddot, np.array(pixels)
+
+    def samples(self, noise_px: float, seed: int = 0) -> list:
+        """:meth:`log_arrays` as the calibrator's frames (:class:`onlinecal.Sample`)."""
+        t, q, qdot, qddot, pixels = self.log_arrays(noise_px, seed)
+        return [Sample(t[k], q[k], pixels=pixels[k], qdot=qdot[k], qddot=qddot[k])
+                for k in range(t.size)]
+
+    def bound(self, frames, noise, time_offset_std=None) -> dict:
+        """The Cramér-Rao bound of ``frames`` at the truth (the link errors in
+        the base gauge and, with ``time_offset_std``, the time offset)."""
+        truth = dict(self.world.truth()["link_errors"])
+        if time_offset_std is not None:
+            truth[TIME_OFFSET] = self.time_offset
+        return crlb(self.world.setup, frames, true_motion_point(self.world), truth, noise=noise,
+                    time_offset_std=time_offset_std)
 
     def write_bag(self, path, fmt: str = "mcap", topics=("/left/image_raw", "/right/image_raw"),
                   joints_topic: str = "/joint_states"):

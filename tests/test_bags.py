@@ -126,3 +126,26 @@ def test_simulated_recording_goes_bag_track_calibrate(tmp_path):
     z = [(p["error"] - truth[n]) / p["std"] for n, p in r["parameters"].items()
          if p["identifiable"]]
     assert len(z) >= 6 and max(map(abs, z)) < 5, z
+
+
+def test_a_bag_with_a_time_offset_goes_track_calibrate_with_the_offset_state(tmp_path):
+    """``simulate --bag --time-offset 0.03`` -> ``track`` -> ``calibrate``
+    with ``estimate_time_offset``: result.json's offset within 3 of its
+    1-sigma of the truth (fixed seed; beyond 3 sigma has probability
+    0.0027), that 1-sigma within 5% of the offset's Cramér-Rao bound and
+    below 5 ms; without the key, no ``time_offset`` is reported."""
+    import json
+    assert main(["simulate", "--bag", "--samples", "60", "--time-offset", "0.03",
+                 "--out", str(tmp_path / "sim")]) == 0
+    assert main(["track", str(tmp_path / "sim" / "bag"), "--setup",
+                 str(tmp_path / "sim" / "setup.toml"), "--out", str(tmp_path / "log"),
+                 "--joints", "/joint_states", "--images", TOPICS]) == 0
+    config = tmp_path / "offset.toml"
+    config.write_text("[filter]\nestimate_time_offset = true\n")
+    assert main(["calibrate", str(tmp_path / "log"), "--config", str(config),
+                 "--out", str(tmp_path / "r.json")]) == 0
+    off = json.loads((tmp_path / "r.json").read_text())["time_offset"]
+    assert off["identifiable"] and abs(off["value"] - 0.03) < 3 * off["std"], off
+    assert abs(off["std"] / off["crlb"] - 1) < 0.05 and off["std"] < 0.005
+    assert main(["calibrate", str(tmp_path / "log"), "--out", str(tmp_path / "r0.json")]) == 0
+    assert "time_offset" not in json.loads((tmp_path / "r0.json").read_text())

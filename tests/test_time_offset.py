@@ -10,7 +10,6 @@ import pytest
 from scipy.stats import chi2
 
 import onlinecal as oc
-from onlinecal.estimators.batch import crlb
 from onlinecal.model.config import Config
 from onlinecal.model.measurement import predict_images
 from onlinecal.model.parameters import TIME_OFFSET, ParameterSet
@@ -31,10 +30,7 @@ def recording():
     """200 frames at 10 Hz of an arm moving continuously (joints at 50 Hz),
     the images stamped 30 ms before the joints' clock says they were taken."""
     rec = record(Config().scenario, 200, time_offset=OFFSET)
-    t, q, qdot, qddot, pixels = rec.log_arrays(NOISE)
-    frames = [oc.Sample(t[k], q[k], pixels=pixels[k], qdot=qdot[k], qddot=qddot[k])
-              for k in range(t.size)]
-    return rec, frames
+    return rec, rec.samples(NOISE)
 
 
 def _run(setup, frames, estimate: bool):
@@ -85,10 +81,8 @@ def test_the_offset_is_estimated_at_its_bound(recording):
     rec, frames = recording
     cal, est, used = _run(rec.world.setup, frames, True)
     assert cal.used == len(frames) and est.health == "ok"
-    truth = dict(rec.world.truth()["link_errors"])
-    bound = crlb(rec.world.setup, used, true_motion_point(rec.world),
-                 {**truth, TIME_OFFSET: OFFSET}, noise=cal.noise,
-                 time_offset_std=_config(True).time_offset_std)
+    truth = rec.world.truth()["link_errors"]
+    bound = rec.bound(used, cal.noise, _config(True).time_offset_std)
     off = est.time_offset
     assert off["identifiable"] and abs(off["value"] - OFFSET) < 3 * off["std"], off
     assert abs(off["std"] / bound[TIME_OFFSET] - 1) < 0.05 and off["std"] < 0.005
@@ -103,8 +97,8 @@ def test_an_unmodelled_offset_biases_the_links_and_the_watch_sees_it(recording):
     ends ``inconsistent``."""
     rec, frames = recording
     cal, est, used = _run(rec.world.setup, frames, False)
-    truth = dict(rec.world.truth()["link_errors"])
-    bound = crlb(rec.world.setup, used, true_motion_point(rec.world), truth, noise=cal.noise)
+    truth = rec.world.truth()["link_errors"]
+    bound = rec.bound(used, cal.noise)
     z = np.array([(est.link_errors[n] - truth[n]) / bound[n]
                   for n in est.link_errors if est.identifiable[n] and bound[n]])
     assert np.sum(z ** 2) > chi2.ppf(0.999, z.size), z
