@@ -29,3 +29,22 @@ def test_helpers_equal_numpy(rng, m):
 def test_spd_inverse_refuses_what_is_not_positive_definite(S):
     with pytest.raises(np.linalg.LinAlgError, match="not positive definite"):
         sm.spd_inverse(S)
+
+
+def test_scaled_inverse_of_an_information_matrix_over_mixed_units(rng):
+    """Columns scaled from 1e-4 to 1e4 (angles against lever arms, a
+    condition number near 1e16): the inverse is one in every unit, ``D
+    A^-1 D  D^-1 A D^-1 = I`` with ``D = diag(A)^1/2`` to 1e-10, and
+    symmetric; a matrix that is not positive definite raises."""
+    from onlinecal.numerics.spd import scaled_inverse
+    J = rng.normal(size=(60, 6)) * np.logspace(-4, 4, 6)
+    A = J.T @ J
+    inv = scaled_inverse(A)
+    s = np.sqrt(np.diag(A))
+    np.testing.assert_allclose((inv * np.outer(s, s)) @ (A / np.outer(s, s)), np.eye(6),
+                               atol=1e-10)
+    np.testing.assert_array_equal(inv, inv.T)
+    with pytest.raises(np.linalg.LinAlgError):
+        scaled_inverse(np.diag([1.0, -1.0]))
+    with pytest.raises(np.linalg.LinAlgError):
+        scaled_inverse(np.array([[1.0, 2.0], [2.0, 1.0]]))

@@ -180,3 +180,15 @@ def test_the_recording_plots_the_offset_with_its_band(recording, tmp_path):
     assert value["values"][-1] == pytest.approx([1e3 * off["value"]])
     assert band["values"][-1] == pytest.approx([1e3 * (off["value"] + 2 * off["std"]),
                                                 1e3 * (off["value"] - 2 * off["std"])])
+
+
+def test_a_stream_no_fit_explains_still_starts_and_is_flagged():
+    """Seed 3's recording without the offset state: a fit of its early
+    window drives the normal equations out of positive definiteness. The
+    fit is dropped (not raised at every later step, which rejected every
+    frame as non_finite with the filter never started); the filter starts
+    and the health watch ends inconsistent."""
+    rec = record(dataclasses.replace(Config().scenario, seed=3), 200, time_offset=OFFSET)
+    cal, est, _ = _run(rec.world.setup, rec.samples(NOISE, 3), False)
+    assert est.stage == "full" and "non_finite" not in cal.rejected
+    assert est.health == "inconsistent"

@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.linalg.lapack import dpotrf, dpotrs
 
-__all__ = ["SPDFactor"]
+__all__ = ["SPDFactor", "scaled_inverse"]
 
 
 class SPDFactor:
@@ -25,3 +25,19 @@ class SPDFactor:
         """``S^-1 B`` for B of shape (m,) or (m, k)."""
         x, _ = dpotrs(self._c, B, lower=0)
         return x
+
+
+def scaled_inverse(A: np.ndarray) -> np.ndarray:
+    """The inverse of a symmetric positive-definite ``A`` through the
+    Cholesky factor of its unit-diagonal scaling ``D A D``, ``D =
+    diag(A)^-1/2``: an information matrix over radians, lengths and rates
+    owes most of its condition number to those scales, which the scaling
+    removes (a plain inverse of one over lever arms of 100 and angles of
+    1e-4 returned negative variances). Symmetric; raises
+    ``numpy.linalg.LinAlgError`` unless A is positive definite."""
+    d = np.diag(A)
+    if not np.all(d > 0):
+        raise np.linalg.LinAlgError("information matrix with a non-positive diagonal")
+    s = 1.0 / np.sqrt(d)
+    inv = SPDFactor(A * np.outer(s, s)).solve(np.eye(d.size)) * np.outer(s, s)
+    return 0.5 * (inv + inv.T)

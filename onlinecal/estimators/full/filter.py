@@ -266,14 +266,23 @@ class FullInformationFilter:
         (:meth:`.window_fit.WindowFit.advance`); an ended fit becomes the
         filter state, without the frames its screening deleted. A screening
         that cannot tell which frame is bad (``frame_check.screen_window``)
-        leaves state and window as they are: the window is screened again
+        leaves state and window as they are, and so does a fit whose normal
+        equations lose positive definiteness: the window is screened again
         once it has grown by half (:meth:`_may_screen`); the first fit, up
         to ``DEFER_FACTOR`` times the identification window, after which
         the fit of every frame starts the filter."""
         if self._fitting is None:
             return
         initial = self.x is None
-        self._fitting, outcome = self._fitting.advance(self, self._window, self.cfg.step_budget)
+        try:
+            self._fitting, outcome = self._fitting.advance(self, self._window,
+                                                           self.cfg.step_budget)
+        except np.linalg.LinAlgError:
+            # normal equations no longer positive definite (a stream the
+            # model cannot explain drove the iterate off): the fit is
+            # dropped like one that cannot tell which frame is bad, instead
+            # of failing, and rejecting, every frame from now on
+            self._fitting, outcome = None, None
         if self._fitting is not None:
             return
         self._waiting = False

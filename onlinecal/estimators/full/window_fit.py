@@ -36,6 +36,7 @@ import numpy as np
 
 from ...model.dynamics import MotionPoint
 from ...numerics.rotations import exp_so3, log_so3
+from ...numerics.spd import scaled_inverse
 from ..batch import gauge
 from ..frame_check import screen_verdict
 from ..identifiability import Identifiability
@@ -168,8 +169,7 @@ class WindowFit:
                                   False), None
         info = job.A + np.diag(job.prior ** -2.0)
         grad = job.g - prior_res / job.prior
-        cov = np.linalg.inv(info)
-        cov = 0.5 * (cov + cov.T)
+        cov = scaled_inverse(info)
         step = cov @ grad
         if job.end is None:
             return job._ended(filt, window, cov, step, prior_res)
