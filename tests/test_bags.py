@@ -149,3 +149,15 @@ def test_a_bag_with_a_time_offset_goes_track_calibrate_with_the_offset_state(tmp
     assert abs(off["std"] / off["crlb"] - 1) < 0.05 and off["std"] < 0.005
     assert main(["calibrate", str(tmp_path / "log"), "--out", str(tmp_path / "r0.json")]) == 0
     assert "time_offset" not in json.loads((tmp_path / "r0.json").read_text())
+
+
+def test_a_message_without_a_header_stamp_takes_the_bags_log_time():
+    from types import SimpleNamespace
+
+    from onlinecal.io.bags import _stamp
+
+    def msg(sec, nanosec):
+        return SimpleNamespace(header=SimpleNamespace(stamp=SimpleNamespace(sec=sec,
+                                                                             nanosec=nanosec)))
+    assert _stamp(msg(12, 500_000_000), 99_000_000_000) == 12.5
+    assert _stamp(msg(0, 0), 3_250_000_000) == 3.25

@@ -3,7 +3,8 @@ ROS 2 bag (sqlite3 or MCAP) read with ``rosbags``, no ROS install needed.
 
 ``sensor_msgs/JointState`` gives the joint stream: its angles matched by
 ``[robot] joint_names`` when the setup lists them, else taken in message
-order, at the message header's stamps. ``sensor_msgs/Image`` (mono8,
+order, at the message header's stamps (the bag's log time where a driver
+left a stamp zero). ``sensor_msgs/Image`` (mono8,
 mono16, rgb8, bgr8, rgba8, bgra8) or ``sensor_msgs/CompressedImage`` gives
 one camera per topic, in ``[[camera]]`` order. The bag is read twice,
 message by message (joints, then images): no image is kept, only its
@@ -42,8 +43,13 @@ def is_bag(path) -> bool:
         (path.is_dir() and (path / "metadata.yaml").exists())
 
 
-def _stamp(msg) -> float:
-    return msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+def _stamp(msg, logged: int) -> float:
+    """A message's time, s: its header stamp, or where a driver left that
+    zero, the time the bag logged it (``logged``, ns)."""
+    stamp = msg.header.stamp
+    if stamp.sec == 0 and stamp.nanosec == 0:
+        return 1e-9 * logged
+    return stamp.sec + 1e-9 * stamp.nanosec
 
 
 def grey(msg, msgtype: str, where: str) -> np.ndarray:
@@ -84,8 +90,8 @@ def _connections(reader, topic: str, types, bag) -> list:
 def _joint_stream(reader, topic: str, names, n: int, bag) -> JointStream:
     where = f"{bag} {topic}"
     t, q, order = [], [], None
-    for conn, _, raw in reader.messages(connections=_connections(reader, topic,
-                                                                  (JOINT_TYPE,), bag)):
+    for conn, logged, raw in reader.messages(connections=_connections(reader, topic,
+                                                                       (JOINT_TYPE,), bag)):
         msg = reader.deserialize(raw, conn.msgtype)
         if order is None:
             if names:
@@ -100,7 +106,7 @@ def _joint_stream(reader, topic: str, names, n: int, bag) -> JointStream:
                                    f"has {n} (list [robot] joint_names to pick them)")
                 order = list(range(n))
         position = np.asarray(msg.position, float)
-        t.append(_stamp(msg))
+        t.append(_stamp(msg, logged))
         q.append(position[order])
     if len(t) < 2:
         raise LogError(f"{where}: {len(t)} JointState messages; a joint stream needs 2 or more")
@@ -131,12 +137,12 @@ def read_bag_frames(bag, joints_topic: str, image_topics, detect, n: int, joint_
         camera_of = {c.id: k for k, cs in enumerate(conns) for c in cs}
         per_camera = [[] for _ in image_topics]                 # (stamp, corners)
         count = sum(c.msgcount for cs in conns for c in cs)
-        for done, (conn, _, raw) in enumerate(reader.messages(
+        for done, (conn, logged, raw) in enumerate(reader.messages(
                 connections=[c for cs in conns for c in cs]), 1):
             msg = reader.deserialize(raw, conn.msgtype)
             k = camera_of[conn.id]
             image = grey(msg, conn.msgtype, f"{bag} {conn.topic}")
-            per_camera[k].append((_stamp(msg), detect(k, image)))
+            per_camera[k].append((_stamp(msg, logged), detect(k, image)))
             if progress is not None and (done % 10 == 0 or done == count):
                 print(f"\rtrack: image {done}/{count}", end="", file=progress, flush=True)
         if progress is not None and count:
