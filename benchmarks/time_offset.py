@@ -7,9 +7,12 @@ the arm on a spline through random waypoints, joints at 5x the 10 Hz frame
 rate, images stamped ``--offset`` s before the joints' clock says they were
 taken; its own waypoints and noise per seed), calibrated by the full
 estimator with ``estimate_time_offset`` on and off. Reported: the offset's
-error over its reported 1-sigma and that 1-sigma over the Cramér-Rao bound;
-for the link errors the pooled RMS(error / CRLB) and the largest |error| /
-CRLB; the frames used and the health watch at the end.
+error over its reported 1-sigma and that 1-sigma over the Cramér-Rao bound,
+with the joints expanded about the stamps (one pass, as the calibrator gets
+frames in a loop) and read again at the stamps plus the first pass's
+estimate (two passes, as ``onlinecal calibrate`` runs a log with its joint
+stream); for the link errors the pooled RMS(error / CRLB) and the largest
+|error| / CRLB; the frames used and the health watch at the end.
 """
 
 from __future__ import annotations
@@ -26,9 +29,9 @@ from onlinecal.model.parameters import TIME_OFFSET
 from onlinecal_sim.recording import record
 
 
-def run(seed: int, samples: int, offset: float, estimate: bool) -> dict:
+def run(seed: int, samples: int, offset: float, estimate: bool, joints_at: float = 0.0) -> dict:
     rec = record(dataclasses.replace(Config().scenario, seed=seed), samples, time_offset=offset)
-    frames = rec.samples(Config().scenario.noise_px, seed)
+    frames = rec.samples(Config().scenario.noise_px, seed, joints_at)
     fc = dataclasses.replace(Config().filter, estimate_time_offset=estimate)
     cal = oc.Calibrator(rec.world.setup, fc)
     used = []
@@ -46,6 +49,7 @@ def run(seed: int, samples: int, offset: float, estimate: bool) -> dict:
            "worst": float(np.abs(z).max()), "seconds": seconds}
     if estimate:
         off = est.time_offset
+        out["value"] = off["value"]
         out["offset_z"] = (off["value"] - offset) / off["std"]
         out["offset_std"] = off["std"]
         out["std_over_crlb"] = off["std"] / bound[TIME_OFFSET]
@@ -60,19 +64,24 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     print(f"{args.runs} recordings of {args.samples} frames, time offset {args.offset} s, "
           f"noise {Config().scenario.noise_px} px")
-    print("seed | state: offset (error/std, std ms, std/CRLB), links pooled/worst, used, "
-          "health | no state: links pooled/worst, used, health")
+    print("seed | state, two passes: offset (error/std, std ms, std/CRLB), links pooled/worst, "
+          "used, health | one pass: offset error/std | no state: links pooled/worst, used, "
+          "health")
     rows = []
     for seed in range(args.runs):
-        a = run(seed, args.samples, args.offset, True)
+        one = run(seed, args.samples, args.offset, True)
+        a = run(seed, args.samples, args.offset, True, one["value"])
         b = run(seed, args.samples, args.offset, False)
-        rows.append((a, b))
+        rows.append((a, b, one))
         print(f"{seed:4d} | {a['offset_z']:+.2f} {1e3 * a['offset_std']:.4f} "
               f"{a['std_over_crlb']:.3f}, {a['pooled']:.2f}/{a['worst']:.2f}, {a['used']}, "
-              f"{a['health']} | {b['pooled']:.2f}/{b['worst']:.2f}, {b['used']}, {b['health']}")
-    z = np.array([a["offset_z"] for a, _ in rows])
-    print(f"offset: RMS(error/std) {np.sqrt(np.mean(z ** 2)):.2f}; median std/CRLB "
-          f"{np.median([a['std_over_crlb'] for a, _ in rows]):.3f}")
+              f"{a['health']} | {one['offset_z']:+.2f} | {b['pooled']:.2f}/{b['worst']:.2f}, "
+              f"{b['used']}, {b['health']}")
+    for name, k in (("two passes", 0), ("one pass", 2)):
+        z = np.array([r[k]["offset_z"] for r in rows])
+        ratio = np.median([r[k]["std_over_crlb"] for r in rows])
+        print(f"offset, {name}: mean error/std {np.mean(z):+.2f}, RMS "
+              f"{np.sqrt(np.mean(z ** 2)):.2f}; median std/CRLB {ratio:.3f}")
     for name, k in (("with the state", 0), ("without", 1)):
         pooled = [r[k]["pooled"] for r in rows]
         print(f"links {name}: median pooled RMS(error/CRLB) {np.median(pooled):.2f} "
@@ -80,7 +89,7 @@ def main(argv=None) -> int:
               f"{sum(r[k]['health'] != 'ok' for r in rows)} of {len(rows)}; median frames used "
               f"{np.median([r[k]['used'] for r in rows]):.0f}")
     print(f"calibrate time per run, with the state: median "
-          f"{np.median([a['seconds'] for a, _ in rows]):.1f} s")
+          f"{np.median([a['seconds'] for a, _, _ in rows]):.1f} s")
     return 0
 
 

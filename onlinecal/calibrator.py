@@ -61,18 +61,22 @@ def _numbers(value, shape) -> np.ndarray | float | None:
     return np.array(a, dtype=float)
 
 
-def _joint_rates(s, shape) -> tuple[str | None, np.ndarray | None, np.ndarray | None]:
-    """``(reason, qdot, qddot)`` of a frame for the time offset's model: the
-    joint velocity it needs and the acceleration it takes when given (None
-    if not); ``reason`` ``bad_shape`` or ``non_finite`` when they are unusable."""
+def _joint_rates(s, shape) -> tuple[str | None, tuple]:
+    """``(reason, (qdot, qddot, joints_at))`` of a frame for the time
+    offset's model: the joint velocity it needs, the acceleration it takes
+    when given (None if not) and the time its joints are of
+    (``Sample.joints_at``); ``reason`` ``bad_shape`` or ``non_finite`` when
+    they are unusable."""
     qdot = _numbers(getattr(s, "qdot", None), shape)
     given = getattr(s, "qddot", None)
     qddot = None if given is None else _numbers(given, shape)
-    if qdot is None or (given is not None and qddot is None):
-        return "bad_shape", None, None
-    if not np.all(np.isfinite(qdot)) or (qddot is not None and not np.all(np.isfinite(qddot))):
-        return "non_finite", None, None
-    return None, qdot, qddot
+    at = _numbers(getattr(s, "joints_at", 0.0), ())
+    if qdot is None or at is None or (given is not None and qddot is None):
+        return "bad_shape", ()
+    if not (np.all(np.isfinite(qdot)) and math.isfinite(at)) \
+            or (qddot is not None and not np.all(np.isfinite(qddot))):
+        return "non_finite", ()
+    return None, (qdot, qddot, float(at))
 
 
 _NON_FINITE, _TOO_FEW_POINTS = 1, 2
@@ -350,9 +354,9 @@ class Calibrator:
         z = _numbers(fields[2], self._pixel_shape)
         if t is None or q is None or z is None:
             return "bad_shape", None
-        rates, qdot, qddot = None, None, None
+        rates, joints = None, (None, None, 0.0)
         if self.cfg.estimate_time_offset:
-            rates, qdot, qddot = _joint_rates(s, self._q_shape)
+            rates, joints = _joint_rates(s, self._q_shape)
             if rates == "bad_shape":
                 return rates, None
         t = float(t)
@@ -362,7 +366,8 @@ class Calibrator:
             return "time_order", None
         if np.all(np.isfinite(z), axis=-1).any(axis=0).sum() < 3:
             return "too_few_points", None
-        return None, Sample(t, q, pixels=z, qdot=qdot, qddot=qddot)
+        qdot, qddot, at = joints
+        return None, Sample(t, q, pixels=z, qdot=qdot, qddot=qddot, joints_at=at)
 
     def step(self, sample: Sample | Measurement) -> Snapshot:
         """Consume one frame and return the current estimate. Never raises

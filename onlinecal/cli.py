@@ -75,6 +75,8 @@ def _calibrate(args) -> int:
     if args.holdout is not None:
         from .estimators.validation import held_out
         held = held_out(len(samples), args.holdout)
+    if cfg.filter.estimate_time_offset and getattr(log, "joint_t", None) is not None:
+        samples = list(log.samples(joints_at=_first_offset(setup, cfg, samples, held)))
     training = [s for s, h in zip(samples, held) if not h]
     cal = Calibrator(setup, cfg)
     recorder = None
@@ -125,6 +127,22 @@ def _calibrate(args) -> int:
                 print(f"held-out {v['frames']} frames: rms {key} {v[f'rms_{key}_before']:.6g} "
                       f"before, {v[f'rms_{key}_after']:.6g} after")
     return 0
+
+
+def _first_offset(setup, cfg, samples, held) -> float:
+    """The time offset a first pass over the training frames estimates (0
+    where it does not determine one). The run that counts reads each
+    frame's joints from the log's joint stream at its stamp plus this
+    offset, so the offset's second-order model (docs/model.md section 13)
+    expands about a point near the truth: about the stamp, the third-order
+    term biases a 50 ms offset by several of its 1-sigmas on a fast arm."""
+    from .calibrator import Calibrator
+
+    cal = Calibrator(setup, cfg)
+    for s, h in zip(samples, held):
+        if not h:
+            est = cal.step(s)
+    return est.time_offset["value"] or 0.0
 
 
 def _image_outcome(args, cal, cfg, used, est):

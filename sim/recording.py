@@ -88,11 +88,14 @@ class Recording:
             pixels.append(uv + noise_px * rng.standard_normal(uv.shape))
         return self.t, q, qdot, qddot, np.array(pixels)
 
-    def samples(self, noise_px: float, seed: int = 0) -> list:
-        """:meth:`log_arrays` as the calibrator's frames (:class:`onlinecal.Sample`)."""
+    def samples(self, noise_px: float, seed: int = 0, joints_at: float = 0.0) -> list:
+        """:meth:`log_arrays` as the calibrator's frames (:class:`onlinecal.Sample`),
+        their joints read from the joint stream at ``t + joints_at``."""
         t, q, qdot, qddot, pixels = self.log_arrays(noise_px, seed)
-        return [Sample(t[k], q[k], pixels=pixels[k], qdot=qdot[k], qddot=qddot[k])
-                for k in range(t.size)]
+        if joints_at:
+            q, qdot, qddot, _ = JointStream(self.t_joints, self.q_joints).at(t + joints_at)
+        return [Sample(t[k], q[k], pixels=pixels[k], qdot=qdot[k], qddot=qddot[k],
+                       joints_at=joints_at) for k in range(t.size)]
 
     def bound(self, frames, noise, time_offset_std=None) -> dict:
         """The Cramér-Rao bound of ``frames`` at the truth (the link errors in

@@ -57,7 +57,7 @@ def test_the_offset_column_matches_finite_differences(recording):
     def pixels(offset):
         f = e.copy()
         f[-1] = offset
-        q, rate = params.joints(s.q, f, s.qdot, s.qddot)
+        q, rate = params.joints(s, f)
         arm = params.model(f)
         return predict_images(arm, setup.rig, setup.object_points, point.R, point.x[3:6], q,
                               params.jacobian(arm, q, f, rate)), q
@@ -192,3 +192,19 @@ def test_a_stream_no_fit_explains_still_starts_and_is_flagged():
     cal, est, _ = _run(rec.world.setup, rec.samples(NOISE, 3), False)
     assert est.stage == "full" and "non_finite" not in cal.rejected
     assert est.health == "inconsistent"
+
+
+def test_a_large_offset_is_unbiased_once_the_joints_are_read_near_it():
+    """50 ms on a fast arm (seed 2): with the joints expanded about the
+    stamp, the third-order term biases the offset by more than 3 of its
+    1-sigmas; with them read from the joint stream at the stamp plus a
+    first pass's estimate (``Sample.joints_at``, what ``onlinecal
+    calibrate`` does) it is within 3 (fixed seed; beyond 3 sigma has
+    probability 0.0027)."""
+    rec = record(dataclasses.replace(Config().scenario, seed=2), 200, time_offset=0.05)
+    _, first, _ = _run(rec.world.setup, rec.samples(NOISE, 2), True)
+    off = first.time_offset
+    assert abs(off["value"] - 0.05) > 3 * off["std"]
+    _, est, _ = _run(rec.world.setup, rec.samples(NOISE, 2, joints_at=off["value"]), True)
+    off = est.time_offset
+    assert abs(off["value"] - 0.05) < 3 * off["std"], off

@@ -10,7 +10,7 @@ from test_pixels import camera_setup
 import onlinecal as oc
 from onlinecal.cli import main
 from onlinecal.io.joint_stream import JointStream
-from onlinecal.io.logs import dumps_toml, read_log
+from onlinecal.io.logs import dumps_toml, read_log, write_pixel_log
 from onlinecal.numerics.rotations import transform
 from onlinecal_sim.render import render_markers
 
@@ -87,6 +87,25 @@ def test_track_interpolates_the_joint_stream(tracked):
     np.testing.assert_allclose(log.q, np.array([0.1, 0.0, -0.2]) + np.outer(times, rates),
                                atol=1e-12)
     np.testing.assert_allclose(log.qdot, np.broadcast_to(rates, log.qdot.shape), atol=1e-9)
+
+
+def test_the_log_keeps_the_joint_stream_and_reads_it_at_an_offset(tracked, tmp_path):
+    """The tracked log holds the joint stream it was read from; its frames
+    read at the stamps plus 20 ms are the stream there (linear joints:
+    exact), marked with ``joints_at``; a log with half the stream is refused."""
+    _, _, log, times, rates = tracked
+    assert log.joint_t.shape == (15,) and log.joint_q.shape == (15, 3)
+    frames = list(log.samples(joints_at=0.02))
+    np.testing.assert_allclose([s.q for s in frames],
+                               np.array([0.1, 0.0, -0.2]) + np.outer(times + 0.02, rates),
+                               atol=1e-12)
+    assert all(s.joints_at == 0.02 for s in frames)
+    write_pixel_log(tmp_path, log.setup, log.t, log.q, log.qdot, log.pixels)
+    with np.load(tmp_path / "samples.npz") as z:
+        arrays = dict(z)
+    np.savez(tmp_path / "samples.npz", **arrays, joint_t=log.joint_t)
+    with pytest.raises(oc.LogError, match="joint_t and joint_q"):
+        read_log(tmp_path)
 
 
 def test_joint_stream_outside_its_span_and_bad_times():

@@ -55,7 +55,7 @@ def stacked_jacobian(setup: Setup, layout: MotionLayout, ref: MotionPoint, error
     rows, res = [], []
     for s in frames:
         R, x, F = layout.propagate(ref.R, ref.x, ref.t, s.t - ref.t)
-        q, rate = params.joints(s.q, errors, s.qdot, s.qddot)
+        q, rate = params.joints(s, errors)
         pred = predict_images(robot, setup.rig, setup.object_points, R, x[layout.p], q,
                               params.jacobian(robot, q, errors, rate))
         z, seen = s.images, s.observed()

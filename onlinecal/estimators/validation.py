@@ -83,7 +83,7 @@ def image_scores(setup: Setup, frames, point: MotionPoint, params: ParameterSet,
     sq = []
     for s in frames:
         R, x, _ = layout.propagate(point.R, point.x, point.t, s.t - point.t)
-        q, _ = params.joints(s.q, errors, s.qdot, s.qddot)
+        q, _ = params.joints(s, errors)
         uv = predict_images(arm, setup.rig, setup.object_points, R, x[layout.p], q).uv
         d = s.images - uv
         seen = ~np.isnan(d).any(axis=-1)

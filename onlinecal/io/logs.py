@@ -3,8 +3,9 @@
 
 ``samples.npz`` holds ``t`` (N,), ``q`` (N, n), and for a ``[stereo]``
 setup ``uv_left`` and ``uv_right`` (N, P, 2), for a ``[[camera]]`` setup
-``pixels`` (N, C, P, 2), ``qdot`` (N, n) and optionally ``qddot`` (N, n),
-float64, NaN where a point was not seen; a device log (``[measurement]
+``pixels`` (N, C, P, 2), ``qdot`` (N, n) and optionally ``qddot`` (N, n)
+and the joint stream they come from, ``joint_t`` (M,) and ``joint_q`` (M,
+n), float64, NaN where a point was not seen; a device log (``[measurement]
 kind = "pose"`` or ``"position"``) holds ``pose`` (N, 4, 4) or
 ``position`` (N, 3), and optionally ``cov`` (N, m, m). Files are written
 to a temporary name and renamed, so an interrupted write leaves no
@@ -29,6 +30,7 @@ from ..model.cameras import CameraRig
 from ..model.devices import DeviceSetup, Measurement
 from ..model.sample import Sample
 from ..model.setup import Setup, load_setup
+from .joint_stream import JointStream
 
 __all__ = ["DeviceLog", "RecordedLog", "dumps_toml", "read_log", "read_truth", "write_atomic",
            "write_device_log", "write_log", "write_pixel_log"]
@@ -42,7 +44,8 @@ PIXEL_KEYS = ("t", "q", "qdot", "pixels")
 class RecordedLog:
     """A log read back: its setup and the sample arrays (``uv_left``,
     ``uv_right`` of a stereo log, else None; ``pixels``, ``qdot`` and, when
-    it holds them, ``qddot`` of a log of pixel cameras, else None)."""
+    it holds them, ``qddot`` and the joint stream ``joint_t``, ``joint_q``
+    of a log of pixel cameras, else None)."""
 
     setup: Setup
     t: np.ndarray
@@ -52,17 +55,23 @@ class RecordedLog:
     pixels: np.ndarray | None = None
     qdot: np.ndarray | None = None
     qddot: np.ndarray | None = None
+    joint_t: np.ndarray | None = None
+    joint_q: np.ndarray | None = None
 
     def __len__(self) -> int:
         return self.t.shape[0]
 
-    def samples(self) -> Iterator[Sample]:
-        """The frames in order, as :class:`onlinecal.Sample`."""
+    def samples(self, joints_at: float = 0.0) -> Iterator[Sample]:
+        """The frames in order, as :class:`onlinecal.Sample`; ``joints_at``
+        (s, a log with its joint stream): their joints read from the stream
+        at ``t + joints_at`` (``Sample.joints_at``) instead of the log's."""
+        q, qdot, qddot = self.q, self.qdot, self.qddot
+        if joints_at:
+            q, qdot, qddot, _ = JointStream(self.joint_t, self.joint_q).at(self.t + joints_at)
         for k in range(len(self)):
             if self.pixels is not None:
-                yield Sample(float(self.t[k]), self.q[k], pixels=self.pixels[k],
-                             qdot=self.qdot[k],
-                             qddot=None if self.qddot is None else self.qddot[k])
+                yield Sample(float(self.t[k]), q[k], pixels=self.pixels[k], qdot=qdot[k],
+                             qddot=None if qddot is None else qddot[k], joints_at=joints_at)
             else:
                 yield Sample(float(self.t[k]), self.q[k], self.uv_left[k], self.uv_right[k])
 
@@ -148,12 +157,15 @@ def write_log(logdir, setup: Setup, t, q, uv_left, uv_right, truth: Mapping | No
 
 
 def write_pixel_log(logdir, setup: Setup, t, q, qdot, pixels, truth: Mapping | None = None,
-                    qddot=None):
+                    qddot=None, joints: JointStream | None = None):
     """Write a recorded log directory of a setup of pixel cameras (created if
-    needed); ``qddot`` (N, n), the joint accelerations, is optional."""
+    needed); ``qddot`` (N, n), the joint accelerations, and ``joints``, the
+    joint stream they were read from, are optional."""
     arrays = dict(zip(PIXEL_KEYS, (t, q, qdot, pixels)))
     if qddot is not None:
         arrays["qddot"] = qddot
+    if joints is not None:
+        arrays["joint_t"], arrays["joint_q"] = joints.t, joints.q
     _write(logdir, setup, arrays, truth)
 
 
@@ -225,15 +237,20 @@ def read_log(logdir) -> RecordedLog | DeviceLog:
         return DeviceLog(setup, t, arrays["q"], arrays[setup.kind], arrays.get("cov"))
     pixels = isinstance(setup.rig, CameraRig)
     keys = PIXEL_KEYS if pixels else SAMPLE_KEYS
-    arrays = _arrays(path, keys, optional=("qddot",) if pixels else ())
+    arrays = _arrays(path, keys, optional=("qddot", "joint_t", "joint_q") if pixels else ())
     t = arrays["t"]
     N, P = t.shape[0] if t.ndim == 1 else -1, setup.object_points.shape[0]
     images = {"pixels": (N, len(setup.rig), P, 2), "qdot": (N, n), "qddot": (N, n)} \
         if pixels else \
         {"uv_left": (N, P, 2), "uv_right": (N, P, 2)}
-    _check_shapes(path, arrays, {"t": (N,), "q": (N, n), **images},
+    stream_t = arrays.get("joint_t", t)
+    M = stream_t.shape[0] if stream_t.ndim == 1 else -1
+    _check_shapes(path, arrays, {"t": (N,), "q": (N, n), "joint_q": (M, n), **images},
                   f"N samples, n = {n} joints, P = {P} points"
-                  + (f", C = {len(setup.rig)} cameras" if pixels else ""))
+                  + (f", C = {len(setup.rig)} cameras" if pixels else "")
+                  + (f", M = {M} joint states" if "joint_t" in arrays else ""))
+    if ("joint_t" in arrays) != ("joint_q" in arrays):
+        raise LogError(f"{path}: holds one of joint_t and joint_q; the joint stream needs both")
     return RecordedLog(setup, **arrays)
 
 

@@ -86,7 +86,8 @@ def track(frames_dir, setup: Setup, out, progress=None,
                        "folder of images per camera)")
     frames = read_csv(frames_dir / "frames.csv", ["frame", "t"], text=("frame",))
     t = frames["t"]
-    q, qdot, qddot, inside = read_joints_csv(frames_dir / "joints.csv", setup.robot.n).at(t)
+    stream = read_joints_csv(frames_dir / "joints.csv", setup.robot.n)
+    q, qdot, qddot, inside = stream.at(t)
     cams, P = setup.rig.cameras, setup.object_points.shape[0]
     pixels = np.full((t.size, len(cams), P, 2), np.nan)
     detector, index = setup.markers.detector(refinement), setup.markers.index()
@@ -103,7 +104,7 @@ def track(frames_dir, setup: Setup, out, progress=None,
             print(f"\rtrack: frame {k + 1}/{t.size}", end="", file=progress, flush=True)
     if progress is not None and t.size:
         print(file=progress)
-    write_pixel_log(out, setup, t, q, qdot, pixels, qddot=qddot)
+    write_pixel_log(out, setup, t, q, qdot, pixels, qddot=qddot, joints=stream)
     return TrackResult(t, pixels, int((~inside).sum()))
 
 
@@ -127,5 +128,5 @@ def track_bag(bag, setup: Setup, out, joints_topic: str, image_topics,
     stream, t, pixels = read_bag_frames(bag, joints_topic, image_topics, detect, setup.robot.n,
                                         setup.joint_names, progress)
     q, qdot, qddot, inside = stream.at(t)
-    write_pixel_log(out, setup, t, q, qdot, pixels, qddot=qddot)
+    write_pixel_log(out, setup, t, q, qdot, pixels, qddot=qddot, joints=stream)
     return TrackResult(t, pixels, int((~inside).sum()))

@@ -87,17 +87,18 @@ class ParameterSet:
         arm = self.robot.with_errors(e[:m])
         return arm.with_mount_error(e[m:m + 6]) if self.mount else arm
 
-    def joints(self, q, errors, qdot=None, qddot=None):
-        """``(q', rate)``: the joint angles of a frame stamped with measured
-        ``q`` and joint velocity ``qdot`` (acceleration ``qddot``, None: 0),
-        ``q' = q(t + time_offset)`` to second order, and ``rate = dq'/d
-        time_offset``, when the offset is estimated; else ``(q, None)``."""
+    def joints(self, s, errors):
+        """``(q', rate)`` of the frame ``s`` (a :class:`.sample.Sample`):
+        when the offset is estimated, its joint angles ``q' = q(t +
+        time_offset)`` to second order about the time its ``q``, ``qdot``
+        and ``qddot`` (None: 0) are of, ``t + s.joints_at``, and ``rate =
+        dq'/d time_offset``; else ``(s.q, None)``."""
         if not self.time_offset:
-            return q, None
-        d = float(errors[-1])
-        if qddot is None:
-            return q + d * qdot, qdot
-        return q + d * (qdot + 0.5 * d * qddot), qdot + d * qddot
+            return s.q, None
+        d = float(errors[-1]) - s.joints_at
+        if s.qddot is None:
+            return s.q + d * s.qdot, s.qdot
+        return s.q + d * (s.qdot + 0.5 * d * s.qddot), s.qdot + d * s.qddot
 
     def jacobian(self, arm: RobotModel, q, errors, rate=None) -> np.ndarray:
         """(6, size) (or (N, 6, size)): the base-frame left twist of the rig

@@ -20,7 +20,11 @@ class Sample:
     camera, NaN where a camera did not see a point. qdot, qddot : (n,)
     joint velocity (rad/s) and acceleration (rad/s^2) at ``t``: the time
     offset's model (``[filter] estimate_time_offset``) needs ``qdot`` and
-    takes ``qddot`` when given. Arrays are taken as given (no copy).
+    takes ``qddot`` when given. joints_at : s, the joint stream's time the
+    frame's ``q``, ``qdot`` and ``qddot`` are of is ``t + joints_at`` (0:
+    the stamp); the offset's model expands about it, so a frame whose
+    joints were read near its estimated offset is modelled closer to
+    exactly. Arrays are taken as given (no copy).
     """
 
     t: float
@@ -30,6 +34,7 @@ class Sample:
     pixels: np.ndarray | None = None
     qdot: np.ndarray | None = None
     qddot: np.ndarray | None = None
+    joints_at: float = 0.0
 
     @property
     def images(self) -> np.ndarray:
@@ -53,7 +58,7 @@ class Sample:
         keep = np.asarray(keep)
         if self.pixels is not None:
             return Sample(self.t, self.q, pixels=np.where(keep[..., None], self.pixels, np.nan),
-                          qdot=self.qdot, qddot=self.qddot)
+                          qdot=self.qdot, qddot=self.qddot, joints_at=self.joints_at)
         keep = keep[:, None] if keep.ndim == 1 else keep.all(axis=0)[:, None]
         return Sample(self.t, self.q, np.where(keep, self.uv_left, np.nan),
                       np.where(keep, self.uv_right, np.nan))

@@ -584,11 +584,13 @@ class FullInformationFilter:
         }
 
     def _window_rates(self) -> dict:
-        """The window's joint velocities and accelerations (NaN: not given)."""
+        """The window's joint velocities, accelerations (NaN: not given) and
+        the times their joints are of (``Sample.joints_at``)."""
         n = self.setup.robot.n
         qddot = [np.full(n, np.nan) if s.qddot is None else s.qddot for s in self._window]
         return {"qdot": np.array([s.qdot for s in self._window]).reshape(-1, n),
-                "qddot": np.array(qddot).reshape(-1, n)}
+                "qddot": np.array(qddot).reshape(-1, n),
+                "joints_at": np.array([s.joints_at for s in self._window])}
 
     def load_state(self, st: dict) -> None:
         """Inverse of :meth:`state` on a filter built from the same setup and config."""
@@ -606,8 +608,10 @@ class FullInformationFilter:
         w = st["window"]
         none = [None] * len(w["t"])
         qddot = [None if a is None or np.isnan(a).any() else a for a in w.get("qddot", none)]
-        self._window = ([Sample(float(t), q, pixels=z, qdot=v, qddot=a) for t, q, z, v, a in
-                         zip(w["t"], w["q"], w["pixels"], w.get("qdot", none), qddot)]
+        self._window = ([Sample(float(t), q, pixels=z, qdot=v, qddot=a, joints_at=float(at))
+                         for t, q, z, v, a, at in
+                         zip(w["t"], w["q"], w["pixels"], w.get("qdot", none), qddot,
+                             w.get("joints_at", np.zeros(len(w["t"]))))]
                         if self._pixels else
                         [Sample(float(t), q, ul, ur) for t, q, ul, ur in
                          zip(w["t"], w["q"], w["uv_left"], w["uv_right"])])

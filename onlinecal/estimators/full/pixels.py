@@ -40,7 +40,7 @@ class PixelWorkspace:
         ``status`` 0, ``BEHIND`` or ``NON_FINITE``."""
         params = self.params
         robot = params.model(errors)
-        q, rate = params.joints(q, errors, s.qdot, s.qddot)
+        q, rate = params.joints(s, errors)
         twist = params.jacobian(robot, q, errors, rate)[:, columns]
         pred = predict_images(robot, self.setup.rig, self.setup.object_points, R, p, q, twist)
         seen = s.observed() & use
