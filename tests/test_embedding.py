@@ -358,3 +358,27 @@ def test_healthy_copy_is_not_changed_by_later_steps(paper_200, estimator, k):
         again.step(s)
     assert np.array_equal(again.x, straight._filter.x)
     assert np.array_equal(again.P, straight._filter.P)
+
+
+def test_compiled_pose_test_equals_the_reference(paper_world):
+    """The early window's pose test of a stereo frame through the compiled
+    kernels (``full.pose_test``) against ``frame_check.ReferencePoseTest``
+    (numpy, the reference model): the same verdict and points dropped on
+    clean frames and on frames with a point 20 sigma off, and the same ML
+    pose to 1e-9 (rounding through a few Gauss-Newton steps)."""
+    from onlinecal.estimators import frame_check
+    from onlinecal.estimators.full.pose_test import StereoPoseTest
+    from onlinecal.estimators.full.workspace import FrameWorkspace
+    setup = paper_world.setup
+    compiled = StereoPoseTest(setup, FrameWorkspace(setup))
+    reference = frame_check.ReferencePoseTest(setup)
+    sigma = setup.rig.image_sigma
+    for k, s in enumerate(stream(paper_world, samples=12)):
+        if k % 2:
+            left = s.uv_left.copy()
+            left[k % left.shape[0]] += 20 * sigma
+            s = oc.Sample(s.t, s.q, left, s.uv_right)
+        a = frame_check.check_frame_pose(setup, s, 0.999, None, compiled)
+        b = frame_check.check_frame_pose(setup, s, 0.999, None, reference)
+        assert a[1:3] == b[1:3] and (k % 2 == 0 or a[2] == 1)
+        assert np.allclose(a[3], b[3], rtol=0, atol=1e-9)

@@ -135,3 +135,46 @@ def test_two_stage_rank_rows_equal_the_reference_rank_test(paper_world):
     assert f._ident2.identifiable == ref.identifiable
     for name, ratio in ref.ratio.items():
         assert abs(f._ident2.ratio[name] - ratio) <= 1e-8 * max(1.0, ratio), name
+
+
+def test_two_stage_stage1_rank_rows_equal_the_reference_rank_test(paper_world):
+    """Stage 1's rank test at its start, its rows from one compiled kernel
+    per pair of frames (``two_stage.identifiability.rotation_rank``) and its
+    k from the compiled mean rate, against
+    ``two_stage.identifiability.rotation_identifiability`` (the equations in
+    numpy, attitudes from ``equations.attitude``) on the same frames: the
+    same verdicts, and the residual ratios to 1e-8 (rounding through a
+    whitening and a QR-like sweep)."""
+    import dataclasses
+
+    from scipy.spatial.transform import Rotation
+
+    from onlinecal.estimators.two_stage.equations import attitude, intervals, lmat
+    from onlinecal.estimators.two_stage.identifiability import (
+        rotation_identifiability,
+        rotation_rank,
+    )
+    cfg = dataclasses.replace(oc.Config().filter, estimator="two_stage")
+    cal = oc.Calibrator(paper_world.setup, cfg)
+    f = cal._filter
+    run = iter(stream(paper_world, samples=30))
+    while f.rotation is None:
+        cal.step(next(run))
+    frames = [f.ws.frame(s) for s in stream(paper_world, samples=cfg.identification_frames(
+        paper_world.setup.motion_model))]
+    e = np.zeros(4 * paper_world.setup.robot.n)
+    atts = [attitude(paper_world.setup, fr, e) for fr in frames]
+    # k from the averaged relative rotations, through scipy
+    rel = [Rotation.from_quat(lmat(b.qm) @ (a.qm * [-1, -1, -1, 1])).as_rotvec()
+           / intervals(paper_world.setup, fa.t, fb.t)
+           for a, b, fa, fb in zip(atts, atts[1:], frames, frames[1:])]
+    assert np.allclose(f.k0, Rotation.from_rotvec(np.mean(rel, axis=0)).as_quat(), rtol=0,
+                       atol=1e-15)
+    ref = rotation_identifiability(paper_world.setup, frames, atts, f.k0,
+                                   cfg.identifiability_threshold)
+    assert f._ident1.identifiable == ref.identifiable
+    for name, ratio in ref.ratio.items():
+        assert abs(f._ident1.ratio[name] - ratio) <= 1e-8 * max(1.0, ratio), name
+    new = rotation_rank(paper_world.setup, frames, [f.ws.attitude(fr, e) for fr in frames],
+                        f.k0, cfg.identifiability_threshold)
+    assert new.ratio == f._ident1.ratio

@@ -111,20 +111,23 @@ def test_glitch_the_first_fit_cannot_place_waits_for_more_frames():
 
 def test_every_step_relinearises_at_most_the_budget_and_fits_end(monkeypatch):
     """The early window's fits are spread over steps (``full.window_fit``):
-    counted in frames relinearised, no step does more than ``[filter]
-    step_budget``, each fit ends within the window (the filter starts, the
-    window closes by frame 70), and a smaller budget only spreads the same
-    kind of work over more steps (deterministic: a count, not a time)."""
+    counted in units (a frame relinearised is one; the step's own frame is
+    charged first), no step relinearises more frames than its budget
+    leaves, each fit ends within the window (the
+    filter starts, the window closes by frame 70), and a smaller budget
+    only spreads the same kind of work over more steps (deterministic: a
+    count, not a time)."""
     import dataclasses
 
     from onlinecal.estimators.full import window_fit
+    from onlinecal.estimators.full.filter import POSE_TEST_UNITS, UPDATE_UNITS
     from onlinecal.model.config import Config
     world = build_world(Config().scenario)
     frames = list(stream(world, samples=70))
     calls = []
     rows = window_fit._frame_rows
     monkeypatch.setattr(window_fit, "_frame_rows", lambda *a: calls.append(1) or rows(*a))
-    for budget in (10, 4):
+    for budget in (26, 20):
         cal = oc.Calibrator(world.setup, dataclasses.replace(Config().filter,
                                                              step_budget=budget))
         per_step = []
@@ -132,5 +135,8 @@ def test_every_step_relinearises_at_most_the_budget_and_fits_end(monkeypatch):
             calls.clear()
             est = cal.step(s)
             per_step.append(len(calls))
-        assert max(per_step) == budget and est.stage == "full" and not est.deferred
+        # the most a step can relinearise: all its budget but its own frame's
+        # work (a pose test while initialising, an update after)
+        assert budget - POSE_TEST_UNITS <= max(per_step) <= budget - UPDATE_UNITS
+        assert est.stage == "full" and not est.deferred
         assert cal._filter._window == [] and cal._filter._fitting is None

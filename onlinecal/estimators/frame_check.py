@@ -39,8 +39,8 @@ from ..model.setup import Setup
 from ..numerics.rotations import exp_so3
 from .gating import threshold
 
-__all__ = ["check_frame", "check_frame_pose", "coordinates", "deletion_drops", "screen_verdict",
-           "screen_window"]
+__all__ = ["ReferencePoseTest", "check_frame", "check_frame_pose", "coordinates",
+           "deletion_drops", "screen_verdict", "screen_window", "verdict_of"]
 
 GAUSS_NEWTON_STEPS = 5
 #: a pose step below this (radians, and relative to the position's scale)
@@ -66,67 +66,78 @@ def _start_pose(setup: Setup, s: Sample, use, X):
     return absolute_orientation(model, X[use])
 
 
-def _pose_chi2(setup: Setup, s: Sample, z, observed, use, sigma: float, X, predict):
-    """``(chi2, pose)``: chi-square of the ML pose of the points ``use`` (inf
-    if they give no pose) of the frame ``s`` (its images ``z`` and
-    ``observed`` pairs, ``Sample.observed``) under image noise ``sigma``, started at
-    :func:`_start_pose` (``X``: the triangulated points of a stereo frame,
-    None for pixel cameras), and that pose (4x4, base frame; None without
-    one). ``predict(R, p, q)`` is ``(uv, H_pose)`` of the frame at object
-    pose ``(R, p)`` (:func:`_reference_prediction`)."""
-    start = _start_pose(setup, s, use, X)
-    if start is None:
-        return np.inf, None
-    obs = observed & use
-    T0 = setup.robot.fk(s.q) @ start
-    R, p = T0[:3, :3], T0[:3, 3]
-    scale, moved = 1.0 + np.abs(p).max(), np.inf
-    for it in range(GAUSS_NEWTON_STEPS + 1):
-        uv, H = predict(R, p, s.q)
-        r = (z - uv)[obs].ravel() / sigma
-        if it == GAUSS_NEWTON_STEPS or moved < CONVERGED:
-            break
-        J = H[obs].reshape(-1, 6) / sigma
-        if not (np.all(np.isfinite(r)) and np.all(np.isfinite(J))):
-            return np.inf, None
-        try:
-            d = np.linalg.solve(J.T @ J, J.T @ r)
-        except np.linalg.LinAlgError:
-            return np.inf, None
-        R, p = exp_so3(d[:3]) @ R, p + d[3:]
-        moved = np.abs(d[:3]).max() + np.abs(d[3:]).max() / scale
-    if not np.all(np.isfinite(r)):
-        return np.inf, None
-    pose = np.eye(4)
-    pose[:3, :3], pose[:3, 3] = R, p
-    return float(r @ r), pose
+class ReferencePoseTest:
+    """The model computations of the pose test through the reference model
+    (:func:`onlinecal.model.measurement.predict_images`, the rig's own
+    triangulation), for any rig. A filter may pass a compiled equivalent
+    of a stereo rig (``full.pose_test.StereoPoseTest``) with the same two
+    methods."""
 
+    def __init__(self, setup: Setup):
+        self.setup = setup
 
-def _reference_prediction(setup: Setup):
-    """``predict(R, p, q)`` of :func:`_pose_chi2` through the nominal arm
-    (:func:`onlinecal.model.measurement.predict_images`)."""
-    def predict(R, p, q):
-        pred = predict_images(setup.robot, setup.rig, setup.object_points, R, p, q)
-        return pred.uv, pred.H_pose
-    return predict
+    def points(self, s: Sample):
+        """``(X, front)``: a stereo frame's triangulated points (P, 3) and
+        which are finite with a positive depth in both cameras (a point
+        triangulated behind a camera: its two images disagree); ``(None,
+        every point)`` for pixel cameras, whose pose fit tests every point."""
+        rig = self.setup.rig
+        if isinstance(rig, CameraRig):
+            return None, np.ones(self.setup.object_points.shape[0], dtype=bool)
+        X, _ = rig.triangulate(s.uv_left, s.uv_right)
+        return X, np.all(np.isfinite(X), axis=1) & np.all(rig.to_cameras(X)[..., 2] > 0, axis=0)
+
+    def fit(self, s: Sample, z, observed, use, sigma: float, X):
+        """``(chi2, pose)``: chi-square of the ML pose of the points ``use``
+        (inf if they give no pose) of the frame ``s`` (its images ``z`` and
+        ``observed`` pairs, ``Sample.observed``) under image noise
+        ``sigma``, started at :func:`_start_pose` (``X``: :meth:`points`),
+        and that pose (4x4, base frame; None without one)."""
+        setup = self.setup
+        start = _start_pose(setup, s, use, X)
+        if start is None:
+            return np.inf, None
+        obs = observed & use
+        T0 = setup.robot.fk(s.q) @ start
+        R, p = T0[:3, :3], T0[:3, 3]
+        scale, moved = 1.0 + np.abs(p).max(), np.inf
+        for it in range(GAUSS_NEWTON_STEPS + 1):
+            pred = predict_images(setup.robot, setup.rig, setup.object_points, R, p, s.q)
+            r = (z - pred.uv)[obs].ravel() / sigma
+            if it == GAUSS_NEWTON_STEPS or moved < CONVERGED:
+                break
+            J = pred.H_pose[obs].reshape(-1, 6) / sigma
+            if not (np.all(np.isfinite(r)) and np.all(np.isfinite(J))):
+                return np.inf, None
+            try:
+                d = np.linalg.solve(J.T @ J, J.T @ r)
+            except np.linalg.LinAlgError:
+                return np.inf, None
+            R, p = exp_so3(d[:3]) @ R, p + d[3:]
+            moved = np.abs(d[:3]).max() + np.abs(d[3:]).max() / scale
+        if not np.all(np.isfinite(r)):
+            return np.inf, None
+        pose = np.eye(4)
+        pose[:3, :3], pose[:3, 3] = R, p
+        return float(r @ r), pose
 
 
 def check_frame(setup: Setup, s: Sample, probability: float, noise: NoiseModel | None = None,
-                predict=None):
+                pose_test=None):
     """``(sample, reason, dropped)``: the frame with its rejected points set to
     NaN (or None with the rejection reason) and the number dropped, under
     the noise model ``noise`` (None: the rig's own ``image_sigma``); see
     :func:`check_frame_pose`."""
-    return check_frame_pose(setup, s, probability, noise, predict)[:3]
+    return check_frame_pose(setup, s, probability, noise, pose_test)[:3]
 
 
 def check_frame_pose(setup: Setup, s: Sample, probability: float,
-                     noise: NoiseModel | None = None, predict=None):
+                     noise: NoiseModel | None = None, pose_test=None):
     """:func:`check_frame` and the frame's ML object pose (4x4, base frame,
-    through the nominal arm; None when rejected). ``predict`` is the
-    prediction of :func:`_pose_chi2` (None: the reference model; a filter
-    passes its compiled workspace's)."""
-    predict = predict or _reference_prediction(setup)
+    through the nominal arm; None when rejected). ``pose_test`` computes
+    the frame's points and pose fits (None: :class:`ReferencePoseTest`; a
+    filter passes its compiled one)."""
+    pose_test = pose_test or ReferencePoseTest(setup)
     sigma = noise_of(setup, noise).sigma
     z = s.images
     observed = s.observed()
@@ -134,25 +145,19 @@ def check_frame_pose(setup: Setup, s: Sample, probability: float,
     n_seen = int(seen.sum())
     if n_seen < 3:
         return None, "too_few_points", 0, None
-    if isinstance(setup.rig, CameraRig):
-        X, use = None, seen.copy()          # the pose fit tests every point
-    else:
-        # a point triangulated behind a camera: its two images disagree
-        X, _ = setup.rig.triangulate(s.uv_left, s.uv_right)
-        use = seen & np.all(np.isfinite(X), axis=1) & \
-            np.all(setup.rig.to_cameras(X)[..., 2] > 0, axis=0)
+    X, front = pose_test.points(s)
+    use = seen & front
     if use.sum() < 3:
         return None, "outlier_frame", 0, None
 
     def dof(points):
         return 2 * int(observed[:, points].sum()) - 6
 
-    chi, pose = _pose_chi2(setup, s, z, observed, use, sigma, X, predict)
+    chi, pose = pose_test.fit(s, z, observed, use, sigma, X)
     while chi > threshold(dof(use), probability):
         if 2 * (n_seen - use.sum() + 1) >= n_seen or use.sum() - 1 < 3:
             return None, "outlier_frame", 0, None
-        trials = {j: _pose_chi2(setup, s, z, observed, use & (np.arange(use.size) != j),
-                                sigma, X, predict)
+        trials = {j: pose_test.fit(s, z, observed, use & (np.arange(use.size) != j), sigma, X)
                   for j in np.flatnonzero(use)}
         j = min(trials, key=lambda k: trials[k][0])
         use[j], (chi, pose) = False, trials[j]
@@ -215,29 +220,48 @@ def screen_verdict(own, residuals, J, C, probability: float, deleted: int):
     ``"explained"``, the index of the frame to delete, or None (which frame
     is bad is ambiguous, or ``DELETIONS`` frames are gone and the window
     is still unexplained)."""
-    rows, total = sum(own), float(residuals @ residuals)
-    drops = deletion_drops(residuals, J, C, own)
-    each = 1 - (1 - probability) / len(own)
-    beyond = [d > threshold(m, each) for d, m in zip(drops, own)]
-    if _excess(total, rows, probability) <= 1 and not any(beyond):
+    return verdict_of(own, float(residuals @ residuals), deletion_drops(residuals, J, C, own),
+                      probability, deleted)
+
+
+def verdict_of(own, total: float, drops, probability: float, deleted: int):
+    """:func:`screen_verdict` from the fit's sum of squares ``total`` and its
+    frames' deletion ``drops`` (:func:`deletion_drops`), computed apart
+    (a window fit spreads them over steps)."""
+    own, drops = np.asarray(own), np.asarray(drops, dtype=float)
+    rows = int(own.sum())
+    each = 1 - (1 - probability) / own.size
+    sizes, where = np.unique(own, return_inverse=True)
+    beyond = drops > np.array([threshold(int(m), each) for m in sizes])[where]
+    if _excess(total, rows, probability) <= 1 and not beyond.any():
         return "explained"
     if deleted == DELETIONS:
         return None
-    excess = [_excess(total - d, rows - m, probability) for d, m in zip(drops, own)]
-    candidates = [k for k, x in enumerate(excess) if x <= 1 and (beyond[k] or not any(beyond))]
-    if len(candidates) > 1:
+    left = np.unique(rows - own)
+    gates = np.array([threshold(int(m), probability) for m in left])[np.searchsorted(left,
+                                                                                    rows - own)]
+    left_over = total - drops
+    finite = np.isfinite(left_over)
+    excess = np.full(own.size, np.inf)
+    excess[finite] = left_over[finite] / gates[finite]
+    candidates = np.flatnonzero((excess <= 1) & (beyond | (not beyond.any())))
+    if candidates.size > 1:
         return None
-    return candidates[0] if candidates else int(np.argmin(excess))
+    return int(candidates[0]) if candidates.size else int(np.argmin(excess))
 
 
-def deletion_drops(residuals, J, C, own) -> np.ndarray:
+def deletion_drops(residuals, J, C, own, fitted: bool = True) -> np.ndarray:
     """How much a least-squares fit's sum of squares would drop if each frame
     were deleted (to first order; Cook and Weisberg 1982, ch. 3): frame k's
     residual ``r_k`` (its ``own[k]`` rows among the leading ``residuals``,
     Jacobian rows ``J_k``) against its covariance ``I - J_k C J_k^T`` (the
     hat matrix), ``r_k^T (I - J_k C J_k^T)^-1 r_k``; 0 where that is
     singular (a frame the others cannot predict tells nothing about
-    itself). Frames of one size are solved together."""
+    itself). Frames of one size are solved together. With ``fitted``
+    False the frames are not in the fit (``C``): ``r_k`` is their
+    prediction residual, of covariance ``I + J_k C J_k^T``, and the same
+    quadratic form is what the sum of squares would rise by with them
+    (exactly, for a linear model)."""
     own = np.asarray(own)
     start = np.concatenate([[0], np.cumsum(own)[:-1]])
     out = np.zeros(own.size)
@@ -245,7 +269,7 @@ def deletion_drops(residuals, J, C, own) -> np.ndarray:
         k = np.flatnonzero(own == m)
         rows = start[k, None] + np.arange(m)
         Jk, r = J[rows], residuals[rows]
-        M = np.eye(m) - Jk @ C @ np.swapaxes(Jk, 1, 2)
+        M = np.eye(m) + (-1.0 if fitted else 1.0) * (Jk @ C @ np.swapaxes(Jk, 1, 2))
         try:
             out[k] = np.einsum("ki,ki->k", r, np.linalg.solve(M, r[..., None])[..., 0])
         except np.linalg.LinAlgError:

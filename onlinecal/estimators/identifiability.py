@@ -18,8 +18,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
-__all__ = ["Identifiability", "rank_test"]
+__all__ = ["Identifiability", "rank_test", "warm_up"]
 
 #: Default relative threshold: a parallel-axis pair with a 0.5 deg twist error
 #: leaves a residual ratio near 4e-6 (docs/model.md section 8); well-determined
@@ -52,15 +53,37 @@ class Identifiability:
 ZERO_COLUMN = 1e-12
 
 
-def _residual_ratio(basis: np.ndarray, c: np.ndarray, floor: float) -> tuple[float, np.ndarray]:
-    norm = np.linalg.norm(c)
-    if norm <= floor:
-        return 0.0, c
-    r = c / norm
-    for _ in range(2):                                     # twice is enough (Kahan)
-        if basis.shape[1]:
-            r = r - basis @ (basis.T @ r)
-    return float(np.linalg.norm(r)), r
+@njit(cache=True, error_model="numpy", nogil=True)
+def _residual_ratios(J, order, threshold: float, floor: float):
+    """``(keep, ratio)`` per column of ``J`` taken in ``order``: its residual
+    fraction orthogonal to the kept columns before it (0 for a column no
+    longer than ``floor``), kept if above ``threshold``. Compiled: a
+    Python loop of small numpy calls per column costs many filter steps."""
+    rows, cols = J.shape
+    basis = np.zeros((rows, cols))
+    keep, ratio = np.zeros(cols, dtype=np.bool_), np.zeros(cols)
+    kept = 0
+    r, c = np.empty(rows), np.empty(cols)
+    for k in order:
+        norm = np.sqrt(np.sum(J[:, k] ** 2))
+        if not norm > floor:
+            continue
+        r[:] = J[:, k] / norm
+        for _ in range(2):                                 # twice is enough (Kahan)
+            for b in range(kept):                          # c = basis^T r, then r -= basis c
+                c[b] = 0.0
+                for i in range(rows):
+                    c[b] += basis[i, b] * r[i]
+            for b in range(kept):
+                for i in range(rows):
+                    r[i] -= c[b] * basis[i, b]
+        rho = np.sqrt(np.sum(r ** 2))
+        ratio[k] = rho
+        if rho > threshold:
+            keep[k] = True
+            basis[:, kept] = r / rho
+            kept += 1
+    return keep, ratio
 
 
 def rank_test(J: np.ndarray, motion_names, link_names, threshold: float = DEFAULT_THRESHOLD,
@@ -73,21 +96,18 @@ def rank_test(J: np.ndarray, motion_names, link_names, threshold: float = DEFAUL
     if J.shape[1] != m + len(link_names):
         raise ValueError(f"J: {J.shape[1]} columns for {m} motion and {len(link_names)} link "
                          "parameters")
-    basis = np.zeros((J.shape[0], 0))
-    motion_null, ident, ratio = [], {}, {}
     first = [m + link_names.index(n) for n in priority]
     order = list(range(m)) + first + [k for k in range(m, J.shape[1]) if k not in first]
     floor = ZERO_COLUMN * np.linalg.norm(J, axis=0).max(initial=0.0)
-    for k in order:
-        rho, r = _residual_ratio(basis, J[:, k], floor)
-        keep = rho > threshold
-        if keep:
-            basis = np.column_stack([basis, r / rho])
-        if k < m:
-            if not keep:
-                motion_null.append(motion_names[k])
-        else:
-            name = link_names[k - m]
-            ident[name], ratio[name] = bool(keep), rho
-    ident = {n: ident[n] for n in link_names}
+    keep, rho = _residual_ratios(np.ascontiguousarray(J), np.array(order, dtype=np.int64),
+                                 float(threshold), float(floor))
+    motion_null = [motion_names[k] for k in range(m) if not keep[k]]
+    ident = {n: bool(keep[m + i]) for i, n in enumerate(link_names)}
+    ratio = {n: float(rho[m + i]) for i, n in enumerate(link_names)}
     return Identifiability(ident, ratio, tuple(motion_null), threshold)
+
+
+def warm_up() -> None:
+    """Compile (or load from numba's cache) the rank test's kernel now, not
+    in the step that first runs it."""
+    _residual_ratios(np.eye(2), np.arange(2), DEFAULT_THRESHOLD, 0.0)

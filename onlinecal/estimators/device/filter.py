@@ -50,6 +50,7 @@ from ...model.devices import DeviceSetup, Measurement
 from ..contract import StepResult
 from ..gating import threshold
 from ..identifiability import Identifiability
+from ..identifiability import warm_up as load_rank_test
 from .fit import fit_device, start_sigmas
 
 __all__ = ["LOCKOUT", "RELINEARISE", "DeviceFilter"]
@@ -97,6 +98,7 @@ class DeviceFilter:
         self._terms: list[tuple] = []            # its (group, H, y) blocks
         self._next = 0                           # the next frame to relinearise
         self._gated: list[Measurement] = []      # frames failing the gate in a row
+        load_rank_test()             # its kernel loaded now, not in the first fit's step
 
     # -- the calibrator's view ---------------------------------------------
 

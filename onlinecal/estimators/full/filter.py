@@ -53,9 +53,12 @@ from ..ekf_kernels import (
 from ..frame_check import check_frame, check_frame_pose
 from ..gating import gate_frame, observation_rows, point_rows, threshold
 from ..identifiability import Identifiability
+from ..identifiability import warm_up as load_rank_test
 from .initialisation import initial_motion
 from .pixels import PixelWorkspace
+from .pose_test import StereoPoseTest
 from .window_fit import WindowFit
+from .window_fit import warm_up as load_window_fit
 from .workspace import BEHIND, NON_FINITE, FrameWorkspace
 
 __all__ = ["FullInformationFilter"]
@@ -65,6 +68,12 @@ _MEASUREMENT_FAULTS = {BEHIND: "behind_camera", NON_FINITE: "non_finite"}
 #: the initial window may grow to this many times ``identify_after`` frames
 #: while it cannot tell which of its frames is bad
 DEFER_FACTOR = 2
+
+#: a step's own work in the units of ``[filter] step_budget`` (a frame's
+#: relinearisation in a window fit, :mod:`.window_fit`), charged before the
+#: fit's share: a frame's pose test (:mod:`.pose_test`), its compiled
+#: update, each iteration of an iterated update (numpy)
+POSE_TEST_UNITS, UPDATE_UNITS, ITERATION_UNITS = 3, 2, 5
 
 
 class FullInformationFilter:
@@ -102,18 +111,19 @@ class FullInformationFilter:
         self.points_dropped = 0             # by the gate, in the last accepted frame
         self.late_rejected = 0              # window frames the post-fit test removed
         self._every_point = np.ones(setup.object_points.shape[0], dtype=bool)
-        self._no_errors, self._no_columns = np.zeros(self.params.size), np.arange(0)
         self._none_pending = (np.arange(0), np.zeros(0))
         # load (or compile) every kernel now, not in a control loop's first frames
         #: a frame of pixel cameras measures each (camera, point) it saw (.pixels)
         self._pixels = isinstance(setup.rig, CameraRig)
-        #: the pose test's prediction: the stereo workspace's compiled one
-        #: (pixel cameras: the reference model's, ``frame_check``)
-        self._pose_test = None if self._pixels else self._pose_prediction
         with announce_compile("full estimator", "about 20 s"):
             self._workspace = (PixelWorkspace if self._pixels else FrameWorkspace)(
                 setup, self.params)
+            #: the pose test's model: compiled for a stereo rig (.pose_test;
+            #: pixel cameras: the reference model's, ``frame_check``)
+            self._pose_test = None if self._pixels else StereoPoseTest(setup, self._workspace)
             warm_up()
+            load_rank_test()
+            load_window_fit()
             self.layout.propagate(np.eye(3), np.zeros(self.layout.dim), 0.0, 1.0)
         self._set_active(self.active)
 
@@ -215,8 +225,9 @@ class FullInformationFilter:
         else:
             self._fitting = WindowFit.begin(self, self.motion_point(), self.link_errors(), False)
 
-    def _advance(self):
-        """At most ``[filter] step_budget`` frames of the window fit's work
+    def _advance(self, spent: int):
+        """The window fit's work of this step, ``[filter] step_budget`` units
+        with ``spent`` of them on the step's own frame
         (:meth:`.window_fit.WindowFit.advance`); an ended fit becomes the
         filter state, without the frames its screening deleted. A screening
         that cannot tell which frame is bad (``frame_check.screen_window``)
@@ -227,7 +238,8 @@ class FullInformationFilter:
         if self._fitting is None:
             return
         initial = self._fitting.rank or self.x is None
-        self._fitting, outcome = self._fitting.advance(self, self._window, self.cfg.step_budget)
+        self._fitting, outcome = self._fitting.advance(self, self._window, self.cfg.step_budget,
+                                                       spent)
         if self._fitting is not None:
             return
         self._waiting = False
@@ -345,7 +357,7 @@ class FullInformationFilter:
             return "too_few_points"
         if fault:
             return fault
-        early = self.frames < self.identify_after + self.cfg.iterated_frames
+        early = self._iterated()
         r2 = self.noise.variance
         if not (early or self._pixels):
             prob = self.cfg.gate_probability
@@ -444,14 +456,16 @@ class FullInformationFilter:
                     and (self._may_screen() or self._deferred_too_long()):
                 self._begin_fit(True, self._may_screen())     # its start is this step's work
             else:
-                self._advance()
+                self._advance(POSE_TEST_UNITS)
             return None
+        spent = self._update_units()
         self.predict(s.t)
         out = self.update(s)
         waits = bool(self._window) and (
             out == "outlier_frame" or (not isinstance(out, str) and self.points_dropped > 0))
         if waits:
             out = self._wait_for_fit(s)
+            spent += POSE_TEST_UNITS
         if isinstance(out, str):
             return out
         self.frames += 1
@@ -463,10 +477,19 @@ class FullInformationFilter:
             if self._fitting is None and self._may_screen() \
                     and (n >= 1.5 * self._last_fit or shrunk or self._waiting):
                 self._begin_fit(False)
-            self._advance()
+            self._advance(spent)
             if n >= self.cfg.refit_until and (self._fitting is None or self._stuck(n)):
                 self._close_window()
         return out
+
+    def _iterated(self) -> bool:
+        """Whether this frame's update is iterated (the first
+        ``[filter] iterated_frames`` frames of the filter)."""
+        return self.frames < self.identify_after + self.cfg.iterated_frames
+
+    def _update_units(self) -> int:
+        """What this step's update costs in units (:meth:`update`)."""
+        return self.cfg.iterations * ITERATION_UNITS if self._iterated() else UPDATE_UNITS
 
     def _stuck(self, n: int) -> bool:
         """The early window has grown to ``DEFER_FACTOR`` times
@@ -494,12 +517,6 @@ class FullInformationFilter:
         self._window.append(clean)
         self.points_dropped, self._waiting = dropped, True
         return None
-
-    def _pose_prediction(self, R, p, q):
-        """``(uv, H_pose)`` of a frame through the nominal arm, for the pose
-        test (``frame_check.check_frame``): the compiled workspace's."""
-        uv, _, H = self._workspace.predict(R, p, q, self._no_errors, self._no_columns)
-        return uv, H
 
     # -- checkpoint (onlinecal.checkpoint) ----------------------------------
 

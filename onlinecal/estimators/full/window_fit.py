@@ -9,19 +9,30 @@ estimated link errors, with the priors of
 every frame of the window at the current iterate (one compiled kinematics
 pass and one propagation per frame,
 :meth:`..full.workspace.FrameWorkspace.innovation`) and sums the normal
-equations; a step linearises at most ``budget`` frames
-(``[filter] step_budget``), so a pass over a long window takes several
-steps. The window grows while a pass runs: the frames that arrive join the
-pass, so a pass that completes covers every frame up to the current one and
-its solution is the state now (propagated from ``t``, its covariance with
-it). A pass whose cost, over the frames the previous pass saw, is higher
-than that pass's is retried a quarter of the step closer (backtracking);
+equations. A step's work is counted in units of one frame's
+relinearisation (``[filter] step_budget`` units a step, the step's own
+frame's work included, :meth:`WindowFit.advance`): the rank test of the
+first pass, the solve that ends a pass and the screening of an ended fit
+are pieces of their own, charged what they cost in those units, so a pass
+over a long window, and its end, take several steps. The window grows
+while a pass runs: the frames that arrive join the pass, so a pass that
+completes covers every frame up to the current one and its solution is the
+state now (propagated from ``t``, its covariance with it). A pass whose
+cost, over the frames the previous pass saw, is higher than that pass's is
+retried a quarter of the step closer (backtracking);
 the fit ends when its step is below ``STEP_SIGMAS`` of its 1-sigma in
 every column (the step is applied) or after ``MAX_PASSES`` passes.
 
-The ended fit is screened (:func:`..frame_check.screen_verdict`); a frame
-it deletes leaves the pass, and the fit goes on from its solution without
-it. A fit is a value: :meth:`WindowFit.advance` returns a new one, so the
+The ended fit is screened (:func:`..frame_check.verdict_of`, its
+deletion drops a few frames a piece); a frame it deletes leaves the pass,
+and the fit goes on from its solution without it. A frame that arrives
+during the screening joins the solution, and the screening with what it
+would add to the fit's sum of squares, its prediction residual against
+the solved fit (:func:`..frame_check.deletion_drops` of a frame not in
+the fit: to first order its deletion drop): the screening never starts
+again for the frames that keep arriving.
+
+A fit is a value: :meth:`WindowFit.advance` returns a new one, so the
 calibrator's undo of a rejected step also undoes its work
 (:mod:`onlinecal.estimators.contract`), and :meth:`WindowFit.state` is a
 checkpoint's record of it.
@@ -33,13 +44,15 @@ import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from ...model.dynamics import MotionPoint
 from ...numerics.rotations import exp_so3, log_so3
-from ..frame_check import screen_verdict
+from ..frame_check import deletion_drops, verdict_of
 from ..identifiability import rank_test
 
-__all__ = ["MAX_PASSES", "STEP_SIGMAS", "WindowFit"]
+__all__ = ["DROPS_UNITS", "MAX_PASSES", "RANK_UNITS", "SCREEN_FRAMES", "SOLVE_UNITS",
+           "STEP_SIGMAS", "VERDICT_UNITS", "WindowFit", "warm_up"]
 
 #: a fit ends when its step is below this many of its 1-sigmas in every column
 STEP_SIGMAS = 0.5
@@ -47,6 +60,16 @@ STEP_SIGMAS = 0.5
 MAX_PASSES = 12
 #: a failed pass retries this fraction of its step, at most ``BACKTRACKS`` times in a row
 SHRINK, BACKTRACKS = 0.25, 4
+
+#: the pieces of a fit besides its frames, in frames' relinearisations
+#: (what each costs against one, on every built-in arm): the rank test of
+#: the first pass (a QR of the stacked Jacobian and a compiled Gram-Schmidt
+#: sweep), the solve that ends a pass (the information matrix inverted)
+RANK_UNITS, SOLVE_UNITS = 12, 5
+#: the screening of an ended fit: the deletion diagnostics of
+#: ``SCREEN_FRAMES`` frames a piece (``DROPS_UNITS``), then its verdict
+#: (``VERDICT_UNITS``)
+SCREEN_FRAMES, DROPS_UNITS, VERDICT_UNITS = 8, 8, 4
 
 
 @dataclass(frozen=True, eq=False)
@@ -64,7 +87,13 @@ class WindowFit:
     last accepted iterate ``(R, x, e, step, frames, cost)`` (None before
     one); ``done``: window frames this pass has linearised; ``A``/``g``/
     ``res``/``jac``/``costs``: its normal equations, and per frame its
-    whitened residual, Jacobian and sum of squares."""
+    whitened residual, Jacobian and sum of squares; ``solved``: the final
+    pass solved, ``(cov, step, prior_res, frames)``, its screening of those
+    ``frames`` under way; ``drops``/``sumsq``: the screening's deletion
+    drops so far and their frames' sum of squares; ``joined``: the drops
+    of the frames that joined the pass after it was solved;
+    ``waited``: the last step stopped at work beyond its budget (the next
+    does that work whatever the budget)."""
 
     t: float
     R0: np.ndarray
@@ -90,6 +119,11 @@ class WindowFit:
     res: tuple = ()
     jac: tuple = ()
     costs: tuple = ()
+    solved: tuple | None = None
+    drops: tuple = ()
+    sumsq: float = 0.0
+    joined: tuple = ()
+    waited: bool = False
 
     @classmethod
     def begin(cls, filt, ref: MotionPoint, e0, rank: bool, screen: bool = True) -> WindowFit:
@@ -101,25 +135,62 @@ class WindowFit:
 
     # -- one step's work -----------------------------------------------------
 
-    def advance(self, filt, window, budget: int):
-        """``(fit, outcome)`` after at most ``budget`` frames of work: the
-        fit going on (outcome None), or None and the outcome: ``(kept,
-        point, errors, cov)`` (the window without the frames the screening
+    def advance(self, filt, window, budget: int, spent: int = 0):
+        """``(fit, outcome)`` after this step's share of the work: the fit
+        going on (outcome None), or None and the outcome: ``(kept, point,
+        errors, cov)`` (the window without the frames the screening
         deleted, the solution now and its covariance over ``cols``) or
-        ``None`` when the screening cannot tell which frame is bad."""
-        job = self
+        ``None`` when the screening cannot tell which frame is bad.
+
+        The step has ``budget`` units, ``spent`` of them on its own frame
+        already. Frames are linearised while units are left; each other
+        piece (:meth:`_piece`) starts only if its units fit in what is
+        left. When the last step stopped at work that did not fit, this
+        step does that work (one frame, or the piece, after the frames that
+        arrived since) whatever the budget: every fit progresses, and no
+        step does more than its budget or its own work, its new frames and
+        one piece."""
+        job, forced = self, self.waited
         while True:
             end = len(window) if job.end is None else job.end
             pending = [k for k in range(job.done, end) if window[k].t not in job.excluded]
-            take = pending[:budget]
-            budget -= len(take)
-            complete = len(take) == len(pending)
-            job = job._linearise(filt, window, take, end if complete else take[-1] + 1)
-            if not complete:
-                return job, None
-            job, outcome = job._end_pass(filt, window)
-            if job is None or budget <= 0:
-                return job, outcome
+            if pending:
+                room = budget - spent
+                if room <= 0:
+                    if not forced:
+                        return dataclasses.replace(job, waited=True), None
+                    room, forced = 1, False
+                take = pending[:room]
+                complete = len(take) == len(pending)
+                job = job._linearise(filt, window, take, end if complete else take[-1] + 1)
+                spent += len(take)
+                if not complete:
+                    return dataclasses.replace(job, waited=False), None
+                continue
+            units, piece = job._piece(filt, window)
+            if spent + units > budget and not forced:
+                return dataclasses.replace(job, waited=True), None
+            job, outcome = piece()
+            spent, forced = spent + units, False
+            if job is None:
+                return None, outcome
+
+    def _piece(self, filt, window):
+        """``(units, run)``: the fit's next piece once its pass has every
+        frame, ``run()`` giving ``(fit, outcome)`` as :meth:`advance`: the
+        rank test of the first pass, the pass's solve (:meth:`_end_pass`),
+        then, for the final pass, its screening: the deletion drops of
+        ``SCREEN_FRAMES`` frames a piece (:meth:`_with_drops`) and the
+        verdict (:meth:`_ended`; with a solve again when frames joined
+        meanwhile)."""
+        if self.rank:
+            return RANK_UNITS, lambda: (self._rank_tested(filt), None)
+        if self.solved is None:
+            return SOLVE_UNITS, lambda: self._end_pass(filt, window)
+        if len(self.drops) < self.solved[3]:
+            return DROPS_UNITS, lambda: (self._with_drops(), None)
+        units = VERDICT_UNITS + (SOLVE_UNITS if len(self.res) > self.solved[3] else 0)
+        return units, lambda: self._ended(filt, window)
 
     def _linearise(self, filt, window, frames, done: int) -> WindowFit:
         """This pass with ``frames`` (window indices) added."""
@@ -127,17 +198,22 @@ class WindowFit:
             return self
         m = filt.layout.dim
         links = self.cols[m:] - m
-        A = np.zeros((self.cols.size,) * 2) if self.A is None else self.A
-        g = np.zeros(self.cols.size) if self.g is None else self.g
+        # fresh arrays, summed into in place (this fit's, never an earlier one's)
+        A = np.zeros((self.cols.size,) * 2) if self.A is None else self.A.copy()
+        g = np.zeros(self.cols.size) if self.g is None else self.g.copy()
         res, jac, costs = list(self.res), list(self.jac), list(self.costs)
+        joined = list(self.joined)
         for k in frames:
-            r, J = _frame_rows(filt, self.R, self.x, self.t, self.e, window[k], links)
-            A, g = A + J.T @ J, g + J.T @ r
+            r, J = _frame_rows(filt, self.R, self.x, self.t, self.e, window[k], links, A, g)
             res.append(r)
             jac.append(J)
             costs.append(float(r @ r))
+            if self.solved is not None and self.screen:
+                cov, step = self.solved[:2]
+                joined.append(float(deletion_drops(r - J @ step, J, cov, [r.size],
+                                                   fitted=False)[0]))
         return dataclasses.replace(self, A=A, g=g, res=tuple(res), jac=tuple(jac),
-                                   costs=tuple(costs), done=done)
+                                   costs=tuple(costs), done=done, joined=tuple(joined))
 
     def _deviation(self) -> np.ndarray:
         """The iterate's deviation from the start over ``cols``."""
@@ -147,10 +223,12 @@ class WindowFit:
         return full[np.concatenate([np.arange(m), self.cols[m:]])]
 
     def _end_pass(self, filt, window):
-        """A pass over every frame is summed: accept or backtrack, then the
-        next pass, or the end of the fit (see :meth:`advance`)."""
-        job = self._rank_tested(filt) if self.rank else self
-        prior_res = (job._deviation() - job.offset) / job.prior
+        """A pass over every frame is summed (its rank test done): accept or
+        backtrack, then the next pass; the final pass is solved, its
+        screening the next pieces (unless the fit is not screened: then it
+        ends here, see :meth:`advance`)."""
+        job = self
+        prior_res = job._prior_residual()
         cost = sum(job.costs) + float(prior_res @ prior_res)
         acc = job.accepted
         if acc is not None:
@@ -159,18 +237,41 @@ class WindowFit:
             if worse and job.backtracks < BACKTRACKS and job.end is not None:
                 return job._retry(acc, SHRINK ** (job.backtracks + 1), job.backtracks + 1,
                                   False), None
-        info = job.A + np.diag(job.prior ** -2.0)
-        grad = job.g - prior_res / job.prior
-        cov = np.linalg.inv(info)
-        cov = 0.5 * (cov + cov.T)
-        step = cov @ grad
+        cov, step = job._solution(prior_res)
         if job.end is None:
-            return job._ended(filt, window, cov, step, prior_res)
+            job = dataclasses.replace(job, solved=(cov, step, prior_res, len(job.res)))
+            return job._ended(filt, window) if not job.screen else (job, None)
         accepted = (job.R, job.x, job.e, step, len(job.costs), cost)
         job = dataclasses.replace(job, accepted=accepted)
         final = np.max(np.abs(step) / np.sqrt(np.diag(cov))) < STEP_SIGMAS \
             or job.passes + 2 >= MAX_PASSES
         return job._retry(accepted, 1.0, 0, final), None
+
+    def _prior_residual(self) -> np.ndarray:
+        """The whitened prior rows at the iterate."""
+        return (self._deviation() - self.offset) / self.prior
+
+    def _solution(self, prior_res):
+        """``(cov, step)``: the Gauss-Newton step of this pass's normal
+        equations with the prior, and its covariance."""
+        info = self.A + np.diag(self.prior ** -2.0)
+        grad = self.g - prior_res / self.prior
+        cov = np.linalg.inv(info)
+        cov = 0.5 * (cov + cov.T)
+        return cov, cov @ grad
+
+    def _with_drops(self) -> WindowFit:
+        """The screening's next ``SCREEN_FRAMES`` frames: their residuals
+        after the solved step, sum of squares and deletion drops
+        (:func:`..frame_check.deletion_drops`)."""
+        cov, step, _, n = self.solved
+        lo = len(self.drops)
+        frames = range(lo, min(n, lo + SCREEN_FRAMES))
+        res = [self.res[k] - self.jac[k] @ step for k in frames]
+        drops = deletion_drops(np.concatenate(res), np.vstack([self.jac[k] for k in frames]),
+                               cov, [r.size for r in res])
+        return dataclasses.replace(self, drops=self.drops + tuple(drops.tolist()),
+                                   sumsq=self.sumsq + sum(float(r @ r) for r in res))
 
     def _moved(self, R, x, e, d):
         """The iterate ``(R, x, e)`` moved by ``d`` over ``cols``."""
@@ -189,7 +290,7 @@ class WindowFit:
         return dataclasses.replace(self, R=R, x=x, e=e, passes=self.passes + 1,
                                    backtracks=backtracks, end=None if final else self.end,
                                    done=0, A=None, g=None, res=(), jac=(),
-                                   costs=())
+                                   costs=(), solved=None, drops=(), sumsq=0.0, joined=())
 
     def _rank_tested(self, filt) -> WindowFit:
         """The first pass's rank test (every link column, at the start):
@@ -209,20 +310,24 @@ class WindowFit:
             offset=self.offset[keep], A=self.A[np.ix_(keep, keep)], g=self.g[keep],
             jac=tuple(J[:, keep] for J in self.jac))
 
-    def _ended(self, filt, window, cov, step, prior_res):
+    def _ended(self, filt, window):
         """The ended fit, its last step applied (within ``STEP_SIGMAS`` of
         the linearisation point, where the model is linear to well below
-        its 1-sigma), screened: ``(None, outcome)`` (see :meth:`advance`),
-        or the fit going on without the frame the screening deletes."""
+        its 1-sigma), screened (the verdict of its drops,
+        :func:`..frame_check.verdict_of`): ``(None, outcome)`` (see
+        :meth:`advance`), or the fit going on without the frame the
+        screening deletes. Frames that joined during the screening are in
+        the solution: the normal equations solved again with them."""
+        cov, step, prior_res, n = self.solved
         R, x, e = self._moved(self.R, self.x, self.e, step)
         kept = [s for s in window if s.t not in self.excluded]
         verdict = "explained"
         if self.screen:
-            residuals = np.concatenate([r - J @ step for r, J in zip(self.res, self.jac)]
-                                       + [prior_res + step / self.prior])
-            verdict = screen_verdict([r.size for r in self.res], residuals,
-                                     np.vstack(self.jac), cov, filt.cfg.gate_probability,
-                                     self.deleted)
+            prior_rows = prior_res + step / self.prior
+            verdict = verdict_of([r.size for r in self.res],
+                                 self.sumsq + sum(self.joined) + float(prior_rows @ prior_rows),
+                                 self.drops + self.joined, filt.cfg.gate_probability,
+                                 self.deleted)
         if verdict is None:
             return None, None
         if verdict != "explained":
@@ -230,6 +335,9 @@ class WindowFit:
                                       deleted=self.deleted + 1, accepted=None, passes=0,
                                       end=len(window))
             return job._retry((R, x, e, np.zeros(self.cols.size)), 0.0, 0, False), None
+        if len(self.res) > n:
+            cov, step = self._solution(prior_res)
+            R, x, e = self._moved(self.R, self.x, self.e, step)
         L, now = filt.layout, window[-1].t
         R, x, F = L.propagate(R, x, self.t, now - self.t)
         T = np.eye(self.cols.size)
@@ -243,27 +351,70 @@ class WindowFit:
         st = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
         st["excluded"] = list(self.excluded)
         st["accepted"] = None if self.accepted is None else list(self.accepted)
-        for k in ("res", "jac", "costs"):
+        st["solved"] = None if self.solved is None else list(self.solved)
+        for k in ("res", "jac", "costs", "drops", "joined"):
             st[k] = list(st[k])
         return st
 
     @classmethod
     def from_state(cls, st: dict) -> WindowFit:
         st = dict(st)
-        for k in ("excluded", "res", "jac", "costs"):
-            st[k] = tuple(st[k])
-        if st["accepted"] is not None:
-            st["accepted"] = tuple(st["accepted"])
+        for k in ("excluded", "res", "jac", "costs", "drops", "joined"):
+            if k in st:
+                st[k] = tuple(st[k])
+        for k in ("accepted", "solved"):
+            if st.get(k) is not None:
+                st[k] = tuple(st[k])
         return cls(**st)
 
 
-def _frame_rows(filt, R, x, t: float, errors, s, links):
+def _frame_rows(filt, R, x, t: float, errors, s, links, A, g):
     """Whitened residual ``(z - uv) / sigma`` of a frame's coordinates and its
-    Jacobian over the motion at ``t`` and the link errors ``links``."""
+    Jacobian over the motion at ``t`` and the link errors ``links``, their
+    normal equations added to ``A``, ``g`` (:func:`_whitened`)."""
     L = filt.layout
     Rk, xk, F = L.propagate(R, x, t, s.t - t)
     images = (s,) if filt._pixels else (s.uv_left, s.uv_right)
     y, H, _, _ = filt._workspace.innovation(Rk, xk[L.p], s.q, errors, links, *images,
                                             filt._every_point, 6, 6 + links.size)
-    sigma = filt.noise.sigma
-    return y / sigma, np.concatenate([H[:, :6] @ F[:6], H[:, 6:]], axis=1) / sigma
+    return _whitened(y, H, np.ascontiguousarray(F[:6, :]), filt.noise.sigma, A, g)
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def _whitened(y, H, F6, sigma, A, g):
+    """``(r, J)``: ``r = y / sigma`` and ``J = [H_pose F6, H_links] / sigma``
+    (the pose columns of ``H`` through the propagation's rows ``F6``), and
+    ``A += J^T J``, ``g += J^T r`` in place. Compiled: as numpy calls the
+    small products and the concatenation cost more than a frame's
+    kinematics."""
+    rows, k = H.shape
+    d = F6.shape[1]
+    J = np.empty((rows, d + k - 6))
+    r = y / sigma
+    for i in range(rows):
+        for c in range(d):
+            v = 0.0
+            for j in range(6):
+                v += H[i, j] * F6[j, c]
+            J[i, c] = v / sigma
+        for c in range(6, k):
+            J[i, d + c - 6] = H[i, c] / sigma
+    n = J.shape[1]
+    for a in range(n):
+        for i in range(rows):
+            g[a] += J[i, a] * r[i]
+        for b in range(a, n):
+            v = 0.0
+            for i in range(rows):
+                v += J[i, a] * J[i, b]
+            A[a, b] += v
+            if b != a:
+                A[b, a] += v
+    return r, J
+
+
+def warm_up() -> None:
+    """Compile (or load from numba's cache) the kernel here now, not in the
+    step of the first fit."""
+    _whitened(np.zeros(4), np.zeros((4, 7)), np.zeros((6, 9)), 1.0, np.zeros((10, 10)),
+              np.zeros(10))

@@ -41,10 +41,10 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 from functools import partial
+from itertools import pairwise
 
 import numpy as np
 from numba import njit
-from scipy.spatial.transform import Rotation
 
 from ...errors import ConfigError
 from ...model.config import FilterConfig
@@ -57,27 +57,34 @@ from ...numerics.rotations import exp_so3
 from ...numerics.small_matrices import mv
 from ..contract import StepResult
 from ..identifiability import Identifiability
+from ..identifiability import warm_up as load_rank_test
 from . import rotation_stage, translation_stage
 from .consider import add2, follow1, joint_covariance, nis2, update2
-from .equations import Frame, attitude, frame_from, frame_record, intervals, lmat
-from .identifiability import combine, rotation_identifiability, translation_rank, translation_rows
-from .kernels import rotvec
+from .equations import Frame, frame_from, frame_record, intervals
+from .identifiability import combine, rotation_rank, translation_rank, translation_rows
+from .kernels import mean_rate, rotvec
 from .rotation_stage import RotationStage, with_angle_errors
 from .translation_stage import TranslationStage
 from .workspace import TwoStageWorkspace
 
 __all__ = ["TwoStageFilter", "initial_step"]
 
+#: the switch's work in the units of ``[filter] step_budget`` (a frame
+#: relinearised in the full estimator's window fit): a frame's stage-2
+#: rank rows, a frame replayed, a waiting frame through both stages, and
+#: the end of a phase (the rank test and the replay's start, the second
+#: pass's start); a phase ends in a step with its units left, or at the
+#: start of the next
+ROW_UNITS, REPLAY_UNITS, BOTH_UNITS, PHASE_UNITS = 4, 2, 3, 10
+
 
 def initial_step(setup: Setup, frames, attitudes) -> np.ndarray:
     """k from the averaged relative rotations of the frames (sign-free, never
     the -omega minimum): ``Exp(mean rotvec(R_j+1 R_j^T) / m_j)``, from their
     ``attitudes`` (:func:`.equations.attitude`)."""
-    att = [a.qm for a in attitudes]
-    rel = [Rotation.from_quat(lmat(b) @ (a * [-1, -1, -1, 1])).as_rotvec()
-           / intervals(setup, fa.t, fb.t)
-           for a, b, fa, fb in zip(att, att[1:], frames, frames[1:])]
-    return Rotation.from_rotvec(np.mean(rel, axis=0)).as_quat()
+    return mean_rate(np.array([a.qm for a in attitudes]),
+                     np.array([float(intervals(setup, fa.t, fb.t))
+                               for fa, fb in pairwise(frames)]))
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
@@ -188,6 +195,7 @@ class TwoStageFilter:
         self._prev_attitude = None            # (qm, A, Du) of stage 1's previous frame (stage 2)
         with announce_compile("two-stage estimator", "about 1.5 min"):
             self._warm_up()
+            load_rank_test()
 
     def _warm_up(self):
         """Load (or compile) every kernel a step calls now, not in a control
@@ -207,14 +215,15 @@ class TwoStageFilter:
         with np.errstate(all="ignore"):
             try:
                 r.step(f1)
-                s = TranslationStage.start(st, self.cfg, ws, cols, f0,
-                                           attitude(st, f0, np.zeros(4 * n)), r.k)
+                atts = [ws.attitude(f, np.zeros(4 * n)) for f in (f0, f1, f2)]
+                initial_step(st, [f0, f1, f2], atts)
+                rotation_rank(st, [f0, f1, f2], atts, r.k, self.cfg.identifiability_threshold)
+                s = TranslationStage.start(st, self.cfg, ws, cols, f0, atts[0], r.k)
                 slots = np.arange(r.u.start, r.u.stop)
                 J, att = joint_covariance(r.P, s.P), r.attitude_of_prev()
                 _translate(J, s.x, s.P, s.x, r.x, ws.parameters, r.cols, slots, r.n_new.start,
                            s.arguments(f1))
                 _both_stages(J, s.x, s.P, slots, r.arguments(f2, att), s.arguments(f2))
-                ws.attitude(f1, np.zeros(4 * n))
             except np.linalg.LinAlgError:         # synthetic numbers: only the loading counts
                 pass
 
@@ -277,10 +286,10 @@ class TwoStageFilter:
         return self._params, self._state
 
     def not_estimated(self) -> tuple[np.ndarray, np.ndarray]:
-        """The a/d errors until stage 2 has run its rank test (reported at
-        their prior, ``[filter.initial_std]`` ``a``/``d``), then none
-        (:meth:`..contract.Estimator.not_estimated`)."""
-        return self._pending if self._ident2 is None else self._none_pending
+        """The a/d errors until stage 2 runs (its rank test and replays done;
+        reported at their prior, ``[filter.initial_std]`` ``a``/``d``),
+        then none (:meth:`..contract.Estimator.not_estimated`)."""
+        return self._pending if self.translation is None else self._none_pending
 
     def link_covariance(self, indices) -> np.ndarray:
         """Covariance of link parameters (indices into parameter_names), cross-stage included."""
@@ -334,7 +343,7 @@ class TwoStageFilter:
             switch = max(self.cfg.stage_switch, window)
             self._frames.append(frame)
             if self.rotation is None:
-                self._attitudes.append(attitude(self.setup, frame, self._nominal))
+                self._attitudes.append(self.ws.attitude(frame, self._nominal))
                 if self.count < window:
                     return None
                 self._start_rotation()
@@ -373,8 +382,8 @@ class TwoStageFilter:
         averaged relative rotations), then its EKF over them."""
         frames, atts = self._frames, self._attitudes
         self.k0 = initial_step(self.setup, frames, atts)
-        self._ident1 = rotation_identifiability(self.setup, frames, atts, self.k0,
-                                                self.cfg.identifiability_threshold)
+        self._ident1 = rotation_rank(self.setup, frames, atts, self.k0,
+                                     self.cfg.identifiability_threshold)
         self._attitudes = []
         self.identifiability = combine(self.names, self._ident1, None)
         self._begin_rotation()
@@ -400,53 +409,64 @@ class TwoStageFilter:
         r, n2 = self.rotation, 2 * self.setup.robot.n
         every = np.arange(n2)
         rank = TranslationStage.start(self.setup, self.cfg, self.ws, every, self._frames[0],
-                                      attitude(self.setup, self._frames[0], np.zeros(2 * n2)),
+                                      self.ws.attitude(self._frames[0], np.zeros(2 * n2)),
                                       r.k)
         e = np.zeros(len(self.names))
         e[:n2] = r.angle_errors()
         self._switch = SwitchReplay(r.k, e, len(self._frames), rank.state())
-        return self._advance_switch(0.0 if nis is None else nis, 0 if nis is None else 3)
+        return self._advance_switch(0.0 if nis is None else nis, 0 if nis is None else 3,
+                                    PHASE_UNITS)
 
-    def _advance_switch(self, nis: float, dof: int):
-        """At most ``[filter] step_budget`` frames of the switch's work, in
-        order: stage 2's rank rows of the frames since the first, two
-        replays of them (docs/model.md section 7), then the frames that
-        waited (:meth:`_both`); the step that ends a phase (the rank test, a
-        pass) does nothing more. Returns ``(nis, dof)`` of this step's
+    def _advance_switch(self, nis: float, dof: int, spent: int = 0):
+        """The switch's work of this step, ``[filter] step_budget`` units
+        (``ROW_UNITS`` ...) less the ``spent`` ones, in order: stage 2's rank rows of the frames
+        since the first, two replays of them (docs/model.md section 7),
+        then the frames that waited (:meth:`_both`). Every step does at
+        least one frame or phase end. Returns ``(nis, dof)`` of this step's
         updates, ``nis``/``dof`` given included (None if none)."""
-        budget = self.cfg.step_budget
+        budget = start = self.cfg.step_budget - spent
         while budget > 0 and self._switch is not None:
             job = self._switch
             if job.phase == "rank":
-                budget, job = self._rank_rows(job, budget)
+                budget, job = self._rank_rows(job, budget, budget == start)
             elif job.phase == "replay":
-                budget, job, (n, d) = self._replay(job, budget)
+                budget, job, (n, d) = self._replay(job, budget, budget == start)
                 nis, dof = nis + n, dof + d
             else:
                 frame = self._queue.pop(0)
                 self._last = frame
-                nis, dof, budget = nis + self._both(frame), dof + 6, budget - 1
+                nis, dof = nis + self._both(frame), dof + 6
+                budget -= BOTH_UNITS
                 job = job if self._queue else None
             self._switch = job
         return (nis, dof) if dof else None
 
-    def _rank_rows(self, job: SwitchReplay, budget: int):
+    @staticmethod
+    def _frames_within(budget: int, units: int, first: bool) -> int:
+        """Frames of ``units`` each a step's ``budget`` has room for (one at
+        least in the step's ``first`` work)."""
+        return max(budget // units, 1 if first else 0)
+
+    def _rank_rows(self, job: SwitchReplay, budget: int, first: bool):
         """Stage 2's rank test (at nominal and stage 1's k at the switch, as
         :func:`.identifiability.translation_identifiability`), its rows from
         the compiled stage-2 step over every a/d column, a frame at a time;
-        at the last frame the test, and the replay's start."""
+        after the last frame the test, and the replay's start. Returns
+        the units left and the job."""
         n2, r = 2 * self.setup.robot.n, self.rotation
         stage = TranslationStage.from_state(self.setup, self.cfg, self.ws, job.stage)
         rows = list(job.rows)
-        for f in self._frames[1 + job.done:min(job.end, 1 + job.done + budget)]:
+        take = self._frames_within(budget, ROW_UNITS, first)
+        for f in self._frames[1 + job.done:min(job.end, 1 + job.done + take)]:
             H, R = translation_stage.step_kernel(
                 stage.x, stage.P, stage.x, self.ws.parameters, job.k, np.zeros(3), -1, r.cols,
                 self._slots1, r.dim, *stage.arguments(f))[4:6]
             rows.append(translation_rows(H, R, n2))
         done = len(rows)
-        if 1 + done < job.end:
-            return budget - (done - job.done), dataclasses.replace(job, done=done,
-                                                                   rows=tuple(rows))
+        budget -= ROW_UNITS * (done - job.done)
+        if 1 + done < job.end or (budget < PHASE_UNITS and done > job.done):
+            return min(budget, 0) if 1 + done < job.end else 0, dataclasses.replace(
+                job, done=done, rows=tuple(rows))
         self._ident2 = ident = translation_rank(self.setup, rows,
                                                 self.cfg.identifiability_threshold)
         cols = np.array([i for i, nm in enumerate(self.names[n2:]) if ident.identifiable[nm]],
@@ -457,12 +477,12 @@ class TwoStageFilter:
         """A replay of the frames since the first from stage 2's prior."""
         ref = self._frames[0]
         s = TranslationStage.start(self.setup, self.cfg, self.ws, cols, ref,
-                                   attitude(self.setup, ref, job.e), job.k)
+                                   self.ws.attitude(ref, job.e), job.k)
         return dataclasses.replace(job, phase="replay", done=0, rows=(), stage=s.state(),
                                    joint=joint_covariance(self.rotation.P, s.P), x_lin=x_lin)
 
-    def _replay(self, job: SwitchReplay, budget: int):
-        """Replay up to ``budget`` frames. The replay runs twice from the same
+    def _replay(self, job: SwitchReplay, budget: int, first: bool):
+        """Replay the frames ``budget`` units have room for. The replay runs twice from the same
         prior. The first pass finds the least-squares solution of the
         frames' eq. (38) at stage 1's estimate; the second takes the
         cross-stage Jacobians there. Their lever arms depend on the stage-2
@@ -473,13 +493,15 @@ class TwoStageFilter:
         (its NIS of the switch frame returned) and the waiting frames follow."""
         s = TranslationStage.from_state(self.setup, self.cfg, self.ws, job.stage)
         joint, att, nis, last = job.joint, None, 0.0, job.end - 1
-        frames = range(1 + job.done, min(job.end, 1 + job.done + budget))
+        take = self._frames_within(budget, REPLAY_UNITS, first)
+        frames = range(1 + job.done, min(job.end, 1 + job.done + take))
         for j in frames:
             joint, nis, att = self._translate(s, joint, self._frames[j], j == last, job.x_lin)
         done = job.done + len(frames)
-        if 1 + done < job.end:
-            return budget - len(frames), dataclasses.replace(job, done=done, stage=s.state(),
-                                                             joint=joint), (0.0, 0)
+        budget -= REPLAY_UNITS * len(frames)
+        if 1 + done < job.end or (job.x_lin is None and budget < PHASE_UNITS and frames):
+            return min(budget, 0) if 1 + done < job.end else 0, dataclasses.replace(
+                job, done=done, stage=s.state(), joint=joint), (0.0, 0)
         if job.x_lin is None:
             return 0, self._replay_pass(job, s.cols, s.x.copy()), (0.0, 0)
         self.translation, self.joint, self._prev_attitude = s, joint, att
@@ -521,7 +543,7 @@ class TwoStageFilter:
         self.rotation = self.translation = self.joint = self.x = self._prev_attitude = None
         self._attitudes = []
         if st["rotation"] is None:
-            self._attitudes = [attitude(self.setup, f, self._nominal) for f in self._frames]
+            self._attitudes = [self.ws.attitude(f, self._nominal) for f in self._frames]
             return
         self._begin_rotation()
         self.rotation.load_state(st["rotation"])

@@ -27,9 +27,10 @@ from .equations import (
     step_rotation,
     translation_equation,
 )
+from .kernels import rotation_rank_rows
 from .translation_stage import axis_basis
 
-__all__ = ["combine", "rotation_identifiability", "translation_identifiability",
+__all__ = ["combine", "rotation_identifiability", "rotation_rank", "translation_identifiability",
            "translation_rank", "translation_rows"]
 
 
@@ -53,8 +54,24 @@ def rotation_identifiability(setup: Setup, frames, atts, k0, threshold) -> Ident
         Sn = Hn @ b.C[:3, :3] @ Hn.T
         S = Hp @ a.C[:3, :3] @ Hp.T + Sn + np.trace(Sn) / 3 * np.outer(qc, qc)
         rows.append(_whiten(np.hstack([Hk @ gmat(k0), Hu]), S))
-    return rank_test(np.vstack(rows), ("k_x", "k_y", "k_z"), setup.robot.parameter_names[:2 * n],
-                     threshold)
+    return _rotation_rank(setup, rows, threshold)
+
+
+def rotation_rank(setup: Setup, frames, atts, k0, threshold) -> Identifiability:
+    """:func:`rotation_identifiability` with each pair's rows from one
+    compiled kernel (:func:`.kernels.rotation_rank_rows`): what stage 1's
+    start runs."""
+    rows = [rotation_rank_rows(k0, float(intervals(setup, a.t, b.t)), pa.qm, pa.A, pa.Du,
+                               att_b.RT, att_b.J, np.ascontiguousarray(a.C[:3, :3]),
+                               np.ascontiguousarray(b.C[:3, :3]))
+            for (a, pa), (b, att_b) in pairwise(zip(frames, atts))]
+    return _rotation_rank(setup, rows, threshold)
+
+
+def _rotation_rank(setup: Setup, rows, threshold) -> Identifiability:
+    """The rank test of stage 1's stacked rows."""
+    return rank_test(np.vstack(rows), ("k_x", "k_y", "k_z"),
+                     setup.robot.parameter_names[:2 * setup.robot.n], threshold)
 
 
 def translation_names(degree: int) -> tuple[str, ...]:

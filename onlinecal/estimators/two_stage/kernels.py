@@ -18,11 +18,23 @@ import numpy as np
 from numba import njit
 
 from ...numerics.rotations import cross_into
-from ...numerics.small_matrices import det3, inv3, matrix, mm, mm_into, mv, outer, spd_inverse
+from ...numerics.small_matrices import (
+    cholesky_into,
+    det3,
+    inv3,
+    matrix,
+    mm,
+    mm_into,
+    mv,
+    outer,
+    spd_inverse,
+    substitute,
+)
 
 __all__ = ["BEHIND", "IN_FRONT", "NOT_ALL_SEEN", "arm_attitude", "centroid", "frame_attitude",
-           "normalise_quaternion", "reconstruct", "rotation_rows", "rotation_step", "rotvec",
-           "step_rotation", "translation_rows", "translation_step"]
+           "mean_rate", "normalise_quaternion", "reconstruct", "rotation_rank_rows",
+           "rotation_rows", "rotation_step", "rotvec", "step_rotation", "translation_rows",
+           "translation_step"]
 
 _JIT = {"cache": True, "error_model": "numpy"}
 
@@ -246,6 +258,48 @@ def rotation_rows(k, m, p_qm, p_A, p_Du, c_qm, c_A, c_Du, n_prev, n_new, cols, C
     level = np.trace(mm(mm(c_A, C_new), c_A.T)) / 3.0
     R = level * outer(qc, qc)
     return h, H, R
+
+
+@njit(**_JIT)
+def rotation_rank_rows(k0, m, p_qm, p_A, p_Du, c_RT, c_J, C_prev, C_cur):
+    """Stage 1's rank-test rows of a pair of frames ``m`` intervals apart
+    (:func:`.identifiability.rotation_identifiability`): eq. (33) at ``k0``
+    and nominal over ``[k's tangent (3), the 2n theta/alpha errors]``
+    (:func:`rotation_rows`), the current frame's attitude predicted from
+    the previous one's (``p_qm, p_A, p_Du``) through ``K`` (its rig
+    attitude ``c_RT`` and error Jacobian ``c_J``), whitened by the pair's
+    noise (``C_prev``, ``C_cur``: the frames' rotation covariances):
+    (4, 3 + 2n). ``np.linalg.LinAlgError`` if that noise is not positive
+    definite."""
+    n2 = p_Du.shape[1]
+    qm = mv(_lmat(step_rotation(k0, m)[0]), p_qm)
+    G = 0.5 * _gmat(qm)
+    zero = np.zeros(3)
+    H, R = rotation_rows(k0, m, p_qm, p_A, p_Du, qm, mm(G, c_RT),
+                         mm(G, np.ascontiguousarray(c_J[:3, :n2])), zero, zero,
+                         np.arange(n2), C_cur, 10 + n2)[1:]
+    Hp, Hn = np.ascontiguousarray(H[:, 4 + n2:7 + n2]), np.ascontiguousarray(H[:, 7 + n2:])
+    S = mm(mm(Hp, C_prev), Hp.T) + mm(mm(Hn, C_cur), Hn.T) + R
+    L = np.zeros((4, 4))
+    if not cholesky_into(S, L):
+        raise np.linalg.LinAlgError("eq. (33) noise not positive definite")
+    rows = np.empty((4, 3 + n2))
+    rows[:, :3] = mm(np.ascontiguousarray(H[:, :4]), _gmat(k0))
+    rows[:, 3:] = H[:, 4:4 + n2]
+    substitute(L, rows, False)
+    return rows
+
+
+@njit(**_JIT)
+def mean_rate(qs, ms):
+    """``Exp(mean_j rotvec(q_j+1 q_j^-1) / m_j)`` of unit quaternions ``qs``
+    (N, 4) ``ms`` (N - 1) intervals apart (``filter.initial_step``)."""
+    mean = np.zeros(3)
+    for j in range(qs.shape[0] - 1):
+        a = qs[j]
+        conj = np.array([-a[0], -a[1], -a[2], a[3]])
+        mean += rotvec(mv(_lmat(qs[j + 1]), conj)) / ms[j]
+    return _quat_of_rotvec(mean / (qs.shape[0] - 1))
 
 
 @njit(**_JIT)
