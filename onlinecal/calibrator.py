@@ -458,7 +458,8 @@ class Calibrator:
         return self.cfg.estimator
 
     def link_covariance(self, names) -> np.ndarray:
-        """The filter's covariance of the named (estimated) parameters."""
+        """The filter's covariance of the named parameters (those not
+        estimated yet at their prior, ``Estimate.not_estimated``)."""
         return self._filter.link_covariance([self._names.index(n) for n in names])
 
     def corrected_robot(self):

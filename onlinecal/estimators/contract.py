@@ -104,7 +104,9 @@ class Estimator(Protocol):
         parameter names) and their entries in ``x``."""
 
     def link_covariance(self, parameters) -> np.ndarray:
-        """The covariance of the given estimated parameters (indices)."""
+        """The covariance of the given parameters (indices): estimated ones
+        from the state, those :meth:`not_estimated` yet at their prior
+        variance, uncorrelated."""
 
     def not_estimated(self) -> tuple[np.ndarray, np.ndarray]:
         """``(parameters, std)``: parameters the data identify that this

@@ -292,10 +292,19 @@ class TwoStageFilter:
         return self._pending if self.translation is None else self._none_pending
 
     def link_covariance(self, indices) -> np.ndarray:
-        """Covariance of link parameters (indices into parameter_names), cross-stage included."""
+        """Covariance of link parameters (indices into parameter_names),
+        cross-stage included; a/d not estimated yet at their prior variance,
+        uncorrelated with the rest (:meth:`not_estimated`)."""
         slots = self._slots()
-        j = [slots[i] for i in indices]
-        return self.P[np.ix_(j, j)].copy()
+        prior = dict(zip(*(a.tolist() for a in self.not_estimated())))
+        at = [k for k, i in enumerate(indices) if i in slots]
+        j = [slots[indices[k]] for k in at]
+        C = np.zeros((len(indices),) * 2)
+        C[np.ix_(at, at)] = self.P[np.ix_(j, j)]
+        for k, i in enumerate(indices):
+            if i in prior:
+                C[k, k] = prior[i] ** 2
+        return C
 
     def deferred_motion_point(self, errors) -> partial:
         """:meth:`motion_point` to be made later (a kinematics pass the hot
