@@ -1,12 +1,13 @@
 """Kay's two-stage calibrator on the paper scenario, Monte Carlo.
 
     python -m benchmarks.two_stage [--runs 50] [--samples 200] [--compare-full]
+                                   [--scenario NAME | CONFIG.toml]
 
 Low noise (0.005 px, image sigma ~1e-5; 0.5 deg / 5 unit initial errors):
 RMS of the identifiable theta/alpha and a/d errors at samples 10, 30, 50,
 100, 150, 200 against the paper's claims (Figs. 3 and 5: theta/alpha below
 0.05 deg by 30, a/d below 0.5 by 150), and the convergence of omega and of
-the translation b1 (Figs. 4 and 6). Default noise (0.5 px): mean NEES at 50
+the translation b1 (Figs. 4 and 6). Default noise (0.5 px): mean NEES at 100
 and N against the two-sided 95% chi-square band (also per block: theta/alpha,
 a/d, and a/d given theta/alpha; and the runs in the chi-square tail), RMS next to the
 full-information Cramér-Rao bound, the online estimate against the batch
@@ -17,12 +18,15 @@ full-information filter's RMS on the same noise draws (ratio full/two_stage).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import time
 
 import numpy as np
 from scipy.stats import chi2
 
+from onlinecal import load_config
 from onlinecal.model.config import FilterConfig
+from onlinecal_sim.scenario import build_world, demo_config
 from onlinecal_sim.study import bound, mean_nees, monte_carlo, nees_band, two_stage_batch
 
 TWO_STAGE = FilterConfig(estimator="two_stage")
@@ -116,10 +120,17 @@ def batch_agreement(runs, N):
                      axis=0)
 
 
-def default_noise(runs: int, samples: int, compare_full: bool, batch_runs: int):
-    checkpoints = (50, samples)
+def default_noise(runs: int, samples: int, compare_full: bool, batch_runs: int,
+                  scenario: str | None = None):
+    checkpoints = (100, samples)      # stage 2 runs from the switch (50) spread to ~70
     t0 = time.time()
-    world, out, names, truth = monte_carlo(runs, samples, checkpoints, TWO_STAGE, keep=True)
+    world, filter_cfg = None, TWO_STAGE
+    if scenario:
+        cfg = load_config(scenario) if scenario.endswith(".toml") else demo_config(scenario)
+        world = build_world(cfg.scenario)
+        filter_cfg = dataclasses.replace(cfg.filter, estimator="two_stage")
+    world, out, names, truth = monte_carlo(runs, samples, checkpoints, filter_cfg, keep=True,
+                                           world=world)
     print(f"\n== default noise (0.5 px): {runs} runs x {samples} samples "
           f"({time.time() - t0:.0f} s), pinned {list(truth.pinned)}")
     bounds = {N: bound(world, out[0].frames[:N], truth) for N in checkpoints}
@@ -161,11 +172,14 @@ def main(argv=None):
     ap.add_argument("--compare-full", action="store_true",
                     help="also run the full-information filter (RMS ratio full/two_stage)")
     ap.add_argument("--only", choices=("low", "default"), help="one of the two studies")
+    ap.add_argument("--scenario", help="the default-noise study on demos/NAME.toml or a config "
+                                       "file's scenario (default: the paper's)")
     args = ap.parse_args(argv)
     if args.only != "default":
         low_noise(args.runs, args.samples)
     if args.only != "low":
-        default_noise(args.runs, args.samples, args.compare_full, args.batch_runs)
+        default_noise(args.runs, args.samples, args.compare_full, args.batch_runs,
+                      args.scenario)
 
 
 if __name__ == "__main__":

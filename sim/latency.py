@@ -48,7 +48,8 @@ __all__ = ["floor_step", "idle_latency", "main", "register_bench", "step_latenci
 
 ROBOTS = {"paper_arm": "paper", "puma560": "puma560", "panda": "panda"}   # -> demos/*.toml
 ESTIMATORS = ("full", "two_stage")
-WARMUP = 60          # frames past [filter] refit_until (50): the steady state is timed
+WARMUP = 80          # frames past the full estimator's early window (50) and the two-stage
+                     # switch's spread work (to ~70): the steady state is timed
 ONLINE_STEPS = 50    # online steps timed at each batch size
 
 
