@@ -159,6 +159,10 @@ def default_noise(runs: int, samples: int, compare_full: bool, batch_runs: int,
             line += " "
         print(line + (f"{agree[j]:14.3f}" if agree is not None else ""))
     print_consistency(out, checkpoints, truth, len(names))
+    for N in checkpoints:
+        z = errors_at(out, N, truth)[1] / np.array([r.std[N] for r in out])
+        print(f"RMS(error / 1-sigma) at N={N}: {np.sqrt(np.mean(z ** 2)):.2f} over all; "
+              + ", ".join(f"{n} {v:.2f}" for n, v in zip(names, np.sqrt(np.mean(z ** 2, axis=0)))))
     nis, dof = sum(r.nis for r in out), sum(r.nis_dof for r in out)
     print(f"NIS per dof over all updates: {nis / dof:.4f} (dof {dof})")
 
