@@ -222,10 +222,7 @@ class Calibrator:
         #: for a device, both of its poses)
         self.params = setup.parameters() if self.device else \
             ParameterSet(setup.robot, fc.estimate_mount)
-        #: the image-noise model every part of the estimator weighs, gates and
-        #: bounds with (:mod:`onlinecal.model.noise`); None for a device,
-        #: whose noise its setup states or its estimator estimates
-        self.noise = None if self.device else NoiseModel.from_setup(setup, fc)
+        noise = None if self.device else NoiseModel.from_setup(setup, fc)
         if not self.device and isinstance(setup.rig, CameraRig) and fc.estimator != "full":
             raise ConfigError(f"[filter] estimator: the {fc.estimator} estimator reconstructs "
                               "each frame by stereo triangulation, which a [[camera]] setup "
@@ -233,10 +230,10 @@ class Calibrator:
         if self.device:
             self._filter = DeviceFilter(setup, fc)
         elif fc.estimator == "full":
-            self._filter = FullInformationFilter(setup, fc, self.noise)
+            self._filter = FullInformationFilter(setup, fc, noise)
         else:
             from .estimators.two_stage.filter import TwoStageFilter
-            self._filter = TwoStageFilter(setup, fc, self.noise)
+            self._filter = TwoStageFilter(setup, fc, noise)
         self.rejected = Counter()
         self.used = 0
         self.points_rejected = 0
@@ -260,6 +257,14 @@ class Calibrator:
                 self._pixel_shape = (len(setup.rig), setup.object_points.shape[0], 2)
         self._gauge = None          # (identifiability, identifiable dict, state names)
         _frame_fault(np.zeros(0), np.zeros((0, 2)), np.zeros((0, 2)))      # compile now
+
+    @property
+    def noise(self) -> NoiseModel | None:
+        """The image-noise model every part of the estimator weighs, gates and
+        bounds with now (:mod:`onlinecal.model.noise`): the setup's, or with
+        ``pixel_sigma = "auto"`` the estimator's estimate so far; None for a
+        device, whose noise its setup states or its estimator estimates."""
+        return None if self.device else self._filter.noise
 
     @property
     def state_dim(self) -> int:

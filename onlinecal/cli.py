@@ -118,6 +118,8 @@ def _calibrate(args) -> int:
     print(f"calibrated {args.logdir}: {cal.used} frames used, "
           f"{sum(cal.rejected.values())} rejected; {len(ident)} identifiable, pinned "
           f"{[n for n in names if n not in ident]}; estimator {estimator}; wrote {args.out}")
+    if "noise" in result:
+        print("estimated noise: " + ", ".join(f"{k} {v:.4g}" for k, v in result["noise"].items()))
     if "validation" in result:
         v = result["validation"]
         for key in ("position", "rotation", "pixels"):
@@ -159,7 +161,8 @@ def _image_outcome(args, cal, cfg, used, est):
         # the bound of the calibrator's own noise model, as its 1-sigmas
         bound = crlb(setup, used, ref, est.link_errors, cfg.filter.identifiability_threshold,
                      cfg.filter.estimate_mount, noise=cal.noise)
-    return est, estimator, bound, {}, ref
+    extra = {"noise": {"pixel_sigma": cal.noise.sigma}} if cal.noise.estimated else {}
+    return est, estimator, bound, extra, ref
 
 
 def _device_outcome(args, cal, cfg, used, est):

@@ -18,7 +18,7 @@ from onlinecal.model.markers import CORNERS
 from onlinecal_sim import build_world
 from onlinecal_sim.cli import write_simulated_log
 from onlinecal_sim.stream import stream
-from onlinecal_sim.study import bound, run_online, truth_for
+from onlinecal_sim.study import bound, nees_band, run_online, truth_for
 
 RADTAN = (-0.25, 0.08, 1e-3, -5e-4, 0.0)
 
@@ -70,7 +70,7 @@ def test_camera_setup_reads_cameras_and_marker_corners():
 
 
 @pytest.mark.parametrize("changes, message", [
-    ({"cameras": {"pixel_sigma": "auto"}}, r"\[cameras\] pixel_sigma: \"auto\""),
+    ({"cameras": {"pixel_sigma": "half"}}, r"\[cameras\] pixel_sigma: expected a number"),
     ({"cameras": {"pixel_sigma": -1.0}}, r"\[cameras\] pixel_sigma: must be positive"),
     ({"cameras": {}}, r"\[cameras\] pixel_sigma: is required"),
     ({"cameras": {"pixel_sigma": 0.3, "file": "nope.yaml"}, "camera": None},
@@ -182,3 +182,126 @@ def test_recording_refuses_cameras_clearly():
     from onlinecal.viz.recorder import Recorder
     with pytest.raises(oc.OnlinecalError, match=r"\[\[camera\]\] setup is not drawn yet"):
         Recorder(oc.Setup.from_dict(camera_setup()), None)
+
+
+def auto_noise(setup, sigma=None):
+    """``setup`` with ``[cameras] pixel_sigma`` = ``sigma`` (None: "auto")."""
+    return dataclasses.replace(setup, rig=dataclasses.replace(setup.rig, image_sigma=sigma))
+
+
+def noise_interval(dof: int, probability: float = 0.999) -> tuple[float, float]:
+    """Two-sided interval of sigma_hat / sigma for a variance estimate of
+    ``dof`` degrees of freedom (``dof sigma_hat^2 / sigma^2 ~ chi2(dof)``)."""
+    return tuple(np.sqrt(chi2.ppf([(1 - probability) / 2, (1 + probability) / 2], dof) / dof))
+
+
+def link_outcome(world, cal, e):
+    names = tuple(n for n in cal.params.names if e.identifiable[n])
+    truth = truth_for(world, [n for n in cal.params.names if n not in names])
+    err = np.array([e.link_errors[n] for n in names]) - truth.vector(names)
+    return err, cal.link_covariance(names)
+
+
+def test_auto_pixel_sigma_setup_round_trips_and_refuses_a_scale():
+    s = oc.Setup.from_dict(camera_setup(cameras={"pixel_sigma": "auto"}))
+    assert s.rig.image_sigma is None
+    assert s.to_dict()["cameras"]["pixel_sigma"] == "auto"
+    assert oc.Setup.from_dict(tomllib.loads(dumps_toml(s.to_dict()))).rig.image_sigma is None
+    with pytest.raises(oc.ConfigError, match=r"\[filter\] measurement_scale: .*\"auto\""):
+        oc.Calibrator(s, FilterConfig(measurement_scale=2.0))
+
+
+def test_auto_pixel_sigma_estimates_the_noise_and_keeps_the_filter_consistent():
+    """Two radtan cameras, 0.5 px noise, ``pixel_sigma = "auto"``, 8 seeded
+    runs of 80 frames. Each run's estimate is within the 99.9% interval of
+    a variance estimate over its redundancy (the coordinates less the
+    state's parameters, ``dof sigma_hat^2 / sigma^2 ~ chi2(dof)``: about
+    +-9% here), and the mean NEES of the link errors over the runs is
+    within the 95% band of chi2(8 runs x 8 dof) / 8."""
+    world = pixel_world(2)
+    setup = auto_noise(world.setup)
+    runs, nees = 8, []
+    for seed in range(runs):
+        cal = oc.Calibrator(setup)
+        frames = list(stream(world, samples=80, noise_seed=seed))
+        for f in frames:
+            e = cal.step(f)
+        assert cal.used == 80 and cal.noise.estimated
+        dof = sum(2 * int(f.observed().sum()) for f in frames) - cal.state_dim
+        lo, hi = noise_interval(dof)
+        assert lo < cal.noise.sigma / world.setup.rig.image_sigma < hi, (seed, cal.noise.sigma)
+        err, cov = link_outcome(world, cal, e)
+        nees.append(err @ np.linalg.solve(cov, err))
+    lo, hi = nees_band(runs, err.size)
+    assert lo < np.mean(nees) < hi, nees
+
+
+def test_a_wrong_stated_pixel_sigma_against_auto():
+    """The same 80 frames (0.5 px) with the noise stated at twice the truth,
+    at half of it, and "auto". Twice: every frame used, but the NIS per
+    dof far below chi2's 0.1% quantile and the 1-sigmas twice auto's
+    (sigma scales them; to 3%, the priors' share of the information).
+    Half: frames rejected as outliers and the health watch says
+    inconsistent. Auto: every frame used, NIS within chi2's two-sided
+    99.9% band, health ok."""
+    world = pixel_world(2)
+    frames = list(stream(world, samples=80, noise_seed=0))
+    out = {}
+    for label, sigma in (("auto", None), ("twice", 1.0), ("half", 0.25)):
+        cal = oc.Calibrator(auto_noise(world.setup, sigma))
+        for f in frames:
+            e = cal.step(f)
+        out[label] = cal, e
+    cal, e = out["auto"]
+    band = chi2.ppf([0.0005, 0.9995], cal.nis_dof_sum)
+    assert cal.used == 80 and e.health == "ok" and band[0] < cal.nis_sum < band[1]
+    twice, et = out["twice"]
+    assert twice.used == 80 and twice.nis_sum < chi2.ppf(0.001, twice.nis_dof_sum)
+    _, cov_auto = link_outcome(world, cal, e)
+    _, cov_twice = link_outcome(world, twice, et)
+    np.testing.assert_allclose(np.sqrt(np.diag(cov_twice) / np.diag(cov_auto)),
+                               1.0 / cal.noise.sigma, rtol=0.03)
+    half, eh = out["half"]
+    assert half.rejected["outlier_frame"] > 0 and eh.health == "inconsistent"
+
+
+def test_auto_pixel_sigma_in_result_json(tmp_path):
+    """``onlinecal calibrate`` on a log with ``pixel_sigma = "auto"``
+    reports the estimate as result.json ``noise`` (SENSORS.md), within the
+    99.9% interval of its redundancy (40 mono frames of 8 coordinates less
+    23 states), and its CRLB is the bound at that noise: the stated 0.5 px
+    log's scaled by sigma / 0.5 (to 1%: each bound is evaluated at its own
+    estimate)."""
+    import json
+
+    from onlinecal.cli import main
+    world = pixel_world(1)
+    write_simulated_log(world.scenario, tmp_path / "log", samples=40)
+    assert main(["calibrate", str(tmp_path / "log"), "--out", str(tmp_path / "stated.json")]) == 0
+    stated = json.loads((tmp_path / "stated.json").read_text())
+    toml = tmp_path / "log" / "setup.toml"
+    text = toml.read_text()
+    assert "pixel_sigma = 0.5\n" in text and "noise" not in stated
+    toml.write_text(text.replace("pixel_sigma = 0.5\n", 'pixel_sigma = "auto"\n'))
+    assert main(["calibrate", str(tmp_path / "log"), "--out", str(tmp_path / "auto.json")]) == 0
+    result = json.loads((tmp_path / "auto.json").read_text())
+    sigma = result["noise"]["pixel_sigma"]
+    lo, hi = noise_interval(40 * 8 - 23)
+    assert lo < sigma / 0.5 < hi and result["samples"]["used"] == 40
+    names = [n for n, v in stated["parameters"].items() if v["crlb"] is not None]
+    np.testing.assert_allclose([result["parameters"][n]["crlb"] for n in names],
+                               [sigma / 0.5 * stated["parameters"][n]["crlb"] for n in names],
+                               rtol=0.01)
+
+
+def test_auto_pixel_checkpoint_restores_bit_identically():
+    """An "auto" mono run checkpointed inside its early window and one
+    checkpointed after it continue exactly as the original, noise estimate
+    included."""
+    world = pixel_world(1)
+    frames = list(stream(world, samples=50))
+    for split in (15, 35):
+        a, pairs = stepped_twins(auto_noise(world.setup), frames, split)
+        for ea, eb in pairs:
+            assert ea.link_errors == eb.link_errors and ea.link_std == eb.link_std
+        assert a.noise.estimated and a.noise.sigma != 1.0

@@ -145,10 +145,11 @@ class Camera:
 @dataclass(frozen=True, eq=False)
 class CameraRig:
     """One or more cameras on the rig frame, in order, with the white noise
-    ``image_sigma`` of each pixel coordinate (``[cameras] pixel_sigma``)."""
+    ``image_sigma`` of each pixel coordinate (``[cameras] pixel_sigma``;
+    None for ``"auto"``: the full estimator estimates it from the data)."""
 
     cameras: tuple
-    image_sigma: float
+    image_sigma: float | None
 
     def __post_init__(self):
         if not self.cameras:
@@ -156,7 +157,8 @@ class CameraRig:
         names = [c.name for c in self.cameras]
         if len(set(names)) != len(names):
             raise SetupError(f"camera name: names must differ, got {names}")
-        if not (np.isfinite(self.image_sigma) and self.image_sigma > 0):
+        if self.image_sigma is not None and not (np.isfinite(self.image_sigma)
+                                                 and self.image_sigma > 0):
             raise SetupError(f"cameras.pixel_sigma: must be a positive finite number, "
                              f"got {self.image_sigma!r}")
         object.__setattr__(self, "cameras", tuple(self.cameras))

@@ -11,6 +11,11 @@ reconstruction covariance of a frame (:func:`onlinecal.model.reconstruction.reco
 the two-stage estimator's measurement noise), and the full-information
 filter's measurement noise, whose innovation covariance sets its gates and
 NIS. The simulator draws its noise from the rig's ``image_sigma`` itself.
+
+A ``[cameras] pixel_sigma = "auto"`` rig states no noise: its model starts
+at ``AUTO_SIGMA`` and is ``estimated``, and the full-information filter
+replaces it with its own estimate as the data arrive
+(:mod:`onlinecal.estimators.full.variance`).
 """
 
 from __future__ import annotations
@@ -22,7 +27,13 @@ from ..errors import ConfigError
 from .config import Config, FilterConfig
 from .setup import Setup
 
-__all__ = ["NoiseModel", "noise_of"]
+__all__ = ["AUTO_SIGMA", "NoiseModel", "noise_of"]
+
+#: pixels: the noise an "auto" rig's model assumes until the first fit of
+#: the early window estimates it; above a corner detector's usual error
+#: (0.1-0.5 px), so the per-frame pose test before that fit rejects no
+#: clean frame of such a detector
+AUTO_SIGMA = 1.0
 
 
 @dataclass(frozen=True)
@@ -33,10 +44,12 @@ class NoiseModel:
     ``focal_length``).
 
     Build it with :meth:`from_setup`; the estimators, gates and bounds take
-    it rather than reading ``setup.rig.image_sigma``.
+    it rather than reading ``setup.rig.image_sigma``. ``estimated``: the
+    rig states no noise (``"auto"``) and ``sigma`` is an estimate.
     """
 
     sigma: float
+    estimated: bool = False
 
     def __post_init__(self):
         try:
@@ -52,8 +65,15 @@ class NoiseModel:
     def from_setup(cls, setup: Setup, cfg: Config | FilterConfig | None = None) -> NoiseModel:
         """The model of a setup under a config: ``sigma = setup.rig.image_sigma
         * [filter] measurement_scale`` (``cfg`` a :class:`onlinecal.Config`,
-        its ``filter`` section, or None: scale 1, the rig's own noise)."""
+        its ``filter`` section, or None: scale 1, the rig's own noise); an
+        "auto" rig's starts at ``AUTO_SIGMA``, ``estimated``."""
         fc = cfg.filter if isinstance(cfg, Config) else (cfg or FilterConfig())
+        if setup.rig.image_sigma is None:
+            if fc.measurement_scale != 1.0:
+                raise ConfigError("[filter] measurement_scale: scales a stated noise, and "
+                                  "[cameras] pixel_sigma is \"auto\" (estimated); remove "
+                                  "measurement_scale or state pixel_sigma")
+            return cls(AUTO_SIGMA, estimated=True)
         return cls(setup.rig.image_sigma * fc.measurement_scale)
 
     @property

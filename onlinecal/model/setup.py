@@ -94,7 +94,8 @@ class Setup:
     def to_dict(self) -> dict:
         """The ``setup.toml`` tables (inverse of :meth:`from_dict`)."""
         if isinstance(self.rig, CameraRig):
-            rig = {"cameras": {"pixel_sigma": self.rig.image_sigma},
+            sigma = self.rig.image_sigma
+            rig = {"cameras": {"pixel_sigma": "auto" if sigma is None else sigma},
                    "camera": [_camera_table(c) for c in self.rig.cameras]}
         else:
             rig = {"stereo": {"focal_length": self.rig.focal_length,
@@ -143,10 +144,9 @@ def _rig(top: Table, base: Path | None) -> StereoRig | CameraRig:
         s.done()
         return rig
     c = top.sub("cameras")
-    if c.value("pixel_sigma", None) == "auto":
-        c.fail("pixel_sigma", "\"auto\" (the noise estimated online) is not supported yet: "
-                              "give the corner noise in pixels")
-    sigma = c.number("pixel_sigma", positive=True)
+    # "auto": None, the noise estimated online (the full estimator)
+    sigma = None if c.value("pixel_sigma", None) == "auto" else \
+        c.number("pixel_sigma", positive=True)
     if c.has("file"):
         if top.has("camera"):
             top.fail("camera", "give either [cameras] file or [[camera]] tables, not both")

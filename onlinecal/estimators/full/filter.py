@@ -20,7 +20,10 @@ are the textbook ones (Bar-Shalom et al. 2001, ch. 5 and 10.3.2):
 ``sigma`` is the noise model's (:class:`onlinecal.model.noise.NoiseModel`), and
 so are the whitened residuals of the early window's MAP fits and the
 per-frame pose test before them (:mod:`..frame_check`): every gate, NIS and
-1-sigma of this filter is under that one model.
+1-sigma of this filter is under that one model. An estimated model
+(``[cameras] pixel_sigma = "auto"``) is re-estimated by each fit of the
+early window and after each update (:mod:`.variance`), and the model now
+is the one every later gate, NIS and 1-sigma is under.
 """
 
 from __future__ import annotations
@@ -55,6 +58,7 @@ from ..gating import gate_frame, observation_rows, point_rows, threshold
 from ..identifiability import Identifiability
 from .initialisation import initial_motion
 from .pixels import PixelWorkspace
+from .variance import sigma_of, update_component
 from .window_fit import WindowFit
 from .workspace import BEHIND, NON_FINITE, FrameWorkspace
 
@@ -69,7 +73,8 @@ DEFER_FACTOR = 2
 
 class FullInformationFilter:
     """EKF over motion + link errors, fed one frame at a time (see module doc).
-    ``noise`` is the image-noise model (the calibrator's)."""
+    ``noise`` is the image-noise model (the calibrator's; an ``estimated``
+    one is replaced by the filter's estimate as the data arrive)."""
 
     stage = "initialising"
     #: the lists a step appends to; everything else a step rebinds, never
@@ -101,6 +106,8 @@ class FullInformationFilter:
         self._unexplained_at = None
         self.points_dropped = 0             # by the gate, in the last accepted frame
         self.late_rejected = 0              # window frames the post-fit test removed
+        #: an estimated noise's sums (squares, redundancy), .variance; None before a fit
+        self._variance = None
         self._every_point = np.ones(setup.object_points.shape[0], dtype=bool)
         self._no_errors, self._no_columns = np.zeros(self.params.size), np.arange(0)
         self._none_pending = (np.arange(0), np.zeros(0))
@@ -239,7 +246,9 @@ class FullInformationFilter:
                 if self._deferred_too_long():
                     self._begin_fit(True, screen=False)
             return
-        kept, point, e, cov = outcome
+        kept, point, e, cov, variance = outcome
+        if variance is not None:
+            self._set_variance(variance)
         self._unexplained_at = None
         self.late_rejected += len(self._window) - len(kept)
         self._window = kept
@@ -247,6 +256,14 @@ class FullInformationFilter:
         self._start(point, e, cov)
         if initial:
             self._poses, self.stage = [], "full"
+
+    def _set_variance(self, sums) -> None:
+        """An estimated noise's new sums and, when they determine one, its
+        model (:mod:`.variance`)."""
+        self._variance = sums
+        sigma = sigma_of(sums)
+        if sigma is not None:
+            self.noise = NoiseModel(sigma, estimated=True)
 
     def _deferred_too_long(self) -> bool:
         return len(self._window) >= DEFER_FACTOR * self.identify_after
@@ -385,7 +402,8 @@ class FullInformationFilter:
             cf = SPDFactor(S)
             K = cf.solve(PHt.T).T
             innov = y + H @ dev if it else y
-            delta = K @ innov - (dev if it else 0.0)
+            K_innov = K @ innov
+            delta = K_innov - (dev if it else 0.0)
             xn = xi + delta
             Rn = exp_so3(xn[:3]) @ Ri
             xn[:3] = 0.0
@@ -397,6 +415,9 @@ class FullInformationFilter:
         P = IKH @ P @ IKH.T + r2 * (K @ K.T)
         self.R, self.x, self.P = Ri, xi, np.ascontiguousarray(0.5 * (P + P.T))
         self._fix_axis_gauge()
+        if self.noise.estimated:
+            squares, redundancy = update_component(innov, H, K, K_innov)
+            self._set_variance((self._variance[0] + squares, self._variance[1] + redundancy))
         self.points_dropped, self._points_used = gate.dropped, seen
         return gate.nis, y.size          # the gate's frame NIS: the prior's innovation
 
@@ -513,6 +534,8 @@ class FullInformationFilter:
             "fit_std": self._fit_std, "points_dropped": self.points_dropped,
             "unexplained_at": self._unexplained_at,
             "late_rejected": self.late_rejected, "waiting": self._waiting,
+            "noise_sigma": self.noise.sigma,
+            "variance": None if self._variance is None else list(self._variance),
             "fitting": None if self._fitting is None else self._fitting.state(),
             "poses": np.array(self._poses).reshape(-1, 4, 4),
             "identifiability": None if ident is None else {
@@ -526,13 +549,15 @@ class FullInformationFilter:
 
     def load_state(self, st: dict) -> None:
         """Inverse of :meth:`state` on a filter built from the same setup and config."""
-        self.stage, self.R, self.x, self.P, self.t = (st["stage"], st["R"], st["x"],
-                                                      np.ascontiguousarray(st["P"]),
-                                                      st["t"])
+        P = st["P"]        # None before the first fit (a 1-element array if made one)
+        self.stage, self.R, self.x, self.t = st["stage"], st["R"], st["x"], st["t"]
+        self.P = None if P is None else np.ascontiguousarray(P)
         self.frames, self._last_fit, self._fit_std = st["frames"], st["last_fit"], st["fit_std"]
         self._unexplained_at = st["unexplained_at"]
         self.points_dropped, self.late_rejected = st["points_dropped"], st["late_rejected"]
         self._waiting, self._poses = st["waiting"], list(st["poses"])
+        self.noise = NoiseModel(st["noise_sigma"], self.noise.estimated)
+        self._variance = None if st["variance"] is None else tuple(st["variance"])
         self._fitting = None if st["fitting"] is None else WindowFit.from_state(st["fitting"])
         self._set_active(np.asarray(st["active"], dtype=np.int64))
         ident = st["identifiability"]

@@ -19,6 +19,13 @@ than that pass's is retried a quarter of the step closer (backtracking);
 the fit ends when its step is below ``STEP_SIGMAS`` of its 1-sigma in
 every column (the step is applied) or after ``MAX_PASSES`` passes.
 
+The fit whitens by the filter's noise model when it begins (``sigma``).
+With an estimated noise (``"auto"``) the ended fit estimates it from its
+own residuals (:func:`.variance.fit_component`); one that moved by more
+than ``SIGMA_TOL`` goes on for one more pass at the new value (at most
+``SIGMA_PASSES`` times), so that its screening and its covariance are
+those of the noise it estimates.
+
 The ended fit is screened (:func:`..frame_check.screen_verdict`); a frame
 it deletes leaves the pass, and the fit goes on from its solution without
 it. A fit is a value: :meth:`WindowFit.advance` returns a new one, so the
@@ -38,8 +45,9 @@ from ...model.dynamics import MotionPoint
 from ...numerics.rotations import exp_so3, log_so3
 from ..frame_check import screen_verdict
 from ..identifiability import rank_test
+from .variance import fit_component, sigma_of
 
-__all__ = ["MAX_PASSES", "STEP_SIGMAS", "WindowFit"]
+__all__ = ["MAX_PASSES", "SIGMA_PASSES", "SIGMA_TOL", "STEP_SIGMAS", "WindowFit"]
 
 #: a fit ends when its step is below this many of its 1-sigmas in every column
 STEP_SIGMAS = 0.5
@@ -47,6 +55,10 @@ STEP_SIGMAS = 0.5
 MAX_PASSES = 12
 #: a failed pass retries this fraction of its step, at most ``BACKTRACKS`` times in a row
 SHRINK, BACKTRACKS = 0.25, 4
+#: an estimated noise that moves by more than this fraction refits at the
+#: new value, at most ``SIGMA_PASSES`` times per fit (its sampling spread
+#: over a window of m coordinates is ``1 / sqrt(2 m)``: 8% at 80)
+SIGMA_TOL, SIGMA_PASSES = 0.02, 3
 
 
 @dataclass(frozen=True, eq=False)
@@ -64,7 +76,9 @@ class WindowFit:
     last accepted iterate ``(R, x, e, step, frames, cost)`` (None before
     one); ``done``: window frames this pass has linearised; ``A``/``g``/
     ``res``/``jac``/``costs``: its normal equations, and per frame its
-    whitened residual, Jacobian and sum of squares."""
+    whitened residual, Jacobian and sum of squares; ``sigma``: the image
+    noise it whitens by, ``sigma_passes`` the passes its estimate restarted
+    (module doc)."""
 
     t: float
     R0: np.ndarray
@@ -90,6 +104,8 @@ class WindowFit:
     res: tuple = ()
     jac: tuple = ()
     costs: tuple = ()
+    sigma: float = 1.0
+    sigma_passes: int = 0
 
     @classmethod
     def begin(cls, filt, ref: MotionPoint, e0, rank: bool, screen: bool = True) -> WindowFit:
@@ -97,7 +113,7 @@ class WindowFit:
         active link columns (:meth:`..full.filter.FullInformationFilter._fit_priors`)."""
         cols, prior, offset = filt._fit_priors(ref, e0)
         return cls(ref.t, ref.R, ref.x, e0, cols, prior, offset, ref.R, ref.x, e0, rank, screen,
-                   end=len(filt._window))
+                   end=len(filt._window), sigma=filt.noise.sigma)
 
     # -- one step's work -----------------------------------------------------
 
@@ -105,8 +121,10 @@ class WindowFit:
         """``(fit, outcome)`` after at most ``budget`` frames of work: the
         fit going on (outcome None), or None and the outcome: ``(kept,
         point, errors, cov)`` (the window without the frames the screening
-        deleted, the solution now and its covariance over ``cols``) or
-        ``None`` when the screening cannot tell which frame is bad."""
+        deleted, the solution now, its covariance over ``cols`` and, with an
+        estimated noise, the sums of its estimate (``.variance``; else
+        None)) or ``None`` when the screening cannot tell which frame is
+        bad."""
         job = self
         while True:
             end = len(window) if job.end is None else job.end
@@ -131,7 +149,8 @@ class WindowFit:
         g = np.zeros(self.cols.size) if self.g is None else self.g
         res, jac, costs = list(self.res), list(self.jac), list(self.costs)
         for k in frames:
-            r, J = _frame_rows(filt, self.R, self.x, self.t, self.e, window[k], links)
+            r, J = _frame_rows(filt, self.R, self.x, self.t, self.e, window[k], links,
+                               self.sigma)
             A, g = A + J.T @ J, g + J.T @ r
             res.append(r)
             jac.append(J)
@@ -216,6 +235,15 @@ class WindowFit:
         or the fit going on without the frame the screening deletes."""
         R, x, e = self._moved(self.R, self.x, self.e, step)
         kept = [s for s in window if s.t not in self.excluded]
+        variance = None
+        if filt.noise.estimated:
+            variance = fit_component([r - J @ step for r, J in zip(self.res, self.jac)],
+                                     self.sigma, self.A, cov)
+            sigma = sigma_of(variance) or self.sigma
+            if abs(sigma / self.sigma - 1) > SIGMA_TOL and self.sigma_passes < SIGMA_PASSES:
+                job = dataclasses.replace(self, sigma=sigma, sigma_passes=self.sigma_passes + 1,
+                                          accepted=None)
+                return job._retry((R, x, e, np.zeros(self.cols.size)), 0.0, 0, True), None
         verdict = "explained"
         if self.screen:
             residuals = np.concatenate([r - J @ step for r, J in zip(self.res, self.jac)]
@@ -234,7 +262,7 @@ class WindowFit:
         R, x, F = L.propagate(R, x, self.t, now - self.t)
         T = np.eye(self.cols.size)
         T[:L.dim, :L.dim] = F
-        return None, (kept, MotionPoint(now, R, x), e, T @ cov @ T.T)
+        return None, (kept, MotionPoint(now, R, x), e, T @ cov @ T.T, variance)
 
     # -- checkpoint ---------------------------------------------------------
 
@@ -257,7 +285,7 @@ class WindowFit:
         return cls(**st)
 
 
-def _frame_rows(filt, R, x, t: float, errors, s, links):
+def _frame_rows(filt, R, x, t: float, errors, s, links, sigma: float):
     """Whitened residual ``(z - uv) / sigma`` of a frame's coordinates and its
     Jacobian over the motion at ``t`` and the link errors ``links``."""
     L = filt.layout
@@ -265,5 +293,4 @@ def _frame_rows(filt, R, x, t: float, errors, s, links):
     images = (s,) if filt._pixels else (s.uv_left, s.uv_right)
     y, H, _, _ = filt._workspace.innovation(Rk, xk[L.p], s.q, errors, links, *images,
                                             filt._every_point, 6, 6 + links.size)
-    sigma = filt.noise.sigma
     return y / sigma, np.concatenate([H[:, :6] @ F[:6], H[:, 6:]], axis=1) / sigma
