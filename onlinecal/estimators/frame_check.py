@@ -39,8 +39,8 @@ from ..model.setup import Setup
 from ..numerics.rotations import exp_so3
 from .gating import threshold
 
-__all__ = ["check_frame", "check_frame_pose", "coordinates", "deletion_drops", "screen_verdict",
-           "screen_window"]
+__all__ = ["check_frame", "check_frame_pose", "coordinates", "deletion_drops", "pose_residuals",
+           "screen_verdict", "screen_window"]
 
 GAUSS_NEWTON_STEPS = 5
 #: a pose step below this (radians, and relative to the position's scale)
@@ -159,6 +159,14 @@ def check_frame_pose(setup: Setup, s: Sample, probability: float,
     if 2 * (n_seen - use.sum()) >= n_seen:
         return None, "outlier_frame", 0, None
     return s.keep(use), None, int(n_seen - use.sum()), pose
+
+
+def pose_residuals(setup: Setup, s: Sample, pose, predict=None) -> np.ndarray:
+    """The image residuals ``z - uv`` (the observed coordinates, image
+    units) of the frame ``s`` at its pose-test pose ``pose`` (4x4, base
+    frame; :func:`check_frame_pose`), ``predict`` as there."""
+    uv, _ = (predict or _reference_prediction(setup))(pose[:3, :3], pose[:3, 3], s.q)
+    return (s.images - uv)[s.observed()].ravel()
 
 
 def coordinates(frames: Sequence[Sample]) -> int:

@@ -53,12 +53,12 @@ from ..ekf_kernels import (
     predict_covariance,
     warm_up,
 )
-from ..frame_check import check_frame, check_frame_pose
+from ..frame_check import check_frame, check_frame_pose, pose_residuals
 from ..gating import gate_frame, observation_rows, point_rows, threshold
 from ..identifiability import Identifiability
 from .initialisation import initial_motion
 from .pixels import PixelWorkspace
-from .variance import sigma_of, update_component
+from .variance import robust_sigma, sigma_of, update_component
 from .window_fit import WindowFit
 from .workspace import BEHIND, NON_FINITE, FrameWorkspace
 
@@ -216,6 +216,8 @@ class FullInformationFilter:
         every link error and runs the rank test; the later ones at the
         state now."""
         if initial:
+            if self.noise.estimated:
+                self._screen_at_robust_noise()
             ref = initial_motion(self.layout, self._poses, [s.t for s in self._window])
             self._set_active(np.arange(len(self.names)))
             self._fitting = WindowFit.begin(self, ref, np.zeros(len(self.names)), True, screen)
@@ -256,6 +258,27 @@ class FullInformationFilter:
         self._start(point, e, cov)
         if initial:
             self._poses, self.stage = [], "full"
+
+    def _screen_at_robust_noise(self) -> None:
+        """An estimated noise at the first fit's start: the robust noise of
+        the buffered frames' pose-test residuals (:func:`.variance.robust_sigma`),
+        and each frame's pose test again at it (points and frames it
+        rejects leave the window, counted late rejected). Nothing changes
+        when it would leave fewer than two frames."""
+        res = [pose_residuals(self.setup, s, T, self._pose_test)
+               for s, T in zip(self._window, self._poses)]
+        sigma = robust_sigma(res, 6)
+        if sigma is None:
+            return
+        noise = NoiseModel(sigma, estimated=True)
+        tested = [check_frame_pose(self.setup, s, self.cfg.gate_probability, noise,
+                                   self._pose_test) for s in self._window]
+        kept = [(c, pose) for c, reason, _, pose in tested if reason is None]
+        if len(kept) < 2:
+            return
+        self.noise = noise
+        self.late_rejected += len(self._window) - len(kept)
+        self._window, self._poses = [c for c, _ in kept], [pose for _, pose in kept]
 
     def _set_variance(self, sums) -> None:
         """An estimated noise's new sums and, when they determine one, its

@@ -11,6 +11,13 @@ posterior covariance over whitened Jacobian rows ``J``; priors take part
 of the share). ``sigma^2 = sum v^T v / sum r`` is the variance-component
 estimate (Helmert; Foerstner 1979): its fixed point is the true noise.
 
+Before the first fit there is no estimate, and the per-frame pose tests
+run at a generous start (``AUTO_SIGMA``), which lets through corners a
+pixel off that the fit then cannot explain at the noise it finds. So
+when the first fit begins, the buffered frames' pose-test residuals give
+a robust start (:func:`robust_sigma`: their median absolute value, which
+a few outliers do not move) and the frames are tested again at it.
+
 Its sums come from two places:
 
 - the early window's MAP fit (:mod:`.window_fit`): residuals after its
@@ -29,7 +36,7 @@ import math
 
 import numpy as np
 
-__all__ = ["fit_component", "sigma_of", "update_component"]
+__all__ = ["fit_component", "robust_sigma", "sigma_of", "update_component"]
 
 
 def fit_component(residuals, sigma: float, A, cov) -> tuple[float, float]:
@@ -56,3 +63,17 @@ def sigma_of(sums: tuple[float, float]) -> float | None:
     if not (redundancy > 0 and squares > 0 and math.isfinite(squares / redundancy)):
         return None
     return math.sqrt(squares / redundancy)
+
+
+def robust_sigma(residuals, parameters: int) -> float | None:
+    """The noise of the residuals (one array per frame, each frame fitted
+    with ``parameters`` of its own) that a minority of outliers does not
+    move: 1.4826 median absolute residual (the Gaussian's sigma), times
+    ``sqrt(m / (m - parameters x frames))`` for what the fits absorbed.
+    None without redundancy or residual."""
+    r = np.abs(np.concatenate(residuals)) if len(residuals) else np.zeros(0)
+    redundancy = r.size - parameters * len(residuals)
+    if redundancy <= 0:
+        return None
+    sigma = 1.4826 * float(np.median(r)) * math.sqrt(r.size / redundancy)
+    return sigma if sigma > 0 and math.isfinite(sigma) else None
