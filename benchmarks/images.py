@@ -1,16 +1,20 @@
 """From images: render the paper scenario's frames, track them, calibrate.
 
-    python -m benchmarks.images [--frames 60] [--cameras 1] [--refinement subpix] [--out DIR]
+    python -m benchmarks.images [--frames 200] [--cameras 2] [--refinement edges]
+                                [--blur 0.8] [--noise 3] [--distortion radtan] [--out DIR]
 
-The object is a cube of side 24 with a 16-unit AprilTag 36h11 marker on
-each face (24 object points); the cameras are the scenario's, as undistorted
-640-px pixel cameras. Each frame is rendered (``onlinecal_sim.render``, no
-image noise), written as a FRAMES folder with the joint angles at the frame
-times, tracked (``onlinecal.io.track``, the detector's corner refinement
-chosen by ``--refinement``) and calibrated by the full estimator with the
-measured corner error RMS as its pixel noise. Prints the corner error
-(RMS, mean, max, against the exact projections), the times, and each
-identifiable link error in Cramér-Rao bounds at that noise.
+The object is a cube of side 24 with an AprilTag 36h11 marker on each
+face (24 object points); the cameras are 640x480 with a wide-angle radtan
+distortion at the scenario's stereo poses (``onlinecal_sim.images``).
+Each frame is rendered with Gaussian blur and sensor noise, written as a
+FRAMES folder, tracked (``onlinecal.io.track``, the corner refinement
+chosen by ``--refinement``) and calibrated twice by the full estimator:
+with the measured corner error RMS as its pixel noise, and with
+``pixel_sigma = "auto"``. Prints the share of visible corners found (by
+the angle between the marker's normal and the line of sight), the corner
+error (RMS per coordinate, mean signed error along the marker's outward
+diagonal, max), the times, each identifiable link error in Cramér-Rao
+bounds at the measured noise, and the auto noise estimate.
 """
 
 from __future__ import annotations
@@ -21,93 +25,80 @@ import tempfile
 import time
 from pathlib import Path
 
-import cv2
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 import onlinecal as oc
 from onlinecal.io.logs import read_log
-from onlinecal.io.track import track
-from onlinecal.model.config import Scenario
-from onlinecal.model.markers import Markers
-from onlinecal.numerics.rotations import invert, transform
-from onlinecal_sim import build_world
-from onlinecal_sim.render import render_markers
-from onlinecal_sim.stream import stream
+from onlinecal.io.track import REFINEMENTS, track
+from onlinecal_sim.images import RADTAN, image_world, write_frames
 from onlinecal_sim.study import bound, run_online, truth_for
 
-FACES = ([0, 0, 0], [0, np.pi / 2, 0], [0, np.pi, 0], [0, -np.pi / 2, 0], [-np.pi / 2, 0, 0],
-         [np.pi / 2, 0, 0])
+
+def corner_errors(tracked, exact, visible):
+    """``(found, err, radial)``: the visible corners found, the errors
+    (M, 2) of every corner found, and each one's component along its
+    marker's outward diagonal (exact corners less their marker's centre)."""
+    found = np.isfinite(tracked[..., 0])
+    centre = np.repeat(exact.reshape(exact.shape[:-2] + (-1, 4, 2)).mean(-2), 4, axis=-2)
+    out = exact - centre
+    out /= np.linalg.norm(out, axis=-1, keepdims=True)
+    err = tracked - exact
+    return found & visible, err[found], np.sum(err * out, axis=-1)[found]
 
 
-def marker_cube(side: float = 16.0, half: float = 12.0) -> Markers:
-    """A marker on each face of a cube of side ``2 half``, facing out."""
-    turns = [Rotation.from_rotvec(r) for r in FACES]
-    return Markers("DICT_APRILTAG_36h11", tuple(range(6)), (side,) * 6,
-                   tuple(transform(R.apply([0, 0, half]), R.as_quat()) for R in turns))
-
-
-def write_frames(world, setup, frames: Path, samples: int) -> np.ndarray:
-    """Render ``samples`` frames into a FRAMES folder; the exact pixels (N, C, P, 2)."""
-    for cam in setup.rig.cameras:
-        (frames / cam.name).mkdir(parents=True, exist_ok=True)
-    rows, joints, exact = [], [], []
-    for k, s in enumerate(stream(world, samples=samples, noise=False)):
-        to_base = invert(world.true_robot.fk(s.q)) @ world.object_pose(s.t)
-        for cam in setup.rig.cameras:
-            cv2.imwrite(str(frames / cam.name / f"{k:05d}.png"),
-                        render_markers(cam, setup.markers, invert(cam.pose) @ to_base))
-        exact.append(s.pixels)
-        rows.append(f"{k:05d},{s.t!r}\n")
-        joints.append(",".join(map(repr, [s.t, *s.q.tolist()])) + "\n")
-    (frames / "frames.csv").write_text("frame,t\n" + "".join(rows))
-    names = ",".join(f"q{i + 1}" for i in range(setup.robot.n))
-    (frames / "joints.csv").write_text(f"t,{names}\n" + "".join(joints))
-    return np.array(exact)
+def calibrate(world, log, sigma, frames: int):
+    """Online run of the tracked log with ``sigma`` (None: "auto")."""
+    measured = dataclasses.replace(world, setup=dataclasses.replace(
+        log.setup, rig=oc.CameraRig(log.setup.rig.cameras, sigma)))
+    return run_online(measured, oc.Config(scenario=world.scenario), frames, (frames,),
+                      frames=list(log.samples()), keep_frames=True), measured
 
 
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--frames", type=int, default=60)
-    ap.add_argument("--cameras", type=int, default=1, choices=(1, 2))
-    ap.add_argument("--refinement", default="subpix", choices=("subpix", "apriltag", "contour"))
+    ap.add_argument("--frames", type=int, default=200)
+    ap.add_argument("--cameras", type=int, default=2, choices=(1, 2))
+    ap.add_argument("--refinement", default="edges", choices=tuple(REFINEMENTS))
+    ap.add_argument("--blur", type=float, default=0.8, help="Gaussian blur sigma, pixels")
+    ap.add_argument("--noise", type=float, default=3.0, help="sensor noise, grey levels")
+    ap.add_argument("--distortion", default="radtan", choices=("radtan", "none"))
     ap.add_argument("--out", help="folder for the frames and the log (default: a temporary one)")
     args = ap.parse_args(argv)
     out = Path(args.out or tempfile.mkdtemp(prefix="onlinecal-images-"))
-    markers = marker_cube()
-    world = build_world(dataclasses.replace(
-        Scenario(), pixel_cameras=args.cameras, pixels=640,
-        object_points=tuple(map(tuple, markers.points().tolist()))))
-    setup = dataclasses.replace(world.setup, markers=markers)
+    world = image_world(args.cameras, distortion=args.distortion,
+                        coefficients=RADTAN if args.distortion == "radtan" else ())
     t0 = time.perf_counter()
-    exact = write_frames(world, setup, out / "frames", args.frames)
+    exact, visible = write_frames(world, out / "frames", args.frames, args.blur, args.noise)
     t1 = time.perf_counter()
-    refinement = getattr(cv2.aruco, f"CORNER_REFINE_{args.refinement.upper()}")
-    tracked = track(out / "frames", setup, out / "log", progress=None, refinement=refinement)
+    tracked = track(out / "frames", world.setup, out / "log", refinement=args.refinement)
     t2 = time.perf_counter()
-    found = np.isfinite(tracked.pixels[..., 0])
-    err = (tracked.pixels - exact)[found]
+    found, err, radial = corner_errors(tracked.pixels, exact, visible)
     sigma = float(np.sqrt(np.mean(err ** 2)))
     log = read_log(out / "log")
-    measured = dataclasses.replace(world, setup=dataclasses.replace(
-        log.setup, rig=oc.CameraRig(log.setup.rig.cameras, sigma)))
-    run = run_online(measured, oc.Config(scenario=world.scenario), args.frames, (args.frames,),
-                     frames=list(log.samples()), keep_frames=True)
+    run, measured = calibrate(world, log, sigma, args.frames)
     t3 = time.perf_counter()
+    auto, _ = calibrate(world, log, None, args.frames)
     names = run.names
     truth = truth_for(measured, [n for n in run.calibrator.params.names if n not in names])
     b = np.array([bound(measured, run.frames, truth)[n] for n in names])
     ratio = (run.estimates[args.frames] - truth.vector(names)) / b
-    print(f"{args.frames} frames, {args.cameras} camera(s), refinement {args.refinement}: "
-          f"{int(found.sum())} corners found")
-    print(f"corner error per coordinate: RMS {sigma:.3f} px, mean {err.mean(0).round(3)}, "
-          f"max {np.abs(err).max():.2f} px")
+    print(f"{args.frames} frames, {args.cameras} camera(s) 640x480 {args.distortion}, blur "
+          f"{args.blur} px, noise {args.noise} grey levels, refinement {args.refinement}")
+    print(f"visible corners found: {found.sum()} of {visible.sum()} "
+          f"({100 * found.sum() / visible.sum():.1f}%); detections of corners not visible: "
+          f"{int(np.isfinite(tracked.pixels[..., 0]).sum() - found.sum())}")
+    print(f"corner error per coordinate: RMS {sigma:.3f} px, outward bias {radial.mean():+.3f} "
+          f"px, max {np.abs(err).max():.2f} px")
     print(f"render {t1 - t0:.1f} s, track {t2 - t1:.1f} s, calibrate {t3 - t2:.1f} s; "
           f"{run.calibrator.used} used, rejected {dict(run.calibrator.rejected)}")
     print("error / CRLB at the measured noise: " + ", ".join(
-        f"{n} {r:+.2f}" for n, r in zip(names, ratio))
-          + f"; RMS {np.sqrt(np.mean(ratio ** 2)):.2f}; NIS/dof "
-          f"{run.nis / max(run.nis_dof, 1):.2f}")
+          f"{n} {r:+.2f}" for n, r in zip(names, ratio))
+          + f"; RMS {np.sqrt(np.mean(ratio ** 2)):.2f}; max {np.abs(ratio).max():.2f}; "
+          f"NIS/dof {run.nis / max(run.nis_dof, 1):.2f}")
+    e_auto = (auto.estimates[args.frames] - truth.vector(auto.names)) / b
+    print(f"pixel_sigma \"auto\": {auto.calibrator.noise.sigma:.3f} px (measured {sigma:.3f}, "
+          f"ratio {auto.calibrator.noise.sigma / sigma:.2f}); error / CRLB RMS "
+          f"{np.sqrt(np.mean(e_auto ** 2)):.2f}")
 
 
 if __name__ == "__main__":

@@ -1,11 +1,21 @@
-"""Images of the marked object seen by an undistorted pixel camera: each
-marker's pattern (``cv2.aruco.generateImageMarker``) warped onto the image
-by the homography of its plane, rendered at ``supersample`` times the
-resolution and averaged down (anti-aliased edges, as a lens and sensor give).
+"""Images of the marked object seen by a pixel camera, through its lens
+distortion, with optional blur and sensor noise.
+
+Each image is rendered at ``supersample`` times the resolution and averaged
+down (``cv2.resize(..., INTER_AREA)``: anti-aliased edges, as a lens and
+sensor give). For every pixel of the supersampled image the renderer knows
+the normalised coordinates ``(a, b)`` of its ray (the camera's distortion
+inverted once, :meth:`onlinecal.model.cameras.Camera.normalised`); a
+marker's pattern (``cv2.aruco.generateImageMarker``) is sampled there
+through the inverse homography of the marker's plane (``cv2.remap``), so
+straight marker sides come out curved as the lens bends them. Then, at the
+camera's resolution, a Gaussian blur (``blur``: its sigma in pixels) and
+Gaussian sensor noise (``noise``: grey levels) before the 8-bit rounding.
 
 Pixel convention as OpenCV's: pixel centres at integer coordinates. The
 supersampled image has pixel centres at ``s u + (s - 1) / 2`` for an image
-coordinate u, which ``cv2.resize(..., INTER_AREA)`` averages back to u.
+coordinate u, which ``INTER_AREA`` averages back to u; the pattern's pixel
+edges are at -0.5 and ``PATTERN - 0.5``, the marker's sides.
 """
 
 from __future__ import annotations
@@ -14,40 +24,110 @@ import cv2
 import numpy as np
 
 from onlinecal.model.cameras import Camera
-from onlinecal.model.markers import Markers
+from onlinecal.model.markers import CORNERS, Markers
 
-__all__ = ["render_markers"]
+__all__ = ["MarkerRenderer", "render_markers"]
 
 #: pattern pixels per marker side (the 36h11 family's 8 cells, 50 each)
 PATTERN = 400
+#: pixels beyond each image border whose rays the interpolation of the rays reads
+MARGIN = 3
+
+
+class MarkerRenderer:
+    """Renders one camera's images; the ray of each supersampled pixel is
+    computed once, when it is made."""
+
+    def __init__(self, camera: Camera, supersample: int = 4):
+        s = self.supersample = supersample
+        self.camera = camera
+        # the rays of the camera's pixels and of MARGIN more around them,
+        # interpolated linearly to the supersampled pixels (cv2.resize puts
+        # their centres at s u + (s - 1) / 2): the ray is a smooth function
+        # of the pixel (3e-4 px off at most for k1 = -0.25), the inversion
+        # at every supersampled pixel s^2 times the work
+        m, w, h = MARGIN, camera.width, camera.height
+        u, v = np.meshgrid(np.arange(-m, w + m, dtype=float), np.arange(-m, h + m, dtype=float))
+        ab = camera.normalised(np.stack([u, v], axis=-1))
+        fine = cv2.resize(ab, (s * (w + 2 * m), s * (h + 2 * m)), interpolation=cv2.INTER_LINEAR)
+        #: (s height, s width, 3): each supersampled pixel's ray (a, b, 1)
+        self._rays = np.concatenate([fine[s * m:s * (m + h), s * m:s * (m + w)],
+                                     np.ones((s * h, s * w, 1))], axis=-1)
+        self._patterns = {}
+
+    def _pattern(self, dictionary: str, marker_id: int) -> np.ndarray:
+        key = (dictionary, marker_id)
+        if key not in self._patterns:
+            d = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, dictionary))
+            self._patterns[key] = cv2.aruco.generateImageMarker(d, marker_id, PATTERN) \
+                .astype(np.float32)
+        return self._patterns[key]
+
+    def render(self, markers: Markers, T_cam_obj, background: int = 255, blur: float = 0.0,
+               noise: float = 0.0, rng: np.random.Generator | None = None) -> np.ndarray:
+        """The 8-bit grey image (height, width) of ``markers`` with the
+        object at pose ``T_cam_obj`` (4, 4) in the camera frame; markers
+        facing away or behind the camera are not drawn. ``blur``: sigma
+        of the Gaussian blur, pixels; ``noise``: standard deviation of the
+        sensor noise, grey levels, drawn from ``rng``."""
+        cam = self.camera
+        image = np.full(self._rays.shape[:2], float(background), dtype=np.float32)
+        for i, side, T in zip(markers.ids, markers.sizes, markers.poses):
+            M = T_cam_obj @ T                                   # marker frame -> camera
+            if M[2, 3] <= 0 or M[:3, 2] @ M[:3, 3] >= 0:        # behind, or facing away
+                continue
+            box = self._box(M, side)
+            if box is None:
+                continue
+            rows, cols = box
+            # pattern pixel (x, y) -> marker plane (X, Y, 0): pixel edges at -0.5 and
+            # PATTERN - 0.5; then the plane's homography to the ray (a, b, 1)
+            A = np.array([[side / PATTERN, 0.0, -side / 2 + 0.5 * side / PATTERN],
+                          [0.0, -side / PATTERN, side / 2 - 0.5 * side / PATTERN],
+                          [0.0, 0.0, 1.0]])
+            H = np.linalg.inv(M[:3, [0, 1, 3]] @ A)
+            p = self._rays[rows, cols] @ H.T
+            with np.errstate(divide="ignore", invalid="ignore"):
+                mx = (p[..., 0] / p[..., 2]).astype(np.float32)
+                my = (p[..., 1] / p[..., 2]).astype(np.float32)
+            pattern = self._pattern(markers.dictionary, i)
+            warped = cv2.remap(pattern, mx, my, cv2.INTER_LINEAR,
+                               borderMode=cv2.BORDER_CONSTANT, borderValue=-1.0)
+            mask = cv2.remap(np.ones_like(pattern), mx, my, cv2.INTER_LINEAR,
+                             borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)
+            patch = image[rows, cols]
+            image[rows, cols] = np.where(mask > 0, mask * np.maximum(warped, 0)
+                                         + (1 - mask) * patch, patch)
+        small = cv2.resize(image, (cam.width, cam.height), interpolation=cv2.INTER_AREA)
+        if blur > 0:
+            small = cv2.GaussianBlur(small, (0, 0), blur)
+        if noise > 0:
+            small = small + (rng or np.random.default_rng()).normal(0.0, noise, small.shape)
+        return np.clip(np.rint(small), 0, 255).astype(np.uint8)
+
+    def _box(self, M, side: float):
+        """The supersampled pixels (row and column slices) around a marker:
+        the box of its projected corners, widened by a tenth of its size and
+        two pixels (a side the lens bends bulges out of the straight
+        corners' box); None when it leaves the image."""
+        Y = (CORNERS * side) @ M[:3, :3].T + M[:3, 3]
+        if np.any(Y[:, 2] <= 0):
+            return None
+        uv = self.camera.project(Y)[0]
+        lo, hi = uv.min(axis=0), uv.max(axis=0)
+        pad = 0.1 * (hi - lo) + 2.0
+        s, (h, w) = self.supersample, self._rays.shape[:2]
+        c0, r0 = np.floor(s * (lo - pad)).astype(int)
+        c1, r1 = np.ceil(s * (hi + pad)).astype(int)
+        c0, r0, c1, r1 = max(c0, 0), max(r0, 0), min(c1, w), min(r1, h)
+        if c0 >= c1 or r0 >= r1:
+            return None
+        return slice(r0, r1), slice(c0, c1)
 
 
 def render_markers(camera: Camera, markers: Markers, T_cam_obj, supersample: int = 4,
                    background: int = 255) -> np.ndarray:
-    """The 8-bit grey image (height, width) of ``markers`` with the object at
-    pose ``T_cam_obj`` (4, 4) in the camera frame; markers facing away or
-    behind the camera are not drawn."""
-    if camera.distortion != "none":
-        raise ValueError("render_markers draws undistorted cameras only")
-    s = supersample
-    K = np.array([[s * camera.fx, 0.0, s * camera.cx + (s - 1) / 2],
-                  [0.0, s * camera.fy, s * camera.cy + (s - 1) / 2], [0.0, 0.0, 1.0]])
-    size = (s * camera.width, s * camera.height)
-    image = np.full(size[::-1], float(background))
-    dictionary = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, markers.dictionary))
-    for i, side, T in zip(markers.ids, markers.sizes, markers.poses):
-        M = T_cam_obj @ T                                   # marker frame -> camera
-        if M[2, 3] <= 0 or M[:3, 2] @ M[:3, 3] >= 0:        # behind, or facing away
-            continue
-        pattern = cv2.aruco.generateImageMarker(dictionary, i, PATTERN)
-        # pattern pixel (x, y) -> marker plane (X, Y, 0): pixel edges at -0.5 and PATTERN - 0.5
-        A = np.array([[side / PATTERN, 0.0, -side / 2 + 0.5 * side / PATTERN],
-                      [0.0, -side / PATTERN, side / 2 - 0.5 * side / PATTERN], [0.0, 0.0, 1.0]])
-        H = K @ M[:3, [0, 1, 3]] @ A
-        warped = cv2.warpPerspective(pattern.astype(float), H, size, flags=cv2.INTER_LINEAR,
-                                     borderValue=-1.0)
-        mask = cv2.warpPerspective(np.ones_like(pattern, dtype=float), H, size,
-                                   flags=cv2.INTER_LINEAR, borderValue=0.0)
-        image = np.where(mask > 0, mask * np.maximum(warped, 0) + (1 - mask) * image, image)
-    small = cv2.resize(image, (camera.width, camera.height), interpolation=cv2.INTER_AREA)
-    return np.clip(np.rint(small), 0, 255).astype(np.uint8)
+    """One image of :meth:`MarkerRenderer.render` without blur or noise (a
+    renderer made for it: many images of one camera take a
+    :class:`MarkerRenderer`)."""
+    return MarkerRenderer(camera, supersample).render(markers, T_cam_obj, background)

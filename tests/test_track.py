@@ -59,9 +59,9 @@ def tracked(tmp_path_factory):
 
 def test_track_finds_the_corners_of_rendered_markers(tracked, capsys):
     """Every visible corner is found and lies on its projection: RMS below
-    0.3 px and none beyond 0.6 px. (Sub-pixel refinement on a marker's outer
-    corner pulls it inwards by ~0.2 px on these renders: the bound is
-    measured, not derived.)"""
+    0.02 px and none beyond 0.06 px (the corners from the marker's sides on
+    renders without blur or noise: measured 0.006 px and 0.021 px; the
+    bound is measured, not derived)."""
     rc, setup, log, times, _ = tracked
     assert rc == 0
     cam = setup.rig.cameras[0]
@@ -76,7 +76,7 @@ def test_track_finds_the_corners_of_rendered_markers(tracked, capsys):
         assert seen[:4].all() and not seen[4:].any()   # marker 7 faces away from the camera
         errors.append(log.pixels[k, 0, :4] - uv[:4])
     e = np.concatenate(errors)
-    assert np.sqrt(np.mean(e ** 2)) < 0.3 and np.abs(e).max() < 0.6, e
+    assert np.sqrt(np.mean(e ** 2)) < 0.02 and np.abs(e).max() < 0.06, e
     assert np.all(np.isnan(log.pixels[:, 1]))                  # no images of "right"
     np.testing.assert_allclose(log.t, times)
 

@@ -5,10 +5,11 @@ track").
 ``FRAMES/frames.csv`` (``frame,t``) lists the frames; ``FRAMES/<camera
 name>/<frame>.png`` is each camera's image (missing: that camera saw
 nothing); ``FRAMES/joints.csv`` (``t,q1,...,qn``) is the joint stream,
-interpolated at each frame time (:mod:`.joint_stream`). Corners are found by
-``cv2.aruco.ArucoDetector`` with sub-pixel refinement and matched to the
-object points by marker id (``Markers.index``); a corner not detected stays
-NaN, so a frame without any detection is kept as "not seen".
+interpolated at each frame time (:mod:`.joint_stream`). Markers are found by
+``cv2.aruco.ArucoDetector`` (``Markers.detector``), their corners refined
+(``REFINEMENTS``; by default from the marker's sides, :mod:`.corners`) and
+matched to the object points by marker id (``Markers.index``); a corner not
+detected stays NaN, so a frame without any detection is kept as "not seen".
 """
 
 from __future__ import annotations
@@ -20,12 +21,21 @@ import cv2
 import numpy as np
 
 from ..errors import LogError, SetupError
-from ..model.cameras import CameraRig
+from ..model.cameras import Camera, CameraRig
 from ..model.setup import Setup
+from .corners import refine_by_edges
 from .joint_stream import read_csv, read_joints_csv
 from .logs import write_pixel_log
 
-__all__ = ["TrackResult", "detect_corners", "track", "track_bag"]
+__all__ = ["REFINEMENTS", "CornerDetector", "TrackResult", "track", "track_bag"]
+
+#: corner refinements: the detector's ``cv2.aruco.CORNER_REFINE_*`` method and
+#: whether the corners are then refitted from the marker's sides (:mod:`.corners`)
+REFINEMENTS = {"edges": (cv2.aruco.CORNER_REFINE_SUBPIX, True),
+               "subpix": (cv2.aruco.CORNER_REFINE_SUBPIX, False),
+               "contour": (cv2.aruco.CORNER_REFINE_CONTOUR, False),
+               "apriltag": (cv2.aruco.CORNER_REFINE_APRILTAG, False),
+               "none": (cv2.aruco.CORNER_REFINE_NONE, False)}
 
 
 @dataclass(frozen=True, eq=False)
@@ -42,18 +52,37 @@ class TrackResult:
         return np.all(np.isfinite(self.pixels), axis=-1).sum(axis=(0, 2))
 
 
-def detect_corners(detector, markers_index: dict, image, P: int) -> np.ndarray:
-    """(P, 2) corner pixels of one image (NaN where not found): marker id ->
-    its place k, corner c -> object point ``4 k + c``."""
-    out = np.full((P, 2), np.nan)
-    corners, ids, _ = detector.detectMarkers(image)
-    if ids is None:
+class CornerDetector:
+    """The setup's marker corners in one camera's images, refined by
+    ``refinement`` (a key of ``REFINEMENTS``)."""
+
+    def __init__(self, setup: Setup, camera: Camera, refinement: str = "edges"):
+        if refinement not in REFINEMENTS:
+            raise SetupError(f"refinement: {refinement!r} is not one of {list(REFINEMENTS)}")
+        method, self._edges = REFINEMENTS[refinement]
+        markers = setup.markers
+        self._detector, self._index = markers.detector(method), markers.index()
+        self._camera, self._cells = camera, markers.cells
+        self._P = setup.object_points.shape[0]
+
+    def __call__(self, image) -> np.ndarray:
+        """(P, 2) corner pixels of one grey image (NaN where not found):
+        marker id -> its place k, corner c -> object point ``4 k + c``."""
+        out = np.full((self._P, 2), np.nan)
+        corners, ids, _ = self._detector.detectMarkers(image)
+        if ids is None:
+            return out
+        grey = image.astype(np.float32) if self._edges else None
+        for quad, i in zip(corners, ids.ravel()):
+            k = self._index.get(int(i))
+            if k is None:
+                continue
+            quad = quad.reshape(4, 2).astype(float)
+            if self._edges:
+                quad = refine_by_edges(grey, quad, self._camera, self._cells)
+            if quad is not None:
+                out[4 * k:4 * k + 4] = quad
         return out
-    for quad, i in zip(corners, ids.ravel()):
-        k = markers_index.get(int(i))
-        if k is not None:
-            out[4 * k:4 * k + 4] = quad.reshape(4, 2)
-    return out
 
 
 def _checked(setup: Setup) -> None:
@@ -72,13 +101,12 @@ def _image_checked(image, cam, where) -> np.ndarray:
     return image
 
 
-def track(frames_dir, setup: Setup, out, progress=None,
-          refinement: int = cv2.aruco.CORNER_REFINE_SUBPIX) -> TrackResult:
+def track(frames_dir, setup: Setup, out, progress=None, refinement: str = "edges") -> TrackResult:
     """Detect every camera's corners in every frame of ``frames_dir`` and
     write the log ``out`` (``setup.toml`` with the cameras and markers,
     ``samples.npz`` with ``t q qdot pixels``); ``progress``: a stream to
-    show the progress on (None: silent); ``refinement`` the detector's
-    ``cv2.aruco.CORNER_REFINE_*`` method."""
+    show the progress on (None: silent); ``refinement`` the corner
+    refinement (``REFINEMENTS``)."""
     frames_dir = Path(frames_dir)
     _checked(setup)
     if not frames_dir.is_dir():
@@ -89,7 +117,7 @@ def track(frames_dir, setup: Setup, out, progress=None,
     q, qdot, inside = read_joints_csv(frames_dir / "joints.csv", setup.robot.n).at(t)
     cams, P = setup.rig.cameras, setup.object_points.shape[0]
     pixels = np.full((t.size, len(cams), P, 2), np.nan)
-    detector, index = setup.markers.detector(refinement), setup.markers.index()
+    detectors = [CornerDetector(setup, cam, refinement) for cam in cams]
     for k, name in enumerate(frames["frame"]):
         for c, cam in enumerate(cams):
             path = frames_dir / cam.name / f"{name}.png"
@@ -98,7 +126,7 @@ def track(frames_dir, setup: Setup, out, progress=None,
             image = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
             if image is None:
                 raise LogError(f"{path}: not a readable image")
-            pixels[k, c] = detect_corners(detector, index, _image_checked(image, cam, path), P)
+            pixels[k, c] = detectors[c](_image_checked(image, cam, path))
         if progress is not None:
             print(f"\rtrack: frame {k + 1}/{t.size}", end="", file=progress, flush=True)
     if progress is not None and t.size:
@@ -114,15 +142,14 @@ def track_bag(bag, setup: Setup, out, joints_topic: str, image_topics,
     from .bags import read_bag_frames
 
     _checked(setup)
-    cams, P = setup.rig.cameras, setup.object_points.shape[0]
+    cams = setup.rig.cameras
     if len(image_topics) != len(cams):
         raise SetupError(f"--images: {len(image_topics)} topics for {len(cams)} cameras of the "
                          "setup (one topic per [[camera]], in order)")
-    detector, index = setup.markers.detector(), setup.markers.index()
+    detectors = [CornerDetector(setup, cam) for cam in cams]
 
     def detect(c, image):
-        return detect_corners(detector, index,
-                              _image_checked(image, cams[c], f"{bag} {image_topics[c]}"), P)
+        return detectors[c](_image_checked(image, cams[c], f"{bag} {image_topics[c]}"))
 
     stream, t, pixels = read_bag_frames(bag, joints_topic, image_topics, detect, setup.robot.n,
                                         setup.joint_names, progress)

@@ -106,6 +106,27 @@ class Camera:
         N[..., :, 2] = -ab * inv_z[..., None]
         return uv, f[:, None] * (D @ N)
 
+    def normalised(self, uv, iterations: int = 20, tol: float = 1e-12) -> np.ndarray:
+        """The normalised coordinates ``(a, b)`` (..., 2) whose projection is
+        the pixels ``uv`` (..., 2): the distortion inverted by Newton's
+        method on :meth:`_distort`, from the distorted coordinates (NaN where
+        it does not converge to ``tol``, normalised units). For pixels taken
+        apart from the data (a renderer's map, a line fitted to edge points),
+        never for the measurements, which the model projects."""
+        xy = (np.asarray(uv, dtype=float) - [self.cx, self.cy]) / [self.fx, self.fy]
+        ab = xy.copy()
+        for _ in range(iterations):
+            d, D = self._distort(ab)
+            r = d - xy
+            if np.all(np.abs(r) <= tol):
+                break
+            det = D[..., 0, 0] * D[..., 1, 1] - D[..., 0, 1] * D[..., 1, 0]
+            ab = ab - np.stack([D[..., 1, 1] * r[..., 0] - D[..., 0, 1] * r[..., 1],
+                                D[..., 0, 0] * r[..., 1] - D[..., 1, 0] * r[..., 0]],
+                               axis=-1) / det[..., None]
+        return np.where(np.all(np.abs(self._distort(ab)[0] - xy) <= tol, axis=-1)[..., None],
+                        ab, np.nan)
+
     def _distort(self, ab) -> tuple[np.ndarray, np.ndarray]:
         """``(x', y')`` and their Jacobian (..., 2, 2) w.r.t. ``(a, b)``."""
         a, b = ab[..., 0], ab[..., 1]

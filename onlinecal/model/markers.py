@@ -11,11 +11,24 @@ import numpy as np
 
 from ..errors import SetupError
 
-__all__ = ["CORNERS", "Markers"]
+__all__ = ["CORNERS", "DETECTOR", "Markers"]
 
 #: corners of a unit marker in its own frame (x right, y up, z out of the
 #: face), in OpenCV's ArUco order: top-left, top-right, bottom-right, bottom-left
 CORNERS = np.array([[-0.5, 0.5, 0.0], [0.5, 0.5, 0.0], [0.5, -0.5, 0.0], [-0.5, -0.5, 0.0]])
+
+
+#: ``cv2.aruco.DetectorParameters`` other than OpenCV's defaults, measured on
+#: 640x480 renders with radtan distortion, blur and noise (docs/accuracy.md
+#: "Corners from images"): a finer polygon fit (0.02, default 0.03) and more
+#: adaptive-threshold windows (3..53 by 4) find markers seen at a steep
+#: angle, 10 pixels per cell with 0.3 of each cell ignored read their bits
+#: (a cell's edges are blurred), and the full error correction of the
+#: dictionary (only the setup's ids are taken)
+DETECTOR = {"polygonalApproxAccuracyRate": 0.02, "adaptiveThreshWinSizeMin": 3,
+            "adaptiveThreshWinSizeMax": 53, "adaptiveThreshWinSizeStep": 4,
+            "perspectiveRemovePixelPerCell": 10, "perspectiveRemoveIgnoredMarginPerCell": 0.3,
+            "errorCorrectionRate": 1.0}
 
 
 @dataclass(frozen=True, eq=False)
@@ -37,8 +50,7 @@ class Markers:
             raise SetupError("object.marker: a dictionary needs at least one [[object.marker]]")
         if len(set(self.ids)) != len(self.ids):
             raise SetupError(f"object.marker id: ids must differ, got {list(self.ids)}")
-        n = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, self.dictionary)) \
-            .bytesList.shape[0]
+        n = self._dictionary().bytesList.shape[0]
         for i in self.ids:
             if not 0 <= i < n:
                 raise SetupError(f"object.marker id: {i} is not in {self.dictionary} "
@@ -53,9 +65,19 @@ class Markers:
         """marker id -> its place in the list (its points start at 4 x place)."""
         return {i: k for k, i in enumerate(self.ids)}
 
+    def _dictionary(self):
+        return cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, self.dictionary))
+
+    @property
+    def cells(self) -> int:
+        """Cells across a marker, its black border included."""
+        return self._dictionary().markerSize + 2
+
     def detector(self, refinement: int = cv2.aruco.CORNER_REFINE_SUBPIX):
-        """A ``cv2.aruco.ArucoDetector`` of the dictionary with sub-pixel corner refinement."""
+        """A ``cv2.aruco.ArucoDetector`` of the dictionary with the corner
+        refinement ``refinement`` and DETECTOR's parameters."""
         params = cv2.aruco.DetectorParameters()
         params.cornerRefinementMethod = refinement
-        return cv2.aruco.ArucoDetector(
-            cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, self.dictionary)), params)
+        for key, value in DETECTOR.items():
+            setattr(params, key, value)
+        return cv2.aruco.ArucoDetector(self._dictionary(), params)

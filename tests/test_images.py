@@ -1,0 +1,164 @@
+"""Images -> ``onlinecal track`` -> ``onlinecal calibrate`` on rendered
+frames (``onlinecal_sim.images``: 640x480 cameras with a wide-angle radtan
+distortion, a cube of AprilTag 36h11 markers, Gaussian blur 0.8 px and
+sensor noise of 3 grey levels): the renderer's and the detector's pixel
+convention, the corners found and their error against the exact
+projections, and the whole path with the cameras inline and from an
+OpenCV stereo calibration file (docs/accuracy.md "Corners from images")."""
+
+import dataclasses
+import json
+
+import cv2
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+import onlinecal as oc
+from onlinecal.cli import main
+from onlinecal.io.logs import dumps_toml, read_log
+from onlinecal.io.track import CornerDetector
+from onlinecal.model.tables import pose_table
+from onlinecal.numerics.rotations import invert, transform
+from onlinecal_sim.images import image_world, write_frames
+from onlinecal_sim.render import MarkerRenderer
+from onlinecal_sim.study import bound, truth_for
+
+FRAMES = 40
+
+
+def outward(err, exact):
+    """Each corner error's component along its marker's outward diagonal."""
+    centre = np.repeat(exact.reshape(exact.shape[:-2] + (-1, 4, 2)).mean(-2), 4, axis=-2)
+    out = exact - centre
+    return np.sum(err * out / np.linalg.norm(out, axis=-1, keepdims=True), axis=-1)
+
+
+@pytest.mark.parametrize("distortion", ["none", "radtan"])
+def test_renderer_and_detector_share_the_pixel_centre_convention(distortion):
+    """A marker 60-110 px across, four poses, no blur or noise (8x
+    supersampled): the edge refinement's corners are centred on the exact
+    projections (mean error and mean outward error below 0.02 px, where a
+    half-pixel slip of either convention would show as 0.5 px, or a
+    0.5 px scale along the diagonal); the detector's own sub-pixel corners
+    sit 0.15 px or more inside (their known bias, the reason the edge
+    refinement is the default)."""
+    world = image_world(1, distortion=distortion,
+                        coefficients=(-0.25, 0.08, 1e-3, -5e-4, 0.0) if distortion == "radtan"
+                        else ())
+    cam, markers = world.setup.rig.cameras[0], world.setup.markers
+    renderer = MarkerRenderer(cam, supersample=8)
+    out = {}
+    for refinement in ("edges", "subpix"):
+        detect = CornerDetector(world.setup, cam, refinement)
+        errors, exact = [], []
+        for k in range(4):
+            turn = Rotation.from_rotvec([0.3 - 0.2 * k, 0.2 * k - 0.3, 0.5 * k]) \
+                * Rotation.from_rotvec([np.pi, 0.0, 0.0])         # marker 0 faces the camera
+            T = transform([12.0 * k - 20, 8.0 - 6 * k, 150.0 + 30 * k], turn.as_quat())
+            uv = cam.project(markers.points()[:4] @ T[:3, :3].T + T[:3, 3])[0]
+            found = detect(renderer.render(markers, T))[:4]
+            assert np.isfinite(found).all()
+            errors.append(found - uv)
+            exact.append(uv)
+        e, x = np.array(errors), np.array(exact)
+        out[refinement] = e.reshape(-1, 2).mean(axis=0), outward(e, x).mean()
+    mean, radial = out["edges"]
+    assert np.all(np.abs(mean) < 0.02) and abs(radial) < 0.02, out
+    assert out["subpix"][1] < -0.15, out
+
+
+@pytest.fixture(scope="module")
+def rendered(tmp_path_factory):
+    """FRAMES stereo frames rendered once, tracked with the cameras inline."""
+    root = tmp_path_factory.mktemp("images")
+    world = image_world(2)
+    exact, visible = write_frames(world, root / "frames", FRAMES)
+    setup_path = root / "setup.toml"
+    data = world.setup.to_dict()
+    data["cameras"]["pixel_sigma"] = "auto"
+    setup_path.write_text(dumps_toml(data))
+    assert main(["track", str(root / "frames"), "--setup", str(setup_path),
+                 "--out", str(root / "log")]) == 0
+    return world, root, exact, visible, read_log(root / "log")
+
+
+def test_corners_of_distorted_blurred_noisy_renders(rendered):
+    """The corners tracked: at least 75% of the visible ones found
+    (measured 77.5% on 60 frames: the rest are markers seen at a steep
+    angle, a border cell under 2.2 px, whose corners the refinement
+    refuses, or not detected), none of a marker not visible; their error
+    RMS per coordinate below 0.1 px (measured 0.045 px) and their mean
+    outward error below 0.01 px (about 6 standard errors of the mean of
+    ~740 corners; the detector's sub-pixel corners are 0.34 px inside on
+    the same renders). Bounds measured, not derived."""
+    _, _, exact, visible, log = rendered
+    found = np.isfinite(log.pixels[..., 0])
+    assert found.sum() >= 0.75 * visible.sum() and not (found & ~visible).any()
+    err = (log.pixels - exact)[found]
+    assert np.sqrt(np.mean(err ** 2)) < 0.1
+    assert abs(outward(log.pixels - exact, exact)[found].mean()) < 0.01
+
+
+def calibrated(world, root, logdir, sigma, name):
+    """``onlinecal calibrate`` of ``logdir``: its result and each
+    identifiable link error in Cramér-Rao bounds at corner noise ``sigma``
+    (the bound of the frames it used; the truth in its gauge)."""
+    out = root / f"{name}.json"
+    assert main(["calibrate", str(logdir), "--out", str(out)]) == 0
+    result = json.loads(out.read_text())
+    log = read_log(logdir)
+    measured = dataclasses.replace(world, setup=dataclasses.replace(
+        log.setup, rig=oc.CameraRig(log.setup.rig.cameras, sigma)))
+    p = result["parameters"]
+    names = [n for n in p if p[n]["identifiable"]]
+    truth = truth_for(measured, [n for n in p if n not in names])
+    b = bound(measured, list(log.samples()), truth)
+    return result, np.array([(p[n]["error"] - truth.errors[n]) / b[n] for n in names])
+
+
+def test_images_to_link_errors_stereo_from_an_opencv_file_and_mono(rendered, tmp_path):
+    """The cameras from an OpenCV stereo calibration file (cv2.FileStorage,
+    K1 D1 K2 D2 R T as cv2.stereoCalibrate writes them, ``pixel_sigma =
+    "auto"``): ``onlinecal track`` finds the same corners as with the
+    cameras inline, and ``onlinecal calibrate`` (the noise estimated)
+    puts every identifiable link error within 4 Cramér-Rao bounds at the
+    measured corner noise and their RMS within 1.5 bounds, and reports
+    the noise. The left camera alone (inline, the noise stated at the
+    measured RMS): every error within 4 bounds, RMS within 1.8 (the
+    acceptance of docs/accuracy.md)."""
+    world, root, exact, _, inline = rendered
+    found = np.isfinite(inline.pixels[..., 0])
+    sigma = float(np.sqrt(np.mean((inline.pixels - exact)[found] ** 2)))
+    left, right = world.setup.rig.cameras
+    X = invert(right.pose) @ left.pose                  # left -> right, as R, T
+    fs = cv2.FileStorage(str(tmp_path / "stereo.yaml"), cv2.FILE_STORAGE_WRITE)
+    for key, value in {"K1": left.matrix, "D1": left.coefficients.reshape(1, 5),
+                       "K2": right.matrix, "D2": right.coefficients.reshape(1, 5),
+                       "R": X[:3, :3], "T": X[:3, 3].reshape(3, 1),
+                       "image_width": 640, "image_height": 480}.items():
+        fs.write(key, value)
+    fs.release()
+    data = world.setup.to_dict()
+    del data["camera"]
+    data["cameras"] = {"file": "stereo.yaml", "pixel_sigma": "auto",
+                       "mount": pose_table(left.pose)}
+    (tmp_path / "setup.toml").write_text(dumps_toml(data))
+    assert main(["track", str(root / "frames"), "--setup", str(tmp_path / "setup.toml"),
+                 "--out", str(tmp_path / "log")]) == 0
+    log = read_log(tmp_path / "log")
+    assert [c.name for c in log.setup.rig.cameras] == ["left", "right"]
+    assert np.array_equal(log.pixels, inline.pixels, equal_nan=True)
+    result, ratio = calibrated(world, tmp_path, tmp_path / "log", sigma, "stereo")
+    assert np.all(np.abs(ratio) < 4) and np.sqrt(np.mean(ratio ** 2)) <= 1.5, ratio
+    assert result["noise"]["pixel_sigma"] > 0
+
+    left_only = found[:, 0]
+    sigma = float(np.sqrt(np.mean((inline.pixels - exact)[:, 0][left_only] ** 2)))
+    mono = dict(world.setup.to_dict(), cameras={"pixel_sigma": sigma})
+    mono["camera"] = mono["camera"][:1]
+    (tmp_path / "mono.toml").write_text(dumps_toml(mono))
+    assert main(["track", str(root / "frames"), "--setup", str(tmp_path / "mono.toml"),
+                 "--out", str(tmp_path / "mono")]) == 0
+    _, ratio = calibrated(world, tmp_path, tmp_path / "mono", sigma, "mono")
+    assert np.all(np.abs(ratio) < 4) and np.sqrt(np.mean(ratio ** 2)) <= 1.8, ratio
