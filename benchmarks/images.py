@@ -95,6 +95,7 @@ def main(argv=None) -> None:
           f"{n} {r:+.2f}" for n, r in zip(names, ratio))
           + f"; RMS {np.sqrt(np.mean(ratio ** 2)):.2f}; max {np.abs(ratio).max():.2f}; "
           f"NIS/dof {run.nis / max(run.nis_dof, 1):.2f}")
+    print("CRLB at the measured noise: " + ", ".join(f"{n} {v:.3g}" for n, v in zip(names, b)))
     e_auto = (auto.estimates[args.frames] - truth.vector(auto.names)) / b
     print(f"pixel_sigma \"auto\": {auto.calibrator.noise.sigma:.3f} px (measured {sigma:.3f}, "
           f"ratio {auto.calibrator.noise.sigma / sigma:.2f}); error / CRLB RMS "
