@@ -270,10 +270,17 @@ class FullInformationFilter:
         sigma = robust_sigma(res, 6)
         if sigma is None:
             return
-        noise = NoiseModel(sigma, estimated=True)
-        tested = [check_frame_pose(self.setup, s, self.cfg.gate_probability, noise,
-                                   self._pose_test) for s in self._window]
-        kept = [(c, pose) for c, reason, _, pose in tested if reason is None]
+        noise, prob = NoiseModel(sigma, estimated=True), self.cfg.gate_probability
+        kept = []
+        for s, T, r in zip(self._window, self._poses, res):
+            # the pose fit does not depend on the noise: a frame within the
+            # gate at the new noise stays as it is, only one beyond it is tested
+            if r @ r <= sigma ** 2 * threshold(r.size - 6, prob):
+                kept.append((s, T))
+                continue
+            c, reason, _, pose = check_frame_pose(self.setup, s, prob, noise, self._pose_test)
+            if reason is None:
+                kept.append((c, pose))
         if len(kept) < 2:
             return
         self.noise = noise
