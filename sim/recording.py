@@ -21,14 +21,18 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.interpolate import CubicSpline
 
+from onlinecal.estimators.batch import crlb
 from onlinecal.io.joint_stream import JointStream
 from onlinecal.model.markers import Markers
+from onlinecal.model.parameters import TIME_OFFSET
+from onlinecal.model.sample import Sample
 from onlinecal.numerics.rotations import invert, transform
 
 from .bags import write_bag
 from .render import render_markers
 from .scenario import World, build_world
 from .schedule import aim
+from .study import true_motion_point
 
 __all__ = ["Recording", "cube_markers", "record"]
 
@@ -68,13 +72,13 @@ class Recording:
                 for cam in w.setup.rig.cameras]
 
     def log_arrays(self, noise_px: float, seed: int = 0):
-        """``(t, q, qdot, pixels)`` of a log of this recording without images:
+        """``(t, q, qdot, qddot, pixels)`` of a log of this recording without images:
         the exact projections of the marker corners at the frames' true
         times plus Gaussian noise of ``noise_px`` per coordinate, the joints
         interpolated from the joint stream at the frames' stamps (what
         ``onlinecal track`` writes, with a perfect corner detector)."""
         w = self.world
-        q, qdot, _ = JointStream(self.t_joints, self.q_joints).at(self.t)
+        q, qdot, qddot, _ = JointStream(self.t_joints, self.q_joints).at(self.t)
         rng = np.random.default_rng(seed)
         pixels = []
         for tau in self.tau:
@@ -82,7 +86,22 @@ class Recording:
             X = w.setup.object_points @ T[:3, :3].T + T[:3, 3]
             uv = w.setup.rig.project(X)
             pixels.append(uv + noise_px * rng.standard_normal(uv.shape))
-        return self.t, q, qdot, np.array(pixels)
+        return self.t, q, qdot, qddot, np.array(pixels)
+
+    def samples(self, noise_px: float, seed: int = 0) -> list:
+        """:meth:`log_arrays` as the calibrator's frames (:class:`onlinecal.Sample`)."""
+        t, q, qdot, qddot, pixels = self.log_arrays(noise_px, seed)
+        return [Sample(t[k], q[k], pixels=pixels[k], qdot=qdot[k], qddot=qddot[k])
+                for k in range(t.size)]
+
+    def bound(self, frames, noise, time_offset_std=None) -> dict:
+        """The Cramér-Rao bound of ``frames`` at the truth (the link errors in
+        the base gauge and, with ``time_offset_std``, the time offset)."""
+        truth = dict(self.world.truth()["link_errors"])
+        if time_offset_std is not None:
+            truth[TIME_OFFSET] = self.time_offset
+        return crlb(self.world.setup, frames, true_motion_point(self.world), truth, noise=noise,
+                    time_offset_std=time_offset_std)
 
     def write_bag(self, path, fmt: str = "mcap", topics=("/left/image_raw", "/right/image_raw"),
                   joints_topic: str = "/joint_states"):

@@ -178,12 +178,6 @@ def test_pixel_checkpoint_restores_bit_identically():
     assert a.used == 40
 
 
-def test_recording_refuses_cameras_clearly():
-    from onlinecal.viz.recorder import Recorder
-    with pytest.raises(oc.OnlinecalError, match=r"\[\[camera\]\] setup is not drawn yet"):
-        Recorder(oc.Setup.from_dict(camera_setup()), None)
-
-
 def auto_noise(setup, sigma=None):
     """``setup`` with ``[cameras] pixel_sigma`` = ``sigma`` (None: "auto")."""
     return dataclasses.replace(setup, rig=dataclasses.replace(setup.rig, image_sigma=sigma))

@@ -104,7 +104,7 @@ def _image_checked(image, cam, where) -> np.ndarray:
 def track(frames_dir, setup: Setup, out, progress=None, refinement: str = "edges") -> TrackResult:
     """Detect every camera's corners in every frame of ``frames_dir`` and
     write the log ``out`` (``setup.toml`` with the cameras and markers,
-    ``samples.npz`` with ``t q qdot pixels``); ``progress``: a stream to
+    ``samples.npz`` with ``t q qdot qddot pixels``); ``progress``: a stream to
     show the progress on (None: silent); ``refinement`` the corner
     refinement (``REFINEMENTS``)."""
     frames_dir = Path(frames_dir)
@@ -114,7 +114,7 @@ def track(frames_dir, setup: Setup, out, progress=None, refinement: str = "edges
                        "folder of images per camera)")
     frames = read_csv(frames_dir / "frames.csv", ["frame", "t"], text=("frame",))
     t = frames["t"]
-    q, qdot, inside = read_joints_csv(frames_dir / "joints.csv", setup.robot.n).at(t)
+    q, qdot, qddot, inside = read_joints_csv(frames_dir / "joints.csv", setup.robot.n).at(t)
     cams, P = setup.rig.cameras, setup.object_points.shape[0]
     pixels = np.full((t.size, len(cams), P, 2), np.nan)
     detectors = [CornerDetector(setup, cam, refinement) for cam in cams]
@@ -131,7 +131,7 @@ def track(frames_dir, setup: Setup, out, progress=None, refinement: str = "edges
             print(f"\rtrack: frame {k + 1}/{t.size}", end="", file=progress, flush=True)
     if progress is not None and t.size:
         print(file=progress)
-    write_pixel_log(out, setup, t, q, qdot, pixels)
+    write_pixel_log(out, setup, t, q, qdot, pixels, qddot=qddot)
     return TrackResult(t, pixels, int((~inside).sum()))
 
 
@@ -153,6 +153,6 @@ def track_bag(bag, setup: Setup, out, joints_topic: str, image_topics,
 
     stream, t, pixels = read_bag_frames(bag, joints_topic, image_topics, detect, setup.robot.n,
                                         setup.joint_names, progress)
-    q, qdot, inside = stream.at(t)
-    write_pixel_log(out, setup, t, q, qdot, pixels)
+    q, qdot, qddot, inside = stream.at(t)
+    write_pixel_log(out, setup, t, q, qdot, pixels, qddot=qddot)
     return TrackResult(t, pixels, int((~inside).sum()))
