@@ -16,6 +16,7 @@ from scipy.spatial.transform import Rotation
 
 import onlinecal as oc
 from onlinecal.cli import main
+from onlinecal.io.corners import refine_by_edges
 from onlinecal.io.logs import dumps_toml, read_log
 from onlinecal.io.track import CornerDetector
 from onlinecal.model.tables import pose_table
@@ -162,3 +163,13 @@ def test_images_to_link_errors_stereo_from_an_opencv_file_and_mono(rendered, tmp
                  "--out", str(tmp_path / "mono")]) == 0
     _, ratio = calibrated(world, tmp_path, tmp_path / "mono", sigma, "mono")
     assert np.all(np.abs(ratio) < 4) and np.sqrt(np.mean(ratio ** 2)) <= 1.8, ratio
+
+
+def test_a_flat_profile_gives_no_edge():
+    """A 25-px marker over a blank image (a border cell of 3 px: the slope
+    centroid, with zero slope under every profile): no corners, and no
+    floating-point warning."""
+    world = image_world(1, distortion="none", coefficients=())
+    quad = np.array([[300.0, 200.0], [325.0, 200.0], [325.0, 225.0], [300.0, 225.0]])
+    assert refine_by_edges(np.full((480, 640), 200, np.float32), quad,
+                           world.setup.rig.cameras[0], 8) is None

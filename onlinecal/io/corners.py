@@ -109,7 +109,7 @@ def _refined(image, quad, camera: Camera, cells: int) -> np.ndarray | None:
         offsets = s[np.abs(s) <= reach + 1e-9]
         points = a + t[:, None, None] * d + offsets[None, :, None] * n
         profile = cv2.remap(image, points[..., 0].astype(np.float32),
-                            points[..., 1].astype(np.float32), cv2.INTER_LINEAR)
+                            points[..., 1].astype(np.float32), cv2.INTER_LINEAR).astype(float)
         edge = (_step_edges if reach >= AREA_REACH else _slope_edges)(profile, offsets)
         ab = camera.normalised(a + t[:, None] * d + edge[:, None] * n)
         line = _line(ab[np.all(np.isfinite(ab), axis=1)], camera.fx)
