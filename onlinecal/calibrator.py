@@ -240,10 +240,7 @@ class Calibrator:
         #: for a device, both of its poses)
         self.params = setup.parameters() if self.device else \
             ParameterSet(setup.robot, fc.estimate_mount)
-        #: the image-noise model every part of the estimator weighs, gates and
-        #: bounds with (:mod:`onlinecal.model.noise`); None for a device,
-        #: whose noise its setup states or its estimator estimates
-        self.noise = None if self.device else NoiseModel.from_setup(setup, fc)
+        noise = None if self.device else NoiseModel.from_setup(setup, fc)
         if fc.estimate_time_offset and (self.device or fc.estimator != "full"):
             what = "a device log" if self.device else f"the {fc.estimator} estimator"
             raise ConfigError(f"[filter] estimate_time_offset: {what} keeps the time stamps as "
@@ -256,10 +253,10 @@ class Calibrator:
         if self.device:
             self._filter = DeviceFilter(setup, fc)
         elif fc.estimator == "full":
-            self._filter = FullInformationFilter(setup, fc, self.noise)
+            self._filter = FullInformationFilter(setup, fc, noise)
         else:
             from .estimators.two_stage.filter import TwoStageFilter
-            self._filter = TwoStageFilter(setup, fc, self.noise)
+            self._filter = TwoStageFilter(setup, fc, noise)
         self.rejected = Counter()
         self.used = 0
         self.points_rejected = 0
@@ -283,6 +280,14 @@ class Calibrator:
                 self._pixel_shape = (len(setup.rig), setup.object_points.shape[0], 2)
         self._gauge = None          # (identifiability, identifiable dict, state names)
         _frame_fault(np.zeros(0), np.zeros((0, 2)), np.zeros((0, 2)))      # compile now
+
+    @property
+    def noise(self) -> NoiseModel | None:
+        """The image-noise model every part of the estimator weighs, gates and
+        bounds with now (:mod:`onlinecal.model.noise`): the setup's, or with
+        ``pixel_sigma = "auto"`` the estimator's estimate so far; None for a
+        device, whose noise its setup states or its estimator estimates."""
+        return None if self.device else self._filter.noise
 
     @property
     def state_dim(self) -> int:

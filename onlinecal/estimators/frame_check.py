@@ -40,7 +40,7 @@ from ..numerics.rotations import exp_so3
 from .gating import threshold
 
 __all__ = ["ReferencePoseTest", "check_frame", "check_frame_pose", "coordinates",
-           "deletion_drops", "screen_verdict", "screen_window", "verdict_of"]
+           "deletion_drops", "pose_residuals", "screen_verdict", "screen_window", "verdict_of"]
 
 GAUSS_NEWTON_STEPS = 5
 #: a pose step below this (radians, and relative to the position's scale)
@@ -164,6 +164,15 @@ def check_frame_pose(setup: Setup, s: Sample, probability: float,
     if 2 * (n_seen - use.sum()) >= n_seen:
         return None, "outlier_frame", 0, None
     return s.keep(use), None, int(n_seen - use.sum()), pose
+
+
+def pose_residuals(setup: Setup, s: Sample, pose) -> np.ndarray:
+    """The image residuals ``z - uv`` (the observed coordinates, image
+    units) of the frame ``s`` at its pose-test pose ``pose`` (4x4, base
+    frame; :func:`check_frame_pose`), through the reference model."""
+    uv = predict_images(setup.robot, setup.rig, setup.object_points, pose[:3, :3], pose[:3, 3],
+                        s.q).uv
+    return (s.images - uv)[s.observed()].ravel()
 
 
 def coordinates(frames: Sequence[Sample]) -> int:

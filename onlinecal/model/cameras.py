@@ -106,6 +106,27 @@ class Camera:
         N[..., :, 2] = -ab * inv_z[..., None]
         return uv, f[:, None] * (D @ N)
 
+    def normalised(self, uv, iterations: int = 20, tol: float = 1e-12) -> np.ndarray:
+        """The normalised coordinates ``(a, b)`` (..., 2) whose projection is
+        the pixels ``uv`` (..., 2): the distortion inverted by Newton's
+        method on :meth:`_distort`, from the distorted coordinates (NaN where
+        it does not converge to ``tol``, normalised units). For pixels taken
+        apart from the data (a renderer's map, a line fitted to edge points),
+        never for the measurements, which the model projects."""
+        xy = (np.asarray(uv, dtype=float) - [self.cx, self.cy]) / [self.fx, self.fy]
+        ab = xy.copy()
+        for _ in range(iterations):
+            d, D = self._distort(ab)
+            r = d - xy
+            if np.all(np.abs(r) <= tol):
+                break
+            det = D[..., 0, 0] * D[..., 1, 1] - D[..., 0, 1] * D[..., 1, 0]
+            ab = ab - np.stack([D[..., 1, 1] * r[..., 0] - D[..., 0, 1] * r[..., 1],
+                                D[..., 0, 0] * r[..., 1] - D[..., 1, 0] * r[..., 0]],
+                               axis=-1) / det[..., None]
+        return np.where(np.all(np.abs(self._distort(ab)[0] - xy) <= tol, axis=-1)[..., None],
+                        ab, np.nan)
+
     def _distort(self, ab) -> tuple[np.ndarray, np.ndarray]:
         """``(x', y')`` and their Jacobian (..., 2, 2) w.r.t. ``(a, b)``."""
         a, b = ab[..., 0], ab[..., 1]
@@ -145,10 +166,11 @@ class Camera:
 @dataclass(frozen=True, eq=False)
 class CameraRig:
     """One or more cameras on the rig frame, in order, with the white noise
-    ``image_sigma`` of each pixel coordinate (``[cameras] pixel_sigma``)."""
+    ``image_sigma`` of each pixel coordinate (``[cameras] pixel_sigma``;
+    None for ``"auto"``: the full estimator estimates it from the data)."""
 
     cameras: tuple
-    image_sigma: float
+    image_sigma: float | None
 
     def __post_init__(self):
         if not self.cameras:
@@ -156,7 +178,8 @@ class CameraRig:
         names = [c.name for c in self.cameras]
         if len(set(names)) != len(names):
             raise SetupError(f"camera name: names must differ, got {names}")
-        if not (np.isfinite(self.image_sigma) and self.image_sigma > 0):
+        if self.image_sigma is not None and not (np.isfinite(self.image_sigma)
+                                                 and self.image_sigma > 0):
             raise SetupError(f"cameras.pixel_sigma: must be a positive finite number, "
                              f"got {self.image_sigma!r}")
         object.__setattr__(self, "cameras", tuple(self.cameras))

@@ -23,6 +23,13 @@ retried a quarter of the step closer (backtracking);
 the fit ends when its step is below ``STEP_SIGMAS`` of its 1-sigma in
 every column (the step is applied) or after ``MAX_PASSES`` passes.
 
+The fit whitens by the filter's noise model when it begins (``sigma``).
+With an estimated noise (``"auto"``) the ended fit estimates it from its
+own residuals (:func:`.variance.fit_component`); one that moved by more
+than ``SIGMA_TOL`` goes on for one more pass at the new value (at most
+``SIGMA_PASSES`` times), so that its screening and its covariance are
+those of the noise it estimates.
+
 The ended fit is screened (:func:`..frame_check.verdict_of`, its
 deletion drops a few frames a piece); a frame it deletes leaves the pass,
 and the fit goes on from its solution without it. A frame that arrives
@@ -52,9 +59,10 @@ from ...numerics.spd import scaled_inverse
 from ..batch import gauge
 from ..frame_check import deletion_drops, verdict_of
 from ..identifiability import Identifiability
+from .variance import fit_component, sigma_of
 
-__all__ = ["DROPS_UNITS", "MAX_PASSES", "RANK_UNITS", "SCREEN_FRAMES", "SOLVE_UNITS",
-           "STEP_SIGMAS", "VERDICT_UNITS", "WindowFit", "warm_up"]
+__all__ = ["DROPS_UNITS", "MAX_PASSES", "RANK_UNITS", "SCREEN_FRAMES", "SIGMA_PASSES",
+           "SIGMA_TOL", "SOLVE_UNITS", "STEP_SIGMAS", "VERDICT_UNITS", "WindowFit", "warm_up"]
 
 #: a fit ends when its step is below this many of its 1-sigmas in every column
 STEP_SIGMAS = 0.5
@@ -62,6 +70,10 @@ STEP_SIGMAS = 0.5
 MAX_PASSES = 12
 #: a failed pass retries this fraction of its step, at most ``BACKTRACKS`` times in a row
 SHRINK, BACKTRACKS = 0.25, 4
+#: an estimated noise that moves by more than this fraction refits at the
+#: new value, at most ``SIGMA_PASSES`` times per fit (its sampling spread
+#: over a window of m coordinates is ``1 / sqrt(2 m)``: 8% at 80)
+SIGMA_TOL, SIGMA_PASSES = 0.02, 3
 
 #: the pieces of a fit besides its frames, in frames' relinearisations
 #: (what each costs against one, on every built-in arm): the rank test of
@@ -97,7 +109,9 @@ class WindowFit:
     drops so far and their frames' sum of squares; ``joined``: the drops
     of the frames that joined the pass after it was solved;
     ``waited``: the last step stopped at work beyond its budget (the next
-    does that work whatever the budget)."""
+    does that work whatever the budget); ``sigma``: the image noise it
+    whitens by, ``sigma_passes`` the passes its estimate restarted (module
+    doc)."""
 
     t: float
     R0: np.ndarray
@@ -129,6 +143,8 @@ class WindowFit:
     sumsq: float = 0.0
     joined: tuple = ()
     waited: bool = False
+    sigma: float = 1.0
+    sigma_passes: int = 0
 
     @classmethod
     def begin(cls, filt, ref: MotionPoint, e0, active, rank: bool,
@@ -137,17 +153,19 @@ class WindowFit:
         parameters ``active`` (:meth:`..full.filter.FullInformationFilter._fit_priors`)."""
         cols, prior, offset = filt._fit_priors(ref, e0, active)
         return cls(ref.t, ref.R, ref.x, e0, cols, prior, offset, ref.R, ref.x, e0, rank, screen,
-                   end=len(filt._window))
+                   end=len(filt._window), sigma=filt.noise.sigma)
 
     # -- one step's work -----------------------------------------------------
 
     def advance(self, filt, window, budget: int, spent: int = 0):
         """``(fit, outcome)`` after this step's share of the work: the fit
         going on (outcome None), or None and the outcome: ``(kept, point,
-        errors, cov, active, ident)`` (the window without the frames the
-        screening deleted, the solution now, its covariance over ``cols``,
-        the parameters in them and the rank test's outcome, None without
-        one) or ``None`` when the screening cannot tell which frame is bad.
+        errors, cov, active, ident, variance)`` (the window without the
+        frames the screening deleted, the solution now, its covariance over
+        ``cols``, the parameters in them, the rank test's outcome, None
+        without one, and, with an estimated noise, the sums of its estimate
+        (``.variance``; else None)) or ``None`` when the screening cannot
+        tell which frame is bad.
 
         The step has ``budget`` units, ``spent`` of them on its own frame
         already. Frames are linearised while units are left; each other
@@ -211,7 +229,8 @@ class WindowFit:
         res, jac, costs = list(self.res), list(self.jac), list(self.costs)
         joined = list(self.joined)
         for k in frames:
-            r, J = _frame_rows(filt, self.R, self.x, self.t, self.e, window[k], links, A, g)
+            r, J = _frame_rows(filt, self.R, self.x, self.t, self.e, window[k], links, A, g,
+                               self.sigma)
             res.append(r)
             jac.append(J)
             costs.append(float(r @ r))
@@ -343,12 +362,21 @@ class WindowFit:
         if len(self.res) > n:
             cov, step = self._solution(prior_res)
             R, x, e = self._moved(self.R, self.x, self.e, step)
+        variance = None
+        if filt.noise.estimated:
+            variance = fit_component([r - J @ step for r, J in zip(self.res, self.jac)],
+                                     self.sigma, self.A, cov)
+            sigma = sigma_of(variance) or self.sigma
+            if abs(sigma / self.sigma - 1) > SIGMA_TOL and self.sigma_passes < SIGMA_PASSES:
+                job = dataclasses.replace(self, sigma=sigma, sigma_passes=self.sigma_passes + 1,
+                                          accepted=None)
+                return job._retry((R, x, e, np.zeros(self.cols.size)), 0.0, 0, True), None
         L, now = filt.layout, window[-1].t
         R, x, F = L.propagate(R, x, self.t, now - self.t)
         T = np.eye(self.cols.size)
         T[:L.dim, :L.dim] = F
         return None, (kept, MotionPoint(now, R, x), e, T @ cov @ T.T, self.cols[L.dim:] - L.dim,
-                      self.ident)
+                      self.ident, variance)
 
     # -- checkpoint ---------------------------------------------------------
 
@@ -377,7 +405,7 @@ class WindowFit:
         return cls(**st)
 
 
-def _frame_rows(filt, R, x, t: float, errors, s, links, A, g):
+def _frame_rows(filt, R, x, t: float, errors, s, links, A, g, sigma: float):
     """Whitened residual ``(z - uv) / sigma`` of a frame's coordinates and its
     Jacobian over the motion at ``t`` and the link errors ``links``, their
     normal equations added to ``A``, ``g`` (:func:`_whitened`)."""
@@ -386,7 +414,7 @@ def _frame_rows(filt, R, x, t: float, errors, s, links, A, g):
     images = (s,) if filt._pixels else (s.uv_left, s.uv_right)
     y, H, _, _ = filt._workspace.innovation(Rk, xk[L.p], s.q, errors, links, *images,
                                             filt._every_point, 6, 6 + links.size)
-    return _whitened(y, H, np.ascontiguousarray(F[:6, :]), filt.noise.sigma, A, g)
+    return _whitened(y, H, np.ascontiguousarray(F[:6, :]), sigma, A, g)
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
