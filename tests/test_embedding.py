@@ -249,7 +249,8 @@ def test_no_kernel_is_compiled_twice(paper_200):
                ekf_kernels.gated_update, ekf_kernels.predict_covariance,
                ekf_kernels.pin_axis_gauge]
     for f in kernels:
-        assert len(f.signatures) == 1, (f.__name__, f.signatures)
+        # none when only kernels loaded from numba's cache call it in this process
+        assert len(f.signatures) <= 1, (f.__name__, f.signatures)
 
 
 @pytest.mark.parametrize("k", [5, 30, 49, 56, 100])

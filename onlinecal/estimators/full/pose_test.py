@@ -146,7 +146,7 @@ def _pose_fit(dh, q, mount, W, w, f, points, X, z, use, sigma, steps, converged)
             return np.inf, R, p, False
         substitute(L, g, False)
         substitute(L, g, True)
-        d = g[:, 0]
+        d = g[:, 0].copy()          # a C-contiguous vector: exp_vector keeps one signature
         R, p = exp_vector(d[:3]) @ R, p + d[3:]
         moved = np.abs(d[:3]).max() + np.abs(d[3:]).max() / scale
     if not math.isfinite(chi2):
