@@ -23,7 +23,7 @@ from .model.config import Config, FilterConfig
 from .model.devices import DeviceSetup, Measurement
 from .model.dynamics import MotionLayout
 from .model.noise import NoiseModel
-from .model.parameters import TIME_OFFSET, ParameterSet
+from .model.parameters import ParameterSet
 from .model.sample import Sample
 from .model.setup import Setup
 
@@ -466,21 +466,13 @@ class Calibrator:
             identifiable=partial(dict, ident),
             motion=motion, accepted=accepted, reason=reason,
             nis=nis, nis_dof=dof, frames_used=self.used, points_rejected=dropped,
-            health=health, deferred=deferred, time_offset=self._time_offset(),
+            health=health, deferred=deferred,
+            time_offset=f.time_offset() if self.cfg.estimate_time_offset else None,
             errors=_shared(e),
             covariance=covariance, state_names=state_names,
             parameters=self.params)
         self._latest = snap
         return snap
-
-    def _time_offset(self) -> dict | None:
-        """:attr:`onlinecal.Estimate.time_offset` now."""
-        if not self.cfg.estimate_time_offset:
-            return None
-        f = self._filter
-        value, std = f.time_offset()
-        pinned = f.identifiability is not None and TIME_OFFSET in f.identifiability.pinned
-        return {"value": value, "std": std, "identifiable": not pinned}
 
     def latest(self) -> Snapshot | None:
         """The most recent snapshot (immutable; safe to read from any thread)."""

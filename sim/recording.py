@@ -23,9 +23,9 @@ from scipy.interpolate import CubicSpline
 
 from onlinecal.estimators.batch import crlb
 from onlinecal.io.joint_stream import JointStream
+from onlinecal.io.logs import RecordedLog
 from onlinecal.model.markers import Markers
 from onlinecal.model.parameters import TIME_OFFSET
-from onlinecal.model.sample import Sample
 from onlinecal.numerics.rotations import invert, transform
 
 from .bags import write_bag
@@ -89,13 +89,13 @@ class Recording:
         return self.t, q, qdot, qddot, np.array(pixels)
 
     def samples(self, noise_px: float, seed: int = 0, joints_at: float = 0.0) -> list:
-        """:meth:`log_arrays` as the calibrator's frames (:class:`onlinecal.Sample`),
-        their joints read from the joint stream at ``t + joints_at``."""
+        """:meth:`log_arrays` as the calibrator's frames, read as
+        ``onlinecal track``'s log of them is (its joint stream included,
+        :meth:`onlinecal.io.logs.RecordedLog.samples`)."""
         t, q, qdot, qddot, pixels = self.log_arrays(noise_px, seed)
-        if joints_at:
-            q, qdot, qddot, _ = JointStream(self.t_joints, self.q_joints).at(t + joints_at)
-        return [Sample(t[k], q[k], pixels=pixels[k], qdot=qdot[k], qddot=qddot[k],
-                       joints_at=joints_at) for k in range(t.size)]
+        log = RecordedLog(self.world.setup, t, q, pixels=pixels, qdot=qdot, qddot=qddot,
+                          joint_t=self.t_joints, joint_q=self.q_joints)
+        return list(log.samples(joints_at))
 
     def bound(self, frames, noise, time_offset_std=None) -> dict:
         """The Cramér-Rao bound of ``frames`` at the truth (the link errors in

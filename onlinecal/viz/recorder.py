@@ -357,6 +357,12 @@ class Recorder:
                     camera_xyz=rr.ViewCoordinates.RDF, image_plane_distance=depth), static=True)
         self._depth = depth
 
+    def _aim_frustum(self, X_rig) -> None:
+        """The frusta, once, at the median depth of points ``X_rig`` (rig
+        frame) in the first camera."""
+        if self._depth is None and len(X_rig):
+            self._log_frustum(float(np.median(self.setup.rig.to_cameras(X_rig)[0, :, 2])))
+
     def _nis_bounds(self, dof: int) -> tuple[float, float]:
         if dof not in self._nis_band:
             self._nis_band[dof] = tuple(chi2.ppf([0.025, 0.975], dof).tolist())
@@ -406,17 +412,15 @@ class Recorder:
         if not self._pixels:
             X, _ = self.setup.rig.triangulate(sample.uv_left, sample.uv_right)
             X = X[np.all(np.isfinite(X), axis=1)]
-            if self._depth is None and len(X):
-                self._log_frustum(float(np.median(self.setup.rig.to_cameras(X)[0, :, 2])))
+            self._aim_frustum(X)
             self._put("world/rig/measured", k, t, X, _points)
         p = cal.motion_point()
         if p is None:
             return
         pts = self.setup.object_points @ p.R.T + p.x[self._layout.p]
-        if self._depth is None:
+        if self._depth is None:         # no triangulated points: the predicted ones
             rig = np.linalg.inv(F[-1])
-            X = pts @ rig[:3, :3].T + rig[:3, 3]
-            self._log_frustum(float(np.median(self.setup.rig.to_cameras(X)[0, :, 2])))
+            self._aim_frustum(pts @ rig[:3, :3].T + rig[:3, 3])
         self._put("world/object/predicted", k, t, pts, _points)
         self._put("world/object/predicted/edges", k, t,
                   [pts[[i, j]] for i in range(len(pts)) for j in range(i + 1, len(pts))], _strips)

@@ -193,14 +193,18 @@ class FullInformationFilter:
         step rebinds, never changes."""
         return self._kinematic_active, self._kinematic_slots
 
-    def time_offset(self) -> tuple[float | None, float | None]:
-        """``(value, std)`` of the camera-to-joint time offset, seconds; both
-        None before the first fit, and when the data do not determine it
-        (pinned by the rank test: an arm that barely moves)."""
-        if self.x is None or self.active[-1] != self._kinematic:
-            return None, None
+    def time_offset(self) -> dict:
+        """The camera-to-joint time offset, ``{"value": s, "std": s,
+        "identifiable": bool}`` (:attr:`onlinecal.Estimate.time_offset`):
+        value and std None before the first fit, and when the rank test
+        pinned it (an arm that barely moves: not identifiable). The offset
+        is the state's last entry while it is estimated."""
+        identifiable = bool(self.active[-1] == self._kinematic)
+        if self.x is None or not identifiable:
+            return {"value": None, "std": None, "identifiable": identifiable}
         k = self.dim - 1
-        return float(self.x[k]), math.sqrt(self.P[k, k])
+        return {"value": float(self.x[k]), "std": math.sqrt(self.P[k, k]),
+                "identifiable": True}
 
     def not_estimated(self) -> tuple[np.ndarray, np.ndarray]:
         """None: every parameter is in the state from the start (the
