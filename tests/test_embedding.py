@@ -383,3 +383,51 @@ def test_compiled_pose_test_equals_the_reference(paper_world):
         b = frame_check.check_frame_pose(setup, s, 0.999, None, reference)
         assert a[1:3] == b[1:3] and (k % 2 == 0 or a[2] == 1)
         assert np.allclose(a[3], b[3], rtol=0, atol=1e-9)
+
+
+#: a fresh process steps each estimator through its early window and the
+#: two-stage switch, and lists every package kernel that gained a signature
+#: (compiled or loaded from numba's cache) inside a step
+_LOADS_IN_STEPS = """
+import sys
+import numba
+import onlinecal as oc
+from onlinecal.model.config import Config, FilterConfig, Scenario
+from onlinecal_sim import build_world, stream
+
+def kernels():
+    return {(m, k): len(v.signatures) for m, mod in list(sys.modules.items())
+            if m.startswith("onlinecal") for k, v in list(vars(mod).items())
+            if isinstance(v, numba.core.registry.CPUDispatcher)}
+
+world = build_world(Scenario())
+frames = list(stream(world, samples=80))
+for estimator in ("full", "two_stage"):
+    cal = oc.Calibrator(world.setup, Config(filter=FilterConfig(estimator=estimator)))
+    before = kernels()
+    for s in frames:
+        cal.step(s)
+    after = kernels()
+    print(estimator, sorted(k for k, v in after.items() if v > before.get(k, 0)))
+"""
+
+
+def test_no_step_loads_a_kernel():
+    """A kernel compiled or loaded from numba's cache inside a step costs
+    0.1 s or more there (the slowest step of a control loop's run): the
+    calibrator's construction loads every kernel a run's steps call, the
+    early window's fits and the two-stage switch included. Run in a fresh
+    process, where nothing is loaded yet, with numba's cache in place (a
+    kernel compiled in the process also gives its callees a signature, so a
+    run that compiles is repeated)."""
+    import subprocess
+
+    def fresh():
+        return subprocess.run([sys.executable, "-c", _LOADS_IN_STEPS], capture_output=True,
+                              text=True, check=True)
+
+    r = fresh()
+    if "compiling" in r.stdout + r.stderr:
+        r = fresh()
+    out = r.stdout.split("\n")
+    assert out[-3:-1] == ["full []", "two_stage []"], out

@@ -87,8 +87,9 @@ OFFSET_REFIT_UNTIL = 200
 #: a step's own work in the units of ``[filter] step_budget`` (a frame's
 #: relinearisation in a window fit, :mod:`.window_fit`), charged before the
 #: fit's share: a frame's pose test (:mod:`.pose_test`), its compiled
-#: update, each iteration of an iterated update (numpy)
-POSE_TEST_UNITS, UPDATE_UNITS, ITERATION_UNITS = 3, 2, 5
+#: update, each iteration of an iterated update (numpy), and the start of
+#: a refit (its priors at the state now)
+POSE_TEST_UNITS, UPDATE_UNITS, ITERATION_UNITS, REFIT_START_UNITS = 3, 2, 5, 3
 
 
 class FullInformationFilter:
@@ -591,6 +592,7 @@ class FullInformationFilter:
             if self._fitting is None and self._may_screen() \
                     and (n >= 1.5 * self._last_fit or shrunk or self._waiting):
                 self._begin_fit(False)
+                spent += REFIT_START_UNITS
             self._advance(spent)
             if n >= self._refit_until and (self._fitting is None or self._stuck(n)):
                 self._close_window()

@@ -61,8 +61,9 @@ from ..frame_check import deletion_drops, verdict_of
 from ..identifiability import Identifiability
 from .variance import fit_component, sigma_of
 
-__all__ = ["DROPS_UNITS", "MAX_PASSES", "RANK_UNITS", "SCREEN_FRAMES", "SIGMA_PASSES",
-           "SIGMA_TOL", "SOLVE_UNITS", "STEP_SIGMAS", "VERDICT_UNITS", "WindowFit", "warm_up"]
+__all__ = ["DROPS_UNITS", "JOINED_UNITS", "MAX_PASSES", "RANK_UNITS", "SCREEN_FRAMES",
+           "SIGMA_PASSES", "SIGMA_TOL", "SOLVE_UNITS", "STEP_SIGMAS", "VERDICT_UNITS", "WindowFit",
+           "warm_up"]
 
 #: a fit ends when its step is below this many of its 1-sigmas in every column
 STEP_SIGMAS = 0.5
@@ -79,11 +80,12 @@ SIGMA_TOL, SIGMA_PASSES = 0.02, 3
 #: (what each costs against one, on every built-in arm): the rank test of
 #: the first pass (a QR of the stacked Jacobian and a compiled Gram-Schmidt
 #: sweep), the solve that ends a pass (the information matrix inverted)
-RANK_UNITS, SOLVE_UNITS = 12, 5
+RANK_UNITS, SOLVE_UNITS = 12, 6
 #: the screening of an ended fit: the deletion diagnostics of
 #: ``SCREEN_FRAMES`` frames a piece (``DROPS_UNITS``), then its verdict
-#: (``VERDICT_UNITS``)
-SCREEN_FRAMES, DROPS_UNITS, VERDICT_UNITS = 8, 8, 4
+#: (``VERDICT_UNITS``); a frame that joins the fit during its screening
+#: (its relinearisation and its deletion drop, ``JOINED_UNITS``)
+SCREEN_FRAMES, DROPS_UNITS, VERDICT_UNITS, JOINED_UNITS = 8, 8, 3, 5
 
 
 @dataclass(frozen=True, eq=False)
@@ -180,7 +182,8 @@ class WindowFit:
             end = len(window) if job.end is None else job.end
             pending = [k for k in range(job.done, end) if window[k].t not in job.excluded]
             if pending:
-                room = budget - spent
+                per = JOINED_UNITS if job.solved is not None and job.screen else 1
+                room = (budget - spent) // per
                 if room <= 0:
                     if not forced:
                         return dataclasses.replace(job, waited=True), None
@@ -188,7 +191,7 @@ class WindowFit:
                 take = pending[:room]
                 complete = len(take) == len(pending)
                 job = job._linearise(filt, window, take, end if complete else take[-1] + 1)
-                spent += len(take)
+                spent += per * len(take)
                 if not complete:
                     return dataclasses.replace(job, waited=False), None
                 continue

@@ -126,6 +126,16 @@ def _both_stages(Pj, x2, P2, slots1, args1, args2):
     return x1, P1, x2, P2, Pj, nis1 + nis, att
 
 
+def _rank_equation(ws: TwoStageWorkspace, s: TranslationStage, r: RotationStage, slots1, k,
+                   frame: Frame):
+    """``(H, R)``: eq. (38) of ``frame`` over stage 2 ``s``'s state (at its
+    prior, every a/d column), at nominal theta/alpha and ``k``, with stage 1
+    ``r``'s layout (its theta/alpha at ``slots1``): stage 2's rank rows
+    (:meth:`TwoStageFilter._rank_rows`)."""
+    return translation_stage.step_kernel(s.x, s.P, s.x, ws.parameters, k, np.zeros(3), -1,
+                                         r.cols, slots1, r.dim, *s.arguments(frame))[4:6]
+
+
 def _motion_point(ws: TwoStageWorkspace, layout: MotionLayout, f: Frame, errors, x1, n_new,
                   s: TranslationStage | None, x2) -> MotionPoint:
     """:meth:`TwoStageFilter.motion_point` of frame ``f``, the link
@@ -221,6 +231,7 @@ class TwoStageFilter:
                 s = TranslationStage.start(st, self.cfg, ws, cols, f0, atts[0], r.k)
                 slots = np.arange(r.u.start, r.u.stop)
                 J, att = joint_covariance(r.P, s.P), r.attitude_of_prev()
+                _rank_equation(ws, s, r, slots, r.k, f1)
                 _translate(J, s.x, s.P, s.x, r.x, ws.parameters, r.cols, slots, r.n_new.start,
                            s.arguments(f1))
                 _both_stages(J, s.x, s.P, slots, r.arguments(f2, att), s.arguments(f2))
@@ -467,10 +478,8 @@ class TwoStageFilter:
         rows = list(job.rows)
         take = self._frames_within(budget, ROW_UNITS, first)
         for f in self._frames[1 + job.done:min(job.end, 1 + job.done + take)]:
-            H, R = translation_stage.step_kernel(
-                stage.x, stage.P, stage.x, self.ws.parameters, job.k, np.zeros(3), -1, r.cols,
-                self._slots1, r.dim, *stage.arguments(f))[4:6]
-            rows.append(translation_rows(H, R, n2))
+            rows.append(translation_rows(*_rank_equation(self.ws, stage, r, self._slots1, job.k,
+                                                         f), n2))
         done = len(rows)
         budget -= ROW_UNITS * (done - job.done)
         if 1 + done < job.end or (budget < PHASE_UNITS and done > job.done):
