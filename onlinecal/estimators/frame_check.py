@@ -29,6 +29,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
+from numba import njit
 
 from ..model.cameras import CameraRig
 from ..model.measurement import predict_images
@@ -37,6 +38,7 @@ from ..model.reconstruction import COLLINEAR_TOL, absolute_orientation, frame_po
 from ..model.sample import Sample
 from ..model.setup import Setup
 from ..numerics.rotations import exp_so3
+from ..numerics.small_matrices import cholesky_into, substitute
 from .gating import threshold
 
 __all__ = ["ReferencePoseTest", "check_frame", "check_frame_pose", "coordinates",
@@ -264,29 +266,50 @@ def deletion_drops(residuals, J, C, own, fitted: bool = True) -> np.ndarray:
     were deleted (to first order; Cook and Weisberg 1982, ch. 3): frame k's
     residual ``r_k`` (its ``own[k]`` rows among the leading ``residuals``,
     Jacobian rows ``J_k``) against its covariance ``I - J_k C J_k^T`` (the
-    hat matrix), ``r_k^T (I - J_k C J_k^T)^-1 r_k``; 0 where that is
-    singular (a frame the others cannot predict tells nothing about
-    itself). Frames of one size are solved together. With ``fitted``
-    False the frames are not in the fit (``C``): ``r_k`` is their
-    prediction residual, of covariance ``I + J_k C J_k^T``, and the same
-    quadratic form is what the sum of squares would rise by with them
-    (exactly, for a linear model)."""
-    own = np.asarray(own)
-    start = np.concatenate([[0], np.cumsum(own)[:-1]])
+    hat matrix), ``r_k^T (I - J_k C J_k^T)^-1 r_k``; 0 where that is not
+    positive definite (a frame the others cannot predict tells nothing
+    about itself). With ``fitted`` False the frames are not in the fit
+    (``C``): ``r_k`` is their prediction residual, of covariance
+    ``I + J_k C J_k^T``, and the same quadratic form is what the sum of
+    squares would rise by with them (exactly, for a linear model)."""
+    return _drops(np.ascontiguousarray(residuals, dtype=float),
+                  np.ascontiguousarray(J, dtype=float), np.ascontiguousarray(C, dtype=float),
+                  np.asarray(own, dtype=np.int64), -1.0 if fitted else 1.0)
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def _drops(residuals, J, C, own, sign):
+    """:func:`deletion_drops` a frame at a time, compiled: per frame a
+    Cholesky factor of ``I + sign J_k C J_k^T`` and one forward substitution
+    (as numpy calls, their dispatch cost many frames' arithmetic)."""
+    d = C.shape[0]
     out = np.zeros(own.size)
-    for m in np.unique(own):
-        k = np.flatnonzero(own == m)
-        rows = start[k, None] + np.arange(m)
-        Jk, r = J[rows], residuals[rows]
-        M = np.eye(m) + (-1.0 if fitted else 1.0) * (Jk @ C @ np.swapaxes(Jk, 1, 2))
-        try:
-            out[k] = np.einsum("ki,ki->k", r, np.linalg.solve(M, r[..., None])[..., 0])
-        except np.linalg.LinAlgError:
-            for i, (Mi, ri) in enumerate(zip(M, r)):
-                try:
-                    out[k[i]] = ri @ np.linalg.solve(Mi, ri)
-                except np.linalg.LinAlgError:
-                    out[k[i]] = 0.0
+    start = 0
+    for k in range(own.size):
+        m = own[k]
+        JC = np.zeros((m, d))
+        for i in range(m):
+            for a in range(d):
+                v = J[start + i, a]
+                if v != 0.0:
+                    for b in range(d):
+                        JC[i, b] += v * C[a, b]
+        M = np.eye(m)
+        for i in range(m):
+            for j in range(i + 1):
+                v = 0.0
+                for b in range(d):
+                    v += JC[i, b] * J[start + j, b]
+                M[i, j] += sign * v
+                M[j, i] = M[i, j]
+        L = np.zeros((m, m))
+        if cholesky_into(M, L):
+            r = np.empty((m, 1))
+            for i in range(m):
+                r[i, 0] = residuals[start + i]
+            substitute(L, r, False)
+            out[k] = np.sum(r * r)
+        start += m
     return out
 
 

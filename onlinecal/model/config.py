@@ -106,7 +106,7 @@ class FilterConfig:
     identifiability_threshold: float = 1e-4
     iterated_frames: int = 10              # IEKF on the first frames
     iterations: int = 4                    # IEKF iterations per frame
-    step_budget: int = 26                  # units of deferred work a step does (docs/model.md)
+    step_budget: int = 30                  # units of deferred work a step does (docs/model.md)
     measurement_scale: float = 1.0         # the noise model's sigma / setup's image_sigma
     estimate_mount: bool = False           # add the six hand-eye (mount) errors
     estimate_time_offset: bool = False     # full, pixel cameras: the image-to-joint time offset

@@ -89,7 +89,7 @@ OFFSET_REFIT_UNTIL = 200
 #: fit's share: a frame's pose test (:mod:`.pose_test`), its compiled
 #: update, each iteration of an iterated update (numpy), and the start of
 #: a refit (its priors at the state now)
-POSE_TEST_UNITS, UPDATE_UNITS, ITERATION_UNITS, REFIT_START_UNITS = 3, 2, 5, 3
+POSE_TEST_UNITS, UPDATE_UNITS, ITERATION_UNITS, REFIT_START_UNITS = 4, 3, 6, 4
 
 
 class FullInformationFilter:

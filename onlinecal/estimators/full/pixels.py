@@ -14,11 +14,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from ...model.dynamics import MotionLayout
 from ...model.measurement import predict_images
 from ...model.parameters import ParameterSet
 from ...model.sample import Sample
 from ...model.setup import Setup
-from .workspace import BEHIND, NON_FINITE
+from .workspace import BEHIND, NON_FINITE, whitened
 
 __all__ = ["PixelWorkspace"]
 
@@ -55,3 +56,13 @@ class PixelWorkspace:
         if not (np.all(np.isfinite(y)) and np.all(np.isfinite(H))):
             status = NON_FINITE
         return y, H, seen, status
+
+    def fit_rows(self, layout: MotionLayout, R, x, t: float, s: Sample, errors, columns, use,
+                 sigma: float, A, g):
+        """:meth:`.workspace.FrameWorkspace.fit_rows` for pixel cameras: the
+        motion propagated to ``s``, its rows (:meth:`innovation`) whitened by
+        ``sigma`` into ``A``, ``g``."""
+        Rk, xk, F = layout.propagate(R, x, t, s.t - t)
+        y, H, _, _ = self.innovation(Rk, xk[layout.p], s.q, errors, columns, s, use, 6,
+                                     6 + columns.size)
+        return whitened(y, H, np.ascontiguousarray(F[:6, :]), sigma, A, g)

@@ -51,7 +51,6 @@ import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 
 from ...model.dynamics import MotionPoint
 from ...numerics.rotations import exp_so3, log_so3
@@ -60,6 +59,7 @@ from ..batch import gauge
 from ..frame_check import deletion_drops, verdict_of
 from ..identifiability import Identifiability
 from .variance import fit_component, sigma_of
+from .workspace import whitened
 
 __all__ = ["DROPS_UNITS", "JOINED_UNITS", "MAX_PASSES", "RANK_UNITS", "SCREEN_FRAMES",
            "SIGMA_PASSES", "SIGMA_TOL", "SOLVE_UNITS", "STEP_SIGMAS", "VERDICT_UNITS", "WindowFit",
@@ -80,12 +80,12 @@ SIGMA_TOL, SIGMA_PASSES = 0.02, 3
 #: (what each costs against one, on every built-in arm): the rank test of
 #: the first pass (a QR of the stacked Jacobian and a compiled Gram-Schmidt
 #: sweep), the solve that ends a pass (the information matrix inverted)
-RANK_UNITS, SOLVE_UNITS = 12, 6
+RANK_UNITS, SOLVE_UNITS = 16, 8
 #: the screening of an ended fit: the deletion diagnostics of
 #: ``SCREEN_FRAMES`` frames a piece (``DROPS_UNITS``), then its verdict
 #: (``VERDICT_UNITS``); a frame that joins the fit during its screening
 #: (its relinearisation and its deletion drop, ``JOINED_UNITS``)
-SCREEN_FRAMES, DROPS_UNITS, VERDICT_UNITS, JOINED_UNITS = 8, 8, 3, 5
+SCREEN_FRAMES, DROPS_UNITS, VERDICT_UNITS, JOINED_UNITS = 8, 5, 3, 2
 
 
 @dataclass(frozen=True, eq=False)
@@ -411,50 +411,14 @@ class WindowFit:
 def _frame_rows(filt, R, x, t: float, errors, s, links, A, g, sigma: float):
     """Whitened residual ``(z - uv) / sigma`` of a frame's coordinates and its
     Jacobian over the motion at ``t`` and the link errors ``links``, their
-    normal equations added to ``A``, ``g`` (:func:`_whitened`)."""
-    L = filt.layout
-    Rk, xk, F = L.propagate(R, x, t, s.t - t)
-    images = (s,) if filt._pixels else (s.uv_left, s.uv_right)
-    y, H, _, _ = filt._workspace.innovation(Rk, xk[L.p], s.q, errors, links, *images,
-                                            filt._every_point, 6, 6 + links.size)
-    return _whitened(y, H, np.ascontiguousarray(F[:6, :]), sigma, A, g)
-
-
-@njit(cache=True, error_model="numpy", nogil=True)
-def _whitened(y, H, F6, sigma, A, g):
-    """``(r, J)``: ``r = y / sigma`` and ``J = [H_pose F6, H_links] / sigma``
-    (the pose columns of ``H`` through the propagation's rows ``F6``), and
-    ``A += J^T J``, ``g += J^T r`` in place. Compiled: as numpy calls the
-    small products and the concatenation cost more than a frame's
-    kinematics."""
-    rows, k = H.shape
-    d = F6.shape[1]
-    J = np.empty((rows, d + k - 6))
-    r = y / sigma
-    for i in range(rows):
-        for c in range(d):
-            v = 0.0
-            for j in range(6):
-                v += H[i, j] * F6[j, c]
-            J[i, c] = v / sigma
-        for c in range(6, k):
-            J[i, d + c - 6] = H[i, c] / sigma
-    n = J.shape[1]
-    for a in range(n):
-        for i in range(rows):
-            g[a] += J[i, a] * r[i]
-        for b in range(a, n):
-            v = 0.0
-            for i in range(rows):
-                v += J[i, a] * J[i, b]
-            A[a, b] += v
-            if b != a:
-                A[b, a] += v
-    return r, J
+    normal equations added to ``A``, ``g`` (the workspace's ``fit_rows``)."""
+    return filt._workspace.fit_rows(filt.layout, R, x, t, s, errors, links, filt._every_point,
+                                    sigma, A, g)
 
 
 def warm_up() -> None:
-    """Compile (or load from numba's cache) the kernel here now, not in the
-    step of the first fit."""
-    _whitened(np.zeros(4), np.zeros((4, 7)), np.zeros((6, 9)), 1.0, np.zeros((10, 10)),
-              np.zeros(10))
+    """Compile (or load from numba's cache) the kernels here now, not in the
+    step of the first fit: the rows of a pixel frame, the screening's."""
+    whitened(np.zeros(4), np.zeros((4, 7)), np.zeros((6, 9)), 1.0, np.zeros((10, 10)),
+             np.zeros(10))
+    deletion_drops(np.zeros(2), np.zeros((2, 1)), np.eye(1), [2])

@@ -27,11 +27,12 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from ...model.dynamics import MotionLayout, _propagate
 from ...model.parameters import ParameterSet
 from ...model.setup import Setup
 from ...numerics.rotations import cross_into, exp_so3, left_jacobian
 
-__all__ = ["BEHIND", "NON_FINITE", "FrameWorkspace"]
+__all__ = ["BEHIND", "NON_FINITE", "FrameWorkspace", "whitened"]
 
 BEHIND, NON_FINITE = 1, 2           # FrameWorkspace.innovation's status
 
@@ -186,6 +187,59 @@ def _innovation(uv, depth, H, uv_left, uv_right, use):
     return y, Hs, seen, status
 
 
+@njit(cache=True, error_model="numpy", nogil=True)
+def whitened(y, H, F6, sigma, A, g):
+    """``(r, J)``: ``r = y / sigma`` and ``J = [H_pose F6, H_links] / sigma``
+    (the pose columns of ``H`` through the propagation's rows ``F6``), and
+    ``A += J^T J``, ``g += J^T r`` in place: a frame's rows in a window fit's
+    normal equations (:mod:`.window_fit`). Compiled: as numpy calls the
+    small products and the concatenation cost more than a frame's
+    kinematics."""
+    rows, k = H.shape
+    d = F6.shape[1]
+    J = np.empty((rows, d + k - 6))
+    r = y / sigma
+    for i in range(rows):
+        for c in range(d):
+            v = 0.0
+            for j in range(6):
+                v += H[i, j] * F6[j, c]
+            J[i, c] = v / sigma
+        for c in range(6, k):
+            J[i, d + c - 6] = H[i, c] / sigma
+    n = J.shape[1]
+    for a in range(n):
+        for i in range(rows):
+            g[a] += J[i, a] * r[i]
+        for b in range(a, n):
+            v = 0.0
+            for i in range(rows):
+                v += J[i, a] * J[i, b]
+            A[a, b] += v
+            if b != a:
+                A[b, a] += v
+    return r, J
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def _fit_rows(R, x, t, dt, rotating, precessing, degree, dh, q, e, mount, mount_jacobian, W,
+              w, points, f, columns, F, uv_left, uv_right, use, sigma, A, g, offset):
+    """:meth:`FrameWorkspace.fit_rows` in one compiled call: the motion
+    propagated by ``dt`` (``dynamics._propagate``), the frame's rows
+    (:func:`_predict`, :func:`_innovation`; the errors' columns from
+    ``offset``, after the pose's six) and their whitened normal equations
+    (:func:`whitened`)."""
+    if rotating:
+        Rk, xk, Fp = _propagate(R, x, t, dt, precessing, degree)
+    else:
+        Rk, xk, Fp = R, x.copy(), np.eye(x.size)
+    uv, depth, H = _predict(dh, q, e, mount, mount_jacobian, W, w, points, f, Rk,
+                            np.ascontiguousarray(xk[3:6]), columns, F, offset,
+                            offset + columns.size)
+    y, Hs = _innovation(uv, depth, H, uv_left, uv_right, use)[:2]
+    return whitened(y, Hs, np.ascontiguousarray(Fp[:6, :]), sigma, A, g)
+
+
 def _c(a) -> np.ndarray:
     """C-contiguous float64 (each other layout would compile the kernel again)."""
     return np.ascontiguousarray(a, dtype=np.float64)
@@ -215,10 +269,15 @@ class FrameWorkspace:
         self._no_mount_jacobian = np.eye(3)
         # compile (or load from numba's cache) now, not in a control loop's first frames
         P = self._points.shape[0]
-        self.innovation(np.eye(3), np.zeros(3), np.zeros(self.n),
-                        np.zeros(params.size if params is not None else 4 * self.n),
-                        np.arange(0), np.zeros((P, 2)), np.zeros((P, 2)), np.ones(P, dtype=bool),
-                        6, 6)
+        errors = np.zeros(params.size if params is not None else 4 * self.n)
+        uv, use = np.zeros((P, 2)), np.ones(P, dtype=bool)
+        self.innovation(np.eye(3), np.zeros(3), np.zeros(self.n), errors, np.arange(0), uv, uv,
+                        use, 6, 6)
+        # fit_rows' kernel: its types, whatever the motion model's flags
+        _fit_rows(np.eye(3), np.zeros(9), 0.0, 0.0, False, False, 0, self._dh, np.zeros(self.n),
+                  errors, *self._mount_with(errors), self._W, self._w, self._points,
+                  self._focal_length, np.arange(0), self._F, uv, uv, use, 1.0, np.zeros((9, 9)),
+                  np.zeros(9), 6)
 
     def _mount_with(self, errors):
         """``A_{n+1}`` with the mount error applied (``RobotModel.with_mount_error``)
@@ -254,3 +313,17 @@ class FrameWorkspace:
         predicted at depth <= 0) or ``NON_FINITE``."""
         uv, depth, H = self._predict(R, p, q, errors, columns, offset, width)
         return _innovation(uv, depth, H, uv_left, uv_right, use)
+
+    def fit_rows(self, layout: MotionLayout, R, x, t: float, s, errors, columns, use,
+                 sigma: float, A, g):
+        """A window fit's rows of frame ``s`` (:mod:`.window_fit`): the
+        motion ``(R, x)`` at ``t`` propagated to the frame, its innovation
+        over the points in ``use`` whitened by ``sigma``, with the Jacobian
+        over that motion and the errors ``columns``; ``(r, J)``, their
+        normal equations added to ``A``, ``g`` (:func:`whitened`). One
+        compiled call a frame."""
+        mount, jacobian = self._mount_with(errors)
+        return _fit_rows(_c(R), _c(x), float(t), float(s.t - t), layout.rotating, layout.precessing,
+                         int(layout.degree), self._dh, s.q, errors, mount, jacobian, self._W,
+                         self._w, self._points, self._focal_length, columns, self._F,
+                         s.uv_left, s.uv_right, use, float(sigma), A, g, 6)

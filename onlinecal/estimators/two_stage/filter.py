@@ -75,7 +75,7 @@ __all__ = ["TwoStageFilter", "initial_step"]
 #: the end of a phase (the rank test and the replay's start, the second
 #: pass's start); a phase ends in a step with its units left, or at the
 #: start of the next
-ROW_UNITS, REPLAY_UNITS, BOTH_UNITS, PHASE_UNITS = 4, 2, 3, 10
+ROW_UNITS, REPLAY_UNITS, BOTH_UNITS, PHASE_UNITS = 3, 2, 4, 20
 
 
 def initial_step(setup: Setup, frames, attitudes) -> np.ndarray:

@@ -1,0 +1,89 @@
+"""Is stage 2's dependence on stage 1 linear over stage 1's errors?
+
+    python -m benchmarks.two_stage_linearity [--scenario NAME | CONFIG.toml]
+                                             [--samples 200] [--seed 0]
+
+One two-stage run (demos/NAME.toml, default puma560). Its reported joint
+covariance treats stage 2's a/d errors as linear in stage 1's theta/alpha
+errors (the consider analysis of ``two_stage.consider``). This takes the
+batch least squares of eq. (38) over the run's frames
+(``two_stage.batch.solve_translation``) at stage 1's final theta/alpha and
+at the true ones (the truth in the run's gauge; stage 1's k held), and
+prints, per a/d error, how far that move is from its tangent (the
+Jacobian of the same solve at the estimate) in the a/d's 1-sigma given
+theta/alpha; with stage 1's theta/alpha errors and their 1-sigmas. Where
+the move is many of those 1-sigmas off its tangent, no linear propagation
+of stage 1's errors gives honest error bars for a/d.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+
+from onlinecal import load_config
+from onlinecal.estimators.two_stage.batch import solve_translation
+from onlinecal.estimators.two_stage.equations import frame_of
+from onlinecal_sim.scenario import build_world, demo_config
+from onlinecal_sim.study import run_online, truth_for
+
+#: step of the central differences of the stage-2 solve (rad)
+STEP = 1e-6
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scenario", default="puma560", help="demos/NAME.toml or a config file")
+    ap.add_argument("--samples", type=int, default=200)
+    ap.add_argument("--seed", type=int, default=0, help="noise seed")
+    args = ap.parse_args(argv)
+    path = Path(args.scenario)
+    cfg = load_config(path) if path.suffix == ".toml" else demo_config(args.scenario)
+    cfg = dataclasses.replace(cfg, filter=dataclasses.replace(cfg.filter, estimator="two_stage"))
+    world = build_world(cfg.scenario)
+    run = run_online(world, cfg, args.samples, (args.samples,), noise_seed=args.seed,
+                     keep_frames=True)
+    f = run.calibrator.filter
+    r, s, setup = f.rotation, f.translation, f.setup
+    n, names = setup.robot.n, setup.robot.parameter_names
+    truth = truth_for(world, [nm for nm in names if nm not in run.names]).vector(names)
+    frames = [frame_of(setup, x, f.noise) for x in run.frames]
+    x0, P0 = s.prior
+
+    def stage2(angles):
+        return solve_translation(setup, s.ref, frames[1:], angles, r.k, s.E, s.cols, x0,
+                                 P0)[0][:s.nv]
+
+    estimated = r.angle_errors()
+    true = np.zeros(2 * n)
+    true[r.cols] = truth[r.cols]
+    G = np.empty((s.nv, r.cols.size))
+    for j, c in enumerate(r.cols):
+        up, down = estimated.copy(), estimated.copy()
+        up[c] += STEP
+        down[c] -= STEP
+        G[:, j] = (stage2(up) - stage2(down)) / (2 * STEP)
+    move = stage2(true) - stage2(estimated)
+    tangent = G @ (true - estimated)[r.cols]
+    # the a/d's covariance given stage 1's state, from the reported joint one
+    # (k's block is rank 3: a pseudo-inverse)
+    P, d1 = f.joint, r.dim
+    B = P[d1:, :d1] @ np.linalg.pinv(P[:d1, :d1], rcond=1e-10)
+    given = np.sqrt(np.diag(P[d1:, d1:] - B @ P[:d1, d1:])[:s.nv])
+    std1 = np.sqrt(np.diag(P)[r.u])
+    print(f"{args.scenario}: {args.samples} frames, seed {args.seed}")
+    print("stage 1 theta/alpha error / its 1-sigma (deg): " + ", ".join(
+        f"{names[c]} {np.degrees(estimated[c] - true[c]):+.3f} / {np.degrees(v):.3f}"
+        for c, v in zip(r.cols, std1)))
+    print(f"{'a/d':>5} {'1-sigma given theta/alpha':>26} {'move - tangent':>15} "
+          f"{'in those 1-sigmas':>18}")
+    for j, c in enumerate(s.cols):
+        print(f"{names[2 * n + c]:>5} {given[j]:26.4g} {move[j] - tangent[j]:15.4g} "
+              f"{(move[j] - tangent[j]) / given[j]:18.2f}")
+
+
+if __name__ == "__main__":
+    main()
