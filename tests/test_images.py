@@ -101,6 +101,38 @@ def test_corners_of_distorted_blurred_noisy_renders(rendered):
     assert abs(outward(log.pixels - exact, exact)[found].mean()) < 0.01
 
 
+def test_the_markers_pose_recovers_markers_the_detector_missed(rendered):
+    """The markers the detector missed, looked for again where the pose of
+    those it found projects them (``refineDetectedMarkers`` with the cube
+    as one board; the sub-pixel refinement, which keeps every marker
+    found): on the rendered frames more visible corners are found than by
+    the detector alone (the share grows from 91.2% to 94.8% on 200
+    frames, docs/accuracy.md), none of a marker not visible, and each
+    corner recovered is the one at its place: nearer its own projection
+    than any other object point's (a marker taken for another, or its
+    corners in another order, would sit at another point's)."""
+    world, root, exact, visible, _ = rendered
+    setup = world.setup
+    alone, recovered = np.zeros(visible.shape, bool), np.zeros(visible.shape, bool)
+    nearest = []
+    for c, cam in enumerate(setup.rig.cameras):
+        detect, detector = CornerDetector(setup, cam, "subpix"), setup.markers.detector()
+        for k in range(FRAMES):
+            image = cv2.imread(str(root / "frames" / cam.name / f"{k:05d}.png"),
+                               cv2.IMREAD_GRAYSCALE)
+            _, ids, _ = detector.detectMarkers(image)
+            for i in ([] if ids is None else ids.ravel()):
+                alone[k, c, 4 * int(i):4 * int(i) + 4] = True   # cube ids are their places
+            found = detect(image)
+            recovered[k, c] = np.isfinite(found[:, 0])
+            new = recovered[k, c] & ~alone[k, c]
+            distance = np.linalg.norm(found[new, None] - exact[k, c][None], axis=-1)
+            nearest.append(np.argmin(distance, axis=1) == np.flatnonzero(new))
+    assert (recovered & visible).sum() > (alone & visible).sum()
+    assert not (recovered & ~visible).any() and not (alone & ~recovered).any()
+    assert np.concatenate(nearest).all()
+
+
 def calibrated(world, root, logdir, sigma, name):
     """``onlinecal calibrate`` of ``logdir``: its result and each
     identifiable link error in Cramér-Rao bounds at corner noise ``sigma``

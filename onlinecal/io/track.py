@@ -6,7 +6,11 @@ track").
 name>/<frame>.png`` is each camera's image (missing: that camera saw
 nothing); ``FRAMES/joints.csv`` (``t,q1,...,qn``) is the joint stream,
 interpolated at each frame time (:mod:`.joint_stream`). Markers are found by
-``cv2.aruco.ArucoDetector`` (``Markers.detector``), their corners refined
+``cv2.aruco.ArucoDetector`` (``Markers.detector``), those it missed looked
+for again where the pose of the ones it found projects them
+(``refineDetectedMarkers`` with the object's markers as one board,
+``Markers.board``; cameras with radtan distortion or none, the models
+OpenCV's projection takes), their corners refined
 (``REFINEMENTS``; by default from the marker's sides, :mod:`.corners`) and
 matched to the object points by marker id (``Markers.index``); a corner not
 detected stays NaN, so a frame without any detection is kept as "not seen".
@@ -63,15 +67,20 @@ class CornerDetector:
         markers = setup.markers
         self._detector, self._index = markers.detector(method), markers.index()
         self._camera, self._cells = camera, markers.cells
+        self._board = markers.board() if camera.distortion in ("radtan", "none") else None
         self._P = setup.object_points.shape[0]
 
     def __call__(self, image) -> np.ndarray:
         """(P, 2) corner pixels of one grey image (NaN where not found):
         marker id -> its place k, corner c -> object point ``4 k + c``."""
         out = np.full((self._P, 2), np.nan)
-        corners, ids, _ = self._detector.detectMarkers(image)
+        corners, ids, rejected = self._detector.detectMarkers(image)
         if ids is None:
             return out
+        if self._board is not None:
+            cam = self._camera
+            corners, ids, _, _ = self._detector.refineDetectedMarkers(
+                image, self._board, corners, ids, rejected, cam.matrix, cam.coefficients)
         grey = image.astype(np.float32) if self._edges else None
         for quad, i in zip(corners, ids.ravel()):
             k = self._index.get(int(i))

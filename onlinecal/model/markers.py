@@ -23,12 +23,16 @@ CORNERS = np.array([[-0.5, 0.5, 0.0], [0.5, 0.5, 0.0], [0.5, -0.5, 0.0], [-0.5, 
 #: "Corners from images"): a finer polygon fit (0.02, default 0.03) and more
 #: adaptive-threshold windows (3..53 by 4) find markers seen at a steep
 #: angle, 10 pixels per cell with 0.3 of each cell ignored read their bits
-#: (a cell's edges are blurred), and the full error correction of the
-#: dictionary (only the setup's ids are taken)
+#: (a cell's edges are blurred), the full error correction of the
+#: dictionary (only the setup's ids are taken), and candidates down to a
+#: perimeter of 0.01 of the image's larger side with corners 0.01 of the
+#: perimeter apart (default 0.03 and 0.05: a marker seen edge-on is a thin
+#: quadrilateral, which :meth:`Markers.board`'s recovery then identifies)
 DETECTOR = {"polygonalApproxAccuracyRate": 0.02, "adaptiveThreshWinSizeMin": 3,
             "adaptiveThreshWinSizeMax": 53, "adaptiveThreshWinSizeStep": 4,
             "perspectiveRemovePixelPerCell": 10, "perspectiveRemoveIgnoredMarginPerCell": 0.3,
-            "errorCorrectionRate": 1.0}
+            "errorCorrectionRate": 1.0, "minMarkerPerimeterRate": 0.01,
+            "minCornerDistanceRate": 0.01}
 
 
 @dataclass(frozen=True, eq=False)
@@ -81,3 +85,12 @@ class Markers:
         for key, value in DETECTOR.items():
             setattr(params, key, value)
         return cv2.aruco.ArucoDetector(self._dictionary(), params)
+
+    def board(self):
+        """The markers as one rigid (non-planar) ``cv2.aruco.Board``: its
+        object points, for ``ArucoDetector.refineDetectedMarkers`` to look
+        for the markers the detector missed where the pose of those it
+        found projects them."""
+        points = self.points().astype(np.float32)
+        return cv2.aruco.Board([points[4 * k:4 * k + 4] for k in range(len(self.ids))],
+                               self._dictionary(), np.array(self.ids))
