@@ -10,11 +10,12 @@ Each frame is rendered with Gaussian blur and sensor noise, written as a
 FRAMES folder, tracked (``onlinecal.io.track``, the corner refinement
 chosen by ``--refinement``) and calibrated twice by the full estimator:
 with the measured corner error RMS as its pixel noise, and with
-``pixel_sigma = "auto"``. Prints the share of visible corners found (by
-the angle between the marker's normal and the line of sight), the corner
-error (RMS per coordinate, mean signed error along the marker's outward
-diagonal, max), the times, each identifiable link error in Cramér-Rao
-bounds at the measured noise, and the auto noise estimate.
+``pixel_sigma = "auto"``. Prints the share of visible corners found, the corner error (RMS per
+coordinate, mean signed error along the marker's outward diagonal, max;
+and by the corners' noise scale, ``onlinecal.io.corner_noise``), the
+times, each identifiable link error in Cramér-Rao bounds at the measured
+noise (every corner at the RMS error) and at each corner's noise (the
+RMS times its scale), the NIS and NEES, and the auto noise estimate.
 """
 
 from __future__ import annotations
@@ -80,8 +81,11 @@ def main(argv=None) -> None:
     auto, _ = calibrate(world, log, None, args.frames)
     names = run.names
     truth = truth_for(measured, [n for n in run.calibrator.params.names if n not in names])
-    b = np.array([bound(measured, run.frames, truth)[n] for n in names])
-    ratio = (run.estimates[args.frames] - truth.vector(names)) / b
+    e = run.estimates[args.frames] - truth.vector(names)
+    e_auto = auto.estimates[args.frames] - truth.vector(auto.names)
+    flat = [dataclasses.replace(f, pixel_scale=None) for f in run.frames]
+    bounds = {"the measured noise, every corner at it": flat,
+              "each corner's noise (the scales)": run.frames}
     print(f"{args.frames} frames, {args.cameras} camera(s) 640x480 {args.distortion}, blur "
           f"{args.blur} px, noise {args.noise} grey levels, refinement {args.refinement}")
     print(f"visible corners found: {found.sum()} of {visible.sum()} "
@@ -89,18 +93,28 @@ def main(argv=None) -> None:
           f"{int(np.isfinite(tracked.pixels[..., 0]).sum() - found.sum())}")
     print(f"corner error per coordinate: RMS {sigma:.3f} px, outward bias {radial.mean():+.3f} "
           f"px, max {np.abs(err).max():.2f} px")
+    scale = tracked.scale[np.isfinite(tracked.pixels[..., 0])]
+    print("by noise scale (scale: corners, RMS px, RMS over scale): " + "; ".join(
+          f"{v:.3f}: {int((scale == v).sum())}, {np.sqrt(np.mean(err[scale == v] ** 2)):.4f}, "
+          f"{np.sqrt(np.mean(err[scale == v] ** 2)) / v:.3f}" for v in np.unique(scale)))
     print(f"render {t1 - t0:.1f} s, track {t2 - t1:.1f} s, calibrate {t3 - t2:.1f} s; "
           f"{run.calibrator.used} used, rejected {dict(run.calibrator.rejected)}")
-    print("error / CRLB at the measured noise: " + ", ".join(
-          f"{n} {r:+.2f}" for n, r in zip(names, ratio))
-          + f"; RMS {np.sqrt(np.mean(ratio ** 2)):.2f}; max {np.abs(ratio).max():.2f}; "
-          f"NIS/dof {run.nis / max(run.nis_dof, 1):.2f}")
-    print("CRLB at the measured noise: " + ", ".join(f"{n} {v:.3g}" for n, v in zip(names, b)))
-    e_auto = (auto.estimates[args.frames] - truth.vector(auto.names)) / b
+    for label, frames in bounds.items():
+        b = np.array([bound(measured, frames, truth)[n] for n in names])
+        print(f"error / CRLB at {label}: " + ", ".join(
+              f"{n} {r:+.2f}" for n, r in zip(names, e / b))
+              + f"; RMS {np.sqrt(np.mean((e / b) ** 2)):.2f}; max {np.abs(e / b).max():.2f}; "
+              f"\"auto\": RMS {np.sqrt(np.mean((e_auto / b) ** 2)):.2f}, "
+              f"max {np.abs(e_auto / b).max():.2f}")
+        print("  CRLB: " + ", ".join(f"{n} {v:.3g}" for n, v in zip(names, b)))
+    print(f"NIS/dof {run.nis / max(run.nis_dof, 1):.2f} (noise stated), "
+          f"{auto.nis / max(auto.nis_dof, 1):.2f} (\"auto\"); NEES of the link errors "
+          f"{e @ np.linalg.solve(run.cov[args.frames], e):.1f}, "
+          f"{e_auto @ np.linalg.solve(auto.cov[args.frames], e_auto):.1f} (\"auto\"; "
+          f"{len(names)} dof)")
     print(f"pixel_sigma \"auto\": {auto.calibrator.noise.sigma:.3f} px (measured {sigma:.3f}, "
-          f"ratio {auto.calibrator.noise.sigma / sigma:.2f}); error / CRLB RMS "
-          f"{np.sqrt(np.mean(e_auto ** 2)):.2f}")
-
+          f"ratio {auto.calibrator.noise.sigma / sigma:.2f}); {auto.calibrator.used} used, "
+          f"rejected {dict(auto.calibrator.rejected)}")
 
 if __name__ == "__main__":
     main()

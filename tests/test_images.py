@@ -58,7 +58,7 @@ def test_renderer_and_detector_share_the_pixel_centre_convention(distortion):
                 * Rotation.from_rotvec([np.pi, 0.0, 0.0])         # marker 0 faces the camera
             T = transform([12.0 * k - 20, 8.0 - 6 * k, 150.0 + 30 * k], turn.as_quat())
             uv = cam.project(markers.points()[:4] @ T[:3, :3].T + T[:3, 3])[0]
-            found = detect(renderer.render(markers, T))[:4]
+            found = detect(renderer.render(markers, T))[:4, :2]
             assert np.isfinite(found).all()
             errors.append(found - uv)
             exact.append(uv)
@@ -85,20 +85,38 @@ def rendered(tmp_path_factory):
 
 
 def test_corners_of_distorted_blurred_noisy_renders(rendered):
-    """The corners tracked: at least 75% of the visible ones found
-    (measured 77.5% on 60 frames: the rest are markers seen at a steep
-    angle, a border cell under 2.2 px, whose corners the refinement
-    refuses, or not detected), none of a marker not visible; their error
-    RMS per coordinate below 0.1 px (measured 0.045 px) and their mean
-    outward error below 0.01 px (about 6 standard errors of the mean of
-    ~740 corners; the detector's sub-pixel corners are 0.34 px inside on
-    the same renders). Bounds measured, not derived."""
+    """The corners tracked: at least 90% of the visible ones found, none of
+    a marker not visible (the misses are markers seen nearly edge-on).
+    Their noise scales are honest: in each group of one scale the RMS
+    error over the scale is within a factor 2 of all corners' (measured
+    0.65-1.67, where the groups' RMS errors span a factor of 68: the
+    scales weigh each group by its own noise), and each group's mean
+    outward error is below 0.3 of its RMS (measured 0.22 at most: its
+    shift removed; the detector's corners on the narrowest markers sit
+    0.6 of their RMS inside). The widest markers' corners have an RMS
+    error below 0.03 px (measured 0.010) and a mean outward error below
+    0.01 px (measured -0.002). Bounds measured (the groups, as scale,
+    corners, RMS, RMS over scale and outward over RMS, in the assertion
+    messages), not derived."""
     _, _, exact, visible, log = rendered
     found = np.isfinite(log.pixels[..., 0])
-    assert found.sum() >= 0.75 * visible.sum() and not (found & ~visible).any()
-    err = (log.pixels - exact)[found]
-    assert np.sqrt(np.mean(err ** 2)) < 0.1
-    assert abs(outward(log.pixels - exact, exact)[found].mean()) < 0.01
+    assert found.sum() >= 0.9 * visible.sum() and not (found & ~visible).any(), \
+        found.sum() / visible.sum()
+    err, scale = (log.pixels - exact)[found], log.pixel_scale[found]
+    radial = outward(log.pixels - exact, exact)[found]
+    overall = np.sqrt(np.mean(err ** 2 / scale[:, None] ** 2))
+    groups = []
+    for value in np.unique(scale):
+        g = scale == value
+        rms = np.sqrt(np.mean(err[g] ** 2))
+        groups.append((round(float(value), 3), int(g.sum()), round(float(rms), 4),
+                       round(float(rms / value / overall), 2),
+                       round(float(radial[g].mean() / rms), 2)))
+    assert all(1 / 2 < ratio < 2 and abs(shift) < 0.3 for _, _, _, ratio, shift in groups), \
+        groups
+    widest = scale == scale.min()
+    assert np.sqrt(np.mean(err[widest] ** 2)) < 0.03 and abs(radial[widest].mean()) < 0.01, \
+        groups
 
 
 def test_the_markers_pose_recovers_markers_the_detector_missed(rendered):
@@ -123,7 +141,7 @@ def test_the_markers_pose_recovers_markers_the_detector_missed(rendered):
             _, ids, _ = detector.detectMarkers(image)
             for i in ([] if ids is None else ids.ravel()):
                 alone[k, c, 4 * int(i):4 * int(i) + 4] = True   # cube ids are their places
-            found = detect(image)
+            found = detect(image)[:, :2]
             recovered[k, c] = np.isfinite(found[:, 0])
             new = recovered[k, c] & ~alone[k, c]
             distance = np.linalg.norm(found[new, None] - exact[k, c][None], axis=-1)
@@ -133,36 +151,40 @@ def test_the_markers_pose_recovers_markers_the_detector_missed(rendered):
     assert np.concatenate(nearest).all()
 
 
-def calibrated(world, root, logdir, sigma, name):
-    """``onlinecal calibrate`` of ``logdir``: its result and each
-    identifiable link error in Cramér-Rao bounds at corner noise ``sigma``
-    (the bound of the frames it used; the truth in its gauge)."""
+def calibrated(world, root, logdir, exact, name):
+    """``onlinecal calibrate`` of ``logdir``: its result, the corner noise
+    measured (the RMS error per coordinate of every corner of the log,
+    against the ``exact`` projections) and each identifiable link error in
+    Cramér-Rao bounds at that noise (every corner at it: the bound of the
+    frames it used without their scales; the truth in its gauge)."""
     out = root / f"{name}.json"
     assert main(["calibrate", str(logdir), "--out", str(out)]) == 0
     result = json.loads(out.read_text())
     log = read_log(logdir)
+    found = np.isfinite(log.pixels[..., 0])
+    sigma = float(np.sqrt(np.mean((log.pixels - exact[:, :log.pixels.shape[1]])[found] ** 2)))
     measured = dataclasses.replace(world, setup=dataclasses.replace(
         log.setup, rig=oc.CameraRig(log.setup.rig.cameras, sigma)))
     p = result["parameters"]
     names = [n for n in p if p[n]["identifiable"]]
     truth = truth_for(measured, [n for n in p if n not in names])
-    b = bound(measured, list(log.samples()), truth)
-    return result, np.array([(p[n]["error"] - truth.errors[n]) / b[n] for n in names])
+    b = bound(measured, [dataclasses.replace(s, pixel_scale=None) for s in log.samples()],
+              truth)
+    return result, sigma, np.array([(p[n]["error"] - truth.errors[n]) / b[n] for n in names])
 
 
 def test_images_to_link_errors_stereo_from_an_opencv_file_and_mono(rendered, tmp_path):
     """The cameras from an OpenCV stereo calibration file (cv2.FileStorage,
     K1 D1 K2 D2 R T as cv2.stereoCalibrate writes them, ``pixel_sigma =
     "auto"``): ``onlinecal track`` finds the same corners as with the
-    cameras inline, and ``onlinecal calibrate`` (the noise estimated)
-    puts every identifiable link error within 4 Cramér-Rao bounds at the
-    measured corner noise and their RMS within 1.5 bounds, and reports
-    the noise. The left camera alone (inline, the noise stated at the
-    measured RMS): every error within 4 bounds, RMS within 1.8 (the
-    acceptance of docs/accuracy.md)."""
+    cameras inline, and ``onlinecal calibrate`` (the noise estimated,
+    each corner weighed by its scale) puts every identifiable link error
+    within 4 Cramér-Rao bounds at the measured corner noise and their RMS
+    within 1.5 bounds, and reports the noise within 30% of the measured
+    RMS. The left camera alone (inline, "auto"): every error within 4
+    bounds, RMS within 1.8, the noise within 30% (the acceptance of
+    docs/accuracy.md)."""
     world, root, exact, _, inline = rendered
-    found = np.isfinite(inline.pixels[..., 0])
-    sigma = float(np.sqrt(np.mean((inline.pixels - exact)[found] ** 2)))
     left, right = world.setup.rig.cameras
     X = invert(right.pose) @ left.pose                  # left -> right, as R, T
     fs = cv2.FileStorage(str(tmp_path / "stereo.yaml"), cv2.FILE_STORAGE_WRITE)
@@ -182,19 +204,18 @@ def test_images_to_link_errors_stereo_from_an_opencv_file_and_mono(rendered, tmp
     log = read_log(tmp_path / "log")
     assert [c.name for c in log.setup.rig.cameras] == ["left", "right"]
     assert np.array_equal(log.pixels, inline.pixels, equal_nan=True)
-    result, ratio = calibrated(world, tmp_path, tmp_path / "log", sigma, "stereo")
+    result, sigma, ratio = calibrated(world, tmp_path, tmp_path / "log", exact, "stereo")
     assert np.all(np.abs(ratio) < 4) and np.sqrt(np.mean(ratio ** 2)) <= 1.5, ratio
-    assert result["noise"]["pixel_sigma"] > 0
+    assert abs(result["noise"]["pixel_sigma"] / sigma - 1) < 0.3, (result["noise"], sigma)
 
-    left_only = found[:, 0]
-    sigma = float(np.sqrt(np.mean((inline.pixels - exact)[:, 0][left_only] ** 2)))
-    mono = dict(world.setup.to_dict(), cameras={"pixel_sigma": sigma})
+    mono = dict(world.setup.to_dict(), cameras={"pixel_sigma": "auto"})
     mono["camera"] = mono["camera"][:1]
     (tmp_path / "mono.toml").write_text(dumps_toml(mono))
     assert main(["track", str(root / "frames"), "--setup", str(tmp_path / "mono.toml"),
                  "--out", str(tmp_path / "mono")]) == 0
-    _, ratio = calibrated(world, tmp_path, tmp_path / "mono", sigma, "mono")
+    result, sigma, ratio = calibrated(world, tmp_path, tmp_path / "mono", exact, "mono")
     assert np.all(np.abs(ratio) < 4) and np.sqrt(np.mean(ratio ** 2)) <= 1.8, ratio
+    assert abs(result["noise"]["pixel_sigma"] / sigma - 1) < 0.3, (result["noise"], sigma)
 
 
 def test_a_flat_profile_gives_no_edge():

@@ -299,3 +299,75 @@ def test_auto_pixel_checkpoint_restores_bit_identically():
         for ea, eb in pairs:
             assert ea.link_errors == eb.link_errors and ea.link_std == eb.link_std
         assert a.noise.estimated and a.noise.sigma != 1.0
+
+
+def test_per_corner_noise_scales_weigh_the_corners_and_auto_finds_their_rms():
+    """Two radtan cameras, 80 frames, 4 seeded runs; points 0 and 1 have
+    noise 0.5 x 0.34 px, points 2 and 3 four times that, and the frames
+    say so (``Sample.pixel_scale``, scales of RMS 1: the noise's RMS is
+    0.5 px). ``pixel_sigma = "auto"`` estimates the RMS within the 99.9%
+    interval of a variance over its redundancy, every frame is used, and
+    the mean NEES of the link errors is within the 95% band of chi2(4 runs
+    x 8 dof) / 4. The scales weigh each corner by its own noise: the
+    filter's 1-sigma, at the noise it estimated, is the Cramér-Rao bound
+    of the frames with their scales (to 5%, as with one noise stated),
+    which is 0.47 of the bound without them (the 1-sigma of a filter
+    that ignored the scales)."""
+    world = pixel_world(2)
+    setup = auto_noise(world.setup)
+    scale = np.array([1.0, 1.0, 4.0, 4.0])
+    scale = np.broadcast_to(scale / np.sqrt(np.mean(scale ** 2)), (2, 4))
+    runs, nees = 4, []
+    for seed in range(runs):
+        rng = np.random.default_rng(seed)
+        frames = [dataclasses.replace(f, pixels=f.pixels + 0.5 * scale[..., None]
+                                      * rng.standard_normal(f.pixels.shape), pixel_scale=scale)
+                  for f in stream(world, samples=80, noise=False)]
+        cal = oc.Calibrator(setup)
+        for f in frames:
+            e = cal.step(f)
+        assert cal.used == 80 and cal.noise.estimated
+        dof = sum(2 * int(f.observed().sum()) for f in frames) - cal.state_dim
+        lo, hi = noise_interval(dof)
+        assert lo < cal.noise.sigma / 0.5 < hi, (seed, cal.noise.sigma)
+        err, cov = link_outcome(world, cal, e)
+        nees.append(err @ np.linalg.solve(cov, err))
+        if seed == 0:
+            names = tuple(n for n in cal.params.names if e.identifiable[n])
+            truth = truth_for(world, [n for n in cal.params.names if n not in names])
+            b = bound(world, frames, truth)
+            flat = bound(world, [dataclasses.replace(f, pixel_scale=None) for f in frames], truth)
+            std = np.sqrt(np.diag(cov)) * 0.5 / cal.noise.sigma
+            np.testing.assert_allclose(std / [b[n] for n in names], 1.0, atol=0.05)
+            assert np.all(np.array([b[n] / flat[n] for n in names]) < 0.75)
+    lo, hi = nees_band(runs, err.size)
+    assert lo < np.mean(nees) < hi, nees
+
+
+def test_pixel_scale_round_trips_in_a_log_and_bad_scales_name_the_array(tmp_path):
+    """``pixel_scale`` (N, C, P) is optional in a log of pixel cameras: it
+    reads back into each frame's ``Sample.pixel_scale``; one that is not
+    positive where a corner was seen is a LogError naming the array; a
+    frame with a scale of the wrong shape or a negative one is rejected
+    by the calibrator (``bad_shape``, ``non_finite``), its state unchanged."""
+    s = oc.Setup.from_dict(camera_setup())
+    N, P = 3, s.object_points.shape[0]
+    pixels = np.full((N, 2, P, 2), np.nan)
+    pixels[:, 0, :3] = 100.0
+    scale = np.full((N, 2, P), np.nan)
+    scale[:, 0, :3] = [0.5, 1.0, 2.0]
+    q, qdot = np.zeros((N, 3)), np.ones((N, 3))
+    write_pixel_log(tmp_path / "log", s, np.arange(N) * 0.1, q, qdot, pixels, pixel_scale=scale)
+    frames = list(read_log(tmp_path / "log").samples())
+    assert np.array_equal(frames[1].pixel_scale, scale[1], equal_nan=True)
+    assert np.array_equal(frames[1].row_scale(frames[1].observed()), [0.5, 0.5, 1, 1, 2, 2])
+    bad = scale.copy()
+    bad[1, 0, 2] = 0.0
+    write_pixel_log(tmp_path / "bad", s, np.arange(N) * 0.1, q, qdot, pixels, pixel_scale=bad)
+    with pytest.raises(oc.LogError, match=r"array 'pixel_scale' must be positive"):
+        read_log(tmp_path / "bad")
+    cal = oc.Calibrator(s)
+    f = frames[0]
+    cal.step(dataclasses.replace(f, pixel_scale=f.pixel_scale[:1]))
+    cal.step(dataclasses.replace(f, pixel_scale=-f.pixel_scale))
+    assert dict(cal.rejected) == {"bad_shape": 1, "non_finite": 1} and cal.used == 0

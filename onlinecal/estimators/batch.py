@@ -45,7 +45,8 @@ def stacked_jacobian(setup: Setup, layout: MotionLayout, ref: MotionPoint, error
                      frames: Sequence[Sample], params: ParameterSet | None = None,
                      noise: NoiseModel | None = None):
     """Whitened residuals ``(uv_measured - uv_predicted) / sigma`` of every seen
-    coordinate (``sigma`` of ``noise``), and their Jacobian
+    coordinate (``sigma`` of ``noise`` times the coordinate's
+    ``Sample.pixel_scale``), and their Jacobian
     ``(M, layout.dim + params.size)`` w.r.t. the error state at ``ref`` and
     the kinematic errors (``params``, default the 4n link errors, in
     parameter order)."""
@@ -60,8 +61,9 @@ def stacked_jacobian(setup: Setup, layout: MotionLayout, ref: MotionPoint, error
                               params.jacobian(robot, q, errors, rate))
         z, seen = s.images, s.observed()
         H = np.concatenate([pred.H_pose @ F[:6], pred.H_link], axis=-1)[seen]
-        rows.append(H.reshape(-1, H.shape[-1]))
-        res.append((z - pred.uv)[seen].ravel())
+        scale = s.row_scale(seen)
+        rows.append(H.reshape(-1, H.shape[-1]) / np.reshape(scale, (-1, 1)))
+        res.append((z - pred.uv)[seen].ravel() / scale)
     return np.concatenate(res) / sigma, np.concatenate(rows) / sigma
 
 

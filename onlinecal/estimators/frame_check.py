@@ -98,15 +98,16 @@ class ReferencePoseTest:
         if start is None:
             return np.inf, None
         obs = observed & use
+        noise = sigma * s.row_scale(obs)           # each coordinate's (Sample.pixel_scale)
         T0 = setup.robot.fk(s.q) @ start
         R, p = T0[:3, :3], T0[:3, 3]
         scale, moved = 1.0 + np.abs(p).max(), np.inf
         for it in range(GAUSS_NEWTON_STEPS + 1):
             pred = predict_images(setup.robot, setup.rig, setup.object_points, R, p, s.q)
-            r = (z - pred.uv)[obs].ravel() / sigma
+            r = (z - pred.uv)[obs].ravel() / noise
             if it == GAUSS_NEWTON_STEPS or moved < CONVERGED:
                 break
-            J = pred.H_pose[obs].reshape(-1, 6) / sigma
+            J = pred.H_pose[obs].reshape(-1, 6) / np.reshape(noise, (-1, 1))
             if not (np.all(np.isfinite(r)) and np.all(np.isfinite(J))):
                 return np.inf, None
             try:
@@ -168,11 +169,13 @@ def check_frame_pose(setup: Setup, s: Sample, probability: float,
 
 def pose_residuals(setup: Setup, s: Sample, pose) -> np.ndarray:
     """The image residuals ``z - uv`` (the observed coordinates, image
-    units) of the frame ``s`` at its pose-test pose ``pose`` (4x4, base
-    frame; :func:`check_frame_pose`), through the reference model."""
+    units, each over its noise scale, ``Sample.pixel_scale``) of the frame
+    ``s`` at its pose-test pose ``pose`` (4x4, base frame;
+    :func:`check_frame_pose`), through the reference model."""
     uv = predict_images(setup.robot, setup.rig, setup.object_points, pose[:3, :3], pose[:3, 3],
                         s.q).uv
-    return (s.images - uv)[s.observed()].ravel()
+    seen = s.observed()
+    return (s.images - uv)[seen].ravel() / s.row_scale(seen)
 
 
 def coordinates(frames: Sequence[Sample]) -> int:

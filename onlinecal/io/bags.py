@@ -118,8 +118,9 @@ def _joint_stream(reader, topic: str, names, n: int, bag) -> JointStream:
 def read_bag_frames(bag, joints_topic: str, image_topics, detect, n: int, joint_names=(),
                     progress=None):
     """Read ``bag``: returns ``(stream, t, corners)``, the joint stream, the
-    frame times (F,) and each camera's corners (F, C, P, 2), NaN where not
-    seen. ``detect(camera_index, grey_image) -> (P, 2)`` finds the corners;
+    frame times (F,) and each camera's corners (F, C, P, D), NaN where not
+    seen. ``detect(camera_index, grey_image) -> (P, D)`` finds the corners
+    (their pixels and what else the detector gives of them);
     ``progress``: a stream to show the progress on (None: silent)."""
     from rosbags.highlevel import AnyReader, AnyReaderError
     from rosbags.typesys import Stores, get_typestore
@@ -160,8 +161,7 @@ def _frames(per_camera) -> tuple[np.ndarray, np.ndarray]:
     to them (module doc)."""
     first = sorted(per_camera[0], key=lambda s: s[0])
     t = np.array([s for s, _ in first])
-    P = first[0][1].shape[0]
-    corners = np.full((t.size, len(per_camera), P, 2), np.nan)
+    corners = np.full((t.size, len(per_camera)) + first[0][1].shape, np.nan)
     corners[:, 0] = [c for _, c in first]
     half = 0.5 * (np.median(np.diff(t)) if t.size > 1 else np.inf)
     for k, images in enumerate(per_camera[1:], 1):

@@ -7,8 +7,12 @@ rounds the black square's tip off: its corner sits inside the true one
 a scale bias of the whole marker. The sides carry the information
 without that bias. Each side is sampled (bilinearly) along its normal at
 points spread over its middle (``ENDS`` of its length left out at both
-ends, where the neighbouring side's blur reaches), and each profile gives
-an edge point:
+ends, where the neighbouring side's blur reaches), points on the side as
+the lens bends it (the straight side between the corners' normalised
+coordinates, projected: a profile centred on the chord instead sits off
+the bent edge by its sagitta, and its ends' levels, still in the blur,
+pull the corners towards the image centre by 0.003-0.007 px), and each
+profile gives an edge point:
 
 - across a side the image is a blurred step from black (inside) to white,
   and for any symmetric blur the step's area is the sharp step's: a
@@ -48,7 +52,7 @@ import numpy as np
 
 from ..model.cameras import Camera
 
-__all__ = ["refine_by_edges"]
+__all__ = ["cell_widths", "refine_by_edges"]
 
 #: profile half-length and its sampling step, pixels
 REACH, STEP = 3.0, 0.25
@@ -89,9 +93,24 @@ def refine_by_edges(image: np.ndarray, quad: np.ndarray, camera: Camera,
     return corners
 
 
+def cell_widths(quad: np.ndarray, cells: int) -> np.ndarray:
+    """(4,) the border cell's width (pixels) across each side ``j`` (from
+    corner j to j + 1) of the marker with corners ``quad`` (4, 2) and
+    ``cells`` cells across: the nearer of the other two corners' distance
+    from the side's line, over ``cells``."""
+    out = np.empty(4)
+    for j in range(4):
+        a, d = quad[j], quad[(j + 1) % 4] - quad[j]
+        n = np.array([-d[1], d[0]]) / np.linalg.norm(d)
+        out[j] = min(abs((quad[(j + 2) % 4] - a) @ n), abs((quad[(j + 3) % 4] - a) @ n)) / cells
+    return out
+
+
 def _refined(image, quad, camera: Camera, cells: int) -> np.ndarray | None:
     """One pass of :func:`refine_by_edges`."""
     centre = quad.mean(axis=0)
+    widths = cell_widths(quad, cells)
+    ends = camera.normalised(quad)
     s = np.arange(-REACH, REACH + 1e-9, STEP)
     lines = []
     for j in range(4):
@@ -101,17 +120,18 @@ def _refined(image, quad, camera: Camera, cells: int) -> np.ndarray | None:
         n = np.array([-d[1], d[0]])
         if n @ ((a + b) / 2 - centre) < 0:
             n = -n                                          # outwards: black -> white
-        width = min(abs((quad[(j + 2) % 4] - a) @ n), abs((quad[(j + 3) % 4] - a) @ n))
-        reach = min(REACH, 0.45 * width / cells)
+        reach = min(REACH, 0.45 * widths[j])
         if reach < MIN_REACH:
             return None
-        t = np.linspace(ENDS, 1 - ENDS, max(4, int((1 - 2 * ENDS) * length))) * length
+        t = np.linspace(ENDS, 1 - ENDS, max(4, int((1 - 2 * ENDS) * length)))
+        on = camera.project(np.c_[ends[j] + t[:, None] * (ends[(j + 1) % 4] - ends[j]),
+                                  np.ones(t.size)])[0]     # the side as the lens bends it
         offsets = s[np.abs(s) <= reach + 1e-9]
-        points = a + t[:, None, None] * d + offsets[None, :, None] * n
+        points = on[:, None] + offsets[None, :, None] * n
         profile = cv2.remap(image, points[..., 0].astype(np.float32),
                             points[..., 1].astype(np.float32), cv2.INTER_LINEAR).astype(float)
         edge = (_step_edges if reach >= AREA_REACH else _slope_edges)(profile, offsets)
-        ab = camera.normalised(a + t[:, None] * d + edge[:, None] * n)
+        ab = camera.normalised(on + edge[:, None] * n)
         line = _line(ab[np.all(np.isfinite(ab), axis=1)], camera.fx)
         if line is None:
             return None

@@ -3,9 +3,11 @@
 
 ``samples.npz`` holds ``t`` (N,), ``q`` (N, n), and for a ``[stereo]``
 setup ``uv_left`` and ``uv_right`` (N, P, 2), for a ``[[camera]]`` setup
-``pixels`` (N, C, P, 2), ``qdot`` (N, n) and optionally ``qddot`` (N, n)
-and the joint stream they come from, ``joint_t`` (M,) and ``joint_q`` (M,
-n), float64, NaN where a point was not seen; a device log (``[measurement]
+``pixels`` (N, C, P, 2), ``qdot`` (N, n) and optionally ``qddot`` (N, n),
+the joint stream they come from, ``joint_t`` (M,) and ``joint_q`` (M, n),
+and ``pixel_scale`` (N, C, P), each corner's noise relative to the
+cameras' ``pixel_sigma`` (absent: 1 for all), float64, NaN where a point
+was not seen; a device log (``[measurement]
 kind = "pose"`` or ``"position"``) holds ``pose`` (N, 4, 4) or
 ``position`` (N, 3), and optionally ``cov`` (N, m, m). Files are written
 to a temporary name and renamed, so an interrupted write leaves no
@@ -44,8 +46,9 @@ PIXEL_KEYS = ("t", "q", "qdot", "pixels")
 class RecordedLog:
     """A log read back: its setup and the sample arrays (``uv_left``,
     ``uv_right`` of a stereo log, else None; ``pixels``, ``qdot`` and, when
-    it holds them, ``qddot`` and the joint stream ``joint_t``, ``joint_q``
-    of a log of pixel cameras, else None)."""
+    it holds them, ``qddot``, the joint stream ``joint_t``, ``joint_q`` and
+    the corners' noise scales ``pixel_scale`` of a log of pixel cameras,
+    else None)."""
 
     setup: Setup
     t: np.ndarray
@@ -57,6 +60,7 @@ class RecordedLog:
     qddot: np.ndarray | None = None
     joint_t: np.ndarray | None = None
     joint_q: np.ndarray | None = None
+    pixel_scale: np.ndarray | None = None
 
     def __len__(self) -> int:
         return self.t.shape[0]
@@ -71,7 +75,9 @@ class RecordedLog:
         for k in range(len(self)):
             if self.pixels is not None:
                 yield Sample(float(self.t[k]), q[k], pixels=self.pixels[k], qdot=qdot[k],
-                             qddot=None if qddot is None else qddot[k], joints_at=joints_at)
+                             qddot=None if qddot is None else qddot[k], joints_at=joints_at,
+                             pixel_scale=None if self.pixel_scale is None
+                             else self.pixel_scale[k])
             else:
                 yield Sample(float(self.t[k]), self.q[k], self.uv_left[k], self.uv_right[k])
 
@@ -157,13 +163,16 @@ def write_log(logdir, setup: Setup, t, q, uv_left, uv_right, truth: Mapping | No
 
 
 def write_pixel_log(logdir, setup: Setup, t, q, qdot, pixels, truth: Mapping | None = None,
-                    qddot=None, joints: JointStream | None = None):
+                    qddot=None, joints: JointStream | None = None, pixel_scale=None):
     """Write a recorded log directory of a setup of pixel cameras (created if
-    needed); ``qddot`` (N, n), the joint accelerations, and ``joints``, the
-    joint stream they were read from, are optional."""
+    needed); ``qddot`` (N, n), the joint accelerations, ``joints``, the
+    joint stream they were read from, and ``pixel_scale`` (N, C, P), the
+    corners' noise scales, are optional."""
     arrays = dict(zip(PIXEL_KEYS, (t, q, qdot, pixels)))
     if qddot is not None:
         arrays["qddot"] = qddot
+    if pixel_scale is not None:
+        arrays["pixel_scale"] = pixel_scale
     if joints is not None:
         arrays["joint_t"], arrays["joint_q"] = joints.t, joints.q
     _write(logdir, setup, arrays, truth)
@@ -237,10 +246,12 @@ def read_log(logdir) -> RecordedLog | DeviceLog:
         return DeviceLog(setup, t, arrays["q"], arrays[setup.kind], arrays.get("cov"))
     pixels = isinstance(setup.rig, CameraRig)
     keys = PIXEL_KEYS if pixels else SAMPLE_KEYS
-    arrays = _arrays(path, keys, optional=("qddot", "joint_t", "joint_q") if pixels else ())
+    arrays = _arrays(path, keys, optional=("qddot", "joint_t", "joint_q", "pixel_scale")
+                     if pixels else ())
     t = arrays["t"]
     N, P = t.shape[0] if t.ndim == 1 else -1, setup.object_points.shape[0]
-    images = {"pixels": (N, len(setup.rig), P, 2), "qdot": (N, n), "qddot": (N, n)} \
+    images = {"pixels": (N, len(setup.rig), P, 2), "qdot": (N, n), "qddot": (N, n),
+              "pixel_scale": (N, len(setup.rig), P)} \
         if pixels else \
         {"uv_left": (N, P, 2), "uv_right": (N, P, 2)}
     stream_t = arrays.get("joint_t", t)
@@ -251,6 +262,12 @@ def read_log(logdir) -> RecordedLog | DeviceLog:
                   + (f", M = {M} joint states" if "joint_t" in arrays else ""))
     if ("joint_t" in arrays) != ("joint_q" in arrays):
         raise LogError(f"{path}: holds one of joint_t and joint_q; the joint stream needs both")
+    scale = arrays.get("pixel_scale")
+    if scale is not None:
+        seen = np.all(np.isfinite(arrays["pixels"]), axis=-1)
+        if not np.all(scale[seen] > 0):
+            raise LogError(f"{path}: array 'pixel_scale' must be positive and finite wherever "
+                           "'pixels' holds a corner (each corner's noise over pixel_sigma)")
     return RecordedLog(setup, **arrays)
 
 

@@ -11,9 +11,13 @@ for again where the pose of the ones it found projects them
 (``refineDetectedMarkers`` with the object's markers as one board,
 ``Markers.board``; cameras with radtan distortion or none, the models
 OpenCV's projection takes), their corners refined
-(``REFINEMENTS``; by default from the marker's sides, :mod:`.corners`) and
-matched to the object points by marker id (``Markers.index``); a corner not
-detected stays NaN, so a frame without any detection is kept as "not seen".
+(``REFINEMENTS``; by default from the marker's sides, :mod:`.corners`, the
+detector's own where those refuse a marker) and matched to the object
+points by marker id (``Markers.index``); a corner not detected stays NaN,
+so a frame without any detection is kept as "not seen". Then the corners'
+noise scales, their detector's shift and their blunders are estimated
+from all frames together (:mod:`.corner_noise`): the log holds the
+corners moved and each one's ``pixel_scale``.
 """
 
 from __future__ import annotations
@@ -27,7 +31,8 @@ import numpy as np
 from ..errors import LogError, SetupError
 from ..model.cameras import Camera, CameraRig
 from ..model.setup import Setup
-from .corners import refine_by_edges
+from .corner_noise import corner_scales
+from .corners import cell_widths, refine_by_edges
 from .joint_stream import read_csv, read_joints_csv
 from .logs import write_pixel_log
 
@@ -44,12 +49,14 @@ REFINEMENTS = {"edges": (cv2.aruco.CORNER_REFINE_SUBPIX, True),
 
 @dataclass(frozen=True, eq=False)
 class TrackResult:
-    """What :func:`track` wrote: frame times, the pixels (N, C, P, 2), and
-    the frames outside the joint stream's span (their q is NaN)."""
+    """What :func:`track` wrote: frame times, the pixels (N, C, P, 2), the
+    frames outside the joint stream's span (their q is NaN) and each
+    corner's noise scale (N, C, P; :mod:`.corner_noise`)."""
 
     t: np.ndarray
     pixels: np.ndarray
     outside: int
+    scale: np.ndarray
 
     def corners(self) -> np.ndarray:
         """(C,) corners found in each camera over all frames."""
@@ -71,9 +78,12 @@ class CornerDetector:
         self._P = setup.object_points.shape[0]
 
     def __call__(self, image) -> np.ndarray:
-        """(P, 2) corner pixels of one grey image (NaN where not found):
-        marker id -> its place k, corner c -> object point ``4 k + c``."""
-        out = np.full((self._P, 2), np.nan)
+        """(P, 3) corners of one grey image: their pixels and their
+        marker's border cell in pixels (:func:`.corners.cell_widths`, the
+        narrowest side's; NaN where not found): marker id -> its place k,
+        corner c -> object point ``4 k + c``. A marker the edge refinement
+        refuses (:mod:`.corners`) keeps the detector's own corners."""
+        out = np.full((self._P, 3), np.nan)
         corners, ids, rejected = self._detector.detectMarkers(image)
         if ids is None:
             return out
@@ -87,10 +97,10 @@ class CornerDetector:
             if k is None:
                 continue
             quad = quad.reshape(4, 2).astype(float)
-            if self._edges:
-                quad = refine_by_edges(grey, quad, self._camera, self._cells)
-            if quad is not None:
-                out[4 * k:4 * k + 4] = quad
+            refined = refine_by_edges(grey, quad, self._camera, self._cells) \
+                if self._edges else None
+            out[4 * k:4 * k + 4, :2] = quad if refined is None else refined
+            out[4 * k:4 * k + 4, 2] = cell_widths(quad, self._cells).min()
         return out
 
 
@@ -113,7 +123,7 @@ def _image_checked(image, cam, where) -> np.ndarray:
 def track(frames_dir, setup: Setup, out, progress=None, refinement: str = "edges") -> TrackResult:
     """Detect every camera's corners in every frame of ``frames_dir`` and
     write the log ``out`` (``setup.toml`` with the cameras and markers,
-    ``samples.npz`` with ``t q qdot qddot pixels``); ``progress``: a stream to
+    ``samples.npz`` with ``t q qdot qddot pixels pixel_scale``); ``progress``: a stream to
     show the progress on (None: silent); ``refinement`` the corner
     refinement (``REFINEMENTS``)."""
     frames_dir = Path(frames_dir)
@@ -124,9 +134,8 @@ def track(frames_dir, setup: Setup, out, progress=None, refinement: str = "edges
     frames = read_csv(frames_dir / "frames.csv", ["frame", "t"], text=("frame",))
     t = frames["t"]
     stream = read_joints_csv(frames_dir / "joints.csv", setup.robot.n)
-    q, qdot, qddot, inside = stream.at(t)
     cams, P = setup.rig.cameras, setup.object_points.shape[0]
-    pixels = np.full((t.size, len(cams), P, 2), np.nan)
+    corners = np.full((t.size, len(cams), P, 3), np.nan)
     detectors = [CornerDetector(setup, cam, refinement) for cam in cams]
     for k, name in enumerate(frames["frame"]):
         for c, cam in enumerate(cams):
@@ -136,13 +145,12 @@ def track(frames_dir, setup: Setup, out, progress=None, refinement: str = "edges
             image = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
             if image is None:
                 raise LogError(f"{path}: not a readable image")
-            pixels[k, c] = detectors[c](_image_checked(image, cam, path))
+            corners[k, c] = detectors[c](_image_checked(image, cam, path))
         if progress is not None:
             print(f"\rtrack: frame {k + 1}/{t.size}", end="", file=progress, flush=True)
     if progress is not None and t.size:
         print(file=progress)
-    write_pixel_log(out, setup, t, q, qdot, pixels, qddot=qddot, joints=stream)
-    return TrackResult(t, pixels, int((~inside).sum()))
+    return _written(out, setup, stream, t, corners)
 
 
 def track_bag(bag, setup: Setup, out, joints_topic: str, image_topics,
@@ -161,8 +169,18 @@ def track_bag(bag, setup: Setup, out, joints_topic: str, image_topics,
     def detect(c, image):
         return detectors[c](_image_checked(image, cams[c], f"{bag} {image_topics[c]}"))
 
-    stream, t, pixels = read_bag_frames(bag, joints_topic, image_topics, detect, setup.robot.n,
-                                        setup.joint_names, progress)
+    stream, t, corners = read_bag_frames(bag, joints_topic, image_topics, detect, setup.robot.n,
+                                         setup.joint_names, progress)
+    return _written(out, setup, stream, t, corners)
+
+
+def _written(out, setup: Setup, stream, t, corners) -> TrackResult:
+    """Write the log ``out`` of the frames at ``t`` with the ``corners`` (N,
+    C, P, 3) :class:`CornerDetector` found, each corner's scale
+    (:func:`.corner_noise.corner_scales`) beside its pixels."""
     q, qdot, qddot, inside = stream.at(t)
-    write_pixel_log(out, setup, t, q, qdot, pixels, qddot=qddot, joints=stream)
-    return TrackResult(t, pixels, int((~inside).sum()))
+    pixels, scale = corner_scales(setup.rig, setup.object_points, corners[..., :2],
+                                  corners[..., 2])
+    write_pixel_log(out, setup, t, q, qdot, pixels, qddot=qddot, joints=stream,
+                    pixel_scale=scale)
+    return TrackResult(t, pixels, int((~inside).sum()), scale)

@@ -24,7 +24,9 @@ class Sample:
     frame's ``q``, ``qdot`` and ``qddot`` are of is ``t + joints_at`` (0:
     the stamp); the offset's model expands about it, so a frame whose
     joints were read near its estimated offset is modelled closer to
-    exactly. Arrays are taken as given (no copy).
+    exactly. pixel_scale : (C, P) each observation's noise relative to
+    the cameras' ``pixel_sigma`` (None: 1 for all). Arrays are taken as
+    given (no copy).
     """
 
     t: float
@@ -35,6 +37,7 @@ class Sample:
     qdot: np.ndarray | None = None
     qddot: np.ndarray | None = None
     joints_at: float = 0.0
+    pixel_scale: np.ndarray | None = None
 
     @property
     def images(self) -> np.ndarray:
@@ -52,13 +55,21 @@ class Sample:
             return seen
         return np.broadcast_to(seen.all(axis=0), seen.shape)
 
+    def row_scale(self, seen) -> np.ndarray | float:
+        """The noise scale of each row (camera, point, coordinate) of the
+        observations ``seen`` (C, P), or 1.0 for all."""
+        if self.pixel_scale is None:
+            return 1.0
+        return np.repeat(self.pixel_scale[seen], 2)
+
     def keep(self, keep) -> Sample:
         """The frame with every observation outside ``keep`` ((P,) or (C, P)
         bool) set to NaN (not seen)."""
         keep = np.asarray(keep)
         if self.pixels is not None:
             return Sample(self.t, self.q, pixels=np.where(keep[..., None], self.pixels, np.nan),
-                          qdot=self.qdot, qddot=self.qddot, joints_at=self.joints_at)
+                          qdot=self.qdot, qddot=self.qddot, joints_at=self.joints_at,
+                          pixel_scale=self.pixel_scale)
         keep = keep[:, None] if keep.ndim == 1 else keep.all(axis=0)[:, None]
         return Sample(self.t, self.q, np.where(keep, self.uv_left, np.nan),
                       np.where(keep, self.uv_right, np.nan))

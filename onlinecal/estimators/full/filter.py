@@ -650,7 +650,10 @@ class FullInformationFilter:
             "poses": np.array(self._poses).reshape(-1, 4, 4),
             "identifiability": None if ident is None else ident.plain(),
             "window": {"t": np.array([s.t for s in w]), "q": np.array([s.q for s in w]),
-                       **({"pixels": np.array([s.pixels for s in w])} if self._pixels else
+                       **({"pixels": np.array([s.pixels for s in w]),
+                           "pixel_scale": np.array([np.ones(s.pixels.shape[:-1])
+                                                    if s.pixel_scale is None else s.pixel_scale
+                                                    for s in w])} if self._pixels else
                           {"uv_left": np.array([s.uv_left for s in w]),
                            "uv_right": np.array([s.uv_right for s in w])}),
                        **(self._window_rates() if self.params.time_offset else {})},
@@ -683,10 +686,11 @@ class FullInformationFilter:
         w = st["window"]
         none = [None] * len(w["t"])
         qddot = [None if a is None or np.isnan(a).any() else a for a in w.get("qddot", none)]
-        self._window = ([Sample(float(t), q, pixels=z, qdot=v, qddot=a, joints_at=float(at))
-                         for t, q, z, v, a, at in
+        self._window = ([Sample(float(t), q, pixels=z, qdot=v, qddot=a, joints_at=float(at),
+                                pixel_scale=scale)
+                         for t, q, z, v, a, at, scale in
                          zip(w["t"], w["q"], w["pixels"], w.get("qdot", none), qddot,
-                             w.get("joints_at", np.zeros(len(w["t"]))))]
+                             w.get("joints_at", np.zeros(len(w["t"]))), w.get("pixel_scale", none))]
                         if self._pixels else
                         [Sample(float(t), q, ul, ur) for t, q, ul, ur in
                          zip(w["t"], w["q"], w["uv_left"], w["uv_right"])])

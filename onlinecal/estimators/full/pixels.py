@@ -34,7 +34,9 @@ class PixelWorkspace:
     def innovation(self, R, p, q, errors, columns, s: Sample, use, offset, width):
         """``(y, H, seen, status)``: the rows of the (camera, point) pairs in
         ``use`` ((P,) or (C, P) bool) that ``s`` observed, ordered (camera,
-        point, coordinate); ``seen`` (C, P) marks them; H (2m, width) has
+        point, coordinate), each divided by its noise scale
+        (``Sample.pixel_scale``: every row then has the noise ``sigma``);
+        ``seen`` (C, P) marks them; H (2m, width) has
         the pose columns 0-5 and the errors' ``columns`` from ``offset`` (the
         joint angles those of ``s``'s time, :meth:`..ParameterSet.joints`);
         ``status`` 0, ``BEHIND`` or ``NON_FINITE``."""
@@ -47,8 +49,9 @@ class PixelWorkspace:
         H = np.zeros((int(seen.sum()), 2, width))
         H[..., :6] = pred.H_pose[seen]
         H[..., offset:offset + columns.size] = pred.H_link[seen]
-        y = (s.pixels - pred.uv)[seen].ravel()
-        H = H.reshape(-1, width)
+        scale = s.row_scale(seen)
+        y = (s.pixels - pred.uv)[seen].ravel() / scale
+        H = H.reshape(-1, width) / np.reshape(scale, (-1, 1))
         status = 0
         if not np.all(pred.depth[seen] > 0):
             status = BEHIND
