@@ -124,11 +124,12 @@ def test_the_markers_pose_recovers_markers_the_detector_missed(rendered):
     those it found projects them (``refineDetectedMarkers`` with the cube
     as one board; the sub-pixel refinement, which keeps every marker
     found): on the rendered frames more visible corners are found than by
-    the detector alone (the share grows from 91.2% to 94.8% on 200
-    frames, docs/accuracy.md), none of a marker not visible, and each
-    corner recovered is the one at its place: nearer its own projection
-    than any other object point's (a marker taken for another, or its
-    corners in another order, would sit at another point's)."""
+    the detector alone (docs/accuracy.md has the shares on 200 frames),
+    none of a marker not visible, and each marker recovered is the one at
+    its place, its corners in their order: of every marker's projected
+    corners in each of their four cyclic orders, its own in order are the
+    nearest (a marker taken for another, or turned, would be nearer
+    another's or another order)."""
     world, root, exact, visible, _ = rendered
     setup = world.setup
     alone, recovered = np.zeros(visible.shape, bool), np.zeros(visible.shape, bool)
@@ -141,14 +142,16 @@ def test_the_markers_pose_recovers_markers_the_detector_missed(rendered):
             _, ids, _ = detector.detectMarkers(image)
             for i in ([] if ids is None else ids.ravel()):
                 alone[k, c, 4 * int(i):4 * int(i) + 4] = True   # cube ids are their places
-            found = detect(image)[:, :2]
-            recovered[k, c] = np.isfinite(found[:, 0])
-            new = recovered[k, c] & ~alone[k, c]
-            distance = np.linalg.norm(found[new, None] - exact[k, c][None], axis=-1)
-            nearest.append(np.argmin(distance, axis=1) == np.flatnonzero(new))
+            found = detect(image)[:, :2].reshape(-1, 4, 2)
+            recovered[k, c] = np.isfinite(found[..., 0]).ravel()
+            markers = exact[k, c].reshape(-1, 1, 4, 2)
+            orders = np.stack([np.roll(markers, -r, axis=2) for r in range(4)], axis=1)
+            for m in np.flatnonzero((recovered[k, c] & ~alone[k, c])[::4]):
+                cost = np.sum((orders - found[m]) ** 2, axis=(-1, -2)).ravel()
+                nearest.append(int(np.argmin(cost)) == 4 * m)
     assert (recovered & visible).sum() > (alone & visible).sum()
     assert not (recovered & ~visible).any() and not (alone & ~recovered).any()
-    assert np.concatenate(nearest).all()
+    assert nearest and all(nearest), nearest
 
 
 def calibrated(world, root, logdir, exact, name):

@@ -20,7 +20,10 @@ CORNERS = np.array([[-0.5, 0.5, 0.0], [0.5, 0.5, 0.0], [0.5, -0.5, 0.0], [-0.5, 
 
 #: ``cv2.aruco.DetectorParameters`` other than OpenCV's defaults, measured on
 #: 640x480 renders with radtan distortion, blur and noise (docs/accuracy.md
-#: "Corners from images"): a finer polygon fit (0.02, default 0.03) and more
+#: "Corners from images"): a finer polygon fit (0.0125, default 0.03: a
+#: marker seen edge-on is a quadrilateral a few pixels wide, whose short
+#: sides a coarser fit cuts off; 0.01-0.0175 find 95-96% of the visible
+#: corners there, 0.02 94%) and more
 #: adaptive-threshold windows (3..53 by 4) find markers seen at a steep
 #: angle, 10 pixels per cell with 0.3 of each cell ignored read their bits
 #: (a cell's edges are blurred), the full error correction of the
@@ -28,7 +31,7 @@ CORNERS = np.array([[-0.5, 0.5, 0.0], [0.5, 0.5, 0.0], [0.5, -0.5, 0.0], [-0.5, 
 #: perimeter of 0.01 of the image's larger side with corners 0.01 of the
 #: perimeter apart (default 0.03 and 0.05: a marker seen edge-on is a thin
 #: quadrilateral, which :meth:`Markers.board`'s recovery then identifies)
-DETECTOR = {"polygonalApproxAccuracyRate": 0.02, "adaptiveThreshWinSizeMin": 3,
+DETECTOR = {"polygonalApproxAccuracyRate": 0.0125, "adaptiveThreshWinSizeMin": 3,
             "adaptiveThreshWinSizeMax": 53, "adaptiveThreshWinSizeStep": 4,
             "perspectiveRemovePixelPerCell": 10, "perspectiveRemoveIgnoredMarginPerCell": 0.3,
             "errorCorrectionRate": 1.0, "minMarkerPerimeterRate": 0.01,
