@@ -40,9 +40,9 @@ A profile reaches ``REACH`` pixels to each side, and less on a marker seen
 narrow: up to ``0.45`` of its border cell (the black border is one of the
 ``cells`` across; the next edge is a cell in). A marker whose cell is
 narrower than ``MIN_REACH / 0.45`` pixels (seen at a steep angle) gives
-no corners: the detector's own are off by about a pixel there (0.7-1.1 px
-RMS), far beyond the noise of the others, which one noise model cannot
-weigh; so does one whose corners would move more than ``MAX_MOVE``.
+no refit, nor does one whose corners would move more than ``MAX_MOVE``:
+``onlinecal track`` keeps the detector's own corners for them (0.7-1.1 px
+RMS there), with their own noise (:mod:`.corner_noise`).
 """
 
 from __future__ import annotations
