@@ -15,11 +15,11 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import time
 
 import numpy as np
 
 import onlinecal as oc
+from onlinecal_sim.latency import step_latencies
 from onlinecal_sim.scenario import build_world, demo_config
 from onlinecal_sim.stream import stream
 
@@ -34,7 +34,6 @@ def main(argv=None) -> None:
     ap.add_argument("--frames", type=int, default=200)
     ap.add_argument("--calibrators", type=int, default=3)
     args = ap.parse_args(argv)
-    clock = time.perf_counter
     for robot in args.robots.split(","):
         base = demo_config(robot)
         world = build_world(base.scenario)
@@ -43,12 +42,7 @@ def main(argv=None) -> None:
             cfg = dataclasses.replace(base, filter=dataclasses.replace(base.filter,
                                                                        estimator=estimator))
             for k in range(args.calibrators):
-                cal = oc.Calibrator(world.setup, cfg)
-                t = np.empty(len(frames))
-                for j, s in enumerate(frames):
-                    t0 = clock()
-                    cal.step(s)
-                    t[j] = clock() - t0
+                t = step_latencies(oc.Calibrator(world.setup, cfg), frames)
                 median = np.median(t[STEADY_FROM:])
                 slowest = np.argsort(t)[::-1][:4]
                 print(f"{robot:8s} {estimator:9s} calibrator {k}: median {1e6 * median:6.1f} us,"
