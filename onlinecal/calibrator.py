@@ -369,14 +369,15 @@ class Calibrator:
             return "non_finite", None
         if self._last_t is not None and t <= self._last_t:
             return "time_order", None
-        if np.all(np.isfinite(z), axis=-1).any(axis=0).sum() < 3:
+        seen = np.all(np.isfinite(z), axis=-1)
+        if seen.any(axis=0).sum() < 3:
             return "too_few_points", None
         scale = getattr(s, "pixel_scale", None)
         if scale is not None:
             scale = _numbers(scale, self._pixel_shape[:-1])
             if scale is None:
                 return "bad_shape", None
-            if not np.all(scale[np.all(np.isfinite(z), axis=-1)] > 0):
+            if not np.all(scale[seen] > 0):
                 return "non_finite", None
         qdot, qddot, at = joints
         return None, Sample(t, q, pixels=z, qdot=qdot, qddot=qddot, joints_at=at,

@@ -241,10 +241,9 @@ def _validation(setup, cfg, used, samples, held, cal, est, ref) -> dict:
     from .model.parameters import ParameterSet
 
     test = [s for s, h in zip(samples, held) if h]
-    after_errors = cal.params.vector(est.link_errors)
     if cal.device:
         before = v.device_scores(setup, test, v.nominal_fit(setup, used, cfg.filter))
-        after = v.device_scores(setup, test, after_errors)
+        after = v.device_scores(setup, test, cal.params.vector(est.link_errors))
     else:
         if ref is None:
             raise LogError("--holdout: too few usable frames to estimate the object's motion")

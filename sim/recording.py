@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from scipy.interpolate import CubicSpline
@@ -29,7 +30,7 @@ from onlinecal.model.parameters import TIME_OFFSET
 from onlinecal.numerics.rotations import invert, transform
 
 from .bags import write_bag
-from .render import render_markers
+from .render import MarkerRenderer
 from .scenario import World, build_world
 from .schedule import aim
 from .study import true_motion_point
@@ -63,13 +64,18 @@ class Recording:
     time_offset: float
     path: CubicSpline
 
+    @cached_property
+    def _renderers(self) -> list:
+        """A renderer per camera, made once (each inverts its lens over the image)."""
+        return [MarkerRenderer(cam, supersample=2) for cam in self.world.setup.rig.cameras]
+
     def images(self, k: int) -> list:
         """Frame k's image of each camera (8-bit grey)."""
         w = self.world
         F = w.true_robot.fk(self.path(self.tau[k]))
         obj = w.object_pose(self.tau[k])
-        return [render_markers(cam, w.setup.markers, invert(F @ cam.pose) @ obj, supersample=2)
-                for cam in w.setup.rig.cameras]
+        return [r.render(w.setup.markers, invert(F @ cam.pose) @ obj)
+                for cam, r in zip(w.setup.rig.cameras, self._renderers)]
 
     def log_arrays(self, noise_px: float, seed: int = 0):
         """``(t, q, qdot, qddot, pixels)`` of a log of this recording without images:

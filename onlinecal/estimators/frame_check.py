@@ -245,19 +245,13 @@ def verdict_of(own, total: float, drops, probability: float, deleted: int):
     own, drops = np.asarray(own), np.asarray(drops, dtype=float)
     rows = int(own.sum())
     each = 1 - (1 - probability) / own.size
-    sizes, where = np.unique(own, return_inverse=True)
-    beyond = drops > np.array([threshold(int(m), each) for m in sizes])[where]
+    beyond = drops > np.array([threshold(int(m), each) for m in own])
     if _excess(total, rows, probability) <= 1 and not beyond.any():
         return "explained"
     if deleted == DELETIONS:
         return None
-    left = np.unique(rows - own)
-    gates = np.array([threshold(int(m), probability) for m in left])[np.searchsorted(left,
-                                                                                    rows - own)]
-    left_over = total - drops
-    finite = np.isfinite(left_over)
-    excess = np.full(own.size, np.inf)
-    excess[finite] = left_over[finite] / gates[finite]
+    excess = np.array([_excess(total - d, rows - int(m), probability)
+                       for d, m in zip(drops, own)])
     candidates = np.flatnonzero((excess <= 1) & (beyond | (not beyond.any())))
     if candidates.size > 1:
         return None

@@ -67,7 +67,7 @@ class Identifiability:
 
     @classmethod
     def from_plain(cls, d: dict) -> Identifiability:
-        return cls(d["identifiable"], d["ratio"], tuple(d["motion_null"]), d["threshold"])
+        return cls(d["identifiable"], d["ratio"], tuple(d.get("motion_null", ())), d["threshold"])
 
 
 #: a pinned column's residual ratio above this is not a dependency of the

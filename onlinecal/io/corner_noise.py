@@ -38,6 +38,7 @@ import cv2
 import numpy as np
 
 from ..model.cameras import CameraRig
+from ..numerics.rotations import skew
 
 __all__ = ["BINS", "corner_scales", "outward"]
 
@@ -144,6 +145,5 @@ def _rows(cam, X, uv, w, rvec, t):
     weighted by ``w``."""
     RX = X @ cv2.Rodrigues(rvec)[0].T
     pred, J = cam.project(RX + t)
-    d_rot = np.cross(np.eye(3)[None], RX[:, None]).transpose(0, 2, 1)   # -[RX]x
-    A = np.concatenate([J @ d_rot, J], axis=-1).reshape(-1, 6) * w[:, None]
+    A = np.concatenate([J @ -skew(RX), J], axis=-1).reshape(-1, 6) * w[:, None]
     return (uv - pred).ravel(), A

@@ -29,7 +29,7 @@ from numba import njit
 from ..numerics.rotations import cross_into, exp_vector, left_jacobian_vector
 from ..numerics.small_matrices import mm, mv
 
-__all__ = ["MotionLayout", "MotionPoint"]
+__all__ = ["MotionLayout", "MotionPoint", "propagate_state"]
 
 @dataclass(frozen=True)
 class MotionLayout:
@@ -100,11 +100,19 @@ class MotionLayout:
     def propagate(self, R, x, t: float, dt: float):
         """``(R', x', F)``: the pose reference and motion state at ``t + dt``,
         and ``F = dx'/dx`` of the error state (dim x dim). ``dt`` may be negative."""
-        if not self.rotating:
-            return R, x.copy(), np.eye(self.dim)
-        return _propagate(np.ascontiguousarray(R, dtype=float),
-                          np.ascontiguousarray(x, dtype=float), float(t), float(dt),
-                          bool(self.precessing), int(self.degree))
+        return propagate_state(np.ascontiguousarray(R, dtype=float),
+                               np.ascontiguousarray(x, dtype=float), float(t), float(dt),
+                               bool(self.rotating), bool(self.precessing), int(self.degree))
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def propagate_state(R, x, t, dt, rotating, precessing, degree):
+    """:meth:`MotionLayout.propagate` of a layout with these flags, compiled
+    (so a compiled caller propagates with it too): a static object stays,
+    ``F = I``; the rotating models' process otherwise."""
+    if not rotating:
+        return R, x.copy(), np.eye(x.size)
+    return _propagate(R, x, t, dt, precessing, degree)
 
 
 @njit(cache=True, error_model="numpy", nogil=True)

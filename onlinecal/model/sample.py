@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -67,9 +68,7 @@ class Sample:
         bool) set to NaN (not seen)."""
         keep = np.asarray(keep)
         if self.pixels is not None:
-            return Sample(self.t, self.q, pixels=np.where(keep[..., None], self.pixels, np.nan),
-                          qdot=self.qdot, qddot=self.qddot, joints_at=self.joints_at,
-                          pixel_scale=self.pixel_scale)
+            return dataclasses.replace(self, pixels=np.where(keep[..., None], self.pixels, np.nan))
         keep = keep[:, None] if keep.ndim == 1 else keep.all(axis=0)[:, None]
         return Sample(self.t, self.q, np.where(keep, self.uv_left, np.nan),
                       np.where(keep, self.uv_right, np.nan))

@@ -368,6 +368,12 @@ class Recorder:
             self._nis_band[dof] = tuple(chi2.ppf([0.025, 0.975], dof).tolist())
         return self._nis_band[dof]
 
+    def _relayout(self) -> None:
+        """The layout again, with the plots shown so far (a parameter group
+        once estimated, the time offset once reported)."""
+        self.rec.send_blueprint(blueprint(self.truth is not None, groups=self._shown,
+                                          time_offset=self._time_offset))
+
     def _links(self, k, t, est):
         truth = self.truth
         kind = "error" if truth is not None else "estimate"
@@ -378,8 +384,7 @@ class Recorder:
             g = self._groups[name]
             if g not in self._shown:        # the mount, estimated: its plots join the layout
                 self._shown += (g,)
-                self.rec.send_blueprint(blueprint(truth is not None, groups=self._shown,
-                                                  time_offset=self._time_offset))
+                self._relayout()
             c = _scale(g)
             value = (est.link_errors[name] - (0.0 if truth is None else truth[name])) * c
             mid = 0.0 if truth is not None else value
@@ -455,8 +460,7 @@ class Recorder:
         off = est.time_offset
         if off is not None and not self._time_offset:      # its plot joins the layout
             self._time_offset = True
-            self.rec.send_blueprint(blueprint(self.truth is not None, groups=self._shown,
-                                              time_offset=True))
+            self._relayout()
         if off is not None and off["value"] is not None:
             ms = 1e3 * off["value"], 2e3 * off["std"]
             self._put("time_offset/estimate", k, t, ms[0])

@@ -279,9 +279,7 @@ class DeviceFilter:
             "window": frames(self._window), "frames": frames(self._frames),
             "gated": frames(self._gated), "next": self._next,
             "terms": [[list(t) for t in terms] for terms in self._terms],
-            "identifiability": None if ident is None else {
-                "identifiable": dict(ident.identifiable), "ratio": dict(ident.ratio),
-                "threshold": ident.threshold},
+            "identifiability": None if ident is None else ident.plain(),
         }
 
     def load_state(self, st: dict) -> None:
@@ -294,5 +292,4 @@ class DeviceFilter:
         self._terms = [tuple(tuple(t) for t in terms) for terms in st["terms"]]
         self._next = st["next"]
         i = st["identifiability"]
-        self.identifiability = None if i is None else Identifiability(
-            i["identifiable"], i["ratio"], (), i["threshold"])
+        self.identifiability = None if i is None else Identifiability.from_plain(i)

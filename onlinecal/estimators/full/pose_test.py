@@ -107,7 +107,7 @@ def _pose_fit(dh, q, mount, W, w, f, points, X, z, use, sigma, steps, converged)
     ``use`` seen in both images ``z`` (2, P, 2) under noise ``sigma``,
     started at the Kabsch pose of their triangulated points ``X`` through
     the nominal arm at joints ``q``, and its chi-square (not ok: no pose,
-    or a non-finite or singular fit; ``frame_check._pose_chi2``)."""
+    or a non-finite or singular fit; ``frame_check.ReferencePoseTest.fit``)."""
     n = q.size
     F = np.empty((n + 2, 4, 4))
     _chain(dh, q, np.zeros(4 * n), mount, F)

@@ -27,7 +27,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from ...model.dynamics import MotionLayout, _propagate
+from ...model.dynamics import MotionLayout, propagate_state
 from ...model.parameters import ParameterSet
 from ...model.setup import Setup
 from ...numerics.rotations import cross_into, exp_so3, left_jacobian
@@ -225,14 +225,11 @@ def whitened(y, H, F6, sigma, A, g):
 def _fit_rows(R, x, t, dt, rotating, precessing, degree, dh, q, e, mount, mount_jacobian, W,
               w, points, f, columns, F, uv_left, uv_right, use, sigma, A, g, offset):
     """:meth:`FrameWorkspace.fit_rows` in one compiled call: the motion
-    propagated by ``dt`` (``dynamics._propagate``), the frame's rows
+    propagated by ``dt`` (``dynamics.propagate_state``), the frame's rows
     (:func:`_predict`, :func:`_innovation`; the errors' columns from
     ``offset``, after the pose's six) and their whitened normal equations
     (:func:`whitened`)."""
-    if rotating:
-        Rk, xk, Fp = _propagate(R, x, t, dt, precessing, degree)
-    else:
-        Rk, xk, Fp = R, x.copy(), np.eye(x.size)
+    Rk, xk, Fp = propagate_state(R, x, t, dt, rotating, precessing, degree)
     uv, depth, H = _predict(dh, q, e, mount, mount_jacobian, W, w, points, f, Rk,
                             np.ascontiguousarray(xk[3:6]), columns, F, offset,
                             offset + columns.size)

@@ -444,52 +444,46 @@ class TwoStageFilter:
         then the frames that waited (:meth:`_both`). Every step does at
         least one frame or phase end. Returns ``(nis, dof)`` of this step's
         updates, ``nis``/``dof`` given included (None if none)."""
-        budget = start = self.cfg.step_budget - spent
+        budget = self.cfg.step_budget - spent
         while budget > 0 and self._switch is not None:
             job = self._switch
-            if job.phase == "rank":
-                budget, job = self._rank_rows(job, budget, budget == start)
-            elif job.phase == "replay":
-                budget, job, (n, d) = self._replay(job, budget, budget == start)
+            if job.phase == "rank":             # a rank or replay piece is the step's work
+                self._switch = self._rank_rows(job, budget)
+                break
+            if job.phase == "replay":
+                self._switch, (n, d) = self._replay(job, budget)
                 nis, dof = nis + n, dof + d
-            else:
-                frame = self._queue.pop(0)
-                self._last = frame
-                nis, dof = nis + self._both(frame), dof + 6
-                budget -= BOTH_UNITS
-                job = job if self._queue else None
-            self._switch = job
+                break
+            frame = self._queue.pop(0)
+            self._last = frame
+            nis, dof = nis + self._both(frame), dof + 6
+            budget -= BOTH_UNITS
+            self._switch = job if self._queue else None
         return (nis, dof) if dof else None
 
-    @staticmethod
-    def _frames_within(budget: int, units: int, first: bool) -> int:
-        """Frames of ``units`` each a step's ``budget`` has room for (one at
-        least in the step's ``first`` work)."""
-        return max(budget // units, 1 if first else 0)
-
-    def _rank_rows(self, job: SwitchReplay, budget: int, first: bool):
+    def _rank_rows(self, job: SwitchReplay, budget: int) -> SwitchReplay:
         """Stage 2's rank test (at nominal and stage 1's k at the switch, as
         :func:`.identifiability.translation_identifiability`), its rows from
-        the compiled stage-2 step over every a/d column, a frame at a time;
-        after the last frame the test, and the replay's start. Returns
-        the units left and the job."""
+        the compiled stage-2 step over every a/d column, the frames
+        ``budget`` units have room for (one at least); after the last frame
+        the test, and the replay's start (in a step with its units left, or
+        in the next). Returns the job."""
         n2, r = 2 * self.setup.robot.n, self.rotation
         stage = TranslationStage.from_state(self.setup, self.cfg, self.ws, job.stage)
         rows = list(job.rows)
-        take = self._frames_within(budget, ROW_UNITS, first)
+        take = max(budget // ROW_UNITS, 1)
         for f in self._frames[1 + job.done:min(job.end, 1 + job.done + take)]:
             rows.append(translation_rows(*_rank_equation(self.ws, stage, r, self._slots1, job.k,
                                                          f), n2))
         done = len(rows)
         budget -= ROW_UNITS * (done - job.done)
         if 1 + done < job.end or (budget < PHASE_UNITS and done > job.done):
-            return min(budget, 0) if 1 + done < job.end else 0, dataclasses.replace(
-                job, done=done, rows=tuple(rows))
+            return dataclasses.replace(job, done=done, rows=tuple(rows))
         self._ident2 = ident = translation_rank(self.setup, rows,
                                                 self.cfg.identifiability_threshold)
         cols = np.array([i for i, nm in enumerate(self.names[n2:]) if ident.identifiable[nm]],
                         dtype=np.int64)
-        return 0, self._replay_pass(job, cols, None)
+        return self._replay_pass(job, cols, None)
 
     def _replay_pass(self, job: SwitchReplay, cols, x_lin) -> SwitchReplay:
         """A replay of the frames since the first from stage 2's prior."""
@@ -499,35 +493,37 @@ class TwoStageFilter:
         return dataclasses.replace(job, phase="replay", done=0, rows=(), stage=s.state(),
                                    joint=joint_covariance(self.rotation.P, s.P), x_lin=x_lin)
 
-    def _replay(self, job: SwitchReplay, budget: int, first: bool):
-        """Replay the frames ``budget`` units have room for. The replay runs twice from the same
-        prior. The first pass finds the least-squares solution of the
+    def _replay(self, job: SwitchReplay, budget: int):
+        """Replay the frames ``budget`` units have room for (one at least); a
+        pass's end in a step with its units left, or in the next. The
+        replay runs twice from the same prior. The first pass finds the
+        least-squares solution of the
         frames' eq. (38) at stage 1's estimate; the second takes the
         cross-stage Jacobians there. Their lever arms depend on the stage-2
         state, which the first updates move far from the prior: taken at
         those a-priori states, the joint covariance misstates how the a/d
         errors follow k and theta/alpha (docs/accuracy.md gives the resulting
         NEES, with its command). At the end of the second pass stage 2 runs
-        (its NIS of the switch frame returned) and the waiting frames follow."""
+        (its NIS of the switch frame returned) and the waiting frames follow.
+        Returns the job and ``(nis, dof)`` of the updates that count."""
         s = TranslationStage.from_state(self.setup, self.cfg, self.ws, job.stage)
         joint, att, nis, last = job.joint, None, 0.0, job.end - 1
-        take = self._frames_within(budget, REPLAY_UNITS, first)
+        take = max(budget // REPLAY_UNITS, 1)
         frames = range(1 + job.done, min(job.end, 1 + job.done + take))
         for j in frames:
             joint, nis, att = self._translate(s, joint, self._frames[j], j == last, job.x_lin)
         done = job.done + len(frames)
         budget -= REPLAY_UNITS * len(frames)
         if 1 + done < job.end or (job.x_lin is None and budget < PHASE_UNITS and frames):
-            return min(budget, 0) if 1 + done < job.end else 0, dataclasses.replace(
-                job, done=done, stage=s.state(), joint=joint), (0.0, 0)
+            return dataclasses.replace(job, done=done, stage=s.state(), joint=joint), (0.0, 0)
         if job.x_lin is None:
-            return 0, self._replay_pass(job, s.cols, s.x.copy()), (0.0, 0)
+            return self._replay_pass(job, s.cols, s.x.copy()), (0.0, 0)
         self.translation, self.joint, self._prev_attitude = s, joint, att
         self.identifiability = combine(self.names, self._ident1, self._ident2)
         self._index_slots()
         self._frames, self.stage = [], "translation"
         job = dataclasses.replace(job, phase="queue") if self._queue else None
-        return 0, job, (nis, 3)
+        return job, (nis, 3)
 
     # -- checkpoint (onlinecal.checkpoint) and the calibrator's restart copies
 
