@@ -471,7 +471,7 @@ class Calibrator:
         snap = Snapshot.complete(
             t=t, stage=f.stage, link_errors=partial(_by_name, self._names, e),
             link_std=partial(_std_by_name, self._names, covariance, *f.link_slots(), pending),
-            not_estimated=tuple(self._names[i] for i in pending[0]),
+            not_estimated=tuple(self._names[i] for i in pending[0]) if pending[0].size else (),
             identifiable=partial(dict, ident),
             motion=motion, accepted=accepted, reason=reason,
             nis=nis, nis_dof=dof, frames_used=self.used, points_rejected=dropped,

@@ -12,6 +12,8 @@ def test_helpers_equal_numpy(rng, m):
     v, w = rng.standard_normal(m + 1), rng.standard_normal(m)
     assert np.allclose(sm.mm(A, B), A @ B, rtol=1e-14, atol=1e-14)
     assert np.allclose(sm.mv(A, v), A @ v, rtol=1e-14, atol=1e-14)
+    Z = A * (rng.uniform(size=A.shape) < 0.5)      # a product that skips A's zeros
+    assert np.allclose(sm.mm_sparse(Z, B), Z @ B, rtol=1e-14, atol=1e-14)
     assert np.array_equal(sm.outer(w, v), np.outer(w, v))
     assert np.array_equal(sm.matrix((2, 3), (1.0, 2.0, 3.0, 4.0, 5.0, 6.0)),
                           np.arange(1.0, 7.0).reshape(2, 3))

@@ -152,6 +152,7 @@ def test_joint_covariance_equals_the_dense_joseph_form(rng):
     from onlinecal.estimators.two_stage.consider import (
         add2,
         follow1,
+        innovation2,
         joint_covariance,
         nis2,
         update2,
@@ -183,10 +184,11 @@ def test_joint_covariance_equals_the_dense_joseph_form(rng):
     K2, R2 = rng.standard_normal((d2, 3)), random_spd(rng, 3)
     H = np.hstack([H21, H22])
     y = rng.standard_normal(3)
-    assert np.isclose(nis2(J2, H21, H22, R2, y), y @ np.linalg.solve(H @ J2 @ H.T + R2, y),
-                      rtol=1e-12)
+    HP, S = innovation2(J2, H21, H22, R2)
+    assert close(HP, H @ J2) and close(S, H @ J2 @ H.T + R2) and np.array_equal(S, S.T)
+    assert np.isclose(nis2(S, y), y @ np.linalg.solve(H @ J2 @ H.T + R2, y), rtol=1e-12)
     ref = joseph(J2, np.vstack([np.zeros((d1, 3)), K2]), H, R2)
-    J3 = update2(J2, H21, H22, K2, R2)
+    J3 = update2(J2, HP, S, K2)
     assert close(J3, ref) and np.array_equal(J3, J3.T)
 
 

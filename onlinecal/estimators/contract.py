@@ -15,8 +15,7 @@ then undoes a step by restoring the attribute dictionary taken before it
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Protocol, runtime_checkable
+from typing import NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -26,9 +25,10 @@ from .identifiability import Identifiability
 __all__ = ["Estimator", "StepResult"]
 
 
-@dataclass(frozen=True, slots=True)
-class StepResult:
-    """The outcome of :meth:`Estimator.step` on one validated frame.
+class StepResult(NamedTuple):
+    """The outcome of :meth:`Estimator.step` on one validated frame (a named
+    tuple: one is made every step, and a frozen dataclass costs five times
+    as much to make).
 
     ``reason``: why the frame cannot be used (one of
     ``onlinecal.calibrator.REJECTION_REASONS``; the calibrator then undoes

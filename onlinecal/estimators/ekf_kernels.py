@@ -28,7 +28,7 @@ import math
 import numpy as np
 from numba import njit
 
-from ..numerics.small_matrices import cholesky_into, mv, spd_inverse, substitute
+from ..numerics.small_matrices import cholesky_into, mm, mm_sparse, mv, spd_inverse, substitute
 
 __all__ = ["FRAME", "NON_FINITE", "OK", "POINT", "ekf_predict", "ekf_update", "gated_update",
            "pin_axis_gauge", "predict_covariance", "warm_up"]
@@ -157,8 +157,10 @@ def pin_axis_gauge(x, P, omega, u, r):
 def ekf_predict(x, P, F, Q):
     """The textbook EKF prediction with a given transition Jacobian F and
     process noise Q: ``(F x, F P F^T + Q)`` (Bar-Shalom et al. 2001, eqs.
-    5.2.3-2, 5.2.3-5), as filterpy's ``ExtendedKalmanFilter.predict``."""
-    return mv(F, x), (F @ P) @ np.ascontiguousarray(F.T) + Q
+    5.2.3-2, 5.2.3-5), as filterpy's ``ExtendedKalmanFilter.predict``;
+    F's zero entries skipped (``F P F^T = F (F P)^T``, P symmetric: stage
+    1's F is the identity but for a shift of one block)."""
+    return mv(F, x), mm_sparse(F, mm_sparse(F, P).T) + Q
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
@@ -175,16 +177,17 @@ def ekf_update(x, P, H, y, R):
     (:func:`onlinecal.numerics.small_matrices.spd_inverse`: ``LinAlgError`` unless S
     is positive definite). For the few-row updates of the two-stage
     calibrator (3-4 rows, 12-42 states), where a filterpy call's Python
-    dispatch costs far more than its arithmetic."""
-    Ht = np.ascontiguousarray(H.T)
-    PHt = P @ Ht
-    SI = spd_inverse(H @ PHt + R)
-    K = PHt @ SI
-    IKH = -(K @ H)
-    for i in range(x.size):
-        IKH[i, i] += 1.0
-    Pn = (IKH @ P) @ np.ascontiguousarray(IKH.T) + (K @ R) @ np.ascontiguousarray(K.T)
-    return x + mv(K, y), Pn, K, SI
+    dispatch costs far more than its arithmetic. The Joseph product is
+    taken expanded, ``P - K H P - (K H P)^T + K S K^T`` (the same function
+    of any gain K, symmetrised): every product then has a side of the few
+    rows, where the factored form multiplies two d x d matrices twice."""
+    PHt = mm(P, H.T)
+    S = mm(H, PHt) + R
+    SI = spd_inverse(S)
+    K = mm(PHt, SI)
+    KHP = mm(K, PHt.T)
+    Pn = P - KHP - KHP.T + mm(mm(K, S), K.T)
+    return x + mv(K, y), 0.5 * (Pn + Pn.T), K, SI
 
 
 def warm_up() -> None:

@@ -16,8 +16,8 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["cholesky_into", "det3", "inv3", "matrix", "mm", "mm_into", "mv", "outer", "spd_inverse",
-           "substitute"]
+__all__ = ["cholesky_into", "det3", "inv3", "matrix", "mm", "mm_into", "mm_sparse", "mv", "outer",
+           "spd_inverse", "substitute"]
 
 #: inlined into the calling kernel (numba IR): no call boundary, so the
 #: arrays passed and returned are not reference-counted through atomic
@@ -56,6 +56,24 @@ def mm_into(a, b, out):
             x = a[i, l]
             for j in range(m):
                 out[i, j] += x * b[l, j]
+
+
+@njit(**_JIT)
+def mm_sparse(a, b):
+    """``a @ b`` skipping ``a``'s zero entries: for an ``a`` that is the
+    identity but for a few rows (a transition that shifts a block, a
+    renormalisation of a leading block) it costs ``b``'s size per nonzero,
+    not a dense product."""
+    n, k = a.shape
+    m = b.shape[1]
+    out = np.zeros((n, m))
+    for i in range(n):
+        for l in range(k):
+            x = a[i, l]
+            if x != 0.0:
+                for j in range(m):
+                    out[i, j] += x * b[l, j]
+    return out
 
 
 @njit(**_JIT)

@@ -30,9 +30,9 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from ...numerics.small_matrices import mv, spd_inverse
+from ...numerics.small_matrices import mm, mm_sparse, mv, spd_inverse
 
-__all__ = ["add2", "follow1", "joint_covariance", "nis2", "update2"]
+__all__ = ["add2", "follow1", "innovation2", "joint_covariance", "nis2", "update2"]
 
 _JIT = {"cache": True, "error_model": "numpy", "nogil": True}
 
@@ -57,21 +57,24 @@ def follow1(P, F1, A, H1, K1, SI, R, T1, P1):
     update with gains ``[K1; K2]`` on ``[H1, 0]`` of noise R and innovation
     covariance ``SI^-1``, renormalisation ``T1``; ``P1`` filter 1's own
     covariance after it) and filter 2's gain K2 (module doc). ``P11``
-    mirrors filter 1's own covariance, so A is filter 1's prediction."""
+    mirrors filter 1's own covariance, so A is filter 1's prediction.
+
+    Joseph's ``P - K H P - (K H P)^T + K S K^T`` with ``H P = [H1 A, H1 B]``
+    (B the predicted cross block) and ``S = H1 A H1^T + R``: every product
+    has H1's few rows as one side, but the predict's and the
+    renormalisation's, which skip the zeros of F1 and T1 (each the
+    identity but for one block)."""
     d1 = F1.shape[0]
-    B = F1 @ np.ascontiguousarray(P[:d1, d1:])
-    C = np.ascontiguousarray(P[d1:, d1:])
-    HB = H1 @ B
-    K2 = HB.T @ SI
-    M = np.eye(d1) - K1 @ H1
-    AH = A @ H1.T
-    # Joseph with I - K H = [[M, 0], [-K2 H1, I]]
-    B_new = M @ (B - AH @ K2.T) + K1 @ R @ K2.T
-    KHB = K2 @ HB                                   # the last two terms are transposes
-    C_new = C + K2 @ (H1 @ AH + R) @ K2.T - KHB - KHB.T
+    B = mm_sparse(F1, P[:d1, d1:])
+    HB, HA = mm(H1, B), mm(H1, A)
+    K2 = mm(HB.T, SI)
+    S = mm(HA, H1.T) + R
+    B_new = B - mm(K1, HB) - mm(HA.T, K2.T) + mm(mm(K1, S), K2.T)
+    KHB = mm(K2, HB)                                # the two middle terms are transposes
+    C_new = P[d1:, d1:] + mm(mm(K2, S), K2.T) - KHB - KHB.T
     out = np.empty_like(P)
     out[:d1, :d1] = P1
-    out[:d1, d1:] = T1 @ B_new
+    out[:d1, d1:] = mm_sparse(T1, B_new)
     out[d1:, :d1] = out[:d1, d1:].T
     out[d1:, d1:] = _sym(C_new)
     return out, K2
@@ -88,19 +91,26 @@ def add2(P, q2):
 
 
 @njit(**_JIT)
-def update2(P, H21, H22, K2, R):
-    """The joint covariance after a filter-2 update with gain ``[0; K2]`` on
-    ``[H21, H22]``: Joseph with ``I - K H = [[I, 0], [-K2 H21, I - K2 H22]]``."""
+def innovation2(P, H21, H22, R):
+    """``(H P, H P H^T + R)`` of a filter-2 equation, ``H = [H21, H22]``
+    (both filters' errors and the noise): what :func:`nis2` and
+    :func:`update2` take."""
     d1 = H21.shape[1]
-    A = np.ascontiguousarray(P[:d1, :d1])
-    B = np.ascontiguousarray(P[:d1, d1:])
-    C = np.ascontiguousarray(P[d1:, d1:])
-    N = -K2 @ H21
-    M = np.eye(C.shape[0]) - K2 @ H22
-    AN = A @ N.T
-    B_new = AN + B @ M.T
-    NBM = N @ B @ M.T                               # and its transpose M B^T N^T
-    C_new = N @ AN + NBM + NBM.T + M @ C @ M.T + K2 @ R @ K2.T
+    HP = mm(H21, P[:d1]) + mm(H22, P[d1:])
+    S = mm(np.ascontiguousarray(HP[:, :d1]), H21.T) + mm(np.ascontiguousarray(HP[:, d1:]),
+                                                          H22.T) + R
+    return HP, _sym(S)
+
+
+@njit(**_JIT)
+def update2(P, HP, S, K2):
+    """The joint covariance after a filter-2 update with gain ``[0; K2]``
+    (``HP``, ``S`` of :func:`innovation2`): Joseph's ``P - K H P - (K H P)^T
+    + K S K^T``, of which only the cross and filter-2 blocks change."""
+    d1 = P.shape[0] - K2.shape[0]
+    B_new = P[:d1, d1:] - mm(np.ascontiguousarray(HP[:, :d1]).T, K2.T)
+    KHC = mm(K2, np.ascontiguousarray(HP[:, d1:]))  # and its transpose
+    C_new = P[d1:, d1:] - KHC - KHC.T + mm(mm(K2, S), K2.T)
     out = P.copy()
     out[:d1, d1:] = B_new
     out[d1:, :d1] = B_new.T
@@ -109,18 +119,7 @@ def update2(P, H21, H22, K2, R):
 
 
 @njit(**_JIT)
-def _innovation2(P, H21, H22, R2):
-    """``H P H^T + R2`` with ``H = [H21, H22]``."""
-    d1 = H21.shape[1]
-    HB = H21 @ np.ascontiguousarray(P[:d1, d1:]) @ H22.T
-    S = (H21 @ np.ascontiguousarray(P[:d1, :d1]) @ H21.T + HB + HB.T
-         + H22 @ np.ascontiguousarray(P[d1:, d1:]) @ H22.T + R2)
-    return _sym(S)
-
-
-@njit(**_JIT)
-def nis2(P, H21, H22, R2, y):
-    """The NIS of a filter-2 innovation ``y`` in its covariance
-    ``H P H^T + R2`` (both filters' errors and the noise)."""
-    return y @ mv(spd_inverse(_innovation2(P, H21, H22, R2)), y)
-
+def nis2(S, y):
+    """The NIS of a filter-2 innovation ``y`` in its covariance ``S``
+    (:func:`innovation2`)."""
+    return y @ mv(spd_inverse(S), y)

@@ -22,6 +22,7 @@ is then moot: the filter keeps ``|k| = 1`` and its covariance tangent).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -52,10 +53,11 @@ __all__ = [
 ]
 
 
-@dataclass(frozen=True, eq=False)
-class Frame:
+class Frame(NamedTuple):
     """One reconstructed frame: time, joint angles, rig-frame object pose
-    ``H`` and its 6x6 left-twist covariance (:func:`reconstruct_pose`)."""
+    ``H`` and its 6x6 left-twist covariance (:func:`reconstruct_pose`). A
+    named tuple: one is made every step, and a frozen dataclass costs four
+    times as much to make."""
 
     t: float
     q: np.ndarray

@@ -59,7 +59,7 @@ from ..contract import StepResult
 from ..identifiability import Identifiability
 from ..identifiability import warm_up as load_rank_test
 from . import rotation_stage, translation_stage
-from .consider import add2, follow1, joint_covariance, nis2, update2
+from .consider import add2, follow1, innovation2, joint_covariance, nis2, update2
 from .equations import Frame, frame_from, frame_record, intervals
 from .identifiability import combine, rotation_rank, translation_rank, translation_rows
 from .kernels import mean_rate, rotvec
@@ -103,8 +103,8 @@ def _translate(Pj, x2, P2, x_lin, x1, par, cols1, slots1, n_slot, args):
         x2, P2, x_lin, with_angle_errors(par, cols1, x1), x1[:4], n_hat, n_slot, cols1, slots1,
         x1.size, *args)
     Pj = add2(Pj, q2)
-    nis = nis2(Pj, H21, H22, R, h)
-    return x2, P2, update2(Pj, H21, H22, K2, R), nis, att
+    HP, S = innovation2(Pj, H21, H22, R)
+    return x2, P2, update2(Pj, HP, S, K2), nis2(S, h), att
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
@@ -114,7 +114,8 @@ def _both_stages(Pj, x2, P2, slots1, args1, args2):
     and stage 2's estimate following it (:func:`.consider.follow1`: the
     joint gain K2 moves stage 2 along the correlation), then
     :func:`_translate` on the same frame (``args2``). Returns ``(x1, P1,
-    x2, P2, Pj, nis, attitude)``, the NIS summed over both updates (dof 6)
+    x2, P2, x, Pj, nis, attitude)``, ``x`` the two states stacked
+    (:meth:`TwoStageFilter._stack`), the NIS summed over both updates (dof 6)
     and the frame's attitude at the new errors (the next step's previous
     one: each frame's kinematics chain is computed once per step)."""
     x1, P1, nis1, A1, H1, R1, K1, SI, y, T1 = rotation_stage.step_kernel(*args1)
@@ -123,7 +124,7 @@ def _both_stages(Pj, x2, P2, slots1, args1, args2):
     x2 = x2 + mv(K2, y)
     x2, P2, Pj, nis, att = _translate(Pj, x2, P2, x2, x1, args1[5], cols1, slots1,
                                       7 + cols1.size, args2)
-    return x1, P1, x2, P2, Pj, nis1 + nis, att
+    return x1, P1, x2, P2, np.concatenate((x1, x2)), Pj, nis1 + nis, att
 
 
 def _rank_equation(ws: TwoStageWorkspace, s: TranslationStage, r: RotationStage, slots1, k,
@@ -356,7 +357,7 @@ class TwoStageFilter:
             out = self._advance_switch(0.0, 0)
         elif self.translation is not None:
             self._last = frame
-            out = self._both(frame), 6
+            return self._both(frame), 6
         else:
             self._last = frame
             window = self.cfg.identification_frames(self.setup.motion_model)
@@ -375,9 +376,10 @@ class TwoStageFilter:
         return out
 
     def _both(self, frame: Frame) -> float:
-        """One frame through both stages (:func:`_both_stages`); its NIS."""
+        """One frame through both stages (:func:`_both_stages`, which also
+        stacks ``x``); its NIS."""
         r, s = self.rotation, self.translation
-        r.x, r.P, s.x, s.P, self.joint, nis, self._prev_attitude = _both_stages(
+        r.x, r.P, s.x, s.P, self.x, self.joint, nis, self._prev_attitude = _both_stages(
             self.joint, s.x, s.P, self._slots1, r.arguments(frame, self._prev_attitude),
             s.arguments(frame))
         r.prev, s.t = frame, frame.t
