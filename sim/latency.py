@@ -18,7 +18,10 @@ flatness over 100,000 steps (median of the last 10,000 against the first
 
 Run it as a control loop runs, at real-time priority (``chrt -f 10
 onlinecal bench``): on a shared machine other processes otherwise preempt
-it in scheduler time slices and the p99 measures them, not the step.
+it in scheduler time slices and the p99 measures them, not the step. At
+that priority the timers rest 60 ms (untimed) every 0.4 s, as a control
+loop sleeps between its ticks (``RT_REST``): Linux stops a real-time task
+that never sleeps for 50 ms of every second.
 
 Lives in sim/ because it needs simulated frames (onlinecal never imports
 sim/); registered as an ``onlinecal.commands`` entry point like ``simulate``.
@@ -57,13 +60,35 @@ def estimator_available(name: str) -> bool:
     return name == "full" or importlib.util.find_spec(f"onlinecal.estimators.{name}") is not None
 
 
+#: Linux stops a real-time task (``chrt -f``) that has run
+#: ``/proc/sys/kernel/sched_rt_runtime_us`` (0.95 s by default) of a second
+#: for the rest of that second: a timed loop that never sleeps would put a
+#: ~50 ms stall into one step a second. The timers below rest ``RT_REST``
+#: seconds (untimed) after each ``RT_WORK`` seconds, as a control loop
+#: sleeps between its ticks.
+RT_REST, RT_WORK = 0.06, 0.4
+_rested = [time.perf_counter()]
+
+
+def _rest_if_real_time() -> None:
+    """The rest of ``RT_REST``, due after ``RT_WORK`` seconds since the
+    last one, under a real-time scheduling policy."""
+    now = time.perf_counter()
+    if now - _rested[0] > RT_WORK:
+        if os.sched_getscheduler(0) in (os.SCHED_FIFO, os.SCHED_RR):
+            time.sleep(RT_REST)
+        _rested[0] = time.perf_counter()
+
+
 def step_latencies(cal: oc.Calibrator, frames, pause: float = 0.0) -> np.ndarray:
     """Seconds per ``cal.step`` for each frame (the garbage collector left on:
     a control loop would not switch it off either), with a sleep of
-    ``pause`` seconds before each (untimed)."""
+    ``pause`` seconds before each (untimed), and the real-time rest
+    (``RT_REST``) between steps when due."""
     out = np.empty(len(frames))
     clock = time.perf_counter
     for k, s in enumerate(frames):
+        _rest_if_real_time()
         if pause:
             time.sleep(pause)
         t0 = clock()
@@ -99,6 +124,7 @@ def floor_latencies(n: int, m: int, steps: int, seed: int = 0) -> np.ndarray:
     out = np.empty(steps)
     clock = time.perf_counter
     for k in range(steps):
+        _rest_if_real_time()
         t0 = clock()
         x, P = floor_step(x, P, F, Q, H, R, zs[k], eye)
         out[k] = clock() - t0
@@ -123,6 +149,7 @@ def visualisation_cost(cfg: oc.Config, samples: int, every: int = 1) -> dict:
                             true_motion=world.truth()["motion"], every=every)
         step, record = np.empty(samples), np.empty(samples)
         for k, s in enumerate(frames):
+            _rest_if_real_time()
             t0 = time.perf_counter()
             est = cal.step(s)
             t1 = time.perf_counter()
@@ -278,6 +305,7 @@ def flatness(steps: int = 100_000, window: int = 10_000) -> dict:
     clock = time.perf_counter
     for k in range(steps):
         s = frame(WARMUP + k)
+        _rest_if_real_time()
         t0 = clock()
         cal.step(s)
         t[k] = clock() - t0

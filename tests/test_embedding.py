@@ -207,6 +207,24 @@ def test_bench_command_reports_every_row(capsys):
     assert "full" in idle and "back to back" in idle
 
 
+def test_bench_timers_rest_under_a_real_time_policy(monkeypatch):
+    """Under SCHED_FIFO the bench's timers sleep ``RT_REST`` (untimed) once
+    ``RT_WORK`` seconds have passed since their last rest, and never under
+    the default policy: a real-time task that never sleeps is stopped for
+    50 ms of every second, which would land in one timed step."""
+    import os
+
+    from onlinecal_sim import latency
+    sleeps = []
+    monkeypatch.setattr(latency.time, "sleep", sleeps.append)
+    for policy, expected in ((os.SCHED_OTHER, []), (os.SCHED_FIFO, [latency.RT_REST])):
+        monkeypatch.setattr(latency.os, "sched_getscheduler", lambda pid, p=policy: p)
+        sleeps.clear()
+        latency._rested[0] = latency.time.perf_counter() - 2 * latency.RT_WORK
+        latency.floor_latencies(4, 2, 3)
+        assert sleeps == expected, policy
+
+
 def test_control_loop_demo_points_better_once_calibrated():
     """Three simulated seconds of demos/control_loop.py: once the calibrator
     has run (2nd second on), the live-corrected pointing error is under a
