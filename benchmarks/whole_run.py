@@ -8,7 +8,8 @@ process each step ``--frames`` frames through ``Calibrator.step``, every
 step timed; printed per calibrator: the median of frames 60 on, the
 slowest step, its ratio to that median and the frames of the four
 slowest. Run it at real-time priority (``chrt -f 10``), as
-``onlinecal bench``.
+``onlinecal bench`` (it rests as that does, before each calibrator:
+``onlinecal_sim.latency.RT_REST``).
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ import dataclasses
 import numpy as np
 
 import onlinecal as oc
-from onlinecal_sim.latency import step_latencies
+from onlinecal_sim.latency import rest_if_real_time, step_latencies
 from onlinecal_sim.scenario import build_world, demo_config
 from onlinecal_sim.stream import stream
 
@@ -42,6 +43,7 @@ def main(argv=None) -> None:
             cfg = dataclasses.replace(base, filter=dataclasses.replace(base.filter,
                                                                        estimator=estimator))
             for k in range(args.calibrators):
+                rest_if_real_time()
                 t = step_latencies(oc.Calibrator(world.setup, cfg), frames)
                 median = np.median(t[STEADY_FROM:])
                 slowest = np.argsort(t)[::-1][:4]

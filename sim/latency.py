@@ -19,9 +19,9 @@ flatness over 100,000 steps (median of the last 10,000 against the first
 Run it as a control loop runs, at real-time priority (``chrt -f 10
 onlinecal bench``): on a shared machine other processes otherwise preempt
 it in scheduler time slices and the p99 measures them, not the step. At
-that priority the timers rest 60 ms (untimed) every 0.4 s, as a control
-loop sleeps between its ticks (``RT_REST``): Linux stops a real-time task
-that never sleeps for 50 ms of every second.
+that priority it rests 60 ms (untimed) before it builds each calibrator
+(``RT_REST``): Linux stops a real-time task that never sleeps for 50 ms of
+every second.
 
 Lives in sim/ because it needs simulated frames (onlinecal never imports
 sim/); registered as an ``onlinecal.commands`` entry point like ``simulate``.
@@ -46,8 +46,8 @@ from onlinecal.estimators.batch import calibrate_batch
 from .scenario import build_world, demo_config
 from .stream import stream
 
-__all__ = ["floor_step", "idle_latency", "main", "register_bench", "step_latencies",
-           "visualisation_cost"]
+__all__ = ["floor_step", "idle_latency", "main", "register_bench", "rest_if_real_time",
+           "step_latencies", "visualisation_cost"]
 
 ROBOTS = {"paper_arm": "paper", "puma560": "puma560", "panda": "panda"}   # -> demos/*.toml
 ESTIMATORS = ("full", "two_stage")
@@ -63,18 +63,20 @@ def estimator_available(name: str) -> bool:
 #: Linux stops a real-time task (``chrt -f``) that has run
 #: ``/proc/sys/kernel/sched_rt_runtime_us`` (0.95 s by default) of a second
 #: for the rest of that second: a timed loop that never sleeps would put a
-#: ~50 ms stall into one step a second. The timers below rest ``RT_REST``
-#: seconds (untimed) after each ``RT_WORK`` seconds, as a control loop
-#: sleeps between its ticks.
+#: ~50 ms stall into one step a second. The bench rests ``RT_REST`` seconds
+#: (untimed) before it builds each calibrator, whose run then ends well
+#: inside the second, and every ``RT_WORK`` seconds of a run longer than
+#: that (:func:`flatness`). Not inside a run: the step after a sleep runs
+#: cold (:func:`idle_latency`).
 RT_REST, RT_WORK = 0.06, 0.4
 _rested = [time.perf_counter()]
 
 
-def _rest_if_real_time() -> None:
-    """The rest of ``RT_REST``, due after ``RT_WORK`` seconds since the
-    last one, under a real-time scheduling policy."""
+def rest_if_real_time(after: float = 0.0) -> None:
+    """Under a real-time scheduling policy, sleep ``RT_REST`` if ``after``
+    seconds have passed since the last rest."""
     now = time.perf_counter()
-    if now - _rested[0] > RT_WORK:
+    if now - _rested[0] >= after:
         if os.sched_getscheduler(0) in (os.SCHED_FIFO, os.SCHED_RR):
             time.sleep(RT_REST)
         _rested[0] = time.perf_counter()
@@ -83,12 +85,10 @@ def _rest_if_real_time() -> None:
 def step_latencies(cal: oc.Calibrator, frames, pause: float = 0.0) -> np.ndarray:
     """Seconds per ``cal.step`` for each frame (the garbage collector left on:
     a control loop would not switch it off either), with a sleep of
-    ``pause`` seconds before each (untimed), and the real-time rest
-    (``RT_REST``) between steps when due."""
+    ``pause`` seconds before each (untimed)."""
     out = np.empty(len(frames))
     clock = time.perf_counter
     for k, s in enumerate(frames):
-        _rest_if_real_time()
         if pause:
             time.sleep(pause)
         t0 = clock()
@@ -124,7 +124,6 @@ def floor_latencies(n: int, m: int, steps: int, seed: int = 0) -> np.ndarray:
     out = np.empty(steps)
     clock = time.perf_counter
     for k in range(steps):
-        _rest_if_real_time()
         t0 = clock()
         x, P = floor_step(x, P, F, Q, H, R, zs[k], eye)
         out[k] = clock() - t0
@@ -142,6 +141,7 @@ def visualisation_cost(cfg: oc.Config, samples: int, every: int = 1) -> dict:
 
     world = build_world(cfg.scenario)
     frames = list(stream(world, samples=samples))
+    rest_if_real_time()
     cal = oc.Calibrator(world.setup, cfg)
     with tempfile.TemporaryDirectory(prefix="onlinecal-bench-") as tmp:
         rec = open_recording(Path(tmp) / "bench.rrd")
@@ -149,7 +149,6 @@ def visualisation_cost(cfg: oc.Config, samples: int, every: int = 1) -> dict:
                             true_motion=world.truth()["motion"], every=every)
         step, record = np.empty(samples), np.empty(samples)
         for k, s in enumerate(frames):
-            _rest_if_real_time()
             t0 = time.perf_counter()
             est = cal.step(s)
             t1 = time.perf_counter()
@@ -196,6 +195,7 @@ def _us(seconds) -> float:
 def _warmed_up(world, frames, robot: str, estimator: str) -> tuple[oc.Calibrator, np.ndarray]:
     """A new calibrator of ``robot``'s demo config past the first ``WARMUP``
     frames, and the latencies of those first steps (frame 0 on)."""
+    rest_if_real_time()
     cal = oc.Calibrator(world.setup, _config(robot, estimator))
     return cal, step_latencies(cal, frames[:WARMUP])
 
@@ -296,6 +296,7 @@ def flatness(steps: int = 100_000, window: int = 10_000) -> dict:
         s = base[k % period]
         return oc.Sample(k * dt, s.q, s.uv_left, s.uv_right)
 
+    rest_if_real_time()
     cal = oc.Calibrator(world.setup, cfg)
     for k in range(WARMUP):
         cal.step(frame(k))
@@ -305,7 +306,7 @@ def flatness(steps: int = 100_000, window: int = 10_000) -> dict:
     clock = time.perf_counter
     for k in range(steps):
         s = frame(WARMUP + k)
-        _rest_if_real_time()
+        rest_if_real_time(RT_WORK)
         t0 = clock()
         cal.step(s)
         t[k] = clock() - t0

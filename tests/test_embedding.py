@@ -207,21 +207,24 @@ def test_bench_command_reports_every_row(capsys):
     assert "full" in idle and "back to back" in idle
 
 
-def test_bench_timers_rest_under_a_real_time_policy(monkeypatch):
-    """Under SCHED_FIFO the bench's timers sleep ``RT_REST`` (untimed) once
-    ``RT_WORK`` seconds have passed since their last rest, and never under
-    the default policy: a real-time task that never sleeps is stopped for
-    50 ms of every second, which would land in one timed step."""
+def test_bench_rests_only_under_a_real_time_policy(monkeypatch):
+    """Under SCHED_FIFO the bench sleeps ``RT_REST`` (untimed) before each
+    calibrator, and within a long run once ``RT_WORK`` seconds have passed
+    since its last rest; never under the default policy. A real-time task
+    that never sleeps is stopped for 50 ms of every second, which would
+    land in a timed step."""
     import os
 
     from onlinecal_sim import latency
     sleeps = []
     monkeypatch.setattr(latency.time, "sleep", sleeps.append)
-    for policy, expected in ((os.SCHED_OTHER, []), (os.SCHED_FIFO, [latency.RT_REST])):
+    for policy, expected in ((os.SCHED_OTHER, []), (os.SCHED_FIFO, [latency.RT_REST] * 2)):
         monkeypatch.setattr(latency.os, "sched_getscheduler", lambda pid, p=policy: p)
         sleeps.clear()
-        latency._rested[0] = latency.time.perf_counter() - 2 * latency.RT_WORK
-        latency.floor_latencies(4, 2, 3)
+        latency.rest_if_real_time()
+        latency.rest_if_real_time(latency.RT_WORK)       # not due yet
+        latency._rested[0] -= latency.RT_WORK
+        latency.rest_if_real_time(latency.RT_WORK)       # due
         assert sleeps == expected, policy
 
 
