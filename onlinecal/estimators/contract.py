@@ -27,8 +27,8 @@ __all__ = ["Estimator", "StepResult"]
 
 class StepResult(NamedTuple):
     """The outcome of :meth:`Estimator.step` on one validated frame (a named
-    tuple: one is made every step, and a frozen dataclass costs five times
-    as much to make).
+    tuple: one is made every step, and no immutable record is cheaper to
+    make).
 
     ``reason``: why the frame cannot be used (one of
     ``onlinecal.calibrator.REJECTION_REASONS``; the calibrator then undoes

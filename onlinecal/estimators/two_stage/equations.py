@@ -55,9 +55,8 @@ __all__ = [
 
 class Frame(NamedTuple):
     """One reconstructed frame: time, joint angles, rig-frame object pose
-    ``H`` and its 6x6 left-twist covariance (:func:`reconstruct_pose`). A
-    named tuple: one is made every step, and a frozen dataclass costs four
-    times as much to make."""
+    ``H`` and its 6x6 left-twist covariance (:func:`reconstruct_pose`); a
+    named tuple, as :class:`..contract.StepResult`: one is made every step."""
 
     t: float
     q: np.ndarray
