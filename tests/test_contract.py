@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import onlinecal as oc
-from onlinecal.estimators.contract import Estimator, StepResult
+from onlinecal.estimators.contract import Estimator, StepResult, evolved
 from onlinecal_sim import stream
 
 
@@ -38,3 +38,26 @@ def test_step_result_reads_an_outcome():
     with pytest.raises(AttributeError):
         r.nis = 0.0                                       # frozen
     assert not hasattr(r, "__dict__") and np.isfinite(r.nis)
+
+
+def test_evolved_equals_dataclasses_replace():
+    """The work records' fast replace gives what ``dataclasses.replace``
+    gives, leaves the record it copies alone, stays frozen, and refuses an
+    unknown field as that does."""
+    from onlinecal.estimators.full.window_fit import WindowFit
+    from onlinecal.estimators.two_stage.filter import SwitchReplay
+    a = np.arange(3.0)
+    records = [(WindowFit(0.0, np.eye(3), a, a, a, a, a, np.eye(3), a, a, True, True),
+                {"done": 3, "A": np.eye(2), "passes": 2}),
+               (SwitchReplay(a, a, 5, {"x": a}), {"phase": "replay", "done": 1})]
+    for record, changes in records:
+        before = dict(vars(record))
+        new, ref = evolved(record, **changes), dataclasses.replace(record, **changes)
+        assert type(new) is type(ref) and vars(new).keys() == vars(ref).keys()
+        assert all(vars(new)[k] is vars(ref)[k] for k in vars(ref))
+        assert vars(record) == before
+        with pytest.raises(dataclasses.FrozenInstanceError):
+            new.done = 0
+        with pytest.raises(TypeError, match="no field"):
+            evolved(record, not_a_field=1)
+

@@ -15,6 +15,7 @@ then undoes a step by restoring the attribute dictionary taken before it
 
 from __future__ import annotations
 
+import dataclasses
 from typing import NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
@@ -22,7 +23,7 @@ import numpy as np
 from ..model.dynamics import MotionLayout
 from .identifiability import Identifiability
 
-__all__ = ["Estimator", "StepResult"]
+__all__ = ["Estimator", "StepResult", "evolved"]
 
 
 class StepResult(NamedTuple):
@@ -126,3 +127,25 @@ class Estimator(Protocol):
 
     def load_state(self, state: dict) -> None:
         """Continue from :meth:`state`'s record."""
+
+
+#: a record class -> the names of its fields (:func:`evolved`)
+_FIELD_NAMES: dict[type, frozenset] = {}
+
+
+def evolved(record, **changes):
+    """``dataclasses.replace(record, **changes)`` for a frozen dataclass
+    without ``__post_init__`` or cached properties (the estimators' records
+    of work under way, replaced several times a step): the fields copied,
+    where the generated ``__init__`` sets them one ``object.__setattr__``
+    at a time. An unknown field is a TypeError, as there."""
+    cls = type(record)
+    names = _FIELD_NAMES.get(cls)
+    if names is None:
+        names = _FIELD_NAMES[cls] = frozenset(f.name for f in dataclasses.fields(cls))
+    if not names.issuperset(changes):
+        raise TypeError(f"{cls.__name__} has no field {sorted(set(changes) - names)}")
+    new = object.__new__(cls)
+    new.__dict__.update(record.__dict__)
+    new.__dict__.update(changes)
+    return new

@@ -56,6 +56,7 @@ from ...model.dynamics import MotionPoint
 from ...numerics.rotations import exp_so3, log_so3
 from ...numerics.spd import scaled_inverse
 from ..batch import gauge
+from ..contract import evolved
 from ..frame_check import deletion_drops, verdict_of
 from ..identifiability import Identifiability
 from .variance import fit_component, sigma_of
@@ -186,18 +187,18 @@ class WindowFit:
                 room = (budget - spent) // per
                 if room <= 0:
                     if not forced:
-                        return dataclasses.replace(job, waited=True), None
+                        return evolved(job, waited=True), None
                     room, forced = 1, False
                 take = pending[:room]
                 complete = len(take) == len(pending)
                 job = job._linearise(filt, window, take, end if complete else take[-1] + 1)
                 spent += per * len(take)
                 if not complete:
-                    return dataclasses.replace(job, waited=False), None
+                    return evolved(job, waited=False), None
                 continue
             units, piece = job._piece(filt, window)
             if spent + units > budget and not forced:
-                return dataclasses.replace(job, waited=True), None
+                return evolved(job, waited=True), None
             job, outcome = piece()
             spent, forced = spent + units, False
             if job is None:
@@ -241,7 +242,7 @@ class WindowFit:
                 cov, step = self.solved[:2]
                 joined.append(float(deletion_drops(r - J @ step, J, cov, [r.size],
                                                    fitted=False)[0]))
-        return dataclasses.replace(self, A=A, g=g, res=tuple(res), jac=tuple(jac),
+        return evolved(self, A=A, g=g, res=tuple(res), jac=tuple(jac),
                                    costs=tuple(costs), done=done, joined=tuple(joined))
 
     def _deviation(self) -> np.ndarray:
@@ -268,10 +269,10 @@ class WindowFit:
                                   False), None
         cov, step = job._solution(prior_res)
         if job.end is None:
-            job = dataclasses.replace(job, solved=(cov, step, prior_res, len(job.res)))
+            job = evolved(job, solved=(cov, step, prior_res, len(job.res)))
             return job._ended(filt, window) if not job.screen else (job, None)
         accepted = (job.R, job.x, job.e, step, len(job.costs), cost)
-        job = dataclasses.replace(job, accepted=accepted)
+        job = evolved(job, accepted=accepted)
         final = np.max(np.abs(step) / np.sqrt(np.diag(cov))) < STEP_SIGMAS \
             or job.passes + 2 >= MAX_PASSES
         return job._retry(accepted, 1.0, 0, final), None
@@ -298,7 +299,7 @@ class WindowFit:
         res = [self.res[k] - self.jac[k] @ step for k in frames]
         drops = deletion_drops(np.concatenate(res), np.vstack([self.jac[k] for k in frames]),
                                cov, [r.size for r in res])
-        return dataclasses.replace(self, drops=self.drops + tuple(drops.tolist()),
+        return evolved(self, drops=self.drops + tuple(drops.tolist()),
                                    sumsq=self.sumsq + sum(float(r @ r) for r in res))
 
     def _moved(self, R, x, e, d):
@@ -315,7 +316,7 @@ class WindowFit:
         step, over the fit's frames (``final``: over every frame up to the
         current one)."""
         R, x, e = self._moved(*acc[:3], fraction * acc[3])
-        return dataclasses.replace(self, R=R, x=x, e=e, passes=self.passes + 1,
+        return evolved(self, R=R, x=x, e=e, passes=self.passes + 1,
                                    backtracks=backtracks, end=None if final else self.end,
                                    done=0, A=None, g=None, res=(), jac=(),
                                    costs=(), solved=None, drops=(), sumsq=0.0, joined=())
@@ -332,7 +333,7 @@ class WindowFit:
                       f.cfg.identifiability_threshold, f.cfg.time_offset_std)
         active = np.array([i for i, n in enumerate(f.names) if ident.identifiable[n]])
         keep = np.concatenate([np.arange(m), m + active])
-        return dataclasses.replace(
+        return evolved(
             self, rank=False, ident=ident, cols=self.cols[keep], prior=self.prior[keep],
             offset=self.offset[keep], A=self.A[np.ix_(keep, keep)], g=self.g[keep],
             jac=tuple(J[:, keep] for J in self.jac))
@@ -358,7 +359,7 @@ class WindowFit:
         if verdict is None:
             return None, None
         if verdict != "explained":
-            job = dataclasses.replace(self, excluded=self.excluded + (kept[verdict].t,),
+            job = evolved(self, excluded=self.excluded + (kept[verdict].t,),
                                       deleted=self.deleted + 1, accepted=None, passes=0,
                                       end=len(window))
             return job._retry((R, x, e, np.zeros(self.cols.size)), 0.0, 0, False), None
@@ -371,7 +372,7 @@ class WindowFit:
                                      self.sigma, self.A, cov)
             sigma = sigma_of(variance) or self.sigma
             if abs(sigma / self.sigma - 1) > SIGMA_TOL and self.sigma_passes < SIGMA_PASSES:
-                job = dataclasses.replace(self, sigma=sigma, sigma_passes=self.sigma_passes + 1,
+                job = evolved(self, sigma=sigma, sigma_passes=self.sigma_passes + 1,
                                           accepted=None)
                 return job._retry((R, x, e, np.zeros(self.cols.size)), 0.0, 0, True), None
         L, now = filt.layout, window[-1].t

@@ -55,7 +55,7 @@ from ...model.setup import Setup
 from ...numerics.kernel_cache import announce_compile
 from ...numerics.rotations import exp_so3
 from ...numerics.small_matrices import mv
-from ..contract import StepResult
+from ..contract import StepResult, evolved
 from ..identifiability import Identifiability
 from ..identifiability import warm_up as load_rank_test
 from . import rotation_stage, translation_stage
@@ -480,7 +480,7 @@ class TwoStageFilter:
         done = len(rows)
         budget -= ROW_UNITS * (done - job.done)
         if 1 + done < job.end or (budget < PHASE_UNITS and done > job.done):
-            return dataclasses.replace(job, done=done, rows=tuple(rows))
+            return evolved(job, done=done, rows=tuple(rows))
         self._ident2 = ident = translation_rank(self.setup, rows,
                                                 self.cfg.identifiability_threshold)
         cols = np.array([i for i, nm in enumerate(self.names[n2:]) if ident.identifiable[nm]],
@@ -492,7 +492,7 @@ class TwoStageFilter:
         ref = self._frames[0]
         s = TranslationStage.start(self.setup, self.cfg, self.ws, cols, ref,
                                    self.ws.attitude(ref, job.e), job.k)
-        return dataclasses.replace(job, phase="replay", done=0, rows=(), stage=s.state(),
+        return evolved(job, phase="replay", done=0, rows=(), stage=s.state(),
                                    joint=joint_covariance(self.rotation.P, s.P), x_lin=x_lin)
 
     def _replay(self, job: SwitchReplay, budget: int):
@@ -517,14 +517,14 @@ class TwoStageFilter:
         done = job.done + len(frames)
         budget -= REPLAY_UNITS * len(frames)
         if 1 + done < job.end or (job.x_lin is None and budget < PHASE_UNITS and frames):
-            return dataclasses.replace(job, done=done, stage=s.state(), joint=joint), (0.0, 0)
+            return evolved(job, done=done, stage=s.state(), joint=joint), (0.0, 0)
         if job.x_lin is None:
             return self._replay_pass(job, s.cols, s.x.copy()), (0.0, 0)
         self.translation, self.joint, self._prev_attitude = s, joint, att
         self.identifiability = combine(self.names, self._ident1, self._ident2)
         self._index_slots()
         self._frames, self.stage = [], "translation"
-        job = dataclasses.replace(job, phase="queue") if self._queue else None
+        job = evolved(job, phase="queue") if self._queue else None
         return job, (nis, 3)
 
     # -- checkpoint (onlinecal.checkpoint) and the calibrator's restart copies
