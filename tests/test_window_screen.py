@@ -119,14 +119,14 @@ def test_every_step_relinearises_at_most_the_budget_and_fits_end(monkeypatch):
     count, not a time)."""
     import dataclasses
 
-    from onlinecal.estimators.full import window_fit
     from onlinecal.estimators.full.filter import POSE_TEST_UNITS, UPDATE_UNITS
+    from onlinecal.estimators.full.workspace import FrameWorkspace
     from onlinecal.model.config import Config
     world = build_world(Config().scenario)
     frames = list(stream(world, samples=70))
     calls = []
-    rows = window_fit._frame_rows
-    monkeypatch.setattr(window_fit, "_frame_rows", lambda *a: calls.append(1) or rows(*a))
+    rows = FrameWorkspace.fit_rows                  # a frame relinearised in a window fit
+    monkeypatch.setattr(FrameWorkspace, "fit_rows", lambda *a: calls.append(1) or rows(*a))
     for budget in (26, 20):
         cal = oc.Calibrator(world.setup, dataclasses.replace(Config().filter,
                                                              step_budget=budget))

@@ -233,8 +233,10 @@ class WindowFit:
         res, jac, costs = list(self.res), list(self.jac), list(self.costs)
         joined = list(self.joined)
         for k in frames:
-            r, J = _frame_rows(filt, self.R, self.x, self.t, self.e, window[k], links, A, g,
-                               self.sigma)
+            # a frame's whitened residual and Jacobian over the motion at t
+            # and the links, their normal equations added to A, g
+            r, J = filt._workspace.fit_rows(filt.layout, self.R, self.x, self.t, window[k],
+                                            self.e, links, filt._every_point, self.sigma, A, g)
             res.append(r)
             jac.append(J)
             costs.append(float(r @ r))
@@ -243,7 +245,7 @@ class WindowFit:
                 joined.append(float(deletion_drops(r - J @ step, J, cov, [r.size],
                                                    fitted=False)[0]))
         return evolved(self, A=A, g=g, res=tuple(res), jac=tuple(jac),
-                                   costs=tuple(costs), done=done, joined=tuple(joined))
+                       costs=tuple(costs), done=done, joined=tuple(joined))
 
     def _deviation(self) -> np.ndarray:
         """The iterate's deviation from the start over ``cols``."""
@@ -300,7 +302,7 @@ class WindowFit:
         drops = deletion_drops(np.concatenate(res), np.vstack([self.jac[k] for k in frames]),
                                cov, [r.size for r in res])
         return evolved(self, drops=self.drops + tuple(drops.tolist()),
-                                   sumsq=self.sumsq + sum(float(r @ r) for r in res))
+                       sumsq=self.sumsq + sum(float(r @ r) for r in res))
 
     def _moved(self, R, x, e, d):
         """The iterate ``(R, x, e)`` moved by ``d`` over ``cols``."""
@@ -317,9 +319,9 @@ class WindowFit:
         current one)."""
         R, x, e = self._moved(*acc[:3], fraction * acc[3])
         return evolved(self, R=R, x=x, e=e, passes=self.passes + 1,
-                                   backtracks=backtracks, end=None if final else self.end,
-                                   done=0, A=None, g=None, res=(), jac=(),
-                                   costs=(), solved=None, drops=(), sumsq=0.0, joined=())
+                       backtracks=backtracks, end=None if final else self.end,
+                       done=0, A=None, g=None, res=(), jac=(),
+                       costs=(), solved=None, drops=(), sumsq=0.0, joined=())
 
     def _rank_tested(self, filt) -> WindowFit:
         """The first pass's rank test (every parameter, at the start): the
@@ -360,8 +362,8 @@ class WindowFit:
             return None, None
         if verdict != "explained":
             job = evolved(self, excluded=self.excluded + (kept[verdict].t,),
-                                      deleted=self.deleted + 1, accepted=None, passes=0,
-                                      end=len(window))
+                          deleted=self.deleted + 1, accepted=None, passes=0,
+                          end=len(window))
             return job._retry((R, x, e, np.zeros(self.cols.size)), 0.0, 0, False), None
         if len(self.res) > n:
             cov, step = self._solution(prior_res)
@@ -373,7 +375,7 @@ class WindowFit:
             sigma = sigma_of(variance) or self.sigma
             if abs(sigma / self.sigma - 1) > SIGMA_TOL and self.sigma_passes < SIGMA_PASSES:
                 job = evolved(self, sigma=sigma, sigma_passes=self.sigma_passes + 1,
-                                          accepted=None)
+                              accepted=None)
                 return job._retry((R, x, e, np.zeros(self.cols.size)), 0.0, 0, True), None
         L, now = filt.layout, window[-1].t
         R, x, F = L.propagate(R, x, self.t, now - self.t)
@@ -407,14 +409,6 @@ class WindowFit:
         if st.get("ident") is not None:
             st["ident"] = Identifiability.from_plain(st["ident"])
         return cls(**st)
-
-
-def _frame_rows(filt, R, x, t: float, errors, s, links, A, g, sigma: float):
-    """Whitened residual ``(z - uv) / sigma`` of a frame's coordinates and its
-    Jacobian over the motion at ``t`` and the link errors ``links``, their
-    normal equations added to ``A``, ``g`` (the workspace's ``fit_rows``)."""
-    return filt._workspace.fit_rows(filt.layout, R, x, t, s, errors, links, filt._every_point,
-                                    sigma, A, g)
 
 
 def warm_up() -> None:

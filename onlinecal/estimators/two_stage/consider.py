@@ -97,9 +97,7 @@ def innovation2(P, H21, H22, R):
     :func:`update2` take."""
     d1 = H21.shape[1]
     HP = mm(H21, P[:d1]) + mm(H22, P[d1:])
-    S = mm(np.ascontiguousarray(HP[:, :d1]), H21.T) + mm(np.ascontiguousarray(HP[:, d1:]),
-                                                          H22.T) + R
-    return HP, _sym(S)
+    return HP, _sym(mm(HP[:, :d1], H21.T) + mm(HP[:, d1:], H22.T) + R)
 
 
 @njit(**_JIT)
@@ -108,8 +106,8 @@ def update2(P, HP, S, K2):
     (``HP``, ``S`` of :func:`innovation2`): Joseph's ``P - K H P - (K H P)^T
     + K S K^T``, of which only the cross and filter-2 blocks change."""
     d1 = P.shape[0] - K2.shape[0]
-    B_new = P[:d1, d1:] - mm(np.ascontiguousarray(HP[:, :d1]).T, K2.T)
-    KHC = mm(K2, np.ascontiguousarray(HP[:, d1:]))  # and its transpose
+    B_new = P[:d1, d1:] - mm(HP[:, :d1].T, K2.T)
+    KHC = mm(K2, HP[:, d1:])                        # and its transpose
     C_new = P[d1:, d1:] - KHC - KHC.T + mm(mm(K2, S), K2.T)
     out = P.copy()
     out[:d1, d1:] = B_new

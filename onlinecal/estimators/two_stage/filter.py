@@ -493,7 +493,7 @@ class TwoStageFilter:
         s = TranslationStage.start(self.setup, self.cfg, self.ws, cols, ref,
                                    self.ws.attitude(ref, job.e), job.k)
         return evolved(job, phase="replay", done=0, rows=(), stage=s.state(),
-                                   joint=joint_covariance(self.rotation.P, s.P), x_lin=x_lin)
+                       joint=joint_covariance(self.rotation.P, s.P), x_lin=x_lin)
 
     def _replay(self, job: SwitchReplay, budget: int):
         """Replay the frames ``budget`` units have room for (one at least); a
