@@ -1,19 +1,20 @@
-"""Is stage 2's dependence on stage 1 linear over stage 1's errors?
+"""Is Kay's stage 2 linear over his stage 1's errors?
 
     python -m benchmarks.two_stage_linearity [--scenario NAME | CONFIG.toml]
                                              [--samples 200] [--seed 0]
 
-One two-stage run (demos/NAME.toml, default puma560). Its reported joint
-covariance treats stage 2's a/d errors as linear in stage 1's theta/alpha
-errors (the consider analysis of ``two_stage.consider``). This takes the
-batch least squares of eq. (38) over the run's frames
-(``two_stage.batch.solve_translation``) at stage 1's final theta/alpha and
-at the true ones (the truth in the run's gauge; stage 1's k held), and
-prints, per a/d error, how far that move is from its tangent (the
-Jacobian of the same solve at the estimate) in the a/d's 1-sigma given
-theta/alpha; with stage 1's theta/alpha errors and their 1-sigmas. Where
-the move is many of those 1-sigmas off its tangent, no linear propagation
-of stage 1's errors gives honest error bars for a/d.
+One two-stage run's frames (demos/NAME.toml, default puma560). Kay's
+stage 2 solves eq. (38) at his stage 1's theta/alpha, the rotations' fit
+alone. This takes that fit over the frames (``two_stage.batch.solve_rotation``)
+and the batch least squares of eq. (38) (``two_stage.batch.solve_translation``)
+at its theta/alpha and at the true ones (the truth in the run's gauge; the
+fit's k held), and prints, per a/d error, how far that move is from its
+tangent (the Jacobian of the same solve at the fit) in the a/d's 1-sigma
+given theta/alpha; with the fit's theta/alpha errors and their 1-sigmas.
+Where the move is many of those 1-sigmas off its tangent, no linear
+propagation of the rotation fit's errors gives honest error bars for a/d:
+the reason the filter's eq. (38) updates correct theta/alpha and k too
+(``two_stage.joint``).
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from onlinecal import load_config
-from onlinecal.estimators.two_stage.batch import solve_translation
+from onlinecal.estimators.two_stage.batch import solve_rotation, solve_translation
 from onlinecal.estimators.two_stage.equations import frame_of
 from onlinecal_sim.scenario import build_world, demo_config
 from onlinecal_sim.study import run_online, truth_for
@@ -52,12 +53,13 @@ def main(argv=None) -> None:
     truth = truth_for(world, [nm for nm in names if nm not in run.names]).vector(names)
     frames = [frame_of(setup, x, f.noise) for x in run.frames]
     x0, P0 = s.prior
+    rot = solve_rotation(setup, frames, r.cols, f.k0,
+                         np.where(r.cols < n, f.cfg.std_theta, f.cfg.std_alpha))
 
     def stage2(angles):
-        return solve_translation(setup, s.ref, frames[1:], angles, r.k, s.E, s.cols, x0,
-                                 P0)[0][:s.nv]
+        return solve_translation(setup, s.ref, frames[1:], angles, rot.k, s.E, s.cols, x0, P0)
 
-    estimated = r.angle_errors()
+    estimated = rot.angles
     true = np.zeros(2 * n)
     true[r.cols] = truth[r.cols]
     G = np.empty((s.nv, r.cols.size))
@@ -65,17 +67,14 @@ def main(argv=None) -> None:
         up, down = estimated.copy(), estimated.copy()
         up[c] += STEP
         down[c] -= STEP
-        G[:, j] = (stage2(up) - stage2(down)) / (2 * STEP)
-    move = stage2(true) - stage2(estimated)
+        G[:, j] = (stage2(up)[0][:s.nv] - stage2(down)[0][:s.nv]) / (2 * STEP)
+    at_fit, cov = stage2(estimated)
+    move = stage2(true)[0][:s.nv] - at_fit[:s.nv]
     tangent = G @ (true - estimated)[r.cols]
-    # the a/d's covariance given stage 1's state, from the reported joint one
-    # (k's block is rank 3: a pseudo-inverse)
-    P, d1 = f.joint, r.dim
-    B = P[d1:, :d1] @ np.linalg.pinv(P[:d1, :d1], rcond=1e-10)
-    given = np.sqrt(np.diag(P[d1:, d1:] - B @ P[:d1, d1:])[:s.nv])
-    std1 = np.sqrt(np.diag(P)[r.u])
+    given = np.sqrt(np.diag(cov)[:s.nv])
+    std1 = np.sqrt(np.diag(rot.cov)[3:])
     print(f"{args.scenario}: {args.samples} frames, seed {args.seed}")
-    print("stage 1 theta/alpha error / its 1-sigma (deg): " + ", ".join(
+    print("rotation fit's theta/alpha error / its 1-sigma (deg): " + ", ".join(
         f"{names[c]} {np.degrees(estimated[c] - true[c]):+.3f} / {np.degrees(v):.3f}"
         for c, v in zip(r.cols, std1)))
     print(f"{'a/d':>5} {'1-sigma given theta/alpha':>26} {'move - tangent':>15} "

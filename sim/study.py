@@ -149,12 +149,13 @@ def nis_total(runs) -> tuple[float, int]:
 
 
 def two_stage_batch(run: Run, N: int) -> np.ndarray:
-    """The batch least squares of Kay's equations over the first N frames of a
-    two-stage run, with its filter's priors, gauge and noise model: stage 1 the
+    """The batch fit of Kay's equations over the first N frames of a
+    two-stage run, with its filter's priors, gauge and noise model: the
     maximum-likelihood fit of the attitudes eq. (33) differences (its MA(1)
-    GLS), stage 2 the least squares of eq. (38) at that stage-1 solution.
-    The link errors over ``run.names`` (stage 1's, then stage 2's)."""
-    from onlinecal.estimators.two_stage.batch import solve_rotation, solve_translation
+    GLS) and the least squares of eq. (38), jointly
+    (:func:`onlinecal.estimators.two_stage.batch.solve_joint`). The link
+    errors over ``run.names`` (stage 1's, then stage 2's)."""
+    from onlinecal.estimators.two_stage.batch import solve_joint
     from onlinecal.estimators.two_stage.equations import frame_of
 
     f = run.calibrator._filter
@@ -162,10 +163,9 @@ def two_stage_batch(run: Run, N: int) -> np.ndarray:
     frames = [frame_of(setup, s, f.noise) for s in run.frames[:N]]
     s1, s2 = f.rotation, f.translation
     std = np.where(s1.cols < setup.robot.n, cfg.std_theta, cfg.std_alpha)
-    rot = solve_rotation(setup, frames, s1.cols, f.k0, prior_std=std)
     x0, P0 = s2.prior
-    tr, _ = solve_translation(setup, s2.ref, frames[1:], rot.angles, rot.k, s2.E, s2.cols, x0, P0)
-    return np.r_[rot.angles[s1.cols], tr[:s2.nv]]
+    angles, tr = solve_joint(setup, frames, s1.cols, f.k0, std, s2.ref, s2.E, s2.cols, x0, P0)
+    return np.r_[angles[s1.cols], tr[:s2.nv]]
 
 
 def nees_band(runs: int, dof: int, probability: float = 0.95) -> tuple[float, float]:

@@ -175,6 +175,7 @@ def test_two_stage_stage1_rank_rows_equal_the_reference_rank_test(paper_world):
     assert f._ident1.identifiable == ref.identifiable
     for name, ratio in ref.ratio.items():
         assert abs(f._ident1.ratio[name] - ratio) <= 1e-8 * max(1.0, ratio), name
-    new = rotation_rank(paper_world.setup, frames, [f.ws.attitude(fr, e) for fr in frames],
-                        f.k0, cfg.identifiability_threshold)
-    assert new.ratio == f._ident1.ratio
+    new, carried = rotation_rank(paper_world.setup, frames,
+                                 [f.ws.attitude(fr, e) for fr in frames], f.k0,
+                                 cfg.identifiability_threshold)
+    assert new.ratio == f._ident1.ratio and carried == f._carried == ()

@@ -190,10 +190,13 @@ def test_stages_and_quaternion_hygiene(paper_world):
 
 @pytest.mark.parametrize("demo", ["paper", "puma560", "panda"])
 def test_identifiability_is_found_per_stage(demo):
-    """Base four for every arm; the PUMA's parallel pair: theta3 in stage 1
-    (identical orientation columns), d3 in stage 2 (before it, the a/d
-    errors are reported at their prior, not estimated yet; its rank test spread
-    over the steps after the switch: stage 2 runs by 30 samples later)."""
+    """Base four for every arm; the PUMA's parallel pair: theta3 has the
+    orientation column of theta2, so stage 1 carries it (reported
+    identifiable, at its prior along the pair's split) and stage 2's test,
+    which tells the split from the centroid, keeps it; d3 is pinned in
+    stage 2 (before it, the a/d errors are reported at their prior, not
+    estimated yet; its rank test spread over the steps after the switch:
+    stage 2 runs by 30 samples later)."""
     from onlinecal.io.result import result_dict
     cfg = oc.load_config(ROOT / "demos" / f"{demo}.toml")
     world = build_world(cfg.scenario)
@@ -202,9 +205,9 @@ def test_identifiability_is_found_per_stage(demo):
         est = cal.step(s)
         if k == cfg.filter.identification_frames(world.setup.motion_model):
             pinned = {n for n, ok in est.identifiable.items() if not ok}
-            stage1 = {n for n in pinned if n.startswith(ANGLES)}
-            assert stage1 == {"theta1", "alpha0"} | ({"theta3"} if demo == "puma560" else set())
-            assert pinned == stage1
+            assert pinned == {"theta1", "alpha0"}
+            assert cal._filter._carried == (("theta3",) if demo == "puma560" else ())
+            assert set(cal._filter._ident1.pinned) == pinned | set(cal._filter._carried)
             # a/d: identifiable, not estimated yet, at their prior
             ad = [n for n in world.setup.robot.parameter_names if not n.startswith(ANGLES)]
             assert list(est.not_estimated) == ad
@@ -218,7 +221,7 @@ def test_identifiability_is_found_per_stage(demo):
     assert est.not_estimated == ()
     assert est.stage == "translation"
     pinned = {n for n, ok in est.identifiable.items() if not ok}
-    extra = {"theta3", "d3"} if demo == "puma560" else set()
+    extra = {"d3"} if demo == "puma560" else set()
     assert pinned == {"theta1", "alpha0", "a0", "d1"} | extra
     ratio = cal._filter.identifiability.ratio
     assert max(ratio[n] for n in pinned) < 1e-6
@@ -249,15 +252,18 @@ def test_nees_and_nis_are_inside_their_chi2_bands(default_runs):
 
 
 def test_online_equals_batch(default_runs):
-    """At N = 100 the online estimate is within 0.2 of its 1-sigma of the batch
-    least squares of the same equations: stage 1 the maximum-likelihood fit
-    of the attitudes eq. (33) differences (its MA(1) GLS), stage 2 the least
-    squares of eq. (38) at the batch stage-1 solution, both with the
-    filter's prior."""
+    """At N = 100 the online estimate is within 0.3 of its 1-sigma of the
+    batch fit of the same equations with the filter's priors: the
+    maximum-likelihood fit of the attitudes eq. (33) differences (its MA(1)
+    GLS) and the least squares of eq. (38), jointly (solve_joint). The
+    batch takes a frame's rotation and centroid errors as independent;
+    the filter keeps their correlation (canonical ~0.19) for the frames
+    after the switch, and relinearises once per update: 0.3, not the
+    0.2 of a sequential fit at fixed stage-1 values."""
     _, out, _, _ = default_runs
     for r in out[:2]:
         diff = r.estimates[100] - two_stage_batch(r, 100)
-        assert np.all(np.abs(diff) < 0.2 * r.std[100]), diff / r.std[100]
+        assert np.all(np.abs(diff) < 0.3 * r.std[100]), diff / r.std[100]
 
 
 def test_low_noise_meets_the_papers_convergence():

@@ -147,9 +147,9 @@ def random_spd(rng, d):
 
 
 def test_joint_covariance_equals_the_dense_joseph_form(rng):
-    """The blockwise filter-1 follow and filter-2 update of .consider equal
-    the Joseph form on the whole joint matrix (module doc of .consider)."""
-    from onlinecal.estimators.two_stage.consider import (
+    """The blockwise filter-1 follow and filter-2 update of .joint equal
+    the Joseph form on the whole joint matrix (module doc of .joint)."""
+    from onlinecal.estimators.two_stage.joint import (
         add2,
         follow1,
         innovation2,
@@ -181,15 +181,30 @@ def test_joint_covariance_equals_the_dense_joseph_form(rng):
     J2 = add2(J, q2)
     assert np.array_equal(J2, J + np.diag(np.r_[np.zeros(d1), q2]))
     H21, H22 = rng.standard_normal((3, d1)), rng.standard_normal((3, d2))
-    K2, R2 = rng.standard_normal((d2, 3)), random_spd(rng, 3)
+    R2 = random_spd(rng, 3)
     H = np.hstack([H21, H22])
     y = rng.standard_normal(3)
     HP, S = innovation2(J2, H21, H22, R2)
     assert close(HP, H @ J2) and close(S, H @ J2 @ H.T + R2) and np.array_equal(S, S.T)
     assert np.isclose(nis2(S, y), y @ np.linalg.solve(H @ J2 @ H.T + R2, y), rtol=1e-12)
-    ref = joseph(J2, np.vstack([np.zeros((d1, 3)), K2]), H, R2)
-    J3 = update2(J2, HP, S, K2)
-    assert close(J3, ref) and np.array_equal(J3, J3.T)
+    K_ref = J2 @ H.T @ np.linalg.inv(H @ J2 @ H.T + R2)
+    K, J3 = update2(J2, HP, S)
+    assert close(K, K_ref) and close(J3, joseph(J2, K_ref, H, R2)) and np.array_equal(J3, J3.T)
+
+
+def test_pinning_is_the_limit_of_an_exact_measurement(rng):
+    """condition_on_zero equals a Kalman update on ``x_s = 0`` with a noise
+    vanishing against P (1e-14 of it), and leaves those errors at 0 with
+    no variance."""
+    from onlinecal.estimators.two_stage.joint import condition_on_zero
+    d, s = 9, [2, 6]
+    P, x = random_spd(rng, d), rng.standard_normal(d)
+    H = np.eye(d)[s]
+    R = 1e-14 * np.eye(len(s))
+    K = P @ H.T @ np.linalg.inv(H @ P @ H.T + R)
+    xc, Pc = condition_on_zero(x, P, s)
+    assert close(xc, x - K @ (H @ x), 1e-9) and close(Pc, joseph(P, K, H, R), 1e-9)
+    assert np.allclose(xc[s], 0.0, atol=1e-12) and np.allclose(Pc[np.ix_(s, s)], 0.0, atol=1e-12)
 
 
 @pytest.mark.parametrize("reflect", [False, True])
@@ -253,12 +268,14 @@ def filterpy_step(x, P, F, Q, H, h, R):
 
 
 def test_stage_steps_equal_filterpy(running_two_stage):
-    """One compiled stage-1 and one stage-2 step equal filterpy's
-    ExtendedKalmanFilter.predict/update on identical inputs (x, P, F, Q, H,
-    h, R) to rounding (1e-12 relative): the compiled Joseph form is the
-    textbook EKF filterpy implements. Stage 1 then renormalises k."""
+    """One compiled stage-1 step and one joint eq. (38) update equal
+    filterpy's ExtendedKalmanFilter.predict/update on identical inputs (x,
+    P, F, Q, H, h, R) to rounding (1e-12 relative): the compiled Joseph form
+    is the textbook EKF filterpy implements. Both then renormalise k, and
+    the eq. (38) step returns the frame's attitude at its updated errors."""
     from onlinecal.estimators.two_stage import rotation_stage, translation_stage
-    from onlinecal.estimators.two_stage.kernels import normalise_quaternion
+    from onlinecal.estimators.two_stage.filter import _translate
+    from onlinecal.estimators.two_stage.kernels import frame_attitude, normalise_quaternion
     from onlinecal.estimators.two_stage.rotation_stage import with_angle_errors
     f, frame = running_two_stage
     r, s = f.rotation, f.translation
@@ -274,10 +291,19 @@ def test_stage_steps_equal_filterpy(running_two_stage):
     assert close(x1, ref_x, 1e-12) and close(P1, ref_P, 1e-12) and close(T, ref_T, 1e-12)
     assert close(K, ekf.K, 1e-12) and close(SI, ekf.SI, 1e-12) and close(y, ekf.y, 1e-12)
     assert np.isclose(nis, ekf.y @ ekf.SI @ ekf.y, rtol=1e-12)
-    slot = r.n_new.start
-    x2, P2, q2, h, H22, R2, _, K2, _ = translation_stage.step_kernel(
-        s.x, s.P, s.x, with_angle_errors(f.ws.parameters, r.cols, x1), x1[:4], x1[slot:slot + 3],
-        slot, r.cols, f._slots1, x1.size, *s.arguments(frame))
-    ekf = filterpy_step(s.x, s.P, np.eye(s.dim), np.diag(q2), H22, h, R2)
-    assert close(x2, ekf.x, 1e-12) and close(P2, ekf.P, 1e-12) and close(K2, ekf.K, 1e-12)
+    # eq. (38), from the state before that step: the joint EKF over both stages
+    slot, d1 = r.n_new.start, r.dim
+    x1, x2, J, nis, att = _translate(f.joint, s.x, s.x, r.x, f.ws.parameters, r.cols, f._slots1,
+                                     slot, s.arguments(frame))
+    q2, h, H22, R2, H21 = translation_stage.equation_kernel(
+        s.x, s.x, with_angle_errors(f.ws.parameters, r.cols, r.x), r.k, r.x[slot:slot + 3], slot,
+        r.cols, f._slots1, d1, *s.arguments(frame))
+    ekf = filterpy_step(np.r_[r.x, s.x], f.joint, np.eye(f.dim), np.diag(np.r_[np.zeros(d1), q2]),
+                        np.hstack([H21, H22]), h, R2)
+    ref_x, ref_P, _ = normalise_quaternion(ekf.x, ekf.P)
+    assert close(np.r_[x1, x2], ref_x, 1e-12) and close(J, ref_P, 1e-12)
+    assert np.isclose(nis, ekf.y @ ekf.SI @ ekf.y, rtol=1e-12)
+    ref_att = frame_attitude(with_angle_errors(f.ws.parameters, r.cols, x1), frame.q, f.ws.mount,
+                             frame.H)
+    assert all(np.array_equal(a, b) for a, b in zip(att, ref_att))
     assert q2.any() or not (f.cfg.q_link_length or f.cfg.q_translation)

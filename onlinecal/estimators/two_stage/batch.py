@@ -7,7 +7,9 @@ differences eq. (33) takes (equivalent to the generalised least squares of
 eq. (33) with its block-tridiagonal MA(1) covariance, docs/model.md section
 6(a), without that objective's parameter-dependent weights). Stage 2 is
 the least squares of eq. (38) at fixed stage-1 values; eq. (38) is linear
-in its unknowns, so one solve is exact.
+in its unknowns, so one solve is exact. The joint fit minimises both at
+once over every unknown: what the filter's joint update
+(:mod:`.joint`) converges to once stage 2 runs.
 """
 
 from __future__ import annotations
@@ -22,7 +24,7 @@ from scipy.spatial.transform import Rotation
 from ...model.setup import Setup
 from .equations import attitude, translation_equation
 
-__all__ = ["RotationSolution", "solve_rotation", "solve_translation"]
+__all__ = ["RotationSolution", "solve_joint", "solve_rotation", "solve_translation"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -35,6 +37,30 @@ class RotationSolution:
     angles: np.ndarray
     cov: np.ndarray
     chi2: float
+
+
+def _rotation_residuals(setup: Setup, frames, cols, prior_std):
+    """:func:`solve_rotation`'s whitened residuals as a function of
+    ``[rotation vector of k (3), of the first attitude's correction (3),
+    theta/alpha errors (cols)]``, prior rows included."""
+    n = setup.robot.n
+    prior = np.zeros(cols.size) if prior_std is None else 1.0 / np.asarray(prior_std, float)
+    whiten = np.array([np.linalg.inv(np.linalg.cholesky(f.C[:3, :3])) for f in frames])
+    steps = [(f.t - frames[0].t) / setup.sample_interval for f in frames]
+    R00 = setup.robot.fk(frames[0].q)[:3, :3] @ frames[0].H[:3, :3]
+    qs, RH = np.array([f.q for f in frames]), np.array([f.H[:3, :3] for f in frames])
+
+    def fun(th):
+        e = np.zeros(4 * n)
+        e[cols] = th[6:]
+        R0 = Rotation.from_rotvec(th[3:6]).as_matrix() @ R00
+        Rp = Rotation.from_rotvec(np.multiply.outer(steps, th[:3])).as_matrix() @ R0
+        RT = setup.robot.with_errors(e).fk(qs)[:, :3, :3]
+        err = Rotation.from_matrix(RT @ RH @ np.swapaxes(Rp, 1, 2)).as_rotvec()
+        res = np.einsum("jab,jcb,jc->ja", whiten, RT, err)
+        return np.concatenate([res.ravel(), prior * th[6:]])
+
+    return fun
 
 
 def solve_rotation(setup: Setup, frames, cols, k0, prior_std=None) -> RotationSolution:
@@ -54,34 +80,50 @@ def solve_rotation(setup: Setup, frames, cols, k0, prior_std=None) -> RotationSo
     ``R_T^T Log(R_T R_H R_pred^T)``, whitened by its covariance; the
     Jacobian is scipy's three-point difference (a reference, not a hot path)."""
     cols = np.asarray(cols, int)
-    n = setup.robot.n
-    prior = np.zeros(cols.size) if prior_std is None else 1.0 / np.asarray(prior_std, float)
-    whiten = [np.linalg.inv(np.linalg.cholesky(f.C[:3, :3])) for f in frames]
-    steps = [(f.t - frames[0].t) / setup.sample_interval for f in frames]
-    R00 = setup.robot.fk(frames[0].q)[:3, :3] @ frames[0].H[:3, :3]
-
-    def unpack(th):
-        e = np.zeros(4 * n)
-        e[cols] = th[6:]
-        return e
-
-    def fun(th):
-        robot = setup.robot.with_errors(unpack(th))
-        R0 = Rotation.from_rotvec(th[3:6]).as_matrix() @ R00
-        Rp = Rotation.from_rotvec(np.multiply.outer(steps, th[:3])).as_matrix() @ R0
-        RT = robot.fk(np.array([f.q for f in frames]))[:, :3, :3]
-        Rm = RT @ np.array([f.H[:3, :3] for f in frames])
-        err = Rotation.from_matrix(Rm @ np.swapaxes(Rp, 1, 2)).as_rotvec()
-        res = np.einsum("jab,jcb,jc->ja", np.array(whiten), RT, err)
-        return np.concatenate([res.ravel(), prior * th[6:]])
-
+    fun = _rotation_residuals(setup, frames, cols, prior_std)
     th0 = np.concatenate([Rotation.from_quat(k0).as_rotvec(), np.zeros(3 + cols.size)])
     sol = least_squares(fun, th0, jac="3-point", xtol=1e-13, ftol=1e-13)
     cov = np.linalg.inv(sol.jac.T @ sol.jac)
     keep = np.r_[0:3, 6:6 + cols.size]
     cov = cov[np.ix_(keep, keep)]
-    return RotationSolution(Rotation.from_rotvec(sol.x[:3]).as_quat(), unpack(sol.x)[:2 * n],
+    angles = np.zeros(2 * setup.robot.n)
+    angles[cols] = sol.x[6:]
+    return RotationSolution(Rotation.from_rotvec(sol.x[:3]).as_quat(), angles,
                             0.5 * (cov + cov.T), float(sol.fun @ sol.fun))
+
+
+def solve_joint(setup: Setup, frames, cols1, k0, prior_std, ref, E, cols2, prior_mean,
+                prior_cov):
+    """Both fits at once: the residuals of :func:`solve_rotation` over
+    ``frames`` and of :func:`solve_translation` over ``frames[1:]`` against
+    ``ref = frames[0]``, each with its prior, minimised over k, the first
+    attitude, the theta/alpha errors ``cols1`` and the stage-2 state (a/d
+    errors ``cols2``, rho, b, e_r), eq. (38) evaluated at the fit's own k
+    and theta/alpha. Returns ``(angles (2n), s2)``."""
+    n, m = setup.robot.n, setup.translation_degree
+    cols1 = np.asarray(cols1, int)
+    rotation = _rotation_residuals(setup, frames, cols1, prior_std)
+    Lp = np.linalg.cholesky(np.linalg.inv(prior_cov))
+    s0, d1 = np.asarray(prior_mean, float), 6 + cols1.size
+
+    def fun(th):
+        e = np.zeros(4 * n)
+        e[cols1] = th[6:d1]
+        k = Rotation.from_rotvec(th[:3]).as_quat()
+        s2 = th[d1:]
+        att_ref = attitude(setup, ref, e)
+        res = [rotation(th[:d1]), Lp.T @ (s2 - s0)]
+        for f in frames[1:]:
+            h, _, R, _ = translation_equation(setup, f, ref, attitude(setup, f, e), att_ref, k, E,
+                                              s2, cols2, m)
+            res.append(np.linalg.solve(np.linalg.cholesky(R), h))
+        return np.concatenate(res)
+
+    th0 = np.concatenate([Rotation.from_quat(k0).as_rotvec(), np.zeros(3 + cols1.size), s0])
+    sol = least_squares(fun, th0, jac="3-point", xtol=1e-12, ftol=1e-12)
+    angles = np.zeros(2 * n)
+    angles[cols1] = sol.x[6:d1]
+    return angles, sol.x[d1:]
 
 
 def solve_translation(setup: Setup, ref, frames, angles, k, E, cols, prior_mean, prior_cov):

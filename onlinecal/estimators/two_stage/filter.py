@@ -2,18 +2,23 @@
 
 Stage 1 ("rotation", :mod:`.rotation_stage`): an EKF on eq. (33) for the
 per-interval rotation k and the theta/alpha errors, from the first
-``identify_after`` frames on (buffered for its rank test, then replayed).
+``identify_after`` frames on (buffered for its rank test, then replayed);
+it also carries the theta/alpha errors eq. (33) is blind to but eq. (38)
+may determine (a parallel pair's split, :mod:`.identifiability`).
 Stage 2 ("translation", :mod:`.translation_stage`): from sample
-``stage_switch`` (1-based) on, an EKF on eq. (38) for the a/d errors, the
-rotation centre and the translation polynomial, evaluated at stage 1's
-current k and theta/alpha; at the switch it replays the frames since the
-first (its reference), that work spread over the steps after it
+``stage_switch`` (1-based) on, eq. (38) for the a/d errors, the rotation
+centre and the translation polynomial, evaluated at stage 1's current k
+and theta/alpha; at the switch it replays the frames since the first (its
+reference), that work spread over the steps after it
 (:class:`SwitchReplay`; stage 1 and the new frames wait meanwhile, then
-catch up in order). Stage 1 keeps running and never sees eq. (38).
+catch up in order).
 
-Stage 1's errors are common to every eq. (38), so the reported covariance
-is the joint one of :mod:`.consider` (cross-stage terms included), not
-stage 2's own least-squares covariance.
+From the switch on the two stages are one EKF over both states
+(:mod:`.joint`): eq. (38)'s gain corrects stage 1's k and theta/alpha too,
+where Kay's stage 2 takes them as exact. Stage 1's error is common to
+every eq. (38), and on an arm whose rotations determine theta/alpha poorly
+the a/d solution moves far from linearly with it, so no covariance
+propagated from fixed stage-1 values is honest there (docs/accuracy.md).
 
 Both stages' measurement noise is the reconstruction covariance of each
 frame (eq. (28)) under the image-noise model
@@ -31,7 +36,7 @@ arrays (the calibrator's restart copies, checkpoints).
 The compiled steps here and in :mod:`.rotation_stage` /
 :mod:`.translation_stage` carry copies of the kernels they call from
 :mod:`onlinecal.estimators.two_stage.kernels`, :mod:`..ekf_kernels` and
-:mod:`.consider`; :mod:`onlinecal.numerics.kernel_cache` stamps each cached kernel
+:mod:`.joint`; :mod:`onlinecal.numerics.kernel_cache` stamps each cached kernel
 with the sources of every module its module imports, so an edit of those
 files recompiles them and nothing else.
 """
@@ -59,10 +64,18 @@ from ..contract import StepResult, evolved
 from ..identifiability import Identifiability
 from ..identifiability import warm_up as load_rank_test
 from . import rotation_stage, translation_stage
-from .consider import add2, follow1, innovation2, joint_covariance, nis2, update2
 from .equations import Frame, frame_from, frame_record, intervals
 from .identifiability import combine, rotation_rank, translation_rank, translation_rows
-from .kernels import mean_rate, rotvec
+from .joint import (
+    add2,
+    condition_on_zero,
+    follow1,
+    innovation2,
+    joint_covariance,
+    nis2,
+    update2,
+)
+from .kernels import frame_attitude, mean_rate, normalise_quaternion, rotvec
 from .rotation_stage import RotationStage, with_angle_errors
 from .translation_stage import TranslationStage
 from .workspace import TwoStageWorkspace
@@ -88,53 +101,60 @@ def initial_step(setup: Setup, frames, attitudes) -> np.ndarray:
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
-def _translate(Pj, x2, P2, x_lin, x1, par, cols1, slots1, n_slot, args):
-    """Stage 2's step (:func:`.translation_stage.step_kernel`, ``args`` its
-    own arguments, the cross-stage Jacobian at stage-2 state ``x_lin``) at
-    stage 1's state ``x1`` (its theta/alpha ``cols1`` at
+def _translate(Pj, x2, x_lin, x1, par, cols1, slots1, n_slot, args):
+    """Stage 2's predict and eq. (38) (:func:`.translation_stage.equation_kernel`,
+    ``args`` its own arguments, the cross-stage Jacobian at stage-2 state
+    ``x_lin``) at stage 1's state ``x1`` (its theta/alpha ``cols1`` at
     ``slots1``; with ``n_slot >= 0`` its ``n_new`` there is this frame's
-    rotation error), and the joint covariance ``Pj`` following it (process
-    noise, filter-2 update with stage 2's gain). Returns ``(x2, P2, Pj,
-    nis, attitude)``, the NIS in the joint innovation covariance (dof 3)
-    and the frame's attitude at x1's errors (stage 1's next previous one,
-    :func:`.rotation_stage.prev_attitude`)."""
+    rotation error), then the joint update of both states
+    (:func:`.joint.update2`) and k back to unit norm. Returns ``(x1, x2,
+    Pj, nis, attitude)``: the NIS in the joint innovation covariance (dof
+    3) and the frame's attitude at the updated errors (stage 1's next
+    previous one, :func:`.rotation_stage.prev_attitude`)."""
     n_hat = x1[n_slot:n_slot + 3] if n_slot >= 0 else np.zeros(3)
-    x2, P2, q2, h, H22, R, H21, K2, att = translation_stage.step_kernel(
-        x2, P2, x_lin, with_angle_errors(par, cols1, x1), x1[:4], n_hat, n_slot, cols1, slots1,
+    q2, h, H22, R, H21 = translation_stage.equation_kernel(
+        x2, x_lin, with_angle_errors(par, cols1, x1), x1[:4], n_hat, n_slot, cols1, slots1,
         x1.size, *args)
     Pj = add2(Pj, q2)
     HP, S = innovation2(Pj, H21, H22, R)
-    return x2, P2, update2(Pj, HP, S, K2), nis2(S, h), att
+    K, Pj = update2(Pj, HP, S)
+    x, Pj, _ = normalise_quaternion(np.concatenate((x1, x2)) - mv(K, h), Pj)
+    d1 = x1.size
+    x1 = x[:d1]
+    att = frame_attitude(with_angle_errors(par, cols1, x1), args[4], args[2], args[5])
+    return x1, x[d1:], Pj, nis2(S, h), att
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
-def _both_stages(Pj, x2, P2, slots1, args1, args2):
+def _both_stages(Pj, x2, slots1, args1, args2):
     """One frame once both stages run: stage 1's step
     (:func:`.rotation_stage.step_kernel`, ``args1``), the joint covariance
-    and stage 2's estimate following it (:func:`.consider.follow1`: the
+    and stage 2's estimate following it (:func:`.joint.follow1`: the
     joint gain K2 moves stage 2 along the correlation), then
     :func:`_translate` on the same frame (``args2``). Returns ``(x1, P1,
-    x2, P2, x, Pj, nis, attitude)``, ``x`` the two states stacked
-    (:meth:`TwoStageFilter._stack`), the NIS summed over both updates (dof 6)
-    and the frame's attitude at the new errors (the next step's previous
-    one: each frame's kinematics chain is computed once per step)."""
+    x2, P2, x, Pj, nis, attitude)``, ``P1``/``P2`` the blocks of ``Pj``,
+    ``x`` the two states stacked (:meth:`TwoStageFilter._stack`), the NIS
+    summed over both updates (dof 6) and the frame's attitude at the new
+    errors (the next step's previous one)."""
     x1, P1, nis1, A1, H1, R1, K1, SI, y, T1 = rotation_stage.step_kernel(*args1)
     Pj, K2 = follow1(Pj, args1[2], A1, H1, K1, SI, R1, T1, P1)
     cols1 = args1[7]
     x2 = x2 + mv(K2, y)
-    x2, P2, Pj, nis, att = _translate(Pj, x2, P2, x2, x1, args1[5], cols1, slots1,
-                                      7 + cols1.size, args2)
-    return x1, P1, x2, P2, np.concatenate((x1, x2)), Pj, nis1 + nis, att
+    x1, x2, Pj, nis, att = _translate(Pj, x2, x2, x1, args1[5], cols1, slots1, 7 + cols1.size,
+                                      args2)
+    d1 = x1.size
+    return (x1, np.ascontiguousarray(Pj[:d1, :d1]), x2, np.ascontiguousarray(Pj[d1:, d1:]),
+            np.concatenate((x1, x2)), Pj, nis1 + nis, att)
 
 
 def _rank_equation(ws: TwoStageWorkspace, s: TranslationStage, r: RotationStage, slots1, k,
                    frame: Frame):
-    """``(H, R)``: eq. (38) of ``frame`` over stage 2 ``s``'s state (at its
-    prior, every a/d column), at nominal theta/alpha and ``k``, with stage 1
-    ``r``'s layout (its theta/alpha at ``slots1``): stage 2's rank rows
+    """``(H, R, H21)``: eq. (38) of ``frame`` over stage 2 ``s``'s state (at
+    its prior, every a/d column) and over stage 1 ``r``'s (its theta/alpha
+    at ``slots1``), at nominal theta/alpha and ``k``: stage 2's rank rows
     (:meth:`TwoStageFilter._rank_rows`)."""
-    return translation_stage.step_kernel(s.x, s.P, s.x, ws.parameters, k, np.zeros(3), -1,
-                                         r.cols, slots1, r.dim, *s.arguments(frame))[4:6]
+    return translation_stage.equation_kernel(s.x, s.x, ws.parameters, k, np.zeros(3), -1, r.cols,
+                                             slots1, r.dim, *s.arguments(frame))[2:5]
 
 
 def _motion_point(ws: TwoStageWorkspace, layout: MotionLayout, f: Frame, errors, x1, n_new,
@@ -184,7 +204,7 @@ class TwoStageFilter:
         self.names = setup.robot.parameter_names
         self.rotation: RotationStage | None = None
         self.translation: TranslationStage | None = None
-        self.joint: np.ndarray | None = None  # the joint covariance (.consider), from the switch
+        self.joint: np.ndarray | None = None  # the joint covariance (.joint), from the switch
         self.identifiability: Identifiability | None = None
         self.stage = "initialising"
         self.count = 0
@@ -197,6 +217,7 @@ class TwoStageFilter:
         self._switch: SwitchReplay | None = None     # that work, spread over steps
         self._last: Frame | None = None
         self._ident1 = self._ident2 = None     # the stages' rank tests (Identifiability)
+        self._carried: tuple = ()             # theta/alpha stage 1 carries for stage 2's test
         self.k0 = None                        # stage 1's prior centre (k from the first frames)
         self._params = self._state = np.zeros(0, int)   # estimated link errors -> state slots
         n = setup.robot.n
@@ -233,9 +254,9 @@ class TwoStageFilter:
                 slots = np.arange(r.u.start, r.u.stop)
                 J, att = joint_covariance(r.P, s.P), r.attitude_of_prev()
                 _rank_equation(ws, s, r, slots, r.k, f1)
-                _translate(J, s.x, s.P, s.x, r.x, ws.parameters, r.cols, slots, r.n_new.start,
+                _translate(J, s.x, s.x, r.x, ws.parameters, r.cols, slots, r.n_new.start,
                            s.arguments(f1))
-                _both_stages(J, s.x, s.P, slots, r.arguments(f2, att), s.arguments(f2))
+                _both_stages(J, s.x, slots, r.arguments(f2, att), s.arguments(f2))
             except np.linalg.LinAlgError:         # synthetic numbers: only the loading counts
                 pass
 
@@ -380,22 +401,23 @@ class TwoStageFilter:
         stacks ``x``); its NIS."""
         r, s = self.rotation, self.translation
         r.x, r.P, s.x, s.P, self.x, self.joint, nis, self._prev_attitude = _both_stages(
-            self.joint, s.x, s.P, self._slots1, r.arguments(frame, self._prev_attitude),
+            self.joint, s.x, self._slots1, r.arguments(frame, self._prev_attitude),
             s.arguments(frame))
         r.prev, s.t = frame, frame.t
         return nis
 
     def _translate(self, s: TranslationStage, joint, frame: Frame, current: bool, x_lin):
-        """One stage-2 step of ``s`` (:func:`_translate`, cross-stage Jacobian
-        at ``x_lin``) with joint covariance ``joint``; ``current``: the frame
-        is stage 1's current one (its rotation error is stage 1's
-        ``n_new``). Returns ``(joint, nis, attitude)``, the NIS in the honest
-        innovation covariance."""
+        """One eq. (38) update of stage 1 and ``s`` (:func:`_translate`,
+        cross-stage Jacobian at ``x_lin``) with joint covariance ``joint``;
+        ``current``: the frame is stage 1's current one (its rotation error
+        is stage 1's ``n_new``). Returns ``(joint, nis, attitude)``."""
         r = self.rotation
         n_slot = r.n_new.start if current else -1
-        s.x, s.P, joint, nis, att = _translate(joint, s.x, s.P, s.x if x_lin is None else x_lin,
-                                               r.x, self.ws.parameters, r.cols, self._slots1,
-                                               n_slot, s.arguments(frame))
+        r.x, s.x, joint, nis, att = _translate(joint, s.x, s.x if x_lin is None else x_lin, r.x,
+                                               self.ws.parameters, r.cols, self._slots1, n_slot,
+                                               s.arguments(frame))
+        d1 = r.x.size
+        r.P, s.P = np.ascontiguousarray(joint[:d1, :d1]), np.ascontiguousarray(joint[d1:, d1:])
         s.t = frame.t
         return joint, nis, att
 
@@ -404,10 +426,10 @@ class TwoStageFilter:
         averaged relative rotations), then its EKF over them."""
         frames, atts = self._frames, self._attitudes
         self.k0 = initial_step(self.setup, frames, atts)
-        self._ident1 = rotation_rank(self.setup, frames, atts, self.k0,
-                                     self.cfg.identifiability_threshold)
+        self._ident1, self._carried = rotation_rank(self.setup, frames, atts, self.k0,
+                                                    self.cfg.identifiability_threshold)
         self._attitudes = []
-        self.identifiability = combine(self.names, self._ident1, None)
+        self.identifiability = combine(self.names, self._ident1, None, self._carried)
         self._begin_rotation()
         self.rotation.first(frames[0])
         for f in frames[1:]:
@@ -415,9 +437,13 @@ class TwoStageFilter:
         self.stage = "rotation"
 
     def _begin_rotation(self):
-        """Stage 1 at its prior, on the columns stage 1's rank test kept."""
+        """Stage 1 at its prior, on the columns stage 1's rank test kept and
+        those it carries for stage 2 (:mod:`.identifiability`), less those
+        stage 2's test has pinned."""
+        ident2 = self._ident2
         cols = [i for i, nm in enumerate(self.names[:2 * self.setup.robot.n])
-                if self._ident1.identifiable[nm]]
+                if self._ident1.identifiable[nm]
+                or (nm in self._carried and (ident2 is None or ident2.identifiable[nm]))]
         self.rotation = RotationStage(self.setup, self.cfg, self.k0, cols, self.ws)
         self._slots1 = np.arange(self.rotation.u.start, self.rotation.u.stop)
         self._index_slots()
@@ -435,7 +461,7 @@ class TwoStageFilter:
                                       r.k)
         e = np.zeros(len(self.names))
         e[:n2] = r.angle_errors()
-        self._switch = SwitchReplay(r.k, e, len(self._frames), rank.state())
+        self._switch = SwitchReplay(r.k, e, len(self._frames), rank.state(), r.x, r.P)
         return self._advance_switch(0.0 if nis is None else nis, 0 if nis is None else 3,
                                     PHASE_UNITS)
 
@@ -474,26 +500,48 @@ class TwoStageFilter:
         stage = TranslationStage.from_state(self.setup, self.cfg, self.ws, job.stage)
         rows = list(job.rows)
         take = max(budget // ROW_UNITS, 1)
+        carried = [r.u.start + int(np.flatnonzero(r.cols == self.names.index(nm))[0])
+                   for nm in self._carried]
         for f in self._frames[1 + job.done:min(job.end, 1 + job.done + take)]:
-            rows.append(translation_rows(*_rank_equation(self.ws, stage, r, self._slots1, job.k,
-                                                         f), n2))
+            H, R, H21 = _rank_equation(self.ws, stage, r, self._slots1, job.k, f)
+            rows.append(translation_rows(H, R, n2, H21[:, carried]))
         done = len(rows)
         budget -= ROW_UNITS * (done - job.done)
         if 1 + done < job.end or (budget < PHASE_UNITS and done > job.done):
             return evolved(job, done=done, rows=tuple(rows))
         self._ident2 = ident = translation_rank(self.setup, rows,
-                                                self.cfg.identifiability_threshold)
+                                                self.cfg.identifiability_threshold, self._carried)
+        pinned = [j for j, nm in zip(carried, self._carried) if not ident.identifiable[nm]]
+        if pinned:
+            job = self._pin(job, pinned)
         cols = np.array([i for i, nm in enumerate(self.names[n2:]) if ident.identifiable[nm]],
                         dtype=np.int64)
         return self._replay_pass(job, cols, None)
 
+    def _pin(self, job: SwitchReplay, slots) -> SwitchReplay:
+        """Stage 1 at the switch conditioned on its carried errors at
+        ``slots`` being zero (stage 2's test pinned them), without them
+        (:meth:`_begin_rotation` leaves them out now); the job's stage-1
+        state and link errors with it."""
+        x, P = condition_on_zero(job.x1, job.P1, slots)
+        keep = np.setdiff1d(np.arange(x.size), slots)
+        prev = self.rotation.prev
+        self._begin_rotation()
+        r = self.rotation
+        r.x, r.P, r.prev = x[keep], np.ascontiguousarray(P[np.ix_(keep, keep)]), prev
+        e = job.e.copy()
+        e[:2 * self.setup.robot.n] = r.angle_errors()
+        return evolved(job, x1=r.x, P1=r.P, e=e)
+
     def _replay_pass(self, job: SwitchReplay, cols, x_lin) -> SwitchReplay:
         """A replay of the frames since the first from stage 2's prior."""
         ref = self._frames[0]
+        r = self.rotation
+        r.x, r.P = job.x1, job.P1
         s = TranslationStage.start(self.setup, self.cfg, self.ws, cols, ref,
                                    self.ws.attitude(ref, job.e), job.k)
         return evolved(job, phase="replay", done=0, rows=(), stage=s.state(),
-                       joint=joint_covariance(self.rotation.P, s.P), x_lin=x_lin)
+                       joint=joint_covariance(r.P, s.P), x_lin=x_lin)
 
     def _replay(self, job: SwitchReplay, budget: int):
         """Replay the frames ``budget`` units have room for (one at least); a
@@ -521,7 +569,7 @@ class TwoStageFilter:
         if job.x_lin is None:
             return self._replay_pass(job, s.cols, s.x.copy()), (0.0, 0)
         self.translation, self.joint, self._prev_attitude = s, joint, att
-        self.identifiability = combine(self.names, self._ident1, self._ident2)
+        self.identifiability = combine(self.names, self._ident1, self._ident2, self._carried)
         self._index_slots()
         self._frames, self.stage = [], "translation"
         job = evolved(job, phase="queue") if self._queue else None
@@ -539,6 +587,7 @@ class TwoStageFilter:
                        for k, shape in (("t", ()), ("q", (n,)), ("H", (4, 4)), ("C", (6, 6)))},
             "last": None if self._last is None else frame_record(self._last),
             "k0": self.k0, "ident1": _record(self._ident1), "ident2": _record(self._ident2),
+            "carried": "\n".join(self._carried),
             "rotation": None if r is None else r.state(),
             "translation": None if s is None else s.state(), "joint": self.joint,
             "queue": [frame_record(f) for f in self._queue],
@@ -554,8 +603,9 @@ class TwoStageFilter:
         self._queue = [frame_from(f) for f in st["queue"]]
         self._switch = None if st["switch"] is None else SwitchReplay.from_state(st["switch"])
         self._ident1, self._ident2 = _identifiability(st["ident1"]), _identifiability(st["ident2"])
-        self.identifiability = None if self._ident1 is None else combine(self.names, self._ident1,
-                                                                         self._ident2)
+        self._carried = tuple(nm for nm in st["carried"].split("\n") if nm)
+        self.identifiability = None if self._ident1 is None else combine(
+            self.names, self._ident1, self._ident2, self._carried)
         self.rotation = self.translation = self.joint = self.x = self._prev_attitude = None
         self._attitudes = []
         if st["rotation"] is None:
@@ -575,7 +625,8 @@ class TwoStageFilter:
 @dataclass(frozen=True, eq=False)
 class SwitchReplay:
     """The stage switch's work under way (:meth:`TwoStageFilter._advance_switch`):
-    stage 1's ``k`` and link errors ``e`` at the switch, the frames it
+    stage 1's ``k``, link errors ``e`` and state ``(x1, P1)`` at the switch
+    (each replay pass starts from it: eq. (38) updates stage 1 too), the frames it
     covers (``end``: the first ``end`` buffered ones, the switch frame
     last), its ``phase`` (``rank``, ``replay``, then ``queue``: the frames
     that waited), the frames ``done`` in it; the rank test's ``rows`` so far;
@@ -587,6 +638,8 @@ class SwitchReplay:
     e: np.ndarray
     end: int
     stage: dict
+    x1: np.ndarray
+    P1: np.ndarray
     phase: str = "rank"
     done: int = 0
     rows: tuple = ()

@@ -8,6 +8,15 @@ theta/alpha errors; stage 2 eq. (38) over rho, b and e_r, then the 2n a/d
 errors. Outcome on every arm: theta1/alpha0 (stage 1) and a0/d1 (stage 2)
 are the base gauge; a parallel pair (alpha_i = 0) leaves theta_{i+1} in
 stage 1 (identical orientation columns) and d_{i+1} in stage 2.
+
+Stage 1's test cannot tell a gauge from a blind spot of eq. (33): the
+base gauge's columns lie in k's, but theta_{i+1} of a parallel pair only
+repeats theta_i's column, and eq. (38) separates the two (the pair's
+split moves the centroid through a_i). Stage 1 therefore carries the
+theta/alpha errors its test pins that the motion columns alone do not
+explain (:func:`rotation_rank`'s ``carried``: at their prior, which eq.
+(33) leaves along the blind spot), and stage 2's test decides them
+(:func:`translation_rank`'s ``carried``), tested before the a/d errors.
 """
 
 from __future__ import annotations
@@ -34,6 +43,10 @@ __all__ = ["combine", "rotation_identifiability", "rotation_rank", "translation_
            "translation_rank", "translation_rows"]
 
 
+#: stage 1's motion columns in its rank rows (k's tangent)
+MOTION1 = ("k_x", "k_y", "k_z")
+
+
 def _whiten(H, R) -> np.ndarray:
     return np.linalg.solve(np.linalg.cholesky(R), H)
 
@@ -57,21 +70,29 @@ def rotation_identifiability(setup: Setup, frames, atts, k0, threshold) -> Ident
     return _rotation_rank(setup, rows, threshold)
 
 
-def rotation_rank(setup: Setup, frames, atts, k0, threshold) -> Identifiability:
+def rotation_rank(setup: Setup, frames, atts, k0,
+                  threshold) -> tuple[Identifiability, tuple[str, ...]]:
     """:func:`rotation_identifiability` with each pair's rows from one
     compiled kernel (:func:`.kernels.rotation_rank_rows`): what stage 1's
-    start runs."""
+    start runs. Also returns the pinned theta/alpha errors stage 1 carries
+    for stage 2 to decide (module doc): those the test keeps against k's
+    columns alone."""
     rows = [rotation_rank_rows(k0, float(intervals(setup, a.t, b.t)), pa.qm, pa.A, pa.Du,
                                att_b.RT, att_b.J, np.ascontiguousarray(a.C[:3, :3]),
                                np.ascontiguousarray(b.C[:3, :3]))
             for (a, pa), (b, att_b) in pairwise(zip(frames, atts))]
-    return _rotation_rank(setup, rows, threshold)
+    ident = _rotation_rank(setup, rows, threshold)
+    names = setup.robot.parameter_names[:2 * setup.robot.n]
+    pinned = [j for j, nm in enumerate(names) if not ident.identifiable[nm]]
+    alone = rank_test(np.vstack(rows)[:, [0, 1, 2, *(3 + j for j in pinned)]], MOTION1,
+                      [names[j] for j in pinned], threshold)
+    return ident, tuple(nm for nm, ok in alone.identifiable.items() if ok)
 
 
 def _rotation_rank(setup: Setup, rows, threshold) -> Identifiability:
     """The rank test of stage 1's stacked rows."""
-    return rank_test(np.vstack(rows), ("k_x", "k_y", "k_z"),
-                     setup.robot.parameter_names[:2 * setup.robot.n], threshold)
+    return rank_test(np.vstack(rows), MOTION1, setup.robot.parameter_names[:2 * setup.robot.n],
+                     threshold)
 
 
 def translation_names(degree: int) -> tuple[str, ...]:
@@ -98,26 +119,35 @@ def translation_identifiability(setup: Setup, ref, frames, k, threshold) -> Iden
     return translation_rank(setup, rows, threshold)
 
 
-def translation_rows(H, R, n_ad: int) -> np.ndarray:
+def translation_rows(H, R, n_ad: int, H_carried=None) -> np.ndarray:
     """A frame's whitened eq. (38) rows for the rank test, motion columns
-    first: ``H`` over ``[a/d errors (n_ad), rho, b, e_r]``, ``R`` its noise."""
-    return _whiten(np.hstack([H[:, n_ad:], H[:, :n_ad]]), R)
+    first: ``H`` over ``[a/d errors (n_ad), rho, b, e_r]``, ``R`` its noise;
+    ``H_carried`` its columns of the theta/alpha errors stage 1 carries
+    (module doc), after the a/d ones."""
+    extra = [] if H_carried is None else [H_carried]
+    return _whiten(np.hstack([H[:, n_ad:], H[:, :n_ad], *extra]), R)
 
 
-def translation_rank(setup: Setup, rows, threshold) -> Identifiability:
-    """The rank test of the stacked :func:`translation_rows`."""
+def translation_rank(setup: Setup, rows, threshold, carried=()) -> Identifiability:
+    """The rank test of the stacked :func:`translation_rows`, over the a/d
+    errors and the ``carried`` theta/alpha errors (their columns last,
+    tested first: a parallel pair's split before the a/d errors its
+    centroid shift resembles)."""
     n, m = setup.robot.n, setup.translation_degree
-    return rank_test(np.vstack(rows), translation_names(m), setup.robot.parameter_names[2 * n:],
-                     threshold)
+    return rank_test(np.vstack(rows), translation_names(m),
+                     list(setup.robot.parameter_names[2 * n:]) + list(carried), threshold,
+                     priority=tuple(carried))
 
 
-def combine(names, first: Identifiability, second: Identifiability | None) -> Identifiability:
+def combine(names, first: Identifiability, second: Identifiability | None,
+            carried=()) -> Identifiability:
     """One Identifiability over all 4n names: stage 1's theta/alpha, stage 2's
-    a/d (identifiable, ratio NaN, until stage 2 has tested them: the data
-    identify them; stage 2 only has not estimated them yet)."""
+    a/d and the ``carried`` theta/alpha (identifiable, ratio NaN, until
+    stage 2 has tested them: the data identify them; stage 2 only has not
+    estimated them yet)."""
     ident, ratio = dict(first.identifiable), dict(first.ratio)
     null = tuple(first.motion_null)
-    rest = [nm for nm in names if nm not in ident]
+    rest = [nm for nm in names if nm not in ident or nm in carried]
     for nm in rest:
         ident[nm] = bool(second.identifiable[nm]) if second else True
         ratio[nm] = second.ratio[nm] if second else float("nan")

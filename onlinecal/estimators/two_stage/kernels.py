@@ -430,11 +430,9 @@ def translation_step(par, mount, c, q, H, C, q_ref, H_ref, k, m, t, tr, E, s2, c
     regression on the frame's rotation error (stage 1's state ``n_new`` at
     ``n_slot``, estimate ``n_hat``) and an independent rest: ``dx = B n + w``,
     ``B = C_xn C_nn^-1``; the centroid is corrected by ``B n_hat``, H21 gets
-    ``-R_T B`` on n_new and R the covariance of ``w``. Also returns the
-    current frame's ``(qm, A, Du)`` (:func:`frame_attitude`): the next
-    :func:`rotation_step`'s previous attitude at these link errors."""
+    ``-R_T B`` on n_new and R the covariance of ``w``."""
     RH, RH_ref = np.ascontiguousarray(H[:3, :3]), np.ascontiguousarray(H_ref[:3, :3])
-    T, J, qm, A, Du = arm_attitude(par, q, mount, RH)
+    T, J, _, _, _ = arm_attitude(par, q, mount, RH)
     Tr, Jr, _, _, _ = arm_attitude(par, q_ref, mount, RH_ref)
     P, Ac = centroid(c, RH, H[:3, 3], T)
     Cc = mm(mm(Ac, C), Ac.T)
@@ -451,7 +449,7 @@ def translation_step(par, mount, c, q, H, C, q_ref, H_ref, k, m, t, tr, E, s2, c
                                      slots1, d1, degree)
     if n_slot >= 0:
         H21[:, n_slot:n_slot + 3] = -RB
-    return h, H2, R, H21, (qm, A, Du)
+    return h, H2, R, H21
 
 
 #: :func:`reconstruct`'s status: every point in front of both cameras, a

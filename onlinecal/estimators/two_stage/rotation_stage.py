@@ -87,7 +87,7 @@ def step_kernel(x, P, F, q_k, q_u, par, mount, cols, prev, q, H, C, m):
     back to unit norm (``T`` the linear map of that on the state error).
 
     Returns ``(x, P, nis, P_pred, H, R, K, S^-1, y, T)``: the state after
-    the step, the NIS (dof 3) and the matrices :func:`.consider.follow1`
+    the step, the NIS (dof 3) and the matrices :func:`.joint.follow1`
     needs (the predicted covariance among them).
     """
     d, nu = x.size, cols.size

@@ -1,6 +1,7 @@
-"""Stage 2 of Kay's calibrator: an extended Kalman filter on eq. (38) for
-the object's feature centroid (docs/model.md section 7), one compiled step per
-frame (:func:`step_kernel`; why compiled: :mod:`.rotation_stage`).
+"""Stage 2 of Kay's calibrator: eq. (38) for the object's feature centroid
+(docs/model.md section 7), one compiled call per frame
+(:func:`equation_kernel`; why compiled: :mod:`.rotation_stage`), and the
+stage-2 block of the joint filter's state.
 
 State ``[a/d errors (identifiable), rho (2), b_1..b_m (3 each), e_r (3)]``:
 the rotation centre at t = 0 as ``Q0 = E rho`` with ``E`` a basis
@@ -9,19 +10,17 @@ orthogonal to the rotation axis (the component along the axis is a gauge;
 polynomial in absolute time, and the reference frame's rig-frame centroid
 error (sample 0 enters every equation, so its noise is a state, not white).
 
-Eq. (38) is exactly linear in this state for given k and theta/alpha, so
-with the measurement noise of the current centroid alone this filter is the
-recursive (regularised) least squares of eq. (38) that
-:func:`onlinecal.estimators.two_stage.batch.solve_translation` solves in one go. A
-frame's centroid error is correlated with its rotation error (the 6x6 pose
+Eq. (38) is exactly linear in this state for given k and theta/alpha and
+nonlinear in those; its update is the joint one of both stages
+(:func:`onlinecal.estimators.two_stage.filter._translate`). A frame's
+centroid error is correlated with its rotation error (the 6x6 pose
 covariance; canonical correlation ~0.19 on the paper scenario), which
 stage 1 has just estimated as its ``n_new``: for the current frame the
 centroid is taken conditioned on it (``dx = B n + w``, the ``B n`` part a
 stage-1 term of the joint covariance, ``w`` the noise here), so that the
 correlation is not lost; the frames replayed at the switch, whose ``n``
-stage 1 no longer holds, keep the unconditioned noise. Its
-own ``P`` is that least-squares covariance and sets the gain; the honest
-covariance, with stage 1's errors, is the joint one of :mod:`.consider`.
+stage 1 no longer holds, keep the unconditioned noise. ``P`` is the
+stage-2 block of the joint covariance.
 
 The centroid carries all the a/d information of a frame: the a/d errors
 move the rig without rotating it, so every feature point gets the same
@@ -36,12 +35,11 @@ from numba import njit
 from ...model.config import FilterConfig
 from ...model.setup import Setup
 from ...numerics.small_matrices import mv
-from ..ekf_kernels import ekf_update
 from .equations import Attitude, Frame, frame_from, frame_record, translation_point
 from .kernels import translation_step
 from .workspace import TwoStageWorkspace
 
-__all__ = ["TranslationStage", "axis_basis", "step_kernel"]
+__all__ = ["TranslationStage", "axis_basis", "equation_kernel"]
 
 
 def axis_basis(k) -> np.ndarray:
@@ -51,44 +49,37 @@ def axis_basis(k) -> np.ndarray:
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
-def step_kernel(x, P, x_lin, par, k, n_hat, n_slot, cols1, slots1, d1, q_v, q_b, mount, c, q, H,
-                C, q_ref, H_ref, m, t, tr, E, cols_ad, degree):
-    """One stage-2 step on the current frame ``(q, H, C)`` against the
-    reference ``(q_ref, H_ref)`` (its centroid's error is the state's
-    ``e_r``), ``m = (t - tr) / tau`` sample
-    intervals later, at stage 1's arm ``par`` (theta/alpha estimated, a/d
-    nominal) and k; ``n_hat``/``n_slot``: the frame's rotation error in
-    stage 1 (``n_slot = -1``: not held there), ``cols1``/``slots1``/``d1``
-    its theta/alpha columns, their slots and its size
-    (:func:`.kernels.translation_step`); the cross-stage
-    Jacobian H21, whose lever arms depend on the stage-2 state, is taken at
-    ``x_lin`` (the live path: ``x``; h is the same either way, eq. (38)
-    being linear in the stage-2 state).
+def equation_kernel(x, x_lin, par, k, n_hat, n_slot, cols1, slots1, d1, q_v, q_b, mount, c, q,
+                    H, C, q_ref, H_ref, m, t, tr, E, cols_ad, degree):
+    """Stage 2's predict and eq. (38) for the current frame ``(q, H, C)``
+    against the reference ``(q_ref, H_ref)`` (its centroid's error is the
+    state's ``e_r``), ``m = (t - tr) / tau`` sample intervals later, at
+    stage 1's arm ``par`` (theta/alpha estimated, a/d nominal) and k;
+    ``n_hat``/``n_slot``: the frame's rotation error in stage 1
+    (``n_slot = -1``: not held there), ``cols1``/``slots1``/``d1`` its
+    theta/alpha columns, their slots and its size
+    (:func:`.kernels.translation_step`); the cross-stage Jacobian H21,
+    whose lever arms depend on the stage-2 state, is taken at ``x_lin``
+    (the live path: ``x``; h is the same either way, eq. (38) being linear
+    in the stage-2 state).
 
     Predict: ``F = I`` (random walks of the a/d errors, ``q_v``, and of
-    b_1, ``q_b``: ``P + Q``). Update on eq. (38) (z = 0) with this
-    filter's own least-squares ``P`` (module doc).
-
-    Returns ``(x, P, q, h, H22, R, H21, K, attitude)``: the state after the
-    step, the diagonal of Q, the equation (rows over this state, H21 over
-    stage 1's of size d1), the gain, for :func:`.consider.update2`, and the
-    current frame's ``(qm, A, Du)`` at ``par``."""
+    b_1, ``q_b``). Returns ``(q, h, H22, R, H21)``: the diagonal of Q and
+    the equation at ``x`` (z = 0; rows over this state, H21 over stage 1's
+    of size d1); the update is the joint one of
+    :func:`onlinecal.estimators.two_stage.filter._translate`."""
     nv = cols_ad.size
     q_diag = np.zeros(x.size)
     q_diag[:nv] = q_v
     if degree:
         q_diag[nv + 2:nv + 5] = q_b
-    P = P + np.diag(q_diag)
-    h, H22, R, H21, att = translation_step(par, mount, c, q, H, C, q_ref, H_ref, k, m, t, tr, E,
-                                           x_lin, cols_ad, cols1, slots1, d1, degree, n_hat,
-                                           n_slot)
-    h = h + mv(H22, x - x_lin)
-    x, P, K, _ = ekf_update(x, P, H22, -h, R)
-    return x, P, q_diag, h, H22, R, H21, K, att
+    h, H22, R, H21 = translation_step(par, mount, c, q, H, C, q_ref, H_ref, k, m, t, tr, E, x_lin,
+                                      cols_ad, cols1, slots1, d1, degree, n_hat, n_slot)
+    return q_diag, h + mv(H22, x - x_lin), H22, R, H21
 
 
 class TranslationStage:
-    """The EKF on eq. (38) (module doc): state ``x``, covariance ``P``.
+    """Stage 2 (module doc): state ``x``, its block ``P`` of the joint covariance.
     ``cols`` index the 2n a/d errors it estimates; ``ref`` is the reference
     frame (the paper's t = 0); ``ws`` the hot path's constant description.
     A step assigns new ``x``/``P`` arrays, never writes into them."""
@@ -139,7 +130,7 @@ class TranslationStage:
         return self.E @ x[nv:nv + 2] + sum(t ** i * b[i - 1] for i in range(1, len(b) + 1))
 
     def arguments(self, frame: Frame) -> tuple:
-        """:func:`step_kernel`'s arguments after stage 1's nine for a step to
+        """:func:`equation_kernel`'s arguments after stage 1's seven for a step to
         ``frame``: the process noise of the elapsed time
         (``[filter.process_noise]`` ``link_length``, ``translation``), the
         frames, the gauge basis, the a/d columns."""

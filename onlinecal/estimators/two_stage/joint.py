@@ -1,28 +1,26 @@
-"""The honest joint covariance of two cascaded filters (a "consider"
-analysis, Schmidt 1966; Simon 2006, section 7.5).
+"""The two stages as one extended Kalman filter, computed blockwise.
 
-Filter 2 (Kay's translation stage) evaluates its measurement at filter 1's
-current estimate (the rotation stage), whose error is therefore common to
-every filter-2 equation: treated as white per equation it would average out
-and filter 2 would be overconfident by about the number of equations.
-Filter 1 never sees filter 2's measurements. This class keeps the
-covariance of the joint error ``[e1; e2]`` for whatever gains the two
-filters use, in Joseph form (valid for any gain):
+Filter 1 (the rotation stage) holds ``e1``, filter 2 (the translation
+stage) ``e2``; ``P = [[A, B], [B^T, C]]`` is the covariance of ``[e1; e2]``,
+and ``A`` is filter 1's own covariance. Before the switch only filter 1
+runs; from the switch on both equations update both states with the
+joint Kalman gain:
 
-* a filter-1 update (``H = [H1, 0]``) with filter 1's gain ``K1``; filter 2
-  follows with ``K2 = P21 H1^T S1^-1`` (the joint Kalman gain: the change
-  of filter 1's estimate moves filter 2's estimate along their correlation,
-  so filter 2 stays the solution of its equations at filter 1's *current*
-  estimate);
-* a filter-2 update (``H = [H21, H22]``) with filter 2's own gain and no
-  change of filter 1 (the stages stay separate, as in the paper).
+* eq. (33), ``H = [H1, 0]``: filter 1's own update (its gain ``K1`` is the
+  joint gain's first block, ``A`` being its covariance) and filter 2
+  following with ``K2 = B^T H1^T S1^-1`` (:func:`follow1`);
+* eq. (38), ``H = [H21, H22]``: gain ``P H^T S^-1`` on both states
+  (:func:`innovation2`, :func:`update2`). Eq. (38) is evaluated at filter
+  1's k and theta/alpha, and its information corrects them: Kay's stage 2
+  takes them as exact, and where rotations alone determine them poorly
+  (the PUMA 560's wrist) the a/d solution moves far from linearly with
+  their error (docs/accuracy.md).
 
-Both updates are computed blockwise (``P = [[A, B], [B^T, C]]``, numba
-kernels, which the two-stage step calls from its own compiled step): the
-joint matrix is never multiplied whole, and filter 1's block is filter 1's
-own covariance. Each returns a new matrix, never writes into P.
-``tests/test_two_stage_workspace.py`` checks them against the dense Joseph
-form.
+The kernels are numba-compiled, and the two-stage step calls them from
+its own compiled step; the joint matrix is multiplied whole only in the
+eq. (38) update, whose gain has 3 columns. Each returns a new matrix and
+never writes into P. ``tests/test_two_stage_workspace.py`` checks them
+against the dense Kalman update of the joint matrix.
 """
 
 from __future__ import annotations
@@ -32,7 +30,8 @@ from numba import njit
 
 from ...numerics.small_matrices import mm, mm_sparse, mv, spd_inverse
 
-__all__ = ["add2", "follow1", "innovation2", "joint_covariance", "nis2", "update2"]
+__all__ = ["add2", "condition_on_zero", "follow1", "innovation2", "joint_covariance", "nis2",
+           "update2"]
 
 _JIT = {"cache": True, "error_model": "numpy", "nogil": True}
 
@@ -50,14 +49,24 @@ def joint_covariance(P1, P2) -> np.ndarray:
     return P
 
 
+def condition_on_zero(x, P, slots):
+    """``(x, P)`` given that the errors at ``slots`` are zero: the Gaussian's
+    conditional, ``x - G x_s``, ``P - G P_s.``, ``G = P_.s P_ss^-1`` (a
+    pinned error leaves the state without moving what the data determine)."""
+    s = np.asarray(slots, np.int64)
+    G = np.linalg.solve(P[np.ix_(s, s)], P[s, :]).T
+    Pc = P - G @ P[s, :]
+    return x - G @ x[s], 0.5 * (Pc + Pc.T)
+
+
 @njit(**_JIT)
 def follow1(P, F1, A, H1, K1, SI, R, T1, P1):
     """The joint covariance after a filter-1 step (predict with ``F1``, its
     predicted covariance ``A = F1 P11 F1^T + Q1`` as filter 1 computed it,
     update with gains ``[K1; K2]`` on ``[H1, 0]`` of noise R and innovation
     covariance ``SI^-1``, renormalisation ``T1``; ``P1`` filter 1's own
-    covariance after it) and filter 2's gain K2 (module doc). ``P11``
-    mirrors filter 1's own covariance, so A is filter 1's prediction.
+    covariance after it) and filter 2's gain K2 (module doc). ``P11`` is
+    filter 1's own covariance, so A is filter 1's prediction.
 
     Joseph's ``P - K H P - (K H P)^T + K S K^T`` with ``H P = [H1 A, H1 B]``
     (B the predicted cross block) and ``S = H1 A H1^T + R``: every product
@@ -101,19 +110,13 @@ def innovation2(P, H21, H22, R):
 
 
 @njit(**_JIT)
-def update2(P, HP, S, K2):
-    """The joint covariance after a filter-2 update with gain ``[0; K2]``
-    (``HP``, ``S`` of :func:`innovation2`): Joseph's ``P - K H P - (K H P)^T
-    + K S K^T``, of which only the cross and filter-2 blocks change."""
-    d1 = P.shape[0] - K2.shape[0]
-    B_new = P[:d1, d1:] - mm(HP[:, :d1].T, K2.T)
-    KHC = mm(K2, HP[:, d1:])                        # and its transpose
-    C_new = P[d1:, d1:] - KHC - KHC.T + mm(mm(K2, S), K2.T)
-    out = P.copy()
-    out[:d1, d1:] = B_new
-    out[d1:, :d1] = B_new.T
-    out[d1:, d1:] = _sym(C_new)
-    return out
+def update2(P, HP, S):
+    """The joint Kalman update on a filter-2 equation (``HP``, ``S`` of
+    :func:`innovation2`): ``(K, P - K H P)``, ``K = (H P)^T S^-1`` the gain
+    on both states (its Joseph form ``P - K H P - (K H P)^T + K S K^T``
+    equals this at the optimal gain)."""
+    K = mm(HP.T, spd_inverse(S))
+    return K, _sym(P - mm(K, HP))
 
 
 @njit(**_JIT)
