@@ -153,8 +153,10 @@ def two_stage_batch(run: Run, N: int) -> np.ndarray:
     two-stage run, with its filter's priors, gauge and noise model: the
     maximum-likelihood fit of the attitudes eq. (33) differences (its MA(1)
     GLS) and the least squares of eq. (38), jointly
-    (:func:`onlinecal.estimators.two_stage.batch.solve_joint`). The link
-    errors over ``run.names`` (stage 1's, then stage 2's)."""
+    (:func:`onlinecal.estimators.two_stage.batch.solve_joint`), each frame's
+    centroid taken given its rotation error from the switch frame on, as
+    the filter takes it. The link errors over ``run.names`` (stage 1's,
+    then stage 2's)."""
     from onlinecal.estimators.two_stage.batch import solve_joint
     from onlinecal.estimators.two_stage.equations import frame_of
 
@@ -164,7 +166,9 @@ def two_stage_batch(run: Run, N: int) -> np.ndarray:
     s1, s2 = f.rotation, f.translation
     std = np.where(s1.cols < setup.robot.n, cfg.std_theta, cfg.std_alpha)
     x0, P0 = s2.prior
-    angles, tr = solve_joint(setup, frames, s1.cols, f.k0, std, s2.ref, s2.E, s2.cols, x0, P0)
+    switch = max(cfg.stage_switch, cfg.identification_frames(setup.motion_model))
+    angles, tr = solve_joint(setup, frames, s1.cols, f.k0, std, s2.ref, s2.E, s2.cols, x0, P0,
+                             switch - 1)
     return np.r_[angles[s1.cols], tr[:s2.nv]]
 
 

@@ -252,18 +252,16 @@ def test_nees_and_nis_are_inside_their_chi2_bands(default_runs):
 
 
 def test_online_equals_batch(default_runs):
-    """At N = 100 the online estimate is within 0.3 of its 1-sigma of the
+    """At N = 100 the online estimate is within 0.1 of its 1-sigma of the
     batch fit of the same equations with the filter's priors: the
     maximum-likelihood fit of the attitudes eq. (33) differences (its MA(1)
-    GLS) and the least squares of eq. (38), jointly (solve_joint). The
-    batch takes a frame's rotation and centroid errors as independent;
-    the filter keeps their correlation (canonical ~0.19) for the frames
-    after the switch, and relinearises once per update: 0.3, not the
-    0.2 of a sequential fit at fixed stage-1 values."""
+    GLS) and the least squares of eq. (38), jointly, each frame's centroid
+    given its rotation error from the switch on (solve_joint). What is
+    left is the filter's one linearisation per update (0.02 here)."""
     _, out, _, _ = default_runs
     for r in out[:2]:
         diff = r.estimates[100] - two_stage_batch(r, 100)
-        assert np.all(np.abs(diff) < 0.3 * r.std[100]), diff / r.std[100]
+        assert np.all(np.abs(diff) < 0.1 * r.std[100]), diff / r.std[100]
 
 
 def test_low_noise_meets_the_papers_convergence():
@@ -313,3 +311,61 @@ def test_cli_calibrate_two_stage_end_to_end(tmp_path):
     assert len(rows) == 81
     stages = [row.split(",")[4] for row in rows[1:]]
     assert stages[9] == stages[49] == "rotation" and stages[-1] == "translation"
+
+
+def test_a_carried_error_stage_2_leaves_undetermined_is_pinned(monkeypatch):
+    """Where stage 2's rank test leaves a carried error undetermined (forced
+    here for the PUMA's theta3, which eq. (38) does determine), the switch
+    conditions stage 1's state on it being zero and drops its column: it
+    is then reported pinned (error 0, no 1-sigma), and a checkpoint taken
+    during the replay that follows continues bit-identically."""
+    from onlinecal.estimators.identifiability import Identifiability
+    from onlinecal.estimators.two_stage import filter as two_stage
+    from onlinecal.estimators.two_stage.joint import condition_on_zero
+    test = two_stage.translation_rank
+
+    def blind(*args, **kwargs):
+        ident = test(*args, **kwargs)
+        assert ident.identifiable["theta3"]
+        return Identifiability({**ident.identifiable, "theta3": False}, ident.ratio,
+                               ident.motion_null, ident.threshold)
+
+    monkeypatch.setattr(two_stage, "translation_rank", blind)
+    cfg = oc.load_config(ROOT / "demos" / "puma560.toml")
+    world = build_world(cfg.scenario)
+    fc = dataclasses.replace(cfg.filter, estimator="two_stage")
+    samples = list(stream(world, samples=90))
+    cal = oc.Calibrator(world.setup, fc)
+    f, seen = cal._filter, {}
+    pin = f._pin
+
+    def spy(job, slots):
+        seen["in"], seen["out"] = (job.x1, job.P1, list(slots)), pin(job, slots)
+        return seen["out"]
+
+    f._pin = spy
+    names = world.setup.robot.parameter_names
+    theta3 = names.index("theta3")
+    blob = None
+    for k, s in enumerate(samples, start=1):
+        cal.step(s)
+        if k == cfg.filter.identification_frames(world.setup.motion_model):
+            assert f._carried == ("theta3",) and theta3 in f.rotation.cols
+            slot = f.rotation.u.start + list(f.rotation.cols).index(theta3)
+        if blob is None and f._switch is not None and f._switch.phase == "replay":
+            blob, rest = cal.checkpoint(), samples[k:]
+            x, P, slots = seen["in"]
+            assert slots == [slot]
+            keep = np.setdiff1d(np.arange(x.size), slots)
+            xc, Pc = condition_on_zero(x, P, slots)
+            assert np.array_equal(seen["out"].x1, xc[keep])
+            assert np.array_equal(seen["out"].P1, Pc[np.ix_(keep, keep)])
+            assert theta3 not in f.rotation.cols
+    assert blob is not None and f.stage == "translation"
+    est = cal.latest()
+    assert not est.identifiable["theta3"] and est.link_errors["theta3"] == 0.0
+    assert est.link_std["theta3"] is None
+    restored = oc.Calibrator.restore(blob)
+    for s in rest:
+        restored.step(s)
+    assert np.array_equal(restored._filter.x, f.x) and np.array_equal(restored._filter.P, f.P)

@@ -22,6 +22,7 @@ from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
 from ...model.setup import Setup
+from ...numerics.rotations import skew
 from .equations import attitude, translation_equation
 
 __all__ = ["RotationSolution", "solve_joint", "solve_rotation", "solve_translation"]
@@ -42,7 +43,9 @@ class RotationSolution:
 def _rotation_residuals(setup: Setup, frames, cols, prior_std):
     """:func:`solve_rotation`'s whitened residuals as a function of
     ``[rotation vector of k (3), of the first attitude's correction (3),
-    theta/alpha errors (cols)]``, prior rows included."""
+    theta/alpha errors (cols)]``, prior rows included; with
+    ``errors=True`` also the frames' rig-frame rotation errors (N, 3)
+    before whitening."""
     n = setup.robot.n
     prior = np.zeros(cols.size) if prior_std is None else 1.0 / np.asarray(prior_std, float)
     whiten = np.array([np.linalg.inv(np.linalg.cholesky(f.C[:3, :3])) for f in frames])
@@ -50,15 +53,16 @@ def _rotation_residuals(setup: Setup, frames, cols, prior_std):
     R00 = setup.robot.fk(frames[0].q)[:3, :3] @ frames[0].H[:3, :3]
     qs, RH = np.array([f.q for f in frames]), np.array([f.H[:3, :3] for f in frames])
 
-    def fun(th):
+    def fun(th, errors=False):
         e = np.zeros(4 * n)
         e[cols] = th[6:]
         R0 = Rotation.from_rotvec(th[3:6]).as_matrix() @ R00
         Rp = Rotation.from_rotvec(np.multiply.outer(steps, th[:3])).as_matrix() @ R0
         RT = setup.robot.with_errors(e).fk(qs)[:, :3, :3]
         err = Rotation.from_matrix(RT @ RH @ np.swapaxes(Rp, 1, 2)).as_rotvec()
-        res = np.einsum("jab,jcb,jc->ja", whiten, RT, err)
-        return np.concatenate([res.ravel(), prior * th[6:]])
+        rig = np.einsum("jcb,jc->jb", RT, err)
+        res = np.concatenate([np.einsum("jab,jb->ja", whiten, rig).ravel(), prior * th[6:]])
+        return (res, rig) if errors else res
 
     return fun
 
@@ -93,18 +97,30 @@ def solve_rotation(setup: Setup, frames, cols, k0, prior_std=None) -> RotationSo
 
 
 def solve_joint(setup: Setup, frames, cols1, k0, prior_std, ref, E, cols2, prior_mean,
-                prior_cov):
+                prior_cov, conditioned_from: int):
     """Both fits at once: the residuals of :func:`solve_rotation` over
     ``frames`` and of :func:`solve_translation` over ``frames[1:]`` against
     ``ref = frames[0]``, each with its prior, minimised over k, the first
     attitude, the theta/alpha errors ``cols1`` and the stage-2 state (a/d
     errors ``cols2``, rho, b, e_r), eq. (38) evaluated at the fit's own k
-    and theta/alpha. Returns ``(angles (2n), s2)``."""
+    and theta/alpha. From frame ``conditioned_from`` on, a frame's centroid
+    error is taken given its rotation error n, as the filter takes it
+    (``dx = B n + w``, :func:`.kernels.translation_step`): its eq. (38)
+    residual is ``h - R_T B n`` in the covariance of ``w``, so the frame's
+    two residuals are the factors ``p(n) p(w)`` of its pose error. Returns
+    ``(angles (2n), s2)``."""
     n, m = setup.robot.n, setup.translation_degree
     cols1 = np.asarray(cols1, int)
     rotation = _rotation_residuals(setup, frames, cols1, prior_std)
     Lp = np.linalg.cholesky(np.linalg.inv(prior_cov))
     s0, d1 = np.asarray(prior_mean, float), 6 + cols1.size
+    c = setup.object_points.mean(axis=0)
+    split = {}                                      # frame -> (B, covariance of w), rig frame
+    for j, f in enumerate(frames[conditioned_from:], start=conditioned_from):
+        A = np.hstack([-skew(f.H[:3, :3] @ c + f.H[:3, 3]), np.eye(3)])
+        Cxn = A @ f.C[:, :3]
+        B = Cxn @ np.linalg.inv(f.C[:3, :3])
+        split[j] = B, A @ f.C @ A.T - B @ Cxn.T
 
     def fun(th):
         e = np.zeros(4 * n)
@@ -112,10 +128,14 @@ def solve_joint(setup: Setup, frames, cols1, k0, prior_std, ref, E, cols2, prior
         k = Rotation.from_rotvec(th[:3]).as_quat()
         s2 = th[d1:]
         att_ref = attitude(setup, ref, e)
-        res = [rotation(th[:d1]), Lp.T @ (s2 - s0)]
-        for f in frames[1:]:
-            h, _, R, _ = translation_equation(setup, f, ref, attitude(setup, f, e), att_ref, k, E,
-                                              s2, cols2, m)
+        res1, rig = rotation(th[:d1], errors=True)
+        res = [res1, Lp.T @ (s2 - s0)]
+        for j, f in enumerate(frames[1:], start=1):
+            att = attitude(setup, f, e)
+            h, _, R, _ = translation_equation(setup, f, ref, att, att_ref, k, E, s2, cols2, m)
+            if j in split:
+                B, W = split[j]
+                h, R = h - att.RT @ B @ rig[j], att.RT @ W @ att.RT.T
             res.append(np.linalg.solve(np.linalg.cholesky(R), h))
         return np.concatenate(res)
 
