@@ -80,7 +80,7 @@ def run(cal, frames):
 @pytest.mark.parametrize("k", [12, 30, 100])
 def test_restore_continues_bit_identically(paper_200, k):
     """Checkpoint after k frames (12: the first fit of the early window under
-    way; 30: inside the refitted early window; 100: the plain EKF), restore
+    way; 30: a refit of the early window under way; 100: the plain EKF), restore
     from the blob alone, run to 200: state, covariance and every reported
     number equal the straight run exactly."""
     world, cfg, frames = paper_200
@@ -94,7 +94,7 @@ def test_restore_continues_bit_identically(paper_200, k):
     assert doc["format"] == "onlinecal.checkpoint" and doc["version"] == 1
     restored = oc.Calibrator.restore(blob)
     assert restored.latest().frames_used == first.latest().frames_used
-    assert restored.latest().deferred == first.latest().deferred == (k == 12)
+    assert restored.latest().deferred == first.latest().deferred == (k != 100)
     b = run(restored, frames[k:])
     fa, fb = straight._filter, restored._filter
     assert np.array_equal(fa.x, fb.x) and np.array_equal(fa.R, fb.R)

@@ -91,6 +91,11 @@ OFFSET_REFIT_UNTIL = 200
 #: a refit (its priors at the state now)
 POSE_TEST_UNITS, UPDATE_UNITS, ITERATION_UNITS, REFIT_START_UNITS = 4, 3, 6, 4
 
+#: the share of ``[filter] step_budget`` a refit's step takes: the filter
+#: runs meanwhile and no estimate waits for a refit, so its steps are kept
+#: below the first fit's, whose end the filter's start waits for
+REFIT_SHARE = 2 / 3
+
 
 class FullInformationFilter:
     """EKF over motion + link errors, fed one frame at a time (see module doc).
@@ -287,7 +292,7 @@ class FullInformationFilter:
 
     def _advance(self, spent: int):
         """The window fit's work of this step, ``[filter] step_budget`` units
-        with ``spent`` of them on the step's own frame
+        (a refit's ``REFIT_SHARE`` of them) with ``spent`` of them on the step's own frame
         (:meth:`.window_fit.WindowFit.advance`); an ended fit becomes the
         filter state, without the frames its screening deleted. A screening
         that cannot tell which frame is bad (``frame_check.screen_window``)
@@ -299,9 +304,10 @@ class FullInformationFilter:
         if self._fitting is None:
             return
         initial = self.x is None
+        budget = self.cfg.step_budget if initial else max(1, int(self.cfg.step_budget
+                                                                 * REFIT_SHARE))
         try:
-            self._fitting, outcome = self._fitting.advance(self, self._window,
-                                                           self.cfg.step_budget, spent)
+            self._fitting, outcome = self._fitting.advance(self, self._window, budget, spent)
         except np.linalg.LinAlgError:
             # normal equations no longer positive definite (a stream the
             # model cannot explain drove the iterate off): the fit is
