@@ -358,6 +358,7 @@ def test_a_carried_error_stage_2_leaves_undetermined_is_pinned(monkeypatch):
             assert slots == [slot]
             keep = np.setdiff1d(np.arange(x.size), slots)
             xc, Pc = condition_on_zero(x, P, slots)
+            xc[:4] /= np.linalg.norm(xc[:4])
             assert np.array_equal(seen["out"].x1, xc[keep])
             assert np.array_equal(seen["out"].P1, Pc[np.ix_(keep, keep)])
             assert theta3 not in f.rotation.cols

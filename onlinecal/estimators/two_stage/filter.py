@@ -522,8 +522,10 @@ class TwoStageFilter:
         """Stage 1 at the switch conditioned on its carried errors at
         ``slots`` being zero (stage 2's test pinned them), without them
         (:meth:`_begin_rotation` leaves them out now); the job's stage-1
-        state and link errors with it."""
+        state and link errors with it (k back to unit norm: the condition
+        moves it in its tangent, which changes the norm to second order)."""
         x, P = condition_on_zero(job.x1, job.P1, slots)
+        x[:4] /= np.linalg.norm(x[:4])
         keep = np.setdiff1d(np.arange(x.size), slots)
         prev = self.rotation.prev
         self._begin_rotation()
