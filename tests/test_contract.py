@@ -49,7 +49,7 @@ def test_evolved_equals_dataclasses_replace():
     a = np.arange(3.0)
     records = [(WindowFit(0.0, np.eye(3), a, a, a, a, a, np.eye(3), a, a, True, True),
                 {"done": 3, "A": np.eye(2), "passes": 2}),
-               (SwitchReplay(a, a, 5, {"x": a}, a, np.eye(3)), {"phase": "replay", "done": 1})]
+               (SwitchReplay(5, {"x": a}), {"phase": "replay", "done": 1})]
     for record, changes in records:
         before = dict(vars(record))
         new, ref = evolved(record, **changes), dataclasses.replace(record, **changes)

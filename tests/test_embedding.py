@@ -303,7 +303,8 @@ def test_two_stage_restore_continues_bit_identically(paper_200, k):
     for f in (two_stage._both_stages, two_stage._translate, rotation_stage._step_from_frames,
               two_stage_kernels.reconstruct, two_stage_kernels.arm_attitude):
         assert len(f.signatures) == 1, (f.__name__, f.signatures)
-    assert len(rotation_stage.prev_attitude.signatures) <= 1         # called on restore only
+    # called from Python on restore and at the switch's end only
+    assert len(rotation_stage.prev_attitude.signatures) <= 1
 
 
 def test_snapshot_complete_equals_the_constructor(paper_200):

@@ -127,7 +127,7 @@ def test_two_stage_rank_rows_equal_the_reference_rank_test(paper_world):
     run = iter(stream(paper_world, samples=cfg.stage_switch + 20))
     for _ in range(cfg.stage_switch):
         cal.step(next(run))
-    frames, k = list(f._frames), f._switch.k
+    frames, k = list(f._frames), f.rotation.k            # stage 1 waits during the switch
     while f._ident2 is None:
         cal.step(next(run))
     ref = translation_identifiability(paper_world.setup, frames[0], frames[1:], k,

@@ -339,9 +339,10 @@ def test_a_carried_error_stage_2_leaves_undetermined_is_pinned(monkeypatch):
     f, seen = cal._filter, {}
     pin = f._pin
 
-    def spy(job, slots):
-        seen["in"], seen["out"] = (job.x1, job.P1, list(slots)), pin(job, slots)
-        return seen["out"]
+    def spy(slots):
+        seen["in"] = (f.rotation.x, f.rotation.P, list(slots))
+        pin(slots)
+        seen["out"] = (f.rotation.x, f.rotation.P)
 
     f._pin = spy
     names = world.setup.robot.parameter_names
@@ -359,8 +360,8 @@ def test_a_carried_error_stage_2_leaves_undetermined_is_pinned(monkeypatch):
             keep = np.setdiff1d(np.arange(x.size), slots)
             xc, Pc = condition_on_zero(x, P, slots)
             xc[:4] /= np.linalg.norm(xc[:4])
-            assert np.array_equal(seen["out"].x1, xc[keep])
-            assert np.array_equal(seen["out"].P1, Pc[np.ix_(keep, keep)])
+            assert np.array_equal(seen["out"][0], xc[keep])
+            assert np.array_equal(seen["out"][1], Pc[np.ix_(keep, keep)])
             assert theta3 not in f.rotation.cols
     assert blob is not None and f.stage == "translation"
     est = cal.latest()

@@ -186,9 +186,10 @@ def test_joint_covariance_equals_the_dense_joseph_form(rng):
     y = rng.standard_normal(3)
     HP, S = innovation2(J2, H21, H22, R2)
     assert close(HP, H @ J2) and close(S, H @ J2 @ H.T + R2) and np.array_equal(S, S.T)
-    assert np.isclose(nis2(S, y), y @ np.linalg.solve(H @ J2 @ H.T + R2, y), rtol=1e-12)
+    SI2 = np.linalg.inv(S)
+    assert np.isclose(nis2(SI2, y), y @ np.linalg.solve(H @ J2 @ H.T + R2, y), rtol=1e-12)
     K_ref = J2 @ H.T @ np.linalg.inv(H @ J2 @ H.T + R2)
-    K, J3 = update2(J2, HP, S)
+    K, J3 = update2(J2, HP, SI2)
     assert close(K, K_ref) and close(J3, joseph(J2, K_ref, H, R2)) and np.array_equal(J3, J3.T)
 
 
@@ -274,7 +275,7 @@ def test_stage_steps_equal_filterpy(running_two_stage):
     is the textbook EKF filterpy implements. Both then renormalise k, and
     the eq. (38) step returns the frame's attitude at its updated errors."""
     from onlinecal.estimators.two_stage import rotation_stage, translation_stage
-    from onlinecal.estimators.two_stage.filter import _translate
+    from onlinecal.estimators.two_stage.filter import _both_stages, _translate
     from onlinecal.estimators.two_stage.kernels import frame_attitude, normalise_quaternion
     from onlinecal.estimators.two_stage.rotation_stage import with_angle_errors
     f, frame = running_two_stage
@@ -293,8 +294,8 @@ def test_stage_steps_equal_filterpy(running_two_stage):
     assert np.isclose(nis, ekf.y @ ekf.SI @ ekf.y, rtol=1e-12)
     # eq. (38), from the state before that step: the joint EKF over both stages
     slot, d1 = r.n_new.start, r.dim
-    x1, x2, J, nis, att = _translate(f.joint, s.x, s.x, r.x, f.ws.parameters, r.cols, f._slots1,
-                                     slot, s.arguments(frame))
+    x1, x2, J, nis = _translate(f.joint, s.x, s.x, r.x, f.ws.parameters, r.cols, f._slots1, slot,
+                                s.arguments(frame))
     q2, h, H22, R2, H21 = translation_stage.equation_kernel(
         s.x, s.x, with_angle_errors(f.ws.parameters, r.cols, r.x), r.k, r.x[slot:slot + 3], slot,
         r.cols, f._slots1, d1, *s.arguments(frame))
@@ -303,6 +304,8 @@ def test_stage_steps_equal_filterpy(running_two_stage):
     ref_x, ref_P, _ = normalise_quaternion(ekf.x, ekf.P)
     assert close(np.r_[x1, x2], ref_x, 1e-12) and close(J, ref_P, 1e-12)
     assert np.isclose(nis, ekf.y @ ekf.SI @ ekf.y, rtol=1e-12)
+    # the whole frame: its attitude for the next step is at the updated errors
+    x1, *_, att = _both_stages(f.joint, s.x, f._slots1, args, s.arguments(frame))
     ref_att = frame_attitude(with_angle_errors(f.ws.parameters, r.cols, x1), frame.q, f.ws.mount,
                              frame.H)
     assert all(np.array_equal(a, b) for a, b in zip(att, ref_att))

@@ -43,9 +43,8 @@ class RotationSolution:
 def _rotation_residuals(setup: Setup, frames, cols, prior_std):
     """:func:`solve_rotation`'s whitened residuals as a function of
     ``[rotation vector of k (3), of the first attitude's correction (3),
-    theta/alpha errors (cols)]``, prior rows included; with
-    ``errors=True`` also the frames' rig-frame rotation errors (N, 3)
-    before whitening."""
+    theta/alpha errors (cols)]``, prior rows included, and the frames'
+    rig-frame rotation errors (N, 3) before whitening."""
     n = setup.robot.n
     prior = np.zeros(cols.size) if prior_std is None else 1.0 / np.asarray(prior_std, float)
     whiten = np.array([np.linalg.inv(np.linalg.cholesky(f.C[:3, :3])) for f in frames])
@@ -53,7 +52,7 @@ def _rotation_residuals(setup: Setup, frames, cols, prior_std):
     R00 = setup.robot.fk(frames[0].q)[:3, :3] @ frames[0].H[:3, :3]
     qs, RH = np.array([f.q for f in frames]), np.array([f.H[:3, :3] for f in frames])
 
-    def fun(th, errors=False):
+    def fun(th):
         e = np.zeros(4 * n)
         e[cols] = th[6:]
         R0 = Rotation.from_rotvec(th[3:6]).as_matrix() @ R00
@@ -61,8 +60,8 @@ def _rotation_residuals(setup: Setup, frames, cols, prior_std):
         RT = setup.robot.with_errors(e).fk(qs)[:, :3, :3]
         err = Rotation.from_matrix(RT @ RH @ np.swapaxes(Rp, 1, 2)).as_rotvec()
         rig = np.einsum("jcb,jc->jb", RT, err)
-        res = np.concatenate([np.einsum("jab,jb->ja", whiten, rig).ravel(), prior * th[6:]])
-        return (res, rig) if errors else res
+        return np.concatenate([np.einsum("jab,jb->ja", whiten, rig).ravel(),
+                               prior * th[6:]]), rig
 
     return fun
 
@@ -84,7 +83,11 @@ def solve_rotation(setup: Setup, frames, cols, k0, prior_std=None) -> RotationSo
     ``R_T^T Log(R_T R_H R_pred^T)``, whitened by its covariance; the
     Jacobian is scipy's three-point difference (a reference, not a hot path)."""
     cols = np.asarray(cols, int)
-    fun = _rotation_residuals(setup, frames, cols, prior_std)
+    residuals = _rotation_residuals(setup, frames, cols, prior_std)
+
+    def fun(th):
+        return residuals(th)[0]
+
     th0 = np.concatenate([Rotation.from_quat(k0).as_rotvec(), np.zeros(3 + cols.size)])
     sol = least_squares(fun, th0, jac="3-point", xtol=1e-13, ftol=1e-13)
     cov = np.linalg.inv(sol.jac.T @ sol.jac)
@@ -128,7 +131,7 @@ def solve_joint(setup: Setup, frames, cols1, k0, prior_std, ref, E, cols2, prior
         k = Rotation.from_rotvec(th[:3]).as_quat()
         s2 = th[d1:]
         att_ref = attitude(setup, ref, e)
-        res1, rig = rotation(th[:d1], errors=True)
+        res1, rig = rotation(th[:d1])
         res = [res1, Lp.T @ (s2 - s0)]
         for j, f in enumerate(frames[1:], start=1):
             att = attitude(setup, f, e)

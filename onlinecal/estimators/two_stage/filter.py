@@ -59,7 +59,7 @@ from ...model.sample import Sample
 from ...model.setup import Setup
 from ...numerics.kernel_cache import announce_compile
 from ...numerics.rotations import exp_so3
-from ...numerics.small_matrices import mv
+from ...numerics.small_matrices import mv, spd_inverse
 from ..contract import StepResult, evolved
 from ..identifiability import Identifiability
 from ..identifiability import warm_up as load_rank_test
@@ -75,7 +75,7 @@ from .joint import (
     nis2,
     update2,
 )
-from .kernels import frame_attitude, mean_rate, normalise_quaternion, rotvec
+from .kernels import mean_rate, normalise_quaternion, rotvec
 from .rotation_stage import RotationStage, with_angle_errors
 from .translation_stage import TranslationStage
 from .workspace import TwoStageWorkspace
@@ -108,21 +108,18 @@ def _translate(Pj, x2, x_lin, x1, par, cols1, slots1, n_slot, args):
     ``slots1``; with ``n_slot >= 0`` its ``n_new`` there is this frame's
     rotation error), then the joint update of both states
     (:func:`.joint.update2`) and k back to unit norm. Returns ``(x1, x2,
-    Pj, nis, attitude)``: the NIS in the joint innovation covariance (dof
-    3) and the frame's attitude at the updated errors (stage 1's next
-    previous one, :func:`.rotation_stage.prev_attitude`)."""
+    Pj, nis)``, the NIS in the joint innovation covariance (dof 3)."""
     n_hat = x1[n_slot:n_slot + 3] if n_slot >= 0 else np.zeros(3)
     q2, h, H22, R, H21 = translation_stage.equation_kernel(
         x2, x_lin, with_angle_errors(par, cols1, x1), x1[:4], n_hat, n_slot, cols1, slots1,
         x1.size, *args)
     Pj = add2(Pj, q2)
     HP, S = innovation2(Pj, H21, H22, R)
-    K, Pj = update2(Pj, HP, S)
+    SI = spd_inverse(S)
+    K, Pj = update2(Pj, HP, SI)
     x, Pj, _ = normalise_quaternion(np.concatenate((x1, x2)) - mv(K, h), Pj)
     d1 = x1.size
-    x1 = x[:d1]
-    att = frame_attitude(with_angle_errors(par, cols1, x1), args[4], args[2], args[5])
-    return x1, x[d1:], Pj, nis2(S, h), att
+    return x[:d1], x[d1:], Pj, nis2(SI, h)
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
@@ -134,14 +131,15 @@ def _both_stages(Pj, x2, slots1, args1, args2):
     :func:`_translate` on the same frame (``args2``). Returns ``(x1, P1,
     x2, P2, x, Pj, nis, attitude)``, ``P1``/``P2`` the blocks of ``Pj``,
     ``x`` the two states stacked (:meth:`TwoStageFilter._stack`), the NIS
-    summed over both updates (dof 6) and the frame's attitude at the new
-    errors (the next step's previous one)."""
+    summed over both updates (dof 6) and the frame's attitude at the
+    updated errors (the next step's previous one,
+    :func:`.rotation_stage.prev_attitude`)."""
     x1, P1, nis1, A1, H1, R1, K1, SI, y, T1 = rotation_stage.step_kernel(*args1)
     Pj, K2 = follow1(Pj, args1[2], A1, H1, K1, SI, R1, T1, P1)
     cols1 = args1[7]
     x2 = x2 + mv(K2, y)
-    x1, x2, Pj, nis, att = _translate(Pj, x2, x2, x1, args1[5], cols1, slots1, 7 + cols1.size,
-                                      args2)
+    x1, x2, Pj, nis = _translate(Pj, x2, x2, x1, args1[5], cols1, slots1, 7 + cols1.size, args2)
+    att = rotation_stage.prev_attitude(x1, args1[5], args1[6], cols1, args2[4], args2[5])
     d1 = x1.size
     return (x1, np.ascontiguousarray(Pj[:d1, :d1]), x2, np.ascontiguousarray(Pj[d1:, d1:]),
             np.concatenate((x1, x2)), Pj, nis1 + nis, att)
@@ -406,20 +404,19 @@ class TwoStageFilter:
         r.prev, s.t = frame, frame.t
         return nis
 
-    def _translate(self, s: TranslationStage, joint, frame: Frame, current: bool, x_lin):
-        """One eq. (38) update of stage 1 and ``s`` (:func:`_translate`,
-        cross-stage Jacobian at ``x_lin``) with joint covariance ``joint``;
-        ``current``: the frame is stage 1's current one (its rotation error
-        is stage 1's ``n_new``). Returns ``(joint, nis, attitude)``."""
+    def _translate(self, x1, s: TranslationStage, joint, frame: Frame, current: bool, x_lin):
+        """One eq. (38) update of the replay's stage-1 state ``x1`` and stage
+        2 ``s`` (:func:`_translate`, cross-stage Jacobian at ``x_lin``) with
+        joint covariance ``joint``; ``current``: the frame is stage 1's
+        current one (its rotation error is stage 1's ``n_new``). Returns
+        ``(x1, joint, nis)``."""
         r = self.rotation
         n_slot = r.n_new.start if current else -1
-        r.x, s.x, joint, nis, att = _translate(joint, s.x, s.x if x_lin is None else x_lin, r.x,
-                                               self.ws.parameters, r.cols, self._slots1, n_slot,
-                                               s.arguments(frame))
-        d1 = r.x.size
-        r.P, s.P = np.ascontiguousarray(joint[:d1, :d1]), np.ascontiguousarray(joint[d1:, d1:])
+        x1, s.x, joint, nis = _translate(joint, s.x, s.x if x_lin is None else x_lin, x1,
+                                         self.ws.parameters, r.cols, self._slots1, n_slot,
+                                         s.arguments(frame))
         s.t = frame.t
-        return joint, nis, att
+        return x1, joint, nis
 
     def _start_rotation(self):
         """Stage 1's rank test on the buffered frames (at nominal, k from the
@@ -440,10 +437,8 @@ class TwoStageFilter:
         """Stage 1 at its prior, on the columns stage 1's rank test kept and
         those it carries for stage 2 (:mod:`.identifiability`), less those
         stage 2's test has pinned."""
-        ident2 = self._ident2
-        cols = [i for i, nm in enumerate(self.names[:2 * self.setup.robot.n])
-                if self._ident1.identifiable[nm]
-                or (nm in self._carried and (ident2 is None or ident2.identifiable[nm]))]
+        ident = combine(self.names, self._ident1, self._ident2, self._carried).identifiable
+        cols = [i for i, nm in enumerate(self.names[:2 * self.setup.robot.n]) if ident[nm]]
         self.rotation = RotationStage(self.setup, self.cfg, self.k0, cols, self.ws)
         self._slots1 = np.arange(self.rotation.u.start, self.rotation.u.stop)
         self._index_slots()
@@ -459,9 +454,7 @@ class TwoStageFilter:
         rank = TranslationStage.start(self.setup, self.cfg, self.ws, every, self._frames[0],
                                       self.ws.attitude(self._frames[0], np.zeros(2 * n2)),
                                       r.k)
-        e = np.zeros(len(self.names))
-        e[:n2] = r.angle_errors()
-        self._switch = SwitchReplay(r.k, e, len(self._frames), rank.state(), r.x, r.P)
+        self._switch = SwitchReplay(len(self._frames), rank.state())
         return self._advance_switch(0.0 if nis is None else nis, 0 if nis is None else 3,
                                     PHASE_UNITS)
 
@@ -500,10 +493,10 @@ class TwoStageFilter:
         stage = TranslationStage.from_state(self.setup, self.cfg, self.ws, job.stage)
         rows = list(job.rows)
         take = max(budget // ROW_UNITS, 1)
-        carried = [r.u.start + int(np.flatnonzero(r.cols == self.names.index(nm))[0])
-                   for nm in self._carried]
+        cols = list(r.cols)
+        carried = [r.u.start + cols.index(self.names.index(nm)) for nm in self._carried]
         for f in self._frames[1 + job.done:min(job.end, 1 + job.done + take)]:
-            H, R, H21 = _rank_equation(self.ws, stage, r, self._slots1, job.k, f)
+            H, R, H21 = _rank_equation(self.ws, stage, r, self._slots1, r.k, f)
             rows.append(translation_rows(H, R, n2, H21[:, carried]))
         done = len(rows)
         budget -= ROW_UNITS * (done - job.done)
@@ -513,37 +506,37 @@ class TwoStageFilter:
                                                 self.cfg.identifiability_threshold, self._carried)
         pinned = [j for j, nm in zip(carried, self._carried) if not ident.identifiable[nm]]
         if pinned:
-            job = self._pin(job, pinned)
+            self._pin(pinned)
         cols = np.array([i for i, nm in enumerate(self.names[n2:]) if ident.identifiable[nm]],
                         dtype=np.int64)
         return self._replay_pass(job, cols, None)
 
-    def _pin(self, job: SwitchReplay, slots) -> SwitchReplay:
+    def _pin(self, slots):
         """Stage 1 at the switch conditioned on its carried errors at
         ``slots`` being zero (stage 2's test pinned them), without them
-        (:meth:`_begin_rotation` leaves them out now); the job's stage-1
-        state and link errors with it (k back to unit norm: the condition
-        moves it in its tangent, which changes the norm to second order)."""
-        x, P = condition_on_zero(job.x1, job.P1, slots)
+        (:meth:`_begin_rotation` leaves them out now); k back to unit norm
+        (the condition moves it in its tangent, which changes the norm to
+        second order)."""
+        r = self.rotation
+        x, P = condition_on_zero(r.x, r.P, slots)
         x[:4] /= np.linalg.norm(x[:4])
         keep = np.setdiff1d(np.arange(x.size), slots)
-        prev = self.rotation.prev
+        prev = r.prev
         self._begin_rotation()
         r = self.rotation
         r.x, r.P, r.prev = x[keep], np.ascontiguousarray(P[np.ix_(keep, keep)]), prev
-        e = job.e.copy()
-        e[:2 * self.setup.robot.n] = r.angle_errors()
-        return evolved(job, x1=r.x, P1=r.P, e=e)
 
     def _replay_pass(self, job: SwitchReplay, cols, x_lin) -> SwitchReplay:
-        """A replay of the frames since the first from stage 2's prior."""
-        ref = self._frames[0]
-        r = self.rotation
-        r.x, r.P = job.x1, job.P1
+        """A replay of the frames since the first from stage 2's prior and
+        stage 1 at the switch (which waits, untouched, until the replay
+        ends)."""
+        ref, r = self._frames[0], self.rotation
+        e = np.zeros(len(self.names))
+        e[:2 * self.setup.robot.n] = r.angle_errors()
         s = TranslationStage.start(self.setup, self.cfg, self.ws, cols, ref,
-                                   self.ws.attitude(ref, job.e), job.k)
+                                   self.ws.attitude(ref, e), r.k)
         return evolved(job, phase="replay", done=0, rows=(), stage=s.state(),
-                       joint=joint_covariance(r.P, s.P), x_lin=x_lin)
+                       joint=joint_covariance(r.P, s.P), x_lin=x_lin, x1=r.x)
 
     def _replay(self, job: SwitchReplay, budget: int):
         """Replay the frames ``budget`` units have room for (one at least); a
@@ -559,18 +552,21 @@ class TwoStageFilter:
         (its NIS of the switch frame returned) and the waiting frames follow.
         Returns the job and ``(nis, dof)`` of the updates that count."""
         s = TranslationStage.from_state(self.setup, self.cfg, self.ws, job.stage)
-        joint, att, nis, last = job.joint, None, 0.0, job.end - 1
+        x1, joint, nis, last = job.x1, job.joint, 0.0, job.end - 1
         take = max(budget // REPLAY_UNITS, 1)
         frames = range(1 + job.done, min(job.end, 1 + job.done + take))
         for j in frames:
-            joint, nis, att = self._translate(s, joint, self._frames[j], j == last, job.x_lin)
+            x1, joint, nis = self._translate(x1, s, joint, self._frames[j], j == last, job.x_lin)
         done = job.done + len(frames)
         budget -= REPLAY_UNITS * len(frames)
         if 1 + done < job.end or (job.x_lin is None and budget < PHASE_UNITS and frames):
-            return evolved(job, done=done, stage=s.state(), joint=joint), (0.0, 0)
+            return evolved(job, done=done, stage=s.state(), joint=joint, x1=x1), (0.0, 0)
         if job.x_lin is None:
             return self._replay_pass(job, s.cols, s.x.copy()), (0.0, 0)
-        self.translation, self.joint, self._prev_attitude = s, joint, att
+        r, d1 = self.rotation, x1.size
+        r.x, r.P = x1, np.ascontiguousarray(joint[:d1, :d1])
+        s.P = np.ascontiguousarray(joint[d1:, d1:])
+        self.translation, self.joint, self._prev_attitude = s, joint, r.attitude_of_prev()
         self.identifiability = combine(self.names, self._ident1, self._ident2, self._carried)
         self._index_slots()
         self._frames, self.stage = [], "translation"
@@ -627,26 +623,24 @@ class TwoStageFilter:
 @dataclass(frozen=True, eq=False)
 class SwitchReplay:
     """The stage switch's work under way (:meth:`TwoStageFilter._advance_switch`):
-    stage 1's ``k``, link errors ``e`` and state ``(x1, P1)`` at the switch
-    (each replay pass starts from it: eq. (38) updates stage 1 too), the frames it
-    covers (``end``: the first ``end`` buffered ones, the switch frame
-    last), its ``phase`` (``rank``, ``replay``, then ``queue``: the frames
-    that waited), the frames ``done`` in it; the rank test's ``rows`` so far;
-    the stage-2 ``stage`` record (:meth:`.translation_stage.TranslationStage.state`)
-    and ``joint`` covariance of the replay, and its linearisation point
-    ``x_lin`` (None in the first pass). A value: a step makes a new one."""
+    the frames it covers (``end``: the first ``end`` buffered ones, the
+    switch frame last), its ``phase`` (``rank``, ``replay``, then
+    ``queue``: the frames that waited), the frames ``done`` in it; the rank
+    test's ``rows`` so far; the stage-2 ``stage`` record
+    (:meth:`.translation_stage.TranslationStage.state`), stage 1's state
+    ``x1`` (eq. (38) updates it too; each pass starts from stage 1 at the
+    switch, which waits meanwhile) and the ``joint`` covariance of the
+    replay, and its linearisation point ``x_lin`` (None in the first
+    pass). A value: a step makes a new one."""
 
-    k: np.ndarray
-    e: np.ndarray
     end: int
     stage: dict
-    x1: np.ndarray
-    P1: np.ndarray
     phase: str = "rank"
     done: int = 0
     rows: tuple = ()
     joint: np.ndarray | None = None
     x_lin: np.ndarray | None = None
+    x1: np.ndarray | None = None
 
     def state(self) -> dict:
         """Plain values and arrays (a checkpoint's)."""

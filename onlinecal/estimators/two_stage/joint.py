@@ -28,7 +28,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from ...numerics.small_matrices import mm, mm_sparse, mv, spd_inverse
+from ...numerics.small_matrices import mm, mm_sparse, mv
 
 __all__ = ["add2", "condition_on_zero", "follow1", "innovation2", "joint_covariance", "nis2",
            "update2"]
@@ -103,24 +103,24 @@ def add2(P, q2):
 def innovation2(P, H21, H22, R):
     """``(H P, H P H^T + R)`` of a filter-2 equation, ``H = [H21, H22]``
     (both filters' errors and the noise): what :func:`nis2` and
-    :func:`update2` take."""
+    :func:`update2` take, S inverted once for both."""
     d1 = H21.shape[1]
     HP = mm(H21, P[:d1]) + mm(H22, P[d1:])
     return HP, _sym(mm(HP[:, :d1], H21.T) + mm(HP[:, d1:], H22.T) + R)
 
 
 @njit(**_JIT)
-def update2(P, HP, S):
-    """The joint Kalman update on a filter-2 equation (``HP``, ``S`` of
-    :func:`innovation2`): ``(K, P - K H P)``, ``K = (H P)^T S^-1`` the gain
-    on both states (its Joseph form ``P - K H P - (K H P)^T + K S K^T``
-    equals this at the optimal gain)."""
-    K = mm(HP.T, spd_inverse(S))
+def update2(P, HP, SI):
+    """The joint Kalman update on a filter-2 equation (``HP`` of
+    :func:`innovation2`, ``SI`` the inverse of its ``S``): ``(K, P - K H
+    P)``, ``K = (H P)^T S^-1`` the gain on both states (its Joseph form ``P
+    - K H P - (K H P)^T + K S K^T`` equals this at the optimal gain)."""
+    K = mm(HP.T, SI)
     return K, _sym(P - mm(K, HP))
 
 
 @njit(**_JIT)
-def nis2(S, y):
-    """The NIS of a filter-2 innovation ``y`` in its covariance ``S``
-    (:func:`innovation2`)."""
-    return y @ mv(spd_inverse(S), y)
+def nis2(SI, y):
+    """The NIS of a filter-2 innovation ``y``, ``SI`` the inverse of its
+    covariance (:func:`innovation2`'s ``S``)."""
+    return y @ mv(SI, y)
