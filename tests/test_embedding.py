@@ -77,15 +77,19 @@ def run(cal, frames):
     return est
 
 
-@pytest.mark.parametrize("k", [12, 30, 100])
+@pytest.mark.parametrize("k", [12, "refit", 100])
 def test_restore_continues_bit_identically(paper_200, k):
     """Checkpoint after k frames (12: the first fit of the early window under
-    way; 30: a refit of the early window under way; 100: the plain EKF), restore
-    from the blob alone, run to 200: state, covariance and every reported
-    number equal the straight run exactly."""
+    way; "refit": the first frame from 20 on with a refit of the early
+    window under way; 100: the plain EKF), restore from the blob alone, run
+    to 200: state, covariance and every reported number equal the straight
+    run exactly."""
     world, cfg, frames = paper_200
     straight = oc.Calibrator(world.setup, cfg)
-    a = run(straight, frames)
+    ests = [straight.step(s) for s in frames]
+    a = ests[-1]
+    if k == "refit":
+        k = 1 + [e.deferred for e in ests].index(True, 19)
     first = oc.Calibrator(world.setup, cfg)
     run(first, frames[:k])
     blob = first.checkpoint()

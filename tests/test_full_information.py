@@ -141,16 +141,18 @@ def test_motion_estimate_is_consistent(paper_runs):
 
 
 def test_estimate_reports_stage_and_frames():
-    """The first fit starts at the 10th frame and is spread over the next
-    steps (``deferred`` meanwhile); the filter runs from the step it ends."""
+    """The first fit starts once ``START_SHARE`` of the 10 identification
+    frames are buffered and is spread over the next steps (``deferred``
+    meanwhile); the filter runs from the step it ends, by the 15th frame."""
+    from onlinecal.estimators.full.filter import MIN_START, START_SHARE
     world = build_world(Scenario())
     cal = oc.Calibrator(world.setup)
     from onlinecal_sim import stream
     ests = [cal.step(s) for s in stream(world, samples=20)]
     stages = [e.stage for e in ests]
-    start = stages.index("full")
-    assert stages[:start] == ["initialising"] * start and 9 < start < 20
-    assert [e.deferred for e in ests[:start]] == [False] * 9 + [True] * (start - 9)
+    start, begin = stages.index("full"), max(MIN_START, int(START_SHARE * 10)) - 1
+    assert stages[:start] == ["initialising"] * start and 9 < start < 15
+    assert [e.deferred for e in ests[:start]] == [False] * begin + [True] * (start - begin)
     assert not ests[start].deferred and set(stages[start:]) == {"full"}
     assert cal.state_dim == 15 + 8 and cal.meas_dim == 16
 

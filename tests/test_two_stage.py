@@ -158,8 +158,10 @@ def test_eq33_and_eq38_vanish_at_the_truth(paper_world):
 
 
 def test_stages_and_quaternion_hygiene(paper_world):
-    """Stage names per sample (stage 2 runs once the switch's work, spread
-    over the steps from sample 50 with ``deferred`` set, has ended); k unit
+    """Stage names per sample (stage 1 takes its buffered frames over the
+    steps from sample 10, and stage 2 runs once the switch's work, spread
+    over the steps from sample 50, has ended: ``deferred`` set meanwhile,
+    and only then); k unit
     norm with w > 0 and sign-continuous, its covariance tangent; every
     innovation O(noise), never the O(1) of a sign flip (each step's NIS,
     over the frames it updated, below its chi2 1e-6 quantile)."""
@@ -179,7 +181,9 @@ def test_stages_and_quaternion_hygiene(paper_world):
     start = stages.index("translation")
     assert stages[:9] == ["initialising"] * 9 and 49 < start < 80
     assert stages[9:start] == ["rotation"] * (start - 9) and set(stages[start:]) == {"translation"}
-    assert deferred[49:start] == [True] * (start - 49) and not any(deferred[:49])
+    caught = deferred.index(False, 9)
+    assert not any(deferred[:9]) and 9 < caught < 15 and all(deferred[9:caught])
+    assert deferred[49:start] == [True] * (start - 49) and not any(deferred[caught:49])
     assert not deferred[-1]
     ks = np.array(ks)
     assert np.allclose(np.linalg.norm(ks, axis=1), 1, atol=1e-12) and np.all(ks[:, 3] > 0)

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-__all__ = ["Identifiability", "rank_test", "warm_up"]
+__all__ = ["Identifiability", "fold_rows", "rank_test", "warm_up"]
 
 #: Default relative threshold: a parallel-axis pair with a 0.5 deg twist error
 #: leaves a residual ratio near 4e-6 (docs/model.md section 8); well-determined
@@ -114,6 +114,45 @@ def _residual_ratios(J, order, threshold: float, floor: float, prior_std):
     return keep, ratio
 
 
+@njit(cache=True, error_model="numpy", nogil=True)
+def fold_rows(R, B):
+    """The triangular factor of ``[R; B]`` for an upper-triangular ``R``
+    (n, n) and rows ``B`` (m, n): ``[R; B] = Q R'`` with Q orthonormal, by
+    Householder reflections that meet only R's diagonal and B (``B`` is
+    overwritten). Folding a stacked Jacobian's rows in a block at a time
+    gives its triangular factor (the same up to the rows' signs, which no
+    rank test sees: ``R'^T R' = R^T R + B^T B``) without a QR of the whole
+    stack."""
+    n, m = R.shape[0], B.shape[0]
+    out = R.copy()
+    v = np.empty(m)
+    for j in range(n):
+        top = out[j, j]
+        sq = top * top
+        for i in range(m):
+            sq += B[i, j] * B[i, j]
+        norm = np.sqrt(sq)
+        if norm == 0.0:
+            continue
+        alpha = -norm if top >= 0.0 else norm
+        v0 = top - alpha
+        for i in range(m):
+            v[i] = B[i, j]
+        beta = 1.0 / (alpha * v0)             # 2 / |v|^2, |v|^2 = 2 alpha (alpha - top)
+        for c in range(j + 1, n):
+            t = v0 * out[j, c]
+            for i in range(m):
+                t += v[i] * B[i, c]
+            t *= beta
+            out[j, c] += t * v0
+            for i in range(m):
+                B[i, c] += t * v[i]
+        out[j, j] = alpha
+        for i in range(m):
+            B[i, j] = 0.0
+    return out
+
+
 def rank_test(J: np.ndarray, motion_names, link_names, threshold: float = DEFAULT_THRESHOLD,
               priority=(), informed=None) -> Identifiability:
     """Rank test of ``J`` (rows: whitened measurements; columns: the motion
@@ -146,3 +185,4 @@ def warm_up() -> None:
     """Compile (or load from numba's cache) the rank test's kernel now, not
     in the step that first runs it."""
     _residual_ratios(np.eye(2), np.arange(2), DEFAULT_THRESHOLD, 0.0, np.zeros(2))
+    fold_rows(np.zeros((2, 2)), np.zeros((1, 2)))

@@ -104,9 +104,9 @@ class FilterConfig:
     identify_after: int = 0                # frames before the rank test; 0: automatic
     refit_until: int = 50                  # MAP refits at each 1.5x growth up to this many frames
     identifiability_threshold: float = 1e-4
-    iterated_frames: int = 10              # IEKF on the first frames
+    iterated_frames: int = 0               # IEKF on the first frames of the filter
     iterations: int = 4                    # IEKF iterations per frame
-    step_budget: int = 30                  # units of deferred work a step does (docs/model.md)
+    step_budget: int = 28                  # units of deferred work a step does (docs/model.md)
     measurement_scale: float = 1.0         # the noise model's sigma / setup's image_sigma
     estimate_mount: bool = False           # add the six hand-eye (mount) errors
     estimate_time_offset: bool = False     # full, pixel cameras: the image-to-joint time offset

@@ -19,12 +19,15 @@ from ..errors import SetupError
 __all__ = [
     "check_transform",
     "cross_into",
+    "exp_batch",
     "exp_so3",
     "exp_vector",
     "invert",
     "left_jacobian",
     "left_jacobian_vector",
+    "log_batch",
     "log_so3",
+    "log_vector",
     "skew",
     "transform",
     "transform_parts",
@@ -121,10 +124,10 @@ def twist_between(T_est, T_ref) -> np.ndarray:
 
 def exp_so3(phi) -> np.ndarray:
     """``Exp([phi x])`` of (..., 3) rotation vectors as (..., 3, 3) matrices."""
-    if np.shape(phi) == (3,):
-        return exp_vector(np.ascontiguousarray(phi, dtype=float))
-    return Rotation.from_rotvec(np.asarray(phi, float).reshape(-1, 3)).as_matrix().reshape(
-        np.shape(phi)[:-1] + (3, 3))
+    phi = np.ascontiguousarray(phi, dtype=float)
+    if phi.shape == (3,):
+        return exp_vector(phi)
+    return exp_batch(phi.reshape(-1, 3)).reshape(phi.shape[:-1] + (3, 3))
 
 
 def log_so3(R) -> np.ndarray:
@@ -132,25 +135,12 @@ def log_so3(R) -> np.ndarray:
     in [0, pi]), through its unit quaternion taken from the largest of its
     trace and diagonal (Shepperd's choice: accurate at every angle).
     ``Rotation.from_matrix`` computes the same, after an orthogonalisation
-    and argument checks that the early window's steps cannot afford."""
-    d = (R[0, 0], R[1, 1], R[2, 2])
-    tr = d[0] + d[1] + d[2]
-    v = np.empty(3)
-    if tr >= max(d):
-        w = 0.5 * math.sqrt(1.0 + tr)
-        v[0], v[1], v[2] = R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]
-        v /= 4.0 * w
-    else:
-        i = int(np.argmax(d))
-        j, k = (i + 1) % 3, (i + 2) % 3
-        v[i] = 0.5 * math.sqrt(1.0 + R[i, i] - R[j, j] - R[k, k])
-        v[j] = (R[j, i] + R[i, j]) / (4.0 * v[i])
-        v[k] = (R[k, i] + R[i, k]) / (4.0 * v[i])
-        w = (R[k, j] - R[j, k]) / (4.0 * v[i])
-    if w < 0:
-        w, v = -w, -v
-    s = math.sqrt(v @ v)
-    return v * (2.0 * math.atan2(s, w) / s if s > 1e-8 else 2.0 / w)
+    and argument checks that the early window's steps cannot afford.
+    (..., 3, 3) matrices give (..., 3) vectors."""
+    R = np.ascontiguousarray(R, dtype=float)
+    if R.shape == (3, 3):
+        return log_vector(R)
+    return log_batch(R.reshape(-1, 3, 3)).reshape(R.shape[:-1])
 
 
 # The single-vector forms are compiled (numba): the filters' hot paths call
@@ -187,6 +177,47 @@ def exp_vector(phi) -> np.ndarray:
         return _rodrigues(phi, 1 - t2 / 6 * (1 - t2 / 20), 0.5 - t2 / 24 * (1 - t2 / 30))
     t = math.sqrt(t2)
     return _rodrigues(phi, math.sin(t) / t, (1 - math.cos(t)) / t2)
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def exp_batch(phi) -> np.ndarray:
+    """:func:`exp_so3` of (m, 3) float vectors."""
+    out = np.empty((phi.shape[0], 3, 3))
+    for k in range(phi.shape[0]):
+        out[k] = exp_vector(phi[k])
+    return out
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def log_vector(R) -> np.ndarray:
+    """:func:`log_so3` of one (3, 3) float matrix."""
+    d0, d1, d2 = R[0, 0], R[1, 1], R[2, 2]
+    tr = d0 + d1 + d2
+    v = np.empty(3)
+    if tr >= max(d0, d1, d2):
+        w = 0.5 * math.sqrt(1.0 + tr)
+        v[0], v[1], v[2] = R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]
+        v /= 4.0 * w
+    else:
+        i = 0 if d0 >= d1 and d0 >= d2 else (1 if d1 >= d2 else 2)
+        j, k = (i + 1) % 3, (i + 2) % 3
+        v[i] = 0.5 * math.sqrt(1.0 + R[i, i] - R[j, j] - R[k, k])
+        v[j] = (R[j, i] + R[i, j]) / (4.0 * v[i])
+        v[k] = (R[k, i] + R[i, k]) / (4.0 * v[i])
+        w = (R[k, j] - R[j, k]) / (4.0 * v[i])
+    if w < 0:
+        w, v = -w, -v
+    s = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+    return v * (2.0 * math.atan2(s, w) / s if s > 1e-8 else 2.0 / w)
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def log_batch(R) -> np.ndarray:
+    """:func:`log_so3` of (m, 3, 3) float matrices."""
+    out = np.empty((R.shape[0], 3))
+    for k in range(R.shape[0]):
+        out[k] = log_vector(R[k])
+    return out
 
 
 @njit(cache=True, error_model="numpy", nogil=True)

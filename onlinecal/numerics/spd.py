@@ -1,14 +1,16 @@
-"""Solves with a symmetric positive-definite matrix (the innovation
-covariance ``S`` of every EKF update) through LAPACK ``potrf``/``potrs``
-directly: at these sizes (16-32) the argument checks of scipy's
-``cho_factor``/``cho_solve`` wrappers take longer than the factorisation."""
+"""Solves with a symmetric positive-definite matrix: the innovation
+covariance ``S`` of every EKF update through LAPACK ``potrf``/``potrs``
+directly (at these sizes, 16-32, the argument checks of scipy's
+``cho_factor``/``cho_solve`` wrappers take longer than the factorisation),
+and a window fit's information matrix inverted in one compiled call."""
 
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 from scipy.linalg.lapack import dpotrf, dpotrs
 
-__all__ = ["SPDFactor", "scaled_inverse"]
+__all__ = ["SPDFactor", "scaled_inverse", "warm_up"]
 
 
 class SPDFactor:
@@ -35,9 +37,44 @@ def scaled_inverse(A: np.ndarray) -> np.ndarray:
     removes (a plain inverse of one over lever arms of 100 and angles of
     1e-4 returned negative variances). Symmetric; raises
     ``numpy.linalg.LinAlgError`` unless A is positive definite."""
-    d = np.diag(A)
-    if not np.all(d > 0):
+    A = np.ascontiguousarray(A, dtype=float)
+    if not np.all(np.diag(A) > 0):
         raise np.linalg.LinAlgError("information matrix with a non-positive diagonal")
-    s = 1.0 / np.sqrt(d)
-    inv = SPDFactor(A * np.outer(s, s)).solve(np.eye(d.size)) * np.outer(s, s)
-    return 0.5 * (inv + inv.T)
+    return _scaled_inverse(A)
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def _scaled_inverse(A):
+    """:func:`scaled_inverse` compiled: ``D A D = L L^T``, then ``A^-1 =
+    D L^-T L^-1 D`` from L's inverse by forward substitution (a window
+    fit's solve, several a step; numpy's calls cost more than the
+    arithmetic at these sizes)."""
+    n = A.shape[0]
+    s = 1.0 / np.sqrt(np.diag(A).copy())
+    M = np.empty((n, n))
+    for i in range(n):
+        for j in range(n):
+            M[i, j] = A[i, j] * s[i] * s[j]
+    L = np.linalg.cholesky(M)               # LinAlgError unless positive definite
+    Li = np.zeros((n, n))
+    for j in range(n):
+        Li[j, j] = 1.0 / L[j, j]
+        for i in range(j + 1, n):
+            v = 0.0
+            for k in range(j, i):
+                v += L[i, k] * Li[k, j]
+            Li[i, j] = -v / L[i, i]
+    inv = np.empty((n, n))
+    for i in range(n):
+        for j in range(i, n):
+            v = 0.0
+            for k in range(j, n):
+                v += Li[k, i] * Li[k, j]
+            inv[i, j] = inv[j, i] = v * s[i] * s[j]
+    return inv
+
+
+def warm_up() -> None:
+    """Compile (or load from numba's cache) the kernel here now, not in the
+    step of a window fit's first solve."""
+    _scaled_inverse(np.eye(2))

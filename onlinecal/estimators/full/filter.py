@@ -63,6 +63,7 @@ from ..gating import gate_frame, observation_rows, point_rows, threshold
 from ..identifiability import Identifiability
 from ..identifiability import warm_up as load_rank_test
 from .initialisation import initial_motion
+from .initialisation import warm_up as load_start
 from .pixels import PixelWorkspace
 from .pose_test import StereoPoseTest
 from .variance import robust_sigma, sigma_of, update_component
@@ -89,12 +90,17 @@ OFFSET_REFIT_UNTIL = 200
 #: fit's share: a frame's pose test (:mod:`.pose_test`), its compiled
 #: update, each iteration of an iterated update (numpy), and the start of
 #: a refit (its priors at the state now)
-POSE_TEST_UNITS, UPDATE_UNITS, ITERATION_UNITS, REFIT_START_UNITS = 4, 3, 6, 4
-
-#: the share of ``[filter] step_budget`` a refit's step takes: the filter
-#: runs meanwhile and no estimate waits for a refit, so its steps are kept
-#: below the first fit's, whose end the filter's start waits for
-REFIT_SHARE = 2 / 3
+POSE_TEST_UNITS, UPDATE_UNITS, ITERATION_UNITS, REFIT_START_UNITS = 7, 3, 6, 4
+#: the first fit's start (the motion from the buffered frames' poses, the
+#: priors), in the same units
+START_UNITS = 6
+#: the first fit starts once this share of the identification window
+#: (``identify_after`` frames) is buffered, at least ``MIN_START`` frames
+#: (the start's lever and translation polynomial need three poses): its
+#: first pass takes each frame as it arrives, and its rank test, over the
+#: whole window, runs when the window is complete. Work that would wait
+#: for the last frame is done in the steps before it.
+START_SHARE, MIN_START = 0.8, 3
 
 
 class FullInformationFilter:
@@ -157,6 +163,7 @@ class FullInformationFilter:
             warm_up()
             load_rank_test()
             load_window_fit()
+            load_start()
             self.layout.propagate(np.eye(3), np.zeros(self.layout.dim), 0.0, 1.0)
         self._set_active(self.active)
 
@@ -284,7 +291,7 @@ class FullInformationFilter:
             ref = initial_motion(self.layout, self._poses, [s.t for s in self._window])
             self._set_active(every)
             self._fitting = WindowFit.begin(self, ref, np.zeros(len(self.names)), every, True,
-                                            screen)
+                                            screen, self.identify_after)
         else:
             rank = bool(self.identifiability.weak)
             self._fitting = WindowFit.begin(self, self.motion_point(), self._full_errors(self.x),
@@ -292,7 +299,7 @@ class FullInformationFilter:
 
     def _advance(self, spent: int):
         """The window fit's work of this step, ``[filter] step_budget`` units
-        (a refit's ``REFIT_SHARE`` of them) with ``spent`` of them on the step's own frame
+        with ``spent`` of them on the step's own frame
         (:meth:`.window_fit.WindowFit.advance`); an ended fit becomes the
         filter state, without the frames its screening deleted. A screening
         that cannot tell which frame is bad (``frame_check.screen_window``)
@@ -304,10 +311,9 @@ class FullInformationFilter:
         if self._fitting is None:
             return
         initial = self.x is None
-        budget = self.cfg.step_budget if initial else max(1, int(self.cfg.step_budget
-                                                                 * REFIT_SHARE))
         try:
-            self._fitting, outcome = self._fitting.advance(self, self._window, budget, spent)
+            self._fitting, outcome = self._fitting.advance(self, self._window,
+                                                           self.cfg.step_budget, spent)
         except np.linalg.LinAlgError:
             # normal equations no longer positive definite (a stream the
             # model cannot explain drove the iterate off): the fit is
@@ -325,7 +331,7 @@ class FullInformationFilter:
                 if self._deferred_too_long():
                     self._begin_fit(True, screen=False)
             return
-        kept, point, e, cov, active, ident, variance = outcome
+        kept, point, e, cov, active, ident, variance, capped = outcome
         if ident is not None:
             self.identifiability = ident
         self._set_active(active)
@@ -334,7 +340,9 @@ class FullInformationFilter:
         self._unexplained_at = None
         self.late_rejected += len(self._window) - len(kept)
         self._window = kept
-        self._last_fit = len(kept)
+        # a fit whose passes ran out before its step converged is followed
+        # by another at once (from the filter's state, nearer the optimum)
+        self._last_fit = 0 if capped else len(kept)
         self._start(point, e, cov)
         if initial:
             self._poses, self.stage = [], "full"
@@ -573,11 +581,12 @@ class FullInformationFilter:
             self._window.append(s)
             self._poses.append(pose)
             self.frames += 1
-            if self._fitting is None and len(self._window) >= self.identify_after \
+            spent = POSE_TEST_UNITS
+            if self._fitting is None and len(self._window) >= self._first_fit_at() \
                     and (self._may_screen() or self._deferred_too_long()):
-                self._begin_fit(True, self._may_screen())     # its start is this step's work
-            else:
-                self._advance(POSE_TEST_UNITS)
+                self._begin_fit(True, self._may_screen())
+                spent += START_UNITS
+            self._advance(spent)
             return None
         spent = self._update_units()
         self.predict(s.t)
@@ -603,6 +612,14 @@ class FullInformationFilter:
             if n >= self._refit_until and (self._fitting is None or self._stuck(n)):
                 self._close_window()
         return out
+
+    def _first_fit_at(self) -> int:
+        """Frames buffered when the first fit starts: ``START_SHARE`` of the
+        identification window (at least ``MIN_START``), or the window
+        itself once a fit of it could not tell which frame is bad."""
+        if self._unexplained_at is not None:
+            return self.identify_after
+        return max(MIN_START, int(START_SHARE * self.identify_after))
 
     def _iterated(self) -> bool:
         """Whether this frame's update is iterated (the first

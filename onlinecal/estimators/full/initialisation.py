@@ -11,46 +11,82 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
+from numba import njit
 
 from ...model.dynamics import MotionLayout, MotionPoint
-from ...numerics.finite import require_finite
-from ...numerics.rotations import exp_so3, log_so3
+from ...numerics.rotations import exp_vector, log_vector
 
-__all__ = ["initial_motion"]
+__all__ = ["initial_motion", "warm_up"]
 
 
 def initial_motion(layout: MotionLayout, poses: Sequence[np.ndarray], times) -> MotionPoint:
     """Motion state at the last frame's time, from the frames' object poses
     (4x4, base frame; their pose tests', ``frame_check.check_frame_pose``)
     at ``times``."""
-    t = np.array(times)
-    R0, p0 = poses[0][:3, :3], poses[0][:3, 3]
+    T = np.array(poses, dtype=float)
+    t = np.array(times, dtype=float)
     x = np.zeros(layout.dim)
-    x[layout.p] = p0
+    x[layout.p] = T[0, :3, 3]
     if layout.rotating and len(poses) > 1:
-        rel = [log_so3(b[:3, :3] @ a[:3, :3].T) / (tb - ta)
-               for a, b, ta, tb in zip(poses, poses[1:], t, t[1:])]
-        if layout.precessing:
-            # each relative rate is omega + R_k omega_body to first order
-            A = np.vstack([np.hstack([np.eye(3), T[:3, :3]]) for T in poses[:-1]])
-            b = np.concatenate(rel)
-            require_finite("initial_motion", A, b)
-            sol = np.linalg.lstsq(A, b, rcond=1e-8)[0]
-            w = sol[:3]
-            x[layout.omega_body] = sol[3:]
-        else:
-            w = np.mean(rel, axis=0)
-        x[layout.omega] = w
-        dt = t[1:] - t[0]
-        blocks = [exp_so3(w[None, :] * dt[:, None]) - np.eye(3)]
-        blocks += [(t[1:] ** i - t[0] ** i)[:, None, None] * np.eye(3)
-                   for i in range(1, layout.degree + 1)]
-        A = np.concatenate(blocks, axis=2).reshape(-1, 3 * (1 + layout.degree))
-        b = (np.array([T[:3, 3] for T in poses[1:]]) - p0).ravel()
-        require_finite("initial_motion", A, b)
-        sol = np.linalg.lstsq(A, b, rcond=1e-8)[0]
-        x[layout.u] = sol[:3]
-        for i in range(1, layout.degree + 1):
-            x[layout.b(i)] = sol[3 * i:3 * i + 3]
-    R, x, _ = layout.propagate(R0, x, t[0], t[-1] - t[0])
+        x, finite = _rotating_start(np.ascontiguousarray(T[:, :3, :3]),
+                                    np.ascontiguousarray(T[:, :3, 3]), t, layout.precessing,
+                                    layout.degree)
+        if not finite:
+            # LAPACK's least squares prints to standard output and may
+            # never return on a non-finite input (numerics.finite)
+            raise FloatingPointError("initial_motion: non-finite input to a LAPACK solve")
+    R, x, _ = layout.propagate(T[0, :3, :3], x, t[0], t[-1] - t[0])
     return MotionPoint(t[-1], R, x)
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def _rotating_start(R, p, t, precessing, degree):
+    """``(x, finite)``: the motion state at ``t[0]`` (the layout's order)
+    from the attitudes ``R`` (m, 3, 3) and positions ``p`` (m, 3) at
+    ``t``, and whether its least-squares systems were finite (else ``x``
+    is not solved). Compiled: as numpy calls its small products cost a
+    step's budget."""
+    m = R.shape[0]
+    lever = 12 if precessing else 9
+    x = np.zeros(lever + 3 * (1 + degree))
+    x[3:6] = p[0]
+    rel = np.empty((m - 1, 3))
+    for k in range(m - 1):
+        rel[k] = log_vector(R[k + 1] @ R[k].T) / (t[k + 1] - t[k])
+    if precessing:
+        # each relative rate is omega + R_k omega_body to first order
+        A = np.zeros((3 * (m - 1), 6))
+        for k in range(m - 1):
+            A[3 * k:3 * k + 3, :3] = np.eye(3)
+            A[3 * k:3 * k + 3, 3:] = R[k]
+        b = rel.ravel().copy()
+        if not (np.isfinite(A).all() and np.isfinite(b).all()):
+            return x, False
+        sol = np.linalg.lstsq(A, b, rcond=1e-8)[0]
+        w = sol[:3].copy()
+        x[9:12] = sol[3:]
+    else:
+        w = np.zeros(3)
+        for k in range(m - 1):
+            w += rel[k]
+        w /= m - 1
+    x[6:9] = w
+    A = np.zeros((3 * (m - 1), 3 * (1 + degree)))
+    for k in range(1, m):
+        dt = t[k] - t[0]
+        A[3 * k - 3:3 * k, :3] = exp_vector(w * dt) - np.eye(3)
+        for i in range(1, degree + 1):
+            A[3 * k - 3:3 * k, 3 * i:3 * i + 3] = (t[k] ** i - t[0] ** i) * np.eye(3)
+    b = (p[1:] - p[0]).ravel().copy()
+    if not (np.isfinite(A).all() and np.isfinite(b).all()):
+        return x, False
+    x[lever:] = np.linalg.lstsq(A, b, rcond=1e-8)[0]
+    return x, True
+
+
+def warm_up() -> None:
+    """Compile (or load from numba's cache) the start's kernel now, for both
+    rotating models, not in the step of the first fit."""
+    R, p, t = np.tile(np.eye(3), (3, 1, 1)), np.zeros((3, 3)), np.arange(3.0)
+    for precessing in (False, True):
+        _rotating_start(R, p + t[:, None], t, precessing, 1)

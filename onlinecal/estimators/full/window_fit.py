@@ -14,14 +14,16 @@ relinearisation (``[filter] step_budget`` units a step, the step's own
 frame's work included, :meth:`WindowFit.advance`): the rank test of the
 first pass, the solve that ends a pass and the screening of an ended fit
 are pieces of their own, charged what they cost in those units, so a pass
-over a long window, and its end, take several steps. The window grows
-while a pass runs: the frames that arrive join the pass, so a pass that
-completes covers every frame up to the current one and its solution is the
-state now (propagated from ``t``, its covariance with it). A pass whose
-cost, over the frames the previous pass saw, is higher than that pass's is
-retried a quarter of the step closer (backtracking);
-the fit ends when its step is below ``STEP_SIGMAS`` of its 1-sigma in
-every column (the step is applied) or after ``MAX_PASSES`` passes.
+over a long window, and its end, take several steps. A pass covers the
+frames the fit started with; the first fit's first pass may start before
+they have all arrived, and takes each as it comes (its rank test waits for
+the last). A pass whose cost, over the frames the previous pass saw, is
+higher than that pass's is retried a quarter of the step closer
+(backtracking). Once a pass's step is below ``STEP_SIGMAS`` of its 1-sigma
+in every column (or after ``MAX_PASSES`` passes) a final pass, at the
+iterate moved by that step, covers every frame up to the current one: the
+frames that arrive while it runs join it, and its step is applied, so its
+solution is the state now (propagated from ``t``, its covariance with it).
 
 The fit whitens by the filter's noise model when it begins (``sigma``).
 With an estimated noise (``"auto"``) the ended fit estimates it from its
@@ -55,14 +57,16 @@ import numpy as np
 from ...model.dynamics import MotionPoint
 from ...numerics.rotations import exp_so3, log_so3
 from ...numerics.spd import scaled_inverse
+from ...numerics.spd import warm_up as load_solve
 from ..batch import gauge
 from ..contract import evolved
 from ..frame_check import deletion_drops, verdict_of
-from ..identifiability import Identifiability
+from ..identifiability import Identifiability, fold_rows
 from .variance import fit_component, sigma_of
 from .workspace import whitened
 
-__all__ = ["DROPS_UNITS", "JOINED_UNITS", "MAX_PASSES", "RANK_UNITS", "SCREEN_FRAMES",
+__all__ = ["DROPS_UNITS", "JOINED_UNITS", "MAX_PASSES", "RANK_FRAME_UNITS", "RANK_UNITS",
+           "SCREEN_FRAMES",
            "SIGMA_PASSES", "SIGMA_TOL", "SOLVE_UNITS", "STEP_SIGMAS", "VERDICT_UNITS", "WindowFit",
            "warm_up"]
 
@@ -78,10 +82,12 @@ SHRINK, BACKTRACKS = 0.25, 4
 SIGMA_TOL, SIGMA_PASSES = 0.02, 3
 
 #: the pieces of a fit besides its frames, in frames' relinearisations
-#: (what each costs against one, on every built-in arm): the rank test of
-#: the first pass (a QR of the stacked Jacobian and a compiled Gram-Schmidt
-#: sweep), the solve that ends a pass (the information matrix inverted)
-RANK_UNITS, SOLVE_UNITS = 16, 8
+#: (what each costs against one, on every built-in arm): a frame of a pass
+#: with the rank test (its rows also folded into the stacked Jacobian's
+#: triangular factor, :func:`..identifiability.fold_rows`), the rank test
+#: at that pass's end (a compiled Gram-Schmidt sweep of the factor), the
+#: solve that ends a pass (the information matrix inverted)
+RANK_FRAME_UNITS, RANK_UNITS, SOLVE_UNITS = 2, 11, 6
 #: the screening of an ended fit: the deletion diagnostics of
 #: ``SCREEN_FRAMES`` frames a piece (``DROPS_UNITS``), then its verdict
 #: (``VERDICT_UNITS``); a frame that joins the fit during its screening
@@ -114,7 +120,9 @@ class WindowFit:
     ``waited``: the last step stopped at work beyond its budget (the next
     does that work whatever the budget); ``sigma``: the image noise it
     whitens by, ``sigma_passes`` the passes its estimate restarted (module
-    doc)."""
+    doc); ``tri``: the triangular factor of the rank test's pass's stacked
+    Jacobian so far (None in other passes); ``capped``: the final pass
+    follows ``MAX_PASSES`` passes, not a step below ``STEP_SIGMAS``."""
 
     t: float
     R0: np.ndarray
@@ -148,27 +156,33 @@ class WindowFit:
     waited: bool = False
     sigma: float = 1.0
     sigma_passes: int = 0
+    tri: np.ndarray | None = None
+    capped: bool = False
 
     @classmethod
-    def begin(cls, filt, ref: MotionPoint, e0, active, rank: bool,
-              screen: bool = True) -> WindowFit:
+    def begin(cls, filt, ref: MotionPoint, e0, active, rank: bool, screen: bool = True,
+              end: int | None = None) -> WindowFit:
         """A fit of ``filt``'s window started at ``(ref, e0)`` over the
-        parameters ``active`` (:meth:`..full.filter.FullInformationFilter._fit_priors`)."""
+        parameters ``active`` (:meth:`..full.filter.FullInformationFilter._fit_priors`),
+        its first pass over the first ``end`` frames (default: the window
+        now; more: the pass waits for the frames still to come)."""
         cols, prior, offset = filt._fit_priors(ref, e0, active)
+        end = len(filt._window) if end is None else max(end, len(filt._window))
         return cls(ref.t, ref.R, ref.x, e0, cols, prior, offset, ref.R, ref.x, e0, rank, screen,
-                   end=len(filt._window), sigma=filt.noise.sigma)
+                   end=end, sigma=filt.noise.sigma)
 
     # -- one step's work -----------------------------------------------------
 
     def advance(self, filt, window, budget: int, spent: int = 0):
         """``(fit, outcome)`` after this step's share of the work: the fit
         going on (outcome None), or None and the outcome: ``(kept, point,
-        errors, cov, active, ident, variance)`` (the window without the
-        frames the screening deleted, the solution now, its covariance over
-        ``cols``, the parameters in them, the rank test's outcome, None
-        without one, and, with an estimated noise, the sums of its estimate
-        (``.variance``; else None)) or ``None`` when the screening cannot
-        tell which frame is bad.
+        errors, cov, active, ident, variance, capped)`` (the window without
+        the frames the screening deleted, the solution now, its covariance
+        over ``cols``, the parameters in them, the rank test's outcome, None
+        without one, with an estimated noise the sums of its estimate
+        (``.variance``; else None), and whether its passes ran out before
+        its step converged) or ``None`` when the screening cannot tell
+        which frame is bad.
 
         The step has ``budget`` units, ``spent`` of them on its own frame
         already. Frames are linearised while units are left; each other
@@ -180,10 +194,13 @@ class WindowFit:
         one piece."""
         job, forced = self, self.waited
         while True:
-            end = len(window) if job.end is None else job.end
+            end = len(window) if job.end is None else min(job.end, len(window))
             pending = [k for k in range(job.done, end) if window[k].t not in job.excluded]
+            if not pending and job.end is not None and end < job.end:
+                return evolved(job, waited=False), None      # its pass waits for frames
             if pending:
-                per = JOINED_UNITS if job.solved is not None and job.screen else 1
+                per = JOINED_UNITS if job.solved is not None and job.screen else \
+                    RANK_FRAME_UNITS if job.rank else 1
                 room = (budget - spent) // per
                 if room <= 0:
                     if not forced:
@@ -231,7 +248,7 @@ class WindowFit:
         A = np.zeros((self.cols.size,) * 2) if self.A is None else self.A.copy()
         g = np.zeros(self.cols.size) if self.g is None else self.g.copy()
         res, jac, costs = list(self.res), list(self.jac), list(self.costs)
-        joined = list(self.joined)
+        joined, tri = list(self.joined), self.tri
         for k in frames:
             # a frame's whitened residual and Jacobian over the motion at t
             # and the links, their normal equations added to A, g
@@ -240,12 +257,14 @@ class WindowFit:
             res.append(r)
             jac.append(J)
             costs.append(float(r @ r))
+            if self.rank:
+                tri = fold_rows(np.zeros((J.shape[1],) * 2) if tri is None else tri, J.copy())
             if self.solved is not None and self.screen:
                 cov, step = self.solved[:2]
                 joined.append(float(deletion_drops(r - J @ step, J, cov, [r.size],
                                                    fitted=False)[0]))
         return evolved(self, A=A, g=g, res=tuple(res), jac=tuple(jac),
-                       costs=tuple(costs), done=done, joined=tuple(joined))
+                       costs=tuple(costs), done=done, joined=tuple(joined), tri=tri)
 
     def _deviation(self) -> np.ndarray:
         """The iterate's deviation from the start over ``cols``."""
@@ -275,9 +294,9 @@ class WindowFit:
             return job._ended(filt, window) if not job.screen else (job, None)
         accepted = (job.R, job.x, job.e, step, len(job.costs), cost)
         job = evolved(job, accepted=accepted)
-        final = np.max(np.abs(step) / np.sqrt(np.diag(cov))) < STEP_SIGMAS \
-            or job.passes + 2 >= MAX_PASSES
-        return job._retry(accepted, 1.0, 0, final), None
+        converged = np.max(np.abs(step) / np.sqrt(np.diag(cov))) < STEP_SIGMAS
+        capped = not converged and job.passes + 2 >= MAX_PASSES
+        return evolved(job, capped=capped)._retry(accepted, 1.0, 0, converged or capped), None
 
     def _prior_residual(self) -> np.ndarray:
         """The whitened prior rows at the iterate."""
@@ -328,15 +347,15 @@ class WindowFit:
         gauge the ended fit gives the filter, and this pass reduced to the
         identifiable columns."""
         m, f = filt.layout.dim, filt
-        # on the triangular factor of the stacked Jacobian: J = Q R with Q
-        # orthonormal, so every column's residual ratio is the same, over
-        # as many rows as columns
-        ident = gauge(np.linalg.qr(np.vstack(self.jac), mode="r"), f.layout, f.params,
-                      f.cfg.identifiability_threshold, f.cfg.time_offset_std)
+        # on the triangular factor of the stacked Jacobian, folded in a
+        # frame at a time (J = Q R with Q orthonormal, so every column's
+        # residual ratio is the same, over as many rows as columns)
+        ident = gauge(self.tri, f.layout, f.params, f.cfg.identifiability_threshold,
+                      f.cfg.time_offset_std)
         active = np.array([i for i, n in enumerate(f.names) if ident.identifiable[n]])
         keep = np.concatenate([np.arange(m), m + active])
         return evolved(
-            self, rank=False, ident=ident, cols=self.cols[keep], prior=self.prior[keep],
+            self, rank=False, ident=ident, tri=None, cols=self.cols[keep], prior=self.prior[keep],
             offset=self.offset[keep], A=self.A[np.ix_(keep, keep)], g=self.g[keep],
             jac=tuple(J[:, keep] for J in self.jac))
 
@@ -382,7 +401,7 @@ class WindowFit:
         T = np.eye(self.cols.size)
         T[:L.dim, :L.dim] = F
         return None, (kept, MotionPoint(now, R, x), e, T @ cov @ T.T, self.cols[L.dim:] - L.dim,
-                      self.ident, variance)
+                      self.ident, variance, self.capped)
 
     # -- checkpoint ---------------------------------------------------------
 
@@ -413,7 +432,12 @@ class WindowFit:
 
 def warm_up() -> None:
     """Compile (or load from numba's cache) the kernels here now, not in the
-    step of the first fit: the rows of a pixel frame, the screening's."""
+    step of the first fit: the rows of a pixel frame, the screening's, the
+    rotation logarithms of the fit and its start, its solve."""
     whitened(np.zeros(4), np.zeros((4, 7)), np.zeros((6, 9)), 1.0, np.zeros((10, 10)),
              np.zeros(10))
     deletion_drops(np.zeros(2), np.zeros((2, 1)), np.eye(1), [2])
+    log_so3(np.eye(3))
+    log_so3(np.eye(3)[None])
+    exp_so3(np.zeros((1, 3)))
+    load_solve()

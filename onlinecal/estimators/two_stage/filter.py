@@ -89,6 +89,9 @@ __all__ = ["TwoStageFilter", "initial_step"]
 #: pass's start); a phase ends in a step with its units left, or at the
 #: start of the next
 ROW_UNITS, REPLAY_UNITS, BOTH_UNITS, PHASE_UNITS = 3, 2, 4, 20
+#: stage 1's start in the same units (its rank test over the buffered
+#: frames, its EKF at the prior), and a frame through stage 1
+START_UNITS, ROTATION_UNITS = 18, 2
 
 
 def initial_step(setup: Setup, frames, attitudes) -> np.ndarray:
@@ -208,6 +211,9 @@ class TwoStageFilter:
         self.count = 0
         self._frames: list[Frame] = []        # buffered for the rank tests and stage 2's replay
         self._queue: list[Frame] = []         # frames waiting while the switch's work runs
+        #: the last buffered frames stage 1 has still to take after its start
+        #: (:meth:`_catch_up`)
+        self._behind = 0
         #: the buffered frames' attitudes at nominal, each made as its frame
         #: arrives (stage 1's start reads them all)
         self._attitudes: list = []
@@ -358,8 +364,11 @@ class TwoStageFilter:
     def step(self, sample: Sample) -> StepResult:
         """One validated frame (:meth:`_consume`); nothing here drops points
         or removes earlier frames; deferred while the switch's work is
-        under way (the estimate is stage 1's at the switch)."""
-        return StepResult.of(self._consume(sample), deferred=self._switch is not None)
+        under way (the estimate is stage 1's at the switch) or while stage 1
+        takes the frames buffered before its start (its estimate is of the
+        frames it has taken)."""
+        return StepResult.of(self._consume(sample),
+                             deferred=self._switch is not None or self._behind > 0)
 
     def _consume(self, sample: Sample):
         """Consume one frame: ``(nis, dof)`` of the updates this step made,
@@ -387,10 +396,13 @@ class TwoStageFilter:
                 if self.count < window:
                     return None
                 self._start_rotation()
-                out = None if self.count < switch else self._begin_switch(None)
+                nis = self._catch_up(START_UNITS)
             else:
-                nis = self.rotation.step(frame)
-                out = (nis, 3) if self.count < switch else self._begin_switch(nis)
+                self._behind += 1
+                nis = self._catch_up(0)
+            out = None if nis is None else (nis, 3)
+            if nis is not None and self.count >= switch:
+                out = self._begin_switch(nis)
         self._stack()
         return out
 
@@ -420,7 +432,9 @@ class TwoStageFilter:
 
     def _start_rotation(self):
         """Stage 1's rank test on the buffered frames (at nominal, k from the
-        averaged relative rotations), then its EKF over them."""
+        averaged relative rotations), then its EKF at its prior on the
+        first; the others it takes in this and the next steps
+        (:meth:`_catch_up`)."""
         frames, atts = self._frames, self._attitudes
         self.k0 = initial_step(self.setup, frames, atts)
         self._ident1, self._carried = rotation_rank(self.setup, frames, atts, self.k0,
@@ -429,9 +443,20 @@ class TwoStageFilter:
         self.identifiability = combine(self.names, self._ident1, None, self._carried)
         self._begin_rotation()
         self.rotation.first(frames[0])
-        for f in frames[1:]:
-            self.rotation.step(f)
+        self._behind = len(frames) - 1
         self.stage = "rotation"
+
+    def _catch_up(self, spent: int) -> float | None:
+        """Stage 1 through the buffered frames it has still to take, oldest
+        first, as many as ``[filter] step_budget`` less ``spent`` units
+        have room for (``ROTATION_UNITS`` a frame, one frame at least): its
+        NIS of the current frame once it has taken it, else None."""
+        take = max((self.cfg.step_budget - spent) // ROTATION_UNITS, 1)
+        frames = self._frames[len(self._frames) - self._behind:][:take]
+        for f in frames:
+            nis = self.rotation.step(f)
+        self._behind -= len(frames)
+        return None if self._behind else nis
 
     def _begin_rotation(self):
         """Stage 1 at its prior, on the columns stage 1's rank test kept and
@@ -588,7 +613,7 @@ class TwoStageFilter:
             "carried": "\n".join(self._carried),
             "rotation": None if r is None else r.state(),
             "translation": None if s is None else s.state(), "joint": self.joint,
-            "queue": [frame_record(f) for f in self._queue],
+            "queue": [frame_record(f) for f in self._queue], "behind": self._behind,
             "switch": None if self._switch is None else self._switch.state(),
         }
 
@@ -599,6 +624,7 @@ class TwoStageFilter:
         self._frames = [frame_from(dict(zip(fr, v))) for v in zip(*fr.values())]
         self._last = None if st["last"] is None else frame_from(st["last"])
         self._queue = [frame_from(f) for f in st["queue"]]
+        self._behind = st["behind"]
         self._switch = None if st["switch"] is None else SwitchReplay.from_state(st["switch"])
         self._ident1, self._ident2 = _identifiability(st["ident1"]), _identifiability(st["ident2"])
         self._carried = tuple(nm for nm in st["carried"].split("\n") if nm)
