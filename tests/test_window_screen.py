@@ -113,13 +113,15 @@ def test_every_step_relinearises_at_most_the_budget_and_fits_end(monkeypatch):
     """The early window's fits are spread over steps (``full.window_fit``):
     counted in units (a frame relinearised is one; the step's own frame is
     charged first), no step relinearises more frames than its budget
-    leaves, each fit ends within the window (the filter starts, the window closes by frame
+    leaves (a refit's step: its ``REFIT_SHARE`` of the budget), each fit
+    ends within the window (the filter starts, the window closes by frame
     70), and a smaller budget only spreads the same kind of work over more
     steps (deterministic: a count, not a time)."""
     import dataclasses
 
     from onlinecal.estimators.full.filter import (
         POSE_TEST_UNITS,
+        REFIT_SHARE,
         REFIT_START_UNITS,
         UPDATE_UNITS,
     )
@@ -139,10 +141,11 @@ def test_every_step_relinearises_at_most_the_budget_and_fits_end(monkeypatch):
             initial = cal._filter.x is None
             est = cal.step(s)
             (first if initial else refits).append(len(calls))
-        # the most a step can relinearise: all its budget but its own
-        # frame's work (a pose test while initialising, an update after,
-        # and a refit's start in the step that starts it)
+        # the most a step can relinearise: all its budget (a refit's share)
+        # but its own frame's work (a pose test while initialising, an
+        # update after, and a refit's start in the step that starts it)
+        share = int(budget * REFIT_SHARE)
         assert 0 < max(first) <= budget - POSE_TEST_UNITS
-        assert budget - UPDATE_UNITS - REFIT_START_UNITS <= max(refits) <= budget - UPDATE_UNITS
+        assert share - UPDATE_UNITS - REFIT_START_UNITS <= max(refits) <= share - UPDATE_UNITS
         assert est.stage == "full" and not est.deferred
         assert cal._filter._window == [] and cal._filter._fitting is None

@@ -88,7 +88,7 @@ def _residual_ratios(J, order, threshold: float, floor: float, prior_std):
     (:func:`rank_test`'s ``informed``). Compiled: a Python loop of small
     numpy calls per column costs many filter steps."""
     rows, cols = J.shape
-    basis = np.zeros((rows, cols))
+    basis = np.zeros((cols, rows))                         # the kept directions, a row each
     keep, ratio = np.zeros(cols, dtype=np.bool_), np.zeros(cols)
     kept = 0
     r, c = np.empty(rows), np.empty(cols)
@@ -101,15 +101,15 @@ def _residual_ratios(J, order, threshold: float, floor: float, prior_std):
             for b in range(kept):                          # c = basis^T r, then r -= basis c
                 c[b] = 0.0
                 for i in range(rows):
-                    c[b] += basis[i, b] * r[i]
+                    c[b] += basis[b, i] * r[i]
             for b in range(kept):
                 for i in range(rows):
-                    r[i] -= c[b] * basis[i, b]
+                    r[i] -= c[b] * basis[b, i]
         rho = np.sqrt(np.sum(r ** 2))
         ratio[k] = rho
         if rho > threshold and (prior_std[k] <= 0.0 or rho * norm * prior_std[k] > 1.0):
             keep[k] = True
-            basis[:, kept] = r / rho
+            basis[kept] = r / rho
             kept += 1
     return keep, ratio
 

@@ -102,6 +102,11 @@ START_UNITS = 6
 #: for the last frame is done in the steps before it.
 START_SHARE, MIN_START = 0.8, 3
 
+#: the share of ``[filter] step_budget`` a refit's step takes: the filter
+#: runs meanwhile and no estimate waits for a refit, so its steps are kept
+#: below the first fit's, whose end the filter's start waits for
+REFIT_SHARE = 2 / 3
+
 
 class FullInformationFilter:
     """EKF over motion + link errors, fed one frame at a time (see module doc).
@@ -143,6 +148,9 @@ class FullInformationFilter:
         self._refit_until = max(cfg.refit_until, OFFSET_REFIT_UNTIL) \
             if cfg.estimate_time_offset else cfg.refit_until
         self._last_fit = self.identify_after
+        #: the last fit's passes ran out before its step converged: the next
+        #: starts at once and, as the first, takes the whole budget
+        self._capped = False
         self._fit_std = None                # state 1-sigma after the last fit
         #: window size when its last screening could not tell which frame is
         #: bad (None: it could); the next screening waits until it grows by half
@@ -299,7 +307,8 @@ class FullInformationFilter:
 
     def _advance(self, spent: int):
         """The window fit's work of this step, ``[filter] step_budget`` units
-        with ``spent`` of them on the step's own frame
+        (a refit's ``REFIT_SHARE`` of them, unless it follows a fit whose
+        passes ran out) with ``spent`` of them on the step's own frame
         (:meth:`.window_fit.WindowFit.advance`); an ended fit becomes the
         filter state, without the frames its screening deleted. A screening
         that cannot tell which frame is bad (``frame_check.screen_window``)
@@ -311,9 +320,10 @@ class FullInformationFilter:
         if self._fitting is None:
             return
         initial = self.x is None
+        budget = self.cfg.step_budget if initial or self._capped else \
+            max(1, int(self.cfg.step_budget * REFIT_SHARE))
         try:
-            self._fitting, outcome = self._fitting.advance(self, self._window,
-                                                           self.cfg.step_budget, spent)
+            self._fitting, outcome = self._fitting.advance(self, self._window, budget, spent)
         except np.linalg.LinAlgError:
             # normal equations no longer positive definite (a stream the
             # model cannot explain drove the iterate off): the fit is
@@ -340,9 +350,7 @@ class FullInformationFilter:
         self._unexplained_at = None
         self.late_rejected += len(self._window) - len(kept)
         self._window = kept
-        # a fit whose passes ran out before its step converged is followed
-        # by another at once (from the filter's state, nearer the optimum)
-        self._last_fit = 0 if capped else len(kept)
+        self._last_fit, self._capped = len(kept), capped
         self._start(point, e, cov)
         if initial:
             self._poses, self.stage = [], "full"
@@ -605,7 +613,7 @@ class FullInformationFilter:
             n = len(self._window)
             shrunk = np.any(1.5 * np.sqrt(np.diag(self.P)) < self._fit_std)
             if self._fitting is None and self._may_screen() \
-                    and (n >= 1.5 * self._last_fit or shrunk or self._waiting):
+                    and (n >= 1.5 * self._last_fit or shrunk or self._waiting or self._capped):
                 self._begin_fit(False)
                 spent += REFIT_START_UNITS
             self._advance(spent)
@@ -666,6 +674,7 @@ class FullInformationFilter:
         return {
             "stage": self.stage, "R": self.R, "x": self.x, "P": self.P, "t": self.t,
             "frames": self.frames, "active": self.active, "last_fit": self._last_fit,
+            "capped": self._capped,
             "fit_std": self._fit_std, "points_dropped": self.points_dropped,
             "unexplained_at": self._unexplained_at,
             "late_rejected": self.late_rejected, "waiting": self._waiting,
@@ -699,6 +708,7 @@ class FullInformationFilter:
         self.stage, self.R, self.x, self.t = st["stage"], st["R"], st["x"], st["t"]
         self.P = None if P is None else np.ascontiguousarray(P)
         self.frames, self._last_fit, self._fit_std = st["frames"], st["last_fit"], st["fit_std"]
+        self._capped = st["capped"]
         self._unexplained_at = st["unexplained_at"]
         self.points_dropped, self.late_rejected = st["points_dropped"], st["late_rejected"]
         self._waiting, self._poses = st["waiting"], list(st["poses"])
