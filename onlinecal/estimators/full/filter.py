@@ -105,7 +105,7 @@ START_SHARE, MIN_START = 0.8, 3
 #: the share of ``[filter] step_budget`` a refit's step takes: the filter
 #: runs meanwhile and no estimate waits for a refit, so its steps are kept
 #: below the first fit's, whose end the filter's start waits for
-REFIT_SHARE = 2 / 3
+REFIT_SHARE = 0.8
 
 
 class FullInformationFilter:
