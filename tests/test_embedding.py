@@ -278,11 +278,12 @@ def test_no_kernel_is_compiled_twice(paper_200):
         assert len(f.signatures) <= 1, (f.__name__, f.signatures)
 
 
-@pytest.mark.parametrize("k", [5, 30, 49, 56, 100])
+@pytest.mark.parametrize("k", [5, 10, 30, 49, 56, 100])
 def test_two_stage_restore_continues_bit_identically(paper_200, k):
-    """The two-stage estimator's checkpoint (5: buffering; 30: stage 1; 49:
-    the frame before the stage switch; 56: the switch's replay under way;
-    100: both stages) restores from the blob alone and continues exactly
+    """The two-stage estimator's checkpoint (5: buffering; 10: stage 1
+    taking the buffered frames; 30: stage 1; 49: the frame before the stage
+    switch; 56: the switch's replay under way; 100: both stages) restores
+    from the blob alone and continues exactly
     like the straight run; its compiled step kernels keep one signature
     throughout."""
     from onlinecal.estimators.two_stage import filter as two_stage
@@ -296,7 +297,8 @@ def test_two_stage_restore_continues_bit_identically(paper_200, k):
     run(first, frames[:k])
     restored = oc.Calibrator.restore(first.checkpoint())
     assert restored.latest().frames_used == first.latest().frames_used
-    assert restored.latest().deferred == first.latest().deferred == (k == 56)
+    assert restored.latest().deferred == first.latest().deferred == (k in (10, 56))
+    assert (first._filter._behind > 0) == (k == 10)
     b = run(restored, frames[k:])
     fa, fb = straight._filter, restored._filter
     assert np.array_equal(fa.x, fb.x) and np.array_equal(fa.P, fb.P)

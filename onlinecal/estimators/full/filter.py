@@ -286,7 +286,9 @@ class FullInformationFilter:
         """Start a MAP fit of the window (:mod:`.window_fit`, advanced by
         :meth:`_advance`). The first (``initial``) starts at the motion of
         the buffered frames' poses (``initialisation.initial_motion``) with
-        every link error and runs the rank test; the later ones at the
+        every link error, its first pass over the identification window
+        (the frames still to come join it as they arrive), and runs the
+        rank test; the later ones at the
         state now, with every parameter and the rank test again while a
         weakly determined one is pinned (``Identifiability.weak``): a short
         window of a smoothly moving arm can leave a parameter below the
@@ -563,8 +565,9 @@ class FullInformationFilter:
 
         The first ``identify_after`` frames are buffered (stage
         ``initialising``), each with its own pose test
-        (``frame_check.check_frame``); then a MAP fit of the window starts
-        (:meth:`_begin_fit`: the rank test pins the gauge, priors from
+        (``frame_check.check_frame``); a MAP fit of that window starts once
+        ``START_SHARE`` of it is in (:meth:`_first_fit_at`, :meth:`_begin_fit`:
+        the rank test, on the whole window, pins the gauge; priors from
         ``[filter.initial_std]``), spread over the next steps
         (:mod:`.window_fit`), and its solution starts the filter (later
         while the window cannot tell which frame is bad, see

@@ -66,9 +66,8 @@ from .variance import fit_component, sigma_of
 from .workspace import whitened
 
 __all__ = ["DROPS_UNITS", "JOINED_UNITS", "MAX_PASSES", "RANK_FRAME_UNITS", "RANK_UNITS",
-           "SCREEN_FRAMES",
-           "SIGMA_PASSES", "SIGMA_TOL", "SOLVE_UNITS", "STEP_SIGMAS", "VERDICT_UNITS", "WindowFit",
-           "warm_up"]
+           "SCREEN_FRAMES", "SIGMA_PASSES", "SIGMA_TOL", "SOLVE_UNITS", "STEP_SIGMAS",
+           "VERDICT_UNITS", "WindowFit", "warm_up"]
 
 #: a fit ends when its step is below this many of its 1-sigmas in every column
 STEP_SIGMAS = 0.5
