@@ -12,10 +12,10 @@ docs/model.md section 13).
 
 Why not filterpy's ``ExtendedKalmanFilter``: the attitude lives in an
 error state that is folded into ``R`` after each update (filterpy has no
-state-add hook in its EKF), the update is iterated (IEKF) on the first
-frames, the measurement dimension changes with the points seen, and the
-gauge is pinned by conditioning and removing states mid-run. The equations
-are the textbook ones (Bar-Shalom et al. 2001, ch. 5 and 10.3.2):
+state-add hook in its EKF), the update may be iterated (IEKF, ``[filter]
+iterated_frames``) on the first frames, the measurement dimension changes
+with the points seen, and the gauge is pinned by conditioning and removing
+states mid-run. The equations are the textbook ones (Bar-Shalom et al. 2001, ch. 5 and 10.3.2):
 
     predict  x = f(x, dt),  P = F P F^T + Q dt
     update   S = H P H^T + sigma^2 I,  K = P H^T S^-1,
