@@ -41,3 +41,24 @@ def test_calibrator_finds_the_gauge(demo):
     assert min(ratio[n] for n in ratio if n not in pinned) > 1e-3
     for n in pinned:
         assert est.link_errors[n] == 0.0 and est.link_std[n] is None
+
+
+def test_folding_rows_gives_the_stacked_jacobians_triangular_factor(rng):
+    """``fold_rows``, a block of rows at a time from zero, gives the
+    triangular factor of the stacked rows: upper triangular, ``R^T R`` the
+    stack's Gram matrix to rounding, and the rank test's outcome and ratios
+    of the stack itself (columns scaled over seven decades, one repeated)."""
+    from onlinecal.estimators.identifiability import fold_rows
+    blocks = [rng.normal(size=(16, 8)) * np.logspace(-3, 4, 8) for _ in range(10)]
+    for B in blocks:
+        B[:, 5] = 2.0 * B[:, 1]
+    R = np.zeros((8, 8))
+    for B in blocks:
+        R = fold_rows(R, B.copy())
+    J = np.vstack(blocks)
+    assert np.array_equal(R, np.triu(R))
+    assert np.abs(R.T @ R - J.T @ J).max() < 1e-13 * np.abs(J.T @ J).max()
+    names = ["m0", "m1"], [f"p{i}" for i in range(6)]
+    folded, stacked = rank_test(R, *names), rank_test(J, *names)
+    assert folded.identifiable == stacked.identifiable and not folded.identifiable["p3"]
+    assert all(abs(folded.ratio[n] - stacked.ratio[n]) < 1e-9 for n in names[1])

@@ -202,3 +202,20 @@ def test_log_so3_inverts_exp_so3(rng, angle):
         if angle > 3:
             err = min(err, np.abs(got + want).max())
         assert err < 1e-12 * max(1.0, angle), (got, want)
+
+
+def test_batched_exp_and_log_so3_equal_scipy(rng):
+    """The batched ``exp_so3``/``log_so3`` (one compiled call for (..., 3)
+    vectors or (..., 3, 3) matrices) against scipy's rotations, with the
+    shape kept: 2,000 rotations, angles in (0, pi)."""
+    from scipy.spatial.transform import Rotation
+
+    from onlinecal.numerics.rotations import exp_so3, log_so3
+    v = rng.standard_normal((4, 500, 3))
+    v *= (rng.uniform(0.0, np.pi, (4, 500)) / np.linalg.norm(v, axis=-1))[..., None]
+    R = exp_so3(v)
+    assert R.shape == (4, 500, 3, 3)
+    assert np.abs(R - Rotation.from_rotvec(v.reshape(-1, 3)).as_matrix().reshape(R.shape)).max() \
+        < 1e-14
+    assert log_so3(R).shape == v.shape and np.abs(log_so3(R) - v).max() < 1e-12
+    assert exp_so3(np.zeros((0, 3))).shape == (0, 3, 3)
