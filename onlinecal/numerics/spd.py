@@ -10,6 +10,8 @@ import numpy as np
 from numba import njit
 from scipy.linalg.lapack import dpotrf, dpotrs
 
+from .small_matrices import spd_inverse
+
 __all__ = ["SPDFactor", "scaled_inverse", "warm_up"]
 
 
@@ -45,33 +47,12 @@ def scaled_inverse(A: np.ndarray) -> np.ndarray:
 
 @njit(cache=True, error_model="numpy", nogil=True)
 def _scaled_inverse(A):
-    """:func:`scaled_inverse` compiled: ``D A D = L L^T``, then ``A^-1 =
-    D L^-T L^-1 D`` from L's inverse by forward substitution (a window
-    fit's solve, several a step; numpy's calls cost more than the
-    arithmetic at these sizes)."""
-    n = A.shape[0]
+    """:func:`scaled_inverse` compiled (a window fit's solve, several a
+    step; numpy's calls cost more than the arithmetic at these sizes)."""
     s = 1.0 / np.sqrt(np.diag(A).copy())
-    M = np.empty((n, n))
-    for i in range(n):
-        for j in range(n):
-            M[i, j] = A[i, j] * s[i] * s[j]
-    L = np.linalg.cholesky(M)               # LinAlgError unless positive definite
-    Li = np.zeros((n, n))
-    for j in range(n):
-        Li[j, j] = 1.0 / L[j, j]
-        for i in range(j + 1, n):
-            v = 0.0
-            for k in range(j, i):
-                v += L[i, k] * Li[k, j]
-            Li[i, j] = -v / L[i, i]
-    inv = np.empty((n, n))
-    for i in range(n):
-        for j in range(i, n):
-            v = 0.0
-            for k in range(j, n):
-                v += Li[k, i] * Li[k, j]
-            inv[i, j] = inv[j, i] = v * s[i] * s[j]
-    return inv
+    D = np.outer(s, s)
+    inv = spd_inverse(A * D) * D
+    return 0.5 * (inv + inv.T)
 
 
 def warm_up() -> None:

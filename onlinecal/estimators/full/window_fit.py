@@ -292,10 +292,10 @@ class WindowFit:
             job = evolved(job, solved=(cov, step, prior_res, len(job.res)))
             return job._ended(filt, window) if not job.screen else (job, None)
         accepted = (job.R, job.x, job.e, step, len(job.costs), cost)
-        job = evolved(job, accepted=accepted)
         converged = np.max(np.abs(step) / np.sqrt(np.diag(cov))) < STEP_SIGMAS
         capped = not converged and job.passes + 2 >= MAX_PASSES
-        return evolved(job, capped=capped)._retry(accepted, 1.0, 0, converged or capped), None
+        job = evolved(job, accepted=accepted, capped=capped)
+        return job._retry(accepted, 1.0, 0, converged or capped), None
 
     def _prior_residual(self) -> np.ndarray:
         """The whitened prior rows at the iterate."""

@@ -452,7 +452,8 @@ class TwoStageFilter:
         have room for (``ROTATION_UNITS`` a frame, one frame at least): its
         NIS of the current frame once it has taken it, else None."""
         take = max((self.cfg.step_budget - spent) // ROTATION_UNITS, 1)
-        frames = self._frames[len(self._frames) - self._behind:][:take]
+        first = len(self._frames) - self._behind
+        frames = self._frames[first:first + take]
         for f in frames:
             nis = self.rotation.step(f)
         self._behind -= len(frames)

@@ -103,7 +103,7 @@ def add2(P, q2):
 def innovation2(P, H21, H22, R):
     """``(H P, H P H^T + R)`` of a filter-2 equation, ``H = [H21, H22]``
     (both filters' errors and the noise): what :func:`nis2` and
-    :func:`update2` take, S inverted once for both."""
+    :func:`update2` take, S inverted once for both by their caller."""
     d1 = H21.shape[1]
     HP = mm(H21, P[:d1]) + mm(H22, P[d1:])
     return HP, _sym(mm(HP[:, :d1], H21.T) + mm(HP[:, d1:], H22.T) + R)
