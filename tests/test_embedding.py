@@ -413,49 +413,63 @@ def test_compiled_pose_test_equals_the_reference(paper_world):
         assert np.allclose(a[3], b[3], rtol=0, atol=1e-9)
 
 
-#: a fresh process steps each estimator through its early window and the
-#: two-stage switch, and lists every package kernel that gained a signature
-#: (compiled or loaded from numba's cache) inside a step
+#: a fresh process reads the logs (argv: a stereo log, a device log), steps
+#: each estimator through its early window and the two-stage switch, and
+#: lists every package kernel that gained a signature (compiled or loaded
+#: from numba's cache) inside a step. It never imports the simulator, whose
+#: own calls would load kernels a user's process loads first in a step.
 _LOADS_IN_STEPS = """
 import sys
 import numba
 import onlinecal as oc
-from onlinecal.model.config import Config, FilterConfig, Scenario
-from onlinecal_sim import build_world, stream
+from onlinecal.io.logs import read_log
+from onlinecal.model.config import Config, FilterConfig
 
 def kernels():
     return {(m, k): len(v.signatures) for m, mod in list(sys.modules.items())
             if m.startswith("onlinecal") for k, v in list(vars(mod).items())
             if isinstance(v, numba.core.registry.CPUDispatcher)}
 
-world = build_world(Scenario())
-frames = list(stream(world, samples=80))
-for estimator in ("full", "two_stage"):
-    cal = oc.Calibrator(world.setup, Config(filter=FilterConfig(estimator=estimator)))
+stereo, device = read_log(sys.argv[1]), read_log(sys.argv[2])
+for name, log, estimator in (("full", stereo, "full"), ("two_stage", stereo, "two_stage"),
+                             ("device", device, "full")):
+    cal = oc.Calibrator(log.setup, Config(filter=FilterConfig(estimator=estimator)))
     before = kernels()
-    for s in frames:
+    for s in log.samples():
         cal.step(s)
     after = kernels()
-    print(estimator, sorted(k for k, v in after.items() if v > before.get(k, 0)))
+    print(name, sorted(k for k, v in after.items() if v > before.get(k, 0)))
+assert not any(m.startswith("onlinecal_sim") for m in sys.modules)
 """
 
 
-def test_no_step_loads_a_kernel():
+def test_no_step_loads_a_kernel(tmp_path):
     """A kernel compiled or loaded from numba's cache inside a step costs
-    0.1 s or more there (the slowest step of a control loop's run): the
+    5 ms or more there (the slowest step of a control loop's run): the
     calibrator's construction loads every kernel a run's steps call, the
-    early window's fits and the two-stage switch included. Run in a fresh
-    process, where nothing is loaded yet, with numba's cache in place (a
+    early window's fits, the two-stage switch and a device's first fit
+    included. Run in a fresh process that reads recorded logs, as a user's
+    does, where nothing is loaded yet, with numba's cache in place (a
     kernel compiled in the process also gives its callees a signature, so a
     run that compiles is repeated)."""
     import subprocess
 
+    from onlinecal.io.logs import write_device_log
+    from onlinecal_sim.cli import write_simulated_log
+    from onlinecal_sim.devices import DeviceScenario, build_device_world
+    write_simulated_log(Scenario(), tmp_path / "stereo", samples=80)
+    world = build_device_world(DeviceScenario(samples=40))
+    frames = world.frames()
+    write_device_log(tmp_path / "device", world.setup, [f.t for f in frames], world.q,
+                     [f.z for f in frames])
+
     def fresh():
-        return subprocess.run([sys.executable, "-c", _LOADS_IN_STEPS], capture_output=True,
-                              text=True, check=True)
+        return subprocess.run([sys.executable, "-c", _LOADS_IN_STEPS, str(tmp_path / "stereo"),
+                               str(tmp_path / "device")], capture_output=True, text=True,
+                              check=True)
 
     r = fresh()
     if "compiling" in r.stdout + r.stderr:
         r = fresh()
     out = r.stdout.split("\n")
-    assert out[-3:-1] == ["full []", "two_stage []"], out
+    assert out[-4:-1] == ["full []", "two_stage []", "device []"], out

@@ -98,7 +98,10 @@ class DeviceFilter:
         self._terms: list[tuple] = []            # its (group, H, y) blocks
         self._next = 0                           # the next frame to relinearise
         self._gated: list[Measurement] = []      # frames failing the gate in a row
-        load_rank_test()             # its kernel loaded now, not in the first fit's step
+        # the rank test's kernel and the measurement model's loaded now (one
+        # prediction and Jacobian), not in the first fit's step
+        load_rank_test()
+        self.factor.linearise(self.e, np.zeros((1, setup.robot.n)))
 
     # -- the calibrator's view ---------------------------------------------
 

@@ -432,11 +432,13 @@ class WindowFit:
 def warm_up() -> None:
     """Compile (or load from numba's cache) the kernels here now, not in the
     step of the first fit: the rows of a pixel frame, the screening's, the
-    rotation logarithms of the fit and its start, its solve."""
+    rotation logarithms and exponentials of the fit and its start (one
+    vector and a batch each), its solve."""
     whitened(np.zeros(4), np.zeros((4, 7)), np.zeros((6, 9)), 1.0, np.zeros((10, 10)),
              np.zeros(10))
     deletion_drops(np.zeros(2), np.zeros((2, 1)), np.eye(1), [2])
     log_so3(np.eye(3))
     log_so3(np.eye(3)[None])
+    exp_so3(np.zeros(3))
     exp_so3(np.zeros((1, 3)))
     load_solve()
