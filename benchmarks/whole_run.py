@@ -27,6 +27,7 @@ import numpy as np
 
 import onlinecal as oc
 from onlinecal.io.logs import read_log
+from onlinecal_sim.cli import write_simulated_log
 from onlinecal_sim.latency import rest_if_real_time, step_latencies
 from onlinecal_sim.scenario import demo_config
 
@@ -63,7 +64,6 @@ def main(argv=None) -> None:
     if args.log:
         time_log(args.log, args.robots, args.estimators, args.calibrators)
         return
-    from onlinecal_sim.cli import write_simulated_log
     with tempfile.TemporaryDirectory() as tmp:
         for robot in args.robots.split(","):
             logdir = Path(tmp) / robot

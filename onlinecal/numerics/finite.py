@@ -10,7 +10,13 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["require_finite"]
+__all__ = ["non_finite", "require_finite"]
+
+
+def non_finite(what: str) -> FloatingPointError:
+    """The error :func:`require_finite` raises, for a guard that tests
+    finiteness itself (a compiled kernel's)."""
+    return FloatingPointError(f"{what}: non-finite input to a LAPACK solve")
 
 
 def require_finite(what: str, *arrays) -> None:
@@ -19,4 +25,4 @@ def require_finite(what: str, *arrays) -> None:
     ``non_finite``, its state untouched)."""
     for a in arrays:
         if not np.all(np.isfinite(a)):
-            raise FloatingPointError(f"{what}: non-finite input to a LAPACK solve")
+            raise non_finite(what)

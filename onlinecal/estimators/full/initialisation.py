@@ -14,6 +14,7 @@ import numpy as np
 from numba import njit
 
 from ...model.dynamics import MotionLayout, MotionPoint
+from ...numerics.finite import non_finite
 from ...numerics.rotations import exp_vector, log_vector
 
 __all__ = ["initial_motion", "warm_up"]
@@ -28,28 +29,33 @@ def initial_motion(layout: MotionLayout, poses: Sequence[np.ndarray], times) -> 
     x = np.zeros(layout.dim)
     x[layout.p] = T[0, :3, 3]
     if layout.rotating and len(poses) > 1:
-        x, finite = _rotating_start(np.ascontiguousarray(T[:, :3, :3]),
-                                    np.ascontiguousarray(T[:, :3, 3]), t, layout.precessing,
-                                    layout.degree)
+        w, w_body, sol, finite = _rotating_start(
+            np.ascontiguousarray(T[:, :3, :3]), np.ascontiguousarray(T[:, :3, 3]), t,
+            layout.precessing, layout.degree)
         if not finite:
-            # LAPACK's least squares prints to standard output and may
-            # never return on a non-finite input (numerics.finite)
-            raise FloatingPointError("initial_motion: non-finite input to a LAPACK solve")
+            raise non_finite("initial_motion")
+        x[layout.omega] = w
+        if layout.precessing:
+            x[layout.omega_body] = w_body
+        x[layout.u] = sol[:3]
+        for i in range(1, layout.degree + 1):
+            x[layout.b(i)] = sol[3 * i:3 * i + 3]
     R, x, _ = layout.propagate(T[0, :3, :3], x, t[0], t[-1] - t[0])
     return MotionPoint(t[-1], R, x)
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
 def _rotating_start(R, p, t, precessing, degree):
-    """``(x, finite)``: the motion state at ``t[0]`` (the layout's order)
-    from the attitudes ``R`` (m, 3, 3) and positions ``p`` (m, 3) at
-    ``t``, and whether its least-squares systems were finite (else ``x``
-    is not solved). Compiled: as numpy calls its small products cost a
-    step's budget."""
+    """``(omega, omega_body, sol, finite)`` at ``t[0]`` from the attitudes
+    ``R`` (m, 3, 3) and positions ``p`` (m, 3) at ``t``: the rates (the
+    body rate zero unless ``precessing``), ``sol`` the lever ``u`` then
+    ``b_1 .. b_degree``, and whether the least-squares systems were finite
+    (else the rest is not solved; LAPACK's least squares may never return
+    on a non-finite input, ``numerics.finite``). Compiled: as numpy calls
+    its small products cost a step's budget."""
     m = R.shape[0]
-    lever = 12 if precessing else 9
-    x = np.zeros(lever + 3 * (1 + degree))
-    x[3:6] = p[0]
+    w_body = np.zeros(3)
+    sol = np.zeros(3 * (1 + degree))
     rel = np.empty((m - 1, 3))
     for k in range(m - 1):
         rel[k] = log_vector(R[k + 1] @ R[k].T) / (t[k + 1] - t[k])
@@ -61,16 +67,15 @@ def _rotating_start(R, p, t, precessing, degree):
             A[3 * k:3 * k + 3, 3:] = R[k]
         b = rel.ravel().copy()
         if not (np.isfinite(A).all() and np.isfinite(b).all()):
-            return x, False
-        sol = np.linalg.lstsq(A, b, rcond=1e-8)[0]
-        w = sol[:3].copy()
-        x[9:12] = sol[3:]
+            return np.zeros(3), w_body, sol, False
+        rates = np.linalg.lstsq(A, b, rcond=1e-8)[0]
+        w = rates[:3].copy()
+        w_body = rates[3:].copy()
     else:
         w = np.zeros(3)
         for k in range(m - 1):
             w += rel[k]
         w /= m - 1
-    x[6:9] = w
     A = np.zeros((3 * (m - 1), 3 * (1 + degree)))
     for k in range(1, m):
         dt = t[k] - t[0]
@@ -79,9 +84,9 @@ def _rotating_start(R, p, t, precessing, degree):
             A[3 * k - 3:3 * k, 3 * i:3 * i + 3] = (t[k] ** i - t[0] ** i) * np.eye(3)
     b = (p[1:] - p[0]).ravel().copy()
     if not (np.isfinite(A).all() and np.isfinite(b).all()):
-        return x, False
-    x[lever:] = np.linalg.lstsq(A, b, rcond=1e-8)[0]
-    return x, True
+        return w, w_body, sol, False
+    sol = np.linalg.lstsq(A, b, rcond=1e-8)[0]
+    return w, w_body, sol, True
 
 
 def warm_up() -> None:
