@@ -20,6 +20,7 @@ import time
 import numpy as np
 
 import onlinecal as oc
+from onlinecal.factors.device import DeviceFactor
 from onlinecal_sim.devices import DeviceScenario, build_device_world, device_bound, run_device
 from onlinecal_sim.study import efficient_ratios, nees_band
 
@@ -42,7 +43,7 @@ def study(kind: str, sensor: str, auto: bool, runs: int, samples: int) -> dict:
     spread = efficient_ratios(np.mean([r.covariance for r in out], axis=0), runs)
     lo_each, hi_each = np.quantile(spread, [0.0005, 0.9995], axis=0)
     band = nees_band(runs, active.size)
-    groups = sorted(set(world.setup.factor().groups))
+    groups = sorted(set(DeviceFactor(world.setup).groups))
     sig = {g: float(np.median([r.sigmas[g] for r in out])) for g in groups}
     return {"kind": kind, "sensor": sensor, "auto": auto, "k": active.size,
             "median_ratio": float(np.median(ratio)), "max_ratio": float(ratio.max()),

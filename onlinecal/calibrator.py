@@ -9,21 +9,18 @@ from collections import Counter
 from functools import partial
 
 import numpy as np
-from numba import njit
 from scipy.spatial.transform import Rotation
 
-from .errors import ConfigError
 from .estimate import Snapshot
 from .estimators.contract import StepResult
-from .estimators.device.filter import DeviceFilter
-from .estimators.full.filter import FullInformationFilter
 from .estimators.health import HealthMonitor
-from .model.cameras import CameraRig
+from .estimators.registry import build_estimator
+from .factors import factor_for
+from .factors.base import numbers
 from .model.config import Config, FilterConfig
 from .model.devices import DeviceSetup, Measurement
 from .model.dynamics import MotionLayout
 from .model.noise import NoiseModel
-from .model.parameters import ParameterSet
 from .model.sample import Sample
 from .model.setup import Setup
 
@@ -44,87 +41,11 @@ REJECTION_REASONS = ("non_finite", "bad_shape", "too_few_points", "behind_camera
 _FP_FAULTS = dict(over="raise", invalid="raise", divide="raise")
 
 
-def _numbers(value, shape) -> np.ndarray | float | None:
-    """``value`` as a float64 copy of ``shape`` (a float for shape ()), or None
-    unless it is real numbers (bool, complex, object, strings and ragged lists
-    are not)."""
-    if type(value) is np.ndarray and value.dtype == np.float64:    # the usual frame
-        return value.copy() if value.shape == shape else None
-    if type(value) is float and shape == ():
-        return value
-    try:
-        a = np.asarray(value)
-    except Exception:                      # anything a caller passes; none may escape step()
-        return None
-    if a.dtype.kind not in "iuf" or a.shape != shape:
-        return None
-    return np.array(a, dtype=float)
-
-
-def _joint_rates(s, shape) -> tuple[str | None, tuple]:
-    """``(reason, (qdot, qddot, joints_at))`` of a frame for the time
-    offset's model: the joint velocity it needs, the acceleration it takes
-    when given (None if not) and the time its joints are of
-    (``Sample.joints_at``); ``reason`` ``bad_shape`` or ``non_finite`` when
-    they are unusable."""
-    qdot = _numbers(getattr(s, "qdot", None), shape)
-    given = getattr(s, "qddot", None)
-    qddot = None if given is None else _numbers(given, shape)
-    at = _numbers(getattr(s, "joints_at", 0.0), ())
-    if qdot is None or at is None or (given is not None and qddot is None):
-        return "bad_shape", ()
-    if not (np.all(np.isfinite(qdot)) and math.isfinite(at)) \
-            or (qddot is not None and not np.all(np.isfinite(qddot))):
-        return "non_finite", ()
-    return None, (qdot, qddot, float(at))
-
-
-_NON_FINITE, _TOO_FEW_POINTS = 1, 2
-
-
-@njit(cache=True, nogil=True)
-def _frame_fault(q, uv_left, uv_right) -> int:
-    """``_NON_FINITE`` if a joint angle is not finite or an image coordinate
-    infinite (NaN marks a point not seen), ``_TOO_FEW_POINTS`` if fewer than 3
-    points are seen in both cameras, else 0 (compiled: one pass instead of
-    a dozen numpy calls per frame)."""
-    for v in q:
-        if not np.isfinite(v):
-            return _NON_FINITE
-    seen = 0
-    for j in range(uv_left.shape[0]):
-        both = True
-        for c in range(2):
-            for v in (uv_left[j, c], uv_right[j, c]):
-                if np.isinf(v):
-                    return _NON_FINITE
-                both = both and not np.isnan(v)
-        seen += both
-    return _TOO_FEW_POINTS if seen < 3 else 0
-
-
-def _rigid(T) -> bool:
-    """A (4, 4) rigid transform (rotation to 1e-6, last row 0 0 0 1)."""
-    R = T[:3, :3]
-    return bool(np.allclose(R.T @ R, np.eye(3), atol=1e-6) and np.linalg.det(R) > 0
-                and np.array_equal(T[3], [0.0, 0.0, 0.0, 1.0]))
-
-
-def _positive_definite(C) -> bool:
-    if not np.allclose(C, C.T):
-        return False
-    try:
-        np.linalg.cholesky(C)
-    except np.linalg.LinAlgError:
-        return False
-    return True
-
-
 def _time_of(sample) -> float:
     """A frame's time stamp for its Estimate (NaN when it has none usable)."""
     try:
-        t = _numbers(sample.t, ())
-    except Exception:                      # see _numbers
+        t = numbers(sample.t, ())
+    except Exception:                      # see factors.base.numbers
         return float("nan")
     return float("nan") if t is None else float(t)
 
@@ -232,31 +153,13 @@ class Calibrator:
     def __init__(self, setup: Setup | DeviceSetup, cfg: Config | FilterConfig | None = None):
         fc = cfg.filter if isinstance(cfg, Config) else (cfg or FilterConfig())
         self.setup, self.cfg = setup, fc
-        self.device = isinstance(setup, DeviceSetup)
-        if fc.estimate_mount and fc.estimator != "full":
-            raise ConfigError(f"[filter] estimate_mount: the {fc.estimator} estimator keeps the "
-                              "mount known; set estimator = \"full\" or estimate_mount = false")
+        #: the sensor's measurement model (:mod:`onlinecal.factors`)
+        self.factor = factor_for(setup, fc)
+        self.factor.check_config(fc)
         #: the estimated parameters: link errors (then the mount, if unknown;
         #: for a device, both of its poses)
-        self.params = setup.parameters() if self.device else \
-            ParameterSet(setup.robot, fc.estimate_mount)
-        noise = None if self.device else NoiseModel.from_setup(setup, fc)
-        if fc.estimate_time_offset and (self.device or fc.estimator != "full"):
-            what = "a device log" if self.device else f"the {fc.estimator} estimator"
-            raise ConfigError(f"[filter] estimate_time_offset: {what} keeps the time stamps as "
-                              "given; set estimator = \"full\" with a [[camera]] setup, or "
-                              "estimate_time_offset = false")
-        if not self.device and isinstance(setup.rig, CameraRig) and fc.estimator != "full":
-            raise ConfigError(f"[filter] estimator: the {fc.estimator} estimator reconstructs "
-                              "each frame by stereo triangulation, which a [[camera]] setup "
-                              "does not give; set estimator = \"full\"")
-        if self.device:
-            self._filter = DeviceFilter(setup, fc)
-        elif fc.estimator == "full":
-            self._filter = FullInformationFilter(setup, fc, noise)
-        else:
-            from .estimators.two_stage.filter import TwoStageFilter
-            self._filter = TwoStageFilter(setup, fc, noise)
+        self.params = self.factor.parameters(fc)
+        self._filter = build_estimator(self.factor, setup, fc)
         self.rejected = Counter()
         self.used = 0
         self.points_rejected = 0
@@ -269,17 +172,7 @@ class Calibrator:
         self._last_t = None
         self._latest: Snapshot | None = None
         self._names = self.params.names
-        self._q_shape = (setup.robot.n,)
-        self._pixel_shape = None
-        if self.device:
-            self._z_shape = (4, 4) if setup.kind == "pose" else (3,)
-            self._cov_shape = (setup.meas_dim,) * 2
-        else:
-            self._uv_shape = (setup.object_points.shape[0], 2)
-            if isinstance(setup.rig, CameraRig):
-                self._pixel_shape = (len(setup.rig), setup.object_points.shape[0], 2)
         self._gauge = None          # (identifiability, identifiable dict, state names)
-        _frame_fault(np.zeros(0), np.zeros((0, 2)), np.zeros((0, 2)))      # compile now
 
     @property
     def noise(self) -> NoiseModel | None:
@@ -287,7 +180,7 @@ class Calibrator:
         bounds with now (:mod:`onlinecal.model.noise`): the setup's, or with
         ``pixel_sigma = "auto"`` the estimator's estimate so far; None for a
         device, whose noise its setup states or its estimator estimates."""
-        return None if self.device else self._filter.noise
+        return self._filter.noise
 
     @property
     def state_dim(self) -> int:
@@ -299,95 +192,11 @@ class Calibrator:
         (``full``); eq. (33)'s 3 plus eq. (38)'s 3 (``two_stage``)."""
         return self._filter.meas_dim
 
-    def _validate(self, s) -> tuple[str | None, Sample | Measurement | None]:
-        """``(reason, clean)``: why the frame cannot be used, or a checked
-        float64 copy of it (the caller may reuse its buffers)."""
-        if self.device:
-            return self._validate_measurement(s)
-        if self._pixel_shape is not None:
-            return self._validate_pixels(s)
-        try:
-            fields = s.t, s.q, s.uv_left, s.uv_right
-        except Exception:                  # not a Sample: no attributes, or raising ones
-            return "bad_shape", None
-        t, q = _numbers(fields[0], ()), _numbers(fields[1], self._q_shape)
-        uvl, uvr = _numbers(fields[2], self._uv_shape), _numbers(fields[3], self._uv_shape)
-        if t is None or q is None or uvl is None or uvr is None:
-            return "bad_shape", None
-        t = float(t)
-        fault = _frame_fault(q, uvl, uvr)
-        if not math.isfinite(t) or fault == _NON_FINITE:
-            return "non_finite", None
-        if self._last_t is not None and t <= self._last_t:
-            return "time_order", None
-        if fault == _TOO_FEW_POINTS:
-            return "too_few_points", None
-        return None, Sample(t, q, uvl, uvr)
-
-    def _validate_measurement(self, s) -> tuple[str | None, Measurement | None]:
-        """:meth:`_validate` of a device frame (:class:`onlinecal.Measurement`):
-        ``non_finite`` also for a pose that is not rigid or a ``cov`` that is
-        not positive definite."""
-        try:
-            fields = s.t, s.q, s.z, s.cov
-        except Exception:                  # see _numbers
-            return "bad_shape", None
-        t, q, z = (_numbers(v, shape) for v, shape in
-                   zip(fields, ((), self._q_shape, self._z_shape)))
-        cov = None if fields[3] is None else _numbers(fields[3], self._cov_shape)
-        if t is None or q is None or z is None or (fields[3] is not None and cov is None):
-            return "bad_shape", None
-        t = float(t)
-        finite = [np.isfinite(v).all() for v in (t, q, z) + (() if cov is None else (cov,))]
-        if not all(finite):
-            return "non_finite", None
-        if z.shape == (4, 4) and not _rigid(z):
-            return "non_finite", None
-        if cov is not None and not _positive_definite(cov):
-            return "non_finite", None
-        if self._last_t is not None and t <= self._last_t:
-            return "time_order", None
-        return None, Measurement(t, q, z, cov)
-
-    def _validate_pixels(self, s) -> tuple[str | None, Sample | None]:
-        """:meth:`_validate` of a frame of pixel cameras (``Sample.pixels``)."""
-        try:
-            fields = s.t, s.q, s.pixels
-        except Exception:                  # see _validate
-            return "bad_shape", None
-        t, q = _numbers(fields[0], ()), _numbers(fields[1], self._q_shape)
-        z = _numbers(fields[2], self._pixel_shape)
-        if t is None or q is None or z is None:
-            return "bad_shape", None
-        rates, joints = None, (None, None, 0.0)
-        if self.cfg.estimate_time_offset:
-            rates, joints = _joint_rates(s, self._q_shape)
-            if rates == "bad_shape":
-                return rates, None
-        t = float(t)
-        if not (math.isfinite(t) and np.all(np.isfinite(q))) or np.isinf(z).any() or rates:
-            return "non_finite", None
-        if self._last_t is not None and t <= self._last_t:
-            return "time_order", None
-        seen = np.all(np.isfinite(z), axis=-1)
-        if seen.any(axis=0).sum() < 3:
-            return "too_few_points", None
-        scale = getattr(s, "pixel_scale", None)
-        if scale is not None:
-            scale = _numbers(scale, self._pixel_shape[:-1])
-            if scale is None:
-                return "bad_shape", None
-            if not np.all(scale[seen] > 0):
-                return "non_finite", None
-        qdot, qddot, at = joints
-        return None, Sample(t, q, pixels=z, qdot=qdot, qddot=qddot, joints_at=at,
-                            pixel_scale=scale)
-
     def step(self, sample: Sample | Measurement) -> Snapshot:
         """Consume one frame and return the current estimate. Never raises
         for a bad frame: it is rejected with a reason, counted, and the
         estimator's state is left exactly as it was."""
-        reason, clean = self._validate(sample)
+        reason, clean = self.factor.validate(sample, self._last_t)
         if reason is None:
             f = self._filter
             before = freeze(f)

@@ -27,7 +27,7 @@ import numpy as np
 
 from . import __version__
 from .errors import CheckpointError, OnlinecalError
-from .model.cameras import Camera, CameraRig
+from .model.cameras import CAMERA_FIELDS, Camera, CameraRig
 from .model.config import FilterConfig
 from .model.devices import DeviceSetup
 from .model.kinematics import RobotModel
@@ -72,34 +72,9 @@ def _decode(v):
     return v
 
 
-#: a pixel camera's record: every field of :class:`onlinecal.model.cameras.Camera`
-CAMERA_FIELDS = tuple(f.name for f in dataclasses.fields(Camera))
-
-
 def setup_record(setup: Setup | DeviceSetup) -> dict:
     """The setup's exact contents (arrays as given, not via quaternions)."""
-    r = setup.robot
-    robot = {"alpha": r.alpha, "a": r.a, "theta_offset": r.theta_offset, "d": r.d,
-             "mount": r.mount}
-    if isinstance(setup, DeviceSetup):
-        return {"robot": robot, "measurement": {
-            "kind": setup.kind, "sensor": setup.sensor, "in_world": setup.in_world,
-            "sigma_position": setup.sigma_position, "sigma_rotation": setup.sigma_rotation,
-            "sample_interval": setup.sample_interval}}
-    rig = setup.rig
-    if isinstance(rig, CameraRig):
-        cameras = {"cameras": {"pixel_sigma": rig.image_sigma, "camera": [
-            {k: getattr(c, k) for k in CAMERA_FIELDS} for c in rig.cameras]}}
-    else:
-        cameras = {"stereo": {"focal_length": rig.focal_length, "image_sigma": rig.image_sigma,
-                              "left": rig.left, "right": rig.right}}
-    return {
-        "robot": robot,
-        **cameras,
-        "object": {"points": setup.object_points},
-        "motion": {"model": setup.motion_model, "translation_degree": setup.translation_degree,
-                   "sample_interval": setup.sample_interval, "exact": setup.exact},
-    }
+    return setup.record()
 
 
 def _setup_from(rec: dict) -> Setup | DeviceSetup:

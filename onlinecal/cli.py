@@ -228,7 +228,7 @@ def _device_outcome(args, cal, cfg, used, est):
     bound = dict.fromkeys(names)
     bound.update(zip((names[i] for i in active),
                      device_crlb(cal.setup, used, errors, sigmas, active).tolist()))
-    groups = set(cal.setup.factor().groups)
+    groups = set(cal.factor.groups)
     noise = {g: sigmas[g] for g in sorted(groups) if getattr(cal.setup, g) is None}
     return est, estimator, bound, ({"noise": noise} if noise else {}), None
 
@@ -238,10 +238,11 @@ def _validation(setup, cfg, used, samples, held, cal, est, ref) -> dict:
     scored with the nominal arm (what is not the arm fitted alone to the
     used frames) and with the calibrated one."""
     from .estimators import validation as v
+    from .model.devices import DeviceSetup
     from .model.parameters import ParameterSet
 
     test = [s for s, h in zip(samples, held) if h]
-    if cal.device:
+    if isinstance(setup, DeviceSetup):
         before = v.device_scores(setup, test, v.nominal_fit(setup, used, cfg.filter))
         after = v.device_scores(setup, test, cal.params.vector(est.link_errors))
     else:

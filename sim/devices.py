@@ -19,6 +19,7 @@ import numpy as np
 
 import onlinecal as oc
 from onlinecal.estimators.device.fit import fit_device
+from onlinecal.factors.device import DeviceFactor
 from onlinecal.model.devices import DeviceSetup, Measurement
 from onlinecal.model.tables import pose_table, robot_table
 from onlinecal.numerics.rotations import exp_so3, transform
@@ -61,7 +62,7 @@ class DeviceWorld:
         """The measured frames, with noise from ``noise_seed`` (None: the scenario seed)."""
         s = self.scenario
         rng = np.random.default_rng(s.seed + 1 if noise_seed is None else (s.seed, noise_seed))
-        Z = self.setup.factor().predict(self.true_errors, self.q)
+        Z = DeviceFactor(self.setup).predict(self.true_errors, self.q)
         out = []
         for k, z in enumerate(Z):
             if s.kind == "pose":
@@ -80,7 +81,7 @@ class DeviceWorld:
         known = dataclasses.replace(self.setup, sigma_position=self.scenario.sigma_position,
                                     sigma_rotation=self.scenario.sigma_rotation
                                     if self.setup.kind == "pose" else None)
-        Z = known.factor().predict(self.true_errors, self.q)
+        Z = DeviceFactor(known).predict(self.true_errors, self.q)
         clean = [Measurement(float(k), self.q[k], Z[k]) for k in range(len(Z))]
         return fit_device(known, clean).errors
 

@@ -1,5 +1,5 @@
-"""The estimators' contract (onlinecal.estimators.contract): both estimators
-provide what the calibrator calls, and StepResult reads an update's outcome."""
+"""The estimators' contract (onlinecal.estimators.contract): every estimator
+provides what the calibrator calls, and StepResult reads an update's outcome."""
 
 import dataclasses
 
@@ -9,22 +9,31 @@ import pytest
 import onlinecal as oc
 from onlinecal.estimators.contract import Estimator, StepResult, evolved
 from onlinecal_sim import stream
+from onlinecal_sim.devices import DeviceScenario, build_device_world
 
 
-@pytest.mark.parametrize("estimator", ["full", "two_stage"])
-def test_both_estimators_keep_the_contract(paper_world, estimator):
+@pytest.mark.parametrize("estimator", ["full", "two_stage", "device"])
+def test_every_estimator_keeps_the_contract(paper_world, estimator):
     cfg = oc.Config()
-    cfg = dataclasses.replace(cfg, filter=dataclasses.replace(cfg.filter, estimator=estimator))
-    cal = oc.Calibrator(paper_world.setup, cfg)
+    if estimator == "device":
+        world = build_device_world(DeviceScenario(samples=60))
+        setup, frames = world.setup, world.frames()
+    else:
+        cfg = dataclasses.replace(cfg, filter=dataclasses.replace(cfg.filter,
+                                                                  estimator=estimator))
+        setup, frames = paper_world.setup, list(stream(paper_world, samples=60))
+    cal = oc.Calibrator(setup, cfg)
     f = cal._filter
     assert isinstance(f, Estimator)
-    results = [f.step(s) for s in stream(paper_world, samples=60)]
+    results = [f.step(s) for s in frames]
     assert all(isinstance(r, StepResult) for r in results)
     used = [r for r in results if r.reason is None and r.nis is not None]
-    # dof: 4 per point used (full); eq. (33)'s 3, with eq. (38)'s 3 from the switch (two_stage)
+    # dof: 4 per point used (full); eq. (33)'s 3, with eq. (38)'s 3 from the
+    # switch (two_stage); a pose's 6 (device)
     dofs = {r.dof for r in used}
-    assert used and (dofs <= {3, 6} if estimator == "two_stage" else
-                     all(d % 4 == 0 and d >= 12 for d in dofs))
+    assert used and (dofs <= {3, 6} if estimator == "two_stage" else {6} if estimator == "device"
+                     else all(d % 4 == 0 and d >= 12 for d in dofs))
+    assert (f.layout is None) == (estimator == "device") == (f.motion_point() is None)
     params, slots = f.link_slots()
     assert params.size == slots.size and f.x is not None and f.P.shape == (f.dim, f.dim)
     assert len(f.state_names) == f.dim

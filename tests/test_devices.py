@@ -15,6 +15,7 @@ from restore import stepped_twins
 from scipy.stats import chi2
 
 import onlinecal as oc
+from onlinecal.factors.device import DeviceFactor
 from onlinecal.io.logs import read_log, write_device_log
 from onlinecal.model.devices import DeviceSetup
 from onlinecal.model.tables import robot_table
@@ -32,7 +33,7 @@ def _world(**kw):
 @pytest.mark.parametrize("sensor", ["flange", "world"])
 def test_jacobian_matches_finite_differences(kind, sensor):
     w = _world(kind=kind, sensor=sensor, samples=4)
-    f = w.setup.factor()
+    f = DeviceFactor(w.setup)
     e = w.true_errors
     H = f.jacobian(e, w.q)
     z0 = f.predict(e, w.q)

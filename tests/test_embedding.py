@@ -14,7 +14,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 import onlinecal as oc
-from onlinecal.estimators.full.workspace import FrameWorkspace
+from onlinecal.factors.stereo_workspace import FrameWorkspace
 from onlinecal.model.config import Config, Scenario
 from onlinecal.model.measurement import predict_images
 from onlinecal.model.parameters import ParameterSet
@@ -259,9 +259,9 @@ def test_no_kernel_is_compiled_twice(paper_200):
     or type would compile again, seconds inside some later step(). (Helpers
     that only kernels call are specialised per call site when the kernel
     compiles, never at run time.)"""
-    from onlinecal import calibrator
     from onlinecal.estimators import ekf_kernels
-    from onlinecal.estimators.full import workspace
+    from onlinecal.factors import stereo
+    from onlinecal.factors import stereo_workspace as workspace
     from onlinecal.model import dynamics
     from onlinecal.numerics import rotations
     world, cfg, frames = paper_200
@@ -269,7 +269,7 @@ def test_no_kernel_is_compiled_twice(paper_200):
     run(cal, frames[:100])
     run(oc.Calibrator.restore(cal.checkpoint()), frames[100:])
     run(copy.deepcopy(cal), frames[100:110])
-    kernels = [calibrator._frame_fault, dynamics._propagate, rotations.exp_vector,
+    kernels = [stereo._frame_fault, dynamics._propagate, rotations.exp_vector,
                rotations.left_jacobian_vector, workspace._predict, workspace._innovation,
                ekf_kernels.gated_update, ekf_kernels.predict_covariance,
                ekf_kernels.pin_axis_gauge]
@@ -391,13 +391,13 @@ def test_healthy_copy_is_not_changed_by_later_steps(paper_200, estimator, k):
 
 def test_compiled_pose_test_equals_the_reference(paper_world):
     """The early window's pose test of a stereo frame through the compiled
-    kernels (``full.pose_test``) against ``frame_check.ReferencePoseTest``
+    kernels (``factors.stereo_pose``) against ``frame_check.ReferencePoseTest``
     (numpy, the reference model): the same verdict and points dropped on
     clean frames and on frames with a point 20 sigma off, and the same ML
     pose to 1e-9 (rounding through a few Gauss-Newton steps)."""
     from onlinecal.estimators import frame_check
-    from onlinecal.estimators.full.pose_test import StereoPoseTest
-    from onlinecal.estimators.full.workspace import FrameWorkspace
+    from onlinecal.factors.stereo_pose import StereoPoseTest
+    from onlinecal.factors.stereo_workspace import FrameWorkspace
     setup = paper_world.setup
     compiled = StereoPoseTest(setup, FrameWorkspace(setup))
     reference = frame_check.ReferencePoseTest(setup)

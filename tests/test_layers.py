@@ -1,5 +1,5 @@
-"""Imports run one way: numerics -> model -> estimators -> calibrator ->
-io / viz / cli, and neither estimator imports the other. Read from the
+"""Imports run one way: numerics -> model -> factors -> estimators ->
+calibrator -> io / viz / cli, and no estimator imports another. Read from the
 sources (relative and absolute imports, those inside functions too) by
 onlinecal.numerics.kernel_cache.imports."""
 
@@ -16,9 +16,10 @@ ROOT = Path(onlinecal.__file__).resolve().parent
 LAYERS = [
     ("errors.py", 0), ("numerics/", 0),
     ("model/", 1),
-    ("estimators/", 2),
-    ("calibrator.py", 3), ("estimate.py", 3), ("checkpoint.py", 3),
-    ("io/", 4), ("viz/", 4), ("cli.py", 4), ("__init__.py", 4),
+    ("factors/", 2),
+    ("estimators/", 3),
+    ("calibrator.py", 4), ("estimate.py", 4), ("checkpoint.py", 4),
+    ("io/", 5), ("viz/", 5), ("cli.py", 5), ("__init__.py", 5),
 ]
 
 
@@ -42,7 +43,8 @@ def test_no_module_imports_upward(module):
     assert not up, f"{module} (layer {level}) imports {up}"
 
 
-@pytest.mark.parametrize("one,other", [("full", "two_stage"), ("two_stage", "full")])
+@pytest.mark.parametrize("one,other", [(a, b) for a in ("full", "two_stage", "device")
+                                       for b in ("full", "two_stage", "device") if a != b])
 def test_the_estimators_do_not_import_each_other(one, other):
     for p in (ROOT / "estimators" / one).rglob("*.py"):
         assert not [t for t in _targets(p) if t.startswith(f"estimators/{other}/")], p
@@ -51,6 +53,6 @@ def test_the_estimators_do_not_import_each_other(one, other):
 def test_the_top_level_holds_entry_points_and_folders():
     modules = {p.name for p in ROOT.glob("*.py")}
     folders = {p.name for p in ROOT.iterdir() if (p / "__init__.py").is_file()}
-    assert folders == {"numerics", "model", "estimators", "io", "viz"}
+    assert folders == {"numerics", "model", "factors", "estimators", "io", "viz"}
     assert modules == {"__init__.py", "calibrator.py", "checkpoint.py", "cli.py", "errors.py",
                        "estimate.py"}

@@ -14,8 +14,9 @@ from scipy.stats import chi2
 
 import onlinecal as oc
 from onlinecal.calibrator import REJECTION_REASONS
-from onlinecal.estimators.gating import gate_frame, point_rows, threshold
+from onlinecal.estimators.gating import gate_frame, threshold
 from onlinecal.estimators.health import HEALTH_STATES
+from onlinecal.factors.stereo import point_rows
 from onlinecal.model.config import Config, FilterConfig, Scenario, config_from_dict
 from onlinecal_sim import build_world, stream
 from onlinecal_sim.faults import (

@@ -125,7 +125,7 @@ def test_every_step_relinearises_at_most_the_budget_and_fits_end(monkeypatch):
         REFIT_START_UNITS,
         UPDATE_UNITS,
     )
-    from onlinecal.estimators.full.workspace import FrameWorkspace
+    from onlinecal.factors.stereo_workspace import FrameWorkspace
     from onlinecal.model.config import Config
     world = build_world(Config().scenario)
     frames = list(stream(world, samples=70))

@@ -1,7 +1,9 @@
 """What the calibrator may ask of an estimator, and what a step tells it.
 
 An estimator is a Kalman-type filter over link errors and motion (the full
-one, :mod:`.full`; Kay's two stages, :mod:`.two_stage`). The calibrator
+one, :mod:`.full`; Kay's two stages, :mod:`.two_stage`) or, for a device
+log, over link errors and the device's poses (:mod:`.device`; no motion:
+its ``layout`` and motion points are None). The calibrator
 (:class:`onlinecal.Calibrator`) validates frames, undoes rejected steps,
 watches consistency and publishes snapshots; it reaches an estimator only
 through :class:`Estimator`.
@@ -73,12 +75,13 @@ class Estimator(Protocol):
     State: ``x`` (None until it starts) and its covariance ``P``, named
     entry by entry by ``state_names``; ``dim`` its size, ``meas_dim`` the
     measurement size of a full frame; ``stage`` a word for what runs now;
-    ``layout`` the motion state's layout; ``identifiability`` the last rank
-    test (None before it)."""
+    ``layout`` the motion state's layout (None without motion states);
+    ``noise`` the image-noise model (None for a device, whose noise groups
+    are its own); ``identifiability`` the last rank test (None before it)."""
 
     x: np.ndarray | None
     stage: str
-    layout: MotionLayout
+    layout: MotionLayout | None
     identifiability: Identifiability | None
     lists_in_place: tuple[str, ...]
 
@@ -115,7 +118,8 @@ class Estimator(Protocol):
         error 0), and their prior 1-sigma."""
 
     def motion_point(self):
-        """The motion state now (:class:`onlinecal.model.dynamics.MotionPoint`)."""
+        """The motion state now (:class:`onlinecal.model.dynamics.MotionPoint`;
+        None without motion states)."""
 
     def deferred_motion_point(self, errors):
         """A function making :meth:`motion_point` later, from the state now

@@ -28,12 +28,13 @@ import math
 import numpy as np
 from numba import njit
 
+from ..numerics.codes import FRAME, NON_FINITE, OK, POINT
+from ..numerics.kernel_cache import loads_kernels
 from ..numerics.small_matrices import cholesky_into, mm, mm_sparse, mv, spd_inverse, substitute
 
-__all__ = ["FRAME", "NON_FINITE", "OK", "POINT", "ekf_predict", "ekf_update", "gated_update",
-           "pin_axis_gauge", "predict_covariance", "warm_up"]
+__all__ = ["ekf_predict", "ekf_update", "gated_update",
+           "pin_axis_gauge", "predict_covariance"]
 
-OK, POINT, FRAME, NON_FINITE = 0, 1, 2, 3
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
@@ -190,6 +191,7 @@ def ekf_update(x, P, H, y, R):
     return x + mv(K, y), 0.5 * (Pn + Pn.T), K, SI
 
 
+@loads_kernels
 def warm_up() -> None:
     """Compile (or load from numba's cache) every kernel here now, so that a
     control loop's first frames do not wait for it."""

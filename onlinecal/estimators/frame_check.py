@@ -31,10 +31,10 @@ from collections.abc import Sequence
 import numpy as np
 from numba import njit
 
-from ..model.cameras import CameraRig
+from ..factors import factor_for
+from ..factors.stereo_pose import CONVERGED, GAUSS_NEWTON_STEPS
 from ..model.measurement import predict_images
 from ..model.noise import NoiseModel, noise_of
-from ..model.reconstruction import COLLINEAR_TOL, absolute_orientation, frame_pose
 from ..model.sample import Sample
 from ..model.setup import Setup
 from ..numerics.rotations import exp_so3
@@ -44,59 +44,39 @@ from .gating import threshold
 __all__ = ["ReferencePoseTest", "check_frame", "check_frame_pose", "coordinates",
            "deletion_drops", "pose_residuals", "screen_verdict", "screen_window", "verdict_of"]
 
-GAUSS_NEWTON_STEPS = 5
-#: a pose step below this (radians, and relative to the position's scale)
-#: ends the pose fit (its chi-square then moves by far less than the gate resolves)
-CONVERGED = 1e-6
-
 #: frames one screening may delete (each costs a refit; two bad frames in
 #: one early window are already a rare stream)
 DELETIONS = 2
-
-
-def _start_pose(setup: Setup, s: Sample, use, X):
-    """The object pose in the rig frame the pose fit of the points ``use``
-    starts at (None if they give none): the Kabsch pose of their
-    triangulated points ``X`` (stereo), else ``reconstruction.frame_pose``
-    (pixel cameras: PnP)."""
-    if X is None:
-        return frame_pose(setup.rig, setup.object_points, s.keep(use))
-    model = setup.object_points[use]
-    sv = np.linalg.svd(model - model.mean(axis=0), compute_uv=False)
-    if sv[1] <= COLLINEAR_TOL * sv[0]:
-        return None
-    return absolute_orientation(model, X[use])
 
 
 class ReferencePoseTest:
     """The model computations of the pose test through the reference model
     (:func:`onlinecal.model.measurement.predict_images`, the rig's own
     triangulation), for any rig. A filter may pass a compiled equivalent
-    of a stereo rig (``full.pose_test.StereoPoseTest``) with the same two
+    of a stereo rig (``onlinecal.factors.stereo_pose.StereoPoseTest``) with the same two
     methods."""
 
     def __init__(self, setup: Setup):
         self.setup = setup
+        self._factor = factor_for(setup)
 
     def points(self, s: Sample):
         """``(X, front)``: a stereo frame's triangulated points (P, 3) and
         which are finite with a positive depth in both cameras (a point
         triangulated behind a camera: its two images disagree); ``(None,
-        every point)`` for pixel cameras, whose pose fit tests every point."""
-        rig = self.setup.rig
-        if isinstance(rig, CameraRig):
-            return None, np.ones(self.setup.object_points.shape[0], dtype=bool)
-        X, _ = rig.triangulate(s.uv_left, s.uv_right)
-        return X, np.all(np.isfinite(X), axis=1) & np.all(rig.to_cameras(X)[..., 2] > 0, axis=0)
+        every point)`` for pixel cameras, whose pose fit tests every point
+        (the factor's ``reference_points``)."""
+        return self._factor.reference_points(s)
 
     def fit(self, s: Sample, z, observed, use, sigma: float, X):
         """``(chi2, pose)``: chi-square of the ML pose of the points ``use``
         (inf if they give no pose) of the frame ``s`` (its images ``z`` and
         ``observed`` pairs, ``Sample.observed``) under image noise
-        ``sigma``, started at :func:`_start_pose` (``X``: :meth:`points`),
+        ``sigma``, started at the factor's ``start_pose`` (``X``: :meth:`points`;
+        stereo: the Kabsch pose of the triangulated points, pixel cameras: PnP),
         and that pose (4x4, base frame; None without one)."""
         setup = self.setup
-        start = _start_pose(setup, s, use, X)
+        start = self._factor.start_pose(s, use, X)
         if start is None:
             return np.inf, None
         obs = observed & use

@@ -31,9 +31,10 @@ from functools import lru_cache
 import numpy as np
 from scipy.special import gammaincinv
 
+from ..factors.stereo import point_rows
 from ..numerics.spd import SPDFactor
 
-__all__ = ["GateResult", "gate_frame", "observation_rows", "point_rows", "threshold"]
+__all__ = ["GateResult", "gate_frame", "threshold"]
 
 
 @lru_cache(maxsize=256)
@@ -47,14 +48,6 @@ def threshold(dof: int, probability: float) -> float:
 
 
 @lru_cache(maxsize=64)
-def point_rows(m: int) -> np.ndarray:
-    """(m, 4) indices of each point's entries in a frame's innovation (read-only)."""
-    j = np.arange(m)[:, None]
-    rows = np.concatenate([2 * j + np.arange(2), 2 * m + 2 * j + np.arange(2)], axis=1)
-    rows.setflags(write=False)
-    return rows
-
-
 @dataclass(frozen=True, eq=False)
 class GateResult:
     """``keep`` (m,) bool over the points given; ``nis``/``dof`` of the frame
@@ -73,19 +66,11 @@ class GateResult:
 
 
 @lru_cache(maxsize=64)
-def observation_rows(m: int) -> np.ndarray:
-    """(m, 2) indices of each (camera, point) observation's entries in the
-    innovation of a frame of pixel cameras, ordered (camera, point,
-    coordinate) (read-only)."""
-    rows = np.arange(2 * m).reshape(m, 2)
-    rows.setflags(write=False)
-    return rows
-
-
 def gate_frame(y, S, probability: float, min_points: int = 3, rows=None) -> GateResult:
     """Gate one frame's innovation ``y`` with covariance ``S`` (policy in the
     module doc). ``rows`` (m, b): each gated unit's entries (default
-    :func:`point_rows`, a stereo point's four; :func:`observation_rows` for
+    :func:`onlinecal.factors.stereo.point_rows`, a stereo point's four;
+    :func:`onlinecal.factors.pixels.observation_rows` for
     pixel cameras), tested against chi2(b). Non-finite values count as
     beyond the gate."""
     y, S = np.asarray(y, float), np.asarray(S, float)

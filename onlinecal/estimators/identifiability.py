@@ -26,7 +26,9 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-__all__ = ["Identifiability", "fold_rows", "rank_test", "warm_up"]
+from ..numerics.kernel_cache import loads_kernels
+
+__all__ = ["Identifiability", "fold_rows", "rank_test"]
 
 #: Default relative threshold: a parallel-axis pair with a 0.5 deg twist error
 #: leaves a residual ratio near 4e-6 (docs/model.md section 8); well-determined
@@ -181,6 +183,7 @@ def rank_test(J: np.ndarray, motion_names, link_names, threshold: float = DEFAUL
     return Identifiability(ident, ratio, tuple(motion_null), threshold)
 
 
+@loads_kernels
 def warm_up() -> None:
     """Compile (or load from numba's cache) the rank test's kernel now, not
     in the step that first runs it."""

@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import OnlinecalError
+from ..factors.device import DeviceFactor
 from ..model.devices import DeviceSetup
 from ..model.dynamics import MotionLayout, MotionPoint
 from ..model.measurement import predict_images
@@ -44,7 +45,7 @@ def nominal_fit(setup: DeviceSetup, frames, cfg) -> np.ndarray:
 def device_scores(setup: DeviceSetup, frames, errors) -> dict:
     """RMS over ``frames`` of the distance between measured and predicted
     target positions and, for poses, of the rotation angle between them."""
-    factor = setup.factor()
+    factor = DeviceFactor(setup)
     q = np.array([f.q for f in frames])
     z = np.array([f.z for f in frames])
     r = factor.residual(z, factor.predict(errors, q))

@@ -23,12 +23,14 @@ Jacobian w.r.t. the camera-frame point.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
 
 from ..errors import SetupError
 from ..numerics.rotations import check_transform, invert
+from .tables import pose_table
 
 __all__ = ["DISTORTIONS", "Camera", "CameraRig"]
 
@@ -163,6 +165,10 @@ class Camera:
         return ab * s[..., None], D
 
 
+#: every field of a :class:`Camera`, in order (its record)
+CAMERA_FIELDS = tuple(f.name for f in dataclasses.fields(Camera))
+
+
 @dataclass(frozen=True, eq=False)
 class CameraRig:
     """One or more cameras on the rig frame, in order, with the white noise
@@ -189,6 +195,22 @@ class CameraRig:
 
     def __len__(self) -> int:
         return len(self.cameras)
+
+    def tables(self) -> dict:
+        """The rig's ``setup.toml`` tables: ``[cameras] pixel_sigma`` and a
+        ``[[camera]]`` table per camera."""
+        sigma = self.image_sigma
+        return {"cameras": {"pixel_sigma": "auto" if sigma is None else sigma},
+                "camera": [{"name": c.name, "width": c.width, "height": c.height, "fx": c.fx,
+                            "fy": c.fy, "cx": c.cx, "cy": c.cy, "distortion": c.distortion,
+                            "coefficients": c.coefficients.tolist(), **pose_table(c.pose)}
+                           for c in self.cameras]}
+
+    def record(self) -> dict:
+        """The rig's exact contents (every field of each :class:`Camera`; a
+        checkpoint's record)."""
+        return {"cameras": {"pixel_sigma": self.image_sigma, "camera": [
+            {k: getattr(c, k) for k in CAMERA_FIELDS} for c in self.cameras]}}
 
     def to_cameras(self, X_rig) -> np.ndarray:
         """Points (..., 3) in the rig frame -> (C, ..., 3) in each camera frame."""

@@ -9,6 +9,7 @@ Unknown keys, wrong types, non-finite numbers and non-positive scales are
 
 from __future__ import annotations
 
+import math
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -134,12 +135,15 @@ class FilterConfig:
     q_link_angle: float = 0.0
     q_link_length: float = 0.0
 
-    def identification_frames(self, motion_model: str) -> int:
+    def identification_frames(self, motion_model: str | None, parameters: int = 0,
+                              rows: int = 1) -> int:
         """Frames buffered before the rank test and the first fit:
-        ``identify_after``, or when 0 (automatic) 10, and 20 for
-        ``constant_precession``, whose space/body split 10 frames barely
+        ``identify_after``, or when 0 (automatic) three frames per
+        ``parameters``' worth of a full frame's ``rows``, at least 10, and 20
+        for ``constant_precession``, whose space/body split 10 frames barely
         determine (a filter started there drifts off: its NIS runs high)."""
-        return self.identify_after or (20 if motion_model == "constant_precession" else 10)
+        least = 20 if motion_model == "constant_precession" else 10
+        return self.identify_after or max(least, math.ceil(3 * parameters / rows))
 
 
 @dataclass(frozen=True)

@@ -114,6 +114,11 @@ class RobotModel:
                 + tuple(f"a{i}" for i in range(n))
                 + tuple(f"d{i}" for i in range(1, n + 1)))
 
+    def record(self) -> dict:
+        """The table's exact arrays (a checkpoint's record)."""
+        return {"alpha": self.alpha, "a": self.a, "theta_offset": self.theta_offset, "d": self.d,
+                "mount": self.mount}
+
     def parameter_vector(self) -> np.ndarray:
         """The table as one (4n,) vector in link-error-vector order."""
         return np.concatenate([self.theta_offset, self.alpha, self.a, self.d])

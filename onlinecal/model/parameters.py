@@ -67,6 +67,30 @@ class ParameterSet:
         likewise absorbs the base parameters."""
         return self.names[4 * self.robot.n:self.kinematic_size]
 
+    def per_parameter(self, values: Mapping[str, float]) -> np.ndarray:
+        """One value per parameter, in :attr:`names` order, from per-group
+        values: ``theta``, ``alpha``, ``a``, ``d`` for the link errors,
+        ``pose_angle`` and ``pose_length`` for the six of the mount and of
+        the world pose (rotation, then translation), ``time_offset``."""
+        n = self.robot.n
+        pose = np.repeat([values["pose_angle"], values["pose_length"]], 3)
+        groups = [np.repeat([values["theta"], values["alpha"], values["a"], values["d"]], n)]
+        groups += [pose] * (int(self.mount) + int(self.world))
+        if self.time_offset:
+            groups.append([values["time_offset"]])
+        return np.concatenate(groups)
+
+    def prior_std(self, cfg, pose_length: float | None = None) -> np.ndarray:
+        """The prior 1-sigma of every parameter, ``[filter.initial_std]``
+        (``cfg`` a :class:`onlinecal.model.config.FilterConfig`): its link
+        groups, ``mount_angle`` and ``mount_length`` for both poses (or
+        ``pose_length``, a device's reach), ``time_offset_std``."""
+        return self.per_parameter({
+            "theta": cfg.std_theta, "alpha": cfg.std_alpha, "a": cfg.std_a, "d": cfg.std_d,
+            "pose_angle": cfg.std_mount_angle,
+            "pose_length": cfg.std_mount_length if pose_length is None else pose_length,
+            "time_offset": cfg.time_offset_std})
+
     def vector(self, errors) -> np.ndarray:
         """A dict by name (absent names 0) or a vector, as a (size,) vector."""
         if isinstance(errors, Mapping):

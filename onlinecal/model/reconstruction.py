@@ -21,10 +21,9 @@ from ..numerics.finite import require_finite
 from ..numerics.rotations import skew
 from .cameras import CameraRig
 from .noise import NoiseModel
-from .sample import Sample
 from .stereo import StereoRig
 
-__all__ = ["PoseMeasurement", "absolute_orientation", "frame_pose", "pnp_pose",
+__all__ = ["PoseMeasurement", "absolute_orientation", "pnp_pose",
            "reconstruct_pose"]
 
 #: Relative second singular value below which seen points count as collinear.
@@ -128,12 +127,3 @@ def pnp_pose(rig: CameraRig, object_points, pixels) -> np.ndarray | None:
     if np.any(model @ H[2, :3] + H[2, 3] <= 0):
         return None
     return cam.pose @ H
-
-
-def frame_pose(rig: StereoRig | CameraRig, object_points, s: Sample) -> np.ndarray | None:
-    """A frame's object pose in the rig frame (stereo: :func:`reconstruct_pose`;
-    pixel cameras: :func:`pnp_pose`), None when it gives none."""
-    if isinstance(rig, CameraRig):
-        return pnp_pose(rig, object_points, s.pixels)
-    m = reconstruct_pose(rig, object_points, s.uv_left, s.uv_right)
-    return m.pose if m.ok else None

@@ -91,17 +91,18 @@ class Setup:
         except SetupError as e:
             raise SetupError(f"{where}: {e}") from None
 
+    def record(self) -> dict:
+        """The setup's exact contents (arrays as given, not via quaternions;
+        a checkpoint's record)."""
+        return {"robot": self.robot.record(), **self.rig.record(),
+                "object": {"points": self.object_points},
+                "motion": {"model": self.motion_model,
+                           "translation_degree": self.translation_degree,
+                           "sample_interval": self.sample_interval, "exact": self.exact}}
+
     def to_dict(self) -> dict:
         """The ``setup.toml`` tables (inverse of :meth:`from_dict`)."""
-        if isinstance(self.rig, CameraRig):
-            sigma = self.rig.image_sigma
-            rig = {"cameras": {"pixel_sigma": "auto" if sigma is None else sigma},
-                   "camera": [_camera_table(c) for c in self.rig.cameras]}
-        else:
-            rig = {"stereo": {"focal_length": self.rig.focal_length,
-                              "image_sigma": self.rig.image_sigma,
-                              "left": pose_table(self.rig.left),
-                              "right": pose_table(self.rig.right)}}
+        rig = self.rig.tables()
         m = self.markers
         robot = robot_table(self.robot)
         if self.joint_names:
@@ -124,12 +125,6 @@ def _joint_names(r: Table, n: int) -> tuple:
             (names and len(names) != n) or len(set(names)) != len(names):
         r.fail("joint_names", f"expected {n} distinct names (one per joint), got {names!r}")
     return tuple(names)
-
-
-def _camera_table(c: Camera) -> dict:
-    return {"name": c.name, "width": c.width, "height": c.height, "fx": c.fx, "fy": c.fy,
-            "cx": c.cx, "cy": c.cy, "distortion": c.distortion,
-            "coefficients": c.coefficients.tolist(), **pose_table(c.pose)}
 
 
 def _rig(top: Table, base: Path | None) -> StereoRig | CameraRig:

@@ -13,6 +13,7 @@ import numpy as np
 
 from ..errors import SetupError
 from ..numerics.rotations import check_transform, invert
+from .tables import pose_table
 
 __all__ = ["StereoRig"]
 
@@ -48,6 +49,16 @@ class StereoRig:
             raise SetupError("stereo.left/right: the two cameras share one centre (zero baseline)")
         # Rig -> camera maps, stacked (2, 4, 4): the per-frame hot path uses them.
         object.__setattr__(self, "_to_camera", invert(np.stack([self.left, self.right])))
+
+    def tables(self) -> dict:
+        """The rig's ``setup.toml`` table, ``[stereo]``."""
+        return {"stereo": {"focal_length": self.focal_length, "image_sigma": self.image_sigma,
+                           "left": pose_table(self.left), "right": pose_table(self.right)}}
+
+    def record(self) -> dict:
+        """The rig's exact contents (arrays as given; a checkpoint's record)."""
+        return {"stereo": {"focal_length": self.focal_length, "image_sigma": self.image_sigma,
+                           "left": self.left, "right": self.right}}
 
     @property
     def baseline(self) -> float:

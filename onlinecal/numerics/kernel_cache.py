@@ -31,7 +31,8 @@ import numba
 from llvmlite import binding as llvm
 from numba.core import caching
 
-__all__ = ["announce_compile", "cache_dir", "dependencies", "imports", "source_stamp"]
+__all__ = ["announce_compile", "cache_dir", "dependencies", "imports", "load_kernels",
+           "loads_kernels", "source_stamp"]
 
 _ROOT = Path(__file__).resolve().parents[1]          # the onlinecal package
 
@@ -247,3 +248,23 @@ def announce_compile(what: str, roughly: str):
             marker.touch()
         except OSError:
             pass
+
+
+#: module name -> the function that loads its kernels (:func:`loads_kernels`)
+_WARM_UPS: dict = {}
+
+
+def loads_kernels(fn):
+    """Register ``fn`` (no arguments) as the function that loads, or
+    compiles, every kernel of its module with the argument types of real
+    calls (a decorator; one per module)."""
+    _WARM_UPS[fn.__module__] = fn
+    return fn
+
+
+def load_kernels(*modules) -> None:
+    """Load the kernels of each of ``modules`` now (their registered
+    :func:`loads_kernels`), not in a control loop's step that first calls
+    them."""
+    for m in modules:
+        _WARM_UPS[m.__name__]()

@@ -10,9 +10,10 @@ import numpy as np
 from numba import njit
 from scipy.linalg.lapack import dpotrf, dpotrs
 
+from .kernel_cache import loads_kernels
 from .small_matrices import spd_inverse
 
-__all__ = ["SPDFactor", "scaled_inverse", "warm_up"]
+__all__ = ["SPDFactor", "scaled_inverse"]
 
 
 class SPDFactor:
@@ -55,6 +56,7 @@ def _scaled_inverse(A):
     return 0.5 * (inv + inv.T)
 
 
+@loads_kernels
 def warm_up() -> None:
     """Compile (or load from numba's cache) the kernel here now, not in the
     step of a window fit's first solve."""

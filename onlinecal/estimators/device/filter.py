@@ -45,12 +45,14 @@ import math
 
 import numpy as np
 
+from ...factors.device import DeviceFactor
 from ...model.config import FilterConfig
 from ...model.devices import DeviceSetup, Measurement
+from ...numerics.kernel_cache import load_kernels
+from .. import identifiability
 from ..contract import StepResult
 from ..gating import threshold
 from ..identifiability import Identifiability
-from ..identifiability import warm_up as load_rank_test
 from .fit import fit_device, start_sigmas
 
 __all__ = ["LOCKOUT", "RELINEARISE", "DeviceFilter"]
@@ -67,19 +69,15 @@ class DeviceFilter:
     stage = "initialising"
     lists_in_place = ("_window", "_frames", "_terms", "_gated")
     layout = None                        # no motion states
+    noise = None                         # the noise groups' sigmas are its own (``sigmas``)
 
-    def __init__(self, setup: DeviceSetup, cfg: FilterConfig):
+    def __init__(self, factor: DeviceFactor, setup: DeviceSetup, cfg: FilterConfig):
         self.setup, self.cfg = setup, cfg
-        self.factor = setup.factor()
+        self.factor = factor
         self.params = self.factor.params
         self.names = self.params.names
-        n = setup.robot.n
-        angle, reach = cfg.std_mount_angle, setup.robot.reach()
-        self.prior_std = np.concatenate([
-            np.full(n, cfg.std_theta), np.full(n, cfg.std_alpha), np.full(n, cfg.std_a),
-            np.full(n, cfg.std_d), np.repeat([angle, reach, angle, reach], 3)])
-        self.identify_after = cfg.identify_after or max(
-            10, math.ceil(3 * self.params.size / setup.meas_dim))
+        self.prior_std = self.params.prior_std(cfg, pose_length=setup.robot.reach())
+        self.identify_after = cfg.identification_frames(None, self.params.size, setup.meas_dim)
         self._groups = sorted(set(self.factor.groups))
         rows = np.array(self.factor.groups)
         #: each noise group's rows of a frame's residual
@@ -100,7 +98,7 @@ class DeviceFilter:
         self._gated: list[Measurement] = []      # frames failing the gate in a row
         # the rank test's kernel and the measurement model's loaded now (one
         # prediction and Jacobian), not in the first fit's step
-        load_rank_test()
+        load_kernels(identifiability)
         self.factor.linearise(self.e, np.zeros((1, setup.robot.n)))
 
     # -- the calibrator's view ---------------------------------------------
@@ -122,6 +120,10 @@ class DeviceFilter:
     def link_covariance(self, indices) -> np.ndarray:
         pos = [int(np.flatnonzero(self.active == i)[0]) for i in indices]
         return self.P[np.ix_(pos, pos)].copy()
+
+    def motion_point(self):
+        """None: a device log has no motion states."""
+        return None
 
     def deferred_motion_point(self, errors):
         return None

@@ -24,7 +24,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ...model.devices import DeviceFactor, DeviceSetup, Measurement
+from ...factors.device import DeviceFactor
+from ...model.devices import DeviceSetup, Measurement
 from ..gating import threshold
 from ..identifiability import Identifiability, rank_test
 
@@ -173,7 +174,7 @@ def fit_device(setup: DeviceSetup, frames: Sequence[Measurement], *, free=None,
     (with its own leverage) is screened out and the fit repeated, the
     worst first (a frame that passes again at a later fit is taken back).
     """
-    factor = setup.factor()
+    factor = DeviceFactor(setup)
     params = factor.params
     free = np.arange(params.size) if free is None else np.asarray(free)
     unknown = [g for g in set(factor.groups) if getattr(setup, g) is None]
@@ -219,6 +220,6 @@ def device_crlb(setup: DeviceSetup, frames: Sequence[Measurement], errors, sigma
                 active) -> np.ndarray:
     """(k,) Cramér-Rao 1-sigmas of the ``active`` parameters at ``errors``
     under ``sigmas``: the inverse Fisher information of the frames."""
-    w = whiten(setup.factor(), frames, errors, sigmas)
+    w = whiten(DeviceFactor(setup), frames, errors, sigmas)
     J = w.J.reshape(-1, w.J.shape[-1])[:, active]
     return np.sqrt(np.diag(np.linalg.inv(J.T @ J)))

@@ -37,43 +37,28 @@ from functools import partial
 
 import numpy as np
 
-from ...errors import ConfigError
-from ...model.cameras import CameraRig
 from ...model.config import FilterConfig
 from ...model.dynamics import MotionLayout, MotionPoint
 from ...model.noise import NoiseModel
 from ...model.parameters import ParameterSet
 from ...model.sample import Sample
 from ...model.setup import Setup
-from ...numerics.kernel_cache import announce_compile
+from ...numerics.codes import FRAME, OK, POINT, REASONS
+from ...numerics.kernel_cache import announce_compile, load_kernels
 from ...numerics.rotations import exp_so3, log_so3
 from ...numerics.spd import SPDFactor
+from .. import ekf_kernels, identifiability
 from ..contract import StepResult
-from ..ekf_kernels import (
-    FRAME,
-    OK,
-    POINT,
-    gated_update,
-    pin_axis_gauge,
-    predict_covariance,
-    warm_up,
-)
+from ..ekf_kernels import gated_update, pin_axis_gauge, predict_covariance
 from ..frame_check import check_frame, check_frame_pose, pose_residuals
-from ..gating import gate_frame, observation_rows, point_rows, threshold
+from ..gating import gate_frame, threshold
 from ..identifiability import Identifiability
-from ..identifiability import warm_up as load_rank_test
+from . import initialisation, window_fit
 from .initialisation import initial_motion
-from .initialisation import warm_up as load_start
-from .pixels import PixelWorkspace
-from .pose_test import StereoPoseTest
 from .variance import robust_sigma, sigma_of, update_component
 from .window_fit import WindowFit
-from .window_fit import warm_up as load_window_fit
-from .workspace import BEHIND, NON_FINITE, FrameWorkspace
 
 __all__ = ["FullInformationFilter"]
-
-_MEASUREMENT_FAULTS = {BEHIND: "behind_camera", NON_FINITE: "non_finite"}
 
 #: the initial window may grow to this many times ``identify_after`` frames
 #: while it cannot tell which of its frames is bad
@@ -87,7 +72,7 @@ OFFSET_REFIT_UNTIL = 200
 
 #: a step's own work in the units of ``[filter] step_budget`` (a frame's
 #: relinearisation in a window fit, :mod:`.window_fit`), charged before the
-#: fit's share: a frame's pose test (:mod:`.pose_test`), its compiled
+#: fit's share: a frame's pose test (:mod:`onlinecal.factors.stereo_pose`), its compiled
 #: update, each iteration of an iterated update (numpy), and the start of
 #: a refit (its priors at the state now)
 POSE_TEST_UNITS, UPDATE_UNITS, ITERATION_UNITS, REFIT_START_UNITS = 7, 3, 6, 4
@@ -110,22 +95,20 @@ REFIT_SHARE = 0.8
 
 class FullInformationFilter:
     """EKF over motion + link errors, fed one frame at a time (see module doc).
-    ``noise`` is the image-noise model (the calibrator's; an ``estimated``
-    one is replaced by the filter's estimate as the data arrive)."""
+    ``factor`` is the sensor's (:mod:`onlinecal.factors`: stereo points or
+    pixel cameras), ``noise`` the image-noise model (the calibrator's; an
+    ``estimated`` one is replaced by the filter's estimate as the data
+    arrive)."""
 
     stage = "initialising"
     #: the lists a step appends to; everything else a step rebinds, never
     #: writes into (:mod:`onlinecal.estimators.contract`)
     lists_in_place = ("_window", "_poses")
 
-    def __init__(self, setup: Setup, cfg: FilterConfig, noise: NoiseModel):
+    def __init__(self, factor, setup: Setup, cfg: FilterConfig, noise: NoiseModel):
         self.setup, self.cfg, self.noise = setup, cfg, noise
+        self.factor = factor
         self.layout = MotionLayout(setup.motion_model, setup.translation_degree)
-        self._pixels = isinstance(setup.rig, CameraRig)
-        if cfg.estimate_time_offset and not self._pixels:
-            raise ConfigError("[filter] estimate_time_offset: needs a [[camera]] setup, whose "
-                              "logs carry the joint velocity qdot (onlinecal track writes "
-                              "them); set estimate_time_offset = false for a [stereo] setup")
         self.params = ParameterSet(setup.robot, cfg.estimate_mount,
                                    time_offset=cfg.estimate_time_offset)
         self.names = self.params.names
@@ -143,7 +126,8 @@ class FullInformationFilter:
         self._fitting = None                # the window's fit under way (.window_fit)
         self._waiting = False               # a frame beyond the gate waits for a fit
         #: frames buffered before the first fit (``identify_after``, 0: automatic)
-        self.identify_after = cfg.identification_frames(setup.motion_model)
+        self.identify_after = cfg.identification_frames(setup.motion_model, self.params.size,
+                                                         factor.meas_dim)
         #: the early window's last refit (``refit_until``; ``OFFSET_REFIT_UNTIL``)
         self._refit_until = max(cfg.refit_until, OFFSET_REFIT_UNTIL) \
             if cfg.estimate_time_offset else cfg.refit_until
@@ -163,15 +147,11 @@ class FullInformationFilter:
         self._none_pending = (np.arange(0), np.zeros(0))
         # load (or compile) every kernel now, not in a control loop's first frames
         with announce_compile("full estimator", "about 20 s"):
-            self._workspace = (PixelWorkspace if self._pixels else FrameWorkspace)(
-                setup, self.params)
-            #: the pose test's model: compiled for a stereo rig (.pose_test;
-            #: pixel cameras: the reference model's, ``frame_check``)
-            self._pose_test = None if self._pixels else StereoPoseTest(setup, self._workspace)
-            warm_up()
-            load_rank_test()
-            load_window_fit()
-            load_start()
+            self._workspace = factor.workspace(self.params)
+            #: the pose test's model: the factor's compiled one, or None for
+            #: the reference model's (``frame_check``)
+            self._pose_test = factor.pose_test(self._workspace)
+            load_kernels(ekf_kernels, identifiability, window_fit, initialisation)
             self.layout.propagate(np.eye(3), np.zeros(self.layout.dim), 0.0, 1.0)
         self._set_active(self.active)
 
@@ -195,7 +175,7 @@ class FullInformationFilter:
     @property
     def meas_dim(self) -> int:
         """Image coordinates of a full frame: every point in every camera."""
-        return 2 * len(self.setup.rig._to_camera) * self.setup.object_points.shape[0]
+        return self.factor.meas_dim
 
     @property
     def state_names(self) -> tuple:
@@ -237,16 +217,6 @@ class FullInformationFilter:
         pos = [self.layout.dim + int(np.flatnonzero(self.active == i)[0]) for i in indices]
         return self.P[np.ix_(pos, pos)].copy()
 
-    def _link_group_values(self, values: dict) -> np.ndarray:
-        """One value per estimated parameter from per-group values."""
-        n = self.setup.robot.n
-        groups = [np.repeat([values["theta"], values["alpha"], values["a"], values["d"]], n)]
-        if self.params.mount:
-            groups.append(np.repeat([values["mount_angle"], values["mount_length"]], 3))
-        if self.params.time_offset:
-            groups.append([values["time_offset"]])
-        return np.concatenate(groups)
-
     def _initial_covariance(self, active) -> np.ndarray:
         """The prior covariance of the motion block and the parameters ``active``."""
         c, L = self.cfg, self.layout
@@ -259,11 +229,7 @@ class FullInformationFilter:
             var[L.u] = c.std_centre ** 2
             for i in range(1, L.degree + 1):
                 var[L.b(i)] = c.std_translation ** 2
-        links = self._link_group_values({"theta": c.std_theta, "alpha": c.std_alpha,
-                                         "a": c.std_a, "d": c.std_d,
-                                         "mount_angle": c.std_mount_angle,
-                                         "mount_length": c.std_mount_length,
-                                         "time_offset": c.time_offset_std}) ** 2
+        links = self.params.prior_std(c) ** 2
         return np.diag(np.concatenate([var, links[active]]))
 
     def _process_noise(self, dt: float) -> np.ndarray:
@@ -275,9 +241,9 @@ class FullInformationFilter:
             if L.degree:
                 q[L.b(1)] = c.q_translation
         angle, length = c.q_link_angle, c.q_link_length
-        links = self._link_group_values({"theta": angle, "alpha": angle, "a": length,
-                                         "d": length, "mount_angle": angle,
-                                         "mount_length": length, "time_offset": 0.0})
+        links = self.params.per_parameter({"theta": angle, "alpha": angle, "a": length,
+                                           "d": length, "pose_angle": angle,
+                                           "pose_length": length, "time_offset": 0.0})
         return np.diag(np.concatenate([q, links[self.active]]) * abs(dt))
 
     # -- the filter --------------------------------------------------------
@@ -456,15 +422,15 @@ class FullInformationFilter:
 
     def _measure(self, R, x, s: Sample, use):
         """``(y, H, seen, reason)`` at ``(R, x)``: innovation and Jacobian rows
-        of the points in ``use`` seen in both images
-        (:meth:`onlinecal.estimators.full.workspace.FrameWorkspace.innovation`: one
-        compiled kinematics pass; pixel cameras: each (camera, point) seen,
-        :class:`.pixels.PixelWorkspace`), and why they cannot be used (or None)."""
-        images = (s,) if self._pixels else (s.uv_left, s.uv_right)
+        of the points in ``use`` the frame observed (the factor's workspace:
+        stereo, :meth:`onlinecal.factors.stereo_workspace.FrameWorkspace.innovation`,
+        one compiled kinematics pass; pixel cameras, each (camera, point)
+        seen, :class:`onlinecal.factors.pixels.PixelWorkspace`), and why they
+        cannot be used (or None)."""
         y, H, seen, status = self._workspace.innovation(
-            R, x[self.layout.p], s.q, self._full_errors(x), self.active, *images,
-            use, self.layout.dim, self.dim)
-        return y, H, seen, _MEASUREMENT_FAULTS.get(status)
+            R, x[self.layout.p], s, self._full_errors(x), self.active, use, self.layout.dim,
+            self.dim)
+        return y, H, seen, REASONS.get(status)
 
     def _full_errors(self, x) -> np.ndarray:
         e = np.zeros(len(self.names))
@@ -487,13 +453,13 @@ class FullInformationFilter:
         the general path below (iterations, dropping a point beyond its gate)
         computes the same."""
         y, H, seen, fault = self._measure(self.R, self.x, s, self._every_point)
-        if seen.any(axis=0).sum() < 3 if self._pixels else y.size < 12:   # 3 points
+        if not self.factor.enough(seen, y):
             return "too_few_points"
         if fault:
             return fault
         early = self._iterated()
         r2 = self.noise.variance
-        if not (early or self._pixels):
+        if self.factor.compiled_update and not early:
             prob = self.cfg.gate_probability
             status, nis, dx, P = gated_update(self.P, H, y, r2, threshold(4, prob),
                                               threshold(y.size, prob))
@@ -510,7 +476,7 @@ class FullInformationFilter:
         R0, x0, P = self.R, self.x, self.P
         Ri, xi = R0, x0.copy()
         PHt, S = self._innovation_covariance(H, P, r2)
-        units = observation_rows(y.size // 2) if self._pixels else point_rows(y.size // 4)
+        units = self.factor.gate_units(y.size)
         gate = gate_frame(y, S, self.cfg.gate_probability, rows=units)   # ..gating
         if gate.reason:
             return gate.reason
@@ -686,24 +652,8 @@ class FullInformationFilter:
             "fitting": None if self._fitting is None else self._fitting.state(),
             "poses": np.array(self._poses).reshape(-1, 4, 4),
             "identifiability": None if ident is None else ident.plain(),
-            "window": {"t": np.array([s.t for s in w]), "q": np.array([s.q for s in w]),
-                       **({"pixels": np.array([s.pixels for s in w]),
-                           "pixel_scale": np.array([np.ones(s.pixels.shape[:-1])
-                                                    if s.pixel_scale is None else s.pixel_scale
-                                                    for s in w])} if self._pixels else
-                          {"uv_left": np.array([s.uv_left for s in w]),
-                           "uv_right": np.array([s.uv_right for s in w])}),
-                       **(self._window_rates() if self.params.time_offset else {})},
+            "window": self.factor.window_record(w, self.params.time_offset),
         }
-
-    def _window_rates(self) -> dict:
-        """The window's joint velocities, accelerations (NaN: not given) and
-        the times their joints are of (``Sample.joints_at``)."""
-        n = self.setup.robot.n
-        qddot = [np.full(n, np.nan) if s.qddot is None else s.qddot for s in self._window]
-        return {"qdot": np.array([s.qdot for s in self._window]).reshape(-1, n),
-                "qddot": np.array(qddot).reshape(-1, n),
-                "joints_at": np.array([s.joints_at for s in self._window])}
 
     def load_state(self, st: dict) -> None:
         """Inverse of :meth:`state` on a filter built from the same setup and config."""
@@ -721,17 +671,7 @@ class FullInformationFilter:
         self._set_active(np.asarray(st["active"], dtype=np.int64))
         ident = st["identifiability"]
         self.identifiability = None if ident is None else Identifiability.from_plain(ident)
-        w = st["window"]
-        none = [None] * len(w["t"])
-        qddot = [None if a is None or np.isnan(a).any() else a for a in w.get("qddot", none)]
-        self._window = ([Sample(float(t), q, pixels=z, qdot=v, qddot=a, joints_at=float(at),
-                                pixel_scale=scale)
-                         for t, q, z, v, a, at, scale in
-                         zip(w["t"], w["q"], w["pixels"], w.get("qdot", none), qddot,
-                             w.get("joints_at", np.zeros(len(w["t"]))), w.get("pixel_scale", none))]
-                        if self._pixels else
-                        [Sample(float(t), q, ul, ur) for t, q, ul, ur in
-                         zip(w["t"], w["q"], w["uv_left"], w["uv_right"])])
+        self._window = self.factor.window_frames(st["window"])
 
     def motion_point(self) -> MotionPoint:
         return self.deferred_motion_point(None)()

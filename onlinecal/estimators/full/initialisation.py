@@ -15,9 +15,10 @@ from numba import njit
 
 from ...model.dynamics import MotionLayout, MotionPoint
 from ...numerics.finite import non_finite
+from ...numerics.kernel_cache import loads_kernels
 from ...numerics.rotations import exp_vector, log_vector
 
-__all__ = ["initial_motion", "warm_up"]
+__all__ = ["initial_motion"]
 
 
 def initial_motion(layout: MotionLayout, poses: Sequence[np.ndarray], times) -> MotionPoint:
@@ -89,6 +90,7 @@ def _rotating_start(R, p, t, precessing, degree):
     return w, w_body, sol, True
 
 
+@loads_kernels
 def warm_up() -> None:
     """Compile (or load from numba's cache) the start's kernel now, for both
     rotating models, not in the step of the first fit."""

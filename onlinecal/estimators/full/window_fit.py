@@ -8,7 +8,7 @@ estimated link errors, with the priors of
 :meth:`..full.filter.FullInformationFilter._fit_priors`. A pass relinearises
 every frame of the window at the current iterate (one compiled kinematics
 pass and one propagation per frame,
-:meth:`..full.workspace.FrameWorkspace.innovation`) and sums the normal
+:meth:`onlinecal.factors.stereo_workspace.FrameWorkspace.innovation`) and sums the normal
 equations. A step's work is counted in units of one frame's
 relinearisation (``[filter] step_budget`` units a step, the step's own
 frame's work included, :meth:`WindowFit.advance`): the rank test of the
@@ -54,20 +54,21 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ...factors.stereo_workspace import whitened
 from ...model.dynamics import MotionPoint
+from ...numerics import spd
+from ...numerics.kernel_cache import load_kernels, loads_kernels
 from ...numerics.rotations import exp_so3, log_so3
 from ...numerics.spd import scaled_inverse
-from ...numerics.spd import warm_up as load_solve
 from ..batch import gauge
 from ..contract import evolved
 from ..frame_check import deletion_drops, verdict_of
 from ..identifiability import Identifiability, fold_rows
 from .variance import fit_component, sigma_of
-from .workspace import whitened
 
 __all__ = ["DROPS_UNITS", "JOINED_UNITS", "MAX_PASSES", "RANK_FRAME_UNITS", "RANK_UNITS",
            "SCREEN_FRAMES", "SIGMA_PASSES", "SIGMA_TOL", "SOLVE_UNITS", "STEP_SIGMAS",
-           "VERDICT_UNITS", "WindowFit", "warm_up"]
+           "VERDICT_UNITS", "WindowFit"]
 
 #: a fit ends when its step is below this many of its 1-sigmas in every column
 STEP_SIGMAS = 0.5
@@ -429,6 +430,7 @@ class WindowFit:
         return cls(**st)
 
 
+@loads_kernels
 def warm_up() -> None:
     """Compile (or load from numba's cache) the kernels here now, not in the
     step of the first fit: the rows of a pixel frame, the screening's, the
@@ -441,4 +443,4 @@ def warm_up() -> None:
     log_so3(np.eye(3)[None])
     exp_so3(np.zeros(3))
     exp_so3(np.zeros((1, 3)))
-    load_solve()
+    load_kernels(spd)

@@ -55,14 +55,15 @@ from ...errors import ConfigError
 from ...model.config import FilterConfig
 from ...model.dynamics import MotionLayout, MotionPoint
 from ...model.noise import NoiseModel
+from ...model.parameters import ParameterSet
 from ...model.sample import Sample
 from ...model.setup import Setup
-from ...numerics.kernel_cache import announce_compile
+from ...numerics.kernel_cache import announce_compile, load_kernels
 from ...numerics.rotations import exp_so3
 from ...numerics.small_matrices import mv, spd_inverse
+from .. import identifiability
 from ..contract import StepResult, evolved
 from ..identifiability import Identifiability
-from ..identifiability import warm_up as load_rank_test
 from . import rotation_stage, translation_stage
 from .equations import Frame, frame_from, frame_record, intervals
 from .identifiability import combine, rotation_rank, translation_rank, translation_rows
@@ -193,12 +194,12 @@ class TwoStageFilter:
     #: writes into (module doc; :mod:`onlinecal.estimators.contract`)
     lists_in_place = ("_frames", "_queue", "_attitudes")
 
-    def __init__(self, setup: Setup, cfg: FilterConfig, noise: NoiseModel):
+    def __init__(self, factor, setup: Setup, cfg: FilterConfig, noise: NoiseModel):
         if setup.motion_model == "constant_precession":
             raise ConfigError("[filter] estimator = \"two_stage\": Kay's equations (29)-(38) "
                               "assume a constant rotation; use estimator = \"full\" for "
                               "constant_precession")
-        self.setup, self.cfg = setup, cfg
+        self.setup, self.cfg, self.factor = setup, cfg, factor
         self.layout = MotionLayout(setup.motion_model, setup.translation_degree)
         self.noise = noise
         self.ws = TwoStageWorkspace(setup, self.noise)
@@ -225,13 +226,13 @@ class TwoStageFilter:
         self.k0 = None                        # stage 1's prior centre (k from the first frames)
         self._params = self._state = np.zeros(0, int)   # estimated link errors -> state slots
         n = setup.robot.n
-        self._pending = (np.arange(2 * n, 4 * n), np.repeat([cfg.std_a, cfg.std_d], n))
+        self._pending = (np.arange(2 * n, 4 * n), ParameterSet(setup.robot).prior_std(cfg)[2 * n:])
         self._none_pending = (np.arange(0), np.zeros(0))
         self.x: np.ndarray | None = None      # the stacked stage states, None before stage 1 runs
         self._prev_attitude = None            # (qm, A, Du) of stage 1's previous frame (stage 2)
         with announce_compile("two-stage estimator", "about 1.5 min"):
             self._warm_up()
-            load_rank_test()
+            load_kernels(identifiability)
 
     def _warm_up(self):
         """Load (or compile) every kernel a step calls now, not in a control

@@ -17,6 +17,7 @@ import math
 import numpy as np
 from numba import njit
 
+from ...numerics.codes import BEHIND, NOT_ALL_SEEN, OK
 from ...numerics.rotations import cross_into
 from ...numerics.small_matrices import (
     cholesky_into,
@@ -31,7 +32,7 @@ from ...numerics.small_matrices import (
     substitute,
 )
 
-__all__ = ["BEHIND", "IN_FRONT", "NOT_ALL_SEEN", "arm_attitude", "centroid", "frame_attitude",
+__all__ = ["arm_attitude", "centroid", "frame_attitude",
            "mean_rate", "normalise_quaternion", "reconstruct", "rotation_rank_rows",
            "rotation_rows", "rotation_step", "rotvec", "step_rotation", "translation_rows",
            "translation_step"]
@@ -452,17 +453,14 @@ def translation_step(par, mount, c, q, H, C, q_ref, H_ref, k, m, t, tr, E, s2, c
     return h, H2, R, H21
 
 
-#: :func:`reconstruct`'s status: every point in front of both cameras, a
-#: point behind one, a point not seen in both images (not reconstructed)
-IN_FRONT, BEHIND, NOT_ALL_SEEN = 0, 1, 2
 
 
 @njit(**_JIT)
 def reconstruct(cams_axes, centres, f, sigma, model, uv_left, uv_right):
     """:func:`onlinecal.model.reconstruction.reconstruct_pose` for a frame whose
     points are all seen (``uv_left``, ``uv_right`` (P, 2)): the rig-frame
-    pose ``H`` (4, 4), its 6x6 covariance and a status (``IN_FRONT``,
-    ``BEHIND``, or ``NOT_ALL_SEEN``: a coordinate not finite, nothing
+    pose ``H`` (4, 4), its 6x6 covariance and a status (``OK``: every point
+    in front of both cameras, ``BEHIND``, or ``NOT_ALL_SEEN``: a coordinate not finite, nothing
     computed) (``cams_axes`` (2, 3, 3) rows r1 r2 r3 of each camera in the
     rig frame, ``centres`` (2, 3); ``StereoRig.triangulate``)."""
     P = model.shape[0]
@@ -519,4 +517,4 @@ def reconstruct(cams_axes, centres, f, sigma, model, uv_left, uv_right):
         M += mm(mm(A.T, C[p]), A)
     Ni = spd_inverse(N)
     cov = mm(mm(Ni, M), Ni)
-    return Hp, 0.5 * (cov + cov.T), IN_FRONT if front else BEHIND
+    return Hp, 0.5 * (cov + cov.T), OK if front else BEHIND

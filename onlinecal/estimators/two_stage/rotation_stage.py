@@ -32,6 +32,7 @@ import numpy as np
 from numba import njit
 
 from ...model.config import FilterConfig
+from ...model.parameters import ParameterSet
 from ...model.setup import Setup
 from ...numerics.small_matrices import mv, outer
 from ..ekf_kernels import ekf_predict, ekf_update
@@ -121,14 +122,14 @@ class RotationStage:
     def __init__(self, setup: Setup, cfg: FilterConfig, k0, cols, ws: TwoStageWorkspace):
         self.setup, self.cfg, self.ws = setup, cfg, ws
         self.cols = np.asarray(cols, np.int64)
-        n, nu = setup.robot.n, self.cols.size
+        nu = self.cols.size
         self.u = slice(4, 4 + nu)
         self.n_prev, self.n_new = slice(4 + nu, 7 + nu), slice(7 + nu, 10 + nu)
         k0 = np.asarray(k0, float) / np.linalg.norm(k0)
         P = np.zeros((10 + nu, 10 + nu))
         P[:4, :4] = (cfg.std_omega * setup.sample_interval / 2) ** 2 * (np.eye(4)
                                                                         - np.outer(k0, k0))
-        std = np.where(self.cols < n, cfg.std_theta, cfg.std_alpha)
+        std = ParameterSet(setup.robot).prior_std(cfg)[self.cols]
         P[self.u, self.u] = np.diag(std ** 2)
         self.x, self.P = np.concatenate([k0, np.zeros(nu + 6)]), P
         # the transition (module doc): n_prev <- n_new, a fresh n_new

@@ -33,6 +33,7 @@ import numpy as np
 from numba import njit
 
 from ...model.config import FilterConfig
+from ...model.parameters import ParameterSet
 from ...model.setup import Setup
 from ...numerics.small_matrices import mv
 from .equations import Attitude, Frame, frame_from, frame_record, translation_point
@@ -104,7 +105,7 @@ class TranslationStage:
         cols = np.asarray(cols, np.int64)
         n, m, nv = setup.robot.n, setup.translation_degree, cols.size
         P_ref, C_ref = translation_point(setup, ref, att_ref)
-        std = np.where(cols < n, cfg.std_a, cfg.std_d)
+        std = ParameterSet(setup.robot).prior_std(cfg)[2 * n + cols]
         x0 = np.concatenate([np.zeros(nv), E.T @ P_ref, np.zeros(3 * m + 3)])
         P0 = np.diag(np.concatenate([std ** 2, np.full(2, cfg.std_centre ** 2),
                                      np.full(3 * m, cfg.std_translation ** 2), np.zeros(3)]))

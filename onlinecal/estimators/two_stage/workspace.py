@@ -1,6 +1,6 @@
 """The per-frame hot path of Kay's two-stage calibrator: the constant
 description of arm, rig and object built once (pinocchio's Model/Data
-split, as :class:`onlinecal.estimators.full.workspace.FrameWorkspace` for the full
+split, as :class:`onlinecal.factors.stereo_workspace.FrameWorkspace` for the full
 estimator), for the compiled kernels of :mod:`.kernels`.
 
 No :class:`RobotModel` is built or validated per frame and no scipy
@@ -20,8 +20,9 @@ from ...model.noise import NoiseModel, noise_of
 from ...model.reconstruction import COLLINEAR_TOL
 from ...model.sample import Sample
 from ...model.setup import Setup
+from ...numerics.codes import BEHIND, NOT_ALL_SEEN
 from .equations import Attitude, Frame, frame_of
-from .kernels import BEHIND, NOT_ALL_SEEN, arm_attitude, reconstruct
+from .kernels import arm_attitude, reconstruct
 
 __all__ = ["TwoStageWorkspace"]
 

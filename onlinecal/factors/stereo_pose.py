@@ -2,13 +2,13 @@
 frame in compiled kernels: the triangulated points, the Kabsch start and
 the Gauss-Newton pose fit through the nominal arm, each one kernel call.
 
-It computes what :class:`..frame_check.ReferencePoseTest` computes in numpy
+It computes what :class:`onlinecal.estimators.frame_check.ReferencePoseTest` computes in numpy
 (``tests/test_embedding.py`` checks it), in a few tens of microseconds
 instead of most of a millisecond: as numpy calls, the dozens of tiny
 arrays of a frame's triangulation and its pose fit cost their dispatch,
 many times a filter step. The arm is chained once per fit (the joints are
 fixed), and each Gauss-Newton iteration only projects the points
-(:func:`.workspace._project`).
+(:func:`.stereo_workspace._project`).
 """
 
 from __future__ import annotations
@@ -18,15 +18,20 @@ import math
 import numpy as np
 from numba import njit
 
-from ...model.reconstruction import COLLINEAR_TOL
-from ...model.sample import Sample
-from ...model.setup import Setup
-from ...numerics.rotations import exp_vector
-from ...numerics.small_matrices import cholesky_into, substitute
-from ..frame_check import CONVERGED, GAUSS_NEWTON_STEPS
-from .workspace import _chain, _project
+from ..model.reconstruction import COLLINEAR_TOL
+from ..model.sample import Sample
+from ..model.setup import Setup
+from ..numerics.rotations import exp_vector
+from ..numerics.small_matrices import cholesky_into, substitute
+from .stereo_workspace import _chain, _project
 
-__all__ = ["StereoPoseTest"]
+__all__ = ["CONVERGED", "GAUSS_NEWTON_STEPS", "StereoPoseTest"]
+
+#: Gauss-Newton iterations of a frame's pose fit
+GAUSS_NEWTON_STEPS = 5
+#: a pose step below this (radians, and relative to the position's scale)
+#: ends the pose fit (its chi-square then moves by far less than the gate resolves)
+CONVERGED = 1e-6
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
@@ -155,8 +160,9 @@ def _pose_fit(dh, q, mount, W, w, f, points, X, z, use, sigma, steps, converged)
 
 
 class StereoPoseTest:
-    """The pose test's model of a stereo rig (:class:`..frame_check.ReferencePoseTest`'s
-    contract), compiled; built once per filter, loads its kernels when built."""
+    """The pose test's model of a stereo rig, compiled (the contract of
+    :class:`onlinecal.estimators.frame_check.ReferencePoseTest`); built once
+    per filter, loads its kernels when built."""
 
     def __init__(self, setup: Setup, workspace):
         rig = setup.rig

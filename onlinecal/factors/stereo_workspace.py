@@ -27,14 +27,13 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from ...model.dynamics import MotionLayout, propagate_state
-from ...model.parameters import ParameterSet
-from ...model.setup import Setup
-from ...numerics.rotations import cross_into, exp_so3, left_jacobian
+from ..model.dynamics import MotionLayout, propagate_state
+from ..model.parameters import ParameterSet
+from ..model.setup import Setup
+from ..numerics.codes import BEHIND, NON_FINITE
+from ..numerics.rotations import cross_into, exp_so3, left_jacobian
 
-__all__ = ["BEHIND", "NON_FINITE", "FrameWorkspace", "whitened"]
-
-BEHIND, NON_FINITE = 1, 2           # FrameWorkspace.innovation's status
+__all__ = ["FrameWorkspace", "whitened"]
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
@@ -176,8 +175,8 @@ def _innovation(uv, depth, H, uv_left, uv_right, use):
         for j in range(P):
             if not seen[j]:
                 continue
-            if not depth[c, j] > 0.0:
-                status = max(status, BEHIND)
+            if not depth[c, j] > 0.0 and status != NON_FINITE:
+                status = BEHIND
             for r in range(2):
                 y[row] = z[j, r] - uv[c, j, r]
                 Hs[row] = H[c, j, r]
@@ -268,8 +267,9 @@ class FrameWorkspace:
         P = self._points.shape[0]
         errors = np.zeros(params.size if params is not None else 4 * self.n)
         uv, use = np.zeros((P, 2)), np.ones(P, dtype=bool)
-        self.innovation(np.eye(3), np.zeros(3), np.zeros(self.n), errors, np.arange(0), uv, uv,
-                        use, 6, 6)
+        uv_, depth, H = self._predict(np.eye(3), np.zeros(3), np.zeros(self.n), errors,
+                                      np.arange(0), 6, 6)
+        _innovation(uv_, depth, H, uv, uv, use)
         # fit_rows' kernel: its types, whatever the motion model's flags
         _fit_rows(np.eye(3), np.zeros(9), 0.0, 0.0, False, False, 0, self._dh, np.zeros(self.n),
                   errors, *self._mount_with(errors), self._W, self._w, self._points,
@@ -302,14 +302,15 @@ class FrameWorkspace:
         return _predict(self._dh, q, errors, mount, jacobian, self._W, self._w, self._points,
                         self._focal_length, _c(R), _c(p), columns, self._F, offset, width)
 
-    def innovation(self, R, p, q, errors, columns, uv_left, uv_right, use, offset, width):
+    def innovation(self, R, p, s, errors, columns, use, offset, width):
         """One frame's innovation and Jacobian rows for a filter (``predict``
-        packed): ``(y, H, seen, status)`` over the points in ``use`` (P,) seen
-        in both images, H (4m, width) with the pose columns 0-5 and the
-        errors' from ``offset``; ``status`` 0, ``BEHIND`` (a seen point
-        predicted at depth <= 0) or ``NON_FINITE``."""
-        uv, depth, H = self._predict(R, p, q, errors, columns, offset, width)
-        return _innovation(uv, depth, H, uv_left, uv_right, use)
+        packed): ``(y, H, seen, status)`` over the points in ``use`` (P,) of
+        the stereo frame ``s`` seen in both images, H (4m, width) with the
+        pose columns 0-5 and the errors' from ``offset``; ``status`` 0,
+        ``BEHIND`` (a seen point predicted at depth <= 0) or ``NON_FINITE``
+        (:mod:`onlinecal.numerics.codes`)."""
+        uv, depth, H = self._predict(R, p, s.q, errors, columns, offset, width)
+        return _innovation(uv, depth, H, s.uv_left, s.uv_right, use)
 
     def fit_rows(self, layout: MotionLayout, R, x, t: float, s, errors, columns, use,
                  sigma: float, A, g):
