@@ -8,14 +8,22 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from ..errors import SetupError
 from ..numerics.rotations import transform, transform_parts
+from .chain import JointChain
 from .kinematics import RobotModel
+from .urdf import read_urdf
 
-__all__ = ["REQUIRED", "Table", "pose_table", "read_pose", "read_robot", "robot_table"]
+__all__ = ["MDH_COLUMNS", "REQUIRED", "Table", "chain_from_setup", "pose_table", "read_chain",
+           "read_pose", "read_robot", "robot_table"]
+
+#: The modified-DH columns of a ``[robot]`` table.
+MDH_COLUMNS = ("alpha", "a", "theta_offset", "d")
 
 REQUIRED = object()
 
@@ -142,10 +150,58 @@ def read_robot(r: Table, mount_required: bool = True, then=None) -> RobotModel:
     """The arm of a ``[robot]`` table: its modified-DH columns and ``mount``
     (identity when absent and not required), followed by ``then``. The
     caller reads the table's other keys, then calls ``r.done()``."""
-    cols = {k: r.array(k, shape=(None,)) for k in ("alpha", "a", "theta_offset", "d")}
-    mount = read_pose(r.sub("mount", required=True)) if mount_required or r.has("mount") \
+    cols = {k: r.array(k, shape=(None,)) for k in MDH_COLUMNS}
+    return RobotModel.from_mdh(mount=_mount(r, mount_required, then), **cols)
+
+
+def _mount(r: Table, required: bool, then) -> np.ndarray:
+    """``[robot.mount]`` (identity when absent and not required), then ``then``."""
+    mount = read_pose(r.sub("mount", required=True)) if required or r.has("mount") \
         else np.eye(4)
-    return RobotModel.from_mdh(mount=mount if then is None else mount @ then, **cols)
+    return mount if then is None else mount @ then
+
+
+def _names_to_text(r: Table, key: str) -> dict[str, str]:
+    """A ``{name = "text"}`` table (numbers and booleans as xacro spells them)."""
+    table = r.value(key, {})
+    if not isinstance(table, Mapping) or not all(
+            isinstance(v, (str, int, float)) for v in table.values()):
+        r.fail(key, f'expected a table of names to strings, like {{ name = "value" }}, '
+                    f"got {table!r}")
+    return {str(k): (str(v).lower() if isinstance(v, bool) else str(v))
+            for k, v in table.items()}
+
+
+def read_chain(r: Table, base: Path | None = None, mount_required: bool = True,
+               then=None) -> JointChain:
+    """The arm of a URDF ``[robot]`` table: ``urdf`` (a URDF or xacro file,
+    relative to ``base``, the setup's folder), ``base_link``, ``tip_link``,
+    ``packages`` (``{name = "folder"}`` for ``package://`` and ``$(find)``,
+    relative to ``base``), ``xacro_args`` and ``mount`` (the rig in the tip
+    link) as for :func:`read_robot`. The caller calls ``r.done()``."""
+    both = [k for k in MDH_COLUMNS if r.has(k)]
+    if both:
+        r.fail(both[0], "give either urdf (with base_link and tip_link) or the modified-DH "
+                        "columns alpha, a, theta_offset, d, not both")
+    folder = Path(".") if base is None else Path(base)
+    path = folder / r.string("urdf")
+    base_link, tip_link = r.string("base_link"), r.string("tip_link")
+    packages = {k: folder / v for k, v in _names_to_text(r, "packages").items()}
+    args = _names_to_text(r, "xacro_args")
+    mount = _mount(r, mount_required, then)
+    try:
+        return read_urdf(path, base_link, tip_link, packages=packages, xacro_args=args,
+                         mount=mount)
+    except SetupError as e:
+        raise SetupError(f"{r.where} urdf: {e}") from None
+
+
+def chain_from_setup(data, where: str = "setup", base: Path | None = None) -> JointChain:
+    """The :class:`JointChain` of a parsed ``setup.toml`` whose ``[robot]``
+    names a ``urdf`` (:func:`read_chain`; the mount optional). Only the
+    chain's keys are read: the rest of the setup is the caller's."""
+    r = Table(data, where, SetupError).sub("robot", required=True)
+    return read_chain(r, base, mount_required=False)
 
 
 def robot_table(r: RobotModel) -> dict:
