@@ -32,7 +32,7 @@ import numpy as np
 
 from ..errors import SetupError
 from ..numerics.rotations import check_transform, skew
-from .kinematics import RobotModel
+from .kinematics import RobotModel, joint_values, named_vector
 
 __all__ = ["ERROR_PARAMETERS", "JOINT_KINDS", "JointChain", "LimitViolations", "rpy_matrix",
            "rpy_nearest"]
@@ -222,12 +222,7 @@ class JointChain:
 
     def error_vector(self, errors: Mapping[str, float]) -> np.ndarray:
         """An error dict (name -> value) as a (7n,) vector; absent names are 0."""
-        names = self.parameter_names
-        unknown = set(errors) - set(names)
-        if unknown:
-            raise SetupError(f"joint errors: unknown parameter(s) {sorted(unknown)}; "
-                             f"this chain has {list(names)}")
-        return np.array([float(errors.get(k, 0.0)) for k in names])
+        return named_vector(errors, self.parameter_names, "joint errors")
 
     def _errors(self, errors) -> np.ndarray:
         """Errors (dict, (7n,) vector or None) as an (n, 7) array."""
@@ -277,10 +272,7 @@ class JointChain:
     # -- kinematics --------------------------------------------------------
 
     def _joints(self, q) -> np.ndarray:
-        q = np.asarray(q, dtype=float)
-        if q.shape[-1:] != (self.n,) or q.ndim > 2:
-            raise ValueError(f"q: expected shape ({self.n},) or (N, {self.n}), got {q.shape}")
-        return q
+        return joint_values(q, self.n)
 
     def motions(self, q) -> np.ndarray:
         """The joint motions ``M_i(q_i)``: (..., n, 4, 4) for q of shape (..., n)."""

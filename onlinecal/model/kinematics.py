@@ -25,7 +25,7 @@ import numpy as np
 from ..errors import SetupError
 from ..numerics.rotations import check_transform, exp_so3
 
-__all__ = ["MOUNT_PARAMETERS", "PARAMETER_GROUPS", "RobotModel"]
+__all__ = ["MOUNT_PARAMETERS", "PARAMETER_GROUPS", "RobotModel", "joint_values", "named_vector"]
 
 #: Parameter groups in the order of the link-error vector.
 PARAMETER_GROUPS = ("theta", "alpha", "a", "d")
@@ -33,6 +33,24 @@ PARAMETER_GROUPS = ("theta", "alpha", "a", "d")
 #: Mount (hand-eye) errors ``(delta, d)``, both in frame {n}:
 #: ``A_{n+1}' = [Exp(delta) R_mount, t_mount + d]`` (``RobotModel.with_mount_error``).
 MOUNT_PARAMETERS = ("mount_rx", "mount_ry", "mount_rz", "mount_x", "mount_y", "mount_z")
+
+
+def named_vector(values: Mapping[str, float], names, what: str) -> np.ndarray:
+    """``values`` (name -> value) as a vector in ``names`` order, absent names
+    0; an unknown name raises :class:`onlinecal.SetupError` starting ``what``."""
+    unknown = set(values) - set(names)
+    if unknown:
+        raise SetupError(f"{what}: unknown parameter(s) {sorted(unknown)}; "
+                         f"this robot has {list(names)}")
+    return np.array([float(values.get(k, 0.0)) for k in names])
+
+
+def joint_values(q, n: int) -> np.ndarray:
+    """``q`` as floats of shape (n,) or (N, n); raises ValueError otherwise."""
+    q = np.asarray(q, dtype=float)
+    if q.shape[-1:] != (n,) or q.ndim > 2:
+        raise ValueError(f"q: expected shape ({n},) or (N, {n}), got {q.shape}")
+    return q
 
 
 def _readonly(x: np.ndarray) -> np.ndarray:
@@ -120,12 +138,7 @@ class RobotModel:
 
     def error_vector(self, errors: Mapping[str, float]) -> np.ndarray:
         """A link-error dict (name -> value) as a (4n,) vector; absent names are 0."""
-        names = self.parameter_names
-        unknown = set(errors) - set(names)
-        if unknown:
-            raise SetupError(f"link errors: unknown parameter(s) {sorted(unknown)}; "
-                             f"this robot has {list(names)}")
-        return np.array([float(errors.get(k, 0.0)) for k in names])
+        return named_vector(errors, self.parameter_names, "link errors")
 
     def with_errors(self, errors) -> RobotModel:
         """The model with link errors added (a dict by name, or a (4n,) vector)."""
@@ -157,10 +170,7 @@ class RobotModel:
     # -- kinematics --------------------------------------------------------
 
     def _joints(self, q) -> np.ndarray:
-        q = np.asarray(q, dtype=float)
-        if q.shape[-1:] != (self.n,) or q.ndim > 2:
-            raise ValueError(f"q: expected shape ({self.n},) or (N, {self.n}), got {q.shape}")
-        return q
+        return joint_values(q, self.n)
 
     def link_transforms(self, q) -> np.ndarray:
         """``A_1..A_n`` (eq. (1)): shape (..., n, 4, 4) for q of shape (..., n)."""
