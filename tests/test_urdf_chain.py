@@ -29,7 +29,7 @@ def random_chain(rng, n, scale=0.4):
     kinds = tuple(rng.choice(["revolute", "continuous", "prismatic"], n))
     return JointChain.build([f"j{i}" for i in range(n)], kinds,
                             [random_pose(rng, scale) for _ in range(n)],
-                            rng.normal(size=(n, 3)), -np.ones(n), np.ones(n),
+                            rng.normal(size=(n, 3)), (-np.ones(n), np.ones(n)),
                             tip=random_pose(rng, scale), mount=random_pose(rng, scale))
 
 
@@ -198,7 +198,7 @@ def test_rpy_nearest_at_and_near_gimbal_lock(rng, pitch):
 
 def test_limit_violations_count_rows_and_name_the_worst_joint():
     chain = JointChain.build(["a", "b", "c"], ["revolute", "prismatic", "continuous"],
-                             np.tile(np.eye(4), (3, 1, 1)), np.eye(3), [-1, 0, -1], [1, 0.5, 1])
+                             np.tile(np.eye(4), (3, 1, 1)), np.eye(3), ([-1, 0, -1], [1, 0.5, 1]))
     assert chain.lower[2] == -np.inf and chain.upper[2] == np.inf
     q = np.array([[0.0, 0.1, 50.0], [1.2, 0.1, 0.0], [0.0, 0.9, 0.0], [-1.05, 0.0, 0.0]])
     report = chain.limit_violations(q)
@@ -212,14 +212,14 @@ def test_limit_violations_count_rows_and_name_the_worst_joint():
 
 @pytest.mark.parametrize("change, match", [
     (dict(axes=np.zeros((2, 3))), "joint a: the axis must not be zero"),
-    (dict(lower=[2, 0]), "joint a: lower limit 2.0 is above the upper limit 1.0"),
+    (dict(limits=([2, 0], [1, 1])), "joint a: lower limit 2.0 is above the upper limit 1.0"),
     (dict(names=["a", "a"]), "distinct joint names"),
     (dict(kinds=["revolute", "floating"]), "type 'floating' is not one of"),
 ])
 def test_bad_chains_name_the_joint(change, match):
     args = dict(names=["a", "b"], kinds=["revolute", "prismatic"],
-                origins=np.tile(np.eye(4), (2, 1, 1)), axes=np.eye(3)[:2], lower=[-1, 0],
-                upper=[1, 1])
+                origins=np.tile(np.eye(4), (2, 1, 1)), axes=np.eye(3)[:2],
+                limits=([-1, 0], [1, 1]))
     args.update(change)
     with pytest.raises(oc.SetupError, match=match):
         JointChain.build(**args)

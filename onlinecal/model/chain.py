@@ -26,7 +26,7 @@ Angles are radians, lengths in the URDF's unit (metres in a URDF file).
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -157,11 +157,12 @@ class JointChain:
     tip_link: str
 
     @classmethod
-    def build(cls, names, kinds, origins, axes, lower=None, upper=None, *, tip=None, mount=None,
+    def build(cls, names, kinds, origins, axes, limits=None, *, tip=None, mount=None,
               links=("base", "tip")) -> JointChain:
-        """Check and freeze a chain; ``lower``/``upper`` default to unbounded,
-        ``tip`` and ``mount`` to the identity, ``links`` is ``(base_link,
-        tip_link)``. Raises :class:`onlinecal.SetupError` naming the joint."""
+        """Check and freeze a chain; ``limits`` is ``(lower, upper)``, two (n,)
+        sequences (None: unbounded), ``tip`` and ``mount`` default to the
+        identity, ``links`` is ``(base_link, tip_link)``. Raises
+        :class:`onlinecal.SetupError` naming the joint."""
         names, kinds = tuple(names), tuple(kinds)
         n = len(names)
         if n == 0 or len(kinds) != n or len(set(names)) != n:
@@ -176,9 +177,8 @@ class JointChain:
         norms = np.linalg.norm(axes, axis=1)
         if not np.all(norms > 1e-9):
             raise SetupError(f"joint {names[int(np.argmin(norms))]}: the axis must not be zero")
-        inf = np.full(n, np.inf)
-        lower = -inf if lower is None else np.array(lower, dtype=float).reshape(n)
-        upper = inf if upper is None else np.array(upper, dtype=float).reshape(n)
+        lower, upper = (np.full(n, -np.inf), np.full(n, np.inf)) if limits is None else \
+            (np.array(v, dtype=float).reshape(n) for v in limits)
         for i, k in enumerate(kinds):
             if k == "continuous":
                 lower[i], upper[i] = -np.inf, np.inf
@@ -248,15 +248,11 @@ class JointChain:
     def with_errors(self, errors) -> JointChain:
         """The calibrated chain (a dict by name, or a (7n,) vector): its
         origins carry the corrections and the offsets (:meth:`corrections`)."""
-        return JointChain.build(self.names, self.kinds, self.origins @ self.corrections(errors),
-                                self.axes, self.lower, self.upper, tip=self.tip,
-                                mount=self.mount, links=(self.base_link, self.tip_link))
+        return replace(self, origins=_readonly(self.origins @ self.corrections(errors)))
 
     def with_mount(self, mount) -> JointChain:
         """The same chain with another rig frame in the tip link."""
-        return JointChain.build(self.names, self.kinds, self.origins, self.axes, self.lower,
-                                self.upper, tip=self.tip, mount=mount,
-                                links=(self.base_link, self.tip_link))
+        return replace(self, mount=_readonly(check_transform(mount, "robot.mount")))
 
     def reach(self) -> float:
         """An upper bound of the distance from the base origin to the rig

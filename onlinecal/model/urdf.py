@@ -202,7 +202,7 @@ def chain_from_text(text: str, base_link: str, tip_link: str, where: str = "urdf
                          "around the arm's joints")
     names, kinds, axes, lower, upper = zip(*moving)
     try:
-        return JointChain.build(names, kinds, origins, axes, lower, upper, tip=pending,
+        return JointChain.build(names, kinds, origins, axes, (lower, upper), tip=pending,
                                 mount=mount, links=(base_link, tip_link))
     except SetupError as e:
         raise SetupError(f"{where}: {e}") from None
