@@ -217,3 +217,17 @@ def test_kinematics_yaml_round_trips_the_doubles(rng):
     table = yaml.safe_load(kinematics_yaml(origins))
     assert [table["j"][k] for k in ("x", "y", "z")] == list(origins["j"][0])
     assert [table["j"][k] for k in ("roll", "pitch", "yaw")] == list(origins["j"][1])
+
+
+def test_a_one_line_urdf_gets_its_origins_inline(rng):
+    text = ('<robot name="r"><link name="a"/><link name="b"/><joint name="j" type="continuous">'
+            '<parent link="a"/><child link="b"/></joint></robot>')
+    chain = chain_from_text(text, "a", "b")
+    e = _errors(chain, rng)
+    out = calibrated_urdf(text, chain, e)
+    assert out.startswith('<robot name="r"><link name="a"/><link name="b"/><joint name="j" '
+                          'type="continuous"><origin xyz="')
+    assert out.endswith('"/><parent link="a"/><child link="b"/></joint></robot>')
+    Q = random_q(chain, rng, 20)
+    np.testing.assert_allclose(chain_from_text(out, "a", "b").fk(Q), chain.with_errors(e).fk(Q),
+                               atol=1e-15)

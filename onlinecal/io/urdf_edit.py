@@ -70,7 +70,7 @@ def _scan(data: bytes, where: str) -> dict[str, _Joint]:
         elif depth == 2 and inside[0] is not None:
             joint = inside[0]
             gap = data[joint.after_tag:at]
-            if joint.children == 0 and gap and not gap.strip():
+            if joint.children == 0 and not gap.strip():
                 joint.indent = gap
             joint.children += 1
             if name == "origin" and joint.origin is None:

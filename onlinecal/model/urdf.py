@@ -25,7 +25,8 @@ from ..errors import SetupError
 from .chain import JOINT_KINDS, JointChain, rpy_matrix
 from .xacro_files import expand_xacro
 
-__all__ = ["chain_from_text", "joint_origin", "read_urdf", "urdf_text", "vector_attribute"]
+__all__ = ["chain_from_text", "is_xacro", "joint_origin", "read_urdf", "urdf_text",
+           "vector_attribute"]
 
 
 def is_xacro(path) -> bool:
@@ -53,7 +54,8 @@ def urdf_text(path, packages: Mapping[str, Path] | None = None,
 
 
 def vector_attribute(element, key: str, default, where: str) -> np.ndarray:
-    """The three numbers of attribute ``key`` (``xyz``, ``rpy``) of an element."""
+    """The three numbers of attribute ``key`` (``xyz``, ``rpy``) of an element
+    (or of its attribute dict); ``default`` when absent."""
     text = element.get(key)
     if text is None:
         return np.array(default, dtype=float)
