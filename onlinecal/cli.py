@@ -255,7 +255,7 @@ def _validation(setup, cfg, used, samples, held, cal, est, ref) -> dict:
         params = ParameterSet(setup.robot, fc.estimate_mount,
                               time_offset=fc.estimate_time_offset)
         after = v.image_scores(setup, test, ref, params, params.vector(_estimated(est)))
-    out = {"frames": len(test)}
+    out = {"frames": len(test), "before": v.NOMINAL["device" if cal.device else "camera"]}
     for key in before:
         out[f"{key}_before"], out[f"{key}_after"] = before[key], after[key]
     return out
@@ -300,7 +300,9 @@ def _track(args) -> int:
           + ", ".join(f"{c.name} {n} of {each}" for c, n in zip(setup.rig.cameras, found))
           + (f"; {result.outside} frames outside the joint stream's times or in a gap of it "
              "(q NaN: calibrate rejects them as non_finite)"
-             if result.outside else "") + f"; wrote {args.out}")
+             if result.outside else "")
+          + (f"; {result.skipped.sum()} unreadable images skipped (images_skipped in the log)"
+             if result.skipped.any() else "") + f"; wrote {args.out}")
     return 0
 
 

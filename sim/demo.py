@@ -21,9 +21,10 @@ import onlinecal as oc
 from onlinecal.cli import check_output, positive_int
 from onlinecal.estimators.batch import crlb_history
 from onlinecal.model.config import Config
-from onlinecal.viz.recorder import DEG, Recorder, group_of, open_recording
+from onlinecal.viz.recorder import DEG, Recorder, group_of, open_recording, viewer_url
 
 from .cli import scenario_parser
+from .pacing import Pacer, frame_rate, rate_argument
 from .scenario import BASE_PARAMETERS, World, build_world
 from .stream import stream
 from .study import true_motion_point, truth_for
@@ -64,15 +65,22 @@ class Progress:
 
 
 def run_demo(cfg: Config, rrd=None, spawn: bool = False, samples: int | None = None,
-             seed: int | None = None, every: int = 1, progress=None) -> DemoResult:
+             seed: int | None = None, every: int = 1, progress=None, *,
+             connect: str | None = None, rate: float | None = None) -> DemoResult:
     """Stream the scenario through a Calibrator, recording to ``rrd`` and/or a
-    live viewer (neither: no recording)."""
+    live viewer, one it starts (``spawn``) or one running at the gRPC url
+    ``connect`` (neither: no recording). ``rate``: frames per second sent
+    to the recording (:func:`.pacing.frame_rate`; None: real time to a
+    viewer, as fast as possible to a file), each frame's rows sent at its
+    slot (:class:`.pacing.Pacer`)."""
     t0 = time.perf_counter()
     scenario = cfg.scenario if seed is None else dataclasses.replace(cfg.scenario, seed=seed)
     world = build_world(scenario)
     total = scenario.samples if samples is None else samples
     cal = oc.Calibrator(world.setup, cfg)
-    rec = open_recording(rrd, spawn) if rrd is not None or spawn else None
+    live = spawn or connect is not None
+    rec = open_recording(rrd, spawn, connect=connect) if rrd is not None or live else None
+    pacer = Pacer(frame_rate(rate, live, scenario.sample_interval) if rec is not None else 0.0)
     # truth in the gauge of the base four until the rank test says more
     names = cal.params.names
     mount = cal.params.mount
@@ -96,6 +104,9 @@ def run_demo(cfg: Config, rrd=None, spawn: bool = False, samples: int | None = N
                 recorder.truth = truth
         if recorder is not None:
             recorder.step(k, s, est, cal)
+            if pacer.period:        # this frame's rows leave at its slot
+                pacer.wait()
+                recorder.flush()
         if progress is not None:
             progress(k + 1, est)
     if est is None:
@@ -149,7 +160,13 @@ def register_demo(sub) -> None:
     out = p.add_mutually_exclusive_group()
     out.add_argument("--spawn", action="store_true",
                      help="stream to a live Rerun viewer on 127.0.0.1 instead of a file")
+    out.add_argument("--connect", nargs="?", const="", metavar="ADDRESS",
+                     help="stream to a Rerun viewer already open at ADDRESS (PORT, HOST:PORT "
+                          "or a rerun+http:// url; default 127.0.0.1:9876)")
     out.add_argument("--rrd", metavar="FILE", help=f"recording to write (default {DEFAULT_RRD})")
+    p.add_argument("--rate", type=rate_argument, metavar="FPS",
+                   help="frames per second sent (0: as fast as possible; default: real time "
+                        "to a viewer, as fast as possible to a file)")
     p.add_argument("--log-every", type=positive_int, default=1, metavar="K",
                    help="record every K-th frame (default 1)")
     p.set_defaults(func=_run)
@@ -157,11 +174,14 @@ def register_demo(sub) -> None:
 
 def _run(args) -> int:
     cfg = oc.load_config(args.config)
-    rrd = None if args.spawn else (args.rrd or DEFAULT_RRD)
+    live = args.spawn or args.connect is not None
+    rrd = None if live else (args.rrd or DEFAULT_RRD)
     check_output("--rrd", rrd)
+    connect = None if args.connect is None else viewer_url(args.connect)
     total = cfg.scenario.samples if args.samples is None else args.samples
     r = run_demo(cfg, rrd=rrd, spawn=args.spawn, samples=args.samples, seed=args.seed,
-                 every=args.log_every, progress=Progress(total))
+                 every=args.log_every, progress=Progress(total), connect=connect,
+                 rate=args.rate)
     cal, s = r.calibrator, r.world.scenario
     print(f"onlinecal demo: {s.robot.model}, {r.frames} frames "
           f"({cal.used} used, {sum(cal.rejected.values())} rejected), estimator "
@@ -172,6 +192,6 @@ def _run(args) -> int:
     print(summary_table(r))
     nis = cal.nis_sum / cal.nis_dof_sum if cal.nis_dof_sum else float("nan")
     print(f"NIS per degree of freedom {nis:.3f} (1 for a consistent filter)")
-    print("recording streamed to the viewer" if args.spawn else
+    print("recording streamed to the viewer" if live else
           f"wrote {rrd} (open it with: rerun {rrd})")
     return 0

@@ -32,11 +32,11 @@ def object_pose(k):
                      Rotation.from_rotvec([turn, 0.4 - 0.1 * k, 0.2]).as_quat())
 
 
-@pytest.fixture(scope="module")
-def tracked(tmp_path_factory):
-    """Five frames at 10 Hz of the left camera (the right one has no images),
-    a joint stream at 25 Hz, linear in time; tracked through the CLI."""
-    root = tmp_path_factory.mktemp("track")
+def write_frames(root):
+    """Five frames at 10 Hz of the left camera (the right one has no images)
+    and a joint stream at 25 Hz, linear in time, in ``root/frames``; returns
+    the folder, the setup's path, the setup, the frame times and the joint
+    rates."""
     frames = root / "frames"
     (frames / "left").mkdir(parents=True)
     setup_path = root / "setup.toml"
@@ -55,8 +55,45 @@ def tracked(tmp_path_factory):
     (frames / "joints.csv").write_text(
         "t,q1,q2,q3\n" + "".join(",".join(map(repr, row)) + "\n"
                                  for row in np.column_stack([tj, q]).tolist()))
+    return frames, setup_path, setup, times, rates
+
+
+@pytest.fixture(scope="module")
+def tracked(tmp_path_factory):
+    """:func:`write_frames` tracked through the CLI."""
+    root = tmp_path_factory.mktemp("track")
+    frames, setup_path, setup, times, rates = write_frames(root)
     rc = main(["track", str(frames), "--setup", str(setup_path), "--out", str(root / "log")])
     return rc, setup, read_log(root / "log"), times, rates
+
+
+def test_an_unreadable_image_is_skipped_and_counted(tracked, tmp_path, capsys):
+    """Frame 1's image truncated to half its bytes and frame 4's not an
+    image at all: each is skipped with a warning naming it, the run
+    finishes, the summary counts them and the log marks them
+    (``images_skipped``); they read as not seen, and the other frames see
+    what they saw before."""
+    frames, setup_path, _, _, _ = write_frames(tmp_path)
+    first = frames / "left" / "0001.png"
+    first.write_bytes(first.read_bytes()[:first.stat().st_size // 2])
+    (frames / "left" / "0004.png").write_bytes(b"not an image")
+    capsys.readouterr()
+    rc = main(["track", str(frames), "--setup", str(setup_path), "--out", str(tmp_path / "log")])
+    out, err = capsys.readouterr()
+    assert rc == 0, err
+    for name in ("0001", "0004"):
+        assert (f"track: warning: {frames / 'left' / name}.png: unreadable or truncated image, "
+                f"skipped (camera 'left' sees nothing in frame {name})") in err
+    assert "; 2 unreadable images skipped (images_skipped in the log)" in out
+    log = read_log(tmp_path / "log")
+    assert log.images_skipped.dtype == bool
+    assert np.argwhere(log.images_skipped).tolist() == [[1, 0], [4, 0]]
+    before = tracked[2]
+    seen = np.all(np.isfinite(log.pixels), axis=-1)
+    assert not seen[[1, 4]].any()
+    np.testing.assert_array_equal(seen[[0, 2, 3]],
+                                  np.all(np.isfinite(before.pixels[[0, 2, 3]]), axis=-1))
+    assert before.images_skipped is not None and not before.images_skipped.any()
 
 
 def test_track_finds_the_corners_of_rendered_markers(tracked, capsys):

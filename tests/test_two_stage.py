@@ -26,6 +26,7 @@ from onlinecal.estimators.two_stage.equations import (
     step_rotation,
     translation_equation,
 )
+from onlinecal.estimators.two_stage.identifiability import BASE_GAUGE
 from onlinecal.model.config import FilterConfig, Scenario
 from onlinecal_sim import build_world, stream
 from onlinecal_sim.study import (
@@ -194,7 +195,8 @@ def test_stages_and_quaternion_hygiene(paper_world):
 
 @pytest.mark.parametrize("demo", ["paper", "puma560", "panda"])
 def test_identifiability_is_found_per_stage(demo):
-    """Base four for every arm; the PUMA's parallel pair: theta3 has the
+    """Base four for every arm (a0 and d1 pinned before stage 2's test,
+    which pins them too); the PUMA's parallel pair: theta3 has the
     orientation column of theta2, so stage 1 carries it (reported
     identifiable, at its prior along the pair's split) and stage 2's test,
     which tells the split from the centroid, keeps it; d3 is pinned in
@@ -209,11 +211,13 @@ def test_identifiability_is_found_per_stage(demo):
         est = cal.step(s)
         if k == cfg.filter.identification_frames(world.setup.motion_model):
             pinned = {n for n, ok in est.identifiable.items() if not ok}
-            assert pinned == {"theta1", "alpha0"}
+            assert pinned == set(BASE_GAUGE)
             assert cal._filter._carried == (("theta3",) if demo == "puma560" else ())
-            assert set(cal._filter._ident1.pinned) == pinned | set(cal._filter._carried)
-            # a/d: identifiable, not estimated yet, at their prior
-            ad = [n for n in world.setup.robot.parameter_names if not n.startswith(ANGLES)]
+            assert set(cal._filter._ident1.pinned) == {"theta1", "alpha0"} | set(
+                cal._filter._carried)
+            # a/d but the base gauge's: identifiable, not estimated yet, at their prior
+            ad = [n for n in world.setup.robot.parameter_names
+                  if not n.startswith(ANGLES) and n not in BASE_GAUGE]
             assert list(est.not_estimated) == ad
             for n in ad:
                 prior = cfg.filter.std_a if n.startswith("a") else cfg.filter.std_d
@@ -232,6 +236,26 @@ def test_identifiability_is_found_per_stage(demo):
     assert min(ratio[n] for n in ratio if n not in pinned) > 1e-3
     for n in pinned:
         assert est.link_errors[n] == 0.0 and est.link_std[n] is None
+
+
+def test_the_base_gauge_is_pinned_from_the_first_frame(paper_world):
+    """The base four are reported pinned (identifiable False, error 0, no
+    1-sigma) in every Estimate, from the first frame to the 30th (stage 1
+    running, stage 2 not yet: a0 and d1 pinned before its test), and in
+    result.json at 30 frames."""
+    from onlinecal.io.result import result_dict
+    cal = oc.Calibrator(paper_world.setup, TWO_STAGE)
+    for k, s in enumerate(stream(paper_world, samples=30), start=1):
+        est = cal.step(s)
+        assert {n for n, ok in est.identifiable.items() if not ok} == set(BASE_GAUGE), k
+        assert not set(BASE_GAUGE) & set(est.not_estimated)
+    assert est.stage == "rotation" and "a1" in est.not_estimated
+    result = result_dict(est, used=30, rejected={}, points_rejected=0, nis_sum=0.0,
+                         nis_dof_sum=0, frame_dof=6, estimator="two_stage")
+    for n in BASE_GAUGE:
+        assert result["parameters"][n]["identifiable"] is False, n
+        assert est.link_errors[n] == 0.0 and est.link_std[n] is None, n
+    assert result["parameters"]["a1"]["identifiable"] is True
 
 
 @pytest.fixture(scope="module")

@@ -1,8 +1,9 @@
 """Held-out validation (docs/formats.md "Held-out validation"): every
 round(1/F)-th frame is kept out of the estimate and only scores it, with
-the nominal arm before (link errors 0; what is not the arm fitted alone:
-a device's two poses, or a camera log's object motion and, when it is
-estimated, the mount) and the calibrated arm after.
+the nominal arm before (link errors 0; what is not the arm fitted alone
+to the frames the calibration used, by least squares to convergence
+with no gate: a device's two poses, or a camera log's object motion and,
+when it is estimated, the mount) and the calibrated arm after.
 """
 
 from __future__ import annotations
@@ -20,7 +21,16 @@ from .batch import fit, stacked_jacobian
 from .device.fit import fit_device
 from .identifiability import rank_test
 
-__all__ = ["device_scores", "held_out", "image_scores", "nominal_fit", "nominal_motion"]
+__all__ = ["NOMINAL", "device_scores", "held_out", "image_scores", "nominal_fit",
+           "nominal_motion"]
+
+#: what "before" is (``result.json`` ``validation.before``), per kind of log
+NOMINAL = {
+    "device": "nominal arm (link errors 0), the two device poses fitted alone to the used "
+              "frames by least squares to convergence, no gate",
+    "camera": "nominal arm (link errors 0), the object motion (and the mount when estimated) "
+              "fitted alone to the used frames by least squares to convergence, no gate",
+}
 
 
 def held_out(n_frames: int, fraction: float) -> np.ndarray:
@@ -35,10 +45,14 @@ def held_out(n_frames: int, fraction: float) -> np.ndarray:
 
 
 def nominal_fit(setup: DeviceSetup, frames, cfg) -> np.ndarray:
-    """Errors of the nominal arm with only the device poses fitted (link errors 0)."""
+    """Errors of the nominal arm (link errors 0) with only the device poses
+    fitted: least squares over every frame given, whitened by the noise
+    groups' sigmas (those ``"auto"`` estimated with them), iterated to
+    convergence, with no gate, so that no frame the nominal arm explains
+    badly is left out of its score (``NOMINAL``)."""
     free = np.arange(4 * setup.robot.n, setup.parameters().size)
     return fit_device(setup, frames, free=free, threshold_rank=cfg.identifiability_threshold,
-                      gate_probability=cfg.gate_probability).errors
+                      gate_probability=1.0).errors
 
 
 def device_scores(setup: DeviceSetup, frames, errors) -> dict:

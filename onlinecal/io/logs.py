@@ -5,9 +5,10 @@
 setup ``uv_left`` and ``uv_right`` (N, P, 2), for a ``[[camera]]`` setup
 ``pixels`` (N, C, P, 2), ``qdot`` (N, n) and optionally ``qddot`` (N, n),
 the joint stream they come from, ``joint_t`` (M,) and ``joint_q`` (M, n),
-and ``pixel_scale`` (N, C, P), each corner's noise relative to the
-cameras' ``pixel_sigma`` (absent: 1 for all), float64, NaN where a point
-was not seen; a device log (``[measurement]
+``pixel_scale`` (N, C, P), each corner's noise relative to the
+cameras' ``pixel_sigma`` (absent: 1 for all), and ``images_skipped`` (N,
+C), 1 where ``onlinecal track`` skipped a camera's image as unreadable
+(absent: none), float64, NaN where a point was not seen; a device log (``[measurement]
 kind = "pose"`` or ``"position"``) holds ``pose`` (N, 4, 4) or
 ``position`` (N, 3), and optionally ``cov`` (N, m, m). Files are written
 to a temporary name and renamed, so an interrupted write leaves no
@@ -47,8 +48,9 @@ class RecordedLog:
     """A log read back: its setup and the sample arrays (``uv_left``,
     ``uv_right`` of a stereo log, else None; ``pixels``, ``qdot`` and, when
     it holds them, ``qddot``, the joint stream ``joint_t``, ``joint_q`` and
-    the corners' noise scales ``pixel_scale`` of a log of pixel cameras,
-    else None)."""
+    the corners' noise scales ``pixel_scale`` and the mask
+    ``images_skipped`` (N, C) of the images ``onlinecal track`` could not
+    read, of a log of pixel cameras, else None)."""
 
     setup: Setup
     t: np.ndarray
@@ -61,6 +63,7 @@ class RecordedLog:
     joint_t: np.ndarray | None = None
     joint_q: np.ndarray | None = None
     pixel_scale: np.ndarray | None = None
+    images_skipped: np.ndarray | None = None
 
     def __len__(self) -> int:
         return self.t.shape[0]
@@ -163,16 +166,18 @@ def write_log(logdir, setup: Setup, t, q, uv_left, uv_right, truth: Mapping | No
 
 
 def write_pixel_log(logdir, setup: Setup, t, q, qdot, pixels, truth: Mapping | None = None,
-                    qddot=None, joints: JointStream | None = None, pixel_scale=None):
+                    qddot=None, joints: JointStream | None = None, pixel_scale=None,
+                    images_skipped=None):
     """Write a recorded log directory of a setup of pixel cameras (created if
     needed); ``qddot`` (N, n), the joint accelerations, ``joints``, the
-    joint stream they were read from, and ``pixel_scale`` (N, C, P), the
-    corners' noise scales, are optional."""
+    joint stream they were read from, ``pixel_scale`` (N, C, P), the
+    corners' noise scales, and ``images_skipped`` (N, C), the images that
+    could not be read, are optional."""
     arrays = dict(zip(PIXEL_KEYS, (t, q, qdot, pixels)))
-    if qddot is not None:
-        arrays["qddot"] = qddot
-    if pixel_scale is not None:
-        arrays["pixel_scale"] = pixel_scale
+    for key, value in (("qddot", qddot), ("pixel_scale", pixel_scale),
+                       ("images_skipped", images_skipped)):
+        if value is not None:
+            arrays[key] = value
     if joints is not None:
         arrays["joint_t"], arrays["joint_q"] = joints.t, joints.q
     _write(logdir, setup, arrays, truth)
@@ -246,12 +251,12 @@ def read_log(logdir) -> RecordedLog | DeviceLog:
         return DeviceLog(setup, t, arrays["q"], arrays[setup.kind], arrays.get("cov"))
     pixels = isinstance(setup.rig, CameraRig)
     keys = PIXEL_KEYS if pixels else SAMPLE_KEYS
-    arrays = _arrays(path, keys, optional=("qddot", "joint_t", "joint_q", "pixel_scale")
-                     if pixels else ())
+    arrays = _arrays(path, keys, optional=("qddot", "joint_t", "joint_q", "pixel_scale",
+                                           "images_skipped") if pixels else ())
     t = arrays["t"]
     N, P = t.shape[0] if t.ndim == 1 else -1, setup.object_points.shape[0]
     images = {"pixels": (N, len(setup.rig), P, 2), "qdot": (N, n), "qddot": (N, n),
-              "pixel_scale": (N, len(setup.rig), P)} \
+              "pixel_scale": (N, len(setup.rig), P), "images_skipped": (N, len(setup.rig))} \
         if pixels else \
         {"uv_left": (N, P, 2), "uv_right": (N, P, 2)}
     stream_t = arrays.get("joint_t", t)
@@ -268,6 +273,8 @@ def read_log(logdir) -> RecordedLog | DeviceLog:
         if not np.all(scale[seen] > 0):
             raise LogError(f"{path}: array 'pixel_scale' must be positive and finite wherever "
                            "'pixels' holds a corner (each corner's noise over pixel_sigma)")
+    if "images_skipped" in arrays:
+        arrays["images_skipped"] = arrays["images_skipped"] != 0
     return RecordedLog(setup, **arrays)
 
 

@@ -14,7 +14,10 @@ OpenCV's projection takes), their corners refined
 (``REFINEMENTS``; by default from the marker's sides, :mod:`.corners`, the
 detector's own where those refuse a marker) and matched to the object
 points by marker id (``Markers.index``); a corner not detected stays NaN,
-so a frame without any detection is kept as "not seen". Then the corners'
+so a frame without any detection is kept as "not seen"; an image that
+cannot be read (truncated, not an image) is skipped with a warning, as if
+that camera had seen nothing, and marked in the log (``images_skipped``).
+Then the corners'
 noise scales, their detector's shift and their blunders are estimated
 from all frames together (:mod:`.corner_noise`): the log holds the
 corners moved and each one's ``pixel_scale``.
@@ -22,6 +25,7 @@ corners moved and each one's ``pixel_scale``.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -50,13 +54,15 @@ REFINEMENTS = {"edges": (cv2.aruco.CORNER_REFINE_SUBPIX, True),
 @dataclass(frozen=True, eq=False)
 class TrackResult:
     """What :func:`track` wrote: frame times, the pixels (N, C, P, 2), the
-    frames outside the joint stream's span (their q is NaN) and each
-    corner's noise scale (N, C, P; :mod:`.corner_noise`)."""
+    frames outside the joint stream's span (their q is NaN), each
+    corner's noise scale (N, C, P; :mod:`.corner_noise`) and the images
+    skipped as unreadable (N, C; bool)."""
 
     t: np.ndarray
     pixels: np.ndarray
     outside: int
     scale: np.ndarray
+    skipped: np.ndarray
 
     def corners(self) -> np.ndarray:
         """(C,) corners found in each camera over all frames."""
@@ -123,9 +129,12 @@ def _image_checked(image, cam, where) -> np.ndarray:
 def track(frames_dir, setup: Setup, out, progress=None, refinement: str = "edges") -> TrackResult:
     """Detect every camera's corners in every frame of ``frames_dir`` and
     write the log ``out`` (``setup.toml`` with the cameras and markers,
-    ``samples.npz`` with ``t q qdot qddot pixels pixel_scale``); ``progress``: a stream to
-    show the progress on (None: silent); ``refinement`` the corner
-    refinement (``REFINEMENTS``)."""
+    ``samples.npz`` with ``t q qdot qddot pixels pixel_scale
+    images_skipped``); ``progress``: a stream to show the progress and the
+    warnings on (None: no progress, warnings by :mod:`warnings`);
+    ``refinement`` the corner refinement (``REFINEMENTS``). An unreadable
+    image is skipped (that camera saw nothing in that frame) with a
+    warning."""
     frames_dir = Path(frames_dir)
     _checked(setup)
     if not frames_dir.is_dir():
@@ -136,6 +145,7 @@ def track(frames_dir, setup: Setup, out, progress=None, refinement: str = "edges
     stream = read_joints_csv(frames_dir / "joints.csv", setup.robot.n)
     cams, P = setup.rig.cameras, setup.object_points.shape[0]
     corners = np.full((t.size, len(cams), P, 3), np.nan)
+    skipped = np.zeros((t.size, len(cams)), bool)
     detectors = [CornerDetector(setup, cam, refinement) for cam in cams]
     for k, name in enumerate(frames["frame"]):
         for c, cam in enumerate(cams):
@@ -144,13 +154,25 @@ def track(frames_dir, setup: Setup, out, progress=None, refinement: str = "edges
                 continue
             image = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
             if image is None:
-                raise LogError(f"{path}: not a readable image")
+                skipped[k, c] = True
+                _warn(f"{path}: unreadable or truncated image, skipped (camera "
+                      f"{cam.name!r} sees nothing in frame {name})", progress)
+                continue
             corners[k, c] = detectors[c](_image_checked(image, cam, path))
         if progress is not None:
             print(f"\rtrack: frame {k + 1}/{t.size}", end="", file=progress, flush=True)
     if progress is not None and t.size:
         print(file=progress)
-    return _written(out, setup, stream, t, corners)
+    return _written(out, setup, stream, t, corners, skipped)
+
+
+def _warn(message: str, stream) -> None:
+    """``message`` as a warning line on ``stream`` (over the progress line),
+    or through :mod:`warnings` without one."""
+    if stream is None:
+        warnings.warn(message, stacklevel=3)
+    else:
+        print(f"\rtrack: warning: {message}", file=stream, flush=True)
 
 
 def track_bag(bag, setup: Setup, out, joints_topic: str, image_topics,
@@ -171,16 +193,17 @@ def track_bag(bag, setup: Setup, out, joints_topic: str, image_topics,
 
     stream, t, corners = read_bag_frames(bag, joints_topic, image_topics, detect, setup.robot.n,
                                          setup.joint_names, progress)
-    return _written(out, setup, stream, t, corners)
+    return _written(out, setup, stream, t, corners, np.zeros(corners.shape[:2], bool))
 
 
-def _written(out, setup: Setup, stream, t, corners) -> TrackResult:
+def _written(out, setup: Setup, stream, t, corners, skipped) -> TrackResult:
     """Write the log ``out`` of the frames at ``t`` with the ``corners`` (N,
     C, P, 3) :class:`CornerDetector` found, each corner's scale
-    (:func:`.corner_noise.corner_scales`) beside its pixels."""
+    (:func:`.corner_noise.corner_scales`) beside its pixels, and the
+    images ``skipped`` (N, C) as unreadable."""
     q, qdot, qddot, inside = stream.at(t)
     pixels, scale = corner_scales(setup.rig, setup.object_points, corners[..., :2],
                                   corners[..., 2])
     write_pixel_log(out, setup, t, q, qdot, pixels, qddot=qddot, joints=stream,
-                    pixel_scale=scale)
-    return TrackResult(t, pixels, int((~inside).sum()), scale)
+                    pixel_scale=scale, images_skipped=skipped)
+    return TrackResult(t, pixels, int((~inside).sum()), scale, skipped)

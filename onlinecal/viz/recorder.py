@@ -50,7 +50,7 @@ from ..model.dynamics import MotionLayout
 from ..model.kinematics import MOUNT_PARAMETERS, PARAMETER_GROUPS
 from ..model.setup import Setup
 
-__all__ = ["Recorder", "blueprint", "group_of", "open_recording", "spawn_viewer"]
+__all__ = ["Recorder", "blueprint", "group_of", "open_recording", "spawn_viewer", "viewer_url"]
 
 DEG = 180.0 / np.pi
 LABEL = {"theta": "θ", "alpha": "α", "a": "a", "d": "d", "mount_rotation": "mount δ",
@@ -86,7 +86,9 @@ def blueprint(with_truth: bool = True, ranges: Mapping[str, tuple] | None = None
               depth: float | None = None, scene: tuple | None = None,
               groups: tuple = PARAMETER_GROUPS, time_offset: bool = False) -> rrb.Blueprint:
     """The layout: the 3-D scene and NIS on the left, the link-parameter plots
-    and the motion on the right; the time cursor follows the newest ``sample``.
+    and the motion on the right; the time panel shows the ``time`` timeline
+    (the frames' own seconds, so the viewer plays the run back at its pace)
+    and its cursor follows the newest frame.
 
     ``ranges``: group -> (low, high) of its plot (absent: fit the data);
     ``depth``: the object's distance from the rig, to aim the close-up at it;
@@ -132,13 +134,16 @@ def blueprint(with_truth: bool = True, ranges: Mapping[str, tuple] | None = None
     right = rrb.Vertical(rrb.Grid(*links, grid_columns=2), rrb.Horizontal(*motion),
                          row_shares=[3, 1])
     return rrb.Blueprint(rrb.Horizontal(left, right, column_shares=[1, 1]),
-                         rrb.TimePanel(timeline="sample", state="collapsed"),
+                         rrb.TimePanel(timeline="time", state="collapsed"),
                          collapse_panels=True)
 
 
-def _listening(port: int) -> bool:
-    with socket.socket() as s:
-        return s.connect_ex(("127.0.0.1", port)) == 0
+def _listening(port: int, host: str = "127.0.0.1") -> bool:
+    try:
+        socket.create_connection((host, port), timeout=2.0).close()
+    except OSError:
+        return False
+    return True
 
 
 def spawn_viewer(port: int = VIEWER_PORT, timeout: float = 30.0) -> str:
@@ -166,15 +171,39 @@ def spawn_viewer(port: int = VIEWER_PORT, timeout: float = 30.0) -> str:
     return f"rerun+http://127.0.0.1:{port}/proxy"
 
 
+def viewer_url(address: str | None = None) -> str:
+    """The gRPC url of a Rerun viewer already running at ``address``: a port
+    (on 127.0.0.1), ``HOST:PORT`` or a ``rerun://``, ``rerun+http://`` or
+    ``rerun+https://`` url ending in ``/proxy`` (None: the viewer's default,
+    127.0.0.1:9876). Raises a one-line error when nothing listens there: the
+    SDK would otherwise buffer the whole run for a viewer that never comes."""
+    address = address or str(VIEWER_PORT)
+    url = address if "://" in address else (
+        f"rerun+http://127.0.0.1:{address}/proxy" if address.isdigit()
+        else f"rerun+http://{address}/proxy")
+    scheme, _, rest = url.partition("://")
+    host, _, port = rest.split("/", 1)[0].rpartition(":")
+    if scheme not in ("rerun", "rerun+http", "rerun+https") or not url.endswith("/proxy") \
+            or not port.isdigit() or not host:
+        raise OnlinecalError(f"--connect {address}: expected PORT, HOST:PORT or a "
+                             "rerun+http://HOST:PORT/proxy url")
+    if not _listening(int(port), host.strip("[]")):
+        raise OnlinecalError(f"--connect {address}: no Rerun viewer listens on {host}:{port} "
+                             "(start one with `rerun`, or use --spawn)")
+    return url
+
+
 def open_recording(rrd=None, spawn: bool = False, app_id: str = "onlinecal",
-                   with_truth: bool = True) -> rr.RecordingStream:
-    """A recording stream writing ``rrd`` and/or streaming to a local viewer."""
+                   with_truth: bool = True, connect: str | None = None) -> rr.RecordingStream:
+    """A recording stream writing ``rrd`` and/or streaming to a viewer: one
+    it starts (``spawn``) or one already running at the gRPC url
+    ``connect`` (:func:`viewer_url`)."""
     rec = rr.RecordingStream(app_id)
     bp = blueprint(with_truth)
     if rrd is not None:
         rec.save(rrd, default_blueprint=bp)
-    if spawn:
-        rec.connect_grpc(spawn_viewer(), default_blueprint=bp)
+    if spawn or connect is not None:
+        rec.connect_grpc(connect or spawn_viewer(), default_blueprint=bp)
     return rec
 
 

@@ -65,7 +65,14 @@ from ..identifiability import Identifiability
 from ..identifiability import warm_up as load_rank_test
 from . import rotation_stage, translation_stage
 from .equations import Frame, frame_from, frame_record, intervals
-from .identifiability import combine, rotation_rank, translation_rank, translation_rows
+from .identifiability import (
+    BASE_GAUGE,
+    combine,
+    rotation_rank,
+    translation_rank,
+    translation_rows,
+    untested,
+)
 from .joint import (
     add2,
     condition_on_zero,
@@ -183,10 +190,11 @@ class TwoStageFilter:
     """The two-stage calibrator behind ``oc.Calibrator`` (module doc).
 
     ``stage``: ``initialising`` while buffering, ``rotation``, then
-    ``translation``. Until stage 2 has run its rank test, the a/d errors are
-    reported identifiable and not estimated yet, at their prior (error 0,
-    the prior's std; :meth:`not_estimated`). ``noise`` is the image-noise
-    model (the calibrator's).
+    ``translation``. The base gauge (``BASE_GAUGE``) is reported pinned from
+    the first frame. Until stage 2 has run its rank test, the other a/d
+    errors are reported identifiable and not estimated yet, at their prior
+    (error 0, the prior's std; :meth:`not_estimated`). ``noise`` is the
+    image-noise model (the calibrator's).
     """
 
     #: the lists a step appends to; everything else a step rebinds, never
@@ -206,7 +214,7 @@ class TwoStageFilter:
         self.rotation: RotationStage | None = None
         self.translation: TranslationStage | None = None
         self.joint: np.ndarray | None = None  # the joint covariance (.joint), from the switch
-        self.identifiability: Identifiability | None = None
+        self.identifiability: Identifiability = untested(self.names, cfg.identifiability_threshold)
         self.stage = "initialising"
         self.count = 0
         self._frames: list[Frame] = []        # buffered for the rank tests and stage 2's replay
@@ -225,7 +233,8 @@ class TwoStageFilter:
         self.k0 = None                        # stage 1's prior centre (k from the first frames)
         self._params = self._state = np.zeros(0, int)   # estimated link errors -> state slots
         n = setup.robot.n
-        self._pending = (np.arange(2 * n, 4 * n), np.repeat([cfg.std_a, cfg.std_d], n))
+        ad = np.array([i for i in range(2 * n, 4 * n) if self.names[i] not in BASE_GAUGE])
+        self._pending = (ad, np.where(ad < 3 * n, cfg.std_a, cfg.std_d))
         self._none_pending = (np.arange(0), np.zeros(0))
         self.x: np.ndarray | None = None      # the stacked stage states, None before stage 1 runs
         self._prev_attitude = None            # (qm, A, Du) of stage 1's previous frame (stage 2)
@@ -323,9 +332,10 @@ class TwoStageFilter:
         return self._params, self._state
 
     def not_estimated(self) -> tuple[np.ndarray, np.ndarray]:
-        """The a/d errors until stage 2 runs (its rank test and replays done;
-        reported at their prior, ``[filter.initial_std]`` ``a``/``d``),
-        then none (:meth:`..contract.Estimator.not_estimated`)."""
+        """The a/d errors but a0 and d1 (the base gauge) until stage 2 runs
+        (its rank test and replays done; reported at their prior,
+        ``[filter.initial_std]`` ``a``/``d``), then none
+        (:meth:`..contract.Estimator.not_estimated`)."""
         return self._pending if self.translation is None else self._none_pending
 
     def link_covariance(self, indices) -> np.ndarray:
@@ -629,8 +639,9 @@ class TwoStageFilter:
         self._switch = None if st["switch"] is None else SwitchReplay.from_state(st["switch"])
         self._ident1, self._ident2 = _identifiability(st["ident1"]), _identifiability(st["ident2"])
         self._carried = tuple(nm for nm in st["carried"].split("\n") if nm)
-        self.identifiability = None if self._ident1 is None else combine(
-            self.names, self._ident1, self._ident2, self._carried)
+        self.identifiability = untested(self.names, self.cfg.identifiability_threshold) \
+            if self._ident1 is None else combine(self.names, self._ident1, self._ident2,
+                                                 self._carried)
         self.rotation = self.translation = self.joint = self.x = self._prev_attitude = None
         self._attitudes = []
         if st["rotation"] is None:

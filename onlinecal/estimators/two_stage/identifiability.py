@@ -39,8 +39,13 @@ from .equations import (
 from .kernels import rotation_rank_rows
 from .translation_stage import axis_basis
 
-__all__ = ["combine", "rotation_identifiability", "rotation_rank", "translation_identifiability",
-           "translation_rank", "translation_rows"]
+__all__ = ["BASE_GAUGE", "combine", "rotation_identifiability", "rotation_rank",
+           "translation_identifiability", "translation_rank", "translation_rows", "untested"]
+
+#: the base transform's four errors: the object's unknown pose absorbs them
+#: on every arm, so no data determine them (stage 1's test pins theta1 and
+#: alpha0, stage 2's a0 and d1)
+BASE_GAUGE = ("theta1", "alpha0", "a0", "d1")
 
 
 #: stage 1's motion columns in its rank rows (k's tangent)
@@ -139,17 +144,25 @@ def translation_rank(setup: Setup, rows, threshold, carried=()) -> Identifiabili
                      priority=tuple(carried))
 
 
+def untested(names, threshold: float) -> Identifiability:
+    """The outcome before either stage's test: the base gauge
+    (``BASE_GAUGE``) pinned, every other parameter identifiable (ratio
+    NaN)."""
+    return Identifiability({nm: nm not in BASE_GAUGE for nm in names},
+                           dict.fromkeys(names, float("nan")), (), threshold)
+
+
 def combine(names, first: Identifiability, second: Identifiability | None,
             carried=()) -> Identifiability:
     """One Identifiability over all 4n names: stage 1's theta/alpha, stage 2's
     a/d and the ``carried`` theta/alpha (identifiable, ratio NaN, until
     stage 2 has tested them: the data identify them; stage 2 only has not
-    estimated them yet)."""
+    estimated them yet; a0 and d1, the base gauge, pinned meanwhile)."""
     ident, ratio = dict(first.identifiable), dict(first.ratio)
     null = tuple(first.motion_null)
     rest = [nm for nm in names if nm not in ident or nm in carried]
     for nm in rest:
-        ident[nm] = bool(second.identifiable[nm]) if second else True
+        ident[nm] = bool(second.identifiable[nm]) if second else nm not in BASE_GAUGE
         ratio[nm] = second.ratio[nm] if second else float("nan")
     if second:
         null += tuple(second.motion_null)
