@@ -28,15 +28,24 @@ SAMPLES = 30
 
 class StampingStream:
     """A recording stream that records the wall-clock time
-    (``time.monotonic``) at which each batch of the arm's rows is sent."""
+    (``time.monotonic``) at which each of the arm's rows (or batches of
+    them) is sent."""
 
     def __init__(self, stream: rr.RecordingStream):
         self._stream, self.stamps = stream, []
 
-    def send_columns(self, path, **kw):
+    def _stamp(self, path):
         if path == "world/arm":
             self.stamps.append(time.monotonic())
+
+    def send_columns(self, path, **kw):
+        self._stamp(path)
         self._stream.send_columns(path, **kw)
+
+    def log(self, path, *args, static=False, **kw):
+        if not static:          # the style, logged once at the start, is no frame
+            self._stamp(path)
+        self._stream.log(path, *args, static=static, **kw)
 
     def __getattr__(self, name):
         return getattr(self._stream, name)
@@ -120,6 +129,7 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+@pytest.mark.filterwarnings("ignore:RRD file has no footer")   # the server's, read while open
 def test_connect_streams_into_a_running_viewer(tmp_path):
     """A headless Rerun gRPC server on 127.0.0.1 (the ``rerun`` CLI saving
     what it receives; ``timeout`` ends it whatever happens to the test)

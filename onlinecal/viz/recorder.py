@@ -1,6 +1,7 @@
 """A calibration run as a Rerun recording (docs/formats.md ``demo``, ``calibrate --rrd``).
 
-What is logged, on the timelines ``sample`` (frame index) and ``time`` (s):
+What is logged, on the timelines ``sample`` (frame index) and ``time``
+(s, the frames' stamps; the viewer's time panel shows it):
 
 * ``links/<group>/<name>/error``: estimate minus truth (in the calibrator's
   gauge) of every identifiable link parameter, degrees for theta/alpha and
@@ -20,7 +21,9 @@ What is logged, on the timelines ``sample`` (frame index) and ``time`` (s):
   (predicted), and the estimated object centroid's trajectory.
 
 Cost: every row is buffered and sent in columns (``rr.send_columns``) every
-``flush_every`` recorded frames, so a step costs list appends and one
+``flush_every`` recorded frames (a single frame's rows, as a paced live
+stream flushes them, are logged one by one, which costs less than a column
+batch of one row), so a step costs list appends and one
 frame's geometry; ``every`` decimates whole frames. The plots' y ranges and
 the 3-D views' aim are known only at the end: :meth:`Recorder.finish` sends
 the blueprint again with them. ``benchmarks.visualisation`` measures the
@@ -240,6 +243,14 @@ def _transforms(rows):
     return rr.Transform3D.columns(translation=T[:, :3, 3], mat3x3=T[:, :3, :3])
 
 
+#: one row as its archetype, per column kind: a single frame's row is
+#: logged (``rr.log``, ~5x cheaper than a column batch of one row)
+ROW = {_scalars: lambda v: rr.Scalars(np.atleast_1d(np.asarray(v, float))),
+       _points: rr.Points3D,
+       _strips: rr.LineStrips3D,
+       _transforms: lambda T: rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3])}
+
+
 class Recorder:
     """Logs one calibration run to ``stream`` (an ``rr.RecordingStream``).
 
@@ -304,13 +315,19 @@ class Recorder:
         vs.append(value)
 
     def flush(self):
-        """Send the buffered rows, one column batch per entity."""
+        """Send the buffered rows, one column batch per entity (one row:
+        logged as its archetype, ``ROW``)."""
         for path, (ks, ts, vs) in self._rows.items():
             if not ks:
                 continue
-            self.rec.send_columns(path, indexes=[rr.TimeColumn("sample", sequence=ks),
-                                                 rr.TimeColumn("time", duration=ts)],
-                                  columns=self._columns[path](vs))
+            if len(ks) == 1:
+                self.rec.set_time("sample", sequence=ks[0])
+                self.rec.set_time("time", duration=ts[0])
+                self.rec.log(path, ROW[self._columns[path]](vs[0]))
+            else:
+                self.rec.send_columns(path, indexes=[rr.TimeColumn("sample", sequence=ks),
+                                                     rr.TimeColumn("time", duration=ts)],
+                                      columns=self._columns[path](vs))
             ks.clear()
             ts.clear()
             vs.clear()
