@@ -15,6 +15,7 @@ fraction of a millisecond, far below a camera's frame interval.
 from __future__ import annotations
 
 import math
+from functools import lru_cache
 
 import numpy as np
 
@@ -34,6 +35,7 @@ from .stereo_workspace import whitened
 __all__ = ["PixelFactor", "PixelWorkspace", "observation_rows"]
 
 
+@lru_cache(maxsize=64)
 def observation_rows(m: int) -> np.ndarray:
     """(m, 2) indices of each (camera, point) observation's entries in the
     innovation of a frame of pixel cameras, ordered (camera, point,

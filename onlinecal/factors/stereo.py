@@ -13,6 +13,7 @@ stages on each frame's triangulated pose.
 from __future__ import annotations
 
 import math
+from functools import lru_cache
 
 import numpy as np
 from numba import njit
@@ -53,6 +54,7 @@ def _frame_fault(q, uv_left, uv_right) -> int:
     return TOO_FEW_POINTS if seen < 3 else 0
 
 
+@lru_cache(maxsize=64)
 def point_rows(m: int) -> np.ndarray:
     """(m, 4) indices of each point's entries in a frame's innovation (read-only)."""
     j = np.arange(m)[:, None]
