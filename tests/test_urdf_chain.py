@@ -134,6 +134,28 @@ def test_error_jacobian_matches_finite_differences(rng, at_errors):
             assert (np.linalg.norm(J - Jfd, axis=0) / scale).max() <= 1e-6
 
 
+def test_mount_jacobian_matches_finite_differences(rng):
+    """Mount errors live in the tip link; for an MDH arm (tip = identity)
+    the columns are RobotModel.mount_jacobian's."""
+    chain = random_chain(rng, 5)
+    h = 1e-6
+    for q in rng.uniform(-1, 1, (5, 5)):
+        T0 = chain.fk(q)
+        cols = []
+        for k in range(6):
+            step = np.zeros(6)
+            step[k] = h
+            cols.append((twist_between(chain.with_mount_error(step).fk(q), T0)
+                         - twist_between(chain.with_mount_error(-step).fk(q), T0)) / (2 * h))
+        Jfd = np.stack(cols, axis=-1)
+        J = chain.mount_jacobian(q)
+        assert (np.linalg.norm(J - Jfd, axis=0) / np.linalg.norm(Jfd, axis=0)).max() <= 1e-6
+    robot = oc.robots.puma560()
+    Q = rng.uniform(-np.pi, np.pi, (10, 6))
+    np.testing.assert_allclose(JointChain.from_robot(robot).mount_jacobian(Q),
+                               robot.mount_jacobian(Q), atol=1e-12 * robot.reach())
+
+
 def test_error_jacobian_takes_an_error_dict(rng):
     chain = random_chain(rng, 3)
     e = {"j1.yaw": 0.2, "j2.offset": -0.3, "j0.x": 0.1}

@@ -32,7 +32,13 @@ import numpy as np
 
 from ..errors import SetupError
 from ..numerics.rotations import check_transform, skew
-from .kinematics import RobotModel, joint_values, named_vector
+from .kinematics import (
+    RobotModel,
+    joint_values,
+    mount_twist_jacobian,
+    mount_with_error,
+    named_vector,
+)
 
 __all__ = ["ERROR_PARAMETERS", "JOINT_KINDS", "JointChain", "LimitViolations", "rpy_matrix",
            "rpy_nearest"]
@@ -254,6 +260,11 @@ class JointChain:
         """The same chain with another rig frame in the tip link."""
         return replace(self, mount=_readonly(check_transform(mount, "robot.mount")))
 
+    def with_mount_error(self, error) -> JointChain:
+        """The chain with the mount perturbed by ``error = (delta, d)`` (6,),
+        both in the tip link (:func:`onlinecal.model.kinematics.mount_with_error`)."""
+        return self.with_mount(mount_with_error(self.mount, error))
+
     def reach(self) -> float:
         """An upper bound of the distance from the base origin to the rig
         frame at q inside the limits (prismatic strokes counted at their
@@ -338,6 +349,14 @@ class JointChain:
             Q[..., :3, :3], Q[..., :3, 3] = Rp @ Rc[i], o
             F = Q @ M[..., i, :, :]
         return J
+
+    def mount_jacobian(self, q) -> np.ndarray:
+        """The base-frame left twist of the rig frame per unit mount error
+        (``with_mount_error``, in the tip link): (6, 6) for q of shape (n,),
+        (N, 6, 6) for a batch (``mount_twist_jacobian`` of the tip link)."""
+        F = self.frames(q)
+        return mount_twist_jacobian(F[..., self.n, :3, :3] @ self.tip[:3, :3],
+                                    F[..., self.n + 1, :3, 3])
 
     # -- joint limits ------------------------------------------------------
 

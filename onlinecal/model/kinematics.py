@@ -25,7 +25,8 @@ import numpy as np
 from ..errors import SetupError
 from ..numerics.rotations import check_transform, exp_so3
 
-__all__ = ["MOUNT_PARAMETERS", "PARAMETER_GROUPS", "RobotModel", "joint_values", "named_vector"]
+__all__ = ["MOUNT_PARAMETERS", "PARAMETER_GROUPS", "RobotModel", "joint_values",
+           "mount_twist_jacobian", "mount_with_error", "named_vector"]
 
 #: Parameter groups in the order of the link-error vector.
 PARAMETER_GROUPS = ("theta", "alpha", "a", "d")
@@ -51,6 +52,34 @@ def joint_values(q, n: int) -> np.ndarray:
     if q.shape[-1:] != (n,) or q.ndim > 2:
         raise ValueError(f"q: expected shape ({n},) or (N, {n}), got {q.shape}")
     return q
+
+
+def mount_with_error(mount, error) -> np.ndarray:
+    """``mount`` perturbed by ``error = (delta, d)`` (6,), both in the frame
+    the mount hangs from: rotation ``Exp(delta)`` before the mount's
+    rotation, translation ``d`` added to its offset."""
+    e = np.asarray(error, float)
+    if e.shape != (6,):
+        raise SetupError(f"mount error: expected 6 values (delta, d), got shape {e.shape}")
+    M = np.array(mount, dtype=float)
+    M[:3, :3] = exp_so3(e[:3]) @ M[:3, :3]
+    M[:3, 3] += e[3:]
+    return M
+
+
+def mount_twist_jacobian(R, t) -> np.ndarray:
+    """The base-frame left twist of the rig frame per unit mount error
+    (:func:`mount_with_error`), from the rotation ``R`` (..., 3, 3) of the
+    frame the mount hangs from and the rig origin ``t`` (..., 3): ``delta``
+    turns the rig about its origin by ``R delta``, ``d`` shifts it by ``R d``::
+
+        J = [[R,        0],
+             [[t]x R,   R]]
+    """
+    J = np.zeros(R.shape[:-2] + (6, 6))
+    J[..., :3, :3] = J[..., 3:, 3:] = R
+    J[..., 3:, :3] = np.cross(t[..., None, :], np.swapaxes(R, -1, -2)).swapaxes(-1, -2)
+    return J
 
 
 def _readonly(x: np.ndarray) -> np.ndarray:
@@ -157,15 +186,8 @@ class RobotModel:
 
     def with_mount_error(self, error) -> RobotModel:
         """The arm with the mount perturbed by ``error = (delta, d)`` (6,), both
-        in frame {n}: rotation ``Exp(delta)`` before the mount's rotation,
-        translation ``d`` added to its offset (``MOUNT_PARAMETERS``)."""
-        e = np.asarray(error, float)
-        if e.shape != (6,):
-            raise SetupError(f"mount error: expected 6 values (delta, d), got shape {e.shape}")
-        M = np.array(self.mount)
-        M[:3, :3] = exp_so3(e[:3]) @ M[:3, :3]
-        M[:3, 3] += e[3:]
-        return self.with_mount(M)
+        in frame {n} (:func:`mount_with_error`, ``MOUNT_PARAMETERS``)."""
+        return self.with_mount(mount_with_error(self.mount, error))
 
     # -- kinematics --------------------------------------------------------
 
@@ -244,19 +266,9 @@ class RobotModel:
     def mount_jacobian(self, q) -> np.ndarray:
         """The base-frame left twist of the rig frame per unit mount error
         (``with_mount_error``): (6, 6) for q of shape (n,), (N, 6, 6) for a
-        batch. With ``R_n`` the rotation of frame {n} and ``t`` the rig
-        origin, ``delta`` turns the rig about its origin by ``R_n delta``
-        and ``d`` shifts it by ``R_n d``::
-
-            J = [[R_n,        0  ],
-                 [[t]x R_n,   R_n]]
-        """
+        batch (:func:`mount_twist_jacobian` with frame {n})."""
         F = self.frames(q)
-        Rn, t = F[..., self.n, :3, :3], F[..., self.n + 1, :3, 3]
-        J = np.zeros(F.shape[:-3] + (6, 6))
-        J[..., :3, :3] = J[..., 3:, 3:] = Rn
-        J[..., 3:, :3] = np.cross(t[..., None, :], np.swapaxes(Rn, -1, -2)).swapaxes(-1, -2)
-        return J
+        return mount_twist_jacobian(F[..., self.n, :3, :3], F[..., self.n + 1, :3, 3])
 
     def reach(self) -> float:
         """An upper bound of the distance from the base origin to the rig frame."""

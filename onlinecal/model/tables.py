@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -19,8 +19,8 @@ from .chain import JointChain
 from .kinematics import RobotModel
 from .urdf import read_urdf
 
-__all__ = ["MDH_COLUMNS", "REQUIRED", "Table", "chain_from_setup", "pose_table", "read_chain",
-           "read_pose", "read_robot", "robot_table"]
+__all__ = ["MDH_COLUMNS", "REQUIRED", "Table", "UrdfSource", "chain_from_setup", "pose_table",
+           "read_chain", "read_pose", "read_robot", "read_urdf_source", "robot_table"]
 
 #: The modified-DH columns of a ``[robot]`` table.
 MDH_COLUMNS = ("alpha", "a", "theta_offset", "d")
@@ -172,26 +172,44 @@ def _names_to_text(r: Table, key: str) -> dict[str, str]:
             for k, v in table.items()}
 
 
-def read_chain(r: Table, base: Path | None = None, mount_required: bool = True,
-               then=None) -> JointChain:
-    """The arm of a URDF ``[robot]`` table: ``urdf`` (a URDF or xacro file,
-    relative to ``base``, the setup's folder), ``base_link``, ``tip_link``,
-    ``packages`` (``{name = "folder"}`` for ``package://`` and ``$(find)``,
-    relative to ``base``), ``xacro_args`` and ``mount`` (the rig in the tip
-    link) as for :func:`read_robot`. The caller calls ``r.done()``."""
+class UrdfSource(NamedTuple):
+    """Where a URDF ``[robot]`` table's chain comes from: the file (resolved
+    against the setup's folder), its links, packages and xacro arguments;
+    ``urdf_text(path, packages, xacro_args)`` is the text the chain is read
+    from, which a calibrated URDF is written from."""
+
+    path: Path
+    base_link: str
+    tip_link: str
+    packages: dict
+    xacro_args: dict
+
+
+def read_urdf_source(r: Table, base: Path | None = None) -> UrdfSource:
+    """The ``urdf``, ``base_link``, ``tip_link``, ``packages`` (``{name =
+    "folder"}`` for ``package://`` and ``$(find)``) and ``xacro_args`` keys of
+    a ``[robot]`` table; file and folders are relative to ``base``, the
+    setup's folder. The modified-DH columns beside them are an error."""
     both = [k for k in MDH_COLUMNS if r.has(k)]
     if both:
         r.fail(both[0], "give either urdf (with base_link and tip_link) or the modified-DH "
                         "columns alpha, a, theta_offset, d, not both")
     folder = Path(".") if base is None else Path(base)
-    path = folder / r.string("urdf")
-    base_link, tip_link = r.string("base_link"), r.string("tip_link")
-    packages = {k: folder / v for k, v in _names_to_text(r, "packages").items()}
-    args = _names_to_text(r, "xacro_args")
+    return UrdfSource(folder / r.string("urdf"), r.string("base_link"), r.string("tip_link"),
+                      {k: folder / v for k, v in _names_to_text(r, "packages").items()},
+                      _names_to_text(r, "xacro_args"))
+
+
+def read_chain(r: Table, base: Path | None = None, mount_required: bool = True,
+               then=None) -> JointChain:
+    """The arm of a URDF ``[robot]`` table (:func:`read_urdf_source`) with
+    its ``mount`` (the rig in the tip link) as for :func:`read_robot`. The
+    caller calls ``r.done()``."""
+    source = read_urdf_source(r, base)
     mount = _mount(r, mount_required, then)
     try:
-        return read_urdf(path, base_link, tip_link, packages=packages, xacro_args=args,
-                         mount=mount)
+        return read_urdf(source.path, source.base_link, source.tip_link,
+                         packages=source.packages, xacro_args=source.xacro_args, mount=mount)
     except SetupError as e:
         raise SetupError(f"{r.where} urdf: {e}") from None
 
