@@ -11,6 +11,7 @@ from urdf_fixtures import FIXTURES, IIWA, pinocchio_fk, random_q
 import onlinecal as oc
 from onlinecal.model.tables import chain_from_setup
 from onlinecal.model.urdf import chain_from_text, read_urdf, urdf_text
+from onlinecal.numerics.rotations import transform
 
 
 def _read(name):
@@ -27,6 +28,15 @@ def test_real_descriptions_parse_and_match_pinocchio(rng, name):
     assert np.all(chain.lower < chain.upper)
     Q = random_q(chain, rng, 200)
     assert np.abs(chain.fk(Q) - pinocchio_fk(text, chain, Q)).max() <= 1e-12
+
+
+def test_the_panda_urdf_is_the_built_in_panda_table(rng):
+    """Franka's URDF (panda_link0 -> panda_link8, the flange) with the
+    built-in rig mount is robots.panda()'s modified-DH arm, to 1e-12."""
+    path = FIXTURES["panda"][0]
+    chain = read_urdf(path, "panda_link0", "panda_link8", mount=transform([0, 0, 0.05]))
+    Q = random_q(chain, rng, 200)
+    assert np.abs(chain.fk(Q) - oc.robots.panda().fk(Q)).max() <= 1e-12
 
 
 def test_fixed_joints_fold_into_the_next_origin_and_the_tip():
