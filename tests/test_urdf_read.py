@@ -182,6 +182,10 @@ BAD = {
                                                       '<origin xyz="0 0"/></joint>')),
                    "a", "c", r"f.urdf: <joint name='j2'> <origin> xyz='0 0': expected three "
                              "finite numbers"),
+    "xacro as urdf": (_urdf(SERIAL[0], SERIAL[1].replace("</joint>",
+                                                         '<origin xyz="0 0 ${l1}"/></joint>')),
+                      "a", "c", r"xyz='0 0 \$\{l1\}': expected three finite numbers; it is a "
+                                r"xacro expression: point \[robot\] urdf at the .xacro file"),
     "only fixed": (_urdf(_joint("j1", "fixed", "a", "b")), "a", "b",
                    r"f.urdf: no revolute, continuous or prismatic joint between base_link "
                    "'a' and tip_link 'b'"),

@@ -64,7 +64,9 @@ def vector_attribute(element, key: str, default, where: str) -> np.ndarray:
     except ValueError:
         v = np.empty(0)
     if v.shape != (3,) or not np.all(np.isfinite(v)):
-        raise SetupError(f"{where} {key}={text!r}: expected three finite numbers")
+        hint = "; it is a xacro expression: point [robot] urdf at the .xacro file" \
+            if "${" in text or "$(" in text else ""
+        raise SetupError(f"{where} {key}={text!r}: expected three finite numbers{hint}")
     return v
 
 
