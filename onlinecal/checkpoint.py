@@ -28,6 +28,7 @@ import numpy as np
 from . import __version__
 from .errors import CheckpointError, OnlinecalError
 from .model.cameras import CAMERA_FIELDS, Camera, CameraRig
+from .model.chain import JointChain
 from .model.config import FilterConfig
 from .model.devices import DeviceSetup
 from .model.kinematics import RobotModel
@@ -79,8 +80,9 @@ def setup_record(setup: Setup | DeviceSetup) -> dict:
 
 def _setup_from(rec: dict) -> Setup | DeviceSetup:
     r = rec["robot"]
-    robot = RobotModel.from_mdh(alpha=r["alpha"], a=r["a"], theta_offset=r["theta_offset"],
-                                d=r["d"], mount=r["mount"])
+    robot = JointChain.from_record(r) if "origins" in r else \
+        RobotModel.from_mdh(alpha=r["alpha"], a=r["a"], theta_offset=r["theta_offset"],
+                            d=r["d"], mount=r["mount"])
     if "measurement" in rec:
         m = rec["measurement"]
         return DeviceSetup(robot, m["kind"], m["sensor"], m["in_world"], m["sigma_position"],

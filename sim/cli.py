@@ -33,9 +33,25 @@ def write_simulated_log(scenario, out, samples=None, seed=None):
     return world, t
 
 
+def _copied_urdf(args, out: Path) -> tuple | None:
+    """``--urdf``: the arm's URDF (a xacro expanded) copied into the log
+    folder, as ``DeviceScenario.urdf`` (file, base link, tip link)."""
+    if args.urdf is None:
+        return None
+    if not (args.base_link and args.tip_link):
+        raise oc.SetupError("--urdf: give --base-link and --tip-link, the links the arm's "
+                            "chain runs between")
+    from onlinecal.model.urdf import urdf_text
+    text = urdf_text(args.urdf)
+    out.mkdir(parents=True, exist_ok=True)
+    copy = out / (Path(args.urdf).name.removesuffix(".xacro").removesuffix(".urdf") + ".urdf")
+    copy.write_text(text, encoding="utf-8")
+    return str(copy), args.base_link, args.tip_link
+
+
 def _run_device(args, out: Path) -> int:
     s = DeviceScenario(kind=args.measurement, sensor=args.sensor,
-                       estimate_noise=args.auto_noise)
+                       estimate_noise=args.auto_noise, urdf=_copied_urdf(args, out))
     s = dataclasses.replace(s, **{k: v for k, v in (("samples", args.samples),
                                                     ("seed", args.seed)) if v is not None})
     world = build_device_world(s)
@@ -43,7 +59,8 @@ def _run_device(args, out: Path) -> int:
     write_device_log(out, world.setup, [f.t for f in frames], world.q, [f.z for f in frames],
                      truth=world.truth_dict())
     print(f"wrote {out}/: {len(frames)} {s.kind} measurements, sensor on the {s.sensor}, "
-          f"{s.robot} arm, sigma_position {s.sigma_position:g}"
+          f"{s.robot if s.urdf is None else Path(s.urdf[0]).name} arm, "
+          f"sigma_position {s.sigma_position:g}"
           + (f", sigma_rotation {s.sigma_rotation:g}" if s.kind == "pose" else "")
           + (" (setup says \"auto\")" if s.estimate_noise else "") + f", seed {s.seed}")
     print("  files: setup.toml samples.npz truth.toml")
@@ -77,6 +94,9 @@ def _run(args) -> int:
         raise oc.LogError(f"{out}: exists and is not a directory")
     if args.measurement != "image_points":
         return _run_device(args, out)
+    if args.urdf is not None:
+        raise oc.SetupError("--urdf: camera scenarios of a URDF arm are not simulated yet; "
+                            "use --measurement pose or position")
     cfg = oc.load_config(args.config)
     scenario = cfg.scenario
     if args.seed is not None:
@@ -109,6 +129,11 @@ def register_simulate(sub) -> None:
                         "device log of a pose or a position sensor on the panda arm")
     p.add_argument("--sensor", choices=("flange", "world"), default="flange",
                    help="device logs: the sensor on the flange (default) or in the world")
+    p.add_argument("--urdf", metavar="FILE",
+                   help="device logs: the arm from a URDF (or .xacro), copied into the log, "
+                        "with --base-link and --tip-link (default: the built-in panda)")
+    p.add_argument("--base-link", metavar="LINK", help="with --urdf: the chain's first link")
+    p.add_argument("--tip-link", metavar="LINK", help="with --urdf: the flange link")
     p.add_argument("--auto-noise", action="store_true",
                    help="device logs: the setup says \"auto\" instead of the noise")
     p.add_argument("--bag", action="store_true",

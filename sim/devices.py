@@ -14,6 +14,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 from functools import cached_property
+from pathlib import Path
 
 import numpy as np
 
@@ -21,6 +22,7 @@ import onlinecal as oc
 from onlinecal.estimators.device.fit import fit_device
 from onlinecal.factors.device import DeviceFactor
 from onlinecal.model.devices import DeviceSetup, Measurement
+from onlinecal.model.parameters import ParameterSet
 from onlinecal.model.tables import pose_table, robot_table
 from onlinecal.numerics.rotations import exp_so3, transform
 
@@ -47,6 +49,8 @@ class DeviceScenario:
     joint_range: float = 1.2              # configurations uniform in +/- this, rad
     on_flange: tuple = (0.05, 0.01, 0.15)
     in_world: tuple = (0.6, -0.5, 0.0)
+    #: the arm from a URDF instead of ``robot``: ``(file, base_link, tip_link)``
+    urdf: tuple | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -91,10 +95,37 @@ class DeviceWorld:
                 "gauge": dict(zip(names, self.gauge_errors.tolist()))}
 
 
+def _robot_table(s: DeviceScenario) -> dict:
+    """The scenario's ``[robot]`` table: the built-in's modified-DH table, or
+    the URDF's keys."""
+    if s.urdf is None:
+        return robot_table(oc.robots.BUILTIN[s.robot]())
+    file, base_link, tip_link = s.urdf
+    return {"urdf": str(Path(file).resolve()), "base_link": base_link, "tip_link": tip_link}
+
+
+def _true_errors(s: DeviceScenario, params: ParameterSet, rng) -> np.ndarray:
+    """Errors drawn per parameter group: link angles (theta, alpha) from
+    ``error_angle``, lengths (a, d) from ``error_length``, the two poses'
+    rotations and translations from ``pose_angle`` and ``pose_length``."""
+    std = params.per_parameter({"theta": s.error_angle, "alpha": s.error_angle,
+                                "a": s.error_length, "d": s.error_length,
+                                "pose_angle": s.pose_angle, "pose_length": s.pose_length,
+                                "time_offset": 0.0})
+    return rng.normal(0.0, std)
+
+
+def _schedule(s: DeviceScenario, robot, rng) -> np.ndarray:
+    """Joint configurations uniform in +/- ``joint_range``, within the arm's
+    limits where it has them."""
+    n = robot.n
+    lo = np.maximum(-s.joint_range, getattr(robot, "lower", np.full(n, -np.inf)))
+    hi = np.minimum(s.joint_range, getattr(robot, "upper", np.full(n, np.inf)))
+    return rng.uniform(lo, hi, (s.samples, n))
+
+
 def build_device_world(s: DeviceScenario) -> DeviceWorld:
     """The nominal setup, the true errors and the joint schedule of ``s``."""
-    robot = oc.robots.BUILTIN[s.robot]()
-    table = robot_table(robot)
     m = {"kind": s.kind, "sensor": s.sensor,
          "on_flange": pose_table(transform(s.on_flange, [0.0, 0.0, 0.3826834, 0.9238795])),
          "in_world": pose_table(transform(s.in_world))}
@@ -102,15 +133,11 @@ def build_device_world(s: DeviceScenario) -> DeviceWorld:
         m["sigma_position"] = s.sigma_position
         if s.kind == "pose":
             m["sigma_rotation"] = s.sigma_rotation
-    setup = DeviceSetup.from_dict({"robot": table, "measurement": m}, "device scenario")
+    setup = DeviceSetup.from_dict({"robot": _robot_table(s), "measurement": m},
+                                  "device scenario")
     rng = np.random.default_rng(s.seed)
-    n = robot.n
-    errors = np.concatenate([
-        rng.normal(0.0, s.error_angle, 2 * n), rng.normal(0.0, s.error_length, 2 * n),
-        rng.normal(0.0, np.repeat([s.pose_angle, s.pose_length, s.pose_angle, s.pose_length],
-                                  3))])
-    q = rng.uniform(-s.joint_range, s.joint_range, (s.samples, n))
-    return DeviceWorld(s, setup, errors, q)
+    errors = _true_errors(s, setup.parameters(), rng)
+    return DeviceWorld(s, setup, errors, _schedule(s, setup.robot, rng))
 
 
 @dataclass(frozen=True)

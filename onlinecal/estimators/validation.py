@@ -51,7 +51,8 @@ def nominal_fit(setup: DeviceSetup, frames, cfg) -> np.ndarray:
     groups' sigmas (those ``"auto"`` estimated with them), iterated to
     convergence, with no gate, so that no frame the nominal arm explains
     badly is left out of its score (``NOMINAL``)."""
-    free = np.arange(4 * setup.robot.n, setup.parameters().size)
+    params = setup.parameters()
+    free = np.arange(params.link_size, params.size)
     return fit_device(setup, frames, free=free, threshold_rank=cfg.identifiability_threshold,
                       gate_probability=1.0).errors
 

@@ -195,7 +195,7 @@ def write_device_log(logdir, setup: DeviceSetup, t, q, z, cov=None,
 def _write(logdir, setup, arrays: dict, truth: Mapping | None) -> None:
     logdir = Path(logdir)
     logdir.mkdir(parents=True, exist_ok=True)
-    write_atomic(logdir / "setup.toml", dumps_toml(setup.to_dict()))
+    write_atomic(logdir / "setup.toml", dumps_toml(setup.to_dict(logdir)))
     arrays = {k: np.asarray(v, dtype=np.float64) for k, v in arrays.items()}
     fd, tmp = tempfile.mkstemp(dir=logdir, prefix=".samples.", suffix=".npz")
     os.close(fd)

@@ -221,6 +221,38 @@ class JointChain:
         """(n,) bool: which joints translate."""
         return np.array([k == "prismatic" for k in self.kinds])
 
+    def record(self) -> dict:
+        """The chain's exact contents (a checkpoint's record; :meth:`from_record`)."""
+        return {"names": list(self.names), "kinds": list(self.kinds), "origins": self.origins,
+                "axes": self.axes, "lower": self.lower, "upper": self.upper, "tip": self.tip,
+                "mount": self.mount, "links": [self.base_link, self.tip_link]}
+
+    @classmethod
+    def from_record(cls, rec: dict) -> JointChain:
+        """The chain of :meth:`record`, bit for bit."""
+        return cls(tuple(rec["names"]), tuple(rec["kinds"]),
+                   *(_readonly(rec[k]) for k in ("origins", "axes", "lower", "upper", "tip",
+                                                 "mount")),
+                   str(rec["links"][0]), str(rec["links"][1]))
+
+    #: the corrections compose with the origins: the error Jacobian at errors
+    #: ``e`` is :meth:`error_jacobian` ``(q, e)`` of the nominal chain
+    additive_errors = False
+
+    @property
+    def parameter_groups(self) -> tuple[str, ...]:
+        """Each error parameter's prior group (``[filter.initial_std]``):
+        ``a`` (a length) for x, y, z, ``alpha`` (a link angle) for roll,
+        pitch, yaw, and for the offset ``theta`` (a joint zero) or, for a
+        prismatic joint, ``d``."""
+        return sum((("a",) * 3 + ("alpha",) * 3 + ("d" if k == "prismatic" else "theta",)
+                    for k in self.kinds), ())
+
+    @property
+    def offset_columns(self) -> slice:
+        """The joint zero offsets' columns of the error Jacobian (each ``J.offset``)."""
+        return slice(6, 7 * self.n, 7)
+
     @property
     def parameter_names(self) -> tuple[str, ...]:
         """The 7n error parameters ``J.x .. J.offset``, joint after joint."""

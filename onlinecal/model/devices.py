@@ -9,13 +9,15 @@ The frames and the residuals are those of the device's factor
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
 from ..errors import SetupError
+from .chain import JointChain
 from .kinematics import RobotModel
 from .parameters import ParameterSet
-from .tables import Table, pose_table, read_pose, read_robot, robot_table
+from .tables import Table, UrdfSource, pose_table, read_arm, read_pose, robot_table, urdf_table
 
 __all__ = ["AUTO", "KINDS", "SENSORS", "DeviceSetup", "Measurement"]
 
@@ -60,21 +62,25 @@ class DeviceSetup:
     are None when estimated from the data ("auto").
     """
 
-    robot: RobotModel
+    robot: RobotModel | JointChain
     kind: str
     sensor: str
     in_world: np.ndarray
     sigma_position: float | None
     sigma_rotation: float | None
     sample_interval: float = 1.0
+    #: where a URDF arm was read from (``[robot] urdf``), None for a modified-DH table
+    urdf: UrdfSource | None = None
 
     @property
     def meas_dim(self) -> int:
         return 6 if self.kind == "pose" else 3
 
     @classmethod
-    def from_dict(cls, data, where: str = "setup") -> DeviceSetup:
-        """Build from a parsed ``setup.toml`` with a device ``[measurement]``."""
+    def from_dict(cls, data, where: str = "setup", base: Path | None = None) -> DeviceSetup:
+        """Build from a parsed ``setup.toml`` with a device ``[measurement]``;
+        ``base`` the folder a ``[robot] urdf`` is relative to (None: the
+        working directory)."""
         top = Table(data, where, SetupError)
         r = top.sub("robot", required=True)
         m = top.sub("measurement", required=True)
@@ -91,13 +97,16 @@ class DeviceSetup:
             interval = mo.number("sample_interval", 1.0, positive=True)
             mo.done()
         top.done()
-        robot = read_robot(r, mount_required=False, then=on_flange)
+        robot, source = read_arm(r, base, mount_required=False, then=on_flange)
         r.done()
         in_world.setflags(write=False)
-        return cls(robot, kind, sensor, in_world, sp, sr, interval)
+        return cls(robot, kind, sensor, in_world, sp, sr, interval, source)
 
-    def to_dict(self) -> dict:
-        robot = robot_table(self.robot)
+    def to_dict(self, folder: Path | None = None) -> dict:
+        """The ``setup.toml`` tables (inverse of :meth:`from_dict`); a URDF's
+        path relative to ``folder``, the setup's, where it lies inside it."""
+        robot = robot_table(self.robot) if self.urdf is None else \
+            urdf_table(self.urdf, self.robot.mount, folder)
         on_flange = robot.pop("mount")
         m = {"kind": self.kind, "sensor": self.sensor,
              "sigma_position": "auto" if self.sigma_position is None else self.sigma_position}

@@ -152,6 +152,20 @@ class RobotModel:
         """Number of joints."""
         return self.alpha.size
 
+    #: the errors add to the table's entries: the error Jacobian at errors
+    #: ``e`` is the corrected arm's at zero (``ParameterSet.jacobian``)
+    additive_errors = True
+
+    @property
+    def parameter_groups(self) -> tuple[str, ...]:
+        """Each link parameter's group (``PARAMETER_GROUPS``), in link-error-vector order."""
+        return sum(((g,) * self.n for g in PARAMETER_GROUPS), ())
+
+    @property
+    def offset_columns(self) -> slice:
+        """The joint zero offsets' columns of the error Jacobian (theta_1..n)."""
+        return slice(0, self.n)
+
     @property
     def parameter_names(self) -> tuple[str, ...]:
         """Names of the 4n link parameters, in link-error-vector order."""

@@ -55,9 +55,14 @@ class ParameterSet:
         return self.kinematic_size + int(self.time_offset)
 
     @property
+    def link_size(self) -> int:
+        """The arm's own error parameters (4n modified-DH ones, 7n of a joint chain)."""
+        return len(self.robot.parameter_names)
+
+    @property
     def kinematic_size(self) -> int:
         """The entries that change the arm or a pose (all but the time offset)."""
-        return 4 * self.robot.n + (6 if self.mount else 0) + (6 if self.world else 0)
+        return self.link_size + (6 if self.mount else 0) + (6 if self.world else 0)
 
     @property
     def priority(self) -> tuple[str, ...]:
@@ -65,16 +70,15 @@ class ParameterSet:
         absorbs what the last joint cannot tell from it (dtheta_n, dd_n,
         docs/model.md section 8), so those are the ones pinned; a world pose
         likewise absorbs the base parameters."""
-        return self.names[4 * self.robot.n:self.kinematic_size]
+        return self.names[self.link_size:self.kinematic_size]
 
     def per_parameter(self, values: Mapping[str, float]) -> np.ndarray:
         """One value per parameter, in :attr:`names` order, from per-group
         values: ``theta``, ``alpha``, ``a``, ``d`` for the link errors,
         ``pose_angle`` and ``pose_length`` for the six of the mount and of
         the world pose (rotation, then translation), ``time_offset``."""
-        n = self.robot.n
         pose = np.repeat([values["pose_angle"], values["pose_length"]], 3)
-        groups = [np.repeat([values["theta"], values["alpha"], values["a"], values["d"]], n)]
+        groups = [np.array([values[g] for g in self.robot.parameter_groups])]
         groups += [pose] * (int(self.mount) + int(self.world))
         if self.time_offset:
             groups.append([values["time_offset"]])
@@ -107,7 +111,7 @@ class ParameterSet:
     def model(self, errors) -> RobotModel:
         """The arm with ``errors`` applied."""
         e = self.vector(errors)
-        m = 4 * self.robot.n
+        m = self.link_size
         arm = self.robot.with_errors(e[:m])
         return arm.with_mount_error(e[m:m + 6]) if self.mount else arm
 
@@ -132,15 +136,15 @@ class ParameterSet:
         left Jacobian of SO(3) at ``delta`` (exact, not only near 0); the
         world pose's columns are zero (it does not move the rig). A joint
         angle enters as ``theta_i = q_i + offset_i``, so the time offset's
-        column is the theta columns times ``rate`` (needed then)."""
-        J = arm.error_jacobian(q)
+        column is the joint offsets' columns times ``rate`` (needed then)."""
+        m = self.link_size
+        J = arm.error_jacobian(q) if self.robot.additive_errors else \
+            self.robot.error_jacobian(q, np.asarray(errors, float)[:m])
         blocks = [J]
         if self.mount:
-            m = 4 * self.robot.n
             Jm = arm.mount_jacobian(q)
             Jm[..., :3] = Jm[..., :3] @ left_jacobian(np.asarray(errors, float)[m:m + 3])
             blocks += [Jm] + ([np.zeros_like(Jm)] if self.world else [])
         if self.time_offset:
-            n = self.robot.n
-            blocks.append(J[..., :n] @ np.asarray(rate, float)[..., None])
+            blocks.append(J[..., self.robot.offset_columns] @ np.asarray(rate, float)[..., None])
         return blocks[0] if len(blocks) == 1 else np.concatenate(blocks, axis=-1)

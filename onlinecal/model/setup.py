@@ -100,8 +100,9 @@ class Setup:
                            "translation_degree": self.translation_degree,
                            "sample_interval": self.sample_interval, "exact": self.exact}}
 
-    def to_dict(self) -> dict:
-        """The ``setup.toml`` tables (inverse of :meth:`from_dict`)."""
+    def to_dict(self, folder: Path | None = None) -> dict:
+        """The ``setup.toml`` tables (inverse of :meth:`from_dict`; ``folder``,
+        the setup's, is where its files would be relative to)."""
         rig = self.rig.tables()
         m = self.markers
         robot = robot_table(self.robot)
@@ -195,7 +196,7 @@ def setup_from_dict(data, where: str = "setup", base: Path | None = None):
     as for :meth:`Setup.from_dict`."""
     m = data.get("measurement") if isinstance(data, dict) else None
     if isinstance(m, dict) and m.get("kind") in KINDS:
-        return DeviceSetup.from_dict(data, where)
+        return DeviceSetup.from_dict(data, where, base)
     return Setup.from_dict(data, where, base)
 
 

@@ -20,7 +20,8 @@ from .kinematics import RobotModel
 from .urdf import read_urdf
 
 __all__ = ["MDH_COLUMNS", "REQUIRED", "Table", "UrdfSource", "chain_from_setup", "pose_table",
-           "read_chain", "read_pose", "read_robot", "read_urdf_source", "robot_table"]
+           "read_arm", "read_chain", "read_pose", "read_robot", "read_urdf_source", "robot_table",
+           "urdf_table"]
 
 #: The modified-DH columns of a ``[robot]`` table.
 MDH_COLUMNS = ("alpha", "a", "theta_offset", "d")
@@ -212,6 +213,35 @@ def read_chain(r: Table, base: Path | None = None, mount_required: bool = True,
                          packages=source.packages, xacro_args=source.xacro_args, mount=mount)
     except SetupError as e:
         raise SetupError(f"{r.where} urdf: {e}") from None
+
+
+def read_arm(r: Table, base: Path | None = None, mount_required: bool = True,
+             then=None) -> tuple[RobotModel | JointChain, UrdfSource | None]:
+    """The arm of a ``[robot]`` table, written either way: ``(chain, its
+    source)`` for a ``urdf`` (:func:`read_chain`), ``(model, None)`` for the
+    modified-DH columns (:func:`read_robot`). The caller calls ``r.done()``."""
+    if r.has("urdf"):
+        return read_chain(r, base, mount_required, then), read_urdf_source(r, base)
+    return read_robot(r, mount_required, then), None
+
+
+def urdf_table(source: UrdfSource, mount, folder: Path | None = None) -> dict:
+    """The ``[robot]`` table of a URDF arm (inverse of :func:`read_arm`): the
+    file and package folders relative to ``folder`` (the setup's) where they
+    lie inside it, else absolute."""
+    def where(path) -> str:
+        path = Path(path).resolve()
+        if folder is not None and path.is_relative_to(Path(folder).resolve()):
+            return path.relative_to(Path(folder).resolve()).as_posix()
+        return str(path)
+
+    table = {"urdf": where(source.path), "base_link": source.base_link,
+             "tip_link": source.tip_link, "mount": pose_table(mount)}
+    if source.packages:
+        table["packages"] = {k: where(v) for k, v in source.packages.items()}
+    if source.xacro_args:
+        table["xacro_args"] = dict(source.xacro_args)
+    return table
 
 
 def chain_from_setup(data, where: str = "setup", base: Path | None = None) -> JointChain:
