@@ -21,8 +21,10 @@ import numpy as np
 
 from ..errors import ConfigError
 from ..model.config import FilterConfig
+from ..model.noise import NoiseModel
+from ..model.parameters import ParameterSet
 
-__all__ = ["Factor", "check_mount", "joint_rates", "numbers", "time_order"]
+__all__ = ["CameraFactor", "Factor", "check_mount", "joint_rates", "numbers", "time_order"]
 
 
 @runtime_checkable
@@ -99,3 +101,26 @@ def check_mount(cfg: FilterConfig) -> None:
     if cfg.estimate_mount and cfg.estimator != "full":
         raise ConfigError(f"[filter] estimate_mount: the {cfg.estimator} estimator keeps the "
                           "mount known; set estimator = \"full\" or estimate_mount = false")
+
+
+class CameraFactor:
+    """What the two camera factors (stereo points, pixel cameras) share: the
+    rig's image-noise model, the link errors (then the mount's six with
+    ``[filter] estimate_mount``) and the config checks of both."""
+
+    def __init__(self, setup):
+        self.setup = setup
+        self._q_shape = (setup.robot.n,)
+
+    def noise(self, cfg: FilterConfig) -> NoiseModel:
+        return NoiseModel.from_setup(self.setup, cfg)
+
+    def parameters(self, cfg: FilterConfig) -> ParameterSet:
+        return ParameterSet(self.setup.robot, cfg.estimate_mount)
+
+    def check_config(self, cfg: FilterConfig) -> None:
+        check_mount(cfg)
+        if cfg.estimate_time_offset and cfg.estimator != "full":
+            raise ConfigError(f"[filter] estimate_time_offset: the {cfg.estimator} estimator "
+                              "keeps the time stamps as given; set estimator = \"full\" with a "
+                              "[[camera]] setup, or estimate_time_offset = false")

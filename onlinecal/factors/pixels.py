@@ -23,13 +23,12 @@ from ..errors import ConfigError
 from ..model.config import FilterConfig
 from ..model.dynamics import MotionLayout
 from ..model.measurement import predict_images
-from ..model.noise import NoiseModel
 from ..model.parameters import ParameterSet
 from ..model.reconstruction import pnp_pose
 from ..model.sample import Sample
 from ..model.setup import Setup
 from ..numerics.codes import BEHIND, NON_FINITE
-from .base import check_mount, joint_rates, numbers, time_order
+from .base import CameraFactor, joint_rates, numbers, time_order
 from .stereo_workspace import whitened
 
 __all__ = ["PixelFactor", "PixelWorkspace", "observation_rows"]
@@ -45,7 +44,7 @@ def observation_rows(m: int) -> np.ndarray:
     return rows
 
 
-class PixelFactor:
+class PixelFactor(CameraFactor):
     """Pixel observations of the object's points (module doc); built once
     per calibrator from its setup."""
 
@@ -55,9 +54,8 @@ class PixelFactor:
     compiled_update = False
 
     def __init__(self, setup: Setup, cfg: FilterConfig | None = None):
-        self.setup = setup
+        super().__init__(setup)
         self._rates = bool(cfg and cfg.estimate_time_offset)
-        self._q_shape = (setup.robot.n,)
         self._pixel_shape = (len(setup.rig), setup.object_points.shape[0], 2)
 
     @property
@@ -66,11 +64,7 @@ class PixelFactor:
         return 2 * self._pixel_shape[0] * self._pixel_shape[1]
 
     def check_config(self, cfg: FilterConfig) -> None:
-        check_mount(cfg)
-        if cfg.estimate_time_offset and cfg.estimator != "full":
-            raise ConfigError(f"[filter] estimate_time_offset: the {cfg.estimator} estimator "
-                              "keeps the time stamps as given; set estimator = \"full\" with a "
-                              "[[camera]] setup, or estimate_time_offset = false")
+        super().check_config(cfg)
         if cfg.estimator != "full":
             raise ConfigError(f"[filter] estimator: the {cfg.estimator} estimator reconstructs "
                               "each frame by stereo triangulation, which a [[camera]] setup "
@@ -78,13 +72,6 @@ class PixelFactor:
 
     def estimator(self, cfg: FilterConfig) -> str:
         return "full"
-
-    def noise(self, cfg: FilterConfig) -> NoiseModel:
-        return NoiseModel.from_setup(self.setup, cfg)
-
-    def parameters(self, cfg: FilterConfig) -> ParameterSet:
-        """The link errors, then the mount's six with ``[filter] estimate_mount``."""
-        return ParameterSet(self.setup.robot, cfg.estimate_mount)
 
     def validate(self, s, last_t: float | None) -> tuple[str | None, Sample | None]:
         try:

@@ -20,13 +20,12 @@ from numba import njit
 
 from ..errors import ConfigError
 from ..model.config import FilterConfig
-from ..model.noise import NoiseModel
 from ..model.parameters import ParameterSet
 from ..model.reconstruction import COLLINEAR_TOL, absolute_orientation
 from ..model.sample import Sample
 from ..model.setup import Setup
 from ..numerics.codes import NON_FINITE, TOO_FEW_POINTS
-from .base import check_mount, numbers, time_order
+from .base import CameraFactor, numbers, time_order
 from .stereo_pose import StereoPoseTest
 from .stereo_workspace import FrameWorkspace
 
@@ -63,7 +62,7 @@ def point_rows(m: int) -> np.ndarray:
     return rows
 
 
-class StereoFactor:
+class StereoFactor(CameraFactor):
     """Stereo image points of the object (module doc); built once per
     calibrator from its setup."""
 
@@ -73,8 +72,7 @@ class StereoFactor:
     compiled_update = True
 
     def __init__(self, setup: Setup):
-        self.setup = setup
-        self._q_shape = (setup.robot.n,)
+        super().__init__(setup)
         self._uv_shape = (setup.object_points.shape[0], 2)
         _frame_fault(np.zeros(0), np.zeros((0, 2)), np.zeros((0, 2)))      # compile now
 
@@ -84,11 +82,7 @@ class StereoFactor:
         return 4 * self.setup.object_points.shape[0]
 
     def check_config(self, cfg: FilterConfig) -> None:
-        check_mount(cfg)
-        if cfg.estimate_time_offset and cfg.estimator != "full":
-            raise ConfigError(f"[filter] estimate_time_offset: the {cfg.estimator} estimator "
-                              "keeps the time stamps as given; set estimator = \"full\" with a "
-                              "[[camera]] setup, or estimate_time_offset = false")
+        super().check_config(cfg)
         if cfg.estimate_time_offset:
             raise ConfigError("[filter] estimate_time_offset: needs a [[camera]] setup, whose "
                               "logs carry the joint velocity qdot (onlinecal track writes "
@@ -96,13 +90,6 @@ class StereoFactor:
 
     def estimator(self, cfg: FilterConfig) -> str:
         return cfg.estimator
-
-    def noise(self, cfg: FilterConfig) -> NoiseModel:
-        return NoiseModel.from_setup(self.setup, cfg)
-
-    def parameters(self, cfg: FilterConfig) -> ParameterSet:
-        """The link errors, then the mount's six with ``[filter] estimate_mount``."""
-        return ParameterSet(self.setup.robot, cfg.estimate_mount)
 
     def validate(self, s, last_t: float | None) -> tuple[str | None, Sample | None]:
         try:
