@@ -2,9 +2,13 @@
 
 Subcommands come from the ``onlinecal.commands`` entry-point group: each
 entry point is a function ``register(subparsers)`` that adds its parser and
-sets ``func``. The simulator registers ``simulate`` this way, so onlinecal
-never imports sim/. Exit status: 0 success, 2 bad input (one line naming the
-file and key, never a traceback).
+sets ``func``. The simulator registers its commands this way, so onlinecal
+never imports sim/. A registration declares arguments only and its module
+imports nothing heavy: numba, the kernels, OpenCV, Rerun and rosbags are
+imported by the command that runs, after its arguments are parsed and its
+input files found, so ``--help`` and a bad argument answer at once.
+Exit status: 0 success, 1 some of many logs failed (``calibrate --out-dir``),
+2 bad input (one line naming the file and key, never a traceback).
 """
 
 from __future__ import annotations
@@ -15,10 +19,11 @@ from importlib.metadata import entry_points
 from pathlib import Path
 
 from . import __version__
-from .errors import LogError, OnlinecalError
+from .errors import ConfigError, LogError, OnlinecalError, SetupError
 
-__all__ = ["build_parser", "check_output", "main", "positive_int", "register_calibrate",
-           "register_track"]
+__all__ = ["TOML_KINDS", "build_parser", "calibrate_log", "check_config", "check_output",
+           "load_setup_of_kind", "main", "positive_int", "register_calibrate", "register_track",
+           "toml_kind"]
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -55,6 +60,59 @@ def check_output(option: str, path) -> None:
 
 
 def _calibrate(args) -> int:
+    """One log (``--out``), or many into ``--out-dir`` (:mod:`onlinecal.io.fleet`)."""
+    if args.out_dir is not None:
+        from .io.fleet import calibrate_fleet
+        return calibrate_fleet(args)
+    if len(args.logs) > 1:
+        raise OnlinecalError(f"{len(args.logs)} logs: several logs need --out-dir DIR (each "
+                             "log's result.json goes to DIR/<log name>/)")
+    for option in ("workers", "ray", "compare"):
+        if getattr(args, option) is not None:
+            raise OnlinecalError(f"--{option}: calibrates many logs, needs --out-dir DIR")
+    for option in ("out", "history", "export", "urdf", "rrd"):
+        check_output(f"--{option}", getattr(args, option))
+    logdir = Path(args.logs[0])
+    if not logdir.is_dir():            # before the heavy imports: say it at once
+        raise LogError(f"{logdir}: not a log directory (expected setup.toml and samples.npz)")
+    check_config(args.config)
+    result = calibrate_log(logdir, args)
+    ident = [n for n, p in result["parameters"].items() if p["identifiable"]]
+    print(f"calibrated {logdir}: {result['samples']['used']} frames used, "
+          f"{result['samples']['rejected']} rejected; {len(ident)} identifiable, pinned "
+          f"{[n for n in result['parameters'] if n not in ident]}; estimator "
+          f"{result['estimator']}; wrote {args.out}")
+    if "noise" in result:
+        print("estimated noise: " + ", ".join(f"{k} {v:.4g}" for k, v in result["noise"].items()))
+    if "validation" in result:
+        v = result["validation"]
+        for key in ("position", "rotation", "pixels"):
+            if f"rms_{key}_before" in v:
+                print(f"held-out {v['frames']} frames: rms {key} {v[f'rms_{key}_before']:.6g} "
+                      f"before, {v[f'rms_{key}_after']:.6g} after")
+    return 0
+
+
+def check_config(path) -> None:
+    """Fail at once, before the heavy imports, when ``--config`` is not a
+    readable file (the message :func:`onlinecal.load_config` gives) or is a
+    setup.toml."""
+    if path is None:
+        return
+    path = Path(path)
+    if path.is_dir():
+        raise ConfigError(f"{path}: is a directory, expected a TOML file")
+    if not path.is_file():
+        raise ConfigError(f"{path}: file not found")
+    kind = toml_kind(path)
+    if kind not in (None, "config"):
+        raise ConfigError(f"{path}: {TOML_KINDS[kind]}, not a config; --config takes a TOML "
+                          "file of [filter] and [scenario] tables")
+
+
+def calibrate_log(logdir, args) -> dict:
+    """Calibrate one log as ``onlinecal calibrate`` does: write ``args.out``
+    (and the other outputs ``args`` asks for) and return the result."""
     import numpy as np
 
     from .calibrator import Calibrator
@@ -63,11 +121,9 @@ def _calibrate(args) -> int:
     from .io.urdf import write_urdf
     from .model.config import load_config
 
-    for option in ("out", "history", "export", "urdf", "rrd"):
-        check_output(f"--{option}", getattr(args, option))
-    log = read_log(args.logdir)
+    log = read_log(logdir)
     if not len(log):
-        raise LogError(f"{args.logdir}/samples.npz: holds no samples")
+        raise LogError(f"{logdir}/samples.npz: holds no samples")
     cfg = load_config(args.config)
     setup = log.setup
     samples = list(log.samples())
@@ -82,7 +138,7 @@ def _calibrate(args) -> int:
     recorder = None
     if args.rrd:
         if isinstance(log, DeviceLog):
-            raise LogError(f"{args.logdir}: --rrd records camera logs only")
+            raise LogError(f"{logdir}: --rrd records camera logs only")
         from .viz.recorder import Recorder, open_recording
         recording = open_recording(args.rrd, with_truth=False)
         recorder = Recorder(setup, recording, every=args.log_every)
@@ -98,8 +154,7 @@ def _calibrate(args) -> int:
         recorder.finish()
         recording.disconnect()
     outcome = _device_outcome if isinstance(log, DeviceLog) else _image_outcome
-    est, estimator, bound, extra, ref = outcome(args, cal, cfg, used, est)
-    names = cal.params.names
+    est, estimator, bound, extra, ref = outcome(logdir, args, cal, cfg, used, est)
     result = result_dict(est, used=cal.used, rejected=cal.rejected,
                          points_rejected=cal.points_rejected, nis_sum=cal.nis_sum,
                          nis_dof_sum=cal.nis_dof_sum, frame_dof=cal.meas_dim,
@@ -110,25 +165,13 @@ def _calibrate(args) -> int:
         result["validation"] = _validation(setup, cfg, used, samples, held, cal, est, ref)
     write_result(args.out, result)
     if args.history:
-        write_history(args.history, names, history)
+        write_history(args.history, cal.params.names, history)
     corrected = cal.params.model(est.link_errors)
     if args.export:
         export_robot(args.export, corrected)
     if args.urdf:
         write_urdf(args.urdf, corrected)
-    ident = [n for n in names if est.identifiable[n]]
-    print(f"calibrated {args.logdir}: {cal.used} frames used, "
-          f"{sum(cal.rejected.values())} rejected; {len(ident)} identifiable, pinned "
-          f"{[n for n in names if n not in ident]}; estimator {estimator}; wrote {args.out}")
-    if "noise" in result:
-        print("estimated noise: " + ", ".join(f"{k} {v:.4g}" for k, v in result["noise"].items()))
-    if "validation" in result:
-        v = result["validation"]
-        for key in ("position", "rotation", "pixels"):
-            if f"rms_{key}_before" in v:
-                print(f"held-out {v['frames']} frames: rms {key} {v[f'rms_{key}_before']:.6g} "
-                      f"before, {v[f'rms_{key}_after']:.6g} after")
-    return 0
+    return result
 
 
 def _first_offset(setup, cfg, samples, held) -> float:
@@ -147,7 +190,7 @@ def _first_offset(setup, cfg, samples, held) -> float:
     return est.time_offset["value"] or 0.0
 
 
-def _image_outcome(args, cal, cfg, used, est):
+def _image_outcome(logdir, args, cal, cfg, used, est):
     """The estimate, estimator name, bound and extra result keys of a camera log."""
     from .calibrator import motion_dict
     from .estimate import Estimate
@@ -162,7 +205,7 @@ def _image_outcome(args, cal, cfg, used, est):
     offset_std = fc.time_offset_std if fc.estimate_time_offset else None
     if args.batch:
         if ref is None:
-            raise LogError(f"{args.logdir}: too few usable frames ({len(used)}) to start "
+            raise LogError(f"{logdir}: too few usable frames ({len(used)}) to start "
                            "the batch fit")
         # the batch fit has no gate: the per-frame pose test drops the outlier points
         gated = [c for c, _, _ in (check_frame(setup, s, fc.gate_probability, cal.noise)
@@ -201,7 +244,7 @@ def _estimated(est) -> dict:
     return {**est.link_errors, TIME_OFFSET: est.time_offset["value"] or 0.0}
 
 
-def _device_outcome(args, cal, cfg, used, est):
+def _device_outcome(logdir, args, cal, cfg, used, est):
     """:func:`_image_outcome` of a device log: the bound at the estimate, and
     the noise when it is estimated; ``--batch`` refits all used frames."""
     import numpy as np
@@ -211,7 +254,7 @@ def _device_outcome(args, cal, cfg, used, est):
 
     f = cal.filter
     if f.x is None:
-        raise LogError(f"{args.logdir}: too few usable frames ({len(used)}) for the first "
+        raise LogError(f"{logdir}: too few usable frames ({len(used)}) for the first "
                        f"fit, which needs {f.identify_after}")
     names = cal.params.names
     errors, active, sigmas, estimator = f.e, f.active, f.sigmas, cal.estimator
@@ -262,9 +305,13 @@ def _validation(setup, cfg, used, samples, held, cal, est, ref) -> dict:
 
 
 def register_calibrate(sub) -> None:
-    p = sub.add_parser("calibrate", help="calibrate from a recorded log, write result.json",
-                       description="Run the calibrator over a recorded log directory.")
-    p.add_argument("logdir", help="log directory (setup.toml, samples.npz)")
+    p = sub.add_parser("calibrate", help="calibrate from recorded logs, write result.json",
+                       description="Run the calibrator over a recorded log directory; with "
+                                   "--out-dir, over many (each as alone, on worker processes "
+                                   "or a Ray cluster), with a fleet report DIR/fleet.json. "
+                                   "Exit 1 when some of many logs failed.")
+    p.add_argument("logs", nargs="+", metavar="LOG", help="log directory (setup.toml, "
+                                                          "samples.npz); several with --out-dir")
     p.add_argument("--config", help="TOML config ([filter] is used; default: built-in)")
     p.add_argument("--out", default="result.json", help="result file (default result.json)")
     p.add_argument("--history", metavar="CSV", help="write one row per frame")
@@ -278,14 +325,32 @@ def register_calibrate(sub) -> None:
     p.add_argument("--rrd", metavar="FILE", help="record the run for the Rerun viewer")
     p.add_argument("--log-every", type=positive_int, default=1, metavar="K",
                    help="with --rrd: record every K-th frame (default 1)")
+    many = p.add_argument_group(
+        "many logs", "With --out-dir, DIR/<log name>/result.json per log (--history, --export, "
+                     "--urdf and --rrd then name files written there) and DIR/fleet.json.")
+    many.add_argument("--out-dir", metavar="DIR", help="folder of the per-log results and "
+                                                       "fleet.json")
+    many.add_argument("--workers", type=positive_int, metavar="N",
+                      help="worker processes (default: one per core, at most one per log); "
+                           "with --ray and no address, the local cluster's CPUs")
+    many.add_argument("--ray", nargs="?", const="", metavar="ADDRESS",
+                      help="run the logs on Ray: a local cluster, or the one at ADDRESS "
+                           "(pip install 'onlinecal[ray]'); give it after the logs")
+    many.add_argument("--compare", metavar="OLD_DIR",
+                      help="name the parameters that moved by more than 3 sigma (the two "
+                           "estimates' 1-sigmas combined) since the report in OLD_DIR")
     p.set_defaults(func=_calibrate)
 
 
 def _track(args) -> int:
+    frames = Path(args.frames)
+    if not frames.exists():            # before the heavy imports: say it at once
+        raise LogError(f"{frames}: not found (expected a folder with frames.csv, joints.csv "
+                       "and a folder per camera, or a ROS bag)")
+    setup = load_setup_of_kind(args.setup, ("camera",), "onlinecal track needs pixel cameras "
+                               "([[camera]] tables) and markers ([object] dictionary)")
     from .io.bags import is_bag
     from .io.track import track, track_bag
-    from .model.setup import load_setup
-    setup = load_setup(args.setup)
     if is_bag(args.frames):
         if not (args.joints and args.images):
             raise OnlinecalError(f"{args.frames}: a bag needs --joints TOPIC and "
@@ -302,6 +367,44 @@ def _track(args) -> int:
              "(q NaN: calibrate rejects them as non_finite)"
              if result.outside else "") + f"; wrote {args.out}")
     return 0
+
+
+#: the kinds of TOML file the commands take, by the tables that make each
+TOML_KINDS = {"config": "a config ([filter], [scenario])",
+              "stereo": "a stereo setup in normalised image coordinates ([stereo])",
+              "camera": "a camera setup ([[camera]] tables: pixels)",
+              "device": "a device setup ([measurement]: a pose or position sensor)"}
+
+
+def toml_kind(path) -> str | None:
+    """Which of :data:`TOML_KINDS` the file at ``path`` is, read from its
+    top-level tables; None when it does not parse or is none of them (the
+    file's own loader then says what is wrong)."""
+    import tomllib
+    try:
+        tables = set(tomllib.loads(Path(path).read_text()))
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
+        return None
+    if "robot" not in tables:
+        return "config" if tables and tables <= {"filter", "scenario"} else None
+    for kind, table in (("device", "measurement"), ("camera", "camera"), ("stereo", "stereo")):
+        if table in tables:
+            return kind
+    return None
+
+
+def load_setup_of_kind(path, kinds: tuple, needs: str):
+    """:func:`onlinecal.load_setup` of ``path``, whose kind (:func:`toml_kind`)
+    must be one of ``kinds``; otherwise a :class:`SetupError` in one line,
+    before the heavy imports, naming the file, what it holds and what the
+    command ``needs``."""
+    if not Path(path).is_file():
+        raise SetupError(f"{path}: file not found")
+    kind = toml_kind(path)
+    if kind is not None and kind not in kinds:
+        raise SetupError(f"{path}: {TOML_KINDS[kind]}; {needs}")
+    from .model.setup import load_setup
+    return load_setup(path)
 
 
 def register_track(sub) -> None:

@@ -1,27 +1,40 @@
-"""``onlinecal simulate --config FILE --out LOGDIR [--samples N] [--seed S]``, and
+"""The simulator's commands on the ``onlinecal`` command line: ``simulate``
+(here), ``demo`` (:mod:`.demo`) and ``bench`` (:mod:`.latency`).
+
+``onlinecal simulate --config FILE --out LOGDIR [--samples N] [--seed S]``, and
 ``onlinecal simulate --measurement pose|position [--sensor flange|world] [--auto-noise]
 --out LOGDIR``: a device log (:mod:`.devices`); ``onlinecal simulate --bag [--time-offset S]
---out DIR``: a ROS bag of a continuous recording (:mod:`.recording`)."""
+--out DIR``: a ROS bag of a continuous recording (:mod:`.recording`).
+
+The registrations (``register_*``, the ``onlinecal.commands`` entry points)
+declare the arguments only: the command's module, and with it numba, the
+kernels and Rerun, is imported when the command runs, so ``--help`` and an
+argument error answer at once.
+"""
 
 from __future__ import annotations
 
 import dataclasses
+from importlib import import_module
 from pathlib import Path
 
-import numpy as np
-
 import onlinecal as oc
-from onlinecal.cli import positive_int
-from onlinecal.io.logs import write_device_log, write_log, write_pixel_log
+from onlinecal.cli import check_config, positive_int
 
-from .devices import DeviceScenario, build_device_world
-from .stream import simulate
+__all__ = ["DEFAULT_RRD", "bench_arguments", "register_bench", "register_demo",
+           "register_simulate", "scenario_parser", "write_simulated_log"]
 
-__all__ = ["register_simulate", "scenario_parser", "write_simulated_log"]
+#: the recording ``onlinecal demo`` writes without ``--rrd`` or ``--spawn``
+DEFAULT_RRD = "onlinecal-demo.rrd"
 
 
 def write_simulated_log(scenario, out, samples=None, seed=None):
     """Simulate a scenario and write it as a recorded log with its truth."""
+    import numpy as np
+
+    from onlinecal.io.logs import write_log, write_pixel_log
+
+    from .stream import simulate
     world, t, q, images = simulate(scenario, samples, seed)
     if scenario.pixel_cameras:
         # qdot: the joint velocity at the frame, as a tracked log has it (the
@@ -34,6 +47,9 @@ def write_simulated_log(scenario, out, samples=None, seed=None):
 
 
 def _run_device(args, out: Path) -> int:
+    from onlinecal.io.logs import write_device_log
+
+    from .devices import DeviceScenario, build_device_world
     s = DeviceScenario(kind=args.measurement, sensor=args.sensor,
                        estimate_noise=args.auto_noise)
     s = dataclasses.replace(s, **{k: v for k, v in (("samples", args.samples),
@@ -73,6 +89,7 @@ def _run_bag(args, scenario, out: Path) -> int:
 
 def _run(args) -> int:
     out = Path(args.out)
+    check_config(args.config)
     if out.exists() and not out.is_dir():
         raise oc.LogError(f"{out}: exists and is not a directory")
     if args.measurement != "image_points":
@@ -128,3 +145,53 @@ def scenario_parser(sub, name: str, summary: str, description: str):
     p.add_argument("--samples", type=positive_int, help="number of frames (overrides config)")
     p.add_argument("--seed", type=int, help="random seed (overrides config)")
     return p
+
+
+def _deferred(module: str, function: str):
+    """A command's ``func``: ``function`` of ``module`` (of this package),
+    imported when the command runs, after its ``--config`` (if it takes one)
+    is found to be a config."""
+    def run(args) -> int:
+        check_config(getattr(args, "config", None))
+        return getattr(import_module(f".{module}", __package__), function)(args)
+    return run
+
+
+def register_demo(sub) -> None:
+    p = scenario_parser(sub, "demo", "simulate, calibrate and record for Rerun",
+                        "Stream the simulator through the calibrator, record the convergence "
+                        "for Rerun and print a summary table.")
+    out = p.add_mutually_exclusive_group()
+    out.add_argument("--spawn", action="store_true",
+                     help="stream to a live Rerun viewer on 127.0.0.1 instead of a file")
+    out.add_argument("--rrd", metavar="FILE", help=f"recording to write (default {DEFAULT_RRD})")
+    p.add_argument("--log-every", type=positive_int, default=1, metavar="K",
+                   help="record every K-th frame (default 1)")
+    p.set_defaults(func=_deferred("demo", "_run"))
+
+
+def register_bench(sub) -> None:
+    p = sub.add_parser("bench", help="per-step latency (median, p99) for the built-in robots",
+                       description="onlinecal bench: what one Calibrator.step costs "
+                                   "(onlinecal_sim.latency).")
+    bench_arguments(p)
+
+
+def bench_arguments(p) -> None:
+    """The arguments of ``onlinecal bench`` and ``python -m benchmarks.latency``."""
+    p.add_argument("--frames", type=int, default=500, help="timed frames per run (default 500)")
+    p.add_argument("--runs", type=int, default=3, help="runs per robot (default 3)")
+    p.add_argument("--robots", default="paper_arm,puma560,panda",
+                   help="comma-separated built-ins (default paper_arm,puma560,panda)")
+    p.add_argument("--batch-sizes", default="100,1000",
+                   help="frame counts for the batch re-solve comparison ('' to skip)")
+    p.add_argument("--vis-frames", type=int, default=200,
+                   help="frames recorded for the visualisation overhead (0 to skip; default 200)")
+    p.add_argument("--vis-every", type=int, default=1,
+                   help="record every K-th frame there (the demo's --log-every)")
+    p.add_argument("--idle-ms", type=float, default=1.0,
+                   help="also the step latency after this much sleep before each step, as in "
+                        "a control loop's thread (0 to skip; default 1)")
+    p.add_argument("--long", action="store_true",
+                   help="also the 100,000-step flatness and memory run (~1 min)")
+    p.set_defaults(func=_deferred("latency", "_run"))

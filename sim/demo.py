@@ -18,19 +18,17 @@ from dataclasses import dataclass
 import numpy as np
 
 import onlinecal as oc
-from onlinecal.cli import check_output, positive_int
+from onlinecal.cli import check_output
 from onlinecal.estimators.batch import crlb_history
 from onlinecal.model.config import Config
 from onlinecal.viz.recorder import DEG, Recorder, group_of, open_recording
 
-from .cli import scenario_parser
+from .cli import DEFAULT_RRD
 from .scenario import BASE_PARAMETERS, World, build_world
 from .stream import stream
 from .study import true_motion_point, truth_for
 
-__all__ = ["DemoResult", "register_demo", "run_demo", "summary_table"]
-
-DEFAULT_RRD = "onlinecal-demo.rrd"
+__all__ = ["DemoResult", "run_demo", "summary_table"]
 
 
 @dataclass
@@ -140,19 +138,6 @@ def summary_table(result: DemoResult) -> str:
             f"{_fmt(est.link_std[n], scale):>10} {_fmt(result.bound[n], scale):>10}  "
             f"{'yes' if ident else 'no (pinned: gauge)'}")
     return "\n".join(lines)
-
-
-def register_demo(sub) -> None:
-    p = scenario_parser(sub, "demo", "simulate, calibrate and record for Rerun",
-                        "Stream the simulator through the calibrator, record the convergence "
-                        "for Rerun and print a summary table.")
-    out = p.add_mutually_exclusive_group()
-    out.add_argument("--spawn", action="store_true",
-                     help="stream to a live Rerun viewer on 127.0.0.1 instead of a file")
-    out.add_argument("--rrd", metavar="FILE", help=f"recording to write (default {DEFAULT_RRD})")
-    p.add_argument("--log-every", type=positive_int, default=1, metavar="K",
-                   help="record every K-th frame (default 1)")
-    p.set_defaults(func=_run)
 
 
 def _run(args) -> int:

@@ -43,10 +43,11 @@ import numpy as np
 import onlinecal as oc
 from onlinecal.estimators.batch import calibrate_batch
 
+from .cli import bench_arguments
 from .scenario import build_world, demo_config
 from .stream import stream
 
-__all__ = ["floor_step", "idle_latency", "main", "register_bench", "rest_if_real_time",
+__all__ = ["floor_step", "idle_latency", "main", "rest_if_real_time",
            "step_latencies", "visualisation_cost"]
 
 ROBOTS = {"paper_arm": "paper", "puma560": "puma560", "panda": "panda"}   # -> demos/*.toml
@@ -373,33 +374,9 @@ def _run(args) -> int:
     return 0
 
 
-def _add_arguments(p) -> None:
-    p.add_argument("--frames", type=int, default=500, help="timed frames per run (default 500)")
-    p.add_argument("--runs", type=int, default=3, help="runs per robot (default 3)")
-    p.add_argument("--robots", default=",".join(ROBOTS), help="comma-separated built-ins")
-    p.add_argument("--batch-sizes", default="100,1000",
-                   help="frame counts for the batch re-solve comparison ('' to skip)")
-    p.add_argument("--vis-frames", type=int, default=200,
-                   help="frames recorded for the visualisation overhead (0 to skip; default 200)")
-    p.add_argument("--vis-every", type=int, default=1,
-                   help="record every K-th frame there (the demo's --log-every)")
-    p.add_argument("--idle-ms", type=float, default=1.0,
-                   help="also the step latency after this much sleep before each step, as in "
-                        "a control loop's thread (0 to skip; default 1)")
-    p.add_argument("--long", action="store_true",
-                   help="also the 100,000-step flatness and memory run (~1 min)")
-    p.set_defaults(func=_run)
-
-
-def register_bench(sub) -> None:
-    p = sub.add_parser("bench", help="per-step latency (median, p99) for the built-in robots",
-                       description=__doc__.split("\n\n")[0])
-    _add_arguments(p)
-
-
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m benchmarks.latency",
                                 description=__doc__.split("\n\n")[0])
-    _add_arguments(p)
+    bench_arguments(p)
     args = p.parse_args(argv)
     return args.func(args)

@@ -1,7 +1,11 @@
 """The command line's user errors (exit 2, one line naming file and key, no
-traceback), the [filter] variances, ``calibrate --rrd`` and ``--urdf``."""
+traceback), setups of the wrong kind, what ``--help`` and the early errors
+import (nothing heavy), the kernels' cache locators under lazy imports, the
+[filter] variances, ``calibrate --rrd`` and ``--urdf``."""
 
 import json
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -179,3 +183,113 @@ def test_holdout_scores_a_camera_log(tmp_path, capsys):
     assert v["frames"] == 30
     assert 0.85 < v["rms_pixels_after"] / (np.sqrt(2) * sigma) < 1.25
     assert v["rms_pixels_before"] > 10 * v["rms_pixels_after"]
+
+
+#: what the command line must not import before it runs a command
+HEAVY = ("numba", "llvmlite", "cv2", "rerun", "rosbags", "scipy", "onlinecal.model",
+         "onlinecal.estimators", "onlinecal.calibrator", "onlinecal_sim.stream")
+
+#: a driver that runs the command line and writes its exit code and modules
+_DRIVER = """
+import json, sys
+from onlinecal.cli import main
+try:
+    code = main(sys.argv[2:])
+except SystemExit as e:
+    code = e.code
+with open(sys.argv[1], "w") as f:
+    json.dump({"code": code, "modules": sorted(sys.modules)}, f)
+"""
+
+
+@pytest.mark.parametrize("argv, code", [
+    (["--help"], 0), (["calibrate", "--help"], 0), (["track", "--help"], 0),
+    (["simulate", "--help"], 0), (["demo", "--help"], 0), (["bench", "--help"], 0),
+    (["calibrate"], 2), (["calibrate", "LOG", "--workers", "0"], 2),
+    (["calibrate", "nolog"], 2), (["calibrate", "a", "b"], 2),
+    (["calibrate", ".", "--config", "missing.toml"], 2),
+    (["track", "nothere", "--setup", "s.toml", "--out", "o"], 2),
+    (["track", ".", "--setup", "missing.toml", "--out", "o"], 2),
+    (["demo", "--config", "missing.toml"], 2), (["simulate", "--out", "o", "--samples", "x"], 2),
+])
+def test_help_and_early_errors_import_nothing_heavy(tmp_path, argv, code):
+    """In a fresh process: the exit status, and none of numba, OpenCV, Rerun,
+    rosbags, scipy or the kernels' modules imported."""
+    record = tmp_path / "modules.json"
+    r = subprocess.run([sys.executable, "-c", _DRIVER, str(record), *argv], cwd=tmp_path,
+                       capture_output=True, text=True, timeout=120)
+    ran = json.loads(record.read_text())
+    assert ran["code"] == code, r.stderr
+    heavy = [m for m in ran["modules"] if m.split(".")[0] in HEAVY or m.startswith(HEAVY)]
+    assert not heavy, f"{argv} imported {heavy}"
+
+
+_LOCATORS_DRIVER = """
+import importlib, json, sys
+from numba.core import caching
+from numba.core.dispatcher import Dispatcher
+wrong = {}
+for module in sys.argv[2:]:
+    for name in [m for m in sys.modules if m.split(".")[0] == "onlinecal"]:
+        del sys.modules[name]
+    caching.CacheImpl._locator_classes[:] = [
+        c for c in caching.CacheImpl._locator_classes
+        if not c.__module__.startswith("onlinecal")]
+    mod = importlib.import_module(module)
+    cache = sys.modules.get("onlinecal.numerics.kernel_cache")
+    ours = tuple(cache._LOCATORS) if cache else ()
+    for k, v in vars(mod).items():
+        if isinstance(v, Dispatcher) and v.__module__ == module and v._cache._enabled:
+            if not isinstance(v._cache._impl.locator, ours):
+                wrong.setdefault(module, []).append(k)
+json.dump(wrong, open(sys.argv[1], "w"))
+"""
+
+
+def test_every_kernel_module_imported_first_gets_the_cache_locators(tmp_path):
+    """``import onlinecal`` no longer sets up numba's cache locators (it imports
+    no numba): every module that defines cached kernels, imported first in a
+    process, must still have them in place before its kernels are decorated
+    (each module is imported afresh with numba's own locators restored)."""
+    package = Path(oc.__file__).parent
+    modules = sorted(
+        ".".join(("onlinecal", *p.relative_to(package).with_suffix("").parts))
+        for p in package.rglob("*.py")
+        if "cache=True" in p.read_text() and p.name != "kernel_cache.py")
+    assert len(modules) >= 10
+    record = tmp_path / "wrong.json"
+    r = subprocess.run([sys.executable, "-c", _LOCATORS_DRIVER, str(record), *modules],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert json.loads(record.read_text()) == {}
+
+
+@pytest.fixture(scope="module")
+def device_setup(tmp_path_factory):
+    out = tmp_path_factory.mktemp("device") / "log"
+    assert main(["simulate", "--measurement", "pose", "--samples", "10", "--out", str(out)]) == 0
+    return out / "setup.toml"
+
+
+@pytest.mark.parametrize("command, given", [
+    ("track", "device"), ("track", "stereo"), ("track", "config"),
+    ("calibrate", "device"), ("calibrate", "stereo"), ("simulate", "device"),
+    ("simulate", "stereo"), ("demo", "device"), ("demo", "stereo"),
+])
+def test_a_file_of_the_wrong_kind_exits_2_in_one_line(tmp_path, capsys, logdir, device_setup,
+                                                      command, given):
+    """A setup where a setup of another kind (or a config) is needed, and a
+    setup given as ``--config``: one line naming the file and what it holds."""
+    path = {"device": device_setup, "stereo": logdir / "setup.toml",
+            "config": ROOT / "demos" / "paper.toml"}[given]
+    argv = {"track": ["track", logdir, "--setup", path, "--out", tmp_path / "t"],
+            "calibrate": ["calibrate", logdir, "--config", path, "--out", tmp_path / "r.json"],
+            "simulate": ["simulate", "--config", path, "--out", tmp_path / "s"],
+            "demo": ["demo", "--config", path, "--rrd", tmp_path / "d.rrd"]}[command]
+    err = fails(capsys, *argv)
+    assert f"{path}: " in err
+    assert {"device": "a device setup", "stereo": "a stereo setup",
+            "config": "a config"}[given] in err
+    assert ("onlinecal track needs pixel cameras" if command == "track"
+            else "not a config; --config takes") in err
+    assert not any((tmp_path / n).exists() for n in ("t", "r.json", "s", "d.rrd"))
