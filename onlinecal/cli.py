@@ -61,6 +61,7 @@ def check_output(option: str, path) -> None:
 
 def _calibrate(args) -> int:
     """One log (``--out``), or many into ``--out-dir`` (:mod:`onlinecal.io.fleet`)."""
+    check_config(args.config)
     if args.out_dir is not None:
         from .io.fleet import calibrate_fleet
         return calibrate_fleet(args)
@@ -70,12 +71,12 @@ def _calibrate(args) -> int:
     for option in ("workers", "ray", "compare"):
         if getattr(args, option) is not None:
             raise OnlinecalError(f"--{option}: calibrates many logs, needs --out-dir DIR")
+    args.out = args.out or "result.json"
     for option in ("out", "history", "export", "urdf", "rrd"):
         check_output(f"--{option}", getattr(args, option))
     logdir = Path(args.logs[0])
     if not logdir.is_dir():            # before the heavy imports: say it at once
         raise LogError(f"{logdir}: not a log directory (expected setup.toml and samples.npz)")
-    check_config(args.config)
     result = calibrate_log(logdir, args)
     ident = [n for n, p in result["parameters"].items() if p["identifiable"]]
     print(f"calibrated {logdir}: {result['samples']['used']} frames used, "
@@ -313,7 +314,7 @@ def register_calibrate(sub) -> None:
     p.add_argument("logs", nargs="+", metavar="LOG", help="log directory (setup.toml, "
                                                           "samples.npz); several with --out-dir")
     p.add_argument("--config", help="TOML config ([filter] is used; default: built-in)")
-    p.add_argument("--out", default="result.json", help="result file (default result.json)")
+    p.add_argument("--out", help="result file (default result.json)")
     p.add_argument("--history", metavar="CSV", help="write one row per frame")
     p.add_argument("--batch", action="store_true",
                    help="refine with the batch maximum-likelihood fit of all frames")
