@@ -72,8 +72,11 @@ def _calibrate(args) -> int:
         if getattr(args, option) is not None:
             raise OnlinecalError(f"--{option}: calibrates many logs, needs --out-dir DIR")
     args.out = args.out or "result.json"
-    for option in ("out", "history", "export", "urdf", "rrd"):
-        check_output(f"--{option}", getattr(args, option))
+    for option in ("out", "history", "export", "urdf", "urdf_out", "kinematics_yaml", "rrd"):
+        check_output(f"--{option.replace('_', '-')}", getattr(args, option))
+    if args.kinematics_yaml and not args.urdf_out:
+        raise OnlinecalError("--kinematics-yaml: goes with --urdf-out FILE (the calibrated URDF "
+                             "whose joint origins it lists)")
     logdir = Path(args.logs[0])
     if not logdir.is_dir():            # before the heavy imports: say it at once
         raise LogError(f"{logdir}: not a log directory (expected setup.toml and samples.npz)")
@@ -118,8 +121,7 @@ def calibrate_log(logdir, args) -> dict:
 
     from .calibrator import Calibrator
     from .io.logs import DeviceLog, read_log
-    from .io.result import export_robot, result_dict, write_history, write_result
-    from .io.urdf import write_urdf
+    from .io.result import result_dict, write_history, write_result
     from .model.config import load_config
 
     log = read_log(logdir)
@@ -167,12 +169,38 @@ def calibrate_log(logdir, args) -> dict:
     write_result(args.out, result)
     if args.history:
         write_history(args.history, cal.params.names, history)
+    _write_robots(logdir, args, cal, est)
+    return result
+
+
+def _write_robots(logdir, args, cal, est) -> None:
+    """The calibrated arm as asked: ``--export`` and ``--urdf`` (a modified-DH
+    arm's table and a fresh URDF of it), ``--urdf-out`` and
+    ``--kinematics-yaml`` (a URDF arm's own file with its joint origins
+    calibrated, and those origins as a yaml)."""
+    from .io.result import export_robot
+    from .io.urdf import write_urdf
+
+    source = getattr(cal.setup, "urdf", None)
+    wanted = [o for o in ("export", "urdf") if getattr(args, o)]
+    if source is not None and wanted:
+        raise LogError(f"--{wanted[0]}: writes a modified-DH arm; {logdir}'s arm is a URDF: "
+                       "use --urdf-out FILE (its own URDF, calibrated)")
+    if source is None and args.urdf_out:
+        raise LogError(f"--urdf-out: {logdir}'s arm is a modified-DH table, not a URDF; use "
+                       "--urdf FILE (a URDF of the calibrated table)")
     corrected = cal.params.model(est.link_errors)
     if args.export:
         export_robot(args.export, corrected)
     if args.urdf:
         write_urdf(args.urdf, corrected)
-    return result
+    if args.urdf_out:
+        from .io.urdf_edit import write_calibrated_urdf
+        from .model.urdf import urdf_text
+        errors = cal.params.vector(est.link_errors)[:cal.params.link_size]
+        write_calibrated_urdf(args.urdf_out, urdf_text(source.path, source.packages,
+                                                       source.xacro_args),
+                              cal.setup.robot, errors, str(source.path), args.kinematics_yaml)
 
 
 def _first_offset(setup, cfg, samples, held) -> float:
@@ -324,6 +352,12 @@ def register_calibrate(sub) -> None:
                         "nominal and the calibrated arm on them (result.json validation)")
     p.add_argument("--export", metavar="TOML", help="write the corrected modified-DH table")
     p.add_argument("--urdf", metavar="URDF", help="write the corrected arm as a URDF")
+    p.add_argument("--urdf-out", metavar="URDF",
+                   help="a URDF arm: write its own URDF with the chain's joint origins "
+                        "calibrated (nothing else changed; a xacro is written expanded)")
+    p.add_argument("--kinematics-yaml", metavar="YAML",
+                   help="with --urdf-out: also write the calibrated joint origins, "
+                        "joint: {x, y, z, roll, pitch, yaw}, for a xacro to read")
     p.add_argument("--rrd", metavar="FILE", help="record the run for the Rerun viewer")
     p.add_argument("--log-every", type=positive_int, default=1, metavar="K",
                    help="with --rrd: record every K-th frame (default 1)")

@@ -13,10 +13,11 @@ from scipy.stats import chi2
 from urdf_fixtures import FIXTURES
 
 from onlinecal.io.logs import read_log
+from onlinecal.model.urdf import read_urdf
 from onlinecal_sim.devices import DeviceScenario, build_device_world, run_device
 
 PANDA = (str(FIXTURES["panda"][0]), "panda_link0", "panda_link8")
-UR5 = (str(FIXTURES["ur5"][0]), "base_link", "tool0")
+IIWA = (str(FIXTURES["iiwa14"][0]), "base_link", "tool0")
 
 
 def _identifiable(chain, kind: str) -> int:
@@ -27,7 +28,7 @@ def _identifiable(chain, kind: str) -> int:
     return 4 * (chain.n - prismatic) + 2 * prismatic + (6 if kind == "pose" else 3)
 
 
-@pytest.mark.parametrize("urdf,kind", [(PANDA, "pose"), (UR5, "position")])
+@pytest.mark.parametrize("urdf,kind", [(PANDA, "pose"), (IIWA, "position")])
 def test_a_urdf_arm_is_identified_and_consistent(urdf, kind):
     """The rank test keeps exactly the identifiable count and pins the rest,
     and over 4 noise draws the online estimate's NEES against the truth in
@@ -63,10 +64,22 @@ def test_a_urdf_device_log_is_written_read_and_calibrated(tmp_path):
     assert chain.names == tuple(f"panda_joint{i}" for i in range(1, 8))
     world = build_device_world(DeviceScenario(kind="pose", urdf=PANDA, samples=90))
     np.testing.assert_array_equal(chain.origins, world.setup.robot.origins)
-    r = run_cli("calibrate", str(log), "--out", "result.json", cwd=tmp_path)
+    r = run_cli("calibrate", str(log), "--out", "result.json", "--urdf-out", "calibrated.urdf",
+                "--kinematics-yaml", "kinematics.yaml", cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     result = json.loads((tmp_path / "result.json").read_text())
     assert "panda_joint4.offset" in result["parameters"]
+    errors = back.setup.parameters().vector(
+        {n: p["error"] for n, p in result["parameters"].items()})[:7 * chain.n]
+    written = read_urdf(tmp_path / "calibrated.urdf", PANDA[1], PANDA[2], mount=chain.mount)
+    Q = np.random.default_rng(0).uniform(chain.lower, chain.upper, (50, chain.n))
+    np.testing.assert_allclose(written.fk(Q), chain.with_errors(errors).fk(Q), atol=1e-12)
+    old = (log / "panda.urdf").read_text().splitlines()
+    new = (tmp_path / "calibrated.urdf").read_text().splitlines()
+    assert len(old) == len(new)
+    changed = [a for a, b in zip(old, new) if a != b]
+    assert changed and all("<origin" in a for a in changed)
+    assert "panda_joint1:" in (tmp_path / "kinematics.yaml").read_text()
     frames = list(back.samples())
     _, pairs = stepped_twins(back.setup, frames, 45)
     for x, y in pairs:

@@ -40,7 +40,7 @@ RESULT_FILE = "result.json"
 #: a parameter has moved when its change exceeds this many combined 1-sigmas
 MOVED_SIGMAS = 3.0
 #: the per-log outputs that take a file name in each log's folder
-PER_LOG_OUTPUTS = ("history", "export", "urdf", "rrd")
+PER_LOG_OUTPUTS = ("history", "export", "urdf", "urdf_out", "kinematics_yaml", "rrd")
 #: what a worker needs of the command's arguments
 _OPTIONS = ("config", "batch", "holdout", "log_every", *PER_LOG_OUTPUTS)
 
