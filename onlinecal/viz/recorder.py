@@ -51,16 +51,20 @@ from ..errors import OnlinecalError
 from ..model.cameras import CameraRig
 from ..model.dynamics import MotionLayout
 from ..model.kinematics import MOUNT_PARAMETERS, PARAMETER_GROUPS
+from ..model.parameters import WORLD_PARAMETERS
 from ..model.setup import Setup
 
 __all__ = ["Recorder", "blueprint", "group_of", "open_recording", "spawn_viewer", "viewer_url"]
 
 DEG = 180.0 / np.pi
 LABEL = {"theta": "θ", "alpha": "α", "a": "a", "d": "d", "mount_rotation": "mount δ",
-         "mount_translation": "mount d"}
-#: the hand-eye's two groups, plotted once an estimate of them arrives
+         "mount_translation": "mount d", "world_rotation": "world δ",
+         "world_translation": "world d"}
+#: the hand-eye's two groups (a device's pose on the flange), plotted once
+#: an estimate of them arrives; a device's pose in the world likewise
 MOUNT_GROUPS = ("mount_rotation", "mount_translation")
-ANGLE_GROUPS = ("theta", "alpha", "mount_rotation")
+WORLD_GROUPS = ("world_rotation", "world_translation")
+ANGLE_GROUPS = ("theta", "alpha", "mount_rotation", "world_rotation")
 PALETTE = ((31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
            (140, 86, 75), (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207))
 BOUND_COLOUR = (0, 0, 0)
@@ -70,10 +74,13 @@ VIEWER_PORT = 9876
 
 
 def group_of(name: str) -> str:
-    """``theta2`` -> ``theta``, ``mount_ry`` -> ``mount_rotation``: the plot
-    group of an estimated parameter's name."""
+    """``theta2`` -> ``theta``, ``mount_ry`` -> ``mount_rotation``,
+    ``world_x`` -> ``world_translation``: the plot group of an estimated
+    parameter's name."""
     if name in MOUNT_PARAMETERS:
         return MOUNT_GROUPS[0] if name.startswith("mount_r") else MOUNT_GROUPS[1]
+    if name in WORLD_PARAMETERS:
+        return WORLD_GROUPS[0] if name.startswith("world_r") else WORLD_GROUPS[1]
     return name.rstrip("0123456789")
 
 
@@ -251,50 +258,56 @@ ROW = {_scalars: lambda v: rr.Scalars(np.atleast_1d(np.asarray(v, float))),
        _transforms: lambda T: rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3])}
 
 
-class Recorder:
-    """Logs one calibration run to ``stream`` (an ``rr.RecordingStream``).
+def log_world(rec: rr.RecordingStream, reach: float, radius: float) -> None:
+    """The 3-D scene's statics: z up, the base's axes and the arm's style
+    (lines of ``radius``, joints twice as thick)."""
+    rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+    rec.log("world/base", rr.TransformAxes3D(0.1 * reach), static=True)
+    rec.log("world/arm", rr.LineStrips3D.from_fields(colors=[ARM], radii=[radius]), static=True)
+    rec.log("world/arm/joints", rr.Points3D.from_fields(colors=[ARM], radii=[2 * radius]),
+            static=True)
 
-    ``truth``: name -> true link error in the calibrator's gauge, or None for
-    a real log (then estimates are plotted); ``true_motion``: ``omega`` and
-    ``translation`` in the calibrator's frame (truth.toml ``[motion]``), or
-    None. Call :meth:`step` after every ``Calibrator.step`` and
-    :meth:`finish` at the end. Every row is buffered and sent in columns
-    every ``flush_every`` recorded frames, so a step costs list appends and
-    the geometry of one frame.
+
+class RunRecorder:
+    """What every recording of a run holds (module doc): the estimated
+    parameters' series and bands, the stage markers and the NIS, buffered
+    and sent in columns. :class:`Recorder` (camera logs) and
+    :class:`onlinecal.viz.device.DeviceRecorder` (device logs) add their
+    scene (:meth:`_frame`) and layout (:meth:`_blueprint`).
+
+    ``names``: the estimated parameters that may be plotted; ``truth``:
+    name -> true error in the calibrator's gauge, or None for a real log
+    (then estimates are plotted).
     """
 
-    def __init__(self, setup: Setup, stream: rr.RecordingStream, *,
-                 truth: Mapping[str, float] | None = None, true_motion: Mapping | None = None,
-                 every: int = 1, flush_every: int = 25):
+    def __init__(self, stream: rr.RecordingStream, names, truth: Mapping[str, float] | None,
+                 every: int, flush_every: int):
         if every < 1 or flush_every < 1:
             raise OnlinecalError(f"visualisation: every ({every}) and flush_every "
                                  f"({flush_every}) must be >= 1")
-        self.setup, self.rec = setup, stream
-        self._pixels = isinstance(setup.rig, CameraRig)
-        self.truth, self.true_motion = truth, true_motion
+        self.rec, self.truth = stream, truth
         self.every, self.flush_every = every, flush_every
-        names = setup.robot.parameter_names + MOUNT_PARAMETERS
         self._groups = {n: group_of(n) for n in names}
         self._shown = PARAMETER_GROUPS      # plot groups in the layout so far
-        self._time_offset = False           # the time offset's plot in the layout
-        within = {g: [n for n in names if self._groups[n] == g]
-                  for g in PARAMETER_GROUPS + MOUNT_GROUPS}
+        groups = dict.fromkeys(self._groups.values())
+        within = {g: [n for n in names if self._groups[n] == g] for g in groups}
         self._colour = {n: PALETTE[within[self._groups[n]].index(n) % len(PALETTE)]
                         for n in names}
         self._rows: dict[str, tuple[list, list, list]] = {}
         self._columns: dict[str, object] = {}
         self._styled: set[str] = set()
-        self._centroids: list[np.ndarray] = []
         self._last: dict[str, tuple[float, float]] = {}
         self._stage = None
         self._pending = 0
         self._nis_band: dict[int, tuple[float, float]] = {}
-        self._depth = None
         self.logged = 0
-        self._layout = MotionLayout(setup.motion_model, setup.translation_degree)
-        self._radius = 0.004 * setup.robot.reach()
-        self._point_radius = 0.06 * float(np.ptp(setup.object_points, axis=0).max())
-        self._log_static()
+        marker = rr.SeriesPoints(names=["stage switch"], colors=[BOUND_COLOUR],
+                                 markers=["diamond"], marker_sizes=[6.0])
+        for path in [f"links/{g}/stage" for g in groups] + ["nis/stage"]:
+            stream.log(path, marker, static=True)
+        stream.log("nis/nis", _series_style(["NIS"], PALETTE[0], 1.5), static=True)
+        stream.log("nis/band", _series_style(["95% band low", "95% band high"], BOUND_COLOUR,
+                                             1.0), static=True)
 
     # -- buffering -------------------------------------------------------------
 
@@ -331,106 +344,35 @@ class Recorder:
             ks.clear()
             ts.clear()
             vs.clear()
-        self._log_trajectory()
+        self._flushed()
         self._pending = 0
 
+    def _flushed(self) -> None:
+        """What a recording sends after its buffered rows (nothing here)."""
+
     # -- what is logged -------------------------------------------------------
-
-    def _cameras(self) -> list:
-        """``(name, pose in the rig frame)`` of every camera."""
-        rig = self.setup.rig
-        if self._pixels:
-            return [(c.name, c.pose) for c in rig.cameras]
-        return [("left", rig.left), ("right", rig.right)]
-
-    def _log_static(self):
-        rec = self.rec
-        cameras = self._cameras()
-        for name, T in cameras:
-            rec.log(f"world/rig/{name}", rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]),
-                    static=True)
-        centres = np.array([T[:3, 3] for _, T in cameras])
-        spread = float(np.ptp(centres, axis=0).max()) or 0.05 * self.setup.robot.reach()
-        if len(cameras) > 1:
-            rec.log("world/rig/baseline", rr.LineStrips3D([centres], colors=[ARM]), static=True)
-        rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
-        rec.log("world/base", rr.TransformAxes3D(0.1 * self.setup.robot.reach()), static=True)
-        rec.log("world/rig", rr.TransformAxes3D(0.5 * spread), static=True)
-        rec.log("time_offset/estimate", _series_style(["time offset"], PALETTE[0], 2.0),
-                static=True)
-        rec.log("time_offset/band", _series_style(["+2 sigma", "-2 sigma"], PALETTE[0], 1.0),
-                static=True)
-        r, pr = self._radius, self._point_radius
-        for path, style in (
-                ("world/arm", rr.LineStrips3D.from_fields(colors=[ARM], radii=[r])),
-                ("world/arm/joints", rr.Points3D.from_fields(colors=[ARM], radii=[2 * r])),
-                ("world/rig/measured", rr.Points3D.from_fields(colors=[MEASURED], radii=[pr])),
-                ("world/object/predicted", rr.Points3D.from_fields(colors=[PREDICTED],
-                                                                   radii=[pr])),
-                ("world/object/predicted/edges", rr.LineStrips3D.from_fields(
-                    colors=[PREDICTED], radii=[0.2 * pr])),
-                ("world/object/trajectory", rr.LineStrips3D.from_fields(
-                    colors=[PREDICTED], radii=[0.2 * pr]))):
-            rec.log(path, style, static=True)
-        marker = rr.SeriesPoints(names=["stage switch"], colors=[BOUND_COLOUR],
-                                 markers=["diamond"], marker_sizes=[6.0])
-        for path in [f"links/{g}/stage" for g in PARAMETER_GROUPS + MOUNT_GROUPS] + ["nis/stage"]:
-            rec.log(path, marker, static=True)
-        rec.log("nis/nis", _series_style(["NIS"], PALETTE[0], 1.5), static=True)
-        rec.log("nis/band", _series_style(["95% band low", "95% band high"], BOUND_COLOUR, 1.0),
-                static=True)
-        for kind, colours, width in (("estimate", list(PALETTE[:3]), 3.0),
-                                     ("truth", [BOUND_COLOUR] * 3, 1.0)):
-            for path, label in (("omega", "ω"), ("velocity", "b₁")):
-                names = [f"{label}{c}" for c in "xyz"] if kind == "estimate" else ["truth"] * 3
-                rec.log(f"motion/{path}/{kind}", rr.SeriesLines(
-                    names=names, colors=colours, widths=[width] * 3), static=True)
-
-    def _log_frustum(self, depth: float):
-        if self._pixels:
-            for c in self.setup.rig.cameras:
-                self.rec.log(f"world/rig/{c.name}", rr.Pinhole(
-                    focal_length=[c.fx, c.fy], resolution=[c.width, c.height],
-                    principal_point=[c.cx, c.cy], camera_xyz=rr.ViewCoordinates.RDF,
-                    image_plane_distance=depth), static=True)
-        else:
-            # image-plane units, principal point at the centre; setup.toml has
-            # no image size, so the frustum shows a nominal image of width f
-            f = self.setup.rig.focal_length
-            for side in ("left", "right"):
-                self.rec.log(f"world/rig/{side}", rr.Pinhole(
-                    focal_length=f, resolution=[f, f], principal_point=[f / 2, f / 2],
-                    camera_xyz=rr.ViewCoordinates.RDF, image_plane_distance=depth), static=True)
-        self._depth = depth
-
-    def _aim_frustum(self, X_rig) -> None:
-        """The frusta, once, at the median depth of points ``X_rig`` (rig
-        frame) in the first camera."""
-        if self._depth is None and len(X_rig):
-            self._log_frustum(float(np.median(self.setup.rig.to_cameras(X_rig)[0, :, 2])))
 
     def _nis_bounds(self, dof: int) -> tuple[float, float]:
         if dof not in self._nis_band:
             self._nis_band[dof] = tuple(chi2.ppf([0.025, 0.975], dof).tolist())
         return self._nis_band[dof]
 
-    def _relayout(self) -> None:
-        """The layout again, with the plots shown so far (a parameter group
-        once estimated, the time offset once reported)."""
-        self.rec.send_blueprint(blueprint(self.truth is not None, groups=self._shown,
-                                          time_offset=self._time_offset))
+    def _blueprint(self, final: bool) -> rrb.Blueprint:
+        """The layout with the plots shown so far; ``final``: with what is
+        known only at the end (the plots' ranges, the views' aim)."""
+        raise NotImplementedError
 
     def _links(self, k, t, est):
         truth = self.truth
         kind = "error" if truth is not None else "estimate"
         for name, ident in est.identifiable.items():
             s = est.link_std[name]
-            if not ident or s is None:       # pinned, or no covariance yet
+            if not ident or s is None or name not in self._groups:   # pinned, no covariance
                 continue
             g = self._groups[name]
             if g not in self._shown:        # the mount, estimated: its plots join the layout
                 self._shown += (g,)
-                self._relayout()
+                self.rec.send_blueprint(self._blueprint(False))
             c = _scale(g)
             value = (est.link_errors[name] - (0.0 if truth is None else truth[name])) * c
             mid = 0.0 if truth is not None else value
@@ -442,52 +384,15 @@ class Recorder:
             self._put(f"{base}/band", k, t, (mid + 2 * s * c, mid - 2 * s * c))
             self._last[name] = (mid, 2 * s * c)
 
-    def _motion(self, k, t, est):
-        m = est.motion
-        if not m:
-            return
-        self._put("motion/omega/estimate", k, t, np.asarray(m["omega"]) * DEG)
-        if m.get("translation"):
-            self._put("motion/velocity/estimate", k, t, m["translation"][0])
-        tm = self.true_motion
-        if tm is not None:
-            self._put("motion/omega/truth", k, t, np.asarray(tm["omega"]) * DEG)
-            if tm.get("translation"):
-                self._put("motion/velocity/truth", k, t, tm["translation"][0])
+    def _frame(self, k, t, sample, est, cal) -> None:
+        """Buffer what a recording shows of frame ``k`` beside the plots."""
+        raise NotImplementedError
 
-    def _scene(self, k, t, sample, cal):
-        F = cal.corrected_robot().frames(sample.q)
+    def _arm(self, k, t, F) -> None:
+        """Buffer the arm drawn through its frames ``F`` (n + 2, 4, 4), base
+        first (:func:`log_world` styles it)."""
         self._put("world/arm", k, t, [F[:, :3, 3]], _strips)
         self._put("world/arm/joints", k, t, F[1:-1, :3, 3], _points)
-        self._put("world/rig", k, t, F[-1], _transforms)
-        if not self._pixels:
-            X, _ = self.setup.rig.triangulate(sample.uv_left, sample.uv_right)
-            X = X[np.all(np.isfinite(X), axis=1)]
-            self._aim_frustum(X)
-            self._put("world/rig/measured", k, t, X, _points)
-        p = cal.motion_point()
-        if p is None:
-            return
-        pts = self.setup.object_points @ p.R.T + p.x[self._layout.p]
-        if self._depth is None:         # no triangulated points: the predicted ones
-            rig = np.linalg.inv(F[-1])
-            self._aim_frustum(pts @ rig[:3, :3].T + rig[:3, 3])
-        self._put("world/object/predicted", k, t, pts, _points)
-        self._put("world/object/predicted/edges", k, t,
-                  [pts[[i, j]] for i in range(len(pts)) for j in range(i + 1, len(pts))], _strips)
-        self._centroids.append((k, t, pts.mean(axis=0)))
-
-    def _log_trajectory(self):
-        """The centroid's path so far, subsampled, at the newest recorded frame."""
-        if not self._centroids:
-            return
-        k, t, _ = self._centroids[-1]
-        path = np.array([c for _, _, c in self._centroids])
-        stride = max(1, -(-len(path) // TRAJECTORY_POINTS))
-        self.rec.set_time("sample", sequence=k)
-        self.rec.set_time("time", duration=t)
-        self.rec.log("world/object/trajectory",
-                     rr.LineStrips3D([np.concatenate([path[::stride], path[-1:]])]))
 
     def step(self, k: int, sample, est, cal) -> None:
         """Record frame ``k`` (its sample, the calibrator's estimate after it,
@@ -502,20 +407,10 @@ class Recorder:
                 self._put("nis/stage", k, t, 0.0)
             self._stage = est.stage
         self._links(k, t, est)
-        self._motion(k, t, est)
-        off = est.time_offset
-        if off is not None and not self._time_offset:      # its plot joins the layout
-            self._time_offset = True
-            self._relayout()
-        if off is not None and off["value"] is not None:
-            ms = 1e3 * off["value"], 2e3 * off["std"]
-            self._put("time_offset/estimate", k, t, ms[0])
-            self._put("time_offset/band", k, t, (ms[0] + ms[1], ms[0] - ms[1]))
+        self._frame(k, t, sample, est, cal)
         if est.nis is not None:
             self._put("nis/nis", k, t, est.nis)
             self._put("nis/band", k, t, self._nis_bounds(est.nis_dof))
-        if est.accepted:
-            self._scene(k, t, sample, cal)
         self.logged += 1
         self._pending += 1
         if self._pending >= self.flush_every:
@@ -552,11 +447,174 @@ class Recorder:
         return out
 
     def finish(self) -> None:
-        """Send what is still buffered, then the layout again with the
-        plots' y ranges (:meth:`ranges`) and the close-up's aim, known only now."""
+        """Send what is still buffered, then the layout again with what is
+        known only now (:meth:`ranges`, the views' aim)."""
         self.flush()
+        self.rec.send_blueprint(self._blueprint(True))
+
+
+class Recorder(RunRecorder):
+    """Logs one calibration run of a camera log to ``stream`` (an
+    ``rr.RecordingStream``).
+
+    ``truth``: name -> true link error in the calibrator's gauge, or None for
+    a real log (then estimates are plotted); ``true_motion``: ``omega`` and
+    ``translation`` in the calibrator's frame (truth.toml ``[motion]``), or
+    None. Call :meth:`step` after every ``Calibrator.step`` and
+    :meth:`finish` at the end. Every row is buffered and sent in columns
+    every ``flush_every`` recorded frames, so a step costs list appends and
+    the geometry of one frame.
+    """
+
+    def __init__(self, setup: Setup, stream: rr.RecordingStream, *,
+                 truth: Mapping[str, float] | None = None, true_motion: Mapping | None = None,
+                 every: int = 1, flush_every: int = 25):
+        super().__init__(stream, setup.robot.parameter_names + MOUNT_PARAMETERS, truth, every,
+                         flush_every)
+        self.setup = setup
+        self._pixels = isinstance(setup.rig, CameraRig)
+        self.true_motion = true_motion
+        self._time_offset = False           # the time offset's plot in the layout
+        self._centroids: list[np.ndarray] = []
+        self._depth = None
+        self._layout = MotionLayout(setup.motion_model, setup.translation_degree)
+        self._radius = 0.004 * setup.robot.reach()
+        self._point_radius = 0.06 * float(np.ptp(setup.object_points, axis=0).max())
+        self._log_static()
+
+    def _flushed(self) -> None:
+        self._log_trajectory()
+
+    def _blueprint(self, final: bool) -> rrb.Blueprint:
+        if not final:
+            return blueprint(self.truth is not None, groups=self._shown,
+                             time_offset=self._time_offset)
         scene = None
         if self._centroids:     # between the base and the object, sized by the arm
             scene = (0.5 * self._centroids[-1][2], 0.4 * self.setup.robot.reach())
-        self.rec.send_blueprint(blueprint(self.truth is not None, self.ranges(), self._depth,
-                                          scene, self._shown, self._time_offset))
+        return blueprint(self.truth is not None, self.ranges(), self._depth, scene,
+                         self._shown, self._time_offset)
+
+    # -- what is logged -------------------------------------------------------
+
+    def _cameras(self) -> list:
+        """``(name, pose in the rig frame)`` of every camera."""
+        rig = self.setup.rig
+        if self._pixels:
+            return [(c.name, c.pose) for c in rig.cameras]
+        return [("left", rig.left), ("right", rig.right)]
+
+    def _log_static(self):
+        rec = self.rec
+        cameras = self._cameras()
+        for name, T in cameras:
+            rec.log(f"world/rig/{name}", rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]),
+                    static=True)
+        centres = np.array([T[:3, 3] for _, T in cameras])
+        spread = float(np.ptp(centres, axis=0).max()) or 0.05 * self.setup.robot.reach()
+        if len(cameras) > 1:
+            rec.log("world/rig/baseline", rr.LineStrips3D([centres], colors=[ARM]), static=True)
+        log_world(rec, self.setup.robot.reach(), self._radius)
+        rec.log("world/rig", rr.TransformAxes3D(0.5 * spread), static=True)
+        rec.log("time_offset/estimate", _series_style(["time offset"], PALETTE[0], 2.0),
+                static=True)
+        rec.log("time_offset/band", _series_style(["+2 sigma", "-2 sigma"], PALETTE[0], 1.0),
+                static=True)
+        pr = self._point_radius
+        for path, style in (
+                ("world/rig/measured", rr.Points3D.from_fields(colors=[MEASURED], radii=[pr])),
+                ("world/object/predicted", rr.Points3D.from_fields(colors=[PREDICTED],
+                                                                   radii=[pr])),
+                ("world/object/predicted/edges", rr.LineStrips3D.from_fields(
+                    colors=[PREDICTED], radii=[0.2 * pr])),
+                ("world/object/trajectory", rr.LineStrips3D.from_fields(
+                    colors=[PREDICTED], radii=[0.2 * pr]))):
+            rec.log(path, style, static=True)
+        for kind, colours, width in (("estimate", list(PALETTE[:3]), 3.0),
+                                     ("truth", [BOUND_COLOUR] * 3, 1.0)):
+            for path, label in (("omega", "ω"), ("velocity", "b₁")):
+                names = [f"{label}{c}" for c in "xyz"] if kind == "estimate" else ["truth"] * 3
+                rec.log(f"motion/{path}/{kind}", rr.SeriesLines(
+                    names=names, colors=colours, widths=[width] * 3), static=True)
+
+    def _log_frustum(self, depth: float):
+        if self._pixels:
+            for c in self.setup.rig.cameras:
+                self.rec.log(f"world/rig/{c.name}", rr.Pinhole(
+                    focal_length=[c.fx, c.fy], resolution=[c.width, c.height],
+                    principal_point=[c.cx, c.cy], camera_xyz=rr.ViewCoordinates.RDF,
+                    image_plane_distance=depth), static=True)
+        else:
+            # image-plane units, principal point at the centre; setup.toml has
+            # no image size, so the frustum shows a nominal image of width f
+            f = self.setup.rig.focal_length
+            for side in ("left", "right"):
+                self.rec.log(f"world/rig/{side}", rr.Pinhole(
+                    focal_length=f, resolution=[f, f], principal_point=[f / 2, f / 2],
+                    camera_xyz=rr.ViewCoordinates.RDF, image_plane_distance=depth), static=True)
+        self._depth = depth
+
+    def _aim_frustum(self, X_rig) -> None:
+        """The frusta, once, at the median depth of points ``X_rig`` (rig
+        frame) in the first camera."""
+        if self._depth is None and len(X_rig):
+            self._log_frustum(float(np.median(self.setup.rig.to_cameras(X_rig)[0, :, 2])))
+
+    def _motion(self, k, t, est):
+        m = est.motion
+        if not m:
+            return
+        self._put("motion/omega/estimate", k, t, np.asarray(m["omega"]) * DEG)
+        if m.get("translation"):
+            self._put("motion/velocity/estimate", k, t, m["translation"][0])
+        tm = self.true_motion
+        if tm is not None:
+            self._put("motion/omega/truth", k, t, np.asarray(tm["omega"]) * DEG)
+            if tm.get("translation"):
+                self._put("motion/velocity/truth", k, t, tm["translation"][0])
+
+    def _scene(self, k, t, sample, cal):
+        F = cal.corrected_robot().frames(sample.q)
+        self._arm(k, t, F)
+        self._put("world/rig", k, t, F[-1], _transforms)
+        if not self._pixels:
+            X, _ = self.setup.rig.triangulate(sample.uv_left, sample.uv_right)
+            X = X[np.all(np.isfinite(X), axis=1)]
+            self._aim_frustum(X)
+            self._put("world/rig/measured", k, t, X, _points)
+        p = cal.motion_point()
+        if p is None:
+            return
+        pts = self.setup.object_points @ p.R.T + p.x[self._layout.p]
+        if self._depth is None:         # no triangulated points: the predicted ones
+            rig = np.linalg.inv(F[-1])
+            self._aim_frustum(pts @ rig[:3, :3].T + rig[:3, 3])
+        self._put("world/object/predicted", k, t, pts, _points)
+        self._put("world/object/predicted/edges", k, t,
+                  [pts[[i, j]] for i in range(len(pts)) for j in range(i + 1, len(pts))], _strips)
+        self._centroids.append((k, t, pts.mean(axis=0)))
+
+    def _log_trajectory(self):
+        """The centroid's path so far, subsampled, at the newest recorded frame."""
+        if not self._centroids:
+            return
+        k, t, _ = self._centroids[-1]
+        path = np.array([c for _, _, c in self._centroids])
+        stride = max(1, -(-len(path) // TRAJECTORY_POINTS))
+        self.rec.set_time("sample", sequence=k)
+        self.rec.set_time("time", duration=t)
+        self.rec.log("world/object/trajectory",
+                     rr.LineStrips3D([np.concatenate([path[::stride], path[-1:]])]))
+
+    def _frame(self, k, t, sample, est, cal):
+        self._motion(k, t, est)
+        off = est.time_offset
+        if off is not None and not self._time_offset:      # its plot joins the layout
+            self._time_offset = True
+            self.rec.send_blueprint(self._blueprint(False))
+        if off is not None and off["value"] is not None:
+            ms = 1e3 * off["value"], 2e3 * off["std"]
+            self._put("time_offset/estimate", k, t, ms[0])
+            self._put("time_offset/band", k, t, (ms[0] + ms[1], ms[0] - ms[1]))
+        if est.accepted:
+            self._scene(k, t, sample, cal)
