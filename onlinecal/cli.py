@@ -81,11 +81,9 @@ def _calibrate(args) -> int:
     cal = Calibrator(setup, cfg)
     recorder = None
     if args.rrd:
-        if isinstance(log, DeviceLog):
-            raise LogError(f"{args.logdir}: --rrd records camera logs only")
-        from .viz.recorder import Recorder, open_recording
+        from .viz.recorder import open_recording, recorder_for
         recording = open_recording(args.rrd, with_truth=False)
-        recorder = Recorder(setup, recording, every=args.log_every)
+        recorder = recorder_for(setup, recording, every=args.log_every)
     history, used = [], []
     for k, s in enumerate(training):
         est = cal.step(s)

@@ -49,12 +49,15 @@ from scipy.stats import chi2
 
 from ..errors import OnlinecalError
 from ..model.cameras import CameraRig
+from ..model.devices import DeviceSetup
 from ..model.dynamics import MotionLayout
 from ..model.kinematics import MOUNT_PARAMETERS, PARAMETER_GROUPS
 from ..model.parameters import WORLD_PARAMETERS
 from ..model.setup import Setup
 
-__all__ = ["Recorder", "blueprint", "group_of", "open_recording", "spawn_viewer", "viewer_url"]
+__all__ = ["Recorder", "RunRecorder", "blueprint", "group_of", "log_world", "open_recording",
+           "overview", "parameter_views", "recorder_for", "run_layout", "spawn_viewer",
+           "viewer_url"]
 
 DEG = 180.0 / np.pi
 LABEL = {"theta": "θ", "alpha": "α", "a": "a", "d": "d", "mount_rotation": "mount δ",
@@ -92,13 +95,53 @@ def _unit(group: str) -> str:
     return "deg" if group in ANGLE_GROUPS else "length unit"
 
 
+def parameter_views(with_truth: bool, ranges: Mapping[str, tuple] | None,
+                    groups: tuple) -> list:
+    """One plot per parameter group: its errors (estimates without a truth),
+    ``±2σ`` bands and ``±2`` Cramér-Rao standard deviations; ``ranges``:
+    group -> (low, high) of its plot (absent: fit the data)."""
+    what = "error: estimate − truth" if with_truth else "estimate"
+    ranges = ranges or {}
+    return [rrb.TimeSeriesView(
+        origin=f"links/{g}", name=f"{LABEL[g]} [{_unit(g)}] {what}, ±2σ, ±2·CRLB (black)",
+        # bottom left, where the first frames run off the plot
+        plot_legend=rrb.PlotLegend(corner="LeftBottom"),
+        axis_y=rrb.ScalarAxis(range=ranges[g]) if g in ranges else None)
+        for g in groups]
+
+
+def overview(name: str, scene: tuple | None) -> rrb.Spatial3DView:
+    """The 3-D view of the base frame; ``scene``: (centre, size) to aim it at."""
+    return rrb.Spatial3DView(
+        origin="world", name=name,
+        eye_controls=None if scene is None else rrb.EyeControls3D(
+            position=np.asarray(scene[0]) + scene[1] * np.array([0.9, -1.2, 0.8]),
+            look_target=scene[0], eye_up=[0.0, 0.0, 1.0]))
+
+
+def run_layout(views3d: list, plots: list, below: list) -> rrb.Blueprint:
+    """The 3-D ``views3d`` side by side over the NIS on the left, the
+    parameter ``plots`` over the ``below`` ones on the right; the time panel
+    shows the ``time`` timeline (the frames' own seconds, so the viewer
+    plays the run back at its pace) and its cursor follows the newest frame."""
+    left = rrb.Vertical(
+        rrb.Horizontal(*views3d, column_shares=[3, 2][:len(views3d)]),
+        rrb.TimeSeriesView(origin="nis", name="NIS per frame, 95% chi-square band",
+                           plot_legend=rrb.PlotLegend(visible=False)),
+        row_shares=[3, 2])
+    right = rrb.Vertical(rrb.Grid(*plots, grid_columns=2), rrb.Horizontal(*below),
+                         row_shares=[3, 1])
+    return rrb.Blueprint(rrb.Horizontal(left, right, column_shares=[1, 1]),
+                         rrb.TimePanel(timeline="time", state="collapsed"),
+                         collapse_panels=True)
+
+
 def blueprint(with_truth: bool = True, ranges: Mapping[str, tuple] | None = None,
               depth: float | None = None, scene: tuple | None = None,
               groups: tuple = PARAMETER_GROUPS, time_offset: bool = False) -> rrb.Blueprint:
-    """The layout: the 3-D scene and NIS on the left, the link-parameter plots
-    and the motion on the right; the time panel shows the ``time`` timeline
-    (the frames' own seconds, so the viewer plays the run back at its pace)
-    and its cursor follows the newest frame.
+    """The layout of a camera log (:func:`run_layout`): the 3-D scene, a
+    close-up of the object and NIS on the left, the link-parameter plots
+    and the motion on the right.
 
     ``ranges``: group -> (low, high) of its plot (absent: fit the data);
     ``depth``: the object's distance from the rig, to aim the close-up at it;
@@ -106,15 +149,7 @@ def blueprint(with_truth: bool = True, ranges: Mapping[str, tuple] | None = None
     overview at it; ``groups``: the parameter plots (the mount's join the
     links' when it is estimated); ``time_offset``: a plot of the estimated
     camera-to-joint time offset joins the motion's."""
-    what = "error: estimate − truth" if with_truth else "estimate"
-    ranges = ranges or {}
     corner = rrb.PlotLegend(corner="RightTop")
-    links = [rrb.TimeSeriesView(
-        origin=f"links/{g}", name=f"{LABEL[g]} [{_unit(g)}] {what}, ±2σ, ±2·CRLB (black)",
-        # bottom left, where the first frames run off the plot
-        plot_legend=rrb.PlotLegend(corner="LeftBottom"),
-        axis_y=rrb.ScalarAxis(range=ranges[g]) if g in ranges else None)
-        for g in groups]
     motion = [rrb.TimeSeriesView(origin="motion/omega", name="ω [deg/s] estimate, truth",
                                  plot_legend=corner),
               rrb.TimeSeriesView(origin="motion/velocity",
@@ -124,28 +159,14 @@ def blueprint(with_truth: bool = True, ranges: Mapping[str, tuple] | None = None
         motion.append(rrb.TimeSeriesView(origin="time_offset",
                                          name="time offset [ms] estimate, ±2σ",
                                          plot_legend=rrb.PlotLegend(visible=False)))
-    left = rrb.Vertical(
-        rrb.Horizontal(
-            rrb.Spatial3DView(
-                origin="world", name="arm (corrected kinematics), rig, object",
-                eye_controls=None if scene is None else rrb.EyeControls3D(
-                    position=np.asarray(scene[0]) + scene[1] * np.array([0.9, -1.2, 0.8]),
-                    look_target=scene[0], eye_up=[0.0, 0.0, 1.0])),
-            rrb.Spatial3DView(
-                origin="world/rig", contents=["world/rig/**", "world/object/**"],
-                name="object: measured (orange), predicted (blue)",
-                eye_controls=None if depth is None else rrb.EyeControls3D(
-                    position=[0.0, -0.5 * depth, -0.4 * depth], look_target=[0.0, 0.0, depth],
-                    eye_up=[0.0, -1.0, 0.0])),
-            column_shares=[3, 2]),
-        rrb.TimeSeriesView(origin="nis", name="NIS per frame, 95% chi-square band",
-                           plot_legend=rrb.PlotLegend(visible=False)),
-        row_shares=[3, 2])
-    right = rrb.Vertical(rrb.Grid(*links, grid_columns=2), rrb.Horizontal(*motion),
-                         row_shares=[3, 1])
-    return rrb.Blueprint(rrb.Horizontal(left, right, column_shares=[1, 1]),
-                         rrb.TimePanel(timeline="time", state="collapsed"),
-                         collapse_panels=True)
+    closeup = rrb.Spatial3DView(
+        origin="world/rig", contents=["world/rig/**", "world/object/**"],
+        name="object: measured (orange), predicted (blue)",
+        eye_controls=None if depth is None else rrb.EyeControls3D(
+            position=[0.0, -0.5 * depth, -0.4 * depth], look_target=[0.0, 0.0, depth],
+            eye_up=[0.0, -1.0, 0.0]))
+    return run_layout([overview("arm (corrected kinematics), rig, object", scene), closeup],
+                      parameter_views(with_truth, ranges, groups), motion)
 
 
 def _listening(port: int, host: str = "127.0.0.1") -> bool:
@@ -215,6 +236,16 @@ def open_recording(rrd=None, spawn: bool = False, app_id: str = "onlinecal",
     if spawn or connect is not None:
         rec.connect_grpc(connect or spawn_viewer(), default_blueprint=bp)
     return rec
+
+
+def recorder_for(setup, stream: rr.RecordingStream, every: int = 1) -> RunRecorder:
+    """The recorder of a real log of ``setup``: :class:`Recorder` for
+    cameras, :class:`onlinecal.viz.device.DeviceRecorder` for a device."""
+    from .device import DeviceRecorder
+
+    if isinstance(setup, DeviceSetup):
+        return DeviceRecorder(setup, stream, every=every)
+    return Recorder(setup, stream, every=every)
 
 
 def _labelled(x: float) -> float:
