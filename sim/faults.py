@@ -110,9 +110,10 @@ def jitter(world: World, fraction: float) -> Injector:
 
 
 def standard_faults(world: World) -> list[Injector]:
-    """Issue 7's mix: 20% frames dropped, time-stamp jitter of 10% of the
-    interval, 1% frames with one joint off by 1 deg, 5% with one outlier point
-    at 100 sigma, 2% frame-wide garbage."""
+    """The standard fault mix (docs/robustness.md): 20% frames dropped,
+    time-stamp jitter of 10% of the interval, 1% frames with one joint off
+    by 1 deg, 5% with one outlier point at 100 sigma, 2% frame-wide
+    garbage."""
     s = world.scenario
     return [drop(0.20), jitter(world, 0.10), joint_glitch(0.01, np.radians(1.0)),
             outlier_point(0.05, 100 * world.setup.rig.image_sigma),

@@ -200,10 +200,10 @@ def normalised_error(world, est):
 
 @pytest.mark.parametrize("config, seed", [("paper", 0), ("puma560", 2)])
 def test_fault_injection_is_counted_and_costs_little(config, seed):
-    """Issue 7's fault mix at N = 300: every fault counted under its reason,
-    frame by frame; the faulty run's NEES below its 99.9% chi2 quantile and
-    its 1-sigma within 1.5x of the clean run's (20% of the frames are gone:
-    sqrt(1 / 0.8) = 1.12x expected)."""
+    """The standard fault mix (``standard_faults``) at N = 300: every fault
+    counted under its reason, frame by frame; the faulty run's NEES below
+    its 99.9% chi2 quantile and its 1-sigma within 1.5x of the clean run's
+    (20% of the frames are gone: sqrt(1 / 0.8) = 1.12x expected)."""
     from pathlib import Path
     cfg = oc.load_config(Path(__file__).resolve().parents[1] / "demos" / f"{config}.toml")
     world = build_world(cfg.scenario)
