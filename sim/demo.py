@@ -64,34 +64,35 @@ class Progress:
         self.out.flush()
 
 
-def run_demo(cfg: Config, rrd=None, spawn: bool = False, samples: int | None = None,
-             seed: int | None = None, every: int = 1, progress=None, *,
-             connect: str | None = None, rate: float | None = None) -> DemoResult:
+def run_demo(cfg: Config, rrd=None, viewer: str | None = None, samples: int | None = None,
+             seed: int | None = None, every: int = 1, progress=None,
+             rate: float | None = None) -> DemoResult:
     """Stream the scenario through a Calibrator, recording to ``rrd`` and/or a
-    live viewer, one it starts (``spawn``) or one running at the gRPC url
-    ``connect`` (neither: no recording). ``rate``: frames per second sent
-    to the recording (:func:`.pacing.frame_rate`; None: real time to a
-    viewer, as fast as possible to a file), each frame's rows sent at its
-    slot (:class:`.pacing.Pacer`)."""
+    live ``viewer``: ``"spawn"`` (one it starts) or the gRPC url of one
+    running (neither: no recording). ``rate``: frames per second sent to
+    the recording (:func:`.pacing.frame_rate`; None: real time to a viewer,
+    as fast as possible to a file), each frame's rows sent at its slot
+    (:class:`.pacing.Pacer`)."""
     t0 = time.perf_counter()
     scenario = cfg.scenario if seed is None else dataclasses.replace(cfg.scenario, seed=seed)
     world = build_world(scenario)
     total = scenario.samples if samples is None else samples
     cal = oc.Calibrator(world.setup, cfg)
-    live = spawn or connect is not None
-    rec = open_recording(rrd, spawn, connect=connect) if rrd is not None or live else None
-    pacer = Pacer(frame_rate(rate, live, scenario.sample_interval) if rec is not None else 0.0)
+    rec = None
+    if rrd is not None or viewer is not None:
+        rec = open_recording(rrd, viewer == "spawn",
+                             connect=None if viewer in (None, "spawn") else viewer)
+    pacer = Pacer(frame_rate(rate, viewer is not None, scenario.sample_interval)
+                  if rec is not None else 0.0)
     # truth in the gauge of the base four until the rank test says more
-    names = cal.params.names
-    mount = cal.params.mount
+    names, mount = cal.params.names, cal.params.mount
     truth = truth_for(world, BASE_PARAMETERS, mount).errors
     recorder = None
     if rec is not None:
         recorder = Recorder(world.setup, rec, truth=truth,
                             true_motion=world.truth()["motion"], every=every)
     used, used_at = [], []
-    pinned = None
-    est = None
+    pinned = est = None
     for k, s in enumerate(stream(world, samples=total)):
         est = cal.step(s)
         if est.accepted:
@@ -111,23 +112,33 @@ def run_demo(cfg: Config, rrd=None, spawn: bool = False, samples: int | None = N
             progress(k + 1, est)
     if est is None:
         raise oc.ConfigError("[scenario] samples: the demo needs at least one frame")
-    bound = {n: None for n in names}
-    if used and cal.motion_point() is not None:
-        window = cfg.filter.identification_frames(world.setup.motion_model)
-        counts = [j + 1 for j, k in enumerate(used_at) if k % every == 0 and j + 1 >= window]
-        errors = np.array([truth[n] for n in names])
-        history = crlb_history(world.setup, used, true_motion_point(world), errors,
-                               counts or [len(used)], cfg.filter.identifiability_threshold,
-                               mount)
-        bound = {n: (None if v is None or not np.isfinite(v[-1]) else float(v[-1]))
-                 for n, v in history.items()}
-        if recorder is not None and counts:
-            ks = [used_at[c - 1] for c in counts]
-            recorder.log_bound(ks, [used[c - 1].t for c in counts], history)
+    bound = _bound(cfg, world, cal, (used, used_at), truth, every, recorder)
     if recorder is not None:
         recorder.finish()
         rec.disconnect()
     return DemoResult(world, cal, est, truth, bound, total, time.perf_counter() - t0)
+
+
+def _bound(cfg, world, cal, frames, truth, every, recorder) -> dict:
+    """Name -> the Cramér-Rao bound at the truth on the frames the calibrator
+    used (``frames``: them and their indices; None where not determined),
+    its history from the rank test's window on logged into ``recorder``
+    (every ``every``-th frame) when there is one."""
+    used, used_at = frames
+    names = cal.params.names
+    if not used or cal.motion_point() is None:
+        return dict.fromkeys(names)
+    window = cfg.filter.identification_frames(world.setup.motion_model)
+    counts = [j + 1 for j, k in enumerate(used_at) if k % every == 0 and j + 1 >= window]
+    errors = np.array([truth[n] for n in names])
+    history = crlb_history(world.setup, used, true_motion_point(world), errors,
+                           counts or [len(used)], cfg.filter.identifiability_threshold,
+                           cal.params.mount)
+    if recorder is not None and counts:
+        ks = [used_at[c - 1] for c in counts]
+        recorder.log_bound(ks, [used[c - 1].t for c in counts], history)
+    return {n: (None if v is None or not np.isfinite(v[-1]) else float(v[-1]))
+            for n, v in history.items()}
 
 
 def _fmt(value, scale):
@@ -179,9 +190,9 @@ def _run(args) -> int:
     check_output("--rrd", rrd)
     connect = None if args.connect is None else viewer_url(args.connect)
     total = cfg.scenario.samples if args.samples is None else args.samples
-    r = run_demo(cfg, rrd=rrd, spawn=args.spawn, samples=args.samples, seed=args.seed,
-                 every=args.log_every, progress=Progress(total), connect=connect,
-                 rate=args.rate)
+    r = run_demo(cfg, rrd=rrd, viewer="spawn" if args.spawn else connect,
+                 samples=args.samples, seed=args.seed, every=args.log_every,
+                 progress=Progress(total), rate=args.rate)
     cal, s = r.calibrator, r.world.scenario
     print(f"onlinecal demo: {s.robot.model}, {r.frames} frames "
           f"({cal.used} used, {sum(cal.rejected.values())} rejected), estimator "

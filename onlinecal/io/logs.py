@@ -39,8 +39,10 @@ __all__ = ["DeviceLog", "RecordedLog", "dumps_toml", "read_log", "read_truth", "
            "write_device_log", "write_log", "write_pixel_log"]
 
 SAMPLE_KEYS = ("t", "q", "uv_left", "uv_right")
-#: the arrays of a log of pixel cameras
+#: the arrays of a log of pixel cameras, and those it may hold beside them
+#: (with the joint stream's ``joint_t``, ``joint_q``)
 PIXEL_KEYS = ("t", "q", "qdot", "pixels")
+OPTIONAL_PIXEL_KEYS = ("qddot", "pixel_scale", "images_skipped")
 
 
 @dataclass(frozen=True, eq=False)
@@ -166,18 +168,18 @@ def write_log(logdir, setup: Setup, t, q, uv_left, uv_right, truth: Mapping | No
 
 
 def write_pixel_log(logdir, setup: Setup, t, q, qdot, pixels, truth: Mapping | None = None,
-                    qddot=None, joints: JointStream | None = None, pixel_scale=None,
-                    images_skipped=None):
+                    joints: JointStream | None = None, **optional):
     """Write a recorded log directory of a setup of pixel cameras (created if
-    needed); ``qddot`` (N, n), the joint accelerations, ``joints``, the
-    joint stream they were read from, ``pixel_scale`` (N, C, P), the
-    corners' noise scales, and ``images_skipped`` (N, C), the images that
-    could not be read, are optional."""
+    needed); ``joints``, the joint stream the frames' joints were read
+    from, and the ``optional`` per-frame arrays (``OPTIONAL_PIXEL_KEYS``:
+    ``qddot`` (N, n), the joint accelerations, ``pixel_scale`` (N, C, P),
+    the corners' noise scales, ``images_skipped`` (N, C), the images that
+    could not be read; None: left out) are optional."""
+    unknown = set(optional) - set(OPTIONAL_PIXEL_KEYS)
+    if unknown:
+        raise TypeError(f"write_pixel_log: unknown arrays {sorted(unknown)}")
     arrays = dict(zip(PIXEL_KEYS, (t, q, qdot, pixels)))
-    for key, value in (("qddot", qddot), ("pixel_scale", pixel_scale),
-                       ("images_skipped", images_skipped)):
-        if value is not None:
-            arrays[key] = value
+    arrays.update((k, v) for k, v in optional.items() if v is not None)
     if joints is not None:
         arrays["joint_t"], arrays["joint_q"] = joints.t, joints.q
     _write(logdir, setup, arrays, truth)
@@ -251,8 +253,8 @@ def read_log(logdir) -> RecordedLog | DeviceLog:
         return DeviceLog(setup, t, arrays["q"], arrays[setup.kind], arrays.get("cov"))
     pixels = isinstance(setup.rig, CameraRig)
     keys = PIXEL_KEYS if pixels else SAMPLE_KEYS
-    arrays = _arrays(path, keys, optional=("qddot", "joint_t", "joint_q", "pixel_scale",
-                                           "images_skipped") if pixels else ())
+    arrays = _arrays(path, keys, optional=OPTIONAL_PIXEL_KEYS + ("joint_t", "joint_q")
+                     if pixels else ())
     t = arrays["t"]
     N, P = t.shape[0] if t.ndim == 1 else -1, setup.object_points.shape[0]
     images = {"pixels": (N, len(setup.rig), P, 2), "qdot": (N, n), "qddot": (N, n),
