@@ -24,6 +24,9 @@ from .identifiability import rank_test
 __all__ = ["NOMINAL", "device_scores", "held_out", "image_scores", "nominal_fit",
            "nominal_motion"]
 
+#: the nominal motion fit's evaluation cap, far above what it takes to converge
+NOMINAL_EVALUATIONS = 500
+
 #: what "before" is (``result.json`` ``validation.before``), per kind of log
 NOMINAL = {
     "device": "nominal arm (link errors 0), the two device poses fitted alone to the used "
@@ -82,7 +85,7 @@ def nominal_motion(setup: Setup, frames, ref: MotionPoint, noise: NoiseModel, th
     mount = [layout.dim + k for k, n in enumerate(params.names)
              if n in params.priority and ident.identifiable[n]]
     point, e, _, _ = fit(setup, layout, frames, ref, e0, np.array(motion + mount),
-                         params=params, noise=noise)
+                         params=params, noise=noise, max_nfev=NOMINAL_EVALUATIONS)
     return point, e
 
 
