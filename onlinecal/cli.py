@@ -140,11 +140,9 @@ def calibrate_log(logdir, args) -> dict:
     cal = Calibrator(setup, cfg)
     recorder = None
     if args.rrd:
-        if isinstance(log, DeviceLog):
-            raise LogError(f"{logdir}: --rrd records camera logs only")
-        from .viz.recorder import Recorder, open_recording
+        from .viz.recorder import open_recording, recorder_for
         recording = open_recording(args.rrd, with_truth=False)
-        recorder = Recorder(setup, recording, every=args.log_every)
+        recorder = recorder_for(setup, recording, every=args.log_every)
     history, used = [], []
     for k, s in enumerate(training):
         est = cal.step(s)
@@ -328,7 +326,8 @@ def _validation(setup, cfg, used, samples, held, cal, est, ref) -> dict:
         params = ParameterSet(setup.robot, fc.estimate_mount,
                               time_offset=fc.estimate_time_offset)
         after = v.image_scores(setup, test, ref, params, params.vector(_estimated(est)))
-    out = {"frames": len(test), "before": v.NOMINAL["device" if cal.device else "camera"]}
+    kind = "device" if isinstance(setup, DeviceSetup) else "camera"
+    out = {"frames": len(test), "before": v.NOMINAL[kind]}
     for key in before:
         out[f"{key}_before"], out[f"{key}_after"] = before[key], after[key]
     return out

@@ -11,6 +11,7 @@ from scipy.optimize import least_squares
 from onlinecal.cli import main
 from onlinecal.estimators import validation
 from onlinecal.estimators.device.fit import fit_device
+from onlinecal.factors.device import DeviceFactor
 from onlinecal.io.logs import write_device_log
 from onlinecal.model.config import FilterConfig
 from onlinecal_sim.devices import DeviceScenario, build_device_world
@@ -31,7 +32,7 @@ def tracker():
 def plain_fit(setup, frames) -> np.ndarray:
     """The device poses fitted alone by scipy's Levenberg-Marquardt on the
     raw position residuals (link errors held at 0), to convergence."""
-    factor, n4 = setup.factor(), 4 * setup.robot.n
+    factor, n4 = DeviceFactor(setup), 4 * setup.robot.n
     q = np.array([f.q for f in frames])
     z = np.array([f.z for f in frames])
 
