@@ -196,6 +196,9 @@ class CameraRig:
     def __len__(self) -> int:
         return len(self.cameras)
 
+    #: its image points are raw pixel coordinates (``Sample.pixels``)
+    in_pixels = True
+
     def tables(self) -> dict:
         """The rig's ``setup.toml`` tables: ``[cameras] pixel_sigma`` and a
         ``[[camera]]`` table per camera."""

@@ -50,6 +50,9 @@ class StereoRig:
         # Rig -> camera maps, stacked (2, 4, 4): the per-frame hot path uses them.
         object.__setattr__(self, "_to_camera", invert(np.stack([self.left, self.right])))
 
+    #: its image points are in image-plane units (``Sample.uv_left``/``uv_right``)
+    in_pixels = False
+
     def tables(self) -> dict:
         """The rig's ``setup.toml`` table, ``[stereo]``."""
         return {"stereo": {"focal_length": self.focal_length, "image_sigma": self.image_sigma,
