@@ -29,7 +29,6 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import LogError
-from ..model.cameras import CameraRig
 from ..model.devices import DeviceSetup, Measurement
 from ..model.sample import Sample
 from ..model.setup import Setup, load_setup
@@ -251,7 +250,7 @@ def read_log(logdir) -> RecordedLog | DeviceLog:
                                      "cov": (N, m, m)},
                       f"N samples, n = {n} joints and a {setup.kind} measurement")
         return DeviceLog(setup, t, arrays["q"], arrays[setup.kind], arrays.get("cov"))
-    pixels = isinstance(setup.rig, CameraRig)
+    pixels = setup.rig.in_pixels
     keys = PIXEL_KEYS if pixels else SAMPLE_KEYS
     arrays = _arrays(path, keys, optional=OPTIONAL_PIXEL_KEYS + ("joint_t", "joint_q")
                      if pixels else ())

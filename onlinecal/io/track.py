@@ -33,7 +33,7 @@ import cv2
 import numpy as np
 
 from ..errors import LogError, SetupError
-from ..model.cameras import Camera, CameraRig
+from ..model.cameras import Camera
 from ..model.setup import Setup
 from .corner_noise import corner_scales
 from .corners import cell_widths, refine_by_edges
@@ -111,7 +111,7 @@ class CornerDetector:
 
 
 def _checked(setup: Setup) -> None:
-    if not isinstance(setup.rig, CameraRig):
+    if not setup.rig.in_pixels:
         raise SetupError("camera: onlinecal track needs [[camera]] tables (pixel cameras), "
                          "not [stereo]")
     if setup.markers is None:

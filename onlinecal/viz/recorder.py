@@ -48,7 +48,6 @@ import rerun.blueprint as rrb
 from scipy.stats import chi2
 
 from ..errors import OnlinecalError
-from ..model.cameras import CameraRig
 from ..model.devices import DeviceSetup
 from ..model.dynamics import MotionLayout
 from ..model.kinematics import MOUNT_PARAMETERS, PARAMETER_GROUPS
@@ -503,7 +502,7 @@ class Recorder(RunRecorder):
         super().__init__(stream, setup.robot.parameter_names + MOUNT_PARAMETERS, truth, every,
                          flush_every)
         self.setup = setup
-        self._pixels = isinstance(setup.rig, CameraRig)
+        self._pixels = setup.rig.in_pixels
         self.true_motion = true_motion
         self._time_offset = False           # the time offset's plot in the layout
         self._centroids: list[np.ndarray] = []
