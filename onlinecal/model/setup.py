@@ -74,6 +74,10 @@ class Setup:
             m.string("kind", choices=("image_points",))
             m.done()
         r = top.sub("robot", required=True)
+        if r.has("urdf"):
+            r.fail("urdf", "camera setups take the arm as a modified-DH table (alpha, a, "
+                           "theta_offset, d) for now; a URDF arm calibrates from a device log "
+                           "([measurement] kind = \"pose\" or \"position\")")
         robot = read_robot(r)
         names = _joint_names(r, robot.n)
         r.done()
