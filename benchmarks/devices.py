@@ -1,7 +1,7 @@
 """Efficiency and consistency of the device estimator (pose and position
 measurements), online and in batch, with the noise known and estimated.
 
-    python -m benchmarks.devices [--runs 50] [--samples 100]
+    python -m benchmarks.devices [--runs 50] [--samples 100] [--workers N] [--ray [ADDRESS]]
 
 Monte Carlo over ``--runs`` noise draws on one joint schedule per case
 (:mod:`onlinecal_sim.devices`): per estimated parameter the RMS error over
@@ -9,28 +9,37 @@ its Cramér-Rao bound (at the truth, under the true noise), the sampling
 spread an exactly efficient estimator shows over as many runs, the online
 estimate against the batch maximum likelihood of the same frames (median
 |difference| / bound), the mean NEES against its 95% band and the
-estimated noise.
+estimated noise. The runs go to ``--workers`` local processes or Ray with
+the same numbers (``ms/frame`` is then the wall time per frame of them all).
 """
 
 from __future__ import annotations
 
 import argparse
 import time
+from functools import partial
 
 import numpy as np
 
 import onlinecal as oc
 from onlinecal_sim.devices import DeviceScenario, build_device_world, device_bound, run_device
-from onlinecal_sim.study import efficient_ratios, nees_band
+from onlinecal_sim.study import (
+    SERIAL,
+    Executor,
+    add_executor_arguments,
+    efficient_ratios,
+    nees_band,
+)
 
 CASES = (("pose", "flange"), ("position", "world"))
 
 
-def study(kind: str, sensor: str, auto: bool, runs: int, samples: int) -> dict:
+def study(kind: str, sensor: str, auto: bool, runs: int, samples: int,
+          executor: Executor = SERIAL) -> dict:
     world = build_device_world(DeviceScenario(kind=kind, sensor=sensor, estimate_noise=auto,
                                               samples=samples))
     t0 = time.perf_counter()
-    out = [run_device(world, k) for k in range(runs)]
+    out = executor.map(partial(run_device, world), range(runs))
     seconds = time.perf_counter() - t0
     active = out[0].active
     truth = world.gauge_errors[active]
@@ -69,6 +78,7 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--runs", type=int, default=50)
     p.add_argument("--samples", type=int, default=100)
+    add_executor_arguments(p)
     args = p.parse_args(argv)
     print(f"{args.runs} runs x {args.samples} frames per case; bounds at the truth")
     print(f"{'case':>16} {'noise':>6} {'k':>3} {'RMS/CRLB med':>12} {'max':>6} "
@@ -76,7 +86,7 @@ def main(argv=None) -> int:
           f"{'95% band':>15} {'ms/frame':>8}  estimated noise (median)")
     for kind, sensor in CASES:
         for auto in (False, True):
-            r = study(kind, sensor, auto, args.runs, args.samples)
+            r = study(kind, sensor, auto, args.runs, args.samples, Executor.from_args(args))
             lo, hi = r["band"]
             noise = ", ".join(f"{g} {v:.4g}" for g, v in r["sigmas"].items()) if auto else "-"
             print(f"{kind + '/' + sensor:>16} {'auto' if auto else 'known':>6} {r['k']:3d} "

@@ -1,6 +1,7 @@
 """Efficiency and consistency of the full-information calibrator.
 
     python -m benchmarks.efficiency [--runs 50] [--samples 200] [--scenarios paper,puma560,panda]
+                                    [--workers N] [--ray [ADDRESS]]
 
 Scenarios: the demo configs paper, puma560, panda, and handeye (mount
 unknown), precession, static on the paper arm.
@@ -9,7 +10,9 @@ Monte Carlo over ``--runs`` noise draws on the fixed schedule of each demo
 config: RMS error / Cramér-Rao bound per identifiable parameter at N = 50
 and N, mean NEES and NIS against their two-sided 95% chi-square bands, the
 online estimate against the batch maximum-likelihood fit of the same data
-(in bounds), and the convergence figures on the paper scenario.
+(in bounds), and the convergence figures on the paper scenario. The runs
+go to ``--workers`` local processes or Ray with the same numbers
+(``onlinecal_sim.study.Executor``).
 """
 
 from __future__ import annotations
@@ -21,11 +24,14 @@ import numpy as np
 
 from onlinecal_sim import build_world, demo_config
 from onlinecal_sim.study import (
+    SERIAL,
+    Executor,
+    add_executor_arguments,
     batch_reference,
     bound,
     efficient_ratios,
     nees_band,
-    run_online,
+    online_runs,
     truth_for,
 )
 
@@ -36,13 +42,14 @@ def is_angle(name: str) -> bool:
     return name.startswith(("theta", "alpha", "mount_r"))
 
 
-def study(name: str, runs: int, samples: int, batch: bool = True, first_seed: int = 0):
+def study(name: str, runs: int, samples: int, batch: bool = True, first_seed: int = 0,
+          executor: Executor = SERIAL):
     cfg = demo_config(name)
     world = build_world(cfg.scenario)
     checkpoints = sorted({15, 30, 50, samples})
     t0 = time.time()
-    out = [run_online(world, cfg, samples, checkpoints, noise_seed=first_seed + k,
-                      keep_frames=(batch or k == 0)) for k in range(runs)]
+    out = online_runs(world, cfg, samples, checkpoints, range(first_seed, first_seed + runs),
+                      batch, executor)
     first = out[0]
     names = first.names
     params = first.calibrator.params
@@ -126,9 +133,11 @@ def main(argv=None):
     ap.add_argument("--first-seed", type=int, default=0,
                     help="noise seeds first_seed .. first_seed + runs - 1 (default 0): "
                          "a replication with fresh draws")
+    add_executor_arguments(ap)
     args = ap.parse_args(argv)
     for name in args.scenarios.split(","):
-        study(name, args.runs, args.samples, batch=not args.no_batch, first_seed=args.first_seed)
+        study(name, args.runs, args.samples, batch=not args.no_batch, first_seed=args.first_seed,
+              executor=Executor.from_args(args))
 
 
 if __name__ == "__main__":

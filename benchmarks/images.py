@@ -2,6 +2,7 @@
 
     python -m benchmarks.images [--frames 200] [--cameras 2] [--refinement edges]
                                 [--blur 0.8] [--noise 3] [--distortion radtan] [--out DIR]
+                                [--workers N] [--ray [ADDRESS]]
 
 The object is a cube of side 24 with an AprilTag 36h11 marker on each
 face (24 object points); the cameras are 640x480 with a wide-angle radtan
@@ -15,7 +16,9 @@ coordinate, mean signed error along the marker's outward diagonal, max;
 and by the corners' noise scale, ``onlinecal.io.corner_noise``), the
 times, each identifiable link error in Cramér-Rao bounds at the measured
 noise (every corner at the RMS error) and at each corner's noise (the
-RMS times its scale), the NIS and NEES, and the auto noise estimate.
+RMS times its scale), the NIS and NEES, and the auto noise estimate. The
+two calibrations go to ``--workers`` local processes or Ray with the same
+numbers.
 """
 
 from __future__ import annotations
@@ -24,6 +27,7 @@ import argparse
 import dataclasses
 import tempfile
 import time
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -32,7 +36,7 @@ import onlinecal as oc
 from onlinecal.io.logs import read_log
 from onlinecal.io.track import REFINEMENTS, track
 from onlinecal_sim.images import RADTAN, image_world, write_frames
-from onlinecal_sim.study import bound, run_online, truth_for
+from onlinecal_sim.study import Executor, add_executor_arguments, bound, run_online, truth_for
 
 
 def corner_errors(tracked, exact, visible):
@@ -64,6 +68,7 @@ def main(argv=None) -> None:
     ap.add_argument("--noise", type=float, default=3.0, help="sensor noise, grey levels")
     ap.add_argument("--distortion", default="radtan", choices=("radtan", "none"))
     ap.add_argument("--out", help="folder for the frames and the log (default: a temporary one)")
+    add_executor_arguments(ap)
     args = ap.parse_args(argv)
     out = Path(args.out or tempfile.mkdtemp(prefix="onlinecal-images-"))
     world = image_world(args.cameras, distortion=args.distortion,
@@ -76,9 +81,9 @@ def main(argv=None) -> None:
     found, err, radial = corner_errors(tracked.pixels, exact, visible)
     sigma = float(np.sqrt(np.mean(err ** 2)))
     log = read_log(out / "log")
-    run, measured = calibrate(world, log, sigma, args.frames)
+    (run, measured), (auto, _) = Executor.from_args(args).map(
+        partial(calibrate, world, log, frames=args.frames), (sigma, None))
     t3 = time.perf_counter()
-    auto, _ = calibrate(world, log, None, args.frames)
     names = run.names
     truth = truth_for(measured, [n for n in run.calibrator.params.names if n not in names])
     e = run.estimates[args.frames] - truth.vector(names)
@@ -97,7 +102,7 @@ def main(argv=None) -> None:
     print("by noise scale (scale: corners, RMS px, RMS over scale): " + "; ".join(
           f"{v:.3f}: {int((scale == v).sum())}, {np.sqrt(np.mean(err[scale == v] ** 2)):.4f}, "
           f"{np.sqrt(np.mean(err[scale == v] ** 2)) / v:.3f}" for v in np.unique(scale)))
-    print(f"render {t1 - t0:.1f} s, track {t2 - t1:.1f} s, calibrate {t3 - t2:.1f} s; "
+    print(f"render {t1 - t0:.1f} s, track {t2 - t1:.1f} s, calibrate (both) {t3 - t2:.1f} s; "
           f"{run.calibrator.used} used, rejected {dict(run.calibrator.rejected)}")
     for label, frames in bounds.items():
         b = np.array([bound(measured, frames, truth)[n] for n in names])

@@ -4,19 +4,27 @@ of the benchmarks and of the tests' fast versions.
 Every study runs on a fixed joint schedule (the scenario seed) and draws the
 image noise afresh per run (``noise_seed``), so the Cramér-Rao bound of the
 schedule is one number per parameter.
+
+The runs of a study are independent tasks, each seeded by its own run
+number: an :class:`Executor` runs them in this process, on local worker
+processes or on Ray (``--workers`` / ``--ray``, :func:`add_executor_arguments`),
+and the numbers are the same in each case.
 """
 
 from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
+from functools import partial
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 from scipy.stats import chi2
 
 import onlinecal as oc
+from onlinecal.cli import positive_int
 from onlinecal.estimators.batch import calibrate_batch, crlb
+from onlinecal.io.parallel import run_tasks
 from onlinecal.model.config import Config, FilterConfig, Scenario
 from onlinecal.model.dynamics import MotionLayout, MotionPoint, motion_point
 from onlinecal.model.parameters import ParameterSet
@@ -24,10 +32,41 @@ from onlinecal.model.parameters import ParameterSet
 from .scenario import BASE_PARAMETERS, World, build_world, equivalent_errors
 from .stream import stream
 
-__all__ = ["InitialisationTrial", "Run", "Truth", "bound", "efficient_ratios",
-           "initialisation_trial", "mean_nees",
-           "monte_carlo", "nees_band", "nis_total", "numerics_watch", "run_online",
+__all__ = ["SERIAL", "Executor", "InitialisationTrial", "Run", "Truth", "add_executor_arguments",
+           "bound", "efficient_ratios", "initialisation_trial", "mean_nees", "monte_carlo",
+           "nees_band", "nis_total", "numerics_watch", "online_runs", "run_online",
            "true_motion_point", "two_stage_batch"]
+
+
+@dataclass(frozen=True)
+class Executor:
+    """Where a study's runs go: ``workers`` local processes (1: this
+    process), or a Ray cluster (``ray``: ``""`` a local one, else its
+    address; :func:`onlinecal.io.parallel.run_tasks`)."""
+    workers: int | None = 1
+    ray: str | None = None
+
+    def map(self, function, items) -> list:
+        """``[function(x) for x in items]``, in order."""
+        return run_tasks(function, items, self.workers, self.ray)
+
+    @classmethod
+    def from_args(cls, args) -> Executor:
+        """The executor of :func:`add_executor_arguments`' options."""
+        return cls(args.workers or (None if args.ray is not None else 1), args.ray)
+
+
+SERIAL = Executor()
+
+
+def add_executor_arguments(parser) -> None:
+    """A study's ``--workers N`` and ``--ray [ADDRESS]``."""
+    parser.add_argument("--workers", type=positive_int, metavar="N",
+                        help="runs on N local worker processes (default: in this process); "
+                             "with --ray and no address, the local cluster's CPUs. The "
+                             "numbers are the serial ones: each run has its own seed")
+    parser.add_argument("--ray", nargs="?", const="", metavar="ADDRESS",
+                        help="runs as Ray tasks: on a local cluster, or the one at ADDRESS")
 
 
 @dataclass(frozen=True)
@@ -94,17 +133,29 @@ def run_online(world: World, cfg: Config, samples: int, checkpoints, noise_seed=
                motion)
 
 
+def _online_task(world: World, cfg: Config, samples: int, checkpoints, task) -> Run:
+    seed, keep = task
+    return run_online(world, cfg, samples, checkpoints, noise_seed=seed, keep_frames=keep)
+
+
+def online_runs(world: World, cfg: Config, samples: int, checkpoints, seeds, keep=False,
+                executor: Executor = SERIAL) -> list[Run]:
+    """:func:`run_online` for each noise seed of ``seeds``, frames kept for
+    the first (all with ``keep``), on ``executor``."""
+    tasks = [(seed, keep or k == 0) for k, seed in enumerate(seeds)]
+    return executor.map(partial(_online_task, world, cfg, samples, checkpoints), tasks)
+
+
 def monte_carlo(runs: int, samples: int, checkpoints, filter_cfg=None, keep=False,
-                world: World | None = None, **changes):
+                world: World | None = None, executor: Executor = SERIAL, **changes):
     """``runs`` online runs (noise seeds 0..runs-1) on the default scenario
     with ``changes`` (or on ``world``), frames kept for run 0 (all with
-    ``keep``). Returns ``(world, runs, names, truth)``: the identifiable names
-    at the last checkpoint and the truth in that gauge."""
+    ``keep``), on ``executor``. Returns ``(world, runs, names, truth)``: the
+    identifiable names at the last checkpoint and the truth in that gauge."""
     if world is None:
         world = build_world(dataclasses.replace(Scenario(), **changes))
     cfg = Config(scenario=world.scenario, filter=filter_cfg or FilterConfig())
-    out = [run_online(world, cfg, samples, checkpoints, noise_seed=k, keep_frames=keep or k == 0)
-           for k in range(runs)]
+    out = online_runs(world, cfg, samples, checkpoints, range(runs), keep, executor)
     names = out[0].names
     params = out[0].calibrator.params
     truth = truth_for(world, [n for n in params.names if n not in names], params.mount)

@@ -3,16 +3,20 @@ byte for byte the single command's, on local worker processes and on a
 local Ray cluster, without compiling a kernel in a worker; fleet.json as
 specified; a bad log reported while the others complete (exit 1); the
 argument errors (exit 2); ``--compare`` naming exactly the parameter that
-changed between two simulated shifts of one arm."""
+changed between two simulated shifts of one arm. A study's runs on the
+same executors give the serial numbers."""
 
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 import onlinecal as oc
 from onlinecal.cli import main
+from onlinecal_sim import build_world, demo_config
 from onlinecal_sim.cli import write_simulated_log
+from onlinecal_sim.study import SERIAL, Executor, online_runs
 
 PACKAGE = Path(oc.__file__).parent
 
@@ -31,6 +35,15 @@ def arms(tmp_path_factory):
         logs.append(log)
         alone[log.name] = (root / f"arm{seed}.json").read_bytes()
     return logs, alone
+
+
+@pytest.fixture(scope="module")
+def ray_cluster():
+    """A local Ray cluster of two worker CPUs for this module's Ray tests."""
+    ray = pytest.importorskip("ray", reason="ray is not installed (the 'ray' extra)")
+    ray.init(num_cpus=2, include_dashboard=False, logging_level="warning")
+    yield ray
+    ray.shutdown()
 
 
 @pytest.fixture
@@ -94,18 +107,16 @@ def test_a_bad_log_among_good_ones_exits_1_with_its_error(tmp_path, arms, bad_lo
     _check_bad(report, bad_log, capsys)
 
 
-def test_a_local_ray_cluster_of_two_workers_gives_the_same(tmp_path, arms, bad_log, capsys):
-    """The four logs and a bad one as Ray tasks on ``ray.init(num_cpus=2)``."""
-    ray = pytest.importorskip("ray", reason="ray is not installed (the 'ray' extra)")
+def test_a_local_ray_cluster_of_two_workers_gives_the_same(tmp_path, arms, bad_log, capsys,
+                                                           ray_cluster):
+    """The four logs and a bad one as Ray tasks on ``ray.init(num_cpus=2)``
+    (``--ray`` uses the cluster this process joined)."""
     logs, alone = arms
-    ray.init(num_cpus=2, include_dashboard=False, logging_level="warning")
-    try:
-        before = _kernel_cache_files()
-        code = main(["calibrate", *map(str, logs), str(bad_log), "--out-dir",
-                     str(tmp_path / "out"), "--ray"])
-        assert _kernel_cache_files() == before
-    finally:
-        ray.shutdown()
+    before = _kernel_cache_files()
+    code = main(["calibrate", *map(str, logs), str(bad_log), "--out-dir",
+                 str(tmp_path / "out"), "--ray"])
+    assert _kernel_cache_files() == before
+    assert ray_cluster.is_initialized()
     assert code == 1
     capsys.readouterr()
     _check_bad(_check_fleet(tmp_path / "out", alone, bad_log), bad_log, capsys)
@@ -169,3 +180,38 @@ def test_two_logs_of_one_name_exit_2(tmp_path, arms, capsys):
     other.mkdir()
     assert main(["calibrate", str(logs[0]), str(other), "--out-dir", str(tmp_path / "D")]) == 2
     assert f"logs named ['{logs[0].name}'] more than once" in capsys.readouterr().err
+
+
+def _same_runs(a, b) -> None:
+    """Two lists of study runs with identical numbers."""
+    assert len(a) == len(b)
+    for x, y in zip(a, b):
+        assert x.names == y.names and x.nis == y.nis and x.nis_dof == y.nis_dof
+        for k in x.estimates:
+            assert np.array_equal(x.estimates[k], y.estimates[k])
+            assert np.array_equal(x.cov[k], y.cov[k])
+
+
+@pytest.fixture(scope="module")
+def study():
+    """Three runs of the paper scenario (40 frames, noise seeds 5-7) in this
+    process, and how to run them elsewhere."""
+    cfg = demo_config("paper")
+    world = build_world(cfg.scenario)
+
+    def runs(executor):
+        return online_runs(world, cfg, 40, (30, 40), range(5, 8), executor=executor)
+    serial = runs(SERIAL)
+    assert not np.array_equal(serial[0].estimates[40], serial[1].estimates[40])
+    return serial, runs
+
+
+def test_a_study_gives_the_serial_numbers_on_two_workers(study):
+    """Every estimate, covariance and NIS identical, in seed order."""
+    serial, runs = study
+    _same_runs(serial, runs(Executor(2)))
+
+
+def test_a_study_gives_the_serial_numbers_on_ray(study, ray_cluster):
+    serial, runs = study
+    _same_runs(serial, runs(Executor(None, "")))

@@ -48,6 +48,11 @@ def run_tasks(function: Callable, items: Iterable, workers: int | None = None,
         return list(pool.map(function, items))
 
 
+def _apply(function: Callable, item):
+    """A Ray task: ``function(item)`` (``function`` may be a ``functools.partial``)."""
+    return function(item)
+
+
 def _on_ray(function: Callable, items: list, workers: int | None, address: str) -> list:
     """:func:`run_tasks` on Ray: one task of one CPU per item."""
     try:
@@ -64,8 +69,8 @@ def _on_ray(function: Callable, items: list, workers: int | None, address: str) 
             raise OnlinecalError(f"--ray {address or '(local)'}: cannot start or join the "
                                  f"cluster ({e})") from None
     try:
-        task = ray.remote(function)
-        return ray.get([task.remote(x) for x in items])
+        task, shipped = ray.remote(_apply), ray.put(function)     # the function sent once
+        return ray.get([task.remote(shipped, x) for x in items])
     finally:
         if started:
             ray.shutdown()
