@@ -118,8 +118,7 @@ def calibrate_log(logdir, args) -> dict:
 
     from .calibrator import Calibrator
     from .io.logs import DeviceLog, read_log
-    from .io.result import export_robot, result_dict, write_history, write_result
-    from .io.urdf import write_urdf
+    from .io.result import result_dict, write_result
     from .model.config import load_config
 
     log = read_log(logdir)
@@ -165,6 +164,15 @@ def calibrate_log(logdir, args) -> dict:
     if held.any():
         result["validation"] = _validation(setup, cfg, used, samples, held, cal, est, ref)
     write_result(args.out, result)
+    _write_outputs(args, cal, history, est)
+    return result
+
+
+def _write_outputs(args, cal, history, est) -> None:
+    """``--history``, ``--export`` and ``--urdf`` of a calibrated log."""
+    from .io.result import export_robot, write_history
+    from .io.urdf import write_urdf
+
     if args.history:
         write_history(args.history, cal.params.names, history)
     corrected = cal.params.model(est.link_errors)
@@ -172,7 +180,6 @@ def calibrate_log(logdir, args) -> dict:
         export_robot(args.export, corrected)
     if args.urdf:
         write_urdf(args.urdf, corrected)
-    return result
 
 
 def _first_offset(setup, cfg, samples, held) -> float:
