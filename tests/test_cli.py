@@ -293,3 +293,19 @@ def test_a_file_of_the_wrong_kind_exits_2_in_one_line(tmp_path, capsys, logdir, 
     assert ("onlinecal track needs pixel cameras" if command == "track"
             else "not a config; --config takes") in err
     assert not any((tmp_path / n).exists() for n in ("t", "r.json", "s", "d.rrd"))
+
+
+@pytest.mark.parametrize("setup_of, samples_of", [("device", "stereo"), ("stereo", "device")])
+def test_a_log_whose_setup_and_samples_differ_in_kind_exits_2(tmp_path, capsys, logdir,
+                                                              device_setup, setup_of,
+                                                              samples_of):
+    """A log folder with one kind's setup.toml and another kind's samples.npz:
+    one line naming the missing array, what the setup needs and what the file holds."""
+    dirs = {"stereo": logdir, "device": device_setup.parent}
+    mixed = tmp_path / "mixed"
+    mixed.mkdir()
+    (mixed / "setup.toml").write_bytes((dirs[setup_of] / "setup.toml").read_bytes())
+    (mixed / "samples.npz").write_bytes((dirs[samples_of] / "samples.npz").read_bytes())
+    err = fails(capsys, "calibrate", mixed, "--out", tmp_path / "r.json")
+    assert f"{mixed}/samples.npz: missing array" in err
+    assert "the setup.toml beside it needs" in err and "the file holds ['t', 'q'," in err

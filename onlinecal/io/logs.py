@@ -210,10 +210,12 @@ def _arrays(path: Path, keys, optional=()) -> dict:
         with np.load(path, allow_pickle=False) as z:
             missing = [k for k in keys if k not in z.files]
             if missing:
-                raise LogError(f"{path}: missing array {missing[0]!r} "
-                               f"(this log holds {list(keys)})")
+                raise LogError(f"{path}: missing array {missing[0]!r} (the setup.toml beside "
+                               f"it needs {list(keys)}; the file holds {z.files})")
             return {k: np.asarray(z[k], dtype=np.float64) for k in (*keys, *optional)
                     if k in z.files}
+    except LogError:
+        raise
     except FileNotFoundError:
         raise LogError(f"{path}: file not found") from None
     except (zipfile.BadZipFile, EOFError, OSError, ValueError) as e:
