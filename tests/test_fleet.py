@@ -174,6 +174,21 @@ def test_bad_arguments_exit_2_in_one_line(tmp_path, arms, capsys, monkeypatch, c
     assert not (tmp_path / "D").exists()
 
 
+@pytest.mark.parametrize("address, message", [
+    ("127.0.0.1:1", "--ray 127.0.0.1:1: no Ray cluster answers there"),
+    ("nonsense", "--ray nonsense: expected HOST:PORT, ray://HOST:PORT or auto"),
+])
+def test_a_ray_address_where_no_cluster_answers_exits_2(tmp_path, arms, capsys, address,
+                                                        message):
+    pytest.importorskip("ray", reason="ray is not installed (the 'ray' extra)")
+    logs, _ = arms
+    assert main(["calibrate", *map(str, logs[:2]), "--out-dir", str(tmp_path / "D"), "--ray",
+                 address]) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and message in err, err
+    assert not (tmp_path / "D").exists()
+
+
 def test_two_logs_of_one_name_exit_2(tmp_path, arms, capsys):
     logs, _ = arms
     other = tmp_path / logs[0].name

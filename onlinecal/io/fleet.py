@@ -163,8 +163,8 @@ def calibrate_fleet(args) -> int:
     tasks = _tasks(args)
     old = _old_report(args.compare)
     load_config(args.config)                 # a bad config fails every log: say it once
-    Path(args.out_dir).mkdir(parents=True, exist_ok=True)
     outcomes = run_tasks(calibrate_task, tasks, args.workers, args.ray)
+    Path(args.out_dir).mkdir(parents=True, exist_ok=True)     # when every log failed
     moved = {} if old is None else _compare(args.compare, old, outcomes)
     report = {"logs": {o.name: {"ok": o.result is not None, "error": o.error,
                                 "result": f"{o.name}/{RESULT_FILE}" if o.result else None}

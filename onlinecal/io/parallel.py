@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import multiprocessing
 import os
+import socket
 from collections.abc import Callable, Iterable
 from concurrent.futures import ProcessPoolExecutor
 
@@ -48,6 +49,18 @@ def run_tasks(function: Callable, items: Iterable, workers: int | None = None,
         return list(pool.map(function, items))
 
 
+def _check_reachable(address: str, timeout: float = 10.0) -> None:
+    """Fail at once when nothing listens at a cluster's ``[ray://]host:port``
+    (Ray itself retries an unreachable address for minutes)."""
+    host, _, port = address.removeprefix("ray://").rpartition(":")
+    if not (host and port.isdigit()):
+        raise OnlinecalError(f"--ray {address}: expected HOST:PORT, ray://HOST:PORT or auto")
+    try:
+        socket.create_connection((host, int(port)), timeout=timeout).close()
+    except OSError as e:
+        raise OnlinecalError(f"--ray {address}: no Ray cluster answers there ({e})") from None
+
+
 def _apply(function: Callable, item):
     """A Ray task: ``function(item)`` (``function`` may be a ``functools.partial``)."""
     return function(item)
@@ -62,6 +75,8 @@ def _on_ray(function: Callable, items: list, workers: int | None, address: str) 
             from None
     started = not ray.is_initialized()
     if started:
+        if address and address != "auto":
+            _check_reachable(address)
         where = {"address": address} if address else {"num_cpus": workers}
         try:
             ray.init(**where, include_dashboard=False, logging_level="warning")
