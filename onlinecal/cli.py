@@ -121,7 +121,7 @@ def calibrate_log(logdir, args) -> dict:
 
     from .calibrator import Calibrator
     from .io.logs import DeviceLog, read_log
-    from .io.result import result_dict, write_history, write_result
+    from .io.result import result_dict, write_result
     from .model.config import load_config
 
     log = read_log(logdir)
@@ -165,20 +165,20 @@ def calibrate_log(logdir, args) -> dict:
     if held.any():
         result["validation"] = _validation(setup, cfg, used, samples, held, cal, est, ref)
     write_result(args.out, result)
-    if args.history:
-        write_history(args.history, cal.params.names, history)
-    _write_robots(logdir, args, cal, est)
+    _write_outputs(logdir, args, cal, history, est)
     return result
 
 
-def _write_robots(logdir, args, cal, est) -> None:
-    """The calibrated arm as asked: ``--export`` and ``--urdf`` (a modified-DH
-    arm's table and a fresh URDF of it), ``--urdf-out`` and
-    ``--kinematics-yaml`` (a URDF arm's own file with its joint origins
-    calibrated, and those origins as a yaml)."""
-    from .io.result import export_robot
+def _write_outputs(logdir, args, cal, history, est) -> None:
+    """``--history`` and the calibrated arm as asked: ``--export`` and
+    ``--urdf`` (a modified-DH arm's table and a fresh URDF of it),
+    ``--urdf-out`` and ``--kinematics-yaml`` (a URDF arm's own file with its
+    joint origins calibrated, and those origins as a yaml)."""
+    from .io.result import export_robot, write_history
     from .io.urdf import write_urdf
 
+    if args.history:
+        write_history(args.history, cal.params.names, history)
     source = getattr(cal.setup, "urdf", None)
     wanted = [o for o in ("export", "urdf") if getattr(args, o)]
     if source is not None and wanted:
