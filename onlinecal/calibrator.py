@@ -14,6 +14,7 @@ from scipy.spatial.transform import Rotation
 from .estimate import Snapshot
 from .estimators.contract import StepResult
 from .estimators.health import HealthMonitor
+from .estimators.planning import suggest
 from .estimators.registry import build_estimator
 from .factors import factor_for
 from .factors.base import numbers
@@ -315,6 +316,17 @@ class Calibrator:
         """The filter's covariance of the named parameters (those not
         estimated yet at their prior, ``Estimate.not_estimated``)."""
         return self._filter.link_covariance([self._names.index(n) for n in names])
+
+    def suggest(self, candidates, k: int = 1, travel_weight: float = 0.0, *, limits=None,
+                current=None):
+        """The k next-best of ``candidates`` (K, n) joint configurations given
+        every frame so far: an :class:`onlinecal.estimators.planning.Suggestion`
+        (``indices``, ``gain`` nats, ``predicted_std``, ``feasible``).
+        ``limits`` ``(lower, upper)`` joint bounds; ``travel_weight`` nats per
+        radian from ``current`` and between picks. Device setups; never
+        changes the calibrator (:mod:`onlinecal.estimators.planning`)."""
+        return suggest(self._filter, candidates, k, travel_weight, limits=limits,
+                       current=current)
 
     def corrected_robot(self):
         """The nominal robot with the current estimates (links, mount) applied."""

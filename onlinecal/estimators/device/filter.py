@@ -114,6 +114,11 @@ class DeviceFilter:
     def link_errors(self) -> np.ndarray:
         return self.e
 
+    @property
+    def window(self) -> tuple[Measurement, ...]:
+        """The frames buffered for the first fit (empty once it has run)."""
+        return tuple(self._window)
+
     def link_slots(self):
         return self.active, np.arange(self.active.size)
 

@@ -1,0 +1,171 @@
+"""Next-best configurations (``Calibrator.suggest``) on a simulated
+position device on the panda: the gain is the log-det formula, greedy
+comes close to an exchange-refined design, the predicted 1-sigma is what
+the filter reports after the picked frames, and infeasible candidates are
+never picked."""
+
+import numpy as np
+import pytest
+
+import onlinecal as oc
+from onlinecal.factors.device import DeviceFactor
+from onlinecal.model.devices import Measurement
+from onlinecal_sim.devices import DeviceScenario, build_device_world
+
+SCENARIO = DeviceScenario(robot="panda", kind="position", samples=45, seed=3)
+
+
+@pytest.fixture(scope="module")
+def world():
+    return build_device_world(SCENARIO)
+
+
+def _calibrator(world, frames):
+    cal = oc.Calibrator(world.setup)
+    for f in frames:
+        cal.step(f)
+    return cal
+
+
+@pytest.fixture(scope="module")
+def started(world):
+    """A calibrator past its first fit (45 frames; it fits at 40)."""
+    cal = _calibrator(world, world.frames(0))
+    assert cal.filter.P is not None
+    return cal
+
+
+def _candidates(n, K=200, seed=11):
+    return np.random.default_rng(seed).uniform(-SCENARIO.joint_range, SCENARIO.joint_range,
+                                               (K, n))
+
+
+def _whitened_jacobian(world, cal, q):
+    """Independently of the planner: the factor's Jacobian over the
+    filter's estimated parameters, divided by the known sigma."""
+    f = cal.filter
+    H = DeviceFactor(world.setup).jacobian(f.e, q)[:, :, f.active]
+    return H / SCENARIO.sigma_position
+
+
+def _design_gain(P0_inv, H, design) -> float:
+    """Information gain of a design, nats: 1/2 log det(M) / det(P0^-1),
+    M = P0^-1 + sum H^T H (the D-criterion relative to the state now)."""
+    M = P0_inv + sum(H[i].T @ H[i] for i in design)
+    return 0.5 * (np.linalg.slogdet(M)[1] - np.linalg.slogdet(P0_inv)[1])
+
+
+def _exchange(P0_inv, H, design) -> list:
+    """Fedorov-style exchange: swap a design point for a candidate while
+    any swap raises the criterion; returns the refined design."""
+    design = list(design)
+    best = _design_gain(P0_inv, H, design)
+    improved = True
+    while improved:
+        improved = False
+        for slot in range(len(design)):
+            for c in range(H.shape[0]):
+                if c in design:
+                    continue
+                trial = design[:slot] + [c] + design[slot + 1:]
+                g = _design_gain(P0_inv, H, trial)
+                if g > best + 1e-9:
+                    design, best, improved = trial, g, True
+    return design
+
+
+def test_gain_is_the_log_det_formula(world, started):
+    q = _candidates(world.setup.robot.n)
+    H = _whitened_jacobian(world, started, q)
+    P = started.filter.P
+    R_half = np.eye(3)                       # whitened: R^-1/2 applied to H
+    expected = np.array([0.5 * np.log(np.linalg.det(R_half + h @ P @ h.T)) for h in H])
+    one = started.suggest(q, k=1)
+    assert one.indices[0] == np.argmax(expected)
+    assert one.gain[0] == pytest.approx(expected.max(), rel=1e-9)
+    # k = 3: each later gain against the information-form posterior of the picks before
+    three = started.suggest(q, k=3)
+    assert three.indices[0] == one.indices[0]
+    info = np.linalg.inv(P)
+    for j, (i, g) in enumerate(zip(three.indices, three.gain)):
+        Pj = np.linalg.inv(info)
+        gains = np.array([0.5 * np.log(np.linalg.det(np.eye(3) + h @ Pj @ h.T)) for h in H])
+        gains[three.indices[:j]] = -np.inf
+        assert i == np.argmax(gains)
+        assert g == pytest.approx(gains[i], rel=1e-9)
+        info = info + H[i].T @ H[i]
+    assert np.all(np.diff(three.gain) <= 0)
+
+
+def test_greedy_reaches_the_exchange_design(world, started):
+    """10 picks of 200: greedy's D-criterion (information gain over the
+    state now) is at least 0.95 of the better exchange-refined design
+    (from greedy's picks and from a random design), and above a random
+    design's."""
+    q = _candidates(world.setup.robot.n)
+    H = _whitened_jacobian(world, started, q)
+    P0_inv = np.linalg.inv(started.filter.P)
+    pick = started.suggest(q, k=10)
+    greedy = _design_gain(P0_inv, H, pick.indices)
+    assert greedy == pytest.approx(pick.gain.sum(), rel=1e-9)
+    random = list(np.random.default_rng(5).choice(len(q), 10, replace=False))
+    refined = max(_design_gain(P0_inv, H, _exchange(P0_inv, H, d))
+                  for d in (pick.indices, random))
+    assert greedy >= 0.95 * refined
+    assert greedy > _design_gain(P0_inv, H, random)
+
+
+def _replay(world, q, noise_seed, t0):
+    """Measurements at configurations q drawn as the simulator draws them."""
+    rng = np.random.default_rng(noise_seed)
+    Z = DeviceFactor(world.setup).predict(world.true_errors, q)
+    Z = Z + rng.normal(0.0, SCENARIO.sigma_position, Z.shape)
+    dt = world.setup.sample_interval
+    return [Measurement(t0 + (k + 1) * dt, q[k], Z[k]) for k in range(len(q))]
+
+
+@pytest.mark.parametrize("start_frames, picks", [(45, 10), (0, 45)])
+def test_prediction_is_honest(world, start_frames, picks):
+    """After the picked frames the filter reports the predicted 1-sigma to
+    within 10%, continuing a log and from scratch (where the prediction
+    includes the first fit's gauge)."""
+    frames = world.frames(0)[:start_frames]
+    cal = _calibrator(world, frames)
+    q = _candidates(world.setup.robot.n)
+    pick = cal.suggest(q, k=picks)
+    t0 = frames[-1].t if frames else 0.0
+    for f in _replay(world, q[pick.indices], 7, t0):
+        assert cal.step(f).accepted
+    reported = cal.latest().link_std
+    assert set(pick.predicted_std) == {n for n, s in reported.items() if s is not None}
+    ratio = np.array([reported[n] / s for n, s in pick.predicted_std.items()])
+    assert np.all(np.abs(ratio - 1) < 0.10), ratio
+
+
+def test_infeasible_never_picked_and_state_unchanged(world, started):
+    n = world.setup.robot.n
+    q = _candidates(n, K=60)
+    q[3, 2] = np.nan
+    q[4, 0] = np.inf
+    limits = (-np.ones(n), np.ones(n))
+    inside = (np.abs(q) <= 1.0).all(axis=1)
+    before = started.checkpoint()
+    pick = started.suggest(q, k=5, limits=limits)
+    assert started.checkpoint() == before
+    assert np.array_equal(pick.feasible, inside)
+    assert inside[pick.indices].all()
+    free = started.suggest(q, k=1)
+    assert not free.feasible[[3, 4]].any() and free.feasible.sum() == 58
+    # fewer feasible than k: only those
+    few = started.suggest(q[:8], k=8, limits=limits)
+    assert sorted(few.indices) == list(np.flatnonzero(inside[:8]))
+    with pytest.raises(ValueError, match="candidates must be"):
+        started.suggest(q[:, :3])
+
+
+def test_travel_weight_trades_gain_for_distance(world, started):
+    """A heavy travel weight picks the candidate nearest ``current``."""
+    q = _candidates(world.setup.robot.n)
+    here = q[17] + 0.01
+    pick = started.suggest(q, k=1, travel_weight=1e6, current=here)
+    assert pick.indices[0] == 17
