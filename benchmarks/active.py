@@ -13,6 +13,9 @@ truth, under the true noise), each normalised by its prior 1-sigma:
 ``sum (crlb_i / prior_i)^2``. For each target N the figure is the number
 of active frames that reaches the trace random frames reach at N.
 
+The NEES of the active runs' final estimates (against the truth in the
+estimator's gauge) checks that choosing the poses does not bias them.
+
 Cost: one ``suggest`` over the pool (k=1) on the calibrator after the
 active run, as a multiple of the median steady ``step()`` of that run
 (frames after the first fit).
@@ -29,6 +32,7 @@ import onlinecal as oc
 from onlinecal.factors.device import DeviceFactor
 from onlinecal.model.devices import Measurement
 from onlinecal_sim.devices import DeviceScenario, build_device_world, device_bound
+from onlinecal_sim.study import nees_band
 
 
 def normalised_trace(world, frames, active, prior_std) -> float:
@@ -84,13 +88,16 @@ def study(seed: int, candidates: int, targets) -> dict:
              for j in range(1, len(frames) + 1)]
     reached = {N: next((j + 1 for j, v in enumerate(trace) if v <= goal[N]), None)
                for N in targets}
+    f = act_cal.filter
+    error = f.e[active] - world.gauge_errors[active]
     t0 = time.perf_counter()
     act_cal.suggest(pool, k=1)
     suggest_s = time.perf_counter() - t0
     steady = np.median(steps[act_cal.filter.identify_after:])
     return {"seed": seed, "reached": reached, "goal": goal, "k": active.size,
             "suggest_ms": 1e3 * suggest_s, "step_ms": 1e3 * steady,
-            "cost_in_steps": suggest_s / steady}
+            "cost_in_steps": suggest_s / steady,
+            "nees": float(error @ np.linalg.solve(f.P, error))}
 
 
 def main(argv=None) -> None:
@@ -106,9 +113,13 @@ def main(argv=None) -> None:
         got = [r["reached"][N] for r in rows]
         shown = ", ".join("-" if g is None else str(g) for g in got)
         done = [g for g in got if g is not None]
-        ratio = f"{N / np.median(done):.2f}x fewer" if len(done) == len(got) else "not reached"
+        ratio = f"median {np.median(done):.0f}, {N / np.median(done):.2f}x fewer" \
+            if len(done) == len(got) else "not reached by every seed"
         print(f"  random N={N:3d}: active frames to the same trace {shown} "
-              f"(median {ratio})")
+              f"({ratio})")
+    lo, hi = nees_band(a.seeds, rows[0]["k"])
+    print(f"  NEES of the active runs' final estimates: mean "
+          f"{np.mean([r['nees'] for r in rows]):.1f}, 95% band [{lo:.1f}, {hi:.1f}]")
     cost = np.array([[r["suggest_ms"], r["step_ms"], r["cost_in_steps"]] for r in rows])
     print(f"  suggest over {a.candidates}: {np.median(cost[:, 0]):.1f} ms, steady step "
           f"{np.median(cost[:, 1]):.2f} ms: {np.median(cost[:, 2]):.0f} steps "
