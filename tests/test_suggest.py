@@ -169,3 +169,81 @@ def test_travel_weight_trades_gain_for_distance(world, started):
     here = q[17] + 0.01
     pick = started.suggest(q, k=1, travel_weight=1e6, current=here)
     assert pick.indices[0] == 17
+
+
+# -- cameras: a static object (the paper arm and object, 40 frames) ------------
+
+def _camera_case(pixel_cameras):
+    from onlinecal.model.config import Scenario
+    from onlinecal_sim.scenario import build_world
+    from onlinecal_sim.stream import stream
+    s = Scenario(motion_model="static", samples=40, seed=1, pixel_cameras=pixel_cameras)
+    world = build_world(s)
+    frames = list(stream(world))
+    return s, world, frames
+
+
+def _aimed(s, world, rng, K):
+    """K configurations from which the true arm sees the whole object."""
+    from onlinecal_sim.schedule import aim
+    pose = world.object_pose(0.0)
+    pts = world.setup.object_points @ pose[:3, :3].T + pose[:3, 3]
+    half = 0.5 * s.image_width * (1 - s.image_margin)
+    return np.array([aim(world.true_robot, world.aim_rig, pts, rng, depth_min=s.depth_min,
+                         depth_max=s.depth_max, half_width=half, joint_range=s.joint_range)
+                     for _ in range(K)])
+
+
+def _truly_visible(world, t, q) -> int:
+    """Points the true arm's pixel cameras see inside the image (in front,
+    within [0, width) x [0, height)) in any camera."""
+    pose = world.object_pose(t)
+    X = world.setup.object_points @ pose[:3, :3].T + pose[:3, 3]
+    T = world.true_robot.fk(q)
+    X_rig = (X - T[:3, 3]) @ T[:3, :3]
+    uv = world.setup.rig.project(X_rig)
+    seen = np.zeros(len(X), bool)
+    for cam, (u, v) in zip(world.setup.rig.cameras, np.moveaxis(uv, -1, 1)):
+        Y = (X_rig - cam.pose[:3, 3]) @ cam.pose[:3, :3]
+        seen |= (Y[:, 2] > 0) & (u >= 0) & (u < cam.width) & (v >= 0) & (v < cam.height)
+    return int(seen.sum())
+
+
+@pytest.mark.parametrize("pixel_cameras", [0, 2], ids=["stereo", "pixels"])
+def test_camera_prediction_is_honest(pixel_cameras):
+    """A static object: 10 picks of 40 aimed and 40 uniformly random
+    configurations, replayed through the simulator's noise, leave the
+    filter at the predicted 1-sigma within 10%; the state is not changed by
+    suggest; a bad row is infeasible; pixel cameras (512 px images) see the
+    object from few of the random configurations, and exactly those (by the
+    true geometry) are feasible."""
+    from onlinecal_sim.stream import noise_free_images
+    s, world, frames = _camera_case(pixel_cameras)
+    cal = oc.Calibrator(world.setup)
+    with pytest.raises(ValueError, match="after its first fit"):
+        cal.suggest(np.zeros((1, world.setup.robot.n)))
+    for f in frames:
+        cal.step(f)
+    rng = np.random.default_rng(4)
+    n = world.setup.robot.n
+    q = np.vstack([_aimed(s, world, rng, 40), rng.uniform(-np.pi, np.pi, (40, n))])
+    q[0, 1] = np.nan
+    before = cal.checkpoint()
+    pick = cal.suggest(q, k=10)
+    assert cal.checkpoint() == before
+    assert not pick.feasible[0] and pick.feasible[1:40].all()
+    if pixel_cameras:
+        truth = [_truly_visible(world, 0.0, qk) >= 3 for qk in q[40:]]
+        assert np.array_equal(pick.feasible[40:], truth) and sum(truth) < 10
+    sigma = s.noise_px if pixel_cameras else world.setup.rig.image_sigma
+    t = frames[-1].t
+    for i in pick.indices:
+        t += s.sample_interval
+        uv = noise_free_images(world, t, q[i])
+        uv = uv + sigma * rng.standard_normal(uv.shape)
+        sample = oc.Sample(t, q[i], pixels=uv) if pixel_cameras else \
+            oc.Sample(t, q[i], uv[0], uv[1])
+        assert cal.step(sample).accepted
+    reported = cal.latest().link_std
+    ratio = np.array([reported[n] / v for n, v in pick.predicted_std.items()])
+    assert np.all(np.abs(ratio - 1) < 0.10), ratio

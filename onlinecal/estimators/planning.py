@@ -22,26 +22,57 @@ then are those the rank test finds identifiable from the frames buffered
 so far and all the candidates together (the gauge those frames would give
 the estimator), at their prior, conditioned on the buffered frames.
 
-Sensors: the device factors (pose and position), whose ``linearise(errors,
-q)`` gives ``H``. A candidate is feasible when every joint angle is finite
-and inside ``limits`` (``(lower, upper)``, each (n,); the setups' arms
-carry no joint limits, so without ``limits`` only finiteness is checked)
-and its Jacobian is finite. A device sees its target in every
-configuration (the setup records no field of view), so no visibility is
-checked.
+With a state beyond the parameters (a camera setup's object pose and
+rates) the gain is the information the measurement carries on the
+parameters alone, the object's share taken out::
+
+    gain = 1/2 log det(I + H P H^T) - 1/2 log det(I + H_o P_o|l H_o^T)
+
+(whitened H; ``H_o`` the object-state columns, ``P_o|l`` their covariance
+given the parameters), which is the first formula when there is no such
+state. The picks condition the whole state.
+
+Sensors:
+
+- **Devices** (pose, position): ``H`` is the factor's ``linearise(errors,
+  q)``. A device sees its target in every configuration (the setup
+  records no field of view), so no visibility is checked.
+- **Cameras** (stereo, pixel cameras; the ``full`` estimator, after its
+  first fit): ``H`` is the image Jacobian of the object points at the
+  object pose the filter predicts for the next frame time (the last
+  frame's time plus the setup's ``sample_interval``; for a static object
+  the current estimate), with the arm at rest at the candidate (no joint
+  velocity). A point is visible in a camera when its predicted depth is
+  finite and positive and, for a pixel camera with a known image size,
+  its pixel lies inside ``[0, width) x [0, height)``; a stereo rig has no
+  image bounds, so depth alone decides. A candidate needs at least 3
+  points visible: in both cameras (stereo; those points' rows are used),
+  in any camera (pixel cameras; every visible observation's rows). The
+  viewing angle is not checked. Every pick is one frame time ahead: later
+  picks are conditioned without a further propagation.
+
+A candidate is feasible when every joint angle is finite and inside
+``limits`` (``(lower, upper)``, each (n,); the setups' arms carry no joint
+limits, so without ``limits`` only finiteness is checked), it sees enough,
+and its Jacobian is finite.
 """
 
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import dataclass
 from types import MappingProxyType
 
 import numpy as np
 
+from ..model.measurement import predict_images
 from .identifiability import rank_test
 
 __all__ = ["Suggestion", "condition", "greedy", "information_gain", "suggest"]
+
+#: object points a camera candidate must see (the factors' ``enough``)
+MIN_POINTS = 3
 
 
 @dataclass(frozen=True)
@@ -67,30 +98,51 @@ def _read_only(a) -> np.ndarray:
     return a
 
 
-def information_gain(H: np.ndarray, P: np.ndarray) -> np.ndarray:
-    """(K,) nats: ``1/2 log det(I + H P H^T)`` of whitened Jacobians H (K, m, p)."""
-    S = np.eye(H.shape[1]) + H @ P @ np.swapaxes(H, -1, -2)
+def _log_det_gain(H: np.ndarray, P: np.ndarray) -> np.ndarray:
+    """(K,) ``1/2 log det(I + H P H^T)`` of H (K, m, d), through the smaller
+    of m and d (``det(I_m + H L L^T H^T) = det(I_d + L^T H^T H L)``)."""
+    if H.shape[2] == 0:
+        return np.zeros(H.shape[0])
+    if H.shape[1] <= H.shape[2]:
+        S = np.eye(H.shape[1]) + H @ P @ np.swapaxes(H, -1, -2)
+    else:
+        HL = H @ np.linalg.cholesky(P)
+        S = np.eye(H.shape[2]) + np.swapaxes(HL, -1, -2) @ HL
     return 0.5 * np.linalg.slogdet(S)[1]
 
 
+def information_gain(H: np.ndarray, P: np.ndarray, links=None) -> np.ndarray:
+    """(K,) nats: the information whitened Jacobians H (K, m, d) carry on
+    the state slots ``links`` (None: all) of covariance P (module doc)."""
+    full = _log_det_gain(H, P)
+    if links is None or len(links) == P.shape[0]:
+        return full
+    other = np.setdiff1d(np.arange(P.shape[0]), links)
+    P_ol = P[np.ix_(other, links)]
+    P_o_given_l = P[np.ix_(other, other)] - P_ol @ np.linalg.solve(P[np.ix_(links, links)],
+                                                                   P_ol.T)
+    return full - _log_det_gain(H[:, :, other], 0.5 * (P_o_given_l + P_o_given_l.T))
+
+
 def condition(P: np.ndarray, H: np.ndarray) -> np.ndarray:
-    """``P`` after a measurement of whitened Jacobian H (m, p): ``P - P H^T S^-1 H P``."""
+    """``P`` after a measurement of whitened Jacobian H (m, d): ``P - P H^T S^-1 H P``."""
     PHt = P @ H.T
     S = np.eye(H.shape[0]) + H @ PHt
     P = P - PHt @ np.linalg.solve(S, PHt.T)
     return 0.5 * (P + P.T)
 
 
-def greedy(H: np.ndarray, P: np.ndarray, k: int, travel=None):
-    """Greedy picks from whitened Jacobians H (K, m, p) against covariance
-    P: ``(indices, gains, variances, P_after)``, ``variances`` (k, p) the
+def greedy(H: np.ndarray, P: np.ndarray, k: int, travel=None, links=None):
+    """Greedy picks from whitened Jacobians H (K, m, d) against covariance
+    P: ``(indices, gains, variances, P_after)``, ``gains`` on the slots
+    ``links`` (:func:`information_gain`), ``variances`` (k, d) the
     diagonal of P after each pick. ``travel(last)`` (optional) gives the
     (K,) penalty, in nats, of moving to each candidate after pick ``last``
     (None for the first); a candidate is picked at most once."""
     left = np.ones(H.shape[0], bool)
     picks, gains, variances, last = [], [], [], None
     for _ in range(min(k, H.shape[0])):
-        g = information_gain(H, P)
+        g = information_gain(H, P, links)
         score = g - (0.0 if travel is None else travel(last))
         score[~left] = -np.inf
         i = int(np.argmax(score))
@@ -104,7 +156,7 @@ def greedy(H: np.ndarray, P: np.ndarray, k: int, travel=None):
             np.array(variances).reshape(len(picks), P.shape[0]), P)
 
 
-def _feasible(q: np.ndarray, limits) -> np.ndarray:
+def _in_limits(q: np.ndarray, limits) -> np.ndarray:
     """(K,) finite rows inside ``limits`` (module doc)."""
     ok = np.isfinite(q).all(axis=1)
     if limits is not None:
@@ -115,15 +167,16 @@ def _feasible(q: np.ndarray, limits) -> np.ndarray:
 
 
 def _whitened(estimator, q: np.ndarray) -> np.ndarray:
-    """(K, m, size) Jacobians of configurations q at the estimate, over all
-    parameters, whitened by the noise the estimator weighs with now."""
+    """(K, m, size) device Jacobians of configurations q at the estimate,
+    over all parameters, whitened by the noise the estimator weighs with now."""
     factor = estimator.factor
     _, H = factor.linearise(estimator.e, q)
     return H / factor.sigmas(estimator.sigmas)[:, None]
 
 
 def _frames_jacobian(estimator, frames) -> np.ndarray:
-    """(N m, size) whitened Jacobian rows of held frames (their own ``cov`` whitens them)."""
+    """(N m, size) whitened Jacobian rows of held device frames (their own
+    ``cov`` whitens them)."""
     size = estimator.params.size
     if not frames:
         return np.zeros((0, size))
@@ -135,14 +188,14 @@ def _frames_jacobian(estimator, frames) -> np.ndarray:
     return H.reshape(-1, size)
 
 
-def _state(estimator, H_candidates: np.ndarray):
-    """``(active, P)``: the estimated parameters' indices and covariance, or
+def _device_state(estimator, H_all: np.ndarray):
+    """``(active, P)``: the estimated parameters and their covariance, or
     before the first fit the gauge and covariance of the module doc."""
     if estimator.P is not None:
         return estimator.active, estimator.P
     J = _frames_jacobian(estimator, list(estimator.window))
     names = list(estimator.names)
-    ident = rank_test(np.vstack([J, H_candidates.reshape(-1, len(names))]), (), names,
+    ident = rank_test(np.vstack([J, H_all.reshape(-1, len(names))]), (), names,
                       estimator.cfg.identifiability_threshold,
                       priority=estimator.params.priority)
     active = np.array([k for k, n in enumerate(names) if ident.identifiable[n]], dtype=int)
@@ -151,30 +204,80 @@ def _state(estimator, H_candidates: np.ndarray):
     return active, np.linalg.inv(info)
 
 
+def _device_problem(estimator, q: np.ndarray, ok: np.ndarray):
+    """``(H, ok, P, links, active)`` of a device estimator (module doc)."""
+    rows = np.flatnonzero(ok)
+    size = estimator.params.size
+    H = _whitened(estimator, q[rows]) if rows.size else np.zeros((0, estimator.meas_dim, size))
+    H_all = np.zeros((q.shape[0],) + H.shape[1:])
+    H_all[rows] = H
+    ok = ok & np.isfinite(H_all).all(axis=(1, 2))
+    active, P = _device_state(estimator, H_all[ok])
+    return H_all[:, :, active], ok, P, None, active
+
+
+def _visible_rows(factor, pred) -> np.ndarray:
+    """(C, P) bool: the observations a camera candidate's frame would use
+    (module doc), all False when fewer than ``MIN_POINTS`` points."""
+    seen = np.isfinite(pred.depth) & (pred.depth > 0) & np.isfinite(pred.uv).all(axis=-1)
+    cameras = getattr(factor.setup.rig, "cameras", None)
+    if cameras is None:                        # stereo: a point in both cameras
+        both = seen.all(axis=0)
+        return np.broadcast_to(both, seen.shape) if both.sum() >= MIN_POINTS else \
+            np.zeros_like(seen)
+    for c, cam in enumerate(cameras):
+        if cam.width > 0 and cam.height > 0:
+            u, v = pred.uv[c, :, 0], pred.uv[c, :, 1]
+            with np.errstate(invalid="ignore"):
+                seen[c] &= (u >= 0) & (u < cam.width) & (v >= 0) & (v < cam.height)
+    return seen if seen.any(axis=0).sum() >= MIN_POINTS else np.zeros_like(seen)
+
+
+def _camera_problem(estimator, q: np.ndarray, ok: np.ndarray):
+    """``(H, ok, P, links, active)`` of a camera estimator (module doc):
+    rows of each candidate's visible observations, zero rows padding."""
+    if estimator.cfg.estimator != "full" or estimator.x is None:
+        raise ValueError("suggest: camera setups need the full estimator after its first fit "
+                         f"(frame {estimator.identify_after}): step more frames first")
+    ahead = copy.copy(estimator)               # predict rebinds its arrays: f is untouched
+    ahead.predict(estimator.t + estimator.setup.sample_interval)
+    L, params, active = ahead.layout, ahead.params, ahead.active
+    e = np.zeros(params.size)
+    e[active] = ahead.x[L.dim:]
+    robot, setup = params.model(e), ahead.setup
+    rate = np.zeros(robot.n) if params.time_offset else None
+    H = np.zeros((q.shape[0], 2 * len(setup.rig._to_camera) * len(setup.object_points),
+                  ahead.dim))
+    scale = 1.0 / math.sqrt(ahead.noise.variance)
+    for k in np.flatnonzero(ok):
+        twist = params.jacobian(robot, q[k], e, rate)[:, active]
+        with np.errstate(all="ignore"):
+            pred = predict_images(robot, setup.rig, setup.object_points, ahead.R,
+                                  ahead.x[L.p], q[k], twist)
+        seen = _visible_rows(estimator.factor, pred)
+        m = 2 * int(seen.sum())
+        H[k, :m, :6] = pred.H_pose[seen].reshape(m, 6) * scale
+        H[k, :m, L.dim:] = pred.H_link[seen].reshape(m, active.size) * scale
+        ok[k] = m > 0 and np.isfinite(H[k]).all()
+    H[~ok] = 0.0
+    return H, ok, ahead.P, L.dim + np.arange(active.size), active
+
+
 def suggest(estimator, candidates, k: int = 1, travel_weight: float = 0.0, *,
             limits=None, current=None) -> Suggestion:
-    """The ``k`` next-best of ``candidates`` (K, n) for a device estimator
-    (module doc). ``travel_weight`` (nats per radian) trades gain against
-    the Euclidean joint distance from the previous pick, the first from
+    """The ``k`` next-best of ``candidates`` (K, n) for an estimator (module
+    doc). ``travel_weight`` (nats per radian) trades gain against the
+    Euclidean joint distance from the previous pick, the first from
     ``current`` (n,) (None: the first pick travels free). Reads the
     estimator, never changes it; a bad candidate row is infeasible."""
-    if not hasattr(estimator.factor, "linearise"):
-        raise ValueError("suggest: next-best configurations need a device setup "
-                         "([measurement] of a pose or position device)")
     n = estimator.setup.robot.n
     q = np.array(candidates, dtype=float, ndmin=2)
     if q.ndim != 2 or q.shape[1] != n:
         raise ValueError(f"suggest: candidates must be (K, {n}) joint configurations, "
                          f"got shape {q.shape}")
-    ok = _feasible(q, limits)
+    problem = _device_problem if hasattr(estimator.factor, "linearise") else _camera_problem
+    H, ok, P, links, active = problem(estimator, q, _in_limits(q, limits))
     rows = np.flatnonzero(ok)
-    H = _whitened(estimator, q[rows]) if rows.size else \
-        np.zeros((0, estimator.meas_dim, estimator.params.size))
-    finite = np.isfinite(H).all(axis=(1, 2))
-    rows, H = rows[finite], H[finite]
-    ok[:] = False
-    ok[rows] = True
-    active, P = _state(estimator, H)
     travel = None
     if travel_weight and rows.size:
         here = None if current is None else np.asarray(current, float)
@@ -184,8 +287,9 @@ def suggest(estimator, candidates, k: int = 1, travel_weight: float = 0.0, *,
             return 0.0 if start is None else \
                 travel_weight * np.linalg.norm(q[rows] - start, axis=1)
 
-    picks, gains, variances, P_after = greedy(H[:, :, active], P, k, travel)
+    picks, gains, variances, P_after = greedy(H[rows], P, k, travel, links)
+    slots = np.arange(P.shape[0]) if links is None else links
     names = estimator.names
-    std = {names[i]: math.sqrt(v) for i, v in zip(active, np.diag(P_after))}
+    std = {names[i]: math.sqrt(v) for i, v in zip(active, np.diag(P_after)[slots])}
     return Suggestion(_read_only(rows[picks]), _read_only(gains), MappingProxyType(std),
-                      _read_only(ok), _read_only(np.sqrt(variances)))
+                      _read_only(ok), _read_only(np.sqrt(variances[:, slots])))
