@@ -128,7 +128,8 @@ def _replay(world, q, noise_seed, t0):
 def test_prediction_is_honest(world, start_frames, picks):
     """After the picked frames the filter reports the predicted 1-sigma to
     within 10%, continuing a log and from scratch (where the prediction
-    includes the first fit's gauge)."""
+    includes the first fit's gauge), and so does the tool RMS over the
+    candidates."""
     frames = world.frames(0)[:start_frames]
     cal = _calibrator(world, frames)
     q = _candidates(world.setup.robot.n)
@@ -140,6 +141,13 @@ def test_prediction_is_honest(world, start_frames, picks):
     assert set(pick.predicted_std) == {n for n, s in reported.items() if s is not None}
     ratio = np.array([reported[n] / s for n, s in pick.predicted_std.items()])
     assert np.all(np.abs(ratio - 1) < 0.10), ratio
+    # the tool RMS over the candidates, from the filter's covariance now
+    f = cal.filter
+    J = DeviceFactor(world.setup).jacobian(f.e, q)[:, :, f.active]
+    rms = np.sqrt(np.mean(np.einsum("kmi,ij,kmj->k", J, f.P, J)))
+    assert pick.predicted_tool_rms.shape == (picks,)
+    assert np.all(np.diff(pick.predicted_tool_rms) <= 0)
+    assert abs(rms / pick.predicted_tool_rms[-1] - 1) < 0.10
 
 
 def test_infeasible_never_picked_and_state_unchanged(world, started):
@@ -247,3 +255,46 @@ def test_camera_prediction_is_honest(pixel_cameras):
     reported = cal.latest().link_std
     ratio = np.array([reported[n] / v for n, v in pick.predicted_std.items()])
     assert np.all(np.abs(ratio - 1) < 0.10), ratio
+
+
+# -- onlinecal plan ---------------------------------------------------------------
+
+def test_plan_command_continues_a_log_and_its_prediction_holds(world, tmp_path, capsys):
+    """``onlinecal plan`` after 20 frames (before the first fit): 30 poses
+    whose predicted 1-sigma and tool RMS never grow; replayed through the
+    simulator after the log's frames, the filter reports the last pose's
+    predicted 1-sigma within 10%; ``--until-std`` stops at the first pose
+    that reaches it; a missing setup is exit 2 with the file named."""
+    import yaml
+
+    from onlinecal.cli import main
+    from onlinecal.io.logs import write_device_log
+    frames = world.frames(0)[:20]
+    write_device_log(tmp_path / "log", world.setup, [f.t for f in frames],
+                     [f.q for f in frames], [f.z for f in frames])
+    args = ["plan", str(tmp_path / "log" / "setup.toml"), "--log", str(tmp_path / "log"),
+            "--candidates", "200", "--joint-range", str(SCENARIO.joint_range), "--seed", "2"]
+    assert main(args + ["--frames", "30", "--out", str(tmp_path / "poses.yaml")]) == 0
+    plan = yaml.safe_load((tmp_path / "poses.yaml").read_text())
+    poses = plan["poses"]
+    assert len(plan["joint_names"]) == 7 and len(poses) == 30
+    assert [p["name"] for p in poses[:2]] == ["pose_000", "pose_001"]
+    largest = [max(p["predicted_std"].values()) for p in poses]
+    assert np.all(np.diff(largest) <= 0) and all(p["gain"] > 0 for p in poses)
+    assert np.all(np.diff([p["predicted_tool_rms"] for p in poses]) <= 0)
+    cal = _calibrator(world, frames)
+    q = np.array([p["positions"] for p in poses])
+    for f in _replay(world, q, 9, frames[-1].t):
+        assert cal.step(f).accepted
+    reported = cal.latest().link_std
+    ratio = np.array([reported[n] / s for n, s in poses[-1]["predicted_std"].items()])
+    assert np.all(np.abs(ratio - 1) < 0.10), ratio
+    target = largest[9]
+    assert main(args + ["--frames", "30", "--until-std", repr(target),
+                        "--out", str(tmp_path / "short.yaml")]) == 0
+    short = yaml.safe_load((tmp_path / "short.yaml").read_text())["poses"]
+    assert len(short) == 1 + next(j for j, v in enumerate(largest) if v <= target)
+    capsys.readouterr()
+    assert main(["plan", str(tmp_path / "none.toml"), "--frames", "3", "--out",
+                 str(tmp_path / "p.yaml")]) == 2
+    assert "none.toml: file not found" in capsys.readouterr().err

@@ -82,14 +82,20 @@ class Suggestion:
     gain given the picks before it, nats; ``predicted_std`` name -> 1-sigma
     after all k picks, over the identifiable parameters; ``feasible`` (K,)
     which candidates could be picked; ``std_path`` (k, p) the 1-sigmas
-    after each pick, columns in ``predicted_std``'s order. Arrays are
-    read-only. Fewer than k picks when fewer candidates are feasible."""
+    after each pick, columns in ``predicted_std``'s order;
+    ``predicted_tool_rms`` (k,) for a device, after each pick, the RMS
+    over the feasible candidates (the test set) of the predicted error of
+    the target's position in the sensor frame (length unit:
+    ``sqrt(mean_j tr(H_j P H_j^T))``, ``H_j`` its position rows), None for
+    cameras. Arrays are read-only. Fewer than k picks when fewer
+    candidates are feasible."""
 
     indices: np.ndarray
     gain: np.ndarray
     predicted_std: MappingProxyType
     feasible: np.ndarray
     std_path: np.ndarray
+    predicted_tool_rms: np.ndarray | None
 
 
 def _read_only(a) -> np.ndarray:
@@ -134,13 +140,13 @@ def condition(P: np.ndarray, H: np.ndarray) -> np.ndarray:
 
 def greedy(H: np.ndarray, P: np.ndarray, k: int, travel=None, links=None):
     """Greedy picks from whitened Jacobians H (K, m, d) against covariance
-    P: ``(indices, gains, variances, P_after)``, ``gains`` on the slots
-    ``links`` (:func:`information_gain`), ``variances`` (k, d) the
-    diagonal of P after each pick. ``travel(last)`` (optional) gives the
+    P: ``(indices, gains, covariances, P_after)``, ``gains`` on the slots
+    ``links`` (:func:`information_gain`), ``covariances`` (k, d, d) P
+    after each pick. ``travel(last)`` (optional) gives the
     (K,) penalty, in nats, of moving to each candidate after pick ``last``
     (None for the first); a candidate is picked at most once."""
     left = np.ones(H.shape[0], bool)
-    picks, gains, variances, last = [], [], [], None
+    picks, gains, covariances, last = [], [], [], None
     for _ in range(min(k, H.shape[0])):
         g = information_gain(H, P, links)
         score = g - (0.0 if travel is None else travel(last))
@@ -150,10 +156,10 @@ def greedy(H: np.ndarray, P: np.ndarray, k: int, travel=None, links=None):
         gains.append(float(g[i]))
         left[i] = False
         P = condition(P, H[i])
-        variances.append(np.diag(P))
+        covariances.append(P)
         last = i
     return (np.array(picks, dtype=int), np.array(gains),
-            np.array(variances).reshape(len(picks), P.shape[0]), P)
+            np.array(covariances).reshape((len(picks),) + P.shape), P)
 
 
 def _in_limits(q: np.ndarray, limits) -> np.ndarray:
@@ -287,9 +293,22 @@ def suggest(estimator, candidates, k: int = 1, travel_weight: float = 0.0, *,
             return 0.0 if start is None else \
                 travel_weight * np.linalg.norm(q[rows] - start, axis=1)
 
-    picks, gains, variances, P_after = greedy(H[rows], P, k, travel, links)
+    picks, gains, covariances, P_after = greedy(H[rows], P, k, travel, links)
     slots = np.arange(P.shape[0]) if links is None else links
     names = estimator.names
     std = {names[i]: math.sqrt(v) for i, v in zip(active, np.diag(P_after)[slots])}
+    variances = np.diagonal(covariances, axis1=1, axis2=2)[:, slots]
+    tool = None if links is not None else _tool_rms(estimator, H[rows], covariances)
     return Suggestion(_read_only(rows[picks]), _read_only(gains), MappingProxyType(std),
-                      _read_only(ok), _read_only(np.sqrt(variances[:, slots])))
+                      _read_only(ok), _read_only(np.sqrt(variances)),
+                      None if tool is None else _read_only(tool))
+
+
+def _tool_rms(estimator, H: np.ndarray, covariances: np.ndarray) -> np.ndarray:
+    """(k,) :attr:`Suggestion.predicted_tool_rms` from the whitened device
+    Jacobians H (K, m, p) of the test set and the covariances after each pick."""
+    if not H.shape[0]:
+        return np.zeros(len(covariances))
+    position = H[:, -3:, :] * estimator.factor.sigmas(estimator.sigmas)[-3:, None]
+    G = np.einsum("kmi,kmj->ij", position, position) / H.shape[0]
+    return np.sqrt(np.einsum("kij,ij->k", covariances, G))
