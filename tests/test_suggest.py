@@ -116,12 +116,22 @@ def test_greedy_reaches_the_exchange_design(world, started):
 
 
 def _replay(world, q, noise_seed, t0):
-    """Measurements at configurations q drawn as the simulator draws them."""
+    """Measurements at configurations q drawn as the simulator draws them
+    (rotation noise as a left perturbation, then position)."""
+    from onlinecal.numerics.rotations import exp_so3
+    s = world.scenario
     rng = np.random.default_rng(noise_seed)
     Z = DeviceFactor(world.setup).predict(world.true_errors, q)
-    Z = Z + rng.normal(0.0, SCENARIO.sigma_position, Z.shape)
-    dt = world.setup.sample_interval
-    return [Measurement(t0 + (k + 1) * dt, q[k], Z[k]) for k in range(len(q))]
+    out = []
+    for k, z in enumerate(Z):
+        if s.kind == "pose":
+            z = z.copy()
+            z[:3, :3] = exp_so3(rng.normal(0.0, s.sigma_rotation, 3)) @ z[:3, :3]
+            z[:3, 3] += rng.normal(0.0, s.sigma_position, 3)
+        else:
+            z = z + rng.normal(0.0, s.sigma_position, 3)
+        out.append(Measurement(t0 + (k + 1) * world.setup.sample_interval, q[k], z))
+    return out
 
 
 @pytest.mark.parametrize("start_frames, picks", [(45, 10), (0, 45)])
@@ -148,6 +158,23 @@ def test_prediction_is_honest(world, start_frames, picks):
     assert pick.predicted_tool_rms.shape == (picks,)
     assert np.all(np.diff(pick.predicted_tool_rms) <= 0)
     assert abs(rms / pick.predicted_tool_rms[-1] - 1) < 0.10
+
+
+@pytest.mark.parametrize("start_frames, picks", [(30, 10), (0, 30)])
+def test_pose_device_prediction_is_honest(start_frames, picks):
+    """The same for a pose sensor on the flange (34 identifiable; it fits at 20)."""
+    import dataclasses
+    world = build_device_world(dataclasses.replace(SCENARIO, kind="pose", samples=30))
+    frames = world.frames(0)[:start_frames]
+    cal = _calibrator(world, frames)
+    q = _candidates(world.setup.robot.n)
+    pick = cal.suggest(q, k=picks)
+    for f in _replay(world, q[pick.indices], 7, frames[-1].t if frames else 0.0):
+        assert cal.step(f).accepted
+    reported = cal.latest().link_std
+    assert len(pick.predicted_std) == 34
+    ratio = np.array([reported[n] / s for n, s in pick.predicted_std.items()])
+    assert np.all(np.abs(ratio - 1) < 0.10), ratio
 
 
 def test_infeasible_never_picked_and_state_unchanged(world, started):

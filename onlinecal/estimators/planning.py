@@ -211,15 +211,17 @@ def _device_state(estimator, H_all: np.ndarray):
 
 
 def _device_problem(estimator, q: np.ndarray, ok: np.ndarray):
-    """``(H, ok, P, links, active)`` of a device estimator (module doc)."""
+    """``(H, ok, P, links, active)`` of a device estimator (module doc), H
+    over the feasible rows only."""
     rows = np.flatnonzero(ok)
     size = estimator.params.size
     H = _whitened(estimator, q[rows]) if rows.size else np.zeros((0, estimator.meas_dim, size))
-    H_all = np.zeros((q.shape[0],) + H.shape[1:])
-    H_all[rows] = H
-    ok = ok & np.isfinite(H_all).all(axis=(1, 2))
-    active, P = _device_state(estimator, H_all[ok])
-    return H_all[:, :, active], ok, P, None, active
+    finite = np.isfinite(H).all(axis=(1, 2))
+    if not finite.all():
+        ok[rows[~finite]] = False
+        H = H[finite]
+    active, P = _device_state(estimator, H)
+    return H[:, :, active], ok, P, None, active
 
 
 def _visible_rows(factor, pred) -> np.ndarray:
@@ -252,20 +254,23 @@ def _camera_problem(estimator, q: np.ndarray, ok: np.ndarray):
     e[active] = ahead.x[L.dim:]
     robot, setup = params.model(e), ahead.setup
     rate = np.zeros(robot.n) if params.time_offset else None
-    H = np.zeros((q.shape[0], 2 * len(setup.rig._to_camera) * len(setup.object_points),
-                  ahead.dim))
     scale = 1.0 / math.sqrt(ahead.noise.variance)
+    blocks = {}
     for k in np.flatnonzero(ok):
         twist = params.jacobian(robot, q[k], e, rate)[:, active]
         with np.errstate(all="ignore"):
             pred = predict_images(robot, setup.rig, setup.object_points, ahead.R,
                                   ahead.x[L.p], q[k], twist)
         seen = _visible_rows(estimator.factor, pred)
-        m = 2 * int(seen.sum())
-        H[k, :m, :6] = pred.H_pose[seen].reshape(m, 6) * scale
-        H[k, :m, L.dim:] = pred.H_link[seen].reshape(m, active.size) * scale
-        ok[k] = m > 0 and np.isfinite(H[k]).all()
-    H[~ok] = 0.0
+        Hk = np.zeros((2 * int(seen.sum()), ahead.dim))
+        Hk[:, :6] = pred.H_pose[seen].reshape(-1, 6) * scale
+        Hk[:, L.dim:] = pred.H_link[seen].reshape(-1, active.size) * scale
+        ok[k] = Hk.size > 0 and np.isfinite(Hk).all()
+        blocks[k] = Hk
+    rows = np.flatnonzero(ok)
+    H = np.zeros((rows.size, max((blocks[k].shape[0] for k in rows), default=0), ahead.dim))
+    for j, k in enumerate(rows):
+        H[j, :blocks[k].shape[0]] = blocks[k]
     return H, ok, ahead.P, L.dim + np.arange(active.size), active
 
 
@@ -293,12 +298,12 @@ def suggest(estimator, candidates, k: int = 1, travel_weight: float = 0.0, *,
             return 0.0 if start is None else \
                 travel_weight * np.linalg.norm(q[rows] - start, axis=1)
 
-    picks, gains, covariances, P_after = greedy(H[rows], P, k, travel, links)
+    picks, gains, covariances, P_after = greedy(H, P, k, travel, links)
     slots = np.arange(P.shape[0]) if links is None else links
     names = estimator.names
     std = {names[i]: math.sqrt(v) for i, v in zip(active, np.diag(P_after)[slots])}
     variances = np.diagonal(covariances, axis1=1, axis2=2)[:, slots]
-    tool = None if links is not None else _tool_rms(estimator, H[rows], covariances)
+    tool = None if links is not None else _tool_rms(estimator, H, covariances)
     return Suggestion(_read_only(rows[picks]), _read_only(gains), MappingProxyType(std),
                       _read_only(ok), _read_only(np.sqrt(variances)),
                       None if tool is None else _read_only(tool))
@@ -309,6 +314,7 @@ def _tool_rms(estimator, H: np.ndarray, covariances: np.ndarray) -> np.ndarray:
     Jacobians H (K, m, p) of the test set and the covariances after each pick."""
     if not H.shape[0]:
         return np.zeros(len(covariances))
-    position = H[:, -3:, :] * estimator.factor.sigmas(estimator.sigmas)[-3:, None]
-    G = np.einsum("kmi,kmj->ij", position, position) / H.shape[0]
+    position = (H[:, -3:, :] * estimator.factor.sigmas(estimator.sigmas)[-3:, None]).reshape(
+        -1, H.shape[2])
+    G = position.T @ position / H.shape[0]
     return np.sqrt(np.einsum("kij,ij->k", covariances, G))
