@@ -323,8 +323,9 @@ class Calibrator:
         every frame so far: an :class:`onlinecal.estimators.planning.Suggestion`
         (``indices``, ``gain`` nats, ``predicted_std``, ``feasible``).
         ``limits`` ``(lower, upper)`` joint bounds; ``travel_weight`` nats per
-        radian from ``current`` and between picks. Device setups; never
-        changes the calibrator (:mod:`onlinecal.estimators.planning`)."""
+        radian from ``current`` and between picks. Device setups from the
+        first frame, camera setups after the first fit; never changes the
+        calibrator (:mod:`onlinecal.estimators.planning`)."""
         return suggest(self._filter, candidates, k, travel_weight, limits=limits,
                        current=current)
 

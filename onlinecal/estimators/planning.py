@@ -75,7 +75,7 @@ __all__ = ["Suggestion", "condition", "greedy", "information_gain", "suggest"]
 MIN_POINTS = 3
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Suggestion:
     """The outcome of :func:`suggest`: ``indices`` (k,) rows of the
     candidates, best first; ``gain`` (k,) each pick's expected information
