@@ -29,8 +29,6 @@ import time
 import numpy as np
 
 import onlinecal as oc
-from onlinecal.factors.device import DeviceFactor
-from onlinecal.model.devices import Measurement
 from onlinecal_sim.devices import DeviceScenario, build_device_world, device_bound
 from onlinecal_sim.study import nees_band
 
@@ -48,19 +46,13 @@ def normalised_trace(world, frames, active, prior_std) -> float:
     return float(np.sum((bound / prior_std[active]) ** 2))
 
 
-def measure(world, q, rng, t):
-    """One position measurement at q, noise drawn as the simulator draws it."""
-    z = DeviceFactor(world.setup).predict(world.true_errors, q[None])[0]
-    return Measurement(t, q, z + rng.normal(0.0, world.scenario.sigma_position, 3))
-
-
 def active_run(world, pool, frames_max, rng):
     """The active frames, the calibrator after them and its step times."""
     cal = oc.Calibrator(world.setup)
     frames, steps = [], []
     for k in range(frames_max):
         i = cal.suggest(pool, k=1).indices[0]
-        f = measure(world, pool[i], rng, k * world.setup.sample_interval)
+        (f,) = world.measurements(pool[i:i + 1], [k * world.setup.sample_interval], rng)
         t0 = time.perf_counter()
         cal.step(f)
         steps.append(time.perf_counter() - t0)
@@ -75,6 +67,9 @@ def study(seed: int, candidates: int, targets) -> dict:
     cal = oc.Calibrator(world.setup)
     for f in random_frames:
         cal.step(f)
+    if cal.filter.P is None:
+        raise SystemExit(f"--targets: the largest must reach the first fit (frame "
+                         f"{cal.filter.identify_after})")
     active = cal.filter.active
     prior_std = cal.filter.prior_std
     goal = {N: normalised_trace(world, random_frames[:N], active, prior_std) for N in targets}
@@ -93,7 +88,8 @@ def study(seed: int, candidates: int, targets) -> dict:
     t0 = time.perf_counter()
     act_cal.suggest(pool, k=1)
     suggest_s = time.perf_counter() - t0
-    steady = np.median(steps[act_cal.filter.identify_after:])
+    after = steps[act_cal.filter.identify_after:]
+    steady = float(np.median(after)) if after.size else float("nan")   # none: no cost
     return {"seed": seed, "reached": reached, "goal": goal, "k": active.size,
             "suggest_ms": 1e3 * suggest_s, "step_ms": 1e3 * steady,
             "cost_in_steps": suggest_s / steady,

@@ -62,7 +62,14 @@ class DeviceWorld:
         """The measured frames, with noise from ``noise_seed`` (None: the scenario seed)."""
         s = self.scenario
         rng = np.random.default_rng(s.seed + 1 if noise_seed is None else (s.seed, noise_seed))
-        Z = DeviceFactor(self.setup).predict(self.true_errors, self.q)
+        return self.measurements(self.q, np.arange(len(self.q)) * self.setup.sample_interval,
+                                 rng)
+
+    def measurements(self, q, times, rng: np.random.Generator) -> list[Measurement]:
+        """Measurements at configurations q (N, n) and times (N,), the noise
+        drawn from ``rng``."""
+        s = self.scenario
+        Z = DeviceFactor(self.setup).predict(self.true_errors, q)
         out = []
         for k, z in enumerate(Z):
             if s.kind == "pose":
@@ -71,7 +78,7 @@ class DeviceWorld:
                 z[:3, 3] += rng.normal(0.0, s.sigma_position, 3)
             else:
                 z = z + rng.normal(0.0, s.sigma_position, 3)
-            out.append(Measurement(float(k) * self.setup.sample_interval, self.q[k], z))
+            out.append(Measurement(float(times[k]), q[k], z))
         return out
 
     @cached_property

@@ -9,7 +9,6 @@ import pytest
 
 import onlinecal as oc
 from onlinecal.factors.device import DeviceFactor
-from onlinecal.model.devices import Measurement
 from onlinecal_sim.devices import DeviceScenario, build_device_world
 
 SCENARIO = DeviceScenario(robot="panda", kind="position", samples=45, seed=3)
@@ -116,22 +115,10 @@ def test_greedy_reaches_the_exchange_design(world, started):
 
 
 def _replay(world, q, noise_seed, t0):
-    """Measurements at configurations q drawn as the simulator draws them
-    (rotation noise as a left perturbation, then position)."""
-    from onlinecal.numerics.rotations import exp_so3
-    s = world.scenario
-    rng = np.random.default_rng(noise_seed)
-    Z = DeviceFactor(world.setup).predict(world.true_errors, q)
-    out = []
-    for k, z in enumerate(Z):
-        if s.kind == "pose":
-            z = z.copy()
-            z[:3, :3] = exp_so3(rng.normal(0.0, s.sigma_rotation, 3)) @ z[:3, :3]
-            z[:3, 3] += rng.normal(0.0, s.sigma_position, 3)
-        else:
-            z = z + rng.normal(0.0, s.sigma_position, 3)
-        out.append(Measurement(t0 + (k + 1) * world.setup.sample_interval, q[k], z))
-    return out
+    """Measurements at configurations q, one frame interval apart after t0,
+    drawn as the simulator draws them."""
+    times = t0 + world.setup.sample_interval * np.arange(1, len(q) + 1)
+    return world.measurements(q, times, np.random.default_rng(noise_seed))
 
 
 @pytest.mark.parametrize("start_frames, picks", [(45, 10), (0, 45)])
