@@ -94,7 +94,11 @@ def register_plan(sub) -> None:
     from ..cli import positive_int
     p = sub.add_parser("plan", help="the joint configurations to record next (device setups), "
                                     "write poses.yaml",
-                       description=__doc__.split("\n\n")[1].replace("\n", " "))
+                       description="Greedy next-best configurations for a pose or position "
+                                   "device, from random candidates inside --joint-range, "
+                                   "after the frames of --log (or none); each pose with its "
+                                   "gain and the 1-sigma and tool RMS it is predicted to "
+                                   "leave (docs/formats.md).")
     p.add_argument("setup", metavar="SETUP", help="setup.toml of a pose or position device")
     p.add_argument("--frames", type=positive_int, required=True, help="poses to plan (at most)")
     p.add_argument("--log", help="device log directory to continue from")
