@@ -16,24 +16,23 @@ over the candidates) is at most X.
 from __future__ import annotations
 
 import argparse
+import math
 
-import numpy as np
-import yaml
-
-from ..calibrator import Calibrator
 from ..errors import LogError, SetupError
-from ..model.config import load_config
-from ..model.devices import DeviceSetup
-from ..model.setup import load_setup
 
 __all__ = ["plan_poses", "register_plan"]
 
+# The command line loads every command's register function: the heavy
+# imports wait inside the functions that run the command.
 
-def plan_poses(cal: Calibrator, frames: int, candidates: int, seed: int, joint_range: float,
+
+def plan_poses(cal, frames: int, candidates: int, seed: int, joint_range: float,
                until_std=None, until_tool_rms=None) -> dict:
     """The ``poses.yaml`` record (docs/formats.md): ``joint_names`` and
     ``poses``, each ``name``, ``positions``, ``gain`` (nats),
-    ``predicted_tool_rms`` and ``predicted_std`` (name -> 1-sigma) after it."""
+    ``predicted_tool_rms`` and ``predicted_std`` (name -> 1-sigma) after it;
+    ``cal`` an :class:`onlinecal.Calibrator` of a device setup."""
+    import numpy as np
     n = cal.setup.robot.n
     rng = np.random.default_rng(seed)
     q = rng.uniform(-joint_range, joint_range, (candidates, n))
@@ -53,7 +52,13 @@ def plan_poses(cal: Calibrator, frames: int, candidates: int, seed: int, joint_r
 
 
 def _plan(args) -> int:
+    import yaml
+
+    from ..calibrator import Calibrator
     from ..cli import check_output
+    from ..model.config import load_config
+    from ..model.devices import DeviceSetup
+    from ..model.setup import load_setup
     check_output("--out", args.out)
     setup = load_setup(args.setup)
     if not isinstance(setup, DeviceSetup):
@@ -85,7 +90,7 @@ def _positive_float(text: str) -> float:
         v = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not (np.isfinite(v) and v > 0):
+    if not (math.isfinite(v) and v > 0):
         raise argparse.ArgumentTypeError(f"must be a positive number, got {text}")
     return v
 
@@ -106,7 +111,7 @@ def register_plan(sub) -> None:
     p.add_argument("--candidates", type=positive_int, default=2000,
                    help="random configurations to choose from (default 2000)")
     p.add_argument("--seed", type=int, default=0, help="seed of the candidates (default 0)")
-    p.add_argument("--joint-range", type=_positive_float, default=np.pi, metavar="RAD",
+    p.add_argument("--joint-range", type=_positive_float, default=math.pi, metavar="RAD",
                    help="candidates uniform in +/- RAD on every joint (default pi)")
     p.add_argument("--until-std", type=_positive_float, metavar="X",
                    help="stop once every predicted 1-sigma is <= X")
