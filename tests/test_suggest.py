@@ -312,3 +312,31 @@ def test_plan_command_continues_a_log_and_its_prediction_holds(world, tmp_path, 
     assert main(["plan", str(tmp_path / "none.toml"), "--frames", "3", "--out",
                  str(tmp_path / "p.yaml")]) == 2
     assert "none.toml: file not found" in capsys.readouterr().err
+
+
+def test_gain_on_the_parameters_is_their_marginal_information():
+    """With nuisance states (a camera's object pose) the gain is the log-det
+    reduction of the parameters' marginal covariance, computed in
+    information form; both branches of the determinant (rows fewer or more
+    than states) agree; the chain rule makes greedy gains add up."""
+    from onlinecal.estimators.planning import condition, greedy, information_gain
+    rng = np.random.default_rng(0)
+    d, links = 9, np.arange(3, 9)
+    A = rng.normal(size=(d, d))
+    P = A @ A.T + 0.1 * np.eye(d)
+    for m in (4, 14):                          # m < d and m > d
+        H = rng.normal(size=(5, m, d))
+        expected = []
+        for h in H:
+            after = np.linalg.inv(np.linalg.inv(P) + h.T @ h)
+            expected.append(0.5 * (np.linalg.slogdet(P[np.ix_(links, links)])[1]
+                                   - np.linalg.slogdet(after[np.ix_(links, links)])[1]))
+        np.testing.assert_allclose(information_gain(H, P, links), expected, rtol=1e-10)
+        full = [0.5 * np.linalg.slogdet(np.eye(m) + h @ P @ h.T)[1] for h in H]
+        np.testing.assert_allclose(information_gain(H, P), full, rtol=1e-10)
+    picks, gains, _, after = greedy(H, P, 3, links=links)
+    total = 0.5 * (np.linalg.slogdet(P[np.ix_(links, links)])[1]
+                   - np.linalg.slogdet(after[np.ix_(links, links)])[1])
+    assert gains.sum() == pytest.approx(total, rel=1e-10)
+    np.testing.assert_allclose(after, condition(condition(condition(P, H[picks[0]]),
+                                                          H[picks[1]]), H[picks[2]]))
