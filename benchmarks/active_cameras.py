@@ -28,8 +28,7 @@ import onlinecal as oc
 from onlinecal.estimators.batch import crlb_history
 from onlinecal.model.config import Scenario
 from onlinecal_sim.scenario import build_world
-from onlinecal_sim.schedule import aim
-from onlinecal_sim.stream import noise_free_images, stream
+from onlinecal_sim.stream import aimed, noise_free_images, stream
 from onlinecal_sim.study import true_motion_point, truth_for
 
 
@@ -41,15 +40,6 @@ def traces(world, frames, truth, names, prior, counts) -> np.ndarray:
                    for n in names])
     t = np.sum((sd / prior[:, None]) ** 2, axis=0)
     return np.where(np.isfinite(t), t, np.inf)
-
-
-def aimed_pool(s, world, rng, K) -> np.ndarray:
-    pose = world.object_pose(0.0)
-    pts = world.setup.object_points @ pose[:3, :3].T + pose[:3, 3]
-    half = 0.5 * s.image_width * (1 - s.image_margin)
-    return np.array([aim(world.true_robot, world.aim_rig, pts, rng, depth_min=s.depth_min,
-                         depth_max=s.depth_max, half_width=half, joint_range=s.joint_range)
-                     for _ in range(K)])
 
 
 def study(seed: int, candidates: int, targets, pixel_cameras: int) -> dict:
@@ -67,7 +57,7 @@ def study(seed: int, candidates: int, targets, pixel_cameras: int) -> dict:
     prior = np.array([prior[n] for n in names])
     goal = dict(zip(targets, traces(world, random_frames, truth, names, prior, targets)))
     rng = np.random.default_rng((seed, 1))
-    pool = aimed_pool(s, world, rng, candidates)
+    pool = np.array([aimed(world, 0.0, rng) for _ in range(candidates)])
     act = oc.Calibrator(world.setup)
     frames = []
     while act.motion_point() is None:       # the baseline's frames up to the first fit

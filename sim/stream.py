@@ -11,7 +11,7 @@ import onlinecal as oc
 from .scenario import World, build_world
 from .schedule import aim
 
-__all__ = ["noise_free_images", "simulate", "stream"]
+__all__ = ["aimed", "noise_free_images", "simulate", "stream"]
 
 
 def noise_free_images(world: World, t: float, q) -> np.ndarray:
@@ -20,6 +20,18 @@ def noise_free_images(world: World, t: float, q) -> np.ndarray:
     pts_base = world.setup.object_points @ pts[:3, :3].T + pts[:3, 3]
     T = world.true_robot.fk(q)
     return world.setup.rig.project((pts_base - T[:3, 3]) @ T[:3, :3])
+
+
+def aimed(world: World, t: float, rng: np.random.Generator) -> np.ndarray:
+    """A joint configuration drawn from ``rng`` from which the true arm's
+    rig sees the whole object at time t, inside the scenario's schedule
+    (depths, image margin, joint range)."""
+    s = world.scenario
+    pose = world.object_pose(t)
+    pts_base = world.setup.object_points @ pose[:3, :3].T + pose[:3, 3]
+    return aim(world.true_robot, world.aim_rig, pts_base, rng, depth_min=s.depth_min,
+               depth_max=s.depth_max, half_width=0.5 * s.image_width * (1 - s.image_margin),
+               joint_range=s.joint_range)
 
 
 def stream(world: World, samples: int | None = None, seed: int | None = None,
@@ -37,16 +49,11 @@ def stream(world: World, samples: int | None = None, seed: int | None = None,
     if noise_seed is not None:
         noise_seq = np.random.SeedSequence([seed, noise_seed, 1])
     schedule_rng, noise_rng = np.random.default_rng(schedule_seq), np.random.default_rng(noise_seq)
-    half = 0.5 * s.image_width * (1 - s.image_margin)
     sigma = world.setup.rig.image_sigma
     shape = world.setup.rig.project(world.setup.object_points).shape
     for k in range(s.samples if samples is None else samples):
         t = k * s.sample_interval
-        pose = world.object_pose(t)
-        pts_base = world.setup.object_points @ pose[:3, :3].T + pose[:3, 3]
-        q = aim(world.true_robot, world.aim_rig, pts_base, schedule_rng,
-                depth_min=s.depth_min, depth_max=s.depth_max, half_width=half,
-                joint_range=s.joint_range)
+        q = aimed(world, t, schedule_rng)
         uv = noise_free_images(world, t, q)
         if noise:
             uv = uv + sigma * noise_rng.standard_normal(shape)

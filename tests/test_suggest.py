@@ -205,17 +205,6 @@ def _camera_case(pixel_cameras):
     return s, world, frames
 
 
-def _aimed(s, world, rng, K):
-    """K configurations from which the true arm sees the whole object."""
-    from onlinecal_sim.schedule import aim
-    pose = world.object_pose(0.0)
-    pts = world.setup.object_points @ pose[:3, :3].T + pose[:3, 3]
-    half = 0.5 * s.image_width * (1 - s.image_margin)
-    return np.array([aim(world.true_robot, world.aim_rig, pts, rng, depth_min=s.depth_min,
-                         depth_max=s.depth_max, half_width=half, joint_range=s.joint_range)
-                     for _ in range(K)])
-
-
 def _truly_visible(world, t, q) -> int:
     """Points the true arm's pixel cameras see inside the image (in front,
     within [0, width) x [0, height)) in any camera."""
@@ -239,7 +228,7 @@ def test_camera_prediction_is_honest(pixel_cameras):
     suggest; a bad row is infeasible; pixel cameras (512 px images) see the
     object from few of the random configurations, and exactly those (by the
     true geometry) are feasible."""
-    from onlinecal_sim.stream import noise_free_images
+    from onlinecal_sim.stream import aimed, noise_free_images
     s, world, frames = _camera_case(pixel_cameras)
     cal = oc.Calibrator(world.setup)
     with pytest.raises(ValueError, match="after its first fit"):
@@ -248,7 +237,8 @@ def test_camera_prediction_is_honest(pixel_cameras):
         cal.step(f)
     rng = np.random.default_rng(4)
     n = world.setup.robot.n
-    q = np.vstack([_aimed(s, world, rng, 40), rng.uniform(-np.pi, np.pi, (40, n))])
+    aimed_q = [aimed(world, 0.0, rng) for _ in range(40)]
+    q = np.vstack([aimed_q, rng.uniform(-np.pi, np.pi, (40, n))])
     q[0, 1] = np.nan
     before = cal.checkpoint()
     pick = cal.suggest(q, k=10)

@@ -95,15 +95,16 @@ def _positive_float(text: str) -> float:
     return v
 
 
+_HELP = "the joint configurations to record next (device setups), write poses.yaml"
+_DESCRIPTION = ("Greedy next-best configurations for a pose or position device, from random "
+                "candidates inside --joint-range, after the frames of --log (or none); each "
+                "pose with its gain and the 1-sigma and tool RMS it is predicted to leave "
+                "(docs/formats.md).")
+
+
 def register_plan(sub) -> None:
     from ..cli import positive_int
-    p = sub.add_parser("plan", help="the joint configurations to record next (device setups), "
-                                    "write poses.yaml",
-                       description="Greedy next-best configurations for a pose or position "
-                                   "device, from random candidates inside --joint-range, "
-                                   "after the frames of --log (or none); each pose with its "
-                                   "gain and the 1-sigma and tool RMS it is predicted to "
-                                   "leave (docs/formats.md).")
+    p = sub.add_parser("plan", help=_HELP, description=_DESCRIPTION)
     p.add_argument("setup", metavar="SETUP", help="setup.toml of a pose or position device")
     p.add_argument("--frames", type=positive_int, required=True, help="poses to plan (at most)")
     p.add_argument("--log", help="device log directory to continue from")
