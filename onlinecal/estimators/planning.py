@@ -106,13 +106,20 @@ def _read_only(a) -> np.ndarray:
 
 def _log_det_gain(H: np.ndarray, P: np.ndarray) -> np.ndarray:
     """(K,) ``1/2 log det(I + H P H^T)`` of H (K, m, d), through the smaller
-    of m and d (``det(I_m + H L L^T H^T) = det(I_d + L^T H^T H L)``)."""
+    of m and d (``det(I_m + H L L^T H^T) = det(I_d + L^T H^T H L)``; the
+    m form when P has no Cholesky factor)."""
     if H.shape[2] == 0:
         return np.zeros(H.shape[0])
-    if H.shape[1] <= H.shape[2]:
+    L = None
+    if H.shape[1] > H.shape[2]:
+        try:
+            L = np.linalg.cholesky(P)
+        except np.linalg.LinAlgError:
+            L = None
+    if L is None:
         S = np.eye(H.shape[1]) + H @ P @ np.swapaxes(H, -1, -2)
     else:
-        HL = H @ np.linalg.cholesky(P)
+        HL = H @ L
         S = np.eye(H.shape[2]) + np.swapaxes(HL, -1, -2) @ HL
     return 0.5 * np.linalg.slogdet(S)[1]
 
