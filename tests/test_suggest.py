@@ -324,6 +324,13 @@ def test_gain_on_the_parameters_is_their_marginal_information():
         np.testing.assert_allclose(information_gain(H, P, links), expected, rtol=1e-10)
         full = [0.5 * np.linalg.slogdet(np.eye(m) + h @ P @ h.T)[1] for h in H]
         np.testing.assert_allclose(information_gain(H, P), full, rtol=1e-10)
+    # a semidefinite covariance (no Cholesky factor) with more rows than states
+    singular = P.copy()
+    singular[-1], singular[:, -1] = 0.0, 0.0
+    with pytest.raises(np.linalg.LinAlgError):
+        np.linalg.cholesky(singular)
+    direct = [0.5 * np.linalg.slogdet(np.eye(14) + h @ singular @ h.T)[1] for h in H]
+    np.testing.assert_allclose(information_gain(H, singular), direct, rtol=1e-10)
     picks, gains, _, after = greedy(H, P, 3, links=links)
     total = 0.5 * (np.linalg.slogdet(P[np.ix_(links, links)])[1]
                    - np.linalg.slogdet(after[np.ix_(links, links)])[1])
