@@ -91,6 +91,6 @@ def test_a_urdf_device_log_is_written_read_and_calibrated(tmp_path):
 def test_a_camera_setup_with_a_urdf_arm_says_it_takes_modified_dh(paper_world):
     data = paper_world.setup.to_dict()
     data["robot"] = {"urdf": PANDA[0], "base_link": PANDA[1], "tip_link": PANDA[2]}
-    with pytest.raises(oc.SetupError, match=r"robot urdf: camera setups take the arm as a "
+    with pytest.raises(oc.SetupError, match=r"\[robot\] urdf: camera setups take the arm as a "
                                             r"modified-DH table .* device log"):
         oc.Setup.from_dict(data)
