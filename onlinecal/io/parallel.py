@@ -73,10 +73,10 @@ def _on_ray(function: Callable, items: list, workers: int | None, address: str) 
     except ImportError:
         raise OnlinecalError("--ray: Ray is not installed (pip install 'onlinecal[ray]')") \
             from None
+    if address and address != "auto":          # a named cluster must answer, joined or not
+        _check_reachable(address)
     started = not ray.is_initialized()
     if started:
-        if address and address != "auto":
-            _check_reachable(address)
         where = {"address": address} if address else {"num_cpus": workers}
         try:
             ray.init(**where, include_dashboard=False, logging_level="warning")
