@@ -23,13 +23,16 @@ __all__ = ["register_simulate", "scenario_parser", "write_simulated_log"]
 def write_simulated_log(scenario, out, samples=None, seed=None):
     """Simulate a scenario and write it as a recorded log with its truth."""
     world, t, q, images = simulate(scenario, samples, seed)
+    changing = (world.truth_names, world.truth_errors(t)) if scenario.changes else None
     if scenario.pixel_cameras:
         # qdot: the joint velocity at the frame, as a tracked log has it (the
         # simulated schedule jumps between frames; no estimator reads it)
         qdot = np.gradient(q, t, axis=0) if len(t) > 1 else np.zeros_like(q)
-        write_pixel_log(out, world.setup, t, q, qdot, images, truth=world.truth())
+        write_pixel_log(out, world.setup, t, q, qdot, images, truth=world.truth(),
+                        truth_errors=changing)
     else:
-        write_log(out, world.setup, t, q, images[:, 0], images[:, 1], truth=world.truth())
+        write_log(out, world.setup, t, q, images[:, 0], images[:, 1], truth=world.truth(),
+                  truth_errors=changing)
     return world, t
 
 
@@ -41,7 +44,7 @@ def _run_device(args, out: Path) -> int:
     world = build_device_world(s)
     frames = world.frames()
     write_device_log(out, world.setup, [f.t for f in frames], world.q, [f.z for f in frames],
-                     truth=world.truth_dict())
+                     truth=world.truth_dict(), truth_errors=world.changing_truth())
     print(f"wrote {out}/: {len(frames)} {s.kind} measurements, sensor on the {s.sensor}, "
           f"{s.robot} arm, sigma_position {s.sigma_position:g}"
           + (f", sigma_rotation {s.sigma_rotation:g}" if s.kind == "pose" else "")

@@ -47,6 +47,10 @@ class DeviceScenario:
     joint_range: float = 1.2              # configurations uniform in +/- this, rad
     on_flange: tuple = (0.05, 0.01, 0.15)
     in_world: tuple = (0.6, -0.5, 0.0)
+    #: a changing arm: parameter -> rate (per second), and knocks
+    #: ``((at, parameter, size), ...)`` (at in s: from the first frame at or after it)
+    drift_rate: tuple = ()                # ((parameter, rate), ...)
+    knocks: tuple = ()
 
 
 @dataclass(frozen=True, eq=False)
@@ -58,11 +62,43 @@ class DeviceWorld:
     true_errors: np.ndarray
     q: np.ndarray
 
+    @property
+    def t(self) -> np.ndarray:
+        """The frames' times (s)."""
+        return np.arange(self.q.shape[0]) * self.setup.sample_interval
+
+    def truth_errors(self) -> np.ndarray:
+        """The true parameters at each frame (N, p; ``setup.parameters()``
+        order): ``true_errors`` plus the drift and the knocks so far."""
+        s = self.scenario
+        names = self.setup.parameters().names
+        out = np.tile(self.true_errors, (self.t.size, 1))
+        for name, rate in s.drift_rate:
+            out[:, names.index(name)] += rate * self.t
+        for at, name, size in s.knocks:
+            out[:, names.index(name)] += np.where(self.t >= at, size, 0.0)
+        return out
+
+    def changing_truth(self) -> tuple | None:
+        """``(names, truth_errors)`` of a changing arm, None for a steady one."""
+        s = self.scenario
+        if not (s.drift_rate or s.knocks):
+            return None
+        return self.setup.parameters().names, self.truth_errors()
+
+    def _predicted(self) -> np.ndarray:
+        """The noise-free measurements of the true (possibly changing) arm."""
+        factor = DeviceFactor(self.setup)
+        if self.changing_truth() is None:
+            return factor.predict(self.true_errors, self.q)
+        E = self.truth_errors()
+        return np.array([factor.predict(e, q[None])[0] for e, q in zip(E, self.q)])
+
     def frames(self, noise_seed: int | None = None) -> list[Measurement]:
         """The measured frames, with noise from ``noise_seed`` (None: the scenario seed)."""
         s = self.scenario
         rng = np.random.default_rng(s.seed + 1 if noise_seed is None else (s.seed, noise_seed))
-        Z = DeviceFactor(self.setup).predict(self.true_errors, self.q)
+        Z = self._predicted()
         out = []
         for k, z in enumerate(Z):
             if s.kind == "pose":
@@ -71,7 +107,7 @@ class DeviceWorld:
                 z[:3, 3] += rng.normal(0.0, s.sigma_position, 3)
             else:
                 z = z + rng.normal(0.0, s.sigma_position, 3)
-            out.append(Measurement(float(k) * self.setup.sample_interval, self.q[k], z))
+            out.append(Measurement(float(self.t[k]), self.q[k], z))
         return out
 
     @cached_property

@@ -71,6 +71,38 @@ class World:
         T[..., :3, 3] += self.translation_offset(t)
         return T
 
+    @property
+    def truth_names(self) -> tuple:
+        """The parameters of :meth:`truth_errors`: the link errors, then the mount's."""
+        return self.setup.robot.parameter_names + MOUNT_PARAMETERS
+
+    def truth_errors(self, t) -> np.ndarray:
+        """The true errors (``truth_names``) at times ``t``, shape (N, p):
+        the scenario's errors plus ``[scenario.drift]`` (``rate`` per second,
+        ``warmup`` rising as ``1 - exp(-t / warmup_time)``) and every knock
+        whose time ``at`` is at or before ``t``. Not moved into the base
+        gauge (``truth`` is)."""
+        s = self.scenario
+        t = np.atleast_1d(np.asarray(t, float))
+        names = self.truth_names
+        out = np.tile(np.concatenate([self.true_errors, s.mount_error]), (t.size, 1))
+        rise = 1.0 - np.exp(-t / s.warmup_time)
+        for name, rate in s.drift_rate.items():
+            out[:, names.index(name)] += rate * t
+        for name, change in s.drift_warmup.items():
+            out[:, names.index(name)] += change * rise
+        for at, name, size in s.knocks:
+            out[:, names.index(name)] += np.where(t >= at, size, 0.0)
+        return out
+
+    def robot_at(self, t: float) -> oc.RobotModel:
+        """The true arm at time ``t`` (``true_robot`` when the scenario does not change)."""
+        if not self.scenario.changes:
+            return self.true_robot
+        e = self.truth_errors(t)[0]
+        n4 = 4 * self.setup.robot.n
+        return self.setup.robot.with_errors(e[:n4]).with_mount_error(e[n4:])
+
     def truth(self) -> dict:
         """``truth.toml``: link errors with the base four moved into the motion
         (docs/model.md section 8), motion in that frame (docs/formats.md)."""

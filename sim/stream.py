@@ -18,7 +18,7 @@ def noise_free_images(world: World, t: float, q) -> np.ndarray:
     """True image points (C, P, 2) at time t and joint angles q (stereo: left, right)."""
     pts = world.object_pose(t)
     pts_base = world.setup.object_points @ pts[:3, :3].T + pts[:3, 3]
-    T = world.true_robot.fk(q)
+    T = world.robot_at(t).fk(q)
     return world.setup.rig.project((pts_base - T[:3, 3]) @ T[:3, :3])
 
 
@@ -44,7 +44,7 @@ def stream(world: World, samples: int | None = None, seed: int | None = None,
         t = k * s.sample_interval
         pose = world.object_pose(t)
         pts_base = world.setup.object_points @ pose[:3, :3].T + pose[:3, 3]
-        q = aim(world.true_robot, world.aim_rig, pts_base, schedule_rng,
+        q = aim(world.robot_at(t), world.aim_rig, pts_base, schedule_rng,
                 depth_min=s.depth_min, depth_max=s.depth_max, half_width=half,
                 joint_range=s.joint_range)
         uv = noise_free_images(world, t, q)

@@ -9,7 +9,10 @@ and ``pixel_scale`` (N, C, P), each corner's noise relative to the
 cameras' ``pixel_sigma`` (absent: 1 for all), float64, NaN where a point
 was not seen; a device log (``[measurement]
 kind = "pose"`` or ``"position"``) holds ``pose`` (N, 4, 4) or
-``position`` (N, 3), and optionally ``cov`` (N, m, m). Files are written
+``position`` (N, 3), and optionally ``cov`` (N, m, m). A simulated log of
+a changing arm also holds its truth per frame, ``truth_errors`` (N, p), the
+true value of each of ``truth_names`` (p,) at the frame's time (the
+calibrator never reads them; :func:`read_truth_errors`). Files are written
 to a temporary name and renamed, so an interrupted write leaves no
 partial file.
 """
@@ -34,7 +37,8 @@ from ..model.sample import Sample
 from ..model.setup import Setup, load_setup
 from .joint_stream import JointStream
 
-__all__ = ["DeviceLog", "RecordedLog", "dumps_toml", "read_log", "read_truth", "write_atomic",
+__all__ = ["DeviceLog", "RecordedLog", "dumps_toml", "read_log", "read_truth",
+           "read_truth_errors", "write_atomic",
            "write_device_log", "write_log", "write_pixel_log"]
 
 SAMPLE_KEYS = ("t", "q", "uv_left", "uv_right")
@@ -157,17 +161,21 @@ def write_atomic(path, data: bytes | str) -> None:
         raise
 
 
-def write_log(logdir, setup: Setup, t, q, uv_left, uv_right, truth: Mapping | None = None):
-    """Write a recorded log directory of a stereo setup (created if needed)."""
-    _write(logdir, setup, dict(zip(SAMPLE_KEYS, (t, q, uv_left, uv_right))), truth)
+def write_log(logdir, setup: Setup, t, q, uv_left, uv_right, truth: Mapping | None = None,
+              truth_errors: tuple | None = None):
+    """Write a recorded log directory of a stereo setup (created if needed);
+    ``truth_errors`` is ``(names, errors)`` of a changing arm (module doc)."""
+    _write(logdir, setup, dict(zip(SAMPLE_KEYS, (t, q, uv_left, uv_right))), truth,
+           truth_errors)
 
 
 def write_pixel_log(logdir, setup: Setup, t, q, qdot, pixels, truth: Mapping | None = None,
-                    qddot=None, joints: JointStream | None = None, pixel_scale=None):
+                    qddot=None, joints: JointStream | None = None, pixel_scale=None,
+                    truth_errors: tuple | None = None):
     """Write a recorded log directory of a setup of pixel cameras (created if
     needed); ``qddot`` (N, n), the joint accelerations, ``joints``, the
-    joint stream they were read from, and ``pixel_scale`` (N, C, P), the
-    corners' noise scales, are optional."""
+    joint stream they were read from, ``pixel_scale`` (N, C, P), the
+    corners' noise scales, and ``truth_errors`` (as :func:`write_log`) are optional."""
     arrays = dict(zip(PIXEL_KEYS, (t, q, qdot, pixels)))
     if qddot is not None:
         arrays["qddot"] = qddot
@@ -175,23 +183,29 @@ def write_pixel_log(logdir, setup: Setup, t, q, qdot, pixels, truth: Mapping | N
         arrays["pixel_scale"] = pixel_scale
     if joints is not None:
         arrays["joint_t"], arrays["joint_q"] = joints.t, joints.q
-    _write(logdir, setup, arrays, truth)
+    _write(logdir, setup, arrays, truth, truth_errors)
 
 
 def write_device_log(logdir, setup: DeviceSetup, t, q, z, cov=None,
-                     truth: Mapping | None = None):
-    """Write a device log directory (created if needed)."""
+                     truth: Mapping | None = None, truth_errors: tuple | None = None):
+    """Write a device log directory (created if needed); ``truth_errors`` as
+    :func:`write_log`."""
     arrays = {"t": t, "q": q, setup.kind: z}
     if cov is not None:
         arrays["cov"] = cov
-    _write(logdir, setup, arrays, truth)
+    _write(logdir, setup, arrays, truth, truth_errors)
 
 
-def _write(logdir, setup, arrays: dict, truth: Mapping | None) -> None:
+def _write(logdir, setup, arrays: dict, truth: Mapping | None,
+           truth_errors: tuple | None = None) -> None:
     logdir = Path(logdir)
     logdir.mkdir(parents=True, exist_ok=True)
     write_atomic(logdir / "setup.toml", dumps_toml(setup.to_dict()))
     arrays = {k: np.asarray(v, dtype=np.float64) for k, v in arrays.items()}
+    if truth_errors is not None:
+        names, errors = truth_errors
+        arrays["truth_errors"] = np.asarray(errors, dtype=np.float64)
+        arrays["truth_names"] = np.asarray(names, dtype=str)
     fd, tmp = tempfile.mkstemp(dir=logdir, prefix=".samples.", suffix=".npz")
     os.close(fd)
     try:
@@ -269,6 +283,16 @@ def read_log(logdir) -> RecordedLog | DeviceLog:
             raise LogError(f"{path}: array 'pixel_scale' must be positive and finite wherever "
                            "'pixels' holds a corner (each corner's noise over pixel_sigma)")
     return RecordedLog(setup, **arrays)
+
+
+def read_truth_errors(logdir) -> tuple[tuple, np.ndarray] | None:
+    """``(truth_names, truth_errors)`` of a simulated log of a changing arm
+    (None if the log has none; the calibrator never reads them)."""
+    path = Path(logdir) / "samples.npz"
+    with np.load(path, allow_pickle=False) as z:
+        if "truth_errors" not in z.files:
+            return None
+        return tuple(z["truth_names"].tolist()), np.asarray(z["truth_errors"], float)
 
 
 def read_truth(logdir) -> dict:

@@ -19,6 +19,7 @@ import numpy as np
 
 from ..errors import ConfigError
 from .cameras import DISTORTIONS
+from .kinematics import MOUNT_PARAMETERS, link_parameter_names
 from .motion import MOTION_MODELS
 from .robots import BUILTIN
 from .tables import Table
@@ -86,6 +87,18 @@ class Scenario:
     depth_max: float = 180.0
     image_margin: float = 0.1
     joint_range: float = np.pi
+    # a changing arm ([scenario.drift], [[scenario.knock]]): link and mount
+    # errors moving at constant rates (per second), rising to a final change
+    # with a first-order time constant (warmup_time, s), and jumps at times
+    drift_rate: Mapping[str, float] = field(default_factory=dict)
+    drift_warmup: Mapping[str, float] = field(default_factory=dict)
+    warmup_time: float = 1800.0
+    knocks: tuple = ()                    # ((at, parameter, size), ...), at in s
+
+    @property
+    def changes(self) -> bool:
+        """Whether the true arm moves during the run."""
+        return bool(self.drift_rate or self.drift_warmup or self.knocks)
 
     @property
     def image_sigma(self) -> float:
@@ -184,9 +197,46 @@ def _robot(t: Table) -> RobotChoice:
     return RobotChoice(model, mount_translation=mt, mount_quaternion=mq, **cols)
 
 
+def _changing_names(robot: RobotChoice) -> tuple:
+    """The parameters a drift or a knock may move: the arm's link errors and the mount's."""
+    n = len(BUILTIN[robot.model]().alpha) if robot.model != "custom" else len(robot.alpha)
+    return link_parameter_names(n) + MOUNT_PARAMETERS
+
+
+def _named_numbers(t: Table, names: tuple) -> dict:
+    """A table of ``name = number`` over the parameters ``names``."""
+    for k in t.data:
+        if k not in names:
+            t.fail(k, f"unknown parameter; valid names: {', '.join(names)}")
+    out = {k: t.number(k) for k in list(t.data)}
+    t.done()
+    return out
+
+
+def _changes(s: Table, robot: RobotChoice) -> dict:
+    """``[scenario.drift]`` and ``[[scenario.knock]]`` (Scenario's changing-arm fields)."""
+    names = _changing_names(robot)
+    dr = s.sub("drift")
+    out = dict(drift_rate=_named_numbers(dr.sub("rate"), names),
+               drift_warmup=_named_numbers(dr.sub("warmup"), names),
+               warmup_time=dr.number("warmup_time", Scenario.warmup_time, positive=True))
+    dr.done()
+    knocks = []
+    for k in s.tables("knock"):
+        at = k.number("at", nonnegative=True)
+        name = k.string("parameter")
+        if name not in names:
+            k.fail("parameter", f"unknown parameter {name!r}; valid names: {', '.join(names)}")
+        knocks.append((at, name, k.number("size")))
+        k.done()
+    out["knocks"] = tuple(sorted(knocks))
+    return out
+
+
 def _scenario(s: Table) -> Scenario:
     d = Scenario()
     robot = _robot(s.sub("robot"))
+    changes = _changes(s, robot)
     e = s.sub("link_errors")
     error_angle = e.number("angle", d.error_angle, nonnegative=True)
     error_length = e.number("length", d.error_length, nonnegative=True)
@@ -244,7 +294,7 @@ def _scenario(s: Table) -> Scenario:
                   robot=robot, error_angle=error_angle, error_length=error_length,
                   error_values=values, mount_error=mount_error,
                   object_points=tuple(map(tuple, points.tolist())),
-                  **stereo, **pixels, **motion, **schedule)
+                  **stereo, **pixels, **motion, **schedule, **changes)
     s.done()
     return sc
 

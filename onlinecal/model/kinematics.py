@@ -25,7 +25,7 @@ import numpy as np
 from ..errors import SetupError
 from ..numerics.rotations import check_transform, exp_so3
 
-__all__ = ["MOUNT_PARAMETERS", "PARAMETER_GROUPS", "RobotModel"]
+__all__ = ["MOUNT_PARAMETERS", "PARAMETER_GROUPS", "RobotModel", "link_parameter_names"]
 
 #: Parameter groups in the order of the link-error vector.
 PARAMETER_GROUPS = ("theta", "alpha", "a", "d")
@@ -33,6 +33,12 @@ PARAMETER_GROUPS = ("theta", "alpha", "a", "d")
 #: Mount (hand-eye) errors ``(delta, d)``, both in frame {n}:
 #: ``A_{n+1}' = [Exp(delta) R_mount, t_mount + d]`` (``RobotModel.with_mount_error``).
 MOUNT_PARAMETERS = ("mount_rx", "mount_ry", "mount_rz", "mount_x", "mount_y", "mount_z")
+
+
+def link_parameter_names(n: int) -> tuple[str, ...]:
+    """Names of the 4n link parameters of an n-joint arm, in link-error-vector order."""
+    return (tuple(f"theta{i}" for i in range(1, n + 1)) + tuple(f"alpha{i}" for i in range(n))
+            + tuple(f"a{i}" for i in range(n)) + tuple(f"d{i}" for i in range(1, n + 1)))
 
 
 def _readonly(x: np.ndarray) -> np.ndarray:
@@ -108,11 +114,7 @@ class RobotModel:
     @property
     def parameter_names(self) -> tuple[str, ...]:
         """Names of the 4n link parameters, in link-error-vector order."""
-        n = self.n
-        return (tuple(f"theta{i}" for i in range(1, n + 1))
-                + tuple(f"alpha{i}" for i in range(n))
-                + tuple(f"a{i}" for i in range(n))
-                + tuple(f"d{i}" for i in range(1, n + 1)))
+        return link_parameter_names(self.n)
 
     def record(self) -> dict:
         """The table's exact arrays (a checkpoint's record)."""

@@ -60,7 +60,8 @@ class Table:
         items = self._get(key, [])
         if not isinstance(items, list):
             self.fail(key, f"expected an array of tables ([[{key}]]), got {items!r}")
-        name = self.where.rstrip("]") + f".{key}" if self.where.endswith("]") else \
+        head, _, inner = self.where.rpartition("[")
+        name = f"{head}[[{inner.rstrip(']')}.{key}" if self.where.endswith("]") else \
             f"{self.where} [[{key}"
         return [Table(item, f"{name}]] #{k + 1}", self.error) for k, item in enumerate(items)]
 
