@@ -31,7 +31,8 @@ CHANGING = {"drift": {"rate": {"theta2": 1e-4}, "warmup": {"a1": 0.5, "mount_x":
     ({"knock": [{"at": 1.0, "parameter": "mount_q", "size": 0.1}]},
      "parameter: unknown parameter 'mount_q'; valid names: theta1"),
     ({"knock": [{"at": 1.0, "parameter": "theta1"}]}, "size: is required but missing"),
-    ({"knock": [{"at": -1.0, "parameter": "theta1", "size": 0.1}]}, "config [[scenario.knock]] #1 at: must not be negative"),
+    ({"knock": [{"at": -1.0, "parameter": "theta1", "size": 0.1}]},
+     "config [[scenario.knock]] #1 at: must not be negative"),
 ])
 def test_bad_changes_name_the_key(scenario, message):
     with pytest.raises(oc.ConfigError) as err:
