@@ -164,6 +164,8 @@ class Calibrator:
         self.used = 0
         self.points_rejected = 0
         self.recoveries = 0
+        #: every change the estimator detected (``Estimate.change``), in order
+        self.changes: list[dict] = []
         self.health = HealthMonitor(fc.health_window, 1 - (1 - fc.gate_probability) ** 2)
         self._healthy = self._candidate = None      # filter copies (see _watch)
         self._since_copy = 0
@@ -197,6 +199,7 @@ class Calibrator:
         for a bad frame: it is rejected with a reason, counted, and the
         estimator's state is left exactly as it was."""
         reason, clean = self.factor.validate(sample, self._last_t)
+        change = None
         if reason is None:
             f = self._filter
             before = freeze(f)
@@ -208,6 +211,7 @@ class Calibrator:
             if res.reason is not None and not res.held:
                 thaw(f, before)
             reason = res.reason
+            change = self._changed(res.change)
             self._count_late(res.late_rejected, res.late_accepted)
         if reason is not None:
             self.rejected[reason] += 1
@@ -225,8 +229,22 @@ class Calibrator:
             self.health.add(nis, dof)
             dropped, deferred = res.points_dropped, res.deferred
             self.points_rejected += dropped
-        health = self._watch(reason is None)
-        return self._publish(t, reason is None, reason, nis, dof, dropped, health, deferred)
+        health = "changed" if reason is None and change is not None else \
+            self._watch(reason is None)
+        return self._publish(t, reason is None, reason, nis, dof, dropped, health, deferred,
+                             change)
+
+    def _changed(self, change: dict | None) -> dict | None:
+        """``Estimate.change`` of an estimator's change record (its frame the
+        log index of the first changed frame), kept in ``changes``; the
+        health window restarts, its innovations being of the arm before."""
+        if change is None:
+            return None
+        change = dict(change)
+        change["frame"] = self.used + sum(self.rejected.values()) - change.pop("lag") + 1
+        self.changes.append(change)
+        self.health.reset()
+        return change
 
     def _count_late(self, rejected: int, accepted: int = 0) -> None:
         """Frames the estimator removed after using them (``rejected``), and
@@ -266,7 +284,7 @@ class Calibrator:
         return g[2], g[3]
 
     def _publish(self, t, accepted, reason, nis, dof, dropped=0, health="ok",
-                 deferred=False) -> Snapshot:
+                 deferred=False, change=None) -> Snapshot:
         """Build the immutable snapshot of the state now and swap it in."""
         f = self._filter
         e = f.link_errors()
@@ -284,7 +302,7 @@ class Calibrator:
             identifiable=partial(dict, ident),
             motion=motion, accepted=accepted, reason=reason,
             nis=nis, nis_dof=dof, frames_used=self.used, points_rejected=dropped,
-            health=health, deferred=deferred,
+            health=health, deferred=deferred, change=change,
             time_offset=f.time_offset() if self.cfg.estimate_time_offset else None,
             errors=_shared(e),
             covariance=covariance, state_names=state_names,
@@ -332,12 +350,13 @@ class Calibrator:
                 "rejected": dict(self.rejected), "used": self.used, "nis_sum": self.nis_sum,
                 "nis_dof_sum": self.nis_dof_sum, "last_t": self._last_t,
                 "points_rejected": self.points_rejected, "recoveries": self.recoveries,
+                "changes": [dict(c) for c in self.changes],
                 "health": [None if h is None else list(h) for h in self.health.frames],
                 "latest": None if last is None else {
                     "t": last.t, "accepted": last.accepted, "reason": last.reason,
                     "nis": last.nis, "nis_dof": last.nis_dof,
                     "points_rejected": last.points_rejected, "health": last.health,
-                    "deferred": last.deferred}},
+                    "deferred": last.deferred, "change": last.change}},
             "filter": self._filter.state(),
         }
 
@@ -350,13 +369,14 @@ class Calibrator:
         self.used, self.nis_sum, self.nis_dof_sum = c["used"], c["nis_sum"], c["nis_dof_sum"]
         self._last_t = c["last_t"]
         self.points_rejected, self.recoveries = c["points_rejected"], c["recoveries"]
+        self.changes = [dict(ch) for ch in c["changes"]]
         for h in c["health"]:
             self.health.add(*(h if h is not None else (None, None)), gated=h is None)
         last = c["latest"]
         if last is not None:
             self._publish(last["t"], last["accepted"], last["reason"], last["nis"],
                           last["nis_dof"], last["points_rejected"], last["health"],
-                          last["deferred"])
+                          last["deferred"], last["change"])
 
     def checkpoint(self) -> bytes:
         """The whole calibrator state as a versioned, self-describing blob

@@ -104,7 +104,7 @@ def _calibrate(args) -> int:
                          points_rejected=cal.points_rejected, nis_sum=cal.nis_sum,
                          nis_dof_sum=cal.nis_dof_sum, frame_dof=cal.meas_dim,
                          estimator=estimator, crlb=bound, health=history[-1].health,
-                         recoveries=cal.recoveries)
+                         recoveries=cal.recoveries, changes=cal.changes)
     result.update(extra)
     if held.any():
         result["validation"] = _validation(setup, cfg, used, samples, held, cal, est, ref)

@@ -50,6 +50,10 @@ class Estimate:
     and its degrees of freedom (None when rejected), ``points_rejected`` the
     points of this frame the outlier gate dropped, ``health`` the divergence
     watch (:mod:`onlinecal.estimators.health`): ``"ok"`` or ``"inconsistent"``,
+    or ``"changed"`` when this frame's change test found a jump, ``change``
+    then ``{"parameters": [...], "size": {name: value}, "std": {name:
+    value}, "t": s, "frame": k}`` (the jump, its 1-sigma, the time and log
+    index of the first changed frame; :mod:`onlinecal.estimators.change`),
     ``deferred`` True when the estimator's work is spread over steps and
     some is still under way (the early window's fit, the two-stage
     switch's replay): the estimate is the fast one without it, and a later
@@ -75,6 +79,7 @@ class Estimate:
     frames_used: int = 0
     points_rejected: int = 0
     health: str = "ok"
+    change: dict | None = None
     deferred: bool = False
     not_estimated: tuple = ()
     time_offset: dict | None = None

@@ -45,7 +45,9 @@ class StepResult(NamedTuple):
     changed the estimator (it keeps the frame for a later refit), so the
     calibrator does not undo it. ``deferred``: work this step started is
     still under way (a fit of the early window spread over the next steps,
-    a stage's start): the state is the fast one without it.
+    a stage's start): the state is the fast one without it. ``change``:
+    the jump this step's change test found and the estimator now models
+    (:func:`onlinecal.estimators.change.change_record`), None otherwise.
     """
 
     reason: str | None = None
@@ -56,6 +58,7 @@ class StepResult(NamedTuple):
     deferred: bool = False
     late_accepted: int = 0
     held: bool = False
+    change: dict | None = None
 
     @classmethod
     def of(cls, outcome, points_dropped: int = 0, late_rejected: int = 0,

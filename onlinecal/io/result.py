@@ -20,13 +20,15 @@ __all__ = ["export_robot", "history_csv", "result_dict", "write_history", "write
 
 def result_dict(est: Estimate, *, used: int, rejected: dict, points_rejected: int,
                 nis_sum: float, nis_dof_sum: int, frame_dof: int, estimator: str,
-                crlb: dict | None = None, health: str = "ok", recoveries: int = 0) -> dict:
+                crlb: dict | None = None, health: str = "ok", recoveries: int = 0,
+                changes=()) -> dict:
     """``result.json`` content. ``consistency.nis_mean`` is the NIS per degree
     of freedom over the run (1 for a consistent filter); ``nis_dof`` the
     degrees of freedom of one full frame; ``health`` the divergence watch at
     the last frame and ``recoveries`` how often ``[filter] recover`` restored
-    the last healthy state; ``time_offset`` (when estimated) the
-    camera-to-joint time offset with its bound."""
+    the last healthy state; ``changes`` every change the estimator
+    detected (``Estimate.change``, in order); ``time_offset`` (when
+    estimated) the camera-to-joint time offset with its bound."""
     params = {}
     for name, value in est.link_errors.items():
         entry = {"error": value, "std": est.link_std[name],
@@ -42,6 +44,7 @@ def result_dict(est: Estimate, *, used: int, rejected: dict, points_rejected: in
                     "reasons": dict(sorted(rejected.items())), "points_rejected": points_rejected},
         "consistency": {"nis_mean": (nis_sum / nis_dof_sum) if nis_dof_sum else None,
                         "nis_dof": frame_dof, "health": health, "recoveries": recoveries},
+        "changes": [dict(c) for c in changes],
         "estimator": estimator,
         "version": __version__,
     }

@@ -129,6 +129,9 @@ class FilterConfig:
     gate_probability: float = 0.9999       # chi-square gate of point and frame innovations
     health_window: int = 20                # frames in the NIS consistency monitor
     recover: bool = False                  # restore the last healthy state when inconsistent
+    # false-alarm probability per frame of the change test (device filter;
+    # onlinecal.estimators.change); 0: no test
+    change_probability: float = 1e-4
     # initial standard deviations
     std_theta: float = 2.0 * _DEG
     std_alpha: float = 2.0 * _DEG
@@ -316,6 +319,10 @@ def _filter(f: Table) -> FilterConfig:
     out["gate_probability"] = f.number("gate_probability", d.gate_probability, positive=True)
     if out["gate_probability"] >= 1:
         f.fail("gate_probability", f"must be < 1, got {out['gate_probability']}")
+    out["change_probability"] = f.number("change_probability", d.change_probability,
+                                         nonnegative=True)
+    if out["change_probability"] >= 1:
+        f.fail("change_probability", f"must be < 1, got {out['change_probability']}")
     for key in ("identifiability_threshold", "measurement_scale", "time_offset_std"):
         out[key] = f.number(key, getattr(d, key), positive=True)
     i = f.sub("initial_std")

@@ -36,7 +36,19 @@ chi-square gate on their innovation before they update. When
 than they are (a gate only ever sees the data through the estimate): all
 frames so far, those included, are fitted again together (the same
 screened fit as the window's, started from the estimate) and the
-information rebuilt from that fit.
+information rebuilt from that fit (a refit takes every frame as of one
+arm: it forgets the changes below).
+
+Before the gate, every frame runs the change test
+(:mod:`onlinecal.estimators.change`) on the last ``WINDOW`` frames, held
+ones and this one included. When it names a jump of parameter ``j`` from
+frame ``o`` on, the value of ``j`` before the jump becomes one more
+unknown of the information (with ``j``'s prior), which the frames before
+``o`` see in place of ``j`` (their era): ``j`` is estimated again from the
+changed frames, every other parameter keeps the information of all
+frames, the covariance (``P``: the parameters' marginal) carries the
+uncertainty of the old value, and the held frames are used. The step
+reports the change (``StepResult.change``).
 """
 
 from __future__ import annotations
@@ -50,9 +62,11 @@ from ...model.config import FilterConfig
 from ...model.devices import DeviceSetup, Measurement
 from ...numerics.kernel_cache import load_kernels
 from .. import identifiability
+from ..change import WINDOW
 from ..contract import StepResult
 from ..gating import threshold
 from ..identifiability import Identifiability
+from .changes import DeviceChanges
 from .fit import fit_device, start_sigmas
 
 __all__ = ["LOCKOUT", "RELINEARISE", "DeviceFilter"]
@@ -63,11 +77,11 @@ RELINEARISE = 4
 LOCKOUT = 3
 
 
-class DeviceFilter:
+class DeviceFilter(DeviceChanges):
     """Information-form EKF over the parameters of a device log (module doc)."""
 
     stage = "initialising"
-    lists_in_place = ("_window", "_frames", "_terms", "_gated")
+    lists_in_place = ("_window", "_frames", "_terms", "_gated", "_eras")
     layout = None                        # no motion states
     noise = None                         # the noise groups' sigmas are its own (``sigmas``)
 
@@ -94,6 +108,11 @@ class DeviceFilter:
         self._window: list[Measurement] = []
         self._frames: list[Measurement] = []     # every frame in the information
         self._terms: list[tuple] = []            # its (group, H, y) blocks
+        #: per frame: None (the current arm), or per parameter -1 or the
+        #: change whose value before it the frame sees (module doc)
+        self._eras: list[np.ndarray | None] = []
+        self._old = np.zeros(0)                  # the values before each change
+        self._old_parameters = np.zeros(0, dtype=int)   # and their parameters
         self._next = 0                           # the next frame to relinearise
         self._gated: list[Measurement] = []      # frames failing the gate in a row
         # the rank test's kernel and the measurement model's loaded now (one
@@ -160,29 +179,61 @@ class DeviceFilter:
         self.identifiability, self.active, self.sigmas = fit.identifiability, fit.active, \
             fit.sigmas
         self.e = fit.errors
-        k = self.active.size
-        self.info = {g: (np.zeros((k, k)), np.zeros(k), 0.0, 0) for g in self._groups + ["cov"]}
         kept = [f for f, ok in zip(frames, fit.inliers) if ok]
-        r, H = self._linearise(kept)
-        self._frames = kept
-        self._terms = [self._terms_of(f, rk, Hk) for f, rk, Hk in zip(kept, r, H)]
+        self._old, self._old_parameters = np.zeros(0), np.zeros(0, dtype=int)
+        self._rebuild(kept, [None] * len(kept))
+        return fit.inliers
+
+    def _rebuild(self, frames, eras) -> None:
+        """The information of ``frames`` (with their ``eras``) linearised at
+        the estimate, and the solution."""
+        k = self.active.size + self._old.size
+        self.info = {g: (np.zeros((k, k)), np.zeros(k), 0.0, 0) for g in self._groups + ["cov"]}
+        r, H = self._linearise(frames, eras)
+        self._frames, self._eras = frames, eras
+        self._terms = [self._terms_of(f, rk, Hk) for f, rk, Hk in zip(frames, r, H)]
         for terms in self._terms:
             self._accumulate(terms, 1.0)
         self._next = 0
         self._solve()
-        return fit.inliers
 
-    def _linearise(self, frames):
-        """Residuals (N, m) and Jacobians (N, m, k) of frames at the estimate, unweighted."""
+    def _linearise(self, frames, eras=None):
+        """Residuals (N, m) and Jacobians (N, m, k + c) of frames at the
+        estimate, unweighted: the active parameters, then the ``c`` values
+        before a change, which a frame's era (None: the current arm) puts in
+        place of the parameter (module doc)."""
         q = np.array([f.q for f in frames])
         z = np.array([f.z for f in frames])
-        pred, H = self.factor.linearise(self.e, q)
-        return self.factor.residual(z, pred), H[:, :, self.active]
+        extra = np.zeros((len(frames), self.meas_dim, self._old.size))
+        if eras is None or all(v is None for v in eras):
+            pred, H = self.factor.linearise(self.e, q)
+            return self.factor.residual(z, pred), np.concatenate([H[:, :, self.active], extra], 2)
+        E = np.array([self.e if v is None else
+                      np.where(v < 0, self.e, self._old[np.maximum(v, 0)]) for v in eras])
+        rows, which = np.unique(E, axis=0, return_inverse=True)
+        which = which.ravel()
+        pred, H = [None] * len(frames), [None] * len(frames)
+        for u, e in enumerate(rows):
+            idx = np.flatnonzero(which == u)
+            for i, pi, Hi in zip(idx, *self.factor.linearise(e, q[idx])):
+                pred[i], H[i] = pi, Hi
+                if eras[i] is not None:
+                    held = np.flatnonzero(eras[i] >= 0)
+                    extra[i][:, eras[i][held]] = Hi[:, held]
+                    H[i] = Hi.copy()
+                    H[i][:, held] = 0.0
+        H = np.concatenate([np.array(H)[:, :, self.active], extra], 2)
+        return self.factor.residual(z, np.array(pred)), H
+
+    def _state_vector(self) -> np.ndarray:
+        """The estimate as the information's unknowns: the active parameters,
+        then the values before each change."""
+        return np.concatenate([self.e[self.active], self._old])
 
     def _terms_of(self, f: Measurement, r, H) -> tuple:
         """A frame's linearised measurement ``y = r + H x`` split by noise
         group: ``((group, H_g, y_g), ...)`` (a frame's ``cov`` whitens it)."""
-        y = r + H @ self.e[self.active]
+        y = r + H @ self._state_vector()
         if f.cov is not None:
             L = np.linalg.cholesky(f.cov)
             return (("cov", np.linalg.solve(L, H), np.linalg.solve(L, y)),)
@@ -202,7 +253,8 @@ class DeviceFilter:
         n = len(self._frames)
         picked = [(self._next + i) % n for i in range(min(RELINEARISE, n))]
         frames = [self._frames[k] for k in picked]
-        for k, f, r, H in zip(picked, frames, *self._linearise(frames)):
+        eras = [self._eras[k] for k in picked]
+        for k, f, r, H in zip(picked, frames, *self._linearise(frames, eras)):
             self._accumulate(self._terms[k], -1.0)
             self._terms[k] = self._terms_of(f, r, H)
             self._accumulate(self._terms[k], 1.0)
@@ -216,11 +268,7 @@ class DeviceFilter:
         sigmas, one variance-component update first."""
         for _ in range(2 if self.unknown else 1):
             w = self._weights()
-            A = np.diag(1.0 / self.prior_std[self.active] ** 2)
-            rhs = np.zeros(self.active.size)
-            for g, (L, b, _, _) in self.info.items():
-                A = A + w[g] * L
-                rhs = rhs + w[g] * b
+            A, rhs = self._normal_equations(w)
             P = np.linalg.inv(A)
             P = 0.5 * (P + P.T)
             x = P @ rhs
@@ -232,33 +280,50 @@ class DeviceFilter:
                 redundancy = m - w[g] * np.sum(P * L)
                 if redundancy > 0 and rss > 0:
                     self.sigmas = {**self.sigmas, g: self.sigmas[g] * math.sqrt(rss / redundancy)}
-        self.x, self.P = x, P
+        k = self.active.size
+        self.x, self.P, self._old = x[:k], P[:k, :k], x[k:]
         e = np.zeros(self.params.size)
-        e[self.active] = x
+        e[self.active] = x[:k]
         self.e = e
+
+    def _normal_equations(self, w: dict):
+        """``(A, rhs)`` of the MAP estimate from the information at weights ``w``."""
+        std = self.prior_std[np.concatenate([self.active, self._old_parameters])]
+        A = np.diag(1.0 / std ** 2)
+        rhs = np.zeros(std.size)
+        for g, (L, b, _, _) in self.info.items():
+            A = A + w[g] * L
+            rhs = rhs + w[g] * b
+        return A, rhs
 
     def _update(self, f: Measurement) -> StepResult:
         (r,), (H,) = self._linearise([f])
         R = np.diag(self.factor.sigmas(self.sigmas) ** 2) if f.cov is None else f.cov
-        S = H @ self.P @ H.T + R
+        Ha = H[:, :self.active.size]                # a new frame sees the current arm
+        S = Ha @ self.P @ Ha.T + R
         nis = float(r @ np.linalg.solve(S, r))
         if not math.isfinite(nis):
             return StepResult(reason="non_finite")
+        test = self._change_test(f, r, H)
+        if test is not None and (test[0].separated or len(self._gated) + 1 >= WINDOW):
+            return self._changed(f, *test)
         if nis > self.gate:
-            return self._gate_failed(f)
+            return self._gate_failed(f, suspect=test is not None)
         self._gated = []
         self._frames.append(f)
+        self._eras.append(None)
         self._terms.append(self._terms_of(f, r, H))
         self._accumulate(self._terms[-1], 1.0)
         self._relinearise()
         self._solve()
         return StepResult(nis=nis, dof=r.size)
 
-    def _gate_failed(self, f: Measurement) -> StepResult:
+    def _gate_failed(self, f: Measurement, suspect: bool = False) -> StepResult:
         """A frame the gate rejects: held; the ``LOCKOUT``-th in a row makes
-        the estimator refit all frames (module doc)."""
+        the estimator refit all frames (module doc), unless the change test
+        has raised an alarm (``suspect``) that more frames may explain."""
         gated = self._gated + [f]
-        if len(gated) < LOCKOUT:
+        if len(gated) < (WINDOW if suspect else LOCKOUT):
             self._gated = gated
             return StepResult(reason="outlier_frame", held=True)
         used = len(self._frames)
@@ -282,7 +347,8 @@ class DeviceFilter:
             "active": self.active, "sigmas": dict(self.sigmas),
             "info": None if self.info is None else {g: list(v) for g, v in self.info.items()},
             "window": frames(self._window), "frames": frames(self._frames),
-            "gated": frames(self._gated), "next": self._next,
+            "gated": frames(self._gated), "next": self._next, "eras": list(self._eras),
+            "old": self._old, "old_parameters": self._old_parameters,
             "terms": [[list(t) for t in terms] for terms in self._terms],
             "identifiability": None if ident is None else ident.plain(),
         }
@@ -296,5 +362,7 @@ class DeviceFilter:
             [Measurement(*f) for f in st[k]] for k in ("window", "frames", "gated"))
         self._terms = [tuple(tuple(t) for t in terms) for terms in st["terms"]]
         self._next = st["next"]
+        self._eras = list(st["eras"])
+        self._old, self._old_parameters = st["old"], st["old_parameters"]
         i = st["identifiability"]
         self.identifiability = None if i is None else Identifiability.from_plain(i)

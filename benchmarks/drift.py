@@ -1,0 +1,109 @@
+"""Knocks on a device log: how often the change test finds a jump of one
+joint offset, names the joint and sizes the jump, and how often it fires
+on a steady arm.
+
+    python -m benchmarks.drift [--seeds 50] [--size-deg 0.2] [--steady-runs 50]
+                               [--steady-frames 10000]
+
+Knock study: per seed a panda with a pose sensor on its flange
+(:mod:`onlinecal_sim.devices`, the seed drawing the arm's errors, the
+schedule and the noise), a knock of ``--size-deg`` on one joint offset
+(``theta2`` .. ``theta6`` in turn: the pinned first and last offsets
+excluded) at frame 60 of 80. Reported: detected within 10 frames, the
+right joint named, the jump within 2 sigma of the truth, the delay, and
+the estimate at the last frame against the moving truth (in the
+estimator's gauge) within 2 sigma. Steady study: ``--steady-runs`` arms
+of ``--steady-frames`` frames without a change, the alarms counted
+against the bound ``frames x change_probability``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+import onlinecal as oc
+from onlinecal_sim.devices import DeviceScenario, build_device_world
+
+JOINTS = ("theta2", "theta3", "theta4", "theta5", "theta6")
+AT, AFTER = 60, 20
+
+
+def knock_run(seed: int, parameter: str, size: float) -> dict:
+    """One knocked run: the first change the calibrator reports, and the
+    final estimate of the knocked parameter against the truth."""
+    world = build_device_world(DeviceScenario(samples=AT + AFTER, seed=seed,
+                                              knocks=((float(AT), parameter, size),)))
+    cal = oc.Calibrator(world.setup)
+    steps = [cal.step(f) for f in world.frames()]
+    k = world.setup.parameters().names.index(parameter)
+    truth = world.truth_errors()[-1][k] - world.true_errors[k] + world.gauge_errors[k]
+    final = steps[-1]
+    out = {"changes": len(cal.changes),
+           "final_z": (final.link_errors[parameter] - truth) / final.link_std[parameter]}
+    first = next((i for i, est in enumerate(steps) if est.health == "changed"), None)
+    if first is not None:
+        c = steps[first].change
+        named = c["parameters"] == [parameter]
+        out.update(delay=first - AT, named=named, frame=c["frame"],
+                   size_z=(c["size"][parameter] - size) / c["std"][parameter] if named
+                   else np.nan)
+    return out
+
+
+def steady_alarms(seed: int, frames: int) -> int:
+    """Changes reported on a steady arm of ``frames`` frames."""
+    world = build_device_world(DeviceScenario(samples=frames, seed=1000 + seed))
+    cal = oc.Calibrator(world.setup)
+    for f in world.frames():
+        cal.step(f)
+    return len(cal.changes)
+
+
+def knock_study(seeds: int, size: float) -> dict:
+    runs = [knock_run(s, JOINTS[s % len(JOINTS)], size) for s in range(seeds)]
+    found = [r for r in runs if "delay" in r and 0 <= r["delay"] < 10]
+    named = [r for r in found if r["named"]]
+    return {"seeds": seeds, "detected": len(found), "named": len(named),
+            "within_2sigma": sum(abs(r["size_z"]) < 2 for r in named),
+            "delays": sorted({r["delay"] for r in found}),
+            "extra_changes": sum(r["changes"] - 1 for r in runs if r["changes"] > 1),
+            "final_within_2sigma": sum(abs(r["final_z"]) < 2 for r in runs),
+            "rms_size_z": float(np.sqrt(np.mean([r["size_z"] ** 2 for r in named])))
+            if named else np.nan,
+            "rms_final_z": float(np.sqrt(np.mean([r["final_z"] ** 2 for r in runs])))}
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--seeds", type=int, default=50)
+    p.add_argument("--size-deg", type=float, default=0.2)
+    p.add_argument("--steady-runs", type=int, default=50)
+    p.add_argument("--steady-frames", type=int, default=10000)
+    args = p.parse_args(argv)
+    t0 = time.perf_counter()
+    k = knock_study(args.seeds, np.radians(args.size_deg))
+    print(f"knock {args.size_deg:g} deg at frame {AT}, {k['seeds']} seeds "
+          f"({time.perf_counter() - t0:.0f} s):")
+    print(f"  detected within 10 frames {k['detected']}/{k['seeds']} (delays {k['delays']}), "
+          f"right joint named {k['named']}/{k['seeds']}, jump within 2 sigma "
+          f"{k['within_2sigma']}/{k['named']} (RMS z {k['rms_size_z']:.2f}), "
+          f"further changes reported {k['extra_changes']}")
+    print(f"  estimate at frame {AT + AFTER - 1} within 2 sigma of the moving truth "
+          f"{k['final_within_2sigma']}/{k['seeds']} (RMS z {k['rms_final_z']:.2f})")
+    if args.steady_runs:
+        t0 = time.perf_counter()
+        alarms = [steady_alarms(s, args.steady_frames) for s in range(args.steady_runs)]
+        frames = args.steady_runs * args.steady_frames
+        bound = frames * oc.Config().filter.change_probability
+        print(f"steady: {sum(alarms)} changes in {args.steady_runs} runs x "
+              f"{args.steady_frames} frames (bound {bound:g} at change_probability "
+              f"{oc.Config().filter.change_probability:g}; "
+              f"{time.perf_counter() - t0:.0f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
