@@ -106,3 +106,18 @@ def test_a_knocked_device_measures_the_knocked_arm():
     assert all(np.array_equal(x.z, y.z) for x, y in zip(a[:6], b[:6]))
     assert not any(np.allclose(x.z, y.z, atol=1e-5) for x, y in zip(a[6:], b[6:]))
     assert steady.changing_truth() is None and world.changing_truth()[1].shape == E.shape
+
+
+def test_a_pixel_log_of_a_knocked_arm(tmp_path):
+    knock = {"knock": [{"at": 3.0, "parameter": "theta2", "size": 0.0035}]}
+    pixels = {"samples": 6, "pixels": {"cameras": 1}}
+    steady = config_from_dict({"scenario": pixels}).scenario
+    knocked = config_from_dict({"scenario": {**pixels, **knock}}).scenario
+    write_simulated_log(steady, tmp_path / "steady")
+    write_simulated_log(knocked, tmp_path / "knocked")
+    a, b = read_log(tmp_path / "steady"), read_log(tmp_path / "knocked")
+    assert np.array_equal(a.pixels[:3], b.pixels[:3])
+    assert not np.allclose(a.pixels[3:], b.pixels[3:], atol=1.0)
+    names, E = read_truth_errors(tmp_path / "knocked")
+    np.testing.assert_allclose(E[:, names.index("theta2")] - E[0, names.index("theta2")],
+                               [0, 0, 0, 0.0035, 0.0035, 0.0035], rtol=0, atol=1e-15)
