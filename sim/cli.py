@@ -36,9 +36,21 @@ def write_simulated_log(scenario, out, samples=None, seed=None):
     return world, t
 
 
+def _device_changes(config) -> dict:
+    """A device scenario's drift rates and knocks from the config's
+    ``[scenario.drift] rate`` and ``[[scenario.knock]]`` (None: none)."""
+    if config is None:
+        return {}
+    sc = oc.load_config(config).scenario
+    if sc.drift_warmup:
+        raise oc.ConfigError(f"{config} [scenario.drift] warmup: a device log takes drift "
+                             "rates and knocks only; give the warm-up as rates")
+    return {"drift_rate": tuple(sc.drift_rate.items()), "knocks": sc.knocks}
+
+
 def _run_device(args, out: Path) -> int:
     s = DeviceScenario(kind=args.measurement, sensor=args.sensor,
-                       estimate_noise=args.auto_noise)
+                       estimate_noise=args.auto_noise, **_device_changes(args.config))
     s = dataclasses.replace(s, **{k: v for k, v in (("samples", args.samples),
                                                     ("seed", args.seed)) if v is not None})
     world = build_device_world(s)
@@ -109,7 +121,9 @@ def register_simulate(sub) -> None:
     p.add_argument("--measurement", choices=("image_points", "pose", "position"),
                    default="image_points",
                    help="what is measured: the config's stereo scenario (default), or a "
-                        "device log of a pose or a position sensor on the panda arm")
+                        "device log of a pose or a position sensor on the panda arm (changed by "
+                        "the config's [scenario.drift] rate and [[scenario.knock]], named as "
+                        "for [scenario.robot] model = \"panda\")")
     p.add_argument("--sensor", choices=("flange", "world"), default="flange",
                    help="device logs: the sensor on the flange (default) or in the world")
     p.add_argument("--auto-noise", action="store_true",

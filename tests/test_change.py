@@ -9,6 +9,7 @@ import json
 
 import numpy as np
 import pytest
+from clirun import run_cli
 from restore import stepped_twins
 from scipy.stats import chi2
 
@@ -145,3 +146,20 @@ def test_result_lists_the_changes():
                       estimator="device", changes=cal.changes)
     assert json.loads(json.dumps(out))["changes"] == cal.changes
     assert [c["parameters"] for c in out["changes"]] == [["theta2"]]
+
+
+def test_the_command_line_reports_a_knock(tmp_path):
+    (tmp_path / "knock.toml").write_text(
+        '[scenario.robot]\nmodel = "panda"\n'
+        f'[[scenario.knock]]\nat = {float(AT)}\nparameter = "theta4"\nsize = {KNOCK}\n')
+    r = run_cli("simulate", "--measurement", "pose", "--config", "knock.toml", "--samples",
+                str(AT + 5), "--out", "log", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    r = run_cli("calibrate", "log", "--out", "result.json", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    changes = json.loads((tmp_path / "result.json").read_text())["changes"]
+    assert [(c["parameters"], c["frame"]) for c in changes] == [(["theta4"], AT)]
+    (tmp_path / "warm.toml").write_text('[scenario.drift.warmup]\ntheta1 = 0.001\n')
+    r = run_cli("simulate", "--measurement", "pose", "--config", "warm.toml", "--out", "w",
+                cwd=tmp_path)
+    assert r.returncode == 2 and "[scenario.drift] warmup: a device log takes" in r.stderr
