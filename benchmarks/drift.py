@@ -2,10 +2,11 @@
 joint offset, names the joint and sizes the jump, and how often it fires
 on a steady arm.
 
-    python -m benchmarks.drift [--seeds 50] [--size-deg 0.2] [--steady-runs 50]
-                               [--steady-frames 10000]
+    python -m benchmarks.drift [--seeds 50] [--size-deg 0.2] [--kind pose|position]
+                               [--steady-runs 50] [--steady-frames 10000]
 
-Knock study: per seed a panda with a pose sensor on its flange
+Knock study: per seed a panda with a pose sensor on its flange (or a
+position sensor in the world, ``--kind position``)
 (:mod:`onlinecal_sim.devices`, the seed drawing the arm's errors, the
 schedule and the noise), a knock of ``--size-deg`` on one joint offset
 (``theta2`` .. ``theta6`` in turn: the pinned first and last offsets
@@ -31,11 +32,17 @@ JOINTS = ("theta2", "theta3", "theta4", "theta5", "theta6")
 AT, AFTER = 60, 20
 
 
-def knock_run(seed: int, parameter: str, size: float) -> dict:
+def scenario(kind: str, **fields) -> DeviceScenario:
+    """The device scenario of ``kind``: a pose sensor on the flange or a position sensor
+    in the world."""
+    return DeviceScenario(kind=kind, sensor="flange" if kind == "pose" else "world", **fields)
+
+
+def knock_run(seed: int, parameter: str, size: float, kind: str = "pose") -> dict:
     """One knocked run: the first change the calibrator reports, and the
     final estimate of the knocked parameter against the truth."""
-    world = build_device_world(DeviceScenario(samples=AT + AFTER, seed=seed,
-                                              knocks=((float(AT), parameter, size),)))
+    world = build_device_world(scenario(kind, samples=AT + AFTER, seed=seed,
+                                        knocks=((float(AT), parameter, size),)))
     cal = oc.Calibrator(world.setup)
     steps = [cal.step(f) for f in world.frames()]
     k = world.setup.parameters().names.index(parameter)
@@ -53,17 +60,17 @@ def knock_run(seed: int, parameter: str, size: float) -> dict:
     return out
 
 
-def steady_alarms(seed: int, frames: int) -> int:
+def steady_alarms(seed: int, frames: int, kind: str = "pose") -> int:
     """Changes reported on a steady arm of ``frames`` frames."""
-    world = build_device_world(DeviceScenario(samples=frames, seed=1000 + seed))
+    world = build_device_world(scenario(kind, samples=frames, seed=1000 + seed))
     cal = oc.Calibrator(world.setup)
     for f in world.frames():
         cal.step(f)
     return len(cal.changes)
 
 
-def knock_study(seeds: int, size: float) -> dict:
-    runs = [knock_run(s, JOINTS[s % len(JOINTS)], size) for s in range(seeds)]
+def knock_study(seeds: int, size: float, kind: str) -> dict:
+    runs = [knock_run(s, JOINTS[s % len(JOINTS)], size, kind) for s in range(seeds)]
     found = [r for r in runs if "delay" in r and 0 <= r["delay"] < 10]
     named = [r for r in found if r["named"]]
     return {"seeds": seeds, "detected": len(found), "named": len(named),
@@ -76,16 +83,10 @@ def knock_study(seeds: int, size: float) -> dict:
             "rms_final_z": float(np.sqrt(np.mean([r["final_z"] ** 2 for r in runs])))}
 
 
-def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--seeds", type=int, default=50)
-    p.add_argument("--size-deg", type=float, default=0.2)
-    p.add_argument("--steady-runs", type=int, default=50)
-    p.add_argument("--steady-frames", type=int, default=10000)
-    args = p.parse_args(argv)
+def report_knocks(args) -> None:
     t0 = time.perf_counter()
-    k = knock_study(args.seeds, np.radians(args.size_deg))
-    print(f"knock {args.size_deg:g} deg at frame {AT}, {k['seeds']} seeds "
+    k = knock_study(args.seeds, np.radians(args.size_deg), args.kind)
+    print(f"{args.kind}: knock {args.size_deg:g} deg at frame {AT}, {k['seeds']} seeds "
           f"({time.perf_counter() - t0:.0f} s):")
     print(f"  detected within 10 frames {k['detected']}/{k['seeds']} (delays {k['delays']}), "
           f"right joint named {k['named']}/{k['seeds']}, jump within 2 sigma "
@@ -93,15 +94,28 @@ def main(argv=None) -> int:
           f"further changes reported {k['extra_changes']}")
     print(f"  estimate at frame {AT + AFTER - 1} within 2 sigma of the moving truth "
           f"{k['final_within_2sigma']}/{k['seeds']} (RMS z {k['rms_final_z']:.2f})")
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--seeds", type=int, default=50)
+    p.add_argument("--size-deg", type=float, default=0.2)
+    p.add_argument("--kind", choices=("pose", "position"), default="pose")
+    p.add_argument("--steady-runs", type=int, default=50)
+    p.add_argument("--steady-frames", type=int, default=10000)
+    args = p.parse_args(argv)
+    if args.seeds:
+        report_knocks(args)
     if args.steady_runs:
         t0 = time.perf_counter()
-        alarms = [steady_alarms(s, args.steady_frames) for s in range(args.steady_runs)]
+        alarms = [steady_alarms(s, args.steady_frames, args.kind)
+                  for s in range(args.steady_runs)]
         frames = args.steady_runs * args.steady_frames
         bound = frames * oc.Config().filter.change_probability
         print(f"steady: {sum(alarms)} changes in {args.steady_runs} runs x "
               f"{args.steady_frames} frames (bound {bound:g} at change_probability "
               f"{oc.Config().filter.change_probability:g}; "
-              f"{time.perf_counter() - t0:.0f} s)")
+              f"{time.perf_counter() - t0:.0f} s; per run {alarms})")
     return 0
 
 
