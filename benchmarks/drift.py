@@ -3,7 +3,7 @@ joint offset, names the joint and sizes the jump, and how often it fires
 on a steady arm.
 
     python -m benchmarks.drift [--seeds 50] [--size-deg 0.2] [--kind pose|position]
-                               [--steady-runs 50] [--steady-frames 10000]
+                               [--steady-runs 50] [--steady-frames 10000] [--latency]
 
 Knock study: per seed a panda with a pose sensor on its flange (or a
 position sensor in the world, ``--kind position``)
@@ -15,12 +15,16 @@ right joint named, the jump within 2 sigma of the truth, the delay, and
 the estimate at the last frame against the moving truth (in the
 estimator's gauge) within 2 sigma. Steady study: ``--steady-runs`` arms
 of ``--steady-frames`` frames without a change, the alarms counted
-against the bound ``frames x change_probability``.
+against the bound ``frames x change_probability``. ``--latency``: the
+median and 99th percentile of a step's time (frames 100 to 300 of a steady
+arm), with the change test and without (``change_probability = 0``), each
+twice, alternating.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import time
 
 import numpy as np
@@ -83,6 +87,23 @@ def knock_study(seeds: int, size: float, kind: str) -> dict:
             "rms_final_z": float(np.sqrt(np.mean([r["final_z"] ** 2 for r in runs])))}
 
 
+def step_latency(kind: str) -> None:
+    """Print the step times with the change test and without (module doc)."""
+    world = build_device_world(scenario(kind, samples=300, seed=5))
+    frames = world.frames()
+    for probability in (0.0, 1e-4, 0.0, 1e-4):
+        cal = oc.Calibrator(world.setup, dataclasses.replace(
+            oc.Config().filter, change_probability=probability))
+        times = []
+        for f in frames:
+            t0 = time.perf_counter()
+            cal.step(f)
+            times.append(time.perf_counter() - t0)
+        ms = 1e3 * np.array(times[100:])
+        print(f"step, change_probability {probability:g}: median {np.median(ms):.2f} ms, "
+              f"p99 {np.quantile(ms, 0.99):.2f} ms")
+
+
 def report_knocks(args) -> None:
     t0 = time.perf_counter()
     k = knock_study(args.seeds, np.radians(args.size_deg), args.kind)
@@ -103,7 +124,10 @@ def main(argv=None) -> int:
     p.add_argument("--kind", choices=("pose", "position"), default="pose")
     p.add_argument("--steady-runs", type=int, default=50)
     p.add_argument("--steady-frames", type=int, default=10000)
+    p.add_argument("--latency", action="store_true")
     args = p.parse_args(argv)
+    if args.latency:
+        step_latency(args.kind)
     if args.seeds:
         report_knocks(args)
     if args.steady_runs:
