@@ -47,7 +47,6 @@ def threshold(dof: int, probability: float) -> float:
     return float(2.0 * gammaincinv(0.5 * dof, probability))
 
 
-@lru_cache(maxsize=64)
 @dataclass(frozen=True, eq=False)
 class GateResult:
     """``keep`` (m,) bool over the points given; ``nis``/``dof`` of the frame
@@ -65,7 +64,6 @@ class GateResult:
         return int(self.keep.size - self.keep.sum())
 
 
-@lru_cache(maxsize=64)
 def gate_frame(y, S, probability: float, min_points: int = 3, rows=None) -> GateResult:
     """Gate one frame's innovation ``y`` with covariance ``S`` (policy in the
     module doc). ``rows`` (m, b): each gated unit's entries (default
