@@ -4,6 +4,7 @@ on a steady arm.
 
     python -m benchmarks.drift [--seeds 50] [--size-deg 0.2] [--kind pose|position]
                                [--steady-runs 50] [--steady-frames 10000] [--latency]
+                               [--full]
 
 Knock study: per seed a panda with a pose sensor on its flange (or a
 position sensor in the world, ``--kind position``)
@@ -18,7 +19,10 @@ of ``--steady-frames`` frames without a change, the alarms counted
 against the bound ``frames x change_probability``. ``--latency``: the
 median and 99th percentile of a step's time (frames 100 to 300 of a steady
 arm), with the change test and without (``change_probability = 0``), each
-twice, alternating.
+twice, alternating. ``--full``: the full estimator on the stereo paper
+scenario with the same knock on ``theta2`` at frame 120 of 200 (it has no
+change test): its frames rejected and its health after the knock, and its
+``theta2`` against the truth.
 """
 
 from __future__ import annotations
@@ -30,6 +34,8 @@ import time
 import numpy as np
 
 import onlinecal as oc
+from onlinecal.model.config import config_from_dict
+from onlinecal_sim import build_world, stream
 from onlinecal_sim.devices import DeviceScenario, build_device_world
 
 JOINTS = ("theta2", "theta3", "theta4", "theta5", "theta6")
@@ -104,6 +110,23 @@ def step_latency(kind: str) -> None:
               f"p99 {np.quantile(ms, 0.99):.2f} ms")
 
 
+def full_knock(size: float) -> None:
+    """Print what the full estimator does after a knock (module doc)."""
+    cfg = config_from_dict({"scenario": {"samples": 200, "knock": [
+        {"at": 120.0, "parameter": "theta2", "size": size}]}})
+    world = build_world(cfg.scenario)
+    cal = oc.Calibrator(world.setup, cfg)
+    steps = [cal.step(s) for s in stream(world)]
+    after = steps[120:]
+    rejected = sum(not est.accepted for est in after)
+    health = sorted({est.health for est in after})
+    truth = world.truth_errors([0.0, 199.0])[:, world.truth_names.index("theta2")]
+    est = steps[-1]
+    print(f"full, stereo: knock on theta2 at frame 120 of 200: {rejected}/{len(after)} frames "
+          f"after it rejected, health {health}; theta2 {est.link_errors['theta2']:.5f} +- "
+          f"{est.link_std['theta2']:.5f}, true {truth[0]:.5f} before, {truth[1]:.5f} after")
+
+
 def report_knocks(args) -> None:
     t0 = time.perf_counter()
     k = knock_study(args.seeds, np.radians(args.size_deg), args.kind)
@@ -125,7 +148,10 @@ def main(argv=None) -> int:
     p.add_argument("--steady-runs", type=int, default=50)
     p.add_argument("--steady-frames", type=int, default=10000)
     p.add_argument("--latency", action="store_true")
+    p.add_argument("--full", action="store_true")
     args = p.parse_args(argv)
+    if args.full:
+        full_knock(np.radians(args.size_deg))
     if args.latency:
         step_latency(args.kind)
     if args.seeds:
