@@ -16,23 +16,23 @@ maximum-likelihood size and twice the log likelihood ratio are::
 having absorbed the changed frames, takes of it). Without a change each
 ``l`` is chi-square with one degree of freedom.
 
-The rule: a change is declared when ``max l`` exceeds the chi-square(1)
-quantile at ``change_probability / (W k)`` (Bonferroni over the ``W``
-onsets and ``k`` parameters, so the probability of a false alarm per
-frame is at most ``change_probability``), and the best parameter
-explains the data better than every other one by ``SEPARATION`` (odds of
-100:1, ``l_best - l_other >= 2 ln 100``). A jump must also explain the
-last frames: what it leaves of their whitened squares passes the
-chi-square gate (``[filter] gate_probability``) of their rows less one, so
-a gross outlier, which no single parameter explains, stays an outlier,
-and a noise model that does not fit the data (every frame off, before a
-jump as after it) makes no change but the health watch's "inconsistent";
-and it must explain ``CONFIRM`` frames at least (one frame off is as much
-an outlier as a change: a constant offset of the sensor's position is a
-jump of its pose).
-An alarm that does not yet
-single out one parameter waits for more frames, at most ``W``; then the
-best one is named.
+The rule: a change is declared when
+
+- ``max l`` exceeds the chi-square(1) quantile at ``change_probability /
+  (W k)`` (Bonferroni over the ``W`` onsets and ``k`` parameters: at most
+  ``change_probability`` false alarms per frame);
+- the jump explains the last frames: what it leaves of their whitened
+  squares passes the chi-square gate (``[filter] gate_probability``) of
+  their rows less one. A gross outlier, which no single parameter
+  explains, stays an outlier, and a noise model that does not fit the data
+  (every frame off, before a jump as after it) rarely makes a change;
+- it changes ``CONFIRM`` frames at least: one frame off is as much an
+  outlier as a change (a constant offset of the sensor's position is a
+  jump of its pose);
+- and the best parameter explains the data better than every other one
+  by ``SEPARATION`` (odds of 100:1, ``l_best - l_other >= 2 ln 100``). An
+  alarm that does not yet single out one parameter waits for more frames,
+  at most ``W``; then the best one is named.
 """
 
 from __future__ import annotations

@@ -25,6 +25,8 @@ class DeviceChanges:
         """``(jump, x0, frames)`` when the change test fires on the last
         ``WINDOW`` frames (held ones and ``f`` included; ``x0`` the no-change
         estimate of all of them, ``frames`` how many were tested), else None."""
+        if self.cfg.change_probability <= 0:
+            return None
         tail = [self._terms_of(g, rg, Hg) for g, rg, Hg in
                 zip(self._gated, *self._linearise(self._gated))] if self._gated else []
         tail = (tail + [self._terms_of(f, r, H)])[-WINDOW:]
