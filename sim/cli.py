@@ -37,15 +37,14 @@ def write_simulated_log(scenario, out, samples=None, seed=None):
 
 
 def _device_changes(config) -> dict:
-    """A device scenario's drift rates and knocks from the config's
-    ``[scenario.drift] rate`` and ``[[scenario.knock]]`` (None: none)."""
+    """A device scenario's drift and knocks from the config's
+    ``[scenario.drift]`` and ``[[scenario.knock]]`` (None: none)."""
     if config is None:
         return {}
     sc = oc.load_config(config).scenario
-    if sc.drift_warmup:
-        raise oc.ConfigError(f"{config} [scenario.drift] warmup: a device log takes drift "
-                             "rates and knocks only; give the warm-up as rates")
-    return {"drift_rate": tuple(sc.drift_rate.items()), "knocks": sc.knocks}
+    return {"drift_rate": tuple(sc.drift_rate.items()),
+            "drift_warmup": tuple(sc.drift_warmup.items()), "warmup_time": sc.warmup_time,
+            "knocks": sc.knocks}
 
 
 def _run_device(args, out: Path) -> int:
@@ -122,7 +121,7 @@ def register_simulate(sub) -> None:
                    default="image_points",
                    help="what is measured: the config's stereo scenario (default), or a "
                         "device log of a pose or a position sensor on the panda arm (changed by "
-                        "the config's [scenario.drift] rate and [[scenario.knock]], named as "
+                        "the config's [scenario.drift] and [[scenario.knock]], named as "
                         "for [scenario.robot] model = \"panda\")")
     p.add_argument("--sensor", choices=("flange", "world"), default="flange",
                    help="device logs: the sensor on the flange (default) or in the world")

@@ -47,9 +47,12 @@ class DeviceScenario:
     joint_range: float = 1.2              # configurations uniform in +/- this, rad
     on_flange: tuple = (0.05, 0.01, 0.15)
     in_world: tuple = (0.6, -0.5, 0.0)
-    #: a changing arm: parameter -> rate (per second), and knocks
-    #: ``((at, parameter, size), ...)`` (at in s: from the first frame at or after it)
-    drift_rate: tuple = ()                # ((parameter, rate), ...)
+    #: a changing arm: ``((parameter, rate per second), ...)``, ``((parameter,
+    #: final change), ...)`` rising as ``1 - exp(-t / warmup_time)``, and
+    #: knocks ``((at, parameter, size), ...)`` (from the first frame at or after ``at`` s)
+    drift_rate: tuple = ()
+    drift_warmup: tuple = ()
+    warmup_time: float = 1800.0
     knocks: tuple = ()
 
 
@@ -75,6 +78,8 @@ class DeviceWorld:
         out = np.tile(self.true_errors, (self.t.size, 1))
         for name, rate in s.drift_rate:
             out[:, names.index(name)] += rate * self.t
+        for name, change in s.drift_warmup:
+            out[:, names.index(name)] += change * (1.0 - np.exp(-self.t / s.warmup_time))
         for at, name, size in s.knocks:
             out[:, names.index(name)] += np.where(self.t >= at, size, 0.0)
         return out
@@ -82,7 +87,7 @@ class DeviceWorld:
     def changing_truth(self) -> tuple | None:
         """``(names, truth_errors)`` of a changing arm, None for a steady one."""
         s = self.scenario
-        if not (s.drift_rate or s.knocks):
+        if not (s.drift_rate or s.drift_warmup or s.knocks):
             return None
         return self.setup.parameters().names, self.truth_errors()
 

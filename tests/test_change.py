@@ -159,7 +159,7 @@ def test_the_command_line_reports_a_knock(tmp_path):
     assert r.returncode == 0, r.stderr
     changes = json.loads((tmp_path / "result.json").read_text())["changes"]
     assert [(c["parameters"], c["frame"]) for c in changes] == [(["theta4"], AT)]
-    (tmp_path / "warm.toml").write_text('[scenario.drift.warmup]\ntheta1 = 0.001\n')
-    r = run_cli("simulate", "--measurement", "pose", "--config", "warm.toml", "--out", "w",
+    (tmp_path / "bad.toml").write_text('[scenario.drift.warmup]\ntheta9 = 0.001\n')
+    r = run_cli("simulate", "--measurement", "pose", "--config", "bad.toml", "--out", "w",
                 cwd=tmp_path)
-    assert r.returncode == 2 and "[scenario.drift] warmup: a device log takes" in r.stderr
+    assert r.returncode == 2 and "[scenario.drift.warmup] theta9: unknown parameter" in r.stderr

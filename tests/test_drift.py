@@ -121,3 +121,16 @@ def test_a_pixel_log_of_a_knocked_arm(tmp_path):
     names, E = read_truth_errors(tmp_path / "knocked")
     np.testing.assert_allclose(E[:, names.index("theta2")] - E[0, names.index("theta2")],
                                [0, 0, 0, 0.0035, 0.0035, 0.0035], rtol=0, atol=1e-15)
+
+
+def test_a_warming_device_follows_its_rise():
+    s = DeviceScenario(samples=5, drift_warmup=(("a2", 1e-3),), warmup_time=2.0,
+                       drift_rate=(("world_x", 1e-4),))
+    world = build_device_world(s)
+    names = world.setup.parameters().names
+    E = world.truth_errors() - world.true_errors
+    t = np.arange(5.0)
+    np.testing.assert_allclose(E[:, names.index("a2")], 1e-3 * (1 - np.exp(-t / 2.0)),
+                               rtol=0, atol=1e-18)
+    np.testing.assert_allclose(E[:, names.index("world_x")], 1e-4 * t, rtol=0, atol=1e-18)
+    assert np.count_nonzero(E) == 8          # frame 0 unchanged, two parameters after
