@@ -163,3 +163,23 @@ def test_the_command_line_reports_a_knock(tmp_path):
     r = run_cli("simulate", "--measurement", "pose", "--config", "bad.toml", "--out", "w",
                 cwd=tmp_path)
     assert r.returncode == 2 and "[scenario.drift.warmup] theta9: unknown parameter" in r.stderr
+
+
+@pytest.mark.parametrize("second", ["theta5", "theta3"])
+def test_two_knocks_are_two_changes(second):
+    """A second knock, on another joint or the same one, is found and
+    sized like the first; the estimate follows both."""
+    knocks = ((40.0, "theta3", KNOCK), (70.0, second, -KNOCK))
+    world = build_device_world(DeviceScenario(samples=90, seed=6, knocks=knocks))
+    cal = oc.Calibrator(world.setup)
+    for f in world.frames():
+        est = cal.step(f)
+    assert [(c["parameters"], c["frame"]) for c in cal.changes] == \
+        [(["theta3"], 40), ([second], 70)]
+    for c, (_, name, size) in zip(cal.changes, knocks):
+        assert abs(c["size"][name] - size) < 3 * c["std"][name]
+    names = world.setup.parameters().names
+    truth = world.truth_errors()[-1] - world.true_errors + world.gauge_errors
+    for name in {"theta3", second}:
+        k = names.index(name)
+        assert abs(est.link_errors[name] - truth[k]) < 3 * est.link_std[name]
