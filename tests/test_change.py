@@ -83,9 +83,11 @@ def knocked_world(seed, parameter="theta3", samples=AT + 20, size=KNOCK):
 @pytest.mark.parametrize("seed, parameter", [(0, "theta3"), (1, "theta2"), (2, "theta5")])
 def test_a_knocked_joint_offset_is_detected_named_and_sized(seed, parameter):
     """Detected within 10 frames of the knock, the right joint named, the
-    jump within 2 sigma of the truth (a 0.2 degree knock moves the tool
-    by millimetres, the pose noise is 0.1 mm: the first knocked frame
-    fires the test)."""
+    jump within 3 sigma of the truth (a 0.2 degree knock moves the tool by
+    millimetres, the pose noise is 0.1 mm: the second knocked frame fires
+    the test). 3 sigma per seed: one seed in 20 lies beyond 2 sigma by
+    design (seed 2's jump is at -2.2 sigma); benchmarks/drift.py measures
+    the 2-sigma rate, 48/50."""
     world = knocked_world(seed, parameter)
     cal = oc.Calibrator(world.setup)
     steps = [cal.step(f) for f in world.frames()]
