@@ -185,3 +185,21 @@ def test_two_knocks_are_two_changes(second):
     for name in {"theta3", second}:
         k = names.index(name)
         assert abs(est.link_errors[name] - truth[k]) < 3 * est.link_std[name]
+
+
+def test_two_joints_knocked_at_once_are_two_changes():
+    """theta3 and theta5 knocked together: no single jump explains the
+    frames, so the second knocked frame names the likelier one (its size
+    absorbing some of the other's), the next the other; both estimates
+    then follow the truth."""
+    knocks = ((float(AT), "theta3", KNOCK), (float(AT), "theta5", KNOCK))
+    world = build_device_world(DeviceScenario(samples=AT + 40, seed=0, knocks=knocks))
+    cal = oc.Calibrator(world.setup)
+    for f in world.frames():
+        est = cal.step(f)
+    assert sorted(c["parameters"][0] for c in cal.changes) == ["theta3", "theta5"]
+    assert all(c["frame"] == AT for c in cal.changes)
+    names = world.setup.parameters().names
+    truth = world.truth_errors()[-1] - world.true_errors + world.gauge_errors
+    for name in ("theta3", "theta5"):
+        assert abs(est.link_errors[name] - truth[names.index(name)]) < 3 * est.link_std[name]
