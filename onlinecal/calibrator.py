@@ -39,6 +39,8 @@ REJECTION_REASONS = ("non_finite", "bad_shape", "too_few_points", "behind_camera
 
 #: numpy floating-point faults that reject a frame rather than corrupt the state
 _FP_FAULTS = dict(over="raise", invalid="raise", divide="raise")
+#: frames whose log index a change's time is looked up among (Calibrator._changed)
+INDEXED = 64
 
 
 def _time_of(sample) -> float:
@@ -166,6 +168,7 @@ class Calibrator:
         self.recoveries = 0
         #: every change the estimator detected (``Estimate.change``), in order
         self.changes: list[dict] = []
+        self._indices: list[tuple] = []   # (t, log index) of the last frames the filter took
         self.health = HealthMonitor(fc.health_window, 1 - (1 - fc.gate_probability) ** 2)
         self._healthy = self._candidate = None      # filter copies (see _watch)
         self._since_copy = 0
@@ -201,6 +204,7 @@ class Calibrator:
         reason, clean = self.factor.validate(sample, self._last_t)
         change = None
         if reason is None:
+            self._indices = (self._indices + [(clean.t, self._seen())])[-INDEXED:]
             f = self._filter
             before = freeze(f)
             try:
@@ -234,14 +238,22 @@ class Calibrator:
         return self._publish(t, reason is None, reason, nis, dof, dropped, health, deferred,
                              change)
 
+    def _seen(self) -> int:
+        """Frames stepped so far: the log index of the frame being stepped."""
+        return self.used + sum(self.rejected.values())
+
     def _changed(self, change: dict | None) -> dict | None:
         """``Estimate.change`` of an estimator's change record (its frame the
-        log index of the first changed frame), kept in ``changes``; the
-        health window restarts, its innovations being of the arm before."""
+        log index of the first changed frame: found by its time among the
+        last ``INDEXED`` frames, else counted back over the frames the
+        estimator holds), kept in ``changes``; the health window restarts,
+        its innovations being of the arm before."""
         if change is None:
             return None
         change = dict(change)
-        change["frame"] = self.used + sum(self.rejected.values()) - change.pop("lag") + 1
+        lag = change.pop("lag")
+        change["frame"] = next((i for t, i in reversed(self._indices) if t == change["t"]),
+                               self._seen() - lag + 1)
         self.changes.append(change)
         self.health.reset()
         return change
@@ -351,6 +363,7 @@ class Calibrator:
                 "nis_dof_sum": self.nis_dof_sum, "last_t": self._last_t,
                 "points_rejected": self.points_rejected, "recoveries": self.recoveries,
                 "changes": [dict(c) for c in self.changes],
+                "indices": [list(ti) for ti in self._indices],
                 "health": [None if h is None else list(h) for h in self.health.frames],
                 "latest": None if last is None else {
                     "t": last.t, "accepted": last.accepted, "reason": last.reason,
@@ -370,6 +383,7 @@ class Calibrator:
         self._last_t = c["last_t"]
         self.points_rejected, self.recoveries = c["points_rejected"], c["recoveries"]
         self.changes = [dict(ch) for ch in c["changes"]]
+        self._indices = [tuple(ti) for ti in c["indices"]]
         for h in c["health"]:
             self.health.add(*(h if h is not None else (None, None)), gated=h is None)
         last = c["latest"]

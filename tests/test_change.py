@@ -203,3 +203,18 @@ def test_two_joints_knocked_at_once_are_two_changes():
     truth = world.truth_errors()[-1] - world.true_errors + world.gauge_errors
     for name in ("theta3", "theta5"):
         assert abs(est.link_errors[name] - truth[names.index(name)]) < 3 * est.link_std[name]
+
+
+def test_the_change_frame_is_the_log_index_with_bad_frames_between():
+    """Frames the calibrator rejects (a NaN pose) before the knock and
+    between the knock and its detection still count in the log index the
+    change reports."""
+    world = knocked_world(3, "theta4")
+    frames = world.frames()
+    for k in (AT - 1, AT + 1):
+        frames[k] = dataclasses.replace(frames[k], z=np.full((4, 4), np.nan))
+    cal = oc.Calibrator(world.setup)
+    for f in frames:
+        cal.step(f)
+    assert [(c["parameters"], c["frame"]) for c in cal.changes] == [(["theta4"], AT)]
+    assert cal.rejected["non_finite"] == 2
