@@ -218,3 +218,16 @@ def test_the_change_frame_is_the_log_index_with_bad_frames_between():
         cal.step(f)
     assert [(c["parameters"], c["frame"]) for c in cal.changes] == [(["theta4"], AT)]
     assert cal.rejected["non_finite"] == 2
+
+
+def test_a_drifting_joint_offset_is_followed_step_by_step():
+    """theta3 drifting at 1e-5 rad/s (the device estimator has no process
+    noise): the test names theta3 every time its accumulated change is
+    worth a jump, and only theta3."""
+    world = build_device_world(DeviceScenario(samples=300, seed=0,
+                                              drift_rate=(("theta3", 1e-5),)))
+    cal = oc.Calibrator(world.setup)
+    assert all(cal.step(f).accepted for f in world.frames())
+    assert len(cal.changes) >= 3
+    assert {c["parameters"][0] for c in cal.changes} == {"theta3"}
+    assert all(c["size"]["theta3"] > 0 for c in cal.changes)
