@@ -38,13 +38,16 @@ def write_simulated_log(scenario, out, samples=None, seed=None):
 
     from .stream import simulate
     world, t, q, images = simulate(scenario, samples, seed)
+    changing = (world.truth_names, world.truth_errors(t)) if scenario.changes else None
     if scenario.pixel_cameras:
         # qdot: the joint velocity at the frame, as a tracked log has it (the
         # simulated schedule jumps between frames; no estimator reads it)
         qdot = np.gradient(q, t, axis=0) if len(t) > 1 else np.zeros_like(q)
-        write_pixel_log(out, world.setup, t, q, qdot, images, truth=world.truth())
+        write_pixel_log(out, world.setup, t, q, qdot, images, truth=world.truth(),
+                        truth_errors=changing)
     else:
-        write_log(out, world.setup, t, q, images[:, 0], images[:, 1], truth=world.truth())
+        write_log(out, world.setup, t, q, images[:, 0], images[:, 1], truth=world.truth(),
+                  truth_errors=changing)
     return world, t
 
 
@@ -64,18 +67,30 @@ def _copied_urdf(args, out: Path) -> tuple | None:
     return str(copy), args.base_link, args.tip_link
 
 
+def _device_changes(config) -> dict:
+    """A device scenario's drift and knocks from the config's
+    ``[scenario.drift]`` and ``[[scenario.knock]]`` (None: none)."""
+    if config is None:
+        return {}
+    sc = oc.load_config(config).scenario
+    return {"drift_rate": tuple(sc.drift_rate.items()),
+            "drift_warmup": tuple(sc.drift_warmup.items()), "warmup_time": sc.warmup_time,
+            "knocks": sc.knocks}
+
+
 def _run_device(args, out: Path) -> int:
     from onlinecal.io.logs import write_device_log
 
     from .devices import DeviceScenario, build_device_world
     s = DeviceScenario(kind=args.measurement, sensor=args.sensor,
-                       estimate_noise=args.auto_noise, urdf=_copied_urdf(args, out))
+                       estimate_noise=args.auto_noise, urdf=_copied_urdf(args, out),
+                       **_device_changes(args.config))
     s = dataclasses.replace(s, **{k: v for k, v in (("samples", args.samples),
                                                     ("seed", args.seed)) if v is not None})
     world = build_device_world(s)
     frames = world.frames()
     write_device_log(out, world.setup, [f.t for f in frames], world.q, [f.z for f in frames],
-                     truth=world.truth_dict())
+                     truth=world.truth_dict(), truth_errors=world.changing_truth())
     print(f"wrote {out}/: {len(frames)} {s.kind} measurements, sensor on the {s.sensor}, "
           f"{s.robot if s.urdf is None else Path(s.urdf[0]).name} arm, "
           f"sigma_position {s.sigma_position:g}"
@@ -145,7 +160,9 @@ def register_simulate(sub) -> None:
     p.add_argument("--measurement", choices=("image_points", "pose", "position"),
                    default="image_points",
                    help="what is measured: the config's stereo scenario (default), or a "
-                        "device log of a pose or a position sensor on the panda arm")
+                        "device log of a pose or a position sensor on the panda arm (changed by "
+                        "the config's [scenario.drift] and [[scenario.knock]], named as "
+                        "for [scenario.robot] model = \"panda\")")
     p.add_argument("--sensor", choices=("flange", "world"), default="flange",
                    help="device logs: the sensor on the flange (default) or in the world")
     p.add_argument("--urdf", metavar="FILE",

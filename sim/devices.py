@@ -51,6 +51,13 @@ class DeviceScenario:
     in_world: tuple = (0.6, -0.5, 0.0)
     #: the arm from a URDF instead of ``robot``: ``(file, base_link, tip_link)``
     urdf: tuple | None = None
+    #: a changing arm: ``((parameter, rate per second), ...)``, ``((parameter,
+    #: final change), ...)`` rising as ``1 - exp(-t / warmup_time)``, and
+    #: knocks ``((at, parameter, size), ...)`` (from the first frame at or after ``at`` s)
+    drift_rate: tuple = ()
+    drift_warmup: tuple = ()
+    warmup_time: float = 1800.0
+    knocks: tuple = ()
 
 
 @dataclass(frozen=True, eq=False)
@@ -62,18 +69,58 @@ class DeviceWorld:
     true_errors: np.ndarray
     q: np.ndarray
 
+    @property
+    def t(self) -> np.ndarray:
+        """The frames' times (s)."""
+        return np.arange(self.q.shape[0]) * self.setup.sample_interval
+
+    def errors_at(self, times) -> np.ndarray:
+        """The true parameters at ``times`` (N, p; ``setup.parameters()``
+        order): ``true_errors`` plus the drift and the knocks so far."""
+        s = self.scenario
+        names = self.setup.parameters().names
+        times = np.asarray(times, float)
+        out = np.tile(self.true_errors, (times.size, 1))
+        for name, rate in s.drift_rate:
+            out[:, names.index(name)] += rate * times
+        for name, change in s.drift_warmup:
+            out[:, names.index(name)] += change * (1.0 - np.exp(-times / s.warmup_time))
+        for at, name, size in s.knocks:
+            out[:, names.index(name)] += np.where(times >= at, size, 0.0)
+        return out
+
+    def truth_errors(self) -> np.ndarray:
+        """The true parameters at each frame (:meth:`errors_at` of the frames' times)."""
+        return self.errors_at(self.t)
+
+    @property
+    def changing(self) -> bool:
+        """Whether the arm drifts or is knocked."""
+        s = self.scenario
+        return bool(s.drift_rate or s.drift_warmup or s.knocks)
+
+    def changing_truth(self) -> tuple | None:
+        """``(names, truth_errors)`` of a changing arm, None for a steady one."""
+        if not self.changing:
+            return None
+        return self.setup.parameters().names, self.truth_errors()
+
     def frames(self, noise_seed: int | None = None) -> list[Measurement]:
         """The measured frames, with noise from ``noise_seed`` (None: the scenario seed)."""
         s = self.scenario
         rng = np.random.default_rng(s.seed + 1 if noise_seed is None else (s.seed, noise_seed))
-        return self.measurements(self.q, np.arange(len(self.q)) * self.setup.sample_interval,
-                                 rng)
+        return self.measurements(self.q, self.t, rng)
 
     def measurements(self, q, times, rng: np.random.Generator) -> list[Measurement]:
-        """Measurements at configurations q (N, n) and times (N,), the noise
-        drawn from ``rng``."""
+        """Measurements of the true (possibly changing) arm at configurations
+        q (N, n) and times (N,), the noise drawn from ``rng``."""
         s = self.scenario
-        Z = DeviceFactor(self.setup).predict(self.true_errors, q)
+        factor = DeviceFactor(self.setup)
+        if self.changing:
+            Z = np.array([factor.predict(e, qk[None])[0]
+                          for e, qk in zip(self.errors_at(times), q)])
+        else:
+            Z = factor.predict(self.true_errors, q)
         out = []
         for k, z in enumerate(Z):
             if s.kind == "pose":

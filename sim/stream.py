@@ -18,18 +18,18 @@ def noise_free_images(world: World, t: float, q) -> np.ndarray:
     """True image points (C, P, 2) at time t and joint angles q (stereo: left, right)."""
     pts = world.object_pose(t)
     pts_base = world.setup.object_points @ pts[:3, :3].T + pts[:3, 3]
-    T = world.true_robot.fk(q)
+    T = world.robot_at(t).fk(q)
     return world.setup.rig.project((pts_base - T[:3, 3]) @ T[:3, :3])
 
 
 def aimed(world: World, t: float, rng: np.random.Generator) -> np.ndarray:
-    """A joint configuration drawn from ``rng`` from which the true arm's
-    rig sees the whole object at time t, inside the scenario's schedule
-    (depths, image margin, joint range)."""
+    """A joint configuration drawn from ``rng`` from which the true arm at
+    time t (``World.robot_at``) has its rig see the whole object, inside
+    the scenario's schedule (depths, image margin, joint range)."""
     s = world.scenario
     pose = world.object_pose(t)
     pts_base = world.setup.object_points @ pose[:3, :3].T + pose[:3, 3]
-    return aim(world.true_robot, world.aim_rig, pts_base, rng, depth_min=s.depth_min,
+    return aim(world.robot_at(t), world.aim_rig, pts_base, rng, depth_min=s.depth_min,
                depth_max=s.depth_max, half_width=0.5 * s.image_width * (1 - s.image_margin),
                joint_range=s.joint_range)
 

@@ -26,7 +26,7 @@ from ..errors import SetupError
 from ..numerics.rotations import check_transform, exp_so3
 
 __all__ = ["MOUNT_PARAMETERS", "PARAMETER_GROUPS", "RobotModel", "joint_values",
-           "mount_twist_jacobian", "mount_with_error", "named_vector"]
+           "link_parameter_names", "mount_twist_jacobian", "mount_with_error", "named_vector"]
 
 #: Parameter groups in the order of the link-error vector.
 PARAMETER_GROUPS = ("theta", "alpha", "a", "d")
@@ -80,6 +80,12 @@ def mount_twist_jacobian(R, t) -> np.ndarray:
     J[..., :3, :3] = J[..., 3:, 3:] = R
     J[..., 3:, :3] = np.cross(t[..., None, :], np.swapaxes(R, -1, -2)).swapaxes(-1, -2)
     return J
+
+
+def link_parameter_names(n: int) -> tuple[str, ...]:
+    """Names of the 4n link parameters of an n-joint arm, in link-error-vector order."""
+    return (tuple(f"theta{i}" for i in range(1, n + 1)) + tuple(f"alpha{i}" for i in range(n))
+            + tuple(f"a{i}" for i in range(n)) + tuple(f"d{i}" for i in range(1, n + 1)))
 
 
 def _readonly(x: np.ndarray) -> np.ndarray:
@@ -169,11 +175,7 @@ class RobotModel:
     @property
     def parameter_names(self) -> tuple[str, ...]:
         """Names of the 4n link parameters, in link-error-vector order."""
-        n = self.n
-        return (tuple(f"theta{i}" for i in range(1, n + 1))
-                + tuple(f"alpha{i}" for i in range(n))
-                + tuple(f"a{i}" for i in range(n))
-                + tuple(f"d{i}" for i in range(1, n + 1)))
+        return link_parameter_names(self.n)
 
     def record(self) -> dict:
         """The table's exact arrays (a checkpoint's record)."""

@@ -1,0 +1,173 @@
+"""Knocks on a device log: how often the change test finds a jump of one
+joint offset, names the joint and sizes the jump, and how often it fires
+on a steady arm.
+
+    python -m benchmarks.drift [--seeds 50] [--size-deg 0.2] [--kind pose|position]
+                               [--steady-runs 50] [--steady-frames 10000] [--latency]
+                               [--full]
+
+Knock study: per seed a panda with a pose sensor on its flange (or a
+position sensor in the world, ``--kind position``)
+(:mod:`onlinecal_sim.devices`, the seed drawing the arm's errors, the
+schedule and the noise), a knock of ``--size-deg`` on one joint offset
+(``theta2`` .. ``theta6`` in turn: the pinned first and last offsets
+excluded) at frame 60 of 80. Reported: detected within 10 frames, the
+right joint named, the jump within 2 sigma of the truth, the delay, and
+the estimate at the last frame against the moving truth (in the
+estimator's gauge) within 2 sigma. Steady study: ``--steady-runs`` arms
+of ``--steady-frames`` frames without a change, the alarms counted
+against the bound ``frames x change_probability``. ``--latency``: the
+median and 99th percentile of a step's time (frames 100 to 300 of a steady
+arm), with the change test and without (``change_probability = 0``), each
+twice, alternating. ``--full``: the full estimator on the stereo paper
+scenario with the same knock on ``theta2`` at frame 120 of 200 (it has no
+change test): its frames rejected and its health after the knock, and its
+``theta2`` against the truth.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import time
+
+import numpy as np
+
+import onlinecal as oc
+from onlinecal.model.config import config_from_dict
+from onlinecal_sim import build_world, stream
+from onlinecal_sim.devices import DeviceScenario, build_device_world
+
+JOINTS = ("theta2", "theta3", "theta4", "theta5", "theta6")
+AT, AFTER = 60, 20
+
+
+def scenario(kind: str, **fields) -> DeviceScenario:
+    """The device scenario of ``kind``: a pose sensor on the flange or a position sensor
+    in the world."""
+    return DeviceScenario(kind=kind, sensor="flange" if kind == "pose" else "world", **fields)
+
+
+def knock_run(seed: int, parameter: str, size: float, kind: str = "pose") -> dict:
+    """One knocked run: the first change the calibrator reports, and the
+    final estimate of the knocked parameter against the truth."""
+    world = build_device_world(scenario(kind, samples=AT + AFTER, seed=seed,
+                                        knocks=((float(AT), parameter, size),)))
+    cal = oc.Calibrator(world.setup)
+    steps = [cal.step(f) for f in world.frames()]
+    k = world.setup.parameters().names.index(parameter)
+    truth = world.truth_errors()[-1][k] - world.true_errors[k] + world.gauge_errors[k]
+    final = steps[-1]
+    out = {"changes": len(cal.changes),
+           "final_z": (final.link_errors[parameter] - truth) / final.link_std[parameter]}
+    first = next((i for i, est in enumerate(steps) if est.health == "changed"), None)
+    if first is not None:
+        c = steps[first].change
+        named = c["parameters"] == [parameter]
+        out.update(delay=first - AT, named=named, frame=c["frame"],
+                   size_z=(c["size"][parameter] - size) / c["std"][parameter] if named
+                   else np.nan)
+    return out
+
+
+def steady_alarms(seed: int, frames: int, kind: str = "pose") -> int:
+    """Changes reported on a steady arm of ``frames`` frames."""
+    world = build_device_world(scenario(kind, samples=frames, seed=1000 + seed))
+    cal = oc.Calibrator(world.setup)
+    for f in world.frames():
+        cal.step(f)
+    return len(cal.changes)
+
+
+def knock_study(seeds: int, size: float, kind: str) -> dict:
+    runs = [knock_run(s, JOINTS[s % len(JOINTS)], size, kind) for s in range(seeds)]
+    found = [r for r in runs if "delay" in r and 0 <= r["delay"] < 10]
+    named = [r for r in found if r["named"]]
+    return {"seeds": seeds, "detected": len(found), "named": len(named),
+            "within_2sigma": sum(abs(r["size_z"]) < 2 for r in named),
+            "delays": sorted({r["delay"] for r in found}),
+            "extra_changes": sum(r["changes"] - 1 for r in runs if r["changes"] > 1),
+            "final_within_2sigma": sum(abs(r["final_z"]) < 2 for r in runs),
+            "rms_size_z": float(np.sqrt(np.mean([r["size_z"] ** 2 for r in named])))
+            if named else np.nan,
+            "rms_final_z": float(np.sqrt(np.mean([r["final_z"] ** 2 for r in runs])))}
+
+
+def step_latency(kind: str) -> None:
+    """Print the step times with the change test and without (module doc)."""
+    world = build_device_world(scenario(kind, samples=300, seed=5))
+    frames = world.frames()
+    for probability in (0.0, 1e-4, 0.0, 1e-4):
+        cal = oc.Calibrator(world.setup, dataclasses.replace(
+            oc.Config().filter, change_probability=probability))
+        times = []
+        for f in frames:
+            t0 = time.perf_counter()
+            cal.step(f)
+            times.append(time.perf_counter() - t0)
+        ms = 1e3 * np.array(times[100:])
+        print(f"step, change_probability {probability:g}: median {np.median(ms):.2f} ms, "
+              f"p99 {np.quantile(ms, 0.99):.2f} ms")
+
+
+def full_knock(size: float) -> None:
+    """Print what the full estimator does after a knock (module doc)."""
+    cfg = config_from_dict({"scenario": {"samples": 200, "knock": [
+        {"at": 120.0, "parameter": "theta2", "size": size}]}})
+    world = build_world(cfg.scenario)
+    cal = oc.Calibrator(world.setup, cfg)
+    steps = [cal.step(s) for s in stream(world)]
+    after = steps[120:]
+    rejected = sum(not est.accepted for est in after)
+    health = sorted({est.health for est in after})
+    truth = world.truth_errors([0.0, 199.0])[:, world.truth_names.index("theta2")]
+    est = steps[-1]
+    print(f"full, stereo: knock on theta2 at frame 120 of 200: {rejected}/{len(after)} frames "
+          f"after it rejected, health {health}; theta2 {est.link_errors['theta2']:.5f} +- "
+          f"{est.link_std['theta2']:.5f}, true {truth[0]:.5f} before, {truth[1]:.5f} after")
+
+
+def report_knocks(args) -> None:
+    t0 = time.perf_counter()
+    k = knock_study(args.seeds, np.radians(args.size_deg), args.kind)
+    print(f"{args.kind}: knock {args.size_deg:g} deg at frame {AT}, {k['seeds']} seeds "
+          f"({time.perf_counter() - t0:.0f} s):")
+    print(f"  detected within 10 frames {k['detected']}/{k['seeds']} (delays {k['delays']}), "
+          f"right joint named {k['named']}/{k['seeds']}, jump within 2 sigma "
+          f"{k['within_2sigma']}/{k['named']} (RMS z {k['rms_size_z']:.2f}), "
+          f"further changes reported {k['extra_changes']}")
+    print(f"  estimate at frame {AT + AFTER - 1} within 2 sigma of the moving truth "
+          f"{k['final_within_2sigma']}/{k['seeds']} (RMS z {k['rms_final_z']:.2f})")
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--seeds", type=int, default=50)
+    p.add_argument("--size-deg", type=float, default=0.2)
+    p.add_argument("--kind", choices=("pose", "position"), default="pose")
+    p.add_argument("--steady-runs", type=int, default=50)
+    p.add_argument("--steady-frames", type=int, default=10000)
+    p.add_argument("--latency", action="store_true")
+    p.add_argument("--full", action="store_true")
+    args = p.parse_args(argv)
+    if args.full:
+        full_knock(np.radians(args.size_deg))
+    if args.latency:
+        step_latency(args.kind)
+    if args.seeds:
+        report_knocks(args)
+    if args.steady_runs:
+        t0 = time.perf_counter()
+        alarms = [steady_alarms(s, args.steady_frames, args.kind)
+                  for s in range(args.steady_runs)]
+        frames = args.steady_runs * args.steady_frames
+        bound = frames * oc.Config().filter.change_probability
+        print(f"steady: {sum(alarms)} changes in {args.steady_runs} runs x "
+              f"{args.steady_frames} frames (bound {bound:g} at change_probability "
+              f"{oc.Config().filter.change_probability:g}; "
+              f"{time.perf_counter() - t0:.0f} s; per run {alarms})")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
