@@ -295,9 +295,11 @@ def _track(args) -> int:
     else:
         result = track(args.frames, setup, args.out, progress=sys.stderr)
     found = result.corners()
-    each = 4 * len(setup.markers.ids) * len(result.t)
+    each = setup.object_points.shape[0] * len(result.t)
+    skipped = ", ".join(f"{n} {why}" for why, n in result.skipped.items())
     print(f"tracked {args.frames}: {len(result.t)} frames; corners found per camera: "
           + ", ".join(f"{c.name} {n} of {each}" for c, n in zip(setup.rig.cameras, found))
+          + (f"; images skipped (board): {skipped}" if skipped else "")
           + (f"; {result.outside} frames outside the joint stream's times or in a gap of it "
              "(q NaN: calibrate rejects them as non_finite)"
              if result.outside else "") + f"; wrote {args.out}")

@@ -1,7 +1,9 @@
 """``onlinecal simulate --config FILE --out LOGDIR [--samples N] [--seed S]``, and
 ``onlinecal simulate --measurement pose|position [--sensor flange|world] [--auto-noise]
 --out LOGDIR``: a device log (:mod:`.devices`); ``onlinecal simulate --bag [--time-offset S]
---out DIR``: a ROS bag of a continuous recording (:mod:`.recording`)."""
+--out DIR``: a ROS bag of a continuous recording (:mod:`.recording`); ``onlinecal simulate
+--board charuco|checkerboard|aprilgrid [--images] --out DIR``: a printed board seen by a
+camera on the flange (:mod:`.boards`)."""
 
 from __future__ import annotations
 
@@ -71,10 +73,44 @@ def _run_bag(args, scenario, out: Path) -> int:
     return 0
 
 
+def _run_board(args, out: Path) -> int:
+    from onlinecal.io.logs import dumps_toml, write_atomic
+
+    from .boards import BOARDS, board_world, write_board_frames
+    if args.mount != "eye_in_hand":
+        raise oc.ConfigError("--mount eye_to_hand: images of a board on the flange are "
+                             "rendered (onlinecal_sim.boards) but not yet calibrated; use "
+                             "--mount eye_in_hand")
+    samples, seed = args.samples or 100, 0 if args.seed is None else args.seed
+    world = board_world(BOARDS[args.board], seed=seed)
+    frames = write_board_frames(world, out / "frames", samples, seed=seed, images=args.images)
+    write_atomic(out / "truth.toml", dumps_toml(world.truth()))
+    cams = world.setup.rig.cameras
+    if args.images:
+        write_atomic(out / "setup.toml", dumps_toml(world.setup.to_dict()))
+        print(f"wrote {out}/: frames/ ({samples} frames of {args.board} board, camera "
+              f"{cams[0].name!r} {cams[0].width}x{cams[0].height} on the flange, the board "
+              f"fixed in the world), setup.toml, truth.toml; seed {seed}")
+        print(f"  onlinecal track {out}/frames --setup {out}/setup.toml --out LOG")
+        return 0
+    sigma = world.setup.rig.image_sigma
+    exact = frames.exact
+    pixels = exact + sigma * np.random.default_rng(seed).standard_normal(exact.shape)
+    write_pixel_log(out, world.setup, frames.t, frames.q, np.zeros_like(frames.q), pixels,
+                    truth=world.truth())
+    print(f"wrote {out}/: {samples} frames of the {args.board} board's corners (projections "
+          f"with {sigma:g} px noise, no images), setup.toml, samples.npz, truth.toml; seed {seed}")
+    return 0
+
+
 def _run(args) -> int:
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise oc.LogError(f"{out}: exists and is not a directory")
+    if args.board:
+        return _run_board(args, out)
+    if args.images:
+        raise oc.ConfigError("--images: goes with --board (a rendered board's frames)")
     if args.measurement != "image_points":
         return _run_device(args, out)
     cfg = oc.load_config(args.config)
@@ -118,6 +154,15 @@ def register_simulate(sub) -> None:
     p.add_argument("--time-offset", type=float, default=0.0, metavar="S",
                    help="with --bag: the images' stamps lag the joints' clock by S seconds "
                         "(the joints of an image stamped t are q(t + S))")
+    p.add_argument("--board", choices=("charuco", "checkerboard", "aprilgrid"),
+                   help="a printed board seen by a 640x480 radtan camera on the paper arm's "
+                        "flange (onlinecal_sim.boards); with --images its rendered frames")
+    p.add_argument("--mount", choices=("eye_in_hand", "eye_to_hand"), default="eye_in_hand",
+                   help="with --board: the camera on the flange and the board fixed "
+                        "(default; eye_to_hand is not simulated yet)")
+    p.add_argument("--images", action="store_true",
+                   help="with --board: render the frames (blur 0.8 px, noise 3 grey levels) "
+                        "into OUT/frames with OUT/setup.toml, for onlinecal track")
     p.set_defaults(func=_run)
 
 

@@ -17,6 +17,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from onlinecal.model.boards import Board
 from onlinecal.model.cameras import Camera, CameraRig
 from onlinecal.model.config import Scenario
 from onlinecal.model.markers import CORNERS
@@ -35,23 +36,26 @@ RADTAN = (-0.25, 0.08, 1e-3, -5e-4, 0.0)
 
 def image_world(cameras: int = 2, width: int = 640, height: int = 480,
                 distortion: str = "radtan", coefficients=RADTAN, cube: float = 24.0,
-                pixel_sigma: float | None = 0.3, **changes) -> World:
+                pixel_sigma: float | None = 0.3, board: Board | None = None,
+                **changes) -> World:
     """The scenario (with ``changes``) seen by ``cameras`` pixel cameras of
     ``width`` x ``height`` with ``distortion``, the object a cube of side
-    ``cube`` with a 36h11 marker on each face; ``pixel_sigma`` the setup's
-    stated corner noise (None: "auto")."""
-    markers = cube_markers(cube, "DICT_APRILTAG_36h11")
+    ``cube`` with a 36h11 marker on each face, or ``board`` (its corners
+    the object points); ``pixel_sigma`` the setup's stated corner noise
+    (None: "auto")."""
+    markers = cube_markers(cube, "DICT_APRILTAG_36h11") if board is None else None
+    points = board.points() if markers is None else markers.points()
     scenario = dataclasses.replace(
         Scenario(), pixel_cameras=cameras, pixels=width,
         image_margin=1 - 0.9 * height / width,
-        object_points=tuple(map(tuple, markers.points().tolist())), **changes)
+        object_points=tuple(map(tuple, points.tolist())), **changes)
     world = build_world(scenario)
     f = width * scenario.focal_length / scenario.image_width
     rig = CameraRig(tuple(Camera(c.name, width, height, f, f, 0.5 * (width - 1),
                                  0.5 * (height - 1), distortion, coefficients, c.pose)
                           for c in world.setup.rig.cameras), pixel_sigma)
     return dataclasses.replace(world, setup=dataclasses.replace(world.setup, rig=rig,
-                                                                markers=markers))
+                                                                markers=markers, board=board))
 
 
 def visible_corners(camera: Camera, markers, T_cam_obj) -> np.ndarray:

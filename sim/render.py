@@ -70,34 +70,55 @@ class MarkerRenderer:
         facing away or behind the camera are not drawn. ``blur``: sigma
         of the Gaussian blur, pixels; ``noise``: standard deviation of the
         sensor noise, grey levels, drawn from ``rng``."""
-        cam = self.camera
-        image = np.full(self._rays.shape[:2], float(background), dtype=np.float32)
+        image = self._blank(background)
+        self._draw(image, markers, T_cam_obj)
+        return self._finished(image, blur, noise, rng)
+
+    def _draw(self, image, markers: Markers, T_cam_obj) -> None:
+        """Draw the markers facing the camera into the supersampled ``image``."""
         for i, side, T in zip(markers.ids, markers.sizes, markers.poses):
             M = T_cam_obj @ T                                   # marker frame -> camera
             if M[2, 3] <= 0 or M[:3, 2] @ M[:3, 3] >= 0:        # behind, or facing away
                 continue
-            box = self._box(M, side)
-            if box is None:
-                continue
-            rows, cols = box
             # pattern pixel (x, y) -> marker plane (X, Y, 0): pixel edges at -0.5 and
-            # PATTERN - 0.5; then the plane's homography to the ray (a, b, 1)
+            # PATTERN - 0.5
             A = np.array([[side / PATTERN, 0.0, -side / 2 + 0.5 * side / PATTERN],
                           [0.0, -side / PATTERN, side / 2 - 0.5 * side / PATTERN],
                           [0.0, 0.0, 1.0]])
-            H = np.linalg.inv(M[:3, [0, 1, 3]] @ A)
-            p = self._rays[rows, cols] @ H.T
-            with np.errstate(divide="ignore", invalid="ignore"):
-                mx = (p[..., 0] / p[..., 2]).astype(np.float32)
-                my = (p[..., 1] / p[..., 2]).astype(np.float32)
-            pattern = self._pattern(markers.dictionary, i)
-            warped = cv2.remap(pattern, mx, my, cv2.INTER_LINEAR,
-                               borderMode=cv2.BORDER_CONSTANT, borderValue=-1.0)
-            mask = cv2.remap(np.ones_like(pattern), mx, my, cv2.INTER_LINEAR,
-                             borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)
-            patch = image[rows, cols]
-            image[rows, cols] = np.where(mask > 0, mask * np.maximum(warped, 0)
-                                         + (1 - mask) * patch, patch)
+            self._paint(image, self._pattern(markers.dictionary, i), M, A, CORNERS * side)
+
+    def _blank(self, background: int) -> np.ndarray:
+        """A supersampled image of the ``background`` grey level."""
+        return np.full(self._rays.shape[:2], float(background), dtype=np.float32)
+
+    def _paint(self, image, pattern, M, A, outline) -> None:
+        """Draw the planar ``pattern`` (grey, float32) into the supersampled
+        ``image``: pattern pixel (x, y, 1) -> plane point (X, Y) by ``A``
+        (3, 3), plane frame -> camera by ``M`` (4, 4); ``outline`` (K, 3)
+        plane points around the pattern (their box is drawn, :meth:`_box`)."""
+        box = self._box(outline @ M[:3, :3].T + M[:3, 3])
+        if box is None:
+            return
+        rows, cols = box
+        # the plane's homography from the ray (a, b, 1) to the pattern pixel
+        H = np.linalg.inv(M[:3, [0, 1, 3]] @ A)
+        p = self._rays[rows, cols] @ H.T
+        with np.errstate(divide="ignore", invalid="ignore"):
+            mx = (p[..., 0] / p[..., 2]).astype(np.float32)
+            my = (p[..., 1] / p[..., 2]).astype(np.float32)
+        warped = cv2.remap(pattern, mx, my, cv2.INTER_LINEAR,
+                           borderMode=cv2.BORDER_CONSTANT, borderValue=-1.0)
+        mask = cv2.remap(np.ones_like(pattern), mx, my, cv2.INTER_LINEAR,
+                         borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)
+        patch = image[rows, cols]
+        image[rows, cols] = np.where(mask > 0, mask * np.maximum(warped, 0)
+                                     + (1 - mask) * patch, patch)
+
+    def _finished(self, image, blur: float, noise: float, rng) -> np.ndarray:
+        """The supersampled ``image`` averaged down to the camera's pixels,
+        blurred (sigma ``blur`` pixels), with sensor ``noise`` (grey levels,
+        from ``rng``) and rounded to 8 bits."""
+        cam = self.camera
         small = cv2.resize(image, (cam.width, cam.height), interpolation=cv2.INTER_AREA)
         if blur > 0:
             small = cv2.GaussianBlur(small, (0, 0), blur)
@@ -105,12 +126,12 @@ class MarkerRenderer:
             small = small + (rng or np.random.default_rng()).normal(0.0, noise, small.shape)
         return np.clip(np.rint(small), 0, 255).astype(np.uint8)
 
-    def _box(self, M, side: float):
-        """The supersampled pixels (row and column slices) around a marker:
-        the box of its projected corners, widened by a tenth of its size and
-        two pixels (a side the lens bends bulges out of the straight
-        corners' box); None when it leaves the image."""
-        Y = (CORNERS * side) @ M[:3, :3].T + M[:3, 3]
+    def _box(self, Y):
+        """The supersampled pixels (row and column slices) around the points
+        ``Y`` (K, 3) in the camera frame: the box of their projections,
+        widened by a tenth of its size and two pixels (a side the lens
+        bends bulges out of the straight corners' box); None when a point
+        is behind the camera or the box leaves the image."""
         if np.any(Y[:, 2] <= 0):
             return None
         uv = self.camera.project(Y)[0]

@@ -101,11 +101,13 @@ def corner_scales(rig: CameraRig, object_points, pixels, cells):
 
 def outward(pixels) -> np.ndarray:
     """(..., P, 2) each corner's unit direction from its marker's centre
-    (the mean of the marker's four corners, object points 4 k .. 4 k + 3)."""
+    (the mean of the marker's four corners, object points 4 k .. 4 k + 3);
+    0 for a corner of four not all found (a board's partial view)."""
     corners = pixels.reshape(pixels.shape[:-2] + (-1, 4, 2))
     d = corners - corners.mean(axis=-2, keepdims=True)
     with np.errstate(invalid="ignore"):
-        return (d / np.linalg.norm(d, axis=-1, keepdims=True)).reshape(pixels.shape)
+        out = (d / np.linalg.norm(d, axis=-1, keepdims=True)).reshape(pixels.shape)
+    return np.where(np.isfinite(pixels) & ~np.isfinite(out), 0.0, out)
 
 
 def _filled(squares, redundancy, previous) -> np.ndarray:

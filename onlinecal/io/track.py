@@ -17,11 +17,14 @@ points by marker id (``Markers.index``); a corner not detected stays NaN,
 so a frame without any detection is kept as "not seen". Then the corners'
 noise scales, their detector's shift and their blunders are estimated
 from all frames together (:mod:`.corner_noise`): the log holds the
-corners moved and each one's ``pixel_scale``.
+corners moved and each one's ``pixel_scale``. A printed board
+(``[object] board``) is found by :class:`.boards.BoardDetector` instead.
 """
 
 from __future__ import annotations
 
+import dataclasses
+from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -31,6 +34,7 @@ import numpy as np
 from ..errors import LogError, SetupError
 from ..model.cameras import Camera, CameraRig
 from ..model.setup import Setup
+from .boards import BoardDetector, board_scales
 from .corner_noise import corner_scales
 from .corners import cell_widths, refine_by_edges
 from .joint_stream import read_csv, read_joints_csv
@@ -50,13 +54,15 @@ REFINEMENTS = {"edges": (cv2.aruco.CORNER_REFINE_SUBPIX, True),
 @dataclass(frozen=True, eq=False)
 class TrackResult:
     """What :func:`track` wrote: frame times, the pixels (N, C, P, 2), the
-    frames outside the joint stream's span (their q is NaN) and each
-    corner's noise scale (N, C, P; :mod:`.corner_noise`)."""
+    frames outside the joint stream's span (their q is NaN), each
+    corner's noise scale (N, C, P; :mod:`.corner_noise`) and the images a
+    board's detector skipped, by reason (:class:`.boards.BoardDetector`)."""
 
     t: np.ndarray
     pixels: np.ndarray
     outside: int
     scale: np.ndarray
+    skipped: dict = dataclasses.field(default_factory=dict)
 
     def corners(self) -> np.ndarray:
         """(C,) corners found in each camera over all frames."""
@@ -108,9 +114,9 @@ def _checked(setup: Setup) -> None:
     if not isinstance(setup.rig, CameraRig):
         raise SetupError("camera: onlinecal track needs [[camera]] tables (pixel cameras), "
                          "not [stereo]")
-    if setup.markers is None:
+    if setup.markers is None and setup.board is None:
         raise SetupError("object.dictionary: onlinecal track needs markers ([object] "
-                         "dictionary with [[object.marker]] tables)")
+                         "dictionary with [[object.marker]] tables) or a board ([object] board)")
 
 
 def _image_checked(image, cam, where) -> np.ndarray:
@@ -136,7 +142,7 @@ def track(frames_dir, setup: Setup, out, progress=None, refinement: str = "edges
     stream = read_joints_csv(frames_dir / "joints.csv", setup.robot.n)
     cams, P = setup.rig.cameras, setup.object_points.shape[0]
     corners = np.full((t.size, len(cams), P, 3), np.nan)
-    detectors = [CornerDetector(setup, cam, refinement) for cam in cams]
+    detectors = [_detector(setup, cam, refinement) for cam in cams]
     for k, name in enumerate(frames["frame"]):
         for c, cam in enumerate(cams):
             path = frames_dir / cam.name / f"{name}.png"
@@ -150,7 +156,13 @@ def track(frames_dir, setup: Setup, out, progress=None, refinement: str = "edges
             print(f"\rtrack: frame {k + 1}/{t.size}", end="", file=progress, flush=True)
     if progress is not None and t.size:
         print(file=progress)
-    return _written(out, setup, stream, t, corners)
+    return _written(out, setup, stream, t, corners, detectors)
+
+
+def _detector(setup: Setup, camera: Camera, refinement: str = "edges"):
+    """The corner detector of one camera: the board's or the markers'."""
+    return BoardDetector(setup, camera) if setup.board is not None else \
+        CornerDetector(setup, camera, refinement)
 
 
 def track_bag(bag, setup: Setup, out, joints_topic: str, image_topics,
@@ -164,23 +176,27 @@ def track_bag(bag, setup: Setup, out, joints_topic: str, image_topics,
     if len(image_topics) != len(cams):
         raise SetupError(f"--images: {len(image_topics)} topics for {len(cams)} cameras of the "
                          "setup (one topic per [[camera]], in order)")
-    detectors = [CornerDetector(setup, cam) for cam in cams]
+    detectors = [_detector(setup, cam) for cam in cams]
 
     def detect(c, image):
         return detectors[c](_image_checked(image, cams[c], f"{bag} {image_topics[c]}"))
 
     stream, t, corners = read_bag_frames(bag, joints_topic, image_topics, detect, setup.robot.n,
                                          setup.joint_names, progress)
-    return _written(out, setup, stream, t, corners)
+    return _written(out, setup, stream, t, corners, detectors)
 
 
-def _written(out, setup: Setup, stream, t, corners) -> TrackResult:
+def _written(out, setup: Setup, stream, t, corners, detectors) -> TrackResult:
     """Write the log ``out`` of the frames at ``t`` with the ``corners`` (N,
-    C, P, 3) :class:`CornerDetector` found, each corner's scale
+    C, P, 3) the ``detectors`` found, each corner's scale
     (:func:`.corner_noise.corner_scales`) beside its pixels."""
     q, qdot, qddot, inside = stream.at(t)
-    pixels, scale = corner_scales(setup.rig, setup.object_points, corners[..., :2],
-                                  corners[..., 2])
+    if setup.board is not None:
+        pixels, scale = board_scales(setup, corners[..., :2], corners[..., 2])
+    else:
+        pixels, scale = corner_scales(setup.rig, setup.object_points, corners[..., :2],
+                                      corners[..., 2])
     write_pixel_log(out, setup, t, q, qdot, pixels, qddot=qddot, joints=stream,
                     pixel_scale=scale)
-    return TrackResult(t, pixels, int((~inside).sum()), scale)
+    skipped = sum((getattr(d, "skipped", Counter()) for d in detectors), Counter())
+    return TrackResult(t, pixels, int((~inside).sum()), scale, dict(skipped))

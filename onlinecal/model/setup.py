@@ -12,6 +12,8 @@ import numpy as np
 
 from ..errors import OnlinecalError, SetupError
 from ..numerics.rotations import transform
+from .boards import KINDS as BOARDS
+from .boards import Board
 from .camera_files import read_camera_file
 from .cameras import Camera, CameraRig
 from .devices import KINDS, DeviceSetup
@@ -34,9 +36,11 @@ class Setup:
     ``sample_interval`` nominal seconds between frames; ``exact`` False when
     the data were made outside the declared model. ``rig``: a
     :class:`StereoRig` (``[stereo]``) or a :class:`CameraRig`
-    (``[[camera]]``); ``markers`` the object's markers (None: plain points);
-    ``joint_names`` the joints' names in a recording's joint states, in
-    joint order (empty: the states list the joints in order).
+    (``[[camera]]``); ``markers`` the object's markers (None: plain points
+    or a board); ``board`` the printed board whose corners are the points
+    (None: points or markers; :mod:`.boards`); ``joint_names`` the
+    joints' names in a recording's joint states, in joint order (empty:
+    the states list the joints in order).
     """
 
     robot: RobotModel
@@ -48,6 +52,7 @@ class Setup:
     exact: bool = True
     markers: Markers | None = None
     joint_names: tuple = ()
+    board: Board | None = None
 
     def __post_init__(self):
         pts = np.array(self.object_points, dtype=float)
@@ -78,7 +83,7 @@ class Setup:
         names = _joint_names(r, robot.n)
         r.done()
         rig = _rig(top, base)
-        markers, points = _object(top.sub("object", required=True))
+        markers, board, points = _object(top.sub("object", required=True))
         m = top.sub("motion", required=True)
         model = m.string("model", choices=MOTION_MODELS)
         degree = m.integer("translation_degree", minimum=0)
@@ -87,7 +92,8 @@ class Setup:
         m.done()
         top.done()
         try:
-            return cls(robot, rig, points, model, degree, interval, exact, markers, names)
+            return cls(robot, rig, points, model, degree, interval, exact, markers, names,
+                       board)
         except SetupError as e:
             raise SetupError(f"{where}: {e}") from None
 
@@ -102,20 +108,28 @@ class Setup:
                               "image_sigma": self.rig.image_sigma,
                               "left": pose_table(self.rig.left),
                               "right": pose_table(self.rig.right)}}
-        m = self.markers
         robot = robot_table(self.robot)
         if self.joint_names:
             robot["joint_names"] = list(self.joint_names)
         return {
             "robot": robot,
             **rig,
-            "object": {"points": self.object_points.tolist()} if m is None else {
-                "dictionary": m.dictionary,
-                "marker": [{"id": i, "size": size, **pose_table(T)}
-                           for i, size, T in zip(m.ids, m.sizes, m.poses)]},
+            "object": self._object_table(),
             "motion": {"model": self.motion_model, "translation_degree": self.translation_degree,
                        "sample_interval": self.sample_interval, "exact": self.exact},
         }
+
+
+    def _object_table(self) -> dict:
+        """``[object]``: the board's keys, the markers, or the plain points."""
+        m = self.markers
+        if self.board is not None:
+            return self.board.table()
+        if m is None:
+            return {"points": self.object_points.tolist()}
+        return {"dictionary": m.dictionary,
+                "marker": [{"id": i, "size": size, **pose_table(T)}
+                           for i, size, T in zip(m.ids, m.sizes, m.poses)]}
 
 
 def _joint_names(r: Table, n: int) -> tuple:
@@ -174,15 +188,22 @@ def _rig(top: Table, base: Path | None) -> StereoRig | CameraRig:
     return CameraRig(tuple(cameras), sigma)
 
 
-def _object(o: Table) -> tuple[Markers | None, np.ndarray]:
-    """``[object]``: plain ``points``, or a ``dictionary`` with
-    ``[[object.marker]]`` tables (their corners are the points)."""
+def _object(o: Table) -> tuple[Markers | None, Board | None, np.ndarray]:
+    """``[object]``: plain ``points``, a ``dictionary`` with
+    ``[[object.marker]]`` tables (their corners are the points), or a
+    ``board`` (:mod:`.boards`; its corners are the points)."""
+    # a ChArUco board's ``marker`` is its markers' side, not [[object.marker]]
+    given = [k for k in ("points", "marker", "board") if o.has(k)
+             and (k != "marker" or isinstance(o.data[k], list))]
+    if len(given) > 1:
+        o.fail(given[1], f"give one of points, [[object.marker]] or board, not {given}")
+    if o.has("board"):
+        board = _board(o)
+        return None, board, board.points()
     if not o.has("dictionary"):
         points = o.array("points", shape=(None, 3))
         o.done()
-        return None, points
-    if o.has("points"):
-        o.fail("points", "give either points or dictionary with [[object.marker]], not both")
+        return None, None, points
     dictionary = o.string("dictionary")
     ids, sizes, poses = [], [], []
     for t in o.tables("marker"):
@@ -191,7 +212,36 @@ def _object(o: Table) -> tuple[Markers | None, np.ndarray]:
         poses.append(read_pose(t))
     o.done()
     markers = Markers(dictionary, tuple(ids), tuple(sizes), tuple(poses))
-    return markers, markers.points()
+    return markers, None, markers.points()
+
+
+def _counts(o: Table, key: str) -> tuple:
+    value = o.value(key)
+    if not (isinstance(value, list) and len(value) == 2
+            and all(isinstance(n, int) and not isinstance(n, bool) for n in value)):
+        o.fail(key, f"expected two integer counts [along x, along y], got {value!r}")
+    return tuple(value)
+
+
+def _board(o: Table) -> Board:
+    """``[object] board = "charuco" | "checkerboard" | "aprilgrid"`` with its
+    geometry keys (docs/formats.md "Boards")."""
+    kind = o.string("board", choices=BOARDS)
+    if kind == "charuco":
+        board = Board.charuco(_counts(o, "squares"), o.number("square", positive=True),
+                              o.number("marker", positive=True), o.string("dictionary"),
+                              o.boolean("legacy", False))
+    elif kind == "checkerboard":
+        board = Board.checkerboard(_counts(o, "inner_corners"),
+                                   o.number("square", positive=True))
+    else:
+        board = Board.aprilgrid(o.integer("tag_cols", minimum=1),
+                                o.integer("tag_rows", minimum=1),
+                                o.number("tag_size", positive=True),
+                                o.number("tag_spacing", positive=True),
+                                o.string("dictionary", "DICT_APRILTAG_36h11"))
+    o.done()
+    return board
 
 
 def setup_from_dict(data, where: str = "setup", base: Path | None = None):

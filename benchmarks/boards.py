@@ -1,0 +1,122 @@
+"""From images of a printed board, eye-in-hand: render, track, calibrate.
+
+    python -m benchmarks.boards [--board charuco|checkerboard|aprilgrid] [--frames 150]
+                                [--seeds 0,1,2] [--blur 0.8] [--noise 3] [--out DIR]
+    python -m benchmarks.boards --detector-speed [--frames 200]
+
+The board (``onlinecal_sim.boards.BOARDS``) lies fixed on a table (the
+``static`` motion model: its pose is the object pose, 6 unknowns), one
+640x480 camera with a wide-angle radtan distortion rides on the paper
+arm's flange. Each seed renders ``--frames`` frames with Gaussian blur and
+sensor noise, tracks them (``onlinecal.io.track``, the board's detector
+``onlinecal.io.boards``) and calibrates the log twice with the full
+estimator: at the measured corner error RMS, and with ``pixel_sigma =
+"auto"``. Prints per seed the share of visible corners found, the corner
+error against the exact projections (mean per coordinate, RMS, max), the
+images skipped, each identifiable link error over its Cramér-Rao bound at
+the measured noise (pooled RMS and max) and the auto noise against the
+corner RMS; then the pooled figures over the seeds.
+
+``--detector-speed``: ``onlinecal track`` of a folder of 1280x720 ChArUco
+frames against OpenCV's own ``CharucoDetector.detectBoard`` over the same
+images (read once, in memory, before the clock starts), one run each.
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from onlinecal.io.logs import read_log
+from onlinecal.io.track import track
+from onlinecal_sim.boards import BOARDS, board_world, write_board_frames
+from onlinecal_sim.study import bound, truth_for
+
+from .images import calibrate
+
+
+def seed_study(board: str, frames: int, seed: int, blur: float, noise: float, out: Path) -> dict:
+    """One seed of the study (module doc): its figures, printed and returned."""
+    world = board_world(BOARDS[board], seed=seed)
+    rendered = write_board_frames(world, out / "frames", frames, blur, noise, seed)
+    exact, visible = rendered.exact, rendered.visible
+    tracked = track(out / "frames", world.setup, out / "log")
+    found = np.isfinite(tracked.pixels[..., 0])
+    err = (tracked.pixels - exact)[found]
+    sigma = float(np.sqrt(np.mean(err ** 2)))
+    log = read_log(out / "log")
+    run, measured = calibrate(world, log, sigma, frames)
+    auto, _ = calibrate(world, log, None, frames)
+    names = run.names
+    truth = truth_for(measured, [n for n in run.calibrator.params.names if n not in names])
+    b = np.array([bound(measured, run.frames, truth)[n] for n in names])
+    ratio = (run.estimates[frames] - truth.vector(names)) / b
+    auto_ratio = (auto.estimates[frames] - truth.vector(auto.names)) / b
+    share = (found & visible).sum() / visible.sum()
+    print(f"  seed {seed}: found {100 * share:.1f}% of {visible.sum()} visible corners "
+          f"({int((found & ~visible).sum())} not visible); corner error mean "
+          f"{np.round(err.mean(axis=0), 3).tolist()} px, RMS {sigma:.3f}, max "
+          f"{np.abs(err).max():.2f}; skipped {tracked.skipped or 'none'}; "
+          f"{run.calibrator.used} frames used")
+    print(f"    error / CRLB of {len(names)} links: RMS {np.sqrt(np.mean(ratio ** 2)):.2f}, "
+          f"max {np.abs(ratio).max():.2f} (\"auto\": RMS "
+          f"{np.sqrt(np.mean(auto_ratio ** 2)):.2f}); pixel_sigma \"auto\" "
+          f"{auto.calibrator.noise.sigma:.3f} px, ratio {auto.calibrator.noise.sigma / sigma:.2f}")
+    return {"share": share, "sigma": sigma, "ratio": ratio, "auto_ratio": auto_ratio,
+            "auto": auto.calibrator.noise.sigma / sigma}
+
+
+def accuracy(args) -> None:
+    root = Path(args.out or tempfile.mkdtemp(prefix="onlinecal-boards-"))
+    seeds = [int(s) for s in args.seeds.split(",")]
+    print(f"{args.board} board eye-in-hand, 1 camera 640x480 radtan, {args.frames} frames, "
+          f"blur {args.blur} px, noise {args.noise} grey levels, seeds {seeds}")
+    runs = [seed_study(args.board, args.frames, s, args.blur, args.noise, root / f"seed{s}")
+            for s in seeds]
+    ratio = np.concatenate([r["ratio"] for r in runs])
+    print(f"pooled: found {100 * min(r['share'] for r in runs):.1f}% (worst seed); corner RMS "
+          f"{max(r['sigma'] for r in runs):.3f} px (worst seed); RMS(error / CRLB) "
+          f"{np.sqrt(np.mean(ratio ** 2)):.2f}, max {np.abs(ratio).max():.2f}; \"auto\" / corner "
+          f"RMS {min(r['auto'] for r in runs):.2f}..{max(r['auto'] for r in runs):.2f}")
+
+
+def detector_speed(args) -> None:
+    root = Path(args.out or tempfile.mkdtemp(prefix="onlinecal-boards-speed-"))
+    world = board_world(BOARDS["charuco"], width=1280, height=720)
+    write_board_frames(world, root / "frames", args.frames, seed=0)
+    cam = world.setup.rig.cameras[0]
+    images = [cv2.imread(str(p), cv2.IMREAD_GRAYSCALE)
+              for p in sorted((root / "frames" / cam.name).glob("*.png"))]
+    detector = cv2.aruco.CharucoDetector(BOARDS["charuco"].opencv_board())
+    t0 = time.perf_counter()
+    for image in images:
+        detector.detectBoard(image)
+    t1 = time.perf_counter()
+    track(root / "frames", world.setup, root / "log")
+    t2 = time.perf_counter()
+    print(f"{len(images)} ChArUco images 1280x720: OpenCV CharucoDetector.detectBoard "
+          f"{t1 - t0:.2f} s (images in memory), onlinecal track {t2 - t1:.2f} s (reading the "
+          f"PNGs, writing the log); ratio {(t2 - t1) / (t1 - t0):.2f}")
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--board", default="charuco", choices=tuple(BOARDS))
+    ap.add_argument("--frames", type=int, default=150)
+    ap.add_argument("--seeds", default="0,1,2")
+    ap.add_argument("--blur", type=float, default=0.8, help="Gaussian blur sigma, pixels")
+    ap.add_argument("--noise", type=float, default=3.0, help="sensor noise, grey levels")
+    ap.add_argument("--out", help="folder for the frames and the logs (default: a temporary one)")
+    ap.add_argument("--detector-speed", action="store_true",
+                    help="time onlinecal track against OpenCV's CharucoDetector (module doc)")
+    args = ap.parse_args(argv)
+    (detector_speed if args.detector_speed else accuracy)(args)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,221 @@
+"""Rendered frames of a printed board (:class:`onlinecal.model.boards.Board`)
+as an eye-in-hand camera sees it: the board fixed in the world (the
+``static`` motion model: its pose is the object pose, 6 unknowns), the
+cameras on the flange, through the renderer's lens distortion, blur and
+sensor noise (:mod:`.render`), written as a FRAMES folder for
+``onlinecal track``; or eye-to-hand (:func:`eye_to_hand_poses`): the
+cameras fixed in the world, the board on the flange.
+
+The board is drawn from its own pattern through the plane's homography, as
+the markers are (:meth:`.render.MarkerRenderer._paint`): a ChArUco board
+from ``CharucoBoard.generateImage`` at ``PIXELS`` pattern pixels per square
+(its squares' edges, the corners, fall on pattern pixel edges exactly), a
+checkerboard from its squares at the same resolution, an AprilGrid tag by
+tag (``cv2.aruco.generateImageMarker``) with a black square at each
+crossing of the gaps, each at its exact place. Each frame's configuration
+is the joint schedule's (:func:`.schedule.aim`), kept when the board's
+printed face turns towards every camera by less than ``max_tilt`` from its
+optical axis.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from onlinecal.model.boards import Board
+from onlinecal.model.cameras import Camera
+from onlinecal.model.stereo import StereoRig
+from onlinecal.numerics.rotations import invert, transform
+
+from .images import image_world, visible_corners
+from .render import MarkerRenderer
+from .scenario import World
+from .schedule import aim
+
+__all__ = ["BOARDS", "BoardFrames", "BoardRenderer", "board_world", "visible_board_corners",
+           "write_board_frames"]
+
+#: pattern pixels per square of a ChArUco board or a checkerboard
+PIXELS = 200
+
+#: the simulator's boards, sized for the paper scenario's views (depth
+#: 120-180, 150 across the image at 150): about 40 pixels a square at 640x480
+BOARDS = {"charuco": Board.charuco((7, 5), 11.0, 8.25, "DICT_6X6_250"),
+          "checkerboard": Board.checkerboard((9, 6), 8.0),
+          "aprilgrid": Board.aprilgrid(5, 4, 11.0, 0.3)}
+
+#: the board's pose in the base frame: flat on a table below the paper
+#: arm's reach, its printed face up
+BOARD_POSITION = (-30.0, 300.0, -60.0)
+
+
+class BoardRenderer(MarkerRenderer):
+    """Renders one camera's images of a board (module doc)."""
+
+    def render_board(self, board: Board, T_cam_board, background: int = 255,
+                     blur: float = 0.0, noise: float = 0.0,
+                     rng: np.random.Generator | None = None) -> np.ndarray:
+        """The 8-bit grey image of ``board`` at pose ``T_cam_board`` (4, 4; board
+        frame -> camera), with ``blur`` and ``noise`` as
+        :meth:`MarkerRenderer.render`; a board seen from behind is not drawn."""
+        if board.kind == "aprilgrid":
+            return self._grid(board, T_cam_board, background, blur, noise, rng)
+        image = self._blank(background)
+        M = np.asarray(T_cam_board, float)
+        if M[:3, 2] @ M[:3, 3] > 0:                       # the printed face is at -z
+            if board.kind == "charuco":
+                nx, ny = board.shape
+                pattern = board.opencv_board().generateImage((nx * PIXELS, ny * PIXELS))
+                origin = 0.0
+            else:
+                pattern = _checkers(board.shape)
+                origin = -board.side
+            scale = board.side / PIXELS
+            # pattern pixel (x, y) -> board (X, Y): pixel edges at -0.5 and the squares'
+            A = np.array([[scale, 0.0, origin + 0.5 * scale], [0.0, scale, origin + 0.5 * scale],
+                          [0.0, 0.0, 1.0]])
+            width, height = board.extent
+            outline = np.array([[0.0, 0, 0], [width, 0, 0], [width, height, 0],
+                                [0, height, 0]]) + [origin, origin, 0.0]
+            self._paint(image, pattern.astype(np.float32), M, A, outline)
+        return self._finished(image, blur, noise, rng)
+
+    def _grid(self, board: Board, T, background, blur, noise, rng) -> np.ndarray:
+        """An AprilGrid: its tags, then the black squares at the gaps' crossings."""
+        image = self._blank(background)
+        M = np.asarray(T, float)
+        if M[:3, 2] @ M[:3, 3] < 0:                       # the printed face is at +z
+            self._draw(image, board.markers(), M)
+            gap = board.spacing * board.side
+            pitch = board.side + gap
+            black = np.zeros((4, 4), np.float32)
+            A = np.array([[gap / 4, 0.0, -gap / 2 + gap / 8], [0.0, gap / 4, -gap / 2 + gap / 8],
+                          [0.0, 0.0, 1.0]])
+            nx, ny = board.shape
+            for i in range(nx + 1):
+                for j in range(ny + 1):
+                    C = M.copy()
+                    C[:3, 3] = M[:3, :3] @ [i * pitch - gap / 2, j * pitch - gap / 2, 0] \
+                        + M[:3, 3]
+                    self._paint(image, black, C, A, _square(gap))
+        return self._finished(image, blur, noise, rng)
+
+
+def _square(side: float) -> np.ndarray:
+    return np.array([[-1.0, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0]]) * side / 2
+
+
+def _checkers(shape) -> np.ndarray:
+    """A checkerboard of ``shape`` inner corners, ``PIXELS`` per square,
+    black in the square beyond the first inner corner."""
+    nx, ny = shape
+    y, x = np.mgrid[0:ny + 1, 0:nx + 1]
+    cells = np.where((x + y) % 2 == 0, 0, 255).astype(np.uint8)
+    return np.kron(cells, np.ones((PIXELS, PIXELS), np.uint8))
+
+
+def visible_board_corners(camera: Camera, board: Board, T_cam_board) -> np.ndarray:
+    """(P,) the board's corners a camera can see: the printed face towards
+    it and, for a ChArUco board or a checkerboard, the corner inside the
+    image (``[0, width - 1] x [0, height - 1]``); for an AprilGrid, every
+    corner of the tag (:func:`.images.visible_corners`)."""
+    if board.kind == "aprilgrid":
+        return visible_corners(camera, board.markers(), T_cam_board)
+    M = np.asarray(T_cam_board, float)
+    Y = board.points() @ M[:3, :3].T + M[:3, 3]
+    uv = camera.project(Y)[0]
+    inside = np.all((uv >= 0) & (uv <= [camera.width - 1, camera.height - 1]), axis=1)
+    return inside & (M[:3, 2] @ M[:3, 3] > 0) & (Y[:, 2] > 0)
+
+
+def board_world(board: Board, cameras: int = 1, width: int = 640, height: int = 480,
+                pixel_sigma: float | None = 0.3, **changes) -> World:
+    """The paper scenario with ``board`` fixed in the world (``static``
+    motion, printed face up at ``BOARD_POSITION``) and ``cameras`` pixel
+    cameras of ``width`` x ``height`` on the flange (:func:`.images.image_world`;
+    ``changes`` to the scenario, e.g. the distortion)."""
+    up = (0.0, 0.0, 0.0, 1.0) if board.kind == "aprilgrid" else (1.0, 0.0, 0.0, 0.0)
+    return image_world(cameras, width, height, pixel_sigma=pixel_sigma, board=board,
+                       motion_model="static", position0=BOARD_POSITION, orientation0=up,
+                       **changes)
+
+
+def _facing(world: World, q, t: float, max_tilt: float) -> bool:
+    """Whether the board's printed face turns towards every camera by less
+    than ``max_tilt`` (rad) from its optical axis at joints ``q``."""
+    board = world.setup.board
+    face = 1.0 if board.kind == "aprilgrid" else -1.0   # the printed face's normal along z
+    to_base = invert(world.true_robot.fk(q)) @ world.object_pose(t)
+    for cam in world.setup.rig.cameras:
+        T = invert(cam.pose) @ to_base
+        normal = face * T[:3, 2]
+        if -normal @ (T[:3, 3] / np.linalg.norm(T[:3, 3])) < np.cos(max_tilt):
+            return False
+    return True
+
+
+@dataclass(frozen=True, eq=False)
+class BoardFrames:
+    """What :func:`write_board_frames` wrote: frame times (N,), joint angles
+    (N, n), the exact corner pixels (N, C, P, 2) and which were visible
+    (N, C, P; :func:`visible_board_corners`)."""
+
+    t: np.ndarray
+    q: np.ndarray
+    exact: np.ndarray
+    visible: np.ndarray
+
+
+def write_board_frames(world: World, frames: Path, samples: int, blur: float = 0.8,
+                       noise: float = 3.0, seed: int = 0, max_tilt: float = np.radians(50),
+                       images: bool = True) -> BoardFrames:
+    """Render ``samples`` frames of ``world``'s board (:func:`board_world`)
+    into the FRAMES folder ``frames`` (joint angles at the frame times),
+    with Gaussian ``blur`` (pixels) and sensor ``noise`` (grey levels),
+    the schedule and the noise seeded by ``seed``; ``images`` False writes
+    the CSVs only."""
+    setup, s = world.setup, world.scenario
+    frames = Path(frames)
+    cams = setup.rig.cameras
+    renderers = [BoardRenderer(cam) for cam in cams] if images else []
+    for cam in cams:
+        (frames / cam.name).mkdir(parents=True, exist_ok=True)
+    schedule, rng = (np.random.default_rng(q) for q in np.random.SeedSequence(seed).spawn(2))
+    half = 0.5 * s.image_width * (1 - s.image_margin)
+    # the schedule aims the first and the last camera (the stereo rig's
+    # poses; one camera's twice, a thousandth apart: a rig has a baseline)
+    last = cams[-1].pose @ transform([1e-3 if len(cams) == 1 else 0.0, 0.0, 0.0])
+    rig = StereoRig(s.focal_length, cams[0].pose, last, s.image_sigma)
+    rows, joints, exact, visible, qs = [], [], [], [], []
+    for k in range(samples):
+        t = k * s.sample_interval
+        pose = world.object_pose(t)
+        points = setup.object_points @ pose[:3, :3].T + pose[:3, 3]
+        while True:
+            q = aim(world.true_robot, rig, points, schedule, depth_min=s.depth_min,
+                    depth_max=s.depth_max, half_width=half, joint_range=s.joint_range)
+            if _facing(world, q, t, max_tilt):
+                break
+        to_base = invert(world.true_robot.fk(q)) @ pose
+        uv, seen = [], []
+        for c, cam in enumerate(cams):
+            T = invert(cam.pose) @ to_base
+            if images:
+                cv2.imwrite(str(frames / cam.name / f"{k:05d}.png"), renderers[c].render_board(
+                    setup.board, T, blur=blur, noise=noise, rng=rng))
+            uv.append(cam.project(setup.object_points @ T[:3, :3].T + T[:3, 3])[0])
+            seen.append(visible_board_corners(cam, setup.board, T))
+        exact.append(uv)
+        visible.append(seen)
+        rows.append(f"{k:05d},{t!r}\n")
+        joints.append(",".join(map(repr, [t, *q.tolist()])) + "\n")
+        qs.append(q)
+    (frames / "frames.csv").write_text("frame,t\n" + "".join(rows))
+    names = ",".join(f"q{i + 1}" for i in range(setup.robot.n))
+    (frames / "joints.csv").write_text(f"t,{names}\n" + "".join(joints))
+    return BoardFrames(s.sample_interval * np.arange(samples), np.array(qs), np.array(exact),
+                       np.array(visible))
