@@ -49,6 +49,9 @@ def seed_study(board: str, frames: int, seed: int, blur: float, noise: float, ou
     found = np.isfinite(tracked.pixels[..., 0])
     err = (tracked.pixels - exact)[found]
     sigma = float(np.sqrt(np.mean(err ** 2)))
+    # each corner's mean error over the frames: the part that does not average out
+    with np.errstate(invalid="ignore"):
+        own = np.nanmean(np.where(found[..., None], tracked.pixels - exact, np.nan), axis=0)
     log = read_log(out / "log")
     run, measured = calibrate(world, log, sigma, frames)
     auto, _ = calibrate(world, log, None, frames)
@@ -61,7 +64,9 @@ def seed_study(board: str, frames: int, seed: int, blur: float, noise: float, ou
     print(f"  seed {seed}: found {100 * share:.1f}% of {visible.sum()} visible corners "
           f"({int((found & ~visible).sum())} not visible); corner error mean "
           f"{np.round(err.mean(axis=0), 3).tolist()} px, RMS {sigma:.3f}, max "
-          f"{np.abs(err).max():.2f}; skipped {tracked.skipped or 'none'}; "
+          f"{np.abs(err).max():.2f}; each corner's mean over the frames RMS "
+          f"{np.sqrt(np.nanmean(own ** 2)):.4f} (noise alone "
+          f"{sigma / np.sqrt(found.sum(axis=0).mean()):.4f}); skipped {tracked.skipped or 'none'}; "
           f"{run.calibrator.used} frames used")
     print(f"    error / CRLB of {len(names)} links: RMS {np.sqrt(np.mean(ratio ** 2)):.2f}, "
           f"max {np.abs(ratio).max():.2f} (\"auto\": RMS "

@@ -3,8 +3,9 @@ as an eye-in-hand camera sees it: the board fixed in the world (the
 ``static`` motion model: its pose is the object pose, 6 unknowns), the
 cameras on the flange, through the renderer's lens distortion, blur and
 sensor noise (:mod:`.render`), written as a FRAMES folder for
-``onlinecal track``; or eye-to-hand (:func:`eye_to_hand_poses`): the
-cameras fixed in the world, the board on the flange.
+``onlinecal track``; or eye-to-hand (:func:`write_eye_to_hand_frames`): a
+camera fixed in the world, the board on the flange (rendered; the
+calibrator does not yet take such a log).
 
 The board is drawn from its own pattern through the plane's homography, as
 the markers are (:meth:`.render.MarkerRenderer._paint`): a ChArUco board
@@ -20,6 +21,7 @@ optical axis.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -27,7 +29,7 @@ import cv2
 import numpy as np
 
 from onlinecal.model.boards import Board
-from onlinecal.model.cameras import Camera
+from onlinecal.model.cameras import Camera, CameraRig
 from onlinecal.model.stereo import StereoRig
 from onlinecal.numerics.rotations import invert, transform
 
@@ -36,8 +38,8 @@ from .render import MarkerRenderer
 from .scenario import World
 from .schedule import aim
 
-__all__ = ["BOARDS", "BoardFrames", "BoardRenderer", "board_world", "visible_board_corners",
-           "write_board_frames"]
+__all__ = ["BOARDS", "BoardFrames", "BoardRenderer", "board_world", "eye_to_hand_poses",
+           "visible_board_corners", "write_board_frames", "write_eye_to_hand_frames"]
 
 #: pattern pixels per square of a ChArUco board or a checkerboard
 PIXELS = 200
@@ -78,10 +80,7 @@ class BoardRenderer(MarkerRenderer):
             # pattern pixel (x, y) -> board (X, Y): pixel edges at -0.5 and the squares'
             A = np.array([[scale, 0.0, origin + 0.5 * scale], [0.0, scale, origin + 0.5 * scale],
                           [0.0, 0.0, 1.0]])
-            width, height = board.extent
-            outline = np.array([[0.0, 0, 0], [width, 0, 0], [width, height, 0],
-                                [0, height, 0]]) + [origin, origin, 0.0]
-            self._paint(image, pattern.astype(np.float32), M, A, outline)
+            self._paint(image, pattern.astype(np.float32), M, A, board.outline())
         return self._finished(image, blur, noise, rng)
 
     def _grid(self, board: Board, T, background, blur, noise, rng) -> np.ndarray:
@@ -144,25 +143,19 @@ def board_world(board: Board, cameras: int = 1, width: int = 640, height: int = 
                        **changes)
 
 
-def _facing(world: World, q, t: float, max_tilt: float) -> bool:
-    """Whether the board's printed face turns towards every camera by less
-    than ``max_tilt`` (rad) from its optical axis at joints ``q``."""
-    board = world.setup.board
+def _facing(board: Board, T_cam_board, max_tilt: float) -> bool:
+    """Whether the board's printed face at pose ``T_cam_board`` turns
+    towards the camera by less than ``max_tilt`` (rad) from the line of sight."""
     face = 1.0 if board.kind == "aprilgrid" else -1.0   # the printed face's normal along z
-    to_base = invert(world.true_robot.fk(q)) @ world.object_pose(t)
-    for cam in world.setup.rig.cameras:
-        T = invert(cam.pose) @ to_base
-        normal = face * T[:3, 2]
-        if -normal @ (T[:3, 3] / np.linalg.norm(T[:3, 3])) < np.cos(max_tilt):
-            return False
-    return True
+    T = np.asarray(T_cam_board, float)
+    return bool(-face * T[:3, 2] @ (T[:3, 3] / np.linalg.norm(T[:3, 3])) >= np.cos(max_tilt))
 
 
 @dataclass(frozen=True, eq=False)
 class BoardFrames:
-    """What :func:`write_board_frames` wrote: frame times (N,), joint angles
-    (N, n), the exact corner pixels (N, C, P, 2) and which were visible
-    (N, C, P; :func:`visible_board_corners`)."""
+    """What :func:`write_board_frames` or :func:`write_eye_to_hand_frames`
+    wrote: frame times (N,), joint angles (N, n), the exact corner pixels
+    (N, C, P, 2) and which were visible (N, C, P; :func:`visible_board_corners`)."""
 
     t: np.ndarray
     q: np.ndarray
@@ -173,49 +166,102 @@ class BoardFrames:
 def write_board_frames(world: World, frames: Path, samples: int, blur: float = 0.8,
                        noise: float = 3.0, seed: int = 0, max_tilt: float = np.radians(50),
                        images: bool = True) -> BoardFrames:
-    """Render ``samples`` frames of ``world``'s board (:func:`board_world`)
-    into the FRAMES folder ``frames`` (joint angles at the frame times),
-    with Gaussian ``blur`` (pixels) and sensor ``noise`` (grey levels),
-    the schedule and the noise seeded by ``seed``; ``images`` False writes
-    the CSVs only."""
+    """Render ``samples`` frames of ``world``'s board (:func:`board_world`:
+    fixed in the world, the cameras on the flange) into the FRAMES folder
+    ``frames`` (joint angles at the frame times), with Gaussian ``blur``
+    (pixels) and sensor ``noise`` (grey levels), the schedule and the noise
+    seeded by ``seed``; ``images`` False writes the CSVs only."""
     setup, s = world.setup, world.scenario
-    frames = Path(frames)
     cams = setup.rig.cameras
-    renderers = [BoardRenderer(cam) for cam in cams] if images else []
-    for cam in cams:
-        (frames / cam.name).mkdir(parents=True, exist_ok=True)
     schedule, rng = (np.random.default_rng(q) for q in np.random.SeedSequence(seed).spawn(2))
     half = 0.5 * s.image_width * (1 - s.image_margin)
     # the schedule aims the first and the last camera (the stereo rig's
     # poses; one camera's twice, a thousandth apart: a rig has a baseline)
     last = cams[-1].pose @ transform([1e-3 if len(cams) == 1 else 0.0, 0.0, 0.0])
     rig = StereoRig(s.focal_length, cams[0].pose, last, s.image_sigma)
-    rows, joints, exact, visible, qs = [], [], [], [], []
+    qs, poses = [], []
     for k in range(samples):
-        t = k * s.sample_interval
-        pose = world.object_pose(t)
+        pose = world.object_pose(k * s.sample_interval)
         points = setup.object_points @ pose[:3, :3].T + pose[:3, 3]
         while True:
             q = aim(world.true_robot, rig, points, schedule, depth_min=s.depth_min,
                     depth_max=s.depth_max, half_width=half, joint_range=s.joint_range)
-            if _facing(world, q, t, max_tilt):
+            seen = [invert(cam.pose) @ invert(world.true_robot.fk(q)) @ pose for cam in cams]
+            if all(_facing(setup.board, T, max_tilt) for T in seen):
                 break
-        to_base = invert(world.true_robot.fk(q)) @ pose
-        uv, seen = [], []
-        for c, cam in enumerate(cams):
-            T = invert(cam.pose) @ to_base
+        qs.append(q)
+        poses.append(seen)
+    return _written(world, frames, np.array(qs), poses, (blur, noise, rng), images)
+
+
+def eye_to_hand_poses(world: World, distance: float = 150.0) -> tuple[np.ndarray, np.ndarray]:
+    """Eye-to-hand placements for ``world``'s board and first camera:
+    ``(T_base_cam, T_flange_board)``. The board sits on the flange (frame
+    {n}) at the rig frame's origin, its printed face along the rig's z;
+    the camera is fixed ``distance`` in front of that face with the arm at
+    zero, looking at the board's centre."""
+    robot, board = world.true_robot, world.setup.board
+    flip = np.eye(4) if board.kind == "aprilgrid" else transform(quaternion=[1.0, 0, 0, 0])
+    centre = transform(-board.points().mean(axis=0))
+    on_flange = robot.mount @ flip @ centre
+    face = robot.fk(np.zeros(robot.n)) @ flip
+    sign = 1.0 if board.kind == "aprilgrid" else -1.0  # the printed face's normal along z
+    look = np.eye(4)
+    look[:3, :3] = face[:3, :3] @ np.diag([1.0, -1.0, -1.0]) if sign > 0 else face[:3, :3]
+    look[:3, 3] = face[:3, 3] + sign * distance * face[:3, 2]
+    return look, on_flange
+
+
+def write_eye_to_hand_frames(world: World, frames: Path, samples: int, blur: float = 0.8,
+                             noise: float = 3.0, seed: int = 0,
+                             max_tilt: float = np.radians(50), step: float = 0.15,
+                             images: bool = True) -> BoardFrames:
+    """Eye-to-hand frames: ``world``'s first camera fixed in the world and
+    its board on the flange (:func:`eye_to_hand_poses`), each frame's
+    joints normally distributed by ``step`` rad around zero and kept when
+    the whole board is inside the image and its face within ``max_tilt``;
+    written as :func:`write_board_frames` writes them."""
+    T_base_cam, on_flange = eye_to_hand_poses(world)
+    robot, board = world.true_robot, world.setup.board
+    cam = world.setup.rig.cameras[0]
+    schedule, rng = (np.random.default_rng(q) for q in np.random.SeedSequence(seed).spawn(2))
+    qs, poses, flange = [], [], invert(robot.mount)
+    while len(qs) < samples:
+        q = schedule.normal(0.0, step, robot.n)
+        T = invert(T_base_cam) @ robot.fk(q) @ flange @ on_flange
+        outline = cam.project(board.outline() @ T[:3, :3].T + T[:3, 3])[0]
+        inside = np.all((outline >= 0) & (outline <= [cam.width - 1, cam.height - 1]))
+        if inside and _facing(board, T, max_tilt) and visible_board_corners(cam, board, T).all():
+            qs.append(q)
+            poses.append([T])
+    one = dataclasses.replace(world, setup=dataclasses.replace(
+        world.setup, rig=CameraRig((cam,), world.setup.rig.image_sigma)))
+    return _written(one, frames, np.array(qs), poses, (blur, noise, rng), images)
+
+
+def _written(world: World, frames: Path, q, poses, render, images: bool) -> BoardFrames:
+    """Write the FRAMES folder ``frames`` of joints ``q`` (N, n) with the
+    board at ``poses`` (N, C: T_cam_board) in each camera, rendered with
+    ``render`` = (blur, noise, rng) where ``images``."""
+    setup, frames = world.setup, Path(frames)
+    cams = setup.rig.cameras
+    blur, noise, rng = render
+    renderers = [BoardRenderer(cam) for cam in cams] if images else []
+    t = setup.sample_interval * np.arange(len(q))
+    exact = np.empty((len(q), len(cams), setup.object_points.shape[0], 2))
+    visible = np.empty(exact.shape[:-1], dtype=bool)
+    for c, cam in enumerate(cams):
+        (frames / cam.name).mkdir(parents=True, exist_ok=True)
+        for k in range(len(q)):
+            T = poses[k][c]
             if images:
                 cv2.imwrite(str(frames / cam.name / f"{k:05d}.png"), renderers[c].render_board(
                     setup.board, T, blur=blur, noise=noise, rng=rng))
-            uv.append(cam.project(setup.object_points @ T[:3, :3].T + T[:3, 3])[0])
-            seen.append(visible_board_corners(cam, setup.board, T))
-        exact.append(uv)
-        visible.append(seen)
-        rows.append(f"{k:05d},{t!r}\n")
-        joints.append(",".join(map(repr, [t, *q.tolist()])) + "\n")
-        qs.append(q)
-    (frames / "frames.csv").write_text("frame,t\n" + "".join(rows))
+            exact[k, c] = cam.project(setup.object_points @ T[:3, :3].T + T[:3, 3])[0]
+            visible[k, c] = visible_board_corners(cam, setup.board, T)
+    (frames / "frames.csv").write_text("frame,t\n" + "".join(
+        f"{k:05d},{float(tk)!r}\n" for k, tk in enumerate(t)))
     names = ",".join(f"q{i + 1}" for i in range(setup.robot.n))
-    (frames / "joints.csv").write_text(f"t,{names}\n" + "".join(joints))
-    return BoardFrames(s.sample_interval * np.arange(samples), np.array(qs), np.array(exact),
-                       np.array(visible))
+    (frames / "joints.csv").write_text(f"t,{names}\n" + "".join(
+        ",".join(map(repr, [float(tk), *qk.tolist()])) + "\n" for tk, qk in zip(t, q)))
+    return BoardFrames(t, np.asarray(q), exact, visible)

@@ -75,14 +75,31 @@ def _run_bag(args, scenario, out: Path) -> int:
 
 def _run_board(args, out: Path) -> int:
     from onlinecal.io.logs import dumps_toml, write_atomic
+    from onlinecal.model.tables import pose_table
 
-    from .boards import BOARDS, board_world, write_board_frames
-    if args.mount != "eye_in_hand":
-        raise oc.ConfigError("--mount eye_to_hand: images of a board on the flange are "
-                             "rendered (onlinecal_sim.boards) but not yet calibrated; use "
-                             "--mount eye_in_hand")
+    from .boards import (
+        BOARDS,
+        board_world,
+        eye_to_hand_poses,
+        write_board_frames,
+        write_eye_to_hand_frames,
+    )
     samples, seed = args.samples or 100, 0 if args.seed is None else args.seed
     world = board_world(BOARDS[args.board], seed=seed)
+    if args.mount == "eye_to_hand":
+        if not args.images:
+            raise oc.ConfigError("--mount eye_to_hand: only its images are simulated; add "
+                                 "--images")
+        write_eye_to_hand_frames(world, out / "frames", samples, seed=seed)
+        camera, board = eye_to_hand_poses(world)
+        write_atomic(out / "setup.toml", dumps_toml(world.setup.to_dict()))
+        write_atomic(out / "truth.toml", dumps_toml({"camera_in_base": pose_table(camera),
+                                                     "board_on_flange": pose_table(board)}))
+        print(f"wrote {out}/: frames/ ({samples} frames of the {args.board} board on the "
+              f"flange, seen by a camera fixed in the world), setup.toml (for onlinecal track: "
+              f"its corners), truth.toml (the two poses); onlinecal calibrate does not yet take "
+              f"eye-to-hand logs; seed {seed}")
+        return 0
     frames = write_board_frames(world, out / "frames", samples, seed=seed, images=args.images)
     write_atomic(out / "truth.toml", dumps_toml(world.truth()))
     cams = world.setup.rig.cameras
@@ -159,7 +176,8 @@ def register_simulate(sub) -> None:
                         "flange (onlinecal_sim.boards); with --images its rendered frames")
     p.add_argument("--mount", choices=("eye_in_hand", "eye_to_hand"), default="eye_in_hand",
                    help="with --board: the camera on the flange and the board fixed "
-                        "(default; eye_to_hand is not simulated yet)")
+                        "(default), or the camera fixed and the board on the flange (its "
+                        "images only: onlinecal calibrate does not yet take them)")
     p.add_argument("--images", action="store_true",
                    help="with --board: render the frames (blur 0.8 px, noise 3 grey levels) "
                         "into OUT/frames with OUT/setup.toml, for onlinecal track")

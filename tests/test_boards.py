@@ -4,9 +4,12 @@ images against the exact projections, and the bad inputs (a board its
 dictionary cannot hold, an image without the board, too few corners, an
 image of another size) each a one-line message or a counted skip."""
 
+import json
+
 import cv2
 import numpy as np
 import pytest
+from clirun import run_cli
 from scipy.spatial.transform import Rotation
 from test_pixels import camera_setup
 
@@ -17,7 +20,13 @@ from onlinecal.io.logs import dumps_toml, read_log
 from onlinecal.io.track import track
 from onlinecal.model.boards import Board
 from onlinecal.numerics.rotations import transform
-from onlinecal_sim.boards import BOARDS, BoardRenderer, board_world, write_board_frames
+from onlinecal_sim.boards import (
+    BOARDS,
+    BoardRenderer,
+    board_world,
+    write_board_frames,
+    write_eye_to_hand_frames,
+)
 
 #: the acceptance's corner accuracy of a ChArUco board and a checkerboard
 #: at blur 0.8 px and noise 3 grey levels (RMS per coordinate, pixels)
@@ -182,3 +191,30 @@ def test_an_image_of_another_size_is_a_one_line_error(tmp_path):
     with pytest.raises(oc.LogError, match=r"image is 800x600, camera 'left' is 640x480") as e:
         track(frames, world.setup, tmp_path / "log")
     assert "\n" not in str(e.value)
+
+
+def test_eye_to_hand_frames_show_the_board_on_the_flange(tmp_path):
+    world = board_world(BOARDS["charuco"])
+    frames = write_eye_to_hand_frames(world, tmp_path, 2, seed=1)
+    cam = world.setup.rig.cameras[0]
+    detector = BoardDetector(world.setup, cam)
+    out = np.array([detector(cv2.imread(str(tmp_path / cam.name / f"{k:05d}.png"),
+                                        cv2.IMREAD_GRAYSCALE)) for k in range(2)])
+    found = np.isfinite(out[..., 0])
+    assert found.sum() >= 0.97 * frames.visible.sum() and frames.visible.all()
+    err = out[found, :2] - frames.exact[:, 0][found]
+    assert np.sqrt(np.mean(err ** 2)) <= CORNER_RMS
+
+
+def test_simulate_writes_a_board_log_that_calibrates(tmp_path):
+    r = run_cli("simulate", "--board", "checkerboard", "--samples", "30", "--out", "log",
+                cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert read_log(tmp_path / "log").setup.board.table() == BOARDS["checkerboard"].table()
+    r = run_cli("calibrate", "log", "--out", "result.json", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    result = json.loads((tmp_path / "result.json").read_text())
+    assert sum(p["identifiable"] for p in result["parameters"].values()) >= 8
+    r = run_cli("simulate", "--board", "charuco", "--mount", "eye_to_hand", "--out", "e2h",
+                cwd=tmp_path)
+    assert r.returncode == 2 and "add --images" in r.stderr and "Traceback" not in r.stderr

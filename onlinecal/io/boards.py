@@ -4,8 +4,8 @@ of a setup with ``[object] board``; :mod:`onlinecal.model.boards`).
 - ChArUco: ``cv2.aruco.CharucoDetector.detectBoard``: the markers found
   (``DETECTOR``'s parameters, no corner refinement: only the chessboard
   corners are measured), each chessboard corner between them interpolated
-  and refined on the image's saddle (``cv2.cornerSubPix``); a partial view
-  gives the corners it shows, each by its OpenCV id.
+  and refined on the image's saddle (``cv2.cornerSubPix``); a partial
+  view gives the corners it shows, each by its OpenCV id.
 - Checkerboard: ``cv2.findChessboardCornersSB`` (the whole board, no
   partial views: a plain checkerboard has nothing that tells which part
   of it is seen). Its corners come row by row from either end of either
@@ -18,7 +18,7 @@ of a setup with ``[object] board``; :mod:`onlinecal.model.boards`).
   squares at the gaps' crossings, and where blur joins them the tag's
   outline is no quadrilateral; the dilated image parts them. Each tag
   corner is a saddle between the tag and its crossing's square, refined
-  on the image itself by ``cv2.cornerSubPix`` in a ``GRID_WINDOW``
+  on the image itself by ``cv2.cornerSubPix`` in a ``SADDLE_WINDOW``
   window (no bias from the tag's outer L corner, which a corner refinement
   pulls inwards on a lone marker).
 
@@ -45,7 +45,7 @@ from ..model.setup import Setup
 from .corner_noise import corner_scales
 from .corners import cell_widths
 
-__all__ = ["GRID_WINDOW", "MIN_CORNERS", "SQUARE_CELLS", "BoardDetector", "board_scales"]
+__all__ = ["MIN_CORNERS", "SADDLE_WINDOW", "SQUARE_CELLS", "BoardDetector", "board_scales"]
 
 #: the fewest corners of a view that give the board's pose (a plane's
 #: homography needs 4; 6 leave it redundancy)
@@ -54,10 +54,10 @@ MIN_CORNERS = 6
 #: this fraction of its square's side in pixels
 SQUARE_CELLS = 8
 #: ``cv2.cornerSubPix`` half-window of an AprilGrid corner, pixels: the
-#: 7x7 window stays within the crossing's square down to 8 px (wider ones
-#: reach a tag's bits: 0.5-1 px outliers at 4 and 5 on the renders of
-#: docs/accuracy.md), and its stopping rule
-GRID_WINDOW = 3
+#: 7x7 window stays within a crossing's square down to 8 px (wider ones
+#: reach the tags' bits: 0.5-1 px outliers at 4 and 5 on the renders of
+#: docs/accuracy.md; 2 is noisier by a tenth), and its stopping rule
+SADDLE_WINDOW = 3
 SUBPIX = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 40, 1e-3)
 #: ``findChessboardCornersSB`` flags: the exhaustive search and the
 #: accurate (upsampled) corner fit
@@ -110,7 +110,7 @@ class BoardDetector:
                 tags.setdefault(int(i), quad.reshape(4, 2))
         for i, quad in tags.items():
             refined = cv2.cornerSubPix(image, quad.astype(np.float32).reshape(-1, 1, 2).copy(),
-                                       (GRID_WINDOW, GRID_WINDOW), (-1, -1), SUBPIX)
+                                       (SADDLE_WINDOW, SADDLE_WINDOW), (-1, -1), SUBPIX)
             out[4 * i:4 * i + 4, :2] = refined.reshape(4, 2)
             out[4 * i:4 * i + 4, 2] = cell_widths(quad.astype(float), self._markers.cells).min()
         return out

@@ -121,15 +121,17 @@ class Board:
         nx, ny = self.shape
         return {"charuco": nx * ny // 2, "checkerboard": 0, "aprilgrid": nx * ny}[self.kind]
 
-    @property
-    def extent(self) -> tuple[float, float]:
-        """The printed pattern's size along x and y, robot length unit."""
-        nx, ny = self.shape
+    def outline(self) -> np.ndarray:
+        """(4, 3) the printed pattern's corners in the board frame (the
+        first at the pattern's corner nearest the origin, then along x)."""
+        size = np.array(self.shape, float)
         if self.kind == "aprilgrid":
-            pitch = self.side * (1 + self.spacing)
-            return nx * pitch + self.spacing * self.side, ny * pitch + self.spacing * self.side
-        extra = 1 if self.kind == "checkerboard" else 0
-        return (nx + extra) * self.side, (ny + extra) * self.side
+            gap = self.spacing * self.side
+            lo, (w, h) = -gap, size * (self.side + gap) + gap
+        else:
+            lo = -self.side if self.kind == "checkerboard" else 0.0
+            w, h = (size + (self.kind == "checkerboard")) * self.side
+        return np.array([[0.0, 0, 0], [w, 0, 0], [w, h, 0], [0, h, 0]]) + [lo, lo, 0.0]
 
     def points(self) -> np.ndarray:
         """(P, 3) object points in the board frame, in the module doc's order."""
