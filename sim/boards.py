@@ -34,7 +34,7 @@ from onlinecal.model.stereo import StereoRig
 from onlinecal.numerics.rotations import invert, transform
 
 from .images import image_world, visible_corners
-from .render import MarkerRenderer
+from .render import PATTERN, MarkerRenderer
 from .scenario import World
 from .schedule import aim
 
@@ -91,8 +91,11 @@ class BoardRenderer(MarkerRenderer):
             self._draw(image, board.markers(), M)
             gap = board.spacing * board.side
             pitch = board.side + gap
-            black = np.zeros((4, 4), np.float32)
-            A = np.array([[gap / 4, 0.0, -gap / 2 + gap / 8], [0.0, gap / 4, -gap / 2 + gap / 8],
+            # as finely sampled as a tag: a coarse pattern's bilinear mask would
+            # round the square's corners, the grid's corners
+            black = np.zeros((PATTERN, PATTERN), np.float32)
+            step = gap / PATTERN
+            A = np.array([[step, 0.0, (step - gap) / 2], [0.0, step, (step - gap) / 2],
                           [0.0, 0.0, 1.0]])
             nx, ny = board.shape
             for i in range(nx + 1):

@@ -3,9 +3,9 @@ of a setup with ``[object] board``; :mod:`onlinecal.model.boards`).
 
 - ChArUco: ``cv2.aruco.CharucoDetector.detectBoard``: the markers found
   (``DETECTOR``'s parameters, no corner refinement: only the chessboard
-  corners are measured), each chessboard corner between them interpolated
-  and refined on the image's saddle (``cv2.cornerSubPix``); a partial
-  view gives the corners it shows, each by its OpenCV id.
+  corners are measured), each chessboard corner between them
+  interpolated; a partial view gives the corners it shows, each by its
+  OpenCV id.
 - Checkerboard: ``cv2.findChessboardCornersSB`` (the whole board, no
   partial views: a plain checkerboard has nothing that tells which part
   of it is seen). Its corners come row by row from either end of either
@@ -14,13 +14,21 @@ of a setup with ``[object] board``; :mod:`onlinecal.model.boards`).
   face) and by the black outer square beyond the first corner.
 - AprilGrid: its tags found as markers (:meth:`onlinecal.model.boards.Board.markers`,
   ``DETECTOR``'s parameters), in the image and again in the image dilated
-  by a pixel (``cv2.dilate``, 3x3): a tag's corners touch the black
+  (``cv2.dilate``, ``GRID_DILATIONS``): a tag's corners touch the black
   squares at the gaps' crossings, and where blur joins them the tag's
-  outline is no quadrilateral; the dilated image parts them. Each tag
-  corner is a saddle between the tag and its crossing's square, refined
-  on the image itself by ``cv2.cornerSubPix`` in a ``SADDLE_WINDOW``
-  window (no bias from the tag's outer L corner, which a corner refinement
-  pulls inwards on a lone marker).
+  outline is no quadrilateral; a dilated image parts them. Each tag
+  corner is a saddle between the tag and its crossing's square, brought
+  to it by ``cv2.cornerSubPix`` first (``GRID_WINDOW``).
+
+Every corner is then refined as a saddle point (:func:`refine_saddles`):
+a quadratic surface fitted to the image around it, whose saddle is the
+corner. The pattern about a chessboard corner is symmetric under a half
+turn however the board is seen (two straight edges crossing), so the
+fit's fixed point is the corner itself; on the renders of docs/accuracy.md
+it leaves 0.014 px RMS per coordinate without sensor noise where the
+detectors' own corners (``cv2.cornerSubPix`` in the ChArUco detector,
+``findChessboardCornersSB``'s fit) leave 0.037 and 0.070 px, errors that
+follow the view and so do not average out over frames.
 
 A view with fewer than ``MIN_CORNERS`` corners (too few for the board's
 pose) gives none; each camera's detector counts the images in which the
@@ -45,7 +53,7 @@ from ..model.setup import Setup
 from .corner_noise import corner_scales
 from .corners import cell_widths
 
-__all__ = ["MIN_CORNERS", "SADDLE_WINDOW", "SQUARE_CELLS", "BoardDetector", "board_scales"]
+__all__ = ["MIN_CORNERS", "SQUARE_CELLS", "BoardDetector", "board_scales", "refine_saddles"]
 
 #: the fewest corners of a view that give the board's pose (a plane's
 #: homography needs 4; 6 leave it redundancy)
@@ -53,12 +61,22 @@ MIN_CORNERS = 6
 #: a chessboard corner's noise group: that of a marker's border cell of
 #: this fraction of its square's side in pixels
 SQUARE_CELLS = 8
-#: ``cv2.cornerSubPix`` half-window of an AprilGrid corner, pixels: the
-#: 7x7 window stays within a crossing's square down to 8 px (wider ones
-#: reach the tags' bits: 0.5-1 px outliers at 4 and 5 on the renders of
-#: docs/accuracy.md; 2 is noisier by a tenth), and its stopping rule
-SADDLE_WINDOW = 3
+#: the saddle fit's half-window: this share of a chessboard square's side
+#: in pixels (a ChArUco board's markers sit 0.125 of it from the corner; a
+#: checkerboard's next corner a whole side), or of an AprilGrid tag's cell
+#: (its bits begin a cell from the corner), within [2, SADDLE_REACH]
+CHARUCO_SHARE, CHECKER_SHARE, CELL_SHARE, SADDLE_REACH = 0.1, 0.2, 0.5, 5
+#: the dilations of an image an AprilGrid's tags are looked for in (None:
+#: the image itself): each finds tags the others miss (on 4 renders of 20
+#: tags: 27 in the image alone, 76 with the 3x3 square's dilation too)
+GRID_DILATIONS = (None, np.ones((3, 3), np.uint8), np.ones((2, 2), np.uint8),
+                  cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3)))
+#: an AprilGrid corner's first refinement (from the tag detector's corner,
+#: up to 2 px off): ``cv2.cornerSubPix``'s half-window and stopping rule
+GRID_WINDOW = 3
 SUBPIX = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 40, 1e-3)
+#: re-centrings of the saddle fit (it moves by under 1e-3 px after 4)
+SADDLE_ITERATIONS = 6
 #: ``findChessboardCornersSB`` flags: the exhaustive search and the
 #: accurate (upsampled) corner fit
 CHECKER_FLAGS = cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY
@@ -90,8 +108,10 @@ class BoardDetector:
             out = np.full((self._P, 3), np.nan)
             ids, uv = (self._charuco if self.board.kind == "charuco" else self._checkers)(image)
             if ids.size:
-                out[ids, :2] = uv
-                out[ids, 2] = _nearest(uv) / SQUARE_CELLS
+                side = _nearest(uv)
+                share = CHARUCO_SHARE if self.board.kind == "charuco" else CHECKER_SHARE
+                out[ids, :2] = refine_saddles(image, uv, _reach(share * side))
+                out[ids, 2] = side / SQUARE_CELLS
         found = int(np.isfinite(out[:, 0]).sum())
         if 0 < found < MIN_CORNERS:
             self.skipped[f"fewer than {MIN_CORNERS} corners"] += 1
@@ -104,15 +124,18 @@ class BoardDetector:
         """An AprilGrid's corners (module doc) and their tags' border cells."""
         out = np.full((self._P, 3), np.nan)
         tags = {}
-        for im in (image, cv2.dilate(image, np.ones((3, 3), np.uint8))):
+        for kernel in GRID_DILATIONS:
+            im = image if kernel is None else cv2.dilate(image, kernel)
             corners, ids, _ = self._detector.detectMarkers(im)
             for quad, i in zip(corners, () if ids is None else ids.ravel()):
                 tags.setdefault(int(i), quad.reshape(4, 2))
         for i, quad in tags.items():
-            refined = cv2.cornerSubPix(image, quad.astype(np.float32).reshape(-1, 1, 2).copy(),
-                                       (SADDLE_WINDOW, SADDLE_WINDOW), (-1, -1), SUBPIX)
-            out[4 * i:4 * i + 4, :2] = refined.reshape(4, 2)
-            out[4 * i:4 * i + 4, 2] = cell_widths(quad.astype(float), self._markers.cells).min()
+            cell = cell_widths(quad.astype(float), self._markers.cells).min()
+            near = cv2.cornerSubPix(image, quad.astype(np.float32).reshape(-1, 1, 2).copy(),
+                                    (GRID_WINDOW, GRID_WINDOW), (-1, -1), SUBPIX)
+            out[4 * i:4 * i + 4, :2] = refine_saddles(image, near.reshape(4, 2).astype(float),
+                                                      _reach(np.full(4, CELL_SHARE * cell)))
+            out[4 * i:4 * i + 4, 2] = cell
         return out
 
     def _charuco(self, image):
@@ -134,6 +157,43 @@ class BoardDetector:
                 _grey(image, grid[0, 0] + 0.5 * (grid[0, 1] - grid[1, 0])):
             grid = grid[::-1, ::-1]                       # the outer black square is at the end
         return np.arange(nx * ny), grid.reshape(-1, 2)
+
+
+def _reach(width) -> np.ndarray:
+    """The saddle fit's half-windows (pixels) for the window widths ``width``."""
+    return np.clip(np.nan_to_num(width, posinf=SADDLE_REACH), 2, SADDLE_REACH).astype(int)
+
+
+def refine_saddles(image, uv, reach) -> np.ndarray:
+    """The chessboard corners ``uv`` (M, 2) of the grey ``image`` refined as
+    saddle points: a quadratic surface fitted (least squares, Gaussian
+    weights of sigma ``reach / 2``) to the image's bilinear samples at the
+    (2 reach + 1)^2 pixel offsets around each, its saddle the next
+    estimate, ``SADDLE_ITERATIONS`` times; ``reach`` (M,) integer
+    half-windows. A corner whose fit is no saddle, or leaves its window,
+    keeps ``uv``."""
+    grey = image.astype(np.float32)
+    uv = np.asarray(uv, float)
+    out = uv.copy()
+    for r in np.unique(reach):
+        rows = np.flatnonzero(reach == r)
+        y, x = np.mgrid[-r:r + 1, -r:r + 1].reshape(2, -1).astype(float)
+        w = np.exp(-(x ** 2 + y ** 2) / (0.5 * r ** 2))
+        fit = np.linalg.pinv(np.stack([x * x, x * y, y * y, x, y, np.ones_like(x)], 1)
+                             * w[:, None]) * w                 # samples -> coefficients
+        p = uv[rows]
+        for _ in range(SADDLE_ITERATIONS):
+            samples = cv2.remap(grey, (p[:, :1] + x).astype(np.float32),
+                                (p[:, 1:] + y).astype(np.float32), cv2.INTER_LINEAR,
+                                borderMode=cv2.BORDER_REPLICATE)
+            a, b, c, d, e, _ = (samples.astype(float) @ fit.T).T
+            det = 4 * a * c - b * b
+            with np.errstate(divide="ignore", invalid="ignore"):
+                step = np.stack([(b * e - 2 * c * d) / det, (b * d - 2 * a * e) / det], 1)
+            p = p + np.nan_to_num(step)
+        good = (det < 0) & np.all(np.abs(p - uv[rows]) <= r, axis=1)
+        out[rows] = np.where(good[:, None], p, uv[rows])
+    return out
 
 
 def _grey(image, uv) -> float:
