@@ -67,7 +67,7 @@ def seed_study(board: str, frames: int, seed: int, blur: float, noise: float, ou
           f"{np.abs(err).max():.2f}; each corner's mean over the frames RMS "
           f"{np.sqrt(np.nanmean(own ** 2)):.4f} (noise alone "
           f"{sigma / np.sqrt(found.sum(axis=0).mean()):.4f}); skipped {tracked.skipped or 'none'}; "
-          f"{run.calibrator.used} frames used")
+          f"{run.calibrator.used} frames used, rejected {dict(run.calibrator.rejected)}")
     print(f"    error / CRLB of {len(names)} links: RMS {np.sqrt(np.mean(ratio ** 2)):.2f}, "
           f"max {np.abs(ratio).max():.2f} (\"auto\": RMS "
           f"{np.sqrt(np.mean(auto_ratio ** 2)):.2f}); pixel_sigma \"auto\" "

@@ -1,11 +1,13 @@
 """A printed board's corners in one camera's images (``onlinecal track``
 of a setup with ``[object] board``; :mod:`onlinecal.model.boards`).
 
-- ChArUco: ``cv2.aruco.CharucoDetector.detectBoard``: the markers found
-  (``DETECTOR``'s parameters, no corner refinement: only the chessboard
-  corners are measured), each chessboard corner between them
-  interpolated; a partial view gives the corners it shows, each by its
-  OpenCV id.
+- ChArUco: ``cv2.aruco.CharucoDetector.detectBoard`` with OpenCV's
+  default parameters: the markers found, each chessboard corner between
+  them interpolated; a partial view gives the corners it shows, each by
+  its OpenCV id. (The markers' parameters,
+  :data:`onlinecal.model.markers.DETECTOR`, made for markers seen small
+  and steep, find as many corners here, 3576 against 3578 of 3600 on 150
+  renders, in 2.4 times the time.)
 - Checkerboard: ``cv2.findChessboardCornersSB`` (the whole board, no
   partial views: a plain checkerboard has nothing that tells which part
   of it is seen). Its corners come row by row from either end of either
@@ -13,7 +15,7 @@ of a setup with ``[object] board``; :mod:`onlinecal.model.boards`).
   the camera's z a right-handed frame: the board seen from its printed
   face) and by the black outer square beyond the first corner.
 - AprilGrid: its tags found as markers (:meth:`onlinecal.model.boards.Board.markers`,
-  ``DETECTOR``'s parameters), in the image and again in the image dilated
+  with :data:`onlinecal.model.markers.DETECTOR`), in the image and again in the image dilated
   (``cv2.dilate``, ``GRID_DILATIONS``): a tag's corners touch the black
   squares at the gaps' crossings, and where blur joins them the tag's
   outline is no quadrilateral; a dilated image parts them. Each tag
@@ -48,7 +50,6 @@ import numpy as np
 
 from ..model.boards import Board
 from ..model.cameras import Camera
-from ..model.markers import DETECTOR
 from ..model.setup import Setup
 from .corner_noise import corner_scales
 from .corners import cell_widths
@@ -92,11 +93,7 @@ class BoardDetector:
         self.skipped = Counter()
         self._P = setup.object_points.shape[0]
         if self.board.kind == "charuco":
-            params = cv2.aruco.DetectorParameters()
-            for key, value in DETECTOR.items():
-                setattr(params, key, value)
-            self._detector = cv2.aruco.CharucoDetector(self.board.opencv_board(),
-                                                       cv2.aruco.CharucoParameters(), params)
+            self._detector = cv2.aruco.CharucoDetector(self.board.opencv_board())
         elif self.board.kind == "aprilgrid":
             self._markers = self.board.markers()
             self._detector = self._markers.detector(cv2.aruco.CORNER_REFINE_NONE)
