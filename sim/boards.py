@@ -53,6 +53,8 @@ BOARDS = {"charuco": Board.charuco((7, 5), 11.0, 8.25, "DICT_6X6_250"),
 #: the board's pose in the base frame: flat on a table below the paper
 #: arm's reach, its printed face up
 BOARD_POSITION = (-30.0, 300.0, -60.0)
+#: eye-to-hand: each frame's joints' spread around zero, rad
+EYE_TO_HAND_STEP = 0.15
 
 
 class BoardRenderer(MarkerRenderer):
@@ -217,11 +219,11 @@ def eye_to_hand_poses(world: World, distance: float = 150.0) -> tuple[np.ndarray
 
 def write_eye_to_hand_frames(world: World, frames: Path, samples: int, blur: float = 0.8,
                              noise: float = 3.0, seed: int = 0,
-                             max_tilt: float = np.radians(50), step: float = 0.15,
+                             max_tilt: float = np.radians(50),
                              images: bool = True) -> BoardFrames:
     """Eye-to-hand frames: ``world``'s first camera fixed in the world and
     its board on the flange (:func:`eye_to_hand_poses`), each frame's
-    joints normally distributed by ``step`` rad around zero and kept when
+    joints normally distributed by ``EYE_TO_HAND_STEP`` rad around zero and kept when
     the whole board is inside the image and its face within ``max_tilt``;
     written as :func:`write_board_frames` writes them."""
     T_base_cam, on_flange = eye_to_hand_poses(world)
@@ -230,7 +232,7 @@ def write_eye_to_hand_frames(world: World, frames: Path, samples: int, blur: flo
     schedule, rng = (np.random.default_rng(q) for q in np.random.SeedSequence(seed).spawn(2))
     qs, poses, flange = [], [], invert(robot.mount)
     while len(qs) < samples:
-        q = schedule.normal(0.0, step, robot.n)
+        q = schedule.normal(0.0, EYE_TO_HAND_STEP, robot.n)
         T = invert(T_base_cam) @ robot.fk(q) @ flange @ on_flange
         outline = cam.project(board.outline() @ T[:3, :3].T + T[:3, 3])[0]
         inside = np.all((outline >= 0) & (outline <= [cam.width - 1, cam.height - 1]))
