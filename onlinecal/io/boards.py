@@ -1,0 +1,224 @@
+"""A printed board's corners in one camera's images (``onlinecal track``
+of a setup with ``[object] board``; :mod:`onlinecal.model.boards`).
+
+- ChArUco: ``cv2.aruco.CharucoDetector.detectBoard`` with OpenCV's
+  default parameters: the markers found, each chessboard corner between
+  them interpolated; a partial view gives the corners it shows, each by
+  its OpenCV id. (The markers' parameters,
+  :data:`onlinecal.model.markers.DETECTOR`, made for markers seen small
+  and steep, find as many corners here, 3576 against 3578 of 3600 on 150
+  renders, in 2.4 times the time.)
+- Checkerboard: ``cv2.findChessboardCornersSB`` (the whole board, no
+  partial views: a plain checkerboard has nothing that tells which part
+  of it is seen). Its corners come row by row from either end of either
+  row; they are put in the board's order by their handedness (x, y and
+  the camera's z a right-handed frame: the board seen from its printed
+  face) and by the black outer square beyond the first corner.
+- AprilGrid: its tags found as markers (:meth:`onlinecal.model.boards.Board.markers`,
+  with :data:`onlinecal.model.markers.DETECTOR`), in the image and again in the image dilated
+  (``cv2.dilate``, ``GRID_DILATIONS``): a tag's corners touch the black
+  squares at the gaps' crossings, and where blur joins them the tag's
+  outline is no quadrilateral; a dilated image parts them. Each tag
+  corner is a saddle between the tag and its crossing's square, brought
+  to it by ``cv2.cornerSubPix`` first (``GRID_WINDOW``).
+
+Every corner is then refined as a saddle point (:func:`refine_saddles`):
+a quadratic surface fitted to the image around it, whose saddle is the
+corner. The pattern about a chessboard corner is symmetric under a half
+turn however the board is seen (two straight edges crossing), so the
+fit's fixed point is the corner itself; on the renders of docs/accuracy.md
+it leaves 0.014 px RMS per coordinate without sensor noise where the
+detectors' own corners (``cv2.cornerSubPix`` in the ChArUco detector,
+``findChessboardCornersSB``'s fit) leave 0.037 and 0.070 px, errors that
+follow the view and so do not average out over frames.
+
+A view with fewer than ``MIN_CORNERS`` corners (too few for the board's
+pose) gives none; each camera's detector counts the images in which the
+board is not found and those it drops for that (``skipped``). Each
+corner comes with the width that groups its noise (:mod:`.corner_noise`):
+a marker's border cell for an AprilGrid, for a chessboard corner the
+side of its square in pixels over ``SQUARE_CELLS`` (the nearest other
+corner found).
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+
+import cv2
+import numpy as np
+
+from ..model.boards import Board
+from ..model.cameras import Camera
+from ..model.setup import Setup
+from .corner_noise import corner_scales
+from .corners import cell_widths
+
+__all__ = ["MIN_CORNERS", "SQUARE_CELLS", "BoardDetector", "board_scales", "refine_saddles"]
+
+#: the fewest corners of a view that give the board's pose (a plane's
+#: homography needs 4; 6 leave it redundancy)
+MIN_CORNERS = 6
+#: a chessboard corner's noise group: that of a marker's border cell of
+#: this fraction of its square's side in pixels
+SQUARE_CELLS = 8
+#: the saddle fit's half-window: this share of a chessboard square's side
+#: in pixels (a ChArUco board's markers sit 0.125 of it from the corner; a
+#: checkerboard's next corner a whole side), or of an AprilGrid tag's cell
+#: (its bits begin a cell from the corner), within [2, SADDLE_REACH]
+CHARUCO_SHARE, CHECKER_SHARE, CELL_SHARE, SADDLE_REACH = 0.1, 0.2, 0.5, 5
+#: the dilations of an image an AprilGrid's tags are looked for in (None:
+#: the image itself): each finds tags the others miss (on 4 renders of 20
+#: tags: 27 in the image alone, 76 with the 3x3 square's dilation too)
+GRID_DILATIONS = (None, np.ones((3, 3), np.uint8), np.ones((2, 2), np.uint8),
+                  cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3)))
+#: an AprilGrid corner's first refinement (from the tag detector's corner,
+#: up to 2 px off): ``cv2.cornerSubPix``'s half-window and stopping rule
+GRID_WINDOW = 3
+SUBPIX = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 40, 1e-3)
+#: re-centrings of the saddle fit (it moves by under 1e-3 px after 4)
+SADDLE_ITERATIONS = 6
+#: ``findChessboardCornersSB`` flags: the exhaustive search and the
+#: accurate (upsampled) corner fit
+CHECKER_FLAGS = cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY
+
+
+class BoardDetector:
+    """The board of ``setup`` in one camera's grey images (module doc):
+    calling it on an image gives (P, 3): each corner's pixel and its noise
+    group's width (NaN where not found)."""
+
+    def __init__(self, setup: Setup, camera: Camera):
+        self.board: Board = setup.board
+        self.skipped = Counter()
+        self._P = setup.object_points.shape[0]
+        if self.board.kind == "charuco":
+            self._detector = cv2.aruco.CharucoDetector(self.board.opencv_board())
+        elif self.board.kind == "aprilgrid":
+            self._markers = self.board.markers()
+            self._detector = self._markers.detector(cv2.aruco.CORNER_REFINE_NONE)
+
+    def __call__(self, image) -> np.ndarray:
+        if self.board.kind == "aprilgrid":
+            out = self._grid(image)
+        else:
+            out = np.full((self._P, 3), np.nan)
+            ids, uv = (self._charuco if self.board.kind == "charuco" else self._checkers)(image)
+            if ids.size:
+                side = _nearest(uv)
+                share = CHARUCO_SHARE if self.board.kind == "charuco" else CHECKER_SHARE
+                out[ids, :2] = refine_saddles(image, uv, _reach(share * side))
+                out[ids, 2] = side / SQUARE_CELLS
+        found = int(np.isfinite(out[:, 0]).sum())
+        if 0 < found < MIN_CORNERS:
+            self.skipped[f"fewer than {MIN_CORNERS} corners"] += 1
+            out[:] = np.nan
+        elif found == 0:
+            self.skipped["board not found"] += 1
+        return out
+
+    def _grid(self, image) -> np.ndarray:
+        """An AprilGrid's corners (module doc) and their tags' border cells."""
+        out = np.full((self._P, 3), np.nan)
+        tags = {}
+        for kernel in GRID_DILATIONS:
+            im = image if kernel is None else cv2.dilate(image, kernel)
+            corners, ids, _ = self._detector.detectMarkers(im)
+            for quad, i in zip(corners, () if ids is None else ids.ravel()):
+                tags.setdefault(int(i), quad.reshape(4, 2))
+        for i, quad in tags.items():
+            cell = cell_widths(quad.astype(float), self._markers.cells).min()
+            near = cv2.cornerSubPix(image, quad.astype(np.float32).reshape(-1, 1, 2).copy(),
+                                    (GRID_WINDOW, GRID_WINDOW), (-1, -1), SUBPIX)
+            out[4 * i:4 * i + 4, :2] = refine_saddles(image, near.reshape(4, 2).astype(float),
+                                                      _reach(np.full(4, CELL_SHARE * cell)))
+            out[4 * i:4 * i + 4, 2] = cell
+        return out
+
+    def _charuco(self, image):
+        corners, ids, _, _ = self._detector.detectBoard(image)
+        if ids is None:
+            return np.zeros(0, int), np.zeros((0, 2))
+        return ids.ravel(), corners.reshape(-1, 2).astype(float)
+
+    def _checkers(self, image):
+        nx, ny = self.board.shape
+        ok, corners = cv2.findChessboardCornersSB(image, (nx, ny), flags=CHECKER_FLAGS)
+        if not ok:
+            return np.zeros(0, int), np.zeros((0, 2))
+        grid = corners.reshape(ny, nx, 2).astype(float)
+        x, y = grid[0, 1] - grid[0, 0], grid[1, 0] - grid[0, 0]
+        if x[0] * y[1] - x[1] * y[0] < 0:                # mirrored: each row from its other end
+            grid = grid[:, ::-1]
+        if _grey(image, grid[0, 0] - 0.5 * (grid[1, 1] - grid[0, 0])) > \
+                _grey(image, grid[0, 0] + 0.5 * (grid[0, 1] - grid[1, 0])):
+            grid = grid[::-1, ::-1]                       # the outer black square is at the end
+        return np.arange(nx * ny), grid.reshape(-1, 2)
+
+
+def _reach(width) -> np.ndarray:
+    """The saddle fit's half-windows (pixels) for the window widths ``width``."""
+    return np.clip(np.nan_to_num(width, posinf=SADDLE_REACH), 2, SADDLE_REACH).astype(int)
+
+
+def refine_saddles(image, uv, reach) -> np.ndarray:
+    """The chessboard corners ``uv`` (M, 2) of the grey ``image`` refined as
+    saddle points: a quadratic surface fitted (least squares, Gaussian
+    weights of sigma ``reach / 2``) to the image's bilinear samples at the
+    (2 reach + 1)^2 pixel offsets around each, its saddle the next
+    estimate, ``SADDLE_ITERATIONS`` times; ``reach`` (M,) integer
+    half-windows. A corner whose fit is no saddle, or leaves its window,
+    keeps ``uv``."""
+    grey = image.astype(np.float32)
+    uv = np.asarray(uv, float)
+    out = uv.copy()
+    for r in np.unique(reach):
+        rows = np.flatnonzero(reach == r)
+        y, x = np.mgrid[-r:r + 1, -r:r + 1].reshape(2, -1).astype(float)
+        w = np.exp(-(x ** 2 + y ** 2) / (0.5 * r ** 2))
+        fit = np.linalg.pinv(np.stack([x * x, x * y, y * y, x, y, np.ones_like(x)], 1)
+                             * w[:, None]) * w                 # samples -> coefficients
+        p = uv[rows]
+        for _ in range(SADDLE_ITERATIONS):
+            samples = cv2.remap(grey, (p[:, :1] + x).astype(np.float32),
+                                (p[:, 1:] + y).astype(np.float32), cv2.INTER_LINEAR,
+                                borderMode=cv2.BORDER_REPLICATE)
+            a, b, c, d, e, _ = (samples.astype(float) @ fit.T).T
+            det = 4 * a * c - b * b
+            with np.errstate(divide="ignore", invalid="ignore"):
+                step = np.stack([(b * e - 2 * c * d) / det, (b * d - 2 * a * e) / det], 1)
+            p = p + np.nan_to_num(step)
+        good = (det < 0) & np.all(np.abs(p - uv[rows]) <= r, axis=1)
+        out[rows] = np.where(good[:, None], p, uv[rows])
+    return out
+
+
+def _grey(image, uv) -> float:
+    """The mean grey level of the 3x3 pixels around ``uv`` (clipped to the image)."""
+    h, w = image.shape[:2]
+    c, r = np.clip(np.rint(uv).astype(int), 1, [w - 2, h - 2])
+    return float(image[r - 1:r + 2, c - 1:c + 2].mean())
+
+
+def _nearest(uv) -> np.ndarray:
+    """(M,) each point's distance to the nearest other one (inf when alone)."""
+    d = np.linalg.norm(uv[:, None] - uv[None], axis=-1)
+    np.fill_diagonal(d, np.inf)
+    return d.min(axis=1)
+
+
+def board_scales(setup: Setup, pixels, widths):
+    """:func:`.corner_noise.corner_scales` of a board's corners ``pixels``
+    (N, C, P, 2) with their groups' ``widths`` (N, C, P): a board's points
+    padded with unseen ones to whole fours, which that function's marker
+    corners come in (a chessboard corner's outward direction from its
+    four's centre is along its row: the shift it estimates for the corners
+    of small squares)."""
+    P = pixels.shape[-2]
+    pad = -P % 4
+    if pad:
+        pixels = np.concatenate([pixels, np.full(pixels.shape[:-2] + (pad, 2), np.nan)], -2)
+        widths = np.concatenate([widths, np.full(widths.shape[:-1] + (pad,), np.nan)], -1)
+    points = np.concatenate([setup.object_points, np.zeros((pad, 3))])
+    moved, scale = corner_scales(setup.rig, points, pixels, widths)
+    return moved[..., :P, :], scale[..., :P]
