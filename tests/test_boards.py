@@ -83,7 +83,8 @@ def test_aprilgrid_points_are_four_per_tag_in_opencv_corner_order():
     ({"board": "checkerboard", "inner_corners": [9], "square": 1.0}, "inner_corners"),
     ({"board": "hexagons"}, "board"),
     ({"board": "checkerboard", "inner_corners": [9, 6], "square": 1.0,
-      "marker": [{"id": 0, "size": 1.0}]}, "give one of points"),
+      "marker": [{"id": 0, "size": 1.0}]}, r"give either points or dictionary with "
+                                             r"\[\[object.marker\]\] tables, or a board"),
 ])
 def test_a_bad_board_is_a_one_line_error(table, key):
     with pytest.raises(oc.SetupError, match=key) as e:

@@ -195,7 +195,8 @@ def _object(o: Table) -> tuple[Markers | None, Board | None, np.ndarray]:
     given = [k for k in ("points", "marker", "board") if o.has(k)
              and (k != "marker" or isinstance(o.data[k], list))]
     if len(given) > 1:
-        o.fail(given[1], f"give one of points, [[object.marker]] or board, not {given}")
+        o.fail(given[1], "give either points or dictionary with [[object.marker]] tables, or "
+                         f"a board: one of them, not {given}")
     if o.has("board"):
         board = _board(o)
         return None, board, board.points()
