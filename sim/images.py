@@ -1,8 +1,9 @@
 """Rendered frames of the paper scenario as a user's cameras give them:
 640x480 pixel cameras with lens distortion, a cube of AprilTag 36h11
-markers on the object, blur and sensor noise (:mod:`.render`), written as
-a FRAMES folder (``frames.csv``, ``joints.csv``, ``<camera>/<frame>.png``)
-for ``onlinecal track``.
+markers on the object, blur and sensor noise (:mod:`.render`, or the
+independent :mod:`.render_independent`), written as a FRAMES folder
+(``frames.csv``, ``joints.csv``, ``<camera>/<frame>.png``) for
+``onlinecal track``.
 
 The cameras sit at the stereo rig's poses with its field of view across
 their width; the joint schedule keeps the object within the height
@@ -24,13 +25,18 @@ from onlinecal.numerics.rotations import invert
 
 from .recording import cube_markers
 from .render import MarkerRenderer
+from .render_independent import IndependentRenderer
 from .scenario import World, build_world
 from .stream import stream
 
-__all__ = ["RADTAN", "image_world", "visible_corners", "write_frames"]
+__all__ = ["RADTAN", "RENDERERS", "image_world", "visible_corners", "write_frames"]
 
 #: a wide-angle lens's radial-tangential distortion (k1 k2 p1 p2 k3)
 RADTAN = (-0.25, 0.08, 1e-3, -5e-4, 0.0)
+
+#: the renderers, by name: a class made with a camera, whose ``render(markers,
+#: T_cam_obj, blur=, noise=, rng=)`` gives an 8-bit image
+RENDERERS = {"ours": MarkerRenderer, "independent": IndependentRenderer}
 
 
 def image_world(cameras: int = 2, width: int = 640, height: int = 480,
@@ -67,16 +73,18 @@ def visible_corners(camera: Camera, markers, T_cam_obj) -> np.ndarray:
 
 
 def write_frames(world: World, frames: Path, samples: int, blur: float = 0.8,
-                 noise: float = 3.0, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+                 noise: float = 3.0, seed: int = 0,
+                 renderer: str = "ours") -> tuple[np.ndarray, np.ndarray]:
     """Render ``samples`` frames of ``world`` into the FRAMES folder
-    ``frames`` (joint angles at the frame times), with Gaussian ``blur``
-    (pixels) and sensor ``noise`` (grey levels, seeded by ``seed``).
+    ``frames`` (joint angles at the frame times) by ``renderer`` (a key of
+    ``RENDERERS``), with ``blur`` (pixels) and sensor ``noise`` (grey
+    levels, seeded by ``seed``) as that renderer takes them.
     Returns the exact corner pixels (N, C, P, 2) and which were visible
     (N, C, P; :func:`visible_corners`)."""
     setup = world.setup
     frames = Path(frames)
     cams = setup.rig.cameras
-    renderers = [MarkerRenderer(cam) for cam in cams]
+    renderers = [RENDERERS[renderer](cam) for cam in cams]
     for cam in cams:
         (frames / cam.name).mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(seed)

@@ -89,15 +89,15 @@ def test_corners_of_distorted_blurred_noisy_renders(rendered):
     a marker not visible (the misses are markers seen nearly edge-on).
     Their noise scales are honest: in each group of one scale the RMS
     error over the scale is within a factor 2 of all corners' (measured
-    0.65-1.67, where the groups' RMS errors span a factor of 68: the
+    0.96-1.01, where the groups' RMS errors span a factor of 30: the
     scales weigh each group by its own noise), and each group's mean
-    outward error is below 0.3 of its RMS (measured 0.22 at most: its
-    shift removed; the detector's corners on the narrowest markers sit
-    0.6 of their RMS inside). The widest markers' corners have an RMS
-    error below 0.03 px (measured 0.010) and a mean outward error below
-    0.01 px (measured -0.002). Bounds measured (the groups, as scale,
-    corners, RMS, RMS over scale and outward over RMS, in the assertion
-    messages), not derived."""
+    outward error is within 4 standard errors of none (its RMS over the
+    root of its corners: its edge offset removed; the detector's corners
+    on the narrowest markers sit 0.6 of their RMS inside before). The
+    widest markers' corners have an RMS error below 0.03 px (measured
+    0.021) and a mean outward error below 0.01 px (measured -0.001). The
+    groups, as scale, corners, RMS, RMS over scale and outward over RMS,
+    are in the assertion messages."""
     _, _, exact, visible, log = rendered
     found = np.isfinite(log.pixels[..., 0])
     assert found.sum() >= 0.9 * visible.sum() and not (found & ~visible).any(), \
@@ -112,8 +112,8 @@ def test_corners_of_distorted_blurred_noisy_renders(rendered):
         groups.append((round(float(value), 3), int(g.sum()), round(float(rms), 4),
                        round(float(rms / value / overall), 2),
                        round(float(radial[g].mean() / rms), 2)))
-    assert all(1 / 2 < ratio < 2 and abs(shift) < 0.3 for _, _, _, ratio, shift in groups), \
-        groups
+    assert all(1 / 2 < ratio < 2 and abs(shift) < 4 / np.sqrt(n)
+               for _, n, _, ratio, shift in groups), groups
     widest = scale == scale.min()
     assert np.sqrt(np.mean(err[widest] ** 2)) < 0.03 and abs(radial[widest].mean()) < 0.01, \
         groups

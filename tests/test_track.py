@@ -9,7 +9,7 @@ from test_pixels import camera_setup
 
 import onlinecal as oc
 from onlinecal.cli import main
-from onlinecal.io.corner_noise import corner_scales, outward
+from onlinecal.io.corner_noise import corner_scales, edge_directions
 from onlinecal.io.joint_stream import JointStream
 from onlinecal.io.logs import dumps_toml, read_log, write_pixel_log
 from onlinecal.numerics.rotations import transform
@@ -144,15 +144,17 @@ def test_track_errors_name_the_file(tmp_path, capsys):
 
 def test_corner_noise_groups_shifts_and_blunders_from_the_rigid_object():
     """Projections of the 24 corners of the marker cube in a radtan camera,
-    60 poses; markers 0-2 with a border cell of 8 px and noise 0.02 px,
-    markers 3-5 of 1 px, noise 0.3 px and pulled 0.4 px towards their
-    centres; one corner 5 px off. :func:`corner_scales` finds the two
-    noises' ratio (15) within 10% (each noise from 1100-1400 redundant
-    coordinates, the poses taking 6 of 48 per image: a relative standard
-    error of 2% each, so the ratio's 99.9% spread is about +-10%), removes
-    the shift of the narrow group to within 0.03 px (its standard error,
-    0.3 / sqrt(720), is 0.011), drops the blunder alone, and gives scales
-    of RMS 1."""
+    60 poses; markers 0-2 with a border cell of 8 px, noise 0.05 px and
+    their edges 0.1 px out (a print's ink bleed), markers 3-5 of 1 px,
+    noise 0.3 px and their edges 0.4 px in; one corner 5 px off.
+    :func:`corner_scales` finds the two noises' ratio (6) within 10% (each
+    noise from 1100-1400 redundant coordinates, the poses taking 6 of 48
+    per image: a relative standard error of 2% each, so the ratio's 99.9%
+    spread is about +-10%), moves every corner by its group's edge offset
+    found within 0.02 px and 0.006 px of the truth (3 standard errors:
+    0.007 and 0.002 px, the inverse of the offsets' normal matrix with
+    the poses eliminated), drops the blunder's marker alone, and gives
+    scales of RMS 1."""
     world = image_world(1)
     cam, markers = world.setup.rig.cameras[0], world.setup.markers
     X = markers.points()
@@ -162,15 +164,19 @@ def test_corner_noise_groups_shifts_and_blunders_from_the_rigid_object():
     exact = np.array([[cam.project(X @ T[:3, :3].T + T[:3, 3])[0]] for T in poses])
     narrow = np.arange(24) >= 12
     cells = np.where(narrow, 1.0, 8.0) * np.ones((60, 1, 24))
-    sigma = np.where(narrow, 0.3, 0.02)[:, None]
-    pixels = exact + sigma * rng.standard_normal(exact.shape) \
-        - 0.4 * narrow[:, None] * outward(exact)
+    sigma = np.where(narrow, 0.3, 0.05)[:, None]
+    offset = np.where(narrow, -0.4, 0.1)[:, None]
+    pixels = exact + sigma * rng.standard_normal(exact.shape) + offset * edge_directions(exact)
     pixels[7, 0, 2] += [5.0, 0.0]
     moved, scale = corner_scales(world.setup.rig, X, pixels, cells)
     kept = np.isfinite(moved[..., 0])
-    assert not kept[7, 0, 2] and kept.sum() == kept.size - 1
+    assert not kept[7, 0, :4].any() and kept.sum() == kept.size - 4
     ratio = np.nanmean(scale[..., narrow]) / np.nanmean(scale[..., ~narrow])
-    assert abs(ratio / 15 - 1) < 0.1, ratio
-    shift = np.sum((moved - exact) * outward(exact), axis=-1)[..., narrow].mean()
-    assert abs(shift) < 0.03, shift
+    assert abs(ratio / 6 - 1) < 0.1, ratio
+    d = edge_directions(pixels)
+    found = np.sum((pixels - moved) * d, axis=-1) / np.sum(d * d, axis=-1)
+    assert np.allclose(found[kept & narrow], np.nanmean(found[..., narrow]))
+    assert abs(np.nanmean(found[..., narrow]) + 0.4) < 0.02 \
+        and abs(np.nanmean(found[..., ~narrow]) - 0.1) < 0.006, \
+        (np.nanmean(found[..., narrow]), np.nanmean(found[..., ~narrow]))
     assert abs(np.sqrt(np.mean(scale[kept] ** 2)) - 1) < 1e-12

@@ -1,6 +1,7 @@
 """Each tracked corner's noise relative to the others' (a log's
 ``pixel_scale``), its detector's shift and its blunders, estimated from
-the corners themselves.
+the corners themselves, so that what the log claims holds on images of
+any making (docs/model.md "Corners of different noise").
 
 A corner's error grows as its marker's border cell narrows in the image
 (a marker seen small or at a steep angle): its sides' profiles are
@@ -8,24 +9,37 @@ shorter and the next edge nearer, and below the edge refinement's limit
 the detector's own corners stand in (:mod:`.corners`), which blur pulls
 inwards. So the corners are grouped by their marker's border cell in
 pixels (``BINS``), and the groups are calibrated against the rigid
-object: every camera image with corners of two markers or more has the
+object: every camera image with a marker's corners or more has the
 object's pose fitted to them (weighted least squares through the
 camera's distortion, each group at its noise), and
 
 - a group's variance is the sum of its squared residuals over the sum of
   their redundancies (one less each coordinate's leverage), iterated
-  (Helmert; Foerstner 1979): its fixed point is each group's noise when
-  the corners' errors are independent. A group with less redundancy
-  than ``MIN_REDUNDANCY`` takes the noise of the nearest group with enough;
-- a group's shift is the mean of its residuals along each corner's
-  outward diagonal (from its marker's centre): the detector's shrinking
-  of a marker, which the object's known geometry exposes. A shift of
-  every corner is a change of the object's depth, which the poses
-  absorb, so the widest group with enough redundancy (the sides' refit
-  of large markers, unbiased: docs/accuracy.md) is held at none;
-- a corner beyond ``BLUNDER`` of its group's noise at the fitted pose is
-  taken for a blunder (another edge, a corner of a marker mistaken) and
-  dropped.
+  (Helmert): its fixed point is each group's noise when the corners'
+  errors are independent. It is held at ``FLOOR`` pixels at least: a
+  part of the error common to a marker's corners (its print, its
+  lighting, the lens's model) moves the pose with it and leaves no
+  residual, so below the floor the residuals do not tell how accurate
+  a corner is. A group with less redundancy than ``MIN_REDUNDANCY``
+  takes the noise of the nearest group with enough;
+- a group's shift is an offset of every marker side's edge along its
+  outward normal (the detector's shrinking of a marker, a print's ink
+  bleed, a display gamma's asymmetric edge), which moves corner j by
+  the offset times ``edge_directions``: the vector whose components
+  along the normals of the two sides meeting at j are both one. The
+  offsets of all groups are fitted jointly with every image's pose (the
+  poses eliminated image by image: Gauss-Newton on the Schur
+  complement). A common offset is not a change of depth: it scales each
+  marker about its own centre, not the object about the camera;
+- a corner whose squared studentised residual (over its group's noise
+  and one less its leverage) exceeds ``BLUNDER`` is a blunder (another
+  edge, a marker's sides refitted wrong: errors come a marker at a
+  time): its marker is dropped and the pose fitted again, until none is
+  left. An image whose test fails with two markers left drops them both
+  (which of two disagreeing markers is wrong is not known, and a marker
+  alone checks only its own two redundant coordinates); a marker seen
+  alone keeps its corners when they pass, and when its sum of squares
+  is within its chi-square's ``1 - FALSE_ALARM`` quantile.
 
 The scales are the groups' noises over their RMS over every corner
 kept, so the log's ``pixel_sigma`` (stated or ``"auto"``) is the RMS
@@ -36,87 +50,152 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
+from scipy.stats import chi2
 
 from ..model.cameras import CameraRig
 from ..numerics.rotations import skew
 
-__all__ = ["BINS", "corner_scales", "outward"]
+__all__ = ["BINS", "FLOOR", "corner_scales", "edge_directions"]
 
-#: edges of the border-cell groups, pixels
+#: edges of the border-cell groups, pixels, and the width each group's
+#: offset is given at (its offset changes linearly with the width)
 BINS = (1.5, 2.2, 3.0, 4.4, 6.0)
+WIDTHS = (1.0, 1.85, 2.6, 3.7, 5.2, 8.0)
+#: the least noise a group is given, pixels (module doc; docs/accuracy.md)
+FLOOR = 0.01
 #: the least redundancy (coordinates less their share of the poses) of a group with a noise
 MIN_REDUNDANCY = 20.0
-#: a corner whose squared residual over its group's noise exceeds this (10
-#: standard deviations: far beyond a group's tail) is a blunder
-BLUNDER = 100.0
+#: a corner's squared studentised residual beyond this (5 of its sigmas; a
+#: chance of 4e-6 for a corner whose noise is its group's) is a blunder
+BLUNDER = 25.0
+#: the fewest corners of an image with a pose (one marker's), and the false
+#: alarm rate of the sum-of-squares test of a marker seen alone
+MIN_CORNERS, FALSE_ALARM = 4, 1e-4
 #: variance-component iterations, and pose iterations within each
 ITERATIONS, POSE_ITERATIONS = 6, 4
+#: the longest corner displacement per pixel of edge offset (:func:`edge_directions`)
+EDGE_LIMIT = 3.0
+#: the offsets' prior standard deviation, pixels (keeps a group seen in
+#: single markers alone, whose offset is a depth, determined)
+OFFSET_PRIOR = 1.0
 
 
 def corner_scales(rig: CameraRig, object_points, pixels, cells):
     """``(pixels, scales)``: the corners ``pixels`` (N, C, P, 2; NaN: not
     found) of markers of border cell ``cells`` (N, C, P) pixels in the
     cameras of ``rig``, each moved by its group's shift and NaN where a
-    blunder, and their scales (N, C, P; module doc): 1 where no group has
-    a noise, NaN where no corner is."""
+    blunder, and their scales (N, C, P; module doc), NaN where no corner is."""
     found = np.all(np.isfinite(pixels), axis=-1)
     group = np.digitize(np.nan_to_num(cells), BINS)
-    out = outward(pixels)
-    kept = found.copy()
-    poses = {}
-    sigma, shift = np.ones(len(BINS) + 1), np.zeros(len(BINS) + 1)
+    per = _offset_columns(pixels, cells, group)
+    kept, poses = found.copy(), {}
+    sigma, offsets = np.ones(len(BINS) + 1), np.zeros(per.shape[-2])
     for _ in range(ITERATIONS):
         squares, redundancy = np.zeros_like(sigma), np.zeros_like(sigma)
-        moved, weight = np.zeros_like(sigma), np.zeros_like(sigma)
-        for k, c in zip(*np.nonzero(kept.sum(axis=-1) >= 8)):
-            i, every = np.flatnonzero(kept[k, c]), np.flatnonzero(found[k, c])
-            g = group[k, c, i]
-            cam, X = rig.cameras[c], object_points[i]
-            uv = pixels[k, c, i] - shift[g, None] * out[k, c, i]
+        normal = np.diag(np.full(offsets.size, OFFSET_PRIOR ** -2))
+        gradient = -offsets / OFFSET_PRIOR ** 2
+        for k, c in zip(*np.nonzero(found.sum(axis=-1) >= MIN_CORNERS)):
+            every = np.flatnonzero(found[k, c])
+            g, D = group[k, c, every], per[k, c, every]           # D: (M, offsets, 2)
             w = np.repeat(1.0 / sigma[g], 2)
-            pose = poses.get((k, c)) or _start(cam, X, uv)
-            if pose is None:
+            uv = pixels[k, c, every] - np.einsum("mod,o->md", D, offsets)
+            fit = _screened(rig.cameras[c], object_points[every], uv, w, poses.get((k, c)),
+                            every // 4)
+            if fit is None:
+                kept[k, c] = False
                 continue
-            pose, r, A = _fit(cam, X, uv, w, pose)
-            poses[k, c] = pose
-            leverage = np.einsum("ij,ji->i", A, np.linalg.pinv(A))
-            np.add.at(squares, np.repeat(g, 2), r ** 2)
-            np.add.at(redundancy, np.repeat(g, 2), 1.0 - leverage)
-            np.add.at(moved, g, np.sum(r.reshape(-1, 2) * out[k, c, i], axis=1))
-            np.add.at(weight, g, 1.0)
-            ge = group[k, c, every]
-            r, _ = _rows(cam, object_points[every], pixels[k, c, every]
-                         - shift[ge, None] * out[k, c, every], np.ones(2 * every.size), *pose)
-            kept[k, c, every] = np.sum((r.reshape(-1, 2) / sigma[ge, None]) ** 2, axis=1) \
-                <= BLUNDER
-        shift = shift + np.where(weight > 0, moved / np.maximum(weight, 1.0), 0.0)
-        enough = np.flatnonzero(redundancy >= MIN_REDUNDANCY)
-        shift = shift - (shift[enough[-1]] if enough.size else 0.0)
+            poses[k, c], keep, r, A, leverage = fit
+            kept[k, c, every] = keep
+            rows = np.repeat(keep, 2)
+            np.add.at(squares, np.repeat(g, 2)[rows], r[rows] ** 2)
+            np.add.at(redundancy, np.repeat(g, 2)[rows], 1.0 - leverage[rows])
+            E = D[keep].transpose(0, 2, 1).reshape(-1, offsets.size) * w[rows, None]
+            Q = np.linalg.qr(A[rows])[0]
+            E = E - Q @ (Q.T @ E)                         # d whitened pixels / d offsets, poses out
+            normal += E.T @ E
+            gradient += E.T @ (r[rows] * w[rows])
+        offsets = offsets + np.linalg.solve(normal, gradient)
         sigma = _filled(squares, redundancy, sigma)
     scale = np.where(kept, sigma[group], np.nan)
     rms = np.sqrt(np.mean(scale[kept] ** 2)) if kept.any() else 1.0
-    moved = np.where(kept[..., None], pixels - shift[group][..., None] * out, np.nan)
+    moved = np.where(kept[..., None], pixels - np.einsum("...od,o->...d", per, offsets), np.nan)
     return moved, scale / rms
 
 
-def outward(pixels) -> np.ndarray:
-    """(..., P, 2) each corner's unit direction from its marker's centre
-    (the mean of the marker's four corners, object points 4 k .. 4 k + 3)."""
-    corners = pixels.reshape(pixels.shape[:-2] + (-1, 4, 2))
-    d = corners - corners.mean(axis=-2, keepdims=True)
-    with np.errstate(invalid="ignore"):
-        return (d / np.linalg.norm(d, axis=-1, keepdims=True)).reshape(pixels.shape)
+def _offset_columns(pixels, cells, group) -> np.ndarray:
+    """(..., P, 2 G, 2) each corner's displacement per pixel of its
+    group's edge offset at the group's middle width ``WIDTHS`` and per
+    pixel of offset per pixel of border cell beyond it
+    (:func:`edge_directions`; G groups)."""
+    one = group[..., None] == np.arange(len(BINS) + 1)
+    beyond = np.nan_to_num(cells)[..., None] - np.array(WIDTHS)
+    return np.nan_to_num(edge_directions(pixels))[..., None, :] \
+        * np.concatenate([one, one * beyond], axis=-1)[..., None]
+
+
+def edge_directions(pixels) -> np.ndarray:
+    """(..., P, 2) each corner's displacement when both sides of its marker
+    (object points 4 k .. 4 k + 3, in order around it) that meet at it
+    move one pixel outwards along their normals: ``d`` with ``n1 . d =
+    n2 . d = 1`` (``n1 + n2`` for a square), at most ``EDGE_LIMIT`` long
+    (a corner of an interior angle under 39 degrees, a marker seen nearly
+    edge-on, whose tip blur erodes rather than moves)."""
+    q = pixels.reshape(pixels.shape[:-2] + (-1, 4, 2))
+    centre = q.mean(axis=-2, keepdims=True)
+    side = np.roll(q, -1, axis=-2) - q                  # side j: corner j -> j + 1
+    n = np.stack([-side[..., 1], side[..., 0]], axis=-1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        n /= np.linalg.norm(n, axis=-1, keepdims=True)
+        n *= np.sign(np.sum(n * (q + 0.5 * side - centre), axis=-1, keepdims=True))
+        N = np.stack([np.roll(n, 1, axis=-2), n], axis=-2)     # sides j - 1 and j
+        det = N[..., 0, 0] * N[..., 1, 1] - N[..., 0, 1] * N[..., 1, 0]
+        d = np.stack([N[..., 1, 1] - N[..., 0, 1], N[..., 0, 0] - N[..., 1, 0]],
+                     axis=-1) / det[..., None]
+        d *= np.minimum(1.0, EDGE_LIMIT / np.linalg.norm(d, axis=-1, keepdims=True))
+    return d.reshape(pixels.shape)
+
+
+def _screened(cam, X, uv, w, pose, marker):
+    """The pose fitted to the corners ``uv`` (of markers ``marker``) with
+    their blunders dropped (module doc): ``(pose, keep (M,), residuals
+    (2 M,), whitened Jacobian (2 M, 6), leverages (2 M,))``, the last
+    three over every corner at the pose of those kept; None when no pose
+    fits or the image's corners cannot be checked."""
+    keep = np.ones(X.shape[0], dtype=bool)
+    pose = pose or _start(cam, X, uv)
+    if pose is None:
+        return None
+    while True:
+        rows = np.repeat(keep, 2)
+        pose = _fit(cam, X[keep], uv[keep], w[rows], pose)[0]
+        r, A = _rows(cam, X, uv, w, *pose)
+        leverage = np.zeros(r.size)
+        leverage[rows] = np.einsum("ij,ji->i", A[rows], np.linalg.pinv(A[rows]))
+        t = np.sum(((r * w) ** 2 / np.where(rows, np.maximum(1.0 - leverage, 1e-3), 1.0))
+                   .reshape(-1, 2), axis=1)
+        if np.all(t[keep] <= BLUNDER):
+            left = np.unique(marker[keep])
+            dof = 2 * keep.sum() - 6
+            if left.size == 1 and np.sum((r * w)[rows] ** 2) > chi2.isf(FALSE_ALARM, dof):
+                return None
+            return pose, keep, r, A, leverage
+        if np.unique(marker[keep]).size <= 2:
+            return None
+        worst = marker[keep][np.argmax(t[keep])]
+        keep &= marker != worst
 
 
 def _filled(squares, redundancy, previous) -> np.ndarray:
-    """Each group's noise, from the nearest group (fewer cells first) with
-    enough redundancy where its own has too little; ``previous`` when none has."""
+    """Each group's noise (at least ``FLOOR``), from the nearest group
+    (fewer cells first) with enough redundancy where its own has too
+    little; ``previous`` when none has."""
     enough = redundancy >= MIN_REDUNDANCY
     if not enough.any():
         return previous
     own = np.sqrt(np.where(enough, squares / np.where(enough, redundancy, 1.0), np.nan))
     have = np.flatnonzero(enough)
-    return own[have[np.argmin(np.abs(np.arange(own.size)[:, None] - have[None]), axis=1)]]
+    own = own[have[np.argmin(np.abs(np.arange(own.size)[:, None] - have[None]), axis=1)]]
+    return np.maximum(own, FLOOR)
 
 
 def _start(cam, X, uv):
