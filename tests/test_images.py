@@ -88,16 +88,15 @@ def test_corners_of_distorted_blurred_noisy_renders(rendered):
     """The corners tracked: at least 90% of the visible ones found, none of
     a marker not visible (the misses are markers seen nearly edge-on).
     Their noise scales are honest: in each group of one scale the RMS
-    error over the scale is within a factor 2 of all corners' (measured
-    0.96-1.01, where the groups' RMS errors span a factor of 30: the
-    scales weigh each group by its own noise), and each group's mean
-    outward error is within 4 standard errors of none (its RMS over the
-    root of its corners: its edge offset removed; the detector's corners
-    on the narrowest markers sit 0.6 of their RMS inside before). The
-    widest markers' corners have an RMS error below 0.03 px (measured
-    0.021) and a mean outward error below 0.01 px (measured -0.001). The
-    groups, as scale, corners, RMS, RMS over scale and outward over RMS,
-    are in the assertion messages."""
+    error over the scale is within a factor 2 of all corners' (where the
+    groups' RMS errors span a factor of 30 or more: the scales weigh each
+    group by its own noise), and each group's mean outward error is
+    within 4 standard errors of none (its RMS over the root of its
+    corners: its edge offset removed, where the detector's corners on the
+    narrowest markers sit 0.6 of their RMS inside). The widest markers'
+    corners have an RMS error below 0.03 px and a mean outward error
+    below 0.01 px. The groups, as scale, corners, RMS, RMS over scale and
+    outward over RMS, are in the assertion messages."""
     _, _, exact, visible, log = rendered
     found = np.isfinite(log.pixels[..., 0])
     assert found.sum() >= 0.9 * visible.sum() and not (found & ~visible).any(), \
