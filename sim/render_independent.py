@@ -106,10 +106,14 @@ def project_corners(camera, markers, T_cam_obj) -> np.ndarray:
     out = []
     for side, T in zip(markers.sizes, markers.poses):
         M = T_cam_obj @ T
-        Y = M[:3, 3] + side * unit @ M[:3, :2].T
-        ab = distort(camera, Y[:, :2] / Y[:, 2:])
-        out.append(ab * [camera.fx, camera.fy] + [camera.cx, camera.cy])
+        out.append(_pixels(camera, M[:3, 3] + side * unit @ M[:3, :2].T))
     return np.concatenate(out)
+
+
+def _pixels(camera, Y) -> np.ndarray:
+    """(M, 2) the pixels of camera-frame points ``Y`` (M, 3)."""
+    return distort(camera, Y[:, :2] / Y[:, 2:]) * [camera.fx, camera.fy] \
+        + [camera.cx, camera.cy]
 
 
 def _black(cells, i, j) -> np.ndarray:
@@ -120,6 +124,8 @@ def _black(cells, i, j) -> np.ndarray:
 
 
 def _halton(n: int, base: int) -> np.ndarray:
+    """The first ``n`` points (from the second) of the van der Corput
+    sequence in ``base``, in [0, 1)."""
     out = np.zeros(n)
     for i in range(n):
         f, k = 1.0, i + 1
@@ -261,7 +267,7 @@ class IndependentRenderer:
         if np.any(Y[:, 2] <= 0):
             return None
         cam = self.camera
-        uv = distort(cam, Y[:, :2] / Y[:, 2:]) * [cam.fx, cam.fy] + [cam.cx, cam.cy]
+        uv = _pixels(cam, Y)
         lo, hi = uv.min(axis=0), uv.max(axis=0)
         pad = 0.1 * (hi - lo) + 2.0
         c0, r0 = np.maximum(np.floor(lo - pad).astype(int), 0)
