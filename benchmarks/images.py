@@ -27,7 +27,8 @@ the corners' claims (each corner's error against its true projection over
 the noise the log and the filter claim for it, ``pixel_sigma`` times its
 ``pixel_scale``: RMS, and how many lie beyond 10 of their sigmas), the
 identifiable links' RMS of error over the reported 1-sigma, and their RMS
-of error over the Cramér-Rao bound at the measured noise.
+of error over the Cramér-Rao bound at the measured noise (nan: the
+filter had not started by the last frame).
 """
 
 from __future__ import annotations
@@ -88,6 +89,11 @@ def honesty(world, log, exact, frames: int) -> dict:
         used = stated if stated is not None else run.calibrator.noise.sigma
         z = np.linalg.norm(err, axis=-1) / (used * scale)
         names = run.names
+        if names is None:                           # the filter has not started
+            out[label] = {"sigma": used, "z_rms": float(np.sqrt(np.mean(z ** 2) / 2)),
+                          "beyond10": int(np.sum(z > 10)), "link_sigma": np.nan,
+                          "link_crlb": np.nan}
+            continue
         truth = truth_for(measured, [n for n in run.calibrator.params.names if n not in names])
         e = run.estimates[frames] - truth.vector(names)
         flat = [dataclasses.replace(f, pixel_scale=None) for f in run.frames]
@@ -122,13 +128,14 @@ def seeds_study(args) -> None:
     for cameras in (2, 1):
         for label in ("stated", "auto"):
             rs = [r for c, lab, r in rows if c == cameras and lab == label]
-            ls, zs = [r["link_sigma"] for r in rs], [r["z_rms"] for r in rs]
+            ls, zs = np.array([r["link_sigma"] for r in rs]), [r["z_rms"] for r in rs]
             print(f"  {'stereo' if cameras == 2 else 'mono'} {label}: link RMS(e/1-sigma) "
-                  f"median {np.median(ls):.2f}, max {max(ls):.2f}; corner z RMS "
+                  f"median {np.nanmedian(ls):.2f}, max {np.nanmax(ls):.2f}; corner z RMS "
                   f"{min(zs):.2f}-{max(zs):.2f}; beyond 10 sigmas "
                   f"{sum(r['beyond10'] for r in rs)}; link RMS(e/CRLB) median "
-                  f"{np.median([r['link_crlb'] for r in rs]):.2f}, "
-                  f"max {max(r['link_crlb'] for r in rs):.2f}")
+                  f"{np.nanmedian([r['link_crlb'] for r in rs]):.2f}, "
+                  f"max {np.nanmax([r['link_crlb'] for r in rs]):.2f}; not started "
+                  f"{int(np.isnan(ls).sum())}")
 
 
 def single_run(args) -> None:

@@ -16,7 +16,7 @@ from onlinecal.numerics.rotations import transform
 from onlinecal_sim.images import image_world, write_frames
 from onlinecal_sim.render_independent import distort, project_corners, undistort
 
-FRAMES = 30
+FRAMES = 45
 
 
 def test_the_independent_projection_is_opencvs():
@@ -43,7 +43,7 @@ def test_the_independent_projection_is_opencvs():
 
 @pytest.mark.parametrize("renderer", ["ours", "independent"])
 def test_corner_claims_hold_on_both_renderers(renderer, tmp_path):
-    """30 frames of the left camera (seed 0), tracked: every corner's
+    """45 frames of the left camera (seed 0), tracked: every corner's
     error against its exact projection over the noise the log claims for
     it (``pixel_scale`` times the RMS error of all, the noise a user
     states) has an RMS per coordinate in [0.8, 1.2] (the acceptance of

@@ -9,7 +9,8 @@ from test_pixels import camera_setup
 
 import onlinecal as oc
 from onlinecal.cli import main
-from onlinecal.io.corner_noise import corner_scales, edge_directions
+from onlinecal.io.corner_noise import WIDTHS, _offset_columns, corner_scales
+from onlinecal.io.corners import cell_widths
 from onlinecal.io.joint_stream import JointStream
 from onlinecal.io.logs import dumps_toml, read_log, write_pixel_log
 from onlinecal.numerics.rotations import transform
@@ -144,17 +145,21 @@ def test_track_errors_name_the_file(tmp_path, capsys):
 
 def test_corner_noise_groups_shifts_and_blunders_from_the_rigid_object():
     """Projections of the 24 corners of the marker cube in a radtan camera,
-    60 poses; markers 0-2 with a border cell of 8 px, noise 0.05 px and
-    their edges 0.1 px out (a print's ink bleed), markers 3-5 of 1 px,
-    noise 0.3 px and their edges 0.4 px in; one corner 5 px off.
-    :func:`corner_scales` finds the two noises' ratio (6) within 10% (each
-    noise from 1100-1400 redundant coordinates, the poses taking 6 of 48
-    per image: a relative standard error of 2% each, so the ratio's 99.9%
-    spread is about +-10%), moves every corner by its group's edge offset
-    found within 0.02 px and 0.006 px of the truth (3 standard errors:
-    0.007 and 0.002 px, the inverse of the offsets' normal matrix with
-    the poses eliminated), drops the blunder's marker alone, and gives
-    scales of RMS 1."""
+    60 poses, each marker's border cell its own (its 8 cells across; those
+    under 0.5 px, seen edge-on, left out as no detector finds them);
+    corners of a cell under 4.4 px with noise 0.3 px, the others 0.05 px;
+    every side's edge moved by an offset that grows with its own border
+    cell w (-0.45 + 0.07 w px: 0.24 px in on a cell of 3 px, 0.11 px out
+    on 8 px); one corner 5 px off. :func:`corner_scales` finds the two
+    noises' ratio (6) within 15% (the narrow corners' noise from a few
+    hundred redundant coordinates: a relative standard error of 4%, so
+    the ratio's 99.9% spread is about +-13%), moves the corners within
+    0.08 px RMS of where the true offsets move them on the narrow markers
+    and 0.01 px on the wide (3 standard errors of a corner's move, 1.4
+    times its offset's: the narrow corners spread over four groups of
+    88-204, 0.3 / sqrt(2 n) = 0.015-0.023 px each; the wide ones over two
+    of 208 and 560, 0.05 / sqrt(2 n) = 0.0015-0.0025 px), drops the blunder's
+    marker alone, and gives scales of RMS 1."""
     world = image_world(1)
     cam, markers = world.setup.rig.cameras[0], world.setup.markers
     X = markers.points()
@@ -162,21 +167,23 @@ def test_corner_noise_groups_shifts_and_blunders_from_the_rigid_object():
     poses = [transform(rng.uniform(-20, 20, 3) + [0, 0, 160],
                        Rotation.random(random_state=rng).as_quat()) for _ in range(60)]
     exact = np.array([[cam.project(X @ T[:3, :3].T + T[:3, 3])[0]] for T in poses])
-    narrow = np.arange(24) >= 12
-    cells = np.where(narrow, 1.0, 8.0) * np.ones((60, 1, 24))
-    sigma = np.where(narrow, 0.3, 0.05)[:, None]
-    offset = np.where(narrow, -0.4, 0.1)[:, None]
-    pixels = exact + sigma * rng.standard_normal(exact.shape) + offset * edge_directions(exact)
+    cells = np.repeat([[[cell_widths(q, markers.cells).min() for q in e.reshape(-1, 4, 2)]]
+                       for e in exact[:, 0]], 4, axis=-1)
+    narrow = cells < 4.4
+    noise = np.where(narrow, 0.3, 0.05)[..., None] * rng.standard_normal(exact.shape)
+    truth = np.concatenate([-0.45 + 0.07 * np.array(WIDTHS), np.full(6, 0.07)])
+    pixels = exact + noise + np.einsum("...od,o->...d", _offset_columns(exact, cells), truth)
     pixels[7, 0, 2] += [5.0, 0.0]
+    pixels[cells < 0.5] = np.nan                # seen edge-on: no detector finds them
     moved, scale = corner_scales(world.setup.rig, X, pixels, cells)
     kept = np.isfinite(moved[..., 0])
-    assert not kept[7, 0, :4].any() and kept.sum() == kept.size - 4
-    ratio = np.nanmean(scale[..., narrow]) / np.nanmean(scale[..., ~narrow])
-    assert abs(ratio / 6 - 1) < 0.1, ratio
-    d = edge_directions(pixels)
-    found = np.sum((pixels - moved) * d, axis=-1) / np.sum(d * d, axis=-1)
-    assert np.allclose(found[kept & narrow], np.nanmean(found[..., narrow]))
-    assert abs(np.nanmean(found[..., narrow]) + 0.4) < 0.02 \
-        and abs(np.nanmean(found[..., ~narrow]) - 0.1) < 0.006, \
-        (np.nanmean(found[..., narrow]), np.nanmean(found[..., ~narrow]))
+    assert not kept[7, 0, :4].any() and kept.sum() == (cells >= 0.5).sum() - 4
+    ratio = np.nanmean(scale[narrow]) / np.nanmean(scale[~narrow])
+    assert abs(ratio / 6 - 1) < 0.15, ratio
+    # the truth's offsets through the same (noisy) corners' geometry
+    ideal = pixels - np.einsum("...od,o->...d", _offset_columns(pixels, cells), truth)
+    left = np.linalg.norm(moved - ideal, axis=-1)
+    assert np.sqrt(np.nanmean(left[narrow] ** 2)) < 0.08 \
+        and np.sqrt(np.nanmean(left[~narrow] ** 2)) < 0.01, \
+        (np.sqrt(np.nanmean(left[narrow] ** 2)), np.sqrt(np.nanmean(left[~narrow] ** 2)))
     assert abs(np.sqrt(np.mean(scale[kept] ** 2)) - 1) < 1e-12

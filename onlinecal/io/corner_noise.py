@@ -22,15 +22,16 @@ camera's distortion, each group at its noise), and
   residual, so below the floor the residuals do not tell how accurate
   a corner is. A group with less redundancy than ``MIN_REDUNDANCY``
   takes the noise of the nearest group with enough;
-- a group's shift is an offset of every marker side's edge along its
-  outward normal (the detector's shrinking of a marker, a print's ink
-  bleed, a display gamma's asymmetric edge), which moves corner j by
-  the offset times ``edge_directions``: the vector whose components
-  along the normals of the two sides meeting at j are both one. The
-  offsets of all groups are fitted jointly with every image's pose (the
-  poses eliminated image by image: Gauss-Newton on the Schur
-  complement). A common offset is not a change of depth: it scales each
-  marker about its own centre, not the object about the camera;
+- the shift is an offset of each marker side's edge along its outward
+  normal (the detector's shrinking of a marker, a print's ink bleed, a
+  display gamma's asymmetric edge), linear in the side's own border
+  cell within each group (:func:`_offset_columns`); corner j moves by
+  the offsets of the two sides meeting at it through the inverse of
+  their normals (``edge_directions`` for equal offsets). The offsets'
+  coefficients are fitted jointly with every image's pose (the poses
+  eliminated image by image: Gauss-Newton on the Schur complement). A
+  common offset is not a change of depth: it scales each marker about
+  its own centre, not the object about the camera;
 - a corner whose squared studentised residual (over its group's noise
   and one less its leverage) exceeds ``BLUNDER`` is a blunder (another
   edge, a marker's sides refitted wrong: errors come a marker at a
@@ -54,6 +55,7 @@ from scipy.stats import chi2
 
 from ..model.cameras import CameraRig
 from ..numerics.rotations import skew
+from .corners import MIN_REACH
 
 __all__ = ["BINS", "FLOOR", "corner_scales", "edge_directions"]
 
@@ -61,8 +63,11 @@ __all__ = ["BINS", "FLOOR", "corner_scales", "edge_directions"]
 #: offset is given at (its offset changes linearly with the width)
 BINS = (1.5, 2.2, 3.0, 4.4, 6.0)
 WIDTHS = (1.0, 1.85, 2.6, 3.7, 5.2, 8.0)
+#: the narrowest border cell (pixels) whose marker the sides' refit takes
+#: (:mod:`.corners`: a profile of MIN_REACH is 0.45 of the cell)
+OWN_CORNERS = MIN_REACH / 0.45
 #: the least noise a group is given, pixels (module doc; docs/accuracy.md)
-FLOOR = 0.01
+FLOOR = 0.005
 #: the least redundancy (coordinates less their share of the poses) of a group with a noise
 MIN_REDUNDANCY = 20.0
 #: a corner's squared studentised residual beyond this (5 of its sigmas; a
@@ -87,7 +92,7 @@ def corner_scales(rig: CameraRig, object_points, pixels, cells):
     blunder, and their scales (N, C, P; module doc), NaN where no corner is."""
     found = np.all(np.isfinite(pixels), axis=-1)
     group = np.digitize(np.nan_to_num(cells), BINS)
-    per = _offset_columns(pixels, cells, group)
+    per = _offset_columns(pixels, cells)
     kept, poses = found.copy(), {}
     sigma, offsets = np.ones(len(BINS) + 1), np.zeros(per.shape[-2])
     for _ in range(ITERATIONS):
@@ -122,15 +127,31 @@ def corner_scales(rig: CameraRig, object_points, pixels, cells):
     return moved, scale / rms
 
 
-def _offset_columns(pixels, cells, group) -> np.ndarray:
-    """(..., P, 2 G, 2) each corner's displacement per pixel of its
-    group's edge offset at the group's middle width ``WIDTHS`` and per
-    pixel of offset per pixel of border cell beyond it
-    (:func:`edge_directions`; G groups)."""
-    one = group[..., None] == np.arange(len(BINS) + 1)
-    beyond = np.nan_to_num(cells)[..., None] - np.array(WIDTHS)
-    return np.nan_to_num(edge_directions(pixels))[..., None, :] \
-        * np.concatenate([one, one * beyond], axis=-1)[..., None]
+def _offset_columns(pixels, cells) -> np.ndarray:
+    """(..., P, 2 G, 2) each corner's displacement per pixel of edge offset
+    of each group (G groups) at its middle width ``WIDTHS``, and per pixel
+    of offset per pixel of border cell beyond it: each side of a marker
+    has the offset of its own border cell's group and width (the sides of
+    a marker seen at an angle differ; all four a marker's narrowest under
+    ``OWN_CORNERS``, whose corners are the detector's), and a corner moves
+    by the offsets of the two sides meeting at it (:func:`edge_directions`)."""
+    q = pixels.reshape(pixels.shape[:-2] + (-1, 4, 2))
+    inverse, n = _edge_inverse(q)
+    # each side's extent across (the nearer of the other two corners), scaled
+    # so that the narrowest side's is the marker's border cell ``cells``
+    extent = np.minimum(np.abs(np.sum((np.roll(q, -2, axis=-2) - q) * n, axis=-1)),
+                        np.abs(np.sum((np.roll(q, -3, axis=-2) - q) * n, axis=-1)))
+    narrowest = np.nan_to_num(cells.reshape(extent.shape)[..., :1])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        width = np.nan_to_num(narrowest * extent / extent.min(axis=-1, keepdims=True))
+    # a marker the sides' refit refuses keeps the detector's corners, whose
+    # shift follows its narrowest cell
+    width = np.where(narrowest < OWN_CORNERS, narrowest, width)
+    one = np.digitize(width, BINS)[..., None] == np.arange(len(BINS) + 1)
+    side = np.concatenate([one, one * (width[..., None] - np.array(WIDTHS))], axis=-1)
+    both = np.stack([np.roll(side, 1, axis=-2), side], axis=-2)     # sides j - 1 and j
+    D = np.einsum("...ab,...bp->...pa", np.nan_to_num(inverse), both)
+    return D.reshape(pixels.shape[:-1] + D.shape[-2:])
 
 
 def edge_directions(pixels) -> np.ndarray:
@@ -140,19 +161,30 @@ def edge_directions(pixels) -> np.ndarray:
     n2 . d = 1`` (``n1 + n2`` for a square), at most ``EDGE_LIMIT`` long
     (a corner of an interior angle under 39 degrees, a marker seen nearly
     edge-on, whose tip blur erodes rather than moves)."""
-    q = pixels.reshape(pixels.shape[:-2] + (-1, 4, 2))
+    inverse, _ = _edge_inverse(pixels.reshape(pixels.shape[:-2] + (-1, 4, 2)))
+    return inverse.sum(axis=-1).reshape(pixels.shape)
+
+
+def _edge_inverse(q):
+    """``(inverse (..., 4, 2, 2), normals (..., 4, 2))`` of markers with
+    corners ``q`` (..., 4, 2): the outward unit normal of each side j (from
+    corner j to j + 1) and, per corner j, the map from the offsets of
+    sides j - 1 and j to its displacement (``[n_{j-1}; n_j]`` inverted),
+    scaled so that equal offsets move it at most ``EDGE_LIMIT``."""
     centre = q.mean(axis=-2, keepdims=True)
-    side = np.roll(q, -1, axis=-2) - q                  # side j: corner j -> j + 1
+    side = np.roll(q, -1, axis=-2) - q
     n = np.stack([-side[..., 1], side[..., 0]], axis=-1)
     with np.errstate(invalid="ignore", divide="ignore"):
         n /= np.linalg.norm(n, axis=-1, keepdims=True)
         n *= np.sign(np.sum(n * (q + 0.5 * side - centre), axis=-1, keepdims=True))
-        N = np.stack([np.roll(n, 1, axis=-2), n], axis=-2)     # sides j - 1 and j
+        N = np.stack([np.roll(n, 1, axis=-2), n], axis=-2)
         det = N[..., 0, 0] * N[..., 1, 1] - N[..., 0, 1] * N[..., 1, 0]
-        d = np.stack([N[..., 1, 1] - N[..., 0, 1], N[..., 0, 0] - N[..., 1, 0]],
-                     axis=-1) / det[..., None]
-        d *= np.minimum(1.0, EDGE_LIMIT / np.linalg.norm(d, axis=-1, keepdims=True))
-    return d.reshape(pixels.shape)
+        inverse = np.stack([np.stack([N[..., 1, 1], -N[..., 0, 1]], axis=-1),
+                            np.stack([-N[..., 1, 0], N[..., 0, 0]], axis=-1)],
+                           axis=-2) / det[..., None, None]
+        d = np.linalg.norm(inverse.sum(axis=-1), axis=-1)
+        inverse *= np.minimum(1.0, EDGE_LIMIT / d)[..., None, None]
+    return inverse, n
 
 
 def _screened(cam, X, uv, w, pose, marker):
