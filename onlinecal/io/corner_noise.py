@@ -1,7 +1,7 @@
 """Each tracked corner's noise relative to the others' (a log's
 ``pixel_scale``), its detector's shift and its blunders, estimated from
 the corners themselves, so that what the log claims holds on images of
-any making (docs/model.md "Corners of different noise").
+any making (docs/model.md "Where the scales come from").
 
 A corner's error grows as its marker's border cell narrows in the image
 (a marker seen small or at a steep angle): its sides' profiles are
@@ -66,7 +66,7 @@ WIDTHS = (1.0, 1.85, 2.6, 3.7, 5.2, 8.0)
 #: the narrowest border cell (pixels) whose marker the sides' refit takes
 #: (:mod:`.corners`: a profile of MIN_REACH is 0.45 of the cell)
 OWN_CORNERS = MIN_REACH / 0.45
-#: the least noise a group is given, pixels (module doc; docs/accuracy.md)
+#: the least noise a group is given, pixels (module doc; docs/model.md)
 FLOOR = 0.005
 #: the least redundancy (coordinates less their share of the poses) of a group with a noise
 MIN_REDUNDANCY = 20.0
