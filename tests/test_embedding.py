@@ -193,17 +193,17 @@ def test_bench_command_reports_every_row(capsys):
     """``onlinecal bench`` (tiny: 20 frames, one robot, no batch) prints the
     latency row with its floor ratio and says two_stage is unavailable if so."""
     from onlinecal.cli import main
-    from onlinecal_sim.latency import estimator_available
+    from onlinecal_sim.latency import WARMUP, estimator_available
     assert main(["bench", "--frames", "20", "--runs", "1", "--robots", "paper_arm",
                  "--batch-sizes", "", "--vis-frames", "30", "--idle-ms", "0.1"]) == 0
     out = capsys.readouterr().out
     row = next(line for line in out.splitlines() if "paper_arm" in line and " full " in line)
     median, p99, ratio = float(row.split()[3]), float(row.split()[4]), float(row.split()[8])
     assert 0 < median <= p99 and ratio > 0
-    # the whole run from frame 0 (60 warm-up + 20 timed frames): its slowest
-    # step bounds every other figure, and falls on one of its frames
+    # the whole run from frame 0 (WARMUP warm-up + 20 timed frames): its
+    # slowest step bounds every other figure, and falls on one of its frames
     run_max, frame, over, run_p99 = (float(v) for v in row.split()[9:13])
-    assert run_max >= p99 and run_max >= run_p99 > 0 and over >= 1 and 0 <= frame < 80
+    assert run_max >= p99 and run_max >= run_p99 > 0 and over >= 1 and 0 <= frame < WARMUP + 20
     two = next(line for line in out.splitlines() if "two_stage" in line)
     assert ("not available" in two) != estimator_available("two_stage")
     assert "visualisation overhead per step" in out
