@@ -50,7 +50,7 @@ from ...numerics.spd import SPDFactor
 from .. import ekf_kernels, identifiability
 from ..contract import StepResult
 from ..ekf_kernels import gated_update, pin_axis_gauge, predict_covariance
-from ..frame_check import check_frame, check_frame_pose, pose_residuals
+from ..frame_check import ReferencePoseTest, check_frame, check_frame_pose, pose_residuals
 from ..gating import gate_frame, threshold
 from ..identifiability import Identifiability
 from . import initialisation, window_fit
@@ -148,9 +148,9 @@ class FullInformationFilter:
         # load (or compile) every kernel now, not in a control loop's first frames
         with announce_compile("full estimator", "about 20 s"):
             self._workspace = factor.workspace(self.params)
-            #: the pose test's model: the factor's compiled one, or None for
-            #: the reference model's (``frame_check``)
-            self._pose_test = factor.pose_test(self._workspace)
+            #: the pose test's model: the factor's compiled one, or the
+            #: reference model's (``frame_check``), built once
+            self._pose_test = factor.pose_test(self._workspace) or ReferencePoseTest(setup)
             load_kernels(ekf_kernels, identifiability, window_fit, initialisation)
             self.layout.propagate(np.eye(3), np.zeros(self.layout.dim), 0.0, 1.0)
         self._set_active(self.active)
