@@ -144,7 +144,7 @@ def test_estimate_reports_stage_and_frames():
     """The first fit starts once ``START_SHARE`` of the 10 identification
     frames are buffered and is spread over the next steps (``deferred``
     meanwhile); the filter runs from the step it ends, by the 15th frame."""
-    from onlinecal.estimators.full.filter import MIN_START, START_SHARE
+    from onlinecal.estimators.full.schedule import MIN_START, START_SHARE
     world = build_world(Scenario())
     cal = oc.Calibrator(world.setup)
     from onlinecal_sim import stream

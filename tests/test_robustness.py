@@ -545,7 +545,7 @@ def test_a_stream_the_model_cannot_explain_ends_the_early_window():
     DEFER_FACTOR x refit_until frames; from then on those frames are
     rejected and the health watch reports the filter inconsistent, not a
     silent "ok". Without the offset the same recording is all used."""
-    from onlinecal.estimators.full.filter import DEFER_FACTOR
+    from onlinecal.estimators.full.schedule import DEFER_FACTOR
     from onlinecal_sim.recording import record
     for offset in (0.0, 0.03):
         rec = record(Config().scenario, 200, time_offset=offset)

@@ -119,12 +119,8 @@ def test_every_step_relinearises_at_most_the_budget_and_fits_end(monkeypatch):
     steps (deterministic: a count, not a time)."""
     import dataclasses
 
-    from onlinecal.estimators.full.filter import (
-        POSE_TEST_UNITS,
-        REFIT_SHARE,
-        REFIT_START_UNITS,
-        UPDATE_UNITS,
-    )
+    from onlinecal.estimators.full.schedule import REFIT_SHARE
+    from onlinecal.estimators.work_units import POSE_TEST_UNITS, REFIT_START_UNITS, UPDATE_UNITS
     from onlinecal.factors.stereo_workspace import FrameWorkspace
     from onlinecal.model.config import Config
     world = build_world(Config().scenario)

@@ -21,7 +21,7 @@ import numpy as np
 
 from ..errors import ConfigError
 from ..model.config import FilterConfig
-from ..model.dynamics import MotionLayout
+from ..model.dynamics import MotionLayout, MotionPoint
 from ..model.measurement import predict_images
 from ..model.parameters import ParameterSet
 from ..model.reconstruction import pnp_pose
@@ -203,12 +203,12 @@ class PixelWorkspace:
             status = NON_FINITE
         return y, H, seen, status
 
-    def fit_rows(self, layout: MotionLayout, R, x, t: float, s: Sample, errors, columns, use,
-                 sigma: float, A, g):
+    def fit_rows(self, layout: MotionLayout, point: MotionPoint, s: Sample, errors, columns,
+                 use, sigma: float, normal):
         """:meth:`.stereo_workspace.FrameWorkspace.fit_rows` for pixel cameras: the
-        motion propagated to ``s``, its rows (:meth:`innovation`) whitened by
-        ``sigma`` into ``A``, ``g``."""
-        Rk, xk, F = layout.propagate(R, x, t, s.t - t)
+        motion ``point`` propagated to ``s``, its rows (:meth:`innovation`)
+        whitened by ``sigma`` into ``normal = (A, g)``."""
+        Rk, xk, F = layout.propagate(point.R, point.x, point.t, s.t - point.t)
         y, H, _, _ = self.innovation(Rk, xk[layout.p], s, errors, columns, use, 6,
                                      6 + columns.size)
-        return whitened(y, H, np.ascontiguousarray(F[:6, :]), sigma, A, g)
+        return whitened(y, H, np.ascontiguousarray(F[:6, :]), sigma, *normal)

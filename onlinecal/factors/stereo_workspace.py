@@ -27,7 +27,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from ..model.dynamics import MotionLayout, propagate_state
+from ..model.dynamics import MotionLayout, MotionPoint, propagate_state
 from ..model.parameters import ParameterSet
 from ..model.setup import Setup
 from ..numerics.codes import BEHIND, NON_FINITE
@@ -312,15 +312,17 @@ class FrameWorkspace:
         uv, depth, H = self._predict(R, p, s.q, errors, columns, offset, width)
         return _innovation(uv, depth, H, s.uv_left, s.uv_right, use)
 
-    def fit_rows(self, layout: MotionLayout, R, x, t: float, s, errors, columns, use,
-                 sigma: float, A, g):
+    def fit_rows(self, layout: MotionLayout, point: MotionPoint, s, errors, columns, use,
+                 sigma: float, normal):
         """A window fit's rows of frame ``s`` (:mod:`.window_fit`): the
-        motion ``(R, x)`` at ``t`` propagated to the frame, its innovation
-        over the points in ``use`` whitened by ``sigma``, with the Jacobian
-        over that motion and the errors ``columns``; ``(r, J)``, their
-        normal equations added to ``A``, ``g`` (:func:`whitened`). One
+        motion ``point`` propagated to the frame, its innovation over the
+        points in ``use`` whitened by ``sigma``, with the Jacobian over that
+        motion and the errors ``columns``; ``(r, J)``, their normal
+        equations added to ``normal = (A, g)`` (:func:`whitened`). One
         compiled call a frame."""
         mount, jacobian = self._mount_with(errors)
+        R, x, t = point.R, point.x, point.t
+        A, g = normal
         return _fit_rows(_c(R), _c(x), float(t), float(s.t - t), layout.rotating, layout.precessing,
                          int(layout.degree), self._dh, s.q, errors, mount, jacobian, self._W,
                          self._w, self._points, self._focal_length, columns, self._F,

@@ -4,7 +4,8 @@ angular velocity from their averaged relative rotations (never the -omega
 local minimum; for precession, a least-squares split of each relative rate
 into the space and body rates), then the rotation-centre lever and the translation
 polynomial from a linear least-squares fit of the positions (the structure
-of Kay's eq. (38))."""
+of Kay's eq. (38)); with an estimated image noise, the buffered frames
+screened at their robust noise first."""
 
 from __future__ import annotations
 
@@ -14,11 +15,15 @@ import numpy as np
 from numba import njit
 
 from ...model.dynamics import MotionLayout, MotionPoint
+from ...model.noise import NoiseModel
 from ...numerics.finite import non_finite
 from ...numerics.kernel_cache import loads_kernels
 from ...numerics.rotations import exp_vector, log_vector
+from ..frame_check import check_frame_pose, pose_residuals
+from ..gating import threshold
+from .variance import robust_sigma
 
-__all__ = ["initial_motion"]
+__all__ = ["initial_motion", "screen_at_robust_noise"]
 
 
 def initial_motion(layout: MotionLayout, poses: Sequence[np.ndarray], times) -> MotionPoint:
@@ -43,6 +48,33 @@ def initial_motion(layout: MotionLayout, poses: Sequence[np.ndarray], times) -> 
             x[layout.b(i)] = sol[3 * i:3 * i + 3]
     R, x, _ = layout.propagate(T[0, :3, :3], x, t[0], t[-1] - t[0])
     return MotionPoint(t[-1], R, x)
+
+
+def screen_at_robust_noise(setup, window, poses, gate_probability: float, pose_test):
+    """``(noise, window, poses)`` at the first fit's start with an estimated
+    noise: the robust noise of the buffered frames' pose-test residuals
+    (:func:`.variance.robust_sigma`), and each frame's pose test again at
+    it (``pose_test``, ``frame_check.check_frame_pose``): the points and
+    frames it rejects leave the window. None (nothing changes) when there
+    is no robust noise or it would leave fewer than two frames."""
+    res = [pose_residuals(setup, s, T) for s, T in zip(window, poses)]
+    sigma = robust_sigma(res, 6)
+    if sigma is None:
+        return None
+    noise = NoiseModel(sigma, estimated=True)
+    kept = []
+    for s, T, r in zip(window, poses, res):
+        # the pose fit does not depend on the noise: a frame within the
+        # gate at the new noise stays as it is, only one beyond it is tested
+        if r @ r <= sigma ** 2 * threshold(r.size - 6, gate_probability):
+            kept.append((s, T))
+            continue
+        c, reason, _, pose = check_frame_pose(setup, s, gate_probability, noise, pose_test)
+        if reason is None:
+            kept.append((c, pose))
+    if len(kept) < 2:
+        return None
+    return noise, [c for c, _ in kept], [pose for _, pose in kept]
 
 
 @njit(cache=True, error_model="numpy", nogil=True)

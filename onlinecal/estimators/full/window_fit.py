@@ -4,8 +4,7 @@ the data alone.
 
 The fit is Gauss-Newton over the window's frames: the motion state at a
 reference time ``t`` (attitude as a left error around ``R``) and the
-estimated link errors, with the priors of
-:meth:`..full.filter.FullInformationFilter._fit_priors`. A pass relinearises
+estimated link errors, with the priors of :func:`.priors.fit_priors`. A pass relinearises
 every frame of the window at the current iterate (one compiled kinematics
 pass and one propagation per frame,
 :meth:`onlinecal.factors.stereo_workspace.FrameWorkspace.innovation`) and sums the normal
@@ -43,19 +42,23 @@ again for the frames that keep arriving.
 
 A fit is a value: :meth:`WindowFit.advance` returns a new one, so the
 calibrator's undo of a rejected step also undoes its work
-(:mod:`onlinecal.estimators.contract`), and :meth:`WindowFit.state` is a
-checkpoint's record of it.
+(:mod:`onlinecal.estimators.contract`), and :func:`fit_record` is a
+checkpoint's record of it. What it reads of its filter is a
+:class:`FitModel`, constant over the run.
 """
 
 from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
 from ...factors.stereo_workspace import whitened
-from ...model.dynamics import MotionPoint
+from ...model.config import FilterConfig
+from ...model.dynamics import MotionLayout, MotionPoint
+from ...model.parameters import ParameterSet
 from ...numerics import spd
 from ...numerics.kernel_cache import load_kernels, loads_kernels
 from ...numerics.rotations import exp_so3, log_so3
@@ -64,11 +67,18 @@ from ..batch import gauge
 from ..contract import evolved
 from ..frame_check import deletion_drops, verdict_of
 from ..identifiability import Identifiability, fold_rows
+from ..work_units import (
+    DROPS_UNITS,
+    JOINED_UNITS,
+    RANK_FRAME_UNITS,
+    RANK_UNITS,
+    SOLVE_UNITS,
+    VERDICT_UNITS,
+)
 from .variance import fit_component, sigma_of
 
-__all__ = ["DROPS_UNITS", "JOINED_UNITS", "MAX_PASSES", "RANK_FRAME_UNITS", "RANK_UNITS",
-           "SCREEN_FRAMES", "SIGMA_PASSES", "SIGMA_TOL", "SOLVE_UNITS", "STEP_SIGMAS",
-           "VERDICT_UNITS", "WindowFit"]
+__all__ = ["MAX_PASSES", "SCREEN_FRAMES", "SIGMA_PASSES", "SIGMA_TOL", "STEP_SIGMAS",
+           "FitModel", "WindowFit", "fit_from_record", "fit_record"]
 
 #: a fit ends when its step is below this many of its 1-sigmas in every column
 STEP_SIGMAS = 0.5
@@ -80,19 +90,22 @@ SHRINK, BACKTRACKS = 0.25, 4
 #: new value, at most ``SIGMA_PASSES`` times per fit (its sampling spread
 #: over a window of m coordinates is ``1 / sqrt(2 m)``: 8% at 80)
 SIGMA_TOL, SIGMA_PASSES = 0.02, 3
+#: frames whose deletion diagnostics are one piece of the screening
+SCREEN_FRAMES = 8
 
-#: the pieces of a fit besides its frames, in frames' relinearisations
-#: (what each costs against one, on every built-in arm): a frame of a pass
-#: with the rank test (its rows also folded into the stacked Jacobian's
-#: triangular factor, :func:`..identifiability.fold_rows`), the rank test
-#: at that pass's end (a compiled Gram-Schmidt sweep of the factor), the
-#: solve that ends a pass (the information matrix inverted)
-RANK_FRAME_UNITS, RANK_UNITS, SOLVE_UNITS = 2, 11, 6
-#: the screening of an ended fit: the deletion diagnostics of
-#: ``SCREEN_FRAMES`` frames a piece (``DROPS_UNITS``), then its verdict
-#: (``VERDICT_UNITS``); a frame that joins the fit during its screening
-#: (its relinearisation and its deletion drop, ``JOINED_UNITS``)
-SCREEN_FRAMES, DROPS_UNITS, VERDICT_UNITS, JOINED_UNITS = 8, 5, 3, 2
+
+class FitModel(NamedTuple):
+    """What a window fit reads of its filter, built once: the motion
+    ``layout``, the estimated ``params``, the ``[filter]`` config, the
+    factor's ``workspace`` (its ``fit_rows``), the mask of every object
+    point, and whether the image noise is estimated."""
+
+    layout: MotionLayout
+    params: ParameterSet
+    cfg: FilterConfig
+    workspace: object
+    every_point: np.ndarray
+    estimated: bool
 
 
 @dataclass(frozen=True, eq=False)
@@ -160,20 +173,20 @@ class WindowFit:
     capped: bool = False
 
     @classmethod
-    def begin(cls, filt, ref: MotionPoint, e0, active, rank: bool, screen: bool = True,
-              end: int | None = None) -> WindowFit:
-        """A fit of ``filt``'s window started at ``(ref, e0)`` over the
-        parameters ``active`` (:meth:`..full.filter.FullInformationFilter._fit_priors`),
-        its first pass over the first ``end`` frames (default: the window
-        now; more: the pass waits for the frames still to come)."""
-        cols, prior, offset = filt._fit_priors(ref, e0, active)
-        end = len(filt._window) if end is None else max(end, len(filt._window))
+    def begin(cls, ref: MotionPoint, e0, priors, sigma: float, rank: bool, screen: bool,
+              end: int) -> WindowFit:
+        """A fit started at ``(ref, e0)`` with the ``priors`` ``(cols, prior,
+        offset)`` (:func:`.priors.fit_priors`), whitened by the image noise
+        ``sigma``, its first pass over the window's first ``end`` frames
+        (more than the window holds: the pass waits for the frames still
+        to come)."""
+        cols, prior, offset = priors
         return cls(ref.t, ref.R, ref.x, e0, cols, prior, offset, ref.R, ref.x, e0, rank, screen,
-                   end=end, sigma=filt.noise.sigma)
+                   end=end, sigma=sigma)
 
     # -- one step's work -----------------------------------------------------
 
-    def advance(self, filt, window, budget: int, spent: int = 0):
+    def advance(self, model: FitModel, window, budget: int, spent: int = 0):
         """``(fit, outcome)`` after this step's share of the work: the fit
         going on (outcome None), or None and the outcome: ``(kept, point,
         errors, cov, active, ident, variance, capped)`` (the window without
@@ -208,12 +221,12 @@ class WindowFit:
                     room, forced = 1, False
                 take = pending[:room]
                 complete = len(take) == len(pending)
-                job = job._linearise(filt, window, take, end if complete else take[-1] + 1)
+                job = job._linearise(model, window, take, end if complete else take[-1] + 1)
                 spent += per * len(take)
                 if not complete:
                     return evolved(job, waited=False), None
                 continue
-            units, piece = job._piece(filt, window)
+            units, piece = job._piece(model, window)
             if spent + units > budget and not forced:
                 return evolved(job, waited=True), None
             job, outcome = piece()
@@ -221,7 +234,7 @@ class WindowFit:
             if job is None:
                 return None, outcome
 
-    def _piece(self, filt, window):
+    def _piece(self, model: FitModel, window):
         """``(units, run)``: the fit's next piece once its pass has every
         frame, ``run()`` giving ``(fit, outcome)`` as :meth:`advance`: the
         rank test of the first pass, the pass's solve (:meth:`_end_pass`),
@@ -230,30 +243,31 @@ class WindowFit:
         verdict (:meth:`_ended`; with a solve again when frames joined
         meanwhile)."""
         if self.rank:
-            return RANK_UNITS, lambda: (self._rank_tested(filt), None)
+            return RANK_UNITS, lambda: (self._rank_tested(model), None)
         if self.solved is None:
-            return SOLVE_UNITS, lambda: self._end_pass(filt, window)
+            return SOLVE_UNITS, lambda: self._end_pass(model, window)
         if len(self.drops) < self.solved[3]:
             return DROPS_UNITS, lambda: (self._with_drops(), None)
         units = VERDICT_UNITS + (SOLVE_UNITS if len(self.res) > self.solved[3] else 0)
-        return units, lambda: self._ended(filt, window)
+        return units, lambda: self._ended(model, window)
 
-    def _linearise(self, filt, window, frames, done: int) -> WindowFit:
+    def _linearise(self, model: FitModel, window, frames, done: int) -> WindowFit:
         """This pass with ``frames`` (window indices) added."""
         if not frames and done == self.done:
             return self
-        m = filt.layout.dim
+        m = model.layout.dim
         links = self.cols[m:] - m
         # fresh arrays, summed into in place (this fit's, never an earlier one's)
         A = np.zeros((self.cols.size,) * 2) if self.A is None else self.A.copy()
         g = np.zeros(self.cols.size) if self.g is None else self.g.copy()
         res, jac, costs = list(self.res), list(self.jac), list(self.costs)
         joined, tri = list(self.joined), self.tri
+        point = MotionPoint(self.t, self.R, self.x)
         for k in frames:
             # a frame's whitened residual and Jacobian over the motion at t
             # and the links, their normal equations added to A, g
-            r, J = filt._workspace.fit_rows(filt.layout, self.R, self.x, self.t, window[k],
-                                            self.e, links, filt._every_point, self.sigma, A, g)
+            r, J = model.workspace.fit_rows(model.layout, point, window[k], self.e, links,
+                                            model.every_point, self.sigma, (A, g))
             res.append(r)
             jac.append(J)
             costs.append(float(r @ r))
@@ -273,7 +287,7 @@ class WindowFit:
         full[:3] = log_so3(self.R @ self.R0.T)
         return full[np.concatenate([np.arange(m), self.cols[m:]])]
 
-    def _end_pass(self, filt, window):
+    def _end_pass(self, model: FitModel, window):
         """A pass over every frame is summed (its rank test done): accept or
         backtrack, then the next pass; the final pass is solved, its
         screening the next pieces (unless the fit is not screened: then it
@@ -291,7 +305,7 @@ class WindowFit:
         cov, step = job._solution(prior_res)
         if job.end is None:
             job = evolved(job, solved=(cov, step, prior_res, len(job.res)))
-            return job._ended(filt, window) if not job.screen else (job, None)
+            return job._ended(model, window) if not job.screen else (job, None)
         accepted = (job.R, job.x, job.e, step, len(job.costs), cost)
         converged = np.max(np.abs(step) / np.sqrt(np.diag(cov))) < STEP_SIGMAS
         capped = not converged and job.passes + 2 >= MAX_PASSES
@@ -323,43 +337,34 @@ class WindowFit:
         return evolved(self, drops=self.drops + tuple(drops.tolist()),
                        sumsq=self.sumsq + sum(float(r @ r) for r in res))
 
-    def _moved(self, R, x, e, d):
-        """The iterate ``(R, x, e)`` moved by ``d`` over ``cols``."""
-        m = x.size
-        x = x + d[:m]
-        R, x[:3] = exp_so3(x[:3]) @ R, 0.0
-        e = e.copy()
-        e[self.cols[m:] - m] += d[m:]
-        return R, x, e
-
     def _retry(self, acc, fraction: float, backtracks: int, final: bool) -> WindowFit:
         """A new pass at the accepted iterate moved by ``fraction`` of its
         step, over the fit's frames (``final``: over every frame up to the
         current one)."""
-        R, x, e = self._moved(*acc[:3], fraction * acc[3])
+        R, x, e = _moved(self.cols, *acc[:3], fraction * acc[3])
         return evolved(self, R=R, x=x, e=e, passes=self.passes + 1,
                        backtracks=backtracks, end=None if final else self.end,
                        done=0, A=None, g=None, res=(), jac=(),
                        costs=(), solved=None, drops=(), sumsq=0.0, joined=())
 
-    def _rank_tested(self, filt) -> WindowFit:
+    def _rank_tested(self, model: FitModel) -> WindowFit:
         """The first pass's rank test (every parameter, at the start): the
         gauge the ended fit gives the filter, and this pass reduced to the
         identifiable columns."""
-        m, f = filt.layout.dim, filt
+        m, f = model.layout.dim, model
         # on the triangular factor of the stacked Jacobian, folded in a
         # frame at a time (J = Q R with Q orthonormal, so every column's
         # residual ratio is the same, over as many rows as columns)
         ident = gauge(self.tri, f.layout, f.params, f.cfg.identifiability_threshold,
                       f.cfg.time_offset_std)
-        active = np.array([i for i, n in enumerate(f.names) if ident.identifiable[n]])
+        active = np.array([i for i, n in enumerate(f.params.names) if ident.identifiable[n]])
         keep = np.concatenate([np.arange(m), m + active])
         return evolved(
             self, rank=False, ident=ident, tri=None, cols=self.cols[keep], prior=self.prior[keep],
             offset=self.offset[keep], A=self.A[np.ix_(keep, keep)], g=self.g[keep],
             jac=tuple(J[:, keep] for J in self.jac))
 
-    def _ended(self, filt, window):
+    def _ended(self, model: FitModel, window):
         """The ended fit, its last step applied (within ``STEP_SIGMAS`` of
         the linearisation point, where the model is linear to well below
         its 1-sigma), screened (the verdict of its drops,
@@ -368,14 +373,14 @@ class WindowFit:
         screening deletes. Frames that joined during the screening are in
         the solution: the normal equations solved again with them."""
         cov, step, prior_res, n = self.solved
-        R, x, e = self._moved(self.R, self.x, self.e, step)
+        R, x, e = _moved(self.cols, self.R, self.x, self.e, step)
         kept = [s for s in window if s.t not in self.excluded]
         verdict = "explained"
         if self.screen:
             prior_rows = prior_res + step / self.prior
             verdict = verdict_of([r.size for r in self.res],
                                  self.sumsq + sum(self.joined) + float(prior_rows @ prior_rows),
-                                 self.drops + self.joined, filt.cfg.gate_probability,
+                                 self.drops + self.joined, model.cfg.gate_probability,
                                  self.deleted)
         if verdict is None:
             return None, None
@@ -386,9 +391,9 @@ class WindowFit:
             return job._retry((R, x, e, np.zeros(self.cols.size)), 0.0, 0, False), None
         if len(self.res) > n:
             cov, step = self._solution(prior_res)
-            R, x, e = self._moved(self.R, self.x, self.e, step)
+            R, x, e = _moved(self.cols, self.R, self.x, self.e, step)
         variance = None
-        if filt.noise.estimated:
+        if model.estimated:
             variance = fit_component([r - J @ step for r, J in zip(self.res, self.jac)],
                                      self.sigma, self.A, cov)
             sigma = sigma_of(variance) or self.sigma
@@ -396,38 +401,42 @@ class WindowFit:
                 job = evolved(self, sigma=sigma, sigma_passes=self.sigma_passes + 1,
                               accepted=None)
                 return job._retry((R, x, e, np.zeros(self.cols.size)), 0.0, 0, True), None
-        L, now = filt.layout, window[-1].t
+        L, now = model.layout, window[-1].t
         R, x, F = L.propagate(R, x, self.t, now - self.t)
         T = np.eye(self.cols.size)
         T[:L.dim, :L.dim] = F
         return None, (kept, MotionPoint(now, R, x), e, T @ cov @ T.T, self.cols[L.dim:] - L.dim,
                       self.ident, variance, self.capped)
 
-    # -- checkpoint ---------------------------------------------------------
 
-    def state(self) -> dict:
-        """The fit as plain values and arrays (:meth:`from_state`)."""
-        st = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
-        st["excluded"] = list(self.excluded)
-        st["ident"] = None if self.ident is None else self.ident.plain()
-        st["accepted"] = None if self.accepted is None else list(self.accepted)
-        st["solved"] = None if self.solved is None else list(self.solved)
-        for k in ("res", "jac", "costs", "drops", "joined"):
-            st[k] = list(st[k])
-        return st
+def fit_record(fit: WindowFit) -> dict:
+    """A fit as plain values and arrays (:func:`fit_from_record`)."""
+    st = {f.name: getattr(fit, f.name) for f in dataclasses.fields(fit)}
+    st["ident"] = None if fit.ident is None else fit.ident.plain()
+    for k in ("excluded", "res", "jac", "costs", "drops", "joined", "accepted", "solved"):
+        st[k] = None if st[k] is None else list(st[k])
+    return st
 
-    @classmethod
-    def from_state(cls, st: dict) -> WindowFit:
-        st = dict(st)
-        for k in ("excluded", "res", "jac", "costs", "drops", "joined"):
-            if k in st:
-                st[k] = tuple(st[k])
-        for k in ("accepted", "solved"):
-            if st.get(k) is not None:
-                st[k] = tuple(st[k])
-        if st.get("ident") is not None:
-            st["ident"] = Identifiability.from_plain(st["ident"])
-        return cls(**st)
+
+def fit_from_record(st: dict) -> WindowFit:
+    """The fit :func:`fit_record` recorded."""
+    st = dict(st)
+    for k in ("excluded", "res", "jac", "costs", "drops", "joined", "accepted", "solved"):
+        if st.get(k) is not None:
+            st[k] = tuple(st[k])
+    if st.get("ident") is not None:
+        st["ident"] = Identifiability.from_plain(st["ident"])
+    return WindowFit(**st)
+
+
+def _moved(cols, R, x, e, d):
+    """The iterate ``(R, x, e)`` moved by ``d`` over ``cols``."""
+    m = x.size
+    x = x + d[:m]
+    R, x[:3] = exp_so3(x[:3]) @ R, 0.0
+    e = e.copy()
+    e[cols[m:] - m] += d[m:]
+    return R, x, e
 
 
 @loads_kernels

@@ -1,0 +1,53 @@
+"""The work units of ``[filter] step_budget``, one table for every estimator.
+
+A step's work is counted in units of one frame's relinearisation in a
+window fit of the full-information filter (one compiled call:
+propagation, kinematics, projection and the whitened normal equations,
+:meth:`onlinecal.factors.stereo_workspace.FrameWorkspace.fit_rows`). Each
+other piece of work that a step may do is charged what it costs against
+that unit, on every built-in arm; a piece starts only when its units fit
+in what the step has left (docs/model.md sections 6, 7 and 10, and
+docs/performance.md "The whole run, frame 0 on", which has the command
+that times every step against its budget).
+"""
+
+from __future__ import annotations
+
+__all__ = [
+    "DROPS_UNITS", "ITERATION_UNITS", "JOINED_UNITS", "POSE_TEST_UNITS", "RANK_FRAME_UNITS",
+    "RANK_UNITS", "REFIT_START_UNITS", "SOLVE_UNITS", "START_UNITS", "UPDATE_UNITS",
+    "VERDICT_UNITS",
+]
+
+# -- the full-information filter's own step (:mod:`.full.filter`), charged
+# before its window fit's share
+
+#: a frame's pose test while the early window is buffered
+#: (:mod:`onlinecal.factors.stereo_pose`)
+POSE_TEST_UNITS = 7
+#: a frame's compiled update (:func:`.ekf_kernels.gated_update`)
+UPDATE_UNITS = 3
+#: each iteration of an iterated update (numpy, :func:`.full.update.general_update`)
+ITERATION_UNITS = 6
+#: the start of a refit (its priors at the state now)
+REFIT_START_UNITS = 4
+#: the first fit's start (the motion from the buffered frames' poses, the priors)
+START_UNITS = 6
+
+# -- the pieces of a window fit besides its frames (:mod:`.full.window_fit`)
+
+#: a frame of a pass with the rank test (its rows also folded into the
+#: stacked Jacobian's triangular factor, :func:`.identifiability.fold_rows`)
+RANK_FRAME_UNITS = 2
+#: the rank test at that pass's end (a compiled Gram-Schmidt sweep of the factor)
+RANK_UNITS = 11
+#: the solve that ends a pass (the information matrix inverted)
+SOLVE_UNITS = 6
+#: the screening of an ended fit: the deletion diagnostics of
+#: ``window_fit.SCREEN_FRAMES`` frames (one piece)
+DROPS_UNITS = 5
+#: the screening's verdict
+VERDICT_UNITS = 3
+#: a frame that joins the fit during its screening (its relinearisation and
+#: its deletion drop)
+JOINED_UNITS = 2
