@@ -123,6 +123,40 @@ def test_checkpoint_restore_is_bit_identical():
         assert np.array_equal(ea.covariance, eb.covariance)
 
 
+def test_first_fit_is_spread_over_steps_and_restores_mid_fit(monkeypatch):
+    """The first fit runs ``DEVICE_STEP_UNITS`` of its pieces a step (the
+    steps say ``deferred``), ends with the fit :func:`fit_device` makes of
+    the same frames in one call, bit for bit, and a checkpoint taken while
+    it runs continues bit-identically (its pieces replayed)."""
+    from onlinecal.estimators.device.filter import DeviceFilter
+    from onlinecal.estimators.device.fit import fit_device
+    from onlinecal.estimators.work_units import DEVICE_STEP_UNITS, GAUGE_UNITS, WHITEN_UNITS
+    world = _world(kind="pose", sensor="flange", estimate_noise=True)
+    frames = world.frames(1)
+    ended, start = [], DeviceFilter._start
+    monkeypatch.setattr(DeviceFilter, "_start", lambda f: ended.append(f._job.fit) or start(f))
+    cal = oc.Calibrator(world.setup)
+    n, done = cal.filter.identify_after, []
+    options = cal.filter._fit_options(None)           # the fit's, at its start
+    for f in frames[:n + 40]:
+        deferred = cal.step(f).deferred
+        if cal.filter._job is not None:
+            done.append(cal.filter._job.done)
+        if not deferred and cal.filter.x is not None:
+            break
+    assert len(done) >= 2 and len(ended) == 1         # the fit took more than one step
+    largest_piece = WHITEN_UNITS + GAUGE_UNITS
+    assert max(np.diff([0] + done)) < DEVICE_STEP_UNITS + largest_piece
+    one_go = fit_device(world.setup, frames[:n], **options)
+    assert np.array_equal(ended[0].errors, one_go.errors)
+    assert np.array_equal(ended[0].covariance, one_go.covariance)
+    monkeypatch.undo()
+    _, pairs = stepped_twins(world.setup, frames, n + 1)
+    for ea, eb in pairs:
+        assert np.array_equal(ea.errors, eb.errors)
+        assert np.array_equal(ea.covariance, eb.covariance)
+
+
 def test_bad_frames_are_rejected_with_a_reason():
     world = _world(kind="pose", sensor="flange", samples=30)
     frames = world.frames(0)

@@ -14,9 +14,9 @@ that times every step against its budget).
 from __future__ import annotations
 
 __all__ = [
-    "DROPS_UNITS", "ITERATION_UNITS", "JOINED_UNITS", "POSE_TEST_UNITS", "RANK_FRAME_UNITS",
-    "RANK_UNITS", "REFIT_START_UNITS", "SOLVE_UNITS", "START_UNITS", "UPDATE_UNITS",
-    "VERDICT_UNITS",
+    "DEVICE_START_UNITS", "DEVICE_STEP_UNITS", "DROPS_UNITS", "GAUGE_UNITS", "ITERATION_UNITS",
+    "JOINED_UNITS", "POSE_TEST_UNITS", "RANK_FRAME_UNITS", "RANK_UNITS", "REFIT_START_UNITS",
+    "SOLVE_UNITS", "START_UNITS", "UPDATE_UNITS", "VERDICT_UNITS", "WHITEN_UNITS",
 ]
 
 # -- the full-information filter's own step (:mod:`.full.filter`), charged
@@ -51,3 +51,18 @@ VERDICT_UNITS = 3
 #: a frame that joins the fit during its screening (its relinearisation and
 #: its deletion drop)
 JOINED_UNITS = 2
+
+# -- the device filter (:mod:`.device.filter`), in its own unit: a fit's
+# frames whitened once (one vectorised pass of the device factor over them,
+# :func:`.device.fit.whiten`), a few times a frame's relinearisation above
+
+#: a whitening of the fit's frames
+WHITEN_UNITS = 1
+#: the rank test of the whitened Jacobian
+GAUGE_UNITS = 1
+#: a fit's units in one step
+DEVICE_STEP_UNITS = 12
+#: the filter started from an ended fit: the information of its frames and
+#: of those that arrived meanwhile (one pass of the factor over them, and
+#: each frame's terms)
+DEVICE_START_UNITS = 6

@@ -13,13 +13,14 @@ import numpy as np
 from ...model.devices import Measurement
 from ..change import WINDOW, best_jump, change_record, jump_statistics
 from ..contract import StepResult
+from .information import DeviceInformation
 
 __all__ = ["DeviceChanges"]
 
 
-class DeviceChanges:
-    """The change test and response of :class:`.filter.DeviceFilter` (its
-    frames, terms, weights and normal equations)."""
+class DeviceChanges(DeviceInformation):
+    """The change test and response of :class:`.filter.DeviceFilter` (on
+    its information: frames, terms, weights and normal equations)."""
 
     def _change_test(self, f: Measurement, r, H):
         """``(jump, x0, frames)`` when the change test fires on the last

@@ -29,9 +29,12 @@ likelihood of all frames so far instead of freezing early errors.
 
 The first frames (``identify_after``, automatic: three frames per
 parameter's worth of rows) are buffered and fitted together
-(:func:`.fit.fit_device`, MAP with the same prior), which finds the gauge,
-screens gross outliers and starts the sigmas; later frames pass a
-chi-square gate on their innovation before they update. When
+(:func:`.fit.fit_pieces`, MAP with the same prior), which finds the gauge,
+screens gross outliers and starts the sigmas. The fit is spread over
+steps, ``work_units.DEVICE_STEP_UNITS`` of its pieces a step
+(:class:`FitJob`); the frames that arrive meanwhile wait, and join the
+information when it ends if they pass the gate at its estimate. Later
+frames pass a chi-square gate on their innovation before they update. When
 ``LOCKOUT`` frames in a row fail it, the estimate is more likely wrong
 than they are (a gate only ever sees the data through the estimate): all
 frames so far, those included, are fitted again together (the same
@@ -54,6 +57,8 @@ reports the change (``StepResult.change``).
 from __future__ import annotations
 
 import math
+import weakref
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -66,15 +71,53 @@ from ..change import WINDOW
 from ..contract import StepResult
 from ..gating import threshold
 from ..identifiability import Identifiability
+from ..work_units import DEVICE_START_UNITS, DEVICE_STEP_UNITS
 from .changes import DeviceChanges
-from .fit import fit_device, start_sigmas
+from .fit import DeviceFit, fit_device, fit_pieces, start_sigmas
 
-__all__ = ["LOCKOUT", "RELINEARISE", "DeviceFilter"]
+__all__ = ["LOCKOUT", "DeviceFilter", "FitJob"]
 
-#: frames relinearised per step (module doc)
-RELINEARISE = 4
 #: frames failing the gate in a row that make the estimator refit (module doc)
 LOCKOUT = 3
+
+
+@dataclass(frozen=True, eq=False)
+class FitJob:
+    """The first fit under way: the ``frames`` it fits, the units of its
+    pieces run so far (``done``), and its outcome once it has ended
+    (``fit``, its start waiting for a step with room). A value: the
+    generator that runs the pieces is a cache keyed by the job
+    (:func:`_advanced`), replayed from the start for a job it does not
+    hold (a restored checkpoint, an undone step): the pieces are the same
+    arithmetic in the same order, so the fit is bit-identical."""
+
+    frames: tuple
+    done: int = 0
+    fit: DeviceFit | None = None
+
+
+#: job -> the generator of its pieces, positioned after its ``done`` units
+_RUNNING: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def _advanced(job: FitJob, pieces, budget: int) -> tuple[FitJob, int]:
+    """``(job, units)``: ``job`` after this step's pieces, at least one and
+    then while ``budget`` units are left; ``pieces()`` makes the job's
+    generator anew (:func:`.fit.fit_pieces`)."""
+    run = _RUNNING.pop(job, None)
+    if run is None:
+        run, replayed = pieces(), 0
+        while replayed < job.done:
+            replayed += next(run)
+    spent = 0
+    while spent < budget:
+        try:
+            spent += next(run)
+        except StopIteration as end:
+            return FitJob(job.frames, job.done + spent, end.value), spent
+    new = FitJob(job.frames, job.done + spent)
+    _RUNNING[new] = run
+    return new, spent
 
 
 class DeviceFilter(DeviceChanges):
@@ -105,7 +148,8 @@ class DeviceFilter(DeviceChanges):
         self.e = np.zeros(self.params.size)
         self.x = self.P = None
         self.info = None                 # group -> (Lambda, b, c, rows)
-        self._window: list[Measurement] = []
+        self._window: list[Measurement] = []     # before the first fit, or during it
+        self._job: FitJob | None = None          # the first fit under way
         self._frames: list[Measurement] = []     # every frame in the information
         self._terms: list[tuple] = []            # its (group, H, y) blocks
         #: per frame: None (the current arm), or per parameter -1 or the
@@ -135,8 +179,9 @@ class DeviceFilter(DeviceChanges):
 
     @property
     def window(self) -> tuple[Measurement, ...]:
-        """The frames buffered for the first fit (empty once it has run)."""
-        return tuple(self._window)
+        """The frames buffered for the first fit, and those that arrived
+        while it runs (empty once it has ended)."""
+        return (self._job.frames if self._job else ()) + tuple(self._window)
 
     def link_slots(self):
         return self.active, np.arange(self.active.size)
@@ -159,147 +204,79 @@ class DeviceFilter(DeviceChanges):
     # -- steps -----------------------------------------------------------------
 
     def step(self, frame: Measurement) -> StepResult:
-        if self.x is None:
-            self._window = self._window + [frame]
+        if self.x is not None:
+            return self._update(frame)
+        self._window = self._window + [frame]
+        if self._job is None:
             if len(self._window) < self.identify_after:
                 return StepResult()
-            return self._start()
-        return self._update(frame)
+            self._job, self._window = FitJob(tuple(self._window)), []
+        return self._fit_step()
+
+    def _fit_options(self, start) -> dict:
+        """The fit's options (:func:`.fit.fit_pieces`) from ``start`` (None:
+        the nominal arm) at the sigmas now."""
+        return {"prior_std": self.prior_std, "threshold_rank": self.cfg.identifiability_threshold,
+                "gate_probability": self.cfg.gate_probability, "sigmas": self.sigmas,
+                "start": start}
+
+    def _fit_step(self) -> StepResult:
+        """This step's share of the first fit (``DEVICE_STEP_UNITS``); once it
+        has ended and the step has ``DEVICE_START_UNITS`` left, the filter's
+        start (:meth:`_start`)."""
+        job, spent = self._job, 0
+        if job.fit is None:
+            frames = job.frames
+            job, spent = _advanced(
+                job, lambda: fit_pieces(self.setup, frames, **self._fit_options(None)),
+                DEVICE_STEP_UNITS)
+        self._job = job
+        if job.fit is None or spent + DEVICE_START_UNITS > DEVICE_STEP_UNITS:
+            return StepResult(deferred=True)
+        return self._start()
 
     def _start(self) -> StepResult:
-        """Fit the buffered window, then hold its frames as information."""
-        inliers = self._refit(self._window, None)
-        self._window = []
+        """The information of the ended fit's inliers and of the frames that
+        arrived meanwhile within the gate at its estimate; the fit's
+        outliers and the frames beyond the gate are late rejected."""
+        job, waited = self._job, self._window
+        self._job, self._window = None, []
+        kept = self._adopt(job.fit, job.frames)
+        within = self._within_gate(waited, job.fit.covariance)
+        frames = kept + [f for f, ok in zip(waited, within) if ok]
+        self._rebuild(frames, [None] * len(frames))
         self.stage = "estimating"
-        return StepResult.of(None, 0, int((~inliers).sum()))
+        return StepResult.of(None, 0, len(job.frames) + len(waited) - len(frames))
 
-    def _refit(self, frames, start) -> np.ndarray:
-        """Fit ``frames`` together (from ``start``; None: the nominal arm) and
-        rebuild the information from the fit's inliers; returns the inlier
-        mask over ``frames``."""
-        fit = fit_device(self.setup, frames, prior_std=self.prior_std,
-                         threshold_rank=self.cfg.identifiability_threshold,
-                         gate_probability=self.cfg.gate_probability, sigmas=self.sigmas,
-                         start=start)
+    def _within_gate(self, frames, P) -> list[bool]:
+        """Whether each of ``frames`` passes the innovation gate at the
+        estimate with covariance ``P`` (the test of :meth:`_update`)."""
+        if not frames:
+            return []
+        r, H = self._linearise(frames)
+        out = []
+        for f, rk, Hk in zip(frames, r, H):
+            R = np.diag(self.factor.sigmas(self.sigmas) ** 2) if f.cov is None else f.cov
+            S = Hk @ P @ Hk.T + R
+            out.append(bool(float(rk @ np.linalg.solve(S, rk)) <= self.gate))
+        return out
+
+    def _adopt(self, fit: DeviceFit, frames) -> list:
+        """The fit's gauge, sigmas and estimate; returns its inliers among ``frames``."""
         self.identifiability, self.active, self.sigmas = fit.identifiability, fit.active, \
             fit.sigmas
         self.e = fit.errors
-        kept = [f for f, ok in zip(frames, fit.inliers) if ok]
         self._old, self._old_parameters = np.zeros(0), np.zeros(0, dtype=int)
+        return [f for f, ok in zip(frames, fit.inliers) if ok]
+
+    def _refit(self, frames, start) -> np.ndarray:
+        """Fit ``frames`` together from ``start`` in this step and rebuild the
+        information from the fit's inliers; returns the inlier mask over
+        ``frames``."""
+        fit = fit_device(self.setup, frames, **self._fit_options(start))
+        kept = self._adopt(fit, frames)
         self._rebuild(kept, [None] * len(kept))
         return fit.inliers
-
-    def _rebuild(self, frames, eras) -> None:
-        """The information of ``frames`` (with their ``eras``) linearised at
-        the estimate, and the solution."""
-        k = self.active.size + self._old.size
-        self.info = {g: (np.zeros((k, k)), np.zeros(k), 0.0, 0) for g in self._groups + ["cov"]}
-        r, H = self._linearise(frames, eras)
-        self._frames, self._eras = frames, eras
-        self._terms = [self._terms_of(f, rk, Hk) for f, rk, Hk in zip(frames, r, H)]
-        for terms in self._terms:
-            self._accumulate(terms, 1.0)
-        self._next = 0
-        self._solve()
-
-    def _linearise(self, frames, eras=None):
-        """Residuals (N, m) and Jacobians (N, m, k + c) of frames at the
-        estimate, unweighted: the active parameters, then the ``c`` values
-        before a change, which a frame's era (None: the current arm) puts in
-        place of the parameter (module doc)."""
-        q = np.array([f.q for f in frames])
-        z = np.array([f.z for f in frames])
-        extra = np.zeros((len(frames), self.meas_dim, self._old.size))
-        if eras is None or all(v is None for v in eras):
-            pred, H = self.factor.linearise(self.e, q)
-            return self.factor.residual(z, pred), np.concatenate([H[:, :, self.active], extra], 2)
-        E = np.array([self.e if v is None else
-                      np.where(v < 0, self.e, self._old[np.maximum(v, 0)]) for v in eras])
-        rows, which = np.unique(E, axis=0, return_inverse=True)
-        which = which.ravel()
-        pred, H = [None] * len(frames), [None] * len(frames)
-        for u, e in enumerate(rows):
-            idx = np.flatnonzero(which == u)
-            for i, pi, Hi in zip(idx, *self.factor.linearise(e, q[idx])):
-                pred[i], H[i] = pi, Hi
-                if eras[i] is not None:
-                    held = np.flatnonzero(eras[i] >= 0)
-                    extra[i][:, eras[i][held]] = Hi[:, held]
-                    H[i] = Hi.copy()
-                    H[i][:, held] = 0.0
-        H = np.concatenate([np.array(H)[:, :, self.active], extra], 2)
-        return self.factor.residual(z, np.array(pred)), H
-
-    def _state_vector(self) -> np.ndarray:
-        """The estimate as the information's unknowns: the active parameters,
-        then the values before each change."""
-        return np.concatenate([self.e[self.active], self._old])
-
-    def _terms_of(self, f: Measurement, r, H) -> tuple:
-        """A frame's linearised measurement ``y = r + H x`` split by noise
-        group: ``((group, H_g, y_g), ...)`` (a frame's ``cov`` whitens it)."""
-        y = r + H @ self._state_vector()
-        if f.cov is not None:
-            L = np.linalg.cholesky(f.cov)
-            return (("cov", np.linalg.solve(L, H), np.linalg.solve(L, y)),)
-        return tuple((g, H[rows], y[rows]) for g, rows in self._rows.items())
-
-    def _accumulate(self, terms, sign: float) -> None:
-        """Add (sign 1) or remove (-1) a frame's terms from the information."""
-        info = dict(self.info)             # rebound, never written into (the contract)
-        for g, H, y in terms:
-            L, b, c, m = info[g]
-            info[g] = (L + sign * (H.T @ H), b + sign * (H.T @ y),
-                       c + sign * float(y @ y), m + sign * y.size)
-        self.info = info
-
-    def _relinearise(self) -> None:
-        """Relinearise the next ``RELINEARISE`` frames at the estimate."""
-        n = len(self._frames)
-        picked = [(self._next + i) % n for i in range(min(RELINEARISE, n))]
-        frames = [self._frames[k] for k in picked]
-        eras = [self._eras[k] for k in picked]
-        for k, f, r, H in zip(picked, frames, *self._linearise(frames, eras)):
-            self._accumulate(self._terms[k], -1.0)
-            self._terms[k] = self._terms_of(f, r, H)
-            self._accumulate(self._terms[k], 1.0)
-        self._next = (picked[-1] + 1) % n
-
-    def _weights(self) -> dict:
-        return {g: (1.0 if g == "cov" else 1.0 / self.sigmas[g] ** 2) for g in self.info}
-
-    def _solve(self) -> None:
-        """x and P from the information at the current sigmas; with unknown
-        sigmas, one variance-component update first."""
-        for _ in range(2 if self.unknown else 1):
-            w = self._weights()
-            A, rhs = self._normal_equations(w)
-            P = np.linalg.inv(A)
-            P = 0.5 * (P + P.T)
-            x = P @ rhs
-            if not self.unknown:
-                break
-            for g in self.unknown:
-                L, b, c, m = self.info[g]
-                rss = (c - 2 * b @ x + x @ L @ x) * w[g]
-                redundancy = m - w[g] * np.sum(P * L)
-                if redundancy > 0 and rss > 0:
-                    self.sigmas = {**self.sigmas, g: self.sigmas[g] * math.sqrt(rss / redundancy)}
-        k = self.active.size
-        self.x, self.P, self._old = x[:k], P[:k, :k], x[k:]
-        e = np.zeros(self.params.size)
-        e[self.active] = x[:k]
-        self.e = e
-
-    def _normal_equations(self, w: dict):
-        """``(A, rhs)`` of the MAP estimate from the information at weights ``w``."""
-        std = self.prior_std[np.concatenate([self.active, self._old_parameters])]
-        A = np.diag(1.0 / std ** 2)
-        rhs = np.zeros(std.size)
-        for g, (L, b, _, _) in self.info.items():
-            A = A + w[g] * L
-            rhs = rhs + w[g] * b
-        return A, rhs
 
     def _update(self, f: Measurement) -> StepResult:
         (r,), (H,) = self._linearise([f])
@@ -352,6 +329,7 @@ class DeviceFilter(DeviceChanges):
             "active": self.active, "sigmas": dict(self.sigmas),
             "info": None if self.info is None else {g: list(v) for g, v in self.info.items()},
             "window": frames(self._window), "frames": frames(self._frames),
+            "job": None if self._job is None else [frames(self._job.frames), self._job.done],
             "gated": frames(self._gated), "next": self._next, "eras": list(self._eras),
             "old": self._old, "old_parameters": self._old_parameters,
             "terms": [[list(t) for t in terms] for terms in self._terms],
@@ -367,6 +345,9 @@ class DeviceFilter(DeviceChanges):
             [Measurement(*f) for f in st[k]] for k in ("window", "frames", "gated"))
         self._terms = [tuple(tuple(t) for t in terms) for terms in st["terms"]]
         self._next = st["next"]
+        job = st["job"]
+        self._job = None if job is None else \
+            FitJob(tuple(Measurement(*f) for f in job[0]), job[1])
         self._eras = list(st["eras"])
         self._old, self._old_parameters = st["old"], st["old_parameters"]
         i = st["identifiability"]

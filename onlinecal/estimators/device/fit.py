@@ -14,12 +14,18 @@ fit and ``Lambda_g = J_g^T J_g`` the whitened information of group g, a
 group's redundancy is ``m_g - tr(P Lambda_g)`` and its sigma is updated to
 ``sigma_g^2 RSS_g / redundancy_g`` (RSS of its whitened residuals) until
 it settles: the unbiased estimate of the group's variance at the fit.
+
+The fit is a generator of its pieces (:func:`fit_pieces`): it yields the
+units of work each piece took (``work_units.WHITEN_UNITS`` for the frames
+whitened once, ``GAUGE_UNITS`` for the rank test), so the online filter
+spreads one fit over several steps, and :func:`fit_device` runs it
+through.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Generator, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -28,8 +34,9 @@ from ...factors.device import DeviceFactor
 from ...model.devices import DeviceSetup, Measurement
 from ..gating import threshold
 from ..identifiability import Identifiability, rank_test
+from ..work_units import GAUGE_UNITS, WHITEN_UNITS
 
-__all__ = ["DeviceFit", "Whitened", "fit_device", "whiten"]
+__all__ = ["DeviceFit", "Whitened", "fit_device", "fit_pieces", "whiten"]
 
 #: starting sigmas for unknown noise: 1e-3 of the arm's reach, 1e-3 rad
 _START = {"sigma_position": 1e-3, "sigma_rotation": 1e-3}
@@ -108,9 +115,11 @@ def _gauge(params, w: Whitened, thr: float, free) -> Identifiability:
 
 
 def _solve(factor, frames, e, active, sigmas, prior_std, iterations=50):
-    """Levenberg-Marquardt over ``active`` from ``e``; returns (e, P, w, cost)."""
+    """Levenberg-Marquardt over ``active`` from ``e``: a generator of its
+    pieces' units (module doc) returning ``(e, P, w, cost)``."""
     lam = 1e-3
     w = whiten(factor, frames, e, sigmas)
+    yield WHITEN_UNITS
     prior_w = 0.0 if prior_std is None else 1.0 / prior_std[active] ** 2
 
     def cost_of(w, e):
@@ -126,6 +135,7 @@ def _solve(factor, frames, e, active, sigmas, prior_std, iterations=50):
             e_new = e.copy()
             e_new[active] += step
             w_new = whiten(factor, frames, e_new, sigmas)
+            yield WHITEN_UNITS
             c_new = cost_of(w_new, e_new)
             if c_new <= cost:
                 break
@@ -161,10 +171,22 @@ def _variance_components(w: Whitened, active, P, sigmas, unknown) -> dict:
     return out
 
 
-def fit_device(setup: DeviceSetup, frames: Sequence[Measurement], *, free=None,
+def fit_device(setup: DeviceSetup, frames: Sequence[Measurement], **options) -> DeviceFit:
+    """ML or MAP fit of ``frames`` (:func:`fit_pieces`, its ``options``), run through."""
+    pieces = fit_pieces(setup, frames, **options)
+    while True:
+        try:
+            next(pieces)
+        except StopIteration as end:
+            return end.value
+
+
+def fit_pieces(setup: DeviceSetup, frames: Sequence[Measurement], *, free=None,
                prior_std=None, threshold_rank: float = 1e-4, gate_probability: float = 0.9999,
-               sigmas: dict | None = None, start=None) -> DeviceFit:
-    """ML (``prior_std`` None) or MAP fit of ``frames``.
+               sigmas: dict | None = None,
+               start=None) -> Generator[int, None, DeviceFit]:
+    """ML (``prior_std`` None) or MAP fit of ``frames``: a generator of its
+    pieces' units of work (module doc) returning the :class:`DeviceFit`.
 
     ``free``: indices of the parameters that may be estimated (default all;
     the rank test pins what the data cannot tell apart among them);
@@ -185,12 +207,13 @@ def fit_device(setup: DeviceSetup, frames: Sequence[Measurement], *, free=None,
     m = setup.meas_dim
     gate = threshold(m, gate_probability)
     ident = _gauge(params, whiten(factor, frames, e, sigmas), threshold_rank, free)
+    yield WHITEN_UNITS + GAUGE_UNITS
     active = np.array([k for k, n in enumerate(params.names)
                        if k in free and ident.identifiable[n]], dtype=int)
     for _ in range(10 + len(frames) // 10):
         kept = [f for f, ok in zip(frames, inliers) if ok]
         for _ in range(20):
-            e, P, w, cost = _solve(factor, kept, e, active, sigmas, prior_std)
+            e, P, w, cost = yield from _solve(factor, kept, e, active, sigmas, prior_std)
             new = _variance_components(w, active, P, sigmas, unknown)
             settled = all(abs(new[g] / sigmas[g] - 1) < 1e-4 for g in unknown)
             sigmas = new
@@ -199,6 +222,7 @@ def fit_device(setup: DeviceSetup, frames: Sequence[Measurement], *, free=None,
         # screen every frame at the fit: squared whitened residual over its
         # expected value's quantile (a frame of the fit leaves less residual)
         w_all = whiten(factor, frames, e, sigmas)
+        yield WHITEN_UNITS
         J = w_all.J[..., active]
         lev = np.einsum("kij,jl,kil->k", J, P, J)
         stat = np.sum(w_all.r ** 2, axis=1) / np.maximum(1 - lev / m, 1e-3)

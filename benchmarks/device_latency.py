@@ -1,0 +1,73 @@
+"""Step latency of the device estimator from frame 0, through the API.
+
+    python -m benchmarks.device_latency LOGDIR [LOGDIR ...] [--calibrators 3]
+
+For each device log (``onlinecal simulate --measurement pose|position``, or
+a real one such as the FR3 log ``demos/fr3_eyeinhand.py`` writes) the
+frames are read once, then ``--calibrators`` fresh calibrators in this
+process step through all of them, every ``Calibrator.step`` timed: the
+steady median (the frames after the filter's start and ``SETTLE`` more),
+the numpy EKF floor of the same dimensions
+(:func:`onlinecal_sim.latency.floor_latencies`) and the ratio, the slowest
+step, its frame and its multiple of the steady median, and the frames over
+which the first fit ran (``deferred``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+import onlinecal as oc
+from onlinecal.io.logs import read_log
+from onlinecal_sim.latency import floor_latencies
+
+__all__ = ["main", "step_times"]
+
+#: steps after the filter's start left out of the steady median
+SETTLE = 10
+
+
+def step_times(setup, frames) -> tuple[np.ndarray, int, list, oc.Calibrator]:
+    """Seconds per step of a fresh calibrator over ``frames``, the first
+    frame it estimates at, the frames whose step deferred work, and the
+    calibrator."""
+    cal = oc.Calibrator(setup)
+    out, started, deferred = np.empty(len(frames)), None, []
+    clock = time.perf_counter
+    for k, f in enumerate(frames):
+        t0 = clock()
+        est = cal.step(f)
+        out[k] = clock() - t0
+        if est.deferred:
+            deferred.append(k)
+        if started is None and cal.filter.x is not None:
+            started = k
+    return out, started, deferred, cal
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("logs", nargs="+")
+    p.add_argument("--calibrators", type=int, default=3)
+    args = p.parse_args(argv)
+    print(f"{'log':24s} {'run':>3} {'median ms':>9} {'floor us':>8} {'ratio':>6} "
+          f"{'slowest ms':>10} {'frame':>5} {'x median':>8} {'fit over frames':>15}")
+    for path in args.logs:
+        log = read_log(path)
+        frames = list(log.samples())
+        for run in range(args.calibrators):
+            t, started, deferred, cal = step_times(log.setup, frames)
+            steady = t[started + SETTLE:]
+            floor = np.median(floor_latencies(cal.state_dim, cal.meas_dim, steady.size))
+            med, k = np.median(steady), int(np.argmax(t))
+            span = f"{deferred[0]}-{deferred[-1]}" if deferred else "-"
+            print(f"{str(path)[-24:]:24s} {run:>3} {med * 1e3:>9.2f} {floor * 1e6:>8.1f} "
+                  f"{med / floor:>6.1f} {t[k] * 1e3:>10.2f} {k:>5} {t[k] / med:>8.1f} {span:>15}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
