@@ -21,9 +21,10 @@ from numba import njit
 from ..model.reconstruction import COLLINEAR_TOL
 from ..model.sample import Sample
 from ..model.setup import Setup
+from ..numerics.chain_kernels import mdh_frames
 from ..numerics.rotations import exp_vector
 from ..numerics.small_matrices import cholesky_into, substitute
-from .stereo_workspace import _chain, _project
+from .stereo_workspace import _project
 
 __all__ = ["CONVERGED", "GAUSS_NEWTON_STEPS", "StereoPoseTest"]
 
@@ -115,7 +116,7 @@ def _pose_fit(dh, q, mount, W, w, f, points, X, z, use, sigma, steps, converged)
     or a non-finite or singular fit; ``frame_check.ReferencePoseTest.fit``)."""
     n = q.size
     F = np.empty((n + 2, 4, 4))
-    _chain(dh, q, np.zeros(4 * n), mount, F)
+    mdh_frames(dh, q, mount, F)
     T = F[n + 1]
     idx = np.flatnonzero(use)
     Rs, ts, ok = _kabsch(points[idx], X[idx])

@@ -30,6 +30,7 @@ from numba import njit
 from ..model.dynamics import MotionLayout, MotionPoint, propagate_state
 from ..model.parameters import ParameterSet
 from ..model.setup import Setup
+from ..numerics.chain_kernels import mdh_frames, mdh_link_twist
 from ..numerics.codes import BEHIND, NON_FINITE
 from ..numerics.rotations import cross_into, exp_so3, left_jacobian
 
@@ -37,58 +38,17 @@ __all__ = ["FrameWorkspace", "whitened"]
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
-def _chain(dh, q, e, mount, F):
-    """``F[0..n]``: frames ``{0}..{n}`` of the arm ``dh + e`` at q (eq. (1),
-    ``A_i = Rx(alpha_{i-1}) Tx(a_{i-1}) Rz(theta_i) Tz(d_i)``); ``F[n+1]``
-    the rig frame ``F[n] mount``."""
-    n = q.size
-    A = np.zeros((4, 4))
-    A[3, 3] = 1.0
-    F[0] = np.eye(4)
-    for i in range(n):
-        th = dh[i] + e[i] + q[i]
-        al = dh[n + i] + e[n + i]
-        a = dh[2 * n + i] + e[2 * n + i]
-        d = dh[3 * n + i] + e[3 * n + i]
-        ct, st, ca, sa = np.cos(th), np.sin(th), np.cos(al), np.sin(al)
-        A[0, 0], A[0, 1], A[0, 3] = ct, -st, a
-        A[1, 0], A[1, 1], A[1, 2], A[1, 3] = st * ca, ct * ca, -sa, -sa * d
-        A[2, 0], A[2, 1], A[2, 2], A[2, 3] = st * sa, ct * sa, ca, ca * d
-        _mul4(F[i], A, F[i + 1])
-    _mul4(F[n], mount, F[n + 1])
-
-
-@njit(cache=True, error_model="numpy", nogil=True)
-def _mul4(X, Y, out):
-    """``out = X Y`` of homogeneous 4x4 transforms (last rows 0 0 0 1)."""
-    for r in range(3):
-        for c in range(4):
-            out[r, c] = X[r, 0] * Y[0, c] + X[r, 1] * Y[1, c] + X[r, 2] * Y[2, c]
-        out[r, 3] += X[r, 3]
-    out[3, :3] = 0.0
-    out[3, 3] = 1.0
-
-
-@njit(cache=True, error_model="numpy", nogil=True)
 def _twists(F, columns, n, mount_rotation_jacobian, delta, lin):
     """The error twists ``(delta, d)`` (``ParameterSet.jacobian``) of the chosen
-    columns, each (k, 3): theta_i turns about z_i through o_i, alpha_{i-1}
-    about x_{i-1} through o_{i-1}; a_{i-1} shifts along x_{i-1}, d_i along
-    z_i; the mount's rotation turns the rig about its origin t by
-    ``R_n J_l delta``, its translation shifts it by ``R_n d``."""
+    columns, each (k, 3): a link's (:func:`onlinecal.numerics.chain_kernels.mdh_link_twist`);
+    the mount's rotation turns the rig about its origin t by ``R_n J_l
+    delta``, its translation shifts it by ``R_n d``."""
     for k in range(columns.size):
         c = columns[k]
-        delta[k, :] = 0.0
         if c < 4 * n:
-            group, i = c // n, c % n
-            frame, axis = (i + 1, 2) if group == 0 or group == 3 else (i, 0)
-            v = F[frame, :3, axis]
-            if group < 2:
-                delta[k, :] = v
-                cross_into(F[frame, :3, 3], v, lin[k])
-            else:
-                lin[k, :] = v
+            mdh_link_twist(F, n, c, delta[k], lin[k])
         else:
+            delta[k, :] = 0.0
             j = c - 4 * n
             Rn = F[n, :3, :3]
             if j < 3:
@@ -144,7 +104,7 @@ def _predict(dh, q, e, mount, mount_rotation_jacobian, W, w, points, f, R, p, co
     """``(uv, depth, H)`` with H (2, P, 2, width): pose columns 0-5, the
     errors' from ``offset``, zeros elsewhere."""
     n = q.size
-    _chain(dh, q, e, mount, F)
+    mdh_frames(dh + e, q, mount, F)
     k = columns.size
     delta, lin = np.empty((k, 3)), np.empty((k, 3))
     _twists(F, columns, n, mount_rotation_jacobian, delta, lin)

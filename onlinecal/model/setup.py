@@ -16,12 +16,13 @@ from .boards import KINDS as BOARDS
 from .boards import Board
 from .camera_files import read_camera_file
 from .cameras import Camera, CameraRig
+from .chain import JointChain
 from .devices import KINDS, DeviceSetup
 from .kinematics import RobotModel
 from .markers import Markers
 from .motion import MOTION_MODELS
 from .stereo import StereoRig
-from .tables import Table, pose_table, read_pose, read_robot, robot_table
+from .tables import Table, UrdfSource, pose_table, read_arm, read_pose, robot_table, urdf_table
 
 __all__ = ["Setup", "load_setup", "setup_from_dict"]
 
@@ -40,10 +41,13 @@ class Setup:
     or a board); ``board`` the printed board whose corners are the points
     (None: points or markers; :mod:`.boards`); ``joint_names`` the
     joints' names in a recording's joint states, in joint order (empty:
-    the states list the joints in order).
+    the states list the joints in order; a URDF arm's are its joints');
+    ``urdf`` where a URDF arm was read from (``[robot] urdf``; None for a
+    modified-DH table). A URDF arm (:class:`.chain.JointChain`) needs pixel
+    cameras: the stereo rig's compiled kernels take a modified-DH arm.
     """
 
-    robot: RobotModel
+    robot: RobotModel | JointChain
     rig: StereoRig | CameraRig
     object_points: np.ndarray
     motion_model: str = "constant_rotation"
@@ -53,6 +57,7 @@ class Setup:
     markers: Markers | None = None
     joint_names: tuple = ()
     board: Board | None = None
+    urdf: UrdfSource | None = None
 
     def __post_init__(self):
         pts = np.array(self.object_points, dtype=float)
@@ -79,14 +84,19 @@ class Setup:
             m.string("kind", choices=("image_points",))
             m.done()
         r = top.sub("robot", required=True)
-        if r.has("urdf"):
-            r.fail("urdf", "camera setups take the arm as a modified-DH table (alpha, a, "
-                           "theta_offset, d) for now; a URDF arm calibrates from a device log "
-                           "([measurement] kind = \"pose\" or \"position\")")
-        robot = read_robot(r)
+        robot, source = read_arm(r, base)
         names = _joint_names(r, robot.n)
+        if source is not None:
+            if names:
+                r.fail("joint_names", "a URDF arm's joints are named by its URDF; remove "
+                                      "joint_names")
+            names = robot.names
         r.done()
         rig = _rig(top, base)
+        if source is not None and isinstance(rig, StereoRig):
+            r.fail("urdf", "a [stereo] rig takes the arm as a modified-DH table (alpha, a, "
+                           "theta_offset, d); with a URDF arm describe the cameras as "
+                           "[[camera]] tables (pixel cameras)")
         markers, board, points = _object(top.sub("object", required=True))
         m = top.sub("motion", required=True)
         model = m.string("model", choices=MOTION_MODELS)
@@ -97,7 +107,7 @@ class Setup:
         top.done()
         try:
             return cls(robot, rig, points, model, degree, interval, exact, markers, names,
-                       board)
+                       board, source)
         except SetupError as e:
             raise SetupError(f"{where}: {e}") from None
 
@@ -114,8 +124,9 @@ class Setup:
         """The ``setup.toml`` tables (inverse of :meth:`from_dict`; ``folder``,
         the setup's, is where its files would be relative to)."""
         rig = self.rig.tables()
-        robot = robot_table(self.robot)
-        if self.joint_names:
+        robot = robot_table(self.robot) if self.urdf is None else \
+            urdf_table(self.urdf, self.robot.mount, folder)
+        if self.joint_names and self.urdf is None:
             robot["joint_names"] = list(self.joint_names)
         return {
             "robot": robot,

@@ -17,6 +17,7 @@ import math
 import numpy as np
 from numba import njit
 
+from ...numerics.chain_kernels import mdh_frames, mdh_link_twist
 from ...numerics.codes import BEHIND, NOT_ALL_SEEN, OK
 from ...numerics.rotations import cross_into
 from ...numerics.small_matrices import (
@@ -25,7 +26,6 @@ from ...numerics.small_matrices import (
     inv3,
     matrix,
     mm,
-    mm_into,
     mv,
     outer,
     spd_inverse,
@@ -187,18 +187,6 @@ def normalise_quaternion(x, P):
 
 
 @njit(**_JIT)
-def _axis_columns(F, axis, J, turn, shift):
-    """Error-twist columns of the frame ``F``'s ``axis`` (0: x, 2: z) through
-    its origin o: ``J[:, turn] = (v, o x v)`` (a rotation about it),
-    ``J[3:, shift] = v`` (a shift along it)."""
-    for r in range(3):
-        J[r, turn] = J[3 + r, shift] = F[r, axis]
-    J[3, turn] = F[1, 3] * F[2, axis] - F[2, 3] * F[1, axis]
-    J[4, turn] = F[2, 3] * F[0, axis] - F[0, 3] * F[2, axis]
-    J[5, turn] = F[0, 3] * F[1, axis] - F[1, 3] * F[0, axis]
-
-
-@njit(**_JIT)
 def arm_attitude(par, q, mount, RH):
     """The arm ``par`` (theta offsets, alphas, a, d: nominal + errors) at joint
     angles q: ``T`` (4, 4), the error Jacobian ``J`` (6, 4n)
@@ -206,21 +194,12 @@ def arm_attitude(par, q, mount, RH):
     of a rig-frame pose with rotation ``RH``: ``qm``, ``A``, ``Du``
     (:func:`onlinecal.estimators.two_stage.equations.attitude`)."""
     n = q.size
-    F, Fn = np.eye(4), np.empty((4, 4))
+    F = np.empty((n + 2, 4, 4))
+    mdh_frames(par, q, mount, F)
     J = np.zeros((6, 4 * n))
-    A = np.zeros((4, 4))
-    A[3, 3] = 1.0
-    for i in range(n):
-        th, al, a, d = q[i] + par[i], par[n + i], par[2 * n + i], par[3 * n + i]
-        ct, st, ca, sa = math.cos(th), math.sin(th), math.cos(al), math.sin(al)
-        A[0, 0], A[0, 1], A[0, 2], A[0, 3] = ct, -st, 0.0, a
-        A[1, 0], A[1, 1], A[1, 2], A[1, 3] = st * ca, ct * ca, -sa, -sa * d
-        A[2, 0], A[2, 1], A[2, 2], A[2, 3] = st * sa, ct * sa, ca, ca * d
-        _axis_columns(F, 0, J, n + i, 2 * n + i)        # x_{i-1} through o_{i-1}
-        mm_into(F, A, Fn)
-        F, Fn = Fn, F
-        _axis_columns(F, 2, J, i, 3 * n + i)            # z_i through o_i
-    T = mm(F, mount)
+    for c in range(4 * n):
+        mdh_link_twist(F, n, c, J[:3, c], J[3:, c])
+    T = F[n + 1].copy()
     RT = np.ascontiguousarray(T[:3, :3])
     qm = _quat_from_matrix(mm(RT, RH))
     G = 0.5 * _gmat(qm)
