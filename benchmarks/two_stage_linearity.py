@@ -26,7 +26,11 @@ from pathlib import Path
 import numpy as np
 
 from onlinecal import load_config
-from onlinecal.estimators.two_stage.batch import solve_rotation, solve_translation
+from onlinecal.estimators.two_stage.batch import (
+    TranslationProblem,
+    solve_rotation,
+    solve_translation,
+)
 from onlinecal.estimators.two_stage.equations import frame_of
 from onlinecal_sim.scenario import build_world, demo_config
 from onlinecal_sim.study import run_online, truth_for
@@ -52,12 +56,12 @@ def main(argv=None) -> None:
     n, names = setup.robot.n, setup.robot.parameter_names
     truth = truth_for(world, [nm for nm in names if nm not in run.names]).vector(names)
     frames = [frame_of(setup, x, f.noise) for x in run.frames]
-    x0, P0 = s.prior
+    problem = TranslationProblem.of(s)
     rot = solve_rotation(setup, frames, r.cols, f.k0,
                          np.where(r.cols < n, f.cfg.std_theta, f.cfg.std_alpha))
 
     def stage2(angles):
-        return solve_translation(setup, s.ref, frames[1:], angles, rot.k, s.E, s.cols, x0, P0)
+        return solve_translation(setup, frames[1:], angles, rot.k, problem)
 
     estimated = rot.angles
     true = np.zeros(2 * n)

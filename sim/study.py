@@ -208,7 +208,7 @@ def two_stage_batch(run: Run, N: int) -> np.ndarray:
     centroid taken given its rotation error from the switch frame on, as
     the filter takes it. The link errors over ``run.names`` (stage 1's,
     then stage 2's)."""
-    from onlinecal.estimators.two_stage.batch import solve_joint
+    from onlinecal.estimators.two_stage.batch import TranslationProblem, solve_joint
     from onlinecal.estimators.two_stage.equations import frame_of
 
     f = run.calibrator._filter
@@ -216,9 +216,8 @@ def two_stage_batch(run: Run, N: int) -> np.ndarray:
     frames = [frame_of(setup, s, f.noise) for s in run.frames[:N]]
     s1, s2 = f.rotation, f.translation
     std = np.where(s1.cols < setup.robot.n, cfg.std_theta, cfg.std_alpha)
-    x0, P0 = s2.prior
     switch = max(cfg.stage_switch, cfg.identification_frames(setup.motion_model))
-    angles, tr = solve_joint(setup, frames, s1.cols, f.k0, std, s2.ref, s2.E, s2.cols, x0, P0,
+    angles, tr = solve_joint(setup, frames, s1.cols, f.k0, std, TranslationProblem.of(s2),
                              switch - 1)
     return np.r_[angles[s1.cols], tr[:s2.nv]]
 

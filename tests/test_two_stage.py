@@ -16,6 +16,7 @@ from scipy.stats import chi2
 
 import onlinecal as oc
 from onlinecal.estimators.two_stage.equations import (
+    TranslationLayout,
     attitude,
     frame_of,
     gmat,
@@ -118,8 +119,8 @@ def test_eq38_jacobian_matches_finite_differences(paper_world, frames, rng):
     def h_of(u=u0, k=k, s=s2):
         e = np.r_[u, np.zeros(2 * n)]
         return translation_equation(setup, frames[6], frames[0], attitude(setup, frames[6], e),
-                                    attitude(setup, frames[0], e), k / np.linalg.norm(k), E, s,
-                                    cols, m)
+                                    attitude(setup, frames[0], e), k / np.linalg.norm(k),
+                                    TranslationLayout(E, cols), s)
 
     h, H, R, Hs1 = h_of()
     assert np.allclose(fd(lambda x: h_of(s=x)[0], s2, 1e-3), H, atol=1e-9)
@@ -135,7 +136,7 @@ def test_eq33_and_eq38_vanish_at_the_truth(paper_world):
     (the exactness docs/model.md sections 6 and 7 claim), at the truth's k."""
     from onlinecal.estimators.two_stage.translation_stage import axis_basis
     setup = paper_world.setup
-    n, m = setup.robot.n, setup.translation_degree
+    n = setup.robot.n
     clean = [frame_of(setup, s) for s in stream(paper_world, samples=5, noise=False)]
     truth = truth_for(paper_world, ("theta1", "alpha0", "a0", "d1"))
     e = truth.vector(setup.robot.parameter_names)
@@ -152,8 +153,8 @@ def test_eq33_and_eq38_vanish_at_the_truth(paper_world):
     s2 = np.r_[e[2 * n:], E.T @ centre, np.ravel(tm["translation"]), zero]
     for f in clean[1:]:
         h = translation_equation(setup, f, clean[0], attitude(setup, f, e_ang),
-                                 attitude(setup, clean[0], e_ang), k, E, s2, np.arange(2 * n),
-                                 m)[0]
+                                 attitude(setup, clean[0], e_ang), k,
+                                 TranslationLayout(E, np.arange(2 * n)), s2)[0]
         # the centre's component along the axis is the gauge E removes
         assert np.abs(h).max() < 1e-8 * (1 + abs(np.dot(centre, k[:3])))
 
@@ -348,7 +349,7 @@ def test_a_carried_error_stage_2_leaves_undetermined_is_pinned(monkeypatch):
     is then reported pinned (error 0, no 1-sigma), and a checkpoint taken
     during the replay that follows continues bit-identically."""
     from onlinecal.estimators.identifiability import Identifiability
-    from onlinecal.estimators.two_stage import filter as two_stage
+    from onlinecal.estimators.two_stage import switch as two_stage
     from onlinecal.estimators.two_stage.joint import condition_on_zero
     test = two_stage.translation_rank
 

@@ -10,6 +10,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from onlinecal.estimators.two_stage.equations import (
+    TranslationLayout,
     attitude,
     frame_of,
     rotation_equation,
@@ -117,7 +118,8 @@ def test_attitude_and_equations_equal_the_reference(arm_frames, rng):
         s2 = rng.normal(0, 5, cols_ad.size + 2 + 3 * deg + 3)
         slots1 = 4 + np.arange(cols.size)
         th, tH, tR, tH21 = translation_rows(ws, b, ref, e, k, E, s2, cols_ad, cols, slots1, dim)
-        rh, rH, rR, Hs1 = translation_equation(setup, b, ref, ref_b, att_r, k, E, s2, cols_ad, deg)
+        rh, rH, rR, Hs1 = translation_equation(setup, b, ref, ref_b, att_r, k,
+                                               TranslationLayout(E, cols_ad), s2)
         assert close(th, rh, 1e-9) and close(tH, rH) and close(tR, rR, 1e-8)
         assert close(tH21[:, :4], Hs1[:, :4], 1e-9) and close(tH21[:, slots1], Hs1[:, 4 + cols],
                                                               1e-9)

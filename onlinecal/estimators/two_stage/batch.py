@@ -23,9 +23,10 @@ from scipy.spatial.transform import Rotation
 
 from ...model.setup import Setup
 from ...numerics.rotations import skew
-from .equations import attitude, translation_equation
+from .equations import Frame, TranslationLayout, attitude, translation_equation
 
-__all__ = ["RotationSolution", "solve_joint", "solve_rotation", "solve_translation"]
+__all__ = ["RotationSolution", "TranslationProblem", "solve_joint", "solve_rotation",
+           "solve_translation"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -38,6 +39,26 @@ class RotationSolution:
     angles: np.ndarray
     cov: np.ndarray
     chi2: float
+
+
+@dataclass(frozen=True, eq=False)
+class TranslationProblem:
+    """Stage 2's fixed inputs to the batch solves: the reference frame
+    ``ref`` (the paper's t = 0), the ``layout`` of the stage-2 state
+    (:class:`.equations.TranslationLayout`) and its Gaussian prior
+    ``(prior_mean, prior_cov)`` (the filter's initial stage-2 state)."""
+
+    ref: Frame
+    layout: TranslationLayout
+    prior_mean: np.ndarray
+    prior_cov: np.ndarray
+
+    @classmethod
+    def of(cls, stage) -> TranslationProblem:
+        """The problem the filter's stage 2 ``stage``
+        (:class:`.translation_stage.TranslationStage`) solves online: its
+        reference frame, gauge basis, a/d columns and prior."""
+        return cls(stage.ref, TranslationLayout(stage.E, stage.cols), *stage.prior)
 
 
 def _rotation_residuals(setup: Setup, frames, cols, prior_std):
@@ -99,24 +120,24 @@ def solve_rotation(setup: Setup, frames, cols, k0, prior_std=None) -> RotationSo
                             0.5 * (cov + cov.T), float(sol.fun @ sol.fun))
 
 
-def solve_joint(setup: Setup, frames, cols1, k0, prior_std, ref, E, cols2, prior_mean,
-                prior_cov, conditioned_from: int):
+def solve_joint(setup: Setup, frames, cols1, k0, prior_std, stage2: TranslationProblem,
+                conditioned_from: int):
     """Both fits at once: the residuals of :func:`solve_rotation` over
     ``frames`` and of :func:`solve_translation` over ``frames[1:]`` against
-    ``ref = frames[0]``, each with its prior, minimised over k, the first
-    attitude, the theta/alpha errors ``cols1`` and the stage-2 state (a/d
-    errors ``cols2``, rho, b, e_r), eq. (38) evaluated at the fit's own k
+    ``stage2.ref = frames[0]``, each with its prior, minimised over k, the
+    first attitude, the theta/alpha errors ``cols1`` and the stage-2 state
+    (``stage2.layout``: a/d errors, rho, b, e_r), eq. (38) evaluated at the fit's own k
     and theta/alpha. From frame ``conditioned_from`` on, a frame's centroid
     error is taken given its rotation error n, as the filter takes it
     (``dx = B n + w``, :func:`.kernels.translation_step`): its eq. (38)
     residual is ``h - R_T B n`` in the covariance of ``w``, so the frame's
     two residuals are the factors ``p(n) p(w)`` of its pose error. Returns
     ``(angles (2n), s2)``."""
-    n, m = setup.robot.n, setup.translation_degree
+    n, ref = setup.robot.n, stage2.ref
     cols1 = np.asarray(cols1, int)
     rotation = _rotation_residuals(setup, frames, cols1, prior_std)
-    Lp = np.linalg.cholesky(np.linalg.inv(prior_cov))
-    s0, d1 = np.asarray(prior_mean, float), 6 + cols1.size
+    Lp = np.linalg.cholesky(np.linalg.inv(stage2.prior_cov))
+    s0, d1 = np.asarray(stage2.prior_mean, float), 6 + cols1.size
     c = setup.object_points.mean(axis=0)
     split = {}                                      # frame -> (B, covariance of w), rig frame
     for j, f in enumerate(frames[conditioned_from:], start=conditioned_from):
@@ -135,7 +156,7 @@ def solve_joint(setup: Setup, frames, cols1, k0, prior_std, ref, E, cols2, prior
         res = [res1, Lp.T @ (s2 - s0)]
         for j, f in enumerate(frames[1:], start=1):
             att = attitude(setup, f, e)
-            h, _, R, _ = translation_equation(setup, f, ref, att, att_ref, k, E, s2, cols2, m)
+            h, _, R, _ = translation_equation(setup, f, ref, att, att_ref, k, stage2.layout, s2)
             if j in split:
                 B, W = split[j]
                 h, R = h - att.RT @ B @ rig[j], att.RT @ W @ att.RT.T
@@ -149,24 +170,25 @@ def solve_joint(setup: Setup, frames, cols1, k0, prior_std, ref, E, cols2, prior
     return angles, sol.x[d1:]
 
 
-def solve_translation(setup: Setup, ref, frames, angles, k, E, cols, prior_mean, prior_cov):
+def solve_translation(setup: Setup, frames, angles, k, stage2: TranslationProblem):
     """Least squares of eq. (38) over ``frames`` against the reference frame
-    ``ref``, at fixed stage-1 values (``angles`` (2n), ``k``), for ``s2 = [a/d
-    errors (cols), rho, b_1..b_m, e_r]`` with the Gaussian prior
-    ``(prior_mean, prior_cov)`` (the filter's initial state). Each equation is
+    ``stage2.ref``, at fixed stage-1 values (``angles`` (2n), ``k``), for
+    ``s2 = [a/d errors, rho, b_1..b_m, e_r]`` (``stage2.layout``) with the
+    Gaussian prior ``(stage2.prior_mean, stage2.prior_cov)`` (the filter's
+    initial state). Each equation is
     weighted by its centroid noise; eq. (38) is linear in s2, so one solve is
     exact. Returns ``(s2, cov)``, cov the least-squares covariance (stage 1
     taken as exact)."""
-    n, m = setup.robot.n, setup.translation_degree
+    n, ref = setup.robot.n, stage2.ref
     e = np.zeros(4 * n)
     e[:2 * n] = angles
     att_ref = attitude(setup, ref, e)
-    s0 = np.asarray(prior_mean, float)
-    Lp = np.linalg.cholesky(np.linalg.inv(prior_cov))
+    s0 = np.asarray(stage2.prior_mean, float)
+    Lp = np.linalg.cholesky(np.linalg.inv(stage2.prior_cov))
     rows, rhs = [Lp.T], [np.zeros(s0.size)]
     for f in frames:
-        h, H, R, _ = translation_equation(setup, f, ref, attitude(setup, f, e), att_ref, k, E,
-                                          s0, cols, m)
+        h, H, R, _ = translation_equation(setup, f, ref, attitude(setup, f, e), att_ref, k,
+                                          stage2.layout, s0)
         W = np.linalg.inv(np.linalg.cholesky(R))
         rows.append(W @ H)
         rhs.append(-W @ h)

@@ -36,6 +36,7 @@ from ...numerics.rotations import left_jacobian, skew
 __all__ = [
     "Attitude",
     "Frame",
+    "TranslationLayout",
     "attitude",
     "frame_from",
     "frame_of",
@@ -217,8 +218,21 @@ def moved_axes(J, ad) -> np.ndarray:
     return np.cross(axes.T, np.hstack([after, after]).T).T
 
 
+@dataclass(frozen=True, eq=False)
+class TranslationLayout:
+    """How eq. (38)'s stage-2 state ``s2 = [v (cols_ad), rho (2), b_1..b_m,
+    e_r (3)]`` is laid out (:func:`translation_equation`): ``E`` the (3, 2)
+    basis orthogonal to the rotation axis that the centre ``Q0 = E rho`` is
+    in, ``cols_ad`` the a/d errors ``v`` stands for (indices into the 2n);
+    the polynomial's degree m is the setup's ``translation_degree``. Fixed
+    while a stage-2 state lives, so built once per stage."""
+
+    E: np.ndarray
+    cols_ad: np.ndarray
+
+
 def translation_equation(setup: Setup, cur: Frame, ref: Frame, att_cur: Attitude,
-                         att_ref: Attitude, k, E, s2, cols_ad, degree: int):
+                         att_ref: Attitude, k, layout: TranslationLayout, s2):
     """Eq. (38) for the feature centroid, between the reference frame (the
     paper's t = 0) and ``cur``, as ``h = 0 + noise``::
 
@@ -227,16 +241,17 @@ def translation_equation(setup: Setup, cur: Frame, ref: Frame, att_cur: Attitude
 
     where ``P`` is the measured centroid through the arm at the current link
     errors (``att_*``), ``s2 = [v - v_now (cols_ad), rho (2), b_1..b_m,
-    e_r (3)]``: the a/d corrections (``P`` is exactly linear in them, via
-    ``D(t)``), the rotation centre at t = 0 as ``Q0 = E rho`` with ``E`` a
-    basis orthogonal to the axis (the along-axis part is a gauge), the
-    translation polynomial in absolute time and the reference frame's
+    e_r (3)]`` (``layout``): the a/d corrections (``P`` is exactly linear in
+    them, via ``D(t)``), the rotation centre at t = 0 as ``Q0 = E rho`` with
+    ``E`` a basis orthogonal to the axis (the along-axis part is a gauge),
+    the translation polynomial in absolute time and the reference frame's
     rig-frame centroid error (a state: sample 0 enters every equation).
 
     Returns ``h`` (3,), ``H = dh/ds2``, the noise covariance of this frame's
     centroid (base frame) and ``Hs1`` = dh/d[k (4), theta/alpha (2n)] for the
     stage-1 uncertainty.
     """
+    E, cols_ad, degree = layout.E, layout.cols_ad, setup.translation_degree
     n = setup.robot.n
     nv = len(cols_ad)
     v, rho = s2[:nv], s2[nv:nv + 2]

@@ -10,7 +10,7 @@ Stage 2 ("translation", :mod:`.translation_stage`): from sample
 centre and the translation polynomial, evaluated at stage 1's current k
 and theta/alpha; at the switch it replays the frames since the first (its
 reference), that work spread over the steps after it
-(:class:`SwitchReplay`; stage 1 and the new frames wait meanwhile, then
+(:mod:`.switch`; stage 1 and the new frames wait meanwhile, then
 catch up in order).
 
 From the switch on the two stages are one EKF over both states
@@ -43,8 +43,6 @@ files recompiles them and nothing else.
 
 from __future__ import annotations
 
-import dataclasses
-from dataclasses import dataclass
 from functools import partial
 from itertools import pairwise
 
@@ -62,18 +60,11 @@ from ...numerics.kernel_cache import announce_compile, load_kernels
 from ...numerics.rotations import exp_so3
 from ...numerics.small_matrices import mv, spd_inverse
 from .. import identifiability
-from ..contract import StepResult, evolved
+from ..contract import StepResult
 from ..identifiability import Identifiability
 from . import rotation_stage, translation_stage
-from .equations import Frame, frame_from, frame_record, intervals
-from .identifiability import (
-    BASE_GAUGE,
-    combine,
-    rotation_rank,
-    translation_rank,
-    translation_rows,
-    untested,
-)
+from .equations import Frame, intervals
+from .identifiability import BASE_GAUGE, combine, rotation_rank, untested
 from .joint import (
     add2,
     condition_on_zero,
@@ -84,21 +75,17 @@ from .joint import (
     update2,
 )
 from .kernels import mean_rate, normalise_quaternion, rotvec
+from .records import filter_state, load_filter_state
 from .rotation_stage import RotationStage, with_angle_errors
+from .switch import SwitchReplay, advance_switch, begin_switch, rank_equation
 from .translation_stage import TranslationStage
 from .workspace import TwoStageWorkspace
 
-__all__ = ["TwoStageFilter", "initial_step"]
+__all__ = ["SwitchReplay", "TwoStageFilter", "initial_step"]
 
-#: the switch's work in the units of ``[filter] step_budget`` (a frame
-#: relinearised in the full estimator's window fit): a frame's stage-2
-#: rank rows, a frame replayed, a waiting frame through both stages, and
-#: the end of a phase (the rank test and the replay's start, the second
-#: pass's start); a phase ends in a step with its units left, or at the
-#: start of the next
-ROW_UNITS, REPLAY_UNITS, BOTH_UNITS, PHASE_UNITS = 3, 2, 4, 20
-#: stage 1's start in the same units (its rank test over the buffered
-#: frames, its EKF at the prior), and a frame through stage 1
+#: stage 1's start in the units of ``[filter] step_budget`` (its rank
+#: test over the buffered frames, its EKF at the prior), and a frame
+#: through stage 1 (the switch's units: :mod:`.switch`)
 START_UNITS, ROTATION_UNITS = 18, 2
 
 
@@ -156,14 +143,36 @@ def _both_stages(Pj, x2, slots1, args1, args2):
             np.concatenate((x1, x2)), Pj, nis1 + nis, att)
 
 
-def _rank_equation(ws: TwoStageWorkspace, s: TranslationStage, r: RotationStage, slots1, k,
-                   frame: Frame):
-    """``(H, R, H21)``: eq. (38) of ``frame`` over stage 2 ``s``'s state (at
-    its prior, every a/d column) and over stage 1 ``r``'s (its theta/alpha
-    at ``slots1``), at nominal theta/alpha and ``k``: stage 2's rank rows
-    (:meth:`TwoStageFilter._rank_rows`)."""
-    return translation_stage.equation_kernel(s.x, s.x, ws.parameters, k, np.zeros(3), -1, r.cols,
-                                             slots1, r.dim, *s.arguments(frame))[2:5]
+
+def _warm_up(setup: Setup, cfg: FilterConfig, ws: TwoStageWorkspace):
+    """Load (or compile) every kernel a step calls now, not in a control
+    loop's frames where a stage starts (~0.1 s each): one step of each
+    kind on synthetic frames, through the stages' own argument builders
+    (so with the types of real steps). The outcome is discarded."""
+    n, tau = setup.robot.n, setup.sample_interval
+    P = ws.points.shape[0]
+    ws.frame(Sample(0.0, np.zeros(n), np.full((P, 2), np.nan), np.full((P, 2), np.nan)))
+    pose = np.eye(4)
+    pose[:3, 3] = ws.centroid + 1.0
+    f0, f1, f2 = (Frame(j * tau, np.full(n, 0.1 * j), pose, np.eye(6)) for j in range(3))
+    cols = np.arange(2 * n)
+    r = RotationStage(setup, cfg, np.array([0.0, 0.0, 0.0, 1.0]), cols, ws)
+    r.first(f0)
+    with np.errstate(all="ignore"):
+        try:
+            r.step(f1)
+            atts = [ws.attitude(f, np.zeros(4 * n)) for f in (f0, f1, f2)]
+            initial_step(setup, [f0, f1, f2], atts)
+            rotation_rank(setup, [f0, f1, f2], atts, r.k, cfg.identifiability_threshold)
+            s = TranslationStage.start(setup, cfg, ws, cols, f0, atts[0], r.k)
+            slots = np.arange(r.u.start, r.u.stop)
+            J, att = joint_covariance(r.P, s.P), r.attitude_of_prev()
+            rank_equation(ws, s, r, slots, r.k, f1)
+            _translate(J, s.x, s.x, r.x, ws.parameters, r.cols, slots, r.n_new.start,
+                       s.arguments(f1))
+            _both_stages(J, s.x, slots, r.arguments(f2, att), s.arguments(f2))
+        except np.linalg.LinAlgError:         # synthetic numbers: only the loading counts
+            pass
 
 
 def _motion_point(ws: TwoStageWorkspace, layout: MotionLayout, f: Frame, errors, x1, n_new,
@@ -240,39 +249,8 @@ class TwoStageFilter:
         self.x: np.ndarray | None = None      # the stacked stage states, None before stage 1 runs
         self._prev_attitude = None            # (qm, A, Du) of stage 1's previous frame (stage 2)
         with announce_compile("two-stage estimator", "about 1.5 min"):
-            self._warm_up()
+            _warm_up(setup, cfg, self.ws)
             load_kernels(identifiability)
-
-    def _warm_up(self):
-        """Load (or compile) every kernel a step calls now, not in a control
-        loop's frames where a stage starts (~0.1 s each): one step of each
-        kind on synthetic frames, through the stages' own argument builders
-        (so with the types of real steps). The outcome is discarded."""
-        st, ws = self.setup, self.ws
-        n, tau = st.robot.n, st.sample_interval
-        P = ws.points.shape[0]
-        ws.frame(Sample(0.0, np.zeros(n), np.full((P, 2), np.nan), np.full((P, 2), np.nan)))
-        pose = np.eye(4)
-        pose[:3, 3] = ws.centroid + 1.0
-        f0, f1, f2 = (Frame(j * tau, np.full(n, 0.1 * j), pose, np.eye(6)) for j in range(3))
-        cols = np.arange(2 * n)
-        r = RotationStage(st, self.cfg, np.array([0.0, 0.0, 0.0, 1.0]), cols, ws)
-        r.first(f0)
-        with np.errstate(all="ignore"):
-            try:
-                r.step(f1)
-                atts = [ws.attitude(f, np.zeros(4 * n)) for f in (f0, f1, f2)]
-                initial_step(st, [f0, f1, f2], atts)
-                rotation_rank(st, [f0, f1, f2], atts, r.k, self.cfg.identifiability_threshold)
-                s = TranslationStage.start(st, self.cfg, ws, cols, f0, atts[0], r.k)
-                slots = np.arange(r.u.start, r.u.stop)
-                J, att = joint_covariance(r.P, s.P), r.attitude_of_prev()
-                _rank_equation(ws, s, r, slots, r.k, f1)
-                _translate(J, s.x, s.x, r.x, ws.parameters, r.cols, slots, r.n_new.start,
-                           s.arguments(f1))
-                _both_stages(J, s.x, slots, r.arguments(f2, att), s.arguments(f2))
-            except np.linalg.LinAlgError:         # synthetic numbers: only the loading counts
-                pass
 
     # -- what Calibrator reads ---------------------------------------------
 
@@ -384,7 +362,7 @@ class TwoStageFilter:
     def _consume(self, sample: Sample):
         """Consume one frame: ``(nis, dof)`` of the updates this step made,
         None while buffering, or the reconstruction's rejection reason.
-        While the switch's work is spread over steps (:meth:`_advance_switch`)
+        While the switch's work is spread over steps (:func:`.switch.advance_switch`)
         a frame waits in ``_queue`` and stage 1 waits with it, so the switch
         computes what it would in one step, only later."""
         frame = self.ws.frame(sample)
@@ -393,7 +371,7 @@ class TwoStageFilter:
         self.count += 1
         if self._switch is not None:
             self._queue.append(frame)
-            out = self._advance_switch(0.0, 0)
+            out = advance_switch(self, 0.0, 0)
         elif self.translation is not None:
             self._last = frame
             return self._both(frame), 6
@@ -413,7 +391,7 @@ class TwoStageFilter:
                 nis = self._catch_up(0)
             out = None if nis is None else (nis, 3)
             if nis is not None and self.count >= switch:
-                out = self._begin_switch(nis)
+                out = begin_switch(self, nis)
         self._stack()
         return out
 
@@ -480,74 +458,6 @@ class TwoStageFilter:
         self._slots1 = np.arange(self.rotation.u.start, self.rotation.u.stop)
         self._index_slots()
 
-    def _begin_switch(self, nis):
-        """At the switch (stage 1 has taken the current frame): stage 2's
-        rank test on the frames so far against the first, then its EKF over
-        them, as work spread over steps (:class:`SwitchReplay`,
-        :meth:`_advance_switch`). Returns this step's ``(nis, dof)`` (stage
-        1's, and whatever of stage 2 this step finished), or None."""
-        r, n2 = self.rotation, 2 * self.setup.robot.n
-        every = np.arange(n2)
-        rank = TranslationStage.start(self.setup, self.cfg, self.ws, every, self._frames[0],
-                                      self.ws.attitude(self._frames[0], np.zeros(2 * n2)),
-                                      r.k)
-        self._switch = SwitchReplay(len(self._frames), rank.state())
-        return self._advance_switch(0.0 if nis is None else nis, 0 if nis is None else 3,
-                                    PHASE_UNITS)
-
-    def _advance_switch(self, nis: float, dof: int, spent: int = 0):
-        """The switch's work of this step, ``[filter] step_budget`` units
-        (``ROW_UNITS`` ...) less the ``spent`` ones, in order: stage 2's rank rows of the frames
-        since the first, two replays of them (docs/model.md section 7),
-        then the frames that waited (:meth:`_both`). Every step does at
-        least one frame or phase end. Returns ``(nis, dof)`` of this step's
-        updates, ``nis``/``dof`` given included (None if none)."""
-        budget = self.cfg.step_budget - spent
-        while budget > 0 and self._switch is not None:
-            job = self._switch
-            if job.phase == "rank":             # a rank or replay piece is the step's work
-                self._switch = self._rank_rows(job, budget)
-                break
-            if job.phase == "replay":
-                self._switch, (n, d) = self._replay(job, budget)
-                nis, dof = nis + n, dof + d
-                break
-            frame = self._queue.pop(0)
-            self._last = frame
-            nis, dof = nis + self._both(frame), dof + 6
-            budget -= BOTH_UNITS
-            self._switch = job if self._queue else None
-        return (nis, dof) if dof else None
-
-    def _rank_rows(self, job: SwitchReplay, budget: int) -> SwitchReplay:
-        """Stage 2's rank test (at nominal and stage 1's k at the switch, as
-        :func:`.identifiability.translation_identifiability`), its rows from
-        the compiled stage-2 step over every a/d column, the frames
-        ``budget`` units have room for (one at least); after the last frame
-        the test, and the replay's start (in a step with its units left, or
-        in the next). Returns the job."""
-        n2, r = 2 * self.setup.robot.n, self.rotation
-        stage = TranslationStage.from_state(self.setup, self.cfg, self.ws, job.stage)
-        rows = list(job.rows)
-        take = max(budget // ROW_UNITS, 1)
-        cols = list(r.cols)
-        carried = [r.u.start + cols.index(self.names.index(nm)) for nm in self._carried]
-        for f in self._frames[1 + job.done:min(job.end, 1 + job.done + take)]:
-            H, R, H21 = _rank_equation(self.ws, stage, r, self._slots1, r.k, f)
-            rows.append(translation_rows(H, R, n2, H21[:, carried]))
-        done = len(rows)
-        budget -= ROW_UNITS * (done - job.done)
-        if 1 + done < job.end or (budget < PHASE_UNITS and done > job.done):
-            return evolved(job, done=done, rows=tuple(rows))
-        self._ident2 = ident = translation_rank(self.setup, rows,
-                                                self.cfg.identifiability_threshold, self._carried)
-        pinned = [j for j, nm in zip(carried, self._carried) if not ident.identifiable[nm]]
-        if pinned:
-            self._pin(pinned)
-        cols = np.array([i for i, nm in enumerate(self.names[n2:]) if ident.identifiable[nm]],
-                        dtype=np.int64)
-        return self._replay_pass(job, cols, None)
-
     def _pin(self, slots):
         """Stage 1 at the switch conditioned on its carried errors at
         ``slots`` being zero (stage 2's test pinned them), without them
@@ -563,153 +473,13 @@ class TwoStageFilter:
         r = self.rotation
         r.x, r.P, r.prev = x[keep], np.ascontiguousarray(P[np.ix_(keep, keep)]), prev
 
-    def _replay_pass(self, job: SwitchReplay, cols, x_lin) -> SwitchReplay:
-        """A replay of the frames since the first from stage 2's prior and
-        stage 1 at the switch (which waits, untouched, until the replay
-        ends)."""
-        ref, r = self._frames[0], self.rotation
-        e = np.zeros(len(self.names))
-        e[:2 * self.setup.robot.n] = r.angle_errors()
-        s = TranslationStage.start(self.setup, self.cfg, self.ws, cols, ref,
-                                   self.ws.attitude(ref, e), r.k)
-        return evolved(job, phase="replay", done=0, rows=(), stage=s.state(),
-                       joint=joint_covariance(r.P, s.P), x_lin=x_lin, x1=r.x)
-
-    def _replay(self, job: SwitchReplay, budget: int):
-        """Replay the frames ``budget`` units have room for (one at least); a
-        pass's end in a step with its units left, or in the next. The
-        replay runs twice from the same prior. The first pass finds the
-        least-squares solution of the
-        frames' eq. (38) at stage 1's estimate; the second takes the
-        cross-stage Jacobians there. Their lever arms depend on the stage-2
-        state, which the first updates move far from the prior: taken at
-        those a-priori states, the joint covariance misstates how the a/d
-        errors follow k and theta/alpha (docs/accuracy.md gives the resulting
-        NEES, with its command). At the end of the second pass stage 2 runs
-        (its NIS of the switch frame returned) and the waiting frames follow.
-        Returns the job and ``(nis, dof)`` of the updates that count."""
-        s = TranslationStage.from_state(self.setup, self.cfg, self.ws, job.stage)
-        x1, joint, nis, last = job.x1, job.joint, 0.0, job.end - 1
-        take = max(budget // REPLAY_UNITS, 1)
-        frames = range(1 + job.done, min(job.end, 1 + job.done + take))
-        for j in frames:
-            x1, joint, nis = self._translate(x1, s, joint, self._frames[j], j == last, job.x_lin)
-        done = job.done + len(frames)
-        budget -= REPLAY_UNITS * len(frames)
-        if 1 + done < job.end or (job.x_lin is None and budget < PHASE_UNITS and frames):
-            return evolved(job, done=done, stage=s.state(), joint=joint, x1=x1), (0.0, 0)
-        if job.x_lin is None:
-            return self._replay_pass(job, s.cols, s.x.copy()), (0.0, 0)
-        r, d1 = self.rotation, x1.size
-        r.x, r.P = x1, np.ascontiguousarray(joint[:d1, :d1])
-        s.P = np.ascontiguousarray(joint[d1:, d1:])
-        self.translation, self.joint, self._prev_attitude = s, joint, r.attitude_of_prev()
-        self.identifiability = combine(self.names, self._ident1, self._ident2, self._carried)
-        self._index_slots()
-        self._frames, self.stage = [], "translation"
-        job = evolved(job, phase="queue") if self._queue else None
-        return job, (nis, 3)
-
     # -- checkpoint (onlinecal.checkpoint) and the calibrator's restart copies
 
     def state(self) -> dict:
-        """Everything ``step`` depends on: arrays and plain values (no objects)."""
-        r, s = self.rotation, self.translation
-        n, frames = self.setup.robot.n, self._frames
-        return {
-            "stage": self.stage, "count": self.count,
-            "frames": {k: np.array([getattr(f, k) for f in frames], float).reshape(-1, *shape)
-                       for k, shape in (("t", ()), ("q", (n,)), ("H", (4, 4)), ("C", (6, 6)))},
-            "last": None if self._last is None else frame_record(self._last),
-            "k0": self.k0, "ident1": _record(self._ident1), "ident2": _record(self._ident2),
-            "carried": "\n".join(self._carried),
-            "rotation": None if r is None else r.state(),
-            "translation": None if s is None else s.state(), "joint": self.joint,
-            "queue": [frame_record(f) for f in self._queue], "behind": self._behind,
-            "switch": None if self._switch is None else self._switch.state(),
-        }
+        """Everything ``step`` depends on: arrays and plain values (no objects;
+        :func:`.records.filter_state`)."""
+        return filter_state(self)
 
     def load_state(self, st: dict) -> None:
         """Inverse of :meth:`state` on a filter built from the same setup and config."""
-        self.stage, self.count, self.k0 = st["stage"], st["count"], st["k0"]
-        fr = st["frames"]
-        self._frames = [frame_from(dict(zip(fr, v))) for v in zip(*fr.values())]
-        self._last = None if st["last"] is None else frame_from(st["last"])
-        self._queue = [frame_from(f) for f in st["queue"]]
-        self._behind = st["behind"]
-        self._switch = None if st["switch"] is None else SwitchReplay.from_state(st["switch"])
-        self._ident1, self._ident2 = _identifiability(st["ident1"]), _identifiability(st["ident2"])
-        self._carried = tuple(nm for nm in st["carried"].split("\n") if nm)
-        self.identifiability = untested(self.names, self.cfg.identifiability_threshold) \
-            if self._ident1 is None else combine(self.names, self._ident1, self._ident2,
-                                                 self._carried)
-        self.rotation = self.translation = self.joint = self.x = self._prev_attitude = None
-        self._attitudes = []
-        if st["rotation"] is None:
-            self._attitudes = [self.ws.attitude(f, self._nominal) for f in self._frames]
-            return
-        self._begin_rotation()
-        self.rotation.load_state(st["rotation"])
-        if st["translation"] is not None:
-            self.translation = TranslationStage.from_state(self.setup, self.cfg, self.ws,
-                                                           st["translation"])
-            self.joint = np.ascontiguousarray(st["joint"])
-            self._index_slots()
-            self._prev_attitude = self.rotation.attitude_of_prev()
-        self._stack()
-
-
-@dataclass(frozen=True, eq=False)
-class SwitchReplay:
-    """The stage switch's work under way (:meth:`TwoStageFilter._advance_switch`):
-    the frames it covers (``end``: the first ``end`` buffered ones, the
-    switch frame last), its ``phase`` (``rank``, ``replay``, then
-    ``queue``: the frames that waited), the frames ``done`` in it; the rank
-    test's ``rows`` so far; the stage-2 ``stage`` record
-    (:meth:`.translation_stage.TranslationStage.state`), stage 1's state
-    ``x1`` (eq. (38) updates it too; each pass starts from stage 1 at the
-    switch, which waits meanwhile) and the ``joint`` covariance of the
-    replay, and its linearisation point ``x_lin`` (None in the first
-    pass). A value: a step makes a new one."""
-
-    end: int
-    stage: dict
-    phase: str = "rank"
-    done: int = 0
-    rows: tuple = ()
-    joint: np.ndarray | None = None
-    x_lin: np.ndarray | None = None
-    x1: np.ndarray | None = None
-
-    def state(self) -> dict:
-        """Plain values and arrays (a checkpoint's)."""
-        st = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
-        st["rows"] = list(self.rows)
-        return st
-
-    @classmethod
-    def from_state(cls, st: dict) -> SwitchReplay:
-        return cls(**{**st, "rows": tuple(st["rows"])})
-
-
-def _record(ident: Identifiability | None) -> dict | None:
-    """A rank test's outcome as arrays and strings (a checkpoint holds
-    plain values and arrays only)."""
-    if ident is None:
-        return None
-    names = list(ident.identifiable)
-    return {"names": "\n".join(names),
-            "identifiable": np.array([ident.identifiable[k] for k in names]),
-            "ratio": np.array([ident.ratio[k] for k in names]),
-            "motion_null": "\n".join(ident.motion_null), "threshold": ident.threshold}
-
-
-def _identifiability(rec: dict | None) -> Identifiability | None:
-    """Inverse of :func:`_record`."""
-    if rec is None:
-        return None
-    names = rec["names"].split("\n")
-    return Identifiability(dict(zip(names, rec["identifiable"].tolist())),
-                           dict(zip(names, rec["ratio"].tolist())),
-                           tuple(v for v in rec["motion_null"].split("\n") if v),
-                           rec["threshold"])
+        load_filter_state(self, st)

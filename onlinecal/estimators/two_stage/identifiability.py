@@ -28,6 +28,7 @@ import numpy as np
 from ...model.setup import Setup
 from ..identifiability import Identifiability, rank_test
 from .equations import (
+    TranslationLayout,
     attitude,
     gmat,
     intervals,
@@ -113,13 +114,13 @@ def translation_identifiability(setup: Setup, ref, frames, k, threshold) -> Iden
     would only blur to a ratio near 1e-2) and stage 1's ``k``."""
     n, m = setup.robot.n, setup.translation_degree
     e = np.zeros(4 * n)
-    E = axis_basis(k)
+    layout = TranslationLayout(axis_basis(k), np.arange(2 * n))
     att_ref = attitude(setup, ref, e)
     s0 = np.zeros(2 * n + 2 + 3 * m + 3)
     rows = []
     for f in frames:
-        _, H, R, _ = translation_equation(setup, f, ref, attitude(setup, f, e), att_ref, k, E, s0,
-                                          np.arange(2 * n), m)
+        _, H, R, _ = translation_equation(setup, f, ref, attitude(setup, f, e), att_ref, k, layout,
+                                          s0)
         rows.append(translation_rows(H, R, 2 * n))
     return translation_rank(setup, rows, threshold)
 
