@@ -126,8 +126,8 @@ def solve_joint(setup: Setup, frames, cols1, k0, prior_std, stage2: TranslationP
     ``frames`` and of :func:`solve_translation` over ``frames[1:]`` against
     ``stage2.ref = frames[0]``, each with its prior, minimised over k, the
     first attitude, the theta/alpha errors ``cols1`` and the stage-2 state
-    (``stage2.layout``: a/d errors, rho, b, e_r), eq. (38) evaluated at the fit's own k
-    and theta/alpha. From frame ``conditioned_from`` on, a frame's centroid
+    (``stage2.layout``: a/d errors, rho, b, e_r), eq. (38) evaluated at the
+    fit's own k and theta/alpha. From frame ``conditioned_from`` on, a frame's centroid
     error is taken given its rotation error n, as the filter takes it
     (``dx = B n + w``, :func:`.kernels.translation_step`): its eq. (38)
     residual is ``h - R_T B n`` in the covariance of ``w``, so the frame's
@@ -175,10 +175,9 @@ def solve_translation(setup: Setup, frames, angles, k, stage2: TranslationProble
     ``stage2.ref``, at fixed stage-1 values (``angles`` (2n), ``k``), for
     ``s2 = [a/d errors, rho, b_1..b_m, e_r]`` (``stage2.layout``) with the
     Gaussian prior ``(stage2.prior_mean, stage2.prior_cov)`` (the filter's
-    initial state). Each equation is
-    weighted by its centroid noise; eq. (38) is linear in s2, so one solve is
-    exact. Returns ``(s2, cov)``, cov the least-squares covariance (stage 1
-    taken as exact)."""
+    initial state). Each equation is weighted by its centroid noise; eq.
+    (38) is linear in s2, so one solve is exact. Returns ``(s2, cov)``, cov
+    the least-squares covariance (stage 1 taken as exact)."""
     n, ref = setup.robot.n, stage2.ref
     e = np.zeros(4 * n)
     e[:2 * n] = angles
