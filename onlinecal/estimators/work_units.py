@@ -14,9 +14,11 @@ that times every step against its budget).
 from __future__ import annotations
 
 __all__ = [
-    "DEVICE_START_UNITS", "DEVICE_STEP_UNITS", "DROPS_UNITS", "GAUGE_UNITS", "ITERATION_UNITS",
-    "JOINED_UNITS", "POSE_TEST_UNITS", "RANK_FRAME_UNITS", "RANK_UNITS", "REFIT_START_UNITS",
-    "SOLVE_UNITS", "START_UNITS", "UPDATE_UNITS", "VERDICT_UNITS", "WHITEN_UNITS",
+    "BOTH_UNITS", "DEVICE_START_UNITS", "DEVICE_STEP_UNITS", "DROPS_UNITS", "GAUGE_UNITS",
+    "ITERATION_UNITS", "JOINED_UNITS", "PHASE_UNITS", "POSE_TEST_UNITS", "RANK_FRAME_UNITS",
+    "RANK_UNITS", "REFIT_START_UNITS", "REPLAY_UNITS", "ROTATION_UNITS", "ROW_UNITS",
+    "SOLVE_UNITS", "STAGE_START_UNITS", "START_UNITS", "UPDATE_UNITS", "VERDICT_UNITS",
+    "WHITEN_UNITS",
 ]
 
 # -- the full-information filter's own step (:mod:`.full.filter`), charged
@@ -51,6 +53,23 @@ VERDICT_UNITS = 3
 #: a frame that joins the fit during its screening (its relinearisation and
 #: its deletion drop)
 JOINED_UNITS = 2
+
+# -- the two-stage estimator (:mod:`.two_stage.filter`, :mod:`.two_stage.switch`)
+
+#: stage 1's start (its rank test over the buffered frames, its EKF at the prior)
+STAGE_START_UNITS = 18
+#: a frame through stage 1
+ROTATION_UNITS = 2
+#: the switch: a frame's stage-2 rank rows
+ROW_UNITS = 3
+#: the switch: a frame replayed
+REPLAY_UNITS = 2
+#: the switch: a waiting frame through both stages
+BOTH_UNITS = 4
+#: the switch: the end of a phase (the rank test and the replay's start, the
+#: second pass's start); a phase ends in a step with its units left, or at
+#: the start of the next
+PHASE_UNITS = 20
 
 # -- the device filter (:mod:`.device.filter`), in its own unit: a fit's
 # frames whitened once (one vectorised pass of the device factor over them,

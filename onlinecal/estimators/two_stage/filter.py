@@ -62,6 +62,7 @@ from ...numerics.small_matrices import mv, spd_inverse
 from .. import identifiability
 from ..contract import StepResult
 from ..identifiability import Identifiability
+from ..work_units import ROTATION_UNITS, STAGE_START_UNITS
 from . import rotation_stage, translation_stage
 from .equations import Frame, intervals
 from .identifiability import BASE_GAUGE, combine, rotation_rank, untested
@@ -82,11 +83,6 @@ from .translation_stage import TranslationStage
 from .workspace import TwoStageWorkspace
 
 __all__ = ["SwitchReplay", "TwoStageFilter", "initial_step"]
-
-#: stage 1's start in the units of ``[filter] step_budget`` (its rank
-#: test over the buffered frames, its EKF at the prior), and a frame
-#: through stage 1 (the switch's units: :mod:`.switch`)
-START_UNITS, ROTATION_UNITS = 18, 2
 
 
 def initial_step(setup: Setup, frames, attitudes) -> np.ndarray:
@@ -385,7 +381,7 @@ class TwoStageFilter:
                 if self.count < window:
                     return None
                 self._start_rotation()
-                nis = self._catch_up(START_UNITS)
+                nis = self._catch_up(STAGE_START_UNITS)
             else:
                 self._behind += 1
                 nis = self._catch_up(0)

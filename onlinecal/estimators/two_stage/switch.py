@@ -21,6 +21,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ..contract import evolved
+from ..work_units import BOTH_UNITS, PHASE_UNITS, REPLAY_UNITS, ROW_UNITS
 from .equations import Frame
 from .identifiability import combine, translation_rank, translation_rows
 from .joint import joint_covariance
@@ -31,16 +32,7 @@ from .workspace import TwoStageWorkspace
 if TYPE_CHECKING:
     from .filter import TwoStageFilter
 
-__all__ = ["BOTH_UNITS", "PHASE_UNITS", "REPLAY_UNITS", "ROW_UNITS", "SwitchReplay",
-           "advance_switch", "begin_switch", "rank_equation"]
-
-#: the switch's work in the units of ``[filter] step_budget`` (a frame
-#: relinearised in the full estimator's window fit): a frame's stage-2
-#: rank rows, a frame replayed, a waiting frame through both stages, and
-#: the end of a phase (the rank test and the replay's start, the second
-#: pass's start); a phase ends in a step with its units left, or at the
-#: start of the next
-ROW_UNITS, REPLAY_UNITS, BOTH_UNITS, PHASE_UNITS = 3, 2, 4, 20
+__all__ = ["SwitchReplay", "advance_switch", "begin_switch", "rank_equation"]
 
 
 @dataclass(frozen=True, eq=False)
