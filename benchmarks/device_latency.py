@@ -1,6 +1,6 @@
 """Step latency of the device estimator from frame 0, through the API.
 
-    python -m benchmarks.device_latency LOGDIR [LOGDIR ...] [--calibrators 3]
+    python -m benchmarks.device_latency LOGDIR [LOGDIR ...] [--calibrators 3] [--as-urdf]
 
 For each device log (``onlinecal simulate --measurement pose|position``, or
 a real one such as the FR3 log ``demos/fr3_eyeinhand.py`` writes) the
@@ -10,18 +10,27 @@ steady median (the frames after the filter's start and ``SETTLE`` more),
 the numpy EKF floor of the same dimensions
 (:func:`onlinecal_sim.latency.floor_latencies`) and the ratio, the slowest
 step, its frame and its multiple of the steady median, and the frames over
-which the first fit ran (``deferred``).
+which the first fit ran (``deferred``). ``--as-urdf`` also runs each
+modified-DH log's frames with its arm written as a URDF
+(:func:`onlinecal.io.urdf.robot_urdf`, read back as a
+:class:`onlinecal.model.chain.JointChain`: the same arm through the chain's
+kinematics), the two setups' calibrators interleaved, and prints the URDF
+arm's steady median over the table's.
 """
 
 from __future__ import annotations
 
 import argparse
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 
 import onlinecal as oc
 from onlinecal.io.logs import read_log
+from onlinecal.io.urdf import robot_urdf
+from onlinecal.model.devices import DeviceSetup
 from onlinecal_sim.latency import floor_latencies
 
 __all__ = ["main", "step_times"]
@@ -48,24 +57,50 @@ def step_times(setup, frames) -> tuple[np.ndarray, int, list, oc.Calibrator]:
     return out, started, deferred, cal
 
 
+def as_urdf(setup: DeviceSetup, folder: Path) -> DeviceSetup:
+    """``setup`` with its modified-DH arm written as a URDF in ``folder`` and
+    read back (links ``base`` .. ``link{n}``, the mount kept)."""
+    robot = setup.robot
+    (folder / "arm.urdf").write_text(robot_urdf(robot.with_mount(np.eye(4))))
+    table = setup.to_dict(folder)
+    table["robot"] = {"urdf": "arm.urdf", "base_link": "base", "tip_link": f"link{robot.n}"}
+    return DeviceSetup.from_dict(table, base=folder)
+
+
+def _row(name: str, run: int, setup, frames) -> float:
+    """One calibrator's figures, printed; returns its steady median."""
+    t, started, deferred, cal = step_times(setup, frames)
+    steady = t[started + SETTLE:]
+    floor = np.median(floor_latencies(cal.state_dim, cal.meas_dim, steady.size))
+    med, k = np.median(steady), int(np.argmax(t))
+    span = f"{deferred[0]}-{deferred[-1]}" if deferred else "-"
+    print(f"{name[-24:]:24s} {run:>3} {med * 1e3:>9.2f} {floor * 1e6:>8.1f} "
+          f"{med / floor:>6.1f} {t[k] * 1e3:>10.2f} {k:>5} {t[k] / med:>8.1f} {span:>15}")
+    return med
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("logs", nargs="+")
     p.add_argument("--calibrators", type=int, default=3)
+    p.add_argument("--as-urdf", action="store_true",
+                   help="also run each log with its arm written as a URDF (interleaved)")
     args = p.parse_args(argv)
     print(f"{'log':24s} {'run':>3} {'median ms':>9} {'floor us':>8} {'ratio':>6} "
           f"{'slowest ms':>10} {'frame':>5} {'x median':>8} {'fit over frames':>15}")
     for path in args.logs:
         log = read_log(path)
         frames = list(log.samples())
-        for run in range(args.calibrators):
-            t, started, deferred, cal = step_times(log.setup, frames)
-            steady = t[started + SETTLE:]
-            floor = np.median(floor_latencies(cal.state_dim, cal.meas_dim, steady.size))
-            med, k = np.median(steady), int(np.argmax(t))
-            span = f"{deferred[0]}-{deferred[-1]}" if deferred else "-"
-            print(f"{str(path)[-24:]:24s} {run:>3} {med * 1e3:>9.2f} {floor * 1e6:>8.1f} "
-                  f"{med / floor:>6.1f} {t[k] * 1e3:>10.2f} {k:>5} {t[k] / med:>8.1f} {span:>15}")
+        with tempfile.TemporaryDirectory() as folder:
+            chain = as_urdf(log.setup, Path(folder)) if args.as_urdf else None
+            ratios = []
+            for run in range(args.calibrators):
+                med = _row(str(path), run, log.setup, frames)
+                if chain is not None:
+                    ratios.append(_row(f"{path} (urdf)", run, chain, frames) / med)
+        if ratios:
+            print(f"{str(path)[-24:]:24s} URDF / table steady median: "
+                  + ", ".join(f"{r:.2f}" for r in ratios))
     return 0
 
 
