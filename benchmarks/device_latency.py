@@ -12,7 +12,7 @@ the numpy EKF floor of the same dimensions
 step, its frame and its multiple of the steady median, and the frames over
 which the first fit ran (``deferred``). ``--as-urdf`` also runs each
 modified-DH log's frames with its arm written as a URDF
-(:func:`onlinecal.io.urdf.robot_urdf`, read back as a
+(:func:`onlinecal_sim.urdf_arm.as_urdf`, read back as a
 :class:`onlinecal.model.chain.JointChain`: the same arm through the chain's
 kinematics), the two setups' calibrators interleaved, and prints the URDF
 arm's steady median over the table's.
@@ -29,9 +29,8 @@ import numpy as np
 
 import onlinecal as oc
 from onlinecal.io.logs import read_log
-from onlinecal.io.urdf import robot_urdf
-from onlinecal.model.devices import DeviceSetup
 from onlinecal_sim.latency import floor_latencies
+from onlinecal_sim.urdf_arm import as_urdf
 
 __all__ = ["main", "step_times"]
 
@@ -55,16 +54,6 @@ def step_times(setup, frames) -> tuple[np.ndarray, int, list, oc.Calibrator]:
         if started is None and cal.filter.x is not None:
             started = k
     return out, started, deferred, cal
-
-
-def as_urdf(setup: DeviceSetup, folder: Path) -> DeviceSetup:
-    """``setup`` with its modified-DH arm written as a URDF in ``folder`` and
-    read back (links ``base`` .. ``link{n}``, the mount kept)."""
-    robot = setup.robot
-    (folder / "arm.urdf").write_text(robot_urdf(robot.with_mount(np.eye(4))))
-    table = setup.to_dict(folder)
-    table["robot"] = {"urdf": "arm.urdf", "base_link": "base", "tip_link": f"link{robot.n}"}
-    return DeviceSetup.from_dict(table, base=folder)
 
 
 def _row(name: str, run: int, setup, frames) -> float:

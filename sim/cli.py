@@ -309,4 +309,7 @@ def bench_arguments(p) -> None:
                         "a control loop's thread (0 to skip; default 1)")
     p.add_argument("--long", action="store_true",
                    help="also the 100,000-step flatness and memory run (~1 min)")
+    p.add_argument("--urdf", action="store_true",
+                   help="also the full estimator with each arm written as a URDF (the same "
+                        "frames, runs interleaved)")
     p.set_defaults(func=_deferred("latency", "_run"))

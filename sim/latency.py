@@ -6,7 +6,10 @@
 Per robot (the demos/ configs) and estimator: median and p99 of the step
 latency over N timed frames after the early refitted window, and of the
 whole run from frame 0 its slowest step (the frame it falls on, and its
-ratio to the steady median) and p99; the same for a
+ratio to the steady median) and p99 (with ``--urdf`` also the full
+estimator with the arm written as a URDF, :func:`.urdf_arm.as_urdf`, on
+the same frames: the compiled chain's ``JOINTS`` kind against ``MDH``);
+the same for a
 minimal hand-written numpy EKF of identical state and measurement
 dimensions (the floor) and the ratio; the cost of re-solving the batch
 maximum-likelihood fit (:func:`onlinecal.estimators.batch.calibrate_batch`) at a frame,
@@ -46,12 +49,15 @@ from onlinecal.estimators.batch import calibrate_batch
 from .cli import bench_arguments
 from .scenario import build_world, demo_config
 from .stream import stream
+from .urdf_arm import as_urdf
 
 __all__ = ["floor_step", "idle_latency", "main", "rest_if_real_time",
            "step_latencies", "visualisation_cost"]
 
 ROBOTS = {"paper_arm": "paper", "puma560": "puma560", "panda": "panda"}   # -> demos/*.toml
 ESTIMATORS = ("full", "two_stage")
+#: the full estimator on the robot's arm written as a URDF (``--urdf``)
+URDF_ROW = "full_urdf"
 WARMUP = 80          # frames past the full estimator's early window (50) and the two-stage
                      # switch's spread work (to ~70): the steady state is timed
 ONLINE_STEPS = 50    # online steps timed at each batch size
@@ -218,38 +224,58 @@ def latency_table(frames_timed: int, runs: int, robots, estimators) -> list[dict
     for robot in robots:
         world = build_world(_config(robot, "full").scenario)
         frames = list(stream(world, samples=WARMUP + frames_timed))
-        for est in estimators:
-            row = {"robot": robot, "estimator": est}
-            if not estimator_available(est):
-                rows.append(row | {"error": "estimator not available in this build"})
-                continue
-            try:
-                out = [_timed_run(world, frames, robot, est) for _ in range(runs)]
-            except Exception as e:          # a harness: report a broken estimator, go on
-                rows.append(row | {"error": f"failed: {type(e).__name__}: {e}"})
-                continue
-            med = [np.median(t) for t, _, _, _ in out]
-            p99 = [np.percentile(t, 99) for t, _, _, _ in out]
-            fl_med = [np.median(fl) for _, fl, _, _ in out]
-            fl_p99 = [np.percentile(fl, 99) for _, fl, _, _ in out]
-            whole = [np.concatenate([first, t]) for t, _, _, first in out]
-            slowest = [w.max() for w in whole]
-            typical = whole[int(np.argsort(slowest)[len(slowest) // 2])]   # the median run
-            cal = out[-1][2]
-            rows.append(row | {
-                "state_dim": cal.state_dim, "meas_dim": cal.meas_dim,
-                "median_us": _us(np.median(med)), "p99_us": _us(np.median(p99)),
-                "p99_over_median": float(np.median(np.divide(p99, med))),
-                "floor_median_us": _us(np.median(fl_med)), "floor_p99_us": _us(np.median(fl_p99)),
-                "ratio_to_floor": float(np.median(np.divide(med, fl_med))),
-                "runs_median_us": [round(_us(v), 1) for v in med],
-                # the whole run, frame 0 on (the early window's fits and the
-                # two-stage switch included), in the same runs
-                "run_max_us": _us(np.median(slowest)),
-                "run_max_frame": int(np.argmax(typical)),
-                "run_p99_us": _us(np.median([np.percentile(w, 99) for w in whole])),
-                "run_max_over_median": float(np.median(np.divide(slowest, med)))})
+        rows += _robot_rows(robot, world, frames, runs, estimators)
     return rows
+
+
+def _robot_rows(robot: str, world, frames, runs: int, estimators) -> list[dict]:
+    """:func:`latency_table`'s rows of one robot, the estimators' runs
+    interleaved (run 1 of each, then run 2, ...)."""
+    out = {est: [] for est in estimators}
+    failed = {}
+    with tempfile.TemporaryDirectory() as folder:
+        worlds = {est: (world, est) for est in estimators}
+        if URDF_ROW in estimators:
+            worlds[URDF_ROW] = (dataclasses.replace(world, setup=as_urdf(world.setup,
+                                                                         Path(folder))), "full")
+        for est, (_, name) in worlds.items():
+            if not estimator_available(name):
+                failed[est] = "estimator not available in this build"
+        for _ in range(runs):
+            for est, (w, name) in worlds.items():
+                if est in failed:
+                    continue
+                try:
+                    out[est].append(_timed_run(w, frames, robot, name))
+                except Exception as e:      # a harness: report a broken estimator, go on
+                    failed[est] = f"failed: {type(e).__name__}: {e}"
+    return [{"robot": robot, "estimator": est, "error": failed[est]} if est in failed
+            else _summary({"robot": robot, "estimator": est}, out[est]) for est in estimators]
+
+
+def _summary(row: dict, out) -> dict:
+    """A row from its runs' ``(latencies, floor, calibrator, first)``."""
+    med = [np.median(t) for t, _, _, _ in out]
+    p99 = [np.percentile(t, 99) for t, _, _, _ in out]
+    fl_med = [np.median(fl) for _, fl, _, _ in out]
+    fl_p99 = [np.percentile(fl, 99) for _, fl, _, _ in out]
+    whole = [np.concatenate([first, t]) for t, _, _, first in out]
+    slowest = [w.max() for w in whole]
+    typical = whole[int(np.argsort(slowest)[len(slowest) // 2])]   # the median run
+    cal = out[-1][2]
+    return row | {
+        "state_dim": cal.state_dim, "meas_dim": cal.meas_dim,
+        "median_us": _us(np.median(med)), "p99_us": _us(np.median(p99)),
+        "p99_over_median": float(np.median(np.divide(p99, med))),
+        "floor_median_us": _us(np.median(fl_med)), "floor_p99_us": _us(np.median(fl_p99)),
+        "ratio_to_floor": float(np.median(np.divide(med, fl_med))),
+        "runs_median_us": [round(_us(v), 1) for v in med],
+        # the whole run, frame 0 on (the early window's fits and the
+        # two-stage switch included), in the same runs
+        "run_max_us": _us(np.median(slowest)),
+        "run_max_frame": int(np.argmax(typical)),
+        "run_p99_us": _us(np.median([np.percentile(w, 99) for w in whole])),
+        "run_max_over_median": float(np.median(np.divide(slowest, med)))}
 
 
 def batch_table(sizes, robot: str = "paper_arm") -> list[dict]:
@@ -336,6 +362,11 @@ def print_report(lat, batch, vis, flat, idle=None, idle_ms: float = 0.0) -> None
               f"{r['ratio_to_floor']:>6.2f} {r['run_max_us']:>10.0f} {r['run_max_frame']:>5} "
               f"{r['run_max_over_median']:>8.0f} {r['run_p99_us']:>10.0f}   "
               f"runs {r['runs_median_us']}")
+    steady = {(r["robot"], r["estimator"]): r["median_us"] for r in lat if "error" not in r}
+    for (robot, est), us in steady.items():
+        if est == URDF_ROW and (robot, "full") in steady:
+            print(f"{robot:>10} URDF arm / its table: steady median "
+                  f"{us / steady[robot, 'full']:.2f}x")
     if batch:
         print("\nre-solving the batch ML fit at a frame vs one online step")
         for b in batch:
@@ -363,7 +394,8 @@ def _run(args) -> int:
     unknown = [r for r in robots if r not in ROBOTS]
     if unknown:
         raise oc.ConfigError(f"--robots: unknown {unknown}; choose from {list(ROBOTS)}")
-    lat = latency_table(args.frames, args.runs, robots, ESTIMATORS)
+    lat = latency_table(args.frames, args.runs, robots,
+                        ESTIMATORS + ((URDF_ROW,) if args.urdf else ()))
     sizes = [int(v) for v in args.batch_sizes.split(",") if v]
     batch = batch_table(sizes) if sizes else []
     vis = (visualisation_cost(_config("paper_arm", "full"), args.vis_frames, args.vis_every)

@@ -1,39 +1,31 @@
 """A camera setup whose arm is a URDF (``[robot] urdf`` with ``[[camera]]``
-tables): read, written back, and calibrated as the same arm's modified-DH
-table is; a ``[stereo]`` rig refuses it with the fix."""
+tables or a ``[stereo]`` rig): read, written back, and calibrated as the
+same arm's modified-DH table is; Kay's two stages refuse it with the fix."""
+
+import dataclasses
 
 import numpy as np
 import pytest
 
 import onlinecal as oc
-from onlinecal.io.urdf import robot_urdf
 from onlinecal.model.chain import JointChain
-from onlinecal.model.setup import Setup
-from onlinecal.model.tables import pose_table
 from onlinecal_sim import stream
 from onlinecal_sim.scenario import Scenario, build_world
+from onlinecal_sim.urdf_arm import as_urdf
 
 
-def _urdf_setup(world, folder):
-    """The world's setup with its arm as a URDF file in ``folder``."""
-    robot = world.setup.robot
-    (folder / "arm.urdf").write_text(robot_urdf(robot.with_mount(np.eye(4))))
-    table = world.setup.to_dict(folder)
-    table["robot"] = {"urdf": "arm.urdf", "base_link": "base", "tip_link": f"link{robot.n}",
-                      "mount": pose_table(robot.mount)}
-    return table
-
-
-def test_pixel_camera_setup_takes_a_urdf_arm(tmp_path):
+@pytest.mark.parametrize("pixel_cameras", [1, 0])
+def test_camera_setup_takes_a_urdf_arm(tmp_path, pixel_cameras):
     """The URDF arm is the table's arm (FK to 1e-12 at the stream's joints),
     its joints are named by the URDF, the setup writes the same file back,
-    and a calibration through it accepts the same frames with the same
-    consistency: the mean NIS per dof of the two runs agrees to 1e-3 (the
-    two error models span the same first-order motions of the rig; a wrong
-    chain Jacobian moves the NIS by far more)."""
-    world = build_world(Scenario(pixel_cameras=1))
+    and a calibration through it (one pixel camera: the reference model's
+    kinematics; a stereo rig: the compiled chain's ``JOINTS`` kind) accepts
+    the same frames with the same consistency: the mean NIS per dof of the
+    two runs agrees to 1e-3 (the two error models span the same first-order
+    motions of the rig; a wrong chain Jacobian moves the NIS by far more)."""
+    world = build_world(Scenario(pixel_cameras=pixel_cameras))
     frames = list(stream(world, samples=150))
-    setup = Setup.from_dict(_urdf_setup(world, tmp_path), base=tmp_path)
+    setup = as_urdf(world.setup, tmp_path)
     assert isinstance(setup.robot, JointChain)
     assert setup.joint_names == setup.robot.names
     assert setup.to_dict(tmp_path)["robot"]["urdf"] == "arm.urdf"
@@ -50,7 +42,9 @@ def test_pixel_camera_setup_takes_a_urdf_arm(tmp_path):
     assert abs(nis_urdf / nis_mdh - 1) < 1e-3
 
 
-def test_stereo_rig_refuses_a_urdf_arm(tmp_path):
+def test_two_stage_refuses_a_urdf_arm(tmp_path):
     world = build_world(Scenario())
-    with pytest.raises(oc.SetupError, match=r"robot.*urdf.*\[\[camera\]\]"):
-        Setup.from_dict(_urdf_setup(world, tmp_path), base=tmp_path)
+    setup = as_urdf(world.setup, tmp_path)
+    cfg = oc.Config().filter
+    with pytest.raises(oc.ConfigError, match=r"two_stage.*modified-DH.*\"full\""):
+        oc.Calibrator(setup, dataclasses.replace(cfg, estimator="two_stage"))

@@ -12,7 +12,6 @@ from restore import stepped_twins
 from scipy.stats import chi2
 from urdf_fixtures import FIXTURES
 
-import onlinecal as oc
 from onlinecal.io.logs import read_log
 from onlinecal.model.urdf import read_urdf
 from onlinecal_sim.devices import DeviceScenario, build_device_world, run_device
@@ -86,11 +85,3 @@ def test_a_urdf_device_log_is_written_read_and_calibrated(tmp_path):
     for x, y in pairs:
         np.testing.assert_array_equal(x.errors, y.errors)
         np.testing.assert_array_equal(x.covariance, y.covariance)
-
-
-def test_a_camera_setup_with_a_urdf_arm_says_it_takes_modified_dh(paper_world):
-    data = paper_world.setup.to_dict()
-    data["robot"] = {"urdf": PANDA[0], "base_link": PANDA[1], "tip_link": PANDA[2]}
-    with pytest.raises(oc.SetupError, match=r"\[robot\] urdf: camera setups take the arm as a "
-                                            r"modified-DH table .* device log"):
-        oc.Setup.from_dict(data)

@@ -83,6 +83,10 @@ class StereoFactor(CameraFactor):
 
     def check_config(self, cfg: FilterConfig) -> None:
         super().check_config(cfg)
+        if cfg.estimator == "two_stage" and self.setup.urdf is not None:
+            raise ConfigError("[filter] estimator = \"two_stage\": Kay's two stages take the "
+                              "arm as a modified-DH table; a URDF arm runs the \"full\" "
+                              "estimator")
         if cfg.estimate_time_offset:
             raise ConfigError("[filter] estimate_time_offset: needs a [[camera]] setup, whose "
                               "logs carry the joint velocity qdot (onlinecal track writes "

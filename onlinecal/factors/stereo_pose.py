@@ -21,7 +21,7 @@ from numba import njit
 from ..model.reconstruction import COLLINEAR_TOL
 from ..model.sample import Sample
 from ..model.setup import Setup
-from ..numerics.chain_kernels import mdh_frames
+from ..numerics.chain_kernels import chain_frames
 from ..numerics.rotations import exp_vector
 from ..numerics.small_matrices import cholesky_into, substitute
 from .stereo_workspace import _project
@@ -108,7 +108,7 @@ def _kabsch(model, measured):
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
-def _pose_fit(dh, q, mount, W, w, f, points, X, z, use, sigma, steps, converged):
+def _pose_fit(chain, q, mount, W, w, f, points, X, z, use, sigma, steps, converged):
     """``(chi2, R, p, ok)``: the ML object pose (base frame) of the points
     ``use`` seen in both images ``z`` (2, P, 2) under noise ``sigma``,
     started at the Kabsch pose of their triangulated points ``X`` through
@@ -116,7 +116,7 @@ def _pose_fit(dh, q, mount, W, w, f, points, X, z, use, sigma, steps, converged)
     or a non-finite or singular fit; ``frame_check.ReferencePoseTest.fit``)."""
     n = q.size
     F = np.empty((n + 2, 4, 4))
-    mdh_frames(dh, q, mount, F)
+    chain_frames(chain, q, np.zeros(7 * n), mount, F, np.empty((n, 8, 3)))
     T = F[n + 1]
     idx = np.flatnonzero(use)
     Rs, ts, ok = _kabsch(points[idx], X[idx])
@@ -189,7 +189,7 @@ class StereoPoseTest:
     def fit(self, s: Sample, z, observed, use, sigma: float, X):
         """``(chi2, pose)`` of the points ``use`` (``ReferencePoseTest.fit``)."""
         ws = self._ws
-        chi2, R, p, ok = _pose_fit(ws._dh, np.ascontiguousarray(s.q, dtype=float), ws._mount,
+        chi2, R, p, ok = _pose_fit(ws._chain, np.ascontiguousarray(s.q, dtype=float), ws._mount,
                                    ws._W, ws._w, ws._focal_length, ws._points, X,
                                    np.ascontiguousarray(z, dtype=float), use, float(sigma),
                                    GAUSS_NEWTON_STEPS, CONVERGED)

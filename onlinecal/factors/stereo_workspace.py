@@ -27,30 +27,51 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from ..model.chain import JointChain
 from ..model.dynamics import MotionLayout, MotionPoint, propagate_state
 from ..model.parameters import ParameterSet
 from ..model.setup import Setup
-from ..numerics.chain_kernels import mdh_frames, mdh_link_twist
+from ..numerics.chain_kernels import (
+    JOINTS,
+    MDH,
+    chain_frames,
+    chain_record,
+    link_size,
+    link_twist,
+    tip_rotation,
+)
 from ..numerics.codes import BEHIND, NON_FINITE
 from ..numerics.rotations import cross_into, exp_so3, left_jacobian
 
-__all__ = ["FrameWorkspace", "whitened"]
+__all__ = ["FrameWorkspace", "kernel_chain", "whitened"]
+
+
+def kernel_chain(robot) -> tuple:
+    """The compiled chain's record of ``robot``
+    (:func:`onlinecal.numerics.chain_kernels.chain_record`): a modified-DH
+    arm's nominal parameters, or a URDF chain's joints and tip."""
+    if isinstance(robot, JointChain):
+        return chain_record(JOINTS, origins=robot.origins, axes=robot.axes,
+                            prismatic=robot.prismatic, tip=robot.tip)
+    return chain_record(MDH, par=robot.parameter_vector())
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
-def _twists(F, columns, n, mount_rotation_jacobian, delta, lin):
+def _twists(chain, F, twists, columns, n, mount_rotation_jacobian, delta, lin):
     """The error twists ``(delta, d)`` (``ParameterSet.jacobian``) of the chosen
-    columns, each (k, 3): a link's (:func:`onlinecal.numerics.chain_kernels.mdh_link_twist`);
+    columns, each (k, 3): a link's (:func:`onlinecal.numerics.chain_kernels.link_twist`);
     the mount's rotation turns the rig about its origin t by ``R_n J_l
-    delta``, its translation shifts it by ``R_n d``."""
+    delta``, its translation shifts it by ``R_n d`` (``R_n`` the frame the
+    mount hangs from, :func:`onlinecal.numerics.chain_kernels.tip_rotation`)."""
+    links = link_size(chain, n)
+    Rn = tip_rotation(chain, F, n)
     for k in range(columns.size):
         c = columns[k]
-        if c < 4 * n:
-            mdh_link_twist(F, n, c, delta[k], lin[k])
+        if c < links:
+            link_twist(chain, F, twists, n, c, delta[k], lin[k])
         else:
             delta[k, :] = 0.0
-            j = c - 4 * n
-            Rn = F[n, :3, :3]
+            j = c - links
             if j < 3:
                 for r in range(3):
                     delta[k, r] = (Rn[r, 0] * mount_rotation_jacobian[0, j]
@@ -99,15 +120,16 @@ def _project(F, n, W, w, points, f, R, p, delta, lin, offset, uv, depth, H):
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
-def _predict(dh, q, e, mount, mount_rotation_jacobian, W, w, points, f, R, p, columns, F,
+def _predict(chain, q, e, mount, mount_rotation_jacobian, W, w, points, f, R, p, columns, F,
              offset, width):
     """``(uv, depth, H)`` with H (2, P, 2, width): pose columns 0-5, the
     errors' from ``offset``, zeros elsewhere."""
     n = q.size
-    mdh_frames(dh + e, q, mount, F)
+    twists = np.empty((n, 8, 3))
+    chain_frames(chain, q, e, mount, F, twists)
     k = columns.size
     delta, lin = np.empty((k, 3)), np.empty((k, 3))
-    _twists(F, columns, n, mount_rotation_jacobian, delta, lin)
+    _twists(chain, F, twists, columns, n, mount_rotation_jacobian, delta, lin)
     P = points.shape[0]
     uv, depth, H = np.empty((2, P, 2)), np.empty((2, P)), np.zeros((2, P, 2, width))
     _project(F, n, W, w, points, f, R, p, delta, lin, offset, uv, depth, H)
@@ -181,7 +203,7 @@ def whitened(y, H, F6, sigma, A, g):
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
-def _fit_rows(R, x, t, dt, rotating, precessing, degree, dh, q, e, mount, mount_jacobian, W,
+def _fit_rows(R, x, t, dt, rotating, precessing, degree, chain, q, e, mount, mount_jacobian, W,
               w, points, f, columns, F, uv_left, uv_right, use, sigma, A, g, offset):
     """:meth:`FrameWorkspace.fit_rows` in one compiled call: the motion
     propagated by ``dt`` (``dynamics.propagate_state``), the frame's rows
@@ -189,7 +211,7 @@ def _fit_rows(R, x, t, dt, rotating, precessing, degree, dh, q, e, mount, mount_
     ``offset``, after the pose's six) and their whitened normal equations
     (:func:`whitened`)."""
     Rk, xk, Fp = propagate_state(R, x, t, dt, rotating, precessing, degree)
-    uv, depth, H = _predict(dh, q, e, mount, mount_jacobian, W, w, points, f, Rk,
+    uv, depth, H = _predict(chain, q, e, mount, mount_jacobian, W, w, points, f, Rk,
                             np.ascontiguousarray(xk[3:6]), columns, F, offset,
                             offset + columns.size)
     y, Hs = _innovation(uv, depth, H, uv_left, uv_right, use)[:2]
@@ -213,7 +235,9 @@ class FrameWorkspace:
         robot, rig = setup.robot, setup.rig
         self.n = robot.n
         self.estimate_mount = params is not None and params.mount
-        self._dh = robot.parameter_vector()            # theta_offset, alpha, a, d
+        #: the arm for the compiled chain (:mod:`onlinecal.numerics.chain_kernels`)
+        self._chain = kernel_chain(robot)
+        self._links = len(robot.parameter_names)
         self._mount = np.array(robot.mount)
         self._focal_length = float(rig.focal_length)
         # an own writable copy: a read-only constant comes back writable from a
@@ -225,13 +249,13 @@ class FrameWorkspace:
         self._no_mount_jacobian = np.eye(3)
         # compile (or load from numba's cache) now, not in a control loop's first frames
         P = self._points.shape[0]
-        errors = np.zeros(params.size if params is not None else 4 * self.n)
+        errors = np.zeros(params.size if params is not None else self._links)
         uv, use = np.zeros((P, 2)), np.ones(P, dtype=bool)
         uv_, depth, H = self._predict(np.eye(3), np.zeros(3), np.zeros(self.n), errors,
                                       np.arange(0), 6, 6)
         _innovation(uv_, depth, H, uv, uv, use)
         # fit_rows' kernel: its types, whatever the motion model's flags
-        _fit_rows(np.eye(3), np.zeros(9), 0.0, 0.0, False, False, 0, self._dh, np.zeros(self.n),
+        _fit_rows(np.eye(3), np.zeros(9), 0.0, 0.0, False, False, 0, self._chain, np.zeros(self.n),
                   errors, *self._mount_with(errors), self._W, self._w, self._points,
                   self._focal_length, np.arange(0), self._F, uv, uv, use, 1.0, np.zeros((9, 9)),
                   np.zeros(9), 6)
@@ -241,7 +265,7 @@ class FrameWorkspace:
         and the left Jacobian of its rotation error."""
         if not self.estimate_mount:
             return self._mount, self._no_mount_jacobian
-        e = errors[4 * self.n:]
+        e = errors[self._links:]
         M = self._mount.copy()
         M[:3, :3] = exp_so3(e[:3]) @ M[:3, :3]
         M[:3, 3] += e[3:]
@@ -259,7 +283,7 @@ class FrameWorkspace:
 
     def _predict(self, R, p, q, errors, columns, offset, width):
         mount, jacobian = self._mount_with(errors)
-        return _predict(self._dh, q, errors, mount, jacobian, self._W, self._w, self._points,
+        return _predict(self._chain, q, errors, mount, jacobian, self._W, self._w, self._points,
                         self._focal_length, _c(R), _c(p), columns, self._F, offset, width)
 
     def innovation(self, R, p, s, errors, columns, use, offset, width):
@@ -284,6 +308,6 @@ class FrameWorkspace:
         R, x, t = point.R, point.x, point.t
         A, g = normal
         return _fit_rows(_c(R), _c(x), float(t), float(s.t - t), layout.rotating, layout.precessing,
-                         int(layout.degree), self._dh, s.q, errors, mount, jacobian, self._W,
+                         int(layout.degree), self._chain, s.q, errors, mount, jacobian, self._W,
                          self._w, self._points, self._focal_length, columns, self._F,
                          s.uv_left, s.uv_right, use, float(sigma), A, g, 6)

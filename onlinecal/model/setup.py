@@ -43,8 +43,7 @@ class Setup:
     joints' names in a recording's joint states, in joint order (empty:
     the states list the joints in order; a URDF arm's are its joints');
     ``urdf`` where a URDF arm was read from (``[robot] urdf``; None for a
-    modified-DH table). A URDF arm (:class:`.chain.JointChain`) needs pixel
-    cameras: the stereo rig's compiled kernels take a modified-DH arm.
+    modified-DH table; a URDF arm is a :class:`.chain.JointChain`).
     """
 
     robot: RobotModel | JointChain
@@ -93,10 +92,6 @@ class Setup:
             names = robot.names
         r.done()
         rig = _rig(top, base)
-        if source is not None and isinstance(rig, StereoRig):
-            r.fail("urdf", "a [stereo] rig takes the arm as a modified-DH table (alpha, a, "
-                           "theta_offset, d); with a URDF arm describe the cameras as "
-                           "[[camera]] tables (pixel cameras)")
         markers, board, points = _object(top.sub("object", required=True))
         m = top.sub("motion", required=True)
         model = m.string("model", choices=MOTION_MODELS)
