@@ -28,6 +28,7 @@ from onlinecal.estimators.two_stage.equations import (
 )
 from onlinecal.estimators.two_stage.identifiability import BASE_GAUGE
 from onlinecal.model.config import FilterConfig, Scenario
+from onlinecal.model.parameters import ParameterSet
 from onlinecal_sim import build_world, stream
 from onlinecal_sim.study import (
     mean_nees,
@@ -219,9 +220,10 @@ def test_identifiability_is_found_per_stage(demo):
             ad = [n for n in world.setup.robot.parameter_names
                   if not n.startswith(ANGLES) and n not in BASE_GAUGE]
             assert list(est.not_estimated) == ad
+            params = ParameterSet(world.setup.robot)
+            prior = dict(zip(params.names, params.prior_std(cfg.filter)))
             for n in ad:
-                prior = cfg.filter.std_a if n.startswith("a") else cfg.filter.std_d
-                assert est.link_errors[n] == 0.0 and est.link_std[n] == prior
+                assert est.link_errors[n] == 0.0 and est.link_std[n] == prior[n]
             entry = result_dict(est, used=k, rejected={}, points_rejected=0, nis_sum=0.0,
                                 nis_dof_sum=0, frame_dof=6, estimator="two_stage")
             assert entry["parameters"][ad[0]] == {"error": 0.0, "std": est.link_std[ad[0]],

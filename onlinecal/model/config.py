@@ -132,18 +132,19 @@ class FilterConfig:
     # false-alarm probability per frame of the change test (device filter;
     # onlinecal.estimators.change); 0: no test
     change_probability: float = 1e-4
-    # initial standard deviations
+    # initial standard deviations; a length left None follows the arm
+    # (onlinecal.model.parameters.length_prior of its reach)
     std_theta: float = 2.0 * _DEG
     std_alpha: float = 2.0 * _DEG
-    std_a: float = 20.0
-    std_d: float = 20.0
+    std_a: float | None = None
+    std_d: float | None = None
     std_attitude: float = 0.2
     std_position: float = 20.0
     std_omega: float = 0.5
     std_centre: float = 100.0
     std_translation: float = 1.0
     std_mount_angle: float = 2.0 * _DEG
-    std_mount_length: float = 20.0
+    std_mount_length: float | None = None
     # process noise spectral densities
     q_omega: float = 0.0
     q_translation: float = 0.0
@@ -328,7 +329,9 @@ def _filter(f: Table) -> FilterConfig:
     i = f.sub("initial_std")
     for key in ("theta", "alpha", "a", "d", "attitude", "position", "omega", "centre",
                 "translation", "mount_angle", "mount_length"):
-        out[f"std_{key}"] = i.number(key, getattr(d, f"std_{key}"), positive=True)
+        default = getattr(d, f"std_{key}")
+        out[f"std_{key}"] = None if default is None and not i.has(key) else \
+            i.number(key, default, positive=True)
     i.done()
     q = f.sub("process_noise")
     for key in ("omega", "translation", "position", "link_angle", "link_length"):

@@ -14,6 +14,7 @@ the time offset.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 
@@ -23,13 +24,29 @@ from ..errors import SetupError
 from ..numerics.rotations import left_jacobian
 from .kinematics import MOUNT_PARAMETERS, RobotModel
 
-__all__ = ["TIME_OFFSET", "WORLD_PARAMETERS", "ParameterSet"]
+__all__ = ["LENGTH_PRIOR_REACH", "TIME_OFFSET", "WORLD_PARAMETERS", "ParameterSet",
+           "length_prior"]
 
 #: World-pose errors ``(gamma, g)`` in the base frame: ``W' = [Exp(gamma) R_W, t_W + g]``.
 WORLD_PARAMETERS = ("world_rx", "world_ry", "world_rz", "world_x", "world_y", "world_z")
 #: The camera-to-joint time offset, seconds: the joint angles of an image
 #: stamped ``t`` are ``q(t + time_offset)``, to first order ``q + qdot time_offset``.
 TIME_OFFSET = "time_offset"
+#: a length prior the config leaves unset is the arm's reach over this
+LENGTH_PRIOR_REACH = 60.0
+
+
+def length_prior(reach: float) -> float:
+    """The prior 1-sigma of a length error that ``[filter.initial_std]``
+    leaves unset: ``reach / LENGTH_PRIOR_REACH`` rounded (in log scale) to
+    1, 2 or 5 times a power of ten, so it is in the arm's own unit: 20 for
+    the paper arm and the PUMA 560 in millimetres, 0.02 for the Panda in
+    metres."""
+    scale = reach / LENGTH_PRIOR_REACH
+    exponent = math.floor(math.log10(scale))
+    mantissa = scale / 10.0 ** exponent
+    nearest = min((1, 2, 5, 10), key=lambda c: abs(math.log(mantissa / c)))
+    return nearest * 10.0 ** exponent
 
 
 @dataclass(frozen=True, eq=False)
@@ -88,11 +105,17 @@ class ParameterSet:
         """The prior 1-sigma of every parameter, ``[filter.initial_std]``
         (``cfg`` a :class:`onlinecal.model.config.FilterConfig`): its link
         groups, ``mount_angle`` and ``mount_length`` for both poses (or
-        ``pose_length``, a device's reach), ``time_offset_std``."""
+        ``pose_length``, a device's reach), ``time_offset_std``; a length
+        the config leaves None is :func:`length_prior` of the arm's reach."""
+        length = length_prior(self.robot.reach())
+
+        def given(std):
+            return length if std is None else std
+
         return self.per_parameter({
-            "theta": cfg.std_theta, "alpha": cfg.std_alpha, "a": cfg.std_a, "d": cfg.std_d,
-            "pose_angle": cfg.std_mount_angle,
-            "pose_length": cfg.std_mount_length if pose_length is None else pose_length,
+            "theta": cfg.std_theta, "alpha": cfg.std_alpha, "a": given(cfg.std_a),
+            "d": given(cfg.std_d), "pose_angle": cfg.std_mount_angle,
+            "pose_length": given(cfg.std_mount_length) if pose_length is None else pose_length,
             "time_offset": cfg.time_offset_std})
 
     def vector(self, errors) -> np.ndarray:
