@@ -86,6 +86,8 @@ def _calibrate(args) -> int:
           f"{result['samples']['rejected']} rejected; {len(ident)} identifiable, pinned "
           f"{[n for n in result['parameters'] if n not in ident]}; estimator "
           f"{result['estimator']}; wrote {args.out}")
+    if "joint_limits" in result:
+        print(_limits_line(result["joint_limits"]))
     if "noise" in result:
         print("estimated noise: " + ", ".join(f"{k} {v:.4g}" for k, v in result["noise"].items()))
     if "validation" in result:
@@ -95,6 +97,16 @@ def _calibrate(args) -> int:
                 print(f"held-out {v['frames']} frames: rms {key} {v[f'rms_{key}_before']:.6g} "
                       f"before, {v[f'rms_{key}_after']:.6g} after")
     return 0
+
+
+def _limits_line(report: dict) -> str:
+    """The summary line of ``result.json`` ``joint_limits``."""
+    if not report["outside"]:
+        return f"joint limits: all {report['frames']} frames inside the URDF's limits"
+    joints = ", ".join(f"{j} {c}" for j, c in report["by_joint"].items())
+    return (f"joint limits: {report['outside']} of {report['frames']} frames outside the "
+            f"URDF's limits ({joints}); worst {report['worst_joint']} by "
+            f"{report['worst_excess']:.6g} at frame {report['worst_frame']}")
 
 
 def check_config(path) -> None:
@@ -162,6 +174,9 @@ def calibrate_log(logdir, args) -> dict:
                          estimator=estimator, crlb=bound, health=history[-1].health,
                          recoveries=cal.recoveries, changes=cal.changes)
     result.update(extra)
+    if hasattr(setup.robot, "limit_violations"):            # a URDF arm
+        result["joint_limits"] = setup.robot.limit_violations(
+            np.array([s.q for s in samples])).record()
     if held.any():
         result["validation"] = _validation(setup, cfg, used, samples, held, cal, est, ref)
     write_result(args.out, result)

@@ -87,7 +87,7 @@ def _connections(reader, topic: str, types, bag) -> list:
     return conns
 
 
-def _joint_stream(reader, topic: str, names, n: int, bag) -> JointStream:
+def _joint_stream(reader, topic: str, names, n: int, bag, names_from: str) -> JointStream:
     where = f"{bag} {topic}"
     t, q, order = [], [], None
     for conn, logged, raw in reader.messages(connections=_connections(reader, topic,
@@ -97,8 +97,9 @@ def _joint_stream(reader, topic: str, names, n: int, bag) -> JointStream:
             if names:
                 missing = [j for j in names if j not in list(msg.name)]
                 if missing:
-                    raise LogError(f"{where}: joint {missing[0]!r} of [robot] joint_names "
-                                   f"not in the message (it names {list(msg.name)})")
+                    raise LogError(f"{where}: joint {missing[0]!r} of {names_from} not in the "
+                                   f"message (it names {list(msg.name)}); the JointState must "
+                                   f"name every joint of {names_from}")
                 order = [list(msg.name).index(j) for j in names]
             else:
                 if len(msg.position) < n:
@@ -116,12 +117,15 @@ def _joint_stream(reader, topic: str, names, n: int, bag) -> JointStream:
 
 
 def read_bag_frames(bag, joints_topic: str, image_topics, detect, n: int, joint_names=(),
-                    progress=None):
+                    progress=None, names_from: str = "[robot] joint_names"):
     """Read ``bag``: returns ``(stream, t, corners)``, the joint stream, the
     frame times (F,) and each camera's corners (F, C, P, D), NaN where not
     seen. ``detect(camera_index, grey_image) -> (P, D)`` finds the corners
     (their pixels and what else the detector gives of them);
-    ``progress``: a stream to show the progress on (None: silent)."""
+    ``progress``: a stream to show the progress on (None: silent).
+    ``joint_names`` (a URDF arm: its chain's joint names) pick the stream's
+    columns from each JointState by name; ``names_from`` says where they
+    come from in the error when the message lacks one."""
     from rosbags.highlevel import AnyReader, AnyReaderError
     from rosbags.typesys import Stores, get_typestore
 
@@ -133,7 +137,7 @@ def read_bag_frames(bag, joints_topic: str, image_topics, detect, n: int, joint_
     except (AnyReaderError, FileNotFoundError, OSError) as e:
         raise LogError(f"{bag}: not a readable ROS bag ({e})") from None
     try:
-        stream = _joint_stream(reader, joints_topic, joint_names, n, bag)
+        stream = _joint_stream(reader, joints_topic, joint_names, n, bag, names_from)
         conns = [_connections(reader, topic, IMAGE_TYPES, bag) for topic in image_topics]
         camera_of = {c.id: k for k, cs in enumerate(conns) for c in cs}
         per_camera = [[] for _ in image_topics]                 # (stamp, corners)

@@ -26,7 +26,7 @@ Angles are radians, lengths in the URDF's unit (metres in a URDF file).
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -112,19 +112,27 @@ def axis_rotation(axes, angles) -> np.ndarray:
 class LimitViolations:
     """Where joint values leave a chain's limits: ``count`` rows (of ``rows``)
     with at least one joint outside, the ``worst`` joint's name, how far it is
-    outside (rad or length) and at which row; ``worst`` is None when none is."""
+    outside (rad or length) and at which row; ``worst`` is None when none is.
+    ``by_joint`` maps each joint that leaves them to its rows outside."""
 
     count: int
     rows: int
     worst: str | None
     excess: float
     row: int
+    by_joint: Mapping[str, int] = field(default_factory=dict)
 
     def __str__(self) -> str:
         if self.worst is None:
             return f"all {self.rows} joint rows inside the limits"
         return (f"{self.count} of {self.rows} joint rows outside the limits; worst: "
                 f"{self.worst} by {self.excess:.6g} at row {self.row}")
+
+    def record(self) -> dict:
+        """The report as ``result.json`` ``joint_limits`` (docs/formats.md)."""
+        return {"frames": self.rows, "outside": self.count, "by_joint": dict(self.by_joint),
+                "worst_joint": self.worst, "worst_excess": self.excess if self.worst else None,
+                "worst_frame": self.row if self.worst else None}
 
 
 @dataclass(frozen=True, eq=False)
@@ -401,5 +409,6 @@ class JointChain:
         if not outside.any():
             return LimitViolations(0, q.shape[0], None, 0.0, -1)
         row, col = np.unravel_index(int(np.argmax(excess)), excess.shape)
+        by_joint = {j: int(c) for j, c in zip(self.names, outside.sum(axis=0)) if c}
         return LimitViolations(int(outside.any(axis=1).sum()), q.shape[0], self.names[col],
-                               float(excess[row, col]), int(row))
+                               float(excess[row, col]), int(row), by_joint)
