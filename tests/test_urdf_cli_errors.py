@@ -3,16 +3,17 @@ a device log whose ``[robot]`` names a missing link, a branching chain, a
 mimic joint or a floating or planar joint inside the chain, or a xacro that
 does not expand exits 2 with one line naming the file, the element and the
 fix (no traceback). The messages themselves are checked on the Python API
-in tests/test_urdf_read.py."""
+in tests/test_urdf_read.py; a bag's JointState lacking a chain joint (the
+seventh bad input) in tests/test_urdf_joints.py, as ``onlinecal track``
+takes no URDF arm yet."""
 
 import re
 import shutil
 
 import pytest
 from clirun import run_cli
-from urdf_fixtures import FIXTURES
+from urdf_fixtures import simulated_panda_log
 
-PANDA = str(FIXTURES["panda"][0])
 SETUP_LINKS = 'base_link = "panda_link0"\ntip_link = "panda_link8"'
 BAD_XACRO = ('<robot xmlns:xacro="http://www.ros.org/wiki/xacro" name="r">'
              "<xacro:no_such_macro/></robot>")
@@ -56,12 +57,7 @@ CASES = {
 
 @pytest.fixture(scope="module")
 def panda_log(tmp_path_factory):
-    folder = tmp_path_factory.mktemp("panda_log")
-    r = run_cli("simulate", "--measurement", "pose", "--urdf", PANDA, "--base-link",
-                "panda_link0", "--tip-link", "panda_link8", "--samples", "20", "--out", "log",
-                cwd=folder)
-    assert r.returncode == 0, r.stderr
-    return folder / "log"
+    return simulated_panda_log(tmp_path_factory.mktemp("panda_log"), 20)
 
 
 @pytest.mark.parametrize("case", CASES)

@@ -11,7 +11,7 @@ import shutil
 import numpy as np
 import pytest
 from clirun import run_cli
-from urdf_fixtures import FIXTURES
+from urdf_fixtures import FIXTURES, simulated_panda_log
 
 import onlinecal as oc
 from onlinecal.io.bags import read_bag_frames
@@ -27,12 +27,7 @@ NARROWED = (("panda_joint4", "upper", "-0.0698", "-0.6"), ("panda_joint6", "lowe
 
 @pytest.fixture(scope="module")
 def panda_log(tmp_path_factory):
-    folder = tmp_path_factory.mktemp("panda_log")
-    r = run_cli("simulate", "--measurement", "pose", "--urdf", PANDA, "--base-link",
-                "panda_link0", "--tip-link", "panda_link8", "--samples", "40", "--out", "log",
-                cwd=folder)
-    assert r.returncode == 0, r.stderr
-    return folder / "log"
+    return simulated_panda_log(tmp_path_factory.mktemp("panda_log"), 40)
 
 
 def _narrow(urdf: str) -> str:

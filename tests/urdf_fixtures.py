@@ -6,6 +6,7 @@ from importlib.metadata import distribution
 from pathlib import Path
 
 import numpy as np
+from clirun import run_cli
 
 EXAMPLE_ROBOTS = Path(distribution("example-robot-data").locate_file(
     "cmeel.prefix/share/example-robot-data/robots"))
@@ -57,3 +58,13 @@ def pinocchio_fk(urdf_text, chain, Q, base_link=None, tip_link=None):
         pin.framesForwardKinematics(model, data, qp)
         out[k] = np.linalg.inv(data.oMf[base].homogeneous) @ data.oMf[tip].homogeneous
     return out
+
+
+def simulated_panda_log(folder, samples: int) -> Path:
+    """``onlinecal simulate`` of a pose device on the Panda from its URDF (to
+    panda_link8) into ``folder/log``, the URDF copied beside the setup."""
+    r = run_cli("simulate", "--measurement", "pose", "--urdf", str(FIXTURES["panda"][0]),
+                "--base-link", "panda_link0", "--tip-link", "panda_link8", "--samples",
+                str(samples), "--out", "log", cwd=folder)
+    assert r.returncode == 0, r.stderr
+    return Path(folder) / "log"
