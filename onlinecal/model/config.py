@@ -236,39 +236,53 @@ def _changes(s: Table, robot: RobotChoice) -> dict:
     return out
 
 
-def _scenario(s: Table) -> Scenario:
-    d = Scenario()
-    robot = _robot(s.sub("robot"))
-    changes = _changes(s, robot)
-    e = s.sub("link_errors")
-    error_angle = e.number("angle", d.error_angle, nonnegative=True)
-    error_length = e.number("length", d.error_length, nonnegative=True)
+def _link_errors(e: Table, d: Scenario) -> dict:
+    """``[scenario.link_errors]``: the size of the random link errors, the
+    errors given by name and the mount's."""
+    out = dict(error_angle=e.number("angle", d.error_angle, nonnegative=True),
+               error_length=e.number("length", d.error_length, nonnegative=True))
     v = e.sub("values")
-    values = {k: v.number(k) for k in list(v.data)}
+    out["error_values"] = {k: v.number(k) for k in list(v.data)}
     v.done()
-    mount_error = _vector(e, "mount", d.mount_error, 6)
+    out["mount_error"] = _vector(e, "mount", d.mount_error, 6)
     e.done()
-    st = s.sub("stereo")
-    stereo = dict(focal_length=st.number("focal_length", d.focal_length, positive=True),
-                  baseline=st.number("baseline", d.baseline, positive=True),
-                  image_width=st.number("image_width", d.image_width, positive=True),
-                  pixels=st.integer("pixels", d.pixels, minimum=1),
-                  noise_px=st.number("noise_px", d.noise_px, positive=True))
+    return out
+
+
+def _stereo(st: Table, d: Scenario) -> dict:
+    """``[scenario.stereo]``: the image-plane stereo rig."""
+    out = dict(focal_length=st.number("focal_length", d.focal_length, positive=True),
+               baseline=st.number("baseline", d.baseline, positive=True),
+               image_width=st.number("image_width", d.image_width, positive=True),
+               pixels=st.integer("pixels", d.pixels, minimum=1),
+               noise_px=st.number("noise_px", d.noise_px, positive=True))
     st.done()
-    px = s.sub("pixels")
-    pixels = dict(pixel_cameras=px.integer("cameras", d.pixel_cameras, minimum=0),
-                  distortion=px.string("distortion", d.distortion, choices=DISTORTIONS),
-                  distortion_coefficients=tuple(px.array("coefficients", [], shape=(None,))))
-    if pixels["pixel_cameras"] > 2:
-        px.fail("cameras", f"0 (image-plane stereo log), 1 or 2, got {pixels['pixel_cameras']}")
+    return out
+
+
+def _pixel_cameras(px: Table, d: Scenario) -> dict:
+    """``[scenario.pixels]``: the pixel cameras and their distortion."""
+    out = dict(pixel_cameras=px.integer("cameras", d.pixel_cameras, minimum=0),
+               distortion=px.string("distortion", d.distortion, choices=DISTORTIONS),
+               distortion_coefficients=tuple(px.array("coefficients", [], shape=(None,))))
+    if out["pixel_cameras"] > 2:
+        px.fail("cameras", f"0 (image-plane stereo log), 1 or 2, got {out['pixel_cameras']}")
     px.done()
-    o = s.sub("object")
+    return out
+
+
+def _object(o: Table, d: Scenario) -> dict:
+    """``[scenario.object]``: the object's points (at least 3)."""
     points = o.array("points", d.object_points, shape=(None, 3))
     if points.shape[0] < 3:
         o.fail("points", f"needs at least 3 points, got {points.shape[0]}")
     o.done()
-    m = s.sub("motion")
-    motion = dict(
+    return dict(object_points=tuple(map(tuple, points.tolist())))
+
+
+def _motion(m: Table, d: Scenario) -> dict:
+    """``[scenario.motion]``: the object's motion."""
+    out = dict(
         motion_model=m.string("model", d.motion_model, choices=MOTION_MODELS),
         rotation_rate=m.number("rotation_rate", d.rotation_rate, nonnegative=True),
         rotation_axis=_direction(m, "rotation_axis", d.rotation_axis, 3),
@@ -281,23 +295,35 @@ def _scenario(s: Table) -> Scenario:
         velocity=_vector(m, "velocity", d.velocity, 3),
         amplitude=m.number("amplitude", d.amplitude, positive=True))
     m.done()
-    j = s.sub("schedule")
-    schedule = dict(depth_min=j.number("depth_min", d.depth_min, positive=True),
-                    depth_max=j.number("depth_max", d.depth_max, positive=True),
-                    image_margin=j.number("image_margin", d.image_margin, nonnegative=True),
-                    joint_range=j.number("joint_range", d.joint_range, positive=True))
-    if schedule["depth_max"] < schedule["depth_min"]:
-        j.fail("depth_max", f"must be >= depth_min ({schedule['depth_min']})")
-    if schedule["image_margin"] >= 1:
+    return out
+
+
+def _schedule(j: Table, d: Scenario) -> dict:
+    """``[scenario.schedule]``: where the arm takes the camera."""
+    out = dict(depth_min=j.number("depth_min", d.depth_min, positive=True),
+               depth_max=j.number("depth_max", d.depth_max, positive=True),
+               image_margin=j.number("image_margin", d.image_margin, nonnegative=True),
+               joint_range=j.number("joint_range", d.joint_range, positive=True))
+    if out["depth_max"] < out["depth_min"]:
+        j.fail("depth_max", f"must be >= depth_min ({out['depth_min']})")
+    if out["image_margin"] >= 1:
         j.fail("image_margin", "is a fraction of the half image and must be < 1")
     j.done()
+    return out
+
+
+def _scenario(s: Table) -> Scenario:
+    d = Scenario()
+    robot = _robot(s.sub("robot"))
+    changes = _changes(s, robot)
+    # read in this order: the first bad key is the one reported
+    tables = {**_link_errors(s.sub("link_errors"), d), **_stereo(s.sub("stereo"), d),
+              **_pixel_cameras(s.sub("pixels"), d), **_object(s.sub("object"), d),
+              **_motion(s.sub("motion"), d), **_schedule(s.sub("schedule"), d)}
     sc = Scenario(samples=s.integer("samples", d.samples, minimum=1),
                   seed=s.integer("seed", d.seed, minimum=0),
                   sample_interval=s.number("sample_interval", d.sample_interval, positive=True),
-                  robot=robot, error_angle=error_angle, error_length=error_length,
-                  error_values=values, mount_error=mount_error,
-                  object_points=tuple(map(tuple, points.tolist())),
-                  **stereo, **pixels, **motion, **schedule, **changes)
+                  robot=robot, **tables, **changes)
     s.done()
     return sc
 
