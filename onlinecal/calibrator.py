@@ -7,6 +7,7 @@ import copy
 import math
 from collections import Counter
 from functools import partial
+from typing import NamedTuple
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -42,6 +43,21 @@ REJECTION_REASONS = ("non_finite", "bad_shape", "too_few_points", "behind_camera
 _FP_FAULTS = dict(over="raise", invalid="raise", divide="raise")
 #: frames whose log index a change's time is looked up among (Calibrator._changed)
 INDEXED = 64
+
+
+class _Outcome(NamedTuple):
+    """What became of one frame, as its snapshot reports it (the fields of
+    :class:`onlinecal.Estimate` of the same names)."""
+
+    t: float
+    accepted: bool
+    reason: str | None
+    nis: float | None
+    nis_dof: int | None
+    points_rejected: int = 0
+    health: str = "ok"
+    deferred: bool = False
+    change: dict | None = None
 
 
 def _time_of(sample) -> float:
@@ -236,8 +252,8 @@ class Calibrator:
             self.points_rejected += dropped
         health = "changed" if reason is None and change is not None else \
             self._watch(reason is None)
-        return self._publish(t, reason is None, reason, nis, dof, dropped, health, deferred,
-                             change)
+        return self._publish(_Outcome(t, reason is None, reason, nis, dof, dropped, health,
+                                      deferred, change))
 
     def _seen(self) -> int:
         """Frames stepped so far: the log index of the frame being stepped."""
@@ -296,9 +312,9 @@ class Calibrator:
             self._gauge = g = (f.identifiability, f.dim, ident, f.state_names)
         return g[2], g[3]
 
-    def _publish(self, t, accepted, reason, nis, dof, dropped=0, health="ok",
-                 deferred=False, change=None) -> Snapshot:
-        """Build the immutable snapshot of the state now and swap it in."""
+    def _publish(self, outcome: _Outcome) -> Snapshot:
+        """Build the immutable snapshot of the state now and of the frame's
+        ``outcome``, and swap it in."""
         f = self._filter
         e = f.link_errors()
         covariance = None if f.P is None else _shared(f.P)
@@ -309,13 +325,14 @@ class Calibrator:
             motion = partial(_deferred_motion_dict, self.setup, f.layout,
                              f.deferred_motion_point(e))
         snap = Snapshot.complete(
-            t=t, stage=f.stage, link_errors=partial(_by_name, self._names, e),
+            t=outcome.t, stage=f.stage, link_errors=partial(_by_name, self._names, e),
             link_std=partial(_std_by_name, self._names, covariance, *f.link_slots(), pending),
             not_estimated=tuple(self._names[i] for i in pending[0]) if pending[0].size else (),
             identifiable=partial(dict, ident),
-            motion=motion, accepted=accepted, reason=reason,
-            nis=nis, nis_dof=dof, frames_used=self.used, points_rejected=dropped,
-            health=health, deferred=deferred, change=change,
+            motion=motion, accepted=outcome.accepted, reason=outcome.reason,
+            nis=outcome.nis, nis_dof=outcome.nis_dof, frames_used=self.used,
+            points_rejected=outcome.points_rejected, health=outcome.health,
+            deferred=outcome.deferred, change=outcome.change,
             time_offset=f.time_offset() if self.cfg.estimate_time_offset else None,
             errors=_shared(e),
             covariance=covariance, state_names=state_names,
@@ -401,9 +418,7 @@ class Calibrator:
             self.health.add(*(h if h is not None else (None, None)), gated=h is None)
         last = c["latest"]
         if last is not None:
-            self._publish(last["t"], last["accepted"], last["reason"], last["nis"],
-                          last["nis_dof"], last["points_rejected"], last["health"],
-                          last["deferred"], last["change"])
+            self._publish(_Outcome(**last))
 
     def checkpoint(self) -> bytes:
         """The whole calibrator state as a versioned, self-describing blob
