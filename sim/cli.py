@@ -36,7 +36,7 @@ def write_simulated_log(scenario, out, samples=None, seed=None):
     """Simulate a scenario and write it as a recorded log with its truth."""
     import numpy as np
 
-    from onlinecal.io.logs import write_log, write_pixel_log
+    from onlinecal.io.logs import PixelArrays, write_log, write_pixel_log
 
     from .stream import simulate
     world, t, q, images = simulate(scenario, samples, seed)
@@ -45,7 +45,7 @@ def write_simulated_log(scenario, out, samples=None, seed=None):
         # qdot: the joint velocity at the frame, as a tracked log has it (the
         # simulated schedule jumps between frames; no estimator reads it)
         qdot = np.gradient(q, t, axis=0) if len(t) > 1 else np.zeros_like(q)
-        write_pixel_log(out, world.setup, t, q, qdot, images, truth=world.truth(),
+        write_pixel_log(out, world.setup, PixelArrays(t, q, qdot, images), truth=world.truth(),
                         truth_errors=changing)
     else:
         write_log(out, world.setup, t, q, images[:, 0], images[:, 1], truth=world.truth(),
@@ -126,7 +126,7 @@ def _run_bag(args, scenario, out: Path) -> int:
 def _run_board(args, out: Path) -> int:
     import numpy as np
 
-    from onlinecal.io.logs import dumps_toml, write_atomic, write_pixel_log
+    from onlinecal.io.logs import PixelArrays, dumps_toml, write_atomic, write_pixel_log
     from onlinecal.model.tables import pose_table
 
     from .boards import (
@@ -165,7 +165,8 @@ def _run_board(args, out: Path) -> int:
     sigma = world.setup.rig.image_sigma
     exact = frames.exact
     pixels = exact + sigma * np.random.default_rng(seed).standard_normal(exact.shape)
-    write_pixel_log(out, world.setup, frames.t, frames.q, np.zeros_like(frames.q), pixels,
+    write_pixel_log(out, world.setup,
+                    PixelArrays(frames.t, frames.q, np.zeros_like(frames.q), pixels),
                     truth=world.truth())
     print(f"wrote {out}/: {samples} frames of the {args.board} board's corners (projections "
           f"with {sigma:g} px noise, no images), setup.toml, samples.npz, truth.toml; seed {seed}")

@@ -12,7 +12,7 @@ from restore import stepped_twins
 from scipy.stats import chi2
 
 import onlinecal as oc
-from onlinecal.io.logs import dumps_toml, read_log, write_pixel_log
+from onlinecal.io.logs import PixelArrays, dumps_toml, read_log, write_pixel_log
 from onlinecal.model.config import FilterConfig, Scenario
 from onlinecal.model.markers import CORNERS
 from onlinecal_sim import build_world
@@ -123,12 +123,12 @@ def test_pixel_log_round_trip_and_shape_errors(tmp_path):
     pixels = np.full((N, 2, P, 2), np.nan)
     pixels[:, 0, :3] = 100.0
     q, qdot = np.zeros((N, 3)), np.ones((N, 3))
-    write_pixel_log(tmp_path / "log", s, np.arange(N) * 0.1, q, qdot, pixels)
+    write_pixel_log(tmp_path / "log", s, PixelArrays(np.arange(N) * 0.1, q, qdot, pixels))
     log = read_log(tmp_path / "log")
     assert np.array_equal(log.pixels, pixels, equal_nan=True) and np.array_equal(log.qdot, qdot)
     frames = list(log.samples())
     assert frames[0].pixels.shape == (2, P, 2) and frames[0].observed().sum() == 3
-    write_pixel_log(tmp_path / "bad", s, np.arange(N) * 0.1, q, qdot, pixels[:, :1])
+    write_pixel_log(tmp_path / "bad", s, PixelArrays(np.arange(N) * 0.1, q, qdot, pixels[:, :1]))
     with pytest.raises(oc.LogError, match=r"array 'pixels' has shape \[3, 1, 8, 2\], "
                                           r"expected \[3, 2, 8, 2\]"):
         read_log(tmp_path / "bad")
@@ -357,13 +357,15 @@ def test_pixel_scale_round_trips_in_a_log_and_bad_scales_name_the_array(tmp_path
     scale = np.full((N, 2, P), np.nan)
     scale[:, 0, :3] = [0.5, 1.0, 2.0]
     q, qdot = np.zeros((N, 3)), np.ones((N, 3))
-    write_pixel_log(tmp_path / "log", s, np.arange(N) * 0.1, q, qdot, pixels, pixel_scale=scale)
+    write_pixel_log(tmp_path / "log", s,
+                    PixelArrays(np.arange(N) * 0.1, q, qdot, pixels, pixel_scale=scale))
     frames = list(read_log(tmp_path / "log").samples())
     assert np.array_equal(frames[1].pixel_scale, scale[1], equal_nan=True)
     assert np.array_equal(frames[1].row_scale(frames[1].observed()), [0.5, 0.5, 1, 1, 2, 2])
     bad = scale.copy()
     bad[1, 0, 2] = 0.0
-    write_pixel_log(tmp_path / "bad", s, np.arange(N) * 0.1, q, qdot, pixels, pixel_scale=bad)
+    write_pixel_log(tmp_path / "bad", s,
+                    PixelArrays(np.arange(N) * 0.1, q, qdot, pixels, pixel_scale=bad))
     with pytest.raises(oc.LogError, match=r"array 'pixel_scale' must be positive"):
         read_log(tmp_path / "bad")
     cal = oc.Calibrator(s)

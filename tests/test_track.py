@@ -12,7 +12,7 @@ from onlinecal.cli import main
 from onlinecal.io.corner_noise import WIDTHS, _offset_columns, corner_scales
 from onlinecal.io.corners import cell_widths
 from onlinecal.io.joint_stream import JointStream
-from onlinecal.io.logs import dumps_toml, read_log, write_pixel_log
+from onlinecal.io.logs import PixelArrays, dumps_toml, read_log, write_pixel_log
 from onlinecal.numerics.rotations import transform
 from onlinecal_sim.images import image_world
 from onlinecal_sim.render import render_markers
@@ -140,7 +140,7 @@ def test_the_log_keeps_the_joint_stream_and_reads_it_at_an_offset(tracked, tmp_p
                                np.array([0.1, 0.0, -0.2]) + np.outer(times + 0.02, rates),
                                atol=1e-12)
     assert all(s.joints_at == 0.02 for s in frames)
-    write_pixel_log(tmp_path, log.setup, log.t, log.q, log.qdot, log.pixels)
+    write_pixel_log(tmp_path, log.setup, PixelArrays(log.t, log.q, log.qdot, log.pixels))
     with np.load(tmp_path / "samples.npz") as z:
         arrays = dict(z)
     np.savez(tmp_path / "samples.npz", **arrays, joint_t=log.joint_t)

@@ -26,7 +26,7 @@ import tempfile
 import tomllib
 import zipfile
 from collections.abc import Iterator, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from pathlib import Path
 
 import numpy as np
@@ -37,7 +37,7 @@ from ..model.sample import Sample
 from ..model.setup import Setup, load_setup
 from .joint_stream import JointStream
 
-__all__ = ["DeviceLog", "RecordedLog", "dumps_toml", "read_log", "read_truth",
+__all__ = ["DeviceLog", "PixelArrays", "RecordedLog", "dumps_toml", "read_log", "read_truth",
            "read_truth_errors", "write_atomic",
            "write_device_log", "write_log", "write_pixel_log"]
 
@@ -173,21 +173,39 @@ def write_log(logdir, setup: Setup, t, q, uv_left, uv_right, truth: Mapping | No
            truth_errors)
 
 
-def write_pixel_log(logdir, setup: Setup, t, q, qdot, pixels, truth: Mapping | None = None,
-                    joints: JointStream | None = None, truth_errors: tuple | None = None,
-                    **optional):
-    """Write a recorded log directory of a setup of pixel cameras (created if
-    needed); ``joints``, the joint stream the frames' joints were read
-    from, ``truth_errors`` (as :func:`write_log`) and the ``optional``
-    per-frame arrays (``OPTIONAL_PIXEL_KEYS``: ``qddot`` (N, n), the joint
+@dataclass(frozen=True, eq=False)
+class PixelArrays:
+    """The per-frame arrays of a log of pixel cameras, as ``samples.npz``
+    names them (module doc): ``t`` (N,), ``q`` and ``qdot`` (N, n),
+    ``pixels`` (N, C, P, 2), and the optional ``qddot`` (N, n), the joint
     accelerations, ``pixel_scale`` (N, C, P), the corners' noise scales,
-    ``images_skipped`` (N, C), the images that could not be read; None: left
-    out) are optional."""
-    unknown = set(optional) - set(OPTIONAL_PIXEL_KEYS)
-    if unknown:
-        raise TypeError(f"write_pixel_log: unknown arrays {sorted(unknown)}")
-    arrays = dict(zip(PIXEL_KEYS, (t, q, qdot, pixels)))
-    arrays.update((k, v) for k, v in optional.items() if v is not None)
+    and ``images_skipped`` (N, C), the images that could not be read (None:
+    left out of the log)."""
+
+    t: np.ndarray
+    q: np.ndarray
+    qdot: np.ndarray
+    pixels: np.ndarray
+    qddot: np.ndarray | None = None
+    pixel_scale: np.ndarray | None = None
+    images_skipped: np.ndarray | None = None
+
+    def arrays(self) -> dict:
+        """The arrays given, by their ``samples.npz`` name."""
+        named = ((f.name, getattr(self, f.name)) for f in fields(self))
+        return {k: v for k, v in named if v is not None}
+
+
+def write_pixel_log(logdir, setup: Setup, arrays: PixelArrays, truth: Mapping | None = None,
+                    joints: JointStream | None = None, truth_errors: tuple | None = None):
+    """Write a recorded log directory of a setup of pixel cameras (created if
+    needed) holding ``arrays``; ``joints``, the joint stream the frames'
+    joints were read from, and ``truth_errors`` (as :func:`write_log`) are
+    optional::
+
+        write_pixel_log(out, setup, PixelArrays(t, q, qdot, pixels, pixel_scale=scale))
+    """
+    arrays = arrays.arrays()
     if joints is not None:
         arrays["joint_t"], arrays["joint_q"] = joints.t, joints.q
     _write(logdir, setup, arrays, truth, truth_errors)

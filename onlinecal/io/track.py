@@ -42,7 +42,7 @@ from .boards import BoardDetector, board_scales
 from .corner_noise import corner_scales
 from .corners import cell_widths, refine_by_edges
 from .joint_stream import read_csv, read_joints_csv
-from .logs import write_pixel_log
+from .logs import PixelArrays, write_pixel_log
 
 __all__ = ["REFINEMENTS", "CornerDetector", "TrackResult", "track", "track_bag"]
 
@@ -220,7 +220,7 @@ def _written(out, setup: Setup, stream, t, corners, detectors, unreadable) -> Tr
     else:
         pixels, scale = corner_scales(setup.rig, setup.object_points, corners[..., :2],
                                       corners[..., 2])
-    write_pixel_log(out, setup, t, q, qdot, pixels, qddot=qddot, joints=stream,
-                    pixel_scale=scale, images_skipped=unreadable)
+    write_pixel_log(out, setup, PixelArrays(t, q, qdot, pixels, qddot=qddot, pixel_scale=scale,
+                                            images_skipped=unreadable), joints=stream)
     skipped = sum((getattr(d, "skipped", Counter()) for d in detectors), Counter())
     return TrackResult(t, pixels, int((~inside).sum()), scale, unreadable, dict(skipped))
