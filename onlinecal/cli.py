@@ -121,7 +121,7 @@ def calibrate_log(logdir, args) -> dict:
 
     from .calibrator import Calibrator
     from .io.logs import DeviceLog, read_log
-    from .io.result import result_dict, write_result
+    from .io.result import RunSummary, result_dict, write_result
     from .model.config import load_config
 
     log = read_log(logdir)
@@ -156,11 +156,10 @@ def calibrate_log(logdir, args) -> dict:
         recording.disconnect()
     outcome = _device_outcome if isinstance(log, DeviceLog) else _image_outcome
     est, estimator, bound, extra, ref = outcome(logdir, args, cal, cfg, used, est)
-    result = result_dict(est, used=cal.used, rejected=cal.rejected,
-                         points_rejected=cal.points_rejected, nis_sum=cal.nis_sum,
-                         nis_dof_sum=cal.nis_dof_sum, frame_dof=cal.meas_dim,
-                         estimator=estimator, crlb=bound, health=history[-1].health,
-                         recoveries=cal.recoveries, changes=cal.changes)
+    run = RunSummary(used=cal.used, rejected=cal.rejected, points_rejected=cal.points_rejected,
+                     nis_sum=cal.nis_sum, nis_dof_sum=cal.nis_dof_sum, frame_dof=cal.meas_dim,
+                     health=history[-1].health, recoveries=cal.recoveries, changes=cal.changes)
+    result = result_dict(est, run, estimator=estimator, crlb=bound)
     result.update(extra)
     if held.any():
         result["validation"] = _validation(setup, cfg, used, samples, held, cal, est, ref)

@@ -15,7 +15,7 @@ from scipy.stats import chi2
 
 import onlinecal as oc
 from onlinecal.estimators.change import CONFIRM, best_jump, change_threshold, jump_statistics
-from onlinecal.io.result import result_dict
+from onlinecal.io.result import RunSummary, result_dict
 from onlinecal.model.config import config_from_dict
 from onlinecal_sim.devices import DeviceScenario, build_device_world
 
@@ -143,9 +143,10 @@ def test_result_lists_the_changes():
     cal = oc.Calibrator(world.setup)
     for f in world.frames():
         est = cal.step(f)
-    out = result_dict(est, used=cal.used, rejected=cal.rejected, points_rejected=0,
-                      nis_sum=cal.nis_sum, nis_dof_sum=cal.nis_dof_sum, frame_dof=6,
-                      estimator="device", changes=cal.changes)
+    run = RunSummary(used=cal.used, rejected=cal.rejected, points_rejected=0,
+                     nis_sum=cal.nis_sum, nis_dof_sum=cal.nis_dof_sum, frame_dof=6,
+                     changes=cal.changes)
+    out = result_dict(est, run, estimator="device")
     assert json.loads(json.dumps(out))["changes"] == cal.changes
     assert [c["parameters"] for c in out["changes"]] == [["theta2"]]
 

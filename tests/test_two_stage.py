@@ -203,7 +203,7 @@ def test_identifiability_is_found_per_stage(demo):
     stage 2 (before it, the a/d errors are reported at their prior, not
     estimated yet; its rank test spread over the steps after the switch:
     stage 2 runs by 30 samples later)."""
-    from onlinecal.io.result import result_dict
+    from onlinecal.io.result import RunSummary, result_dict
     cfg = oc.load_config(ROOT / "demos" / f"{demo}.toml")
     world = build_world(cfg.scenario)
     cal = oc.Calibrator(world.setup, dataclasses.replace(cfg.filter, estimator="two_stage"))
@@ -222,8 +222,9 @@ def test_identifiability_is_found_per_stage(demo):
             for n in ad:
                 prior = cfg.filter.std_a if n.startswith("a") else cfg.filter.std_d
                 assert est.link_errors[n] == 0.0 and est.link_std[n] == prior
-            entry = result_dict(est, used=k, rejected={}, points_rejected=0, nis_sum=0.0,
-                                nis_dof_sum=0, frame_dof=6, estimator="two_stage")
+            run = RunSummary(used=k, rejected={}, points_rejected=0, nis_sum=0.0,
+                             nis_dof_sum=0, frame_dof=6)
+            entry = result_dict(est, run, estimator="two_stage")
             assert entry["parameters"][ad[0]] == {"error": 0.0, "std": est.link_std[ad[0]],
                                                   "identifiable": True, "estimated": False}
     assert est.not_estimated == ()
@@ -243,15 +244,16 @@ def test_the_base_gauge_is_pinned_from_the_first_frame(paper_world):
     1-sigma) in every Estimate, from the first frame to the 30th (stage 1
     running, stage 2 not yet: a0 and d1 pinned before its test), and in
     result.json at 30 frames."""
-    from onlinecal.io.result import result_dict
+    from onlinecal.io.result import RunSummary, result_dict
     cal = oc.Calibrator(paper_world.setup, TWO_STAGE)
     for k, s in enumerate(stream(paper_world, samples=30), start=1):
         est = cal.step(s)
         assert {n for n, ok in est.identifiable.items() if not ok} == set(BASE_GAUGE), k
         assert not set(BASE_GAUGE) & set(est.not_estimated)
     assert est.stage == "rotation" and "a1" in est.not_estimated
-    result = result_dict(est, used=30, rejected={}, points_rejected=0, nis_sum=0.0,
-                         nis_dof_sum=0, frame_dof=6, estimator="two_stage")
+    run = RunSummary(used=30, rejected={}, points_rejected=0, nis_sum=0.0, nis_dof_sum=0,
+                     frame_dof=6)
+    result = result_dict(est, run, estimator="two_stage")
     for n in BASE_GAUGE:
         assert result["parameters"][n]["identifiable"] is False, n
         assert est.link_errors[n] == 0.0 and est.link_std[n] is None, n

@@ -6,7 +6,8 @@ from __future__ import annotations
 import csv
 import io
 import json
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
 
 from .. import __version__
 from ..estimate import Estimate
@@ -15,20 +16,40 @@ from ..model.parameters import TIME_OFFSET
 from ..model.tables import robot_table
 from .logs import dumps_toml, write_atomic
 
-__all__ = ["export_robot", "history_csv", "result_dict", "write_history", "write_result"]
+__all__ = ["RunSummary", "export_robot", "history_csv", "result_dict", "write_history",
+           "write_result"]
 
 
-def result_dict(est: Estimate, *, used: int, rejected: dict, points_rejected: int,
-                nis_sum: float, nis_dof_sum: int, frame_dof: int, estimator: str,
-                crlb: dict | None = None, health: str = "ok", recoveries: int = 0,
-                changes=()) -> dict:
-    """``result.json`` content. ``consistency.nis_mean`` is the NIS per degree
-    of freedom over the run (1 for a consistent filter); ``nis_dof`` the
-    degrees of freedom of one full frame; ``health`` the divergence watch at
-    the last frame and ``recoveries`` how often ``[filter] recover`` restored
-    the last healthy state; ``changes`` every change the estimator
-    detected (``Estimate.change``, in order); ``time_offset`` (when
-    estimated) the camera-to-joint time offset with its bound."""
+@dataclass(frozen=True, eq=False)
+class RunSummary:
+    """What a run did with its frames, as ``result.json`` reports it (the
+    calibrator's counters of the same names): frames ``used``, the
+    ``rejected`` count by reason, the ``points_rejected``, the NIS sum
+    ``nis_sum`` over ``nis_dof_sum`` degrees of freedom, ``frame_dof`` the
+    degrees of freedom of one full frame, ``health`` the divergence watch at
+    the last frame, ``recoveries`` how often ``[filter] recover`` restored
+    the last healthy state and ``changes`` every change the estimator
+    detected (``Estimate.change``, in order)."""
+
+    used: int
+    rejected: Mapping
+    points_rejected: int
+    nis_sum: float
+    nis_dof_sum: int
+    frame_dof: int
+    health: str = "ok"
+    recoveries: int = 0
+    changes: Iterable = ()
+
+
+def result_dict(est: Estimate, run: RunSummary, *, estimator: str,
+                crlb: dict | None = None) -> dict:
+    """``result.json`` content of the estimate ``est`` of the ``estimator``
+    after the ``run``, with the bound ``crlb`` (by name) when given.
+    ``consistency.nis_mean`` is the NIS per degree of freedom over the run
+    (1 for a consistent filter); ``nis_dof`` the degrees of freedom of one
+    full frame; ``time_offset`` (when estimated) the camera-to-joint time
+    offset with its bound."""
     params = {}
     for name, value in est.link_errors.items():
         entry = {"error": value, "std": est.link_std[name],
@@ -40,11 +61,13 @@ def result_dict(est: Estimate, *, used: int, rejected: dict, points_rejected: in
     out = {
         "parameters": params,
         "motion": est.motion,
-        "samples": {"used": used, "rejected": int(sum(rejected.values())),
-                    "reasons": dict(sorted(rejected.items())), "points_rejected": points_rejected},
-        "consistency": {"nis_mean": (nis_sum / nis_dof_sum) if nis_dof_sum else None,
-                        "nis_dof": frame_dof, "health": health, "recoveries": recoveries},
-        "changes": [dict(c) for c in changes],
+        "samples": {"used": run.used, "rejected": int(sum(run.rejected.values())),
+                    "reasons": dict(sorted(run.rejected.items())),
+                    "points_rejected": run.points_rejected},
+        "consistency": {"nis_mean": (run.nis_sum / run.nis_dof_sum) if run.nis_dof_sum else None,
+                        "nis_dof": run.frame_dof, "health": run.health,
+                        "recoveries": run.recoveries},
+        "changes": [dict(c) for c in run.changes],
         "estimator": estimator,
         "version": __version__,
     }
