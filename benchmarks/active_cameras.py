@@ -25,7 +25,7 @@ import argparse
 import numpy as np
 
 import onlinecal as oc
-from onlinecal.estimators.batch import crlb_history
+from onlinecal.estimators.batch import BatchProblem, crlb_history
 from onlinecal.model.config import Scenario
 from onlinecal_sim.scenario import build_world
 from onlinecal_sim.stream import aimed, noise_free_images, stream
@@ -35,7 +35,8 @@ from onlinecal_sim.study import true_motion_point, truth_for
 def traces(world, frames, truth, names, prior, counts) -> np.ndarray:
     """(len(counts),) ``sum (crlb_i / prior_i)^2`` over ``names`` after each
     count of frames (inf while they do not determine them)."""
-    hist = crlb_history(world.setup, frames, true_motion_point(world), truth.errors, counts)
+    hist = crlb_history(BatchProblem(world.setup, frames), true_motion_point(world),
+                        truth.errors, counts)
     sd = np.array([hist[n] if hist[n] is not None else np.full(len(counts), np.nan)
                    for n in names])
     t = np.sum((sd / prior[:, None]) ** 2, axis=0)

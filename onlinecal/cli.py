@@ -220,7 +220,7 @@ def _image_outcome(logdir, args, cal, cfg, used, est):
     """The estimate, estimator name, bound and extra result keys of a camera log."""
     from .calibrator import motion_dict
     from .estimate import Estimate
-    from .estimators.batch import calibrate_batch, crlb
+    from .estimators.batch import BatchProblem, GaugeOptions, calibrate_batch, crlb
     from .estimators.frame_check import check_frame
     from .model.dynamics import MotionLayout
     from .model.parameters import TIME_OFFSET
@@ -229,6 +229,7 @@ def _image_outcome(logdir, args, cal, cfg, used, est):
     ref = cal.motion_point()
     estimator = cal.estimator
     offset_std = fc.time_offset_std if fc.estimate_time_offset else None
+    options = GaugeOptions(fc.identifiability_threshold, fc.estimate_mount, offset_std)
     if args.batch:
         if ref is None:
             raise LogError(f"{logdir}: too few usable frames ({len(used)}) to start "
@@ -236,10 +237,7 @@ def _image_outcome(logdir, args, cal, cfg, used, est):
         # the batch fit has no gate: the per-frame pose test drops the outlier points
         gated = [c for c, _, _ in (check_frame(setup, s, fc.gate_probability, cal.noise)
                                    for s in used) if c is not None]
-        b = calibrate_batch(setup, gated, ref, _estimated(est),
-                            threshold=fc.identifiability_threshold,
-                            estimate_mount=fc.estimate_mount, noise=cal.noise,
-                            time_offset_std=offset_std)
+        b = calibrate_batch(BatchProblem(setup, gated, cal.noise), ref, _estimated(est), options)
         layout = MotionLayout(setup.motion_model, setup.translation_degree)
         errors, std = dict(b.errors), dict(b.std)
         offset = None
@@ -255,8 +253,7 @@ def _image_outcome(logdir, args, cal, cfg, used, est):
     bound = None
     if ref is not None:
         # the bound of the calibrator's own noise model, as its 1-sigmas
-        bound = crlb(setup, used, ref, _estimated(est), fc.identifiability_threshold,
-                     fc.estimate_mount, noise=cal.noise, time_offset_std=offset_std)
+        bound = crlb(BatchProblem(setup, used, cal.noise), ref, _estimated(est), options)
     extra = {"noise": {"pixel_sigma": cal.noise.sigma}} if cal.noise.estimated else {}
     return est, estimator, bound, extra, ref
 

@@ -19,7 +19,7 @@ import numpy as np
 
 import onlinecal as oc
 from onlinecal.cli import check_output
-from onlinecal.estimators.batch import crlb_history
+from onlinecal.estimators.batch import BatchProblem, GaugeOptions, crlb_history
 from onlinecal.model.config import Config
 from onlinecal.viz.recorder import DEG, Recorder, group_of, open_recording, viewer_url
 
@@ -129,9 +129,9 @@ def _bound(cfg, world, cal, frames, truth, every, recorder) -> dict:
     window = cfg.filter.identification_frames(world.setup.motion_model)
     counts = [j + 1 for j, k in enumerate(used_at) if k % every == 0 and j + 1 >= window]
     errors = np.array([truth[n] for n in names])
-    history = crlb_history(world.setup, used, true_motion_point(world), errors,
-                           counts or [len(used)], cfg.filter.identifiability_threshold,
-                           cal.params.mount)
+    history = crlb_history(BatchProblem(world.setup, used), true_motion_point(world), errors,
+                           counts or [len(used)],
+                           GaugeOptions(cfg.filter.identifiability_threshold, cal.params.mount))
     if recorder is not None and counts:
         ks = [used_at[c - 1] for c in counts]
         recorder.log_bound(ks, [used[c - 1].t for c in counts], history)

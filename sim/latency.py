@@ -41,7 +41,7 @@ from pathlib import Path
 import numpy as np
 
 import onlinecal as oc
-from onlinecal.estimators.batch import calibrate_batch
+from onlinecal.estimators.batch import BatchProblem, calibrate_batch
 
 from .cli import bench_arguments
 from .scenario import build_world, demo_config
@@ -265,7 +265,7 @@ def batch_table(sizes, robot: str = "paper_arm") -> list[dict]:
             cal.step(s)
         ref, errors = cal.motion_point(), cal.latest().link_errors
         t0 = time.perf_counter()
-        calibrate_batch(world.setup, frames[:N], ref, errors)
+        calibrate_batch(BatchProblem(world.setup, frames[:N]), ref, errors)
         batch = time.perf_counter() - t0
         online = np.median(step_latencies(cal, frames[N:N + ONLINE_STEPS]))
         done = N + ONLINE_STEPS

@@ -22,7 +22,7 @@ from functools import cached_property
 import numpy as np
 from scipy.interpolate import CubicSpline
 
-from onlinecal.estimators.batch import crlb
+from onlinecal.estimators.batch import BatchProblem, GaugeOptions, crlb
 from onlinecal.io.joint_stream import JointStream
 from onlinecal.io.logs import RecordedLog
 from onlinecal.model.markers import Markers
@@ -109,8 +109,8 @@ class Recording:
         truth = dict(self.world.truth()["link_errors"])
         if time_offset_std is not None:
             truth[TIME_OFFSET] = self.time_offset
-        return crlb(self.world.setup, frames, true_motion_point(self.world), truth, noise=noise,
-                    time_offset_std=time_offset_std)
+        return crlb(BatchProblem(self.world.setup, frames, noise), true_motion_point(self.world),
+                    truth, GaugeOptions(time_offset_std=time_offset_std))
 
     def write_bag(self, path, fmt: str = "mcap", topics=("/left/image_raw", "/right/image_raw"),
                   joints_topic: str = "/joint_states"):

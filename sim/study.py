@@ -23,7 +23,7 @@ from scipy.stats import chi2
 
 import onlinecal as oc
 from onlinecal.cli import positive_int
-from onlinecal.estimators.batch import calibrate_batch, crlb
+from onlinecal.estimators.batch import BatchProblem, GaugeOptions, calibrate_batch, crlb
 from onlinecal.io.parallel import run_tasks
 from onlinecal.model.config import Config, FilterConfig, Scenario
 from onlinecal.model.dynamics import MotionLayout, MotionPoint, motion_point
@@ -175,14 +175,14 @@ def truth_for(world: World, pinned, estimate_mount: bool = False) -> Truth:
 
 def bound(world: World, frames, truth: Truth) -> dict:
     """Cramér-Rao standard deviations for these frames at the truth."""
-    return crlb(world.setup, frames, true_motion_point(world), truth.errors,
-                estimate_mount=truth.estimate_mount)
+    return crlb(BatchProblem(world.setup, frames), true_motion_point(world), truth.errors,
+                GaugeOptions(estimate_mount=truth.estimate_mount))
 
 
 def batch_reference(world: World, frames, truth: Truth):
     """The batch maximum-likelihood fit of the same frames, started at the truth."""
-    return calibrate_batch(world.setup, frames, true_motion_point(world), truth.errors,
-                           estimate_mount=truth.estimate_mount)
+    return calibrate_batch(BatchProblem(world.setup, frames), true_motion_point(world),
+                           truth.errors, GaugeOptions(estimate_mount=truth.estimate_mount))
 
 
 def mean_nees(runs, N: int, truth: Truth) -> float:

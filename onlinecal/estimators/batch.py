@@ -10,6 +10,17 @@ given as ``noise``; None: the rig's own ``image_sigma``). The gauge (pinned
 link parameters, dependent motion columns) comes from
 :func:`onlinecal.estimators.identifiability.rank_test` on the same Jacobian — one
 implementation for every estimator.
+
+The fit and the bounds take the same three things: a :class:`BatchProblem`
+(setup, frames, noise model: the data), the point they start from or are
+evaluated at (``ref`` and the parameter errors, a dict by name or a vector
+in parameter order), and :class:`GaugeOptions` (which parameters beyond the
+link errors are estimated, and the rank test's threshold)::
+
+    problem = BatchProblem(setup, frames, noise)
+    options = GaugeOptions(estimate_mount=True)
+    result = calibrate_batch(problem, ref, errors, options)
+    bound = crlb(problem, result.ref, result.errors, options)
 """
 
 from __future__ import annotations
@@ -35,10 +46,42 @@ from .identifiability import DEFAULT_THRESHOLD, Identifiability, rank_test
 #: which :func:`crlb_history` reports a bound (below: not yet determined)
 CONDITION_FLOOR = 1e-12
 
-__all__ = ["BatchResult", "calibrate_batch", "crlb", "crlb_history", "gauge",
-           "stacked_jacobian"]
+__all__ = ["BatchProblem", "BatchResult", "GaugeOptions", "calibrate_batch", "crlb",
+           "crlb_history", "gauge", "stacked_jacobian"]
 
 
+@dataclass(frozen=True, eq=False)
+class BatchProblem:
+    """The data of a batch fit or bound: the ``setup``, its ``frames`` (in
+    time order) and the noise model ``noise`` that whitens their image
+    residuals (None: the rig's own ``image_sigma``)."""
+
+    setup: Setup
+    frames: Sequence[Sample]
+    noise: NoiseModel | None = None
+
+    @property
+    def layout(self) -> MotionLayout:
+        """The motion-state layout of the setup's motion model."""
+        return MotionLayout(self.setup.motion_model, self.setup.translation_degree)
+
+
+@dataclass(frozen=True)
+class GaugeOptions:
+    """What a batch fit or bound estimates and how its gauge is found: the
+    link errors, with ``estimate_mount`` the six mount errors too, with
+    ``time_offset_std`` (a prior 1-sigma, s; None: not estimated) the time
+    offset (:func:`gauge`), and ``threshold``, the rank test's
+    (:func:`onlinecal.estimators.identifiability.rank_test`)."""
+
+    threshold: float = DEFAULT_THRESHOLD
+    estimate_mount: bool = False
+    time_offset_std: float | None = None
+
+    def parameters(self, robot) -> ParameterSet:
+        """The parameter set these options estimate for ``robot``."""
+        return ParameterSet(robot, self.estimate_mount,
+                            time_offset=self.time_offset_std is not None)
 
 
 def stacked_jacobian(setup: Setup, layout: MotionLayout, ref: MotionPoint, errors,
@@ -98,16 +141,18 @@ def _free_columns(layout, names, ident, motion_all=False):
     return np.array(motion + links)
 
 
-def fit(setup: Setup, layout: MotionLayout, frames, ref: MotionPoint, e0, cols,
-        prior_std=None, prior_offset=None, max_nfev: int = 50,
-        params: ParameterSet | None = None, noise: NoiseModel | None = None):
+def fit(problem: BatchProblem, ref: MotionPoint, e0, cols, params: ParameterSet | None = None,
+        *, prior_std=None, prior_offset=None, max_nfev: int = 50):
     """Gauss-Newton/Levenberg-Marquardt over the columns ``cols`` of the error
     state (motion block at ``ref.t``, then the kinematic errors of
-    ``params``, default the 4n link errors), started at ``(ref, e0)``, the
-    residuals whitened by ``noise``. With ``prior_std`` (one per column)
-    the fit is the MAP estimate under a Gaussian prior centred at
-    ``start + prior_offset`` (default: the start). Returns ``(point,
-    errors, cov, whitened_residuals)``; ``cov`` over ``cols``."""
+    ``params``, default the 4n link errors) of ``problem``'s frames,
+    started at ``(ref, e0)``, the residuals whitened by ``problem.noise``.
+    With ``prior_std`` (one per column) the fit is the MAP estimate under a
+    Gaussian prior centred at ``start + prior_offset`` (default: the
+    start). Returns ``(point, errors, cov, whitened_residuals)``; ``cov``
+    over ``cols``."""
+    setup, frames, noise = problem.setup, problem.frames, problem.noise
+    layout = problem.layout
     m = layout.dim
     n_all = m + len(e0)
 
@@ -151,25 +196,31 @@ def fit(setup: Setup, layout: MotionLayout, frames, ref: MotionPoint, e0, cols,
     return point, e, 0.5 * (cov + cov.T), sol.fun
 
 
-def calibrate_batch(setup: Setup, frames: Sequence[Sample], ref: MotionPoint, errors=None,
-                    threshold: float = DEFAULT_THRESHOLD, max_nfev: int = 50,
-                    estimate_mount: bool = False, noise: NoiseModel | None = None,
-                    time_offset_std: float | None = None) -> BatchResult:
-    """Maximum-likelihood fit of every frame's image points (scipy
-    ``least_squares``, analytic Jacobian), started from ``ref`` and ``errors``
-    (a dict by name, default 0), with the gauge found by the rank test at the
-    start; ``estimate_mount`` adds the six mount errors, ``time_offset_std``
-    (a prior 1-sigma, s) the time offset (:func:`gauge`). Its 1-sigmas are
-    those of the noise model ``noise``."""
-    layout = MotionLayout(setup.motion_model, setup.translation_degree)
-    params = ParameterSet(setup.robot, estimate_mount, time_offset=time_offset_std is not None)
+def _gauged(problem: BatchProblem, ref: MotionPoint, errors, options: GaugeOptions):
+    """``(layout, params, e, J, ident, cols)``: the parameters ``options``
+    estimate, ``errors`` as their vector, the whitened Jacobian of
+    ``problem`` at ``(ref, e)``, the gauge the rank test finds in it and
+    the free columns of that gauge."""
+    setup, layout = problem.setup, problem.layout
+    params = options.parameters(setup.robot)
+    e = params.vector(errors)
+    _, J = stacked_jacobian(setup, layout, ref, e, problem.frames, params, problem.noise)
+    ident = gauge(J, layout, params, options.threshold, options.time_offset_std)
+    return layout, params, e, J, ident, _free_columns(layout, params.names, ident)
+
+
+def calibrate_batch(problem: BatchProblem, ref: MotionPoint, errors=None,
+                    options: GaugeOptions | None = None, *, max_nfev: int = 50) -> BatchResult:
+    """Maximum-likelihood fit of every frame's image points of ``problem``
+    (scipy ``least_squares``, analytic Jacobian, at most ``max_nfev``
+    evaluations), started from ``ref`` and ``errors`` (a dict by name,
+    default 0), over the parameters ``options`` estimate (default
+    ``GaugeOptions()``: the link errors), with the gauge found by the
+    rank test at the start. Its 1-sigmas are those of ``problem.noise``."""
+    layout, params, e0, _, ident, cols = _gauged(problem, ref, {} if errors is None else errors,
+                                                 options or GaugeOptions())
     names = params.names
-    e0 = params.vector({} if errors is None else errors)
-    _, J = stacked_jacobian(setup, layout, ref, e0, frames, params, noise)
-    ident = gauge(J, layout, params, threshold, time_offset_std)
-    cols = _free_columns(layout, names, ident)
-    point, e, cov, res = fit(setup, layout, frames, ref, e0, cols, max_nfev=max_nfev,
-                             params=params, noise=noise)
+    point, e, cov, res = fit(problem, ref, e0, cols, params, max_nfev=max_nfev)
     m = layout.dim
     sd = np.sqrt(np.diag(cov))
     free_names = tuple(layout.names[c] if c < m else names[c - m] for c in cols)
@@ -183,42 +234,34 @@ def calibrate_batch(setup: Setup, frames: Sequence[Sample], ref: MotionPoint, er
                        free_names)
 
 
-def crlb(setup: Setup, frames: Sequence[Sample], ref: MotionPoint, errors,
-         threshold: float = DEFAULT_THRESHOLD, estimate_mount: bool = False,
-         noise: NoiseModel | None = None, time_offset_std: float | None = None) -> dict:
-    """Cramér-Rao standard deviation of every estimated parameter (None if
-    pinned) for this setup and sample stream, at the true (or estimated)
-    parameters (dict or vector): the inverse Fisher information
-    ``(J^T J)^-1`` of the image residuals whitened by the noise model
-    ``noise`` (proportional to its sigma) over the gauge-fixed parameters
-    (None too where the frames do not determine the parameters); with
-    ``time_offset_std`` the time offset is one of them (:func:`gauge`)."""
-    history = crlb_history(setup, frames, ref, errors, [len(frames)], threshold,
-                           estimate_mount, noise, time_offset_std)
+def crlb(problem: BatchProblem, ref: MotionPoint, errors,
+         options: GaugeOptions | None = None) -> dict:
+    """Cramér-Rao standard deviation of every parameter ``options`` estimate
+    (default ``GaugeOptions()``: the link errors; None if pinned) for
+    ``problem``'s setup and frames, at the true (or estimated) point
+    ``ref`` and ``errors`` (dict or vector): the inverse Fisher information
+    ``(J^T J)^-1`` of the image residuals whitened by ``problem.noise``
+    (proportional to its sigma) over the gauge-fixed parameters (None too
+    where the frames do not determine the parameters)."""
+    history = crlb_history(problem, ref, errors, [len(problem.frames)], options)
     return {n: None if v is None or not np.isfinite(v[0]) else float(v[0])
             for n, v in history.items()}
 
 
-def crlb_history(setup: Setup, frames: Sequence[Sample], ref: MotionPoint, errors,
-                 counts: Sequence[int], threshold: float = DEFAULT_THRESHOLD,
-                 estimate_mount: bool = False, noise: NoiseModel | None = None,
-                 time_offset_std: float | None = None) -> dict:
-    """The bound of :func:`crlb` after the first ``counts[j]`` frames, for every j:
+def crlb_history(problem: BatchProblem, ref: MotionPoint, errors, counts: Sequence[int],
+                 options: GaugeOptions | None = None) -> dict:
+    """The bound of :func:`crlb` after the first ``counts[j]`` frames of
+    ``problem``, for every j:
     name -> array of standard deviations (NaN where those frames do not yet
     determine the parameters), or None where the gauge of all frames pins it.
 
     One stacked Jacobian of all frames; the Fisher information of each prefix
     is a running sum of per-frame blocks, so the whole history costs about
     one :func:`crlb`."""
-    layout = MotionLayout(setup.motion_model, setup.translation_degree)
-    params = ParameterSet(setup.robot, estimate_mount, time_offset=time_offset_std is not None)
+    layout, params, _, J, _, cols = _gauged(problem, ref, errors, options or GaugeOptions())
     names = params.names
-    e = params.vector(errors)
-    _, J = stacked_jacobian(setup, layout, ref, e, frames, params, noise)
-    ident = gauge(J, layout, params, threshold, time_offset_std)
-    cols = _free_columns(layout, names, ident)
     J = J[:, cols]
-    rows = np.cumsum([0] + [coordinates([s]) for s in frames])
+    rows = np.cumsum([0] + [coordinates([s]) for s in problem.frames])
     links = [(k, names[c - layout.dim]) for k, c in enumerate(cols) if c >= layout.dim]
     sd = np.full((len(counts), len(links)), np.nan)
     info, done = np.zeros((cols.size, cols.size)), 0

@@ -18,7 +18,7 @@ from ..model.measurement import predict_images
 from ..model.noise import NoiseModel
 from ..model.parameters import ParameterSet
 from ..model.setup import Setup
-from .batch import fit, stacked_jacobian
+from .batch import BatchProblem, fit, stacked_jacobian
 from .device.fit import fit_device
 from .identifiability import rank_test
 
@@ -78,7 +78,8 @@ def nominal_motion(setup: Setup, frames, ref: MotionPoint, noise: NoiseModel, th
     """The object motion (and the mount, when it is estimated) fitted alone
     to a camera log's frames with the link errors held at 0, from ``ref``;
     returns the motion point and the parameter vector (links 0)."""
-    layout = MotionLayout(setup.motion_model, setup.translation_degree)
+    problem = BatchProblem(setup, frames, noise)
+    layout = problem.layout
     params = ParameterSet(setup.robot, estimate_mount)
     e0 = np.zeros(params.size)
     _, J = stacked_jacobian(setup, layout, ref, e0, frames, params, noise)
@@ -86,8 +87,8 @@ def nominal_motion(setup: Setup, frames, ref: MotionPoint, noise: NoiseModel, th
     motion = [k for k, n in enumerate(layout.names) if n not in ident.motion_null]
     mount = [layout.dim + k for k, n in enumerate(params.names)
              if n in params.priority and ident.identifiable[n]]
-    point, e, _, _ = fit(setup, layout, frames, ref, e0, np.array(motion + mount),
-                         params=params, noise=noise, max_nfev=NOMINAL_EVALUATIONS)
+    point, e, _, _ = fit(problem, ref, e0, np.array(motion + mount), params,
+                         max_nfev=NOMINAL_EVALUATIONS)
     return point, e
 
 
