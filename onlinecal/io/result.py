@@ -22,14 +22,15 @@ __all__ = ["RunSummary", "export_robot", "history_csv", "result_dict", "write_hi
 
 @dataclass(frozen=True, eq=False)
 class RunSummary:
-    """What a run did with its frames, as ``result.json`` reports it (the
-    calibrator's counters of the same names): frames ``used``, the
-    ``rejected`` count by reason, the ``points_rejected``, the NIS sum
-    ``nis_sum`` over ``nis_dof_sum`` degrees of freedom, ``frame_dof`` the
-    degrees of freedom of one full frame, ``health`` the divergence watch at
-    the last frame, ``recoveries`` how often ``[filter] recover`` restored
-    the last healthy state and ``changes`` every change the estimator
-    detected (``Estimate.change``, in order)."""
+    """What a run did with its frames, as ``result.json`` reports it: frames
+    ``used``, the ``rejected`` count by reason, the ``points_rejected``, the
+    NIS sum ``nis_sum`` over ``nis_dof_sum`` degrees of freedom, how often
+    ``[filter] recover`` restored the last healthy state (``recoveries``)
+    and every change the estimator detected (``changes``,
+    ``Estimate.change`` in order), all counters of :class:`onlinecal.Calibrator`
+    of the same names; ``frame_dof`` the degrees of freedom of one full
+    frame (``Calibrator.meas_dim``) and ``health`` the divergence watch at
+    the last frame (``Estimate.health``)."""
 
     used: int
     rejected: Mapping
