@@ -133,7 +133,7 @@ def calibrate_log(logdir, args) -> dict:
 
     from .calibrator import Calibrator
     from .io.logs import DeviceLog, read_log
-    from .io.result import result_dict, write_result
+    from .io.result import RunSummary, result_dict, write_result
     from .model.config import load_config
 
     log = read_log(logdir)
@@ -168,11 +168,10 @@ def calibrate_log(logdir, args) -> dict:
         recording.disconnect()
     outcome = _device_outcome if isinstance(log, DeviceLog) else _image_outcome
     est, estimator, bound, extra, ref = outcome(logdir, args, cal, cfg, used, est)
-    result = result_dict(est, used=cal.used, rejected=cal.rejected,
-                         points_rejected=cal.points_rejected, nis_sum=cal.nis_sum,
-                         nis_dof_sum=cal.nis_dof_sum, frame_dof=cal.meas_dim,
-                         estimator=estimator, crlb=bound, health=history[-1].health,
-                         recoveries=cal.recoveries, changes=cal.changes)
+    run = RunSummary(used=cal.used, rejected=cal.rejected, points_rejected=cal.points_rejected,
+                     nis_sum=cal.nis_sum, nis_dof_sum=cal.nis_dof_sum, frame_dof=cal.meas_dim,
+                     health=history[-1].health, recoveries=cal.recoveries, changes=cal.changes)
+    result = result_dict(est, run, estimator=estimator, crlb=bound)
     result.update(extra)
     if hasattr(setup.robot, "limit_violations"):            # a URDF arm
         result["joint_limits"] = setup.robot.limit_violations(
@@ -236,7 +235,7 @@ def _image_outcome(logdir, args, cal, cfg, used, est):
     """The estimate, estimator name, bound and extra result keys of a camera log."""
     from .calibrator import motion_dict
     from .estimate import Estimate
-    from .estimators.batch import calibrate_batch, crlb
+    from .estimators.batch import BatchProblem, GaugeOptions, calibrate_batch, crlb
     from .estimators.frame_check import check_frame
     from .model.dynamics import MotionLayout
     from .model.parameters import TIME_OFFSET
@@ -245,6 +244,7 @@ def _image_outcome(logdir, args, cal, cfg, used, est):
     ref = cal.motion_point()
     estimator = cal.estimator
     offset_std = fc.time_offset_std if fc.estimate_time_offset else None
+    options = GaugeOptions(fc.identifiability_threshold, fc.estimate_mount, offset_std)
     if args.batch:
         if ref is None:
             raise LogError(f"{logdir}: too few usable frames ({len(used)}) to start "
@@ -252,10 +252,7 @@ def _image_outcome(logdir, args, cal, cfg, used, est):
         # the batch fit has no gate: the per-frame pose test drops the outlier points
         gated = [c for c, _, _ in (check_frame(setup, s, fc.gate_probability, cal.noise)
                                    for s in used) if c is not None]
-        b = calibrate_batch(setup, gated, ref, _estimated(est),
-                            threshold=fc.identifiability_threshold,
-                            estimate_mount=fc.estimate_mount, noise=cal.noise,
-                            time_offset_std=offset_std)
+        b = calibrate_batch(BatchProblem(setup, gated, cal.noise), ref, _estimated(est), options)
         layout = MotionLayout(setup.motion_model, setup.translation_degree)
         errors, std = dict(b.errors), dict(b.std)
         offset = None
@@ -271,8 +268,7 @@ def _image_outcome(logdir, args, cal, cfg, used, est):
     bound = None
     if ref is not None:
         # the bound of the calibrator's own noise model, as its 1-sigmas
-        bound = crlb(setup, used, ref, _estimated(est), fc.identifiability_threshold,
-                     fc.estimate_mount, noise=cal.noise, time_offset_std=offset_std)
+        bound = crlb(BatchProblem(setup, used, cal.noise), ref, _estimated(est), options)
     extra = {"noise": {"pixel_sigma": cal.noise.sigma}} if cal.noise.estimated else {}
     return est, estimator, bound, extra, ref
 
