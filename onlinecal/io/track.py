@@ -203,8 +203,10 @@ def track_bag(bag, setup: Setup, out, joints_topic: str, image_topics,
     def detect(c, image):
         return detectors[c](_image_checked(image, cams[c], f"{bag} {image_topics[c]}"))
 
+    names_from = "[robot] joint_names" if setup.urdf is None else \
+        f"the URDF {setup.urdf.path.name}'s chain"
     stream, t, corners = read_bag_frames(bag, joints_topic, image_topics, detect, setup.robot.n,
-                                         setup.joint_names, progress)
+                                         setup.joint_names, progress, names_from)
     return _written(out, setup, stream, t, corners, detectors,
                     np.zeros(corners.shape[:2], bool))
 
