@@ -10,8 +10,26 @@ import numpy as np
 
 from .model.kinematics import RobotModel
 from .model.parameters import ParameterSet
+from .numerics.rotations import skew
 
-__all__ = ["Estimate", "Snapshot"]
+__all__ = ["TOOL_TEST_SEED", "TOOL_TEST_SIZE", "Estimate", "Snapshot", "tool_test_set"]
+
+#: the configurations :attr:`Snapshot.predicted_tool_rms` averages over:
+#: ``TOOL_TEST_SIZE`` joint vectors drawn once (seed ``TOOL_TEST_SEED``)
+#: uniformly inside the arm's joint limits (+-pi for a joint without)
+TOOL_TEST_SIZE, TOOL_TEST_SEED = 100, 0
+
+
+def tool_test_set(robot) -> np.ndarray:
+    """(``TOOL_TEST_SIZE``, n) joint configurations of ``robot`` (a
+    :class:`RobotModel` or a URDF :class:`onlinecal.model.chain.JointChain`,
+    whose limits bound them)."""
+    n = robot.n
+    lower = np.asarray(getattr(robot, "lower", np.full(n, -np.inf)), float)
+    upper = np.asarray(getattr(robot, "upper", np.full(n, np.inf)), float)
+    lower = np.where(np.isfinite(lower), lower, -np.pi)
+    upper = np.where(np.isfinite(upper), upper, np.pi)
+    return np.random.default_rng(TOOL_TEST_SEED).uniform(lower, upper, (TOOL_TEST_SIZE, n))
 
 
 class _Deferred:
@@ -98,7 +116,8 @@ class Snapshot(Estimate):
     (None while initialising); arrays are read-only (views of arrays no
     later step writes into).
     ``corrected_robot`` is the nominal arm with ``errors`` applied
-    (``parameters.model``), built on first read.
+    (``parameters.model``), built on first read; ``predicted_tool_rms``
+    the stopping rule's figure (computed on first read).
     """
 
     errors: np.ndarray = field(default=None, compare=False, repr=False)
@@ -123,6 +142,39 @@ class Snapshot(Estimate):
     @cached_property
     def corrected_robot(self) -> RobotModel:
         return self.parameters.model(self.errors)
+
+    @cached_property
+    def predicted_tool_rms(self) -> float | None:
+        """The predicted error of the rig frame's origin (the tool, in the
+        base frame, length unit): ``sqrt(mean_k tr(G_k C G_k^T))`` over the
+        configurations of :func:`tool_test_set`, ``G_k`` the origin's
+        position Jacobian over the parameters at the estimate and ``C``
+        their covariance. Pinned parameters count as known (the gauge the
+        estimate is reported in), those not estimated yet at their prior
+        variance, the time offset not at all (it moves no pose). None before
+        the first estimate (no covariance). An application stops recording
+        once it is below what it needs."""
+        if self.covariance is None:
+            return None
+        params = self.parameters
+        names = params.names[:params.kinematic_size]
+        slot = {n: i for i, n in enumerate(self.state_names)}
+        cols = [k for k, n in enumerate(names) if n in slot or n in self.not_estimated]
+        C = np.zeros((len(cols), len(cols)))
+        inside = [j for j, k in enumerate(cols) if names[k] in slot]
+        at = [slot[names[cols[j]]] for j in inside]
+        C[np.ix_(inside, inside)] = self.covariance[np.ix_(at, at)]
+        for j, k in enumerate(cols):
+            if names[k] in self.not_estimated:
+                C[j, j] = self.link_std[names[k]] ** 2
+        Q = tool_test_set(params.robot)
+        e = np.zeros(params.size)
+        e[:len(self.errors)] = self.errors
+        arm = self.corrected_robot
+        J = params.jacobian(arm, Q, e, np.zeros_like(Q) if params.time_offset else None)
+        t = arm.fk(Q)[:, :3, 3]
+        G = (J[:, 3:, :] - skew(t) @ J[:, :3, :])[:, :, cols]     # d = v + w x t
+        return float(np.sqrt(np.einsum("kij,jl,kil->", G, C, G) / Q.shape[0]))
 
 
 #: field name -> where a :class:`_Deferred` field keeps its value
