@@ -100,8 +100,8 @@ def thaw(estimator, state: dict) -> None:
 
 def healthy_copy(estimator) -> dict:
     """What to restart ``estimator`` from: its checkpoint state
-    (``state()``: a few arrays, ~100x cheaper than copying the object with
-    its workspace). Not copied: no later step writes into its arrays (the
+    (``state()``: a few arrays, where a copy of the object would copy its
+    workspace and compiled scratch too). Not copied: no later step writes into its arrays (the
     contract above), and ``state()`` makes its containers new."""
     return estimator.state()
 

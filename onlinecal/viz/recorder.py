@@ -281,7 +281,8 @@ def _transforms(rows):
 
 
 #: one row as its archetype, per column kind: a single frame's row is
-#: logged (``rr.log``, ~5x cheaper than a column batch of one row)
+#: logged (``rr.log``: a column batch of one row costs more, its columns
+#: built and sent for a single value each)
 ROW = {_scalars: lambda v: rr.Scalars(np.atleast_1d(np.asarray(v, float))),
        _points: rr.Points3D,
        _strips: rr.LineStrips3D,
