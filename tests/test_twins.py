@@ -16,7 +16,7 @@ import pytest
 
 import onlinecal as oc
 from onlinecal.estimators import ekf_kernels
-from onlinecal.estimators.full import filter as full_filter
+from onlinecal.estimators.full import core as full_core
 from onlinecal.estimators.gating import gate_frame, threshold
 from onlinecal_sim import stream
 
@@ -68,7 +68,7 @@ def test_the_compiled_update_equals_the_general_path(running_filter, monkeypatch
     compiled, general = copy.deepcopy(f), copy.deepcopy(f)
     nis_c = compiled.update(frame)
     empty = (np.empty(0), np.empty((0, 0)))
-    monkeypatch.setattr(full_filter, "gated_update",
+    monkeypatch.setattr(full_core, "gated_update",
                         lambda *a: (ekf_kernels.POINT, np.inf, *empty))
     nis_g = general.update(frame)
     assert not isinstance(nis_c, str) and not isinstance(nis_g, str)
