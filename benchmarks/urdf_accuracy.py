@@ -9,9 +9,10 @@ Per arm, case and seed (the joint schedule and the true errors,
 :mod:`onlinecal_sim.devices` with ``urdf``): ``--draws`` noise draws, each
 calibrated online; per seed the pooled RMS(error / CRLB) over the
 identifiable parameters and the draws (the bound at the truth, under the
-true noise) and the mean NEES of the draws' final estimates against its 95%
-band. Printed: the median over seeds of both, the largest pooled ratio, and
-how many seeds' NEES lie inside their band.
+true noise; the error against the truth in the run's own gauge,
+``DeviceWorld.truth_in_gauge``) and the mean NEES of the draws' final
+estimates against its 95% band. Printed: the median over seeds of both,
+the largest pooled ratio, and how many seeds' NEES lie inside their band.
 """
 
 from __future__ import annotations
@@ -22,7 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
-from onlinecal_sim.devices import DeviceScenario, build_device_world, device_bound, run_device
+import onlinecal as oc
+from onlinecal_sim.devices import DeviceScenario, build_device_world, device_bound
 from onlinecal_sim.study import nees_band
 
 __all__ = ["ARMS", "main", "seed_figures"]
@@ -53,14 +55,20 @@ def seed_figures(urdf, kind: str, sensor: str, seed: int, draws: int,
     """``(pooled RMS(error / CRLB), mean NEES, its 95% band)`` of one seed."""
     world = build_device_world(DeviceScenario(kind=kind, sensor=sensor, samples=samples,
                                               seed=seed, urdf=urdf))
-    runs = [run_device(world, 1000 * seed + d) for d in range(draws)]
-    active = runs[0].active
-    truth = world.gauge_errors[active]
-    bound = device_bound(world, world.frames(0), active)
-    err = np.array([r.online - truth for r in runs])
-    ratio = float(np.sqrt(np.mean((err / bound) ** 2)))
-    nees = float(np.mean([e @ np.linalg.solve(r.covariance, e) for e, r in zip(err, runs)]))
-    return ratio, nees, nees_band(draws, active.size)
+    z2, k, sq = [], 0, []
+    for d in range(draws):
+        cal = oc.Calibrator(world.setup)
+        for f in world.frames(1000 * seed + d):
+            cal.step(f)
+        est = cal.filter
+        active = est.active
+        # the truth in the run's own gauge (a tie of parallel joints may pin the other one)
+        e = est.e[active] - world.truth_in_gauge(active)[active]
+        bound = device_bound(world, world.frames(0), active)
+        sq.append(np.sum((e / bound) ** 2))
+        z2.append(e @ np.linalg.solve(est.P, e))
+        k += active.size
+    return float(np.sqrt(np.sum(sq) / k)), float(np.mean(z2)), nees_band(draws, k / draws)
 
 
 def main(argv=None) -> int:
@@ -74,15 +82,14 @@ def main(argv=None) -> int:
     print(f"{args.seeds} seeds x {args.draws} noise draws x {args.samples} frames per case")
     print(f"{'arm':>8} {'case':>15} {'RMS/CRLB median':>15} {'max':>6} {'NEES median':>11} "
           f"{'seeds in band':>13}")
-    for arm in args.arms.split(","):
-        for kind, sensor in CASES:
-            out = [seed_figures(arms[arm], kind, sensor, s, args.draws, args.samples)
-                   for s in range(args.seeds)]
-            ratios = [r for r, _, _ in out]
-            inside = sum(lo <= n <= hi for _, n, (lo, hi) in out)
-            print(f"{arm:>8} {kind + '/' + sensor:>15} {np.median(ratios):15.3f} "
-                  f"{max(ratios):6.3f} {np.median([n for _, n, _ in out]):11.2f} "
-                  f"{inside:>6}/{args.seeds}")
+    cases = [(arm, kind, sensor) for arm in args.arms.split(",") for kind, sensor in CASES]
+    for arm, kind, sensor in cases:
+        out = [seed_figures(arms[arm], kind, sensor, s, args.draws, args.samples)
+               for s in range(args.seeds)]
+        ratio, nees, band = (np.array(v) for v in zip(*out))
+        inside = int(np.sum((band[:, 0] <= nees) & (nees <= band[:, 1])))
+        print(f"{arm:>8} {kind + '/' + sensor:>15} {np.median(ratio):15.3f} {ratio.max():6.3f} "
+              f"{np.median(nees):11.2f} {inside:>6}/{args.seeds}")
     return 0
 
 

@@ -136,12 +136,20 @@ class DeviceWorld:
     def gauge_errors(self) -> np.ndarray:
         """The true errors in the estimator's gauge: the ML fit of noise-free
         data (pinned parameters 0, what they stand for absorbed by the rest)."""
+        return self.truth_in_gauge(None)
+
+    def truth_in_gauge(self, free) -> np.ndarray:
+        """The true errors with only the parameters ``free`` (indices; None:
+        the rank test's choice over all frames) estimated: the ML fit of
+        noise-free data. Where two parameters trade off exactly (parallel
+        joints of a URDF arm), the rank test of a run's first frames may pin
+        the other one; its truth is this with that run's active set."""
         known = dataclasses.replace(self.setup, sigma_position=self.scenario.sigma_position,
                                     sigma_rotation=self.scenario.sigma_rotation
                                     if self.setup.kind == "pose" else None)
         Z = DeviceFactor(known).predict(self.true_errors, self.q)
         clean = [Measurement(float(k), self.q[k], Z[k]) for k in range(len(Z))]
-        return fit_device(known, clean).errors
+        return fit_device(known, clean, free=free).errors
 
     def truth_dict(self) -> dict:
         names = self.setup.parameters().names
