@@ -69,12 +69,15 @@ class Recording:
         """A renderer per camera, made once (each inverts its lens over the image)."""
         return [MarkerRenderer(cam, supersample=2) for cam in self.world.setup.rig.cameras]
 
-    def images(self, k: int) -> list:
-        """Frame k's image of each camera (8-bit grey)."""
+    def images(self, k: int, blur: float = 0.0, noise: float = 0.0, rng=None) -> list:
+        """Frame k's image of each camera (8-bit grey), blurred by ``blur``
+        pixels and with sensor ``noise`` grey levels drawn from ``rng``
+        (:meth:`.render.MarkerRenderer.render`)."""
         w = self.world
         F = w.true_robot.fk(self.path(self.tau[k]))
         obj = w.object_pose(self.tau[k])
-        return [r.render(w.setup.markers, invert(F @ cam.pose) @ obj)
+        return [r.render(w.setup.markers, invert(F @ cam.pose) @ obj, blur=blur, noise=noise,
+                         rng=rng)
                 for cam, r in zip(w.setup.rig.cameras, self._renderers)]
 
     def log_arrays(self, noise_px: float, seed: int = 0):
@@ -94,14 +97,17 @@ class Recording:
             pixels.append(uv + noise_px * rng.standard_normal(uv.shape))
         return self.t, q, qdot, qddot, np.array(pixels)
 
-    def samples(self, noise_px: float, seed: int = 0, joints_at: float = 0.0) -> list:
-        """:meth:`log_arrays` as the calibrator's frames, read as
-        ``onlinecal track``'s log of them is (its joint stream included,
-        :meth:`onlinecal.io.logs.RecordedLog.samples`)."""
+    def log(self, noise_px: float, seed: int = 0, setup=None) -> RecordedLog:
+        """:meth:`log_arrays` as ``onlinecal track``'s log of them reads back
+        (its joint stream included), under ``setup`` (default the world's)."""
         t, q, qdot, qddot, pixels = self.log_arrays(noise_px, seed)
-        log = RecordedLog(self.world.setup, t, q, pixels=pixels, qdot=qdot, qddot=qddot,
-                          joint_t=self.t_joints, joint_q=self.q_joints)
-        return list(log.samples(joints_at))
+        return RecordedLog(setup or self.world.setup, t, q, pixels=pixels, qdot=qdot,
+                           qddot=qddot, joint_t=self.t_joints, joint_q=self.q_joints)
+
+    def samples(self, noise_px: float, seed: int = 0, joints_at: float = 0.0) -> list:
+        """:meth:`log`'s frames as the calibrator takes them
+        (:meth:`onlinecal.io.logs.RecordedLog.samples`)."""
+        return list(self.log(noise_px, seed).samples(joints_at))
 
     def bound(self, frames, noise, time_offset_std=None) -> dict:
         """The Cramér-Rao bound of ``frames`` at the truth (the link errors in
@@ -113,9 +119,14 @@ class Recording:
                     time_offset_std=time_offset_std)
 
     def write_bag(self, path, fmt: str = "mcap", topics=("/left/image_raw", "/right/image_raw"),
-                  joints_topic: str = "/joint_states"):
+                  joints_topic: str = "/joint_states", blur: float = 0.0, noise: float = 0.0,
+                  seed: int = 0):
+        """The recording as a ROS bag at ``path`` (:func:`.bags.write_bag`),
+        its images blurred and noisy as :meth:`images` makes them (the
+        sensor noise drawn from ``seed``)."""
         names = [f"joint{i + 1}" for i in range(self.q_joints.shape[1])]
-        frames = [(t, self.images(k)) for k, t in enumerate(self.t)]
+        rng = np.random.default_rng(seed)
+        frames = [(t, self.images(k, blur, noise, rng)) for k, t in enumerate(self.t)]
         return write_bag(path, fmt, joints_topic, names, self.t_joints, self.q_joints, topics,
                          frames)
 

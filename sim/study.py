@@ -23,18 +23,19 @@ from scipy.stats import chi2
 
 import onlinecal as oc
 from onlinecal.cli import positive_int
-from onlinecal.estimators.batch import calibrate_batch, crlb
+from onlinecal.estimators.batch import calibrate_batch, crlb, fit
+from onlinecal.estimators.frame_check import check_frame
 from onlinecal.io.parallel import run_tasks
 from onlinecal.model.config import Config, FilterConfig, Scenario
 from onlinecal.model.dynamics import MotionLayout, MotionPoint, motion_point
-from onlinecal.model.parameters import ParameterSet
+from onlinecal.model.parameters import TIME_OFFSET, ParameterSet
 
 from .scenario import BASE_PARAMETERS, World, build_world, equivalent_errors
 from .stream import stream
 
 __all__ = ["SERIAL", "Executor", "InitialisationTrial", "Run", "Truth", "add_executor_arguments",
-           "bound", "efficient_ratios", "initialisation_trial", "mean_nees", "monte_carlo",
-           "nees_band", "nis_total", "numerics_watch", "online_runs", "run_online",
+           "bound", "efficient_ratios", "filter_posterior", "initialisation_trial", "mean_nees",
+           "monte_carlo", "nees_band", "nis_total", "numerics_watch", "online_runs", "run_online",
            "true_motion_point", "two_stage_batch"]
 
 
@@ -183,6 +184,35 @@ def batch_reference(world: World, frames, truth: Truth):
     """The batch maximum-likelihood fit of the same frames, started at the truth."""
     return calibrate_batch(world.setup, frames, true_motion_point(world), truth.errors,
                            estimate_mount=truth.estimate_mount)
+
+
+def filter_posterior(cal, frames):
+    """The batch posterior of ``frames`` under the full estimator's own
+    model: the MAP fit (:func:`onlinecal.estimators.batch.fit`) with the
+    calibrator's noise model now, the priors of its window fits
+    (``FullInformationFilter._fit_priors``) and its gauge (the parameters
+    in its state, the time offset included), started at its estimate now,
+    each frame's outlier points dropped by its pose test first (as
+    ``onlinecal calibrate --batch`` does). Returns ``(names, errors, cov,
+    dropped)``: the identifiable link errors' names, MAP values and
+    covariance, and the frames and points the pose test dropped."""
+    f, est = cal.filter, cal.latest()
+    setup, L, noise = cal.setup, f.layout, cal.noise
+    values = dict(est.link_errors)
+    if f.params.time_offset:
+        values[TIME_OFFSET] = est.time_offset["value"] or 0.0
+    e0 = f.params.vector(values)
+    ref = cal.motion_point()
+    cols, prior, centre = f._fit_priors(ref, e0, f.active)
+    checked = [check_frame(setup, s, cal.cfg.gate_probability, noise) for s in frames]
+    gated = [c for c, _, _ in checked if c is not None]
+    _, e, cov, _ = fit(setup, L, gated, ref, e0, cols, prior, centre, params=f.params,
+                       noise=noise)
+    names = [f.names[i] for i in f.active if f.names[i] != TIME_OFFSET]
+    k = [L.dim + j for j, i in enumerate(f.active) if f.names[i] != TIME_OFFSET]
+    errors = np.array([e[f.names.index(n)] for n in names])
+    dropped = (len(frames) - len(gated), sum(d for _, _, d in checked))
+    return names, errors, cov[np.ix_(k, k)], dropped
 
 
 def mean_nees(runs, N: int, truth: Truth) -> float:
