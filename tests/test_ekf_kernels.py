@@ -74,14 +74,15 @@ def test_pin_axis_gauge_conditions_on_axis_dot_lever(rng):
     axis = w / np.linalg.norm(w)
     h = axis @ lever
     g = np.zeros(d)
-    g[u:u + 3], g[omega:omega + 3] = axis, (lever - axis * h) / np.linalg.norm(w)
+    g[u:u + 3] = axis                 # a measurement of the lever, the axis held where it is
     k = P @ g / (g @ P @ g + r)
     IKH = np.eye(d) - np.outer(k, g)
     assert np.allclose(xn, x - k * h, rtol=1e-10, atol=1e-12)
     assert np.allclose(Pn, IKH @ P @ IKH.T + r * np.outer(k, k), rtol=1e-8, atol=1e-12)
-    # the constraint now holds to first order: what is left is second order in h
-    wn, un = xn[omega:omega + 3], xn[u:u + 3]
-    assert abs(wn @ un / np.linalg.norm(wn)) < 1e-2 * abs(h)
+    # the lever along the axis it was pinned on is now 0 but for the
+    # measurement's share, r / (g^T P g + r) of h (~1e-12 here)
+    un = xn[u:u + 3]
+    assert abs(axis @ un) < 1e-9 * abs(h)
     # on the constraint (h = 0) once pinned (variance within 2 r), P is left as
     # it is (r well above the rounding of g^T P g here)
     x[u:u + 3] -= 1e-3 * axis

@@ -125,13 +125,18 @@ def predict_covariance(P, Fm, q):
 
 @njit(cache=True, error_model="numpy", nogil=True)
 def pin_axis_gauge(x, P, omega, u, r):
-    """``(x+, P+)`` conditioned on ``h = (omega / |omega|) . u = 0``, the states
-    ``omega`` and ``u`` at those offsets, as a scalar measurement of variance
-    r (``FullInformationFilter._fix_axis_gauge`` says why). Once the
+    """``(x+, P+)`` conditioned on ``h = a . u = 0`` with ``a = omega / |omega|``
+    the axis at its estimate now, the states ``omega`` and ``u`` at those
+    offsets, as a scalar measurement of the lever of variance r
+    (:meth:`onlinecal.estimators.full.core.MotionEKF._fix_axis_gauge` says
+    why). The axis is held where it is: the data determine omega, and a
+    gradient in omega would, each time the pin is renewed after the axis
+    has moved, measure an omega direction with the pseudo-measurement's
+    near-perfect variance, information the data never gave (the links'
+    1-sigmas it is correlated with halve in one update). Once the
     constraint's variance is within 2 r it is pinned and P is returned as it
     is: conditioning again every frame would shrink that variance like r / N,
-    towards the rounding floor of P (min eigenvalue / max 4e-17 after
-    100,000 frames)."""
+    towards the rounding floor of P."""
     w, lever = x[omega:omega + 3], x[u:u + 3]
     norm = math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
     if norm == 0.0:
@@ -140,7 +145,6 @@ def pin_axis_gauge(x, P, omega, u, r):
     h = axis[0] * lever[0] + axis[1] * lever[1] + axis[2] * lever[2]
     g = np.zeros(x.size)
     g[u:u + 3] = axis
-    g[omega:omega + 3] = (lever - axis * h) / norm
     Pg = P @ g
     var = g @ Pg
     k = Pg / (var + r)
