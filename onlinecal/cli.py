@@ -278,6 +278,7 @@ def _device_outcome(logdir, args, cal, cfg, used, est):
 
     from .estimate import Estimate
     from .estimators.device.fit import device_crlb, fit_device
+    from .io.result import device_poses
 
     f = cal.filter
     if f.x is None:
@@ -285,11 +286,13 @@ def _device_outcome(logdir, args, cal, cfg, used, est):
                        f"fit, which needs {f.identify_after}")
     names = cal.params.names
     errors, active, sigmas, estimator = f.e, f.active, f.sigmas, cal.estimator
+    covariance = f.P
     if args.batch:
         b = fit_device(cal.setup, used, threshold_rank=cfg.filter.identifiability_threshold,
                        gate_probability=cfg.filter.gate_probability, sigmas=sigmas,
                        start=errors)
         errors, active, sigmas, estimator = b.errors, b.active, b.sigmas, "batch"
+        covariance = b.covariance
         std = dict.fromkeys(names)
         std.update(zip((names[i] for i in active), np.sqrt(np.diag(b.covariance)).tolist()))
         est = Estimate(t=est.t, stage="batch", link_errors=dict(zip(names, errors.tolist())),
@@ -300,7 +303,10 @@ def _device_outcome(logdir, args, cal, cfg, used, est):
                      device_crlb(cal.setup, used, errors, sigmas, active).tolist()))
     groups = set(cal.factor.groups)
     noise = {g: sigmas[g] for g in sorted(groups) if getattr(cal.setup, g) is None}
-    return est, estimator, bound, ({"noise": noise} if noise else {}), None
+    extra = {"poses": device_poses(cal.setup, cal.factor, errors, active, covariance)}
+    if noise:
+        extra["noise"] = noise
+    return est, estimator, bound, extra, None
 
 
 def _validation(setup, cfg, used, samples, held, cal, est, ref) -> dict:
@@ -400,6 +406,8 @@ def _track(args) -> int:
     print(f"tracked {args.frames}: {len(result.t)} frames; corners found per camera: "
           + ", ".join(f"{c.name} {n} of {each}" for c, n in zip(setup.rig.cameras, found))
           + (f"; images skipped (board): {skipped}" if skipped else "")
+          + (f"; board posed in {int(result.posed.sum())} frames (a pose log; corner noise "
+             f"{result.sigma:.3g} px)" if result.posed is not None else "")
           + (f"; {result.outside} frames outside the joint stream's times or in a gap of it "
              "(q NaN: calibrate rejects them as non_finite)"
              if result.outside else "")

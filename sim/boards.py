@@ -4,8 +4,13 @@ as an eye-in-hand camera sees it: the board fixed in the world (the
 cameras on the flange, through the renderer's lens distortion, blur and
 sensor noise (:mod:`.render`), written as a FRAMES folder for
 ``onlinecal track``; or eye-to-hand (:func:`write_eye_to_hand_frames`): a
-camera fixed in the world, the board on the flange (rendered; the
-calibrator does not yet take such a log).
+camera fixed in the world, the board on the flange, the arm without link
+errors (:func:`board_world` ``exact_arm``) so that the two poses of
+``truth.toml`` are the truth in every gauge. Either may give the flange
+poses (``flange_poses.csv``, the true ones) in place of the joints;
+:func:`mounted_setup` is then the setup of the board's mounting
+(``[cameras] on``, ``[object] on``, ``[object.pose]``), calibrated as a
+pose device (``onlinecal.io.pose_log``).
 
 The board is drawn from its own pattern through the plane's homography, as
 the markers are (:meth:`.render.MarkerRenderer._paint`): a ChArUco board
@@ -30,16 +35,20 @@ import numpy as np
 
 from onlinecal.model.boards import Board
 from onlinecal.model.cameras import Camera, CameraRig
+from onlinecal.model.flange_poses import FlangePoseArm
+from onlinecal.model.setup import Setup
 from onlinecal.model.stereo import StereoRig
-from onlinecal.numerics.rotations import invert, transform
+from onlinecal.model.tables import pose_table
+from onlinecal.numerics.rotations import exp_so3, invert, transform
 
 from .images import image_world, visible_corners
 from .render import PATTERN, MarkerRenderer
 from .scenario import World
 from .schedule import aim
 
-__all__ = ["BOARDS", "BoardFrames", "BoardRenderer", "board_world", "eye_to_hand_poses",
-           "visible_board_corners", "write_board_frames", "write_eye_to_hand_frames"]
+__all__ = ["BOARDS", "NOMINAL_ERROR", "BoardFrames", "BoardRenderer", "board_world",
+           "eye_to_hand_poses", "mounted_setup", "visible_board_corners", "write_board_frames",
+           "write_eye_to_hand_frames"]
 
 #: pattern pixels per square of a ChArUco board or a checkerboard
 PIXELS = 200
@@ -55,6 +64,9 @@ BOARDS = {"charuco": Board.charuco((7, 5), 11.0, 8.25, "DICT_6X6_250"),
 BOARD_POSITION = (-30.0, 300.0, -60.0)
 #: eye-to-hand: each frame's joints' spread around zero, rad
 EYE_TO_HAND_STEP = 0.15
+#: a mounted board's setup: the 1-sigma of its nominal poses' errors
+#: (rotation vector per axis, rad; translation per axis, length unit)
+NOMINAL_ERROR = (0.02, 5.0)
 
 
 class BoardRenderer(MarkerRenderer):
@@ -137,15 +149,56 @@ def visible_board_corners(camera: Camera, board: Board, T_cam_board) -> np.ndarr
 
 
 def board_world(board: Board, cameras: int = 1, width: int = 640, height: int = 480,
-                pixel_sigma: float | None = 0.3, **changes) -> World:
+                pixel_sigma: float | None = 0.3, exact_arm: bool = False, **changes) -> World:
     """The paper scenario with ``board`` fixed in the world (``static``
     motion, printed face up at ``BOARD_POSITION``) and ``cameras`` pixel
     cameras of ``width`` x ``height`` on the flange (:func:`.images.image_world`;
-    ``changes`` to the scenario, e.g. the distortion)."""
+    ``changes`` to the scenario, e.g. the distortion); ``exact_arm``: the
+    true arm is the nominal one (no link errors)."""
     up = (0.0, 0.0, 0.0, 1.0) if board.kind == "aprilgrid" else (1.0, 0.0, 0.0, 0.0)
+    if exact_arm:
+        changes = {"error_angle": 0.0, "error_length": 0.0, **changes}
     return image_world(cameras, width, height, pixel_sigma=pixel_sigma, board=board,
                        motion_model="static", position0=BOARD_POSITION, orientation0=up,
                        **changes)
+
+
+def _nominal(T, rng: np.random.Generator) -> np.ndarray:
+    """``T`` (4, 4) with a random error of ``NOMINAL_ERROR``: a setup's
+    nominal pose of it."""
+    angle, length = NOMINAL_ERROR
+    out = np.array(T, float)
+    out[:3, :3] = exp_so3(rng.normal(0.0, angle, 3)) @ out[:3, :3]
+    out[:3, 3] += rng.normal(0.0, length, 3)
+    return out
+
+
+def mounted_setup(world: World, mount: str, flange_poses: bool, seed: int = 0):
+    """``(setup, truth)``: the setup of ``world``'s board mounted as
+    ``mount`` (``"eye_in_hand"``: the camera on the flange, the board fixed
+    in the world; ``"eye_to_hand"``: :func:`eye_to_hand_poses`) with its
+    nominal poses off the truth by ``NOMINAL_ERROR`` (seeded by ``seed``),
+    the arm a :class:`FlangePoseArm` where ``flange_poses``; ``truth`` the
+    ``truth.toml`` of the two poses, named as ``result.json`` ``"poses"``."""
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 7]))
+    setup, robot = world.setup, world.true_robot
+    cam = setup.rig.cameras[0]
+    if mount == "eye_to_hand":
+        in_world, on_flange = eye_to_hand_poses(world)
+        camera_pose, object_pose = _nominal(in_world, rng), _nominal(on_flange, rng)
+        truth = {"target": pose_table(on_flange), f"camera_{cam.name}": pose_table(in_world)}
+        mounting = {"cameras_on": "world", "object_on": "flange"}
+    else:
+        on_flange, in_world = robot.mount @ cam.pose, world.object_pose(0.0)
+        camera_pose, object_pose = _nominal(on_flange, rng), _nominal(in_world, rng)
+        truth = {"mount": pose_table(on_flange), "target": pose_table(in_world)}
+        mounting = {"cameras_on": "flange", "object_on": "world"}
+        if not flange_poses:        # the camera's nominal pose is in the rig frame
+            camera_pose = invert(setup.robot.mount) @ camera_pose
+    arm = FlangePoseArm(np.eye(4)) if flange_poses else setup.robot
+    rig = CameraRig((dataclasses.replace(cam, pose=camera_pose),), setup.rig.image_sigma)
+    return Setup(arm, rig, setup.object_points, "static", 0, setup.sample_interval,
+                 board=setup.board, object_pose=object_pose, **mounting), truth
 
 
 def _facing(board: Board, T_cam_board, max_tilt: float) -> bool:
@@ -166,16 +219,18 @@ class BoardFrames:
     q: np.ndarray
     exact: np.ndarray
     visible: np.ndarray
+    flange: np.ndarray | None = None
 
 
 def write_board_frames(world: World, frames: Path, samples: int, blur: float = 0.8,
                        noise: float = 3.0, seed: int = 0, max_tilt: float = np.radians(50),
-                       images: bool = True) -> BoardFrames:
+                       images: bool = True, flange_poses: bool = False) -> BoardFrames:
     """Render ``samples`` frames of ``world``'s board (:func:`board_world`:
     fixed in the world, the cameras on the flange) into the FRAMES folder
-    ``frames`` (joint angles at the frame times), with Gaussian ``blur``
-    (pixels) and sensor ``noise`` (grey levels), the schedule and the noise
-    seeded by ``seed``; ``images`` False writes the CSVs only."""
+    ``frames`` (joint angles at the frame times, or the true flange poses
+    where ``flange_poses``), with Gaussian ``blur`` (pixels) and sensor
+    ``noise`` (grey levels), the schedule and the noise seeded by ``seed``;
+    ``images`` False writes the CSVs only."""
     setup, s = world.setup, world.scenario
     cams = setup.rig.cameras
     schedule, rng = (np.random.default_rng(q) for q in np.random.SeedSequence(seed).spawn(2))
@@ -196,7 +251,8 @@ def write_board_frames(world: World, frames: Path, samples: int, blur: float = 0
                 break
         qs.append(q)
         poses.append(seen)
-    return _written(world, frames, np.array(qs), poses, (blur, noise, rng), images)
+    return _written(world, frames, np.array(qs), poses, (blur, noise, rng), images,
+                    flange_poses)
 
 
 def eye_to_hand_poses(world: World, distance: float = 150.0) -> tuple[np.ndarray, np.ndarray]:
@@ -220,7 +276,7 @@ def eye_to_hand_poses(world: World, distance: float = 150.0) -> tuple[np.ndarray
 def write_eye_to_hand_frames(world: World, frames: Path, samples: int, blur: float = 0.8,
                              noise: float = 3.0, seed: int = 0,
                              max_tilt: float = np.radians(50),
-                             images: bool = True) -> BoardFrames:
+                             images: bool = True, flange_poses: bool = False) -> BoardFrames:
     """Eye-to-hand frames: ``world``'s first camera fixed in the world and
     its board on the flange (:func:`eye_to_hand_poses`), each frame's
     joints normally distributed by ``EYE_TO_HAND_STEP`` rad around zero and kept when
@@ -241,13 +297,16 @@ def write_eye_to_hand_frames(world: World, frames: Path, samples: int, blur: flo
             poses.append([T])
     one = dataclasses.replace(world, setup=dataclasses.replace(
         world.setup, rig=CameraRig((cam,), world.setup.rig.image_sigma)))
-    return _written(one, frames, np.array(qs), poses, (blur, noise, rng), images)
+    return _written(one, frames, np.array(qs), poses, (blur, noise, rng), images,
+                    flange_poses)
 
 
-def _written(world: World, frames: Path, q, poses, render, images: bool) -> BoardFrames:
+def _written(world: World, frames: Path, q, poses, render, images: bool,
+             flange_poses: bool) -> BoardFrames:
     """Write the FRAMES folder ``frames`` of joints ``q`` (N, n) with the
     board at ``poses`` (N, C: T_cam_board) in each camera, rendered with
-    ``render`` = (blur, noise, rng) where ``images``."""
+    ``render`` = (blur, noise, rng) where ``images``; the true flange poses
+    (``flange_poses.csv``) in place of the joints where ``flange_poses``."""
     setup, frames = world.setup, Path(frames)
     cams = setup.rig.cameras
     blur, noise, rng = render
@@ -266,7 +325,15 @@ def _written(world: World, frames: Path, q, poses, render, images: bool) -> Boar
             visible[k, c] = visible_board_corners(cam, setup.board, T)
     (frames / "frames.csv").write_text("frame,t\n" + "".join(
         f"{k:05d},{float(tk)!r}\n" for k, tk in enumerate(t)))
-    names = ",".join(f"q{i + 1}" for i in range(setup.robot.n))
-    (frames / "joints.csv").write_text(f"t,{names}\n" + "".join(
-        ",".join(map(repr, [float(tk), *qk.tolist()])) + "\n" for tk, qk in zip(t, q)))
-    return BoardFrames(t, np.asarray(q), exact, visible)
+    if not flange_poses:
+        names = ",".join(f"q{i + 1}" for i in range(setup.robot.n))
+        (frames / "joints.csv").write_text(f"t,{names}\n" + "".join(
+            ",".join(map(repr, [float(tk), *qk.tolist()])) + "\n" for tk, qk in zip(t, q)))
+        return BoardFrames(t, np.asarray(q), exact, visible)
+    robot = world.true_robot
+    flange = robot.fk(np.asarray(q)) @ invert(robot.mount)
+    rows = [pose_table(T) for T in flange]
+    (frames / "flange_poses.csv").write_text("t,x,y,z,qx,qy,qz,qw\n" + "".join(
+        ",".join(map(repr, [float(tk), *r["translation"], *r["quaternion"]])) + "\n"
+        for tk, r in zip(t, rows)))
+    return BoardFrames(t, np.asarray(q), exact, visible, flange)

@@ -5,8 +5,9 @@
 ``onlinecal simulate --measurement pose|position [--sensor flange|world] [--auto-noise]
 --out LOGDIR``: a device log (:mod:`.devices`); ``onlinecal simulate --bag [--time-offset S]
 --out DIR``: a ROS bag of a continuous recording (:mod:`.recording`); ``onlinecal simulate
---board charuco|checkerboard|aprilgrid [--images] --out DIR``: a printed board seen by a
-camera on the flange (:mod:`.boards`).
+--board charuco|checkerboard|aprilgrid [--mount eye_in_hand|eye_to_hand] [--flange-poses]
+[--images] --out DIR``: a printed board seen by a camera on the flange, or carried by the arm
+before a fixed camera (:mod:`.boards`).
 
 The registrations (``register_*``, the ``onlinecal.commands`` entry points)
 declare the arguments only: the command's module, and with it numba, the
@@ -127,31 +128,12 @@ def _run_board(args, out: Path) -> int:
     import numpy as np
 
     from onlinecal.io.logs import dumps_toml, write_atomic, write_pixel_log
-    from onlinecal.model.tables import pose_table
 
-    from .boards import (
-        BOARDS,
-        board_world,
-        eye_to_hand_poses,
-        write_board_frames,
-        write_eye_to_hand_frames,
-    )
+    from .boards import BOARDS, board_world, write_board_frames
     samples, seed = args.samples or 100, 0 if args.seed is None else args.seed
-    world = board_world(BOARDS[args.board], seed=seed)
-    if args.mount == "eye_to_hand":
-        if not args.images:
-            raise oc.ConfigError("--mount eye_to_hand: only its images are simulated; add "
-                                 "--images")
-        write_eye_to_hand_frames(world, out / "frames", samples, seed=seed)
-        camera, board = eye_to_hand_poses(world)
-        write_atomic(out / "setup.toml", dumps_toml(world.setup.to_dict()))
-        write_atomic(out / "truth.toml", dumps_toml({"camera_in_base": pose_table(camera),
-                                                     "board_on_flange": pose_table(board)}))
-        print(f"wrote {out}/: frames/ ({samples} frames of the {args.board} board on the "
-              f"flange, seen by a camera fixed in the world), setup.toml (for onlinecal track: "
-              f"its corners), truth.toml (the two poses); onlinecal calibrate does not yet take "
-              f"eye-to-hand logs; seed {seed}")
-        return 0
+    world = board_world(BOARDS[args.board], seed=seed, exact_arm=args.mount == "eye_to_hand")
+    if args.mount == "eye_to_hand" or args.flange_poses:
+        return _run_mounted_board(args, out, world, samples, seed)
     frames = write_board_frames(world, out / "frames", samples, seed=seed, images=args.images)
     write_atomic(out / "truth.toml", dumps_toml(world.truth()))
     cams = world.setup.rig.cameras
@@ -172,6 +154,45 @@ def _run_board(args, out: Path) -> int:
     return 0
 
 
+def _run_mounted_board(args, out: Path, world, samples: int, seed: int) -> int:
+    """``--board`` eye-to-hand, or either mounting with ``--flange-poses``:
+    the frames (``--images``: rendered, for ``onlinecal track``), or the
+    pose log of the exact corners with the setup's pixel noise."""
+    import numpy as np
+
+    from onlinecal.io.logs import dumps_toml, write_atomic
+    from onlinecal.io.pose_log import write_pose_log
+    from onlinecal.model.cameras import CameraRig
+
+    from .boards import mounted_setup, write_board_frames, write_eye_to_hand_frames
+    write = write_eye_to_hand_frames if args.mount == "eye_to_hand" else write_board_frames
+    frames = write(world, out / "frames", samples, seed=seed, images=args.images,
+                   flange_poses=args.flange_poses)
+    setup, truth = mounted_setup(world, args.mount, args.flange_poses, seed)
+    if args.images:     # a render's corner noise is the detector's: estimated from the fits
+        setup = dataclasses.replace(setup, rig=CameraRig(setup.rig.cameras, None))
+    where = ("on the flange, seen by a camera fixed in the world" if args.mount == "eye_to_hand"
+             else "fixed in the world, seen by a camera on the flange")
+    given = "flange poses" if args.flange_poses else "joint angles"
+    if args.images:
+        write_atomic(out / "setup.toml", dumps_toml(setup.to_dict()))
+        write_atomic(out / "truth.toml", dumps_toml(truth))
+        print(f"wrote {out}/: frames/ ({samples} frames of the {args.board} board {where}; "
+              f"{given}), setup.toml, truth.toml (the poses); seed {seed}")
+        print(f"  onlinecal track {out}/frames --setup {out}/setup.toml --out LOG")
+        return 0
+    sigma = setup.rig.image_sigma
+    pixels = frames.exact + sigma * np.random.default_rng(seed).standard_normal(
+        frames.exact.shape)
+    log = write_pose_log(out, setup, frames.t, frames.flange if args.flange_poses
+                         else frames.q, pixels)
+    write_atomic(out / "truth.toml", dumps_toml(truth))
+    print(f"wrote {out}/: a pose log of {int(log.posed.sum())} frames of the {args.board} "
+          f"board {where} (PnP of its corners with {sigma:g} px noise, no images; {given}), "
+          f"setup.toml, samples.npz, truth.toml; seed {seed}")
+    return 0
+
+
 def _run(args) -> int:
     out = Path(args.out)
     check_config(args.config)
@@ -179,8 +200,9 @@ def _run(args) -> int:
         raise oc.LogError(f"{out}: exists and is not a directory")
     if args.board:
         return _run_board(args, out)
-    if args.images:
-        raise oc.ConfigError("--images: goes with --board (a rendered board's frames)")
+    if args.images or args.flange_poses:
+        raise oc.ConfigError(f"--{'images' if args.images else 'flange-poses'}: goes with "
+                             "--board (a printed board's frames)")
     if args.measurement != "image_points":
         return _run_device(args, out)
     if args.urdf is not None:
@@ -239,8 +261,11 @@ def register_simulate(sub) -> None:
                         "flange (onlinecal_sim.boards); with --images its rendered frames")
     p.add_argument("--mount", choices=("eye_in_hand", "eye_to_hand"), default="eye_in_hand",
                    help="with --board: the camera on the flange and the board fixed "
-                        "(default), or the camera fixed and the board on the flange (its "
-                        "images only: onlinecal calibrate does not yet take them)")
+                        "(default), or the camera fixed and the board on the flange (the arm "
+                        "without link errors)")
+    p.add_argument("--flange-poses", action="store_true",
+                   help="with --board: the frames give the true flange poses, not the joints "
+                        "(hand-eye calibration: the arm exact)")
     p.add_argument("--images", action="store_true",
                    help="with --board: render the frames (blur 0.8 px, noise 3 grey levels) "
                         "into OUT/frames with OUT/setup.toml, for onlinecal track")

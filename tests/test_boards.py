@@ -216,6 +216,7 @@ def test_simulate_writes_a_board_log_that_calibrates(tmp_path):
     assert r.returncode == 0, r.stderr
     result = json.loads((tmp_path / "result.json").read_text())
     assert sum(p["identifiable"] for p in result["parameters"].values()) >= 8
-    r = run_cli("simulate", "--board", "charuco", "--mount", "eye_to_hand", "--out", "e2h",
-                cwd=tmp_path)
-    assert r.returncode == 2 and "add --images" in r.stderr and "Traceback" not in r.stderr
+    r = run_cli("simulate", "--board", "charuco", "--mount", "eye_to_hand", "--samples", "30",
+                "--out", "e2h", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert read_log(tmp_path / "e2h").setup.sensor == "world"      # a fixed camera's pose log

@@ -10,7 +10,10 @@ cameras' ``pixel_sigma`` (absent: 1 for all), and ``images_skipped`` (N,
 C), 1 where ``onlinecal track`` skipped a camera's image as unreadable
 (absent: none), float64, NaN where a point was not seen; a device log (``[measurement]
 kind = "pose"`` or ``"position"``) holds ``pose`` (N, 4, 4) or
-``position`` (N, 3), and optionally ``cov`` (N, m, m). A simulated log of
+``position`` (N, 3), and optionally ``cov`` (N, m, m); in place of ``q``
+it may hold ``flange_pose`` (N, 4, 4), the pose of frame {n} in the base
+frame per frame (the arm then exact: :mod:`onlinecal.model.flange_poses`;
+``[robot]`` not needed). A simulated log of
 a changing arm also holds its truth per frame, ``truth_errors`` (N, p), the
 true value of each of ``truth_names`` (p,) at the frame's time (the
 calibrator never reads them; :func:`read_truth_errors`). Files are written
@@ -20,6 +23,7 @@ partial file.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import tempfile
@@ -33,6 +37,7 @@ import numpy as np
 
 from ..errors import LogError
 from ..model.devices import DeviceSetup, Measurement
+from ..model.flange_poses import FlangePoseArm, flange_joints
 from ..model.sample import Sample
 from ..model.setup import Setup, load_setup
 from .joint_stream import JointStream
@@ -194,10 +199,13 @@ def write_pixel_log(logdir, setup: Setup, t, q, qdot, pixels, truth: Mapping | N
 
 
 def write_device_log(logdir, setup: DeviceSetup, t, q, z, cov=None,
-                     truth: Mapping | None = None, truth_errors: tuple | None = None):
+                     truth: Mapping | None = None, truth_errors: tuple | None = None,
+                     flange_pose=None):
     """Write a device log directory (created if needed); ``truth_errors`` as
-    :func:`write_log`."""
-    arrays = {"t": t, "q": q, setup.kind: z}
+    :func:`write_log`; ``flange_pose`` (N, 4, 4) in place of ``q`` (None)
+    for a setup whose arm is a :class:`FlangePoseArm`."""
+    arrays = {"t": t, "q": q, setup.kind: z} if flange_pose is None else \
+        {"t": t, "flange_pose": flange_pose, setup.kind: z}
     if cov is not None:
         arrays["cov"] = cov
     _write(logdir, setup, arrays, truth, truth_errors)
@@ -259,14 +267,7 @@ def read_log(logdir) -> RecordedLog | DeviceLog:
     path = logdir / "samples.npz"
     n = setup.robot.n
     if isinstance(setup, DeviceSetup):
-        arrays = _arrays(path, ("t", "q", setup.kind), optional=("cov",))
-        t = arrays["t"]
-        N, m = t.shape[0] if t.ndim == 1 else -1, setup.meas_dim
-        z_shape = (N, 4, 4) if setup.kind == "pose" else (N, 3)
-        _check_shapes(path, arrays, {"t": (N,), "q": (N, n), setup.kind: z_shape,
-                                     "cov": (N, m, m)},
-                      f"N samples, n = {n} joints and a {setup.kind} measurement")
-        return DeviceLog(setup, t, arrays["q"], arrays[setup.kind], arrays.get("cov"))
+        return _device_log(path, setup)
     pixels = setup.rig.in_pixels
     keys = PIXEL_KEYS if pixels else SAMPLE_KEYS
     arrays = _arrays(path, keys, optional=OPTIONAL_PIXEL_KEYS + ("joint_t", "joint_q")
@@ -294,6 +295,35 @@ def read_log(logdir) -> RecordedLog | DeviceLog:
     if "images_skipped" in arrays:
         arrays["images_skipped"] = arrays["images_skipped"] != 0
     return RecordedLog(setup, **arrays)
+
+
+def _device_log(path: Path, setup: DeviceSetup) -> DeviceLog:
+    """The arrays of a device log (:func:`read_log`): ``q``, or
+    ``flange_pose`` (turned into a :class:`FlangePoseArm`'s joint vectors,
+    the setup's arm made one: the arm exact) when the arm is one or the
+    log holds no ``q``."""
+    flange = isinstance(setup.robot, FlangePoseArm)
+    if not flange:
+        with np.load(path, allow_pickle=False) as z:
+            flange = "q" not in z.files and "flange_pose" in z.files
+    joints = "flange_pose" if flange else "q"
+    arrays = _arrays(path, ("t", joints, setup.kind), optional=("cov",))
+    t = arrays["t"]
+    N, m = t.shape[0] if t.ndim == 1 else -1, setup.meas_dim
+    z_shape = (N, 4, 4) if setup.kind == "pose" else (N, 3)
+    q_shape = (N, 4, 4) if flange else (N, setup.robot.n)
+    _check_shapes(path, arrays, {"t": (N,), joints: q_shape, setup.kind: z_shape,
+                                 "cov": (N, m, m)},
+                  f"N samples, {'flange poses' if flange else f'n = {setup.robot.n} joints'} "
+                  f"and a {setup.kind} measurement")
+    q = arrays[joints]
+    if flange:
+        q = flange_joints(q, f"{path}: array 'flange_pose'")
+        # the positions' scale, for the poses' prior (the arm's reach)
+        reach = max(float(np.linalg.norm(q[:, 3:], axis=1).max()) if len(q) else 0.0, 1.0)
+        setup = dataclasses.replace(setup, robot=FlangePoseArm(setup.robot.mount, reach),
+                                    urdf=None)
+    return DeviceLog(setup, t, q, arrays[setup.kind], arrays.get("cov"))
 
 
 def read_truth_errors(logdir) -> tuple[tuple, np.ndarray] | None:

@@ -15,7 +15,8 @@ from ..model.parameters import TIME_OFFSET
 from ..model.tables import robot_table
 from .logs import dumps_toml, write_atomic
 
-__all__ = ["export_robot", "history_csv", "result_dict", "write_history", "write_result"]
+__all__ = ["device_poses", "export_robot", "history_csv", "result_dict", "write_history",
+           "write_result"]
 
 
 def result_dict(est: Estimate, *, used: int, rejected: dict, points_rejected: int,
@@ -53,6 +54,52 @@ def result_dict(est: Estimate, *, used: int, rejected: dict, points_rejected: in
         if crlb is not None:
             out["time_offset"]["crlb"] = crlb.get(TIME_OFFSET)
     return out
+
+
+def _pose_entry(T, cov, pinned) -> dict:
+    """One ``"poses"`` entry: the pose ``T`` (4, 4) and the 1-sigmas of its
+    error's covariance ``cov`` (6, 6; a left rotation perturbation in the
+    frame of attachment, then the translation: the estimator's), the
+    rotation's turned into the right-hand perturbation's (``R^T C R``)."""
+    import numpy as np
+
+    from ..model.tables import pose_table
+    R = T[:3, :3]
+    rot = R.T @ cov[:3, :3] @ R
+    std = np.sqrt(np.concatenate([np.diag(rot), np.diag(cov[3:, 3:])]))
+    out = {**pose_table(T), "std": std.tolist()}
+    if pinned:
+        out["pinned"] = pinned
+    return out
+
+
+def device_poses(setup, factor, errors, active, covariance) -> dict:
+    """``result.json`` ``"poses"`` of a device log (docs/formats.md): the
+    pose on the flange (frame {n}) and the one in the world at ``errors``
+    (the estimate, by parameter index), their 1-sigmas from ``covariance``
+    of the ``active`` parameters (a pinned one held at 0, and named under
+    ``"pinned"``). Named as the mounting is: a sensor on the flange is the
+    ``"mount"`` and its target in the world the ``"target"``; a sensor in
+    the world is ``"camera_<name>"`` (``"sensor"`` for another device) and
+    its target on the flange the ``"target"``."""
+    import numpy as np
+
+    params = factor.params
+    names, size = params.names, params.size
+    full = np.zeros((size, size))
+    idx = np.asarray(active, int)
+    full[np.ix_(idx, idx)] = covariance
+    e = params.vector(errors)
+    poses = {}
+    for block, T in ((slice(size - 12, size - 6), params.model(e).mount),
+                     (slice(size - 6, size), factor.world_pose(e))):
+        pinned = [n for i, n in enumerate(names[block], block.start) if i not in set(idx)]
+        poses[block.start] = _pose_entry(T, full[block, block], pinned)
+    on_flange, in_world = poses[size - 12], poses[size - 6]
+    if setup.sensor == "flange":
+        return {"mount": on_flange, "target": in_world}
+    world = "sensor" if setup.camera is None else f"camera_{setup.camera}"
+    return {"target": on_flange, world: in_world}
 
 
 def write_result(path, result: dict) -> None:

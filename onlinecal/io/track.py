@@ -22,6 +22,12 @@ noise scales, their detector's shift and their blunders are estimated
 from all frames together (:mod:`.corner_noise`): the log holds the
 corners moved and each one's ``pixel_scale``. A printed board
 (``[object] board``) is found by :class:`.boards.BoardDetector` instead.
+
+A setup whose target is fixed in the world or on the flange
+(``[object] on``, ``Setup.mounted``) is written as a pose device's log of
+the board's pose in its camera per frame (:mod:`.pose_log`); its frames
+may give the flange poses (``FRAMES/flange_poses.csv``, the arm exact:
+a setup without ``[robot]``) in place of ``joints.csv``.
 """
 
 from __future__ import annotations
@@ -37,12 +43,14 @@ import numpy as np
 
 from ..errors import LogError, SetupError
 from ..model.cameras import Camera
+from ..model.flange_poses import FlangePoseArm
 from ..model.setup import Setup
 from .boards import BoardDetector, board_scales
 from .corner_noise import corner_scales
 from .corners import cell_widths, refine_by_edges
 from .joint_stream import read_csv, read_joints_csv
 from .logs import write_pixel_log
+from .pose_log import read_flange_poses, write_pose_log
 
 __all__ = ["REFINEMENTS", "CornerDetector", "TrackResult", "track", "track_bag"]
 
@@ -61,7 +69,9 @@ class TrackResult:
     frames outside the joint stream's span (their q is NaN), each
     corner's noise scale (N, C, P; :mod:`.corner_noise`), the images
     skipped as unreadable (N, C; bool) and the views a board's detector
-    skipped, by reason (:class:`.boards.BoardDetector`)."""
+    skipped, by reason (:class:`.boards.BoardDetector`); for a pose log
+    (:mod:`.pose_log`) the frames ``posed`` (N,; None otherwise) and the
+    corner noise ``sigma`` of their covariances."""
 
     t: np.ndarray
     pixels: np.ndarray
@@ -69,6 +79,8 @@ class TrackResult:
     scale: np.ndarray
     unreadable: np.ndarray
     skipped: dict = dataclasses.field(default_factory=dict)
+    posed: np.ndarray | None = None
+    sigma: float | None = None
 
     def corners(self) -> np.ndarray:
         """(C,) corners found in each camera over all frames."""
@@ -148,7 +160,10 @@ def track(frames_dir, setup: Setup, out, progress=None, refinement: str = "edges
                        "folder of images per camera)")
     frames = read_csv(frames_dir / "frames.csv", ["frame", "t"], text=("frame",))
     t = frames["t"]
-    stream = read_joints_csv(frames_dir / "joints.csv", setup.robot.n)
+    if isinstance(setup.robot, FlangePoseArm):
+        stream = read_flange_poses(frames_dir / "flange_poses.csv", t)
+    else:
+        stream = read_joints_csv(frames_dir / "joints.csv", setup.robot.n)
     cams, P = setup.rig.cameras, setup.object_points.shape[0]
     corners = np.full((t.size, len(cams), P, 3), np.nan)
     unreadable = np.zeros((t.size, len(cams)), bool)
@@ -194,6 +209,9 @@ def track_bag(bag, setup: Setup, out, joints_topic: str, image_topics,
     from .bags import read_bag_frames
 
     _checked(setup)
+    if isinstance(setup.robot, FlangePoseArm):
+        raise SetupError("robot: a bag gives the joint states of an arm; add the [robot] "
+                         "table (flange poses come from FRAMES/flange_poses.csv)")
     cams = setup.rig.cameras
     if len(image_topics) != len(cams):
         raise SetupError(f"--images: {len(image_topics)} topics for {len(cams)} cameras of the "
@@ -213,14 +231,23 @@ def _written(out, setup: Setup, stream, t, corners, detectors, unreadable) -> Tr
     """Write the log ``out`` of the frames at ``t`` with the ``corners`` (N,
     C, P, 3) the ``detectors`` found, each corner's scale
     (:func:`.corner_noise.corner_scales`) beside its pixels, and the images
-    ``unreadable`` (N, C) that were skipped."""
-    q, qdot, qddot, inside = stream.at(t)
+    ``unreadable`` (N, C) that were skipped; ``stream`` the joint stream,
+    or the flange poses (N, 4, 4) at ``t``. A mounted board's setup gets a
+    pose log (:mod:`.pose_log`)."""
     if setup.board is not None:
         pixels, scale = board_scales(setup, corners[..., :2], corners[..., 2])
     else:
         pixels, scale = corner_scales(setup.rig, setup.object_points, corners[..., :2],
                                       corners[..., 2])
+    skipped = dict(sum((getattr(d, "skipped", Counter()) for d in detectors), Counter()))
+    if isinstance(stream, np.ndarray):
+        q, inside = stream, np.isfinite(stream[:, 0, 0])
+    else:
+        q, qdot, qddot, inside = stream.at(t)
+    if setup.mounted:
+        log = write_pose_log(out, setup, t, q, pixels, scale)
+        return TrackResult(t, pixels, int((~inside).sum()), scale, unreadable, skipped,
+                           log.posed, log.sigma)
     write_pixel_log(out, setup, t, q, qdot, pixels, qddot=qddot, joints=stream,
                     pixel_scale=scale, images_skipped=unreadable)
-    skipped = sum((getattr(d, "skipped", Counter()) for d in detectors), Counter())
-    return TrackResult(t, pixels, int((~inside).sum()), scale, unreadable, dict(skipped))
+    return TrackResult(t, pixels, int((~inside).sum()), scale, unreadable, skipped)

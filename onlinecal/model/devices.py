@@ -15,6 +15,7 @@ import numpy as np
 
 from ..errors import SetupError
 from .chain import JointChain
+from .flange_poses import FlangePoseArm
 from .kinematics import RobotModel
 from .parameters import ParameterSet
 from .tables import Table, UrdfSource, pose_table, read_arm, read_pose, robot_table, urdf_table
@@ -59,10 +60,15 @@ class DeviceSetup:
     (the setup's ``[robot.mount]``, identity by default, followed by
     ``[measurement.on_flange]``); ``in_world`` is ``W``. ``sigma_position``
     (length unit, per coordinate) and ``sigma_rotation`` (rad, per axis)
-    are None when estimated from the data ("auto").
+    are None when estimated from the data ("auto"). ``robot`` is a
+    :class:`.flange_poses.FlangePoseArm` (the arm exact, its flange poses
+    given) when the setup has no ``[robot]``. ``camera``: the name of the
+    camera the sensor is (``[measurement] camera``, a board's pose log of
+    ``onlinecal track``), which names its pose in ``result.json``
+    ``"poses"``; None for another device.
     """
 
-    robot: RobotModel | JointChain
+    robot: RobotModel | JointChain | FlangePoseArm
     kind: str
     sensor: str
     in_world: np.ndarray
@@ -71,6 +77,7 @@ class DeviceSetup:
     sample_interval: float = 1.0
     #: where a URDF arm was read from (``[robot] urdf``), None for a modified-DH table
     urdf: UrdfSource | None = None
+    camera: str | None = None
 
     @property
     def meas_dim(self) -> int:
@@ -82,7 +89,6 @@ class DeviceSetup:
         ``base`` the folder a ``[robot] urdf`` is relative to (None: the
         working directory)."""
         top = Table(data, where, SetupError)
-        r = top.sub("robot", required=True)
         m = top.sub("measurement", required=True)
         kind = m.string("kind", choices=KINDS)
         sensor = m.string("sensor", "flange", choices=SENSORS)
@@ -90,31 +96,41 @@ class DeviceSetup:
         sr = _noise(m, "sigma_rotation") if kind == "pose" else None
         on_flange = read_pose(m.sub("on_flange")) if m.has("on_flange") else np.eye(4)
         in_world = read_pose(m.sub("in_world")) if m.has("in_world") else np.eye(4)
+        camera = m.string("camera") if m.has("camera") else None
         m.done()
         interval = 1.0
         if top.has("motion"):
             mo = top.sub("motion")
             interval = mo.number("sample_interval", 1.0, positive=True)
             mo.done()
+        if top.has("robot"):
+            r = top.sub("robot")
+            robot, source = read_arm(r, base, mount_required=False, then=on_flange)
+            r.done()
+        else:                       # the log gives the flange poses
+            robot, source = FlangePoseArm(on_flange), None
         top.done()
-        robot, source = read_arm(r, base, mount_required=False, then=on_flange)
-        r.done()
         in_world.setflags(write=False)
-        return cls(robot, kind, sensor, in_world, sp, sr, interval, source)
+        return cls(robot, kind, sensor, in_world, sp, sr, interval, source, camera)
 
     def to_dict(self, folder: Path | None = None) -> dict:
         """The ``setup.toml`` tables (inverse of :meth:`from_dict`); a URDF's
         path relative to ``folder``, the setup's, where it lies inside it."""
-        robot = robot_table(self.robot) if self.urdf is None else \
-            urdf_table(self.urdf, self.robot.mount, folder)
-        on_flange = robot.pop("mount")
+        if isinstance(self.robot, FlangePoseArm):
+            robot, on_flange = None, pose_table(self.robot.mount)
+        else:
+            robot = robot_table(self.robot) if self.urdf is None else \
+                urdf_table(self.urdf, self.robot.mount, folder)
+            on_flange = robot.pop("mount")
         m = {"kind": self.kind, "sensor": self.sensor,
              "sigma_position": "auto" if self.sigma_position is None else self.sigma_position}
         if self.kind == "pose":
             m["sigma_rotation"] = "auto" if self.sigma_rotation is None else self.sigma_rotation
+        if self.camera is not None:
+            m["camera"] = self.camera
         m["on_flange"] = on_flange
         m["in_world"] = pose_table(self.in_world)
-        return {"robot": robot, "measurement": m,
+        return {**({} if robot is None else {"robot": robot}), "measurement": m,
                 "motion": {"sample_interval": self.sample_interval}}
 
     def record(self) -> dict:

@@ -18,13 +18,30 @@ from .camera_files import read_camera_file
 from .cameras import Camera, CameraRig
 from .chain import JointChain
 from .devices import KINDS, DeviceSetup
+from .flange_poses import FlangePoseArm
 from .kinematics import RobotModel
 from .markers import Markers
 from .motion import MOTION_MODELS
 from .stereo import StereoRig
-from .tables import Table, UrdfSource, pose_table, read_arm, read_pose, robot_table, urdf_table
+from .tables import (
+    REQUIRED,
+    Table,
+    UrdfSource,
+    pose_table,
+    read_arm,
+    read_pose,
+    robot_table,
+    urdf_table,
+)
 
-__all__ = ["Setup", "load_setup", "setup_from_dict"]
+__all__ = ["CAMERAS_ON", "OBJECT_ON", "Setup", "load_setup", "setup_from_dict"]
+
+#: where the cameras are (``[cameras] on``): on the arm (the rig frame
+#: {n+1}) or fixed in the base frame
+CAMERAS_ON = ("flange", "world")
+#: where the target is (``[object] on``): the freely moving object of
+#: ``[motion]``, fixed in the base frame, or carried by the arm (frame {n})
+OBJECT_ON = ("moving", "world", "flange")
 
 
 @dataclass(frozen=True, eq=False)
@@ -45,6 +62,15 @@ class Setup:
     ``urdf`` where a URDF arm was read from (``[robot] urdf``; None for a
     modified-DH table). A URDF arm (:class:`.chain.JointChain`) needs pixel
     cameras: the stereo rig's compiled kernels take a modified-DH arm.
+
+    ``cameras_on`` and ``object_on`` say where the cameras and the target
+    are (``CAMERAS_ON``, ``OBJECT_ON``), ``object_pose`` the target's
+    nominal pose in its frame of attachment (``[object.pose]``; identity by
+    default). A mounting other than cameras on the flange and a moving
+    object (:attr:`mounted`) is calibrated as a pose device
+    (:mod:`onlinecal.io.pose_log`); its arm may be a
+    :class:`.flange_poses.FlangePoseArm` (no ``[robot]``: the frames give
+    the flange poses).
     """
 
     robot: RobotModel | JointChain
@@ -58,6 +84,9 @@ class Setup:
     joint_names: tuple = ()
     board: Board | None = None
     urdf: UrdfSource | None = None
+    cameras_on: str = "flange"
+    object_on: str = "moving"
+    object_pose: np.ndarray | None = None
 
     def __post_init__(self):
         pts = np.array(self.object_points, dtype=float)
@@ -72,6 +101,13 @@ class Setup:
         if self.motion_model not in MOTION_MODELS:
             raise SetupError(f"motion.model: {self.motion_model!r} is not one of "
                              f"{list(MOTION_MODELS)}")
+        _check_mounting(self)
+
+    @property
+    def mounted(self) -> bool:
+        """Whether the target is fixed in the world or on the flange (a pose
+        device's mounting, class doc), not the moving object of ``[motion]``."""
+        return self.object_on != "moving"
 
     @classmethod
     def from_dict(cls, data, where: str = "setup", base: Path | None = None) -> Setup:
@@ -83,31 +119,38 @@ class Setup:
             m = top.sub("measurement")
             m.string("kind", choices=("image_points",))
             m.done()
-        r = top.sub("robot", required=True)
-        robot, source = read_arm(r, base)
-        names = _joint_names(r, robot.n)
-        if source is not None:
-            if names:
-                r.fail("joint_names", "a URDF arm's joints are named by its URDF; remove "
-                                      "joint_names")
-            names = robot.names
-        r.done()
-        rig = _rig(top, base)
+        mounted = _object_on(top) != "moving"
+        if top.has("robot") or not mounted:
+            r = top.sub("robot", required=True)
+            robot, source = read_arm(r, base)
+            names = _joint_names(r, robot.n)
+            if source is not None:
+                if names:
+                    r.fail("joint_names", "a URDF arm's joints are named by its URDF; remove "
+                                          "joint_names")
+                names = robot.names
+            r.done()
+        else:       # the frames give the flange poses (docs/formats.md)
+            robot, source, names = FlangePoseArm(np.eye(4)), None, ()
+        rig, cameras_on = _rig(top, base)
         if source is not None and isinstance(rig, StereoRig):
             r.fail("urdf", "a [stereo] rig takes the arm as a modified-DH table (alpha, a, "
                            "theta_offset, d); with a URDF arm describe the cameras as "
                            "[[camera]] tables (pixel cameras)")
-        markers, board, points = _object(top.sub("object", required=True))
-        m = top.sub("motion", required=True)
-        model = m.string("model", choices=MOTION_MODELS)
-        degree = m.integer("translation_degree", minimum=0)
-        interval = m.number("sample_interval", positive=True)
+        o = top.sub("object", required=True)
+        object_on = o.string("on", "moving", choices=OBJECT_ON)
+        pose = read_pose(o.sub("pose")) if o.has("pose") else None
+        markers, board, points = _object(o)
+        m = top.sub("motion", required=not mounted)
+        model = m.string("model", "static" if mounted else REQUIRED, choices=MOTION_MODELS)
+        degree = m.integer("translation_degree", 0 if mounted else REQUIRED, minimum=0)
+        interval = m.number("sample_interval", 1.0 if mounted else REQUIRED, positive=True)
         exact = m.boolean("exact", True)
         m.done()
         top.done()
         try:
             return cls(robot, rig, points, model, degree, interval, exact, markers, names,
-                       board, source)
+                       board, source, cameras_on, object_on, pose)
         except SetupError as e:
             raise SetupError(f"{where}: {e}") from None
 
@@ -124,14 +167,24 @@ class Setup:
         """The ``setup.toml`` tables (inverse of :meth:`from_dict`; ``folder``,
         the setup's, is where its files would be relative to)."""
         rig = self.rig.tables()
-        robot = robot_table(self.robot) if self.urdf is None else \
-            urdf_table(self.urdf, self.robot.mount, folder)
-        if self.joint_names and self.urdf is None:
-            robot["joint_names"] = list(self.joint_names)
+        tables = {}
+        if not isinstance(self.robot, FlangePoseArm):
+            robot = robot_table(self.robot) if self.urdf is None else \
+                urdf_table(self.urdf, self.robot.mount, folder)
+            if self.joint_names and self.urdf is None:
+                robot["joint_names"] = list(self.joint_names)
+            tables["robot"] = robot
+        obj = self._object_table()
+        if self.cameras_on != "flange":
+            rig["cameras"]["on"] = self.cameras_on
+        if self.mounted:
+            obj["on"] = self.object_on
+        if self.object_pose is not None:
+            obj["pose"] = pose_table(self.object_pose)
         return {
-            "robot": robot,
+            **tables,
             **rig,
-            "object": self._object_table(),
+            "object": obj,
             "motion": {"model": self.motion_model, "translation_degree": self.translation_degree,
                        "sample_interval": self.sample_interval, "exact": self.exact},
         }
@@ -156,9 +209,35 @@ def _joint_names(r: Table, n: int) -> tuple:
     return tuple(names)
 
 
-def _rig(top: Table, base: Path | None) -> StereoRig | CameraRig:
+def _object_on(top: Table) -> str:
+    """``[object] on`` as given (read again, and checked, with the object)."""
+    o = top.data.get("object") if isinstance(top.data, dict) else None
+    return o.get("on", "moving") if isinstance(o, dict) else "moving"
+
+
+def _check_mounting(s: Setup) -> None:
+    """The mountings docs/formats.md names: cameras on the flange with the
+    object moving or fixed in the world, or cameras fixed in the world
+    with the object on the flange."""
+    if s.cameras_on not in CAMERAS_ON:
+        raise SetupError(f"cameras.on: {s.cameras_on!r} is not one of {list(CAMERAS_ON)}")
+    if s.object_on not in OBJECT_ON:
+        raise SetupError(f"object.on: {s.object_on!r} is not one of {list(OBJECT_ON)}")
+    if (s.cameras_on == "world") != (s.object_on == "flange"):
+        fix = 'object.on = "flange" (eye-to-hand)' if s.cameras_on == "world" else \
+            'cameras.on = "world" (eye-to-hand), or object.on = "world" (eye-in-hand)'
+        raise SetupError(f"object.on: {s.object_on!r} with cameras.on = {s.cameras_on!r} "
+                         f"leaves nothing moving between the cameras and the target; use {fix}")
+    if s.mounted and not (s.rig.in_pixels and len(s.rig) == 1):
+        where = "on the flange" if s.object_on == "flange" else "fixed in the world"
+        raise SetupError(f"object.on: a target {where} is calibrated from one pixel camera "
+                         "(one [[camera]] table); give one camera per setup")
+
+
+def _rig(top: Table, base: Path | None) -> tuple[StereoRig | CameraRig, str]:
     """``[stereo]``, or ``[cameras]`` with ``[[camera]]`` tables or a
-    calibration ``file`` (relative to ``base``, the setup's folder)."""
+    calibration ``file`` (relative to ``base``, the setup's folder); and
+    where the cameras are (``[cameras] on``)."""
     if top.has("stereo") or not (top.has("camera") or top.has("cameras")):
         if top.has("camera") or top.has("cameras"):
             top.fail("stereo", "give either [stereo] or [[camera]] tables, not both")
@@ -166,8 +245,9 @@ def _rig(top: Table, base: Path | None) -> StereoRig | CameraRig:
         rig = StereoRig(s.number("focal_length", positive=True), read_pose(s.sub("left", True)),
                         read_pose(s.sub("right", True)), s.number("image_sigma", positive=True))
         s.done()
-        return rig
+        return rig, "flange"
     c = top.sub("cameras")
+    on = c.string("on", "flange", choices=CAMERAS_ON)
     # "auto": None, the noise estimated online (the full estimator)
     sigma = None if c.value("pixel_sigma", None) == "auto" else \
         c.number("pixel_sigma", positive=True)
@@ -177,7 +257,8 @@ def _rig(top: Table, base: Path | None) -> StereoRig | CameraRig:
         mount = read_pose(c.sub("mount")) if c.has("mount") else np.eye(4)
         file = Path(c.string("file"))
         c.done()
-        return CameraRig(tuple(read_camera_file(base / file if base else file, mount)), sigma)
+        return CameraRig(tuple(read_camera_file(base / file if base else file, mount)),
+                         sigma), on
     c.done()
     cameras = []
     for t in top.tables("camera"):
@@ -195,7 +276,7 @@ def _rig(top: Table, base: Path | None) -> StereoRig | CameraRig:
         t.done()
     if not cameras:
         top.fail("camera", "a [cameras] setup needs at least one [[camera]] table")
-    return CameraRig(tuple(cameras), sigma)
+    return CameraRig(tuple(cameras), sigma), on
 
 
 def _object(o: Table) -> tuple[Markers | None, Board | None, np.ndarray]:

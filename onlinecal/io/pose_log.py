@@ -1,0 +1,134 @@
+"""A board seen by one camera, the camera fixed in the world and the board
+on the flange (eye-to-hand) or the camera on the flange and the board
+fixed in the world (eye-in-hand), written by ``onlinecal track`` as a pose
+device's log (docs/formats.md "Boards, fixed cameras, flange poses").
+
+Each frame's corners give the board's maximum-likelihood pose in the
+camera with its covariance (:func:`onlinecal.model.board_pose.board_pose`):
+the log's ``pose`` and ``cov``. The device setup
+(:func:`pose_device_setup`) is the camera setup's mounting as a pose
+device's: eye-to-hand, the sensor in the world at the camera's
+``[[camera]]`` pose (its nominal pose in the base frame), the target on
+the flange at ``[object.pose]`` (in frame {n}); eye-in-hand, the sensor on
+the flange at the rig mount followed by the camera's pose in the rig
+frame, the target in the world at ``[object.pose]``. Both poses are then
+estimated with the link errors (or alone, the arm exact, when the frames
+give the flange poses: ``FRAMES/flange_poses.csv``, :func:`read_flange_poses`).
+
+With ``[cameras] pixel_sigma = "auto"`` the corner noise is the one the
+fits' residuals say, pooled over all frames: ``sigma^2 = sum chi2 / sum
+dof`` with each fit's ``chi2`` at unit noise (each corner's
+``pixel_scale`` kept), the poses' covariances scaled by it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial.transform import Rotation, Slerp
+
+from ..errors import LogError
+from ..model.board_pose import board_pose
+from ..model.devices import DeviceSetup
+from ..model.flange_poses import FlangePoseArm
+from ..model.setup import Setup
+from .joint_stream import read_csv
+from .logs import write_device_log
+
+__all__ = ["FLANGE_HEADER", "PoseLog", "board_poses", "pose_device_setup", "read_flange_poses",
+           "write_pose_log"]
+
+#: ``FRAMES/flange_poses.csv``: time, position and quaternion of frame {n} in the base frame
+FLANGE_HEADER = ["t", "x", "y", "z", "qx", "qy", "qz", "qw"]
+
+
+@dataclass(frozen=True, eq=False)
+class PoseLog:
+    """What :func:`write_pose_log` wrote: the frames posed (N,) and the
+    corner noise ``sigma`` the covariances are of (the setup's, or the
+    estimate of ``"auto"``)."""
+
+    posed: np.ndarray
+    sigma: float
+
+
+def pose_device_setup(setup: Setup) -> DeviceSetup:
+    """The pose device of ``setup``'s mounting (module doc); its noise
+    sigmas (unused: every frame has its ``cov``) 0.001 of the arm's reach
+    and 0.001 rad."""
+    cam = setup.rig.cameras[0]
+    nominal = np.eye(4) if setup.object_pose is None else setup.object_pose
+    if setup.cameras_on == "world":
+        sensor, mount, in_world = "world", nominal, cam.pose
+    else:
+        sensor, mount, in_world = "flange", setup.robot.mount @ cam.pose, nominal
+    robot = setup.robot.with_mount(mount)
+    return DeviceSetup(robot, "pose", sensor, in_world, 1e-3 * robot.reach(), 1e-3,
+                       setup.sample_interval, setup.urdf, camera=cam.name)
+
+
+def board_poses(setup: Setup, pixels, scale=None):
+    """``(pose (N, 4, 4), cov (N, 6, 6), posed (N,), sigma)`` of the board in
+    the first camera from its corners ``pixels`` (N, C, P, 2) with their
+    noise scales ``scale`` (N, C, P; None: 1): NaN where no pose was found;
+    ``sigma`` the corner noise (module doc)."""
+    cam, points = setup.rig.cameras[0], setup.object_points
+    N = pixels.shape[0]
+    scale = np.ones(pixels.shape[:-1]) if scale is None else np.asarray(scale, float)
+    pose, cov = np.full((N, 4, 4), np.nan), np.full((N, 6, 6), np.nan)
+    chi2, dof = np.zeros(N), np.zeros(N)
+    for k in range(N):
+        sigma_k = np.where(np.isfinite(scale[k, 0]), scale[k, 0], 1.0)
+        fit = board_pose(cam, points, pixels[k, 0], sigma_k)
+        if fit is not None:
+            pose[k], cov[k], chi2[k], dof[k] = fit.pose, fit.cov, fit.chi2, fit.dof
+    posed = np.isfinite(pose[:, 0, 0])
+    sigma = setup.rig.image_sigma
+    if sigma is None:
+        sigma = float(np.sqrt(chi2.sum() / dof.sum())) if dof.sum() > 0 else 1.0
+    return pose, cov * sigma ** 2, posed, sigma
+
+
+def read_flange_poses(path, t) -> np.ndarray:
+    """(N, 4, 4) flange poses at the times ``t`` (N,) from
+    ``flange_poses.csv`` (``FLANGE_HEADER``, one row per pose, times
+    increasing): positions interpolated linearly, rotations by slerp; NaN
+    outside the file's span."""
+    c = read_csv(path, FLANGE_HEADER)
+    s = c["t"]
+    if s.size < 2 or np.any(np.diff(s) <= 0):
+        raise LogError(f"{path}: expected two or more rows with increasing t")
+    quats = np.column_stack([c[k] for k in ("qx", "qy", "qz", "qw")])
+    norms = np.linalg.norm(quats, axis=1)
+    if np.any(np.abs(norms - 1.0) > 1e-6):
+        row = int(np.argmax(np.abs(norms - 1.0) > 1e-6))
+        raise LogError(f"{path}: line {row + 2}: qx qy qz qw is not a unit quaternion "
+                       f"(norm {norms[row]:.6g}); give the flange's rotation as one")
+    t = np.asarray(t, float)
+    inside = (t >= s[0]) & (t <= s[-1])
+    out = np.full((t.size, 4, 4), np.nan)
+    out[inside] = np.eye(4)
+    out[inside, :3, :3] = Slerp(s, Rotation.from_quat(quats))(t[inside]).as_matrix()
+    for i, k in enumerate("xyz"):
+        out[inside, i, 3] = np.interp(t[inside], s, c[k])
+    return out
+
+
+def write_pose_log(out, setup: Setup, t, q, pixels, scale=None) -> PoseLog:
+    """Write the pose device log ``out`` of ``setup`` (a board's mounting,
+    module doc) from the frames at ``t`` (N,) with joint angles ``q`` (N,
+    n), or flange poses (N, 4, 4) when the arm is a :class:`FlangePoseArm`,
+    and the corners ``pixels`` (N, C, P, 2) with their ``scale``; frames
+    without a board pose, or without joints (NaN), are left out."""
+    pose, cov, posed, sigma = board_poses(setup, np.asarray(pixels, float), scale)
+    q = np.asarray(q, float)
+    flange = isinstance(setup.robot, FlangePoseArm)
+    posed &= np.isfinite(q).reshape(len(q), -1).all(axis=1)
+    device = pose_device_setup(setup)
+    keep = np.flatnonzero(posed)
+    write_device_log(Path(out), device, np.asarray(t, float)[keep],
+                     None if flange else q[keep], pose[keep], cov[keep],
+                     flange_pose=q[keep] if flange else None)
+    return PoseLog(posed, sigma)
