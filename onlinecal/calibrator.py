@@ -11,6 +11,7 @@ from functools import partial
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from .errors import SetupError
 from .estimate import Snapshot
 from .estimators.contract import StepResult
 from .estimators.health import HealthMonitor
@@ -155,6 +156,10 @@ class Calibrator:
 
     def __init__(self, setup: Setup | DeviceSetup, cfg: Config | FilterConfig | None = None):
         fc = cfg.filter if isinstance(cfg, Config) else (cfg or FilterConfig())
+        if isinstance(setup, Setup) and setup.mounted:
+            raise SetupError(f"object.on = {setup.object_on!r}: such a target is calibrated as "
+                             "a pose device from its board poses; write its log with "
+                             "onlinecal track (onlinecal.io.pose_log), then calibrate that log")
         self.setup, self.cfg = setup, fc
         #: the sensor's measurement model (:mod:`onlinecal.factors`)
         self.factor = factor_for(setup, fc)

@@ -31,6 +31,7 @@ from .model.cameras import CAMERA_FIELDS, Camera, CameraRig
 from .model.chain import JointChain
 from .model.config import FilterConfig
 from .model.devices import DeviceSetup
+from .model.flange_poses import FlangePoseArm
 from .model.kinematics import RobotModel
 from .model.setup import Setup
 from .model.stereo import StereoRig
@@ -80,9 +81,13 @@ def setup_record(setup: Setup | DeviceSetup) -> dict:
 
 def _setup_from(rec: dict) -> Setup | DeviceSetup:
     r = rec["robot"]
-    robot = JointChain.from_record(r) if "origins" in r else \
-        RobotModel.from_mdh(alpha=r["alpha"], a=r["a"], theta_offset=r["theta_offset"],
-                            d=r["d"], mount=r["mount"])
+    if "flange_poses" in r:
+        robot = FlangePoseArm(r["mount"], r["length"])
+    elif "origins" in r:
+        robot = JointChain.from_record(r)
+    else:
+        robot = RobotModel.from_mdh(alpha=r["alpha"], a=r["a"], theta_offset=r["theta_offset"],
+                                    d=r["d"], mount=r["mount"])
     if "measurement" in rec:
         m = rec["measurement"]
         return DeviceSetup(robot, m["kind"], m["sensor"], m["in_world"], m["sigma_position"],

@@ -13,12 +13,20 @@ from scipy.stats import chi2
 
 from onlinecal.errors import LogError, SetupError
 from onlinecal.io.logs import read_log, read_truth
+from onlinecal.io.pose_log import write_pose_log
 from onlinecal.model.board_pose import board_pose
 from onlinecal.model.boards import Board
 from onlinecal.model.cameras import Camera
+from onlinecal.model.flange_poses import FlangePoseArm
 from onlinecal.model.setup import setup_from_dict
 from onlinecal.numerics.rotations import log_so3, transform
-from onlinecal_sim.boards import BOARDS
+from onlinecal_sim.boards import (
+    BOARDS,
+    board_world,
+    mounted_setup,
+    write_board_frames,
+    write_eye_to_hand_frames,
+)
 from tests.clirun import run_cli
 
 #: a reported pose within this many of its 1-sigmas per entry: each entry
@@ -150,3 +158,60 @@ def test_a_bad_mounting_is_a_one_line_error(changes, message):
     with pytest.raises(SetupError, match=message) as e:
         setup_from_dict(_mounted_setup(**changes))
     assert "\n" not in str(e.value)
+
+
+def test_a_mounted_camera_setup_is_not_calibrated_from_pixels():
+    from onlinecal.calibrator import Calibrator
+    with pytest.raises(SetupError, match=r"object.on = 'flange': .* onlinecal track") as e:
+        Calibrator(setup_from_dict(_mounted_setup()))
+    assert "\n" not in str(e.value)
+
+
+def _pose_log(tmp_path, mount: str, flange_poses: bool, samples: int = 40, seed: int = 2):
+    """A pose log of the exact corners with the setup's noise (no images),
+    the arm without link errors; its truth."""
+    world = board_world(BOARDS["charuco"], seed=seed, exact_arm=True)
+    write = write_eye_to_hand_frames if mount == "eye_to_hand" else write_board_frames
+    f = write(world, tmp_path / "frames", samples, seed=seed, images=False,
+              flange_poses=flange_poses)
+    setup, truth = mounted_setup(world, mount, flange_poses, seed)
+    noise = setup.rig.image_sigma * np.random.default_rng(seed).standard_normal(f.exact.shape)
+    write_pose_log(tmp_path / "log", setup, f.t, f.flange if flange_poses else f.q,
+                   f.exact + noise)
+    return truth
+
+
+def test_eye_in_hand_with_joints_gives_the_mount_and_the_board(tmp_path):
+    truth = _pose_log(tmp_path, "eye_in_hand", flange_poses=False)
+    r = run_cli("calibrate", "log", "--out", "r.json", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    result = json.loads((tmp_path / "r.json").read_text())
+    assert any(n.startswith("theta") for n in result["parameters"])     # with the link errors
+    for name, pose in result["poses"].items():
+        assert np.abs(_normalised_errors(pose, truth[name])).max() <= SIGMAS, name
+
+
+def test_a_flange_pose_calibrator_checkpoints_and_continues_bit_identically(tmp_path):
+    from onlinecal.calibrator import Calibrator
+    _pose_log(tmp_path, "eye_to_hand", flange_poses=True, samples=30)
+    log = read_log(tmp_path / "log")
+    frames = list(log.samples())
+    whole, first = Calibrator(log.setup), Calibrator(log.setup)
+    for s in frames:
+        whole.step(s)
+    for s in frames[:20]:
+        first.step(s)
+    again = Calibrator.restore(first.checkpoint(), log.setup)
+    for s in frames[20:]:
+        again.step(s)
+    assert np.array_equal(again.filter.e, whole.filter.e)
+
+
+def test_a_log_with_a_robot_and_flange_poses_takes_the_arm_as_exact(tmp_path):
+    _pose_log(tmp_path, "eye_in_hand", flange_poses=True, samples=20)
+    text = (tmp_path / "log" / "setup.toml").read_text()
+    robot = ("[robot]\nalpha = [0.0, 1.5707963267948966]\na = [300.0, 300.0]\n"
+             "theta_offset = [0.0, 0.0]\nd = [0.0, 0.0]\n\n")
+    (tmp_path / "log" / "setup.toml").write_text(robot + text)
+    log = read_log(tmp_path / "log")
+    assert isinstance(log.setup.robot, FlangePoseArm) and log.q.shape == (20, 6)
