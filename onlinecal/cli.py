@@ -407,7 +407,8 @@ def _track(args) -> int:
           + ", ".join(f"{c.name} {n} of {each}" for c, n in zip(setup.rig.cameras, found))
           + (f"; images skipped (board): {skipped}" if skipped else "")
           + (f"; board posed in {int(result.posed.sum())} frames (a pose log; corner noise "
-             f"{result.sigma:.3g} px)" if result.posed is not None else "")
+             f"{result.sigma:.3g} px, {result.dropped} corners off their fit dropped)"
+             if result.posed is not None else "")
           + (f"; {result.outside} frames outside the joint stream's times or in a gap of it "
              "(q NaN: calibrate rejects them as non_finite)"
              if result.outside else "")

@@ -14,7 +14,7 @@ from scipy.stats import chi2
 from onlinecal.errors import LogError, SetupError
 from onlinecal.io.logs import read_log, read_truth
 from onlinecal.io.pose_log import write_pose_log
-from onlinecal.model.board_pose import board_pose
+from onlinecal.model.board_pose import GATE, board_pose
 from onlinecal.model.boards import Board
 from onlinecal.model.cameras import Camera
 from onlinecal.model.flange_poses import FlangePoseArm
@@ -59,6 +59,27 @@ def test_board_pose_covariance_is_honest():
         nees.append(e @ np.linalg.solve(fit.cov, e))
     lo, hi = chi2.ppf([0.005, 0.995], 6 * M) / M
     assert lo <= np.mean(nees) <= hi
+
+
+def test_the_corner_gate_drops_a_blunder_and_keeps_the_pose():
+    """One corner 30 sigma off: without the gate it pulls the pose; with it,
+    it alone is dropped and the pose error's NEES is within chi2(6) at
+    0.999 (the other corners' noise alone)."""
+    cam, board = _camera(), BOARDS["charuco"]
+    P = board.points()
+    T = transform([10.0, -5.0, 140.0], [0.0, 0.0, 0.0, 1.0]) @ transform(
+        quaternion=[1.0, 0.0, 0.0, 0.0])
+    exact = cam.project(P @ T[:3, :3].T + T[:3, 3])[0]
+    uv = exact + 0.3 * np.random.default_rng(5).standard_normal(exact.shape)
+    uv[7] += [9.0, 0.0]
+
+    def nees(fit):
+        e = np.r_[log_so3(fit.pose[:3, :3] @ T[:3, :3].T), fit.pose[:3, 3] - T[:3, 3]]
+        return e @ np.linalg.solve(fit.cov, e)
+
+    gated, plain = board_pose(cam, P, uv, 0.3, GATE), board_pose(cam, P, uv, 0.3)
+    assert gated.dropped == 1 and gated.dof == plain.dof - 2
+    assert nees(gated) <= chi2.ppf(0.999, 6) < nees(plain)
 
 
 def test_board_pose_needs_four_corners_in_front():

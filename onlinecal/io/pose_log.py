@@ -15,10 +15,13 @@ frame, the target in the world at ``[object.pose]``. Both poses are then
 estimated with the link errors (or alone, the arm exact, when the frames
 give the flange poses: ``FRAMES/flange_poses.csv``, :func:`read_flange_poses`).
 
-With ``[cameras] pixel_sigma = "auto"`` the corner noise is the one the
-fits' residuals say, pooled over all frames: ``sigma^2 = sum chi2 / sum
-dof`` with each fit's ``chi2`` at unit noise (each corner's
-``pixel_scale`` kept), the poses' covariances scaled by it.
+Each fit drops the corners beyond the corner gate
+(:data:`onlinecal.model.board_pose.GATE`) at the noise. With ``[cameras]
+pixel_sigma = "auto"`` that noise is first the median over the frames of
+a fit's ``chi2 / dof`` at unit noise (each corner's ``pixel_scale`` kept;
+a median, which a few frames with blunders do not move), and then the
+one the gated fits' residuals say, pooled over all frames, ``sigma^2 =
+sum chi2 / sum dof``, the poses' covariances scaled to it.
 """
 
 from __future__ import annotations
@@ -30,7 +33,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
 from ..errors import LogError
-from ..model.board_pose import board_pose
+from ..model.board_pose import GATE, board_pose
 from ..model.devices import DeviceSetup
 from ..model.flange_poses import FlangePoseArm
 from ..model.setup import Setup
@@ -46,12 +49,13 @@ FLANGE_HEADER = ["t", "x", "y", "z", "qx", "qy", "qz", "qw"]
 
 @dataclass(frozen=True, eq=False)
 class PoseLog:
-    """What :func:`write_pose_log` wrote: the frames posed (N,) and the
+    """What :func:`write_pose_log` wrote: the frames posed (N,), the
     corner noise ``sigma`` the covariances are of (the setup's, or the
-    estimate of ``"auto"``)."""
+    estimate of ``"auto"``) and the corners the gate dropped."""
 
     posed: np.ndarray
     sigma: float
+    dropped: int = 0
 
 
 def pose_device_setup(setup: Setup) -> DeviceSetup:
@@ -69,26 +73,38 @@ def pose_device_setup(setup: Setup) -> DeviceSetup:
                        setup.sample_interval, setup.urdf, camera=cam.name)
 
 
-def board_poses(setup: Setup, pixels, scale=None):
-    """``(pose (N, 4, 4), cov (N, 6, 6), posed (N,), sigma)`` of the board in
-    the first camera from its corners ``pixels`` (N, C, P, 2) with their
-    noise scales ``scale`` (N, C, P; None: 1): NaN where no pose was found;
-    ``sigma`` the corner noise (module doc)."""
+def _fits(setup: Setup, pixels, scale, sigma: float, gate: float | None):
+    """``(pose, cov, chi2, dof, dropped)`` per frame of :func:`board_poses`
+    at the corner noise ``sigma`` (NaN pose, 0 dof: none found)."""
     cam, points = setup.rig.cameras[0], setup.object_points
     N = pixels.shape[0]
-    scale = np.ones(pixels.shape[:-1]) if scale is None else np.asarray(scale, float)
     pose, cov = np.full((N, 4, 4), np.nan), np.full((N, 6, 6), np.nan)
-    chi2, dof = np.zeros(N), np.zeros(N)
+    chi2, dof, dropped = np.zeros(N), np.zeros(N), 0
     for k in range(N):
-        sigma_k = np.where(np.isfinite(scale[k, 0]), scale[k, 0], 1.0)
-        fit = board_pose(cam, points, pixels[k, 0], sigma_k)
+        sigma_k = sigma * np.where(np.isfinite(scale[k, 0]), scale[k, 0], 1.0)
+        fit = board_pose(cam, points, pixels[k, 0], sigma_k, gate)
         if fit is not None:
             pose[k], cov[k], chi2[k], dof[k] = fit.pose, fit.cov, fit.chi2, fit.dof
-    posed = np.isfinite(pose[:, 0, 0])
+            dropped += fit.dropped
+    return pose, cov, chi2, dof, dropped
+
+
+def board_poses(setup: Setup, pixels, scale=None):
+    """``(pose (N, 4, 4), cov (N, 6, 6), posed (N,), sigma, dropped)`` of
+    the board in the first camera from its corners ``pixels`` (N, C, P, 2)
+    with their noise scales ``scale`` (N, C, P; None: 1): NaN where no
+    pose was found; ``sigma`` the corner noise and ``dropped`` the corners
+    the gate left out (module doc)."""
+    scale = np.ones(pixels.shape[:-1]) if scale is None else np.asarray(scale, float)
     sigma = setup.rig.image_sigma
     if sigma is None:
-        sigma = float(np.sqrt(chi2.sum() / dof.sum())) if dof.sum() > 0 else 1.0
-    return pose, cov * sigma ** 2, posed, sigma
+        _, _, chi2, dof, _ = _fits(setup, pixels, scale, 1.0, None)
+        sigma = float(np.sqrt(np.median(chi2[dof > 0] / dof[dof > 0]))) if np.any(dof) else 1.0
+    pose, cov, chi2, dof, dropped = _fits(setup, pixels, scale, sigma, GATE)
+    if setup.rig.image_sigma is None and dof.sum() > 0:
+        ratio = chi2.sum() / dof.sum()
+        cov, sigma = cov * ratio, sigma * float(np.sqrt(ratio))
+    return pose, cov, np.isfinite(pose[:, 0, 0]), sigma, dropped
 
 
 def read_flange_poses(path, t) -> np.ndarray:
@@ -122,7 +138,7 @@ def write_pose_log(out, setup: Setup, t, q, pixels, scale=None) -> PoseLog:
     n), or flange poses (N, 4, 4) when the arm is a :class:`FlangePoseArm`,
     and the corners ``pixels`` (N, C, P, 2) with their ``scale``; frames
     without a board pose, or without joints (NaN), are left out."""
-    pose, cov, posed, sigma = board_poses(setup, np.asarray(pixels, float), scale)
+    pose, cov, posed, sigma, dropped = board_poses(setup, np.asarray(pixels, float), scale)
     q = np.asarray(q, float)
     flange = isinstance(setup.robot, FlangePoseArm)
     posed &= np.isfinite(q).reshape(len(q), -1).all(axis=1)
@@ -131,4 +147,4 @@ def write_pose_log(out, setup: Setup, t, q, pixels, scale=None) -> PoseLog:
     write_device_log(Path(out), device, np.asarray(t, float)[keep],
                      None if flange else q[keep], pose[keep], cov[keep],
                      flange_pose=q[keep] if flange else None)
-    return PoseLog(posed, sigma)
+    return PoseLog(posed, sigma, dropped)

@@ -70,8 +70,9 @@ class TrackResult:
     corner's noise scale (N, C, P; :mod:`.corner_noise`), the images
     skipped as unreadable (N, C; bool) and the views a board's detector
     skipped, by reason (:class:`.boards.BoardDetector`); for a pose log
-    (:mod:`.pose_log`) the frames ``posed`` (N,; None otherwise) and the
-    corner noise ``sigma`` of their covariances."""
+    (:mod:`.pose_log`) the frames ``posed`` (N,; None otherwise), the
+    corner noise ``sigma`` of their covariances and the corners off their
+    fit the gate ``dropped``."""
 
     t: np.ndarray
     pixels: np.ndarray
@@ -81,6 +82,7 @@ class TrackResult:
     skipped: dict = dataclasses.field(default_factory=dict)
     posed: np.ndarray | None = None
     sigma: float | None = None
+    dropped: int = 0
 
     def corners(self) -> np.ndarray:
         """(C,) corners found in each camera over all frames."""
@@ -247,7 +249,7 @@ def _written(out, setup: Setup, stream, t, corners, detectors, unreadable) -> Tr
     if setup.mounted:
         log = write_pose_log(out, setup, t, q, pixels, scale)
         return TrackResult(t, pixels, int((~inside).sum()), scale, unreadable, skipped,
-                           log.posed, log.sigma)
+                           log.posed, log.sigma, log.dropped)
     write_pixel_log(out, setup, t, q, qdot, pixels, qddot=qddot, joints=stream,
                     pixel_scale=scale, images_skipped=unreadable)
     return TrackResult(t, pixels, int((~inside).sum()), scale, unreadable, skipped)
