@@ -13,7 +13,7 @@ from scipy.stats import chi2
 
 from onlinecal.errors import LogError, SetupError
 from onlinecal.io.logs import read_log, read_truth
-from onlinecal.io.pose_log import write_pose_log
+from onlinecal.io.pose_log import read_flange_poses, write_pose_log
 from onlinecal.model.board_pose import GATE, board_pose
 from onlinecal.model.boards import Board
 from onlinecal.model.cameras import Camera
@@ -236,3 +236,21 @@ def test_a_log_with_a_robot_and_flange_poses_takes_the_arm_as_exact(tmp_path):
     (tmp_path / "log" / "setup.toml").write_text(robot + text)
     log = read_log(tmp_path / "log")
     assert isinstance(log.setup.robot, FlangePoseArm) and log.q.shape == (20, 6)
+
+
+def test_flange_poses_are_interpolated_at_the_frame_times(tmp_path):
+    a, b = Rotation.from_rotvec([0.0, 0.0, 0.0]), Rotation.from_rotvec([0.0, 0.0, 0.4])
+    rows = [[0.0, 0.0, 0.0, 0.0, *a.as_quat().tolist()],
+            [2.0, 2.0, 4.0, 6.0, *b.as_quat().tolist()]]
+    path = tmp_path / "flange_poses.csv"
+    path.write_text("t,x,y,z,qx,qy,qz,qw\n" + "".join(",".join(map(repr, r)) + "\n"
+                                                     for r in rows))
+    T = read_flange_poses(path, [1.0, 3.0])
+    assert np.allclose(T[0, :3, 3], [1.0, 2.0, 3.0])
+    assert np.allclose(Rotation.from_matrix(T[0, :3, :3]).as_rotvec(), [0.0, 0.0, 0.2])
+    assert np.isnan(T[1]).all()                                   # outside the file's span
+    rows[1][5] = 0.9
+    path.write_text("t,x,y,z,qx,qy,qz,qw\n" + "".join(",".join(map(repr, r)) + "\n"
+                                                     for r in rows))
+    with pytest.raises(LogError, match=r"line 3: qx qy qz qw is not a unit quaternion"):
+        read_flange_poses(path, [1.0])
