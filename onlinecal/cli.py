@@ -303,6 +303,8 @@ def _device_outcome(logdir, args, cal, cfg, used, est):
                      device_crlb(cal.setup, used, errors, sigmas, active).tolist()))
     groups = set(cal.factor.groups)
     noise = {g: sigmas[g] for g in sorted(groups) if getattr(cal.setup, g) is None}
+    if cal.setup.pixel_sigma is not None:       # a board pose log's, estimated by track
+        noise["pixel_sigma"] = cal.setup.pixel_sigma
     extra = {"poses": device_poses(cal.setup, cal.factor, errors, active, covariance)}
     if noise:
         extra["noise"] = noise

@@ -109,6 +109,8 @@ def test_eye_to_hand_images_track_and_calibrate(tmp_path):
     result = json.loads((tmp_path / "r.json").read_text())
     truth = read_truth(tmp_path / "D")
     assert set(result["poses"]) == {"target", "camera_left"}
+    # the renders' corners are good to 0.1 px (docs/accuracy.md "Boards, eye-in-hand")
+    assert 0 < result["noise"]["pixel_sigma"] < 0.1
     for name, pose in result["poses"].items():
         assert np.abs(_normalised_errors(pose, truth[name])).max() <= SIGMAS, name
 

@@ -26,6 +26,7 @@ sum chi2 / sum dof``, the poses' covariances scaled to it.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -143,6 +144,8 @@ def write_pose_log(out, setup: Setup, t, q, pixels, scale=None) -> PoseLog:
     flange = isinstance(setup.robot, FlangePoseArm)
     posed &= np.isfinite(q).reshape(len(q), -1).all(axis=1)
     device = pose_device_setup(setup)
+    if setup.rig.image_sigma is None:
+        device = dataclasses.replace(device, pixel_sigma=sigma)
     keep = np.flatnonzero(posed)
     write_device_log(Path(out), device, np.asarray(t, float)[keep],
                      None if flange else q[keep], pose[keep], cov[keep],

@@ -65,7 +65,11 @@ class DeviceSetup:
     given) when the setup has no ``[robot]``. ``camera``: the name of the
     camera the sensor is (``[measurement] camera``, a board's pose log of
     ``onlinecal track``), which names its pose in ``result.json``
-    ``"poses"``; None for another device.
+    ``"poses"``; None for another device. ``pixel_sigma``: that camera's
+    corner noise as ``onlinecal track`` estimated it (``[measurement]
+    estimated_pixel_sigma``, its setup's ``pixel_sigma = "auto"``: the
+    frames' ``cov`` are of it), reported in ``result.json`` ``"noise"``;
+    None when stated or not a camera.
     """
 
     robot: RobotModel | JointChain | FlangePoseArm
@@ -78,6 +82,7 @@ class DeviceSetup:
     #: where a URDF arm was read from (``[robot] urdf``), None for a modified-DH table
     urdf: UrdfSource | None = None
     camera: str | None = None
+    pixel_sigma: float | None = None
 
     @property
     def meas_dim(self) -> int:
@@ -97,6 +102,8 @@ class DeviceSetup:
         on_flange = read_pose(m.sub("on_flange")) if m.has("on_flange") else np.eye(4)
         in_world = read_pose(m.sub("in_world")) if m.has("in_world") else np.eye(4)
         camera = m.string("camera") if m.has("camera") else None
+        pixel = m.number("estimated_pixel_sigma", positive=True) \
+            if m.has("estimated_pixel_sigma") else None
         m.done()
         interval = 1.0
         if top.has("motion"):
@@ -111,7 +118,7 @@ class DeviceSetup:
             robot, source = FlangePoseArm(on_flange), None
         top.done()
         in_world.setflags(write=False)
-        return cls(robot, kind, sensor, in_world, sp, sr, interval, source, camera)
+        return cls(robot, kind, sensor, in_world, sp, sr, interval, source, camera, pixel)
 
     def to_dict(self, folder: Path | None = None) -> dict:
         """The ``setup.toml`` tables (inverse of :meth:`from_dict`); a URDF's
@@ -128,6 +135,8 @@ class DeviceSetup:
             m["sigma_rotation"] = "auto" if self.sigma_rotation is None else self.sigma_rotation
         if self.camera is not None:
             m["camera"] = self.camera
+        if self.pixel_sigma is not None:
+            m["estimated_pixel_sigma"] = self.pixel_sigma
         m["on_flange"] = on_flange
         m["in_world"] = pose_table(self.in_world)
         return {**({} if robot is None else {"robot": robot}), "measurement": m,
