@@ -411,6 +411,8 @@ def _track(args) -> int:
           + (f"; board posed in {int(result.posed.sum())} frames (a pose log; corner noise "
              f"{result.sigma:.3g} px, {result.dropped} corners off their fit dropped)"
              if result.posed is not None else "")
+          + "".join(f"; nominal pose {k} {v:.3g} rad off the closed-form hand-eye solution: "
+                    "replaced by it" for k, v in getattr(result, "replaced", {}).items())
           + (f"; {result.outside} frames outside the joint stream's times or in a gap of it "
              "(q NaN: calibrate rejects them as non_finite)"
              if result.outside else "")

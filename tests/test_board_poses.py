@@ -4,6 +4,7 @@ and flange-pose logs from ``simulate`` through ``track`` and
 ``calibrate``, and their bad input (docs/formats.md "Boards, fixed
 cameras, flange poses")."""
 
+import dataclasses
 import json
 
 import numpy as np
@@ -256,3 +257,24 @@ def test_flange_poses_are_interpolated_at_the_frame_times(tmp_path):
                                                      for r in rows))
     with pytest.raises(LogError, match=r"line 3: qx qy qz qw is not a unit quaternion"):
         read_flange_poses(path, [1.0])
+
+
+def test_a_nominal_pose_far_off_is_replaced_by_the_closed_form_solution(tmp_path):
+    """The board's nominal pose on the flange 3 rad off (far beyond the
+    estimator's 2-degree prior; from there its first fit does not
+    converge): the pose log starts from the closed-form solution instead,
+    and the poses come out as with a good nominal."""
+    world = board_world(BOARDS["charuco"], seed=4, exact_arm=True)
+    f = write_eye_to_hand_frames(world, tmp_path / "frames", 40, seed=4, images=False,
+                                 flange_poses=True)
+    setup, truth = mounted_setup(world, "eye_to_hand", True, 4)
+    far = setup.object_pose @ transform(quaternion=Rotation.from_rotvec([3.0, 0.5, 0]).as_quat())
+    setup = dataclasses.replace(setup, object_pose=far)
+    noise = 0.3 * np.random.default_rng(4).standard_normal(f.exact.shape)
+    log = write_pose_log(tmp_path / "log", setup, f.t, f.flange, f.exact + noise)
+    assert list(log.replaced) == ["on_flange"] and log.replaced["on_flange"] > 2.5
+    r = run_cli("calibrate", "log", "--out", "r.json", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    result = json.loads((tmp_path / "r.json").read_text())
+    for name, pose in result["poses"].items():
+        assert np.abs(_normalised_errors(pose, truth[name])).max() <= SIGMAS, name

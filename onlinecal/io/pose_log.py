@@ -15,6 +15,15 @@ frame, the target in the world at ``[object.pose]``. Both poses are then
 estimated with the link errors (or alone, the arm exact, when the frames
 give the flange poses: ``FRAMES/flange_poses.csv``, :func:`read_flange_poses`).
 
+A nominal pose far from what the frames say (a camera's pose in the cell
+known only roughly, a board's on the flange not given) would start the
+estimator where its linearisation and its prior (``[filter] initial_std``
+``mount_angle``, 2 degrees) do not reach: each of the two nominal poses
+whose rotation is more than ``NOMINAL_TRUST`` off the closed-form
+robot-world/hand-eye solution of the board poses (OpenCV's
+``calibrateRobotWorldHandEye``, Shah's method) is replaced by that
+solution (``PoseLog.replaced`` names them).
+
 Each fit drops the corners beyond the corner gate
 (:data:`onlinecal.model.board_pose.GATE`) at the noise. With ``[cameras]
 pixel_sigma = "auto"`` that noise is first the median over the frames of
@@ -30,6 +39,7 @@ import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 
+import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
@@ -41,22 +51,28 @@ from ..model.setup import Setup
 from .joint_stream import read_csv
 from .logs import write_device_log
 
-__all__ = ["FLANGE_HEADER", "PoseLog", "board_poses", "pose_device_setup", "read_flange_poses",
-           "write_pose_log"]
+__all__ = ["FLANGE_HEADER", "NOMINAL_TRUST", "PoseLog", "board_poses", "closed_form_poses",
+           "pose_device_setup", "read_flange_poses", "write_pose_log"]
 
 #: ``FRAMES/flange_poses.csv``: time, position and quaternion of frame {n} in the base frame
 FLANGE_HEADER = ["t", "x", "y", "z", "qx", "qy", "qz", "qw"]
+#: the rotation (rad) by which a nominal pose may be off the closed-form
+#: solution before that replaces it (module doc)
+NOMINAL_TRUST = 0.1
 
 
 @dataclass(frozen=True, eq=False)
 class PoseLog:
     """What :func:`write_pose_log` wrote: the frames posed (N,), the
     corner noise ``sigma`` the covariances are of (the setup's, or the
-    estimate of ``"auto"``) and the corners the gate dropped."""
+    estimate of ``"auto"``), the corners the gate dropped and the nominal
+    poses the closed-form solution ``replaced`` (``"on_flange"``,
+    ``"in_world"``; module doc) with their rotations' distance (rad)."""
 
     posed: np.ndarray
     sigma: float
     dropped: int = 0
+    replaced: dict = dataclasses.field(default_factory=dict)
 
 
 def pose_device_setup(setup: Setup) -> DeviceSetup:
@@ -88,6 +104,50 @@ def _fits(setup: Setup, pixels, scale, sigma: float, gate: float | None):
             pose[k], cov[k], chi2[k], dof[k] = fit.pose, fit.cov, fit.chi2, fit.dof
             dropped += fit.dropped
     return pose, cov, chi2, dof, dropped
+
+
+def closed_form_poses(sensor: str, flange, board_in_camera):
+    """``(X, W)``: the pose on the flange (frame {n}) and the one in the
+    world of a pose device with its ``sensor`` on the ``"flange"`` or in
+    the ``"world"``, from the flange poses (N, 4, 4) and the board's poses
+    in the camera (N, 4, 4), by ``cv2.calibrateRobotWorldHandEye``
+    (Shah): ``cT_w = cT_g gT_b bT_w`` with ``c`` the camera (flange) or
+    the board (world), so ``gT_c = X`` and ``bT_w = W``. None when it
+    fails (fewer than 3 frames, degenerate motion)."""
+    seen = board_in_camera if sensor == "flange" else np.linalg.inv(board_in_camera)
+    base_in_flange = np.linalg.inv(flange)
+    if len(seen) < 3:
+        return None
+    try:
+        Rw, tw, Rg, tg = cv2.calibrateRobotWorldHandEye(
+            list(seen[:, :3, :3]), list(seen[:, :3, 3:]), list(base_in_flange[:, :3, :3]),
+            list(base_in_flange[:, :3, 3:]), method=cv2.CALIB_ROBOT_WORLD_HAND_EYE_SHAH)
+    except cv2.error:
+        return None
+    X, W = np.eye(4), np.eye(4)
+    X[:3, :3], X[:3, 3] = Rg.T, -Rg.T @ tg.ravel()
+    W[:3, :3], W[:3, 3] = Rw.T, -Rw.T @ tw.ravel()
+    ok = all(np.isfinite(T).all() and abs(np.linalg.det(T[:3, :3]) - 1) < 1e-6 for T in (X, W))
+    return (X, W) if ok else None
+
+
+def _trusted(device: DeviceSetup, flange, pose) -> tuple[DeviceSetup, dict]:
+    """``device`` with each nominal pose more than ``NOMINAL_TRUST`` off the
+    closed-form solution replaced by it, and what was replaced (module doc)."""
+    solved = closed_form_poses(device.sensor, flange, pose)
+    if solved is None:
+        return device, {}
+    X, W = solved
+    off = {name: float(np.linalg.norm(Rotation.from_matrix(T[:3, :3].T @ N[:3, :3]).as_rotvec()))
+           for name, T, N in (("on_flange", X, device.robot.mount), ("in_world", W,
+                                                                      device.in_world))}
+    replaced = {k: v for k, v in off.items() if v > NOMINAL_TRUST}
+    if "on_flange" in replaced:
+        device = dataclasses.replace(device, robot=device.robot.with_mount(X))
+    if "in_world" in replaced:
+        W.setflags(write=False)
+        device = dataclasses.replace(device, in_world=W)
+    return device, replaced
 
 
 def board_poses(setup: Setup, pixels, scale=None):
@@ -147,7 +207,10 @@ def write_pose_log(out, setup: Setup, t, q, pixels, scale=None) -> PoseLog:
     if setup.rig.image_sigma is None:
         device = dataclasses.replace(device, pixel_sigma=sigma)
     keep = np.flatnonzero(posed)
+    flange_pose = q[keep] if flange else \
+        setup.robot.fk(q[keep]) @ np.linalg.inv(setup.robot.mount)
+    device, replaced = _trusted(device, flange_pose, pose[keep])
     write_device_log(Path(out), device, np.asarray(t, float)[keep],
                      None if flange else q[keep], pose[keep], cov[keep],
                      flange_pose=q[keep] if flange else None)
-    return PoseLog(posed, sigma, dropped)
+    return PoseLog(posed, sigma, dropped, replaced)

@@ -71,8 +71,9 @@ class TrackResult:
     skipped as unreadable (N, C; bool) and the views a board's detector
     skipped, by reason (:class:`.boards.BoardDetector`); for a pose log
     (:mod:`.pose_log`) the frames ``posed`` (N,; None otherwise), the
-    corner noise ``sigma`` of their covariances and the corners off their
-    fit the gate ``dropped``."""
+    corner noise ``sigma`` of their covariances, the corners off their
+    fit the gate ``dropped`` and the nominal poses ``replaced`` by the
+    closed-form solution (:class:`.pose_log.PoseLog`)."""
 
     t: np.ndarray
     pixels: np.ndarray
@@ -83,6 +84,7 @@ class TrackResult:
     posed: np.ndarray | None = None
     sigma: float | None = None
     dropped: int = 0
+    replaced: dict = dataclasses.field(default_factory=dict)
 
     def corners(self) -> np.ndarray:
         """(C,) corners found in each camera over all frames."""
@@ -249,7 +251,7 @@ def _written(out, setup: Setup, stream, t, corners, detectors, unreadable) -> Tr
     if setup.mounted:
         log = write_pose_log(out, setup, t, q, pixels, scale)
         return TrackResult(t, pixels, int((~inside).sum()), scale, unreadable, skipped,
-                           log.posed, log.sigma, log.dropped)
+                           log.posed, log.sigma, log.dropped, log.replaced)
     write_pixel_log(out, setup, t, q, qdot, pixels, qddot=qddot, joints=stream,
                     pixel_scale=scale, images_skipped=unreadable)
     return TrackResult(t, pixels, int((~inside).sum()), scale, unreadable, skipped)
