@@ -95,7 +95,7 @@ def seed_run(mount: str, board: str, frames: int, sigma: float, seed: int, out: 
     ``z`` onlinecal's 12 errors over its 1-sigmas."""
     world = board_world(BOARDS[board], seed=seed, exact_arm=mount == "eye_to_hand")
     write = write_eye_to_hand_frames if mount == "eye_to_hand" else write_board_frames
-    f = write(world, out / "frames", frames, seed=seed, images=False, flange_poses=True)
+    f = write(world, out / "frames", frames, seed=seed, images=False)
     setup, truth = mounted_setup(world, mount, True, seed)
     pixels = f.exact + sigma * np.random.default_rng([seed, 1]).standard_normal(f.exact.shape)
     write_pose_log(out / "log", setup, f.t, f.flange, pixels)

@@ -48,7 +48,7 @@ from .schedule import aim
 
 __all__ = ["BOARDS", "NOMINAL_ERROR", "BoardFrames", "BoardRenderer", "board_world",
            "eye_to_hand_poses", "mounted_setup", "visible_board_corners", "write_board_frames",
-           "write_eye_to_hand_frames"]
+           "write_eye_to_hand_frames", "write_flange_poses"]
 
 #: pattern pixels per square of a ChArUco board or a checkerboard
 PIXELS = 200
@@ -213,24 +213,24 @@ def _facing(board: Board, T_cam_board, max_tilt: float) -> bool:
 class BoardFrames:
     """What :func:`write_board_frames` or :func:`write_eye_to_hand_frames`
     wrote: frame times (N,), joint angles (N, n), the exact corner pixels
-    (N, C, P, 2) and which were visible (N, C, P; :func:`visible_board_corners`)."""
+    (N, C, P, 2), which were visible (N, C, P; :func:`visible_board_corners`)
+    and the true flange poses (N, 4, 4: frame {n} in the base frame)."""
 
     t: np.ndarray
     q: np.ndarray
     exact: np.ndarray
     visible: np.ndarray
-    flange: np.ndarray | None = None
+    flange: np.ndarray
 
 
 def write_board_frames(world: World, frames: Path, samples: int, blur: float = 0.8,
                        noise: float = 3.0, seed: int = 0, max_tilt: float = np.radians(50),
-                       images: bool = True, flange_poses: bool = False) -> BoardFrames:
+                       images: bool = True) -> BoardFrames:
     """Render ``samples`` frames of ``world``'s board (:func:`board_world`:
     fixed in the world, the cameras on the flange) into the FRAMES folder
-    ``frames`` (joint angles at the frame times, or the true flange poses
-    where ``flange_poses``), with Gaussian ``blur`` (pixels) and sensor
-    ``noise`` (grey levels), the schedule and the noise seeded by ``seed``;
-    ``images`` False writes the CSVs only."""
+    ``frames`` (joint angles at the frame times), with Gaussian ``blur``
+    (pixels) and sensor ``noise`` (grey levels), the schedule and the noise
+    seeded by ``seed``; ``images`` False writes the CSVs only."""
     setup, s = world.setup, world.scenario
     cams = setup.rig.cameras
     schedule, rng = (np.random.default_rng(q) for q in np.random.SeedSequence(seed).spawn(2))
@@ -251,8 +251,7 @@ def write_board_frames(world: World, frames: Path, samples: int, blur: float = 0
                 break
         qs.append(q)
         poses.append(seen)
-    return _written(world, frames, np.array(qs), poses, (blur, noise, rng), images,
-                    flange_poses)
+    return _written(world, frames, np.array(qs), poses, (blur, noise, rng), images)
 
 
 def eye_to_hand_poses(world: World, distance: float = 150.0) -> tuple[np.ndarray, np.ndarray]:
@@ -276,7 +275,7 @@ def eye_to_hand_poses(world: World, distance: float = 150.0) -> tuple[np.ndarray
 def write_eye_to_hand_frames(world: World, frames: Path, samples: int, blur: float = 0.8,
                              noise: float = 3.0, seed: int = 0,
                              max_tilt: float = np.radians(50),
-                             images: bool = True, flange_poses: bool = False) -> BoardFrames:
+                             images: bool = True) -> BoardFrames:
     """Eye-to-hand frames: ``world``'s first camera fixed in the world and
     its board on the flange (:func:`eye_to_hand_poses`), each frame's
     joints normally distributed by ``EYE_TO_HAND_STEP`` rad around zero and kept when
@@ -297,16 +296,24 @@ def write_eye_to_hand_frames(world: World, frames: Path, samples: int, blur: flo
             poses.append([T])
     one = dataclasses.replace(world, setup=dataclasses.replace(
         world.setup, rig=CameraRig((cam,), world.setup.rig.image_sigma)))
-    return _written(one, frames, np.array(qs), poses, (blur, noise, rng), images,
-                    flange_poses)
+    return _written(one, frames, np.array(qs), poses, (blur, noise, rng), images)
 
 
-def _written(world: World, frames: Path, q, poses, render, images: bool,
-             flange_poses: bool) -> BoardFrames:
+def write_flange_poses(frames: Path, written: BoardFrames) -> None:
+    """Give the FRAMES folder ``frames`` the true flange poses of
+    ``written`` (``flange_poses.csv``) in place of its joints (``joints.csv``
+    removed): the frames of a hand-eye calibration, the arm exact."""
+    rows = [pose_table(T) for T in written.flange]
+    (Path(frames) / "flange_poses.csv").write_text("t,x,y,z,qx,qy,qz,qw\n" + "".join(
+        ",".join(map(repr, [float(tk), *r["translation"], *r["quaternion"]])) + "\n"
+        for tk, r in zip(written.t, rows)))
+    (Path(frames) / "joints.csv").unlink()
+
+
+def _written(world: World, frames: Path, q, poses, render, images: bool) -> BoardFrames:
     """Write the FRAMES folder ``frames`` of joints ``q`` (N, n) with the
     board at ``poses`` (N, C: T_cam_board) in each camera, rendered with
-    ``render`` = (blur, noise, rng) where ``images``; the true flange poses
-    (``flange_poses.csv``) in place of the joints where ``flange_poses``."""
+    ``render`` = (blur, noise, rng) where ``images``."""
     setup, frames = world.setup, Path(frames)
     cams = setup.rig.cameras
     blur, noise, rng = render
@@ -325,15 +332,9 @@ def _written(world: World, frames: Path, q, poses, render, images: bool,
             visible[k, c] = visible_board_corners(cam, setup.board, T)
     (frames / "frames.csv").write_text("frame,t\n" + "".join(
         f"{k:05d},{float(tk)!r}\n" for k, tk in enumerate(t)))
-    if not flange_poses:
-        names = ",".join(f"q{i + 1}" for i in range(setup.robot.n))
-        (frames / "joints.csv").write_text(f"t,{names}\n" + "".join(
-            ",".join(map(repr, [float(tk), *qk.tolist()])) + "\n" for tk, qk in zip(t, q)))
-        return BoardFrames(t, np.asarray(q), exact, visible)
+    names = ",".join(f"q{i + 1}" for i in range(setup.robot.n))
+    (frames / "joints.csv").write_text(f"t,{names}\n" + "".join(
+        ",".join(map(repr, [float(tk), *qk.tolist()])) + "\n" for tk, qk in zip(t, q)))
     robot = world.true_robot
     flange = robot.fk(np.asarray(q)) @ invert(robot.mount)
-    rows = [pose_table(T) for T in flange]
-    (frames / "flange_poses.csv").write_text("t,x,y,z,qx,qy,qz,qw\n" + "".join(
-        ",".join(map(repr, [float(tk), *r["translation"], *r["quaternion"]])) + "\n"
-        for tk, r in zip(t, rows)))
     return BoardFrames(t, np.asarray(q), exact, visible, flange)

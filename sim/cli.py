@@ -164,10 +164,16 @@ def _run_mounted_board(args, out: Path, world, samples: int, seed: int) -> int:
     from onlinecal.io.pose_log import write_pose_log
     from onlinecal.model.cameras import CameraRig
 
-    from .boards import mounted_setup, write_board_frames, write_eye_to_hand_frames
+    from .boards import (
+        mounted_setup,
+        write_board_frames,
+        write_eye_to_hand_frames,
+        write_flange_poses,
+    )
     write = write_eye_to_hand_frames if args.mount == "eye_to_hand" else write_board_frames
-    frames = write(world, out / "frames", samples, seed=seed, images=args.images,
-                   flange_poses=args.flange_poses)
+    frames = write(world, out / "frames", samples, seed=seed, images=args.images)
+    if args.flange_poses:
+        write_flange_poses(out / "frames", frames)
     setup, truth = mounted_setup(world, args.mount, args.flange_poses, seed)
     if args.images:     # a render's corner noise is the detector's: estimated from the fits
         setup = dataclasses.replace(setup, rig=CameraRig(setup.rig.cameras, None))

@@ -196,8 +196,7 @@ def _pose_log(tmp_path, mount: str, flange_poses: bool, samples: int = 40, seed:
     the arm without link errors; its truth."""
     world = board_world(BOARDS["charuco"], seed=seed, exact_arm=True)
     write = write_eye_to_hand_frames if mount == "eye_to_hand" else write_board_frames
-    f = write(world, tmp_path / "frames", samples, seed=seed, images=False,
-              flange_poses=flange_poses)
+    f = write(world, tmp_path / "frames", samples, seed=seed, images=False)
     setup, truth = mounted_setup(world, mount, flange_poses, seed)
     noise = setup.rig.image_sigma * np.random.default_rng(seed).standard_normal(f.exact.shape)
     write_pose_log(tmp_path / "log", setup, f.t, f.flange if flange_poses else f.q,
@@ -265,8 +264,7 @@ def test_a_nominal_pose_far_off_is_replaced_by_the_closed_form_solution(tmp_path
     converge): the pose log starts from the closed-form solution instead,
     and the poses come out as with a good nominal."""
     world = board_world(BOARDS["charuco"], seed=4, exact_arm=True)
-    f = write_eye_to_hand_frames(world, tmp_path / "frames", 40, seed=4, images=False,
-                                 flange_poses=True)
+    f = write_eye_to_hand_frames(world, tmp_path / "frames", 40, seed=4, images=False)
     setup, truth = mounted_setup(world, "eye_to_hand", True, 4)
     far = setup.object_pose @ transform(quaternion=Rotation.from_rotvec([3.0, 0.5, 0]).as_quat())
     setup = dataclasses.replace(setup, object_pose=far)

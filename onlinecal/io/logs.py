@@ -199,13 +199,12 @@ def write_pixel_log(logdir, setup: Setup, t, q, qdot, pixels, truth: Mapping | N
 
 
 def write_device_log(logdir, setup: DeviceSetup, t, q, z, cov=None,
-                     truth: Mapping | None = None, truth_errors: tuple | None = None,
-                     flange_pose=None):
+                     truth: Mapping | None = None, truth_errors: tuple | None = None):
     """Write a device log directory (created if needed); ``truth_errors`` as
-    :func:`write_log`; ``flange_pose`` (N, 4, 4) in place of ``q`` (None)
+    :func:`write_log`; ``q`` the flange poses (N, 4, 4), ``flange_pose``,
     for a setup whose arm is a :class:`FlangePoseArm`."""
-    arrays = {"t": t, "q": q, setup.kind: z} if flange_pose is None else \
-        {"t": t, "flange_pose": flange_pose, setup.kind: z}
+    joints = "flange_pose" if isinstance(setup.robot, FlangePoseArm) else "q"
+    arrays = {"t": t, joints: q, setup.kind: z}
     if cov is not None:
         arrays["cov"] = cov
     _write(logdir, setup, arrays, truth, truth_errors)

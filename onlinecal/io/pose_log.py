@@ -210,7 +210,6 @@ def write_pose_log(out, setup: Setup, t, q, pixels, scale=None) -> PoseLog:
     flange_pose = q[keep] if flange else \
         setup.robot.fk(q[keep]) @ np.linalg.inv(setup.robot.mount)
     device, replaced = _trusted(device, flange_pose, pose[keep])
-    write_device_log(Path(out), device, np.asarray(t, float)[keep],
-                     None if flange else q[keep], pose[keep], cov[keep],
-                     flange_pose=q[keep] if flange else None)
+    write_device_log(Path(out), device, np.asarray(t, float)[keep], q[keep], pose[keep],
+                     cov[keep])
     return PoseLog(posed, sigma, dropped, replaced)
