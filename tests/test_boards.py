@@ -194,13 +194,16 @@ def test_an_image_of_another_size_is_a_one_line_error(tmp_path):
     assert "\n" not in str(e.value)
 
 
-def test_eye_to_hand_frames_show_the_board_on_the_flange(tmp_path):
-    world = board_world(BOARDS["charuco"])
-    frames = write_eye_to_hand_frames(world, tmp_path, 2, seed=1)
+@pytest.mark.parametrize("kind", ["charuco", "aprilgrid"])
+def test_eye_to_hand_frames_show_the_board_on_the_flange(tmp_path, kind):
+    """Also the AprilGrid seen face-on, whose tag detector's corners are
+    most of a cell off (io/boards.py GRID_WINDOW)."""
+    world = board_world(BOARDS[kind])
+    frames = write_eye_to_hand_frames(world, tmp_path, 4, seed=1)
     cam = world.setup.rig.cameras[0]
     detector = BoardDetector(world.setup, cam)
     out = np.array([detector(cv2.imread(str(tmp_path / cam.name / f"{k:05d}.png"),
-                                        cv2.IMREAD_GRAYSCALE)) for k in range(2)])
+                                        cv2.IMREAD_GRAYSCALE)) for k in range(4)])
     found = np.isfinite(out[..., 0])
     assert found.sum() >= 0.97 * frames.visible.sum() and frames.visible.all()
     err = out[found, :2] - frames.exact[:, 0][found]

@@ -20,7 +20,10 @@ of a setup with ``[object] board``; :mod:`onlinecal.model.boards`).
   squares at the gaps' crossings, and where blur joins them the tag's
   outline is no quadrilateral; a dilated image parts them. Each tag
   corner is a saddle between the tag and its crossing's square, brought
-  to it by ``cv2.cornerSubPix`` first (``GRID_WINDOW``).
+  to it by ``cv2.cornerSubPix`` first, over a half-window of the tag's
+  border cell (``GRID_WINDOW``): the detector's corner can be most of a
+  cell off (0.7 of it on a board seen face-on, eye-to-hand), and the
+  tag's bits, other edges, begin a cell from the corner.
 
 Every corner is then refined as a saddle point (:func:`refine_saddles`):
 a quadratic surface fitted to the image around it, whose saddle is the
@@ -73,8 +76,12 @@ CHARUCO_SHARE, CHECKER_SHARE, CELL_SHARE, SADDLE_REACH = 0.1, 0.2, 0.5, 5
 GRID_DILATIONS = (None, np.ones((3, 3), np.uint8), np.ones((2, 2), np.uint8),
                   cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3)))
 #: an AprilGrid corner's first refinement (from the tag detector's corner,
-#: up to 2 px off): ``cv2.cornerSubPix``'s half-window and stopping rule
-GRID_WINDOW = 3
+#: up to 0.7 of the tag's border cell off): ``cv2.cornerSubPix``'s
+#: half-window, the cell in pixels rounded within these bounds, and its
+#: stopping rule. On 30 eye-to-hand renders a fixed 3 px left 270 of 2400
+#: corners over 1 px off (RMS 0.87 px), the cell none (0.048 px); the same
+#: on 30 eye-in-hand renders (0.032 px)
+GRID_WINDOW = (3, 6)
 SUBPIX = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 40, 1e-3)
 #: re-centrings of the saddle fit (it moves by under 1e-3 px after 4)
 SADDLE_ITERATIONS = 6
@@ -128,8 +135,9 @@ class BoardDetector:
                 tags.setdefault(int(i), quad.reshape(4, 2))
         for i, quad in tags.items():
             cell = cell_widths(quad.astype(float), self._markers.cells).min()
+            window = int(np.clip(np.rint(cell), *GRID_WINDOW))
             near = cv2.cornerSubPix(image, quad.astype(np.float32).reshape(-1, 1, 2).copy(),
-                                    (GRID_WINDOW, GRID_WINDOW), (-1, -1), SUBPIX)
+                                    (window, window), (-1, -1), SUBPIX)
             out[4 * i:4 * i + 4, :2] = refine_saddles(image, near.reshape(4, 2).astype(float),
                                                       _reach(np.full(4, CELL_SHARE * cell)))
             out[4 * i:4 * i + 4, 2] = cell
