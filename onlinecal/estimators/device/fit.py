@@ -194,7 +194,8 @@ def fit_pieces(setup: DeviceSetup, frames: Sequence[Measurement], *, free=None,
     unknown sigmas are estimated. A frame whose whitened squared residual
     exceeds the chi-square quantile ``gate_probability`` of its dimension
     (with its own leverage) is screened out and the fit repeated, the
-    worst first (a frame that passes again at a later fit is taken back).
+    worst first (a frame that passes again at a later fit is taken back),
+    never below half the frames.
     """
     factor = DeviceFactor(setup)
     params = factor.params
@@ -236,6 +237,10 @@ def fit_pieces(setup: DeviceSetup, frames: Sequence[Measurement], *, free=None,
             keep = np.ones_like(added)
             keep[np.flatnonzero(added)[np.argmax(stat[added])]] = False
             new_inliers = new_inliers | (added & keep)
+        if 2 * new_inliers.sum() < len(frames):
+            # a gate that rejects most frames sees a fit that is wrong, not
+            # frames that are: the screening stops at the inliers it has
+            break
         inliers = new_inliers
     return DeviceFit(e, active, P, ident, sigmas, inliers, cost)
 
