@@ -21,12 +21,11 @@ def _kernel(robot, q, e):
     chain, n = kernel_chain(robot), robot.n
     F, twists = np.empty((n + 2, 4, 4)), np.empty((n, 8, 3))
     chain_frames(chain, q, e, np.array(robot.mount), F, twists)
-    J = np.zeros((6, link_size(chain, n)))
-    for c in range(J.shape[1]):
-        delta, lin = np.empty(3), np.empty(3)
-        link_twist(chain, F, twists, n, c, delta, lin)
-        J[:3, c], J[3:, c] = delta, lin
-    return F, J
+    links = link_size(chain, n)
+    delta, lin = np.empty((links, 3)), np.empty((links, 3))
+    for c in range(links):
+        link_twist(chain, F, twists, n, c, delta, lin, c)
+    return F, np.vstack([delta.T, lin.T])
 
 
 @pytest.mark.parametrize("name", ["panda", "ur5", "panda_finger"])

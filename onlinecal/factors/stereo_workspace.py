@@ -64,12 +64,14 @@ def _twists(chain, F, twists, columns, n, mount_rotation_jacobian, delta, lin):
     delta``, its translation shifts it by ``R_n d`` (``R_n`` the frame the
     mount hangs from, :func:`onlinecal.numerics.chain_kernels.tip_rotation`)."""
     links = link_size(chain, n)
-    Rn = tip_rotation(chain, F, n)
+    Rn, tipped = np.empty((3, 3)), False
     for k in range(columns.size):
         c = columns[k]
         if c < links:
-            link_twist(chain, F, twists, n, c, delta[k], lin[k])
+            link_twist(chain, F, twists, n, c, delta, lin, k)
         else:
+            if not tipped:
+                Rn, tipped = tip_rotation(chain, F, n), True
             delta[k, :] = 0.0
             j = c - links
             if j < 3:

@@ -196,9 +196,11 @@ def arm_attitude(par, q, mount, RH):
     n = q.size
     F = np.empty((n + 2, 4, 4))
     mdh_frames(par, q, mount, F)
-    J = np.zeros((6, 4 * n))
+    turn, shift = np.empty((4 * n, 3)), np.empty((4 * n, 3))
     for c in range(4 * n):
-        mdh_link_twist(F, n, c, J[:3, c], J[3:, c])
+        mdh_link_twist(F, n, c, turn, shift, c)
+    J = np.empty((6, 4 * n))
+    J[:3], J[3:] = turn.T, shift.T
     T = F[n + 1].copy()
     RT = np.ascontiguousarray(T[:3, :3])
     qm = _quat_from_matrix(mm(RT, RH))
