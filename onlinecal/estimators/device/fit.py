@@ -195,7 +195,7 @@ def fit_pieces(setup: DeviceSetup, frames: Sequence[Measurement], *, free=None,
     exceeds the chi-square quantile ``gate_probability`` of its dimension
     (with its own leverage) is screened out and the fit repeated, the
     worst first (a frame that passes again at a later fit is taken back),
-    never below half the frames.
+    never down to no frame.
     """
     factor = DeviceFactor(setup)
     params = factor.params
@@ -237,9 +237,9 @@ def fit_pieces(setup: DeviceSetup, frames: Sequence[Measurement], *, free=None,
             keep = np.ones_like(added)
             keep[np.flatnonzero(added)[np.argmax(stat[added])]] = False
             new_inliers = new_inliers | (added & keep)
-        if 2 * new_inliers.sum() < len(frames):
-            # a gate that rejects most frames sees a fit that is wrong, not
-            # frames that are: the screening stops at the inliers it has
+        if not new_inliers.any():
+            # nothing would be left to fit: the screening stops at the
+            # inliers it has (the start is too far from the data for a gate)
             break
         inliers = new_inliers
     return DeviceFit(e, active, P, ident, sigmas, inliers, cost)
