@@ -161,3 +161,35 @@ def test_a_message_without_a_header_stamp_takes_the_bags_log_time():
                                                                              nanosec=nanosec)))
     assert _stamp(msg(12, 500_000_000), 99_000_000_000) == 12.5
     assert _stamp(msg(0, 0), 3_250_000_000) == 3.25
+
+
+def test_a_bag_tracks_and_calibrates_through_a_urdf_setup(tmp_path):
+    """The same simulated bag tracked and calibrated with its arm as the
+    modified-DH table and as a URDF (``[robot] urdf``; the bag's
+    JointState read by the URDF's joint names): the same frames used, as
+    many parameters identified (the two error models span the same
+    first-order motions of the rig), and ``--urdf-out`` writes the user's
+    file calibrated. (Their NIS differ by the two models' priors over the
+    short window; tests/test_urdf_cameras.py compares it on 150 frames.)"""
+    import json
+
+    from onlinecal.io.logs import dumps_toml
+    from onlinecal.model.setup import load_setup
+    from onlinecal_sim.urdf_arm import as_urdf
+    sim = tmp_path / "sim"
+    assert main(["simulate", "--bag", "--samples", "60", "--out", str(sim)]) == 0
+    urdf_setup = as_urdf(load_setup(sim / "setup.toml"), sim)
+    (sim / "urdf_setup.toml").write_text(dumps_toml(urdf_setup.to_dict(sim)))
+    results = []
+    for setup in ("setup.toml", "urdf_setup.toml"):
+        log, out = tmp_path / f"log-{setup}", tmp_path / f"r-{setup}.json"
+        assert main(["track", str(sim / "bag"), "--setup", str(sim / setup), "--out", str(log),
+                     "--joints", "/joint_states", "--images", TOPICS]) == 0
+        extra = ["--urdf-out", str(tmp_path / "calibrated.urdf")] if "urdf" in setup else []
+        assert main(["calibrate", str(log), "--out", str(out), *extra]) == 0
+        results.append(json.loads(out.read_text()))
+    mdh, urdf = results
+    assert mdh["samples"]["used"] == urdf["samples"]["used"] >= 55
+    identified = [sum(p["identifiable"] for p in r["parameters"].values()) for r in results]
+    assert identified[0] == identified[1] > 0
+    assert "joint1.offset" in urdf["parameters"] and (tmp_path / "calibrated.urdf").exists()
