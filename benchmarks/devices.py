@@ -21,7 +21,6 @@ from functools import partial
 
 import numpy as np
 
-import onlinecal as oc
 from onlinecal.factors.device import DeviceFactor
 from onlinecal_sim.devices import DeviceScenario, build_device_world, device_bound, run_device
 from onlinecal_sim.study import (
@@ -31,6 +30,8 @@ from onlinecal_sim.study import (
     efficient_ratios,
     nees_band,
 )
+
+from . import device_latency
 
 CASES = (("pose", "flange"), ("position", "world"))
 
@@ -63,16 +64,11 @@ def study(kind: str, sensor: str, auto: bool, runs: int, samples: int,
 
 
 def step_times(kind: str, sensor: str, auto: bool, samples: int) -> np.ndarray:
-    """Seconds of every ``Calibrator.step`` of one run, frame 0 on."""
+    """Seconds of every ``Calibrator.step`` of one run, frame 0 on
+    (:func:`benchmarks.device_latency.step_times`)."""
     world = build_device_world(DeviceScenario(kind=kind, sensor=sensor, estimate_noise=auto,
                                               samples=samples))
-    cal = oc.Calibrator(world.setup)
-    out = []
-    for f in world.frames(0):
-        t0 = time.perf_counter()
-        cal.step(f)
-        out.append(time.perf_counter() - t0)
-    return np.array(out)
+    return device_latency.step_times(world.setup, world.frames(0))[0]
 
 
 def main(argv=None) -> int:

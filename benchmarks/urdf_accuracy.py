@@ -56,15 +56,19 @@ def seed_figures(urdf, kind: str, sensor: str, seed: int, draws: int,
     world = build_device_world(DeviceScenario(kind=kind, sensor=sensor, samples=samples,
                                               seed=seed, urdf=urdf))
     z2, k, sq = [], 0, []
+    gauges = {}         # active set -> (truth in that gauge, its bound): one fit each
     for d in range(draws):
         cal = oc.Calibrator(world.setup)
         for f in world.frames(1000 * seed + d):
             cal.step(f)
         est = cal.filter
         active = est.active
-        # the truth in the run's own gauge (a tie of parallel joints may pin the other one)
-        e = est.e[active] - world.truth_in_gauge(active)[active]
-        bound = device_bound(world, world.frames(0), active)
+        if tuple(active) not in gauges:
+            # the truth in the run's own gauge (a tie of parallel joints may pin the other one)
+            gauges[tuple(active)] = (world.truth_in_gauge(active)[active],
+                                     device_bound(world, world.frames(0), active))
+        truth, bound = gauges[tuple(active)]
+        e = est.e[active] - truth
         sq.append(np.sum((e / bound) ** 2))
         z2.append(e @ np.linalg.solve(est.P, e))
         k += active.size

@@ -254,12 +254,16 @@ class DeviceFilter(DeviceChanges):
         if not frames:
             return []
         r, H = self._linearise(frames)
-        out = []
-        for f, rk, Hk in zip(frames, r, H):
-            R = np.diag(self.factor.sigmas(self.sigmas) ** 2) if f.cov is None else f.cov
-            S = Hk @ P @ Hk.T + R
-            out.append(bool(float(rk @ np.linalg.solve(S, rk)) <= self.gate))
-        return out
+        k = self.active.size
+        return [self._nis(f, rk, Hk[:, :k], P) <= self.gate for f, rk, Hk in zip(frames, r, H)]
+
+    def _nis(self, f: Measurement, r, H, P) -> float:
+        """The normalised innovation squared of frame ``f``: its residual
+        ``r`` and Jacobian ``H`` over the active parameters, their
+        covariance ``P``, and the frame's noise (its ``cov``, or the sigmas)."""
+        R = np.diag(self.factor.sigmas(self.sigmas) ** 2) if f.cov is None else f.cov
+        S = H @ P @ H.T + R
+        return float(r @ np.linalg.solve(S, r))
 
     def _adopt(self, fit: DeviceFit, frames) -> list:
         """The fit's gauge, sigmas and estimate; returns its inliers among ``frames``."""
@@ -280,10 +284,8 @@ class DeviceFilter(DeviceChanges):
 
     def _update(self, f: Measurement) -> StepResult:
         (r,), (H,) = self._linearise([f])
-        R = np.diag(self.factor.sigmas(self.sigmas) ** 2) if f.cov is None else f.cov
-        Ha = H[:, :self.active.size]                # a new frame sees the current arm
-        S = Ha @ self.P @ Ha.T + R
-        nis = float(r @ np.linalg.solve(S, r))
+        # a new frame sees the current arm: its Jacobian over the active parameters
+        nis = self._nis(f, r, H[:, :self.active.size], self.P)
         if not math.isfinite(nis):
             return StepResult(reason="non_finite")
         test = self._change_test(f, r, H)

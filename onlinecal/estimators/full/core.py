@@ -40,7 +40,7 @@ from ...numerics.codes import FRAME, OK, POINT, REASONS
 from ...numerics.rotations import exp_so3
 from ..ekf_kernels import gated_update, pin_axis_gauge, predict_covariance
 from ..gating import threshold
-from .priors import process_noise
+from .priors import process_rates
 from .update import Innovation, UpdateOptions, general_update
 from .variance import sigma_of
 from .window_fit import FitModel
@@ -89,8 +89,7 @@ class MotionEKF:
         kinematic = active < self._kinematic
         self._kinematic_active = active[kinematic]
         self._kinematic_slots = self._link_slots[kinematic]
-        self._q_rate = np.diag(process_noise(self.layout, self.params, self.cfg, active,
-                                             1.0)).copy()
+        self._q_rate = process_rates(self.layout, self.params, self.cfg, active)
 
     # -- the early window --------------------------------------------------
 

@@ -17,13 +17,13 @@ from ...model.config import FilterConfig
 from ...model.dynamics import MotionLayout, MotionPoint
 from ...model.parameters import ParameterSet
 
-__all__ = ["fit_priors", "initial_covariance", "process_noise"]
+__all__ = ["fit_priors", "initial_variances", "process_rates"]
 
 
-def initial_covariance(layout: MotionLayout, params: ParameterSet, cfg: FilterConfig,
-                       active) -> np.ndarray:
-    """The prior covariance of the motion block and the parameters ``active``
-    (diagonal)."""
+def initial_variances(layout: MotionLayout, params: ParameterSet, cfg: FilterConfig,
+                      active) -> np.ndarray:
+    """The prior variances of the motion block and the parameters ``active``
+    (the prior is uncorrelated)."""
     L = layout
     var = np.zeros(L.dim)
     var[L.phi], var[L.p] = cfg.std_attitude ** 2, cfg.std_position ** 2
@@ -35,15 +35,15 @@ def initial_covariance(layout: MotionLayout, params: ParameterSet, cfg: FilterCo
         for i in range(1, L.degree + 1):
             var[L.b(i)] = cfg.std_translation ** 2
     links = params.prior_std(cfg) ** 2
-    return np.diag(np.concatenate([var, links[active]]))
+    return np.concatenate([var, links[active]])
 
 
-def process_noise(layout: MotionLayout, params: ParameterSet, cfg: FilterConfig, active,
-                  dt: float) -> np.ndarray:
-    """``Q dt`` (diagonal) of the motion block and the parameters ``active``:
-    white accelerations of position, rate and the first translation
-    coefficient, and ``[filter] q_link_*`` random walks of the links (the
-    time offset a constant)."""
+def process_rates(layout: MotionLayout, params: ParameterSet, cfg: FilterConfig,
+                  active) -> np.ndarray:
+    """The diagonal of ``Q`` (``Q dt`` over ``dt``) of the motion block and the
+    parameters ``active``: white accelerations of position, rate and the
+    first translation coefficient, and ``[filter] q_link_*`` random walks of
+    the links (the time offset a constant)."""
     L = layout
     q = np.zeros(L.dim)
     q[L.p] = cfg.q_position
@@ -55,7 +55,7 @@ def process_noise(layout: MotionLayout, params: ParameterSet, cfg: FilterConfig,
     links = params.per_parameter({"theta": angle, "alpha": angle, "a": length, "d": length,
                                   "pose_angle": angle, "pose_length": length,
                                   "time_offset": 0.0})
-    return np.diag(np.concatenate([q, links[active]]) * abs(dt))
+    return np.concatenate([q, links[active]])
 
 
 def fit_priors(layout: MotionLayout, params: ParameterSet, cfg: FilterConfig,
@@ -68,7 +68,7 @@ def fit_priors(layout: MotionLayout, params: ParameterSet, cfg: FilterConfig,
     pose and rates at the start +- std (wide; the data dominate)."""
     L = layout
     cols = np.concatenate([np.arange(L.dim), L.dim + active])
-    prior = np.sqrt(np.diag(initial_covariance(layout, params, cfg, active)))
+    prior = np.sqrt(initial_variances(layout, params, cfg, active))
     offset = np.zeros(cols.size)
     offset[L.dim:] = -e0[active]
     if L.rotating:
