@@ -249,8 +249,14 @@ class MotionEKF:
 
     def _set_variance(self, sums) -> None:
         """An estimated noise's new sums and, when they determine one, its
-        model (:mod:`.variance`)."""
+        model (:mod:`.variance`), with the covariance rescaled to it: ``P``
+        times ``(sigma_new / sigma_old)^2``, exact for the share of ``P``
+        the data determine (a linear model's posterior covariance is
+        proportional to its noise variance), so that every 1-sigma is under
+        the noise now, as the batch posterior of the same frames is."""
         self._variance = sums
         sigma = sigma_of(sums)
         if sigma is not None:
+            if self.P is not None:
+                self.P = self.P * (sigma / self.noise.sigma) ** 2
             self.noise = NoiseModel(sigma, estimated=True)

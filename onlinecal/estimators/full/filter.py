@@ -149,6 +149,8 @@ class FullInformationFilter(MotionEKF):
         self._window = kept
         self.R, self.t = point.R, point.t
         self.x = np.concatenate([point.x, e[self.active]])
+        # the fit's covariance is under the noise it ended at: the estimate's
+        # to window_fit.SIGMA_TOL
         self.P = np.ascontiguousarray(cov)     # the kernels' one compiled layout
         self._fix_axis_gauge()
         self._schedule = self._schedule.fitted(len(kept), capped, np.sqrt(np.diag(self.P)))
