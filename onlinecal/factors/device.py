@@ -32,21 +32,17 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from ..errors import ConfigError
+from ..model.chain import JointChain
 from ..model.config import FilterConfig
 from ..model.devices import DeviceSetup, Measurement
 from ..model.kinematics import RobotModel
 from ..model.parameters import ParameterSet
 from ..numerics.rotations import exp_so3, invert, left_jacobian, skew
 from .base import check_mount, numbers, time_order
+from .device_kernels import DeviceArm, device_rows, rigid
+from .stereo_workspace import kernel_chain
 
 __all__ = ["DeviceFactor"]
-
-
-def _rigid(T) -> bool:
-    """A (4, 4) rigid transform (rotation to 1e-6, last row 0 0 0 1)."""
-    R = T[:3, :3]
-    return bool(np.allclose(R.T @ R, np.eye(3), atol=1e-6) and np.linalg.det(R) > 0
-                and np.array_equal(T[3], [0.0, 0.0, 0.0, 1.0]))
 
 
 def _positive_definite(C) -> bool:
@@ -116,7 +112,7 @@ class DeviceFactor:
         finite = [np.isfinite(v).all() for v in (t, q, z) + (() if cov is None else (cov,))]
         if not all(finite):
             return "non_finite", None
-        if z.shape == (4, 4) and not _rigid(z):
+        if z.shape == (4, 4) and not rigid(z):
             return "non_finite", None
         if cov is not None and not _positive_definite(cov):
             return "non_finite", None
@@ -201,6 +197,42 @@ class DeviceFactor:
         if self.setup.kind == "position":
             return pred, pos
         return pred, np.concatenate([RT @ w, pos], axis=1)
+
+    @cached_property
+    def _arm(self) -> DeviceArm | None:
+        """The compiled rows' constant arguments (:mod:`.device_kernels`), or
+        None for an arm the compiled chain does not describe (a
+        :class:`onlinecal.model.flange_poses.FlangePoseArm`)."""
+        robot = self.setup.robot
+        if not isinstance(robot, RobotModel | JointChain):
+            return None
+        return DeviceArm(kernel_chain(robot), np.array(robot.mount, dtype=float),
+                         np.array(self.setup.in_world, dtype=float),
+                         self.setup.sensor == "flange", self.kind == "pose")
+
+    def rows(self, errors, q, z):
+        """``(r, H)``: the residuals (N, m) of the measurements ``z`` (N, 4, 4)
+        or (N, 3) at joint angles ``q`` (N, n) and their Jacobians (N, m,
+        size) at ``errors``, a (size,) vector or one (N, size) a frame:
+        :meth:`residual` of :meth:`linearise`'s prediction, and its ``H``, in
+        one compiled call (:func:`.device_kernels.device_rows`; numpy for an
+        arm it does not describe)."""
+        arm = self._arm
+        z = np.ascontiguousarray(z, dtype=float)
+        # a new writable array: a read-only one (a broadcast view) is another
+        # argument type to the kernel, compiled or loaded in the step
+        E = np.empty((z.shape[0], np.shape(errors)[-1]))
+        E[:] = errors
+        if arm is not None:
+            return device_rows(*arm, E, np.ascontiguousarray(q, dtype=float),
+                               z.reshape(z.shape[0], -1))
+        r, H = np.empty((z.shape[0], self.meas_dim)), np.empty(z.shape[:1] + (self.meas_dim,
+                                                                              E.shape[1]))
+        for e in np.unique(E, axis=0):
+            idx = np.flatnonzero((E == e).all(axis=1))
+            pred, H[idx] = self.linearise(e, q[idx])
+            r[idx] = self.residual(z[idx], pred)
+        return r, H
 
     def sigmas(self, values: dict) -> np.ndarray:
         """(m,) per-row 1-sigma from ``values`` (group name -> sigma)."""

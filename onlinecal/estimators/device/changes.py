@@ -6,16 +6,30 @@ not the values before earlier changes."""
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
+from scipy.stats import chi2
 
 from ...model.devices import Measurement
-from ..change import WINDOW, best_jump, change_record, jump_statistics
+from ..change import CONFIRM, SEPARATION, WINDOW, Jump, change_record, change_threshold
 from ..contract import StepResult
 from .information import DeviceInformation
+from .kernels import find_jump
 
 __all__ = ["DeviceChanges"]
+
+
+@functools.cache
+def _limit(gate_probability: float, dof: int) -> float:
+    """The gate on what a jump leaves of the frames' whitened squares
+    (:func:`onlinecal.estimators.change.best_jump`'s)."""
+    return float(chi2.ppf(gate_probability, dof))
+
+
+#: the test's threshold on ``l`` (:func:`onlinecal.estimators.change.change_threshold`)
+_threshold = functools.cache(change_threshold)
 
 
 class DeviceChanges(DeviceInformation):
@@ -25,7 +39,10 @@ class DeviceChanges(DeviceInformation):
     def _change_test(self, f: Measurement, r, H):
         """``(jump, x0, frames)`` when the change test fires on the last
         ``WINDOW`` frames (held ones and ``f`` included; ``x0`` the no-change
-        estimate of all of them, ``frames`` how many were tested), else None."""
+        estimate of all of them, ``frames`` how many were tested), else None:
+        :func:`onlinecal.estimators.change.jump_statistics` and
+        :func:`~onlinecal.estimators.change.best_jump` of their whitened rows,
+        compiled (:func:`.kernels.find_jump`)."""
         if self.cfg.change_probability <= 0:
             return None
         tail = [self._terms_of(g, rg, Hg) for g, rg, Hg in
@@ -41,13 +58,18 @@ class DeviceChanges(DeviceInformation):
                 A, rhs = A + w[g] * (Hg.T @ Hg), rhs + w[g] * (Hg.T @ yg)
         P = np.linalg.inv(A)
         x0 = P @ rhs
-        rows = [[(math.sqrt(w[g]) * Hg, math.sqrt(w[g]) * (yg - Hg @ x0)) for g, Hg, yg in terms]
-                for terms in recent]
-        h = jump_statistics([np.vstack([a for a, _ in fr]) for fr in rows],
-                            [np.concatenate([b for _, b in fr]) for fr in rows], P,
-                            candidates=self.active.size)
-        jump = best_jump(h, self.cfg.change_probability, self.cfg.gate_probability)
-        return None if jump is None else (jump, x0, len(recent))
+        blocks = [t for terms in recent for t in terms]
+        weight = np.repeat([math.sqrt(w[g]) for g, _, _ in blocks],
+                           [yg.size for _, _, yg in blocks])
+        candidates = self.active.size
+        found = find_jump(np.concatenate([Hg for _, Hg, _ in blocks]),
+                          np.concatenate([yg for _, _, yg in blocks]), weight,
+                          np.cumsum([0] + [sum(yg.size for _, _, yg in terms)
+                                           for terms in recent]), x0, P, candidates,
+                          _limit(self.cfg.gate_probability, max(weight.size - 1, 1)),
+                          _threshold(self.cfg.change_probability, len(recent) * candidates),
+                          CONFIRM, SEPARATION)
+        return None if found[0] < 0 else (Jump(*found), x0, len(recent))
 
     def _changed(self, f: Measurement, jump, x0, tested: int) -> StepResult:
         """Apply a detected jump (module doc) and report it."""

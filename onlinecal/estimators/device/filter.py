@@ -62,6 +62,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ...factors import device_kernels
 from ...factors.device import DeviceFactor
 from ...model.config import FilterConfig
 from ...model.devices import DeviceSetup, Measurement
@@ -72,6 +73,7 @@ from ..contract import StepResult
 from ..gating import threshold
 from ..identifiability import Identifiability
 from ..work_units import DEVICE_START_UNITS, DEVICE_STEP_UNITS
+from . import kernels
 from .changes import DeviceChanges
 from .fit import DeviceFit, fit_device, fit_pieces, start_sigmas
 
@@ -159,9 +161,10 @@ class DeviceFilter(DeviceChanges):
         self._old_parameters = np.zeros(0, dtype=int)   # and their parameters
         self._next = 0                           # the next frame to relinearise
         self._gated: list[Measurement] = []      # frames failing the gate in a row
-        # the rank test's kernel and the measurement model's loaded now (one
-        # prediction and Jacobian), not in the first fit's step
-        load_kernels(identifiability)
+        # the rank test's kernel, the compiled rows, solve and change search,
+        # and the numpy measurement model's kernels (one prediction and
+        # Jacobian) loaded now, not in a step
+        load_kernels(identifiability, device_kernels, kernels)
         self.factor.linearise(self.e, np.zeros((1, setup.robot.n)))
 
     # -- the calibrator's view ---------------------------------------------
@@ -297,8 +300,7 @@ class DeviceFilter(DeviceChanges):
         self._frames.append(f)
         self._eras.append(None)
         self._terms.append(self._terms_of(f, r, H))
-        self._accumulate(self._terms[-1], 1.0)
-        self._relinearise()
+        self._relinearise(added=self._terms[-1:])
         self._solve()
         return StepResult(nis=nis, dof=r.size)
 

@@ -2,15 +2,16 @@
 frame's linearised measurement kept per noise group, relinearised a few
 frames a step at the estimate, and the MAP estimate and covariance solved
 from it at the current sigmas (with unknown sigmas, a variance-component
-update first)."""
+update first). The frames' rows come from the factor's compiled kernel
+(:meth:`onlinecal.factors.device.DeviceFactor.rows`) and the solve is
+compiled (:mod:`.kernels`)."""
 
 from __future__ import annotations
-
-import math
 
 import numpy as np
 
 from ...model.devices import Measurement
+from .kernels import solve_information
 
 __all__ = ["RELINEARISE", "DeviceInformation"]
 
@@ -31,8 +32,7 @@ class DeviceInformation:
         r, H = self._linearise(frames, eras)
         self._frames, self._eras = frames, eras
         self._terms = [self._terms_of(f, rk, Hk) for f, rk, Hk in zip(frames, r, H)]
-        for terms in self._terms:
-            self._accumulate(terms, 1.0)
+        self._accumulate([], self._terms)
         self._next = 0
         self._solve()
 
@@ -45,24 +45,14 @@ class DeviceInformation:
         z = np.array([f.z for f in frames])
         extra = np.zeros((len(frames), self.meas_dim, self._old.size))
         if eras is None or all(v is None for v in eras):
-            pred, H = self.factor.linearise(self.e, q)
-            return self.factor.residual(z, pred), np.concatenate([H[:, :, self.active], extra], 2)
-        E = np.array([self.e if v is None else
-                      np.where(v < 0, self.e, self._old[np.maximum(v, 0)]) for v in eras])
-        rows, which = np.unique(E, axis=0, return_inverse=True)
-        which = which.ravel()
-        pred, H = [None] * len(frames), [None] * len(frames)
-        for u, e in enumerate(rows):
-            idx = np.flatnonzero(which == u)
-            for i, pi, Hi in zip(idx, *self.factor.linearise(e, q[idx])):
-                pred[i], H[i] = pi, Hi
-                if eras[i] is not None:
-                    held = np.flatnonzero(eras[i] >= 0)
-                    extra[i][:, eras[i][held]] = Hi[:, held]
-                    H[i] = Hi.copy()
-                    H[i][:, held] = 0.0
-        H = np.concatenate([np.array(H)[:, :, self.active], extra], 2)
-        return self.factor.residual(z, np.array(pred)), H
+            r, H = self.factor.rows(self.e, q, z)
+            return r, np.concatenate([H[:, :, self.active], extra], 2)
+        era = np.array([np.full(self.params.size, -1) if v is None else v for v in eras])
+        r, H = self.factor.rows(np.where(era < 0, self.e, self._old[np.maximum(era, 0)]), q, z)
+        i, j = np.nonzero(era >= 0)
+        extra[i, :, era[i, j]] = H[i, :, j]
+        H[i, :, j] = 0.0
+        return r, np.concatenate([H[:, :, self.active], extra], 2)
 
     def _state_vector(self) -> np.ndarray:
         """The estimate as the information's unknowns: the active parameters,
@@ -78,25 +68,37 @@ class DeviceInformation:
             return (("cov", np.linalg.solve(L, H), np.linalg.solve(L, y)),)
         return tuple((g, H[rows], y[rows]) for g, rows in self._rows.items())
 
-    def _accumulate(self, terms, sign: float) -> None:
-        """Add (sign 1) or remove (-1) a frame's terms from the information."""
+    def _accumulate(self, removed, added) -> None:
+        """Remove the terms of the frames ``removed`` from the information and
+        add those of ``added`` (lists of frames' terms), one product per
+        noise group: its rows stacked, the removed ones signed -1."""
+        blocks: dict = {}
+        for sign, frames in ((-1.0, removed), (1.0, added)):
+            for terms in frames:
+                for g, H, y in terms:
+                    blocks.setdefault(g, []).append((sign, H, y))
         info = dict(self.info)             # rebound, never written into (the contract)
-        for g, H, y in terms:
+        for g, parts in blocks.items():
+            sign = np.repeat([s for s, _, _ in parts], [y.size for _, _, y in parts])
+            H = np.concatenate([H for _, H, _ in parts])
+            y = np.concatenate([y for _, _, y in parts])
+            signed = H * sign[:, None]
             L, b, c, m = info[g]
-            info[g] = (L + sign * (H.T @ H), b + sign * (H.T @ y),
-                       c + sign * float(y @ y), m + sign * y.size)
+            info[g] = (L + signed.T @ H, b + signed.T @ y, c + float((sign * y) @ y),
+                       m + float(sign.sum()))
         self.info = info
 
-    def _relinearise(self) -> None:
-        """Relinearise the next ``RELINEARISE`` frames at the estimate."""
+    def _relinearise(self, added=()) -> None:
+        """Relinearise the next ``RELINEARISE`` frames at the estimate, the
+        terms of ``added`` (new frames') joining the information with them."""
         n = len(self._frames)
         picked = [(self._next + i) % n for i in range(min(RELINEARISE, n))]
         frames = [self._frames[k] for k in picked]
         eras = [self._eras[k] for k in picked]
+        removed = [self._terms[k] for k in picked]
         for k, f, r, H in zip(picked, frames, *self._linearise(frames, eras)):
-            self._accumulate(self._terms[k], -1.0)
             self._terms[k] = self._terms_of(f, r, H)
-            self._accumulate(self._terms[k], 1.0)
+        self._accumulate(removed, [self._terms[k] for k in picked] + list(added))
         self._next = (picked[-1] + 1) % n
 
     def _weights(self) -> dict:
@@ -104,24 +106,21 @@ class DeviceInformation:
 
     def _solve(self) -> None:
         """x and P from the information at the current sigmas; with unknown
-        sigmas, one variance-component update first."""
-        for _ in range(2 if self.unknown else 1):
-            w = self._weights()
-            A, rhs = self._normal_equations(w)
-            P = np.linalg.inv(A)
-            P = 0.5 * (P + P.T)
-            x = P @ rhs
-            if not self.unknown:
-                break
-            for g in self.unknown:
-                L, b, c, m = self.info[g]
-                rss = (c - 2 * b @ x + x @ L @ x) * w[g]
-                redundancy = m - w[g] * np.sum(P * L)
-                if redundancy > 0 and rss > 0:
-                    self.sigmas = {**self.sigmas, g: self.sigmas[g] * math.sqrt(rss / redundancy)}
+        sigmas, one variance-component update first (compiled:
+        :func:`.kernels.solve_information`)."""
+        groups = list(self.info)
+        L, b, c, m = (np.array([self.info[g][i] for g in groups], dtype=float) for i in range(4))
+        sigmas = np.array([1.0 if g == "cov" else self.sigmas[g] for g in groups])
+        std = self.prior_std[np.concatenate([self.active, self._old_parameters])]
+        x, P, sigmas = solve_information(L, b, c, m, sigmas,
+                                         np.array([g in self.unknown for g in groups]),
+                                         1.0 / std ** 2)
+        if self.unknown:
+            self.sigmas = {**self.sigmas, **{g: float(s) for g, s in zip(groups, sigmas)
+                                             if g in self.unknown}}
         k = self.active.size
         self.x, self.P, self._old = x[:k], P[:k, :k], x[k:]
-        e = np.zeros(self.params.size)
+        e = np.zeros(self.e.size)
         e[self.active] = x[:k]
         self.e = e
 
