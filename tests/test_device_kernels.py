@@ -159,3 +159,29 @@ def test_compiled_rigid_check_matches_numpy():
     verdicts = [(rigid(T), _reference_rigid(T)) for T in cases]
     assert all(a == b for a, b in verdicts)
     assert {b for _, b in verdicts} == {True, False}
+
+
+def test_rows_of_an_arm_without_a_compiled_chain_are_the_numpy_factors():
+    """A flange-pose arm (no compiled chain) takes numpy's rows, each frame
+    at its own errors (two eras): exactly ``linearise`` and ``residual``
+    frame by frame."""
+    from scipy.spatial.transform import Rotation
+
+    from onlinecal.model.devices import DeviceSetup
+    from onlinecal.model.flange_poses import FlangePoseArm
+    rng = np.random.default_rng(2)
+    mount, world = np.eye(4), np.eye(4)
+    mount[:3, 3], world[:3, 3] = (0.05, 0.0, 0.1), (0.6, -0.5, 0.0)
+    setup = DeviceSetup(robot=FlangePoseArm(mount), kind="pose", sensor="world", in_world=world,
+                        sigma_position=1e-4, sigma_rotation=1e-3)
+    f = DeviceFactor(setup)
+    q = np.hstack([Rotation.random(5, random_state=3).as_rotvec(), rng.normal(0, 0.5, (5, 3))])
+    z = f.predict(np.zeros(f.params.size), q)
+    E = np.zeros((5, f.params.size))
+    E[:2] = rng.normal(0.0, 0.01, f.params.size)
+    r, H = f.rows(E, q, z)
+    for k in range(5):
+        pred, Hk = f.linearise(E[k], q[k:k + 1])
+        assert np.array_equal(r[k], f.residual(z[k:k + 1], pred)[0])
+        assert np.array_equal(H[k], Hk[0])
+    assert np.abs(r[:2]).max() > 1e-4 and np.abs(r[2:]).max() < 1e-12
