@@ -1,125 +1,249 @@
-"""Active pose selection against uniformly random poses, and the cost of a
-suggestion, for a position device on the panda.
+"""Active pose selection against uniformly random feasible poses: how many
+frames the configurations ``Calibrator.suggest`` picks need to carry the
+information random ones carry, and what a suggestion costs.
 
-    python -m benchmarks.active [--seeds 3] [--candidates 2000] [--targets 30 60]
+    python -m benchmarks.active [--setups ARM:RIG ...] [--seeds 3] [--targets 30 60 100]
+        [--candidates K] [--pixel-margin M] [--cost-candidates 2000] [--workers N]
 
-Per seed (:mod:`onlinecal_sim.devices`, ``seed`` = the seed): the random
-baseline measures the scenario's uniformly random configurations; the
-active run starts a fresh ``oc.Calibrator`` and at every frame measures
-the configuration ``Calibrator.suggest(pool, k=1)`` picks from one pool of
-``--candidates`` uniformly random configurations, then steps it. The
-criterion is the Cramér-Rao trace of the identifiable parameters (at the
-truth, under the true noise), each normalised by its prior 1-sigma:
-``sum (crlb_i / prior_i)^2``. For each target N the figure is the number
-of active frames that reaches the trace random frames reach at N.
+A setup is ``ARM:RIG``: ARM ``paper_arm``, ``puma560`` or ``panda``; RIG
+
+- ``stereo``: the arm's demo config (``demos/paper.toml``, ``puma560.toml``,
+  ``panda.toml``): the image-plane stereo rig, the object rotating (Kay's
+  setting), each candidate a configuration aimed at the object's pose of
+  that frame so that every point lies inside both images;
+- ``pixels``: the same with two pixel cameras whose usable view is
+  narrowed to ``1 - --pixel-margin`` of the half image (every marker must
+  stay inside it, which leaves the arm a thinner set of views);
+- ``position``: a position device (:mod:`onlinecal_sim.devices`, 0.1 mm
+  noise, lengths in the arm's unit), candidates uniform in +/-1.2 rad.
+
+Both runs of a seed come from the simulator's ``[scenario] poses``: under
+``"random"`` each frame is one random feasible configuration (the
+scenario's schedule), under ``"active"`` the one the calibrator, stepped
+with every frame so far, picks from ``--candidates`` such configurations
+drawn for that frame (:func:`onlinecal_sim.stream.suggested`; a camera
+setup takes the first candidate until its first fit). The criterion is the
+Cramér-Rao trace of the parameters the random run's calibrator estimates,
+at the truth, each normalised by its prior 1-sigma: ``sum (crlb_i /
+prior_i)^2`` (a camera setup's object motion a nuisance). For each target
+N the figure is the number of active frames that reaches the trace the
+random frames reach at N.
 
 The NEES of the active runs' final estimates (against the truth in the
 estimator's gauge) checks that choosing the poses does not bias them.
-
-Cost: one ``suggest`` over the pool (k=1) on the calibrator after the
-active run, as a multiple of the median steady ``step()`` of that run
-(frames after the first fit).
+Device setups also time one ``suggest`` over ``--cost-candidates``
+configurations on the active run's final calibrator, as a multiple of that
+run's median steady ``step()`` (the frames after the first fit, replayed).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import time
+from dataclasses import dataclass
+from functools import partial
 
 import numpy as np
 
 import onlinecal as oc
+from onlinecal.estimators.batch import BatchProblem, crlb_history
 from onlinecal_sim.devices import DeviceScenario, build_device_world, device_bound
-from onlinecal_sim.study import nees_band
+from onlinecal_sim.scenario import build_world, demo_config
+from onlinecal_sim.stream import stream
+from onlinecal_sim.study import (
+    Executor,
+    add_executor_arguments,
+    nees_band,
+    true_motion_point,
+    truth_for,
+)
+
+ARMS = {"paper_arm": "paper", "puma560": "puma560", "panda": "panda"}
+#: the device scenario's lengths (metres) in the arm's unit
+UNIT = {"paper_arm": 1e3, "puma560": 1e3, "panda": 1.0}
+DEFAULT_SETUPS = tuple(f"{arm}:{rig}" for arm in ARMS for rig in ("stereo", "pixels", "position"))
 
 
-def normalised_trace(world, frames, active, prior_std) -> float:
-    """``sum (crlb_i / prior_i)^2`` over ``active``; inf while the frames
-    cannot determine them."""
-    if len(frames) * world.setup.meas_dim < active.size:
-        return float("inf")
-    try:
-        with np.errstate(invalid="raise"):
-            bound = device_bound(world, frames, active)
-    except (np.linalg.LinAlgError, FloatingPointError):
-        return float("inf")
-    return float(np.sum((bound / prior_std[active]) ** 2))
+@dataclass(frozen=True)
+class Options:
+    targets: tuple
+    candidates: int
+    pixel_margin: float
+    cost_candidates: int
 
 
-def active_run(world, pool, frames_max, rng):
-    """The active frames, the calibrator after them and its step times."""
-    cal = oc.Calibrator(world.setup)
-    frames, steps = [], []
-    for k in range(frames_max):
-        i = cal.suggest(pool, k=1).indices[0]
-        (f,) = world.measurements(pool[i:i + 1], [k * world.setup.sample_interval], rng)
+@dataclass(frozen=True)
+class Run:
+    """One run: its frames, the calibrator after them, the world that made
+    them and (devices) the replayed steps' times."""
+    frames: list
+    cal: oc.Calibrator
+    world: object
+    steps: np.ndarray | None = None
+
+
+def normalised(std: np.ndarray, prior: np.ndarray) -> np.ndarray:
+    """``sum (std_i / prior_i)^2`` over axis 0; inf where a std is not finite."""
+    t = np.sum((std / prior[:, None]) ** 2, axis=0)
+    return np.where(np.isfinite(t), t, np.inf)
+
+
+class CameraCase:
+    """A camera setup: the arm's demo config, stereo or narrowed pixel cameras."""
+
+    def __init__(self, arm: str, rig: str, opts: Options):
+        self.cfg = demo_config(ARMS[arm])
+        changes = dict(samples=max(opts.targets), pose_candidates=opts.candidates)
+        if rig == "pixels":
+            changes.update(pixel_cameras=2, image_margin=opts.pixel_margin)
+        self.scenario = dataclasses.replace(self.cfg.scenario, **changes)
+
+    def run(self, seed: int, poses: str) -> Run:
+        world = build_world(dataclasses.replace(self.scenario, seed=seed, poses=poses))
+        cal = oc.Calibrator(world.setup, self.cfg)
+        return Run(list(stream(world, planner=cal)), cal, world)
+
+    @staticmethod
+    def estimated(cal) -> list:
+        return [n for n, v in cal.latest().link_std.items() if v is not None]
+
+    def traces(self, base: Run, frames, counts) -> np.ndarray:
+        """(len(counts),) the criterion after each count of ``frames``."""
+        names = self.estimated(base.cal)
+        truth = truth_for(base.world, [n for n in base.cal.params.names if n not in names])
+        hist = crlb_history(BatchProblem(base.world.setup, frames),
+                            true_motion_point(base.world), truth.errors, counts)
+        std = np.array([hist[n] if hist[n] is not None else np.full(len(counts), np.nan)
+                        for n in names])
+        prior = dict(zip(base.cal.params.names, base.cal.params.prior_std(base.cal.cfg)))
+        return normalised(std, np.array([prior[n] for n in names]))
+
+    def nees(self, run: Run) -> float:
+        names = self.estimated(run.cal)
+        truth = truth_for(run.world, [n for n in run.cal.params.names if n not in names])
+        est = run.cal.latest()
+        e = np.array([est.link_errors[n] for n in names]) - truth.vector(names)
+        return float(e @ np.linalg.solve(run.cal.link_covariance(names), e))
+
+
+class DeviceCase:
+    """A position device on the arm (lengths scaled to its unit)."""
+
+    def __init__(self, arm: str, rig: str, opts: Options):
+        u = UNIT[arm]
+        self.scenario = DeviceScenario(
+            robot=arm, kind="position", samples=max(opts.targets), sigma_position=1e-4 * u,
+            error_length=1e-3 * u, pose_length=0.01 * u, on_flange=(0.05 * u, 0.01 * u, 0.15 * u),
+            in_world=(0.6 * u, -0.5 * u, 0.0), pose_candidates=opts.candidates)
+
+    def run(self, seed: int, poses: str) -> Run:
+        world = build_device_world(dataclasses.replace(self.scenario, seed=seed, poses=poses))
+        cal, frames, steps = oc.Calibrator(world.setup), world.frames(), []
+        for f in frames:
+            t0 = time.perf_counter()
+            cal.step(f)
+            steps.append(time.perf_counter() - t0)
+        return Run(frames, cal, world, np.array(steps))
+
+    @staticmethod
+    def estimated(cal) -> list:
+        return list(cal.filter.active)
+
+    def traces(self, base: Run, frames, counts) -> np.ndarray:
+        f, world = base.cal.filter, base.world
+        out = []
+        for n in counts:
+            if n * world.setup.meas_dim < f.active.size:
+                out.append(np.full(f.active.size, np.inf))
+                continue
+            try:
+                with np.errstate(invalid="raise"):
+                    out.append(device_bound(world, frames[:n], f.active))
+            except (np.linalg.LinAlgError, FloatingPointError):
+                out.append(np.full(f.active.size, np.inf))
+        return normalised(np.array(out).T, f.prior_std[f.active])
+
+    @staticmethod
+    def nees(run: Run) -> float:
+        f = run.cal.filter
+        e = f.e[f.active] - run.world.gauge_errors[f.active]
+        return float(e @ np.linalg.solve(f.P, e))
+
+    @staticmethod
+    def cost(run: Run, candidates: int, seed: int) -> dict:
+        """One ``suggest`` over ``candidates`` random configurations against the steady step."""
+        s = run.world.scenario
+        pool = np.random.default_rng((seed, 2)).uniform(
+            -s.joint_range, s.joint_range, (candidates, run.world.setup.robot.n))
         t0 = time.perf_counter()
-        cal.step(f)
-        steps.append(time.perf_counter() - t0)
-        frames.append(f)
-    return frames, cal, np.array(steps)
+        run.cal.suggest(pool, k=1)
+        took = time.perf_counter() - t0
+        steady = float(np.median(run.steps[run.cal.filter.identify_after:]))
+        return {"suggest_ms": 1e3 * took, "step_ms": 1e3 * steady, "in_steps": took / steady}
 
 
-def study(seed: int, candidates: int, targets) -> dict:
-    world = build_device_world(DeviceScenario(robot="panda", kind="position",
-                                              samples=max(targets), seed=seed))
-    random_frames = world.frames(0)
-    cal = oc.Calibrator(world.setup)
-    for f in random_frames:
-        cal.step(f)
-    if cal.filter.P is None:
-        raise SystemExit(f"--targets: the largest must reach the first fit (frame "
-                         f"{cal.filter.identify_after})")
-    active = cal.filter.active
-    prior_std = cal.filter.prior_std
-    goal = {N: normalised_trace(world, random_frames[:N], active, prior_std) for N in targets}
-    rng = np.random.default_rng((seed, 1))
-    pool = rng.uniform(-world.scenario.joint_range, world.scenario.joint_range,
-                       (candidates, world.setup.robot.n))
-    frames, act_cal, steps = active_run(world, pool, max(targets), rng)
-    if not np.array_equal(act_cal.filter.active, active):
-        raise RuntimeError("the active and the random run pinned different parameters")
-    trace = [normalised_trace(world, frames[:j], active, prior_std)
-             for j in range(1, len(frames) + 1)]
+def study(opts: Options, task) -> dict:
+    """One seed of one setup: the active frames to each target's trace, the NEES."""
+    setup, seed = task
+    arm, rig = setup.split(":")
+    case = (DeviceCase if rig == "position" else CameraCase)(arm, rig, opts)
+    base, act = case.run(seed, "random"), case.run(seed, "active")
+    if case.estimated(base.cal) != case.estimated(act.cal):
+        raise RuntimeError(f"{setup} seed {seed}: the active and the random run estimate "
+                           "different parameters")
+    goal = dict(zip(opts.targets, case.traces(base, base.frames, opts.targets)))
+    trace = case.traces(base, act.frames, range(1, len(act.frames) + 1))
     reached = {N: next((j + 1 for j, v in enumerate(trace) if v <= goal[N]), None)
-               for N in targets}
-    f = act_cal.filter
-    error = f.e[active] - world.gauge_errors[active]
-    t0 = time.perf_counter()
-    act_cal.suggest(pool, k=1)
-    suggest_s = time.perf_counter() - t0
-    after = steps[act_cal.filter.identify_after:]
-    steady = float(np.median(after)) if after.size else float("nan")   # none: no cost
-    return {"seed": seed, "reached": reached, "goal": goal, "k": active.size,
-            "suggest_ms": 1e3 * suggest_s, "step_ms": 1e3 * steady,
-            "cost_in_steps": suggest_s / steady,
-            "nees": float(error @ np.linalg.solve(f.P, error))}
+               for N in opts.targets}
+    out = {"setup": setup, "seed": seed, "reached": reached, "nees": case.nees(act),
+           "k": len(case.estimated(act.cal))}
+    if rig == "position" and opts.cost_candidates:
+        out["cost"] = case.cost(act, opts.cost_candidates, seed)
+    return out
+
+
+def report(setup: str, rows: list, opts: Options) -> None:
+    """Print one setup's table rows, NEES and (devices) the suggestion's cost."""
+    print(f"{setup}: {rows[0]['k']} estimated parameters, {opts.candidates} candidates a "
+          f"frame, {len(rows)} seeds")
+    for N in opts.targets:
+        got = [r["reached"][N] for r in rows]
+        done = [g for g in got if g is not None]
+        ratio = f"median {np.median(done):.0f}, N / median {N / np.median(done):.2f}" \
+            if len(done) == len(got) else f"not reached by {len(got) - len(done)} seeds"
+        print(f"  random N={N:3d}: active frames {min(done, default=0)}-"
+              f"{max(done, default=0)} ({ratio})")
+    lo, hi = nees_band(len(rows), rows[0]["k"])
+    print(f"  NEES of the active runs' final estimates: mean "
+          f"{np.mean([r['nees'] for r in rows]):.1f}, 95% band [{lo:.1f}, {hi:.1f}]")
+    if "cost" in rows[0]:
+        c = np.array([[r["cost"]["suggest_ms"], r["cost"]["step_ms"], r["cost"]["in_steps"]]
+                      for r in rows])
+        print(f"  suggest over {opts.cost_candidates}: {np.median(c[:, 0]):.1f} ms, steady "
+              f"step {np.median(c[:, 1]):.2f} ms: {np.median(c[:, 2]):.0f} steps (per seed "
+              f"{', '.join(f'{v:.0f}' for v in c[:, 2])})")
 
 
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--setups", nargs="+", default=list(DEFAULT_SETUPS),
+                    choices=DEFAULT_SETUPS, metavar="ARM:RIG")
     ap.add_argument("--seeds", type=int, default=3)
-    ap.add_argument("--candidates", type=int, default=2000)
-    ap.add_argument("--targets", type=int, nargs="+", default=[30, 60])
+    ap.add_argument("--targets", type=int, nargs="+", default=[30, 60, 100])
+    ap.add_argument("--candidates", type=int, default=30,
+                    help="candidate configurations per frame (default 30)")
+    ap.add_argument("--pixel-margin", type=float, default=0.4,
+                    help="pixel setups: the image margin, a fraction of the half image")
+    ap.add_argument("--cost-candidates", type=int, default=2000,
+                    help="device setups: candidates of the timed suggestion (0: none)")
+    add_executor_arguments(ap)
     a = ap.parse_args(argv)
-    rows = [study(s, a.candidates, a.targets) for s in range(a.seeds)]
-    print(f"panda, position device, {rows[0]['k']} identifiable parameters, "
-          f"{a.candidates} candidates, {a.seeds} seeds")
-    for N in a.targets:
-        got = [r["reached"][N] for r in rows]
-        shown = ", ".join("-" if g is None else str(g) for g in got)
-        done = [g for g in got if g is not None]
-        ratio = f"median {np.median(done):.0f}, {N / np.median(done):.2f}x fewer" \
-            if len(done) == len(got) else "not reached by every seed"
-        print(f"  random N={N:3d}: active frames to the same trace {shown} "
-              f"({ratio})")
-    lo, hi = nees_band(a.seeds, rows[0]["k"])
-    print(f"  NEES of the active runs' final estimates: mean "
-          f"{np.mean([r['nees'] for r in rows]):.1f}, 95% band [{lo:.1f}, {hi:.1f}]")
-    cost = np.array([[r["suggest_ms"], r["step_ms"], r["cost_in_steps"]] for r in rows])
-    print(f"  suggest over {a.candidates}: {np.median(cost[:, 0]):.1f} ms, steady step "
-          f"{np.median(cost[:, 1]):.2f} ms: {np.median(cost[:, 2]):.0f} steps "
-          f"(per seed {', '.join(f'{c:.0f}' for c in cost[:, 2])})")
+    opts = Options(tuple(a.targets), a.candidates, a.pixel_margin, a.cost_candidates)
+    tasks = [(s, seed) for s in a.setups for seed in range(a.seeds)]
+    rows = Executor.from_args(a).map(partial(study, opts), tasks)
+    for s in a.setups:
+        report(s, [r for r in rows if r["setup"] == s], opts)
 
 
 if __name__ == "__main__":

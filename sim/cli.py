@@ -33,14 +33,15 @@ __all__ = ["DEFAULT_RRD", "bench_arguments", "register_bench", "register_demo",
 DEFAULT_RRD = "onlinecal-demo.rrd"
 
 
-def write_simulated_log(scenario, out, samples=None, seed=None):
-    """Simulate a scenario and write it as a recorded log with its truth."""
+def write_simulated_log(scenario, out, samples=None, seed=None, filter_cfg=None):
+    """Simulate a scenario and write it as a recorded log with its truth
+    (``filter_cfg``: the planner's, for ``[scenario] poses = "active"``)."""
     import numpy as np
 
     from onlinecal.io.logs import PixelArrays, write_log, write_pixel_log
 
     from .stream import simulate
-    world, t, q, images = simulate(scenario, samples, seed)
+    world, t, q, images = simulate(scenario, samples, seed, filter_cfg)
     changing = (world.truth_names, world.truth_errors(t)) if scenario.changes else None
     if scenario.pixel_cameras:
         # qdot: the joint velocity at the frame, as a tracked log has it (the
@@ -72,13 +73,14 @@ def _copied_urdf(args, out: Path) -> tuple | None:
 
 def _device_changes(config) -> dict:
     """A device scenario's drift and knocks from the config's
-    ``[scenario.drift]`` and ``[[scenario.knock]]`` (None: none)."""
+    ``[scenario.drift]`` and ``[[scenario.knock]]``, and its ``[scenario]
+    poses`` and ``pose_candidates`` (None: none, the defaults)."""
     if config is None:
         return {}
     sc = oc.load_config(config).scenario
     return {"drift_rate": tuple(sc.drift_rate.items()),
             "drift_warmup": tuple(sc.drift_warmup.items()), "warmup_time": sc.warmup_time,
-            "knocks": sc.knocks}
+            "knocks": sc.knocks, "poses": sc.poses, "pose_candidates": sc.pose_candidates}
 
 
 def _run_device(args, out: Path) -> int:
@@ -220,8 +222,12 @@ def _run(args) -> int:
     if args.seed is not None:
         scenario = dataclasses.replace(scenario, seed=args.seed)
     if args.bag:
+        if scenario.poses == "active":
+            raise oc.ConfigError(f"{args.config} [scenario] poses: \"active\" picks single "
+                                 "frames; --bag records a continuous trajectory: drop poses "
+                                 "or --bag")
         return _run_bag(args, scenario, out)
-    world, t = write_simulated_log(scenario, out, args.samples)
+    world, t = write_simulated_log(scenario, out, args.samples, filter_cfg=cfg.filter)
     r = world.setup.robot
     print(f"wrote {out}/: {len(t)} samples over {t[-1] if len(t) else 0:g} s, "
           f"{r.n}-joint arm ({scenario.robot.model}), {world.setup.object_points.shape[0]} "

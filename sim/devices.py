@@ -58,6 +58,11 @@ class DeviceScenario:
     drift_warmup: tuple = ()
     warmup_time: float = 1800.0
     knocks: tuple = ()
+    #: ``[scenario] poses``: "random" (the schedule), or "active": each frame
+    #: the configuration an ``oc.Calibrator`` of the frames so far suggests
+    #: from ``pose_candidates`` of the schedule's random ones
+    poses: str = "random"
+    pose_candidates: int = 30
 
 
 @dataclass(frozen=True, eq=False)
@@ -177,13 +182,37 @@ def _true_errors(s: DeviceScenario, params: ParameterSet, rng) -> np.ndarray:
     return rng.normal(0.0, std)
 
 
-def _schedule(s: DeviceScenario, robot, rng) -> np.ndarray:
-    """Joint configurations uniform in +/- ``joint_range``, within the arm's
-    limits where it has them."""
+def _joint_box(s: DeviceScenario, robot) -> tuple:
+    """``(lower, upper)``: +/- ``joint_range``, within the arm's limits where it has them."""
     n = robot.n
-    lo = np.maximum(-s.joint_range, getattr(robot, "lower", np.full(n, -np.inf)))
-    hi = np.minimum(s.joint_range, getattr(robot, "upper", np.full(n, np.inf)))
-    return rng.uniform(lo, hi, (s.samples, n))
+    return (np.maximum(-s.joint_range, getattr(robot, "lower", np.full(n, -np.inf))),
+            np.minimum(s.joint_range, getattr(robot, "upper", np.full(n, np.inf))))
+
+
+def _schedule(s: DeviceScenario, robot, rng) -> np.ndarray:
+    """Joint configurations uniform in :func:`_joint_box`."""
+    lo, hi = _joint_box(s, robot)
+    return rng.uniform(lo, hi, (s.samples, robot.n))
+
+
+def _active_schedule(world: DeviceWorld, rng) -> np.ndarray:
+    """``poses = "active"``: per frame, ``pose_candidates`` configurations
+    uniform in :func:`_joint_box` and the one a calibrator stepped with the
+    frames before picks (``Calibrator.suggest``). The frames are measured
+    with the noise stream of :meth:`DeviceWorld.frames`, one frame at a
+    time (its draws are per frame), so ``frames()`` gives back the very
+    frames the calibrator chose from."""
+    s, setup = world.scenario, world.setup
+    lo, hi = _joint_box(s, setup.robot)
+    noise = np.random.default_rng(s.seed + 1)
+    cal = oc.Calibrator(setup)
+    q = np.empty((s.samples, setup.robot.n))
+    for k in range(s.samples):
+        pool = rng.uniform(lo, hi, (s.pose_candidates, setup.robot.n))
+        pick = cal.suggest(pool, k=1, limits=(lo, hi)).indices
+        q[k] = pool[pick[0]] if pick.size else pool[0]
+        cal.step(world.measurements(q[k:k + 1], [k * setup.sample_interval], noise)[0])
+    return q
 
 
 def build_device_world(s: DeviceScenario) -> DeviceWorld:
@@ -199,6 +228,9 @@ def build_device_world(s: DeviceScenario) -> DeviceWorld:
                                   "device scenario")
     rng = np.random.default_rng(s.seed)
     errors = _true_errors(s, setup.parameters(), rng)
+    if s.poses == "active":
+        world = DeviceWorld(s, setup, errors, np.zeros((0, setup.robot.n)))
+        return dataclasses.replace(world, q=_active_schedule(world, rng))
     return DeviceWorld(s, setup, errors, _schedule(s, setup.robot, rng))
 
 

@@ -7,11 +7,12 @@ from collections.abc import Iterator
 import numpy as np
 
 import onlinecal as oc
+from onlinecal.model.config import FilterConfig
 
 from .scenario import World, build_world
 from .schedule import aim
 
-__all__ = ["aimed", "noise_free_images", "simulate", "stream"]
+__all__ = ["aimed", "noise_free_images", "simulate", "stream", "suggested"]
 
 
 def noise_free_images(world: World, t: float, q) -> np.ndarray:
@@ -34,14 +35,36 @@ def aimed(world: World, t: float, rng: np.random.Generator) -> np.ndarray:
                joint_range=s.joint_range)
 
 
+def suggested(world: World, t: float, rng: np.random.Generator,
+              planner: oc.Calibrator) -> np.ndarray:
+    """``[scenario] poses = "active"``: of ``pose_candidates`` configurations
+    :func:`aimed` at time t, the one ``planner.suggest`` picks; the first
+    while the planner has no object pose yet (a camera suggestion needs its
+    first fit) or sees no candidate feasible."""
+    pool = np.array([aimed(world, t, rng) for _ in range(world.scenario.pose_candidates)])
+    if planner.motion_point() is None:
+        return pool[0]
+    pick = planner.suggest(pool, k=1).indices
+    return pool[pick[0]] if pick.size else pool[0]
+
+
 def stream(world: World, samples: int | None = None, seed: int | None = None,
-           noise: bool = True, noise_seed: int | None = None) -> Iterator[oc.Sample]:
+           noise: bool = True, noise_seed: int | None = None,
+           planner: oc.Calibrator | None = None) -> Iterator[oc.Sample]:
     """Yield the scenario's frames; the same seed gives bit-identical samples.
 
     The joint schedule and the image noise draw from independent streams of
     one seed, so changing the noise level leaves the schedule unchanged;
     ``noise_seed`` draws other noise on the same schedule (Monte Carlo on a
     fixed schedule). ``noise=False`` yields the noise-free images.
+
+    ``planner`` (optional) is a calibrator the stream steps with every
+    frame before yielding it, so a caller reads the calibration from it
+    instead of stepping the frames again. With ``[scenario] poses =
+    "active"`` the loop is closed: each frame's configuration is the one
+    ``planner`` (None: a fresh ``oc.Calibrator(world.setup)``) picks
+    (:func:`suggested`). The candidates draw from the schedule's stream;
+    the noise stream is the one of ``"random"``.
     """
     s = world.scenario
     seed = s.seed if seed is None else seed
@@ -51,21 +74,31 @@ def stream(world: World, samples: int | None = None, seed: int | None = None,
     schedule_rng, noise_rng = np.random.default_rng(schedule_seq), np.random.default_rng(noise_seq)
     sigma = world.setup.rig.image_sigma
     shape = world.setup.rig.project(world.setup.object_points).shape
+    active = s.poses == "active"
+    if active and planner is None:
+        planner = oc.Calibrator(world.setup)
     for k in range(s.samples if samples is None else samples):
         t = k * s.sample_interval
-        q = aimed(world, t, schedule_rng)
+        q = suggested(world, t, schedule_rng, planner) if active else \
+            aimed(world, t, schedule_rng)
         uv = noise_free_images(world, t, q)
         if noise:
             uv = uv + sigma * noise_rng.standard_normal(shape)
-        yield oc.Sample(t, q, pixels=uv) if world.scenario.pixel_cameras else \
+        frame = oc.Sample(t, q, pixels=uv) if world.scenario.pixel_cameras else \
             oc.Sample(t, q, uv[0], uv[1])
+        if planner is not None:
+            planner.step(frame)
+        yield frame
 
 
-def simulate(scenario, samples: int | None = None, seed: int | None = None):
+def simulate(scenario, samples: int | None = None, seed: int | None = None,
+             filter_cfg: FilterConfig | None = None):
     """Run a whole scenario: ``(world, t, q, images)`` arrays, ``images``
-    (N, C, P, 2) (``Sample.images``: stereo left and right, or the pixels)."""
+    (N, C, P, 2) (``Sample.images``: stereo left and right, or the pixels);
+    ``filter_cfg`` configures the planner of active poses."""
     world = build_world(scenario)
-    frames = list(stream(world, samples, seed))
+    planner = oc.Calibrator(world.setup, filter_cfg) if scenario.poses == "active" else None
+    frames = list(stream(world, samples, seed, planner=planner))
     t = np.array([f.t for f in frames])
     q = np.array([f.q for f in frames])
     return world, t, q, np.array([f.images for f in frames])

@@ -27,6 +27,9 @@ from .tables import Table
 __all__ = ["Config", "FilterConfig", "Scenario", "config_from_dict", "load_config"]
 
 TRANSLATION_PROFILES = ("constant_velocity", "back_and_forth", "none")
+#: ``[scenario] poses``: the schedule's own random configurations, or the
+#: ones a calibrator's ``suggest`` picks from a pool of them
+POSE_CHOICES = ("random", "active")
 _DEG = np.pi / 180
 
 
@@ -87,6 +90,10 @@ class Scenario:
     depth_max: float = 180.0
     image_margin: float = 0.1
     joint_range: float = np.pi
+    # the configurations visited: "random" (the schedule's), or "active"
+    # (per frame, the one Calibrator.suggest picks from pose_candidates of them)
+    poses: str = "random"
+    pose_candidates: int = 30
     # a changing arm ([scenario.drift], [[scenario.knock]]): link and mount
     # errors moving at constant rates (per second), rising to a final change
     # with a first-order time constant (warmup_time, s), and jumps at times
@@ -324,6 +331,8 @@ def _scenario(s: Table) -> Scenario:
     sc = Scenario(samples=s.integer("samples", d.samples, minimum=1),
                   seed=s.integer("seed", d.seed, minimum=0),
                   sample_interval=s.number("sample_interval", d.sample_interval, positive=True),
+                  poses=s.string("poses", d.poses, choices=POSE_CHOICES),
+                  pose_candidates=s.integer("pose_candidates", d.pose_candidates, minimum=1),
                   robot=robot, **tables, **changes)
     s.done()
     return sc

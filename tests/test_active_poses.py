@@ -1,0 +1,121 @@
+"""``[scenario] poses``: under "active" the simulated arm visits the
+configurations ``Calibrator.suggest`` picks (a camera stream, a device
+log); under "random" the schedule is the one without the key, bit for bit;
+a bad value is one line naming the file, the key and the choices."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+from clirun import run_cli
+
+import onlinecal as oc
+from onlinecal.model.config import Scenario
+from onlinecal_sim import devices
+from onlinecal_sim.scenario import build_world
+from onlinecal_sim.stream import aimed, stream
+
+
+@pytest.mark.parametrize("line, message", [
+    ('poses = "best"', r"\[scenario\] poses: 'best' is not one of \['random', 'active'\]"),
+    ("pose_candidates = 0", r"\[scenario\] pose_candidates: must be >= 1"),
+])
+def test_bad_value_names_file_and_key(tmp_path, line, message):
+    path = tmp_path / "bad.toml"
+    path.write_text(f"[scenario]\n{line}\n")
+    with pytest.raises(oc.ConfigError, match=f"^{path}.*{message}"):
+        oc.load_config(path)
+    r = run_cli("simulate", "--config", str(path), "--out", "log", cwd=tmp_path)
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert str(path) in r.stderr and f"[scenario] {line.split()[0]}:" in r.stderr
+
+
+def test_active_bag_is_refused(tmp_path):
+    path = tmp_path / "active.toml"
+    path.write_text('[scenario]\nposes = "active"\n')
+    r = run_cli("simulate", "--config", str(path), "--bag", "--out", "out", cwd=tmp_path)
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert "poses" in r.stderr and not (tmp_path / "out").exists()
+
+
+def _schedule_rng(seed):
+    """The stream's schedule generator (the first of the seed's two streams)."""
+    return np.random.default_rng(np.random.SeedSequence(seed).spawn(2)[0])
+
+
+def test_random_is_the_schedule_bit_for_bit():
+    """Camera stream: "random" gives the frames of a scenario without the
+    key, each configuration the schedule's aimed draw; device log: the
+    uniform draws after the true errors."""
+    s = Scenario(samples=6, seed=2)
+    world = build_world(s)
+    keyless = list(stream(world))
+    frames = list(stream(build_world(dataclasses.replace(s, poses="random"))))
+    rng = _schedule_rng(2)
+    for k, (a, b) in enumerate(zip(keyless, frames)):
+        assert np.array_equal(a.q, b.q) and np.array_equal(a.images, b.images)
+        assert np.array_equal(b.q, aimed(world, k * s.sample_interval, rng))
+    d = devices.DeviceScenario(robot="panda", kind="position", samples=8, seed=5)
+    w = devices.build_device_world(d)
+    rng = np.random.default_rng(5)
+    devices._true_errors(d, w.setup.parameters(), rng)
+    assert np.array_equal(w.q, rng.uniform(-d.joint_range, d.joint_range, (8, 7)))
+
+
+def test_active_camera_stream_visits_the_suggested_configurations():
+    """The paper scenario, the object rotating: before the planner's first
+    fit each frame is the pool's first candidate, after it the one an
+    independent calibrator stepped with the same frames suggests from the
+    same pool; the stream steps the planner with every frame."""
+    s = Scenario(samples=14, seed=1, poses="active", pose_candidates=4)
+    world = build_world(s)
+    planner = oc.Calibrator(world.setup)
+    checker = oc.Calibrator(world.setup)
+    rng = _schedule_rng(1)
+    picked = []
+    for k, frame in enumerate(stream(world, planner=planner)):
+        pool = np.array([aimed(world, k * s.sample_interval, rng) for _ in range(4)])
+        i = 0 if checker.motion_point() is None else checker.suggest(pool).indices[0]
+        assert np.array_equal(frame.q, pool[i])
+        picked.append(i)
+        assert checker.step(frame).accepted
+        assert planner.latest().t == frame.t
+    assert planner.used == 14 and checker.motion_point() is not None
+    assert any(i != 0 for i in picked[checker.filter.identify_after:]), picked
+
+
+def test_active_device_log_visits_the_suggested_configurations():
+    """Position device on the panda: each configuration is the one a
+    calibrator stepped with ``frames()`` so far suggests from the frame's
+    pool, and ``frames()`` are the frames the loop measured (same noise)."""
+    d = devices.DeviceScenario(robot="panda", kind="position", samples=12, seed=3,
+                               poses="active", pose_candidates=20)
+    w = devices.build_device_world(d)
+    rng = np.random.default_rng(3)
+    devices._true_errors(d, w.setup.parameters(), rng)
+    cal = oc.Calibrator(w.setup)
+    frames = w.frames()
+    random_q = devices.build_device_world(dataclasses.replace(d, poses="random")).q
+    for k, f in enumerate(frames):
+        pool = rng.uniform(-d.joint_range, d.joint_range, (20, 7))
+        pick = cal.suggest(pool, k=1)
+        assert np.array_equal(w.q[k], pool[pick.indices[0]]) and np.array_equal(f.q, w.q[k])
+        assert cal.step(f).accepted
+    assert not np.array_equal(w.q, random_q)
+
+
+def test_active_simulate_command_writes_the_log(tmp_path):
+    """``onlinecal simulate`` with ``poses = "active"``: a log of the
+    suggested configurations (its joints differ from the random log's), with
+    its truth."""
+    path = tmp_path / "active.toml"
+    path.write_text('[scenario]\nposes = "active"\npose_candidates = 3\n')
+    for name, config in (("active", str(path)), ("random", None)):
+        args = ["--config", config] if config else []
+        r = run_cli("simulate", *args, "--samples", "13", "--out", name, cwd=tmp_path)
+        assert r.returncode == 0, r.stderr
+    from onlinecal.io.logs import read_log
+    active, random_log = read_log(tmp_path / "active"), read_log(tmp_path / "random")
+    assert active.q.shape == random_log.q.shape and len(active.q) == 13
+    assert np.array_equal(active.q[:1], random_log.q[:1])      # the first candidate
+    assert not np.array_equal(active.q[-1], random_log.q[-1])
