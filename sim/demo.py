@@ -91,8 +91,14 @@ def run_demo(cfg: Config, rrd=None, viewer: str | None = None, samples: int | No
                             true_motion=world.truth()["motion"], every=every)
     used, used_at = [], []
     pinned = est = None
-    for k, s in enumerate(stream(world, samples=total)):
-        est = cal.step(s)
+
+    def picked(k, pool, suggestion):            # [scenario] poses = "active"
+        if recorder is not None and suggestion is not None:
+            recorder.log_suggestion(k, k * scenario.sample_interval, pool, suggestion,
+                                    cal.corrected_robot())
+
+    for k, s in enumerate(stream(world, samples=total, planner=cal, on_pick=picked)):
+        est = cal.latest()                      # the stream stepped cal with s
         if est.accepted:
             used.append(s)
             used_at.append(k)

@@ -35,22 +35,22 @@ def aimed(world: World, t: float, rng: np.random.Generator) -> np.ndarray:
                joint_range=s.joint_range)
 
 
-def suggested(world: World, t: float, rng: np.random.Generator,
-              planner: oc.Calibrator) -> np.ndarray:
-    """``[scenario] poses = "active"``: of ``pose_candidates`` configurations
-    :func:`aimed` at time t, the one ``planner.suggest`` picks; the first
-    while the planner has no object pose yet (a camera suggestion needs its
-    first fit) or sees no candidate feasible."""
+def suggested(world: World, t: float, rng: np.random.Generator, planner: oc.Calibrator):
+    """``[scenario] poses = "active"``: ``(pool, suggestion, q)``: the
+    ``pose_candidates`` configurations :func:`aimed` at time t, the
+    ``planner.suggest`` of them (None while the planner has no object pose
+    yet: a camera suggestion needs its first fit) and the configuration
+    taken, its pick, or the first candidate without one or when none is
+    feasible."""
     pool = np.array([aimed(world, t, rng) for _ in range(world.scenario.pose_candidates)])
-    if planner.motion_point() is None:
-        return pool[0]
-    pick = planner.suggest(pool, k=1).indices
-    return pool[pick[0]] if pick.size else pool[0]
+    pick = None if planner.motion_point() is None else planner.suggest(pool, k=1)
+    return pool, pick, pool[pick.indices[0]] if pick is not None and pick.indices.size \
+        else pool[0]
 
 
 def stream(world: World, samples: int | None = None, seed: int | None = None,
            noise: bool = True, noise_seed: int | None = None,
-           planner: oc.Calibrator | None = None) -> Iterator[oc.Sample]:
+           planner: oc.Calibrator | None = None, on_pick=None) -> Iterator[oc.Sample]:
     """Yield the scenario's frames; the same seed gives bit-identical samples.
 
     The joint schedule and the image noise draw from independent streams of
@@ -63,8 +63,9 @@ def stream(world: World, samples: int | None = None, seed: int | None = None,
     instead of stepping the frames again. With ``[scenario] poses =
     "active"`` the loop is closed: each frame's configuration is the one
     ``planner`` (None: a fresh ``oc.Calibrator(world.setup)``) picks
-    (:func:`suggested`). The candidates draw from the schedule's stream;
-    the noise stream is the one of ``"random"``.
+    (:func:`suggested`), and ``on_pick(k, pool, suggestion)`` (optional)
+    hears of each before frame k is measured. The candidates draw from the
+    schedule's stream; the noise stream is the one of ``"random"``.
     """
     s = world.scenario
     seed = s.seed if seed is None else seed
@@ -79,8 +80,12 @@ def stream(world: World, samples: int | None = None, seed: int | None = None,
         planner = oc.Calibrator(world.setup)
     for k in range(s.samples if samples is None else samples):
         t = k * s.sample_interval
-        q = suggested(world, t, schedule_rng, planner) if active else \
-            aimed(world, t, schedule_rng)
+        if active:
+            pool, pick, q = suggested(world, t, schedule_rng, planner)
+            if on_pick is not None:
+                on_pick(k, pool, pick)
+        else:
+            q = aimed(world, t, schedule_rng)
         uv = noise_free_images(world, t, q)
         if noise:
             uv = uv + sigma * noise_rng.standard_normal(shape)

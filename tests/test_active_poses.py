@@ -119,3 +119,29 @@ def test_active_simulate_command_writes_the_log(tmp_path):
     assert active.q.shape == random_log.q.shape and len(active.q) == 13
     assert np.array_equal(active.q[:1], random_log.q[:1])      # the first candidate
     assert not np.array_equal(active.q[-1], random_log.q[-1])
+
+
+def test_active_demo_records_the_chosen_pose_and_predicted_vs_reached(tmp_path):
+    """``onlinecal demo`` of an active scenario: from the first suggestion
+    (after the first fit) on, every frame's recording holds the candidates'
+    and the chosen tool position, the pick's gain, and per identifiable
+    parameter the reached 1-sigma over the predicted one, within the 10%
+    the prediction promises."""
+    from rrd import read_rrd
+
+    from onlinecal_sim.demo import run_demo
+    cfg = oc.Config(scenario=Scenario(samples=16, seed=1, poses="active", pose_candidates=3))
+    r = run_demo(cfg, rrd=tmp_path / "a.rrd")
+    rec = read_rrd(tmp_path / "a.rrd")
+    picks = sorted(rec["/active/gain"]["samples"])
+    assert picks == list(range(picks[0], 16)) and len(picks) >= 3
+    assert picks[0] >= r.calibrator.filter.identify_after      # the first fit's window
+    for path in ("/world/active/candidates", "/world/active/chosen"):
+        assert sorted(rec[path]["samples"]) == picks, path
+    names = [n for n, ident in r.estimate.identifiable.items() if ident]
+    ratios = {n: rec[f"/active/ratio/{n}"] for n in names}
+    for n, e in ratios.items():
+        assert sorted(e["samples"]) == picks, n
+        values = np.ravel(e["values"])
+        assert np.all(np.abs(values - 1) < 0.10), (n, values)
+    assert any(np.ptp(np.ravel(e["values"])) > 0 for e in ratios.values())

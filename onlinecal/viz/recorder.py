@@ -19,6 +19,12 @@ What is logged, on the timelines ``sample`` (frame index) and ``time``
   its cameras as pinhole frusta, the feature points triangulated from the
   images of a ``[stereo]`` rig (measured) and those of the motion estimate
   (predicted), and the estimated object centroid's trajectory.
+* active poses (:meth:`RunRecorder.log_suggestion`, each frame a
+  ``Calibrator.suggest`` pick): ``world/active/candidates`` and
+  ``world/active/chosen``, the candidates' tool positions and the chosen
+  one's (corrected kinematics); ``active/gain`` (nats) of the pick; and
+  ``active/ratio/<name>``, the 1-sigma the frame reached over the one the
+  pick predicted for it (1: the prediction held).
 
 Cost: every row is buffered and sent in columns (``rr.send_columns``) every
 ``flush_every`` recorded frames (a single frame's rows, as a paced live
@@ -71,6 +77,7 @@ PALETTE = ((31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 1
            (140, 86, 75), (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207))
 BOUND_COLOUR = (0, 0, 0)
 MEASURED, PREDICTED, ARM = (255, 140, 0), (30, 110, 255), (120, 120, 120)
+CHOSEN = (220, 20, 60)
 TRAJECTORY_POINTS = 256     # the centroid path is re-sent subsampled to this many points
 VIEWER_PORT = 9876
 
@@ -137,7 +144,8 @@ def run_layout(views3d: list, plots: list, below: list) -> rrb.Blueprint:
 
 def blueprint(with_truth: bool = True, ranges: Mapping[str, tuple] | None = None,
               depth: float | None = None, scene: tuple | None = None,
-              groups: tuple = PARAMETER_GROUPS, time_offset: bool = False) -> rrb.Blueprint:
+              groups: tuple = PARAMETER_GROUPS, time_offset: bool = False,
+              active: bool = False) -> rrb.Blueprint:
     """The layout of a camera log (:func:`run_layout`): the 3-D scene, a
     close-up of the object and NIS on the left, the link-parameter plots
     and the motion on the right.
@@ -147,7 +155,8 @@ def blueprint(with_truth: bool = True, ranges: Mapping[str, tuple] | None = None
     ``scene``: (centre, size) of the 3-D scene in the base frame, to aim the
     overview at it; ``groups``: the parameter plots (the mount's join the
     links' when it is estimated); ``time_offset``: a plot of the estimated
-    camera-to-joint time offset joins the motion's."""
+    camera-to-joint time offset joins the motion's; ``active``: so do the
+    active poses' gain and reached / predicted 1-sigma."""
     corner = rrb.PlotLegend(corner="RightTop")
     motion = [rrb.TimeSeriesView(origin="motion/omega", name="ω [deg/s] estimate, truth",
                                  plot_legend=corner),
@@ -158,6 +167,12 @@ def blueprint(with_truth: bool = True, ranges: Mapping[str, tuple] | None = None
         motion.append(rrb.TimeSeriesView(origin="time_offset",
                                          name="time offset [ms] estimate, ±2σ",
                                          plot_legend=rrb.PlotLegend(visible=False)))
+    if active:
+        motion += [rrb.TimeSeriesView(origin="active/gain", name="pick's gain [nats]",
+                                      plot_legend=rrb.PlotLegend(visible=False)),
+                   rrb.TimeSeriesView(origin="active/ratio",
+                                      name="1-sigma reached / predicted by the pick",
+                                      plot_legend=corner)]
     closeup = rrb.Spatial3DView(
         origin="world/rig", contents=["world/rig/**", "world/object/**"],
         name="object: measured (orange), predicted (blue)",
@@ -331,6 +346,8 @@ class RunRecorder:
         self._stage = None
         self._pending = 0
         self._nis_band: dict[int, tuple[float, float]] = {}
+        self._predicted: tuple[int, Mapping] | None = None     # (frame, name -> 1-sigma)
+        self._active = False                # the active poses' plots in the layout
         self.logged = 0
         marker = rr.SeriesPoints(names=["stage switch"], colors=[BOUND_COLOUR],
                                  markers=["diamond"], marker_sizes=[6.0])
@@ -425,12 +442,47 @@ class RunRecorder:
         self._put("world/arm", k, t, [F[:, :3, 3]], _strips)
         self._put("world/arm/joints", k, t, F[1:-1, :3, 3], _points)
 
+    def log_suggestion(self, k: int, t: float, candidates, suggestion, robot) -> None:
+        """The ``suggestion`` (``Calibrator.suggest`` over the joint
+        configurations ``candidates`` (K, n)) that chose frame ``k`` (time
+        ``t``): the candidates' and the pick's tool positions through
+        ``robot``, its gain, and its predicted 1-sigma, which :meth:`step`
+        of frame ``k`` divides the reached 1-sigma by."""
+        if k % self.every or not suggestion.indices.size:
+            return
+        if not self._active:                # the active plots join the layout
+            self._active = True
+            self._style("world/active/candidates", lambda: rr.Points3D.from_fields(
+                colors=[ARM], radii=[0.005 * robot.reach()]))
+            self._style("world/active/chosen", lambda: rr.Points3D.from_fields(
+                colors=[CHOSEN], radii=[0.015 * robot.reach()]))
+            self._style("active/gain", partial(_series_style, ["gain"], CHOSEN, 2.0))
+            self.rec.send_blueprint(self._blueprint(False))
+        tool = robot.fk(np.asarray(candidates, float))[:, :3, 3]
+        self._put("world/active/candidates", k, t, tool, _points)
+        self._put("world/active/chosen", k, t, tool[suggestion.indices[:1]], _points)
+        self._put("active/gain", k, t, float(suggestion.gain[0]))
+        self._predicted = (k, suggestion.predicted_std)
+
+    def _reached(self, k, t, est) -> None:
+        """``active/ratio/<name>``: frame k's 1-sigma over its pick's prediction."""
+        if self._predicted is None or self._predicted[0] != k or not est.accepted:
+            return
+        for name, predicted in self._predicted[1].items():
+            reached = est.link_std.get(name)
+            if reached is None or name not in self._colour:
+                continue
+            path = f"active/ratio/{name}"
+            self._style(path, partial(_series_style, [name], self._colour[name], 1.5))
+            self._put(path, k, t, reached / predicted)
+
     def step(self, k: int, sample, est, cal) -> None:
         """Record frame ``k`` (its sample, the calibrator's estimate after it,
         the calibrator) unless decimated away."""
         if k % self.every:
             return
         t = float(sample.t)
+        self._reached(k, t, est)
         if est.stage != self._stage:
             if self._stage is not None:
                 for g in self._shown:
@@ -519,12 +571,12 @@ class Recorder(RunRecorder):
     def _blueprint(self, final: bool) -> rrb.Blueprint:
         if not final:
             return blueprint(self.truth is not None, groups=self._shown,
-                             time_offset=self._time_offset)
+                             time_offset=self._time_offset, active=self._active)
         scene = None
         if self._centroids:     # between the base and the object, sized by the arm
             scene = (0.5 * self._centroids[-1][2], 0.4 * self.setup.robot.reach())
         return blueprint(self.truth is not None, self.ranges(), self._depth, scene,
-                         self._shown, self._time_offset)
+                         self._shown, self._time_offset, self._active)
 
     # -- what is logged -------------------------------------------------------
 
