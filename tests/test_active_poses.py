@@ -145,3 +145,17 @@ def test_active_demo_records_the_chosen_pose_and_predicted_vs_reached(tmp_path):
         values = np.ravel(e["values"])
         assert np.all(np.abs(values - 1) < 0.10), (n, values)
     assert any(np.ptp(np.ravel(e["values"])) > 0 for e in ratios.values())
+
+
+def test_device_simulate_command_takes_the_poses_of_the_config(tmp_path):
+    """``onlinecal simulate --measurement position --config FILE``: the
+    log's joints are the active device world's."""
+    path = tmp_path / "active.toml"
+    path.write_text('[scenario]\nposes = "active"\npose_candidates = 5\n')
+    r = run_cli("simulate", "--measurement", "position", "--config", str(path), "--samples",
+                "12", "--out", "log", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    from onlinecal.io.logs import read_log
+    want = devices.build_device_world(devices.DeviceScenario(
+        kind="position", samples=12, poses="active", pose_candidates=5)).q
+    assert np.array_equal(read_log(tmp_path / "log").q, want)
