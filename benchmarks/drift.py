@@ -34,12 +34,15 @@ import time
 import numpy as np
 
 import onlinecal as oc
-from onlinecal.model.config import config_from_dict
-from onlinecal_sim import build_world, stream
+from onlinecal_sim import build_world, demo_config, stream
 from onlinecal_sim.devices import DeviceScenario, build_device_world
 
 JOINTS = ("theta2", "theta3", "theta4", "theta5", "theta6")
 AT, AFTER = 60, 20
+#: the full estimator's study: the knocked offsets, the knock's frame (and
+#: second: sample interval 1 s) and the run's length
+FULL_JOINTS = {"paper": ("theta2", "theta3"), "puma560": ("theta2", "theta3", "theta4", "theta5")}
+FULL_AT, FULL_SAMPLES = 120, 200
 
 
 def scenario(kind: str, **fields) -> DeviceScenario:
@@ -110,21 +113,56 @@ def step_latency(kind: str) -> None:
               f"p99 {np.quantile(ms, 0.99):.2f} ms")
 
 
-def full_knock(size: float) -> None:
-    """Print what the full estimator does after a knock (module doc)."""
-    cfg = config_from_dict({"scenario": {"samples": 200, "knock": [
-        {"at": 120.0, "parameter": "theta2", "size": size}]}})
+def full_knock_run(seed: int, parameter: str, size: float, arm: str = "paper",
+                   pixels: int = 0) -> dict:
+    """One knocked run of the full estimator (module doc): the first change
+    after the knock, the changes before it, the frames rejected after it,
+    and the knocked parameter's final estimate against the moving truth."""
+    cfg = demo_config(arm)
+    cfg = dataclasses.replace(cfg, scenario=dataclasses.replace(
+        cfg.scenario, samples=FULL_SAMPLES, seed=seed, pixel_cameras=pixels,
+        knocks=((float(FULL_AT), parameter, size),)))
     world = build_world(cfg.scenario)
     cal = oc.Calibrator(world.setup, cfg)
     steps = [cal.step(s) for s in stream(world)]
-    after = steps[120:]
-    rejected = sum(not est.accepted for est in after)
-    health = sorted({est.health for est in after})
-    truth = world.truth_errors([0.0, 199.0])[:, world.truth_names.index("theta2")]
-    est = steps[-1]
-    print(f"full, stereo: knock on theta2 at frame 120 of 200: {rejected}/{len(after)} frames "
-          f"after it rejected, health {health}; theta2 {est.link_errors['theta2']:.5f} +- "
-          f"{est.link_std['theta2']:.5f}, true {truth[0]:.5f} before, {truth[1]:.5f} after")
+    truth = world.truth_errors([float(FULL_SAMPLES - 1)])[0, world.truth_names.index(parameter)]
+    final = steps[-1]
+    out = {"before": sum(c["frame"] < FULL_AT for c in cal.changes),
+           "after": len(cal.changes), "rejected": sum(not e.accepted for e in steps[FULL_AT:]),
+           "final_z": (final.link_errors[parameter] - truth) / final.link_std[parameter]}
+    first = next((i for i, e in enumerate(steps[FULL_AT:]) if e.health == "changed"), None)
+    if first is not None:
+        c = steps[FULL_AT + first].change
+        named = c["parameters"] == [parameter]
+        out.update(delay=first, named=named, frame=c["frame"],
+                   size_z=(c["size"][parameter] - size) / c["std"][parameter] if named
+                   else np.nan, std=c["std"][c["parameters"][0]])
+    out["after"] -= out["before"]
+    return out
+
+
+def full_knocks(seeds: int, size: float, arm: str = "paper", pixels: int = 0) -> None:
+    """Print the full estimator's knock study (module doc)."""
+    t0 = time.perf_counter()
+    joints = FULL_JOINTS[arm]
+    runs = [full_knock_run(s, joints[s % len(joints)], size, arm, pixels) for s in range(seeds)]
+    found = [r for r in runs if "delay" in r and r["delay"] < 10]
+    named = [r for r in found if r["named"]]
+    z = [r["size_z"] for r in named]
+    sensor = f"pixels ({pixels} camera{'s' * (pixels > 1)})" if pixels else "stereo"
+    print(f"full, {arm}, {sensor}: knock {np.degrees(size):g} deg at frame {FULL_AT} of "
+          f"{FULL_SAMPLES}, {seeds} seeds ({time.perf_counter() - t0:.0f} s):")
+    print(f"  detected within 10 frames {len(found)}/{seeds} (delays "
+          f"{sorted(r['delay'] for r in found)}), right joint named {len(named)}/{seeds}, "
+          f"jump within 2 sigma {sum(abs(v) < 2 for v in z)}/{len(named)} (RMS z "
+          f"{np.sqrt(np.mean(np.square(z))) if z else np.nan:.2f}, median 1-sigma "
+          f"{np.degrees(np.median([r['std'] for r in named])) if named else np.nan:.4f} deg)")
+    print(f"  changes before the knock {sum(r['before'] for r in runs)}, further changes "
+          f"after it {sum(max(r['after'] - 1, 0) for r in runs)}; frames rejected after it "
+          f"{sum(r['rejected'] for r in runs)}/{seeds * (FULL_SAMPLES - FULL_AT)}; final "
+          f"estimate within 2 sigma of the moving truth "
+          f"{sum(abs(r['final_z']) < 2 for r in runs)}/{seeds} (RMS z "
+          f"{np.sqrt(np.mean([r['final_z'] ** 2 for r in runs])):.2f})")
 
 
 def report_knocks(args) -> None:
@@ -148,10 +186,17 @@ def main(argv=None) -> int:
     p.add_argument("--steady-runs", type=int, default=50)
     p.add_argument("--steady-frames", type=int, default=10000)
     p.add_argument("--latency", action="store_true")
-    p.add_argument("--full", action="store_true")
+    p.add_argument("--full", type=int, default=0, metavar="SEEDS",
+                   help="the full estimator's knock study on the stereo scenario")
+    p.add_argument("--arm", choices=tuple(FULL_JOINTS), default="paper",
+                   help="the arm of --full")
+    p.add_argument("--pixels", type=int, default=0, metavar="SEEDS",
+                   help="the same on the two-camera pixel scenario (paper arm)")
     args = p.parse_args(argv)
     if args.full:
-        full_knock(np.radians(args.size_deg))
+        full_knocks(args.full, np.radians(args.size_deg), args.arm)
+    if args.pixels:
+        full_knocks(args.pixels, np.radians(args.size_deg), pixels=2)
     if args.latency:
         step_latency(args.kind)
     if args.seeds:

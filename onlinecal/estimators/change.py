@@ -44,7 +44,7 @@ import numpy as np
 from scipy.stats import chi2
 
 __all__ = ["CONFIRM", "SEPARATION", "WINDOW", "Hypotheses", "Jump", "best_jump", "change_record",
-           "change_threshold", "jump_statistics"]
+           "change_threshold", "hypotheses", "jump_statistics"]
 
 #: onsets searched: the jump starts within the last WINDOW frames
 WINDOW = 10
@@ -96,13 +96,26 @@ def jump_statistics(A: list, r: list, P: np.ndarray, candidates: int | None = No
     G = G[:, :candidates]
     diag = np.diagonal(M[:, :candidates], axis1=1, axis2=2)
     C = diag - np.sum(PM * M, axis=1)           # (M P M)_jj, M and P symmetric
-    seen = C > 1e-9 * np.maximum(diag, 1e-300)
+    return hypotheses(G, C, diag, np.diagonal(PM[:, :candidates], axis1=1, axis2=2),
+                      squares, sum(ri.size for ri in r))
+
+
+def hypotheses(G, C, raw, absorbed, squares: float, rows: int) -> Hypotheses:
+    """The hypotheses from their sums, each (W, k) over onsets (oldest
+    first) by parameters: ``G`` and ``C`` (module doc), ``raw`` the
+    parameter's own information in the same frames (``M_jj``: a jump whose
+    ``C`` is below ``1e-9 raw`` is one the estimate absorbs, not seen) and
+    ``absorbed`` the share of a jump the no-change estimate of the
+    parameter took up (``(P M)_jj``); ``squares`` and ``rows`` the frames'
+    whitened squares and rows. Every form of the test (the fit of every
+    frame above, the filter's innovations in
+    :mod:`onlinecal.estimators.full.changes`) ends here."""
+    seen = C > 1e-9 * np.maximum(raw, 1e-300)
     C = np.where(seen, C, 1.0)
     d = np.where(seen, G / C, 0.0)
     l = np.where(seen, G ** 2 / C, 0.0)
-    return Hypotheses(l, d, np.where(seen, 1.0 / np.sqrt(C), np.inf),
-                      -np.diagonal(PM[:, :candidates], axis1=1, axis2=2) * d,
-                      squares - l, sum(ri.size for ri in r), np.arange(len(A), 0, -1))
+    return Hypotheses(l, d, np.where(seen, 1.0 / np.sqrt(C), np.inf), -absorbed * d,
+                      squares - l, rows, np.arange(G.shape[0], 0, -1))
 
 
 class Jump(NamedTuple):

@@ -184,6 +184,7 @@ class MotionEKF:
             # compiled: no floating-point trap; the calibrator rejects the frame
             raise FloatingPointError("the motion propagation overflowed")
         self.R, self.x = R, np.concatenate([xm, self.x[L.dim:]])
+        self._transition = Fm               # the motion block's, for the change test
         self.P = predict_covariance(self.P, Fm, self._q_rate * abs(dt))    # Q dt, diagonal
         self.t = t
 
@@ -208,6 +209,7 @@ class MotionEKF:
         the general path (:func:`.update.general_update`: iterations,
         dropping a point beyond its gate) computes the same."""
         y, H, seen, fault = self._measure(self.R, self.x, s, self._fit_model.every_point)
+        self._innovation = (y, H, seen)     # at the predicted state, for the change test
         if not self.factor.enough(seen, y):
             return "too_few_points"
         if fault:

@@ -35,7 +35,7 @@ from ..work_units import (
     UPDATE_UNITS,
 )
 from . import initialisation, window_fit
-from .core import MotionEKF
+from .changes import FullChanges
 from .initialisation import initial_motion, screen_at_robust_noise
 from .priors import fit_priors
 from .schedule import WindowSchedule
@@ -44,7 +44,7 @@ from .window_fit import WindowFit, fit_from_record, fit_record
 __all__ = ["FullInformationFilter"]
 
 
-class FullInformationFilter(MotionEKF):
+class FullInformationFilter(FullChanges):
     """The EKF over motion + link errors (:class:`.core.MotionEKF`) with its
     early window, fed one frame at a time (see module doc). ``factor`` is
     the sensor's (:mod:`onlinecal.factors`: stereo points or pixel
@@ -171,7 +171,10 @@ class FullInformationFilter(MotionEKF):
         fit of the window is still under way (its work deferred to later
         steps: this step's estimate is the filter's without it)."""
         late = self.late_rejected
-        return StepResult.of(self._consume(s), self.points_dropped, self.late_rejected - late,
+        out = self._consume(s)
+        if isinstance(out, StepResult):          # from the change test (.changes)
+            return out
+        return StepResult.of(out, self.points_dropped, self.late_rejected - late,
                              self._fitting is not None)
 
     def _consume(self, s: Sample):
@@ -201,8 +204,12 @@ class FullInformationFilter(MotionEKF):
         if self.x is None:
             return self._buffer(s)
         spent = self._update_units()
+        before = self.R, self.x, self.P, self.t
         self.predict(s.t)
+        prior = self.R, self.x, self.P
         out = self.update(s)
+        if self._tests_changes():
+            return self._test_change(s, out, before, prior)
         waits = bool(self._window) and (
             out == "outlier_frame" or (not isinstance(out, str) and self.points_dropped > 0))
         if waits:
@@ -286,6 +293,7 @@ class FullInformationFilter(MotionEKF):
             "poses": np.array(self._poses).reshape(-1, 4, 4),
             "identifiability": None if ident is None else ident.plain(),
             "window": self.factor.window_record(self._window, self.params.time_offset),
+            "change_test": self.change_state(),
         }
 
     def load_state(self, st: dict) -> None:
@@ -303,3 +311,4 @@ class FullInformationFilter(MotionEKF):
         ident = st["identifiability"]
         self.identifiability = None if ident is None else Identifiability.from_plain(ident)
         self._window = self.factor.window_frames(st["window"])
+        self.load_change_state(st["change_test"])
