@@ -1,10 +1,10 @@
-"""Knocks on a device log: how often the change test finds a jump of one
-joint offset, names the joint and sizes the jump, and how often it fires
-on a steady arm.
+"""Knocks: how often the change test finds a jump of one joint offset,
+names the joint and sizes the jump, and how often it fires on a steady
+arm; on device logs and through the full estimator.
 
     python -m benchmarks.drift [--seeds 50] [--size-deg 0.2] [--kind pose|position]
                                [--steady-runs 50] [--steady-frames 10000] [--latency]
-                               [--full]
+                               [--full SEEDS [--arm paper|puma560]] [--pixels SEEDS]
 
 Knock study: per seed a panda with a pose sensor on its flange (or a
 position sensor in the world, ``--kind position``)
@@ -18,11 +18,18 @@ estimator's gauge) within 2 sigma. Steady study: ``--steady-runs`` arms
 of ``--steady-frames`` frames without a change, the alarms counted
 against the bound ``frames x change_probability``. ``--latency``: the
 median and 99th percentile of a step's time (frames 100 to 300 of a steady
-arm), with the change test and without (``change_probability = 0``), each
-twice, alternating. ``--full``: the full estimator on the stereo paper
-scenario with the same knock on ``theta2`` at frame 120 of 200 (it has no
-change test): its frames rejected and its health after the knock, and its
-``theta2`` against the truth.
+arm; with ``--full`` the full estimator on the stereo paper scenario),
+with the change test and without (``change_probability = 0``), each
+twice, alternating.
+
+``--full SEEDS``: the full estimator on the stereo scenario of ``--arm``
+(the paper arm: ``theta2`` and ``theta3`` knocked in turn, the only
+offsets it estimates; puma560: ``theta2`` .. ``theta5``), the seed
+drawing the arm's errors, the motion and the noise, a knock at frame 120
+of 200 (its early window closes near frame 50). Reported as for the
+device, with the changes declared before the knock and the frames
+rejected after it. ``--pixels SEEDS``: the same on the paper arm seen by
+two pixel cameras (``[scenario.pixels] cameras = 2``).
 """
 
 from __future__ import annotations
@@ -96,12 +103,10 @@ def knock_study(seeds: int, size: float, kind: str) -> dict:
             "rms_final_z": float(np.sqrt(np.mean([r["final_z"] ** 2 for r in runs])))}
 
 
-def step_latency(kind: str) -> None:
+def step_latency(setup, frames, label: str) -> None:
     """Print the step times with the change test and without (module doc)."""
-    world = build_device_world(scenario(kind, samples=300, seed=5))
-    frames = world.frames()
     for probability in (0.0, 1e-4, 0.0, 1e-4):
-        cal = oc.Calibrator(world.setup, dataclasses.replace(
+        cal = oc.Calibrator(setup, dataclasses.replace(
             oc.Config().filter, change_probability=probability))
         times = []
         for f in frames:
@@ -109,8 +114,19 @@ def step_latency(kind: str) -> None:
             cal.step(f)
             times.append(time.perf_counter() - t0)
         ms = 1e3 * np.array(times[100:])
-        print(f"step, change_probability {probability:g}: median {np.median(ms):.2f} ms, "
-              f"p99 {np.quantile(ms, 0.99):.2f} ms")
+        print(f"{label} step, change_probability {probability:g}: median "
+              f"{np.median(ms):.2f} ms, p99 {np.quantile(ms, 0.99):.2f} ms")
+
+
+def latency_runs(kind: str, full: bool):
+    """``(setup, frames, label)`` of the timed run: a steady device arm of
+    ``kind``, or (``full``) the stereo paper scenario, 300 frames each."""
+    if full:
+        cfg = demo_config("paper")
+        world = build_world(dataclasses.replace(cfg.scenario, samples=300, seed=5))
+        return world.setup, list(stream(world)), "full, stereo paper"
+    world = build_device_world(scenario(kind, samples=300, seed=5))
+    return world.setup, world.frames(), f"device, {kind}"
 
 
 def full_knock_run(seed: int, parameter: str, size: float, arm: str = "paper",
@@ -145,7 +161,13 @@ def full_knocks(seeds: int, size: float, arm: str = "paper", pixels: int = 0) ->
     """Print the full estimator's knock study (module doc)."""
     t0 = time.perf_counter()
     joints = FULL_JOINTS[arm]
-    runs = [full_knock_run(s, joints[s % len(joints)], size, arm, pixels) for s in range(seeds)]
+    runs = []
+    for seed in range(seeds):
+        runs.append(full_knock_run(seed, joints[seed % len(joints)], size, arm, pixels))
+        r = runs[-1]
+        print(f"  seed {seed} {joints[seed % len(joints)]}: delay {r.get('delay')}, named "
+              f"{r.get('named')}, jump z {r.get('size_z', np.nan):.2f}, final z "
+              f"{r['final_z']:.2f}", flush=True)
     found = [r for r in runs if "delay" in r and r["delay"] < 10]
     named = [r for r in found if r["named"]]
     z = [r["size_z"] for r in named]
@@ -198,7 +220,7 @@ def main(argv=None) -> int:
     if args.pixels:
         full_knocks(args.pixels, np.radians(args.size_deg), pixels=2)
     if args.latency:
-        step_latency(args.kind)
+        step_latency(*latency_runs(args.kind, bool(args.full)))
     if args.seeds:
         report_knocks(args)
     if args.steady_runs:

@@ -14,7 +14,10 @@ maximum-likelihood size and twice the log likelihood ratio are::
 
 (the signature of the jump through the filter: ``M P M`` is what the fit,
 having absorbed the changed frames, takes of it). Without a change each
-``l`` is chi-square with one degree of freedom.
+``l`` is chi-square with one degree of freedom. A filter gets the same
+sums from its innovations, the jump's signature carried through its error
+dynamics (:mod:`onlinecal.estimators.full.changes`): :func:`hypotheses`
+takes the sums of either form, and one rule decides.
 
 The rule: a change is declared when
 

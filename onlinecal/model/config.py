@@ -129,8 +129,8 @@ class FilterConfig:
     gate_probability: float = 0.9999       # chi-square gate of point and frame innovations
     health_window: int = 20                # frames in the NIS consistency monitor
     recover: bool = False                  # restore the last healthy state when inconsistent
-    # false-alarm probability per frame of the change test (device filter;
-    # onlinecal.estimators.change); 0: no test
+    # false-alarm probability per frame of the change test (device and full
+    # estimators; onlinecal.estimators.change); 0: no test
     change_probability: float = 1e-4
     # initial standard deviations; a length left None follows the arm
     # (onlinecal.model.parameters.length_prior of its reach)

@@ -27,7 +27,10 @@ A frame the gate rejects is evidence too (a knock looks like outliers at
 first): its innovation at the predicted state joins the sums, and the
 state is the one before the frame, as for any rejected frame (the step is
 ``held``: the calibrator keeps the test's sums and does not undo it; the
-error responses stay at the state's time). A fired test moves the state
+error responses stay at the state's time). Its innovation shares the
+state's error with the next frames' (which a used frame's update would
+have taken out), a correlation small beside the image noise once the
+filter has converged; its terms are added as if independent. A fired test moves the state
 by the jump's response and widens its covariance by the jump's 1-sigma
 (``x += Phi e_j d``, ``P += Phi e_j e_j^T Phi^T std^2``: the linear
 filter's exact answer, the estimation error being orthogonal to the
@@ -123,7 +126,8 @@ class FullChanges(MotionEKF):
     def _test_change(self, s: Sample, out, before: tuple, prior: tuple) -> StepResult:
         """The frame's outcome ``out`` of :meth:`update` with the change test
         (module doc): ``before`` the state ``(R, x, P, t)`` before the
-        prediction, ``prior`` ``(R, x, P)`` after it."""
+        prediction, ``prior`` ``(R, x, P, r2)`` after it (``r2`` the noise
+        variance the update weighed with)."""
         if isinstance(out, str) and out != "outlier_frame":
             return StepResult(reason=out)
         used = not isinstance(out, str)
@@ -138,7 +142,7 @@ class FullChanges(MotionEKF):
             return self._outcome(out, before)
         v = phi[jump.onset, :, jump.parameter]
         if not used:
-            self.R, self.x, self.P = prior
+            self.R, self.x, self.P = prior[:3]
         self._move(v, jump)
         lag = ev.t.size - jump.onset
         change = change_record(self.names[self._kinematic_active[jump.parameter]], jump, lag,
@@ -171,7 +175,7 @@ class FullChanges(MotionEKF):
         y, H, _ = self._innovation
         if used and self.points_dropped:
             y, H, _, _ = self._measure(prior[0], prior[1], s, self._points_used)
-        return self._transition, y, H, prior[2], self.noise.variance, s.t
+        return self._transition, y, H, prior[2], prior[3], s.t
 
     def _jump(self, ev: ChangeEvidence | None):
         """The jump the test names on ``ev`` now, or None (module doc)."""

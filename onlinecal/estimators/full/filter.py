@@ -11,6 +11,10 @@ per-frame pose test before them (:mod:`..frame_check`): every gate, NIS and
 (``[cameras] pixel_sigma = "auto"``) is re-estimated by each fit of the
 early window and after each update (:mod:`.variance`), and the model now
 is the one every later gate, NIS and 1-sigma is under.
+
+Once the early window has closed, every frame runs the change test
+(:mod:`.changes`): a knocked parameter is named, sized and its estimate
+moved instead of the frames after the knock being rejected.
 """
 
 from __future__ import annotations
@@ -179,7 +183,8 @@ class FullInformationFilter(FullChanges):
 
     def _consume(self, s: Sample):
         """Consume one frame; returns ``(nis, dof)``, None while initialising,
-        or a rejection reason.
+        a rejection reason, or once the early window has closed the change
+        test's outcome (:meth:`.changes.FullChanges._test_change`).
 
         The first ``identify_after`` frames are buffered (stage
         ``initialising``, :meth:`_buffer`); a MAP fit of that window starts
@@ -206,7 +211,7 @@ class FullInformationFilter(FullChanges):
         spent = self._update_units()
         before = self.R, self.x, self.P, self.t
         self.predict(s.t)
-        prior = self.R, self.x, self.P
+        prior = self.R, self.x, self.P, self.noise.variance
         out = self.update(s)
         if self._tests_changes():
             return self._test_change(s, out, before, prior)
