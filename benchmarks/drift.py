@@ -4,6 +4,7 @@ arm; on device logs and through the full estimator.
 
     python -m benchmarks.drift [--seeds 50] [--size-deg 0.2] [--kind pose|position]
                                [--steady-runs 50] [--steady-frames 10000] [--latency]
+                               [--full-latency]
                                [--full SEEDS [--arm paper|puma560]] [--pixels SEEDS]
 
 Knock study: per seed a panda with a pose sensor on its flange (or a
@@ -18,7 +19,7 @@ estimator's gauge) within 2 sigma. Steady study: ``--steady-runs`` arms
 of ``--steady-frames`` frames without a change, the alarms counted
 against the bound ``frames x change_probability``. ``--latency``: the
 median and 99th percentile of a step's time (frames 100 to 300 of a steady
-arm; with ``--full`` the full estimator on the stereo paper scenario),
+arm; ``--full-latency``: the full estimator on the stereo paper scenario),
 with the change test and without (``change_probability = 0``), each
 twice, alternating.
 
@@ -29,7 +30,7 @@ drawing the arm's errors, the motion and the noise, a knock at frame 120
 of 200 (its early window closes near frame 50). Reported as for the
 device, with the changes declared before the knock and the frames
 rejected after it. ``--pixels SEEDS``: the same on the paper arm seen by
-two pixel cameras (``[scenario.pixels] cameras = 2``).
+two pixel cameras (``[scenario.pixels] cameras = 2``, radtan distortion).
 """
 
 from __future__ import annotations
@@ -50,6 +51,8 @@ AT, AFTER = 60, 20
 #: second: sample interval 1 s) and the run's length
 FULL_JOINTS = {"paper": ("theta2", "theta3"), "puma560": ("theta2", "theta3", "theta4", "theta5")}
 FULL_AT, FULL_SAMPLES = 120, 200
+#: the pixel cameras' radtan distortion (k1, k2, p1, p2, k3)
+PIXEL_DISTORTION = (-0.1, 0.01, 0.001, -0.001, 0.0)
 
 
 def scenario(kind: str, **fields) -> DeviceScenario:
@@ -135,9 +138,12 @@ def full_knock_run(seed: int, parameter: str, size: float, arm: str = "paper",
     after the knock, the changes before it, the frames rejected after it,
     and the knocked parameter's final estimate against the moving truth."""
     cfg = demo_config(arm)
-    cfg = dataclasses.replace(cfg, scenario=dataclasses.replace(
-        cfg.scenario, samples=FULL_SAMPLES, seed=seed, pixel_cameras=pixels,
-        knocks=((float(FULL_AT), parameter, size),)))
+    scenario = dataclasses.replace(cfg.scenario, samples=FULL_SAMPLES, seed=seed,
+                                   knocks=((float(FULL_AT), parameter, size),))
+    if pixels:
+        scenario = dataclasses.replace(scenario, pixel_cameras=pixels, distortion="radtan",
+                                       distortion_coefficients=PIXEL_DISTORTION)
+    cfg = dataclasses.replace(cfg, scenario=scenario)
     world = build_world(cfg.scenario)
     cal = oc.Calibrator(world.setup, cfg)
     steps = [cal.step(s) for s in stream(world)]
@@ -157,12 +163,14 @@ def full_knock_run(seed: int, parameter: str, size: float, arm: str = "paper",
     return out
 
 
-def full_knocks(seeds: int, size: float, arm: str = "paper", pixels: int = 0) -> None:
-    """Print the full estimator's knock study (module doc)."""
+def full_knocks(seeds: int, size: float, arm: str = "paper", pixels: int = 0,
+                first: int = 0) -> None:
+    """Print the full estimator's knock study (module doc) of the seeds
+    from ``first`` on."""
     t0 = time.perf_counter()
     joints = FULL_JOINTS[arm]
     runs = []
-    for seed in range(seeds):
+    for seed in range(first, first + seeds):
         runs.append(full_knock_run(seed, joints[seed % len(joints)], size, arm, pixels))
         r = runs[-1]
         print(f"  seed {seed} {joints[seed % len(joints)]}: delay {r.get('delay')}, named "
@@ -210,17 +218,20 @@ def main(argv=None) -> int:
     p.add_argument("--latency", action="store_true")
     p.add_argument("--full", type=int, default=0, metavar="SEEDS",
                    help="the full estimator's knock study on the stereo scenario")
+    p.add_argument("--first-seed", type=int, default=0, help="the first seed of --full")
+    p.add_argument("--full-latency", action="store_true",
+                   help="--latency of the full estimator (stereo paper scenario)")
     p.add_argument("--arm", choices=tuple(FULL_JOINTS), default="paper",
                    help="the arm of --full")
     p.add_argument("--pixels", type=int, default=0, metavar="SEEDS",
                    help="the same on the two-camera pixel scenario (paper arm)")
     args = p.parse_args(argv)
     if args.full:
-        full_knocks(args.full, np.radians(args.size_deg), args.arm)
+        full_knocks(args.full, np.radians(args.size_deg), args.arm, first=args.first_seed)
     if args.pixels:
         full_knocks(args.pixels, np.radians(args.size_deg), pixels=2)
-    if args.latency:
-        step_latency(*latency_runs(args.kind, bool(args.full)))
+    if args.latency or args.full_latency:
+        step_latency(*latency_runs(args.kind, args.full_latency))
     if args.seeds:
         report_knocks(args)
     if args.steady_runs:

@@ -46,15 +46,17 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-from scipy.linalg import solve_triangular
+from numba import njit
 
 from ...model.sample import Sample
+from ...numerics.kernel_cache import loads_kernels
 from ...numerics.rotations import exp_so3
+from ...numerics.small_matrices import cholesky_into, mm, substitute
 from ..change import WINDOW, best_jump, change_record, hypotheses
 from ..contract import StepResult
 from .core import MotionEKF
 
-__all__ = ["ChangeEvidence", "FullChanges", "add_frame", "no_evidence"]
+__all__ = ["ChangeEvidence", "FullChanges", "add_frame", "frame_sums", "no_evidence"]
 
 
 class ChangeEvidence(NamedTuple):
@@ -88,27 +90,76 @@ def add_frame(ev: ChangeEvidence, frame, slots, used: bool) -> tuple[ChangeEvide
     its covariance, the noise variance and the frame's time; ``slots`` the
     candidates' entries of the state; ``used``: whether the filter updated
     with the frame (else the responses stay at the state's time, the
-    returned ``phi`` being the predicted ones)."""
+    returned ``phi`` being the predicted ones). Raises LinAlgError when the
+    innovation's covariance is not positive definite."""
     Fm, y, H, P, r2, t = frame
-    d, k = Fm.shape[0], slots.size
-    onset = np.zeros((1, P.shape[0], k))
-    onset[0, slots, np.arange(k)] = 1.0
     tail = slice(ev.t.size - min(ev.t.size, WINDOW - 1), None)     # the onsets kept
-    old = np.concatenate([ev.phi[tail], onset])
-    predicted = np.concatenate([Fm @ old[:, :d], old[:, d:]], axis=1)
-    S = H @ P @ H.T
-    S.flat[::S.shape[0] + 1] += r2
-    white = solve_triangular(np.linalg.cholesky(S), np.column_stack([H, y]), lower=True,
-                             check_finite=False)
-    Hw, yw = white[:, :-1], white[:, -1]
-    rho = Hw @ predicted                                    # (W, m, k)
-    G, C, raw = (np.concatenate([s[tail], np.zeros((1, k))]) for s in (ev.G, ev.C, ev.raw))
-    after = predicted - (P @ Hw.T) @ rho if used else predicted
-    out = ChangeEvidence(after if used else old, G + np.einsum("wmk,m->wk", rho, yw),
-                         C + np.sum(rho ** 2, axis=1), raw + np.sum(Hw[:, slots] ** 2, axis=0),
-                         np.append(ev.squares[tail], float(yw @ yw)),
-                         np.append(ev.rows[tail], y.size), np.append(ev.t[tail], t))
-    return out, after
+    ok, kept, phi, G, C, raw, squares = frame_sums(
+        ev.phi[tail], ev.G[tail], ev.C[tail], ev.raw[tail], (Fm, y, H, P, r2), slots, used)
+    if not ok:
+        raise np.linalg.LinAlgError("the innovation's covariance is not positive definite")
+    return ChangeEvidence(kept, G, C, raw, np.append(ev.squares[tail], squares),
+                          np.append(ev.rows[tail], y.size), np.append(ev.t[tail], t)), phi
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def frame_sums(phi, G, C, raw, frame, slots, used):
+    """:func:`add_frame`'s arithmetic, compiled (at these sizes numpy's
+    calls would cost many times the ~0.1 M multiply-adds): ``(ok, kept,
+    after, G, C, raw, squares)`` from the onsets kept (``phi``, ``G``,
+    ``C``, ``raw``) and ``frame = (Fm, y, H, P, r2)``; ``kept`` the
+    responses to keep (``after`` if ``used``, else the ones before the
+    prediction), ``after`` those after the frame, ``squares`` its whitened
+    squares; ``ok`` False when ``S`` is not positive definite."""
+    Fm, y, H, P, r2 = frame
+    W, dim, k = phi.shape[0] + 1, P.shape[0], slots.size
+    d, m = Fm.shape[0], y.size
+    old = np.zeros((W, dim, k))
+    old[:W - 1] = phi
+    for c in range(k):
+        old[W - 1, slots[c], c] = 1.0
+    X = np.ascontiguousarray(old.transpose(1, 0, 2)).reshape(dim, W * k)   # one product each
+    X[:d] = mm(Fm, X[:d])
+    PHt = mm(P, np.ascontiguousarray(H.T))
+    S = mm(H, PHt)
+    for i in range(m):
+        S[i, i] += r2
+    L = np.zeros((m, m))
+    if not cholesky_into(S, L):
+        return False, old, old, G, C, raw, 0.0
+    white = np.empty((m, dim + 1))
+    white[:, :dim] = H
+    white[:, dim] = y
+    substitute(L, white, False)
+    Hw, yw = np.ascontiguousarray(white[:, :dim]), white[:, dim]
+    rho = mm(Hw, X)                                     # (m, W k)
+    Gn, Cn, rawn = np.zeros((W, k)), np.zeros((W, k)), np.zeros((W, k))
+    Gn[:W - 1], Cn[:W - 1], rawn[:W - 1] = G, C, raw
+    for c in range(k):
+        own = 0.0
+        for i in range(m):
+            own += Hw[i, slots[c]] ** 2
+        for w in range(W):
+            rawn[w, c] += own
+    for i in range(m):
+        for j in range(W * k):
+            Gn.flat[j] += rho[i, j] * yw[i]
+            Cn.flat[j] += rho[i, j] * rho[i, j]
+    if used:
+        X -= mm(mm(P, np.ascontiguousarray(Hw.T)), rho)
+    after = np.ascontiguousarray(X.reshape(dim, W, k).transpose(1, 0, 2))
+    return True, after if used else old, after, Gn, Cn, rawn, float(np.sum(yw * yw))
+
+
+@loads_kernels
+def warm_up() -> None:
+    """Compile (or load from numba's cache) the kernel now, with the argument
+    types of a real call."""
+    k, dim = 2, 5
+    ev = no_evidence(dim, k)
+    frame = (np.eye(3), np.zeros(4), np.ones((4, dim)), np.eye(dim), 1.0)
+    for used in (True, False):
+        frame_sums(ev.phi, ev.G, ev.C, ev.raw, frame, np.array([3, 4]), used)
 
 
 class FullChanges(MotionEKF):

@@ -38,7 +38,7 @@ from ..work_units import (
     START_UNITS,
     UPDATE_UNITS,
 )
-from . import initialisation, window_fit
+from . import changes, initialisation, window_fit
 from .changes import FullChanges
 from .initialisation import initial_motion, screen_at_robust_noise
 from .priors import fit_priors
@@ -67,7 +67,7 @@ class FullInformationFilter(FullChanges):
             #: reference model's (``frame_check``), built once
             self._pose_test = factor.pose_test(self._fit_model.workspace) \
                 or ReferencePoseTest(setup)
-            load_kernels(ekf_kernels, identifiability, window_fit, initialisation)
+            load_kernels(ekf_kernels, identifiability, window_fit, initialisation, changes)
             self.layout.propagate(np.eye(3), np.zeros(self.layout.dim), 0.0, 1.0)
         self._window: list[Sample] = []     # frames of the early, refitted window
         self._poses: list[np.ndarray] = []  # their pose-test poses, while initialising
