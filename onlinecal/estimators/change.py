@@ -40,6 +40,7 @@ The rule: a change is declared when
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import NamedTuple
 
@@ -57,9 +58,12 @@ CONFIRM = 2
 SEPARATION = 2.0 * math.log(100.0)
 
 
+@functools.lru_cache(maxsize=64)
 def change_threshold(probability: float, candidates: int) -> float:
     """The test's threshold on ``l``: the chi-square(1) quantile at
-    ``probability / candidates`` (inf when ``probability`` is 0: no test)."""
+    ``probability / candidates`` (inf when ``probability`` is 0: no test).
+    Cached: a filter asks for the same few every frame, and a quantile
+    costs more than the rest of its test."""
     if probability <= 0 or candidates <= 0:
         return math.inf
     return float(chi2.isf(probability / candidates, 1))
@@ -139,9 +143,12 @@ def best_jump(h: Hypotheses, probability: float, gate_probability: float) -> Jum
     ``probability`` per frame, explains the frames (what it leaves passes
     the chi-square gate at ``gate_probability``) and changes ``CONFIRM`` or
     more of them, or None (module doc)."""
+    threshold = change_threshold(probability, h.l.size)
+    if h.l.max() <= threshold:                      # no hypothesis fires: the common frame
+        return None
     limit = chi2.ppf(gate_probability, max(h.rows - 1, 1))
     l = np.where((h.left <= limit) & (h.frames[:, None] >= CONFIRM), h.l, 0.0)
-    if l.max() <= change_threshold(probability, l.size):
+    if l.max() <= threshold:
         return None
     o, j = np.unravel_index(int(np.argmax(l)), l.shape)
     others = np.delete(h.l.max(axis=0), j)
