@@ -14,7 +14,10 @@ maximum-likelihood size and twice the log likelihood ratio are::
 
 (the signature of the jump through the filter: ``M P M`` is what the fit,
 having absorbed the changed frames, takes of it). Without a change each
-``l`` is chi-square with one degree of freedom.
+``l`` is chi-square with one degree of freedom. A filter gets the same
+sums from its innovations, the jump's signature carried through its error
+dynamics (:mod:`onlinecal.estimators.full.changes`): :func:`hypotheses`
+takes the sums of either form, and one rule decides.
 
 The rule: a change is declared when
 
@@ -37,6 +40,7 @@ The rule: a change is declared when
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import NamedTuple
 
@@ -44,7 +48,7 @@ import numpy as np
 from scipy.stats import chi2
 
 __all__ = ["CONFIRM", "SEPARATION", "WINDOW", "Hypotheses", "Jump", "best_jump", "change_record",
-           "change_threshold", "jump_statistics"]
+           "change_threshold", "hypotheses", "jump_statistics"]
 
 #: onsets searched: the jump starts within the last WINDOW frames
 WINDOW = 10
@@ -54,9 +58,12 @@ CONFIRM = 2
 SEPARATION = 2.0 * math.log(100.0)
 
 
+@functools.lru_cache(maxsize=64)
 def change_threshold(probability: float, candidates: int) -> float:
     """The test's threshold on ``l``: the chi-square(1) quantile at
-    ``probability / candidates`` (inf when ``probability`` is 0: no test)."""
+    ``probability / candidates`` (inf when ``probability`` is 0: no test).
+    Cached: a filter asks for the same few every frame, and a quantile
+    costs more than the rest of its test."""
     if probability <= 0 or candidates <= 0:
         return math.inf
     return float(chi2.isf(probability / candidates, 1))
@@ -96,13 +103,26 @@ def jump_statistics(A: list, r: list, P: np.ndarray, candidates: int | None = No
     G = G[:, :candidates]
     diag = np.diagonal(M[:, :candidates], axis1=1, axis2=2)
     C = diag - np.sum(PM * M, axis=1)           # (M P M)_jj, M and P symmetric
-    seen = C > 1e-9 * np.maximum(diag, 1e-300)
+    return hypotheses(G, C, diag, np.diagonal(PM[:, :candidates], axis1=1, axis2=2),
+                      squares, sum(ri.size for ri in r))
+
+
+def hypotheses(G, C, raw, absorbed, squares: float, rows: int) -> Hypotheses:
+    """The hypotheses from their sums, each (W, k) over onsets (oldest
+    first) by parameters: ``G`` and ``C`` (module doc), ``raw`` the
+    parameter's own information in the same frames (``M_jj``: a jump whose
+    ``C`` is below ``1e-9 raw`` is one the estimate absorbs, not seen) and
+    ``absorbed`` the share of a jump the no-change estimate of the
+    parameter took up (``(P M)_jj``); ``squares`` and ``rows`` the frames'
+    whitened squares and rows. Every form of the test (the fit of every
+    frame above, the filter's innovations in
+    :mod:`onlinecal.estimators.full.changes`) ends here."""
+    seen = C > 1e-9 * np.maximum(raw, 1e-300)
     C = np.where(seen, C, 1.0)
     d = np.where(seen, G / C, 0.0)
     l = np.where(seen, G ** 2 / C, 0.0)
-    return Hypotheses(l, d, np.where(seen, 1.0 / np.sqrt(C), np.inf),
-                      -np.diagonal(PM[:, :candidates], axis1=1, axis2=2) * d,
-                      squares - l, sum(ri.size for ri in r), np.arange(len(A), 0, -1))
+    return Hypotheses(l, d, np.where(seen, 1.0 / np.sqrt(C), np.inf), -absorbed * d,
+                      squares - l, rows, np.arange(G.shape[0], 0, -1))
 
 
 class Jump(NamedTuple):
@@ -123,9 +143,12 @@ def best_jump(h: Hypotheses, probability: float, gate_probability: float) -> Jum
     ``probability`` per frame, explains the frames (what it leaves passes
     the chi-square gate at ``gate_probability``) and changes ``CONFIRM`` or
     more of them, or None (module doc)."""
+    threshold = change_threshold(probability, h.l.size)
+    if h.l.max() <= threshold:                      # no hypothesis fires: the common frame
+        return None
     limit = chi2.ppf(gate_probability, max(h.rows - 1, 1))
     l = np.where((h.left <= limit) & (h.frames[:, None] >= CONFIRM), h.l, 0.0)
-    if l.max() <= change_threshold(probability, l.size):
+    if l.max() <= threshold:
         return None
     o, j = np.unravel_index(int(np.argmax(l)), l.shape)
     others = np.delete(h.l.max(axis=0), j)

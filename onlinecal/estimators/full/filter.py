@@ -11,6 +11,10 @@ per-frame pose test before them (:mod:`..frame_check`): every gate, NIS and
 (``[cameras] pixel_sigma = "auto"``) is re-estimated by each fit of the
 early window and after each update (:mod:`.variance`), and the model now
 is the one every later gate, NIS and 1-sigma is under.
+
+Once the early window has closed, every frame runs the change test
+(:mod:`.changes`): a knocked parameter is named, sized and its estimate
+moved instead of the frames after the knock being rejected.
 """
 
 from __future__ import annotations
@@ -34,8 +38,8 @@ from ..work_units import (
     START_UNITS,
     UPDATE_UNITS,
 )
-from . import initialisation, window_fit
-from .core import MotionEKF
+from . import changes, initialisation, window_fit
+from .changes import FullChanges
 from .initialisation import initial_motion, screen_at_robust_noise
 from .priors import fit_priors
 from .schedule import WindowSchedule
@@ -44,7 +48,7 @@ from .window_fit import WindowFit, fit_from_record, fit_record
 __all__ = ["FullInformationFilter"]
 
 
-class FullInformationFilter(MotionEKF):
+class FullInformationFilter(FullChanges):
     """The EKF over motion + link errors (:class:`.core.MotionEKF`) with its
     early window, fed one frame at a time (see module doc). ``factor`` is
     the sensor's (:mod:`onlinecal.factors`: stereo points or pixel
@@ -63,7 +67,7 @@ class FullInformationFilter(MotionEKF):
             #: reference model's (``frame_check``), built once
             self._pose_test = factor.pose_test(self._fit_model.workspace) \
                 or ReferencePoseTest(setup)
-            load_kernels(ekf_kernels, identifiability, window_fit, initialisation)
+            load_kernels(ekf_kernels, identifiability, window_fit, initialisation, changes)
             self.layout.propagate(np.eye(3), np.zeros(self.layout.dim), 0.0, 1.0)
         self._window: list[Sample] = []     # frames of the early, refitted window
         self._poses: list[np.ndarray] = []  # their pose-test poses, while initialising
@@ -173,12 +177,16 @@ class FullInformationFilter(MotionEKF):
         fit of the window is still under way (its work deferred to later
         steps: this step's estimate is the filter's without it)."""
         late = self.late_rejected
-        return StepResult.of(self._consume(s), self.points_dropped, self.late_rejected - late,
+        out = self._consume(s)
+        if isinstance(out, StepResult):          # from the change test (.changes)
+            return out
+        return StepResult.of(out, self.points_dropped, self.late_rejected - late,
                              self._fitting is not None)
 
     def _consume(self, s: Sample):
         """Consume one frame; returns ``(nis, dof)``, None while initialising,
-        or a rejection reason.
+        a rejection reason, or once the early window has closed the change
+        test's outcome (:meth:`.changes.FullChanges._test_change`).
 
         The first ``identify_after`` frames are buffered (stage
         ``initialising``, :meth:`_buffer`); a MAP fit of that window starts
@@ -203,8 +211,12 @@ class FullInformationFilter(MotionEKF):
         if self.x is None:
             return self._buffer(s)
         spent = self._update_units()
+        before = self.R, self.x, self.P, self.t
         self.predict(s.t)
+        prior = self.R, self.x, self.P, self.noise.variance
         out = self.update(s)
+        if self._tests_changes():
+            return self._test_change(s, out, before, prior)
         waits = bool(self._window) and (
             out == "outlier_frame" or (not isinstance(out, str) and self.points_dropped > 0))
         if waits:
@@ -288,6 +300,7 @@ class FullInformationFilter(MotionEKF):
             "poses": np.array(self._poses).reshape(-1, 4, 4),
             "identifiability": None if ident is None else ident.plain(),
             "window": self.factor.window_record(self._window, self.params.time_offset),
+            "change_test": self.change_state(),
         }
 
     def load_state(self, st: dict) -> None:
@@ -305,3 +318,4 @@ class FullInformationFilter(MotionEKF):
         ident = st["identifiability"]
         self.identifiability = None if ident is None else Identifiability.from_plain(ident)
         self._window = self.factor.window_frames(st["window"])
+        self.load_change_state(st["change_test"])
