@@ -101,7 +101,7 @@ def _runs(root: Path, samples: int):
         if not out.exists():
             write_simulated_log(scenario, out, samples)
         log = read_log(out)
-        faulty = list(inject(log.samples(), standard_faults(build_world(scenario)), seed=3))
+        faulty = inject(log.samples(), standard_faults(build_world(scenario)), seed=3)[0]
         for estimator in ("full", "two_stage"):
             yield f"stereo_{arm}_{estimator}", log.setup, _config(estimator), list(log.samples())
             yield f"stereo_{arm}_{estimator}_faults", log.setup, _config(estimator), faulty
