@@ -70,7 +70,10 @@ NOMINAL_ERROR = (0.02, 5.0)
 
 
 class BoardRenderer(MarkerRenderer):
-    """Renders one camera's images of a board (module doc)."""
+    """Renders one camera's images of a board (module doc), each pattern
+    averaged over a supersampled pixel's footprint (``prefilter``)."""
+
+    prefilter = True
 
     def render_board(self, board: Board, T_cam_board, background: int = 255,
                      blur: float = 0.0, noise: float = 0.0,

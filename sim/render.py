@@ -36,7 +36,10 @@ MARGIN = 3
 
 class MarkerRenderer:
     """Renders one camera's images; the ray of each supersampled pixel is
-    computed once, when it is made."""
+    computed once, when it is made. ``prefilter``: each pattern is first
+    averaged over a supersampled pixel's footprint (:func:`_prefiltered`)."""
+
+    prefilter = False
 
     def __init__(self, camera: Camera, supersample: int = 4):
         s = self.supersample = supersample
@@ -106,6 +109,8 @@ class MarkerRenderer:
         with np.errstate(divide="ignore", invalid="ignore"):
             mx = (p[..., 0] / p[..., 2]).astype(np.float32)
             my = (p[..., 1] / p[..., 2]).astype(np.float32)
+        if self.prefilter:
+            pattern = _prefiltered(pattern, mx, my)
         warped = cv2.remap(pattern, mx, my, cv2.INTER_LINEAR,
                            borderMode=cv2.BORDER_CONSTANT, borderValue=-1.0)
         mask = cv2.remap(np.ones_like(pattern), mx, my, cv2.INTER_LINEAR,
@@ -119,8 +124,10 @@ class MarkerRenderer:
         blurred (sigma ``blur`` pixels), with sensor ``noise`` (grey levels,
         from ``rng``) and rounded to 8 bits."""
         cam = self.camera
+        if blur > 0 and self.prefilter:
+            image = cv2.GaussianBlur(image, (0, 0), blur * self.supersample)
         small = cv2.resize(image, (cam.width, cam.height), interpolation=cv2.INTER_AREA)
-        if blur > 0:
+        if blur > 0 and not self.prefilter:
             small = cv2.GaussianBlur(small, (0, 0), blur)
         if noise > 0:
             small = small + (rng or np.random.default_rng()).normal(0.0, noise, small.shape)
@@ -144,6 +151,33 @@ class MarkerRenderer:
         if c0 >= c1 or r0 >= r1:
             return None
         return slice(r0, r1), slice(c0, c1)
+
+
+def _prefiltered(pattern, mx, my) -> np.ndarray:
+    """``pattern`` averaged over the footprint of one supersampled pixel,
+    whose pattern coordinates are ``mx``, ``my``: a box as wide along each
+    pattern axis as the pixel's square reaches along it (the median over
+    the image). A pattern sampled at points only puts an edge along the
+    pixel rows at one of ``supersample`` places per pixel, so the corner of
+    a board seen square to the image moves in steps (up to 0.02 px RMS
+    at 4 samples a pixel); the averaged pattern's edge moves each pixel's
+    grey level in proportion, as the sensor's pixel area does."""
+    step = 8                                    # supersampled pixels between the differences
+    with np.errstate(invalid="ignore"):
+        reach = [sum(np.nanmedian(np.abs(np.diff(m[::step, ::step], axis=a))) / step
+                     for a in (0, 1)) for m in (mx, my)]
+    if not np.all(np.isfinite(reach)) or max(reach) <= 1.0:
+        return pattern
+    return cv2.sepFilter2D(pattern, -1, _box(reach[0]), _box(reach[1]),
+                           borderType=cv2.BORDER_REPLICATE)
+
+
+def _box(width: float) -> np.ndarray:
+    """The centred 1-D kernel of a box ``width`` samples wide (its end
+    samples partly inside), summing to one."""
+    half = int(np.ceil((width - 1) / 2))
+    k = np.clip(width / 2 + 0.5 - np.abs(np.arange(-half, half + 1)), 0.0, 1.0)
+    return (k / k.sum()).astype(np.float32)
 
 
 def render_markers(camera: Camera, markers: Markers, T_cam_obj, supersample: int = 4,

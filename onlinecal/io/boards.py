@@ -2,7 +2,10 @@
 of a setup with ``[object] board``; :mod:`onlinecal.model.boards`).
 
 - ChArUco: ``cv2.aruco.CharucoDetector.detectBoard`` with OpenCV's
-  default parameters: the markers found, each chessboard corner between
+  default parameters and ``tryRefineMarkers`` (the markers the detector
+  missed looked for again where the board's layout puts them: a marker of
+  2.4-pixel cells at blur 0.8 px is found or not by chance, and its
+  corners with it): the markers found, each chessboard corner between
   them interpolated; a partial view gives the corners it shows, each by
   its OpenCV id. (The markers' parameters,
   :data:`onlinecal.model.markers.DETECTOR`, made for markers seen small
@@ -54,14 +57,11 @@ import numpy as np
 from ..model.boards import Board
 from ..model.cameras import Camera
 from ..model.setup import Setup
-from .corner_noise import corner_scales
+from .board_noise import MIN_CORNERS
 from .corners import cell_widths
 
-__all__ = ["MIN_CORNERS", "SQUARE_CELLS", "BoardDetector", "board_scales", "refine_saddles"]
+__all__ = ["MIN_CORNERS", "SQUARE_CELLS", "BoardDetector", "refine_saddles"]
 
-#: the fewest corners of a view that give the board's pose (a plane's
-#: homography needs 4; 6 leave it redundancy)
-MIN_CORNERS = 6
 #: a chessboard corner's noise group: that of a marker's border cell of
 #: this fraction of its square's side in pixels
 SQUARE_CELLS = 8
@@ -100,7 +100,9 @@ class BoardDetector:
         self.skipped = Counter()
         self._P = setup.object_points.shape[0]
         if self.board.kind == "charuco":
-            self._detector = cv2.aruco.CharucoDetector(self.board.opencv_board())
+            params = cv2.aruco.CharucoParameters()
+            params.tryRefineMarkers = True
+            self._detector = cv2.aruco.CharucoDetector(self.board.opencv_board(), params)
         elif self.board.kind == "aprilgrid":
             self._markers = self.board.markers()
             self._detector = self._markers.detector(cv2.aruco.CORNER_REFINE_NONE)
@@ -213,20 +215,3 @@ def _nearest(uv) -> np.ndarray:
     d = np.linalg.norm(uv[:, None] - uv[None], axis=-1)
     np.fill_diagonal(d, np.inf)
     return d.min(axis=1)
-
-
-def board_scales(setup: Setup, pixels, widths):
-    """:func:`.corner_noise.corner_scales` of a board's corners ``pixels``
-    (N, C, P, 2) with their groups' ``widths`` (N, C, P): a board's points
-    padded with unseen ones to whole fours, which that function's marker
-    corners come in (a chessboard corner's outward direction from its
-    four's centre is along its row: the shift it estimates for the corners
-    of small squares)."""
-    P = pixels.shape[-2]
-    pad = -P % 4
-    if pad:
-        pixels = np.concatenate([pixels, np.full(pixels.shape[:-2] + (pad, 2), np.nan)], -2)
-        widths = np.concatenate([widths, np.full(widths.shape[:-1] + (pad,), np.nan)], -1)
-    points = np.concatenate([setup.object_points, np.zeros((pad, 3))])
-    moved, scale = corner_scales(setup.rig, points, pixels, widths)
-    return moved[..., :P, :], scale[..., :P]

@@ -57,7 +57,7 @@ from ..model.cameras import CameraRig
 from ..numerics.rotations import skew
 from .corners import MIN_REACH
 
-__all__ = ["BINS", "FLOOR", "corner_scales", "edge_directions"]
+__all__ = ["BINS", "FLOOR", "corner_scales", "edge_directions", "group_noises"]
 
 #: edges of the border-cell groups, pixels, and the width each group's
 #: offset is given at (its offset changes linearly with the width)
@@ -120,7 +120,7 @@ def corner_scales(rig: CameraRig, object_points, pixels, cells):
             normal += E.T @ E
             gradient += E.T @ (r[rows] * w[rows])
         offsets = offsets + np.linalg.solve(normal, gradient)
-        sigma = _filled(squares, redundancy, sigma)
+        sigma = group_noises(squares, redundancy, sigma)
     scale = np.where(kept, sigma[group], np.nan)
     rms = np.sqrt(np.mean(scale[kept] ** 2)) if kept.any() else 1.0
     moved = np.where(kept[..., None], pixels - np.einsum("...od,o->...d", per, offsets), np.nan)
@@ -217,7 +217,7 @@ def _screened(cam, X, uv, w, pose, marker):
         keep &= marker != worst
 
 
-def _filled(squares, redundancy, previous) -> np.ndarray:
+def group_noises(squares, redundancy, previous) -> np.ndarray:
     """Each group's noise (at least ``FLOOR``), from the nearest group
     (fewer cells first) with enough redundancy where its own has too
     little; ``previous`` when none has."""

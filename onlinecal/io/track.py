@@ -34,7 +34,8 @@ from __future__ import annotations
 
 import dataclasses
 import warnings
-from collections import Counter
+from collections import Counter, deque
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -45,14 +46,18 @@ from ..errors import LogError, SetupError
 from ..model.cameras import Camera
 from ..model.flange_poses import FlangePoseArm
 from ..model.setup import Setup
-from .boards import BoardDetector, board_scales
+from .board_noise import board_scales
+from .boards import BoardDetector
 from .corner_noise import corner_scales
 from .corners import cell_widths, refine_by_edges
 from .joint_stream import read_csv, read_joints_csv
 from .logs import PixelArrays, write_pixel_log
 from .pose_log import read_flange_poses, write_pose_log
 
-__all__ = ["REFINEMENTS", "CornerDetector", "TrackResult", "track", "track_bag"]
+__all__ = ["READ_AHEAD", "REFINEMENTS", "CornerDetector", "TrackResult", "track", "track_bag"]
+
+#: the images read ahead of the one being detected (:func:`_read_ahead`)
+READ_AHEAD = 4
 
 #: corner refinements: the detector's ``cv2.aruco.CORNER_REFINE_*`` method and
 #: whether the corners are then refitted from the marker's sides (:mod:`.corners`)
@@ -172,23 +177,35 @@ def track(frames_dir, setup: Setup, out, progress=None, refinement: str = "edges
     corners = np.full((t.size, len(cams), P, 3), np.nan)
     unreadable = np.zeros((t.size, len(cams)), bool)
     detectors = [_detector(setup, cam, refinement) for cam in cams]
-    for k, name in enumerate(frames["frame"]):
-        for c, cam in enumerate(cams):
-            path = frames_dir / cam.name / f"{name}.png"
-            if not path.exists():
-                continue
-            image = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
-            if image is None:
-                unreadable[k, c] = True
-                _warn(f"{path}: unreadable or truncated image, skipped (camera "
-                      f"{cam.name!r} sees nothing in frame {name})", progress)
-                continue
-            corners[k, c] = detectors[c](_image_checked(image, cam, path))
+    jobs = [(k, c, frames_dir / cam.name / f"{name}.png")
+            for k, name in enumerate(frames["frame"]) for c, cam in enumerate(cams)]
+    jobs = [job for job in jobs if job[2].exists()]
+    for (k, c, path), image in zip(jobs, _read_ahead([job[2] for job in jobs])):
+        if image is None:
+            unreadable[k, c] = True
+            _warn(f"{path}: unreadable or truncated image, skipped (camera "
+                  f"{cams[c].name!r} sees nothing in frame {frames['frame'][k]})", progress)
+        else:
+            corners[k, c] = detectors[c](_image_checked(image, cams[c], path))
         if progress is not None:
             print(f"\rtrack: frame {k + 1}/{t.size}", end="", file=progress, flush=True)
     if progress is not None and t.size:
         print(file=progress)
     return _written(out, setup, stream, t, corners, detectors, unreadable)
+
+
+def _read_ahead(paths):
+    """Each of ``paths``' grey image in order (None: unreadable), read by a
+    thread ``READ_AHEAD`` images ahead of the one given (decoding releases
+    the interpreter, so reading overlaps the detection)."""
+    with ThreadPoolExecutor(1) as pool:
+        pending = deque()
+        for path in paths:
+            pending.append(pool.submit(cv2.imread, str(path), cv2.IMREAD_GRAYSCALE))
+            if len(pending) > READ_AHEAD:
+                yield pending.popleft().result()
+        while pending:
+            yield pending.popleft().result()
 
 
 def _warn(message: str, stream) -> None:
