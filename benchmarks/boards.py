@@ -3,6 +3,7 @@
     python -m benchmarks.boards [--board charuco|checkerboard|aprilgrid] [--frames 150]
                                 [--seeds 0,1,2] [--blur 0.8] [--noise 3] [--out DIR]
     python -m benchmarks.boards --detector-speed [--frames 200]
+    python -m benchmarks.boards --noise-free
 
 The board (``onlinecal_sim.boards.BOARDS``) lies fixed on a table (the
 ``static`` motion model: its pose is the object pose, 6 unknowns), one
@@ -20,6 +21,13 @@ corner RMS; then the pooled figures over the seeds.
 ``--detector-speed``: ``onlinecal track`` of a folder of 1280x720 ChArUco
 frames against OpenCV's own ``CharucoDetector.detectBoard`` over the same
 images (read once, in memory, before the clock starts), one run each.
+
+``--noise-free``: the saddle fit (``onlinecal.io.boards.refine_saddles``)
+on exactly integrated images of a blurred chessboard corner (two
+perpendicular edges blurred by 0.8 px, each pixel's area integrated by
+16 x 16 samples), and on the simulator's checkerboard renders without
+sensor noise, seen square to the pixel rows and turned about the
+board's normal: corner RMS against the exact corner per turn.
 """
 
 from __future__ import annotations
@@ -31,10 +39,13 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from scipy.special import erf
 
+from onlinecal.io.boards import BoardDetector, refine_saddles
 from onlinecal.io.logs import read_log
 from onlinecal.io.track import track
-from onlinecal_sim.boards import BOARDS, board_world, write_board_frames
+from onlinecal.numerics.rotations import exp_so3
+from onlinecal_sim.boards import BOARDS, BoardRenderer, board_world, write_board_frames
 from onlinecal_sim.study import bound, truth_for
 
 from .images import calibrate
@@ -109,6 +120,44 @@ def detector_speed(args) -> None:
           f"PNGs, writing the log); ratio {(t2 - t1) / (t1 - t0):.2f}")
 
 
+def corner_image(c, turn: float, blur: float = 0.8, size: int = 64, samples: int = 16):
+    """An 8-bit image of a chessboard corner at ``c`` (pixels), its edges
+    turned by ``turn`` (rad) from the pixel axes, blurred by ``blur`` and
+    integrated over each pixel's area (``samples`` per side)."""
+    o = (np.arange(samples) + 0.5) / samples - 0.5
+    y, x = np.mgrid[0:size, 0:size].astype(float)
+    X = x[..., None, None] + o[None, None, None, :] - c[0]
+    Y = y[..., None, None] + o[None, None, :, None] - c[1]
+    u, v = np.cos(turn) * X + np.sin(turn) * Y, -np.sin(turn) * X + np.cos(turn) * Y
+    f = erf(u / (np.sqrt(2) * blur)) * erf(v / (np.sqrt(2) * blur))
+    return np.rint(127.5 + 127.5 * f.mean(axis=(-1, -2))).astype(np.uint8)
+
+
+def noise_free(args) -> None:
+    rng = np.random.default_rng(0)
+    world = board_world(BOARDS["checkerboard"], seed=0)
+    setup, cam = world.setup, world.setup.rig.cameras[0]
+    renderer, detector = BoardRenderer(cam), BoardDetector(setup, cam)
+    centre = setup.object_points.mean(axis=0)
+    for degrees in (0.0, 0.5, 2.0, 10.0, 30.0, 45.0):
+        turn = np.radians(degrees)
+        c = 32.0 + rng.uniform(-0.5, 0.5, (30, 2))
+        start = c + rng.uniform(-0.3, 0.3, c.shape)
+        fit = np.array([refine_saddles(corner_image(ck, turn), sk[None], np.array([5]))[0]
+                        for ck, sk in zip(c, start)])
+        errors = []
+        for _ in range(4):
+            R = exp_so3(np.radians([rng.uniform(-3, 3), rng.uniform(-3, 3), degrees]))
+            t = -R @ centre + [rng.uniform(-5, 5), rng.uniform(-5, 5), rng.uniform(140, 160)]
+            T = np.eye(4)
+            T[:3, :3], T[:3, 3] = R, t
+            out = detector(renderer.render_board(setup.board, T, blur=0.8))
+            errors.append(out[:, :2] - cam.project(setup.object_points @ R.T + t)[0])
+        print(f"turn {degrees:4.1f} deg: saddle fit on exact corners RMS "
+              f"{np.sqrt(np.mean((fit - c) ** 2)):.4f} px; on renders "
+              f"{np.sqrt(np.nanmean(np.square(errors))):.4f} px")
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--board", default="charuco", choices=tuple(BOARDS))
@@ -119,8 +168,10 @@ def main(argv=None) -> None:
     ap.add_argument("--out", help="folder for the frames and the logs (default: a temporary one)")
     ap.add_argument("--detector-speed", action="store_true",
                     help="time onlinecal track against OpenCV's CharucoDetector (module doc)")
+    ap.add_argument("--noise-free", action="store_true",
+                    help="the saddle fit on exact corners and on renders (module doc)")
     args = ap.parse_args(argv)
-    (detector_speed if args.detector_speed else accuracy)(args)
+    (detector_speed if args.detector_speed else noise_free if args.noise_free else accuracy)(args)
 
 
 if __name__ == "__main__":

@@ -32,16 +32,17 @@ Every corner is then refined as a saddle point (:func:`refine_saddles`):
 a quadratic surface fitted to the image around it, whose saddle is the
 corner. The pattern about a chessboard corner is symmetric under a half
 turn however the board is seen (two straight edges crossing), so the
-fit's fixed point is the corner itself; on the renders of docs/accuracy.md
-it leaves 0.014 px RMS per coordinate without sensor noise where the
-detectors' own corners (``cv2.cornerSubPix`` in the ChArUco detector,
-``findChessboardCornersSB``'s fit) leave 0.037 and 0.070 px, errors that
-follow the view and so do not average out over frames.
+fit's fixed point is the corner itself. On exactly integrated images of
+blurred corners (no sensor noise, docs/accuracy.md) it leaves 0.003-0.006
+px RMS per coordinate; the detectors' own corners (``cv2.cornerSubPix``
+in the ChArUco detector, ``findChessboardCornersSB``'s fit) leave 0.037
+and 0.070 px on the simulator's renders, errors that follow the view and
+so do not average out over frames.
 
 A view with fewer than ``MIN_CORNERS`` corners (too few for the board's
 pose) gives none; each camera's detector counts the images in which the
 board is not found and those it drops for that (``skipped``). Each
-corner comes with the width that groups its noise (:mod:`.corner_noise`):
+corner comes with the width that groups its noise (:mod:`.board_noise`):
 a marker's border cell for an AprilGrid, for a chessboard corner the
 side of its square in pixels over ``SQUARE_CELLS`` (the nearest other
 corner found).
