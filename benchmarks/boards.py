@@ -1,7 +1,7 @@
 """From images of a printed board, eye-in-hand: render, track, calibrate.
 
     python -m benchmarks.boards [--board charuco|checkerboard|aprilgrid] [--frames 150]
-                                [--seeds 0,1,2] [--blur 0.8] [--noise 3] [--out DIR]
+                                [--seeds 0,1,2] [--blur 0.8] [--noise 3] [--out DIR] [--reuse]
     python -m benchmarks.boards --detector-speed [--frames 200]
     python -m benchmarks.boards --noise-free
 
@@ -15,12 +15,14 @@ estimator: at the measured corner error RMS, and with ``pixel_sigma =
 "auto"``. Prints per seed the share of visible corners found, the corner
 error against the exact projections (mean per coordinate, RMS, max), the
 images skipped, each identifiable link error over its Cramér-Rao bound at
-the measured noise (pooled RMS and max) and the auto noise against the
-corner RMS; then the pooled figures over the seeds.
+the measured noise (pooled RMS and max), the links' NEES under the
+filter's covariance and the auto noise against the corner RMS; then the
+pooled figures over the seeds and the median NEES against its 95% band.
 
 ``--detector-speed``: ``onlinecal track`` of a folder of 1280x720 ChArUco
 frames against OpenCV's own ``CharucoDetector.detectBoard`` over the same
-images (read once, in memory, before the clock starts), one run each.
+images (read once, in memory, before its clock starts; the reading is
+timed too), one run each.
 
 ``--noise-free``: the saddle fit (``onlinecal.io.boards.refine_saddles``)
 on exactly integrated images of a blurred chessboard corner (two
@@ -40,6 +42,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 from scipy.special import erf
+from scipy.stats import chi2
 
 from onlinecal.io.boards import BoardDetector, refine_saddles
 from onlinecal.io.logs import read_log
@@ -51,19 +54,25 @@ from onlinecal_sim.study import bound, truth_for
 from .images import calibrate
 
 
-def seed_study(board: str, frames: int, seed: int, blur: float, noise: float, out: Path) -> dict:
-    """One seed of the study (module doc): its figures, printed and returned."""
+def seed_study(board: str, frames: int, seed: int, blur: float, noise: float, out: Path,
+               reuse: bool = False) -> dict:
+    """One seed of the study (module doc): its figures, printed and returned;
+    ``reuse``: the log already tracked in ``out`` (from the same seed's
+    renders) is calibrated again, the frames not rendered again."""
     world = board_world(BOARDS[board], seed=seed)
-    rendered = write_board_frames(world, out / "frames", frames, blur, noise, seed)
+    again = reuse and (out / "log").is_dir()
+    rendered = write_board_frames(world, out / "frames", frames, blur, noise, seed,
+                                  images=not again)
     exact, visible = rendered.exact, rendered.visible
-    tracked = track(out / "frames", world.setup, out / "log")
-    found = np.isfinite(tracked.pixels[..., 0])
-    err = (tracked.pixels - exact)[found]
+    skipped = "(reused log)" if again else \
+        track(out / "frames", world.setup, out / "log").skipped or "none"
+    log = read_log(out / "log")
+    found = np.isfinite(log.pixels[..., 0])
+    err = (log.pixels - exact)[found]
     sigma = float(np.sqrt(np.mean(err ** 2)))
     # each corner's mean error over the frames: the part that does not average out
     with np.errstate(invalid="ignore"):
-        own = np.nanmean(np.where(found[..., None], tracked.pixels - exact, np.nan), axis=0)
-    log = read_log(out / "log")
+        own = np.nanmean(np.where(found[..., None], log.pixels - exact, np.nan), axis=0)
     run, measured = calibrate(world, log, sigma, frames)
     auto, _ = calibrate(world, log, None, frames)
     names = run.names
@@ -71,20 +80,23 @@ def seed_study(board: str, frames: int, seed: int, blur: float, noise: float, ou
     b = np.array([bound(measured, run.frames, truth)[n] for n in names])
     ratio = (run.estimates[frames] - truth.vector(names)) / b
     auto_ratio = (auto.estimates[frames] - truth.vector(auto.names)) / b
+    nees = [float(e @ np.linalg.solve(r.cov[frames], e)) for r in (run, auto)
+            for e in [r.estimates[frames] - truth.vector(names)]]
     share = (found & visible).sum() / visible.sum()
     print(f"  seed {seed}: found {100 * share:.1f}% of {visible.sum()} visible corners "
           f"({int((found & ~visible).sum())} not visible); corner error mean "
           f"{np.round(err.mean(axis=0), 3).tolist()} px, RMS {sigma:.3f}, max "
           f"{np.abs(err).max():.2f}; each corner's mean over the frames RMS "
           f"{np.sqrt(np.nanmean(own ** 2)):.4f} (noise alone "
-          f"{sigma / np.sqrt(found.sum(axis=0).mean()):.4f}); skipped {tracked.skipped or 'none'}; "
+          f"{sigma / np.sqrt(found.sum(axis=0).mean()):.4f}); skipped {skipped}; "
           f"{run.calibrator.used} frames used, rejected {dict(run.calibrator.rejected)}")
     print(f"    error / CRLB of {len(names)} links: RMS {np.sqrt(np.mean(ratio ** 2)):.2f}, "
           f"max {np.abs(ratio).max():.2f} (\"auto\": RMS "
-          f"{np.sqrt(np.mean(auto_ratio ** 2)):.2f}); pixel_sigma \"auto\" "
-          f"{auto.calibrator.noise.sigma:.3f} px, ratio {auto.calibrator.noise.sigma / sigma:.2f}")
+          f"{np.sqrt(np.mean(auto_ratio ** 2)):.2f}); NEES {nees[0]:.2f} (\"auto\" "
+          f"{nees[1]:.2f}); pixel_sigma \"auto\" {auto.calibrator.noise.sigma:.3f} px, ratio "
+          f"{auto.calibrator.noise.sigma / sigma:.2f}")
     return {"share": share, "sigma": sigma, "ratio": ratio, "auto_ratio": auto_ratio,
-            "auto": auto.calibrator.noise.sigma / sigma}
+            "auto": auto.calibrator.noise.sigma / sigma, "nees": nees}
 
 
 def accuracy(args) -> None:
@@ -92,8 +104,12 @@ def accuracy(args) -> None:
     seeds = [int(s) for s in args.seeds.split(",")]
     print(f"{args.board} board eye-in-hand, 1 camera 640x480 radtan, {args.frames} frames, "
           f"blur {args.blur} px, noise {args.noise} grey levels, seeds {seeds}")
-    runs = [seed_study(args.board, args.frames, s, args.blur, args.noise, root / f"seed{s}")
-            for s in seeds]
+    runs = [seed_study(args.board, args.frames, s, args.blur, args.noise, root / f"seed{s}",
+                       args.reuse) for s in seeds]
+    dof = runs[0]["ratio"].size
+    print(f"NEES median over the seeds {np.median([r['nees'][0] for r in runs]):.2f} "
+          f"(\"auto\" {np.median([r['nees'][1] for r in runs]):.2f}); 95% band of chi-square "
+          f"({dof}) {chi2.ppf(0.025, dof):.2f}..{chi2.ppf(0.975, dof):.2f}")
     ratio = np.concatenate([r["ratio"] for r in runs])
     print(f"pooled: found {100 * min(r['share'] for r in runs):.1f}% (worst seed); corner RMS "
           f"{max(r['sigma'] for r in runs):.3f} px (worst seed); RMS(error / CRLB) "
@@ -104,20 +120,23 @@ def accuracy(args) -> None:
 def detector_speed(args) -> None:
     root = Path(args.out or tempfile.mkdtemp(prefix="onlinecal-boards-speed-"))
     world = board_world(BOARDS["charuco"], width=1280, height=720)
-    write_board_frames(world, root / "frames", args.frames, seed=0)
+    if not (args.reuse and (root / "frames").is_dir()):
+        write_board_frames(world, root / "frames", args.frames, seed=0)
     cam = world.setup.rig.cameras[0]
+    t0 = time.perf_counter()
     images = [cv2.imread(str(p), cv2.IMREAD_GRAYSCALE)
               for p in sorted((root / "frames" / cam.name).glob("*.png"))]
+    t1 = time.perf_counter()
     detector = cv2.aruco.CharucoDetector(BOARDS["charuco"].opencv_board())
-    t0 = time.perf_counter()
     for image in images:
         detector.detectBoard(image)
-    t1 = time.perf_counter()
-    track(root / "frames", world.setup, root / "log")
     t2 = time.perf_counter()
-    print(f"{len(images)} ChArUco images 1280x720: OpenCV CharucoDetector.detectBoard "
-          f"{t1 - t0:.2f} s (images in memory), onlinecal track {t2 - t1:.2f} s (reading the "
-          f"PNGs, writing the log); ratio {(t2 - t1) / (t1 - t0):.2f}")
+    track(root / "frames", world.setup, root / "log")
+    t3 = time.perf_counter()
+    print(f"{len(images)} ChArUco images 1280x720: reading them {t1 - t0:.2f} s, OpenCV "
+          f"CharucoDetector.detectBoard {t2 - t1:.2f} s (images in memory), onlinecal track "
+          f"{t3 - t2:.2f} s (reading the PNGs, writing the log); ratio {(t3 - t2) / (t2 - t1):.2f} "
+          f"({(t3 - t2) / (t2 - t0):.2f} to reading and detecting)")
 
 
 def corner_image(c, turn: float, blur: float = 0.8, size: int = 64, samples: int = 16):
@@ -166,6 +185,9 @@ def main(argv=None) -> None:
     ap.add_argument("--blur", type=float, default=0.8, help="Gaussian blur sigma, pixels")
     ap.add_argument("--noise", type=float, default=3.0, help="sensor noise, grey levels")
     ap.add_argument("--out", help="folder for the frames and the logs (default: a temporary one)")
+    ap.add_argument("--reuse", action="store_true",
+                    help="calibrate the logs already tracked in --out again (same seeds); "
+                         "--detector-speed: time the frames already rendered there")
     ap.add_argument("--detector-speed", action="store_true",
                     help="time onlinecal track against OpenCV's CharucoDetector (module doc)")
     ap.add_argument("--noise-free", action="store_true",
