@@ -145,12 +145,15 @@ class FilterConfig:
     std_translation: float = 1.0
     std_mount_angle: float = 2.0 * _DEG
     std_mount_length: float | None = None
-    # process noise spectral densities
+    # process noise spectral densities; a link rate "auto" is fitted online
+    # (the full estimator, onlinecal.estimators.full.process_noise), and so
+    # is the mount's with q_mount "auto" (None: it follows the link rates)
     q_omega: float = 0.0
     q_translation: float = 0.0
     q_position: float = 0.0
-    q_link_angle: float = 0.0
-    q_link_length: float = 0.0
+    q_link_angle: float | str = 0.0
+    q_link_length: float | str = 0.0
+    q_mount: str | None = None
 
     def identification_frames(self, motion_model: str | None, parameters: int = 0,
                               rows: int = 1) -> int:
@@ -359,12 +362,37 @@ def _filter(f: Table) -> FilterConfig:
         out[f"std_{key}"] = None if default is None and not i.has(key) else \
             i.number(key, default, positive=True)
     i.done()
-    q = f.sub("process_noise")
-    for key in ("omega", "translation", "position", "link_angle", "link_length"):
-        out[f"q_{key}"] = q.number(key, getattr(d, f"q_{key}"), nonnegative=True)
-    q.done()
+    out.update(_process_noise(f.sub("process_noise"), d, out["estimator"]))
     f.done()
     return FilterConfig(**out)
+
+
+def _process_noise(q: Table, d: FilterConfig, estimator: str) -> dict:
+    """``[filter.process_noise]``: spectral densities; the link rates and the
+    mount's may be ``"auto"`` (fitted online by the full estimator)."""
+    out = {f"q_{key}": q.number(key, getattr(d, f"q_{key}"), nonnegative=True)
+           for key in ("omega", "translation", "position")}
+    for key in ("link_angle", "link_length"):
+        if isinstance(q.value(key, None), str):
+            out[f"q_{key}"] = _auto(q, key, estimator, 'or a number >= 0 (variance per second)')
+        else:
+            out[f"q_{key}"] = q.number(key, getattr(d, f"q_{key}"), nonnegative=True)
+    if q.has("mount"):
+        out["q_mount"] = _auto(q, "mount", estimator, "or leave it out (the mount follows "
+                                                      "link_angle and link_length)")
+    q.done()
+    return out
+
+
+def _auto(q: Table, key: str, estimator: str, otherwise: str) -> str:
+    """A process noise ``"auto"``: its key's value checked, for the full estimator only."""
+    value = q.value(key)
+    if value != "auto":
+        q.fail(key, f'expected "auto" {otherwise}, got {value!r}')
+    if estimator != "full":
+        q.fail(key, f'"auto" is fitted by the full estimator; set [filter] estimator = "full" '
+                    f"or give {key} a number")
+    return value
 
 
 def config_from_dict(data: Mapping, where: str = "config") -> Config:

@@ -41,6 +41,7 @@ from ...numerics.rotations import exp_so3
 from ..ekf_kernels import gated_update, pin_axis_gauge, predict_covariance
 from ..gating import threshold
 from .priors import process_rates
+from .process_noise import ProcessNoiseFit
 from .update import Innovation, UpdateOptions, general_update
 from .variance import sigma_of
 from .window_fit import FitModel
@@ -79,6 +80,8 @@ class MotionEKF:
         self._fit_model = FitModel(self.layout, self.params, cfg, factor.workspace(self.params),
                                    np.ones(setup.object_points.shape[0], dtype=bool),
                                    noise.estimated)
+        #: the process noise fitted online (``"auto"`` rates), None: every rate fixed
+        self._process_noise = ProcessNoiseFit.of(cfg, self.params)
         self._set_active(np.arange(len(self.names)))
 
     def _set_active(self, active):
@@ -89,7 +92,21 @@ class MotionEKF:
         kinematic = active < self._kinematic
         self._kinematic_active = active[kinematic]
         self._kinematic_slots = self._link_slots[kinematic]
-        self._q_rate = process_rates(self.layout, self.params, self.cfg, active)
+        self._q_fixed = process_rates(self.layout, self.params, self.cfg, active)
+        self._q_rate = self._q_fixed if self._process_noise is None else \
+            self._process_noise.rates_of(self._q_fixed, active, self.layout.dim)
+
+    def _fit_process_noise(self, prior: tuple) -> None:
+        """An accepted update's share of the fitted process noise
+        (:mod:`.process_noise`; ``prior`` the state ``(x, P)`` before the update)."""
+        L = self.layout
+        motion = [L.p] + [L.b(i) for i in range(1, L.degree + 1)] if L.rotating else [L.p]
+        fit = self._process_noise.after_update(
+            prior, (self.x, self.P), self.t, self.active, L.dim,
+            np.concatenate([np.arange(m.start, m.stop) for m in motion]))
+        if fit.rates is not self._process_noise.rates:
+            self._q_rate = fit.rates_of(self._q_fixed, self.active, self.layout.dim)
+        self._process_noise = fit
 
     # -- the early window --------------------------------------------------
 

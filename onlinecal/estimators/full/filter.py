@@ -202,6 +202,7 @@ class FullInformationFilter(MotionEKF):
             return self._buffer(s)
         spent = self._update_units()
         self.predict(s.t)
+        prior = self.x, self.P
         out = self.update(s)
         waits = bool(self._window) and (
             out == "outlier_frame" or (not isinstance(out, str) and self.points_dropped > 0))
@@ -213,6 +214,8 @@ class FullInformationFilter(MotionEKF):
         self.frames += 1
         if self._window:
             self._refit_window(s, waits, spent)
+        elif self._process_noise is not None:
+            self._fit_process_noise(prior)
         return out
 
     def _buffer(self, s: Sample):
@@ -286,6 +289,8 @@ class FullInformationFilter(MotionEKF):
             "poses": np.array(self._poses).reshape(-1, 4, 4),
             "identifiability": None if ident is None else ident.plain(),
             "window": self.factor.window_record(self._window, self.params.time_offset),
+            "process_noise": None if self._process_noise is None else
+            self._process_noise.record(),
         }
 
     def load_state(self, st: dict) -> None:
@@ -299,6 +304,8 @@ class FullInformationFilter(MotionEKF):
         self.noise = NoiseModel(st["noise_sigma"], self.noise.estimated)
         self._variance = None if st["variance"] is None else tuple(st["variance"])
         self._fitting = None if st["fitting"] is None else fit_from_record(st["fitting"])
+        if self._process_noise is not None:
+            self._process_noise = self._process_noise.loaded(st["process_noise"])
         self._set_active(np.asarray(st["active"], dtype=np.int64))
         ident = st["identifiability"]
         self.identifiability = None if ident is None else Identifiability.from_plain(ident)

@@ -43,7 +43,8 @@ def process_rates(layout: MotionLayout, params: ParameterSet, cfg: FilterConfig,
     """The diagonal of ``Q`` (``Q dt`` over ``dt``) of the motion block and the
     parameters ``active``: white accelerations of position, rate and the
     first translation coefficient, and ``[filter] q_link_*`` random walks of
-    the links (the time offset a constant)."""
+    the links (the time offset a constant; a rate ``"auto"`` is 0 here, the
+    fitted rate replaces it, :mod:`.process_noise`)."""
     L = layout
     q = np.zeros(L.dim)
     q[L.p] = cfg.q_position
@@ -51,7 +52,7 @@ def process_rates(layout: MotionLayout, params: ParameterSet, cfg: FilterConfig,
         q[L.omega] = cfg.q_omega
         if L.degree:
             q[L.b(1)] = cfg.q_translation
-    angle, length = cfg.q_link_angle, cfg.q_link_length
+    angle, length = (0.0 if q == "auto" else q for q in (cfg.q_link_angle, cfg.q_link_length))
     links = params.per_parameter({"theta": angle, "alpha": angle, "a": length, "d": length,
                                   "pose_angle": angle, "pose_length": length,
                                   "time_offset": 0.0})
