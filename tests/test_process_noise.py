@@ -140,3 +140,20 @@ def test_checkpoint_restore_is_bit_identical_with_the_fit(split):
         assert (ba is None) == (bb is None)
         if ba is not None:
             assert np.array_equal(ba.D, bb.D) and np.array_equal(ba.V, bb.V)
+
+
+def test_pixel_cameras_fit_the_rate_and_restore_bit_identically():
+    """One pixel camera (the same update path through the pixel factor):
+    the warming arm's angle rate risen and checkpoint/restore bit-identical
+    after it."""
+    cfg = config({**WARMUP, "pixels": {"cameras": 1}}, AUTO)
+    world, frames = frames_of(cfg, 260)
+    a = oc.Calibrator(world.setup, cfg)
+    for f in frames[:230]:
+        a.step(f)
+    b = oc.Calibrator.restore(a.checkpoint())
+    for f in frames[230:]:
+        x, y = a.step(f), b.step(f)
+        assert np.array_equal(x.errors, y.errors) and np.array_equal(x.covariance, y.covariance)
+    assert a.filter._process_noise.rates[0] > 0
+    assert np.array_equal(a.filter._process_noise.rates, b.filter._process_noise.rates)
