@@ -21,7 +21,8 @@ and at the last frame the tool-position error (RMS over
 :func:`onlinecal.estimate.tool_test_set` of the rig origin's distance from
 the true arm's) of the online estimate, of the batch fit of the first
 ``--stale`` frames kept fixed, of the batch fit of the last ``--window``
-frames, and of the filter with zero process noise.
+frames (both started at the truth in the filter's gauge, the parameters
+it pins held there), and of the filter with zero process noise.
 
 Steady study (``--steady-seeds``): the arm without drift, N = 200 frames,
 ``"auto"`` against zero process noise: RMS over seeds and parameters of
@@ -92,21 +93,31 @@ def filter_run(world, cfg, frames) -> dict:
     return {"blocks": out, "last": dict(cal.latest().link_errors)}
 
 
-def batch_errors(world, frames, truth_at) -> dict:
-    """The batch fit of ``frames`` started at the truth of the first one."""
+def batch_errors(world, frames, truth_at) -> tuple[dict, tuple]:
+    """The batch fit of ``frames`` started at the truth of the first one
+    (``truth_at(t)``, the pinned parameters held there): its errors and the
+    parameters its rank test pinned."""
     t = frames[0].t
-    return dict(calibrate_batch(BatchProblem(world.setup, frames), true_motion_point(world, t),
-                                truth_at(t), GaugeOptions()).errors)
+    fit = calibrate_batch(BatchProblem(world.setup, frames), true_motion_point(world, t),
+                          truth_at(t), GaugeOptions())
+    return dict(fit.errors), tuple(n for n, s in fit.std.items() if s is None)
 
 
 def seed_task(name: str, frames_n: int, stale: int, window: int, seed: int) -> dict:
     world, cfg = drifting_world(name, frames_n)
     frames = list(stream(world, noise_seed=seed))
-    exact = partial(exact_truth, world)
-    return {"auto": filter_run(world, auto(cfg.filter), frames),
-            "zero": filter_run(world, cfg.filter, frames),
-            "stale": batch_errors(world, frames[:stale], exact),
-            "window": batch_errors(world, frames[-window:], exact)}
+    out = {"auto": filter_run(world, auto(cfg.filter), frames),
+           "zero": filter_run(world, cfg.filter, frames)}
+    names = out["auto"]["blocks"][max(out["auto"]["blocks"])][0]
+    start = partial(gauge_truth, world, pinned_of(world, names))
+    out.update(stale=batch_errors(world, frames[:stale], start),
+               window=batch_errors(world, frames[-window:], start))
+    return out
+
+
+def pinned_of(world, names) -> tuple:
+    """The link errors not in ``names`` (the identifiable ones)."""
+    return tuple(n for n in world.setup.robot.parameter_names if n not in names)
 
 
 def exact_truth(world, t: float) -> dict:
@@ -140,7 +151,7 @@ def drift_study(name: str, seeds: int, frames_n: int, stale: int, window: int,
     params = ParameterSet(world.setup.robot)
     ends = sorted(runs[0]["auto"]["blocks"])
     names = runs[0]["auto"]["blocks"][ends[-1]][0]
-    pinned = [n for n in params.names if n not in names]
+    pinned = pinned_of(world, names)
     dt = world.scenario.sample_interval
     truths = {k: gauge_truth(world, pinned, (k - 1) * dt) for k in ends}
     print(f"\n== {name}: warm-up drift, {seeds} seeds x {frames_n} frames, {len(names)} "
@@ -158,15 +169,18 @@ def drift_study(name: str, seeds: int, frames_n: int, stale: int, window: int,
         print(f"  mean NEES, {kind:>4}, at frames {ends}: {', '.join(line)} "
               f"(band {lo:.2f}-{hi:.2f})")
     end = truths[ends[-1]]
-    tool = {kind: [tool_error(params, r[kind]["last"] if kind in ("auto", "zero")
-                              else r[kind], end) for r in runs]
-            for kind in ("auto", "zero", "stale", "window")}
+    tool = {kind: [tool_error(params, r[kind]["last"], end) for r in runs]
+            for kind in ("auto", "zero")}
+    tool.update({kind: [tool_error(params, r[kind][0], end) for r in runs]
+                 for kind in ("stale", "window")})
+    other = sum(set(r[k][1]) != set(pinned) for r in runs for k in ("stale", "window"))
     rms = {k: float(np.sqrt(np.mean(np.square(v)))) for k, v in tool.items()}
     print(f"  tool error at frame {frames_n} (RMS over seeds): auto {rms['auto']:.4g}, "
           f"zero process noise {rms['zero']:.4g}, stale batch of frames 1-{stale} "
           f"{rms['stale']:.4g}, batch of the last {window} {rms['window']:.4g}; "
           f"auto / stale {rms['auto'] / rms['stale']:.3f}, per seed max "
-          f"{max(a / s for a, s in zip(tool['auto'], tool['stale'])):.3f}")
+          f"{max(a / s for a, s in zip(tool['auto'], tool['stale'])):.3f}; batch fits "
+          f"pinning other parameters: {other}")
 
 
 def steady_study(name: str, seeds: int, executor: Executor) -> None:
