@@ -216,7 +216,10 @@ class FullInformationFilter(FullChanges):
         prior = self.R, self.x, self.P, self.noise.variance
         out = self.update(s)
         if self._tests_changes():
-            return self._test_change(s, out, before, prior)
+            result = self._test_change(s, out, before, prior)
+            if result.reason is None and result.change is None:
+                self._fit_noise_rates(prior)
+            return result
         waits = bool(self._window) and (
             out == "outlier_frame" or (not isinstance(out, str) and self.points_dropped > 0))
         if waits:
@@ -227,7 +230,17 @@ class FullInformationFilter(FullChanges):
         self.frames += 1
         if self._window:
             self._refit_window(s, waits, spent)
+        else:
+            self._fit_noise_rates(prior)
         return out
+
+    def _fit_noise_rates(self, prior: tuple) -> None:
+        """A used frame after the early window: its share of a fitted process
+        noise, if one is (:meth:`.core.MotionEKF._fit_process_noise`;
+        ``prior`` the state ``(R, x, P, r2)`` after the prediction). A frame
+        whose change test moved the state by a jump has no share."""
+        if self._process_noise is not None:
+            self._fit_process_noise(prior[1:3])
 
     def _buffer(self, s: Sample):
         """An initialising frame: its pose test (``frame_check.check_frame_pose``),
@@ -301,6 +314,8 @@ class FullInformationFilter(FullChanges):
             "identifiability": None if ident is None else ident.plain(),
             "window": self.factor.window_record(self._window, self.params.time_offset),
             "change_test": self.change_state(),
+            "process_noise": None if self._process_noise is None else
+            self._process_noise.record(),
         }
 
     def load_state(self, st: dict) -> None:
@@ -314,6 +329,8 @@ class FullInformationFilter(FullChanges):
         self.noise = NoiseModel(st["noise_sigma"], self.noise.estimated)
         self._variance = None if st["variance"] is None else tuple(st["variance"])
         self._fitting = None if st["fitting"] is None else fit_from_record(st["fitting"])
+        if self._process_noise is not None:
+            self._process_noise = self._process_noise.loaded(st["process_noise"])
         self._set_active(np.asarray(st["active"], dtype=np.int64))
         ident = st["identifiability"]
         self.identifiability = None if ident is None else Identifiability.from_plain(ident)
