@@ -24,6 +24,9 @@ the true arm's) of the online estimate, of the batch fit of the first
 frames (both started at the truth in the filter's gauge, the parameters
 it pins held there), and of the filter with zero process noise.
 
+Every run has the change test off (``[filter] change_probability = 0``,
+:func:`study_config`): the study measures the fitted noise alone.
+
 Steady study (``--steady-seeds``): the arm without drift, N = 200 frames,
 ``"auto"`` against zero process noise: RMS over seeds and parameters of
 error / Cramér-Rao bound.
@@ -65,9 +68,17 @@ def auto(filter_cfg: oc.FilterConfig) -> oc.FilterConfig:
     return dataclasses.replace(filter_cfg, q_link_angle="auto", q_link_length="auto")
 
 
+def study_config(name: str) -> oc.Config:
+    """The demo config ``name`` with the change test off (module doc: a
+    drift is a run of small jumps, which the test would model one by one)."""
+    cfg = demo_config(name)
+    return dataclasses.replace(cfg, filter=dataclasses.replace(cfg.filter,
+                                                               change_probability=0.0))
+
+
 def drifting_world(name: str, frames: int):
     """The demo config ``name`` warming up (module doc), and its config."""
-    cfg = demo_config(name)
+    cfg = study_config(name)
     robot = build_world(cfg.scenario).setup.robot
     warm = {f"theta{i}": np.radians(OFFSET_DEG) * (-1) ** i for i in range(2, robot.n + 1)}
     for kind, values, first in (("a", robot.a, 0), ("d", robot.d, 1)):
@@ -184,7 +195,7 @@ def drift_study(name: str, seeds: int, frames_n: int, stale: int, window: int,
 
 
 def steady_study(name: str, seeds: int, executor: Executor) -> None:
-    cfg = demo_config(name)
+    cfg = study_config(name)
     world = build_world(cfg.scenario)
     ratios = {}
     for kind, fc in (("zero", cfg.filter), ("auto", auto(cfg.filter))):

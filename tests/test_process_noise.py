@@ -23,8 +23,9 @@ WARMUP = {"drift": {"warmup": {"theta2": 8.7e-4, "theta3": -8.7e-4, "a1": 0.2, "
                     "warmup_time": 150.0}}
 
 
-def config(scenario: dict, process_noise: dict) -> oc.Config:
-    return config_from_dict({"scenario": scenario, "filter": {"process_noise": process_noise}})
+def config(scenario: dict, process_noise: dict, **filter_keys) -> oc.Config:
+    return config_from_dict({"scenario": scenario,
+                             "filter": {"process_noise": process_noise, **filter_keys}})
 
 
 def frames_of(cfg: oc.Config, samples: int):
@@ -101,11 +102,13 @@ def nees(world, cal, est) -> tuple[float, int]:
 
 
 def test_a_warming_arm_raises_the_rate_until_its_nees_is_consistent():
-    """Zero process noise: the NEES against the moving truth far beyond
-    the chi-square 99.9% quantile; "auto": the angle and length rates risen
+    """Zero process noise and no change test (a drift is a run of small
+    jumps, which the test would model one by one): the NEES against the
+    moving truth far beyond the chi-square 99.9% quantile; "auto", with the
+    change test as configured by default: the angle and length rates risen
     and the NEES below it."""
     world, _, cal, auto = run(config(WARMUP, AUTO), 300)
-    _, _, zcal, zero = run(config(WARMUP, {}), 300)
+    _, _, zcal, zero = run(config(WARMUP, {}, change_probability=0.0), 300)
     fitted, dof = nees(world, cal, auto[-1])
     fixed, _ = nees(world, zcal, zero[-1])
     bound = chi2.ppf(0.999, dof)

@@ -333,8 +333,10 @@ def test_divergence_is_reported_and_recovered(world, recover):
     """A corrupted state (a link error moved by 300 sigma, its variance
     shrunk) makes the gate reject the frames: health turns "inconsistent";
     with recover = true the last healthy copy comes back and its estimate
-    is again consistent with the truth (chi2 99.9%)."""
-    cfg = dataclasses.replace(FilterConfig(), recover=recover)
+    is again consistent with the truth (chi2 99.9%). The change test is
+    off: a jump of one parameter is what it models (test_full_changes.py),
+    and this is the watch for what it does not."""
+    cfg = dataclasses.replace(FilterConfig(), recover=recover, change_probability=0.0)
     cal = oc.Calibrator(world.setup, cfg)
     fr = list(stream(world, samples=200, noise_seed=6))
     for s in fr[:100]:
