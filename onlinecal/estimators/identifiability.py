@@ -62,6 +62,18 @@ class Identifiability:
         the same arm may determine."""
         return tuple(k for k in self.pinned if self.ratio[k] > WEAK)
 
+    @property
+    def estimated(self) -> tuple[str, ...]:
+        """The parameters a fit with priors keeps in its state: the
+        identifiable ones and the :attr:`weak` ones, whose priors hold them.
+        Pinned at nominal, a weak parameter's error would be absorbed by the
+        parameters it nearly depends on, biasing them far beyond a 1-sigma
+        that no longer carries its prior uncertainty; kept, the posterior
+        along that direction is its prior. Only the dependencies of the
+        model (the gauge) are pinned."""
+        weak = set(self.weak)
+        return tuple(k for k, v in self.identifiable.items() if v or k in weak)
+
     def plain(self) -> dict:
         """The outcome as plain values (a checkpoint's record; :meth:`from_plain`)."""
         return {"identifiable": self.identifiable, "ratio": self.ratio,

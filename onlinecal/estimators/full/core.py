@@ -33,7 +33,7 @@ import numpy as np
 from ...model.config import FilterConfig
 from ...model.dynamics import MotionLayout, MotionPoint
 from ...model.noise import NoiseModel
-from ...model.parameters import ParameterSet
+from ...model.parameters import TIME_OFFSET, ParameterSet
 from ...model.sample import Sample
 from ...model.setup import Setup
 from ...numerics.codes import FRAME, OK, POINT, REASONS
@@ -125,9 +125,13 @@ class MotionEKF:
         """The camera-to-joint time offset, ``{"value": s, "std": s,
         "identifiable": bool}`` (:attr:`onlinecal.Estimate.time_offset`):
         value and std None before the first fit, and when the rank test
-        pinned it (an arm that barely moves: not identifiable). The offset
-        is the state's last entry while it is estimated."""
-        identifiable = bool(self.active[-1] == self._kinematic)
+        pinned it (an arm that barely moves: not identifiable; a weak offset
+        stays in the state at its prior, ``Identifiability.estimated``, and
+        is reported as not identifiable). The offset is the state's last
+        entry while it is estimated."""
+        ident = self.identifiability
+        identifiable = bool(self.active[-1] == self._kinematic) and (
+            ident is None or ident.identifiable.get(TIME_OFFSET, True))
         if self.x is None or not identifiable:
             return {"value": None, "std": None, "identifiable": identifiable}
         k = self.dim - 1

@@ -135,7 +135,8 @@ class WindowFit:
     whitens by, ``sigma_passes`` the passes its estimate restarted (module
     doc); ``tri``: the triangular factor of the rank test's pass's stacked
     Jacobian so far (None in other passes); ``capped``: the final pass
-    follows ``MAX_PASSES`` passes, not a step below ``STEP_SIGMAS``."""
+    follows ``MAX_PASSES`` passes, not a step below ``STEP_SIGMAS``;
+    ``began``: the window's frames when the fit began."""
 
     t: float
     R0: np.ndarray
@@ -171,18 +172,19 @@ class WindowFit:
     sigma_passes: int = 0
     tri: np.ndarray | None = None
     capped: bool = False
+    began: int = 0
 
     @classmethod
     def begin(cls, ref: MotionPoint, e0, priors, sigma: float, rank: bool, screen: bool,
-              end: int) -> WindowFit:
+              end: int, began: int) -> WindowFit:
         """A fit started at ``(ref, e0)`` with the ``priors`` ``(cols, prior,
         offset)`` (:func:`.priors.fit_priors`), whitened by the image noise
         ``sigma``, its first pass over the window's first ``end`` frames
         (more than the window holds: the pass waits for the frames still
-        to come)."""
+        to come), the window then ``began`` frames long."""
         cols, prior, offset = priors
         return cls(ref.t, ref.R, ref.x, e0, cols, prior, offset, ref.R, ref.x, e0, rank, screen,
-                   end=end, sigma=sigma)
+                   end=end, sigma=sigma, began=began)
 
     # -- one step's work -----------------------------------------------------
 
@@ -350,14 +352,16 @@ class WindowFit:
     def _rank_tested(self, model: FitModel) -> WindowFit:
         """The first pass's rank test (every parameter, at the start): the
         gauge the ended fit gives the filter, and this pass reduced to the
-        identifiable columns."""
+        columns it estimates (``Identifiability.estimated``: the weak ones
+        stay, held by their priors)."""
         m, f = model.layout.dim, model
         # on the triangular factor of the stacked Jacobian, folded in a
         # frame at a time (J = Q R with Q orthonormal, so every column's
         # residual ratio is the same, over as many rows as columns)
         ident = gauge(self.tri, f.layout, f.params, f.cfg.identifiability_threshold,
                       f.cfg.time_offset_std)
-        active = np.array([i for i, n in enumerate(f.params.names) if ident.identifiable[n]])
+        kept = set(ident.estimated)
+        active = np.array([i for i, n in enumerate(f.params.names) if n in kept])
         keep = np.concatenate([np.arange(m), m + active])
         return evolved(
             self, rank=False, ident=ident, tri=None, cols=self.cols[keep], prior=self.prior[keep],

@@ -1,0 +1,86 @@
+"""A parameter the early window determines only weakly stays in the state
+at its prior, and a refit that cannot tell which frame is bad does not
+freeze the filter (``Identifiability.estimated``,
+``FullInformationFilter._advance``).
+
+A continuous recording (:func:`onlinecal_sim.recording.record`, seed 5:
+the paper arm on a spline, 10 Hz frames, a 30 ms time offset estimated),
+its exact corners plus 0.5 px of white noise at the stated 0.5 px, the
+joints read at their stamps plus the offset (as ``onlinecal calibrate``
+reads them after its first pass: the offset's second-order model is then
+expanded about the truth, docs/model.md section 13). At the
+first fit (10 frames) the columns of alpha1, a1, d2 and d3 keep 5e-4 to
+8e-4 of their length orthogonal to the others (measured): a rank test at
+a threshold of 1e-3 finds them weak, as a tracked bag's first window of a
+smoothly moving arm finds some of its parameters at the default one.
+Pinned at nominal, their 0.5 deg / 5 mm errors were absorbed by the
+others, 8 to 57 of their 1-sigmas off.
+"""
+
+import dataclasses
+
+import numpy as np
+import pytest
+from scipy.stats import chi2
+
+import onlinecal as oc
+from onlinecal.estimators.full import window_fit
+from onlinecal.estimators.identifiability import Identifiability
+from onlinecal.model.config import Config
+from onlinecal_sim.recording import record
+
+#: the gauge of the paper arm seen by cameras on its flange (docs/formats.md)
+GAUGE = {"theta1", "alpha0", "a0", "d1"}
+#: one fixed seed: a consistent filter's NEES exceeds this quantile of
+#: chi-square on its dof with probability 1e-3
+QUANTILE = 0.999
+
+
+def test_estimated_are_the_identifiable_and_the_weak():
+    ident = Identifiability({"a": True, "b": False, "c": False},
+                            {"a": 0.5, "b": 1e-6, "c": 1e-15}, (), 1e-4)
+    assert ident.weak == ("b",)
+    assert ident.estimated == ("a", "b")
+
+
+def _nees(est, truth, names):
+    z = np.array([(est.link_errors[n] - truth[n]) / est.link_std[n] for n in names])
+    return float(z @ z), z.size
+
+
+@pytest.fixture(scope="module")
+def weak_run():
+    rec = record(dataclasses.replace(Config().scenario, seed=5), 60)
+    log = rec.log(0.5, seed=5)
+    cfg = dataclasses.replace(Config(), filter=dataclasses.replace(
+        Config().filter, estimate_time_offset=True, identifiability_threshold=1e-3))
+    cal = oc.Calibrator(log.setup, cfg)
+    truth, first, unmoved, longest, last = rec.world.truth()["link_errors"], None, 0, 0, None
+    for s in log.samples(joints_at=rec.time_offset):
+        est = cal.step(s)
+        if first is None and est.stage == "full":
+            f = cal._filter
+            estimated = [n for n in f.identifiability.estimated if n in truth]
+            first = (f.identifiability, _nees(est, truth, estimated))
+        unmoved = 0 if est.link_errors != last else unmoved + 1
+        longest, last = max(longest, unmoved), est.link_errors
+    names = [n for n in est.link_errors if est.identifiable[n]]
+    return first, _nees(est, truth, names), longest, cal
+
+
+def test_weak_parameters_keep_their_prior_at_the_first_fit(weak_run):
+    (ident, (nees, dof)), *_ = weak_run
+    assert set(ident.pinned) > GAUGE and ident.weak, ident.ratio
+    assert set(ident.estimated) == set(ident.identifiable) - GAUGE
+    assert nees <= chi2.ppf(QUANTILE, dof), (nees, dof)
+
+
+def test_the_filter_ends_consistent_and_never_frozen(weak_run):
+    _, (nees, dof), longest, cal = weak_run
+    assert dof == 8
+    assert nees <= chi2.ppf(QUANTILE, dof), (nees, dof)
+    # every accepted frame updates the state; a frame that waits for a fit
+    # leaves it only predicted until that fit ends: at most the frames of
+    # one screened fit and the fit of every frame after it
+    assert longest <= 2 * window_fit.MAX_PASSES, longest
+    assert cal.used >= 55
