@@ -14,7 +14,8 @@ first fit (10 frames) the columns of alpha1, a1, d2 and d3 keep 5e-4 to
 a threshold of 1e-3 finds them weak, as a tracked bag's first window of a
 smoothly moving arm finds some of its parameters at the default one.
 Pinned at nominal, their 0.5 deg / 5 mm errors were absorbed by the
-others, 8 to 57 of their 1-sigmas off.
+others: NEES 21.3 on the 5 links left (measured), above this test's
+quantile; kept at their priors, 6.8 on 8.
 """
 
 import dataclasses
@@ -27,6 +28,7 @@ import onlinecal as oc
 from onlinecal.estimators.full import window_fit
 from onlinecal.estimators.identifiability import Identifiability
 from onlinecal.model.config import Config
+from onlinecal.model.parameters import TIME_OFFSET
 from onlinecal_sim.recording import record
 
 #: the gauge of the paper arm seen by cameras on its flange (docs/formats.md)
@@ -59,9 +61,8 @@ def weak_run():
     for s in log.samples(joints_at=rec.time_offset):
         est = cal.step(s)
         if first is None and est.stage == "full":
-            f = cal._filter
-            estimated = [n for n in f.identifiability.estimated if n in truth]
-            first = (f.identifiability, _nees(est, truth, estimated))
+            in_state = [n for n in truth if est.link_std.get(n)]
+            first = (cal._filter.identifiability, _nees(est, truth, in_state))
         unmoved = 0 if est.link_errors != last else unmoved + 1
         longest, last = max(longest, unmoved), est.link_errors
     names = [n for n in est.link_errors if est.identifiable[n]]
@@ -71,8 +72,8 @@ def weak_run():
 def test_weak_parameters_keep_their_prior_at_the_first_fit(weak_run):
     (ident, (nees, dof)), *_ = weak_run
     assert set(ident.pinned) > GAUGE and ident.weak, ident.ratio
-    assert set(ident.estimated) == set(ident.identifiable) - GAUGE
     assert nees <= chi2.ppf(QUANTILE, dof), (nees, dof)
+    assert dof == len(set(ident.identifiable) - GAUGE - {TIME_OFFSET})
 
 
 def test_the_filter_ends_consistent_and_never_frozen(weak_run):
