@@ -205,8 +205,7 @@ def fit_pieces(setup: DeviceSetup, frames: Sequence[Measurement], *, free=None,
     e = np.zeros(params.size) if start is None else np.array(start, float)
     frames = list(frames)
     inliers = np.ones(len(frames), bool)
-    m = setup.meas_dim
-    gate = threshold(m, gate_probability)
+    gate = threshold(setup.meas_dim, gate_probability)
     ident = _gauge(params, whiten(factor, frames, e, sigmas), threshold_rank, free)
     yield WHITEN_UNITS + GAUGE_UNITS
     active = np.array([k for k, n in enumerate(params.names)
@@ -220,29 +219,40 @@ def fit_pieces(setup: DeviceSetup, frames: Sequence[Measurement], *, free=None,
             sigmas = new
             if settled:
                 break
-        # screen every frame at the fit: squared whitened residual over its
-        # expected value's quantile (a frame of the fit leaves less residual)
         w_all = whiten(factor, frames, e, sigmas)
         yield WHITEN_UNITS
-        J = w_all.J[..., active]
-        lev = np.einsum("kij,jl,kil->k", J, P, J)
-        stat = np.sum(w_all.r ** 2, axis=1) / np.maximum(1 - lev / m, 1e-3)
-        new_inliers = stat <= gate
-        if np.array_equal(new_inliers, inliers):
+        screened = _screened(w_all, P, active, inliers, gate)
+        if screened is None:
             break
-        added = ~new_inliers & inliers
-        if added.sum() > 1:
-            # a gross outlier drags the fit and with it the residuals of
-            # good frames: take out only the worst frame flagged now
-            keep = np.ones_like(added)
-            keep[np.flatnonzero(added)[np.argmax(stat[added])]] = False
-            new_inliers = new_inliers | (added & keep)
-        if not new_inliers.any():
-            # nothing would be left to fit: the screening stops at the
-            # inliers it has (the start is too far from the data for a gate)
-            break
-        inliers = new_inliers
+        inliers = screened
     return DeviceFit(e, active, P, ident, sigmas, inliers, cost)
+
+
+def _screened(w: Whitened, P, active, inliers, gate: float):
+    """The inliers after screening every frame at a fit (covariance ``P``
+    over ``active``; ``w`` all frames whitened at it): a frame's squared
+    whitened residual over its expected value's quantile ``gate`` (a frame
+    of the fit leaves less residual); None when they stay as they are or
+    none would be left."""
+    m = w.r.shape[1]
+    J = w.J[..., active]
+    lev = np.einsum("kij,jl,kil->k", J, P, J)
+    stat = np.sum(w.r ** 2, axis=1) / np.maximum(1 - lev / m, 1e-3)
+    new = stat <= gate
+    if np.array_equal(new, inliers):
+        return None
+    added = ~new & inliers
+    if added.sum() > 1:
+        # a gross outlier drags the fit and with it the residuals of
+        # good frames: take out only the worst frame flagged now
+        keep = np.ones_like(added)
+        keep[np.flatnonzero(added)[np.argmax(stat[added])]] = False
+        new = new | (added & keep)
+    if not new.any():
+        # nothing would be left to fit: the screening stops at the
+        # inliers it has (the start is too far from the data for a gate)
+        return None
+    return new
 
 
 def device_crlb(setup: DeviceSetup, frames: Sequence[Measurement], errors, sigmas: dict,

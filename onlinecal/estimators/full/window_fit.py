@@ -113,30 +113,25 @@ class WindowFit:
     """One MAP fit of the early window in progress (module doc).
 
     ``t``/``R0``/``x0``/``e0``: the start (the prior's reference);
-    ``cols``/``prior``/``offset``: the fitted columns (motion, then
-    ``layout.dim + `` link index), their prior 1-sigma and the prior
-    centre's offset from the start; ``R``/``x``/``e``: the iterate this
-    pass linearises at; ``rank``: the pass runs the rank test at its end
-    (over every parameter); ``screen``: the ended fit is screened;
-    ``ident``: the rank test's outcome, the filter's gauge once the fit
-    ends (None: the fit keeps the gauge); ``excluded``: times of window
-    frames the screening deleted;
-    ``deleted``: how many; ``passes``, ``backtracks``; ``accepted``: the
-    last accepted iterate ``(R, x, e, step, frames, cost)`` (None before
-    one); ``done``: window frames this pass has linearised; ``A``/``g``/
-    ``res``/``jac``/``costs``: its normal equations, and per frame its
-    whitened residual, Jacobian and sum of squares; ``solved``: the final
-    pass solved, ``(cov, step, prior_res, frames)``, its screening of those
-    ``frames`` under way; ``drops``/``sumsq``: the screening's deletion
-    drops so far and their frames' sum of squares; ``joined``: the drops
-    of the frames that joined the pass after it was solved;
-    ``waited``: the last step stopped at work beyond its budget (the next
-    does that work whatever the budget); ``sigma``: the image noise it
-    whitens by, ``sigma_passes`` the passes its estimate restarted (module
-    doc); ``tri``: the triangular factor of the rank test's pass's stacked
-    Jacobian so far (None in other passes); ``capped``: the final pass
-    follows ``MAX_PASSES`` passes, not a step below ``STEP_SIGMAS``;
-    ``began``: the window's frames when the fit began."""
+    ``cols``/``prior``/``offset``: the fitted columns (motion, then ``layout.dim + `` link
+    index), their prior 1-sigma and the prior centre's offset from the start;
+    ``R``/``x``/``e``: the iterate this pass linearises at; ``rank``: the pass runs the rank
+    test at its end (over every parameter); ``screen``: the ended fit is screened;
+    ``ident``: the rank test's outcome, the filter's gauge once the fit ends (None: the fit
+    keeps the gauge); ``excluded``: times of window frames the screening deleted;
+    ``deleted``: how many; ``passes``, ``backtracks``; ``accepted``: the last accepted
+    iterate ``(R, x, e, step, frames, cost)`` (None before one); ``done``: window frames
+    this pass has linearised; ``A``/``g``/``res``/``jac``/``costs``: its normal equations,
+    and per frame its whitened residual, Jacobian and sum of squares; ``solved``: the final
+    pass solved, ``(cov, step, prior_res, frames)``, its screening of those ``frames`` under
+    way; ``drops``/``sumsq``: the screening's deletion drops so far and their frames' sum of
+    squares; ``joined``: the drops of the frames that joined the pass after it was solved;
+    ``waited``: the last step stopped at work beyond its budget (the next does that work
+    whatever the budget); ``sigma``: the image noise it whitens by, ``sigma_passes`` the
+    passes its estimate restarted (module doc); ``tri``: the triangular factor of the rank
+    test's pass's stacked Jacobian so far (None in other passes); ``capped``: the final pass
+    follows ``MAX_PASSES`` passes, not a step below ``STEP_SIGMAS``; ``began``: the window's
+    frames when the fit began."""
 
     t: float
     R0: np.ndarray
