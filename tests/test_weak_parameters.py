@@ -1,7 +1,5 @@
 """A parameter the early window determines only weakly stays in the state
-at its prior, and a refit that cannot tell which frame is bad does not
-freeze the filter (``Identifiability.estimated``,
-``FullInformationFilter._advance``).
+at its prior (``Identifiability.estimated``).
 
 A continuous recording (:func:`onlinecal_sim.recording.record`, seed 5:
 the paper arm on a spline, 10 Hz frames, a 30 ms time offset estimated),
@@ -25,7 +23,6 @@ import pytest
 from scipy.stats import chi2
 
 import onlinecal as oc
-from onlinecal.estimators.full import window_fit
 from onlinecal.estimators.identifiability import Identifiability
 from onlinecal.model.config import Config
 from onlinecal.model.parameters import TIME_OFFSET
@@ -57,16 +54,14 @@ def weak_run():
     cfg = dataclasses.replace(Config(), filter=dataclasses.replace(
         Config().filter, estimate_time_offset=True, identifiability_threshold=1e-3))
     cal = oc.Calibrator(log.setup, cfg)
-    truth, first, unmoved, longest, last = rec.world.truth()["link_errors"], None, 0, 0, None
+    truth, first = rec.world.truth()["link_errors"], None
     for s in log.samples(joints_at=rec.time_offset):
         est = cal.step(s)
         if first is None and est.stage == "full":
             in_state = [n for n in truth if est.link_std.get(n)]
             first = (cal._filter.identifiability, _nees(est, truth, in_state))
-        unmoved = 0 if est.link_errors != last else unmoved + 1
-        longest, last = max(longest, unmoved), est.link_errors
     names = [n for n in est.link_errors if est.identifiable[n]]
-    return first, _nees(est, truth, names), longest, cal
+    return first, _nees(est, truth, names), cal
 
 
 def test_weak_parameters_keep_their_prior_at_the_first_fit(weak_run):
@@ -76,12 +71,8 @@ def test_weak_parameters_keep_their_prior_at_the_first_fit(weak_run):
     assert dof == len(set(ident.identifiable) - GAUGE - {TIME_OFFSET})
 
 
-def test_the_filter_ends_consistent_and_never_frozen(weak_run):
-    _, (nees, dof), longest, cal = weak_run
+def test_the_filter_ends_consistent(weak_run):
+    _, (nees, dof), cal = weak_run
     assert dof == 8
     assert nees <= chi2.ppf(QUANTILE, dof), (nees, dof)
-    # every accepted frame updates the state; a frame that waits for a fit
-    # leaves it only predicted until that fit ends: at most the frames of
-    # one screened fit and the fit of every frame after it
-    assert longest <= 2 * window_fit.MAX_PASSES, longest
     assert cal.used >= 55

@@ -169,6 +169,21 @@ class FullChanges(MotionEKF):
     #: the change test's sums (:class:`ChangeEvidence`); None: not started
     _evidence = None
 
+    def _set_active(self, active):
+        """:meth:`.core.MotionEKF._set_active`, and the parameters the test
+        names a jump in: the kinematic ones in the state that the data
+        determine. A weakly determined one, held in the state by its prior
+        (``Identifiability.estimated``), moves the predictions so little
+        that a jump in it large enough to explain any one bad frame leaves
+        the next frames as they are: it would turn a gross outlier into a
+        change."""
+        super()._set_active(active)
+        ident = self.identifiability
+        determined = np.array([ident is None or ident.identifiable.get(self.names[i], True)
+                               for i in self._kinematic_active], dtype=bool)
+        self._tested = self._kinematic_active[determined]
+        self._tested_slots = self._kinematic_slots[determined]
+
     def _tests_changes(self) -> bool:
         """Whether this frame runs the change test (module doc)."""
         return (self.cfg.change_probability > 0 and not self._window
@@ -184,7 +199,7 @@ class FullChanges(MotionEKF):
         used = not isinstance(out, str)
         try:
             ev, phi = add_frame(self._evidence_now(), self._frame_terms(s, prior, used),
-                                self._kinematic_slots, used)
+                                self._tested_slots, used)
         except np.linalg.LinAlgError:
             ev, phi = None, None
         self._evidence = ev
@@ -196,7 +211,7 @@ class FullChanges(MotionEKF):
             self.R, self.x, self.P = prior[:3]
         self._move(v, jump)
         lag = ev.t.size - jump.onset
-        change = change_record(self.names[self._kinematic_active[jump.parameter]], jump, lag,
+        change = change_record(self.names[self._tested[jump.parameter]], jump, lag,
                                float(ev.t[jump.onset]))
         self._evidence = None
         if not used:
@@ -215,7 +230,7 @@ class FullChanges(MotionEKF):
 
     def _evidence_now(self) -> ChangeEvidence:
         """The test's sums, empty when there are none for this state."""
-        ev, k = self._evidence, self._kinematic_slots.size
+        ev, k = self._evidence, self._tested_slots.size
         if ev is None or ev.phi.shape[1:] != (self.dim, k):
             return no_evidence(self.dim, k)
         return ev
@@ -233,7 +248,7 @@ class FullChanges(MotionEKF):
         if ev is None or ev.t.size < 2:
             return None
         h = hypotheses(ev.G, ev.C, ev.raw, 1.0 - np.diagonal(
-            ev.phi[:, self._kinematic_slots], axis1=1, axis2=2), float(ev.squares.sum()),
+            ev.phi[:, self._tested_slots], axis1=1, axis2=2), float(ev.squares.sum()),
             int(ev.rows.sum()))
         jump = best_jump(h, self.cfg.change_probability, self.cfg.gate_probability)
         if jump is None or not (jump.separated or (ev.t.size == WINDOW and jump.onset == 0)):

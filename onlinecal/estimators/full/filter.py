@@ -100,8 +100,7 @@ class FullInformationFilter(FullChanges):
             ref, e0 = self.motion_point(), self._full_errors(self.x)
             active, end = (every if rank else self.active), len(self._window)
         priors = fit_priors(self.layout, self.params, self.cfg, ref, e0, active)
-        self._fitting = WindowFit.begin(ref, e0, priors, self.noise.sigma, rank, screen, end,
-                                        len(self._window))
+        self._fitting = WindowFit.begin(ref, e0, priors, self.noise.sigma, rank, screen, end)
 
     def _advance(self, spent: int):
         """The window fit's work of this step
@@ -114,14 +113,10 @@ class FullInformationFilter(FullChanges):
         definiteness: the window is screened again once it has grown by
         half; the first fit, up to ``DEFER_FACTOR`` times the
         identification window, after which the fit of every frame starts
-        the filter. A screened refit that cannot tell which frame is bad
-        is followed at once by the fit of every frame, which becomes the
-        state: the frames beyond the gate wait in the window with the
-        state only predicted, so leaving the state as it is would freeze
-        it until the window closes."""
+        the filter."""
         if self._fitting is None:
             return
-        initial, screened = self.x is None, self._fitting.screen
+        initial = self.x is None
         budget = self._schedule.budget(self.cfg.step_budget, initial)
         try:
             self._fitting, outcome = self._fitting.advance(self._fit_model, self._window,
@@ -141,8 +136,6 @@ class FullInformationFilter(FullChanges):
                 self._set_active(np.arange(len(self.names)))
                 if self._schedule.deferred_too_long(len(self._window)):
                     self._begin_fit(True, screen=False)
-            elif screened:
-                self._begin_fit(False, screen=False)
             return
         self._adopt(*outcome)
         if initial:
@@ -270,10 +263,8 @@ class FullInformationFilter(FullChanges):
     def _refit_window(self, s: Sample, waited: bool, spent: int) -> None:
         """An accepted frame while the early window is refitted: into the
         window (unless it ``waited`` there already), a refit started when
-        the schedule says so, this step's share of its work, a screened
-        refit that frames waited for too long replaced by the fit of every
-        frame (``WindowSchedule.overdue``), and the window closed when its
-        time has come (:mod:`.schedule`)."""
+        the schedule says so, this step's share of its work, and the
+        window closed when its time has come (:mod:`.schedule`)."""
         if not waited:
             self._window.append(s.keep(self._points_used))
         n = len(self._window)
@@ -281,8 +272,6 @@ class FullInformationFilter(FullChanges):
             self._begin_fit(False)
             spent += REFIT_START_UNITS
         self._advance(spent)
-        if self._schedule.overdue(n, self._fitting):
-            self._begin_fit(False, screen=False)
         if self._schedule.closes(n, self._fitting is not None):
             # from now on a frame beyond the gate is rejected, and the health watch sees it
             self._window, self._fitting = [], None

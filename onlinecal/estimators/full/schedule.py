@@ -7,13 +7,11 @@ The first ``identify_after`` frames are buffered; a MAP fit of them
 the filter. Until ``refit_until`` frames a fit is started again each time
 the window grows by half, or sooner when a state's 1-sigma has shrunk by a
 third since the last fit, when a frame waits for a fit, or when the last
-fit's passes ran out; a screened refit that frames have waited for while
-the window grew by half gives way to the fit of every frame. A window that
-a fit cannot explain (its screening cannot tell which frame is bad) is
-screened again once it has grown by half; the first fit goes on at
-``DEFER_FACTOR`` times the identification window whatever its screening
-says, and the window closes at ``DEFER_FACTOR`` times ``refit_until``
-whatever fit is under way.
+fit's passes ran out. A window that a fit cannot explain (its screening
+cannot tell which frame is bad) is screened again once it has grown by
+half; the first fit goes on at ``DEFER_FACTOR`` times the identification
+window whatever its screening says, and the window closes at
+``DEFER_FACTOR`` times ``refit_until`` whatever fit is under way.
 """
 
 from __future__ import annotations
@@ -111,17 +109,6 @@ class WindowSchedule:
         shrunk = np.any(1.5 * std < self.fit_std)
         return self.may_screen(n) and (n >= 1.5 * self.last_fit or shrunk or self.waiting
                                        or self.capped)
-
-    def overdue(self, n: int, fitting) -> bool:
-        """Whether the screened refit under way (``fitting``, a
-        :class:`.window_fit.WindowFit` or None) has kept frames waiting
-        while the window grew by half since it began: each frame it deletes
-        restarts its passes over a longer window, so on a stream its model
-        cannot explain it may never end, the state only predicted all the
-        while. The fit of every frame takes its place (it ends within its
-        passes; the next refit screens again)."""
-        return fitting is not None and fitting.screen and fitting.began > 0 and self.waiting \
-            and n >= 1.5 * fitting.began
 
     def budget(self, step_budget: int, initial: bool) -> int:
         """A fit's units this step: the whole ``step_budget`` for the first

@@ -130,8 +130,7 @@ class WindowFit:
     whatever the budget); ``sigma``: the image noise it whitens by, ``sigma_passes`` the
     passes its estimate restarted (module doc); ``tri``: the triangular factor of the rank
     test's pass's stacked Jacobian so far (None in other passes); ``capped``: the final pass
-    follows ``MAX_PASSES`` passes, not a step below ``STEP_SIGMAS``; ``began``: the window's
-    frames when the fit began."""
+    follows ``MAX_PASSES`` passes, not a step below ``STEP_SIGMAS``."""
 
     t: float
     R0: np.ndarray
@@ -167,19 +166,18 @@ class WindowFit:
     sigma_passes: int = 0
     tri: np.ndarray | None = None
     capped: bool = False
-    began: int = 0
 
     @classmethod
     def begin(cls, ref: MotionPoint, e0, priors, sigma: float, rank: bool, screen: bool,
-              end: int, began: int) -> WindowFit:
+              end: int) -> WindowFit:
         """A fit started at ``(ref, e0)`` with the ``priors`` ``(cols, prior,
         offset)`` (:func:`.priors.fit_priors`), whitened by the image noise
         ``sigma``, its first pass over the window's first ``end`` frames
         (more than the window holds: the pass waits for the frames still
-        to come), the window then ``began`` frames long."""
+        to come)."""
         cols, prior, offset = priors
         return cls(ref.t, ref.R, ref.x, e0, cols, prior, offset, ref.R, ref.x, e0, rank, screen,
-                   end=end, sigma=sigma, began=began)
+                   end=end, sigma=sigma)
 
     # -- one step's work -----------------------------------------------------
 
