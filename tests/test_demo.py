@@ -179,24 +179,32 @@ def _chromium():
                     reason=f"needs the screenshot tool {SCREENSHOT_TOOL}")
 def test_recording_renders_in_the_web_viewer(demo, tmp_path):
     """End to end: the web viewer draws the curves (the palette's orange and
-    green error lines), not a blank page."""
+    green error lines), not a blank page. The viewer streams the recording
+    in and draws it progressively: on a machine busy with other tests a
+    shot after 15 s can catch it half drawn, so a page still short of the
+    curves is shot once more after 45 s."""
     import cv2
 
     _, _, path = demo
     png = tmp_path / "shot.png"
     rerun_dir = str(Path(sys.executable).parent)
-    r = subprocess.run([sys.executable, str(SCREENSHOT_TOOL), str(path), str(png),
-                        "--wait", "15", "--size", "1280,800"], capture_output=True, text=True,
-                       timeout=180, env={**os.environ, "PATH": rerun_dir + os.pathsep
-                                         + os.environ.get("PATH", "/usr/bin:/bin")})
-    assert r.returncode == 0, r.stderr
-    img = cv2.imread(str(png))[..., ::-1].astype(int)            # RGB
+    colours = ((255, 127, 14), (44, 160, 44))                 # theta2/a1..., theta3/a2...
+    for wait in (15, 45):
+        r = subprocess.run([sys.executable, str(SCREENSHOT_TOOL), str(path), str(png),
+                            "--wait", str(wait), "--size", "1280,800"], capture_output=True,
+                           text=True, timeout=240, env={
+                               **os.environ,
+                               "PATH": rerun_dir + os.pathsep + os.environ.get("PATH",
+                                                                               "/usr/bin:/bin")})
+        assert r.returncode == 0, r.stderr
+        img = cv2.imread(str(png))[..., ::-1].astype(int)        # RGB
+        drawn = {c: int((np.abs(img - np.array(c)).sum(axis=-1) < 60).sum()) for c in colours}
+        if min(drawn.values()) > 200:
+            break
     assert img.shape[1] == 1280         # the height is the window's less its frame
     background = np.median(img.reshape(-1, 3), axis=0)
     assert np.mean(np.abs(img - background).sum(axis=-1) > 60) > 0.02
-    for colour in ((255, 127, 14), (44, 160, 44)):            # theta2/a1..., theta3/a2...
-        near = np.abs(img - np.array(colour)).sum(axis=-1) < 60
-        assert near.sum() > 200, colour
+    assert min(drawn.values()) > 200, drawn
 
 
 FAKE_VIEWER = """#!{python}
