@@ -82,6 +82,10 @@ class MotionEKF:
                                    noise.estimated)
         #: the process noise fitted online (``"auto"`` rates), None: every rate fixed
         self._process_noise = ProcessNoiseFit.of(cfg, self.params)
+        L = self.layout
+        motion = [L.p] + [L.b(i) for i in range(1, L.degree + 1)] if L.rotating else [L.p]
+        #: the motion slots a process-noise block sums beside the link errors
+        self._noise_motion = np.concatenate([np.arange(m.start, m.stop) for m in motion])
         self._set_active(np.arange(len(self.names)))
 
     def _set_active(self, active):
@@ -97,13 +101,14 @@ class MotionEKF:
             self._process_noise.rates_of(self._q_fixed, active, self.layout.dim)
 
     def _fit_process_noise(self, prior: tuple) -> None:
-        """An accepted update's share of the fitted process noise
-        (:mod:`.process_noise`; ``prior`` the state ``(x, P)`` before the update)."""
-        L = self.layout
-        motion = [L.p] + [L.b(i) for i in range(1, L.degree + 1)] if L.rotating else [L.p]
+        """A used frame's share of a fitted process noise, if one is
+        (:mod:`.process_noise`; ``prior`` the state ``(R, x, P, r2)`` after
+        the prediction, before the update)."""
+        if self._process_noise is None:
+            return
         fit = self._process_noise.after_update(
-            prior, (self.x, self.P), self.t, self.active, L.dim,
-            np.concatenate([np.arange(m.start, m.stop) for m in motion]))
+            prior[1:3], (self.x, self.P), self.t, self.active, self.layout.dim,
+            self._noise_motion)
         if fit.rates is not self._process_noise.rates:
             self._q_rate = fit.rates_of(self._q_fixed, self.active, self.layout.dim)
         self._process_noise = fit

@@ -218,7 +218,7 @@ class FullInformationFilter(FullChanges):
         if self._tests_changes():
             result = self._test_change(s, out, before, prior)
             if result.reason is None and result.change is None:
-                self._fit_noise_rates(prior)
+                self._fit_process_noise(prior)    # a jump's frame has no share
             return result
         waits = bool(self._window) and (
             out == "outlier_frame" or (not isinstance(out, str) and self.points_dropped > 0))
@@ -231,16 +231,8 @@ class FullInformationFilter(FullChanges):
         if self._window:
             self._refit_window(s, waits, spent)
         else:
-            self._fit_noise_rates(prior)
+            self._fit_process_noise(prior)
         return out
-
-    def _fit_noise_rates(self, prior: tuple) -> None:
-        """A used frame after the early window: its share of a fitted process
-        noise, if one is (:meth:`.core.MotionEKF._fit_process_noise`;
-        ``prior`` the state ``(R, x, P, r2)`` after the prediction). A frame
-        whose change test moved the state by a jump has no share."""
-        if self._process_noise is not None:
-            self._fit_process_noise(prior[1:3])
 
     def _buffer(self, s: Sample):
         """An initialising frame: its pose test (``frame_check.check_frame_pose``),
