@@ -1,6 +1,7 @@
 """Step latency of the device estimator from frame 0, through the API.
 
     python -m benchmarks.device_latency LOGDIR [LOGDIR ...] [--calibrators 3] [--as-urdf]
+                                        [--clock wall|thread] [--gc-freeze]
 
 For each device log (``onlinecal simulate --measurement pose|position``, or
 a real one such as the FR3 log ``demos/fr3_eyeinhand.py`` writes) the
@@ -15,12 +16,20 @@ modified-DH log's frames with its arm written as a URDF
 (:func:`onlinecal_sim.urdf_arm.as_urdf`, read back as a
 :class:`onlinecal.model.chain.JointChain`: the same arm through the chain's
 kinematics), the two setups' calibrators interleaved, and prints the URDF
-arm's steady median over the table's.
+arm's steady median over the table's. ``--clock thread`` times each step
+in the thread's CPU time (``time.thread_time``) instead of the wall
+clock's: on a shared machine the other jobs' preemptions then drop out,
+and what is left is the step's own work (a garbage collection included).
+``--gc-freeze`` calls ``gc.freeze()`` once each calibrator is built (its
+kernels loaded): the objects alive then leave the collector's view, so its
+full collections no longer walk them (docs/performance.md, "Inside a
+control loop").
 """
 
 from __future__ import annotations
 
 import argparse
+import gc
 import tempfile
 import time
 from pathlib import Path
@@ -38,13 +47,19 @@ __all__ = ["main", "step_times"]
 SETTLE = 10
 
 
-def step_times(setup, frames) -> tuple[np.ndarray, int, list, oc.Calibrator]:
-    """Seconds per step of a fresh calibrator over ``frames``, the first
-    frame it estimates at, the frames whose step deferred work, and the
-    calibrator."""
+#: ``--clock`` choices
+CLOCKS = {"wall": time.perf_counter, "thread": time.thread_time}
+
+
+def step_times(setup, frames, clock=time.perf_counter,
+               freeze: bool = False) -> tuple[np.ndarray, int, list, oc.Calibrator]:
+    """Seconds per step (by ``clock``) of a fresh calibrator over ``frames``,
+    the first frame it estimates at, the frames whose step deferred work,
+    and the calibrator (``freeze``: ``gc.freeze()`` once it is built)."""
     cal = oc.Calibrator(setup)
+    if freeze:
+        gc.freeze()
     out, started, deferred = np.empty(len(frames)), None, []
-    clock = time.perf_counter
     for k, f in enumerate(frames):
         t0 = clock()
         est = cal.step(f)
@@ -56,9 +71,10 @@ def step_times(setup, frames) -> tuple[np.ndarray, int, list, oc.Calibrator]:
     return out, started, deferred, cal
 
 
-def _row(name: str, run: int, setup, frames) -> float:
-    """One calibrator's figures, printed; returns its steady median."""
-    t, started, deferred, cal = step_times(setup, frames)
+def _row(name: str, run: int, setup, frames, timing: dict) -> float:
+    """One calibrator's figures (``timing``: :func:`step_times`'s clock and
+    freeze), printed; returns its steady median."""
+    t, started, deferred, cal = step_times(setup, frames, **timing)
     steady = t[started + SETTLE:]
     floor = np.median(floor_latencies(cal.state_dim, cal.meas_dim, steady.size))
     med, k = np.median(steady), int(np.argmax(t))
@@ -74,7 +90,12 @@ def main(argv=None) -> int:
     p.add_argument("--calibrators", type=int, default=3)
     p.add_argument("--as-urdf", action="store_true",
                    help="also run each log with its arm written as a URDF (interleaved)")
+    p.add_argument("--clock", choices=sorted(CLOCKS), default="wall",
+                   help="time the steps by the wall clock or the thread's CPU time")
+    p.add_argument("--gc-freeze", action="store_true",
+                   help="gc.freeze() once each calibrator is built")
     args = p.parse_args(argv)
+    timing = {"clock": CLOCKS[args.clock], "freeze": args.gc_freeze}
     print(f"{'log':24s} {'run':>3} {'median ms':>9} {'floor us':>8} {'ratio':>6} "
           f"{'slowest ms':>10} {'frame':>5} {'x median':>8} {'fit over frames':>15}")
     for path in args.logs:
@@ -84,9 +105,9 @@ def main(argv=None) -> int:
             chain = as_urdf(log.setup, Path(folder)) if args.as_urdf else None
             ratios = []
             for run in range(args.calibrators):
-                med = _row(str(path), run, log.setup, frames)
+                med = _row(str(path), run, log.setup, frames, timing)
                 if chain is not None:
-                    ratios.append(_row(f"{path} (urdf)", run, chain, frames) / med)
+                    ratios.append(_row(f"{path} (urdf)", run, chain, frames, timing) / med)
         if ratios:
             print(f"{str(path)[-24:]:24s} URDF / table steady median: "
                   + ", ".join(f"{r:.2f}" for r in ratios))

@@ -106,13 +106,17 @@ def test_gross_outliers_are_rejected_and_do_not_move_the_estimate():
 
 def test_a_noise_model_that_does_not_explain_the_data_is_reported():
     """The data's noise is 3x what the setup states (unmodelled elasticity
-    looks like this): the NIS per dof runs near 9 and the health watch says so."""
+    looks like this): the NIS per dof runs near 9 and the health watch says
+    so at every frame once its window holds half its frames. The change test
+    is off: to it, innovations 3x too large also look like jumps, and each
+    jump it takes restarts the watch."""
     world = _world(kind="pose", sensor="flange", samples=120)
     noisy = dataclasses.replace(world, scenario=dataclasses.replace(
         world.scenario, sigma_position=3e-4, sigma_rotation=3e-3))
-    cal = oc.Calibrator(world.setup, oc.Config().filter)
+    watch_only = dataclasses.replace(oc.Config().filter, change_probability=0.0)
+    cal = oc.Calibrator(world.setup, watch_only)
     health = [cal.step(f).health for f in noisy.frames(0)]
-    assert health[-1] == "inconsistent"
+    assert set(health[-len(health) // 2:]) == {"inconsistent"}
 
 
 def test_checkpoint_restore_is_bit_identical():

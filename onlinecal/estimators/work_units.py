@@ -79,8 +79,9 @@ PHASE_UNITS = 20
 WHITEN_UNITS = 1
 #: the rank test of the whitened Jacobian
 GAUGE_UNITS = 1
-#: a fit's units in one step
-DEVICE_STEP_UNITS = 12
+#: a fit's units in one step; at least ``DEVICE_START_UNITS``, or the
+#: filter never starts (equal: the start runs in a step of its own)
+DEVICE_STEP_UNITS = 6
 #: the filter started from an ended fit: the information of its frames and
 #: of those that arrived meanwhile (one pass of the factor over them, and
 #: each frame's terms)

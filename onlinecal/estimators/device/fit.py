@@ -60,27 +60,27 @@ def start_sigmas(setup: DeviceSetup) -> dict:
             for g in guess}
 
 
-def whiten(factor: DeviceFactor, frames: Sequence[Measurement], errors, sigmas: dict,
-           jacobian: bool = True) -> Whitened:
-    """Residuals and Jacobians of ``frames`` at ``errors``, whitened."""
+def whiten(factor: DeviceFactor, frames: Sequence[Measurement], errors,
+           sigmas: dict) -> Whitened:
+    """Residuals and Jacobians of ``frames`` at
+    ``errors``, whitened (module doc): one compiled call for the rows
+    (:meth:`DeviceFactor.rows`), a batched triangular solve for the frames
+    with their own ``cov``."""
     q = np.array([f.q for f in frames])
     z = np.array([f.z for f in frames])
-    pred, J = factor.linearise(errors, q, jacobian)
-    r = factor.residual(z, pred)
+    r, J = factor.rows(errors, q, z)
     groups = factor.groups
     names = sorted(set(groups))
     group = np.tile([names.index(g) for g in groups], (len(frames), 1))
+    own = np.array([f.cov is not None for f in frames], dtype=bool)
     s = factor.sigmas(sigmas)
-    r = r / s
-    if J is not None:
-        J = J / s[:, None]
-    for k, f in enumerate(frames):
-        if f.cov is not None:
-            L = np.linalg.cholesky(f.cov)
-            r[k] = np.linalg.solve(L, r[k] * s)
-            if J is not None:
-                J[k] = np.linalg.solve(L, J[k] * s[:, None])
-            group[k] = -1
+    r[~own] /= s
+    J[~own] /= s[:, None]
+    if own.any():
+        L = np.linalg.cholesky(np.array([f.cov for f in frames if f.cov is not None]))
+        r[own] = np.linalg.solve(L, r[own][..., None])[..., 0]
+        J[own] = np.linalg.solve(L, J[own])
+        group[own] = -1
     return Whitened(r, J, group)
 
 
