@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import gc
 import sys
 import time
 from pathlib import Path
@@ -98,6 +99,10 @@ class PointingLoop:
     def __init__(self, world, cfg: oc.Config, seed: int):
         self.world, s = world, world.scenario
         self.cal = oc.Calibrator(world.setup, cfg)
+        # what is alive now (the calibrator's loaded kernels among it) leaves
+        # the garbage collector's view: its full collections, which would
+        # walk all of it inside some step, no longer do (docs/performance.md)
+        gc.freeze()
         self.rng = np.random.default_rng(seed)
         self.half = 0.5 * s.image_width * (1 - s.image_margin)
         self.step_us: list[float] = []
