@@ -27,7 +27,7 @@ from .cli import DEFAULT_RRD
 from .pacing import Pacer, frame_rate
 from .scenario import BASE_PARAMETERS, World, build_world
 from .stream import stream
-from .study import true_motion_point, truth_for
+from .study import true_motion_point, truth_change, truth_for
 
 __all__ = ["DemoResult", "run_demo", "summary_table"]
 
@@ -84,7 +84,8 @@ def run_demo(cfg: Config, rrd=None, viewer: str | None = None, samples: int | No
                   if rec is not None else 0.0)
     # truth in the gauge of the base four until the rank test says more
     names, mount = cal.params.names, cal.params.mount
-    truth = truth_for(world, BASE_PARAMETERS, mount).errors
+    gauge = truth_for(world, BASE_PARAMETERS, mount)
+    truth = gauge.errors
     recorder = None
     if rec is not None:
         recorder = Recorder(world.setup, rec, truth=truth,
@@ -104,10 +105,13 @@ def run_demo(cfg: Config, rrd=None, viewer: str | None = None, samples: int | No
             used_at.append(k)
         if pinned is None and est.stage != "initialising":
             pinned = [n for n in names if not est.identifiable[n]]
-            truth = truth_for(world, pinned, mount).errors
+            gauge = truth_for(world, pinned, mount)
+            truth = gauge.errors
             if recorder is not None:
                 recorder.truth = truth
         if recorder is not None:
+            if scenario.changes:                # the truth moves: plotted beside the estimate
+                recorder.truth_change = truth_change(world, gauge, float(s.t))
             recorder.step(k, s, est, cal)
             if pacer.period:        # this frame's rows leave at its slot
                 pacer.wait()
@@ -116,6 +120,9 @@ def run_demo(cfg: Config, rrd=None, viewer: str | None = None, samples: int | No
             progress(k + 1, est)
     if est is None:
         raise oc.ConfigError("[scenario] samples: the demo needs at least one frame")
+    if scenario.changes:                        # the summary: against the truth at the end
+        moved = truth_change(world, gauge, float(s.t))
+        truth = {n: v + moved.get(n, 0.0) for n, v in truth.items()}
     bound = _bound(cfg, world, cal, (used, used_at), truth, every, recorder)
     if recorder is not None:
         recorder.finish()
@@ -145,6 +152,10 @@ def _bound(cfg, world, cal, frames, truth, every, recorder) -> dict:
             for n, v in history.items()}
 
 
+#: the plot groups of angles
+ANGLES = ("theta", "alpha")
+
+
 def _fmt(value, scale):
     return "—" if value is None else f"{value * scale + 0.0:.3g}"
 
@@ -157,7 +168,7 @@ def summary_table(result: DemoResult) -> str:
               f"{'1-sigma':>10} {'CRLB':>10}  identifiable")
     lines = [header, "-" * len(header)]
     for n in result.calibrator.params.names:
-        angle = group_of(n) in ("theta", "alpha") or n.startswith("mount_r")
+        angle = group_of(n) in ANGLES or n.startswith("mount_r")
         scale, unit = (DEG, "deg") if angle else (1.0, "length")
         ident = est.identifiable[n]
         lines.append(
@@ -188,6 +199,11 @@ def _run(args) -> int:
     print(summary_table(r))
     nis = cal.nis_sum / cal.nis_dof_sum if cal.nis_dof_sum else float("nan")
     print(f"NIS per degree of freedom {nis:.3f} (1 for a consistent filter)")
+    for c in cal.changes:
+        print("change declared: " + ", ".join(
+            f"{n} by {c['size'][n] * DEG:.3g} ± {c['std'][n] * DEG:.2g} deg"
+            if group_of(n) in ANGLES else f"{n} by {c['size'][n]:.3g} ± {c['std'][n]:.2g}"
+            for n in c["parameters"]) + f" from frame {c['frame']} (t = {c['t']:g} s)")
     print("recording streamed to the viewer" if live else
           f"wrote {rrd} (open it with: rerun {rrd})")
     return 0

@@ -83,6 +83,18 @@ class Truth:
         return np.array([self.errors[n] for n in names])
 
 
+def truth_change(world: World, truth: Truth, t: float) -> dict:
+    """How far each parameter ``truth`` does not pin has moved by time ``t``
+    on a changing arm (``[scenario.drift]``, ``[[scenario.knock]]``): name ->
+    the change of its true value since time 0. In ``truth``'s gauge exactly
+    for the base four's and for parameters the gauge does not mix with
+    pinned ones; otherwise to first order (a refit of ``equivalent_errors``
+    per frame would take a second each)."""
+    change = world.truth_errors(t)[0] - world.truth_errors(0.0)[0]
+    return {name: dv for name, dv in zip(world.truth_names, change.tolist())
+            if name in truth.errors and name not in truth.pinned}
+
+
 def true_motion_point(world: World, t: float = 0.0) -> MotionPoint:
     """The true motion state (calibrator frame, truth.toml) at time t."""
     tm = dict(world.truth()["motion"])

@@ -1,6 +1,7 @@
 """``onlinecal demo`` and the Rerun recording: the recording read
 back, the summary table, decimation, the progress bar, the screenshot."""
 
+import dataclasses
 import io
 import os
 import shutil
@@ -109,6 +110,32 @@ def test_an_estimated_mount_is_plotted_beside_the_links(tmp_path):
     # degrees for the rotation, as theta/alpha
     last = rrd["/links/mount_rotation/mount_rx/error"]["values"][-1][0]
     assert last == pytest.approx((est.link_errors["mount_rx"] - r.truth["mount_rx"]) * DEG)
+
+
+def test_a_changing_arm_is_plotted_against_its_moving_truth(tmp_path):
+    """demos/drift.toml shortened: a 0.5 deg knock on theta2 at 80 s of 110.
+    Each link plot holds the estimate from the truth at the start and the
+    truth's own change (the knock, exactly, from its frame on); the change
+    test's declaration is marked on the theta plot and the NIS within 10
+    frames of the knock (the detection delay the change test is built for)."""
+    from onlinecal_sim import demo_config
+    cfg = demo_config("drift")
+    knock = (80.0, "theta2", np.radians(0.5))
+    cfg = dataclasses.replace(cfg, scenario=dataclasses.replace(cfg.scenario, knocks=(knock,),
+                                                                  drift_warmup={}))
+    r = run_demo(cfg, rrd=tmp_path / "k.rrd", samples=110)
+    rrd = read_rrd(tmp_path / "k.rrd")
+    truth = rrd["/links/theta/theta2/truth"]
+    moved = dict(zip(truth["samples"], (v[0] for v in truth["values"])))
+    assert all(v == 0.0 for k, v in moved.items() if k < 80)
+    assert all(v == pytest.approx(0.5, rel=1e-12) for k, v in moved.items() if k >= 80)
+    est = r.estimate                              # r.truth: the truth at the end
+    start = r.truth["theta2"] - knock[2]
+    last = rrd["/links/theta/theta2/error"]["values"][-1][0]
+    assert last == pytest.approx((est.link_errors["theta2"] - start) * DEG, rel=1e-12)
+    assert [c["parameters"] for c in r.calibrator.changes] == [["theta2"]]
+    for path in ("/links/theta/change", "/nis/change"):
+        assert 80 <= rrd[path]["samples"][0] <= 90, path
 
 
 def test_decimation_records_every_kth_frame(tmp_path):

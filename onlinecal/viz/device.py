@@ -58,7 +58,7 @@ def device_blueprint(kind: str, groups: tuple, ranges=None, scene=None) -> rrb.B
                                         plot_legend=legend))
     view = overview("arm (corrected kinematics), sensor, target: measured (orange), "
                     "predicted (blue)", scene)
-    return run_layout([view], parameter_views(False, ranges, groups), below)
+    return run_layout([view], parameter_views("estimate", ranges, groups), below)
 
 
 class DeviceRecorder(RunRecorder):

@@ -10,6 +10,14 @@ What is logged, on the timelines ``sample`` (frame index) and ``time``
   estimate without a truth); ``links/<group>/<name>/crlb``: ``±2`` Cramér-Rao
   standard deviations where computed (:meth:`Recorder.log_bound`);
 * ``links/<group>/stage`` and ``nis/stage``: a marker at every estimator-stage switch;
+  ``links/<group>/change`` and ``nis/change``: one at every change the
+  estimator declares (``est.change``), its parameter, jump and 1-sigma in
+  the ``changes`` text log;
+* a changing arm (:attr:`RunRecorder.truth_change` set each frame):
+  ``links/<group>/<name>/error`` is then the estimate minus the truth at
+  the start, its band around it, and ``links/<group>/<name>/truth`` the
+  truth's own change since the start: the estimate follows the moving
+  truth when the truth's line stays inside its band;
 * ``time_offset/estimate`` and ``time_offset/band`` (ms): the camera-to-joint
   time offset and its ``±2σ``, when it is estimated;
 * ``motion/omega`` (deg/s) and ``motion/velocity`` (length unit/s, ``b_1``),
@@ -78,6 +86,7 @@ PALETTE = ((31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 1
 BOUND_COLOUR = (0, 0, 0)
 MEASURED, PREDICTED, ARM = (255, 140, 0), (30, 110, 255), (120, 120, 120)
 CHOSEN = (220, 20, 60)
+CHANGE_COLOUR = (200, 0, 200)
 TRAJECTORY_POINTS = 256     # the centroid path is re-sent subsampled to this many points
 VIEWER_PORT = 9876
 
@@ -101,12 +110,18 @@ def _unit(group: str) -> str:
     return "deg" if group in ANGLE_GROUPS else "length unit"
 
 
-def parameter_views(with_truth: bool, ranges: Mapping[str, tuple] | None,
-                    groups: tuple) -> list:
-    """One plot per parameter group: its errors (estimates without a truth),
+#: what a parameter plot shows (:func:`parameter_views`' ``values``)
+VALUES = {"error": "error: estimate − truth", "estimate": "estimate",
+          "moving": "estimate − truth at the start, truth's change (black)"}
+
+
+def parameter_views(values: str, ranges: Mapping[str, tuple] | None, groups: tuple) -> list:
+    """One plot per parameter group: its errors (``values`` "error"), its
+    estimates (without a truth: "estimate") or, on a changing arm, its
+    estimates and truth from the truth at the start ("moving"), with
     ``±2σ`` bands and ``±2`` Cramér-Rao standard deviations; ``ranges``:
     group -> (low, high) of its plot (absent: fit the data)."""
-    what = "error: estimate − truth" if with_truth else "estimate"
+    what = VALUES[values]
     ranges = ranges or {}
     return [rrb.TimeSeriesView(
         origin=f"links/{g}", name=f"{LABEL[g]} [{_unit(g)}] {what}, ±2σ, ±2·CRLB (black)",
@@ -142,7 +157,7 @@ def run_layout(views3d: list, plots: list, below: list) -> rrb.Blueprint:
                          collapse_panels=True)
 
 
-def blueprint(with_truth: bool = True, ranges: Mapping[str, tuple] | None = None,
+def blueprint(values: str = "error", ranges: Mapping[str, tuple] | None = None,
               depth: float | None = None, scene: tuple | None = None,
               groups: tuple = PARAMETER_GROUPS, time_offset: bool = False,
               active: bool = False) -> rrb.Blueprint:
@@ -150,6 +165,7 @@ def blueprint(with_truth: bool = True, ranges: Mapping[str, tuple] | None = None
     close-up of the object and NIS on the left, the link-parameter plots
     and the motion on the right.
 
+    ``values``: what the parameter plots show (:func:`parameter_views`);
     ``ranges``: group -> (low, high) of its plot (absent: fit the data);
     ``depth``: the object's distance from the rig, to aim the close-up at it;
     ``scene``: (centre, size) of the 3-D scene in the base frame, to aim the
@@ -180,7 +196,7 @@ def blueprint(with_truth: bool = True, ranges: Mapping[str, tuple] | None = None
             position=[0.0, -0.5 * depth, -0.4 * depth], look_target=[0.0, 0.0, depth],
             eye_up=[0.0, -1.0, 0.0]))
     return run_layout([overview("arm (corrected kinematics), rig, object", scene), closeup],
-                      parameter_views(with_truth, ranges, groups), motion)
+                      parameter_views(values, ranges, groups), motion)
 
 
 def _listening(port: int, host: str = "127.0.0.1") -> bool:
@@ -244,7 +260,7 @@ def open_recording(rrd=None, spawn: bool = False, app_id: str = "onlinecal",
     it starts (``spawn``) or one already running at the gRPC url
     ``connect`` (:func:`viewer_url`)."""
     rec = rr.RecordingStream(app_id)
-    bp = blueprint(with_truth)
+    bp = blueprint("error" if with_truth else "estimate")
     if rrd is not None:
         rec.save(rrd, default_blueprint=bp)
     if spawn or connect is not None:
@@ -332,6 +348,8 @@ class RunRecorder:
             raise OnlinecalError(f"visualisation: every ({every}) and flush_every "
                                  f"({flush_every}) must be >= 1")
         self.rec, self.truth = stream, truth
+        #: name -> the truth's change since the start on a changing arm (module doc)
+        self.truth_change: Mapping[str, float] | None = None
         self.every, self.flush_every = every, flush_every
         self._groups = {n: group_of(n) for n in names}
         self._shown = PARAMETER_GROUPS      # plot groups in the layout so far
@@ -351,8 +369,12 @@ class RunRecorder:
         self.logged = 0
         marker = rr.SeriesPoints(names=["stage switch"], colors=[BOUND_COLOUR],
                                  markers=["diamond"], marker_sizes=[6.0])
+        change = rr.SeriesPoints(names=["change declared"], colors=[CHANGE_COLOUR],
+                                 markers=["cross"], marker_sizes=[8.0])
         for path in [f"links/{g}/stage" for g in groups] + ["nis/stage"]:
             stream.log(path, marker, static=True)
+        for path in [f"links/{g}/change" for g in groups] + ["nis/change"]:
+            stream.log(path, change, static=True)
         stream.log("nis/nis", _series_style(["NIS"], PALETTE[0], 1.5), static=True)
         stream.log("nis/band", _series_style(["95% band low", "95% band high"], BOUND_COLOUR,
                                              1.0), static=True)
@@ -405,6 +427,13 @@ class RunRecorder:
             self._nis_band[dof] = tuple(chi2.ppf([0.025, 0.975], dof).tolist())
         return self._nis_band[dof]
 
+    @property
+    def _values(self) -> str:
+        """What the parameter plots show (:func:`parameter_views`)."""
+        if self.truth is None:
+            return "estimate"
+        return "error" if self.truth_change is None else "moving"
+
     def _blueprint(self, final: bool) -> rrb.Blueprint:
         """The layout with the plots shown so far; ``final``: with what is
         known only at the end (the plots' ranges, the views' aim)."""
@@ -423,12 +452,17 @@ class RunRecorder:
                 self.rec.send_blueprint(self._blueprint(False))
             c = _scale(g)
             value = (est.link_errors[name] - (0.0 if truth is None else truth[name])) * c
-            mid = 0.0 if truth is not None else value
+            moved = self.truth_change
+            mid = 0.0 if truth is not None and moved is None else value
             base = f"links/{g}/{name}"
             colour = self._colour[name]
             self._style(f"{base}/{kind}", partial(_series_style, [name], colour, 2.0))
             self._style(f"{base}/band", partial(_series_style, [name] * 2, colour, 1.0))
             self._put(f"{base}/{kind}", k, t, value)
+            if moved is not None and truth is not None:
+                self._style(f"{base}/truth", partial(_series_style, [f"{name} truth"],
+                                                     BOUND_COLOUR, 1.5))
+                self._put(f"{base}/truth", k, t, moved.get(name, 0.0) * c)
             self._put(f"{base}/band", k, t, (mid + 2 * s * c, mid - 2 * s * c))
             self._last[name] = (mid, 2 * s * c)
 
@@ -489,6 +523,8 @@ class RunRecorder:
                     self._put(f"links/{g}/stage", k, t, 0.0)
                 self._put("nis/stage", k, t, 0.0)
             self._stage = est.stage
+        if est.change is not None:
+            self._change(k, t, est.change)
         self._links(k, t, est)
         self._frame(k, t, sample, est, cal)
         if est.nis is not None:
@@ -498,6 +534,22 @@ class RunRecorder:
         self._pending += 1
         if self._pending >= self.flush_every:
             self.flush()
+
+    def _change(self, k, t, change: Mapping) -> None:
+        """A marker on the changed parameters' plots and the NIS, and a line
+        in the ``changes`` text log, for a declared change (``est.change``)."""
+        for name in change["parameters"]:
+            g = group_of(name)
+            if g in self._shown:
+                self._put(f"links/{g}/change", k, t, 0.0)
+            c = _scale(g)
+            self.rec.set_time("sample", sequence=k)
+            self.rec.set_time("time", duration=t)
+            self.rec.log("changes", rr.TextLog(
+                f"{name} changed by {change['size'][name] * c:.4g} ± "
+                f"{change['std'][name] * c:.2g} {_unit(g)} from frame {change['frame']}",
+                level="WARN"))
+        self._put("nis/change", k, t, 0.0)
 
     def log_bound(self, ks, ts, bound: Mapping) -> None:
         """``±2`` Cramér-Rao standard deviations per parameter at frames ``ks``
@@ -570,12 +622,12 @@ class Recorder(RunRecorder):
 
     def _blueprint(self, final: bool) -> rrb.Blueprint:
         if not final:
-            return blueprint(self.truth is not None, groups=self._shown,
+            return blueprint(self._values, groups=self._shown,
                              time_offset=self._time_offset, active=self._active)
         scene = None
         if self._centroids:     # between the base and the object, sized by the arm
             scene = (0.5 * self._centroids[-1][2], 0.4 * self.setup.robot.reach())
-        return blueprint(self.truth is not None, self.ranges(), self._depth, scene,
+        return blueprint(self._values, self.ranges(), self._depth, scene,
                          self._shown, self._time_offset, self._active)
 
     # -- what is logged -------------------------------------------------------
