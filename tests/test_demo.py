@@ -209,14 +209,15 @@ def test_recording_renders_in_the_web_viewer(demo, tmp_path):
     green error lines), not a blank page. The viewer streams the recording
     in and draws it progressively: on a machine busy with other tests a
     shot after 15 s can catch it half drawn, so a page still short of the
-    curves is shot once more after 45 s."""
+    curves is shot again after 45 s, and after 90 s (at a load average of
+    18 on 2 cores the 45 s shot once held 109 and 8 of the 200 pixels)."""
     import cv2
 
     _, _, path = demo
     png = tmp_path / "shot.png"
     rerun_dir = str(Path(sys.executable).parent)
     colours = ((255, 127, 14), (44, 160, 44))                 # theta2/a1..., theta3/a2...
-    for wait in (15, 45):
+    for wait in (15, 45, 90):
         r = subprocess.run([sys.executable, str(SCREENSHOT_TOOL), str(path), str(png),
                             "--wait", str(wait), "--size", "1280,800"], capture_output=True,
                            text=True, timeout=240, env={
