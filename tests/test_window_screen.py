@@ -8,7 +8,12 @@ import numpy as np
 import pytest
 
 import onlinecal as oc
-from onlinecal.estimators.frame_check import coordinates, deletion_drops, screen_window
+from onlinecal.estimators.frame_check import (
+    coordinates,
+    deletion_drops,
+    screen_window,
+    verdict_of,
+)
 from onlinecal_sim import build_world, stream
 from onlinecal_sim.faults import expected_counts, inject, standard_faults
 
@@ -145,3 +150,26 @@ def test_every_step_relinearises_at_most_the_budget_and_fits_end(monkeypatch):
         assert share - UPDATE_UNITS - REFIT_START_UNITS <= max(refits) <= share - UPDATE_UNITS
         assert est.stage == "full" and not est.deferred
         assert cal._filter._window == [] and cal._filter._fitting is None
+
+
+def test_frames_each_beyond_their_own_gate_go_together(rng):
+    """Two of 12 frames 2.5 sigma off in every coordinate (non-centrality
+    100 against a gate of chi2(16) at 1 - 1e-4 / 12, about 52): each is
+    beyond its own deletion gate, and deleting either brings the window
+    within its chi2(192) gate, so one frame at a time cannot tell which to
+    delete (None: the first fit waits for frames). A refit's screening
+    (``together``, where frames waiting for it leave the state only
+    predicted) deletes both at once, and the window without them is
+    explained."""
+    frames = line_frames(np.arange(12.0), [0, 0, 2.5, 0, 0, 0, 0, 0, 2.5, 0, 0, 0], rng)
+    fitted = fit_line(frames)
+    own = [coordinates([s]) for s in frames]
+    total = float(fitted[3] @ fitted[3])
+    drops = deletion_drops(fitted[3], *linearise_line(frames, fitted), own)
+    assert verdict_of(own, total, drops, PROBABILITY, 0) is None
+    assert verdict_of(own, total, drops, PROBABILITY, 0, together=True) == (2, 8)
+    kept = frames[:2] + frames[3:8] + frames[9:]
+    refit = fit_line(kept)
+    drops = deletion_drops(refit[3], *linearise_line(kept, refit), own[:len(kept)])
+    assert verdict_of(own[:len(kept)], float(refit[3] @ refit[3]), drops, PROBABILITY, 1,
+                      together=True) == "explained"

@@ -45,7 +45,8 @@ __all__ = ["ReferencePoseTest", "check_frame", "check_frame_pose", "coordinates"
            "deletion_drops", "pose_residuals", "screen_verdict", "screen_window", "verdict_of"]
 
 #: frames one screening may delete (each costs a refit; two bad frames in
-#: one early window are already a rare stream)
+#: one early window are already a rare stream); a refit's screening, whose
+#: deletions cost no refit, is bounded by its caller instead (:func:`verdict_of`)
 DELETIONS = 2
 
 
@@ -218,22 +219,33 @@ def screen_verdict(own, residuals, J, C, probability: float, deleted: int):
                       probability, deleted)
 
 
-def verdict_of(own, total: float, drops, probability: float, deleted: int):
+def verdict_of(own, total: float, drops, probability: float, deleted: int,
+               together: bool = False):
     """:func:`screen_verdict` from the fit's sum of squares ``total`` and its
     frames' deletion ``drops`` (:func:`deletion_drops`), computed apart
-    (a window fit spreads them over steps)."""
+    (a window fit spreads them over steps).
+
+    With ``together`` (a refit's screening, whose caller bounds the frames
+    it deletes instead of ``DELETIONS``), candidates that are each beyond
+    their own gate are deleted together (a tuple of their indices) instead
+    of the verdict being None: each is an outlier by its own test, whatever
+    the others, and a deletion one frame at a time cannot separate them
+    (the masking of several outliers), while deleting them all drops any
+    frame that explains the others' excess with them. Candidates none of
+    which is beyond its own gate stay None: which of them is bad is a
+    guess."""
     own, drops = np.asarray(own), np.asarray(drops, dtype=float)
     rows = int(own.sum())
     each = 1 - (1 - probability) / own.size
     beyond = drops > np.array([threshold(int(m), each) for m in own])
     if _excess(total, rows, probability) <= 1 and not beyond.any():
         return "explained"
-    if deleted == DELETIONS:
-        return None
     excess = np.array([_excess(total - d, rows - int(m), probability)
                        for d, m in zip(drops, own)])
     candidates = np.flatnonzero((excess <= 1) & (beyond | (not beyond.any())))
-    if candidates.size > 1:
+    if together and beyond.any() and candidates.size > 1:
+        return tuple(candidates.tolist())
+    if (deleted == DELETIONS and not together) or candidates.size > 1:
         return None
     return int(candidates[0]) if candidates.size else int(np.argmin(excess))
 

@@ -100,7 +100,11 @@ class FullInformationFilter(FullChanges):
             ref, e0 = self.motion_point(), self._full_errors(self.x)
             active, end = (every if rank else self.active), len(self._window)
         priors = fit_priors(self.layout, self.params, self.cfg, ref, e0, active)
-        self._fitting = WindowFit.begin(ref, e0, priors, self.noise.sigma, rank, screen, end)
+        # a refit's screening trims its window (window_fit's module doc):
+        # frames waiting for it leave the state only predicted, so a refit
+        # without a verdict would freeze it
+        self._fitting = evolved(WindowFit.begin(ref, e0, priors, self.noise.sigma, rank, screen,
+                                                end), together=not initial)
 
     def _advance(self, spent: int):
         """The window fit's work of this step

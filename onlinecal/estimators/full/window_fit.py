@@ -33,7 +33,17 @@ those of the noise it estimates.
 
 The ended fit is screened (:func:`..frame_check.verdict_of`, its
 deletion drops a few frames a piece); a frame it deletes leaves the pass,
-and the fit goes on from its solution without it. A frame that arrives
+and the fit goes on from its solution without it. A refit's screening
+(``together``) starts at the state, near its solution, and is iterated
+trimming instead: the frames beyond their own gate that it cannot
+separate one at a time go together, each deletion is taken out of the
+solved pass's normal equations (the fit without them at the same
+linearisation, no pass again) and the rest is screened again, until the
+window is explained or more than ``TRIM_SHARE`` of it would go (then the
+refit ends without a verdict). Frames waiting for a refit leave the state
+only predicted, so a refit that ends without one freezes it: one frame at
+a time, a window of heavy-tailed frames (tracked corners, each a little
+beyond its gate) never gets there. A frame that arrives
 during the screening joins the solution, and the screening with what it
 would add to the fit's sum of squares, its prediction residual against
 the solved fit (:func:`..frame_check.deletion_drops` of a frame not in
@@ -92,6 +102,11 @@ SHRINK, BACKTRACKS = 0.25, 4
 SIGMA_TOL, SIGMA_PASSES = 0.02, 3
 #: frames whose deletion diagnostics are one piece of the screening
 SCREEN_FRAMES = 8
+#: a refit's screening deletes at most this share of its window (the
+#: coverage of three quarters a least-trimmed-squares fit keeps): a window
+#: with more frames beyond their own gates has no majority to screen by,
+#: and the refit ends without a verdict
+TRIM_SHARE = 0.25
 
 
 class FitModel(NamedTuple):
@@ -130,7 +145,10 @@ class WindowFit:
     whatever the budget); ``sigma``: the image noise it whitens by, ``sigma_passes`` the
     passes its estimate restarted (module doc); ``tri``: the triangular factor of the rank
     test's pass's stacked Jacobian so far (None in other passes); ``capped``: the final pass
-    follows ``MAX_PASSES`` passes, not a step below ``STEP_SIGMAS``."""
+    follows ``MAX_PASSES`` passes, not a step below ``STEP_SIGMAS``; ``together``: a
+    refit's screening (module doc): frames beyond their own gate it cannot separate go
+    together (:func:`..frame_check.verdict_of`), and each deletion is taken out of the
+    solved pass (:meth:`_without`), up to ``TRIM_SHARE`` of the window."""
 
     t: float
     R0: np.ndarray
@@ -166,6 +184,7 @@ class WindowFit:
     sigma_passes: int = 0
     tri: np.ndarray | None = None
     capped: bool = False
+    together: bool = False
 
     @classmethod
     def begin(cls, ref: MotionPoint, e0, priors, sigma: float, rank: bool, screen: bool,
@@ -378,9 +397,14 @@ class WindowFit:
             verdict = verdict_of([r.size for r in self.res],
                                  self.sumsq + sum(self.joined) + float(prior_rows @ prior_rows),
                                  self.drops + self.joined, model.cfg.gate_probability,
-                                 self.deleted)
+                                 self.deleted, self.together)
         if verdict is None:
             return None, None
+        if self.together and verdict != "explained":
+            gone = verdict if isinstance(verdict, tuple) else (verdict,)
+            if len(self.excluded) + len(gone) > TRIM_SHARE * (len(kept) + len(self.excluded)):
+                return None, None
+            return self._without(gone, kept), None
         if verdict != "explained":
             job = evolved(self, excluded=self.excluded + (kept[verdict].t,),
                           deleted=self.deleted + 1, accepted=None, passes=0,
@@ -404,6 +428,23 @@ class WindowFit:
         T[:L.dim, :L.dim] = F
         return None, (kept, MotionPoint(now, R, x), e, T @ cov @ T.T, self.cols[L.dim:] - L.dim,
                       self.ident, variance, self.capped)
+
+    def _without(self, gone, kept) -> WindowFit:
+        """The final pass without the frames ``gone`` (indices among its
+        frames ``kept``) that its screening deletes together: their rows
+        taken out of its normal equations (for the model linearised at the
+        iterate, the fit without them, without a pass again), solved and
+        screened again."""
+        A, g = self.A.copy(), self.g.copy()
+        for k in gone:
+            A -= self.jac[k].T @ self.jac[k]
+            g -= self.jac[k].T @ self.res[k]
+        left = [k for k in range(len(self.res)) if k not in gone]
+        return evolved(self, excluded=self.excluded + tuple(kept[k].t for k in gone),
+                       deleted=self.deleted + 1, A=A, g=g,
+                       res=tuple(self.res[k] for k in left), jac=tuple(self.jac[k] for k in left),
+                       costs=tuple(self.costs[k] for k in left), solved=None, drops=(),
+                       sumsq=0.0, joined=())
 
 
 def fit_record(fit: WindowFit) -> dict:
