@@ -89,8 +89,10 @@ class WindowSchedule:
     def may_screen(self, n: int) -> bool:
         """Whether the window is worth screening again: it was explained at
         its last screening, or has grown by half since (bounds the work on a
-        stream the window cannot sort out: a screening costs up to
-        ``1 + frame_check.DELETIONS`` fits of the window)."""
+        stream the window cannot sort out: a first fit's screening costs up
+        to ``1 + frame_check.DELETIONS`` fits of the window, a refit's a
+        solve and the deletion diagnostics per round of its trimming,
+        ``window_fit.TRIM_SHARE``)."""
         return self.unexplained_at is None or n >= 1.5 * self.unexplained_at
 
     def deferred_too_long(self, n: int) -> bool:
