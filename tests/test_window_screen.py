@@ -2,6 +2,7 @@
 window the fit cannot explain loses the one frame whose deletion explains
 it; when several deletions would, nothing is guessed and the filter waits."""
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -173,3 +174,43 @@ def test_frames_each_beyond_their_own_gate_go_together(rng):
     drops = deletion_drops(refit[3], *linearise_line(kept, refit), own[:len(kept)])
     assert verdict_of(own[:len(kept)], float(refit[3] @ refit[3]), drops, PROBABILITY, 1,
                       together=True) == "explained"
+
+
+def test_a_refit_trims_a_window_of_heavy_tailed_frames(monkeypatch):
+    """A continuous recording (:func:`onlinecal_sim.recording.record`, seed
+    0, 60 frames, pixel cameras, ``"auto"`` noise, exact corners plus 0.5
+    px) in which 12 of frames 12-59 have their noise doubled (a heavier
+    tail in some frames, as tracked corners have): several refit windows
+    hold frames each a little beyond their own deletion gate, each of
+    whose deletions explains the rest. One deletion at a time calls them
+    ambiguous and leaves the frames waiting with the state only predicted;
+    the refits' trimming (``window_fit.WindowFit._without``) deletes them
+    and every refit ends with a verdict. Every frame it deletes is a
+    corrupted one, and the links end consistent (chi2 99.9%)."""
+    from scipy.stats import chi2
+
+    from onlinecal.estimators.full.window_fit import WindowFit
+    from onlinecal.model.config import Config
+    from onlinecal_sim.recording import record
+
+    rec = record(dataclasses.replace(Config().scenario, seed=0), 60, time_offset=0.0)
+    setup = dataclasses.replace(rec.world.setup, rig=dataclasses.replace(
+        rec.world.setup.rig, image_sigma=None))
+    frames = list(rec.log(0.5, 0, setup).samples())
+    rng = np.random.default_rng(1)
+    bad = [k for k in range(12, 60) if rng.random() < 0.3]
+    for k in bad:
+        frames[k] = dataclasses.replace(frames[k], pixels=frames[k].pixels + np.sqrt(3.0) * 0.5
+                                        * rng.standard_normal(frames[k].pixels.shape))
+    deleted, without = [], WindowFit._without
+    monkeypatch.setattr(WindowFit, "_without", lambda fit, gone, kept: deleted.extend(
+        kept[k].t for k in gone) or without(fit, gone, kept))
+    cal = oc.Calibrator(setup, Config())
+    for s in frames:
+        est = cal.step(s)
+    assert len(bad) == 12 and cal._filter._schedule.unexplained_at is None
+    assert len(deleted) >= 2 and set(deleted) <= {frames[k].t for k in bad}
+    truth = rec.world.truth()["link_errors"]
+    names = [n for n in est.link_errors if est.identifiable[n]]
+    err = np.array([est.link_errors[n] - truth[n] for n in names])
+    assert err @ np.linalg.solve(cal.link_covariance(names), err) < chi2.ppf(0.999, len(names))
