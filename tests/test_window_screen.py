@@ -1,6 +1,8 @@
 """The early window's screening (``frame_check.screen_window``): a
 window the fit cannot explain loses the one frame whose deletion explains
-it; when several deletions would, nothing is guessed and the filter waits."""
+it; when several deletions would, nothing is guessed and the first fit
+waits, while a refit deletes together the frames each beyond their own
+gate (``frame_check.verdict_of``, ``full.window_fit``'s trimming)."""
 
 import dataclasses
 from pathlib import Path
@@ -184,12 +186,12 @@ def test_a_refit_trims_a_window_of_heavy_tailed_frames(monkeypatch):
     hold frames each a little beyond their own deletion gate, each of
     whose deletions explains the rest. One deletion at a time calls them
     ambiguous and leaves the frames waiting with the state only predicted;
-    the refits' trimming (``window_fit.WindowFit._without``) deletes them
+    the refits' trimming (``window_fit._trimmed``) deletes them
     and every refit ends with a verdict. Every frame it deletes is a
     corrupted one, and the links end consistent (chi2 99.9%)."""
     from scipy.stats import chi2
 
-    from onlinecal.estimators.full.window_fit import WindowFit
+    from onlinecal.estimators.full import window_fit
     from onlinecal.model.config import Config
     from onlinecal_sim.recording import record
 
@@ -202,9 +204,9 @@ def test_a_refit_trims_a_window_of_heavy_tailed_frames(monkeypatch):
     for k in bad:
         frames[k] = dataclasses.replace(frames[k], pixels=frames[k].pixels + np.sqrt(3.0) * 0.5
                                         * rng.standard_normal(frames[k].pixels.shape))
-    deleted, without = [], WindowFit._without
-    monkeypatch.setattr(WindowFit, "_without", lambda fit, gone, kept: deleted.extend(
-        kept[k].t for k in gone) or without(fit, gone, kept))
+    deleted, trimmed = [], window_fit._trimmed
+    monkeypatch.setattr(window_fit, "_trimmed", lambda fit, verdict, kept: deleted.extend(
+        kept[k].t for k in np.atleast_1d(verdict)) or trimmed(fit, verdict, kept))
     cal = oc.Calibrator(setup, Config())
     for s in frames:
         est = cal.step(s)

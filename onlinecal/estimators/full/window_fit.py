@@ -146,9 +146,7 @@ class WindowFit:
     passes its estimate restarted (module doc); ``tri``: the triangular factor of the rank
     test's pass's stacked Jacobian so far (None in other passes); ``capped``: the final pass
     follows ``MAX_PASSES`` passes, not a step below ``STEP_SIGMAS``; ``together``: a
-    refit's screening (module doc): frames beyond their own gate it cannot separate go
-    together (:func:`..frame_check.verdict_of`), and each deletion is taken out of the
-    solved pass (:meth:`_without`), up to ``TRIM_SHARE`` of the window."""
+    refit's, its screening trims (module doc, :func:`_trimmed`)."""
 
     t: float
     R0: np.ndarray
@@ -401,10 +399,7 @@ class WindowFit:
         if verdict is None:
             return None, None
         if self.together and verdict != "explained":
-            gone = verdict if isinstance(verdict, tuple) else (verdict,)
-            if len(self.excluded) + len(gone) > TRIM_SHARE * (len(kept) + len(self.excluded)):
-                return None, None
-            return self._without(gone, kept), None
+            return _trimmed(self, verdict, kept), None
         if verdict != "explained":
             job = evolved(self, excluded=self.excluded + (kept[verdict].t,),
                           deleted=self.deleted + 1, accepted=None, passes=0,
@@ -429,23 +424,6 @@ class WindowFit:
         return None, (kept, MotionPoint(now, R, x), e, T @ cov @ T.T, self.cols[L.dim:] - L.dim,
                       self.ident, variance, self.capped)
 
-    def _without(self, gone, kept) -> WindowFit:
-        """The final pass without the frames ``gone`` (indices among its
-        frames ``kept``) that its screening deletes together: their rows
-        taken out of its normal equations (for the model linearised at the
-        iterate, the fit without them, without a pass again), solved and
-        screened again."""
-        A, g = self.A.copy(), self.g.copy()
-        for k in gone:
-            A -= self.jac[k].T @ self.jac[k]
-            g -= self.jac[k].T @ self.res[k]
-        left = [k for k in range(len(self.res)) if k not in gone]
-        return evolved(self, excluded=self.excluded + tuple(kept[k].t for k in gone),
-                       deleted=self.deleted + 1, A=A, g=g,
-                       res=tuple(self.res[k] for k in left), jac=tuple(self.jac[k] for k in left),
-                       costs=tuple(self.costs[k] for k in left), solved=None, drops=(),
-                       sumsq=0.0, joined=())
-
 
 def fit_record(fit: WindowFit) -> dict:
     """A fit as plain values and arrays (:func:`fit_from_record`)."""
@@ -465,6 +443,27 @@ def fit_from_record(st: dict) -> WindowFit:
     if st.get("ident") is not None:
         st["ident"] = Identifiability.from_plain(st["ident"])
     return WindowFit(**st)
+
+
+def _trimmed(fit: WindowFit, verdict, kept) -> WindowFit | None:
+    """``fit``'s final pass without the frames its screening's ``verdict``
+    deletes (an index among its frames ``kept``, or a tuple of them): their
+    rows taken out of its normal equations (for the model linearised at the
+    iterate, the fit without them, without a pass again), to be solved and
+    screened again; None (no verdict) once more than ``TRIM_SHARE`` of the
+    window would be gone."""
+    gone = verdict if isinstance(verdict, tuple) else (verdict,)
+    if len(fit.excluded) + len(gone) > TRIM_SHARE * (len(kept) + len(fit.excluded)):
+        return None
+    A, g = fit.A.copy(), fit.g.copy()
+    for k in gone:
+        A -= fit.jac[k].T @ fit.jac[k]
+        g -= fit.jac[k].T @ fit.res[k]
+    left = [k for k in range(len(fit.res)) if k not in gone]
+    return evolved(fit, excluded=fit.excluded + tuple(kept[k].t for k in gone),
+                   deleted=fit.deleted + 1, A=A, g=g, res=tuple(fit.res[k] for k in left),
+                   jac=tuple(fit.jac[k] for k in left), costs=tuple(fit.costs[k] for k in left),
+                   solved=None, drops=(), sumsq=0.0, joined=())
 
 
 def _moved(cols, R, x, e, d):
