@@ -1,14 +1,22 @@
 """The early window's screening (``frame_check.screen_window``): a
 window the fit cannot explain loses the one frame whose deletion explains
-it; when several deletions would, nothing is guessed and the filter waits."""
+it; when several deletions would, nothing is guessed and the first fit
+waits, while a refit deletes together the frames each beyond their own
+gate (``frame_check.verdict_of``, ``full.window_fit``'s trimming)."""
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 import onlinecal as oc
-from onlinecal.estimators.frame_check import coordinates, deletion_drops, screen_window
+from onlinecal.estimators.frame_check import (
+    coordinates,
+    deletion_drops,
+    screen_window,
+    verdict_of,
+)
 from onlinecal_sim import build_world, stream
 from onlinecal_sim.faults import expected_counts, inject, standard_faults
 
@@ -145,3 +153,66 @@ def test_every_step_relinearises_at_most_the_budget_and_fits_end(monkeypatch):
         assert share - UPDATE_UNITS - REFIT_START_UNITS <= max(refits) <= share - UPDATE_UNITS
         assert est.stage == "full" and not est.deferred
         assert cal._filter._window == [] and cal._filter._fitting is None
+
+
+def test_frames_each_beyond_their_own_gate_go_together(rng):
+    """Two of 12 frames 2.5 sigma off in every coordinate (non-centrality
+    100 against a gate of chi2(16) at 1 - 1e-4 / 12, about 52): each is
+    beyond its own deletion gate, and deleting either brings the window
+    within its chi2(192) gate, so one frame at a time cannot tell which to
+    delete (None: the first fit waits for frames). A refit's screening
+    (``together``, where frames waiting for it leave the state only
+    predicted) deletes both at once, and the window without them is
+    explained."""
+    frames = line_frames(np.arange(12.0), [0, 0, 2.5, 0, 0, 0, 0, 0, 2.5, 0, 0, 0], rng)
+    fitted = fit_line(frames)
+    own = [coordinates([s]) for s in frames]
+    total = float(fitted[3] @ fitted[3])
+    drops = deletion_drops(fitted[3], *linearise_line(frames, fitted), own)
+    assert verdict_of(own, total, drops, PROBABILITY, 0) is None
+    assert verdict_of(own, total, drops, PROBABILITY, 0, together=True) == (2, 8)
+    kept = frames[:2] + frames[3:8] + frames[9:]
+    refit = fit_line(kept)
+    drops = deletion_drops(refit[3], *linearise_line(kept, refit), own[:len(kept)])
+    assert verdict_of(own[:len(kept)], float(refit[3] @ refit[3]), drops, PROBABILITY, 1,
+                      together=True) == "explained"
+
+
+def test_a_refit_trims_a_window_of_heavy_tailed_frames(monkeypatch):
+    """A continuous recording (:func:`onlinecal_sim.recording.record`, seed
+    0, 60 frames, pixel cameras, ``"auto"`` noise, exact corners plus 0.5
+    px) in which 12 of frames 12-59 have their noise doubled (a heavier
+    tail in some frames, as tracked corners have): several refit windows
+    hold frames each a little beyond their own deletion gate, each of
+    whose deletions explains the rest. One deletion at a time calls them
+    ambiguous and leaves the frames waiting with the state only predicted;
+    the refits' trimming (``window_fit._trimmed``) deletes them
+    and every refit ends with a verdict. Every frame it deletes is a
+    corrupted one, and the links end consistent (chi2 99.9%)."""
+    from scipy.stats import chi2
+
+    from onlinecal.estimators.full import window_fit
+    from onlinecal.model.config import Config
+    from onlinecal_sim.recording import record
+
+    rec = record(dataclasses.replace(Config().scenario, seed=0), 60, time_offset=0.0)
+    setup = dataclasses.replace(rec.world.setup, rig=dataclasses.replace(
+        rec.world.setup.rig, image_sigma=None))
+    frames = list(rec.log(0.5, 0, setup).samples())
+    rng = np.random.default_rng(1)
+    bad = [k for k in range(12, 60) if rng.random() < 0.3]
+    for k in bad:
+        frames[k] = dataclasses.replace(frames[k], pixels=frames[k].pixels + np.sqrt(3.0) * 0.5
+                                        * rng.standard_normal(frames[k].pixels.shape))
+    deleted, trimmed = [], window_fit._trimmed
+    monkeypatch.setattr(window_fit, "_trimmed", lambda fit, verdict, kept: deleted.extend(
+        kept[k].t for k in np.atleast_1d(verdict)) or trimmed(fit, verdict, kept))
+    cal = oc.Calibrator(setup, Config())
+    for s in frames:
+        est = cal.step(s)
+    assert len(bad) == 12 and cal._filter._schedule.unexplained_at is None
+    assert len(deleted) >= 2 and set(deleted) <= {frames[k].t for k in bad}
+    truth = rec.world.truth()["link_errors"]
+    names = [n for n in est.link_errors if est.identifiable[n]]
+    err = np.array([est.link_errors[n] - truth[n] for n in names])
+    assert err @ np.linalg.solve(cal.link_covariance(names), err) < chi2.ppf(0.999, len(names))
