@@ -361,6 +361,13 @@ class Calibrator:
         return self._filter
 
     @property
+    def process_noise(self) -> dict | None:
+        """The ``[filter.process_noise]`` ``"auto"`` rates fitted so far by
+        group (variance per second); None when no rate is fitted."""
+        fitted = getattr(self._filter, "fitted_process_noise", None)
+        return None if fitted is None else fitted()
+
+    @property
     def estimator(self) -> str:
         return self.cfg.estimator
 

@@ -170,7 +170,8 @@ def calibrate_log(logdir, args) -> dict:
     est, estimator, bound, extra, ref = outcome(logdir, args, cal, cfg, used, est)
     run = RunSummary(used=cal.used, rejected=cal.rejected, points_rejected=cal.points_rejected,
                      nis_sum=cal.nis_sum, nis_dof_sum=cal.nis_dof_sum, frame_dof=cal.meas_dim,
-                     health=history[-1].health, recoveries=cal.recoveries, changes=cal.changes)
+                     health=history[-1].health, recoveries=cal.recoveries, changes=cal.changes,
+                     process_noise=cal.process_noise)
     result = result_dict(est, run, estimator=estimator, crlb=bound)
     result.update(extra)
     if hasattr(setup.robot, "limit_violations"):            # a URDF arm

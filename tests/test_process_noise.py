@@ -3,18 +3,23 @@ link_length / mount = "auto"``, onlinecal.estimators.full.process_noise):
 the config's keys, the block's maximum-likelihood rate, a steady arm's rate
 held at 0 (its estimate the zero-noise filter's, bit for bit), a warming-up
 arm's rate risen and its NEES back in the chi-square range, a rejected frame
-kept out, and checkpoint/restore bit-identical with the fit under way."""
+kept out, checkpoint/restore bit-identical with the fit under way, and the
+fitted rates in result.json."""
 
 import dataclasses
+import json
 
 import numpy as np
 import pytest
 from scipy.stats import chi2
 
 import onlinecal as oc
+from onlinecal.cli import main
 from onlinecal.estimators.full.process_noise import GROUPS, block_rate
+from onlinecal.io.logs import read_log
 from onlinecal.model.config import config_from_dict, load_config
 from onlinecal_sim import build_world, stream
+from onlinecal_sim.cli import write_simulated_log
 
 AUTO = {"link_angle": "auto", "link_length": "auto"}
 #: a fast warm-up of the paper arm: the joint offsets by 0.05 degree and the
@@ -114,6 +119,7 @@ def test_a_warming_arm_raises_the_rate_until_its_nees_is_consistent():
     bound = chi2.ppf(0.999, dof)
     rates = dict(zip(GROUPS, cal.filter._process_noise.rates))
     assert rates["link_angle"] > 0 and rates["link_length"] > 0
+    assert cal.process_noise == {g: rates[g] for g in ("link_angle", "link_length")}
     assert fixed > 10 * bound and fitted < bound
 
 
@@ -160,3 +166,20 @@ def test_pixel_cameras_fit_the_rate_and_restore_bit_identically():
         assert np.array_equal(x.errors, y.errors) and np.array_equal(x.covariance, y.covariance)
     assert a.filter._process_noise.rates[0] > 0
     assert np.array_equal(a.filter._process_noise.rates, b.filter._process_noise.rates)
+
+
+def test_result_json_reports_the_fitted_rates(tmp_path):
+    """``onlinecal calibrate`` of a warming arm's log with "auto" rates:
+    result.json's ``process_noise`` holds the two fitted groups' rates, both
+    risen (as in the in-process run above); a fixed-rate calibrator has
+    none."""
+    cfg = config(WARMUP, AUTO)
+    log, toml = tmp_path / "log", tmp_path / "auto.toml"
+    write_simulated_log(cfg.scenario, log, samples=300)
+    toml.write_text('[filter.process_noise]\nlink_angle = "auto"\nlink_length = "auto"\n')
+    assert main(["calibrate", str(log), "--config", str(toml), "--out",
+                 str(tmp_path / "r.json")]) == 0
+    reported = json.loads((tmp_path / "r.json").read_text())["process_noise"]
+    assert set(reported) == {"link_angle", "link_length"} and min(reported.values()) > 0
+    fixed = oc.Calibrator(read_log(log).setup, config(WARMUP, {}))
+    assert fixed.process_noise is None

@@ -30,7 +30,8 @@ class RunSummary:
     ``Estimate.change`` in order), all counters of :class:`onlinecal.Calibrator`
     of the same names; ``frame_dof`` the degrees of freedom of one full
     frame (``Calibrator.meas_dim``) and ``health`` the divergence watch at
-    the last frame (``Estimate.health``)."""
+    the last frame (``Estimate.health``); ``process_noise`` the fitted
+    ``"auto"`` rates by group (``Calibrator.process_noise``), None without."""
 
     used: int
     rejected: Mapping
@@ -41,6 +42,7 @@ class RunSummary:
     health: str = "ok"
     recoveries: int = 0
     changes: Iterable = ()
+    process_noise: Mapping | None = None
 
 
 def result_dict(est: Estimate, run: RunSummary, *, estimator: str,
@@ -72,6 +74,8 @@ def result_dict(est: Estimate, run: RunSummary, *, estimator: str,
         "estimator": estimator,
         "version": __version__,
     }
+    if run.process_noise is not None:
+        out["process_noise"] = dict(run.process_noise)
     if est.time_offset is not None:
         out["time_offset"] = dict(est.time_offset)
         if crlb is not None:

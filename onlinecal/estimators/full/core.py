@@ -113,6 +113,12 @@ class MotionEKF:
             self._q_rate = fit.rates_of(self._q_fixed, self.active, self.layout.dim)
         self._process_noise = fit
 
+    def fitted_process_noise(self) -> dict | None:
+        """The ``"auto"`` rates fitted so far by group
+        (:meth:`.process_noise.ProcessNoiseFit.by_group`); None when every
+        rate is fixed."""
+        return None if self._process_noise is None else self._process_noise.by_group()
+
     # -- the early window --------------------------------------------------
 
     # -- the calibrator's view ---------------------------------------------

@@ -160,6 +160,12 @@ class ProcessNoiseFit:
         return cls(codes, params.prior_std(cfg) ** 2, np.zeros(len(GROUPS)),
                    np.zeros((len(GROUPS), 3)))
 
+    def by_group(self) -> dict:
+        """The fitted rates by group name (variance per second: rad^2/s for
+        the angles, the arm's length unit squared per second for the
+        lengths), of the groups a parameter is in."""
+        return {GROUPS[g]: float(self.rates[g]) for g in np.unique(self.codes[self.codes >= 0])}
+
     def rates_of(self, fixed: np.ndarray, active, first: int) -> np.ndarray:
         """``fixed`` (the diagonal of Q over the state, :func:`.priors.process_rates`)
         with the fitted rates in the slots of the parameters ``active`` (the
