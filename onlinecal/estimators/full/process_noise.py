@@ -29,13 +29,23 @@ and diagonalises ``W`` (:func:`block_rate`).
 Slow and bounded. A block ends after ``MIN_BLOCK`` updates once its data
 hold ``BLOCK_SHARE`` of the group's estimate (``tr(P_0^-1 V) / n``): on a
 steady arm the blocks grow with the filter's memory, with a rate they
-shrink to a fixed span. The rate moves ``GAIN`` of the way to each block's
-estimate, within ``[0, ceiling]``, the ceiling making the noise one block
-adds at most the group's mean prior variance (``[filter.initial_std]``).
+shrink to a fixed span. The rate moves ``GAIN`` of the way to a block's
+estimate above it and ``FALL_GAIN`` of the way to one below it, within
+``[0, ceiling]``, the ceiling making the noise one block adds at most the
+group's mean prior variance (``[filter.initial_std]``). It falls slower
+than it rises because a block's estimate is a noisy one (a drift moves the
+parameters along one direction, so a block holds about one chi-square
+degree of freedom on it: most blocks fall short of the rate's mean) and
+the filter's error grows faster as the rate falls than it shrinks as the
+rate rises (a random walk of rate ``q`` followed over a memory ``tau``
+lags a trend ``v`` by about ``v tau``, ``tau`` growing as ``q^-1/2``, while
+its variance shrinks as ``q^1/2``): an average that drops half-way on every
+short block leaves the filter overconfident after each low one.
 A rate leaves 0 only when the test of ``delta = 0`` on the blocks since
 it last left 0 passes at ``RISE_PROBABILITY`` (:func:`rises`); once above
 0 it moves either way without a test. So a steady arm's rate stays 0 save after
-a rare false rise, which the next blocks take back, and a drifting arm's
+a rare false rise, which the next blocks take back (a tenth of the way a
+block), and a drifting arm's
 rises until its corrections match their covariance.
 
 What feeds it: only updates after the early window has closed (its fits
@@ -64,7 +74,8 @@ AUTO = "auto"
 GROUPS = ("link_angle", "link_length", "mount_angle", "mount_length")
 MIN_BLOCK = 20                 # updates in a block at least
 BLOCK_SHARE = 1 / 3            # a block ends when its data hold this share of the estimate
-GAIN = 0.5                     # the share of the way to a block's estimate the rate moves
+GAIN = 0.5                     # the share of the way up to a block's estimate the rate moves
+FALL_GAIN = 0.1                # the share of the way down
 RISE_PROBABILITY = 0.01        # false-alarm probability per block of a rise from 0
 _BISECTIONS = 60
 
@@ -215,7 +226,7 @@ class ProcessNoiseFit:
             if not (delta > 0 and rises(summed[g])):
                 return evolved(self, evidence=summed)     # leaving 0 needs the test
             summed[g] = 0.0
-        rates[g] = min(max(used + GAIN * delta, 0.0), ceiling)
+        rates[g] = min(max(used + (GAIN if delta > 0 else FALL_GAIN) * delta, 0.0), ceiling)
         return evolved(self, rates=rates, evidence=summed)
 
     # -- checkpoint ----------------------------------------------------------
