@@ -15,7 +15,14 @@ from scipy.stats import chi2
 
 import onlinecal as oc
 from onlinecal.cli import main
-from onlinecal.estimators.full.process_noise import GROUPS, block_rate
+from onlinecal.estimators.full.process_noise import (
+    FALL_GAIN,
+    GAIN,
+    GROUPS,
+    Block,
+    ProcessNoiseFit,
+    block_rate,
+)
 from onlinecal.io.logs import read_log
 from onlinecal.model.config import config_from_dict, load_config
 from onlinecal_sim import build_world, stream
@@ -183,3 +190,21 @@ def test_result_json_reports_the_fitted_rates(tmp_path):
     assert set(reported) == {"link_angle", "link_length"} and min(reported.values()) > 0
     fixed = oc.Calibrator(read_log(log).setup, config(WARMUP, {}))
     assert fixed.process_noise is None
+
+
+def test_the_rate_rises_half_way_and_falls_a_tenth_of_the_way():
+    """A block ending with no corrections (the likelihood's maximum at a
+    rate of 0) moves a risen rate ``FALL_GAIN`` of the way down; one with
+    corrections far beyond their covariance ``GAIN`` of the way up to its
+    estimate (here the ceiling)."""
+    n = 4
+    fit = ProcessNoiseFit(np.zeros(n, np.int64), np.full(n, 1e-2), np.array([1e-6, 0, 0, 0]),
+                          np.zeros((4, 3)))
+    active, slots = np.arange(n), np.arange(n)
+    start = Block.start(np.eye(n), 0.0, active, slots[:0], slots)
+    quiet = dataclasses.replace(start, V=0.5 * np.eye(n), updates=30)
+    assert fit._fitted(0, quiet, 100.0, active).rates[0] == pytest.approx((1 - FALL_GAIN) * 1e-6)
+    loud = dataclasses.replace(quiet, D=np.full(n, 10.0))
+    ceiling = 1e-2 / 100.0
+    assert fit._fitted(0, loud, 100.0, active).rates[0] == pytest.approx(
+        1e-6 + GAIN * (ceiling - 1e-6))
