@@ -156,11 +156,12 @@ def _joint(F, origin, axis, prismatic, e, q, twist, out):
     Rx = np.array([[1.0, 0.0, 0.0], [0.0, cr, -sr], [0.0, sr, cr]])
     Rzy = Rz @ Ry
     Rq = Rp @ (Rzy @ Rx)
-    o = P[:3, 3] + Rp @ e[:3]
+    # contiguous copies: numba's matrix product takes its fast path only on them
+    o = P[:3, 3] + Rp @ np.ascontiguousarray(e[:3])
     for k in range(3):
         twist[k] = Rp[:, k]
-    twist[3] = Rp @ Rzy[:, 0]
-    twist[4] = Rp @ Rz[:, 1]
+    twist[3] = Rp @ np.ascontiguousarray(Rzy[:, 0])
+    twist[4] = Rp @ np.ascontiguousarray(Rz[:, 1])
     twist[5] = Rp[:, 2]
     for r in range(3):
         twist[6, r] = Rq[r, 0] * axis[0] + Rq[r, 1] * axis[1] + Rq[r, 2] * axis[2]
