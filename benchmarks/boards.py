@@ -25,11 +25,11 @@ images (read once, in memory, before its clock starts; the reading is
 timed too), one run each.
 
 ``--noise-free``: the saddle fit (``onlinecal.io.boards.refine_saddles``)
-on exactly integrated images of a blurred chessboard corner (two
-perpendicular edges blurred by 0.8 px, each pixel's area integrated by
-16 x 16 samples), and on the simulator's checkerboard renders without
-sensor noise, seen square to the pixel rows and turned about the
-board's normal: corner RMS against the exact corner per turn.
+on exactly integrated images of a blurred chessboard corner
+(``onlinecal_sim.boards.corner_image``: two perpendicular edges blurred
+by 0.8 px, each pixel's area integrated by 16 x 16 samples), and on the
+simulator's checkerboard renders without sensor noise, seen square to
+the pixel rows and turned about the board's normal: corner RMS against the exact corner per turn.
 """
 
 from __future__ import annotations
@@ -41,14 +41,19 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from scipy.special import erf
 from scipy.stats import chi2
 
 from onlinecal.io.boards import BoardDetector, refine_saddles
 from onlinecal.io.logs import read_log
 from onlinecal.io.track import track
 from onlinecal.numerics.rotations import exp_so3
-from onlinecal_sim.boards import BOARDS, BoardRenderer, board_world, write_board_frames
+from onlinecal_sim.boards import (
+    BOARDS,
+    BoardRenderer,
+    board_world,
+    corner_image,
+    write_board_frames,
+)
 from onlinecal_sim.study import bound, truth_for
 
 from .images import calibrate
@@ -137,19 +142,6 @@ def detector_speed(args) -> None:
           f"CharucoDetector.detectBoard {t2 - t1:.2f} s (images in memory), onlinecal track "
           f"{t3 - t2:.2f} s (reading the PNGs, writing the log); ratio {(t3 - t2) / (t2 - t1):.2f} "
           f"({(t3 - t2) / (t2 - t0):.2f} to reading and detecting)")
-
-
-def corner_image(c, turn: float, blur: float = 0.8, size: int = 64, samples: int = 16):
-    """An 8-bit image of a chessboard corner at ``c`` (pixels), its edges
-    turned by ``turn`` (rad) from the pixel axes, blurred by ``blur`` and
-    integrated over each pixel's area (``samples`` per side)."""
-    o = (np.arange(samples) + 0.5) / samples - 0.5
-    y, x = np.mgrid[0:size, 0:size].astype(float)
-    X = x[..., None, None] + o[None, None, None, :] - c[0]
-    Y = y[..., None, None] + o[None, None, :, None] - c[1]
-    u, v = np.cos(turn) * X + np.sin(turn) * Y, -np.sin(turn) * X + np.cos(turn) * Y
-    f = erf(u / (np.sqrt(2) * blur)) * erf(v / (np.sqrt(2) * blur))
-    return np.rint(127.5 + 127.5 * f.mean(axis=(-1, -2))).astype(np.uint8)
 
 
 def noise_free(args) -> None:

@@ -32,6 +32,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from scipy.special import erf
 
 from onlinecal.model.boards import Board
 from onlinecal.model.cameras import Camera, CameraRig
@@ -46,7 +47,7 @@ from .render import PATTERN, MarkerRenderer
 from .scenario import World
 from .schedule import aim
 
-__all__ = ["BOARDS", "NOMINAL_ERROR", "BoardFrames", "BoardRenderer", "board_world",
+__all__ = ["BOARDS", "NOMINAL_ERROR", "BoardFrames", "BoardRenderer", "board_world", "corner_image",
            "eye_to_hand_poses", "mounted_setup", "visible_board_corners", "write_board_frames",
            "write_eye_to_hand_frames", "write_flange_poses"]
 
@@ -135,6 +136,22 @@ def _checkers(shape) -> np.ndarray:
     y, x = np.mgrid[0:ny + 1, 0:nx + 1]
     cells = np.where((x + y) % 2 == 0, 0, 255).astype(np.uint8)
     return np.kron(cells, np.ones((PIXELS, PIXELS), np.uint8))
+
+
+def corner_image(c, turn: float, blur: float = 0.8, size: int = 64, samples: int = 16,
+                 rounded: bool = True) -> np.ndarray:
+    """An image of a chessboard corner at ``c`` (pixels), its edges turned
+    by ``turn`` (rad) from the pixel axes, blurred by ``blur`` and
+    integrated over each pixel's area (``samples`` per side): 8-bit, or
+    float32 where not ``rounded``."""
+    o = (np.arange(samples) + 0.5) / samples - 0.5
+    y, x = np.mgrid[0:size, 0:size].astype(float)
+    X = x[..., None, None] + o[None, None, None, :] - c[0]
+    Y = y[..., None, None] + o[None, None, :, None] - c[1]
+    u, v = np.cos(turn) * X + np.sin(turn) * Y, -np.sin(turn) * X + np.cos(turn) * Y
+    f = erf(u / (np.sqrt(2) * blur)) * erf(v / (np.sqrt(2) * blur))
+    grey = 127.5 + 127.5 * f.mean(axis=(-1, -2))
+    return np.rint(grey).astype(np.uint8) if rounded else grey.astype(np.float32)
 
 
 def visible_board_corners(camera: Camera, board: Board, T_cam_board) -> np.ndarray:

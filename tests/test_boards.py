@@ -15,7 +15,13 @@ from test_pixels import camera_setup
 
 import onlinecal as oc
 from onlinecal.cli import main
-from onlinecal.io.boards import MIN_CORNERS, BoardDetector
+from onlinecal.io.boards import (
+    MIN_CORNERS,
+    BoardDetector,
+    _spline_coefficients,
+    refine_saddles,
+    spline_samples,
+)
 from onlinecal.io.logs import dumps_toml, read_log
 from onlinecal.io.track import track
 from onlinecal.model.boards import Board
@@ -24,6 +30,7 @@ from onlinecal_sim.boards import (
     BOARDS,
     BoardRenderer,
     board_world,
+    corner_image,
     write_board_frames,
     write_eye_to_hand_frames,
 )
@@ -124,6 +131,31 @@ def test_board_corners_are_found_and_accurate(rendered):
         assert np.sqrt(np.mean(err ** 2)) <= CORNER_RMS
     scale = log.pixel_scale[found]
     assert np.all(np.isfinite(scale) & (scale > 0))
+
+
+def test_the_spline_samples_pass_through_the_pixels():
+    image = np.random.default_rng(0).integers(0, 256, (40, 50)).astype(np.uint8)
+    coefficients, origin = _spline_coefficients(image, np.array([[25.0, 20.0]]), 10)
+    y, x = np.mgrid[8:33, 10:41]
+    # an interpolating spline: at the pixels, their values (the prefilter's
+    # truncation leaves under 1e-4 of the 255 grey levels' range)
+    got = spline_samples(coefficients, x - origin[0], y - origin[1])
+    assert np.max(np.abs(got - image[y, x])) < 0.03
+
+
+@pytest.mark.parametrize("turn", [0.0, 0.3])
+def test_the_saddle_fit_does_not_lock_to_the_pixels(turn):
+    """Corners at 8 x 8 places within a pixel, exactly integrated and not
+    rounded: bilinear samples of the image moved the fit by up to 0.004
+    (turn 0) and 0.007 px (turn 0.3 rad) with the corner's place in its
+    pixel, 0.003-0.004 px RMS; the spline's samples leave a tenth of that."""
+    errors = []
+    for fx in np.arange(8) / 8:
+        for fy in np.arange(8) / 8:
+            c = np.array([32.0 + fx, 32.0 + fy])
+            image = corner_image(c, turn, rounded=False)
+            errors.append(refine_saddles(image, (c + 0.2)[None], np.array([5]))[0] - c)
+    assert np.sqrt(np.mean(np.square(errors))) < 4e-4
 
 
 def plain_board_image(kind, turn: float = 0.0, blur: float = 0.8):

@@ -33,11 +33,12 @@ a quadratic surface fitted to the image around it, whose saddle is the
 corner. The pattern about a chessboard corner is symmetric under a half
 turn however the board is seen (two straight edges crossing), so the
 fit's fixed point is the corner itself. On exactly integrated images of
-blurred corners (no sensor noise, docs/accuracy.md) it leaves 0.003-0.006
-px RMS per coordinate; the detectors' own corners (``cv2.cornerSubPix``
-in the ChArUco detector, ``findChessboardCornersSB``'s fit) leave 0.037
-and 0.070 px on the simulator's renders, errors that follow the view and
-so do not average out over frames.
+blurred corners (no sensor noise, docs/accuracy.md) it leaves 0.0002 px
+RMS per coordinate before the 8-bit rounding, 0.001 px after it; the
+detectors' own corners (``cv2.cornerSubPix`` in the ChArUco detector,
+``findChessboardCornersSB``'s fit) leave 0.037 and 0.070 px on the
+simulator's renders, errors that follow the view and so do not average
+out over frames.
 
 A view with fewer than ``MIN_CORNERS`` corners (too few for the board's
 pose) gives none; each camera's detector counts the images in which the
@@ -61,7 +62,7 @@ from ..model.setup import Setup
 from .board_noise import MIN_CORNERS
 from .corners import cell_widths
 
-__all__ = ["MIN_CORNERS", "SQUARE_CELLS", "BoardDetector", "refine_saddles"]
+__all__ = ["MIN_CORNERS", "SQUARE_CELLS", "BoardDetector", "refine_saddles", "spline_samples"]
 
 #: a chessboard corner's noise group: that of a marker's border cell of
 #: this fraction of its square's side in pixels
@@ -86,6 +87,12 @@ GRID_WINDOW = (3, 6)
 SUBPIX = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 40, 1e-3)
 #: re-centrings of the saddle fit (it moves by under 1e-3 px after 4)
 SADDLE_ITERATIONS = 6
+#: the cubic B-spline's interpolating prefilter, sqrt(3) z^|k| (z = sqrt(3) - 2),
+#: to this many taps either side (the last under 2e-5 of the centre's)
+SPLINE_TAPS = 8
+_POLE = np.sqrt(3.0) - 2.0
+_PREFILTER = np.sqrt(3.0) * _POLE ** np.abs(np.arange(-SPLINE_TAPS, SPLINE_TAPS + 1))
+_PREFILTER = (_PREFILTER / _PREFILTER.sum()).astype(np.float32)
 #: ``findChessboardCornersSB`` flags: the exhaustive search and the
 #: accurate (upsampled) corner fit
 CHECKER_FLAGS = cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY
@@ -175,14 +182,24 @@ def _reach(width) -> np.ndarray:
 def refine_saddles(image, uv, reach) -> np.ndarray:
     """The chessboard corners ``uv`` (M, 2) of the grey ``image`` refined as
     saddle points: a quadratic surface fitted (least squares, Gaussian
-    weights of sigma ``reach / 2``) to the image's bilinear samples at the
-    (2 reach + 1)^2 pixel offsets around each, its saddle the next
-    estimate, ``SADDLE_ITERATIONS`` times; ``reach`` (M,) integer
-    half-windows. A corner whose fit is no saddle, or leaves its window,
-    keeps ``uv``."""
-    grey = image.astype(np.float32)
+    weights of sigma ``reach / 2``) to the image's cubic-spline samples
+    (:func:`spline_samples`) at the (2 reach + 1)^2 pixel offsets around
+    each, its saddle the next estimate, ``SADDLE_ITERATIONS`` times;
+    ``reach`` (M,) integer half-windows. A corner whose fit is no saddle,
+    or leaves its window, keeps ``uv``.
+
+    The samples are the cubic spline through the pixels, not bilinear:
+    between pixels a bilinear sample weighs its two neighbours unevenly,
+    a lopsided kernel that moves the fitted saddle with the corner's
+    place within its pixel (by up to 0.006 px at blur 0.8 px, the same
+    for every corner of a row seen square to the pixel rows, so that the
+    errors do not average over a view's corners); the spline leaves
+    under a tenth of that."""
     uv = np.asarray(uv, float)
     out = uv.copy()
+    if uv.size == 0:
+        return out
+    coefficients, origin = _spline_coefficients(image, uv, 2 * int(np.max(reach)) + 2)
     for r in np.unique(reach):
         rows = np.flatnonzero(reach == r)
         y, x = np.mgrid[-r:r + 1, -r:r + 1].reshape(2, -1).astype(float)
@@ -191,10 +208,9 @@ def refine_saddles(image, uv, reach) -> np.ndarray:
                              * w[:, None]) * w                 # samples -> coefficients
         p = uv[rows]
         for _ in range(SADDLE_ITERATIONS):
-            samples = cv2.remap(grey, (p[:, :1] + x).astype(np.float32),
-                                (p[:, 1:] + y).astype(np.float32), cv2.INTER_LINEAR,
-                                borderMode=cv2.BORDER_REPLICATE)
-            a, b, c, d, e, _ = (samples.astype(float) @ fit.T).T
+            samples = spline_samples(coefficients, p[:, :1] + x - origin[0],
+                                     p[:, 1:] + y - origin[1])
+            a, b, c, d, e, _ = (samples @ fit.T).T
             det = 4 * a * c - b * b
             with np.errstate(divide="ignore", invalid="ignore"):
                 step = np.stack([(b * e - 2 * c * d) / det, (b * d - 2 * a * e) / det], 1)
@@ -202,6 +218,39 @@ def refine_saddles(image, uv, reach) -> np.ndarray:
         good = (det < 0) & np.all(np.abs(p - uv[rows]) <= r, axis=1)
         out[rows] = np.where(good[:, None], p, uv[rows])
     return out
+
+
+def _spline_coefficients(image, uv, reach: int):
+    """``(coefficients, origin)``: the cubic B-spline coefficients (float32)
+    of the pixels of ``image`` within ``reach`` (plus the prefilter's
+    taps) of the points ``uv`` (M, 2), and the pixel (x, y) of their
+    first; the image's edges mirrored."""
+    h, w = image.shape[:2]
+    margin = reach + SPLINE_TAPS
+    x0, y0 = np.clip(np.floor(uv.min(axis=0)).astype(int) - margin, 0, [w, h])
+    x1, y1 = np.clip(np.ceil(uv.max(axis=0)).astype(int) + margin + 1, 0, [w, h])
+    crop = image[y0:max(y1, y0 + 1), x0:max(x1, x0 + 1)].astype(np.float32)
+    return cv2.sepFilter2D(crop, -1, _PREFILTER, _PREFILTER,
+                           borderType=cv2.BORDER_REFLECT_101), np.array([x0, y0])
+
+
+def spline_samples(coefficients, x, y) -> np.ndarray:
+    """The cubic B-spline of ``coefficients`` (H, W) at pixels ``x``, ``y``
+    (any equal shapes; columns, rows), its taps beyond the edges clamped."""
+    h, w = coefficients.shape
+    ix, iy = np.floor(x).astype(int), np.floor(y).astype(int)
+    taps = np.arange(-1, 3)
+    cols = np.clip(ix[..., None] + taps, 0, w - 1)
+    rows = np.clip(iy[..., None] + taps, 0, h - 1)
+    near = coefficients[rows[..., :, None], cols[..., None, :]]       # (..., 4, 4)
+    return np.einsum("...i,...ij,...j->...", _bspline(y - iy), near, _bspline(x - ix))
+
+
+def _bspline(f) -> np.ndarray:
+    """(..., 4) the cubic B-spline's weights of the taps -1..2 at the offsets ``f`` in [0, 1)."""
+    g = 1.0 - f
+    return np.stack([g ** 3, 4.0 - 6.0 * f ** 2 + 3.0 * f ** 3, 4.0 - 6.0 * g ** 2 + 3.0 * g ** 3,
+                     f ** 3], axis=-1) / 6.0
 
 
 def _grey(image, uv) -> float:
