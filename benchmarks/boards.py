@@ -1,7 +1,8 @@
-"""From images of a printed board, eye-in-hand: render, track, calibrate.
+"""From images of a printed board, eye-in-hand or eye-to-hand: render, track, calibrate.
 
     python -m benchmarks.boards [--board charuco|checkerboard|aprilgrid] [--frames 150]
-                                [--seeds 0,1,2] [--blur 0.8] [--noise 3] [--out DIR] [--reuse]
+                                [--mount eye_in_hand|eye_to_hand] [--seeds 0,1,2]
+                                [--blur 0.8] [--noise 3] [--out DIR] [--reuse] [--workers 1]
     python -m benchmarks.boards --detector-speed [--frames 200]
     python -m benchmarks.boards --noise-free
 
@@ -19,6 +20,18 @@ the measured noise (pooled RMS and max), the links' NEES under the
 filter's covariance and the auto noise against the corner RMS; then the
 pooled figures over the seeds and the median NEES against its 95% band.
 
+``--mount eye_to_hand``: the camera fixed in the world 150 in front of the
+board on the flange (``onlinecal_sim.boards.write_eye_to_hand_frames``:
+the joints spread 0.15 rad about zero, too little motion to tell the link
+errors, so the arm has none and ``truth.toml``'s two poses are the truth
+in any gauge). ``onlinecal track`` of such a setup writes a pose log
+(``onlinecal.io.pose_log``), calibrated at the measured corner RMS and
+with ``"auto"``; the figures are those of the 12 entries of the two poses
+(the board's on the flange, the camera's in the world): error over the
+reported 1-sigma, which with the arm exact is the posterior's, to first
+order the Cramér-Rao bound at that noise. ``--workers N`` runs N seeds at
+once.
+
 ``--detector-speed``: ``onlinecal track`` of a folder of 1280x720 ChArUco
 frames against OpenCV's own ``CharucoDetector.detectBoard`` over the same
 images (read once, in memory, before its clock starts; the reading is
@@ -35,27 +48,37 @@ the pixel rows and turned about the board's normal: corner RMS against the exact
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import tempfile
 import time
+from concurrent.futures import ProcessPoolExecutor
+from functools import partial
 from pathlib import Path
 
 import cv2
 import numpy as np
 from scipy.stats import chi2
 
+from onlinecal.calibrator import Calibrator
 from onlinecal.io.boards import BoardDetector, refine_saddles
 from onlinecal.io.logs import read_log
+from onlinecal.io.pose_log import write_pose_log
+from onlinecal.io.result import device_poses
 from onlinecal.io.track import track
+from onlinecal.model.cameras import CameraRig
 from onlinecal.numerics.rotations import exp_so3
 from onlinecal_sim.boards import (
     BOARDS,
     BoardRenderer,
     board_world,
     corner_image,
+    mounted_setup,
     write_board_frames,
+    write_eye_to_hand_frames,
 )
 from onlinecal_sim.study import bound, truth_for
 
+from .hand_eye import normalised_pose_errors
 from .images import calibrate
 
 
@@ -104,22 +127,76 @@ def seed_study(board: str, frames: int, seed: int, blur: float, noise: float, ou
             "auto": auto.calibrator.noise.sigma / sigma, "nees": nees}
 
 
+def eye_to_hand_seed(board: str, frames: int, seed: int, blur: float, noise: float, out: Path,
+                     reuse: bool = False) -> dict:
+    """One eye-to-hand seed (module doc): its figures, printed and returned;
+    ``reuse``: the corners tracked in ``out`` before calibrated again."""
+    world = board_world(BOARDS[board], seed=seed, exact_arm=True)
+    again = reuse and (out / "corners.npz").is_file()
+    rendered = write_eye_to_hand_frames(world, out / "frames", frames, blur, noise, seed,
+                                        images=not again)
+    setup, truth = mounted_setup(world, "eye_to_hand", False, seed)
+    if not again:
+        tracked = track(out / "frames", setup, out / "log")
+        np.savez(out / "corners.npz", t=tracked.t, pixels=tracked.pixels, scale=tracked.scale)
+    with np.load(out / "corners.npz") as z:
+        t, pixels, scale = z["t"], z["pixels"], z["scale"]
+    found = np.isfinite(pixels[..., 0])
+    err = (pixels - rendered.exact)[found]
+    sigma = float(np.sqrt(np.mean(err ** 2)))
+    ratios, used = {}, {}
+    for label, stated in (("measured", sigma), ("auto", None)):
+        mounted = dataclasses.replace(setup, rig=CameraRig(setup.rig.cameras, stated))
+        used[label] = write_pose_log(out / label, mounted, t, rendered.q, pixels, scale).sigma
+        log = read_log(out / label)
+        cal = Calibrator(log.setup)
+        for sample in log.samples():
+            cal.step(sample)
+        f = cal.filter
+        ratios[label] = normalised_pose_errors(
+            device_poses(log.setup, cal.factor, f.e, f.active, f.P), truth)
+    share = (found & rendered.visible).sum() / rendered.visible.sum()
+    ratio = ratios["measured"]
+    print(f"  seed {seed}: found {100 * share:.1f}% of {rendered.visible.sum()} visible corners; "
+          f"corner error mean {np.round(err.mean(axis=0), 3).tolist()} px, RMS {sigma:.3f}, max "
+          f"{np.abs(err).max():.2f}; {cal.used} frames used, rejected {dict(cal.rejected)}")
+    print(f"    error / 1-sigma of the {ratio.size} pose entries: RMS "
+          f"{np.sqrt(np.mean(ratio ** 2)):.2f}, max {np.abs(ratio).max():.2f} (\"auto\": RMS "
+          f"{np.sqrt(np.mean(ratios['auto'] ** 2)):.2f}); pixel_sigma \"auto\" "
+          f"{used['auto']:.3f} px, ratio {used['auto'] / sigma:.2f}")
+    return {"share": share, "sigma": sigma, "ratio": ratio, "auto_ratio": ratios["auto"],
+            "auto": used["auto"] / sigma, "nees": None}
+
+
+def _one_seed(args, root: Path, seed: int) -> dict:
+    """The study of ``seed`` in the mounting ``args.mount`` (module doc)."""
+    study = eye_to_hand_seed if args.mount == "eye_to_hand" else seed_study
+    return study(args.board, args.frames, seed, args.blur, args.noise, root / f"seed{seed}",
+                 args.reuse)
+
+
 def accuracy(args) -> None:
     root = Path(args.out or tempfile.mkdtemp(prefix="onlinecal-boards-"))
     seeds = [int(s) for s in args.seeds.split(",")]
-    print(f"{args.board} board eye-in-hand, 1 camera 640x480 radtan, {args.frames} frames, "
-          f"blur {args.blur} px, noise {args.noise} grey levels, seeds {seeds}")
-    runs = [seed_study(args.board, args.frames, s, args.blur, args.noise, root / f"seed{s}",
-                       args.reuse) for s in seeds]
+    print(f"{args.board} board {args.mount.replace('_', '-')}, 1 camera 640x480 radtan, "
+          f"{args.frames} frames, blur {args.blur} px, noise {args.noise} grey levels, "
+          f"seeds {seeds}", flush=True)
+    with ProcessPoolExecutor(args.workers) as pool:
+        runs = list(pool.map(partial(_one_seed, args, root), seeds))
     dof = runs[0]["ratio"].size
-    print(f"NEES median over the seeds {np.median([r['nees'][0] for r in runs]):.2f} "
-          f"(\"auto\" {np.median([r['nees'][1] for r in runs]):.2f}); 95% band of chi-square "
-          f"({dof}) {chi2.ppf(0.025, dof):.2f}..{chi2.ppf(0.975, dof):.2f}")
+    if runs[0]["nees"] is not None:
+        print(f"NEES median over the seeds {np.median([r['nees'][0] for r in runs]):.2f} "
+              f"(\"auto\" {np.median([r['nees'][1] for r in runs]):.2f}); 95% band of "
+              f"chi-square ({dof}) {chi2.ppf(0.025, dof):.2f}..{chi2.ppf(0.975, dof):.2f}")
     ratio = np.concatenate([r["ratio"] for r in runs])
+    auto = np.concatenate([r["auto_ratio"] for r in runs])
+    bound = "CRLB" if runs[0]["nees"] is not None else "1-sigma"
     print(f"pooled: found {100 * min(r['share'] for r in runs):.1f}% (worst seed); corner RMS "
-          f"{max(r['sigma'] for r in runs):.3f} px (worst seed); RMS(error / CRLB) "
-          f"{np.sqrt(np.mean(ratio ** 2)):.2f}, max {np.abs(ratio).max():.2f}; \"auto\" / corner "
-          f"RMS {min(r['auto'] for r in runs):.2f}..{max(r['auto'] for r in runs):.2f}")
+          f"{min(r['sigma'] for r in runs):.3f}..{max(r['sigma'] for r in runs):.3f} px; "
+          f"RMS(error / {bound}) {np.sqrt(np.mean(ratio ** 2)):.2f}, max "
+          f"{np.abs(ratio).max():.2f} (\"auto\" {np.sqrt(np.mean(auto ** 2)):.2f}, "
+          f"{np.abs(auto).max():.2f}); \"auto\" / corner RMS "
+          f"{min(r['auto'] for r in runs):.2f}..{max(r['auto'] for r in runs):.2f}")
 
 
 def detector_speed(args) -> None:
@@ -173,7 +250,11 @@ def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--board", default="charuco", choices=tuple(BOARDS))
     ap.add_argument("--frames", type=int, default=150)
+    ap.add_argument("--mount", default="eye_in_hand", choices=("eye_in_hand", "eye_to_hand"),
+                    help="the camera on the flange and the board on a table, or the camera "
+                         "fixed and the board on the flange (module doc)")
     ap.add_argument("--seeds", default="0,1,2")
+    ap.add_argument("--workers", type=int, default=1, help="seeds run at once")
     ap.add_argument("--blur", type=float, default=0.8, help="Gaussian blur sigma, pixels")
     ap.add_argument("--noise", type=float, default=3.0, help="sensor noise, grey levels")
     ap.add_argument("--out", help="folder for the frames and the logs (default: a temporary one)")

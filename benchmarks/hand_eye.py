@@ -110,13 +110,20 @@ def seed_run(mount: str, board: str, frames: int, sigma: float, seed: int, out: 
                            for k, v in ours.items()}}
     found.update(opencv_poses(mount, flange, list(log.z)))
     errs = {m: {k: errors(T, truth[k]) for k, T in poses.items()} for m, poses in found.items()}
+    return errs, normalised_pose_errors(ours, truth)
+
+
+def normalised_pose_errors(poses: dict, truth: dict) -> np.ndarray:
+    """(6 K,) the errors of the ``result.json`` ``"poses"`` entries
+    ``poses`` against ``truth`` (the same names) over their 1-sigmas: per
+    pose the right-hand rotation vector, then the translation."""
     z = []
-    for k, v in ours.items():
+    for k, v in poses.items():
         ref = transform(truth[k]["translation"], truth[k]["quaternion"])
         est = transform(v["translation"], v["quaternion"])
         z += list(np.r_[log_so3(ref[:3, :3].T @ est[:3, :3]), est[:3, 3] - ref[:3, 3]]
                   / v["std"])
-    return errs, np.array(z)
+    return np.array(z)
 
 
 def study(mount: str, board: str, frames: int, sigma: float, seeds: int) -> None:
