@@ -20,7 +20,7 @@ from onlinecal.io.boards import (
     BoardDetector,
     _spline_coefficients,
     refine_saddles,
-    spline_samples,
+    spline_window,
 )
 from onlinecal.io.logs import dumps_toml, read_log
 from onlinecal.io.track import track
@@ -135,12 +135,13 @@ def test_board_corners_are_found_and_accurate(rendered):
 
 def test_the_spline_samples_pass_through_the_pixels():
     image = np.random.default_rng(0).integers(0, 256, (40, 50)).astype(np.uint8)
-    coefficients, origin = _spline_coefficients(image, np.array([[25.0, 20.0]]), 10)
-    y, x = np.mgrid[8:33, 10:41]
+    centres = np.array([[25.0, 20.0], [30.0, 18.0]])
+    coefficients, origins = _spline_coefficients(image, centres, 10)
     # an interpolating spline: at the pixels, their values (the prefilter's
     # truncation leaves under 1e-4 of the 255 grey levels' range)
-    got = spline_samples(coefficients, x - origin[0], y - origin[1])
-    assert np.max(np.abs(got - image[y, x])) < 0.03
+    got = spline_window(coefficients, centres - origins, 6)
+    assert np.max(np.abs(got[0] - image[14:27, 19:32])) < 0.03
+    assert np.max(np.abs(got[1] - image[12:25, 24:37])) < 0.03
 
 
 @pytest.mark.parametrize("turn", [0.0, 0.3])

@@ -62,7 +62,7 @@ from ..model.setup import Setup
 from .board_noise import MIN_CORNERS
 from .corners import cell_widths
 
-__all__ = ["MIN_CORNERS", "SQUARE_CELLS", "BoardDetector", "refine_saddles", "spline_samples"]
+__all__ = ["MIN_CORNERS", "SQUARE_CELLS", "BoardDetector", "refine_saddles", "spline_window"]
 
 #: a chessboard corner's noise group: that of a marker's border cell of
 #: this fraction of its square's side in pixels
@@ -183,7 +183,7 @@ def refine_saddles(image, uv, reach) -> np.ndarray:
     """The chessboard corners ``uv`` (M, 2) of the grey ``image`` refined as
     saddle points: a quadratic surface fitted (least squares, Gaussian
     weights of sigma ``reach / 2``) to the image's cubic-spline samples
-    (:func:`spline_samples`) at the (2 reach + 1)^2 pixel offsets around
+    (:func:`spline_window`) at the (2 reach + 1)^2 pixel offsets around
     each, its saddle the next estimate, ``SADDLE_ITERATIONS`` times;
     ``reach`` (M,) integer half-windows. A corner whose fit is no saddle,
     or leaves its window, keeps ``uv``.
@@ -199,7 +199,7 @@ def refine_saddles(image, uv, reach) -> np.ndarray:
     out = uv.copy()
     if uv.size == 0:
         return out
-    coefficients, origin = _spline_coefficients(image, uv, 2 * int(np.max(reach)) + 2)
+    coefficients, origins = _spline_coefficients(image, uv, 2 * int(np.max(reach)) + 2)
     for r in np.unique(reach):
         rows = np.flatnonzero(reach == r)
         y, x = np.mgrid[-r:r + 1, -r:r + 1].reshape(2, -1).astype(float)
@@ -208,8 +208,7 @@ def refine_saddles(image, uv, reach) -> np.ndarray:
                              * w[:, None]) * w                 # samples -> coefficients
         p = uv[rows]
         for _ in range(SADDLE_ITERATIONS):
-            samples = spline_samples(coefficients, p[:, :1] + x - origin[0],
-                                     p[:, 1:] + y - origin[1])
+            samples = spline_window(coefficients[rows], p - origins[rows], r).reshape(len(p), -1)
             a, b, c, d, e, _ = (samples @ fit.T).T
             det = 4 * a * c - b * b
             with np.errstate(divide="ignore", invalid="ignore"):
@@ -221,29 +220,44 @@ def refine_saddles(image, uv, reach) -> np.ndarray:
 
 
 def _spline_coefficients(image, uv, reach: int):
-    """``(coefficients, origin)``: the cubic B-spline coefficients (float32)
-    of the pixels of ``image`` within ``reach`` (plus the prefilter's
-    taps) of the points ``uv`` (M, 2), and the pixel (x, y) of their
-    first; the image's edges mirrored."""
+    """``(coefficients, origins)``: per point of ``uv`` (M, 2) the cubic
+    B-spline coefficients (M, Q, Q) of the pixels of ``image`` within
+    ``reach`` of its nearest pixel (Q = 2 reach + 1), and the image pixel
+    (x, y) of each one's first (M, 2); the image's edges mirrored."""
     h, w = image.shape[:2]
-    margin = reach + SPLINE_TAPS
-    x0, y0 = np.clip(np.floor(uv.min(axis=0)).astype(int) - margin, 0, [w, h])
-    x1, y1 = np.clip(np.ceil(uv.max(axis=0)).astype(int) + margin + 1, 0, [w, h])
-    crop = image[y0:max(y1, y0 + 1), x0:max(x1, x0 + 1)].astype(np.float32)
-    return cv2.sepFilter2D(crop, -1, _PREFILTER, _PREFILTER,
-                           borderType=cv2.BORDER_REFLECT_101), np.array([x0, y0])
+    m = reach + SPLINE_TAPS
+    padded = cv2.copyMakeBorder(image, m, m, m, m, cv2.BORDER_REFLECT_101)
+    nearest = np.clip(np.rint(uv).astype(int), 0, [w - 1, h - 1])
+    q = 2 * m + 1
+    patches = np.lib.stride_tricks.sliding_window_view(padded, (q, q))[nearest[:, 1],
+                                                                       nearest[:, 0]]
+    # the prefilter along each axis as a matrix: the inner 2 reach + 1 of the q pixels
+    taps = _PREFILTER.size
+    prefilter = np.zeros((q - taps + 1, q))
+    for i in range(q - taps + 1):
+        prefilter[i, i:i + taps] = _PREFILTER
+    return prefilter @ patches @ prefilter.T, nearest - reach
 
 
-def spline_samples(coefficients, x, y) -> np.ndarray:
-    """The cubic B-spline of ``coefficients`` (H, W) at pixels ``x``, ``y``
-    (any equal shapes; columns, rows), its taps beyond the edges clamped."""
-    h, w = coefficients.shape
-    ix, iy = np.floor(x).astype(int), np.floor(y).astype(int)
-    taps = np.arange(-1, 3)
-    cols = np.clip(ix[..., None] + taps, 0, w - 1)
-    rows = np.clip(iy[..., None] + taps, 0, h - 1)
-    near = coefficients[rows[..., :, None], cols[..., None, :]]       # (..., 4, 4)
-    return np.einsum("...i,...ij,...j->...", _bspline(y - iy), near, _bspline(x - ix))
+def spline_window(coefficients, centres, r: int) -> np.ndarray:
+    """(M, 2 r + 1, 2 r + 1) the cubic B-splines of ``coefficients`` (M, Q,
+    Q) at the pixel offsets -r..r (rows, then columns) around each of the
+    ``centres`` (M, 2; x, y in its coefficients' pixels), the taps beyond
+    their edges clamped. The samples of one centre share its place within
+    a pixel, so each is the (2 r + 4)^2 coefficients about it filtered by
+    the four weights of that place along each axis."""
+    q = coefficients.shape[-1]
+    start = np.floor(centres).astype(int)
+    fx, fy = (centres - start).T
+    n = 2 * r + 1
+    span = np.arange(-r - 1, r + 3)
+    rows = np.clip(start[:, 1, None] + span, 0, q - 1)
+    cols = np.clip(start[:, 0, None] + span, 0, q - 1)
+    near = coefficients[np.arange(len(centres))[:, None, None], rows[:, :, None],
+                        cols[:, None, :]]                               # (M, n + 3, n + 3)
+    wx, wy = _bspline(fx), _bspline(fy)
+    along = sum(wx[:, k, None, None] * near[:, :, k:k + n] for k in range(4))
+    return sum(wy[:, k, None, None] * along[:, k:k + n] for k in range(4))
 
 
 def _bspline(f) -> np.ndarray:
