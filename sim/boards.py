@@ -72,7 +72,7 @@ NOMINAL_ERROR = (0.02, 5.0)
 
 class BoardRenderer(MarkerRenderer):
     """Renders one camera's images of a board (module doc), each pattern
-    blurred by a supersampled pixel's reach first (``prefilter``)."""
+    averaged over a supersampled pixel's footprint (``prefilter``)."""
 
     prefilter = True
 

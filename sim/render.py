@@ -32,16 +32,12 @@ __all__ = ["MarkerRenderer", "render_markers"]
 PATTERN = 400
 #: pixels beyond each image border whose rays the interpolation of the rays reads
 MARGIN = 3
-#: a prefiltered pattern's Gaussian blur, supersampled pixels (:func:`_prefiltered`);
-#: the blur at the supersampled resolution makes up the rest of ``blur``
-PREFILTER = 1.0
 
 
 class MarkerRenderer:
     """Renders one camera's images; the ray of each supersampled pixel is
     computed once, when it is made. ``prefilter``: each pattern is first
-    blurred by a supersampled pixel's reach (:func:`_prefiltered`), the
-    rest of the blur applied at the supersampled resolution."""
+    averaged over a supersampled pixel's footprint (:func:`_prefiltered`)."""
 
     prefilter = False
 
@@ -128,9 +124,8 @@ class MarkerRenderer:
         blurred (sigma ``blur`` pixels), with sensor ``noise`` (grey levels,
         from ``rng``) and rounded to 8 bits."""
         cam = self.camera
-        rest = (blur * self.supersample) ** 2 - PREFILTER ** 2
-        if blur > 0 and self.prefilter and rest > 0:
-            image = cv2.GaussianBlur(image, (0, 0), np.sqrt(rest))
+        if blur > 0 and self.prefilter:
+            image = cv2.GaussianBlur(image, (0, 0), blur * self.supersample)
         small = cv2.resize(image, (cam.width, cam.height), interpolation=cv2.INTER_AREA)
         if blur > 0 and not self.prefilter:
             small = cv2.GaussianBlur(small, (0, 0), blur)
@@ -159,25 +154,30 @@ class MarkerRenderer:
 
 
 def _prefiltered(pattern, mx, my) -> np.ndarray:
-    """``pattern`` blurred by a Gaussian of ``PREFILTER`` supersampled pixels
-    along each pattern axis (its reach along that axis: the median over the
-    image of how far one supersampled pixel, whose pattern coordinates are
-    ``mx``, ``my``, reaches), the first part of the optical blur. Sampled
-    at points, a sharp pattern puts an edge along the pixel rows at one of
-    ``supersample`` places per pixel, and a box average over the pixel's
-    footprint, resampled bilinearly, still leaves its edges a trace of the
-    supersampling's period that moves an edge seen within a few degrees of
-    the rows (0.0056 px RMS at the corners of a checkerboard turned 0-3
-    degrees, before the rounding); blurred first, the pattern has nothing
-    left at that period (0.0003 px)."""
+    """``pattern`` averaged over the footprint of one supersampled pixel,
+    whose pattern coordinates are ``mx``, ``my``: a box as wide along each
+    pattern axis as the pixel's square reaches along it (the median over
+    the image). A pattern sampled at points only puts an edge along the
+    pixel rows at one of ``supersample`` places per pixel, so the corner of
+    a board seen square to the image moves in steps (up to 0.02 px RMS
+    at 4 samples a pixel); the averaged pattern's edge moves each pixel's
+    grey level in proportion, as the sensor's pixel area does."""
     step = 8                                    # supersampled pixels between the differences
     with np.errstate(invalid="ignore"):
         reach = [sum(np.nanmedian(np.abs(np.diff(m[::step, ::step], axis=a))) / step
                      for a in (0, 1)) for m in (mx, my)]
-    if not np.all(np.isfinite(reach)):
+    if not np.all(np.isfinite(reach)) or max(reach) <= 1.0:
         return pattern
-    return cv2.GaussianBlur(pattern, (0, 0), PREFILTER * reach[0], sigmaY=PREFILTER * reach[1],
-                            borderType=cv2.BORDER_REPLICATE)
+    return cv2.sepFilter2D(pattern, -1, _box(reach[0]), _box(reach[1]),
+                           borderType=cv2.BORDER_REPLICATE)
+
+
+def _box(width: float) -> np.ndarray:
+    """The centred 1-D kernel of a box ``width`` samples wide (its end
+    samples partly inside), summing to one."""
+    half = int(np.ceil((width - 1) / 2))
+    k = np.clip(width / 2 + 0.5 - np.abs(np.arange(-half, half + 1)), 0.0, 1.0)
+    return (k / k.sum()).astype(np.float32)
 
 
 def render_markers(camera: Camera, markers: Markers, T_cam_obj, supersample: int = 4,
