@@ -11,7 +11,7 @@ from onlinecal.numerics.rotations import exp_so3
 from onlinecal_sim.boards import BOARDS, BoardRenderer, board_world
 
 #: the saddle fit's own error on exactly integrated images of blurred
-#: corners is 0.003-0.006 px RMS (docs/accuracy.md "Boards, eye-in-hand");
+#: corners is 0.001 px RMS (docs/accuracy.md "Boards, eye-in-hand");
 #: the renderer's 4 point samples a pixel add 0.023 px on a checkerboard
 #: seen square to the rows, its footprint-averaged pattern and optical
 #: blur 0.010 px
