@@ -2,8 +2,9 @@
 frames the configurations ``Calibrator.suggest`` picks need to carry the
 information random ones carry, and what a suggestion costs.
 
-    python -m benchmarks.active [--setups ARM:RIG ...] [--seeds 3] [--targets 30 60 100]
-        [--candidates K] [--pixel-margin M] [--cost-candidates 2000] [--workers N]
+    python -m benchmarks.active [--setups ARM:RIG ...] [--seeds 3] [--first-seed 0]
+        [--targets 30 60 100] [--candidates K] [--criterion trace|information]
+        [--pixel-margin M] [--cost-candidates 2000] [--workers N]
 
 A setup is ``ARM:RIG``: ARM ``paper_arm``, ``puma560`` or ``panda``; RIG
 
@@ -21,8 +22,10 @@ Both runs of a seed come from the simulator's ``[scenario] poses``: under
 ``"random"`` each frame is one random feasible configuration (the
 scenario's schedule), under ``"active"`` the one the calibrator, stepped
 with every frame so far, picks from ``--candidates`` such configurations
-drawn for that frame (:func:`onlinecal_sim.stream.suggested`; a camera
-setup takes the first candidate until its first fit). The criterion is the
+drawn for that frame under ``--criterion`` (``[scenario] pose_criterion``;
+:func:`onlinecal_sim.stream.suggested`; a camera setup takes the first
+candidate for its first ``planning.MIN_BUFFERED`` frames). The figure's
+criterion is the
 Cramér-Rao trace of the parameters the random run's calibrator estimates,
 at the truth, each normalised by its prior 1-sigma: ``sum (crlb_i /
 prior_i)^2`` (a camera setup's object motion a nuisance). For each target
@@ -48,6 +51,7 @@ import numpy as np
 
 import onlinecal as oc
 from onlinecal.estimators.batch import BatchProblem, crlb_history
+from onlinecal.model.config import POSE_CRITERIA
 from onlinecal_sim.devices import DeviceScenario, build_device_world, device_bound
 from onlinecal_sim.scenario import build_world, demo_config
 from onlinecal_sim.stream import stream
@@ -71,6 +75,7 @@ class Options:
     candidates: int
     pixel_margin: float
     cost_candidates: int
+    criterion: str = "trace"
 
 
 @dataclass(frozen=True)
@@ -94,7 +99,8 @@ class CameraCase:
 
     def __init__(self, arm: str, rig: str, opts: Options):
         self.cfg = demo_config(ARMS[arm])
-        changes = dict(samples=max(opts.targets), pose_candidates=opts.candidates)
+        changes = dict(samples=max(opts.targets), pose_candidates=opts.candidates,
+                       pose_criterion=opts.criterion)
         if rig == "pixels":
             changes.update(pixel_cameras=2, image_margin=opts.pixel_margin)
         self.scenario = dataclasses.replace(self.cfg.scenario, **changes)
@@ -135,7 +141,8 @@ class DeviceCase:
         self.scenario = DeviceScenario(
             robot=arm, kind="position", samples=max(opts.targets), sigma_position=1e-4 * u,
             error_length=1e-3 * u, pose_length=0.01 * u, on_flange=(0.05 * u, 0.01 * u, 0.15 * u),
-            in_world=(0.6 * u, -0.5 * u, 0.0), pose_candidates=opts.candidates)
+            in_world=(0.6 * u, -0.5 * u, 0.0), pose_candidates=opts.candidates,
+            pose_criterion=opts.criterion)
 
     def run(self, seed: int, poses: str) -> Run:
         world = build_device_world(dataclasses.replace(self.scenario, seed=seed, poses=poses))
@@ -206,7 +213,8 @@ def study(opts: Options, task) -> dict:
 def report(setup: str, rows: list, opts: Options) -> None:
     """Print one setup's table rows, NEES and (devices) the suggestion's cost."""
     print(f"{setup}: {rows[0]['k']} estimated parameters, {opts.candidates} candidates a "
-          f"frame, {len(rows)} seeds")
+          f"frame, criterion {opts.criterion}, {len(rows)} seeds "
+          f"({min(r['seed'] for r in rows)}-{max(r['seed'] for r in rows)})")
     for N in opts.targets:
         got = [r["reached"][N] for r in rows]
         done = [g for g in got if g is not None]
@@ -214,6 +222,9 @@ def report(setup: str, rows: list, opts: Options) -> None:
             if len(done) == len(got) else f"not reached by {len(got) - len(done)} seeds"
         print(f"  random N={N:3d}: active frames {min(done, default=0)}-"
               f"{max(done, default=0)} ({ratio})")
+    for r in rows:
+        frames = ", ".join(str(r["reached"][N]) for N in opts.targets)
+        print(f"  seed {r['seed']}: active frames {frames}, NEES {r['nees']:.1f}")
     lo, hi = nees_band(len(rows), rows[0]["k"])
     print(f"  NEES of the active runs' final estimates: mean "
           f"{np.mean([r['nees'] for r in rows]):.1f}, 95% band [{lo:.1f}, {hi:.1f}]")
@@ -230,17 +241,22 @@ def main(argv=None) -> None:
     ap.add_argument("--setups", nargs="+", default=list(DEFAULT_SETUPS),
                     choices=DEFAULT_SETUPS, metavar="ARM:RIG")
     ap.add_argument("--seeds", type=int, default=3)
+    ap.add_argument("--first-seed", type=int, default=0, help="seeds run from this one")
     ap.add_argument("--targets", type=int, nargs="+", default=[30, 60, 100])
     ap.add_argument("--candidates", type=int, default=30,
                     help="candidate configurations per frame (default 30)")
+    ap.add_argument("--criterion", choices=POSE_CRITERIA, default="trace",
+                    help="what an active pick maximises (default trace)")
     ap.add_argument("--pixel-margin", type=float, default=0.4,
                     help="pixel setups: the image margin, a fraction of the half image")
     ap.add_argument("--cost-candidates", type=int, default=2000,
                     help="device setups: candidates of the timed suggestion (0: none)")
     add_executor_arguments(ap)
     a = ap.parse_args(argv)
-    opts = Options(tuple(a.targets), a.candidates, a.pixel_margin, a.cost_candidates)
-    tasks = [(s, seed) for s in a.setups for seed in range(a.seeds)]
+    opts = Options(tuple(a.targets), a.candidates, a.pixel_margin, a.cost_candidates,
+                   a.criterion)
+    tasks = [(s, seed) for s in a.setups
+             for seed in range(a.first_seed, a.first_seed + a.seeds)]
     rows = Executor.from_args(a).map(partial(study, opts), tasks)
     for s in a.setups:
         report(s, [r for r in rows if r["setup"] == s], opts)

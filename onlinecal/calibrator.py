@@ -16,7 +16,7 @@ from .errors import SetupError
 from .estimate import Snapshot
 from .estimators.contract import StepResult
 from .estimators.health import HealthMonitor
-from .estimators.planning import suggest
+from .estimators.planning import ready, suggest
 from .estimators.registry import build_estimator
 from .factors import factor_for
 from .factors.base import numbers
@@ -370,16 +370,24 @@ class Calibrator:
         return self._filter.link_covariance([self._names.index(n) for n in names])
 
     def suggest(self, candidates, k: int = 1, travel_weight: float = 0.0, *, limits=None,
-                current=None):
+                current=None, criterion: str = "information"):
         """The k next-best of ``candidates`` (K, n) joint configurations given
         every frame so far: an :class:`onlinecal.estimators.planning.Suggestion`
         (``indices``, ``gain`` nats, ``predicted_std``, ``feasible``).
-        ``limits`` ``(lower, upper)`` joint bounds; ``travel_weight`` nats per
-        radian from ``current`` and between picks. Device setups from the
-        first frame, camera setups after the first fit; never changes the
-        calibrator (:mod:`onlinecal.estimators.planning`)."""
+        ``limits`` ``(lower, upper)`` joint bounds; ``travel_weight`` per
+        radian from ``current`` and between picks; ``criterion``
+        "information" (the expected information gain) or "trace" (the
+        expected reduction of the parameters' variances normalised by their
+        priors). Device setups from the first frame, camera setups (the
+        full estimator) from their third frame (:meth:`can_suggest`); never
+        changes the calibrator (:mod:`onlinecal.estimators.planning`)."""
         return suggest(self._filter, candidates, k, travel_weight, limits=limits,
-                       current=current)
+                       current=current, criterion=criterion)
+
+    def can_suggest(self) -> bool:
+        """Whether :meth:`suggest` can plan now (a camera setup's full
+        estimator needs three frames first; the two-stage one never plans)."""
+        return ready(self._filter)
 
     def corrected_robot(self):
         """The nominal robot with the current estimates (links, mount) applied."""

@@ -74,13 +74,14 @@ def _copied_urdf(args, out: Path) -> tuple | None:
 def _device_changes(config) -> dict:
     """A device scenario's drift and knocks from the config's
     ``[scenario.drift]`` and ``[[scenario.knock]]``, and its ``[scenario]
-    poses`` and ``pose_candidates`` (None: none, the defaults)."""
+    poses``, ``pose_candidates`` and ``pose_criterion`` (None: none, the defaults)."""
     if config is None:
         return {}
     sc = oc.load_config(config).scenario
     return {"drift_rate": tuple(sc.drift_rate.items()),
             "drift_warmup": tuple(sc.drift_warmup.items()), "warmup_time": sc.warmup_time,
-            "knocks": sc.knocks, "poses": sc.poses, "pose_candidates": sc.pose_candidates}
+            "knocks": sc.knocks, "poses": sc.poses, "pose_candidates": sc.pose_candidates,
+            "pose_criterion": sc.pose_criterion}
 
 
 def _run_device(args, out: Path) -> int:

@@ -63,6 +63,8 @@ class DeviceScenario:
     #: from ``pose_candidates`` of the schedule's random ones
     poses: str = "random"
     pose_candidates: int = 30
+    #: what the suggestion maximises (``Calibrator.suggest``'s ``criterion``)
+    pose_criterion: str = "trace"
 
 
 @dataclass(frozen=True, eq=False)
@@ -209,7 +211,7 @@ def _active_schedule(world: DeviceWorld, rng) -> np.ndarray:
     q = np.empty((s.samples, setup.robot.n))
     for k in range(s.samples):
         pool = rng.uniform(lo, hi, (s.pose_candidates, setup.robot.n))
-        pick = cal.suggest(pool, k=1, limits=(lo, hi)).indices
+        pick = cal.suggest(pool, k=1, limits=(lo, hi), criterion=s.pose_criterion).indices
         q[k] = pool[pick[0]] if pick.size else pool[0]
         cal.step(world.measurements(q[k:k + 1], [k * setup.sample_interval], noise)[0])
     return q

@@ -38,12 +38,15 @@ def aimed(world: World, t: float, rng: np.random.Generator) -> np.ndarray:
 def suggested(world: World, t: float, rng: np.random.Generator, planner: oc.Calibrator):
     """``[scenario] poses = "active"``: ``(pool, suggestion, q)``: the
     ``pose_candidates`` configurations :func:`aimed` at time t, the
-    ``planner.suggest`` of them (None while the planner has no object pose
-    yet: a camera suggestion needs its first fit) and the configuration
-    taken, its pick, or the first candidate without one or when none is
+    ``planner.suggest`` of them under the scenario's ``pose_criterion``
+    (None while the planner cannot plan yet: a camera suggestion needs
+    three frames, ``Calibrator.can_suggest``) and the configuration taken,
+    its pick, or the first candidate without one or when none is
     feasible."""
-    pool = np.array([aimed(world, t, rng) for _ in range(world.scenario.pose_candidates)])
-    pick = None if planner.motion_point() is None else planner.suggest(pool, k=1)
+    s = world.scenario
+    pool = np.array([aimed(world, t, rng) for _ in range(s.pose_candidates)])
+    pick = planner.suggest(pool, k=1, criterion=s.pose_criterion) \
+        if planner.can_suggest() else None
     return pool, pick, pool[pick.indices[0]] if pick is not None and pick.indices.size \
         else pool[0]
 

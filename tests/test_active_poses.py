@@ -10,6 +10,7 @@ import pytest
 from clirun import run_cli
 
 import onlinecal as oc
+from onlinecal.estimators.planning import MIN_BUFFERED
 from onlinecal.model.config import Scenario
 from onlinecal_sim import devices
 from onlinecal_sim.scenario import build_world
@@ -19,6 +20,8 @@ from onlinecal_sim.stream import aimed, stream
 @pytest.mark.parametrize("line, message", [
     ('poses = "best"', r"\[scenario\] poses: 'best' is not one of \['random', 'active'\]"),
     ("pose_candidates = 0", r"\[scenario\] pose_candidates: must be >= 1"),
+    ('pose_criterion = "best"',
+     r"\[scenario\] pose_criterion: 'best' is not one of \['information', 'trace'\]"),
 ])
 def test_bad_value_names_file_and_key(tmp_path, line, message):
     path = tmp_path / "bad.toml"
@@ -63,10 +66,11 @@ def test_random_is_the_schedule_bit_for_bit():
 
 
 def test_active_camera_stream_visits_the_suggested_configurations():
-    """The paper scenario, the object rotating: before the planner's first
-    fit each frame is the pool's first candidate, after it the one an
-    independent calibrator stepped with the same frames suggests from the
-    same pool; the stream steps the planner with every frame."""
+    """The paper scenario, the object rotating: the first frames (before
+    the planner can plan) are the pool's first candidate, every later one
+    (before the first fit too) the one an independent calibrator stepped
+    with the same frames suggests from the same pool under the scenario's
+    criterion; the stream steps the planner with every frame."""
     s = Scenario(samples=14, seed=1, poses="active", pose_candidates=4)
     world = build_world(s)
     planner = oc.Calibrator(world.setup)
@@ -75,19 +79,23 @@ def test_active_camera_stream_visits_the_suggested_configurations():
     picked = []
     for k, frame in enumerate(stream(world, planner=planner)):
         pool = np.array([aimed(world, k * s.sample_interval, rng) for _ in range(4)])
-        i = 0 if checker.motion_point() is None else checker.suggest(pool).indices[0]
+        i = checker.suggest(pool, criterion=s.pose_criterion).indices[0] \
+            if checker.can_suggest() else 0
+        assert checker.can_suggest() == (k >= MIN_BUFFERED)
         assert np.array_equal(frame.q, pool[i])
         picked.append(i)
         assert checker.step(frame).accepted
         assert planner.latest().t == frame.t
     assert planner.used == 14 and checker.motion_point() is not None
+    assert any(i != 0 for i in picked[MIN_BUFFERED:checker.filter.identify_after]), picked
     assert any(i != 0 for i in picked[checker.filter.identify_after:]), picked
 
 
 def test_active_device_log_visits_the_suggested_configurations():
     """Position device on the panda: each configuration is the one a
     calibrator stepped with ``frames()`` so far suggests from the frame's
-    pool, and ``frames()`` are the frames the loop measured (same noise)."""
+    pool under the scenario's criterion, and ``frames()`` are the frames
+    the loop measured (same noise)."""
     d = devices.DeviceScenario(robot="panda", kind="position", samples=12, seed=3,
                                poses="active", pose_candidates=20)
     w = devices.build_device_world(d)
@@ -98,7 +106,7 @@ def test_active_device_log_visits_the_suggested_configurations():
     random_q = devices.build_device_world(dataclasses.replace(d, poses="random")).q
     for k, f in enumerate(frames):
         pool = rng.uniform(-d.joint_range, d.joint_range, (20, 7))
-        pick = cal.suggest(pool, k=1)
+        pick = cal.suggest(pool, k=1, criterion=d.pose_criterion)
         assert np.array_equal(w.q[k], pool[pick.indices[0]]) and np.array_equal(f.q, w.q[k])
         assert cal.step(f).accepted
     assert not np.array_equal(w.q, random_q)
@@ -123,10 +131,11 @@ def test_active_simulate_command_writes_the_log(tmp_path):
 
 def test_active_demo_records_the_chosen_pose_and_predicted_vs_reached(tmp_path):
     """``onlinecal demo`` of an active scenario: from the first suggestion
-    (after the first fit) on, every frame's recording holds the candidates'
-    and the chosen tool position, the pick's gain, and per identifiable
+    (the third frame) on, every frame's recording holds the candidates' and
+    the chosen tool position and the pick's gain; from the frame that ends
+    the first fit on (the first with a reached 1-sigma), per identifiable
     parameter the reached 1-sigma over the predicted one, within the 10%
-    the prediction promises."""
+    the prediction promises (the first of them predicted before the fit)."""
     from rrd import read_rrd
 
     from onlinecal_sim.demo import run_demo
@@ -135,13 +144,15 @@ def test_active_demo_records_the_chosen_pose_and_predicted_vs_reached(tmp_path):
     rec = read_rrd(tmp_path / "a.rrd")
     picks = sorted(rec["/active/gain"]["samples"])
     assert picks == list(range(picks[0], 16)) and len(picks) >= 3
-    assert picks[0] >= r.calibrator.filter.identify_after      # the first fit's window
+    assert picks[0] == MIN_BUFFERED
     for path in ("/world/active/candidates", "/world/active/chosen"):
         assert sorted(rec[path]["samples"]) == picks, path
     names = [n for n, ident in r.estimate.identifiable.items() if ident]
     ratios = {n: rec[f"/active/ratio/{n}"] for n in names}
+    first_fit = min(min(e["samples"]) for e in ratios.values())
+    assert MIN_BUFFERED < first_fit < picks[-1]
     for n, e in ratios.items():
-        assert sorted(e["samples"]) == picks, n
+        assert sorted(e["samples"]) == [k for k in picks if k >= first_fit], n
         values = np.ravel(e["values"])
         assert np.all(np.abs(values - 1) < 0.10), (n, values)
     assert any(np.ptp(np.ravel(e["values"])) > 0 for e in ratios.values())

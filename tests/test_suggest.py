@@ -231,7 +231,7 @@ def test_camera_prediction_is_honest(pixel_cameras):
     from onlinecal_sim.stream import aimed, noise_free_images
     s, world, frames = _camera_case(pixel_cameras)
     cal = oc.Calibrator(world.setup)
-    with pytest.raises(ValueError, match="after its first fit"):
+    with pytest.raises(ValueError, match="needs 3 frames first"):
         cal.suggest(np.zeros((1, world.setup.robot.n)))
     for f in frames:
         cal.step(f)
@@ -337,3 +337,54 @@ def test_gain_on_the_parameters_is_their_marginal_information():
     assert gains.sum() == pytest.approx(total, rel=1e-10)
     np.testing.assert_allclose(after, condition(condition(condition(P, H[picks[0]]),
                                                           H[picks[1]]), H[picks[2]]))
+
+
+def test_trace_criterion_is_the_normalised_variance_reduction():
+    """The "trace" criterion: each candidate's score is the weighted sum of
+    the variances its measurement removes (checked against the conditioned
+    covariance, zero padding rows adding nothing); greedy under it picks the
+    largest and conditions the next pick on it."""
+    from onlinecal.estimators.planning import condition, greedy, trace_reduction
+    rng = np.random.default_rng(1)
+    d = 9
+    A = rng.normal(size=(d, d))
+    P = A @ A.T + 0.1 * np.eye(d)
+    w = np.r_[np.zeros(3), rng.uniform(0.5, 2.0, d - 3)]     # nuisance slots count nothing
+    H = rng.normal(size=(6, 5, d))
+    H[2, 3:] = 0.0                                         # a candidate with fewer rows
+    want = [w @ (np.diag(P) - np.diag(condition(P, h))) for h in H]
+    np.testing.assert_allclose(trace_reduction(H, P, w), want, rtol=1e-10)
+    np.testing.assert_allclose(trace_reduction(H[2:3, :3], P, w), want[2], rtol=1e-10)
+    picks, _, covariances, _ = greedy(H, P, 2, weights=w)
+    assert picks[0] == int(np.argmax(want))
+    second = trace_reduction(H, covariances[0], w)
+    second[picks[0]] = -np.inf
+    assert picks[1] == int(np.argmax(second))
+
+
+def test_camera_suggests_before_the_first_fit_and_predicts_it():
+    """The paper scenario, the object rotating, 8 candidates a frame: from
+    the third frame the calibrator plans before its first fit (the motion
+    of the buffered frames' poses, the gauge of the rank test); the
+    prediction made for the frame that ends the first fit gives that fit's
+    gauge and its 1-sigmas within 10%."""
+    from onlinecal.estimators.planning import MIN_BUFFERED
+    from onlinecal.model.config import Scenario
+    from onlinecal_sim.scenario import build_world
+    from onlinecal_sim.stream import stream
+    world = build_world(Scenario(samples=14, seed=1, poses="active", pose_candidates=8))
+    cal, picks = oc.Calibrator(world.setup), {}
+
+    def on_pick(k, pool, pick):
+        if pick is not None:
+            picks[k] = (cal.motion_point() is None, dict(pick.predicted_std))
+
+    frames = stream(world, planner=cal, on_pick=on_pick)
+    while cal.motion_point() is None:            # up to the frame that ends the first fit
+        next(frames)
+    assert min(picks) == MIN_BUFFERED and all(before for before, _ in picks.values())
+    reached = cal.latest().link_std
+    predicted = picks[cal.used - 1][1]
+    assert sorted(predicted) == sorted(n for n, v in reached.items() if v is not None)
+    ratio = np.array([reached[n] / v for n, v in predicted.items()])
+    assert np.all(np.abs(ratio - 1) < 0.10), ratio

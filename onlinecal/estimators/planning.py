@@ -20,7 +20,23 @@ did not move (the linearisation stays that of now).
 Before the estimator's first fit there is no gauge yet: the parameters
 then are those the rank test finds identifiable from the frames buffered
 so far and all the candidates together (the gauge those frames would give
-the estimator), at their prior, conditioned on the buffered frames.
+the estimator), at their prior, conditioned on the buffered frames. A
+camera setup's buffered frames are linearised at zero errors and at the
+object motion their pose tests' object poses give (the first fit's start,
+``initialisation.initial_motion``; ``MIN_BUFFERED`` frames), the motion
+state at its prior too.
+
+The picks maximise that gain (``criterion="information"``, D-optimal) or
+(``"trace"``, A-optimal) the expected reduction of the parameters'
+variances, each divided by its prior variance::
+
+    sum_i (P - P')_ii / prior_i^2,   P' = P - P H^T S^-1 H P
+
+the criterion an accuracy target on every parameter, relative to its
+prior, asks for: the information gain rewards shrinking the well
+determined directions as much as the poorly determined ones, the trace
+weighs each parameter by what is left of its variance. The reported
+``gain`` is the information gain under either criterion.
 
 With a state beyond the parameters (a camera setup's object pose and
 rates) the gain is the information the measurement carries on the
@@ -37,9 +53,10 @@ Sensors:
 - **Devices** (pose, position): ``H`` is the factor's ``linearise(errors,
   q)``. A device sees its target in every configuration (the setup
   records no field of view), so no visibility is checked.
-- **Cameras** (stereo, pixel cameras; the ``full`` estimator, after its
-  first fit): ``H`` is the image Jacobian of the object points at the
-  object pose the filter predicts for the next frame time (the last
+- **Cameras** (stereo, pixel cameras; the ``full`` estimator, from its
+  ``MIN_BUFFERED``-th frame): ``H`` is the image Jacobian of the object
+  points at the object pose the filter (before its first fit: the
+  buffered frames' motion) predicts for the next frame time (the last
   frame's time plus the setup's ``sample_interval``; for a static object
   the current estimate), with the arm at rest at the candidate (no joint
   velocity). A point is visible in a camera when its predicted depth is
@@ -67,12 +84,24 @@ from types import MappingProxyType
 import numpy as np
 
 from ..model.measurement import predict_images
+from .batch import gauge, stacked_jacobian
+from .full.initialisation import initial_motion
+from .full.priors import initial_variances
 from .identifiability import rank_test
 
-__all__ = ["Suggestion", "condition", "greedy", "information_gain", "suggest"]
+__all__ = ["CRITERIA", "MIN_BUFFERED", "Suggestion", "condition", "greedy", "information_gain",
+           "ready", "suggest", "trace_reduction"]
+
+#: what a pick maximises: "information" the expected information gain on
+#: the identifiable parameters (D-optimal), "trace" the expected reduction
+#: of their variances, each normalised by its prior variance (A-optimal)
+CRITERIA = ("information", "trace")
 
 #: object points a camera candidate must see (the factors' ``enough``)
 MIN_POINTS = 3
+#: buffered frames a camera estimator plans from before its first fit: the
+#: object motion of their poses needs three (``initialisation.initial_motion``)
+MIN_BUFFERED = 3
 
 
 @dataclass(frozen=True, eq=False)
@@ -137,6 +166,20 @@ def information_gain(H: np.ndarray, P: np.ndarray, links=None) -> np.ndarray:
     return full - _log_det_gain(H[:, :, other], 0.5 * (P_o_given_l + P_o_given_l.T))
 
 
+def trace_reduction(H: np.ndarray, P: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """(K,) ``sum_i w_i (P - P_i)_ii``: how much a measurement of whitened
+    Jacobian H_i (K, m, d) lowers the weighted trace of covariance P, the
+    weights ``w`` (d,) zero on the slots that do not count (``P_i`` is
+    :func:`condition`'s; the reduction is ``tr(S_i^-1 H_i P W P H_i^T)``).
+    Zero rows of H (padding) add nothing."""
+    if H.shape[2] == 0 or H.shape[1] == 0:
+        return np.zeros(H.shape[0])
+    PHt = P @ np.swapaxes(H, -1, -2)                    # (K, d, m)
+    S = np.eye(H.shape[1]) + H @ PHt
+    X = np.linalg.solve(S, np.swapaxes(PHt, -1, -2))    # (K, m, d): S^-1 H P
+    return np.einsum("kdm,kmd,d->k", PHt, X, weights)
+
+
 def condition(P: np.ndarray, H: np.ndarray) -> np.ndarray:
     """``P`` after a measurement of whitened Jacobian H (m, d): ``P - P H^T S^-1 H P``."""
     PHt = P @ H.T
@@ -145,18 +188,21 @@ def condition(P: np.ndarray, H: np.ndarray) -> np.ndarray:
     return 0.5 * (P + P.T)
 
 
-def greedy(H: np.ndarray, P: np.ndarray, k: int, travel=None, links=None):
+def greedy(H: np.ndarray, P: np.ndarray, k: int, travel=None, links=None, weights=None):
     """Greedy picks from whitened Jacobians H (K, m, d) against covariance
     P: ``(indices, gains, covariances, P_after)``, ``gains`` on the slots
     ``links`` (:func:`information_gain`), ``covariances`` (k, d, d) P
-    after each pick. ``travel(last)`` (optional) gives the
-    (K,) penalty, in nats, of moving to each candidate after pick ``last``
-    (None for the first); a candidate is picked at most once."""
+    after each pick. Each pick maximises its gain or, given ``weights``
+    (d,), its :func:`trace_reduction`. ``travel(last)`` (optional) gives the
+    (K,) penalty, in the criterion's units, of moving to each candidate
+    after pick ``last`` (None for the first); a candidate is picked at most
+    once."""
     left = np.ones(H.shape[0], bool)
     picks, gains, covariances, last = [], [], [], None
     for _ in range(min(k, H.shape[0])):
         g = information_gain(H, P, links)
-        score = g - (0.0 if travel is None else travel(last))
+        score = (g if weights is None else trace_reduction(H, P, weights)) - \
+            (0.0 if travel is None else travel(last))
         score[~left] = -np.inf
         i = int(np.argmax(score))
         picks.append(i)
@@ -248,46 +294,100 @@ def _visible_rows(factor, pred) -> np.ndarray:
     return seen if seen.any(axis=0).sum() >= MIN_POINTS else np.zeros_like(seen)
 
 
-def _camera_problem(estimator, q: np.ndarray, ok: np.ndarray):
-    """``(H, ok, P, links, active)`` of a camera estimator (module doc):
-    rows of each candidate's visible observations, zero rows padding."""
-    if estimator.cfg.estimator != "full" or estimator.x is None:
-        raise ValueError("suggest: camera setups need the full estimator after its first fit "
-                         f"(frame {estimator.identify_after}): step more frames first")
-    ahead = copy.copy(estimator)               # predict rebinds its arrays: f is untouched
-    ahead.predict(estimator.t + estimator.setup.sample_interval)
-    L, params, active = ahead.layout, ahead.params, ahead.active
-    e = np.zeros(params.size)
-    e[active] = ahead.x[L.dim:]
-    robot, setup = params.model(e), ahead.setup
+def _camera_rows(estimator, q: np.ndarray, ok: np.ndarray, pose, active, e):
+    """``(H, ok)``: the whitened image Jacobians (K', m, d) of the feasible
+    candidates, rows of each one's visible observations, zero rows padding.
+    ``pose`` ``(R, p, F)``: the object's attitude and position at the
+    frame's time and F (6, motion dim), the derivative of that pose's error
+    by the state's motion block; the columns after it are the parameters
+    ``active`` at the errors ``e``."""
+    L, params, setup = estimator.layout, estimator.params, estimator.setup
+    robot = params.model(e)
     rate = np.zeros(robot.n) if params.time_offset else None
-    scale = 1.0 / math.sqrt(ahead.noise.variance)
+    scale = 1.0 / math.sqrt(estimator.noise.variance)
+    R, p, F = pose
     blocks = {}
     for k in np.flatnonzero(ok):
         twist = params.jacobian(robot, q[k], e, rate)[:, active]
         with np.errstate(all="ignore"):
-            pred = predict_images(robot, setup.rig, setup.object_points, ahead.R,
-                                  ahead.x[L.p], q[k], twist)
+            pred = predict_images(robot, setup.rig, setup.object_points, R, p, q[k], twist)
         seen = _visible_rows(estimator.factor, pred)
-        Hk = np.zeros((2 * int(seen.sum()), ahead.dim))
-        Hk[:, :6] = pred.H_pose[seen].reshape(-1, 6) * scale
+        Hk = np.zeros((2 * int(seen.sum()), L.dim + active.size))
+        Hk[:, :L.dim] = (pred.H_pose[seen] @ F).reshape(-1, L.dim) * scale
         Hk[:, L.dim:] = pred.H_link[seen].reshape(-1, active.size) * scale
         ok[k] = Hk.size > 0 and np.isfinite(Hk).all()
         blocks[k] = Hk
     rows = np.flatnonzero(ok)
-    H = np.zeros((rows.size, max((blocks[k].shape[0] for k in rows), default=0), ahead.dim))
+    H = np.zeros((rows.size, max((blocks[k].shape[0] for k in rows), default=0),
+                  L.dim + active.size))
     for j, k in enumerate(rows):
         H[j, :blocks[k].shape[0]] = blocks[k]
+    return H, ok
+
+
+def _buffered_camera_problem(estimator, q: np.ndarray, ok: np.ndarray):
+    """:func:`_camera_problem` before the first fit (module doc): the
+    motion of the buffered frames' object poses, every parameter at zero
+    error, the gauge the rank test finds in the buffered frames and the
+    candidates together, its parameters at their prior conditioned on the
+    buffered frames."""
+    frames, poses = estimator.buffered()
+    if len(frames) < MIN_BUFFERED:
+        raise ValueError(f"suggest: a camera setup needs {MIN_BUFFERED} frames first, "
+                         f"it has {len(frames)}: step more frames first")
+    L, params, cfg = estimator.layout, estimator.params, estimator.cfg
+    every, e = np.arange(params.size), np.zeros(params.size)
+    ref = initial_motion(L, poses, [s.t for s in frames])
+    _, J = stacked_jacobian(estimator.setup, L, ref, e, frames, params, estimator.noise)
+    R, x, F = L.propagate(ref.R, ref.x, ref.t, estimator.setup.sample_interval)
+    H, ok = _camera_rows(estimator, q, ok, (R, x[L.p], F[:6]), every, e)
+    ident = gauge(np.vstack([J, H.reshape(-1, J.shape[1])]), L, params,
+                  cfg.identifiability_threshold, cfg.time_offset_std)
+    active = np.array([k for k, n in enumerate(params.names) if ident.identifiable[n]],
+                      dtype=int)
+    cols = np.concatenate([np.arange(L.dim), L.dim + active])
+    Jc = J[:, cols]
+    P = np.linalg.inv(Jc.T @ Jc + np.diag(1.0 / initial_variances(L, params, cfg, active)))
+    return H[:, :, cols], ok, 0.5 * (P + P.T), L.dim + np.arange(active.size), active
+
+
+def _camera_problem(estimator, q: np.ndarray, ok: np.ndarray):
+    """``(H, ok, P, links, active)`` of a camera estimator (module doc)."""
+    if estimator.cfg.estimator != "full":
+        raise ValueError("suggest: camera setups need the full estimator")
+    if estimator.x is None:
+        return _buffered_camera_problem(estimator, q, ok)
+    ahead = copy.copy(estimator)               # predict rebinds its arrays: f is untouched
+    ahead.predict(estimator.t + estimator.setup.sample_interval)
+    L, active = ahead.layout, ahead.active
+    e = np.zeros(ahead.params.size)
+    e[active] = ahead.x[L.dim:]
+    H, ok = _camera_rows(ahead, q, ok, (ahead.R, ahead.x[L.p], np.eye(6, L.dim)), active, e)
     return H, ok, ahead.P, L.dim + np.arange(active.size), active
 
 
+def ready(estimator) -> bool:
+    """Whether :func:`suggest` can plan for the estimator now: a device
+    always, a camera setup's full estimator after its first fit or with
+    ``MIN_BUFFERED`` frames buffered before it."""
+    if hasattr(estimator.factor, "linearise"):
+        return True
+    if estimator.cfg.estimator != "full":
+        return False
+    return estimator.x is not None or len(estimator.buffered()[0]) >= MIN_BUFFERED
+
+
 def suggest(estimator, candidates, k: int = 1, travel_weight: float = 0.0, *,
-            limits=None, current=None) -> Suggestion:
+            limits=None, current=None, criterion: str = "information") -> Suggestion:
     """The ``k`` next-best of ``candidates`` (K, n) for an estimator (module
-    doc). ``travel_weight`` (nats per radian) trades gain against the
-    Euclidean joint distance from the previous pick, the first from
-    ``current`` (n,) (None: the first pick travels free). Reads the
-    estimator, never changes it; a bad candidate row is infeasible."""
+    doc) under ``criterion`` (:data:`CRITERIA`). ``travel_weight`` (the
+    criterion's units, nats or normalised variance, per radian) trades the
+    criterion against the Euclidean joint distance from the previous pick,
+    the first from ``current`` (n,) (None: the first pick travels free).
+    Reads the estimator, never changes it; a bad candidate row is
+    infeasible."""
+    if criterion not in CRITERIA:
+        raise ValueError(f"suggest: criterion must be one of {CRITERIA}, got {criterion!r}")
     n = estimator.setup.robot.n
     q = np.array(candidates, dtype=float, ndmin=2)
     if q.ndim != 2 or q.shape[1] != n:
@@ -305,8 +405,12 @@ def suggest(estimator, candidates, k: int = 1, travel_weight: float = 0.0, *,
             return 0.0 if start is None else \
                 travel_weight * np.linalg.norm(q[rows] - start, axis=1)
 
-    picks, gains, covariances, P_after = greedy(H, P, k, travel, links)
     slots = np.arange(P.shape[0]) if links is None else links
+    weights = None
+    if criterion == "trace":
+        weights = np.zeros(P.shape[0])
+        weights[slots] = _prior_std(estimator)[active] ** -2.0
+    picks, gains, covariances, P_after = greedy(H, P, k, travel, links, weights)
     names = estimator.names
     std = {names[i]: math.sqrt(v) for i, v in zip(active, np.diag(P_after)[slots])}
     variances = np.diagonal(covariances, axis1=1, axis2=2)[:, slots]
@@ -314,6 +418,12 @@ def suggest(estimator, candidates, k: int = 1, travel_weight: float = 0.0, *,
     return Suggestion(_read_only(rows[picks]), _read_only(gains), MappingProxyType(std),
                       _read_only(ok), _read_only(np.sqrt(variances)),
                       None if tool is None else _read_only(tool))
+
+
+def _prior_std(estimator) -> np.ndarray:
+    """The prior 1-sigma of every parameter the estimator weighs its state with."""
+    prior = getattr(estimator, "prior_std", None)
+    return estimator.params.prior_std(estimator.cfg) if prior is None else prior
 
 
 def _tool_rms(estimator, H: np.ndarray, covariances: np.ndarray) -> np.ndarray:

@@ -30,6 +30,9 @@ TRANSLATION_PROFILES = ("constant_velocity", "back_and_forth", "none")
 #: ``[scenario] poses``: the schedule's own random configurations, or the
 #: ones a calibrator's ``suggest`` picks from a pool of them
 POSE_CHOICES = ("random", "active")
+#: ``[scenario] pose_criterion``: what an active pose maximises
+#: (``onlinecal.estimators.planning.CRITERIA``)
+POSE_CRITERIA = ("information", "trace")
 _DEG = np.pi / 180
 
 
@@ -94,6 +97,10 @@ class Scenario:
     # (per frame, the one Calibrator.suggest picks from pose_candidates of them)
     poses: str = "random"
     pose_candidates: int = 30
+    # what the active pick maximises: "information" (the expected
+    # information gain) or "trace" (the expected reduction of the
+    # parameters' variances normalised by their priors)
+    pose_criterion: str = "trace"
     # a changing arm ([scenario.drift], [[scenario.knock]]): link and mount
     # errors moving at constant rates (per second), rising to a final change
     # with a first-order time constant (warmup_time, s), and jumps at times
@@ -336,6 +343,8 @@ def _scenario(s: Table) -> Scenario:
                   sample_interval=s.number("sample_interval", d.sample_interval, positive=True),
                   poses=s.string("poses", d.poses, choices=POSE_CHOICES),
                   pose_candidates=s.integer("pose_candidates", d.pose_candidates, minimum=1),
+                  pose_criterion=s.string("pose_criterion", d.pose_criterion,
+                                          choices=POSE_CRITERIA),
                   robot=robot, **tables, **changes)
     s.done()
     return sc

@@ -75,6 +75,12 @@ class FullInformationFilter(FullChanges):
         self._schedule = WindowSchedule.of(cfg, self.identify_after)
         self.late_rejected = 0              # window frames the post-fit test removed
 
+    def buffered(self) -> tuple[list, list]:
+        """``(frames, poses)``: before the first fit, the frames buffered for
+        it and their pose tests' object poses (4x4, base frame); after it,
+        both empty."""
+        return (list(self._window), list(self._poses)) if self.x is None else ([], [])
+
     def _begin_fit(self, initial: bool, screen: bool = True):
         """Start a MAP fit of the window (:mod:`.window_fit`, advanced by
         :meth:`_advance`). The first (``initial``) starts at the motion of
