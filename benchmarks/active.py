@@ -33,7 +33,9 @@ N the figure is the number of active frames that reaches the trace the
 random frames reach at N.
 
 The NEES of the active runs' final estimates (against the truth in the
-estimator's gauge) checks that choosing the poses does not bias them.
+estimator's gauge) checks that choosing the poses does not bias them. A
+camera setup also counts the candidates its suggestions found infeasible,
+by reason (``Suggestion.infeasible``).
 Device setups also time one ``suggest`` over ``--cost-candidates``
 configurations on the active run's final calibrator, as a multiple of that
 run's median steady ``step()`` (the frames after the first fit, replayed).
@@ -44,6 +46,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import time
+from collections import Counter
 from dataclasses import dataclass
 from functools import partial
 
@@ -81,11 +84,13 @@ class Options:
 @dataclass(frozen=True)
 class Run:
     """One run: its frames, the calibrator after them, the world that made
-    them and (devices) the replayed steps' times."""
+    them, (devices) the replayed steps' times and (active camera runs) the
+    infeasible candidates of all its suggestions by reason."""
     frames: list
     cal: oc.Calibrator
     world: object
     steps: np.ndarray | None = None
+    infeasible: Counter = dataclasses.field(default_factory=Counter)
 
 
 def normalised(std: np.ndarray, prior: np.ndarray) -> np.ndarray:
@@ -108,7 +113,14 @@ class CameraCase:
     def run(self, seed: int, poses: str) -> Run:
         world = build_world(dataclasses.replace(self.scenario, seed=seed, poses=poses))
         cal = oc.Calibrator(world.setup, self.cfg)
-        return Run(list(stream(world, planner=cal)), cal, world)
+        infeasible = Counter()
+
+        def count(k, pool, pick):
+            if pick is not None:
+                infeasible.update(pick.infeasible)
+
+        frames = list(stream(world, planner=cal, on_pick=count))
+        return Run(frames, cal, world, infeasible=infeasible)
 
     @staticmethod
     def estimated(cal) -> list:
@@ -204,7 +216,7 @@ def study(opts: Options, task) -> dict:
     reached = {N: next((j + 1 for j, v in enumerate(trace) if v <= goal[N]), None)
                for N in opts.targets}
     out = {"setup": setup, "seed": seed, "reached": reached, "nees": case.nees(act),
-           "k": len(case.estimated(act.cal))}
+           "k": len(case.estimated(act.cal)), "infeasible": dict(act.infeasible)}
     if rig == "position" and opts.cost_candidates:
         out["cost"] = case.cost(act, opts.cost_candidates, seed)
     return out
@@ -225,6 +237,8 @@ def report(setup: str, rows: list, opts: Options) -> None:
     for r in rows:
         frames = ", ".join(str(r["reached"][N]) for N in opts.targets)
         print(f"  seed {r['seed']}: active frames {frames}, NEES {r['nees']:.1f}")
+    infeasible = sum((Counter(r["infeasible"]) for r in rows), Counter())
+    print(f"  infeasible candidates over all suggestions: {dict(infeasible) or 'none'}")
     lo, hi = nees_band(len(rows), rows[0]["k"])
     print(f"  NEES of the active runs' final estimates: mean "
           f"{np.mean([r['nees'] for r in rows]):.1f}, 95% band [{lo:.1f}, {hi:.1f}]")

@@ -165,6 +165,9 @@ def test_pose_device_prediction_is_honest(start_frames, picks):
 
 
 def test_infeasible_never_picked_and_state_unchanged(world, started):
+    """Candidates outside the joint limits or not finite are never picked,
+    each named and counted by its reason; suggest leaves the state as it is."""
+    from onlinecal.estimators.planning import NOT_FINITE, OUTSIDE_LIMITS
     n = world.setup.robot.n
     q = _candidates(n, K=60)
     q[3, 2] = np.nan
@@ -176,8 +179,11 @@ def test_infeasible_never_picked_and_state_unchanged(world, started):
     assert started.checkpoint() == before
     assert np.array_equal(pick.feasible, inside)
     assert inside[pick.indices].all()
+    assert pick.infeasible == {NOT_FINITE: 2, OUTSIDE_LIMITS: int((~inside).sum()) - 2}
+    assert list(pick.reasons[[3, 4]]) == [NOT_FINITE] * 2 and set(pick.reasons[inside]) == {""}
     free = started.suggest(q, k=1)
     assert not free.feasible[[3, 4]].any() and free.feasible.sum() == 58
+    assert free.infeasible == {NOT_FINITE: 2}
     # fewer feasible than k: only those
     few = started.suggest(q[:8], k=8, limits=limits)
     assert sorted(few.indices) == list(np.flatnonzero(inside[:8]))
@@ -225,9 +231,11 @@ def test_camera_prediction_is_honest(pixel_cameras):
     """A static object: 10 picks of 40 aimed and 40 uniformly random
     configurations, replayed through the simulator's noise, leave the
     filter at the predicted 1-sigma within 10%; the state is not changed by
-    suggest; a bad row is infeasible; pixel cameras (512 px images) see the
-    object from few of the random configurations, and exactly those (by the
-    true geometry) are feasible."""
+    suggest; a bad row is infeasible (not finite); pixel cameras (512 px
+    images) see the object from few of the random configurations, and
+    exactly those (by the true geometry) are feasible, the others counted
+    as seeing too few points."""
+    from onlinecal.estimators.planning import NOT_FINITE, TOO_FEW_VISIBLE
     from onlinecal_sim.stream import aimed, noise_free_images
     s, world, frames = _camera_case(pixel_cameras)
     cal = oc.Calibrator(world.setup)
@@ -244,9 +252,11 @@ def test_camera_prediction_is_honest(pixel_cameras):
     pick = cal.suggest(q, k=10)
     assert cal.checkpoint() == before
     assert not pick.feasible[0] and pick.feasible[1:40].all()
+    assert pick.reasons[0] == NOT_FINITE
     if pixel_cameras:
         truth = [_truly_visible(world, 0.0, qk) >= 3 for qk in q[40:]]
         assert np.array_equal(pick.feasible[40:], truth) and sum(truth) < 10
+        assert pick.infeasible == {NOT_FINITE: 1, TOO_FEW_VISIBLE: 40 - sum(truth)}
     sigma = s.noise_px if pixel_cameras else world.setup.rig.image_sigma
     t = frames[-1].t
     for i in pick.indices:

@@ -71,7 +71,9 @@ Sensors:
 A candidate is feasible when every joint angle is finite and inside
 ``limits`` (``(lower, upper)``, each (n,); the setups' arms carry no joint
 limits, so without ``limits`` only finiteness is checked), it sees enough,
-and its Jacobian is finite.
+and its Jacobian is finite; the suggestion names the first of these each
+infeasible candidate fails and counts them (``Suggestion.reasons``,
+``Suggestion.infeasible``).
 """
 
 from __future__ import annotations
@@ -89,7 +91,8 @@ from .full.initialisation import initial_motion
 from .full.priors import initial_variances
 from .identifiability import rank_test
 
-__all__ = ["CRITERIA", "MIN_BUFFERED", "Suggestion", "condition", "greedy", "information_gain",
+__all__ = ["CRITERIA", "JACOBIAN_NOT_FINITE", "MIN_BUFFERED", "NOT_FINITE", "OUTSIDE_LIMITS",
+           "TOO_FEW_VISIBLE", "Suggestion", "condition", "greedy", "information_gain",
            "ready", "suggest", "trace_reduction"]
 
 #: what a pick maximises: "information" the expected information gain on
@@ -102,6 +105,10 @@ MIN_POINTS = 3
 #: buffered frames a camera estimator plans from before its first fit: the
 #: object motion of their poses needs three (``initialisation.initial_motion``)
 MIN_BUFFERED = 3
+#: why a candidate is infeasible (:attr:`Suggestion.reasons`)
+NOT_FINITE, OUTSIDE_LIMITS = "joint angles not finite", "outside the joint limits"
+TOO_FEW_VISIBLE = f"fewer than {MIN_POINTS} object points visible"
+JACOBIAN_NOT_FINITE = "Jacobian not finite"
 
 
 @dataclass(frozen=True, eq=False)
@@ -116,7 +123,10 @@ class Suggestion:
     over the feasible candidates (the test set) of the predicted error of
     the target's position in the sensor frame (length unit:
     ``sqrt(mean_j tr(H_j P H_j^T))``, ``H_j`` its position rows), None for
-    cameras. Arrays are read-only. Fewer than k picks when fewer
+    cameras; ``reasons`` (K,) str, why each candidate is infeasible
+    (``NOT_FINITE``, ``OUTSIDE_LIMITS``, ``TOO_FEW_VISIBLE``,
+    ``JACOBIAN_NOT_FINITE``; "" where feasible), counted by
+    :attr:`infeasible`. Arrays are read-only. Fewer than k picks when fewer
     candidates are feasible."""
 
     indices: np.ndarray
@@ -125,6 +135,13 @@ class Suggestion:
     feasible: np.ndarray
     std_path: np.ndarray
     predicted_tool_rms: np.ndarray | None
+    reasons: np.ndarray
+
+    @property
+    def infeasible(self) -> dict:
+        """reason -> number of candidates infeasible for it (only reasons that occur)."""
+        found, counts = np.unique(self.reasons[self.reasons != ""], return_counts=True)
+        return {str(r): int(c) for r, c in zip(found, counts)}
 
 
 def _read_only(a) -> np.ndarray:
@@ -215,14 +232,16 @@ def greedy(H: np.ndarray, P: np.ndarray, k: int, travel=None, links=None, weight
             np.array(covariances).reshape((len(picks),) + P.shape), P)
 
 
-def _in_limits(q: np.ndarray, limits) -> np.ndarray:
-    """(K,) finite rows inside ``limits`` (module doc)."""
-    ok = np.isfinite(q).all(axis=1)
+def _joint_reasons(q: np.ndarray, limits) -> np.ndarray:
+    """(K,) str: "" for a finite row inside ``limits`` (module doc), else
+    why not (``NOT_FINITE``, ``OUTSIDE_LIMITS``)."""
+    reason = np.full(q.shape[0], "", dtype=object)
     if limits is not None:
         lower, upper = (np.broadcast_to(np.asarray(b, float), q.shape[1:]) for b in limits)
         with np.errstate(invalid="ignore"):
-            ok &= ((q >= lower) & (q <= upper)).all(axis=1)
-    return ok
+            reason[~((q >= lower) & (q <= upper)).all(axis=1)] = OUTSIDE_LIMITS
+    reason[~np.isfinite(q).all(axis=1)] = NOT_FINITE
+    return reason
 
 
 def _whitened(estimator, q: np.ndarray) -> np.ndarray:
@@ -263,18 +282,18 @@ def _device_state(estimator, H_all: np.ndarray):
     return active, np.linalg.inv(info)
 
 
-def _device_problem(estimator, q: np.ndarray, ok: np.ndarray):
-    """``(H, ok, P, links, active)`` of a device estimator (module doc), H
-    over the feasible rows only."""
-    rows = np.flatnonzero(ok)
+def _device_problem(estimator, q: np.ndarray, reason: np.ndarray):
+    """``(H, P, links, active)`` of a device estimator (module doc), H
+    over the feasible rows only (``reason`` "", which it updates)."""
+    rows = np.flatnonzero(reason == "")
     size = estimator.params.size
     H = _whitened(estimator, q[rows]) if rows.size else np.zeros((0, estimator.meas_dim, size))
     finite = np.isfinite(H).all(axis=(1, 2))
     if not finite.all():
-        ok[rows[~finite]] = False
+        reason[rows[~finite]] = JACOBIAN_NOT_FINITE
         H = H[finite]
     active, P = _device_state(estimator, H)
-    return H[:, :, active], ok, P, None, active
+    return H[:, :, active], P, None, active
 
 
 def _visible_rows(factor, pred) -> np.ndarray:
@@ -294,9 +313,10 @@ def _visible_rows(factor, pred) -> np.ndarray:
     return seen if seen.any(axis=0).sum() >= MIN_POINTS else np.zeros_like(seen)
 
 
-def _camera_rows(estimator, q: np.ndarray, ok: np.ndarray, pose, active, e):
-    """``(H, ok)``: the whitened image Jacobians (K', m, d) of the feasible
-    candidates, rows of each one's visible observations, zero rows padding.
+def _camera_rows(estimator, q: np.ndarray, reason: np.ndarray, pose, active, e):
+    """(K', m, d) the whitened image Jacobians of the feasible candidates
+    (``reason`` "", which it updates), rows of each one's visible
+    observations, zero rows padding.
     ``pose`` ``(R, p, F)``: the object's attitude and position at the
     frame's time and F (6, motion dim), the derivative of that pose's error
     by the state's motion block; the columns after it are the parameters
@@ -307,7 +327,7 @@ def _camera_rows(estimator, q: np.ndarray, ok: np.ndarray, pose, active, e):
     scale = 1.0 / math.sqrt(estimator.noise.variance)
     R, p, F = pose
     blocks = {}
-    for k in np.flatnonzero(ok):
+    for k in np.flatnonzero(reason == ""):
         twist = params.jacobian(robot, q[k], e, rate)[:, active]
         with np.errstate(all="ignore"):
             pred = predict_images(robot, setup.rig, setup.object_points, R, p, q[k], twist)
@@ -315,17 +335,20 @@ def _camera_rows(estimator, q: np.ndarray, ok: np.ndarray, pose, active, e):
         Hk = np.zeros((2 * int(seen.sum()), L.dim + active.size))
         Hk[:, :L.dim] = (pred.H_pose[seen] @ F).reshape(-1, L.dim) * scale
         Hk[:, L.dim:] = pred.H_link[seen].reshape(-1, active.size) * scale
-        ok[k] = Hk.size > 0 and np.isfinite(Hk).all()
+        if not Hk.size:
+            reason[k] = TOO_FEW_VISIBLE
+        elif not np.isfinite(Hk).all():
+            reason[k] = JACOBIAN_NOT_FINITE
         blocks[k] = Hk
-    rows = np.flatnonzero(ok)
+    rows = np.flatnonzero(reason == "")
     H = np.zeros((rows.size, max((blocks[k].shape[0] for k in rows), default=0),
                   L.dim + active.size))
     for j, k in enumerate(rows):
         H[j, :blocks[k].shape[0]] = blocks[k]
-    return H, ok
+    return H
 
 
-def _buffered_camera_problem(estimator, q: np.ndarray, ok: np.ndarray):
+def _buffered_camera_problem(estimator, q: np.ndarray, reason: np.ndarray):
     """:func:`_camera_problem` before the first fit (module doc): the
     motion of the buffered frames' object poses, every parameter at zero
     error, the gauge the rank test finds in the buffered frames and the
@@ -340,7 +363,7 @@ def _buffered_camera_problem(estimator, q: np.ndarray, ok: np.ndarray):
     ref = initial_motion(L, poses, [s.t for s in frames])
     _, J = stacked_jacobian(estimator.setup, L, ref, e, frames, params, estimator.noise)
     R, x, F = L.propagate(ref.R, ref.x, ref.t, estimator.setup.sample_interval)
-    H, ok = _camera_rows(estimator, q, ok, (R, x[L.p], F[:6]), every, e)
+    H = _camera_rows(estimator, q, reason, (R, x[L.p], F[:6]), every, e)
     ident = gauge(np.vstack([J, H.reshape(-1, J.shape[1])]), L, params,
                   cfg.identifiability_threshold, cfg.time_offset_std)
     active = np.array([k for k, n in enumerate(params.names) if ident.identifiable[n]],
@@ -348,22 +371,23 @@ def _buffered_camera_problem(estimator, q: np.ndarray, ok: np.ndarray):
     cols = np.concatenate([np.arange(L.dim), L.dim + active])
     Jc = J[:, cols]
     P = np.linalg.inv(Jc.T @ Jc + np.diag(1.0 / initial_variances(L, params, cfg, active)))
-    return H[:, :, cols], ok, 0.5 * (P + P.T), L.dim + np.arange(active.size), active
+    return H[:, :, cols], 0.5 * (P + P.T), L.dim + np.arange(active.size), active
 
 
-def _camera_problem(estimator, q: np.ndarray, ok: np.ndarray):
-    """``(H, ok, P, links, active)`` of a camera estimator (module doc)."""
+def _camera_problem(estimator, q: np.ndarray, reason: np.ndarray):
+    """``(H, P, links, active)`` of a camera estimator (module doc), H over
+    the feasible rows only (``reason`` "", which it updates)."""
     if estimator.cfg.estimator != "full":
         raise ValueError("suggest: camera setups need the full estimator")
     if estimator.x is None:
-        return _buffered_camera_problem(estimator, q, ok)
+        return _buffered_camera_problem(estimator, q, reason)
     ahead = copy.copy(estimator)               # predict rebinds its arrays: f is untouched
     ahead.predict(estimator.t + estimator.setup.sample_interval)
     L, active = ahead.layout, ahead.active
     e = np.zeros(ahead.params.size)
     e[active] = ahead.x[L.dim:]
-    H, ok = _camera_rows(ahead, q, ok, (ahead.R, ahead.x[L.p], np.eye(6, L.dim)), active, e)
-    return H, ok, ahead.P, L.dim + np.arange(active.size), active
+    H = _camera_rows(ahead, q, reason, (ahead.R, ahead.x[L.p], np.eye(6, L.dim)), active, e)
+    return H, ahead.P, L.dim + np.arange(active.size), active
 
 
 def ready(estimator) -> bool:
@@ -394,7 +418,9 @@ def suggest(estimator, candidates, k: int = 1, travel_weight: float = 0.0, *,
         raise ValueError(f"suggest: candidates must be (K, {n}) joint configurations, "
                          f"got shape {q.shape}")
     problem = _device_problem if hasattr(estimator.factor, "linearise") else _camera_problem
-    H, ok, P, links, active = problem(estimator, q, _in_limits(q, limits))
+    reason = _joint_reasons(q, limits)
+    H, P, links, active = problem(estimator, q, reason)
+    ok = reason == ""
     rows = np.flatnonzero(ok)
     travel = None
     if travel_weight and rows.size:
@@ -417,7 +443,7 @@ def suggest(estimator, candidates, k: int = 1, travel_weight: float = 0.0, *,
     tool = None if links is not None else _tool_rms(estimator, H, covariances)
     return Suggestion(_read_only(rows[picks]), _read_only(gains), MappingProxyType(std),
                       _read_only(ok), _read_only(np.sqrt(variances)),
-                      None if tool is None else _read_only(tool))
+                      None if tool is None else _read_only(tool), _read_only(reason.astype(str)))
 
 
 def _prior_std(estimator) -> np.ndarray:
