@@ -216,7 +216,9 @@ def study(opts: Options, task) -> dict:
     reached = {N: next((j + 1 for j, v in enumerate(trace) if v <= goal[N]), None)
                for N in opts.targets}
     out = {"setup": setup, "seed": seed, "reached": reached, "nees": case.nees(act),
-           "k": len(case.estimated(act.cal)), "infeasible": dict(act.infeasible)}
+           "k": len(case.estimated(act.cal))}
+    if rig != "position":
+        out["infeasible"] = dict(act.infeasible)
     if rig == "position" and opts.cost_candidates:
         out["cost"] = case.cost(act, opts.cost_candidates, seed)
     return out
@@ -237,8 +239,9 @@ def report(setup: str, rows: list, opts: Options) -> None:
     for r in rows:
         frames = ", ".join(str(r["reached"][N]) for N in opts.targets)
         print(f"  seed {r['seed']}: active frames {frames}, NEES {r['nees']:.1f}")
-    infeasible = sum((Counter(r["infeasible"]) for r in rows), Counter())
-    print(f"  infeasible candidates over all suggestions: {dict(infeasible) or 'none'}")
+    if "infeasible" in rows[0]:
+        infeasible = sum((Counter(r["infeasible"]) for r in rows), Counter())
+        print(f"  infeasible candidates over all suggestions: {dict(infeasible) or 'none'}")
     lo, hi = nees_band(len(rows), rows[0]["k"])
     print(f"  NEES of the active runs' final estimates: mean "
           f"{np.mean([r['nees'] for r in rows]):.1f}, 95% band [{lo:.1f}, {hi:.1f}]")
