@@ -90,7 +90,8 @@ def truth_change(world: World, truth: Truth, t: float) -> dict:
     for the base four's and for parameters the gauge does not mix with
     pinned ones; otherwise to first order (a refit of ``equivalent_errors``
     per frame would take a second each)."""
-    change = world.truth_errors(t)[0] - world.truth_errors(0.0)[0]
+    start, now = world.truth_errors([0.0, t])
+    change = now - start
     return {name: dv for name, dv in zip(world.truth_names, change.tolist())
             if name in truth.errors and name not in truth.pinned}
 

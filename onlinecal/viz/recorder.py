@@ -440,8 +440,8 @@ class RunRecorder:
         raise NotImplementedError
 
     def _links(self, k, t, est):
-        truth = self.truth
-        kind = "error" if truth is not None else "estimate"
+        truth, values = self.truth, self._values
+        kind = "estimate" if truth is None else "error"
         for name, ident in est.identifiable.items():
             s = est.link_std[name]
             if not ident or s is None or name not in self._groups:   # pinned, no covariance
@@ -452,17 +452,16 @@ class RunRecorder:
                 self.rec.send_blueprint(self._blueprint(False))
             c = _scale(g)
             value = (est.link_errors[name] - (0.0 if truth is None else truth[name])) * c
-            moved = self.truth_change
-            mid = 0.0 if truth is not None and moved is None else value
+            mid = 0.0 if values == "error" else value
             base = f"links/{g}/{name}"
             colour = self._colour[name]
             self._style(f"{base}/{kind}", partial(_series_style, [name], colour, 2.0))
             self._style(f"{base}/band", partial(_series_style, [name] * 2, colour, 1.0))
             self._put(f"{base}/{kind}", k, t, value)
-            if moved is not None and truth is not None:
+            if values == "moving":
                 self._style(f"{base}/truth", partial(_series_style, [f"{name} truth"],
                                                      BOUND_COLOUR, 1.5))
-                self._put(f"{base}/truth", k, t, moved.get(name, 0.0) * c)
+                self._put(f"{base}/truth", k, t, self.truth_change.get(name, 0.0) * c)
             self._put(f"{base}/band", k, t, (mid + 2 * s * c, mid - 2 * s * c))
             self._last[name] = (mid, 2 * s * c)
 
@@ -538,13 +537,13 @@ class RunRecorder:
     def _change(self, k, t, change: Mapping) -> None:
         """A marker on the changed parameters' plots and the NIS, and a line
         in the ``changes`` text log, for a declared change (``est.change``)."""
+        self.rec.set_time("sample", sequence=k)
+        self.rec.set_time("time", duration=t)
         for name in change["parameters"]:
             g = group_of(name)
             if g in self._shown:
                 self._put(f"links/{g}/change", k, t, 0.0)
             c = _scale(g)
-            self.rec.set_time("sample", sequence=k)
-            self.rec.set_time("time", duration=t)
             self.rec.log("changes", rr.TextLog(
                 f"{name} changed by {change['size'][name] * c:.4g} ± "
                 f"{change['std'][name] * c:.2g} {_unit(g)} from frame {change['frame']}",
