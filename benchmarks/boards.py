@@ -59,11 +59,9 @@ import cv2
 import numpy as np
 from scipy.stats import chi2
 
-from onlinecal.calibrator import Calibrator
 from onlinecal.io.boards import BoardDetector, refine_saddles
 from onlinecal.io.logs import read_log
 from onlinecal.io.pose_log import write_pose_log
-from onlinecal.io.result import device_poses
 from onlinecal.io.track import track
 from onlinecal.model.cameras import CameraRig
 from onlinecal.numerics.rotations import exp_so3
@@ -78,7 +76,7 @@ from onlinecal_sim.boards import (
 )
 from onlinecal_sim.study import bound, truth_for
 
-from .hand_eye import normalised_pose_errors
+from .hand_eye import calibrated_poses, normalised_pose_errors
 from .images import calibrate
 
 
@@ -148,13 +146,8 @@ def eye_to_hand_seed(board: str, frames: int, seed: int, blur: float, noise: flo
     for label, stated in (("measured", sigma), ("auto", None)):
         mounted = dataclasses.replace(setup, rig=CameraRig(setup.rig.cameras, stated))
         used[label] = write_pose_log(out / label, mounted, t, rendered.q, pixels, scale).sigma
-        log = read_log(out / label)
-        cal = Calibrator(log.setup)
-        for sample in log.samples():
-            cal.step(sample)
-        f = cal.filter
-        ratios[label] = normalised_pose_errors(
-            device_poses(log.setup, cal.factor, f.e, f.active, f.P), truth)
+        _, cal, poses = calibrated_poses(out / label)
+        ratios[label] = normalised_pose_errors(poses, truth)
     share = (found & rendered.visible).sum() / rendered.visible.sum()
     ratio = ratios["measured"]
     print(f"  seed {seed}: found {100 * share:.1f}% of {rendered.visible.sum()} visible corners; "

@@ -150,16 +150,16 @@ def full_knock_run(seed: int, parameter: str, size: float, arm: str = "paper",
     truth = world.truth_errors([float(FULL_SAMPLES - 1)])[0, world.truth_names.index(parameter)]
     final = steps[-1]
     out = {"before": sum(c["frame"] < FULL_AT for c in cal.changes),
-           "after": len(cal.changes), "rejected": sum(not e.accepted for e in steps[FULL_AT:]),
+           "after": sum(c["frame"] >= FULL_AT for c in cal.changes),
+           "rejected": sum(not e.accepted for e in steps[FULL_AT:]),
            "final_z": (final.link_errors[parameter] - truth) / final.link_std[parameter]}
     first = next((i for i, e in enumerate(steps[FULL_AT:]) if e.health == "changed"), None)
     if first is not None:
         c = steps[FULL_AT + first].change
         named = c["parameters"] == [parameter]
-        out.update(delay=first, named=named, frame=c["frame"],
+        out.update(delay=first, named=named,
                    size_z=(c["size"][parameter] - size) / c["std"][parameter] if named
                    else np.nan, std=c["std"][c["parameters"][0]])
-    out["after"] -= out["before"]
     return out
 
 

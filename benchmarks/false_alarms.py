@@ -28,7 +28,7 @@ from scipy.stats import poisson
 
 import onlinecal as oc
 from onlinecal_sim import build_world, demo_config, stream
-from onlinecal_sim.study import SERIAL, Executor, add_executor_arguments
+from onlinecal_sim.study import Executor, add_executor_arguments
 
 
 def steady_run(arm: str, frames: int, run: int) -> dict:
@@ -69,7 +69,7 @@ def main(argv=None) -> int:
                    help="the first run's number (a study split into parts)")
     add_executor_arguments(p)
     args = p.parse_args(argv)
-    executor = Executor.from_args(args) if (args.workers or args.ray is not None) else SERIAL
+    executor = Executor.from_args(args)
     t0 = time.perf_counter()
     numbers = range(args.first_run, args.first_run + args.runs)
     runs = executor.map(partial(steady_run, args.arm, args.frames), numbers)

@@ -99,18 +99,25 @@ def seed_run(mount: str, board: str, frames: int, sigma: float, seed: int, out: 
     setup, truth = mounted_setup(world, mount, True, seed)
     pixels = f.exact + sigma * np.random.default_rng([seed, 1]).standard_normal(f.exact.shape)
     write_pose_log(out / "log", setup, f.t, f.flange, pixels)
-    log = read_log(out / "log")
-    cal = Calibrator(log.setup)
-    for s in log.samples():
-        cal.step(s)
-    flt = cal.filter
-    ours = device_poses(log.setup, cal.factor, flt.e, flt.active, flt.P)
+    log, _, ours = calibrated_poses(out / "log")
     flange = [log.setup.robot.flange(q) for q in log.q]
     found = {"onlinecal": {k: transform(v["translation"], v["quaternion"])
                            for k, v in ours.items()}}
     found.update(opencv_poses(mount, flange, list(log.z)))
     errs = {m: {k: errors(T, truth[k]) for k, T in poses.items()} for m, poses in found.items()}
     return errs, normalised_pose_errors(ours, truth)
+
+
+def calibrated_poses(folder):
+    """``(log, calibrator, poses)``: the pose log in ``folder`` read, a
+    calibrator stepped through all of it, and its ``result.json``
+    ``"poses"`` entries."""
+    log = read_log(folder)
+    cal = Calibrator(log.setup)
+    for s in log.samples():
+        cal.step(s)
+    f = cal.filter
+    return log, cal, device_poses(log.setup, cal.factor, f.e, f.active, f.P)
 
 
 def normalised_pose_errors(poses: dict, truth: dict) -> np.ndarray:

@@ -21,7 +21,7 @@ import onlinecal as oc
 from onlinecal.cli import check_output
 from onlinecal.estimators.batch import BatchProblem, GaugeOptions, crlb_history
 from onlinecal.model.config import Config
-from onlinecal.viz.recorder import DEG, Recorder, group_of, open_recording, viewer_url
+from onlinecal.viz.recorder import ANGLE_GROUPS, DEG, Recorder, group_of, open_recording, viewer_url
 
 from .cli import DEFAULT_RRD
 from .pacing import Pacer, frame_rate
@@ -152,10 +152,6 @@ def _bound(cfg, world, cal, frames, truth, every, recorder) -> dict:
             for n, v in history.items()}
 
 
-#: the plot groups of angles
-ANGLES = ("theta", "alpha")
-
-
 def _fmt(value, scale):
     return "—" if value is None else f"{value * scale + 0.0:.3g}"
 
@@ -168,7 +164,7 @@ def summary_table(result: DemoResult) -> str:
               f"{'1-sigma':>10} {'CRLB':>10}  identifiable")
     lines = [header, "-" * len(header)]
     for n in result.calibrator.params.names:
-        angle = group_of(n) in ANGLES or n.startswith("mount_r")
+        angle = group_of(n) in ANGLE_GROUPS
         scale, unit = (DEG, "deg") if angle else (1.0, "length")
         ident = est.identifiable[n]
         lines.append(
@@ -202,7 +198,7 @@ def _run(args) -> int:
     for c in cal.changes:
         print("change declared: " + ", ".join(
             f"{n} by {c['size'][n] * DEG:.3g} ± {c['std'][n] * DEG:.2g} deg"
-            if group_of(n) in ANGLES else f"{n} by {c['size'][n]:.3g} ± {c['std'][n]:.2g}"
+            if group_of(n) in ANGLE_GROUPS else f"{n} by {c['size'][n]:.3g} ± {c['std'][n]:.2g}"
             for n in c["parameters"]) + f" from frame {c['frame']} (t = {c['t']:g} s)")
     print("recording streamed to the viewer" if live else
           f"wrote {rrd} (open it with: rerun {rrd})")

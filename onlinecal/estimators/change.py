@@ -47,6 +47,8 @@ from typing import NamedTuple
 import numpy as np
 from scipy.stats import chi2
 
+from .gating import threshold as gate_threshold
+
 __all__ = ["CONFIRM", "SEPARATION", "WINDOW", "Hypotheses", "Jump", "best_jump", "change_record",
            "change_threshold", "hypotheses", "jump_statistics"]
 
@@ -146,7 +148,7 @@ def best_jump(h: Hypotheses, probability: float, gate_probability: float) -> Jum
     threshold = change_threshold(probability, h.l.size)
     if h.l.max() <= threshold:                      # no hypothesis fires: the common frame
         return None
-    limit = chi2.ppf(gate_probability, max(h.rows - 1, 1))
+    limit = gate_threshold(max(h.rows - 1, 1), gate_probability)
     l = np.where((h.left <= limit) & (h.frames[:, None] >= CONFIRM), h.l, 0.0)
     if l.max() <= threshold:
         return None

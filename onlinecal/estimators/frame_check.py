@@ -240,12 +240,14 @@ def verdict_of(own, total: float, drops, probability: float, deleted: int,
     beyond = drops > np.array([threshold(int(m), each) for m in own])
     if _excess(total, rows, probability) <= 1 and not beyond.any():
         return "explained"
+    if deleted == DELETIONS and not together:
+        return None
     excess = np.array([_excess(total - d, rows - int(m), probability)
                        for d, m in zip(drops, own)])
     candidates = np.flatnonzero((excess <= 1) & (beyond | (not beyond.any())))
     if together and beyond.any() and candidates.size > 1:
         return tuple(candidates.tolist())
-    if (deleted == DELETIONS and not together) or candidates.size > 1:
+    if candidates.size > 1:
         return None
     return int(candidates[0]) if candidates.size else int(np.argmin(excess))
 

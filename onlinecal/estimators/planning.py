@@ -85,6 +85,7 @@ from types import MappingProxyType
 
 import numpy as np
 
+from ..model.config import POSE_CRITERIA
 from ..model.measurement import predict_images
 from .batch import gauge, stacked_jacobian
 from .full.initialisation import initial_motion
@@ -98,7 +99,7 @@ __all__ = ["CRITERIA", "JACOBIAN_NOT_FINITE", "MIN_BUFFERED", "NOT_FINITE", "OUT
 #: what a pick maximises: "information" the expected information gain on
 #: the identifiable parameters (D-optimal), "trace" the expected reduction
 #: of their variances, each normalised by its prior variance (A-optimal)
-CRITERIA = ("information", "trace")
+CRITERIA = POSE_CRITERIA
 
 #: object points a camera candidate must see (the factors' ``enough``)
 MIN_POINTS = 3
@@ -217,13 +218,13 @@ def greedy(H: np.ndarray, P: np.ndarray, k: int, travel=None, links=None, weight
     left = np.ones(H.shape[0], bool)
     picks, gains, covariances, last = [], [], [], None
     for _ in range(min(k, H.shape[0])):
-        g = information_gain(H, P, links)
-        score = (g if weights is None else trace_reduction(H, P, weights)) - \
+        g = information_gain(H, P, links) if weights is None else None    # every candidate's
+        score = (trace_reduction(H, P, weights) if g is None else g) - \
             (0.0 if travel is None else travel(last))
         score[~left] = -np.inf
         i = int(np.argmax(score))
         picks.append(i)
-        gains.append(float(g[i]))
+        gains.append(float(information_gain(H[i:i + 1], P, links)[0] if g is None else g[i]))
         left[i] = False
         P = condition(P, H[i])
         covariances.append(P)

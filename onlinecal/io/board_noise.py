@@ -79,10 +79,12 @@ def board_scales(setup: Setup, pixels, widths):
 class _Views:
     """One camera's views of the board: the corners ``uv`` (N, P, 2) of
     the object points ``X`` (P, 3) where ``found`` (N, P), each view's pose
-    (``R`` (N, 3, 3), ``t`` (N, 3); PnP's first) and the corners ``kept``."""
+    (``R`` (N, 3, 3), ``t`` (N, 3); PnP's first) and, once :meth:`screened`,
+    the corners ``kept``."""
 
     def __init__(self, camera: Camera, X, uv, found):
-        self.camera, self.X, self.found = dataclasses.replace(camera, pose=np.eye(4)), X, found
+        self.camera, self.X = dataclasses.replace(camera, pose=np.eye(4)), X
+        self.found = found.copy()
         self.uv = np.where(found[..., None], uv, 0.0)
         self.R, self.t = np.tile(np.eye(3), (len(uv), 1, 1)), np.zeros((len(uv), 3))
         rig = CameraRig((self.camera,), 1.0)
@@ -92,7 +94,6 @@ class _Views:
                 self.found[k] = False
             else:
                 self.R[k], self.t[k] = start[:3, :3], start[:3, 3]
-        self.kept = found.copy()
 
     def screened(self, w):
         """Fit every view at the corners' weights ``w`` (N, P: one over

@@ -30,8 +30,8 @@ TRANSLATION_PROFILES = ("constant_velocity", "back_and_forth", "none")
 #: ``[scenario] poses``: the schedule's own random configurations, or the
 #: ones a calibrator's ``suggest`` picks from a pool of them
 POSE_CHOICES = ("random", "active")
-#: ``[scenario] pose_criterion``: what an active pose maximises
-#: (``onlinecal.estimators.planning.CRITERIA``)
+#: ``[scenario] pose_criterion`` and ``onlinecal.estimators.planning.CRITERIA``:
+#: what an active pose maximises
 POSE_CRITERIA = ("information", "trace")
 _DEG = np.pi / 180
 

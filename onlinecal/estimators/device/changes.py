@@ -6,39 +6,28 @@ not the values before earlier changes."""
 
 from __future__ import annotations
 
-import functools
 import math
 
 import numpy as np
-from scipy.stats import chi2
 
 from ...model.devices import Measurement
 from ..change import CONFIRM, SEPARATION, WINDOW, Jump, change_record, change_threshold
 from ..contract import StepResult
+from ..gating import threshold
 from .information import DeviceInformation
 from .kernels import find_jump
 
 __all__ = ["DeviceChanges"]
 
 
-@functools.cache
-def _limit(gate_probability: float, dof: int) -> float:
-    """The gate on what a jump leaves of the frames' whitened squares
-    (:func:`onlinecal.estimators.change.best_jump`'s)."""
-    return float(chi2.ppf(gate_probability, dof))
-
-
-#: the test's threshold on ``l`` (:func:`onlinecal.estimators.change.change_threshold`)
-_threshold = functools.cache(change_threshold)
-
-
 class DeviceChanges(DeviceInformation):
     """The change test and response of :class:`.filter.DeviceFilter` (on
     its information: frames, terms, weights and normal equations)."""
 
-    def _change_test(self, f: Measurement, r, H):
+    def _change_test(self, terms: tuple):
         """``(jump, x0, frames)`` when the change test fires on the last
-        ``WINDOW`` frames (held ones and ``f`` included; ``x0`` the no-change
+        ``WINDOW`` frames (held ones and the new frame, its ``terms``
+        (:meth:`_terms_of`), included; ``x0`` the no-change
         estimate of all of them, ``frames`` how many were tested), else None:
         :func:`onlinecal.estimators.change.jump_statistics` and
         :func:`~onlinecal.estimators.change.best_jump` of their whitened rows,
@@ -47,7 +36,7 @@ class DeviceChanges(DeviceInformation):
             return None
         tail = [self._terms_of(g, rg, Hg) for g, rg, Hg in
                 zip(self._gated, *self._linearise(self._gated))] if self._gated else []
-        tail = (tail + [self._terms_of(f, r, H)])[-WINDOW:]
+        tail = (tail + [terms])[-WINDOW:]
         accepted = WINDOW - len(tail)
         recent = self._terms[max(0, len(self._terms) - accepted):] if accepted else []
         recent = recent + tail
@@ -66,8 +55,8 @@ class DeviceChanges(DeviceInformation):
                           np.concatenate([yg for _, _, yg in blocks]), weight,
                           np.cumsum([0] + [sum(yg.size for _, _, yg in terms)
                                            for terms in recent]), x0, P, candidates,
-                          _limit(self.cfg.gate_probability, max(weight.size - 1, 1)),
-                          _threshold(self.cfg.change_probability, len(recent) * candidates),
+                          threshold(max(weight.size - 1, 1), self.cfg.gate_probability),
+                          change_threshold(self.cfg.change_probability, len(recent) * candidates),
                           CONFIRM, SEPARATION)
         return None if found[0] < 0 else (Jump(*found), x0, len(recent))
 

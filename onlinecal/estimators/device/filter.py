@@ -291,7 +291,8 @@ class DeviceFilter(DeviceChanges):
         nis = self._nis(f, r, H[:, :self.active.size], self.P)
         if not math.isfinite(nis):
             return StepResult(reason="non_finite")
-        test = self._change_test(f, r, H)
+        terms = self._terms_of(f, r, H)
+        test = self._change_test(terms)
         if test is not None and (test[0].separated or len(self._gated) + 1 >= WINDOW):
             return self._changed(f, *test)
         if nis > self.gate:
@@ -299,7 +300,7 @@ class DeviceFilter(DeviceChanges):
         self._gated = []
         self._frames.append(f)
         self._eras.append(None)
-        self._terms.append(self._terms_of(f, r, H))
+        self._terms.append(terms)
         self._relinearise(added=self._terms[-1:])
         self._solve()
         return StepResult(nis=nis, dof=r.size)

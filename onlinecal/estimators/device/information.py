@@ -111,10 +111,9 @@ class DeviceInformation:
         groups = list(self.info)
         L, b, c, m = (np.array([self.info[g][i] for g in groups], dtype=float) for i in range(4))
         sigmas = np.array([1.0 if g == "cov" else self.sigmas[g] for g in groups])
-        std = self.prior_std[np.concatenate([self.active, self._old_parameters])]
         x, P, sigmas = solve_information(L, b, c, m, sigmas,
                                          np.array([g in self.unknown for g in groups]),
-                                         1.0 / std ** 2)
+                                         self._prior_precision())
         if self.unknown:
             self.sigmas = {**self.sigmas, **{g: float(s) for g, s in zip(groups, sigmas)
                                              if g in self.unknown}}
@@ -124,11 +123,16 @@ class DeviceInformation:
         e[self.active] = x[:k]
         self.e = e
 
+    def _prior_precision(self) -> np.ndarray:
+        """``1 / prior_std^2`` of the information's unknowns: the active
+        parameters, then the values before each change."""
+        return 1.0 / self.prior_std[np.concatenate([self.active, self._old_parameters])] ** 2
+
     def _normal_equations(self, w: dict):
         """``(A, rhs)`` of the MAP estimate from the information at weights ``w``."""
-        std = self.prior_std[np.concatenate([self.active, self._old_parameters])]
-        A = np.diag(1.0 / std ** 2)
-        rhs = np.zeros(std.size)
+        precision = self._prior_precision()
+        A = np.diag(precision)
+        rhs = np.zeros(precision.size)
         for g, (L, b, _, _) in self.info.items():
             A = A + w[g] * L
             rhs = rhs + w[g] * b

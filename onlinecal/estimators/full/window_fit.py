@@ -134,10 +134,11 @@ class WindowFit:
     test at its end (over every parameter); ``screen``: the ended fit is screened;
     ``ident``: the rank test's outcome, the filter's gauge once the fit ends (None: the fit
     keeps the gauge); ``excluded``: times of window frames the screening deleted;
-    ``deleted``: how many; ``passes``, ``backtracks``; ``accepted``: the last accepted
-    iterate ``(R, x, e, step, frames, cost)`` (None before one); ``done``: window frames
-    this pass has linearised; ``A``/``g``/``res``/``jac``/``costs``: its normal equations,
-    and per frame its whitened residual, Jacobian and sum of squares; ``solved``: the final
+    ``deleted``: how many, by a first fit (a refit trims by ``excluded``); ``passes``,
+    ``backtracks``; ``accepted``: the last accepted iterate ``(R, x, e, step, frames,
+    cost)`` (None before one); ``done``: window frames this pass has linearised;
+    ``A``/``g``/``res``/``jac``/``costs``: its normal equations, and per frame its whitened
+    residual, Jacobian and sum of squares; ``solved``: the final
     pass solved, ``(cov, step, prior_res, frames)``, its screening of those ``frames`` under
     way; ``drops``/``sumsq``: the screening's deletion drops so far and their frames' sum of
     squares; ``joined``: the drops of the frames that joined the pass after it was solved;
@@ -461,7 +462,7 @@ def _trimmed(fit: WindowFit, verdict, kept) -> WindowFit | None:
         g -= fit.jac[k].T @ fit.res[k]
     left = [k for k in range(len(fit.res)) if k not in gone]
     return evolved(fit, excluded=fit.excluded + tuple(kept[k].t for k in gone),
-                   deleted=fit.deleted + 1, A=A, g=g, res=tuple(fit.res[k] for k in left),
+                   A=A, g=g, res=tuple(fit.res[k] for k in left),
                    jac=tuple(fit.jac[k] for k in left), costs=tuple(fit.costs[k] for k in left),
                    solved=None, drops=(), sumsq=0.0, joined=())
 
