@@ -112,11 +112,14 @@ class DeviceWorld:
             return None
         return self.setup.parameters().names, self.truth_errors()
 
+    def noise_rng(self, noise_seed: int | None = None) -> np.random.Generator:
+        """The measurement noise's stream for ``noise_seed`` (None: the scenario seed's)."""
+        s = self.scenario
+        return np.random.default_rng(s.seed + 1 if noise_seed is None else (s.seed, noise_seed))
+
     def frames(self, noise_seed: int | None = None) -> list[Measurement]:
         """The measured frames, with noise from ``noise_seed`` (None: the scenario seed)."""
-        s = self.scenario
-        rng = np.random.default_rng(s.seed + 1 if noise_seed is None else (s.seed, noise_seed))
-        return self.measurements(self.q, self.t, rng)
+        return self.measurements(self.q, self.t, self.noise_rng(noise_seed))
 
     def measurements(self, q, times, rng: np.random.Generator) -> list[Measurement]:
         """Measurements of the true (possibly changing) arm at configurations
@@ -201,12 +204,12 @@ def _active_schedule(world: DeviceWorld, rng) -> np.ndarray:
     """``poses = "active"``: per frame, ``pose_candidates`` configurations
     uniform in :func:`_joint_box` and the one a calibrator stepped with the
     frames before picks (``Calibrator.suggest``). The frames are measured
-    with the noise stream of :meth:`DeviceWorld.frames`, one frame at a
+    with the noise stream of :meth:`DeviceWorld.frames` (``noise_rng``), one frame at a
     time (its draws are per frame), so ``frames()`` gives back the very
     frames the calibrator chose from."""
     s, setup = world.scenario, world.setup
     lo, hi = _joint_box(s, setup.robot)
-    noise = np.random.default_rng(s.seed + 1)
+    noise = world.noise_rng()
     cal = oc.Calibrator(setup)
     q = np.empty((s.samples, setup.robot.n))
     for k in range(s.samples):
