@@ -178,9 +178,8 @@ class FullChanges(MotionEKF):
         the next frames as they are: it would turn a gross outlier into a
         change."""
         super()._set_active(active)
-        ident = self.identifiability
-        determined = np.array([ident is None or ident.identifiable.get(self.names[i], True)
-                               for i in self._kinematic_active], dtype=bool)
+        determined = np.array([self._determined(self.names[i]) for i in self._kinematic_active],
+                              dtype=bool)
         self._tested = self._kinematic_active[determined]
         self._tested_slots = self._kinematic_slots[determined]
 

@@ -149,6 +149,12 @@ class MotionEKF:
         step rebinds, never changes."""
         return self._kinematic_active, self._kinematic_slots
 
+    def _determined(self, name: str) -> bool:
+        """Whether the data determine ``name``: identifiable by the last rank
+        test, or no rank test yet."""
+        ident = self.identifiability
+        return ident is None or ident.identifiable.get(name, True)
+
     def time_offset(self) -> dict:
         """The camera-to-joint time offset, ``{"value": s, "std": s,
         "identifiable": bool}`` (:attr:`onlinecal.Estimate.time_offset`):
@@ -157,9 +163,7 @@ class MotionEKF:
         stays in the state at its prior, ``Identifiability.estimated``, and
         is reported as not identifiable). The offset is the state's last
         entry while it is estimated."""
-        ident = self.identifiability
-        identifiable = bool(self.active[-1] == self._kinematic) and (
-            ident is None or ident.identifiable.get(TIME_OFFSET, True))
+        identifiable = bool(self.active[-1] == self._kinematic) and self._determined(TIME_OFFSET)
         if self.x is None or not identifiable:
             return {"value": None, "std": None, "identifiable": identifiable}
         k = self.dim - 1
